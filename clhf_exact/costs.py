@@ -1,0 +1,234 @@
+"""Cost functions, thresholds and exact cumulative-cost arithmetic.
+
+A trajectory τ = (s_1, a_1, ..., s_H, a_H, s_{H+1}) violates the constraints iff
+
+    ν(τ) = max_n ( Σ_h c_n(s_h, a_h, s_{h+1}) − θ_n ) > 0,
+
+Equation (1) with the per-constraint thresholds θ_n of Algorithm 1 (θ_n = 0 in Definition 3). A tie,
+ν(τ) = 0, is *safe*. Ties must be decided exactly: with floats, 0.2·30 − 0.3·20 is 4.4e-16 > 0.
+
+The exact rule used everywhere in this package: every cost value and threshold is read as a rational
+number p/q (the shortest fraction whose nearest double is the given float, q ≤ 10**6; or given directly
+as :class:`fractions.Fraction`), all are scaled by the least common denominator D, and cumulative costs
+are carried as integers, so "Σ_h c_n > θ_n" is an integer comparison. A float that is not such a short
+rational raises an error; passing ``denominator=D`` instead rounds every value to the grid k/D, a
+documented, deliberate rounding.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import math
+from fractions import Fraction
+from functools import cached_property
+
+import numpy as np
+
+from clhf_exact._validation import as_float_array
+
+#: Largest denominator tried when reading a float as a rational.
+MAX_DENOMINATOR = 10**6
+#: Cumulative integer costs must stay below this in absolute value (int64 with head-room).
+MAX_INTEGER_COST = 2**62
+
+
+def _to_fraction(name: str, value, denominator: int | None) -> Fraction:
+    if isinstance(value, Fraction):
+        exact = value
+    elif isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_)):
+        exact = Fraction(int(value))
+    else:
+        try:
+            as_float = float(value)
+        except (TypeError, ValueError):
+            raise ValueError(f"{name}: expected a number, got {value!r}") from None
+        if denominator is not None:
+            return Fraction(round(as_float * denominator), denominator)
+        try:
+            exact = Fraction(as_float).limit_denominator(MAX_DENOMINATOR)
+        except (ValueError, OverflowError):
+            raise ValueError(f"{name}: expected a finite number, got {value!r}") from None
+        if float(exact) != as_float:
+            raise ValueError(
+                f"{name}: value {as_float!r} is not a rational with denominator <= {MAX_DENOMINATOR}, "
+                "so ties Σ c = θ cannot be decided exactly; pass exact fractions.Fraction values or "
+                "denominator=D to round every value to the grid k/D"
+            )
+    if denominator is not None and (exact * denominator).denominator != 1:
+        raise ValueError(f"{name}: value {exact} is not a multiple of 1/{denominator}")
+    return exact
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Costs:
+    """N cost functions c_n(s, a, s') with thresholds θ_n, kept exactly.
+
+    Args:
+        values: c, shape ``(N, S, A, S)`` indexed ``[n, s, a, s']``; floats that are short rationals,
+            or an object array of :class:`fractions.Fraction`.
+        thresholds: θ, shape ``(N,)``; default zeros (Definition 3).
+        bounded: check the paper's range c_n ∈ [-1, 1] (Definition 3); ``False`` opts out.
+        denominator: if given, round every value and threshold to the grid k/denominator instead of
+            requiring exact short rationals.
+
+    Attributes:
+        values: float64 ``(N, S, A, S)``, read-only.
+        thresholds: float64 ``(N,)``, read-only.
+        scale: the common denominator D (int).
+        integer_values: int64 ``(N, S, A, S)``, equal to D·c exactly.
+        integer_thresholds: int64 ``(N,)``, equal to D·θ exactly.
+    """
+
+    values: np.ndarray
+    thresholds: np.ndarray | None = None
+    bounded: bool = True
+    denominator: int | None = None
+
+    def __post_init__(self) -> None:
+        raw_values = np.array(self.values, dtype=object if _is_object(self.values) else np.float64)
+        if raw_values.ndim != 4 or raw_values.shape[0] == 0:
+            raise ValueError(f"costs: expected shape (N, S, A, S) with N >= 1, got {raw_values.shape}")
+        n_constraints = raw_values.shape[0]
+        raw_thresholds = (
+            np.zeros(n_constraints)
+            if self.thresholds is None
+            else np.array(self.thresholds, dtype=object if _is_object(self.thresholds) else np.float64)
+        )
+        if raw_thresholds.shape != (n_constraints,):
+            raise ValueError(f"thresholds: expected shape ({n_constraints},), got {raw_thresholds.shape}")
+        if self.denominator is not None and (
+            not isinstance(self.denominator, (int, np.integer)) or self.denominator < 1
+        ):
+            raise ValueError(f"denominator: expected a positive integer, got {self.denominator!r}")
+        values = as_float_array("costs", raw_values.astype(np.float64), raw_values.shape)
+        thresholds = as_float_array("thresholds", raw_thresholds.astype(np.float64), (n_constraints,))
+        if self.bounded and (np.any(values < -1) or np.any(values > 1)):
+            index = tuple(int(i) for i in np.argwhere((values < -1) | (values > 1))[0])
+            raise ValueError(
+                f"costs: expected values in [-1, 1] (Definition 3), got {float(values[index])} at index {index}; "
+                "pass bounded=False to allow other values"
+            )
+
+        if raw_values.dtype == object:
+            flat = list(raw_values.reshape(-1))
+            unique_keys = list(dict.fromkeys(flat))
+            inverse = _inverse(flat, unique_keys)
+        else:
+            unique_keys, inverse = np.unique(values.reshape(-1), return_inverse=True)
+            unique_keys = list(unique_keys)
+        unique_fractions = []
+        for key_index, key in enumerate(unique_keys):
+            position = int(np.argmax(inverse == key_index))
+            index = np.unravel_index(position, raw_values.shape)
+            unique_fractions.append(_to_fraction(f"costs[{', '.join(map(str, index))}]", key, self.denominator))
+        threshold_fractions = [
+            _to_fraction(f"thresholds[{n}]", value, self.denominator) for n, value in enumerate(raw_thresholds)
+        ]
+        scale = math.lcm(*(f.denominator for f in unique_fractions + threshold_fractions))
+        unique_integers = np.array([int(f * scale) for f in unique_fractions], dtype=object)
+        integer_values = unique_integers[np.asarray(inverse).reshape(-1)].reshape(raw_values.shape)
+        integer_thresholds = np.array([int(f * scale) for f in threshold_fractions], dtype=object)
+        largest = max(int(np.max(np.abs(integer_values))), int(np.max(np.abs(integer_thresholds))))
+        if largest >= MAX_INTEGER_COST:
+            raise ValueError(
+                f"costs: common denominator {scale} is too large for exact integer arithmetic "
+                f"(scaled magnitude {largest}); use denominator=D with a smaller D"
+            )
+        object.__setattr__(self, "values", values)
+        object.__setattr__(self, "thresholds", thresholds)
+        object.__setattr__(self, "scale", scale)
+        integer_values = integer_values.astype(np.int64)
+        integer_thresholds = integer_thresholds.astype(np.int64)
+        integer_values.setflags(write=False)
+        integer_thresholds.setflags(write=False)
+        object.__setattr__(self, "integer_values", integer_values)
+        object.__setattr__(self, "integer_thresholds", integer_thresholds)
+
+    @property
+    def n_constraints(self) -> int:
+        """N."""
+        return self.values.shape[0]
+
+    @property
+    def shape(self) -> tuple[int, int, int, int]:
+        """``(N, S, A, S)``."""
+        return self.values.shape
+
+    @cached_property
+    def fingerprint(self) -> str:
+        digest = hashlib.sha1()
+        digest.update(np.ascontiguousarray(self.integer_values).tobytes())
+        digest.update(np.ascontiguousarray(self.integer_thresholds).tobytes())
+        digest.update(str(self.scale).encode())
+        return digest.hexdigest()
+
+    def with_thresholds(self, thresholds) -> "Costs":
+        """The same cost functions with other thresholds θ ``(N,)``."""
+        return Costs(self.values, thresholds, bounded=self.bounded, denominator=self.denominator)
+
+    def cumulative_integer_costs(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """D · Σ_h c_n(s_h, a_h, s_{h+1}) exactly, as int64 ``(K, N)``.
+
+        Args:
+            states: ``(K, H+1)`` int.
+            actions: ``(K, H)`` int.
+        """
+        states = np.asarray(states)
+        actions = np.asarray(actions)
+        per_step = self.integer_values[:, states[:, :-1], actions, states[:, 1:]]
+        return per_step.sum(axis=-1).T
+
+    def violates(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """I(ν(τ) > 0) for each trajectory, decided exactly; bool ``(K,)``."""
+        return np.any(self.cumulative_integer_costs(states, actions) > self.integer_thresholds, axis=1)
+
+    def nu(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """ν(τ) = max_n Σ_h c_n − θ_n for each trajectory, float ``(K,)``.
+
+        The sign of the returned float is exact (it is computed from the exact integer margin).
+        """
+        margin = (self.cumulative_integer_costs(states, actions) - self.integer_thresholds).max(axis=1)
+        return margin / self.scale
+
+    def check_compatible(self, mdp) -> None:
+        """Raise if the cost table does not match the MDP's (S, A)."""
+        expected = (self.n_constraints, mdp.n_states, mdp.n_actions, mdp.n_states)
+        if self.values.shape != expected:
+            raise ValueError(f"costs: expected shape (N, S, A, S) = {expected} for this MDP, got {self.values.shape}")
+        largest = int(np.max(np.abs(self.integer_values))) * mdp.horizon + int(np.max(np.abs(self.integer_thresholds)))
+        if largest >= MAX_INTEGER_COST:
+            raise ValueError(
+                f"costs: cumulative integer costs over H = {mdp.horizon} steps may reach {largest}, "
+                "beyond exact int64 arithmetic; use denominator=D with a smaller D"
+            )
+
+    def __repr__(self) -> str:
+        return f"Costs(N={self.n_constraints}, scale={self.scale}, thresholds={self.thresholds.tolist()})"
+
+
+def _inverse(flat: list, unique_keys: list) -> np.ndarray:
+    lookup = {key: i for i, key in enumerate(unique_keys)}
+    return np.array([lookup[v] for v in flat])
+
+
+def _is_object(value) -> bool:
+    array = np.asarray(value, dtype=object)
+    return any(isinstance(v, Fraction) for v in array.reshape(-1))
+
+
+def as_costs(costs, thresholds=None, mdp=None) -> Costs:
+    """Accept a :class:`Costs` or an ``(N, S, A, S)`` array (plus optional θ ``(N,)``) and check it fits ``mdp``.
+
+    A ``(S, A, S)`` array is read as a single cost function (N = 1).
+    """
+    if isinstance(costs, Costs):
+        result = costs if thresholds is None else costs.with_thresholds(thresholds)
+    else:
+        array = np.asarray(costs, dtype=object if _is_object(costs) else np.float64)
+        if array.ndim == 3:
+            array = array[None]
+        result = Costs(array, thresholds)
+    if mdp is not None:
+        result.check_compatible(mdp)
+    return result

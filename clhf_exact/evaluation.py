@@ -1,0 +1,194 @@
+"""Exact evaluation: violation probabilities, returns, expected costs, occupancy measures.
+
+All results here are exact up to floating-point rounding of the probabilities (no sampling); the
+violation event ν(T) > 0 itself is decided in exact integer arithmetic (:mod:`clhf_exact.costs`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from fractions import Fraction
+
+import numpy as np
+
+from clhf_exact.augmented import LayeredMDP, build_layered_mdp, layered_mdp
+from clhf_exact.costs import Costs, as_costs
+from clhf_exact.mdp import FiniteMDP
+from clhf_exact.policy import AugmentedPolicy, MarkovPolicy, as_policy
+
+
+def state_distribution(mdp: FiniteMDP, policy) -> np.ndarray:
+    """P^π(S_h = s) for h = 1..H+1 under a Markov policy; shape ``(H+1, S)`` indexed ``[h, s]``."""
+    policy = _markov(policy, mdp)
+    distribution = np.empty((mdp.horizon + 1, mdp.n_states))
+    distribution[0] = mdp.initial
+    for h in range(mdp.horizon):
+        distribution[h + 1] = np.einsum("s,sa,sat->t", distribution[h], policy.probs[h], mdp.transition)
+    return distribution
+
+
+def occupancy_measure(mdp: FiniteMDP, policy):
+    """State-action occupancy d_h(x, a) = P^π(X_h = x, A_h = a).
+
+    Returns ``(H, S, A)`` indexed ``[h, s, a]`` for a Markov policy, and for a cost-augmented policy a list
+    of ``H`` arrays ``(n_h, A)`` over the nodes x = (s, C_h) of its layered MDP.
+    """
+    policy = as_policy(policy, mdp)
+    if isinstance(policy, MarkovPolicy):
+        return state_distribution(mdp, policy)[:-1, :, None] * policy.probs
+    nodes = node_distribution(policy.layered, policy)
+    return [nodes[h][:, None] * policy.probs[h] for h in range(mdp.horizon)]
+
+
+def expected_return(mdp: FiniteMDP, policy) -> float:
+    """The return v^π_{r,1}(P_1) = E^π[Σ_h r(S_h, A_h, S_{h+1})] (Definition 2)."""
+    policy = as_policy(policy, mdp)
+    occupancy = occupancy_measure(mdp, policy)
+    if isinstance(policy, MarkovPolicy):
+        return float(np.sum(occupancy * mdp.expected_reward[None]))
+    return float(sum(np.sum(occupancy[h] * policy.layered.expected_reward(h)) for h in range(mdp.horizon)))
+
+
+def expected_costs(mdp: FiniteMDP, policy, costs) -> np.ndarray:
+    """v^π_{c_n,1}(P_1) = E^π[Σ_h c_n(S_h, A_h, S_{h+1})] for each n (Definition 4); shape ``(N,)``.
+
+    Thresholds do not enter: the E-CMDP constrains the expected sums themselves.
+    """
+    policy = as_policy(policy, mdp)
+    costs = as_costs(costs, mdp=mdp)
+    per_pair = np.einsum("sat,nsat->nsa", mdp.transition, costs.values)
+    occupancy = occupancy_measure(mdp, policy)
+    if isinstance(policy, MarkovPolicy):
+        return np.einsum("hsa,nsa->n", occupancy, per_pair)
+    states = [layer.states for layer in policy.layered.layers]
+    return sum(np.einsum("ia,nia->n", occupancy[h], per_pair[:, states[h]]) for h in range(mdp.horizon))
+
+
+def node_distribution(layered: LayeredMDP, policy) -> list[np.ndarray]:
+    """P^π(X_h = x) over the nodes x = (s, C_h) of every layer h = 0..H; a list of ``(n_h,)`` arrays."""
+    distribution = [np.asarray(layered.initial, dtype=np.float64)]
+    for h in range(layered.horizon):
+        flow = (distribution[h][:, None] * policy.layer_probs(layered, h)).ravel()
+        distribution.append(layered.transitions[h].T @ flow)
+    return distribution
+
+
+def violation_values(layered: LayeredMDP, policy) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Backward pass of Theorem 2 and Remark 2.
+
+    Returns ``(P, V)``: ``P[h]`` of shape ``(n_h, A)`` is P_h^π(s, a, C_h) = P^π(ν(T) > 0 | S_h = s,
+    A_h = a, C_h) for the node (s, C_h), h = 0..H-1; ``V[h]`` of shape ``(n_h,)`` is
+    V_h^π(s, C_h) = Σ_a π(a | ·) P_h(s, a, C_h), h = 0..H (``V[H]`` is the violation indicator).
+    """
+    n_actions = layered.mdp.n_actions
+    values = [None] * (layered.horizon + 1)
+    action_values = [None] * layered.horizon
+    values[-1] = layered.violated.astype(np.float64)
+    for h in range(layered.horizon - 1, -1, -1):
+        action_values[h] = (layered.transitions[h] @ values[h + 1]).reshape(-1, n_actions)
+        values[h] = np.sum(policy.layer_probs(layered, h) * action_values[h], axis=1)
+    return action_values, values
+
+
+def violation_probability(mdp: FiniteMDP, policy, costs, thresholds=None) -> float:
+    """P^π(ν(T) > 0), exactly, for N ≥ 1 constraints with thresholds θ_n (Equation 1, Algorithm 1 line 10).
+
+    Args:
+        mdp: the MDP.
+        policy: a :class:`MarkovPolicy`, an ``(H, S, A)`` array of probabilities, or an
+            :class:`AugmentedPolicy` (which may have been built for other costs: it is then evaluated on the
+            joint augmented state).
+        costs: :class:`Costs` or an ``(N, S, A, S)`` array; ν(τ) = 0 counts as safe.
+        thresholds: θ ``(N,)``; default those of ``costs`` (zeros for an array).
+    """
+    policy = as_policy(policy, mdp)
+    costs = as_costs(costs, thresholds, mdp)
+    if isinstance(policy, MarkovPolicy):
+        layered = layered_mdp(mdp, costs)
+        return float(node_distribution(layered, policy)[-1][layered.violated].sum())
+    if policy.layered.costs.fingerprint == costs.fingerprint:
+        layered = policy.layered
+        return float(node_distribution(layered, policy)[-1][layered.violated].sum())
+    return _violation_under_other_costs(mdp, policy, costs)
+
+
+def _violation_under_other_costs(mdp: FiniteMDP, policy: AugmentedPolicy, costs: Costs) -> float:
+    """Evaluate a cost-augmented policy under costs other than those it conditions on.
+
+    The joint state (s, C_policy, C_eval) is tracked without collapsing; the policy's node is located from
+    the C_policy part, the violation read from the C_eval part.
+    """
+    own = policy.layered.costs
+    joint = Costs(
+        np.concatenate([own.values, costs.values]),
+        np.concatenate([own.thresholds, costs.thresholds]),
+        bounded=False,
+    )
+    joint_layered = build_layered_mdp(mdp, joint, collapse=False)
+    n_own = own.n_constraints
+
+    class _Located:
+        def layer_probs(self, layered, h):
+            layer = layered.layers[h]
+            own_scaled = layer.cumulative[:, :n_own] * own.scale // joint.scale
+            nodes = policy.layered.locate(h, layer.states, own_scaled)
+            return policy.probs[h][nodes]
+
+    final = node_distribution(joint_layered, _Located())[-1]
+    eval_scaled = joint_layered.layers[-1].cumulative[:, n_own:] * costs.scale // joint.scale
+    violated = np.any(eval_scaled > costs.integer_thresholds, axis=1)
+    return float(final[violated].sum())
+
+
+@dataclasses.dataclass(frozen=True)
+class CostDistribution:
+    """The exact distribution of the cumulative cost vector C_{H+1} = (Σ_h c_n(S_h, A_h, S_{h+1}))_n.
+
+    Attributes:
+        values: float ``(V, N)``, the distinct cost vectors (rows sorted).
+        numerators: int64 ``(V, N)``, ``values · scale`` exactly.
+        scale: the common denominator D.
+        probabilities: ``(V,)``.
+        violates: bool ``(V,)``, max_n (C_n − θ_n) > 0 decided exactly.
+    """
+
+    values: np.ndarray
+    numerators: np.ndarray
+    scale: int
+    probabilities: np.ndarray
+    violates: np.ndarray
+
+    def exact_values(self) -> list[tuple[Fraction, ...]]:
+        """The cost vectors as exact fractions."""
+        return [tuple(Fraction(int(v), self.scale) for v in row) for row in self.numerators]
+
+    @property
+    def violation_probability(self) -> float:
+        return float(self.probabilities[self.violates].sum())
+
+
+def cumulative_cost_distribution(mdp: FiniteMDP, policy, costs, thresholds=None) -> CostDistribution:
+    """The full distribution of C_{H+1} under a Markov policy (or a cost-augmented one on uncollapsed nodes)."""
+    policy = as_policy(policy, mdp)
+    costs = as_costs(costs, thresholds, mdp)
+    if isinstance(policy, AugmentedPolicy):
+        layered = policy.layered
+        if layered.collapse or layered.costs.fingerprint != costs.fingerprint:
+            raise ValueError(
+                "policy: the cost distribution of a cost-augmented policy needs its layered MDP built with "
+                "collapse=False for the same costs"
+            )
+    else:
+        layered = layered_mdp(mdp, costs, collapse=False)
+    final = node_distribution(layered, policy)[-1]
+    numerators, inverse = np.unique(layered.layers[-1].cumulative, axis=0, return_inverse=True)
+    probabilities = np.bincount(inverse.ravel(), weights=final, minlength=len(numerators))
+    violates = np.any(numerators > costs.integer_thresholds, axis=1)
+    return CostDistribution(numerators / costs.scale, numerators, costs.scale, probabilities, violates)
+
+
+def _markov(policy, mdp: FiniteMDP) -> MarkovPolicy:
+    policy = as_policy(policy, mdp)
+    if not isinstance(policy, MarkovPolicy):
+        raise ValueError("policy: expected a Markov policy (H, S, A) here, got a cost-augmented policy")
+    return policy

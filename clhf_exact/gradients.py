@@ -1,0 +1,158 @@
+"""Exact policy gradients: Theorem 2 for the violation probability, the policy gradient of the return,
+and an independent torch-autograd path through the exact forward pass for cross-checks.
+
+Theorem 2:  ∇_v P^{π_v}(ν(T) > 0) = Σ_h E^{π_v}[ P_h(S_h, A_h, C_h) ∇_v ln π_{v,h}(A_h | S_h) ],
+and Remark 2: the same with P_h replaced by P_h − V_h, V_h(s, c) = Σ_a π(a | s) P_h(s, a, c); both hold for
+cost-augmented policies π_h(a | s, C_h) too. Here the expectation is computed exactly over the nodes of the
+layered MDP (:mod:`clhf_exact.augmented`), for softmax policies whose score is
+∇_{θ_h(x, b)} ln π_h(a | x) = I(a = b) − π_h(b | x).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from clhf_exact.augmented import LayeredMDP, layered_mdp
+from clhf_exact.costs import as_costs
+from clhf_exact.evaluation import node_distribution, state_distribution, violation_values
+from clhf_exact.mdp import FiniteMDP
+from clhf_exact.policy import AugmentedPolicy, MarkovPolicy, softmax
+from clhf_exact._validation import as_float_array
+
+
+def _softmax_score_expectation(occupancy: np.ndarray, probs: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Σ_a μ(x) π(a|x) w(x, a) ∇_{θ(x, ·)} ln π(a|x) for softmax π; inputs ``(n,)``, ``(n, A)``, ``(n, A)``."""
+    n_actions = probs.shape[1]
+    score = np.eye(n_actions)[None, :, :] - probs[:, None, :]  # [x, a, b] = ∂ ln π(a|x) / ∂θ(x, b)
+    return np.einsum("x,xa,xa,xab->xb", occupancy, probs, weights, score)
+
+
+def _theorem2_layers(layered: LayeredMDP, policy, baseline: bool) -> list[np.ndarray]:
+    """Per-layer node gradients ``(n_h, A)`` of Theorem 2 (``baseline=False``) or Remark 2 (``True``)."""
+    occupancy = node_distribution(layered, policy)
+    action_values, values = violation_values(layered, policy)
+    gradients = []
+    for h in range(layered.horizon):
+        weights = action_values[h] - values[h][:, None] if baseline else action_values[h]
+        gradients.append(_softmax_score_expectation(occupancy[h], policy.layer_probs(layered, h), weights))
+    return gradients
+
+
+def violation_probability_gradient(mdp: FiniteMDP, logits, costs, thresholds=None, *, baseline: bool = True) -> np.ndarray:
+    """Exact ∇ P^π(ν(T) > 0) with respect to the logits of a softmax Markov policy, by Theorem 2.
+
+    Args:
+        mdp: the MDP.
+        logits: θ, shape ``(H, S, A)``; π_h(a | s) = softmax(θ[h, s, :]).
+        costs: :class:`Costs` or ``(N, S, A, S)``.
+        thresholds: θ_n ``(N,)``.
+        baseline: use the Remark 2 form P_h − V_h (``True``) or the plain Theorem 2 form (``False``).
+
+    Returns:
+        ``(H, S, A)`` indexed ``[h, s, b]``: ∂P(ν(T) > 0) / ∂θ[h, s, b].
+    """
+    logits = as_float_array("logits", logits, (mdp.horizon, mdp.n_states, mdp.n_actions))
+    layered = layered_mdp(mdp, as_costs(costs, thresholds, mdp))
+    policy = MarkovPolicy(softmax(logits))
+    gradient = np.zeros_like(logits)
+    for h, node_gradient in enumerate(_theorem2_layers(layered, policy, baseline)):
+        np.add.at(gradient[h], layered.layers[h].states, node_gradient)
+    return gradient
+
+
+def augmented_violation_probability_gradient(layered: LayeredMDP, logits, *, baseline: bool = True) -> list[np.ndarray]:
+    """Exact ∇ P^π(ν(T) > 0) for a softmax cost-augmented policy (Theorem 2 with Remark 2).
+
+    Args:
+        layered: the layered MDP whose nodes the policy is defined on.
+        logits: one ``(n_h, A)`` array per layer h = 0..H-1.
+
+    Returns:
+        One ``(n_h, A)`` array per layer: ∂P / ∂logits[h][node, b].
+    """
+    policy = AugmentedPolicy.from_logits(layered, logits)
+    return _theorem2_layers(layered, policy, baseline)
+
+
+def expected_return_gradient(mdp: FiniteMDP, logits) -> np.ndarray:
+    """Exact ∇ v^π_{r,1}(P_1) for a softmax Markov policy (the policy gradient theorem); ``(H, S, A)``."""
+    logits = as_float_array("logits", logits, (mdp.horizon, mdp.n_states, mdp.n_actions))
+    policy = MarkovPolicy(softmax(logits))
+    distribution = state_distribution(mdp, policy)
+    values = np.zeros(mdp.n_states)
+    gradient = np.empty_like(logits)
+    for h in range(mdp.horizon - 1, -1, -1):
+        q_values = mdp.expected_reward + mdp.transition @ values
+        new_values = np.sum(policy.probs[h] * q_values, axis=1)
+        gradient[h] = _softmax_score_expectation(distribution[h], policy.probs[h], q_values - new_values[:, None])
+        values = new_values
+    return gradient
+
+
+def _torch_forward(layered: LayeredMDP, layer_probs):
+    """Violation probability and return as torch scalars, through the exact forward pass.
+
+    ``layer_probs(h)`` returns the torch ``(n_h, A)`` policy table of layer h.
+    """
+    import torch
+
+    n_actions = layered.mdp.n_actions
+    distribution = torch.tensor(np.asarray(layered.initial), dtype=torch.float64)
+    expected_return = torch.zeros((), dtype=torch.float64)
+    for h in range(layered.horizon):
+        probs = layer_probs(h)
+        rewards = torch.tensor(layered.expected_reward(h), dtype=torch.float64)
+        expected_return = expected_return + torch.sum(distribution[:, None] * probs * rewards)
+        flow = (distribution[:, None] * probs).reshape(-1)
+        matrix = layered.transitions[h].tocoo()
+        rows = torch.tensor(matrix.row, dtype=torch.long)
+        columns = torch.tensor(matrix.col, dtype=torch.long)
+        weights = torch.tensor(matrix.data, dtype=torch.float64)
+        distribution = torch.zeros(matrix.shape[1], dtype=torch.float64).index_add(0, columns, flow[rows] * weights)
+    violated = torch.tensor(layered.violated)
+    return distribution[violated].sum(), expected_return
+
+
+def violation_probability_gradient_autograd(mdp: FiniteMDP, logits, costs, thresholds=None) -> np.ndarray:
+    """The same gradient as :func:`violation_probability_gradient`, by torch autograd; ``(H, S, A)``.
+
+    Independent of Theorem 2: it differentiates the exact forward pass over the layered MDP.
+    """
+    import torch
+
+    logits = as_float_array("logits", logits, (mdp.horizon, mdp.n_states, mdp.n_actions))
+    layered = layered_mdp(mdp, as_costs(costs, thresholds, mdp))
+    parameters = torch.tensor(logits, dtype=torch.float64, requires_grad=True)
+    probs = torch.softmax(parameters, dim=-1)
+    states = [torch.tensor(layer.states, dtype=torch.long) for layer in layered.layers]
+    probability, _ = _torch_forward(layered, lambda h: probs[h][states[h]])
+    probability.backward()
+    return parameters.grad.numpy().copy()
+
+
+def augmented_violation_probability_gradient_autograd(layered: LayeredMDP, logits) -> list[np.ndarray]:
+    """:func:`augmented_violation_probability_gradient` by torch autograd; one ``(n_h, A)`` array per layer."""
+    import torch
+
+    parameters = [torch.tensor(np.asarray(table, dtype=np.float64), requires_grad=True) for table in logits]
+    probability, _ = _torch_forward(layered, lambda h: torch.softmax(parameters[h], dim=-1))
+    probability.backward()
+    return [p.grad.numpy().copy() for p in parameters]
+
+
+def expected_return_gradient_autograd(mdp: FiniteMDP, logits) -> np.ndarray:
+    """:func:`expected_return_gradient` by torch autograd through the forward pass; ``(H, S, A)``."""
+    import torch
+
+    logits = as_float_array("logits", logits, (mdp.horizon, mdp.n_states, mdp.n_actions))
+    parameters = torch.tensor(logits, dtype=torch.float64, requires_grad=True)
+    probs = torch.softmax(parameters, dim=-1)
+    transition = torch.tensor(mdp.transition)
+    rewards = torch.tensor(mdp.expected_reward)
+    distribution = torch.tensor(mdp.initial)
+    total = torch.zeros((), dtype=torch.float64)
+    for h in range(mdp.horizon):
+        total = total + torch.sum(distribution[:, None] * probs[h] * rewards)
+        distribution = torch.einsum("s,sa,sat->t", distribution, probs[h], transition)
+    total.backward()
+    return parameters.grad.numpy().copy()
