@@ -27,7 +27,7 @@ def as_float_array(name: str, value, shape: Sequence[int | None] | None = None) 
     if shape is not None:
         expected = tuple(shape)
         if array.ndim != len(expected) or any(e is not None and e != a for e, a in zip(expected, array.shape)):
-            shown = "(" + ", ".join("?" if e is None else str(e) for e in expected) + ")"
+            shown = "(" + ", ".join("?" if e is None else str(e) for e in expected) + ("," if len(expected) == 1 else "") + ")"
             raise ValueError(f"{name}: expected shape {shown}, got {array.shape}")
     if not np.all(np.isfinite(array)):
         index = tuple(int(i) for i in np.argwhere(~np.isfinite(array))[0])

@@ -145,7 +145,7 @@ class CostDistribution:
     """The exact distribution of the cumulative cost vector C_{H+1} = (Σ_h c_n(S_h, A_h, S_{h+1}))_n.
 
     Attributes:
-        values: float ``(V, N)``, the distinct cost vectors (rows sorted).
+        values: float ``(V, N)``, the distinct cost vectors of positive probability (rows sorted).
         numerators: int64 ``(V, N)``, ``values · scale`` exactly.
         scale: the common denominator D.
         probabilities: ``(V,)``.
@@ -183,6 +183,8 @@ def cumulative_cost_distribution(mdp: FiniteMDP, policy, costs, thresholds=None)
     final = node_distribution(layered, policy)[-1]
     numerators, inverse = np.unique(layered.layers[-1].cumulative, axis=0, return_inverse=True)
     probabilities = np.bincount(inverse.ravel(), weights=final, minlength=len(numerators))
+    support = probabilities > 0
+    numerators, probabilities = numerators[support], probabilities[support]
     violates = np.any(numerators > costs.integer_thresholds, axis=1)
     return CostDistribution(numerators / costs.scale, numerators, costs.scale, probabilities, violates)
 

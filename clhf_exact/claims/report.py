@@ -1,0 +1,117 @@
+"""Run every claim check and write the report (`clhf-exact check`)."""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import json
+import time
+import traceback
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from clhf_exact.claims.base import CheckConfig, ClaimResult
+
+#: The paper's formal claims in the paper's order, each with the module that checks it, or ``None`` with
+#: the issue that will check it. A claim without a check is reported as ``not-checked``, never hidden.
+CLAIMS: tuple[tuple[str, str, str | None], ...] = (
+    ("Proposition 1", "Trajectory (policy) feedback may induce an E-CMDP (C-CMDP) whose safe policy is unsafe.", "issue 4"),
+    ("Proposition 2", "With the oracle τ ↦ I(2ρ(+1|τ) − 1 > 0) and Assumption 1, C-CMDP safety is decidable.", "issue 4"),
+    ("Proposition 3", "Trajectory feedback → E-CMDP impossibility (Appendix A construction).", "issue 4"),
+    ("Proposition 4", "Policy feedback → C-CMDP impossibility (Appendix A construction).", "issue 4"),
+    ("Table 1", "Possibility/impossibility of learning each constraint type from each feedback type.", "issue 4"),
+    ("Theorem 1", "ERM of the decision function: high-probability bound on L_{2,K}(d̂, d*).", "issue 5"),
+    ("Theorem 2", "∇P(ν(T) > 0) = Σ_h E[P_h(S_h, A_h, C_h) ∇ ln π_h(A_h | S_h)], also with the Remark 2 baseline.", "clhf_exact.claims.theorem_2"),
+    ("Algorithm 1", "CCPG finds a policy that satisfies the chance constraint with high return.", "issue 6"),
+)
+
+
+def run_claim(name: str, config: CheckConfig) -> ClaimResult:
+    """Run the check of one claim by its name (e.g. ``"Theorem 2"``)."""
+    for claim, statement, target in CLAIMS:
+        if claim == name:
+            if target.startswith("clhf_exact."):
+                return importlib.import_module(target).run(config)
+            return ClaimResult(claim, statement, "not-checked", f"not yet checked ({target})")
+    raise ValueError(f"claim: expected one of {[c for c, _, _ in CLAIMS]}, got {name!r}")
+
+
+def run_all(config: CheckConfig, progress: bool = True) -> tuple[list[ClaimResult], list[str]]:
+    """Run every check; returns the results and the names of checks that raised an error."""
+    results, errors = [], []
+    bar = tqdm(CLAIMS, desc="checking claims", unit="claim", disable=not progress)
+    for claim, statement, _ in bar:
+        bar.set_postfix_str(claim)
+        started = time.perf_counter()
+        try:
+            result = run_claim(claim, config)
+        except Exception:  # noqa: BLE001 - a failing check is reported, the others still run
+            errors.append(claim)
+            result = ClaimResult(claim, statement, "inconclusive", "the check raised an error",
+                                 details="```\n" + traceback.format_exc() + "```")
+        numbers = dict(result.numbers, seconds=round(time.perf_counter() - started, 3))
+        results.append(dataclasses.replace(result, numbers=numbers))
+    return results, errors
+
+
+def format_table(results: list[ClaimResult]) -> str:
+    """The plain-text table printed by `clhf-exact check`."""
+    rows = [("claim", "verdict", "evidence")] + [(r.claim, r.verdict, r.evidence) for r in results]
+    widths = [max(len(row[i]) for row in rows[:]) for i in range(2)]
+    lines = [f"{row[0]:<{widths[0]}}  {row[1]:<{widths[1]}}  {row[2]}" for row in rows]
+    lines.insert(1, "-" * min(120, widths[0] + widths[1] + 4 + max(len(r[2]) for r in rows)))
+    return "\n".join(lines)
+
+
+def write_report(results: list[ClaimResult], config: CheckConfig) -> tuple[Path, Path]:
+    """Write ``report.md`` and ``results.json`` to ``config.out_dir``."""
+    out = Path(config.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    lines = [
+        "# clhf-exact check: the paper's claims, computed",
+        "",
+        f"Run: {'full' if config.full else 'default'}, seed {config.seed}. Every verdict below is decided by the computation it reports.",
+        "",
+        "| claim | verdict | evidence |",
+        "| --- | --- | --- |",
+    ]
+    lines += [f"| {r.claim} | {r.verdict} | {r.evidence.replace('|', '/')} |" for r in results]
+    errata = [(r.claim, c) for r in results for c in r.corrections]
+    for result in results:
+        lines += ["", f"## {result.claim}", "", f"**Claim.** {result.statement}", "", f"**Verdict: {result.verdict}.** {result.evidence}"]
+        if result.details:
+            lines += ["", result.details]
+        lines += [f"", *(f"![{result.claim}]({figure})" for figure in result.figures)]
+    if errata:
+        lines += ["", "## Errata", "", "| where | issue | corrected statement | correction verified | evidence |", "| --- | --- | --- | --- | --- |"]
+        lines += [f"| {c.location} | {c.issue} | {c.corrected} | {'yes' if c.verified else 'NO'} | {c.evidence} |" for _, c in errata]
+    report = out / "report.md"
+    report.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    payload = {
+        "config": {"full": config.full, "seed": config.seed},
+        "claims": [
+            {
+                "claim": r.claim,
+                "statement": r.statement,
+                "verdict": r.verdict,
+                "evidence": r.evidence,
+                "numbers": r.numbers,
+                "figures": list(r.figures),
+                "corrections": [dataclasses.asdict(c) for c in r.corrections],
+            }
+            for r in results
+        ],
+    }
+    data = out / "results.json"
+    data.write_text(json.dumps(payload, indent=2, default=_json_default), encoding="utf-8")
+    return report, data
+
+
+def _json_default(value):
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    return str(value)

@@ -1,0 +1,12 @@
+"""Hypothesis strategies for small random MDPs, costs and policies (for this package's tests and users')."""
+
+from clhf_exact.testing.strategies import (
+    COST_GRID,
+    cost_functions,
+    finite_mdps,
+    logit_tables,
+    markov_policies,
+    problems,
+)
+
+__all__ = ["COST_GRID", "cost_functions", "finite_mdps", "logit_tables", "markov_policies", "problems"]
