@@ -33,7 +33,7 @@ MAX_DENOMINATOR = 10**6
 MAX_INTEGER_COST = 2**62
 
 
-def _to_fraction(name: str, value, denominator: int | None) -> Fraction:
+def to_fraction(name: str, value, denominator: int | None) -> Fraction:
     if isinstance(value, Fraction):
         exact = value
     elif isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_)):
@@ -112,34 +112,34 @@ class Costs:
 
         if raw_values.dtype == object:
             flat = list(raw_values.reshape(-1))
-            unique_keys = list(dict.fromkeys(flat))
-            inverse = _inverse(flat, unique_keys)
+            lookup = {key: i for i, key in enumerate(dict.fromkeys(flat))}
+            unique_keys = list(lookup)
+            inverse = np.array([lookup[v] for v in flat])
+            first = np.unique(inverse, return_index=True)[1]
         else:
-            unique_keys, inverse = np.unique(values.reshape(-1), return_inverse=True)
+            unique_keys, first, inverse = np.unique(values.reshape(-1), return_index=True, return_inverse=True)
             unique_keys = list(unique_keys)
         unique_fractions = []
-        for key_index, key in enumerate(unique_keys):
-            position = int(np.argmax(inverse == key_index))
-            index = np.unravel_index(position, raw_values.shape)
-            unique_fractions.append(_to_fraction(f"costs[{', '.join(map(str, index))}]", key, self.denominator))
+        for key, position in zip(unique_keys, first):
+            index = np.unravel_index(int(position), raw_values.shape)
+            unique_fractions.append(to_fraction(f"costs[{', '.join(map(str, index))}]", key, self.denominator))
         threshold_fractions = [
-            _to_fraction(f"thresholds[{n}]", value, self.denominator) for n, value in enumerate(raw_thresholds)
+            to_fraction(f"thresholds[{n}]", value, self.denominator) for n, value in enumerate(raw_thresholds)
         ]
         scale = math.lcm(*(f.denominator for f in unique_fractions + threshold_fractions))
-        unique_integers = np.array([int(f * scale) for f in unique_fractions], dtype=object)
-        integer_values = unique_integers[np.asarray(inverse).reshape(-1)].reshape(raw_values.shape)
-        integer_thresholds = np.array([int(f * scale) for f in threshold_fractions], dtype=object)
-        largest = max(int(np.max(np.abs(integer_values))), int(np.max(np.abs(integer_thresholds))))
+        unique_integers = [int(f * scale) for f in unique_fractions]
+        threshold_integers = [int(f * scale) for f in threshold_fractions]
+        largest = max(abs(v) for v in unique_integers + threshold_integers)
         if largest >= MAX_INTEGER_COST:
             raise ValueError(
                 f"costs: common denominator {scale} is too large for exact integer arithmetic "
                 f"(scaled magnitude {largest}); use denominator=D with a smaller D"
             )
+        integer_values = np.array(unique_integers, dtype=np.int64)[np.asarray(inverse).reshape(-1)].reshape(raw_values.shape)
+        integer_thresholds = np.array(threshold_integers, dtype=np.int64)
         object.__setattr__(self, "values", values)
         object.__setattr__(self, "thresholds", thresholds)
         object.__setattr__(self, "scale", scale)
-        integer_values = integer_values.astype(np.int64)
-        integer_thresholds = integer_thresholds.astype(np.int64)
         integer_values.setflags(write=False)
         integer_thresholds.setflags(write=False)
         object.__setattr__(self, "integer_values", integer_values)
@@ -162,6 +162,11 @@ class Costs:
         digest.update(np.ascontiguousarray(self.integer_thresholds).tobytes())
         digest.update(str(self.scale).encode())
         return digest.hexdigest()
+
+    def exact_values(self) -> tuple[np.ndarray, np.ndarray]:
+        """c and θ as object arrays of :class:`fractions.Fraction`, ``(N, S, A, S)`` and ``(N,)``: exactly what is used."""
+        to_fraction = np.vectorize(lambda v: Fraction(int(v), self.scale), otypes=[object])
+        return to_fraction(self.integer_values), to_fraction(self.integer_thresholds)
 
     def with_thresholds(self, thresholds) -> "Costs":
         """The same cost functions with other thresholds θ ``(N,)``."""
@@ -207,12 +212,10 @@ class Costs:
         return f"Costs(N={self.n_constraints}, scale={self.scale}, thresholds={self.thresholds.tolist()})"
 
 
-def _inverse(flat: list, unique_keys: list) -> np.ndarray:
-    lookup = {key: i for i, key in enumerate(unique_keys)}
-    return np.array([lookup[v] for v in flat])
-
-
 def _is_object(value) -> bool:
+    """Whether ``value`` holds exact fractions (an object array), which must not pass through floats."""
+    if isinstance(value, np.ndarray) and value.dtype != object:
+        return False
     array = np.asarray(value, dtype=object)
     return any(isinstance(v, Fraction) for v in array.reshape(-1))
 

@@ -119,11 +119,9 @@ def _violation_under_other_costs(mdp: FiniteMDP, policy: AugmentedPolicy, costs:
     the C_policy part, the violation read from the C_eval part.
     """
     own = policy.layered.costs
-    joint = Costs(
-        np.concatenate([own.values, costs.values]),
-        np.concatenate([own.thresholds, costs.thresholds]),
-        bounded=False,
-    )
+    own_values, own_thresholds = own.exact_values()
+    eval_values, eval_thresholds = costs.exact_values()
+    joint = Costs(np.concatenate([own_values, eval_values]), np.concatenate([own_thresholds, eval_thresholds]), bounded=False)
     joint_layered = build_layered_mdp(mdp, joint, collapse=False)
     n_own = own.n_constraints
 

@@ -61,7 +61,7 @@ def test_defaults(lake):
 def test_hole_is_absorbing(lake):
     t = lake.mdp.transition
     np.testing.assert_array_equal(t[12, :, 12], 1.0)
-    assert np.all(lake.mdp.reward[12] == 0)
+    assert np.all(lake.mdp.expected_reward[12] == 0)
 
 
 def test_stay_stays(lake):
@@ -272,10 +272,11 @@ def test_index_mapping_and_duplicates():
     # State 1 is entered both by a non-terminating step (from 0, action 0) and by a terminating one
     # (from 0, action 1): it keeps its dynamics and gets an absorbing copy, index 3. State 2 is entered only
     # by terminating steps: absorbing in place. Action 1 of state 0 lists next state 2 twice, rewards 1 and 3.
+    # The zero-probability terminating entry into the start state 0 cannot happen and creates no copy.
     table = {
         0: {0: [(1.0, 1, 0.0, False)], 1: [(0.5, 1, 5.0, True), (0.25, 2, 1.0, True), (0.25, 2, 3.0, True)]},
         1: {0: [(1.0, 0, -1.0, False)], 1: [(1.0, 2, 0.0, True)]},
-        2: {0: [(1.0, 0, 7.0, False)], 1: [(1.0, 1, 7.0, False)]},
+        2: {0: [(1.0, 0, 7.0, False)], 1: [(1.0, 1, 7.0, False), (0.0, 0, 9.0, True)]},
     }
     env = _fake_env(table, [1, 0, 0], max_steps=4)
     tables = gymnasium_tables(env)
@@ -338,29 +339,25 @@ def _rollouts(env, tables, policy: MarkovPolicy, n_episodes: int, seed: int):
     return finals, returns
 
 
-def _check_against_rollouts(n_episodes: int, seed: int):
-    horizon = 20
+def test_goal_probability_matches_gymnasium_rollouts():
+    horizon, n_episodes, seed = 30, 20_000, 2024
     env = make("FrozenLake-v1", map_name="4x4", is_slippery=True)
     tables = gymnasium_tables(env)
     mdp = mdp_from_gymnasium(env, horizon=horizon)
     rng = np.random.default_rng(seed)
-    policy = MarkovPolicy.from_logits(_goal_seeking_logits(mdp, rng, scale=2.0))
+    policy = MarkovPolicy.from_logits(_goal_seeking_logits(mdp, rng, scale=6.0))
     # P(goal reached within H steps) = P(S_{H+1} = goal) because the goal is absorbing in the MDP.
     exact = state_distribution(mdp, policy)[horizon]
     finals, returns = _rollouts(env, tables, policy, n_episodes, seed + 1)
     empirical = np.bincount(finals, minlength=mdp.n_states) / n_episodes
     goal, holes = 15, [5, 7, 11, 12]
-    assert 0.2 < exact[goal] < 0.8  # a mid-range probability: the comparison is not trivially passed
-    for name, p, p_hat in (
-        ("goal", exact[goal], empirical[goal]),
-        ("hole", exact[holes].sum(), empirical[holes].sum()),
-        ("running", 1 - exact[goal] - exact[holes].sum(), 1 - empirical[goal] - empirical[holes].sum()),
-    ):
+    assert 0.1 < exact[goal] < 0.9  # a mid-range probability: the comparison is not trivially passed
+    # The goal and the holes, then the law of the final state (which also checks the index mapping).
+    events = [("goal", [goal]), ("hole", holes)] + [(f"state {s}", [s]) for s in range(mdp.n_states)]
+    for name, states in events:
+        p, p_hat = exact[states].sum(), empirical[states].sum()
         standard_error = np.sqrt(p * (1 - p) / n_episodes)
-        assert abs(p_hat - p) < 4 * standard_error, (name, p, p_hat, standard_error)
+        assert abs(p_hat - p) <= 4 * standard_error, (name, p, p_hat, standard_error)
     assert expected_return(mdp, policy) == pytest.approx(exact[goal], abs=1e-12)
     assert abs(returns.mean() - exact[goal]) < 4 * np.sqrt(exact[goal] * (1 - exact[goal]) / n_episodes)
 
-
-def test_goal_probability_matches_gymnasium_rollouts():
-    _check_against_rollouts(n_episodes=20_000, seed=2024)

@@ -21,7 +21,7 @@ from fractions import Fraction
 import numpy as np
 
 from clhf_exact._validation import check_delta, check_positive_int
-from clhf_exact.costs import Costs, _to_fraction
+from clhf_exact.costs import Costs, to_fraction
 from clhf_exact.mdp import FiniteMDP
 
 SHAPE = (5, 5)
@@ -171,7 +171,7 @@ def frozen_lake(
     threshold = _check_number("threshold", threshold)
     for name, value in (("danger_cost", danger_cost), ("safe_cost", safe_cost), ("threshold", threshold)):
         # Raises, naming the argument, if a float is not a short rational (ties must be exact).
-        _to_fraction(name, value, None)
+        to_fraction(name, value, None)
     delta = check_delta(delta)
     slip = float(_check_number("slip", slip, 0, 0.5))
     goal_reward = float(_check_number("goal_reward", goal_reward))

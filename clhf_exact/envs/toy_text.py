@@ -89,34 +89,37 @@ def gymnasium_tables(env) -> ToyTextTables:
             f"env.unwrapped.initial_state_distrib, got {type(unwrapped).__name__}"
         )
     n_gym = len(table)
+    if n_gym == 0 or sorted(table) != list(range(n_gym)):
+        raise ValueError(f"env.P: expected state keys 0..S-1 with S >= 1, got {sorted(table)[:5]}...")
     n_actions = len(table[0])
-    if sorted(table) != list(range(n_gym)) or any(sorted(table[s]) != list(range(n_actions)) for s in table):
-        raise ValueError(f"env.P: expected keys 0..S-1 with action keys 0..A-1 each, got {n_gym} states")
+    if n_actions == 0 or any(sorted(table[s]) != list(range(n_actions)) for s in table):
+        raise ValueError(f"env.P: expected action keys 0..A-1 with A >= 1 for every state, got {n_actions} for state 0")
     start = np.asarray(start, dtype=np.float64)
     if start.shape != (n_gym,):
         raise ValueError(f"env.initial_state_distrib: expected shape ({n_gym},), got {start.shape}")
 
     # One flat record per tuple of P; the loop only reads Python objects, the rest is array work.
-    entries = [
-        (s, a, float(p), int(next_state), float(r), bool(t))
-        for s in range(n_gym)
-        for a in range(n_actions)
-        for p, next_state, r, t in table[s][a]
-    ]
-    source, action, prob, target, rew, term = (np.array(column) for column in zip(*entries))
-    source = source.astype(np.int64)
-    action = action.astype(np.int64)
-    target = target.astype(np.int64)
-    term = term.astype(bool)
-    if np.any((target < 0) | (target >= n_gym)):
-        raise ValueError(f"env.P: expected next states in [0, {n_gym}), got {target.min()}..{target.max()}")
+    records = np.array(
+        [
+            (s, a, float(p), int(next_state), float(r), bool(t))
+            for s in range(n_gym)
+            for a in range(n_actions)
+            for p, next_state, r, t in table[s][a]
+        ],
+        dtype=[("s", np.int64), ("a", np.int64), ("p", np.float64), ("next", np.int64), ("r", np.float64), ("t", bool)],
+    )
+    if np.any((records["next"] < 0) | (records["next"] >= n_gym)):
+        raise ValueError(
+            f"env.P: expected next states in [0, {n_gym}), got {records['next'].min()}..{records['next'].max()}"
+        )
+    # Zero-probability entries cannot happen, so they must not decide what a state is reached by.
+    records = records[records["p"] > 0]
+    source, action, prob, target, rew, term = (records[field] for field in records.dtype.names)
 
-    # Only transitions that can happen decide what a state is reached by.
-    happens = prob > 0
     reached_terminating = np.zeros(n_gym, dtype=bool)
-    reached_terminating[target[happens & term]] = True
+    reached_terminating[target[term]] = True
     reached_otherwise = start > 0
-    reached_otherwise[target[happens & ~term]] = True
+    reached_otherwise[target[~term]] = True
     in_place = reached_terminating & ~reached_otherwise
     copied = np.nonzero(reached_terminating & reached_otherwise)[0]
     n_states = n_gym + len(copied)
