@@ -34,6 +34,7 @@ MAX_INTEGER_COST = 2**62
 
 
 def to_fraction(name: str, value, denominator: int | None) -> Fraction:
+    """Read ``value`` exactly by the rule of this module; errors name the argument ``name``."""
     if isinstance(value, Fraction):
         exact = value
     elif isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_)):
@@ -165,8 +166,8 @@ class Costs:
 
     def exact_values(self) -> tuple[np.ndarray, np.ndarray]:
         """c and θ as object arrays of :class:`fractions.Fraction`, ``(N, S, A, S)`` and ``(N,)``: exactly what is used."""
-        to_fraction = np.vectorize(lambda v: Fraction(int(v), self.scale), otypes=[object])
-        return to_fraction(self.integer_values), to_fraction(self.integer_thresholds)
+        as_fraction = np.vectorize(lambda v: Fraction(int(v), self.scale), otypes=[object])
+        return as_fraction(self.integer_values), as_fraction(self.integer_thresholds)
 
     def with_thresholds(self, thresholds) -> "Costs":
         """The same cost functions with other thresholds θ ``(N,)``."""
