@@ -90,6 +90,11 @@ def violation_values(layered: LayeredMDP, policy) -> tuple[list[np.ndarray], lis
     return action_values, values
 
 
+def _probability(value: float) -> float:
+    """Clip a probability summed in floats to [0, 1]: rounding can put it 1e-16 outside, and δ = 1 must then still hold."""
+    return float(min(1.0, max(0.0, value)))
+
+
 def violation_probability(mdp: FiniteMDP, policy, costs, thresholds=None) -> float:
     """P^π(ν(T) > 0), exactly, for N ≥ 1 constraints with thresholds θ_n (Equation 1, Algorithm 1 line 10).
 
@@ -105,10 +110,10 @@ def violation_probability(mdp: FiniteMDP, policy, costs, thresholds=None) -> flo
     costs = as_costs(costs, thresholds, mdp)
     if isinstance(policy, MarkovPolicy):
         layered = layered_mdp(mdp, costs)
-        return float(node_distribution(layered, policy)[-1][layered.violated].sum())
+        return _probability(node_distribution(layered, policy)[-1][layered.violated].sum())
     if policy.layered.costs.fingerprint == costs.fingerprint:
         layered = policy.layered
-        return float(node_distribution(layered, policy)[-1][layered.violated].sum())
+        return _probability(node_distribution(layered, policy)[-1][layered.violated].sum())
     return _violation_under_other_costs(mdp, policy, costs)
 
 
@@ -135,7 +140,7 @@ def _violation_under_other_costs(mdp: FiniteMDP, policy: AugmentedPolicy, costs:
     final = node_distribution(joint_layered, _Located())[-1]
     eval_scaled = joint_layered.layers[-1].cumulative[:, n_own:] * costs.scale // joint.scale
     violated = np.any(eval_scaled > costs.integer_thresholds, axis=1)
-    return float(final[violated].sum())
+    return _probability(final[violated].sum())
 
 
 @dataclasses.dataclass(frozen=True)

@@ -19,8 +19,8 @@ from clhf_exact.claims.base import CheckConfig, ClaimResult
 CLAIMS: tuple[tuple[str, str, str | None], ...] = (
     ("Proposition 1", "Trajectory (policy) feedback may induce an E-CMDP (C-CMDP) whose safe policy is unsafe.", "clhf_exact.claims.proposition_1"),
     ("Proposition 2", "With the oracle τ ↦ I(2ρ(+1|τ) − 1 > 0) and Assumption 1, C-CMDP safety is decidable.", "issue 4"),
-    ("Proposition 3", "Trajectory feedback → E-CMDP impossibility (Appendix A construction).", "issue 4"),
-    ("Proposition 4", "Policy feedback → C-CMDP impossibility (Appendix A construction).", "issue 4"),
+    ("Proposition 3", "Trajectory feedback → E-CMDP impossibility (Appendix A construction).", "clhf_exact.claims.proposition_3"),
+    ("Proposition 4", "Policy feedback → C-CMDP impossibility (Appendix A construction).", "clhf_exact.claims.proposition_4"),
     ("Table 1", "Possibility/impossibility of learning each constraint type from each feedback type.", "issue 4"),
     ("Theorem 1", "ERM of the decision function: high-probability bound on L_{2,K}(d̂, d*).", "issue 5"),
     ("Theorem 2", "∇P(ν(T) > 0) = Σ_h E[P_h(S_h, A_h, C_h) ∇ ln π_h(A_h | S_h)], also with the Remark 2 baseline.", "clhf_exact.claims.theorem_2"),
