@@ -18,7 +18,7 @@ from clhf_exact.claims.base import CheckConfig, ClaimResult
 #: the issue that will check it. A claim without a check is reported as ``not-checked``, never hidden.
 CLAIMS: tuple[tuple[str, str, str | None], ...] = (
     ("Proposition 1", "Trajectory (policy) feedback may induce an E-CMDP (C-CMDP) whose safe policy is unsafe.", "clhf_exact.claims.proposition_1"),
-    ("Proposition 2", "With the oracle τ ↦ I(2ρ(+1|τ) − 1 > 0) and Assumption 1, C-CMDP safety is decidable.", "issue 4"),
+    ("Proposition 2", "With the oracle τ ↦ I(2ρ(+1|τ) − 1 > 0) and Assumption 1, C-CMDP safety is decidable.", "clhf_exact.claims.proposition_2"),
     ("Proposition 3", "Trajectory feedback → E-CMDP impossibility (Appendix A construction).", "clhf_exact.claims.proposition_3"),
     ("Proposition 4", "Policy feedback → C-CMDP impossibility (Appendix A construction).", "clhf_exact.claims.proposition_4"),
     ("Table 1", "Possibility/impossibility of learning each constraint type from each feedback type.", "issue 4"),
