@@ -21,20 +21,29 @@ CLAIMS: tuple[tuple[str, str, str | None], ...] = (
     ("Proposition 2", "With the oracle τ ↦ I(2ρ(+1|τ) − 1 > 0) and Assumption 1, C-CMDP safety is decidable.", "clhf_exact.claims.proposition_2"),
     ("Proposition 3", "Trajectory feedback → E-CMDP impossibility (Appendix A construction).", "clhf_exact.claims.proposition_3"),
     ("Proposition 4", "Policy feedback → C-CMDP impossibility (Appendix A construction).", "clhf_exact.claims.proposition_4"),
-    ("Table 1", "Possibility/impossibility of learning each constraint type from each feedback type.", "issue 4"),
+    ("Table 1", "Trajectory feedback serves chance constraints, policy feedback expected constraints, not the other way round.", "clhf_exact.claims.table_1"),
     ("Theorem 1", "ERM of the decision function: high-probability bound on L_{2,K}(d̂, d*).", "issue 5"),
     ("Theorem 2", "∇P(ν(T) > 0) = Σ_h E[P_h(S_h, A_h, C_h) ∇ ln π_h(A_h | S_h)], also with the Remark 2 baseline.", "clhf_exact.claims.theorem_2"),
     ("Algorithm 1", "CCPG finds a policy that satisfies the chance constraint with high return.", "issue 6"),
 )
 
 
+#: Results of this process's checks by (claim, config), so that Table 1 reads the propositions' results
+#: instead of computing them twice in one `clhf-exact check`.
+_RESULTS: dict[tuple[str, CheckConfig], ClaimResult] = {}
+
+
 def run_claim(name: str, config: CheckConfig) -> ClaimResult:
-    """Run the check of one claim by its name (e.g. ``"Theorem 2"``)."""
+    """Run the check of one claim by its name (e.g. ``"Theorem 2"``); a result already computed with the
+    same ``config`` in this process is reused."""
     for claim, statement, target in CLAIMS:
         if claim == name:
-            if target.startswith("clhf_exact."):
-                return importlib.import_module(target).run(config)
-            return ClaimResult(claim, statement, "not-checked", f"not yet checked ({target})")
+            if (claim, config) not in _RESULTS:
+                if target.startswith("clhf_exact."):
+                    _RESULTS[claim, config] = importlib.import_module(target).run(config)
+                else:
+                    return ClaimResult(claim, statement, "not-checked", f"not yet checked ({target})")
+            return _RESULTS[claim, config]
     raise ValueError(f"claim: expected one of {[c for c, _, _ in CLAIMS]}, got {name!r}")
 
 
