@@ -6,7 +6,7 @@ was found, and never modifies its input (arrays are copied before they are store
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 

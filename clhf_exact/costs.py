@@ -169,7 +169,7 @@ class Costs:
         as_fraction = np.vectorize(lambda v: Fraction(int(v), self.scale), otypes=[object])
         return as_fraction(self.integer_values), as_fraction(self.integer_thresholds)
 
-    def with_thresholds(self, thresholds) -> "Costs":
+    def with_thresholds(self, thresholds) -> Costs:
         """The same cost functions with other thresholds θ ``(N,)``."""
         return Costs(self.values, thresholds, bounded=self.bounded, denominator=self.denominator)
 

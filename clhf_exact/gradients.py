@@ -12,12 +12,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from clhf_exact._validation import as_float_array
 from clhf_exact.augmented import LayeredMDP, layered_mdp
 from clhf_exact.costs import as_costs
 from clhf_exact.evaluation import node_distribution, state_distribution, violation_values
 from clhf_exact.mdp import FiniteMDP
 from clhf_exact.policy import AugmentedPolicy, MarkovPolicy, softmax
-from clhf_exact._validation import as_float_array
 
 
 def _softmax_score_expectation(occupancy: np.ndarray, probs: np.ndarray, weights: np.ndarray) -> np.ndarray:
@@ -96,7 +96,6 @@ def _torch_forward(layered: LayeredMDP, layer_probs):
     """
     import torch
 
-    n_actions = layered.mdp.n_actions
     distribution = torch.tensor(np.asarray(layered.initial), dtype=torch.float64)
     expected_return = torch.zeros((), dtype=torch.float64)
     for h in range(layered.horizon):

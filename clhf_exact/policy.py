@@ -9,7 +9,8 @@ on that augmented state suffice for the C-CMDP optimum over all history-dependen
 from __future__ import annotations
 
 import dataclasses
-from typing import TYPE_CHECKING, Callable, Sequence
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -48,27 +49,27 @@ class MarkovPolicy:
         return self.probs.shape[0]
 
     @classmethod
-    def from_logits(cls, logits: np.ndarray) -> "MarkovPolicy":
+    def from_logits(cls, logits: np.ndarray) -> MarkovPolicy:
         """π_h(a | s) = softmax(logits[h, s, :]); ``logits`` has shape ``(H, S, A)``."""
         logits = as_float_array("logits", logits, (None, None, None))
         return cls(softmax(logits))
 
     @classmethod
-    def uniform(cls, mdp: "FiniteMDP") -> "MarkovPolicy":
+    def uniform(cls, mdp: FiniteMDP) -> MarkovPolicy:
         return cls(np.full((mdp.horizon, mdp.n_states, mdp.n_actions), 1.0 / mdp.n_actions))
 
     @classmethod
-    def deterministic(cls, actions: np.ndarray, n_actions: int) -> "MarkovPolicy":
+    def deterministic(cls, actions: np.ndarray, n_actions: int) -> MarkovPolicy:
         """The policy that plays ``actions[h, s]`` (int ``(H, S)``) with probability 1."""
         actions = np.asarray(actions)
         return cls(np.eye(n_actions)[actions])
 
-    def check_compatible(self, mdp: "FiniteMDP") -> None:
+    def check_compatible(self, mdp: FiniteMDP) -> None:
         expected = (mdp.horizon, mdp.n_states, mdp.n_actions)
         if self.probs.shape != expected:
             raise ValueError(f"policy: expected shape (H, S, A) = {expected} for this MDP, got {self.probs.shape}")
 
-    def layer_probs(self, layered: "LayeredMDP", h: int) -> np.ndarray:
+    def layer_probs(self, layered: LayeredMDP, h: int) -> np.ndarray:
         """π_h(· | s) for every node of layer h of ``layered``; shape ``(n_h, A)``."""
         return self.probs[h][layered.layers[h].states]
 
@@ -85,7 +86,7 @@ class AugmentedPolicy:
     (h, s) whose violation is already certain (or impossible); the policy acts the same on all of them.
     """
 
-    layered: "LayeredMDP"
+    layered: LayeredMDP
     probs: tuple
 
     def __post_init__(self) -> None:
@@ -105,19 +106,19 @@ class AugmentedPolicy:
         return len(self.probs)
 
     @classmethod
-    def from_logits(cls, layered: "LayeredMDP", logits: Sequence[np.ndarray]) -> "AugmentedPolicy":
+    def from_logits(cls, layered: LayeredMDP, logits: Sequence[np.ndarray]) -> AugmentedPolicy:
         """π_h(a | node) = softmax(logits[h][node, :]) with ``logits[h]`` of shape ``(n_h, A)``."""
         return cls(layered, tuple(softmax(np.asarray(table, dtype=np.float64)) for table in logits))
 
     @classmethod
-    def from_markov(cls, layered: "LayeredMDP", policy: MarkovPolicy) -> "AugmentedPolicy":
+    def from_markov(cls, layered: LayeredMDP, policy: MarkovPolicy) -> AugmentedPolicy:
         """The Markov policy seen as a cost-augmented policy that ignores C_h."""
         return cls(layered, tuple(policy.layer_probs(layered, h) for h in range(layered.mdp.horizon)))
 
     @classmethod
     def from_function(
-        cls, layered: "LayeredMDP", function: Callable[[int, np.ndarray, np.ndarray], np.ndarray]
-    ) -> "AugmentedPolicy":
+        cls, layered: LayeredMDP, function: Callable[[int, np.ndarray, np.ndarray], np.ndarray]
+    ) -> AugmentedPolicy:
         """Tabulate ``function(h, states (n,), cumulative_costs (n, N) float) -> probs (n, A)`` on the nodes.
 
         Needs a layered MDP built with ``collapse=False``, where every node carries its exact C_h.
@@ -132,13 +133,13 @@ class AugmentedPolicy:
             tables.append(np.asarray(function(h, layer.states, layer.cumulative / layered.costs.scale), dtype=float))
         return cls(layered, tuple(tables))
 
-    def layer_probs(self, layered: "LayeredMDP", h: int) -> np.ndarray:
+    def layer_probs(self, layered: LayeredMDP, h: int) -> np.ndarray:
         if layered is not self.layered:
             raise ValueError("policy: this cost-augmented policy belongs to another layered MDP")
         return self.probs[h]
 
 
-def as_policy(policy, mdp: "FiniteMDP") -> MarkovPolicy | AugmentedPolicy:
+def as_policy(policy, mdp: FiniteMDP) -> MarkovPolicy | AugmentedPolicy:
     """Accept a policy object or an ``(H, S, A)`` array of probabilities, checked against ``mdp``."""
     if isinstance(policy, AugmentedPolicy):
         if policy.layered.mdp.fingerprint != mdp.fingerprint:

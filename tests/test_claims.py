@@ -8,11 +8,9 @@ import numpy as np
 import pytest
 
 import clhf_exact as ce
-
 from clhf_exact import cli
-from clhf_exact.claims import CLAIMS, CheckConfig, run_claim
+from clhf_exact.claims import CLAIMS, CheckConfig, run_claim, theorem_2
 from clhf_exact.claims import report as report_module
-from clhf_exact.claims import theorem_2
 
 
 def test_theorem_2_is_confirmed():

@@ -6,9 +6,11 @@ import numpy as np
 import pytest
 
 import clhf_exact as ce
-from clhf_exact.claims import CheckConfig
-from clhf_exact.claims import proposition_1
-from clhf_exact.counterexample_search import find_policy_feedback_counterexample, find_trajectory_feedback_counterexample
+from clhf_exact.claims import CheckConfig, proposition_1
+from clhf_exact.counterexample_search import (
+    find_policy_feedback_counterexample,
+    find_trajectory_feedback_counterexample,
+)
 from clhf_exact.testing import random_costs, random_mdp
 
 

@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from clhf_exact.claims import CheckConfig, run_claim
-from clhf_exact.claims import table_1
+from clhf_exact.claims import CheckConfig, run_claim, table_1
 
 
 def _results():

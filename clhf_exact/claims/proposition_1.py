@@ -14,7 +14,10 @@ from __future__ import annotations
 import numpy as np
 
 from clhf_exact.claims.base import CheckConfig, ClaimResult
-from clhf_exact.counterexample_search import find_policy_feedback_counterexample, find_trajectory_feedback_counterexample
+from clhf_exact.counterexample_search import (
+    find_policy_feedback_counterexample,
+    find_trajectory_feedback_counterexample,
+)
 from clhf_exact.evaluation import expected_costs
 from clhf_exact.mdp import FiniteMDP
 from clhf_exact.policy import MarkovPolicy

@@ -92,7 +92,7 @@ def write_report(results: list[ClaimResult], config: CheckConfig) -> tuple[Path,
         lines += ["", f"## {result.claim}", "", f"**Claim.** {result.statement}", "", f"**Verdict: {result.verdict}.** {result.evidence}"]
         if result.details:
             lines += ["", result.details]
-        lines += [f"", *(f"![{result.claim}]({figure})" for figure in result.figures)]
+        lines += ["", *(f"![{result.claim}]({figure})" for figure in result.figures)]
     if errata:
         lines += ["", "## Errata", "", "| where | issue | corrected statement | correction verified | evidence |", "| --- | --- | --- | --- | --- |"]
         lines += [f"| {c.location} | {c.issue} | {c.corrected} | {'yes' if c.verified else 'NO'} | {c.evidence} |" for _, c in errata]

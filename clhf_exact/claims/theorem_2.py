@@ -9,7 +9,7 @@ N ≤ 3 constraints, and cost-augmented policies π_h(a | s, C_h) (Remark 2).
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
@@ -77,7 +77,7 @@ def check_identity(estimator: Estimator = theorem_2_estimator, *, n_instances: i
         worst_remark = max(worst_remark, float(np.max(np.abs(remark_2_estimator(mdp, logits, costs) - autograd))))
         largest_gradient = max(largest_gradient, float(np.max(np.abs(autograd))))
         if instance < n_finite_difference:
-            numeric = _central_difference(lambda z: violation_probability(mdp, softmax(z), costs), logits)
+            numeric = _central_difference(lambda z, m=mdp, c=costs: violation_probability(m, softmax(z), c), logits)
             worst_difference = max(worst_difference, float(np.max(np.abs(estimate - numeric))))
         layered = build_layered_mdp(mdp, costs, collapse=False)
         final = layered.layers[-1]
