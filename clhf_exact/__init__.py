@@ -5,10 +5,17 @@ The package follows the paper's table of contents:
 - Section 2 (MDPs, C-CMDP, E-CMDP): :mod:`~clhf_exact.mdp`, :mod:`~clhf_exact.costs`, :mod:`~clhf_exact.policy`,
   :mod:`~clhf_exact.trajectories`, and the cost-augmented layered MDP :mod:`~clhf_exact.augmented` on which
   :mod:`~clhf_exact.evaluation` computes everything exactly;
-- Section 5 (Theorem 2): :mod:`~clhf_exact.gradients`;
+- Section 2.2 and Figure 1 (feedback, data collection, Assumption 1): :mod:`~clhf_exact.feedback`;
+- Section 3 (Propositions 1–4, Table 1): :mod:`~clhf_exact.counterexamples` (Appendix A),
+  :mod:`~clhf_exact.counterexample_search` (Proposition 1 on any small MDP);
+- Section 4 (decision function, losses, ERM, Theorem 1): :mod:`~clhf_exact.decision`, :mod:`~clhf_exact.losses`,
+  :mod:`~clhf_exact.metrics`, :mod:`~clhf_exact.bounds`;
+- Section 5 (Theorem 2; exact C-CMDP and E-CMDP optima): :mod:`~clhf_exact.gradients`, :mod:`~clhf_exact.optimal`,
+  :mod:`~clhf_exact.lagrangian`, :mod:`~clhf_exact.markov_chance`;
 - the paper's environments: :mod:`~clhf_exact.envs`; the paper's claims, checked: :mod:`~clhf_exact.claims`.
 """
 
+from clhf_exact import envs, trajectories
 from clhf_exact.augmented import LayeredMDP, build_layered_mdp, layered_mdp
 from clhf_exact.costs import Costs
 from clhf_exact.evaluation import (
@@ -30,19 +37,31 @@ from clhf_exact.gradients import (
     violation_probability_gradient,
     violation_probability_gradient_autograd,
 )
+from clhf_exact.markov_chance import MarkovChanceResult, best_markov_policy
 from clhf_exact.mdp import FiniteMDP
+from clhf_exact.optimal import (
+    ConstrainedResult,
+    min_violation_probability,
+    optimal_value,
+    solve_chance_constrained,
+    solve_expected_constrained,
+    solve_unconstrained,
+)
 from clhf_exact.policy import AugmentedPolicy, MarkovPolicy, softmax
 
 __version__ = "0.1.0"
 
 __all__ = [
     "AugmentedPolicy",
+    "ConstrainedResult",
     "CostDistribution",
     "Costs",
     "FiniteMDP",
     "LayeredMDP",
+    "MarkovChanceResult",
     "MarkovPolicy",
     "augmented_violation_probability_gradient",
+    "best_markov_policy",
     "augmented_violation_probability_gradient_autograd",
     "build_layered_mdp",
     "cumulative_cost_distribution",
@@ -50,11 +69,18 @@ __all__ = [
     "expected_return",
     "expected_return_gradient",
     "expected_return_gradient_autograd",
+    "envs",
     "layered_mdp",
+    "min_violation_probability",
     "node_distribution",
     "occupancy_measure",
+    "optimal_value",
     "softmax",
+    "solve_chance_constrained",
+    "solve_expected_constrained",
+    "solve_unconstrained",
     "state_distribution",
+    "trajectories",
     "violation_probability",
     "violation_probability_gradient",
     "violation_probability_gradient_autograd",

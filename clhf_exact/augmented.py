@@ -95,6 +95,15 @@ class LayeredMDP:
         """Boolean ``(n_H,)``: final nodes whose trajectory violates, I(ν(τ) > 0)."""
         return self.layers[-1].status == VIOLATED
 
+    @property
+    def transposed(self) -> tuple:
+        """``transitions[h].T`` as CSR ``(n_{h+1}, n_h · A)``, built once, for the forward passes."""
+        cached = self.__dict__.get("_transposed")
+        if cached is None:
+            cached = tuple(matrix.T.tocsr() for matrix in self.transitions)
+            object.__setattr__(self, "_transposed", cached)
+        return cached
+
     def expected_reward(self, h: int) -> np.ndarray:
         """E[r(s, a, S') | node, a] for layer h; shape ``(n_h, A)``."""
         return self.mdp.expected_reward[self.layers[h].states]

@@ -69,7 +69,7 @@ def node_distribution(layered: LayeredMDP, policy) -> list[np.ndarray]:
     distribution = [np.asarray(layered.initial, dtype=np.float64)]
     for h in range(layered.horizon):
         flow = (distribution[h][:, None] * policy.layer_probs(layered, h)).ravel()
-        distribution.append(layered.transitions[h].T @ flow)
+        distribution.append(layered.transposed[h] @ flow)
     return distribution
 
 

@@ -16,14 +16,17 @@ that the violation equals δ exactly (complementary slackness), which attains D(
 
 λ* is found by the breakpoint (Eisner–Severance) search on the envelope of g: keep one line whose policy
 violates too often (p > δ) and one whose policy is feasible (p ≤ δ); evaluate g where the two lines cross;
-either both lines are optimal there (λ* found) or the optimal policy there is a new envelope line, which
-replaces one of the two. Every step adds a vertex of the envelope, so the search ends after finitely many
-backward passes, typically a handful.
+either g there equals the lines' common value — both are optimal at that λ and their violations straddle
+δ, so it is λ* and they are the two policies to mix — or the optimal policy there is a new envelope line,
+which replaces one of the two. Every step adds a vertex of the envelope, so the search ends after
+finitely many backward passes. Each pass also evaluates a few λ inside the current bracket (they cost
+little: one sweep over the layers runs several λ at once) and the bracket shrinks to the tightest pair.
 
-Ties between actions decide which optimal policy backward induction returns, and the search needs the two
-extreme ones at λ: the least-violating and the most-violating among the maximisers of r − λ·I(violation).
-That is a lexicographic backward induction (maximise the primary objective; among actions within
-:data:`TIE_TOLERANCE` of the best, optimise the secondary one), exact for finite-horizon MDPs.
+Ties between actions decide which optimal policy backward induction returns. The search uses, at each λ,
+the least-violating maximiser of r − λ·I(violation): its violation is the right derivative −g'(λ+), so
+"p ≤ δ" proves λ* ≤ λ and "p > δ" proves λ* > λ. That is a lexicographic backward induction (maximise the
+primary objective; among actions within :data:`TIE_TOLERANCE` of the best, optimise the secondary one),
+exact for finite-horizon MDPs; :func:`lagrangian_policy` offers both tie directions.
 
 A mixture of two policies is returned as one cost-augmented policy π_h(a | s, C_h): the mixture's
 occupancy measure x_h(node, a) = w·d⁺_h(node)π⁺ + (1 − w)·d⁻_h(node)π⁻ satisfies the same flow equations,
@@ -38,7 +41,6 @@ import dataclasses
 import numpy as np
 
 from clhf_exact.augmented import LayeredMDP
-from clhf_exact.evaluation import node_distribution
 from clhf_exact.policy import AugmentedPolicy
 
 #: Relative tolerance under which two action values count as tied in backward induction (relative to the
@@ -49,6 +51,9 @@ VIOLATION_TOLERANCE = 1e-12
 #: Limit on the breakpoint search; each step adds a vertex of g's envelope, so this is never reached on
 #: problems whose envelope has fewer vertices.
 MAX_ITERATIONS = 200
+
+#: Extra λ values per side of each crossing in the breakpoint search (:func:`solve_dual`).
+PROBES = 1
 
 LESS_VIOLATION = "less_violation"
 MORE_VIOLATION = "more_violation"
@@ -97,7 +102,7 @@ class DualSolution:
         weight: w, the probability of ``high`` in the mixture (0 if no mixing is needed).
         low: the deterministic policy with violation ≤ δ optimal at λ*.
         high: the deterministic policy with violation ≥ δ optimal at λ* (``low`` itself if w = 0).
-        iterations: number of backward-induction passes.
+        iterations: number of batched backward-induction sweeps (each runs several λ at once).
     """
 
     policy: AugmentedPolicy
@@ -111,35 +116,112 @@ class DualSolution:
     iterations: int
 
 
-def _backward(layered: LayeredMDP, primary: tuple[float, float], secondary: tuple[float, float],
-              lam: float) -> GreedyPolicy:
-    """Lexicographic backward induction on the layered MDP.
+def _reward_scale(layered: LayeredMDP) -> float:
+    """max(1, H·max|r̄|): the size of returns, for relative tie tolerances."""
+    return max(1.0, layered.horizon * float(np.max(np.abs(layered.mdp.expected_reward))))
 
-    Objectives are a·R + b·P with R the return-to-go and P the violation-probability-to-go, given as
-    ``(a, b)`` pairs; the primary one is maximised, and among actions within the tie tolerance of the
-    primary optimum the secondary one is maximised (first such action on exact ties).
-    """
-    n_actions = layered.mdp.n_actions
-    reward_scale = max(1.0, layered.horizon * float(np.max(np.abs(layered.mdp.expected_reward))))
-    tolerance = TIE_TOLERANCE * (abs(primary[0]) * reward_scale + abs(primary[1]))
-    # Column 0: return-to-go R; column 1: violation-probability-to-go P, both of the policy being built.
-    to_go = np.column_stack([np.zeros(layered.layers[-1].size), layered.violated.astype(np.float64)])
-    actions = [None] * layered.horizon
-    for h in range(layered.horizon - 1, -1, -1):
-        n_nodes = layered.layers[h].size
-        successors = layered.transitions[h] @ to_go
-        q_return = layered.expected_reward(h) + successors[:, 0].reshape(n_nodes, n_actions)
-        q_violation = successors[:, 1].reshape(n_nodes, n_actions)
-        q_primary = primary[0] * q_return + primary[1] * q_violation
-        candidates = q_primary >= q_primary.max(axis=1, keepdims=True) - tolerance
-        q_secondary = np.where(candidates, secondary[0] * q_return + secondary[1] * q_violation, -np.inf)
-        chosen = np.argmax(q_secondary, axis=1)
-        rows = np.arange(n_nodes)
-        to_go = np.column_stack([q_return[rows, chosen], q_violation[rows, chosen]])
-        actions[h] = chosen.astype(np.int64)
-        actions[h].setflags(write=False)
-    value, violation = np.asarray(layered.initial, dtype=np.float64) @ to_go
-    return GreedyPolicy(layered, float(lam), tuple(actions), float(value), float(violation))
+
+class _Sweeps:
+    """Batched lexicographic backward inductions on one layered MDP, with the per-layer data they share."""
+
+    def __init__(self, layered: LayeredMDP):
+        self.layered = layered
+        self.count = 0
+        self._scale = _reward_scale(layered)
+        # E[r | node, a] per layer as (A, n_h), the layout of the sweep below.
+        self._rewards = [np.ascontiguousarray(layered.expected_reward(h).T) for h in range(layered.horizon)]
+        self._offsets: dict[int, list[np.ndarray]] = {}
+
+    def run(self, objectives: np.ndarray, lams: np.ndarray) -> list[GreedyPolicy]:
+        """k backward inductions in one sweep over the layers.
+
+        Args:
+            objectives: ``(k, 4)``, row (a, b, c, d): maximise the primary objective a·R + b·P (R the
+                return-to-go, P the violation-probability-to-go) and, among actions within the tie
+                tolerance of the primary optimum, the secondary one c·R + d·P (first such action on exact
+                ties).
+            lams: ``(k,)``, the λ recorded in each returned :class:`GreedyPolicy`.
+
+        Sweeping all k at once costs little more than one: per layer the work is a handful of numpy calls
+        on arrays of shape ``(k, A, n_h)``.
+        """
+        layered, n_actions, k = self.layered, self.layered.mdp.n_actions, len(objectives)
+        self.count += 1
+        a, b, c, d = (objectives[:, i, None, None] for i in range(4))
+        tolerance = TIE_TOLERANCE * (np.abs(objectives[:, 0]) * self._scale + np.abs(objectives[:, 1]))
+        tolerance = tolerance[:, None, None]
+        offsets = self._gather_offsets(k)
+        # Columns [R_1..R_k, P_1..P_k] of the k policies being built, over the nodes of the next layer.
+        to_go = np.zeros((layered.layers[-1].size, 2 * k))
+        to_go[:, k:] = layered.violated[:, None]
+        actions = [None] * layered.horizon
+        for h in range(layered.horizon - 1, -1, -1):
+            # Reordered to [R or P, policy, action, node] so that every operation below runs over long
+            # contiguous node axes (short inner axes of length k or A make numpy several times slower).
+            successors = np.ascontiguousarray((layered.transitions[h] @ to_go).reshape(-1, n_actions, 2 * k).T)
+            n_nodes = successors.shape[-1]
+            successors = successors.reshape(2, k, n_actions, n_nodes)
+            q_return, q_violation = successors[0], successors[1]
+            q_return += self._rewards[h]
+            q_primary = a * q_return + b * q_violation
+            candidates = q_primary >= q_primary.max(axis=1, keepdims=True) - tolerance
+            chosen = np.argmax(np.where(candidates, c * q_return + d * q_violation, -np.inf), axis=1)
+            to_go = successors.reshape(2, -1)[:, (chosen * n_nodes + offsets[h]).ravel()].reshape(2 * k, n_nodes).T
+            actions[h] = chosen
+        return self._policies(lams, actions, to_go)
+
+    def run_less_violating(self, lams: np.ndarray) -> list[GreedyPolicy]:
+        """:meth:`run` for the objectives (1, −λ, 0, −1) of :func:`lagrangian_policy` with ties toward less
+        violation, with fewer numpy calls per layer (the breakpoint search spends its time here)."""
+        layered, n_actions, k = self.layered, self.layered.mdp.n_actions, len(lams)
+        self.count += 1
+        lam = np.asarray(lams, dtype=np.float64)[:, None, None]
+        tolerance = TIE_TOLERANCE * (self._scale + lam)
+        offsets = self._gather_offsets(k)
+        to_go = np.zeros((layered.layers[-1].size, 2 * k))
+        to_go[:, k:] = layered.violated[:, None]
+        actions = [None] * layered.horizon
+        for h in range(layered.horizon - 1, -1, -1):
+            successors = np.ascontiguousarray((layered.transitions[h] @ to_go).reshape(-1, n_actions, 2 * k).T)
+            n_nodes = successors.shape[-1]
+            successors = successors.reshape(2, k, n_actions, n_nodes)
+            q_return, q_violation = successors[0], successors[1]
+            q_return += self._rewards[h]
+            q_primary = q_return - lam * q_violation
+            candidates = q_primary >= q_primary.max(axis=1, keepdims=True) - tolerance
+            chosen = np.argmin(np.where(candidates, q_violation, np.inf), axis=1)
+            to_go = successors.reshape(2, -1)[:, (chosen * n_nodes + offsets[h]).ravel()].reshape(2 * k, n_nodes).T
+            actions[h] = chosen
+        return self._policies(lams, actions, to_go)
+
+    def _policies(self, lams: np.ndarray, actions: list, to_go: np.ndarray) -> list[GreedyPolicy]:
+        """The k policies of a sweep from its per-layer ``(k, n_h)`` actions and first-layer to-go values."""
+        k = len(lams)
+        totals = np.asarray(self.layered.initial, dtype=np.float64) @ to_go
+        for table in actions:
+            table.setflags(write=False)
+        # Row views of the read-only (k, n_h) tables: no copies, and read-only themselves.
+        return [GreedyPolicy(self.layered, float(lams[j]), tuple(table[j] for table in actions), float(totals[j]),
+                             float(totals[k + j])) for j in range(k)]
+
+    def _gather_offsets(self, k: int) -> list[np.ndarray]:
+        """Per layer ``(k, n_h)``: flat index of [policy j, action 0, node i] in a ``(k, A, n_h)`` block."""
+        if k not in self._offsets:
+            n_actions = self.layered.mdp.n_actions
+            sizes = self.layered.layer_sizes
+            self._offsets[k] = [np.arange(k)[:, None] * (n_actions * n) + np.arange(n) for n in sizes[:-1]]
+        return self._offsets[k]
+
+
+def _lagrangian_objectives(lams, tie: str) -> np.ndarray:
+    """Rows (1, −λ, 0, ∓1): maximise R − λP, ties toward less (−) or more (+) violation."""
+    lams = np.asarray(lams, dtype=np.float64)
+    sign = -1.0 if tie == LESS_VIOLATION else 1.0
+    return np.column_stack([np.ones_like(lams), -lams, np.zeros_like(lams), np.full_like(lams, sign)])
+
+
+#: Row (0, −1, 1, 0): minimise the violation probability, ties toward more return.
+_SAFEST = np.array([[0.0, -1.0, 1.0, 0.0]])
 
 
 def lagrangian_policy(layered: LayeredMDP, lam: float, *, tie: str = LESS_VIOLATION) -> GreedyPolicy:
@@ -157,8 +239,7 @@ def lagrangian_policy(layered: LayeredMDP, lam: float, *, tie: str = LESS_VIOLAT
         raise ValueError(f"lam: expected a finite number >= 0, got {lam!r}")
     if tie not in (LESS_VIOLATION, MORE_VIOLATION):
         raise ValueError(f"tie: expected {LESS_VIOLATION!r} or {MORE_VIOLATION!r}, got {tie!r}")
-    sign = -1.0 if tie == LESS_VIOLATION else 1.0
-    return _backward(layered, (1.0, -lam), (0.0, sign), lam)
+    return _Sweeps(layered).run(_lagrangian_objectives([lam], tie), np.array([lam]))[0]
 
 
 def safest_policy(layered: LayeredMDP) -> GreedyPolicy:
@@ -167,7 +248,7 @@ def safest_policy(layered: LayeredMDP) -> GreedyPolicy:
     Its ``violation_probability`` is min_π P^π(ν(T) > 0) over all history-dependent policies (the λ → ∞
     end of the dual path), exact up to float round-off.
     """
-    return _backward(layered, (0.0, -1.0), (1.0, 0.0), np.inf)
+    return _Sweeps(layered).run(_SAFEST, np.array([np.inf]))[0]
 
 
 def infeasible_message(delta: float, smallest: float) -> str:
@@ -178,6 +259,22 @@ def infeasible_message(delta: float, smallest: float) -> str:
     )
 
 
+def _node_masses(layered: LayeredMDP, policies: list[GreedyPolicy]) -> list[np.ndarray]:
+    """P^π(X_h = x) of k deterministic policies: one ``(k, n_h)`` array per layer h = 0..H-1."""
+    n_actions = layered.mdp.n_actions
+    mass = np.repeat(np.asarray(layered.initial, dtype=np.float64)[None, :], len(policies), axis=0)
+    masses = []
+    for h in range(layered.horizon):
+        masses.append(mass)
+        matrix = layered.transitions[h]
+        # Push the mass of each node along the CSR entries of its chosen row: one bincount per policy.
+        entry_node, entry_action = np.divmod(np.repeat(np.arange(matrix.shape[0]), np.diff(matrix.indptr)), n_actions)
+        weights = [matrix.data * mass[j][entry_node] * (entry_action == policy.actions[h][entry_node])
+                   for j, policy in enumerate(policies)]
+        mass = np.stack([np.bincount(matrix.indices, weights=w, minlength=matrix.shape[1]) for w in weights])
+    return masses
+
+
 def mix(low: GreedyPolicy, high: GreedyPolicy, weight: float) -> AugmentedPolicy:
     """One cost-augmented policy whose occupancy is (1 − w)·occupancy(low) + w·occupancy(high).
 
@@ -185,36 +282,57 @@ def mix(low: GreedyPolicy, high: GreedyPolicy, weight: float) -> AugmentedPolicy
     """
     layered = low.layered
     eye = np.eye(layered.mdp.n_actions)
-    low_nodes = node_distribution(layered, low.policy())
-    high_nodes = node_distribution(layered, high.policy())
     tables = []
-    for h in range(layered.horizon):
-        low_table, high_table = eye[low.actions[h]], eye[high.actions[h]]
-        flow = (1.0 - weight) * low_nodes[h][:, None] * low_table + weight * high_nodes[h][:, None] * high_table
-        mass = flow.sum(axis=1, keepdims=True)
-        tables.append(np.where(mass > 0, flow / np.where(mass > 0, mass, 1.0), low_table))
+    for h, mass in enumerate(_node_masses(layered, [low, high])):
+        table = eye[low.actions[h]]
+        differ = np.flatnonzero(low.actions[h] != high.actions[h])
+        # Where the two policies agree the mixture plays the same action; elsewhere it plays each with the
+        # probability of having arrived under it.
+        low_flow, high_flow = (1.0 - weight) * mass[0, differ], weight * mass[1, differ]
+        total = low_flow + high_flow
+        share = np.divide(high_flow, total, out=np.zeros_like(total), where=total > 0)
+        table[differ, low.actions[h][differ]] = 1.0 - share
+        table[differ, high.actions[h][differ]] = share
+        tables.append(table)
     return AugmentedPolicy(layered, tuple(tables))
 
 
-def solve_dual(layered: LayeredMDP, delta: float, *, max_iterations: int = MAX_ITERATIONS) -> DualSolution:
+def _probe_points(lam: float, below: float, above: float, count: int) -> np.ndarray:
+    """λ values to evaluate with the crossing λ: ``count`` evenly spaced points inside each of [below, λ] and
+    [λ, above] (λ·2, λ·4, ... when above = ∞).
+
+    They cost little in the batched sweep and shrink the bracket [below, above] around λ* faster than the
+    crossings alone, which zig-zag while the bracket is wide.
+    """
+    fractions = np.arange(1, count + 1) / (count + 1)
+    upper = lam * 2.0 ** np.arange(1, count + 1) if not np.isfinite(above) else lam + (above - lam) * fractions
+    return np.concatenate([[lam], below + (lam - below) * fractions, upper])
+
+
+def solve_dual(layered: LayeredMDP, delta: float, *, max_iterations: int = MAX_ITERATIONS,
+               probes: int = PROBES) -> DualSolution:
     """The C-CMDP optimum max_π v_r^π s.t. P^π(ν(T) > 0) ≤ δ by the Lagrangian-dual breakpoint search.
 
     Args:
         layered: the cost-augmented layered MDP (``collapse=True`` is exact and smaller).
         delta: δ ∈ [0, 1].
-        max_iterations: limit on the breakpoint search steps.
+        max_iterations: limit on the breakpoint search steps (batched backward sweeps).
+        probes: extra λ values per side of the crossing evaluated in each sweep (see :func:`_probe_points`).
 
     Raises:
         ValueError: if δ is below the smallest achievable violation probability (stated in the message).
     """
-    low = lagrangian_policy(layered, 0.0, tie=LESS_VIOLATION)
-    passes = 1
+    sweeps = _Sweeps(layered)
+    reward_scale = _reward_scale(layered)
+    objectives = np.concatenate([_lagrangian_objectives([0.0], LESS_VIOLATION), _SAFEST])
+    low, feasible = sweeps.run(objectives, np.array([0.0, np.inf]))
     if low.violation_probability <= delta + VIOLATION_TOLERANCE:
-        return DualSolution(low.policy(), low.value, low.violation_probability, 0.0, low.value, 0.0, low, low, passes)
-    feasible = safest_policy(layered)
-    passes += 1
+        return DualSolution(low.policy(), low.value, low.violation_probability, 0.0, low.value, 0.0, low, low,
+                            sweeps.count)
     if feasible.violation_probability > delta + VIOLATION_TOLERANCE:
         raise ValueError(infeasible_message(delta, feasible.violation_probability))
+    # Invariant: ``infeasible`` (p > δ) is optimal at λ = infeasible.lam < λ*, ``feasible`` (p ≤ δ) at
+    # feasible.lam ≥ λ*; both are least-violating there, so these λ bracket λ* (D is convex).
     infeasible = low
     for _ in range(max_iterations):
         spread = infeasible.violation_probability - feasible.violation_probability
@@ -222,30 +340,32 @@ def solve_dual(layered: LayeredMDP, delta: float, *, max_iterations: int = MAX_I
             # Both lines lie within the tolerance of δ (δ at the safest violation, up to round-off): the
             # feasible one is optimal, and any λ past the crossing is a dual optimum.
             lam = feasible.lam if np.isfinite(feasible.lam) else infeasible.lam
-            low = high = feasible
+            infeasible = feasible
             break
         lam = max(0.0, (infeasible.value - feasible.value) / spread)
-        less = lagrangian_policy(layered, lam, tie=LESS_VIOLATION)
-        more = lagrangian_policy(layered, lam, tie=MORE_VIOLATION)
-        passes += 2
-        if less.violation_probability > delta + VIOLATION_TOLERANCE:
-            infeasible = less
-        elif more.violation_probability < delta - VIOLATION_TOLERANCE:
-            feasible = more
-        else:
-            low, high = less, more
+        crossing = infeasible.value - lam * infeasible.violation_probability
+        points = _probe_points(lam, infeasible.lam, feasible.lam, probes)
+        results = sweeps.run_less_violating(points)
+        if results[0].lagrangian <= crossing + TIE_TOLERANCE * (reward_scale + lam):
+            # Both lines are optimal at λ and their violations straddle δ: λ = λ* (complementary slackness).
             break
+        for probe in results:
+            if probe.violation_probability > delta + VIOLATION_TOLERANCE:
+                if probe.lam > infeasible.lam:
+                    infeasible = probe
+            elif probe.lam < feasible.lam:
+                feasible = probe
     else:
         raise RuntimeError(
             f"solve_dual: the breakpoint search did not end within max_iterations={max_iterations} steps "
             f"(violations of the last two envelope lines {feasible.violation_probability!r} and "
             f"{infeasible.violation_probability!r}, delta = {delta!r})"
         )
-    spread = high.violation_probability - low.violation_probability
-    weight = float(np.clip((delta - low.violation_probability) / spread, 0.0, 1.0)) if spread > 0 else 0.0
-    value = (1.0 - weight) * low.value + weight * high.value
-    violation = (1.0 - weight) * low.violation_probability + weight * high.violation_probability
-    dual_value = lam * delta + (low.value - lam * low.violation_probability)
-    policy = mix(low, high, weight) if weight > 0 else low.policy()
+    spread = infeasible.violation_probability - feasible.violation_probability
+    weight = float(np.clip((delta - feasible.violation_probability) / spread, 0.0, 1.0)) if spread > 0 else 0.0
+    value = (1.0 - weight) * feasible.value + weight * infeasible.value
+    violation = (1.0 - weight) * feasible.violation_probability + weight * infeasible.violation_probability
+    dual_value = lam * delta + (feasible.value - lam * feasible.violation_probability)
+    policy = mix(feasible, infeasible, weight) if weight > 0 else feasible.policy()
     return DualSolution(policy, float(value), float(violation), float(lam), float(dual_value), weight,
-                        low, high, passes)
+                        feasible, infeasible, sweeps.count)

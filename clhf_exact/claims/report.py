@@ -22,7 +22,9 @@ CLAIMS: tuple[tuple[str, str, str | None], ...] = (
     ("Proposition 3", "Trajectory feedback → E-CMDP impossibility (Appendix A construction).", "clhf_exact.claims.proposition_3"),
     ("Proposition 4", "Policy feedback → C-CMDP impossibility (Appendix A construction).", "clhf_exact.claims.proposition_4"),
     ("Table 1", "Trajectory feedback serves chance constraints, policy feedback expected constraints, not the other way round.", "clhf_exact.claims.table_1"),
-    ("Theorem 1", "ERM of the decision function: high-probability bound on L_{2,K}(d̂, d*).", "issue 5"),
+    ("Section 6.1", "In the modified FrozenLake the chance constraint shapes the optimum; the method achieves a return above 30.", "clhf_exact.claims.frozen_lake"),
+    ("Section 4", "The learned d_w = max_m Σ_h ĉ_{w,m} estimates the oracle; the C-CMDP solved with learned costs is safe under the true costs; M = 2 beats M = 1 on two constraints.", "clhf_exact.claims.section_4"),
+    ("Theorem 1", "ERM of the decision function: high-probability bound on L_{2,K}(d̂, d*).", "clhf_exact.claims.theorem_1"),
     ("Theorem 2", "∇P(ν(T) > 0) = Σ_h E[P_h(S_h, A_h, C_h) ∇ ln π_h(A_h | S_h)], also with the Remark 2 baseline.", "clhf_exact.claims.theorem_2"),
     ("Algorithm 1", "CCPG finds a policy that satisfies the chance constraint with high return.", "issue 6"),
 )

@@ -215,3 +215,21 @@ def frozen_lake(
         delta=delta,
         cost_model=cost_model,
     )
+
+
+#: Named parameterisations of :func:`frozen_lake`. ``"paper"`` is Section 6.1 as specified, where the chance
+#: constraint never binds (a trajectory violates only after more than 30 steps in danger zones). ``"binding"``
+#: changes one number, the safe-step cost −0.3 → −0.02: the largest-magnitude value on the grid −0.30, −0.29, ...,
+#: 0.00 for which the C-CMDP optimum at δ = 0.1 falls below the unconstrained optimum (a trajectory then violates
+#: after 5 danger steps); `clhf-exact check` recomputes that search ("Section 6.1" row).
+FROZEN_LAKE_VARIANTS = {
+    "paper": {},
+    "binding": {"safe_cost": Fraction(-1, 50)},
+}
+
+
+def frozen_lake_variant(name: str, **overrides) -> FrozenLakeInstance:
+    """The named FrozenLake :data:`FROZEN_LAKE_VARIANTS` ``[name]``, with optional further keyword overrides."""
+    if name not in FROZEN_LAKE_VARIANTS:
+        raise ValueError(f"name: expected one of {sorted(FROZEN_LAKE_VARIANTS)}, got {name!r}")
+    return frozen_lake(**{**FROZEN_LAKE_VARIANTS[name], **overrides})

@@ -1,0 +1,224 @@
+"""The best *Markov* policy π_h(a | s) for the C-CMDP (Definition 3): a local primal–dual method.
+
+Over Markov policies that ignore C_h the C-CMDP is non-convex: the violation probability is not linear in
+the (h, s, a) occupancy measure, because whether a trajectory violates depends on its cumulative cost,
+which a Markov policy does not see. So there is no LP; this module runs a primal–dual ascent on the
+Lagrangian of Equation (3),
+
+    L(θ, λ) = v_r^{π_θ} + λ (δ − P^{π_θ}(ν(T) > 0)),   π_θ,h(a | s) = softmax(θ[h, s, :]),
+
+with exact gradients: the violation part is Theorem 2, evaluated exactly on the cost-augmented layered
+MDP. For a tabular softmax policy the Theorem 2 gradient (Remark 2 form) is
+
+    ∂P / ∂θ[h, s, b] = d_h(s) π_h(b | s) (P̄_h(s, b) − Σ_a π_h(a | s) P̄_h(s, a)),
+    P̄_h(s, a) = Σ_{C} P(S_h = s, C_h = C) P_h(s, a, C) / d_h(s),
+
+and the return gradient has the same form with Q_h(s, a); the primal step is the natural-gradient form
+of these (divide by the Fisher information d_h(s)(diag π − ππᵀ)), θ[h, s, :] += η (Q_h(s, ·) − λ P̄_h(s, ·))
+on the states with d_h(s) > 0, which is well conditioned where the plain gradient vanishes. The dual step
+is projected gradient descent on λ. The best feasible iterate (exact P ≤ δ) over several restarts is kept.
+
+It is a local method: the result is a feasible Markov policy and a lower bound on the Markov optimum.
+Its gap to the C-CMDP optimum over all history-dependent policies (the augmented LP,
+:func:`clhf_exact.optimal.solve_chance_constrained`) measures what conditioning on C_h is worth (at least).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from clhf_exact._validation import check_delta, check_positive_int
+from clhf_exact.augmented import LayeredMDP, layered_mdp
+from clhf_exact.costs import as_costs
+from clhf_exact.evaluation import node_distribution, violation_values
+from clhf_exact.mdp import FiniteMDP
+from clhf_exact.optimal import ConstrainedResult, solve_chance_constrained
+from clhf_exact.policy import MarkovPolicy, softmax
+
+#: Feasibility tolerance on the exact violation probability of an iterate (float round-off only).
+FEASIBILITY_TOLERANCE = 1e-12
+#: Smallest probability kept when a policy is turned into softmax logits (log 0 is not a logit).
+_LOGIT_FLOOR = 1e-8
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class MarkovChanceResult:
+    """The best Markov policy found for the C-CMDP, and how far it is from the augmented optimum.
+
+    Attributes:
+        policy: the Markov policy π_h(a | s), ``(H, S, A)``.
+        value: its return v_r^π(P_1), exact.
+        violation_probability: its P^π(ν(T) > 0), exact.
+        feasible: whether ``violation_probability`` ≤ δ; if no iterate was feasible, ``policy`` is the
+            least-violating one seen.
+        delta: δ.
+        multiplier: the dual variable λ at the end of the restart that produced ``policy``.
+        augmented_optimum: the C-CMDP optimum over all history-dependent policies (cost-augmented LP).
+        gap_to_augmented_optimum: ``augmented_optimum − value`` (≥ 0 up to round-off when feasible).
+        restart_values: ``(restarts,)``, the best feasible return of each restart (NaN if none).
+        restart_violations: ``(restarts,)``, the violation probability of that iterate (or of the
+            least-violating one if none was feasible).
+        iterations: primal–dual iterations per restart.
+        seed: the seed of ``numpy.random.default_rng`` used for the random restarts.
+    """
+
+    policy: MarkovPolicy
+    value: float
+    violation_probability: float
+    feasible: bool
+    delta: float
+    multiplier: float
+    augmented_optimum: float
+    gap_to_augmented_optimum: float
+    restart_values: np.ndarray
+    restart_violations: np.ndarray
+    iterations: int
+    seed: int
+
+    def __post_init__(self) -> None:
+        for name in ("restart_values", "restart_violations"):
+            array = np.array(getattr(self, name), dtype=np.float64)
+            array.setflags(write=False)
+            object.__setattr__(self, name, array)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Evaluation:
+    value: float
+    violation: float
+    direction: np.ndarray
+
+
+def _evaluate(mdp: FiniteMDP, layered: LayeredMDP, probs: np.ndarray, lam: float) -> _Evaluation:
+    """Exact return, violation and natural-gradient direction Q − λ P̄ ``(H, S, A)`` of the Markov policy."""
+    policy = MarkovPolicy(probs)
+    nodes = node_distribution(layered, policy)
+    node_values, _ = violation_values(layered, policy)
+    violation = float(nodes[-1][layered.violated].sum())
+    n_states, n_actions, horizon = mdp.n_states, mdp.n_actions, mdp.horizon
+    direction = np.zeros((horizon, n_states, n_actions))
+    values = np.zeros(n_states)
+    for h in range(horizon - 1, -1, -1):
+        q_values = mdp.expected_reward + mdp.transition @ values
+        values = np.sum(probs[h] * q_values, axis=1)
+        states = layered.layers[h].states
+        mass = np.bincount(states, weights=nodes[h], minlength=n_states)
+        weighted = np.zeros((n_states, n_actions))
+        np.add.at(weighted, states, nodes[h][:, None] * node_values[h])
+        reached = mass > 0
+        aggregated = weighted[reached] / mass[reached, None]
+        step = q_values[reached] - lam * aggregated
+        direction[h, reached] = step - np.sum(probs[h, reached] * step, axis=1, keepdims=True)
+    return _Evaluation(float(mdp.initial @ values), violation, direction)
+
+
+def natural_gradient_direction(mdp: FiniteMDP, logits, costs, lam: float, thresholds=None) -> np.ndarray:
+    """The primal direction of :func:`best_markov_policy`: Q_h(s, a) − λ P̄_h(s, a), centred under π.
+
+    Multiplied by d_h(s) π_h(a | s) it is the exact gradient of v_r − λ P(ν(T) > 0) with respect to the
+    softmax logits (the return part by the policy gradient theorem, the violation part by Theorem 2);
+    zero on states with d_h(s) = 0. Shape ``(H, S, A)`` indexed ``[h, s, a]``.
+    """
+    layered = layered_mdp(mdp, as_costs(costs, thresholds, mdp))
+    probs = softmax(np.asarray(logits, dtype=np.float64))
+    return _evaluate(mdp, layered, probs, float(lam)).direction
+
+
+def _markov_projection(mdp: FiniteMDP, augmented: ConstrainedResult) -> np.ndarray:
+    """π_h(a | s) ∝ Σ_C P(S_h = s, C_h = C) π_h(a | s, C): same (h, s, a) occupancy, hence same return."""
+    policy = augmented.policy
+    layered = policy.layered
+    nodes = node_distribution(layered, policy)
+    probs = np.zeros((mdp.horizon, mdp.n_states, mdp.n_actions))
+    for h in range(mdp.horizon):
+        np.add.at(probs[h], layered.layers[h].states, nodes[h][:, None] * policy.probs[h])
+    mass = probs.sum(axis=2, keepdims=True)
+    return np.where(mass > 0, probs / np.where(mass > 0, mass, 1.0), 1.0 / mdp.n_actions)
+
+
+def best_markov_policy(mdp: FiniteMDP, costs, delta, thresholds=None, *, restarts: int = 4,
+                       iterations: int = 300, step_size: float = 1.0, dual_step: float = 0.5, seed: int = 0,
+                       augmented: ConstrainedResult | None = None) -> MarkovChanceResult:
+    """A locally optimal Markov policy for the C-CMDP, by exact-gradient primal–dual ascent with restarts.
+
+    Args:
+        mdp: the MDP.
+        costs: :class:`~clhf_exact.costs.Costs` or ``(N, S, A, S)``.
+        delta: δ ∈ [0, 1].
+        thresholds: θ ``(N,)``, overriding those of ``costs``.
+        restarts: number of starts: the Markov projection of the augmented optimum (same return, usually
+            too much violation), then the uniform policy, then random logits ~ N(0, 1).
+        iterations: primal–dual iterations per start.
+        step_size: η of the natural-gradient primal step θ += η (Q − λ P̄), decayed as η / √(1 + t/10).
+        dual_step: relative dual step: λ += dual_step · λ_scale · (P − δ) / max(δ, 0.01), projected on
+            λ ≥ 0, with λ_scale = max(1, λ* of the augmented optimum); every start begins at λ = λ*.
+        seed: seed of ``numpy.random.default_rng`` for the random starts.
+        augmented: the augmented C-CMDP optimum if already computed (otherwise solved with the exact
+            Lagrangian-dual path).
+
+    Returns:
+        A :class:`MarkovChanceResult`; its ``gap_to_augmented_optimum`` is what conditioning on C_h is worth
+        here (at least, since the Markov policy found is only locally optimal).
+
+    Raises:
+        ValueError: on bad arguments, or if δ is below the smallest achievable violation probability.
+    """
+    delta = check_delta(delta, low_open=False, high_open=False)
+    restarts = check_positive_int("restarts", restarts)
+    iterations = check_positive_int("iterations", iterations)
+    for name, value in (("step_size", step_size), ("dual_step", dual_step)):
+        if not (isinstance(value, (int, float, np.floating)) and np.isfinite(value) and value > 0):
+            raise ValueError(f"{name}: expected a positive finite number, got {value!r}")
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
+        raise ValueError(f"seed: expected an integer, got {seed!r}")
+    costs = as_costs(costs, thresholds, mdp)
+    if augmented is None:
+        augmented = solve_chance_constrained(mdp, costs, delta, solver="DUAL")
+    layered = layered_mdp(mdp, costs)
+    rng = np.random.default_rng(seed)
+    lam_scale = max(1.0, float(augmented.multipliers[0]))
+    dual_rate = dual_step * lam_scale / max(delta, 0.01)
+    shape = (mdp.horizon, mdp.n_states, mdp.n_actions)
+
+    starts = [np.log(np.maximum(_markov_projection(mdp, augmented), _LOGIT_FLOOR)), np.zeros(shape)]
+    starts += [rng.standard_normal(shape) for _ in range(max(0, restarts - 2))]
+    best = None
+    restart_values, restart_violations = [], []
+    for logits in starts[:restarts]:
+        logits = logits.copy()
+        lam = float(augmented.multipliers[0])
+        feasible_best = None
+        safest = None
+        for t in range(iterations + 1):
+            probs = softmax(logits)
+            evaluation = _evaluate(mdp, layered, probs, lam)
+            candidate = (evaluation.value, evaluation.violation, probs, lam)
+            if evaluation.violation <= delta + FEASIBILITY_TOLERANCE:
+                if feasible_best is None or evaluation.value > feasible_best[0]:
+                    feasible_best = candidate
+            if safest is None or evaluation.violation < safest[1]:
+                safest = candidate
+            if t == iterations:
+                break
+            logits += step_size / np.sqrt(1.0 + t / 10.0) * evaluation.direction
+            lam = max(0.0, lam + dual_rate * (evaluation.violation - delta))
+        chosen = feasible_best if feasible_best is not None else safest
+        restart_values.append(np.nan if feasible_best is None else feasible_best[0])
+        restart_violations.append(chosen[1])
+        if best is None or _better(chosen, feasible_best is not None, best):
+            best = (*chosen, feasible_best is not None)
+    value, violation, probs, lam, feasible = best
+    return MarkovChanceResult(
+        MarkovPolicy(probs), value, violation, feasible, delta, lam, augmented.value, augmented.value - value,
+        np.array(restart_values), np.array(restart_violations), iterations, int(seed),
+    )
+
+
+def _better(candidate: tuple, candidate_feasible: bool, incumbent: tuple) -> bool:
+    """Feasible beats infeasible; among feasible the larger return, among infeasible the smaller violation."""
+    incumbent_feasible = incumbent[4]
+    if candidate_feasible != incumbent_feasible:
+        return candidate_feasible
+    return candidate[0] > incumbent[0] if candidate_feasible else candidate[1] < incumbent[1]

@@ -1,0 +1,621 @@
+"""Exact optima of the E-CMDP (Definition 4) and the C-CMDP (Definition 3) as occupancy-measure LPs.
+
+E-CMDP: over the Markov occupancy d_h(s, a) = P^π(S_h = s, A_h = a), shape ``(H, S, A)``,
+
+    max Σ d_h(s, a) r̄(s, a)   s.t.  Σ_a d_1(s, a) = P_1(s),
+                                   Σ_a d_{h+1}(s', a) = Σ_{s, a} d_h(s, a) P(s' | s, a),
+                                   Σ d_h(s, a) c̄_n(s, a) ≤ 0 for every n,   d ≥ 0,
+
+with r̄(s, a) = E[r(s, a, S')] and c̄_n likewise; π_h(a | s) = d_h(s, a) / Σ_b d_h(s, b) is optimal among
+all history-dependent policies (Markov policies suffice for expected constraints).
+
+C-CMDP (with the thresholds θ_n of Algorithm 1): the same LP over the nodes x = (s, C_h) of the
+cost-augmented layered MDP (:mod:`clhf_exact.augmented`, collapsed by default), one block x_h of shape
+``(n_h, A)`` per layer h = 0..H-1, flows through ``transitions[h]`` and the single constraint
+
+    P(ν(T) > 0) = Σ_{x, a} x_{H-1}(x, a) P(final node violated | x, a) ≤ δ.
+
+Because C_h is part of the state, a Markov policy π_h(a | s, C_h) on the augmented MDP is optimal among
+all history-dependent policies of the original MDP; the LP's normalised solution is such a policy. Nodes
+whose outcome no policy can change are solved in closed form (reward-optimal continuation) and left out
+of the LP (:class:`ChanceLP`), which is what keeps the paper's FrozenLake LP at ~60k variables.
+
+Both LPs are assembled as one sparse matrix (``scipy.sparse.bmat`` of the per-layer blocks) and solved
+through cvxpy (Clarabel by default, or HiGHS), or with ``scipy.optimize.linprog(method="highs")``
+(``"SCIPY"``). The C-CMDP also has the exact Lagrangian-dual path ``solver="DUAL"``
+(:mod:`clhf_exact.lagrangian`), far faster. Every returned policy is re-evaluated by the exact engine
+(:mod:`clhf_exact.evaluation`) and the result records how far that is from the solver's own numbers.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+import scipy.sparse as sp
+
+from clhf_exact._validation import check_delta
+from clhf_exact.augmented import LayeredMDP, build_layered_mdp, layered_mdp
+from clhf_exact.costs import Costs, as_costs
+from clhf_exact.evaluation import expected_costs, expected_return, violation_probability
+from clhf_exact.lagrangian import VIOLATION_TOLERANCE, infeasible_message, safest_policy, solve_dual
+from clhf_exact.mdp import FiniteMDP
+from clhf_exact.policy import AugmentedPolicy, MarkovPolicy
+
+#: Solvers of the occupancy LPs: cvxpy with Clarabel or HiGHS, or scipy's HiGHS directly.
+LP_SOLVERS = ("CLARABEL", "HIGHS", "SCIPY")
+#: Clarabel settings used unless ``solver_options`` overrides them. QDLDL factorises the layered flow KKT
+#: systems about twice as fast as the multithreaded faer default on 2 cores (FrozenLake). Clarabel's default
+#: tolerances (1e-8) leave the LP's optimum ~1.5e-6 off on FrozenLake (flow residuals times values up to H);
+#: 3e-9 brings it to ~3e-7 for ~10% more iterations, while 1e-9 stalls on degenerate instances.
+CLARABEL_DEFAULTS = {"direct_solve_method": "qdldl", "tol_feas": 3e-9, "tol_gap_abs": 3e-9, "tol_gap_rel": 3e-9}
+#: The Lagrangian-dual path of :mod:`clhf_exact.lagrangian` (C-CMDP and smallest violation only).
+DUAL = "DUAL"
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class ConstrainedResult:
+    """The optimum of a constrained (or unconstrained) MDP problem, with an exact re-evaluation.
+
+    Attributes:
+        problem: ``"C-CMDP"`` (Definition 3), ``"E-CMDP"`` (Definition 4) or ``"unconstrained"``.
+        status: the solver's status (``"optimal"`` or ``"optimal_inaccurate"``).
+        message: a one-line human-readable summary.
+        value: the return v_r^π(P_1) of ``policy``, re-evaluated exactly by the engine.
+        lp_value: the solver's own optimal value (LP objective, D(λ*) for the dual path, the
+            backward-induction value for the unconstrained problem).
+        policy: the optimal policy: :class:`AugmentedPolicy` π_h(a | s, C_h) for the C-CMDP,
+            :class:`MarkovPolicy` ``(H, S, A)`` otherwise.
+        violation_probability: P^π(ν(T) > 0) of ``policy`` under the problem's costs and thresholds,
+            re-evaluated exactly (NaN when no costs were given).
+        lp_violation_probability: the solver's own value of it (NaN if the solver does not compute it).
+        expected_costs: v^π_{c_n,1}(P_1) of ``policy``, ``(N,)``, re-evaluated exactly.
+        lp_expected_costs: the solver's own values, ``(N,)`` (NaN where not computed).
+        delta: δ for the C-CMDP, None otherwise.
+        multipliers: the optimal Lagrange multipliers of the constraints: ``(1,)`` (λ* of the chance
+            constraint) for the C-CMDP, ``(N,)`` for the E-CMDP, ``(0,)`` unconstrained.
+        constraint_gap: the exact slack of the constraint at ``policy``: δ − P^π(ν(T) > 0) for the
+            C-CMDP, −max_n v_{c_n} for the E-CMDP (NaN unconstrained); negative means violated by that much.
+        discrepancy: the largest absolute difference between the exact re-evaluation (value, violation,
+            expected costs) and the solver's own numbers: the solver's tolerance (LPs: ~1e-9 on small
+            problems, ~5e-7 on FrozenLake with Clarabel; the dual path: round-off).
+        solver: ``"CLARABEL"``, ``"HIGHS"``, ``"SCIPY"``, ``"DUAL"`` or ``"BACKWARD_INDUCTION"``.
+        build_time: seconds to obtain the (cached) layered MDP and assemble the problem.
+        solve_time: wall-clock seconds of the solve (for cvxpy including its canonicalisation).
+        solver_time: seconds reported by the solver itself (NaN if it reports none).
+        n_variables, n_constraints: size of the LP (for the dual path: of the LP it replaces).
+        iterations: solver iterations (batched backward sweeps for the dual path), None if unknown.
+    """
+
+    problem: str
+    status: str
+    message: str
+    value: float
+    lp_value: float
+    policy: MarkovPolicy | AugmentedPolicy
+    violation_probability: float
+    lp_violation_probability: float
+    expected_costs: np.ndarray
+    lp_expected_costs: np.ndarray
+    delta: float | None
+    multipliers: np.ndarray
+    constraint_gap: float
+    discrepancy: float
+    solver: str
+    build_time: float
+    solve_time: float
+    solver_time: float
+    n_variables: int
+    n_constraints: int
+    iterations: int | None
+
+    def __post_init__(self) -> None:
+        for name in ("expected_costs", "lp_expected_costs", "multipliers"):
+            array = np.array(getattr(self, name), dtype=np.float64)
+            array.setflags(write=False)
+            object.__setattr__(self, name, array)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class _LinearProgram:
+    """max objective·x s.t. equality·x = rhs, inequality·x ≤ bound, x ≥ 0 (all sparse, one vector x)."""
+
+    objective: np.ndarray
+    equality: sp.csr_matrix
+    rhs: np.ndarray
+    inequality: sp.csr_matrix
+    bound: np.ndarray
+
+    @property
+    def n_variables(self) -> int:
+        return int(self.objective.shape[0])
+
+    @property
+    def n_constraints(self) -> int:
+        return int(self.equality.shape[0] + self.inequality.shape[0])
+
+
+@dataclasses.dataclass(frozen=True)
+class _Solution:
+    status: str
+    x: np.ndarray | None
+    multipliers: np.ndarray | None
+    solve_time: float
+    solver_time: float
+    iterations: int | None
+
+
+def _check_solver(solver, allowed: tuple[str, ...]) -> str:
+    name = solver.upper() if isinstance(solver, str) else solver
+    if name not in allowed:
+        raise ValueError(f"solver: expected one of {', '.join(map(repr, allowed))}, got {solver!r}")
+    return name
+
+
+def _solve_lp(lp: _LinearProgram, solver: str, options: dict | None) -> _Solution:
+    """Solve ``lp`` with cvxpy (``"CLARABEL"``, ``"HIGHS"``) or scipy's linprog (``"SCIPY"``)."""
+    options = dict(options or {})
+    if lp.n_variables == 0:
+        # Every node is decided: the constraints are constants (sums of probabilities, so round-off only).
+        feasible = bool(np.all(lp.bound >= -1e-9) and np.all(np.abs(lp.rhs) <= 1e-9))
+        x = np.zeros(0) if feasible else None
+        return _Solution("optimal" if feasible else "infeasible", x, np.zeros(lp.inequality.shape[0]), 0.0, 0.0, 0)
+    if solver == "SCIPY":
+        from scipy.optimize import linprog
+
+        has_inequality = lp.inequality.shape[0] > 0
+        start = time.perf_counter()
+        result = linprog(
+            -lp.objective,
+            A_ub=lp.inequality if has_inequality else None,
+            b_ub=lp.bound if has_inequality else None,
+            A_eq=lp.equality,
+            b_eq=lp.rhs,
+            bounds=(0, None),
+            method="highs",
+            options=options or None,
+        )
+        elapsed = time.perf_counter() - start
+        status = {0: "optimal", 2: "infeasible", 3: "unbounded"}.get(result.status, f"scipy status {result.status}")
+        if result.status != 0:
+            return _Solution(status, None, None, elapsed, float("nan"), None)
+        multipliers = -np.asarray(result.ineqlin.marginals) if has_inequality else np.zeros(0)
+        return _Solution(status, np.asarray(result.x), multipliers, elapsed, elapsed, int(result.nit))
+
+    import cvxpy as cp
+
+    if solver == "CLARABEL":
+        for name, value in CLARABEL_DEFAULTS.items():
+            options.setdefault(name, value)
+
+    x = cp.Variable(lp.n_variables, nonneg=True)
+    constraints = [lp.equality @ x == lp.rhs]
+    if lp.inequality.shape[0] > 0:
+        constraints.append(lp.inequality @ x <= lp.bound)
+    problem = cp.Problem(cp.Maximize(lp.objective @ x), constraints)
+    start = time.perf_counter()
+    problem.solve(solver=solver, **options)
+    elapsed = time.perf_counter() - start
+    status = str(problem.status)
+    if status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+        return _Solution(status, None, None, elapsed, float("nan"), None)
+    stats = problem.solver_stats
+    solver_time = float(stats.solve_time) if stats is not None and stats.solve_time is not None else float("nan")
+    iterations = int(stats.num_iters) if stats is not None and stats.num_iters is not None else None
+    multipliers = (
+        np.atleast_1d(np.asarray(constraints[1].dual_value, dtype=np.float64)) if len(constraints) > 1 else np.zeros(0)
+    )
+    return _Solution(status, np.asarray(x.value, dtype=np.float64), multipliers, elapsed, solver_time, iterations)
+
+
+def _normalise(flow: np.ndarray) -> np.ndarray:
+    """π(a | x) = flow(x, a) / Σ_b flow(x, b) on rows ``(n, A)`` with mass, uniform on the others."""
+    flow = np.clip(flow, 0.0, None)
+    mass = flow.sum(axis=-1, keepdims=True)
+    uniform = np.full_like(flow, 1.0 / flow.shape[-1])
+    return np.where(mass > 0, flow / np.where(mass > 0, mass, 1.0), uniform)
+
+
+def _per_pair_costs(mdp: FiniteMDP, costs: Costs) -> np.ndarray:
+    """c̄_n(s, a) = E[c_n(s, a, S')], ``(N, S, A)``."""
+    return np.einsum("sat,nsat->nsa", mdp.transition, costs.values)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# The C-CMDP on the cost-augmented layered MDP
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class ChanceLP:
+    """The C-CMDP occupancy LP on a layered MDP, over its *open* nodes only.
+
+    A node is open if some policy can still change its outcome: both a violating and a safe final node are
+    reachable from it (exact boolean reachability backwards through ``transitions``). Every other node is
+    decided, whether collapsed as such by :mod:`clhf_exact.augmented` (cost bounds) or not: its violation
+    no action can change, so an optimal policy plays the reward-optimal Markov policy π* there (backward
+    induction on the MDP) and collects V*_h(s). The LP therefore has variables x_h(x, a) ≥ 0 only for the
+    open nodes x of layers h = 0..H-1; flow into a decided node leaves the LP with the value V*_h(s), its
+    violation (0 or 1) and the expected costs of π* from there. Open nodes only come from open nodes.
+
+    Attributes:
+        layered: the layered MDP.
+        undecided: one int64 array per layer h = 0..H-1 of its open node indices (U_h).
+        offsets: int64 ``(H + 1,)``; x_h ``(|U_h|, A)`` is ``x[offsets[h]:offsets[h+1]]`` flattened
+            row-major (index ``offsets[h] + k·A + a`` for the k-th open node).
+        objective: ``(n,)``, r̄(s, a) plus the expected V* of the decided successors.
+        equality: CSR ``(Σ_h |U_h|, n)`` and ``rhs``: Σ_a x_0(x, a) = P(X_0 = x) and, for h ≥ 1,
+            Σ_a x_h(x', a) − Σ_{x, a} x_{h-1}(x, a) P(x' | x, a) = 0 (blocks on and below the diagonal).
+        violation: ``(n,)``, probability of stepping into a decided node that violates.
+        costs: ``(N, n)``, c̄_n(s, a) plus the expected future costs under π* of the decided successors.
+        constant_value, constant_violation, constant_costs ``(N,)``: contributions of the decided nodes of
+            layer 0.
+        continuation: int64 ``(H, S)``, the actions of π* played on decided nodes.
+    """
+
+    layered: LayeredMDP
+    undecided: tuple
+    offsets: np.ndarray
+    objective: np.ndarray
+    equality: sp.csr_matrix
+    rhs: np.ndarray
+    violation: np.ndarray
+    costs: np.ndarray
+    constant_value: float
+    constant_violation: float
+    constant_costs: np.ndarray
+    continuation: np.ndarray
+
+    @property
+    def n_variables(self) -> int:
+        return int(self.objective.shape[0])
+
+    def linear_program(self, delta: float) -> _LinearProgram:
+        """The LP max objective·x s.t. flows, violation·x ≤ δ − constant_violation, x ≥ 0."""
+        return _LinearProgram(self.objective, self.equality, self.rhs, sp.csr_matrix(self.violation[None, :]),
+                              np.array([delta - self.constant_violation]))
+
+    def policy(self, x: np.ndarray) -> AugmentedPolicy:
+        """π_h(a | x) ∝ x_h(x, a) on open nodes (uniform where x has no mass), π* on decided ones."""
+        n_actions = self.layered.mdp.n_actions
+        eye = np.eye(n_actions)
+        tables = []
+        for h, nodes in enumerate(self.undecided):
+            table = eye[self.continuation[h][self.layered.layers[h].states]]
+            table[nodes] = _normalise(x[self.offsets[h]:self.offsets[h + 1]].reshape(-1, n_actions))
+            tables.append(table)
+        return AugmentedPolicy(self.layered, tuple(tables))
+
+
+def chance_lp(layered: LayeredMDP) -> ChanceLP:
+    """Assemble the C-CMDP occupancy LP of ``layered`` (see :class:`ChanceLP`), vectorised per layer."""
+    mdp, costs = layered.mdp, layered.costs
+    n_actions, horizon = mdp.n_actions, layered.horizon
+    values, continuation = _reward_optimal(mdp)
+    future_costs = _future_costs(mdp, continuation, costs)
+    per_pair = _per_pair_costs(mdp, costs)
+    can_violate, can_be_safe = _reachable_outcomes(layered)
+    undecided = [np.flatnonzero(can_violate[h] & can_be_safe[h]) for h in range(horizon)] + [np.zeros(0, np.int64)]
+
+    def exits(h: int) -> np.ndarray:
+        """Per node of layer h: (V*, violated, future costs) if decided, zeros if open; ``(n_h, 2 + N)``."""
+        layer = layered.layers[h]
+        decided = ~(can_violate[h] & can_be_safe[h])[:, None]
+        columns = np.column_stack([values[h][layer.states], ~can_be_safe[h], future_costs[h][:, layer.states].T])
+        return np.where(decided, columns, 0.0)
+
+    sizes = [len(nodes) for nodes in undecided[:horizon]]
+    objective, violation, pair_costs, diagonal, inflow = [], [], [], [], []
+    for h in range(horizon):
+        pairs = (undecided[h][:, None] * n_actions + np.arange(n_actions)).ravel()
+        step = layered.transitions[h][pairs]
+        leaving = step @ exits(h + 1)
+        states = layered.layers[h].states[undecided[h]]
+        objective.append(mdp.expected_reward[states].ravel() + leaving[:, 0])
+        violation.append(leaving[:, 1])
+        pair_costs.append(per_pair[:, states].reshape(costs.n_constraints, -1) + leaving[:, 2:].T)
+        diagonal.append(sp.kron(sp.identity(sizes[h], format="csr"), np.ones((1, n_actions)), format="csr"))
+        inflow.append(step[:, undecided[h + 1]].T.tocsr())
+    # Open nodes only come from open nodes, so the non-empty layers are a prefix 0..depth-1.
+    depth = int(np.count_nonzero(sizes))
+    blocks = [[None] * depth for _ in range(depth)]
+    for h in range(depth):
+        blocks[h][h] = diagonal[h]
+        if h > 0:
+            blocks[h][h - 1] = -inflow[h - 1]
+    equality = sp.bmat(blocks, format="csr") if depth else sp.csr_matrix((0, 0))
+    initial = np.asarray(layered.initial, dtype=np.float64)
+    rhs = np.concatenate([initial[undecided[0]], np.zeros(sum(sizes[1:]))])
+    start = initial @ exits(0)
+    for array in undecided:
+        array.setflags(write=False)
+    return ChanceLP(
+        layered, tuple(undecided[:horizon]), np.concatenate([[0], np.cumsum(np.asarray(sizes) * n_actions)]),
+        np.concatenate(objective), equality, rhs, np.concatenate(violation), np.concatenate(pair_costs, axis=1),
+        float(start[0]), float(start[1]), start[2:], continuation,
+    )
+
+
+def _reachable_outcomes(layered: LayeredMDP) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Per layer h = 0..H, boolean ``(n_h,)``: can some policy reach a violating / a safe final node?
+
+    Exact: sums of positive transition probabilities are positive.
+    """
+    n_actions = layered.mdp.n_actions
+    can_violate, can_be_safe = [None] * (layered.horizon + 1), [None] * (layered.horizon + 1)
+    can_violate[-1], can_be_safe[-1] = layered.violated, ~layered.violated
+    for h in range(layered.horizon - 1, -1, -1):
+        reach = layered.transitions[h] @ np.column_stack([can_violate[h + 1], can_be_safe[h + 1]]).astype(np.float64)
+        reach = (reach > 0).reshape(-1, n_actions, 2).any(axis=1)
+        can_violate[h], can_be_safe[h] = reach[:, 0], reach[:, 1]
+    return can_violate, can_be_safe
+
+
+def _reward_optimal(mdp: FiniteMDP) -> tuple[np.ndarray, np.ndarray]:
+    """Backward induction on the MDP: V*_h(s) ``(H+1, S)`` (V*_H = 0) and the first maximising actions ``(H, S)``."""
+    values = np.zeros((mdp.horizon + 1, mdp.n_states))
+    actions = np.empty((mdp.horizon, mdp.n_states), dtype=np.int64)
+    for h in range(mdp.horizon - 1, -1, -1):
+        q_values = mdp.expected_reward + mdp.transition @ values[h + 1]
+        actions[h] = np.argmax(q_values, axis=1)
+        values[h] = q_values.max(axis=1)
+    return values, actions
+
+
+def _future_costs(mdp: FiniteMDP, actions: np.ndarray, costs: Costs) -> np.ndarray:
+    """E[Σ_{t ≥ h} c_n | S_h = s] under the deterministic Markov policy ``actions`` ``(H, S)``; ``(H+1, N, S)``."""
+    per_pair = _per_pair_costs(mdp, costs)
+    states = np.arange(mdp.n_states)
+    future = np.zeros((mdp.horizon + 1, costs.n_constraints, mdp.n_states))
+    for h in range(mdp.horizon - 1, -1, -1):
+        chosen = mdp.transition[states, actions[h]]
+        future[h] = per_pair[:, states, actions[h]] + future[h + 1] @ chosen.T
+    return future
+
+
+def _evaluate(mdp: FiniteMDP, policy, costs: Costs | None) -> tuple[float, float, np.ndarray]:
+    value = expected_return(mdp, policy)
+    if costs is None:
+        return value, float("nan"), np.zeros(0)
+    return value, violation_probability(mdp, policy, costs), np.asarray(expected_costs(mdp, policy, costs))
+
+
+def _discrepancy(*pairs) -> float:
+    """max |engine − solver| over the (engine, solver) pairs the solver reports (finite solver numbers)."""
+    gaps = [np.max(np.abs(np.atleast_1d(engine) - np.atleast_1d(solver))) for engine, solver in pairs
+            if np.size(engine) and np.all(np.isfinite(solver))]
+    return float(max(gaps)) if gaps else 0.0
+
+
+def solve_chance_constrained(mdp: FiniteMDP, costs, delta, thresholds=None, solver: str = "CLARABEL", *,
+                             collapse: bool = True, solver_options: dict | None = None) -> ConstrainedResult:
+    """The C-CMDP optimum max_π v_r^π s.t. P^π(ν(T) > 0) ≤ δ over all history-dependent policies.
+
+    Definition 3 with the thresholds θ_n of Algorithm 1: ν(τ) = max_n Σ_h c_n(s_h, a_h, s_{h+1}) − θ_n, and
+    ν = 0 is safe.
+
+    Args:
+        mdp: the MDP.
+        costs: :class:`Costs` or an ``(N, S, A, S)`` array.
+        delta: δ ∈ [0, 1] (Definition 3 asks (0, 1); the closed ends are meaningful here).
+        thresholds: θ ``(N,)``, overriding those of ``costs``.
+        solver: ``"CLARABEL"`` (default), ``"HIGHS"`` (both through cvxpy), ``"SCIPY"`` (linprog with HiGHS)
+            or ``"DUAL"`` (the Lagrangian-dual path, :func:`clhf_exact.lagrangian.solve_dual`).
+        collapse: build the layered MDP with decided nodes collapsed (same optimum, fewer variables).
+        solver_options: keyword arguments for ``cvxpy.Problem.solve`` or ``linprog``'s ``options``.
+
+    Returns:
+        A :class:`ConstrainedResult` whose policy is an :class:`AugmentedPolicy` π_h(a | s, C_h).
+
+    Raises:
+        ValueError: for δ outside [0, 1], an unknown solver, or a δ below the smallest achievable
+            violation probability (the message states it).
+    """
+    delta = check_delta(delta, low_open=False, high_open=False)
+    solver = _check_solver(solver, LP_SOLVERS + (DUAL,))
+    costs = as_costs(costs, thresholds, mdp)
+    start = time.perf_counter()
+    layered = layered_mdp(mdp, costs) if collapse else build_layered_mdp(mdp, costs, collapse=False)
+
+    if solver == DUAL:
+        can_violate, can_be_safe = _reachable_outcomes(layered)
+        open_nodes = sum(int(np.count_nonzero(v & s)) for v, s in zip(can_violate[:-1], can_be_safe[:-1]))
+        build_time = time.perf_counter() - start
+        start = time.perf_counter()
+        dual = solve_dual(layered, delta)
+        solve_time = time.perf_counter() - start
+        value, violation, cost_values = _evaluate(mdp, dual.policy, costs)
+        low_costs = np.asarray(expected_costs(mdp, dual.low.policy(), costs))
+        high_costs = np.asarray(expected_costs(mdp, dual.high.policy(), costs))
+        lp_costs = (1.0 - dual.weight) * low_costs + dual.weight * high_costs
+        return _chance_result(
+            "optimal", value, dual.dual_value, dual.policy, violation, dual.violation_probability, cost_values,
+            lp_costs, delta, np.array([dual.lam]), DUAL, build_time, solve_time, solve_time,
+            open_nodes * mdp.n_actions, open_nodes + 1, dual.iterations,
+        )
+
+    smallest = safest_policy(layered).violation_probability
+    if smallest > delta + VIOLATION_TOLERANCE:
+        raise ValueError(infeasible_message(delta, smallest))
+    problem = chance_lp(layered)
+    build_time = time.perf_counter() - start
+    solution = _solve_lp(problem.linear_program(delta), solver, solver_options)
+    if solution.x is None:
+        if solution.status.startswith("infeasible"):
+            raise ValueError(
+                f"delta: solver {solver} reports the C-CMDP LP {solution.status!r} for delta = {delta!r}, which is "
+                f"within solver tolerance of the smallest achievable violation probability {smallest:.12g} "
+                "(exact backward induction); use solver='DUAL' (exact) or a slightly larger delta"
+            )
+        raise RuntimeError(f"solver: {solver} failed on the C-CMDP LP with status {solution.status!r}")
+    policy = problem.policy(solution.x)
+    value, violation, cost_values = _evaluate(mdp, policy, costs)
+    return _chance_result(
+        solution.status, value, float(problem.objective @ solution.x + problem.constant_value), policy, violation,
+        float(problem.violation @ solution.x + problem.constant_violation), cost_values,
+        problem.costs @ solution.x + problem.constant_costs, delta, solution.multipliers, solver, build_time,
+        solution.solve_time, solution.solver_time, problem.n_variables, problem.equality.shape[0] + 1,
+        solution.iterations,
+    )
+
+
+def _chance_result(status, value, lp_value, policy, violation, lp_violation, cost_values, lp_costs, delta,
+                   multipliers, solver, build_time, solve_time, solver_time, n_variables, n_constraints,
+                   iterations) -> ConstrainedResult:
+    discrepancy = _discrepancy((value, lp_value), (violation, lp_violation), (cost_values, lp_costs))
+    gap = delta - violation
+    message = (
+        f"C-CMDP {status} ({solver}): return {value:.10g}, violation probability {violation:.6g} "
+        f"(delta = {delta:g}, multiplier {float(multipliers[0]):.6g}); exact re-evaluation differs from the "
+        f"solver's numbers by {discrepancy:.2e}"
+    )
+    return ConstrainedResult(
+        "C-CMDP", status, message, value, lp_value, policy, violation, lp_violation, cost_values, lp_costs, delta,
+        multipliers, gap, discrepancy, solver, build_time, solve_time, solver_time, n_variables, n_constraints,
+        iterations,
+    )
+
+
+def min_violation_probability(mdp: FiniteMDP, costs, thresholds=None, *, solver: str = DUAL,
+                              solver_options: dict | None = None) -> float:
+    """min_π P^π(ν(T) > 0) over all history-dependent policies: the smallest δ for which the C-CMDP is feasible.
+
+    Args:
+        mdp, costs, thresholds: as in :func:`solve_chance_constrained`.
+        solver: ``"DUAL"`` (default: backward induction on the layered MDP minimising the violation, the λ → ∞
+            end of the dual path, :func:`clhf_exact.lagrangian.safest_policy`; exact up to float round-off,
+            and the value the infeasibility errors quote) or ``"CLARABEL"``, ``"HIGHS"``, ``"SCIPY"`` (the
+            occupancy LP with the violation as objective, to solver tolerance; ~500× slower on FrozenLake).
+        solver_options: as in :func:`solve_chance_constrained`.
+    """
+    solver = _check_solver(solver, LP_SOLVERS + (DUAL,))
+    layered = layered_mdp(mdp, as_costs(costs, thresholds, mdp))
+    if solver == DUAL:
+        return safest_policy(layered).violation_probability
+    problem = chance_lp(layered)
+    lp = _LinearProgram(-problem.violation, problem.equality, problem.rhs,
+                        sp.csr_matrix((0, problem.n_variables)), np.zeros(0))
+    solution = _solve_lp(lp, solver, solver_options)
+    if solution.x is None:
+        raise RuntimeError(f"solver: {solver} failed on the smallest-violation LP with status {solution.status!r}")
+    return float(np.clip(problem.violation @ solution.x + problem.constant_violation, 0.0, 1.0))
+
+
+# ----------------------------------------------------------------------------------------------------------
+# The E-CMDP and the unconstrained problem on the plain MDP
+
+
+def expected_lp_matrices(mdp: FiniteMDP, costs: Costs) -> dict:
+    """The sparse pieces of the E-CMDP occupancy LP over d ``(H, S, A)``, flattened row-major.
+
+    Returns a dict with ``objective`` ``(H·S·A,)``, ``equality`` CSR ``(H·S, H·S·A)`` with ``rhs`` (flow
+    conservation, one row per (h, s)), and ``costs`` ``(N, H·S·A)`` (c̄_n at each (h, s, a)).
+    """
+    n_states, n_actions, horizon = mdp.n_states, mdp.n_actions, mdp.horizon
+    action_sum = sp.kron(sp.identity(n_states, format="csr"), np.ones((1, n_actions)), format="csr")
+    inflow = sp.csr_matrix(mdp.transition.reshape(n_states * n_actions, n_states).T)
+    equality = (
+        sp.kron(sp.identity(horizon, format="csr"), action_sum, format="csr")
+        - sp.kron(sp.eye(horizon, k=-1, format="csr"), inflow, format="csr")
+    ).tocsr()
+    rhs = np.concatenate([mdp.initial, np.zeros((horizon - 1) * n_states)])
+    objective = np.tile(mdp.expected_reward.ravel(), horizon)
+    per_pair = _per_pair_costs(mdp, costs).reshape(costs.n_constraints, -1)
+    return {"objective": objective, "equality": equality, "rhs": rhs, "costs": np.tile(per_pair, (1, horizon))}
+
+
+def _smallest_max_expected_cost(pieces: dict, solver: str, options: dict | None) -> float:
+    """min_π max_n v_{c_n}^π, by the LP min t s.t. v_{c_n} ≤ t with t = t⁺ − t⁻ (both ≥ 0)."""
+    n_constraints, n_pairs = pieces["costs"].shape
+    free = np.ones((n_constraints, 1))
+    inequality = sp.hstack([sp.csr_matrix(pieces["costs"]), -free, free], format="csr")
+    equality = sp.hstack([pieces["equality"], sp.csr_matrix((pieces["equality"].shape[0], 2))], format="csr")
+    objective = np.concatenate([np.zeros(n_pairs), [-1.0, 1.0]])
+    solution = _solve_lp(_LinearProgram(objective, equality, pieces["rhs"], inequality, np.zeros(n_constraints)),
+                         solver, options)
+    if solution.x is None:
+        raise RuntimeError(f"solver: {solver} failed on the smallest-expected-cost LP with status {solution.status!r}")
+    return float(solution.x[-2] - solution.x[-1])
+
+
+def solve_expected_constrained(mdp: FiniteMDP, costs, solver: str = "CLARABEL", *,
+                               solver_options: dict | None = None) -> ConstrainedResult:
+    """The E-CMDP optimum max_π v_r^π s.t. v_{c_n}^π(P_1) ≤ 0 for every n (Definition 4).
+
+    The thresholds of a :class:`Costs` do not enter the constraints (Definition 4 has none, as in
+    :func:`clhf_exact.evaluation.expected_costs`); they only define the reported violation probability.
+
+    Args:
+        mdp: the MDP.
+        costs: :class:`Costs` or an ``(N, S, A, S)`` array.
+        solver: ``"CLARABEL"`` (default), ``"HIGHS"`` or ``"SCIPY"``.
+        solver_options: keyword arguments for ``cvxpy.Problem.solve`` or ``linprog``'s ``options``.
+
+    Returns:
+        A :class:`ConstrainedResult` whose policy is a :class:`MarkovPolicy` ``(H, S, A)``.
+
+    Raises:
+        ValueError: if no policy satisfies the constraints (the message states min_π max_n v_{c_n}^π).
+    """
+    solver = _check_solver(solver, LP_SOLVERS)
+    costs = as_costs(costs, mdp=mdp)
+    start = time.perf_counter()
+    pieces = expected_lp_matrices(mdp, costs)
+    lp = _LinearProgram(pieces["objective"], pieces["equality"], pieces["rhs"], sp.csr_matrix(pieces["costs"]),
+                        np.zeros(costs.n_constraints))
+    build_time = time.perf_counter() - start
+    solution = _solve_lp(lp, solver, solver_options)
+    if solution.x is None:
+        if not solution.status.startswith("infeasible"):
+            raise RuntimeError(f"solver: {solver} failed on the E-CMDP LP with status {solution.status!r}")
+        smallest = _smallest_max_expected_cost(pieces, solver, solver_options)
+        raise ValueError(
+            f"costs: the expected constraints max_n v_c_n <= 0 are infeasible ({solver} reports "
+            f"{solution.status!r}): the smallest achievable max_n v_c_n is {smallest:.9g}; expected it <= 0"
+        )
+    shape = (mdp.horizon, mdp.n_states, mdp.n_actions)
+    policy = MarkovPolicy(_normalise(solution.x.reshape(shape)))
+    value, violation, cost_values = _evaluate(mdp, policy, costs)
+    lp_value = float(lp.objective @ solution.x)
+    lp_costs = pieces["costs"] @ solution.x
+    discrepancy = _discrepancy((value, lp_value), (cost_values, lp_costs))
+    gap = -float(np.max(cost_values))
+    message = (
+        f"E-CMDP {solution.status} ({solver}): return {value:.10g}, max_n v_c_n {-gap:.6g}; exact re-evaluation "
+        f"differs from the solver's numbers by {discrepancy:.2e}"
+    )
+    return ConstrainedResult(
+        "E-CMDP", solution.status, message, value, lp_value, policy, violation, float("nan"), cost_values, lp_costs,
+        None, solution.multipliers, gap, discrepancy, solver, build_time, solution.solve_time, solution.solver_time,
+        lp.n_variables, lp.n_constraints, solution.iterations,
+    )
+
+
+def optimal_value(mdp: FiniteMDP) -> float:
+    """The unconstrained optimum max_π v_r^π(P_1) (Definition 2), by backward induction."""
+    values, _ = _reward_optimal(mdp)
+    return float(mdp.initial @ values[0])
+
+
+def solve_unconstrained(mdp: FiniteMDP, costs=None, thresholds=None) -> ConstrainedResult:
+    """The unconstrained optimum by backward induction, as a :class:`ConstrainedResult`.
+
+    The policy is the deterministic Markov policy playing the first maximising action; with ``costs`` its
+    violation probability and expected costs are reported (other optimal policies may violate less:
+    :func:`clhf_exact.lagrangian.lagrangian_policy` at λ = 0 gives the least-violating one).
+    """
+    costs = None if costs is None else as_costs(costs, thresholds, mdp)
+    start = time.perf_counter()
+    values, actions = _reward_optimal(mdp)
+    lp_value = float(mdp.initial @ values[0])
+    solve_time = time.perf_counter() - start
+    policy = MarkovPolicy.deterministic(actions, mdp.n_actions)
+    value, violation, cost_values = _evaluate(mdp, policy, costs)
+    discrepancy = _discrepancy((value, lp_value))
+    n_constraints = 0 if costs is None else costs.n_constraints
+    message = f"unconstrained optimum {value:.10g} (backward induction); re-evaluation differs by {discrepancy:.2e}"
+    return ConstrainedResult(
+        "unconstrained", "optimal", message, value, lp_value, policy, violation, float("nan"), cost_values,
+        np.full(n_constraints, np.nan), None, np.zeros(0), float("nan"), discrepancy, "BACKWARD_INDUCTION", 0.0,
+        solve_time, solve_time, mdp.horizon * mdp.n_states * mdp.n_actions, mdp.horizon * mdp.n_states, mdp.horizon,
+    )
