@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import clhf_exact as ce
-from clhf_exact.testing import cost_functions, finite_mdps, logit_tables, markov_policies, problems
+from clhf_exact.testing import central_difference, cost_functions, finite_mdps, logit_tables, markov_policies, problems
 from clhf_exact.trajectories import (
     count_trajectories,
     enumerate_trajectories,
@@ -19,15 +19,6 @@ from clhf_exact.trajectories import (
 )
 
 PROPERTY = settings(max_examples=60, deadline=None)
-
-
-def _finite_difference(function, logits, eps=1e-6):
-    gradient = np.zeros_like(logits)
-    for index in np.ndindex(logits.shape):
-        step = np.zeros_like(logits)
-        step[index] = eps
-        gradient[index] = (function(logits + step) - function(logits - step)) / (2 * eps)
-    return gradient
 
 
 @PROPERTY
@@ -75,7 +66,7 @@ def test_theorem_2_gradient_matches_autograd_and_finite_differences(data):
     theorem = ce.violation_probability_gradient(mdp, logits, costs, baseline=False)
     remark = ce.violation_probability_gradient(mdp, logits, costs, baseline=True)
     autograd = ce.violation_probability_gradient_autograd(mdp, logits, costs)
-    numeric = _finite_difference(lambda z: ce.violation_probability(mdp, ce.softmax(z), costs), logits)
+    numeric = central_difference(lambda z: ce.violation_probability(mdp, ce.softmax(z), costs), logits)
     np.testing.assert_allclose(theorem, remark, atol=1e-13)
     np.testing.assert_allclose(theorem, autograd, atol=1e-12)
     np.testing.assert_allclose(theorem, numeric, atol=1e-7)
@@ -115,7 +106,7 @@ def test_cost_augmented_policies(data):
         tables[h] = table
         return ce.violation_probability(mdp, ce.AugmentedPolicy.from_logits(layered, tables), costs)
 
-    np.testing.assert_allclose(theorem[h], _finite_difference(probability_of_layer, logits[h]), atol=1e-7)
+    np.testing.assert_allclose(theorem[h], central_difference(probability_of_layer, logits[h]), atol=1e-7)
 
 
 @settings(max_examples=30, deadline=None)

@@ -10,7 +10,7 @@ from __future__ import annotations
 from fractions import Fraction
 
 from clhf_exact.claims.base import CheckConfig, ClaimResult, Correction
-from clhf_exact.envs.frozen_lake import FROZEN_LAKE_VARIANTS, frozen_lake, frozen_lake_variant
+from clhf_exact.envs.frozen_lake import FROZEN_LAKE_VARIANTS, frozen_lake
 from clhf_exact.optimal import min_violation_probability, solve_chance_constrained, solve_unconstrained
 
 CLAIM = "Section 6.1"

@@ -23,7 +23,7 @@ from clhf_exact.gradients import (
     violation_probability_gradient_autograd,
 )
 from clhf_exact.policy import softmax
-from clhf_exact.testing.random import random_problem
+from clhf_exact.testing.random import central_difference, random_problem
 
 CLAIM = "Theorem 2"
 STATEMENT = (
@@ -49,15 +49,6 @@ def remark_2_estimator(mdp, logits, costs):
     return violation_probability_gradient(mdp, logits, costs, baseline=True)
 
 
-def _central_difference(function, logits, eps=1e-6):
-    gradient = np.zeros_like(logits)
-    for index in np.ndindex(logits.shape):
-        step = np.zeros_like(logits)
-        step[index] = eps
-        gradient[index] = (function(logits + step) - function(logits - step)) / (2 * eps)
-    return gradient
-
-
 def check_identity(estimator: Estimator = theorem_2_estimator, *, n_instances: int = 40, n_finite_difference: int = 10,
                    seed: int = 0) -> dict:
     """Largest discrepancies between ``estimator`` and the independent derivatives over random instances.
@@ -77,7 +68,7 @@ def check_identity(estimator: Estimator = theorem_2_estimator, *, n_instances: i
         worst_remark = max(worst_remark, float(np.max(np.abs(remark_2_estimator(mdp, logits, costs) - autograd))))
         largest_gradient = max(largest_gradient, float(np.max(np.abs(autograd))))
         if instance < n_finite_difference:
-            numeric = _central_difference(lambda z, m=mdp, c=costs: violation_probability(m, softmax(z), c), logits)
+            numeric = central_difference(lambda z, m=mdp, c=costs: violation_probability(m, softmax(z), c), logits)
             worst_difference = max(worst_difference, float(np.max(np.abs(estimate - numeric))))
         layered = build_layered_mdp(mdp, costs, collapse=False)
         final = layered.layers[-1]

@@ -31,3 +31,13 @@ def random_problem(rng: np.random.Generator, max_states: int = 4, max_actions: i
     mdp = random_mdp(rng, int(rng.integers(1, max_states + 1)), int(rng.integers(1, max_actions + 1)),
                      int(rng.integers(1, max_horizon + 1)))
     return mdp, random_costs(rng, mdp, int(rng.integers(1, max_constraints + 1)))
+
+
+def central_difference(function, point: np.ndarray, eps: float = 1e-6) -> np.ndarray:
+    """∂function/∂point by central differences with step ``eps``; same shape as ``point``."""
+    gradient = np.zeros_like(point)
+    for index in np.ndindex(point.shape):
+        step = np.zeros_like(point)
+        step[index] = eps
+        gradient[index] = (function(point + step) - function(point - step)) / (2 * eps)
+    return gradient
