@@ -1,0 +1,527 @@
+"""Parameter sweeps (seeds × dataset sizes × methods) that run locally with joblib or on a Dask cluster.
+
+- :func:`grid` builds the parameter points, the product of the axes in a fixed order; each :class:`Point` has a
+  stable :attr:`Point.key`, a hash of its parameters;
+- :func:`run_sweep` calls ``function(**point)`` for every point not yet done and saves each result as soon as it
+  arrives, one JSON file per point under ``out_dir``, so a rerun reuses finished points and an interrupted sweep
+  resumes; backends ``"joblib"`` (processes on this machine), ``"dask"`` (a ``distributed.Client``, e.g. on a
+  cluster) and ``"serial"``;
+- :func:`load_sweep` reads what a sweep saved, :func:`to_table` flattens it into rows;
+- :func:`learning_point` is a small real experiment (data collection, convex ERM, exact metrics) for tests and docs.
+
+Reproducibility rule: ``function`` receives ``seed`` from the grid and must draw all its randomness from its own
+``numpy.random.default_rng(seed)``. Its result then depends on the parameters only, not on the backend, the worker
+or the order in which points run, which is what makes the joblib and Dask runs give identical numbers.
+
+``function`` must be a picklable callable (a module-level function) and return a dict of numbers (``str`` keys;
+int, float or bool values, numpy scalars included); NaN and ±inf are saved as Python's ``json`` writes them. A
+point that raises is recorded with its traceback in :attr:`SweepResult.failures` (and in ``out_dir/failed/``)
+and the other points go on; a rerun retries it.
+
+Layout of ``out_dir``: ``points/<key>.json`` holds ``{"format", "function", "key", "params", "result", "seconds"}``;
+``failed/<key>.json`` holds the traceback of the last failed attempt. Files are written to a temporary name and
+renamed (``os.replace``), so an interruption never leaves a half-written result that a rerun would trust.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import hashlib
+import itertools
+import json
+import math
+import numbers
+import os
+import tempfile
+import time
+import traceback
+import warnings
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from clhf_exact._validation import check_positive_int
+from clhf_exact.decision import fit_tabular_convex
+from clhf_exact.feedback import ClearFeedback, collect_iid
+from clhf_exact.metrics import exact_metrics
+from clhf_exact.policy import MarkovPolicy
+from clhf_exact.testing import random_costs, random_mdp
+
+#: The ``format`` field of a saved point; a file with another format is not reused.
+POINT_FORMAT = "clhf-sweep-point/1"
+
+BACKENDS = ("joblib", "dask", "serial")
+
+_KEY_LENGTH = 16
+
+
+def _canonical(params: Mapping) -> str:
+    return json.dumps(dict(params), sort_keys=True, separators=(",", ":"), allow_nan=False)
+
+
+def _check_value(name: str, value) -> None:
+    # Only JSON scalars: the key is a hash of the JSON text, and the saved params must read back equal.
+    if value is None or isinstance(value, (bool, int, str)):
+        return
+    if isinstance(value, float) and math.isfinite(value):
+        return
+    raise ValueError(f"{name}: expected a JSON scalar (str, int, finite float, bool or None), got "
+                     f"{type(value).__name__} {value!r}")
+
+
+class Point(Mapping):
+    """One immutable parameter point: a mapping name → JSON scalar, with a stable :attr:`key`.
+
+    ``function(**point)`` passes the parameters as keyword arguments.
+    """
+
+    __slots__ = ("_params", "_key")
+
+    def __init__(self, params: Mapping) -> None:
+        if not isinstance(params, Mapping):
+            raise ValueError(f"params: expected a mapping of parameter names to values, got {type(params).__name__}")
+        checked = {}
+        for name, value in params.items():
+            if not isinstance(name, str) or not name.isidentifier():
+                raise ValueError(f"params: expected parameter names that are Python identifiers, got {name!r}")
+            # numpy scalars (np.arange seeds) become the Python scalars their JSON reads back as.
+            value = value.item() if isinstance(value, np.generic) else value
+            _check_value(f"params[{name!r}]", value)
+            checked[name] = value
+        self._params = checked
+        self._key = hashlib.sha256(_canonical(self._params).encode()).hexdigest()[:_KEY_LENGTH]
+
+    @property
+    def key(self) -> str:
+        """The first 16 hex digits of the SHA-256 of the parameters' sorted JSON; it names the point's file."""
+        return self._key
+
+    def __getitem__(self, name: str):
+        return self._params[name]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._params)
+
+    def __len__(self) -> int:
+        return len(self._params)
+
+    def __hash__(self) -> int:
+        return hash(self._key)
+
+    def __eq__(self, other) -> bool:
+        if isinstance(other, Point):
+            return self._key == other._key and self._params == other._params
+        return NotImplemented if not isinstance(other, Mapping) else self._params == dict(other)
+
+    def __repr__(self) -> str:
+        return f"Point({self._params!r})"
+
+    def __reduce__(self):
+        return Point, (self._params,)
+
+
+def grid(**axes: Sequence) -> list[Point]:
+    """The product of the axes as :class:`Point` s, the last axis varying fastest.
+
+    Example: ``grid(seed=[0, 1], n_trajectories=[50, 200], method=["logistic"])`` gives 4 points, from
+    ``{seed: 0, n_trajectories: 50, method: "logistic"}`` to ``{seed: 1, n_trajectories: 200, ...}``.
+
+    Args:
+        axes: parameter name → non-empty list (or tuple, range, 1-d array) of distinct JSON scalars.
+    """
+    if not axes:
+        raise ValueError("axes: expected at least one axis, e.g. grid(seed=[0, 1]), got none")
+    values = []
+    for name, axis in axes.items():
+        if isinstance(axis, np.ndarray) and axis.ndim == 1:
+            axis = axis.tolist()
+        if isinstance(axis, (str, bytes, Mapping)) or not isinstance(axis, Sequence):
+            raise ValueError(f"{name}: expected a list of values, got {type(axis).__name__} {axis!r}")
+        axis = list(axis)
+        if not axis:
+            raise ValueError(f"{name}: expected at least one value, got an empty list")
+        axis = [value.item() if isinstance(value, np.generic) else value for value in axis]
+        for value in axis:
+            _check_value(name, value)
+        texts = [json.dumps(value) for value in axis]
+        if len(set(texts)) != len(texts):
+            raise ValueError(f"{name}: expected distinct values, got {axis!r}")
+        values.append(axis)
+    names = list(axes)
+    return [Point(dict(zip(names, combination))) for combination in itertools.product(*values)]
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepFailure:
+    """A point whose function raised (or whose worker died).
+
+    Attributes:
+        key: the point's key.
+        params: the point.
+        traceback: the formatted traceback (or the error reported by the cluster).
+    """
+
+    key: str
+    params: Point
+    traceback: str
+
+    @property
+    def message(self) -> str:
+        """The last line of the traceback, e.g. ``"ValueError: method: ..."``."""
+        lines = self.traceback.strip().splitlines()
+        return lines[-1] if lines else ""
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepResult:
+    """The outcome of :func:`run_sweep` (or what :func:`load_sweep` read).
+
+    Attributes:
+        points: the points, in the order given.
+        results: ``results[i]`` is the dict returned for ``points[i]``, ``None`` if that point failed or is not done.
+        reused: keys of the points whose saved result was read instead of recomputed.
+        computed: keys of the points computed in this run, in completion order.
+        failures: the points that failed, in completion order.
+        out_dir: where the results are saved.
+    """
+
+    points: tuple[Point, ...]
+    results: tuple[dict | None, ...]
+    reused: tuple[str, ...]
+    computed: tuple[str, ...]
+    failures: tuple[SweepFailure, ...]
+    out_dir: Path
+
+    @property
+    def ok(self) -> bool:
+        """Whether every point has a result."""
+        return all(result is not None for result in self.results)
+
+    def result(self, point: Mapping) -> dict | None:
+        """The result of ``point`` (a :class:`Point` or a plain dict of its parameters)."""
+        key = point.key if isinstance(point, Point) else Point(point).key
+        for candidate, result in zip(self.points, self.results):
+            if candidate.key == key:
+                return result
+        raise ValueError(f"point: expected one of the sweep's {len(self.points)} points, got {dict(point)!r}")
+
+
+def _function_name(function: Callable) -> str:
+    return f"{getattr(function, '__module__', '?')}.{getattr(function, '__qualname__', type(function).__name__)}"
+
+
+def _check_result(result) -> dict:
+    if not isinstance(result, Mapping):
+        raise ValueError(f"function: expected it to return a dict of numbers, got {type(result).__name__}")
+    checked = {}
+    for name, value in result.items():
+        if not isinstance(name, str):
+            raise ValueError(f"function: expected a result with str keys, got key {name!r}")
+        if isinstance(value, (bool, np.bool_)):
+            checked[name] = bool(value)
+        elif isinstance(value, numbers.Integral):
+            checked[name] = int(value)
+        elif isinstance(value, numbers.Real):
+            checked[name] = float(value)
+        else:
+            raise ValueError(f"function: expected a result of numbers, got {name!r}: {type(value).__name__} {value!r}")
+    return checked
+
+
+def _evaluate(function: Callable, key: str, params: dict) -> tuple[str, bool, object, float]:
+    """Run one point on a worker: (key, succeeded, result dict or traceback text, seconds)."""
+    started = time.perf_counter()
+    try:
+        result = _check_result(function(**params))
+    except Exception:
+        return key, False, traceback.format_exc(), time.perf_counter() - started
+    return key, True, result, time.perf_counter() - started
+
+
+def _write_json(path: Path, content: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    descriptor, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(descriptor, "w") as handle:
+            # Insertion order, not sorted: reused and fresh results then list the parameters and metrics alike.
+            json.dump(content, handle, indent=1)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+
+
+def _read_saved(path: Path) -> dict | None:
+    """A saved point, or None if the file is unreadable or of another format (it is then recomputed)."""
+    try:
+        content = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(content, dict) or content.get("format") != POINT_FORMAT or not isinstance(
+            content.get("result"), dict) or not isinstance(content.get("params"), dict):
+        return None
+    return content
+
+
+def _check_points(points) -> tuple[Point, ...]:
+    if isinstance(points, (str, bytes, Mapping)) or not isinstance(points, Sequence):
+        raise ValueError(f"points: expected a list of points (e.g. from grid()), got {type(points).__name__}")
+    checked = tuple(point if isinstance(point, Point) else Point(point) for point in points)
+    keys = [point.key for point in checked]
+    if len(set(keys)) != len(keys):
+        duplicate = next(point for point in checked if keys.count(point.key) > 1)
+        raise ValueError(f"points: expected distinct points, got {dict(duplicate)!r} more than once")
+    return checked
+
+
+def _check_n_jobs(n_jobs) -> None:
+    if n_jobs is None:
+        return
+    if isinstance(n_jobs, (bool, np.bool_)) or not isinstance(n_jobs, (int, np.integer)) or n_jobs == 0:
+        raise ValueError(f"n_jobs: expected None or a non-zero integer (-1 = all cores), got {n_jobs!r}")
+
+
+def _run_joblib(function, todo, n_jobs) -> Iterator[tuple]:
+    import joblib
+
+    tasks = (joblib.delayed(_evaluate)(function, point.key, dict(point)) for point in todo)
+    try:
+        parallel = joblib.Parallel(n_jobs=n_jobs, return_as="generator_unordered")
+    except ValueError:
+        # joblib < 1.4 has no unordered generator; the ordered one still hands over each result as it is ready.
+        parallel = joblib.Parallel(n_jobs=n_jobs, return_as="generator")
+    yield from parallel(tasks)
+
+
+def _run_dask(function, todo, client, n_jobs) -> Iterator[tuple]:
+    from distributed import Client, LocalCluster, as_completed
+
+    own_cluster = client is None
+    if own_cluster:
+        cluster = LocalCluster(n_workers=n_jobs, threads_per_worker=1, processes=True, dashboard_address=None)
+        client = Client(cluster)
+    try:
+        # pure=False: a rerun must recompute a point the same client already holds a (possibly failed) future for.
+        futures = {client.submit(_evaluate, function, point.key, dict(point), pure=False): point.key for point in todo}
+        for future in as_completed(futures):
+            key = futures[future]
+            try:
+                outcome = future.result()
+            except Exception:
+                # A worker that died (or a function that could not be unpickled) loses one point, not the sweep.
+                outcome = (key, False, traceback.format_exc(), float("nan"))
+            future.release()
+            yield outcome
+    finally:
+        if own_cluster:
+            client.close()
+            cluster.close()
+
+
+def run_sweep(function: Callable, points, *, out_dir, backend: str = "joblib", n_jobs: int | None = None,
+              client=None, progress: bool = True) -> SweepResult:
+    """Run ``function(**point)`` for every point without a saved result, saving each result as it arrives.
+
+    Args:
+        function: a picklable (module-level) function of the points' parameters returning a dict of numbers; it
+            must build its randomness from ``numpy.random.default_rng(seed)`` with ``seed`` a parameter, so that
+            every backend gives the same numbers (module docstring).
+        points: a list of :class:`Point` (from :func:`grid`) or of plain dicts.
+        out_dir: the directory of the saved results (created if missing); a point with a saved result of the same
+            function is reused, not recomputed.
+        backend: ``"joblib"`` (``joblib.Parallel``, processes by default), ``"dask"`` (``distributed``) or
+            ``"serial"`` (this process, for debugging).
+        n_jobs: joblib: ``joblib.Parallel``'s ``n_jobs`` (``None`` = joblib's default, 1 unless set by
+            ``joblib.parallel_config``; -1 = all cores). Dask without ``client``: the number of worker processes of
+            the ``LocalCluster`` (``None`` = one per core). Must be ``None`` with ``client`` or ``"serial"``.
+        client: a ``distributed.Client`` (backend ``"dask"`` only), e.g. ``Client("tcp://scheduler:8786")``; if
+            ``None``, a ``LocalCluster`` is started and closed afterwards. The function and its module must be
+            importable on the workers.
+        progress: show a tqdm progress bar.
+
+    Returns:
+        :class:`SweepResult`. Failed points do not stop the sweep; they are in ``failures`` and a warning names them.
+    """
+    if not callable(function):
+        raise ValueError(f"function: expected a callable, got {type(function).__name__}")
+    points = _check_points(points)
+    if backend not in BACKENDS:
+        raise ValueError(f"backend: expected one of {BACKENDS}, got {backend!r}")
+    _check_n_jobs(n_jobs)
+    if client is not None and backend != "dask":
+        raise ValueError(f"client: expected None with backend {backend!r} (a client is for backend 'dask'), got "
+                         f"{type(client).__name__}")
+    if n_jobs is not None and (backend == "serial" or client is not None):
+        raise ValueError(f"n_jobs: expected None with {'a client' if client is not None else 'backend serial'} "
+                         f"(the parallelism is set there), got {n_jobs!r}")
+    if backend == "dask" and client is None and n_jobs is not None and n_jobs < 1:
+        raise ValueError(f"n_jobs: expected a positive number of LocalCluster workers, got {n_jobs!r}")
+    if not isinstance(progress, (bool, np.bool_)):
+        raise ValueError(f"progress: expected a bool, got {progress!r}")
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise ValueError(f"out_dir: expected a directory, got the file {str(out_dir)!r}")
+    name = _function_name(function)
+
+    results: dict[str, dict] = {}
+    reused = []
+    for point in points:
+        saved = _read_saved(out_dir / "points" / f"{point.key}.json")
+        if saved is None:
+            continue
+        if saved.get("function") != name:
+            raise ValueError(f"out_dir: expected results of function {name}, got a result of {saved.get('function')} "
+                             f"for point {dict(point)!r}; use another out_dir for another function")
+        results[point.key] = saved["result"]
+        reused.append(point.key)
+    todo = [point for point in points if point.key not in results]
+
+    by_key = {point.key: point for point in points}
+    computed, failures = [], []
+    if todo:
+        if backend == "joblib":
+            outcomes = _run_joblib(function, todo, n_jobs)
+        elif backend == "dask":
+            outcomes = _run_dask(function, todo, client, n_jobs)
+        else:
+            outcomes = (_evaluate(function, point.key, dict(point)) for point in todo)
+        # closing(): an error while saving must still shut down the workers (and a LocalCluster started here).
+        with contextlib.closing(outcomes), tqdm(outcomes, total=len(todo), disable=not progress,
+                                                 desc=f"sweep ({backend})", unit="point") as bar:
+            for key, succeeded, payload, seconds in bar:
+                point = by_key[key]
+                failure_path = out_dir / "failed" / f"{key}.json"
+                if succeeded:
+                    _write_json(out_dir / "points" / f"{key}.json",
+                                {"format": POINT_FORMAT, "function": name, "key": key, "params": dict(point),
+                                 "result": payload, "seconds": seconds})
+                    failure_path.unlink(missing_ok=True)
+                    results[key] = payload
+                    computed.append(key)
+                else:
+                    _write_json(failure_path, {"format": POINT_FORMAT, "function": name, "key": key,
+                                               "params": dict(point), "traceback": payload})
+                    failures.append(SweepFailure(key, point, payload))
+                    bar.set_postfix(failed=len(failures))
+    if failures:
+        warnings.warn(f"{len(failures)} of {len(points)} sweep points failed (tracebacks in SweepResult.failures and "
+                      f"{out_dir / 'failed'}); first: {dict(failures[0].params)!r}: {failures[0].message}",
+                      RuntimeWarning, stacklevel=2)
+    return SweepResult(points, tuple(results.get(point.key) for point in points), tuple(reused), tuple(computed),
+                       tuple(failures), out_dir)
+
+
+def _sort_key(point: Point) -> tuple:
+    # Type names first, so that mixed-type values of one parameter never get compared.
+    return tuple((name, type(point[name]).__name__, "" if point[name] is None else point[name])
+                 for name in sorted(point))
+
+
+def load_sweep(out_dir) -> SweepResult:
+    """Every result saved under ``out_dir`` (all in ``reused``), with the failures recorded there.
+
+    Points are sorted by their parameters (names alphabetically, then values); failed points that have no result
+    come last with result ``None``.
+    """
+    out_dir = Path(out_dir)
+    if not out_dir.is_dir():
+        raise ValueError(f"out_dir: expected an existing sweep directory, got {str(out_dir)!r}")
+    saved = {}
+    for path in sorted((out_dir / "points").glob("*.json")):
+        content = _read_saved(path)
+        if content is not None:
+            point = Point(content["params"])
+            saved[point.key] = (point, content["result"])
+    failures = []
+    for path in sorted((out_dir / "failed").glob("*.json")):
+        try:
+            content = json.loads(path.read_text())
+            point = Point(content["params"])
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+        if point.key not in saved:
+            failures.append(SweepFailure(point.key, point, str(content.get("traceback", ""))))
+    ordered = sorted((point for point, _ in saved.values()), key=_sort_key)
+    failures.sort(key=lambda failure: _sort_key(failure.params))
+    points = tuple(ordered) + tuple(failure.params for failure in failures)
+    results = tuple(saved[point.key][1] for point in ordered) + (None,) * len(failures)
+    return SweepResult(points, results, tuple(point.key for point in ordered), (), tuple(failures), out_dir)
+
+
+def to_table(result: SweepResult, *, as_frame: bool | None = None):
+    """One row per point with a result: its parameters, then the result's entries.
+
+    Args:
+        result: a :class:`SweepResult`.
+        as_frame: ``True``: a pandas DataFrame (pandas required); ``False``: a list of dicts; ``None``: a DataFrame
+            if pandas is importable, else the list (pandas is not a dependency of this package).
+    """
+    if not isinstance(result, SweepResult):
+        raise ValueError(f"result: expected a SweepResult, got {type(result).__name__}")
+    if as_frame not in (None, True, False):
+        raise ValueError(f"as_frame: expected None, True or False, got {as_frame!r}")
+    rows = []
+    for point, values in zip(result.points, result.results):
+        if values is None:
+            continue
+        clash = set(point) & set(values)
+        if clash:
+            raise ValueError(f"result: expected result entries distinct from the parameter names, got both for "
+                             f"{sorted(clash)}")
+        rows.append({**point, **values})
+    if as_frame is False:
+        return rows
+    try:
+        import pandas
+    except ImportError:
+        if as_frame:
+            raise ImportError("to_table(as_frame=True) needs pandas; install it or pass as_frame=False") from None
+        return rows
+    return pandas.DataFrame(rows)
+
+
+#: The learning problem of :func:`learning_point`: a random MDP (S, A, H) = (4, 2, 5) with one constraint.
+LEARNING_SHAPE = (4, 2, 5)
+LEARNING_METHODS = ("logistic", "squared")
+
+
+def learning_point(seed: int, n_trajectories: int, method: str = "logistic", *, env_seed: int = 12345,
+                   bound: float = 1.0) -> dict:
+    """Learn a constraint from clear feedback and measure it exactly: one point of a data-size sweep.
+
+    The environment is ``clhf_exact.testing.random_mdp(default_rng(env_seed), 4, 2, 5)`` with one random constraint
+    (``random_costs``; about a quarter of the uniform policy's trajectories violate at the default ``env_seed``).
+    ``n_trajectories`` trajectories of the uniform policy are labelled by :class:`~clhf_exact.feedback.ClearFeedback`
+    with ``default_rng(seed)``; the tabular decision function is fitted by convex ERM
+    (:func:`~clhf_exact.decision.fit_tabular_convex`, loss ``method``, ĉ ∈ [−bound, bound]); the metrics are exact
+    probabilities under the uniform policy (:func:`~clhf_exact.metrics.exact_metrics`). About 0.1 s.
+
+    Returns:
+        ``{"f1", "recall", "precision", "accuracy", "risk", "positive_fraction"}``: exact F1, recall, precision
+        (NaN if nothing is predicted to violate) and accuracy; the empirical risk at the fit; the share of
+        labels +1 in the data.
+    """
+    for argument, value in (("seed", seed), ("env_seed", env_seed)):
+        if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or value < 0:
+            raise ValueError(f"{argument}: expected a non-negative integer, got {value!r}")
+    n_trajectories = check_positive_int("n_trajectories", n_trajectories)
+    if method not in LEARNING_METHODS:
+        raise ValueError(f"method: expected one of {LEARNING_METHODS}, got {method!r}")
+    environment_rng = np.random.default_rng(env_seed)
+    mdp = random_mdp(environment_rng, *LEARNING_SHAPE)
+    costs = random_costs(environment_rng, mdp, 1)
+    policy = MarkovPolicy.uniform(mdp)
+    data = collect_iid(mdp, policy, costs, ClearFeedback(), n_trajectories, np.random.default_rng(seed))
+    fit = fit_tabular_convex(data.states, data.actions, data.labels, mdp.n_states, mdp.n_actions, loss=method,
+                             bound=bound)
+    if fit.decision is None:
+        raise RuntimeError(f"fit_tabular_convex failed: {fit.status}: {fit.message}")
+    metrics = exact_metrics(mdp, policy, fit.decision, costs)
+    return {"f1": float(metrics.f1), "recall": float(metrics.recall), "precision": float(metrics.precision),
+            "accuracy": float(metrics.accuracy), "risk": float(fit.risk),
+            "positive_fraction": float(np.mean(data.labels == 1))}
