@@ -10,13 +10,14 @@ The package follows the paper's table of contents:
   :mod:`~clhf_exact.counterexample_search` (Proposition 1 on any small MDP);
 - Section 4 (decision function, losses, ERM, Theorem 1): :mod:`~clhf_exact.decision`, :mod:`~clhf_exact.losses`,
   :mod:`~clhf_exact.metrics`, :mod:`~clhf_exact.bounds`;
-- Section 5 (Theorem 2; exact C-CMDP and E-CMDP optima): :mod:`~clhf_exact.gradients`, :mod:`~clhf_exact.optimal`,
+- Section 5 (Theorem 2; Algorithm 1 CCPG in :mod:`~clhf_exact.ccpg`; exact C-CMDP and E-CMDP optima): :mod:`~clhf_exact.gradients`, :mod:`~clhf_exact.optimal`,
   :mod:`~clhf_exact.lagrangian`, :mod:`~clhf_exact.markov_chance`;
 - the paper's environments: :mod:`~clhf_exact.envs`; the paper's claims, checked: :mod:`~clhf_exact.claims`.
 """
 
 from clhf_exact import envs, trajectories
 from clhf_exact.augmented import LayeredMDP, build_layered_mdp, layered_mdp
+from clhf_exact.ccpg import CCPGResult, ccpg, ccpg_exact
 from clhf_exact.costs import Costs
 from clhf_exact.evaluation import (
     CostDistribution,
@@ -25,11 +26,13 @@ from clhf_exact.evaluation import (
     expected_return,
     node_distribution,
     occupancy_measure,
+    return_values,
     state_distribution,
     violation_probability,
     violation_values,
 )
 from clhf_exact.gradients import (
+    augmented_expected_return_gradient,
     augmented_violation_probability_gradient,
     augmented_violation_probability_gradient_autograd,
     expected_return_gradient,
@@ -53,6 +56,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "AugmentedPolicy",
+    "CCPGResult",
     "ConstrainedResult",
     "CostDistribution",
     "Costs",
@@ -60,10 +64,13 @@ __all__ = [
     "LayeredMDP",
     "MarkovChanceResult",
     "MarkovPolicy",
+    "augmented_expected_return_gradient",
     "augmented_violation_probability_gradient",
     "best_markov_policy",
     "augmented_violation_probability_gradient_autograd",
     "build_layered_mdp",
+    "ccpg",
+    "ccpg_exact",
     "cumulative_cost_distribution",
     "expected_costs",
     "expected_return",
@@ -75,6 +82,7 @@ __all__ = [
     "node_distribution",
     "occupancy_measure",
     "optimal_value",
+    "return_values",
     "softmax",
     "solve_chance_constrained",
     "solve_expected_constrained",

@@ -73,6 +73,20 @@ def node_distribution(layered: LayeredMDP, policy) -> list[np.ndarray]:
     return distribution
 
 
+def _backward(layered: LayeredMDP, policy, rewarded: bool, terminal: np.ndarray) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Backward induction on the layered MDP: action values ``(n_h, A)`` for h < H and values ``(n_h,)`` for h ≤ H."""
+    n_actions = layered.mdp.n_actions
+    values = [None] * (layered.horizon + 1)
+    action_values = [None] * layered.horizon
+    values[-1] = terminal.astype(np.float64)
+    for h in range(layered.horizon - 1, -1, -1):
+        action_values[h] = (layered.transitions[h] @ values[h + 1]).reshape(-1, n_actions)
+        if rewarded:
+            action_values[h] = action_values[h] + layered.expected_reward(h)
+        values[h] = np.sum(policy.layer_probs(layered, h) * action_values[h], axis=1)
+    return action_values, values
+
+
 def violation_values(layered: LayeredMDP, policy) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Backward pass of Theorem 2 and Remark 2.
 
@@ -80,14 +94,16 @@ def violation_values(layered: LayeredMDP, policy) -> tuple[list[np.ndarray], lis
     A_h = a, C_h) for the node (s, C_h), h = 0..H-1; ``V[h]`` of shape ``(n_h,)`` is
     V_h^π(s, C_h) = Σ_a π(a | ·) P_h(s, a, C_h), h = 0..H (``V[H]`` is the violation indicator).
     """
-    n_actions = layered.mdp.n_actions
-    values = [None] * (layered.horizon + 1)
-    action_values = [None] * layered.horizon
-    values[-1] = layered.violated.astype(np.float64)
-    for h in range(layered.horizon - 1, -1, -1):
-        action_values[h] = (layered.transitions[h] @ values[h + 1]).reshape(-1, n_actions)
-        values[h] = np.sum(policy.layer_probs(layered, h) * action_values[h], axis=1)
-    return action_values, values
+    return _backward(layered, policy, False, layered.violated)
+
+
+def return_values(layered: LayeredMDP, policy) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Backward induction of the return on the layered MDP: ``(Q, V)``.
+
+    ``Q[h]`` ``(n_h, A)`` is E[Σ_{h' ≥ h} r_{h'} | node, a] (the target R_h of Algorithm 1 line 13);
+    ``V[h]`` ``(n_h,)`` is Σ_a π(a | node) Q[h][node, a], h = 0..H (``V[H]`` = 0).
+    """
+    return _backward(layered, policy, True, np.zeros(layered.layers[-1].size))
 
 
 def _probability(value: float) -> float:

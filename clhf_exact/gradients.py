@@ -15,7 +15,7 @@ import numpy as np
 from clhf_exact._validation import as_float_array
 from clhf_exact.augmented import LayeredMDP, layered_mdp
 from clhf_exact.costs import as_costs
-from clhf_exact.evaluation import node_distribution, state_distribution, violation_values
+from clhf_exact.evaluation import node_distribution, return_values, state_distribution, violation_values
 from clhf_exact.mdp import FiniteMDP
 from clhf_exact.policy import AugmentedPolicy, MarkovPolicy, softmax
 
@@ -72,6 +72,25 @@ def augmented_violation_probability_gradient(layered: LayeredMDP, logits, *, bas
     """
     policy = AugmentedPolicy.from_logits(layered, logits)
     return _theorem2_layers(layered, policy, baseline)
+
+
+def augmented_expected_return_gradient(layered: LayeredMDP, logits) -> list[np.ndarray]:
+    """Exact ∇ v_r^π for a softmax cost-augmented policy (policy gradient theorem on the nodes).
+
+    Args:
+        layered: the layered MDP whose nodes the policy is defined on.
+        logits: one ``(n_h, A)`` array per layer h = 0..H-1.
+
+    Returns:
+        One ``(n_h, A)`` array per layer: ∂v_r / ∂logits[h][node, b] = μ_h(x) π(b|x) (Q_h(x, b) − V_h(x)).
+    """
+    policy = AugmentedPolicy.from_logits(layered, logits)
+    occupancy = node_distribution(layered, policy)
+    q_values, values = return_values(layered, policy)
+    return [
+        _softmax_score_expectation(occupancy[h], policy.probs[h], q_values[h] - values[h][:, None])
+        for h in range(layered.horizon)
+    ]
 
 
 def expected_return_gradient(mdp: FiniteMDP, logits) -> np.ndarray:

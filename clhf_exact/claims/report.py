@@ -26,7 +26,7 @@ CLAIMS: tuple[tuple[str, str, str | None], ...] = (
     ("Section 4", "The learned d_w = max_m Σ_h ĉ_{w,m} estimates the oracle; the C-CMDP solved with learned costs is safe under the true costs; M = 2 beats M = 1 on two constraints.", "clhf_exact.claims.section_4"),
     ("Theorem 1", "ERM of the decision function: high-probability bound on L_{2,K}(d̂, d*).", "clhf_exact.claims.theorem_1"),
     ("Theorem 2", "∇P(ν(T) > 0) = Σ_h E[P_h(S_h, A_h, C_h) ∇ ln π_h(A_h | S_h)], also with the Remark 2 baseline.", "clhf_exact.claims.theorem_2"),
-    ("Algorithm 1", "CCPG finds a policy that satisfies the chance constraint with high return.", "issue 6"),
+    ("Algorithm 1", "CCPG finds a policy that satisfies the chance constraint with high return.", "clhf_exact.claims.algorithm_1"),
 )
 
 

@@ -1,0 +1,453 @@
+"""Algorithm 1 (CCPG): the primal–dual policy gradient of Section 5, exactly and by sampling.
+
+Both variants ascend the Lagrangian (3), L(π, λ) = v_r^π + λ (δ − P^π(ν(T) > 0)), with λ = softplus(η)
+(line 12) and the dual update of line 17, η ← η − α (δ − P) softplus'(η), i.e. η grows while P > δ.
+
+* :func:`ccpg_exact` — the *exact twin*: a tabular softmax policy π_h(a | s, C_h) over the nodes of the
+  cost-augmented layered MDP (:mod:`clhf_exact.augmented`); the q and P networks of lines 13–14 are replaced
+  by their exact targets Q_h and P_h (Theorem 2) from backward induction, the sampled P of line 10 by the
+  exact violation probability, so every iterate is evaluated exactly.
+* :func:`ccpg` — the sampled algorithm in torch: π(a | h, s, C_h), q(h, s, a, C_h) and P(h, s, a, C_h)
+  (sigmoid) networks fitted with the losses of lines 13–14 on vectorised rollouts (lines 3–10), the policy
+  step of line 15 (with the Remark 2 baseline) or a PPO clipped surrogate, and λ by line 17; the learned
+  policy is then tabulated on the uncollapsed layered MDP and evaluated exactly.
+
+Shapes: S states, A actions, H horizon, N constraints, K episodes per batch (N_B of Algorithm 1).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+
+from clhf_exact._validation import check_delta, check_positive_int
+from clhf_exact.augmented import LayeredMDP, build_layered_mdp, layered_mdp
+from clhf_exact.costs import as_costs
+from clhf_exact.evaluation import (
+    expected_return,
+    node_distribution,
+    return_values,
+    violation_probability,
+    violation_values,
+)
+from clhf_exact.mdp import FiniteMDP
+from clhf_exact.optimal import solve_chance_constrained
+from clhf_exact.policy import AugmentedPolicy, softmax
+
+#: Slack on P ≤ δ when selecting the best feasible iterate (float round-off only).
+FEASIBILITY_TOLERANCE = 1e-12
+
+
+def _softplus(x: float) -> float:
+    return float(np.logaddexp(0.0, x))
+
+
+def _sigmoid(x: float) -> float:
+    return float(1.0 / (1.0 + np.exp(-x)))
+
+
+def _check_positive_number(name: str, value) -> float:
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{name}: expected a positive finite number, got {value!r}")
+    if not (np.isfinite(value) and value > 0):
+        raise ValueError(f"{name}: expected a positive finite number, got {value!r}")
+    return float(value)
+
+
+def _check_seed(seed) -> int:
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
+        raise ValueError(f"seed: expected an integer, got {seed!r}")
+    return int(seed)
+
+
+def _check_mdp(mdp) -> FiniteMDP:
+    if not isinstance(mdp, FiniteMDP):
+        inner = getattr(mdp, "mdp", None)
+        if isinstance(inner, FiniteMDP):
+            return inner
+        raise ValueError(f"mdp: expected a FiniteMDP or an environment instance with .mdp, got {type(mdp).__name__}")
+    return mdp
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class CCPGResult:
+    """The outcome of a CCPG run, evaluated exactly.
+
+    Attributes:
+        status: ``"feasible"`` if the selected policy has exact P ≤ δ (+ round-off), else ``"infeasible"``.
+        message: how the policy was selected.
+        policy: the selected :class:`AugmentedPolicy`.
+        value: its exact return v_r^π(P_1).
+        violation_probability: its exact P^π(ν(T) > 0) under the true costs.
+        delta: δ.
+        multiplier: λ = softplus(η) at the selected iterate.
+        lp_optimum: the exact C-CMDP optimum (cost-augmented LP).
+        optimality_gap: ``(lp_optimum − value) / |lp_optimum|``.
+        iterations: primal–dual iterations run (K of Algorithm 1).
+        episodes: sampled episodes used (0 for the exact twin).
+        wall_time: seconds.
+        selected_iteration: the iteration whose policy was selected.
+        history: per-iteration arrays (read-only); keys depend on the variant (see the functions).
+        seed: the seed.
+    """
+
+    status: str
+    message: str
+    policy: AugmentedPolicy
+    value: float
+    violation_probability: float
+    delta: float
+    multiplier: float
+    lp_optimum: float
+    optimality_gap: float
+    iterations: int
+    episodes: int
+    wall_time: float
+    selected_iteration: int
+    history: dict
+    seed: int
+
+    def __post_init__(self) -> None:
+        frozen = {}
+        for key, values in self.history.items():
+            array = np.array(values, dtype=np.float64)
+            array.setflags(write=False)
+            frozen[key] = array
+        object.__setattr__(self, "history", frozen)
+
+
+def _gap(optimum: float, value: float) -> float:
+    return (optimum - value) / max(abs(optimum), 1e-12)
+
+
+def ccpg_exact(mdp, costs, delta, thresholds=None, *, iterations: int, learning_rate: float,
+               dual_learning_rate: float, seed: int = 0, layered: LayeredMDP | None = None,
+               progress: bool = False) -> CCPGResult:
+    """Algorithm 1 with exact gradients and exact violation probabilities (the exact twin).
+
+    The policy is softmax over one logit row per node of ``layered`` (default: the collapsed layered MDP,
+    where nodes whose outcome is already decided forget C_h, so all C_h of a decided (h, s) share logits;
+    this loses nothing, since only the return matters there). Per iteration k:
+
+    * lines 3–16, exactly: Q_h (return-to-go, the q target of line 13) and P_h (Theorem 2, the P target of
+      line 14) by backward induction; the primal direction of line 15 with the Remark 2 baseline is
+      A_h(x, a) = (Q_h − λ P_h)(x, a) − Σ_b π(b|x) (Q_h − λ P_h)(x, b).
+    * line 19, policy step: natural gradient, logits[h][x] += learning_rate · A_h(x, ·). The plain gradient
+      is μ_h(x) π(·|x) A_h(x, ·); dividing by the softmax Fisher information μ_h(x) (diag π − ππᵀ) per node
+      gives A_h itself, which does not vanish on rarely-visited nodes (plain ascent is far too slow here).
+      Unreached nodes (μ_h = 0) move too; that does not change v_r or P.
+    * lines 10, 17, 19, dual step: η ← η + dual_learning_rate · (P − δ) · softplus'(η) with P exact.
+
+    The returned policy is the best feasible iterate (largest exact return among iterates with exact
+    P ≤ δ), the model-selection rule of Section 6; if none is feasible, the least-violating iterate.
+
+    Args:
+        mdp: the :class:`FiniteMDP` (S, A, H).
+        costs: :class:`~clhf_exact.costs.Costs` or ``(N, S, A, S)``.
+        delta: δ ∈ [0, 1).
+        thresholds: θ ``(N,)``, overriding those of ``costs``.
+        iterations: K ≥ 1.
+        learning_rate: α of the natural-gradient policy step.
+        dual_learning_rate: α of the η step.
+        seed: only recorded (the exact twin starts from uniform logits and η = 0, line 1).
+        layered: a layered MDP of (mdp, costs) to parameterise over (e.g. ``collapse=False``).
+        progress: print exact return, violation and λ every 10% of the iterations.
+
+    Returns:
+        :class:`CCPGResult`; ``history`` has ``value``, ``violation_probability``, ``multiplier`` ``(K + 1,)``.
+    """
+    start = time.perf_counter()
+    mdp = _check_mdp(mdp)
+    delta = check_delta(delta, low_open=False)
+    iterations = check_positive_int("iterations", iterations)
+    learning_rate = _check_positive_number("learning_rate", learning_rate)
+    dual_learning_rate = _check_positive_number("dual_learning_rate", dual_learning_rate)
+    seed = _check_seed(seed)
+    costs = as_costs(costs, thresholds, mdp)
+    if layered is None:
+        layered = layered_mdp(mdp, costs)
+    elif not isinstance(layered, LayeredMDP) or layered.mdp.fingerprint != mdp.fingerprint \
+            or layered.costs.fingerprint != costs.fingerprint:
+        raise ValueError("layered: expected a LayeredMDP built from this mdp and these costs")
+    optimum = solve_chance_constrained(mdp, costs, delta, solver="DUAL").value
+
+    logits = [np.zeros((size, mdp.n_actions)) for size in layered.layer_sizes[:-1]]
+    eta = 0.0
+    history = {"value": [], "violation_probability": [], "multiplier": []}
+    best = safest = None
+    for k in range(iterations + 1):
+        policy = AugmentedPolicy.from_logits(layered, logits)
+        q_values, values = return_values(layered, policy)
+        p_values, _ = violation_values(layered, policy)
+        value = float(layered.initial @ values[0])
+        violation = float(node_distribution(layered, policy)[-1][layered.violated].sum())
+        lam = _softplus(eta)
+        for key, number in (("value", value), ("violation_probability", violation), ("multiplier", lam)):
+            history[key].append(number)
+        candidate = (value, violation, policy, lam, k)
+        if violation <= delta + FEASIBILITY_TOLERANCE and (best is None or value > best[0]):
+            best = candidate
+        if safest is None or violation < safest[1]:
+            safest = candidate
+        if progress and (k % max(1, iterations // 10) == 0 or k == iterations):
+            print(f"ccpg_exact k={k}: return={value:.6f} violation={violation:.6f} lambda={lam:.4f}")
+        if k == iterations:
+            break
+        for h in range(mdp.horizon):
+            lagrangian = q_values[h] - lam * p_values[h]
+            logits[h] = logits[h] + learning_rate * (lagrangian - np.sum(policy.probs[h] * lagrangian, axis=1, keepdims=True))
+        eta += dual_learning_rate * (violation - delta) * _sigmoid(eta)
+    chosen = best if best is not None else safest
+    value, violation, policy, lam, selected = chosen
+    status = "feasible" if best is not None else "infeasible"
+    message = ("best feasible iterate (largest exact return with exact P ≤ δ)" if best is not None
+               else "no feasible iterate: least-violating iterate returned")
+    return CCPGResult(status, message, policy, value, violation, delta, lam, optimum, _gap(optimum, value),
+                      iterations, 0, time.perf_counter() - start, selected, history, seed)
+
+
+def _network(torch, n_inputs: int, hidden: int, n_outputs: int, generator):
+    """A two-hidden-layer tanh MLP, initialised from the private ``generator``."""
+    layers = [torch.nn.Linear(n_inputs, hidden), torch.nn.Tanh(), torch.nn.Linear(hidden, hidden), torch.nn.Tanh(),
+              torch.nn.Linear(hidden, n_outputs)]
+    network = torch.nn.Sequential(*layers)
+    with torch.no_grad():
+        for layer in network:
+            if isinstance(layer, torch.nn.Linear):
+                bound = 1.0 / np.sqrt(layer.in_features)
+                layer.weight.uniform_(-bound, bound, generator=generator)
+                layer.bias.zero_()
+        # A near-uniform initial policy, and initial q, P near 0 and 1/2.
+        network[-1].weight.mul_(0.01)
+    return network
+
+
+def _features(horizon: int, n_states: int, steps: np.ndarray, states: np.ndarray, cumulative: np.ndarray) -> np.ndarray:
+    """Network input ``(M, H + S + N)``: one-hot h, one-hot s, C_h / H (C_h as a float, not scaled by D)."""
+    features = np.zeros((len(states), horizon + n_states + cumulative.shape[1]))
+    rows = np.arange(len(states))
+    features[rows, steps] = 1.0
+    features[rows, horizon + states] = 1.0
+    features[:, horizon + n_states:] = cumulative / horizon
+    return features
+
+
+def _draw(cdf_rows: np.ndarray, uniforms: np.ndarray) -> np.ndarray:
+    """One index per row of ``cdf_rows`` ``(M, n)`` (cumulative probabilities) for uniforms ``(M,)``."""
+    return np.minimum((uniforms[:, None] >= cdf_rows).sum(axis=1), cdf_rows.shape[1] - 1)
+
+
+def _tabulate(torch, network, layered: LayeredMDP) -> AugmentedPolicy:
+    """π(a | h, s, C_h) of ``network`` on every node of the uncollapsed ``layered`` (for exact evaluation)."""
+    mdp = layered.mdp
+
+    def probabilities(h, states, cumulative):
+        features = _features(mdp.horizon, mdp.n_states, np.full(len(states), h), states, cumulative)
+        with torch.no_grad():
+            logits = network(torch.from_numpy(features).float()).double().numpy()
+        # Softmax in float64: float32 rows miss the 1e-12-level sum check of AugmentedPolicy.
+        return softmax(logits)
+
+    return AugmentedPolicy.from_function(layered, probabilities)
+
+
+def ccpg(env_or_mdp, costs, delta, thresholds=None, *, iterations: int, batch_episodes: int,
+         learning_rate: float = 3e-3, hidden: int = 64, seed: int = 0, ppo: bool = False,
+         dual_learning_rate: float = 1.0, ppo_epochs: int = 4, ppo_clip: float = 0.2, entropy: float = 0.0,
+         critic_steps: int = 1, eval_every: int = 10, progress: bool = False) -> CCPGResult:
+    """Algorithm 1 (CCPG) by sampling, in torch, with the learned policy evaluated exactly.
+
+    Per iteration k (lines 2–19): K = ``batch_episodes`` episodes are rolled out in parallel from the MDP
+    arrays (lines 3–9; numpy ``default_rng(seed)``), with exact integer cumulative costs so that the
+    indicator P of line 10 is exact (ν = 0 is safe). Networks take one-hot h, one-hot s and C_h / H:
+    π(· | h, s, C_h) (softmax), q(h, s, ·, C_h) and P(h, s, ·, C_h) (sigmoid), one output per action.
+
+    * line 13: q minimises the mean of (q(h, s_h, a_h, C_h) − R_h)², R_h the sampled return-to-go;
+    * line 14: P minimises the mean binary cross-entropy to the episode's indicator P;
+    * line 15: the policy ascends mean_k Σ_h A_h ln π(a_h | ·) with the Remark 2 baseline,
+      A_h = (q − λP)(a_h) − Σ_b π(b | ·)(q − λP)(b) (networks' values, not differentiated); with
+      ``ppo=True`` the clipped surrogate of PPO on the same advantage (``ppo_epochs`` passes, clip
+      ``ppo_clip``);
+    * line 17: η ← η + dual_learning_rate · mean_k (P_k − δ) · softplus'(η), λ = softplus(η);
+    * line 19: Adam steps with ``learning_rate`` for the three networks (Algorithm 1 writes plain SGD;
+      Adam is used for speed).
+
+    Every ``eval_every`` iterations (and at the end) the policy is tabulated on the uncollapsed layered MDP
+    and its exact return and violation probability (true costs) are computed. The returned policy is the
+    best feasible one among these exact evaluations (largest exact return with exact P ≤ δ), else the
+    least-violating one — selection uses the exact evaluation, an oracle a real run would replace by
+    held-out rollouts.
+
+    Args:
+        env_or_mdp: a :class:`FiniteMDP`, or an instance with ``.mdp`` (e.g. :func:`frozen_lake`'s).
+        costs: :class:`~clhf_exact.costs.Costs` or ``(N, S, A, S)``, the true costs c_n.
+        delta: δ ∈ [0, 1).
+        thresholds: θ ``(N,)``, overriding those of ``costs``.
+        iterations: K of Algorithm 1 (line 2).
+        batch_episodes: N_B, episodes per iteration.
+        learning_rate: α for the networks.
+        hidden: width of the two hidden layers.
+        seed: seeds the rollouts (numpy) and the network initialisation (private ``torch.Generator``).
+        ppo: use the PPO-integrated variant.
+        dual_learning_rate: α of the η step.
+        ppo_epochs, ppo_clip: PPO passes per batch and clip range (``ppo=True`` only).
+        entropy: weight of a per-step policy-entropy bonus (not in Algorithm 1; 0 reproduces it).
+        critic_steps: Adam steps of lines 13–14 per batch (Algorithm 1: 1; more keeps q and P from lagging).
+        eval_every: iterations between exact evaluations.
+        progress: print each exact evaluation.
+
+    Returns:
+        :class:`CCPGResult`. ``history`` has, per iteration ``(K,)``: ``sampled_return``,
+        ``sampled_return_se``, ``sampled_violation``, ``sampled_violation_se``, ``multiplier``,
+        ``episodes``; per exact evaluation: ``exact_iteration``, ``exact_return``, ``exact_violation``.
+    """
+    import torch
+
+    # These networks are tiny: intra-op threads only add contention (10x slower on a loaded 2-core box).
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return _ccpg(torch, env_or_mdp, costs, delta, thresholds, iterations, batch_episodes, learning_rate, hidden,
+                     seed, ppo, dual_learning_rate, ppo_epochs, ppo_clip, entropy, critic_steps, eval_every, progress)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _ccpg(torch, env_or_mdp, costs, delta, thresholds, iterations, batch_episodes, learning_rate, hidden, seed, ppo,
+          dual_learning_rate, ppo_epochs, ppo_clip, entropy, critic_steps, eval_every, progress) -> CCPGResult:
+    start = time.perf_counter()
+    mdp = _check_mdp(env_or_mdp)
+    delta = check_delta(delta, low_open=False)
+    iterations = check_positive_int("iterations", iterations)
+    batch_episodes = check_positive_int("batch_episodes", batch_episodes, minimum=2)
+    hidden = check_positive_int("hidden", hidden)
+    ppo_epochs = check_positive_int("ppo_epochs", ppo_epochs)
+    eval_every = check_positive_int("eval_every", eval_every)
+    critic_steps = check_positive_int("critic_steps", critic_steps)
+    learning_rate = _check_positive_number("learning_rate", learning_rate)
+    dual_learning_rate = _check_positive_number("dual_learning_rate", dual_learning_rate)
+    ppo_clip = _check_positive_number("ppo_clip", ppo_clip)
+    if isinstance(entropy, (bool, np.bool_)) or not isinstance(entropy, (int, float, np.integer, np.floating)) \
+            or not (np.isfinite(entropy) and entropy >= 0):
+        raise ValueError(f"entropy: expected a finite number >= 0, got {entropy!r}")
+    if not isinstance(ppo, (bool, np.bool_)):
+        raise ValueError(f"ppo: expected a bool, got {ppo!r}")
+    seed = _check_seed(seed)
+    costs = as_costs(costs, thresholds, mdp)
+    optimum = solve_chance_constrained(mdp, costs, delta, solver="DUAL").value
+    exact_layered = build_layered_mdp(mdp, costs, collapse=False)
+
+    rng = np.random.default_rng(seed)
+    generator = torch.Generator().manual_seed(seed)
+    horizon, n_states, n_actions = mdp.horizon, mdp.n_states, mdp.n_actions
+    n_inputs = horizon + n_states + costs.n_constraints
+    policy_net = _network(torch, n_inputs, hidden, n_actions, generator)
+    q_net = _network(torch, n_inputs, hidden, n_actions, generator)
+    p_net = _network(torch, n_inputs, hidden, n_actions, generator)
+    optimisers = [torch.optim.Adam(net.parameters(), lr=learning_rate) for net in (policy_net, q_net, p_net)]
+    initial_cdf = np.cumsum(mdp.initial)[None, :]
+    transition_cdf = np.cumsum(mdp.transition, axis=2)
+    integer_costs = np.moveaxis(costs.integer_values, 0, -1)  # (S, A, S, N)
+    scale, limits = costs.scale, costs.integer_thresholds
+    eta = 0.0
+    history = {key: [] for key in ("sampled_return", "sampled_return_se", "sampled_violation",
+                                   "sampled_violation_se", "multiplier", "episodes",
+                                   "exact_iteration", "exact_return", "exact_violation")}
+    best = safest = None
+    steps = np.tile(np.arange(horizon), batch_episodes)
+
+    def evaluate(k: int, lam: float):
+        nonlocal best, safest
+        policy = _tabulate(torch, policy_net, exact_layered)
+        value = expected_return(mdp, policy)
+        violation = violation_probability(mdp, policy, costs)
+        history["exact_iteration"].append(k)
+        history["exact_return"].append(value)
+        history["exact_violation"].append(violation)
+        candidate = (value, violation, policy, lam, k)
+        if violation <= delta + FEASIBILITY_TOLERANCE and (best is None or value > best[0]):
+            best = candidate
+        if safest is None or violation < safest[1]:
+            safest = candidate
+        if progress:
+            print(f"ccpg k={k}: exact return={value:.4f} violation={violation:.4f} lambda={lam:.3f} "
+                  f"({time.perf_counter() - start:.1f}s)")
+
+    for k in range(iterations):
+        lam = _softplus(eta)
+        if k % eval_every == 0:
+            evaluate(k, lam)
+        # Lines 3-9: K episodes in parallel.
+        states = np.empty((batch_episodes, horizon + 1), dtype=np.int64)
+        actions = np.empty((batch_episodes, horizon), dtype=np.int64)
+        cumulative = np.zeros((batch_episodes, horizon + 1, costs.n_constraints), dtype=np.int64)
+        states[:, 0] = _draw(np.broadcast_to(initial_cdf, (batch_episodes, n_states)), rng.random(batch_episodes))
+        for h in range(horizon):
+            features = _features(horizon, n_states, np.full(batch_episodes, h), states[:, h], cumulative[:, h] / scale)
+            with torch.no_grad():
+                probs = softmax(policy_net(torch.from_numpy(features).float()).double().numpy())
+            actions[:, h] = _draw(np.cumsum(probs, axis=1), rng.random(batch_episodes))
+            states[:, h + 1] = _draw(transition_cdf[states[:, h], actions[:, h]], rng.random(batch_episodes))
+            cumulative[:, h + 1] = cumulative[:, h] + integer_costs[states[:, h], actions[:, h], states[:, h + 1]]
+        # Line 10: exact indicator and returns-to-go.
+        violated = np.any(cumulative[:, -1] > limits, axis=1).astype(np.float64)
+        rewards = mdp.reward[states[:, :-1], actions, states[:, 1:]]
+        to_go = np.cumsum(rewards[:, ::-1], axis=1)[:, ::-1]
+        totals = to_go[:, 0]
+        for key, sample in (("sampled_return", totals), ("sampled_violation", violated)):
+            history[key].append(float(sample.mean()))
+            history[key + "_se"].append(float(sample.std(ddof=1) / np.sqrt(batch_episodes)))
+        history["multiplier"].append(lam)
+        history["episodes"].append((k + 1) * batch_episodes)
+
+        # Lines 11-16 over all (episode, h) pairs at once.
+        inputs = torch.from_numpy(_features(horizon, n_states, steps, states[:, :-1].ravel(),
+                                            cumulative[:, :-1].reshape(-1, costs.n_constraints) / scale)).float()
+        taken = torch.from_numpy(actions.ravel())[:, None]
+        target_q = torch.from_numpy(to_go.ravel().copy()).float()
+        target_p = torch.from_numpy(np.repeat(violated, horizon)).float()
+        with torch.no_grad():
+            lagrangian = q_net(inputs) - lam * torch.sigmoid(p_net(inputs))
+            old_log_probs = torch.log_softmax(policy_net(inputs), dim=-1)
+            baseline = (old_log_probs.exp() * lagrangian).sum(dim=1)
+            advantage = lagrangian.gather(1, taken).squeeze(1) - baseline
+            # A positive rescaling keeps the direction of line 15 but makes the step size independent of the
+            # return scale (returns-to-go reach H here).
+            advantage = advantage / (advantage.std() + 1e-8)
+            old_taken = old_log_probs.gather(1, taken).squeeze(1)
+        for _ in range(critic_steps):
+            q_loss = torch.mean((q_net(inputs).gather(1, taken).squeeze(1) - target_q) ** 2)
+            p_loss = torch.nn.functional.binary_cross_entropy_with_logits(p_net(inputs).gather(1, taken).squeeze(1),
+                                                                          target_p)
+            for optimiser, loss in ((optimisers[1], q_loss), (optimisers[2], p_loss)):
+                optimiser.zero_grad()
+                loss.backward()
+                optimiser.step()
+        for _ in range(ppo_epochs if ppo else 1):
+            all_log_probs = torch.log_softmax(policy_net(inputs), dim=-1)
+            log_probs = all_log_probs.gather(1, taken).squeeze(1)
+            # Mean entropy per step, an exploration bonus that Algorithm 1 does not have (0 by default).
+            bonus = -entropy * horizon * (all_log_probs.exp() * all_log_probs).sum(dim=1).mean()
+            if ppo:
+                ratio = torch.exp(log_probs - old_taken)
+                surrogate = torch.minimum(ratio * advantage, torch.clamp(ratio, 1 - ppo_clip, 1 + ppo_clip) * advantage)
+                policy_loss = -surrogate.mean() - bonus / horizon
+            else:
+                # Σ_h over an episode, mean over the N_B episodes (line 19's Δπ / N_B).
+                policy_loss = -(advantage * log_probs).sum() / batch_episodes - bonus
+            optimisers[0].zero_grad()
+            policy_loss.backward()
+            optimisers[0].step()
+        # Line 17 with the batch's sampled P.
+        eta += dual_learning_rate * float(np.mean(violated) - delta) * _sigmoid(eta)
+    evaluate(iterations, _softplus(eta))
+
+    chosen = best if best is not None else safest
+    value, violation, policy, lam, selected = chosen
+    status = "feasible" if best is not None else "infeasible"
+    message = ("best feasible exact evaluation (largest exact return with exact P ≤ δ)" if best is not None
+               else "no exactly-evaluated iterate was feasible: least-violating one returned")
+    return CCPGResult(status, message, policy, value, violation, delta, lam, optimum, _gap(optimum, value),
+                      iterations, iterations * batch_episodes, time.perf_counter() - start, selected, history, seed)

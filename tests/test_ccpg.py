@@ -1,0 +1,92 @@
+"""Algorithm 1 (CCPG): exact twin gradients and convergence, sampled CCPG's exact evaluation, bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from clhf_exact.augmented import build_layered_mdp
+from clhf_exact.ccpg import ccpg, ccpg_exact
+from clhf_exact.envs.frozen_lake import frozen_lake_variant
+from clhf_exact.evaluation import expected_return, return_values, violation_probability
+from clhf_exact.gradients import (
+    _torch_forward,
+    augmented_expected_return_gradient,
+    augmented_violation_probability_gradient,
+)
+from clhf_exact.policy import AugmentedPolicy
+from clhf_exact.testing.random import random_problem
+
+
+@pytest.mark.parametrize("collapse", [True, False])
+def test_lagrangian_gradient_matches_autograd(collapse):
+    rng = np.random.default_rng(3)
+    for _ in range(8):
+        mdp, costs = random_problem(rng)
+        layered = build_layered_mdp(mdp, costs, collapse=collapse)
+        logits = [rng.normal(size=(n, mdp.n_actions)) for n in layered.layer_sizes[:-1]]
+        lam = 2.5
+        parameters = [torch.tensor(table, requires_grad=True) for table in logits]
+        probability, value = _torch_forward(layered, lambda h, p=parameters: torch.softmax(p[h], dim=-1))
+        (value - lam * probability).backward()
+        formula = [r - lam * p for r, p in zip(augmented_expected_return_gradient(layered, logits),
+                                                augmented_violation_probability_gradient(layered, logits))]
+        for got, expected in zip(formula, parameters):
+            np.testing.assert_allclose(got, expected.grad.numpy(), atol=1e-10)
+        policy = AugmentedPolicy.from_logits(layered, logits)
+        _, values = return_values(layered, policy)
+        assert float(layered.initial @ values[0]) == pytest.approx(expected_return(mdp, policy), abs=1e-10)
+
+
+def test_exact_twin_reaches_lp_optimum_on_small_frozen_lake():
+    instance = frozen_lake_variant("binding", horizon=16)
+    result = ccpg_exact(instance.mdp, instance.cost_model, 0.05, iterations=300, learning_rate=0.5,
+                        dual_learning_rate=20.0)
+    assert result.status == "feasible"
+    assert result.optimality_gap <= 0.02
+    assert result.violation_probability <= 0.05 + 1e-12
+    assert result.violation_probability == pytest.approx(violation_probability(instance.mdp, result.policy,
+                                                                                instance.cost_model), abs=1e-12)
+    assert result.value == pytest.approx(expected_return(instance.mdp, result.policy), abs=1e-9)
+    assert result.history["value"].shape == (301,)
+    assert not result.history["value"].flags.writeable
+    # The constraint binds here: the unconstrained optimum is 2.4846 > the C-CMDP optimum.
+    assert result.lp_optimum == pytest.approx(2.1088585535, abs=1e-8)
+
+
+@pytest.mark.parametrize("ppo", [False, True])
+def test_sampled_ccpg_exact_evaluation(ppo):
+    rng = np.random.default_rng(0)
+    mdp, costs = random_problem(rng, max_states=3, max_actions=2, max_horizon=4, max_constraints=2)
+    result = ccpg(mdp, costs, 0.3, iterations=4, batch_episodes=16, hidden=8, seed=1, ppo=ppo, eval_every=2)
+    assert result.episodes == 64
+    assert result.violation_probability == pytest.approx(violation_probability(mdp, result.policy, costs), abs=1e-12)
+    assert result.value == pytest.approx(expected_return(mdp, result.policy), abs=1e-12)
+    assert list(result.history["exact_iteration"]) == [0, 2, 4]
+    assert result.history["sampled_return"].shape == (4,)
+    again = ccpg(mdp, costs, 0.3, iterations=4, batch_episodes=16, hidden=8, seed=1, ppo=ppo, eval_every=2)
+    np.testing.assert_array_equal(again.history["sampled_return"], result.history["sampled_return"])
+
+
+def test_bad_input():
+    instance = frozen_lake_variant("binding", horizon=4)
+    mdp, costs = instance.mdp, instance.cost_model
+    with pytest.raises(ValueError, match="delta"):
+        ccpg_exact(mdp, costs, 1.5, iterations=1, learning_rate=1.0, dual_learning_rate=1.0)
+    with pytest.raises(ValueError, match="iterations"):
+        ccpg_exact(mdp, costs, 0.1, iterations=0, learning_rate=1.0, dual_learning_rate=1.0)
+    with pytest.raises(ValueError, match="learning_rate"):
+        ccpg_exact(mdp, costs, 0.1, iterations=1, learning_rate=-1.0, dual_learning_rate=1.0)
+    with pytest.raises(ValueError, match="seed"):
+        ccpg_exact(mdp, costs, 0.1, iterations=1, learning_rate=1.0, dual_learning_rate=1.0, seed=1.5)
+    with pytest.raises(ValueError, match="layered"):
+        ccpg_exact(mdp, costs, 0.1, iterations=1, learning_rate=1.0, dual_learning_rate=1.0, layered="x")
+    with pytest.raises(ValueError, match="mdp"):
+        ccpg_exact("not an mdp", costs, 0.1, iterations=1, learning_rate=1.0, dual_learning_rate=1.0)
+    with pytest.raises(ValueError, match="batch_episodes"):
+        ccpg(mdp, costs, 0.1, iterations=1, batch_episodes=1)
+    with pytest.raises(ValueError, match="ppo"):
+        ccpg(mdp, costs, 0.1, iterations=1, batch_episodes=4, ppo="yes")
+    with pytest.raises(ValueError, match="entropy"):
+        ccpg(mdp, costs, 0.1, iterations=1, batch_episodes=4, entropy=-1.0)
