@@ -62,11 +62,14 @@ def test_check_command_exits_non_zero_when_a_check_errors(tmp_path, monkeypatch)
         return original(name, config)
 
     original = report_module.run_claim
+    # Two rows suffice: the broken check and one that still runs after it.
+    monkeypatch.setattr(report_module, "CLAIMS", tuple(c for c in CLAIMS if c[0] in ("Theorem 2", "Proposition 3")))
     monkeypatch.setattr(report_module, "run_claim", broken)
     assert cli.main(["check", "--out", str(tmp_path), "--no-progress"]) == 1
     payload = json.loads((tmp_path / "results.json").read_text())
-    entry = next(e for e in payload["claims"] if e["claim"] == "Theorem 2")
-    assert entry["verdict"] == "inconclusive"
+    verdicts = {e["claim"]: e["verdict"] for e in payload["claims"]}
+    assert verdicts["Theorem 2"] == "inconclusive"
+    assert verdicts["Proposition 3"] == "confirmed-with-correction"
 
 
 def test_unknown_claim_is_a_clear_error():

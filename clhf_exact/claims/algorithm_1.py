@@ -18,7 +18,8 @@ from clhf_exact.envs.frozen_lake import frozen_lake_variant
 CLAIM = "Algorithm 1"
 STATEMENT = (
     "CCPG, the primal–dual method on Lagrangian (3) with λ = softplus(η), the Theorem 2 policy gradient "
-    "(q − λP) ∇ ln π(a_h | s_h, C_h) and the dual step (δ − P) ∇_η softplus(η), solves the C-CMDP (1)."
+    "(q − λP) ∇ ln π(a_h | s_h, C_h) and the dual step (δ − P) ∇_η softplus(η), solves the C-CMDP (1) "
+    "(checked here in its exact form: q and P_h computed, not learned)."
 )
 
 DELTA = 0.1
@@ -68,7 +69,8 @@ def run(config: CheckConfig) -> ClaimResult:
     evidence = (
         f"exact twin on binding FrozenLake (H = 50, δ = {DELTA}), {numbers['iterations']} iterations: return "
         f"{numbers['value']:.4f} vs C-CMDP optimum {numbers['lp_optimum']:.4f} (gap {100 * numbers['relative_gap']:.2f}%), "
-        f"exact violation {numbers['violation_probability']:.4f} (≤ δ + {VIOLATION_SLACK} required)"
+        f"exact violation {numbers['violation_probability']:.4f} (≤ δ + {VIOLATION_SLACK} required); this row checks the "
+        "iteration with exact P_h and q — the sampled, network-based CCPG is not part of it (benchmarks/ccpg.py)"
     )
     details = (
         "The policy is softmax over one logit row per node (h, s, C_h) of the collapsed cost-augmented layered MDP; "
