@@ -629,3 +629,23 @@ def random_cost_table(rng: np.random.Generator) -> Table:
     """A random table with entries k/4 ∈ [−1, 1], as Fractions."""
     values = rng.integers(-4, 5, size=(2, 2, 2))
     return [[[Fraction(int(values[s, a, t]), 4) for t in range(2)] for a in range(2)] for s in range(2)]
+
+
+def unspecified_variants(c_true, family, ps, rng: np.random.Generator):
+    """Pairs of Appendix A instances that differ only where the paper leaves things open.
+
+    For each p and each of c_true(p) and the family's largest member, yields ``(reference, changed, base, other)``:
+    the MDP and a copy with random P(· | s2, ·), and the cost table and a copy with random values on the triples
+    no valid trajectory uses. A claim that does not depend on those choices must evaluate equally on both.
+    """
+    valid = set(symbolic_valid_triples())
+    for p in ps:
+        reference, changed = appendix_a_mdp(p), appendix_a_mdp(p, s2_transition=random_rows(rng, (2, 2)))
+        for table in (c_true(p), family.table(p, family.bounds_at(p)[1])):
+            noise = random_cost_table(rng)
+            perturbed = table
+            for index in np.ndindex(2, 2, 2):
+                if index not in valid:
+                    perturbed = with_entry(perturbed, index, noise[index[0]][index[1]][index[2]])
+            yield reference, changed, costs_from_table(table), costs_from_table(perturbed)
+

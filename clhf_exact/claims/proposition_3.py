@@ -52,12 +52,11 @@ from clhf_exact.counterexamples import (
     proposition_3_estimated_value_formula,
     proposition_3_true_cost,
     proposition_3_value_formula,
-    random_cost_table,
-    random_rows,
     symbolic_labels,
     symbolic_valid_triples,
     table_in_range,
     triple_name,
+    unspecified_variants,
     verdict_from,
     with_entry,
 )
@@ -400,20 +399,11 @@ def _witness(c_true, corrected: CostFamily, p: Fraction) -> dict | None:
 
 def _unspecified_irrelevant(c_true, corrected: CostFamily, ps, rng: np.random.Generator) -> Check:
     """Random P(· | s2, ·) and random cost values where no valid trajectory goes change nothing (engine)."""
-    valid = set(symbolic_valid_triples())
     worst, label_changes = 0.0, 0
-    for p in ps:
-        reference, changed = appendix_a_mdp(p), appendix_a_mdp(p, s2_transition=random_rows(rng, (2, 2)))
-        for table in (c_true(p), corrected.table(p, corrected.bounds_at(p)[1])):
-            noise = random_cost_table(rng)
-            perturbed = table
-            for index in np.ndindex(2, 2, 2):
-                if index not in valid:
-                    perturbed = with_entry(perturbed, index, noise[index[0]][index[1]][index[2]])
-            base, other = costs_from_table(table), costs_from_table(perturbed)
-            for x in (Fraction(0), Fraction(1, 3), Fraction(1)):
-                worst = max(worst, abs(engine_expected_cost(reference, base, x) - engine_expected_cost(changed, other, x)))
-            label_changes += int(np.sum(engine_labels(reference, base) != engine_labels(changed, other)))
+    for reference, changed, base, other in unspecified_variants(c_true, corrected, ps, rng):
+        for x in (Fraction(0), Fraction(1, 3), Fraction(1)):
+            worst = max(worst, abs(engine_expected_cost(reference, base, x) - engine_expected_cost(changed, other, x)))
+        label_changes += int(np.sum(engine_labels(reference, base) != engine_labels(changed, other)))
     return Check("unspecified_irrelevant", worst <= TOLERANCE and label_changes == 0,
                  f"random P(·|s2,·) and cost values off the valid triples: max change of v = {worst:.1e}, "
                  f"{label_changes} label changes")

@@ -53,12 +53,11 @@ from clhf_exact.counterexamples import (
     proposition_4_true_cost,
     proposition_4_violation_formula,
     random_cost_table,
-    random_rows,
     symbolic_valid_triples,
     symbolic_violation_probability,
     table_in_range,
+    unspecified_variants,
     verdict_from,
-    with_entry,
 )
 from clhf_exact.evaluation import violation_probability
 from clhf_exact.policy import MarkovPolicy
@@ -389,21 +388,12 @@ def _witness(c_true, delta, family, p: Fraction) -> dict:
 
 def _unspecified_irrelevant(c_true, family, ps, rng) -> Check:
     """Random P(· | s2, ·) and random cost values where no valid trajectory goes change nothing (engine)."""
-    valid = set(symbolic_valid_triples())
     worst = 0.0
-    for p in ps:
-        reference, changed = appendix_a_mdp(p), appendix_a_mdp(p, s2_transition=random_rows(rng, (2, 2)))
-        for table in (c_true(p), family.table(p, family.bounds_at(p)[1])):
-            noise = random_cost_table(rng)
-            perturbed = table
-            for index in np.ndindex(2, 2, 2):
-                if index not in valid:
-                    perturbed = with_entry(perturbed, index, noise[index[0]][index[1]][index[2]])
-            base, other = costs_from_table(table), costs_from_table(perturbed)
-            for x in (Fraction(0), Fraction(1, 3), Fraction(1)):
-                worst = max(worst,
-                            abs(engine_violation_probability(reference, base, x) - engine_violation_probability(changed, other, x)),
-                            abs(engine_expected_cost(reference, base, x) - engine_expected_cost(changed, other, x)))
+    for reference, changed, base, other in unspecified_variants(c_true, family, ps, rng):
+        for x in (Fraction(0), Fraction(1, 3), Fraction(1)):
+            worst = max(worst,
+                        abs(engine_violation_probability(reference, base, x) - engine_violation_probability(changed, other, x)),
+                        abs(engine_expected_cost(reference, base, x) - engine_expected_cost(changed, other, x)))
     return Check("unspecified_irrelevant", worst <= TOLERANCE,
                  f"random P(·|s2,·) and cost values off the valid triples: max change of P(ν>0) and v = {worst:.1e}")
 
