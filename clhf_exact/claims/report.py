@@ -88,7 +88,7 @@ def write_report(results: list[ClaimResult], config: CheckConfig) -> tuple[Path,
         "| claim | verdict | evidence |",
         "| --- | --- | --- |",
     ]
-    lines += [f"| {r.claim} | {r.verdict} | {r.evidence.replace('|', '/')} |" for r in results]
+    lines += [f"| {r.claim} | {r.verdict} | {_cell(r.evidence)} |" for r in results]
     errata = [(r.claim, c) for r in results for c in r.corrections]
     for result in results:
         lines += ["", f"## {result.claim}", "", f"**Claim.** {result.statement}", "", f"**Verdict: {result.verdict}.** {result.evidence}"]
@@ -97,7 +97,8 @@ def write_report(results: list[ClaimResult], config: CheckConfig) -> tuple[Path,
         lines += ["", *(f"![{result.claim}]({figure})" for figure in result.figures)]
     if errata:
         lines += ["", "## Errata", "", "| where | issue | corrected statement | correction verified | evidence |", "| --- | --- | --- | --- | --- |"]
-        lines += [f"| {c.location} | {c.issue} | {c.corrected} | {'yes' if c.verified else 'NO'} | {c.evidence} |" for _, c in errata]
+        lines += [f"| {_cell(c.location)} | {_cell(c.issue)} | {_cell(c.corrected)} | {'yes' if c.verified else 'NO'} | {_cell(c.evidence)} |"
+                  for _, c in errata]
     report = out / "report.md"
     report.write_text("\n".join(lines) + "\n", encoding="utf-8")
     payload = {
@@ -118,6 +119,11 @@ def write_report(results: list[ClaimResult], config: CheckConfig) -> tuple[Path,
     data = out / "results.json"
     data.write_text(json.dumps(payload, indent=2, default=_json_default), encoding="utf-8")
     return report, data
+
+
+def _cell(text: str) -> str:
+    """Text for a Markdown table cell: a bare | (as in P(s' | s, a)) would end the cell."""
+    return text.replace("|", "\\|").replace("\n", " ")
 
 
 def _json_default(value):
