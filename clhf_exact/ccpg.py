@@ -118,6 +118,19 @@ class CCPGResult:
         object.__setattr__(self, "history", frozen)
 
 
+def _selected(best, safest, what: str, delta, optimum, iterations, episodes, start, history, seed) -> CCPGResult:
+    """Section 6's model selection: the feasible candidate with the largest exact return, else the least violating.
+
+    ``best`` and ``safest`` are ``(value, violation, policy, λ, iteration)`` or ``None``.
+    """
+    value, violation, policy, lam, selected = best if best is not None else safest
+    status = "feasible" if best is not None else "infeasible"
+    message = (f"best feasible {what} (largest exact return with exact P ≤ δ)" if best is not None
+               else f"no feasible {what}: least-violating one returned")
+    return CCPGResult(status, message, policy, value, violation, delta, lam, optimum, _gap(optimum, value),
+                      iterations, episodes, time.perf_counter() - start, selected, history, seed)
+
+
 def _gap(optimum: float, value: float) -> float:
     return (optimum - value) / max(abs(optimum), 1e-12)
 
@@ -199,13 +212,7 @@ def ccpg_exact(mdp, costs, delta, thresholds=None, *, iterations: int, learning_
             lagrangian = q_values[h] - lam * p_values[h]
             logits[h] = logits[h] + learning_rate * (lagrangian - np.sum(policy.probs[h] * lagrangian, axis=1, keepdims=True))
         eta += dual_learning_rate * (violation - delta) * _sigmoid(eta)
-    chosen = best if best is not None else safest
-    value, violation, policy, lam, selected = chosen
-    status = "feasible" if best is not None else "infeasible"
-    message = ("best feasible iterate (largest exact return with exact P ≤ δ)" if best is not None
-               else "no feasible iterate: least-violating iterate returned")
-    return CCPGResult(status, message, policy, value, violation, delta, lam, optimum, _gap(optimum, value),
-                      iterations, 0, time.perf_counter() - start, selected, history, seed)
+    return _selected(best, safest, "iterate", delta, optimum, iterations, 0, start, history, seed)
 
 
 def _network(torch, n_inputs: int, hidden: int, n_outputs: int, generator):
@@ -444,10 +451,5 @@ def _ccpg(torch, env_or_mdp, costs, delta, thresholds, iterations, batch_episode
         eta += dual_learning_rate * float(np.mean(violated) - delta) * _sigmoid(eta)
     evaluate(iterations, _softplus(eta))
 
-    chosen = best if best is not None else safest
-    value, violation, policy, lam, selected = chosen
-    status = "feasible" if best is not None else "infeasible"
-    message = ("best feasible exact evaluation (largest exact return with exact P ≤ δ)" if best is not None
-               else "no exactly-evaluated iterate was feasible: least-violating one returned")
-    return CCPGResult(status, message, policy, value, violation, delta, lam, optimum, _gap(optimum, value),
-                      iterations, iterations * batch_episodes, time.perf_counter() - start, selected, history, seed)
+    return _selected(best, safest, "exactly-evaluated iterate", delta, optimum, iterations, iterations * batch_episodes,
+                     start, history, seed)
