@@ -231,13 +231,24 @@ def _network(torch, n_inputs: int, hidden: int, n_outputs: int, generator):
     return network
 
 
-def _features(horizon: int, n_states: int, steps: np.ndarray, states: np.ndarray, cumulative: np.ndarray) -> np.ndarray:
-    """Network input ``(M, H + S + N)``: one-hot h, one-hot s, C_h / H (C_h as a float, not scaled by D)."""
-    features = np.zeros((len(states), horizon + n_states + cumulative.shape[1]))
+def _cost_units(mdp: FiniteMDP, costs) -> np.ndarray:
+    """max |c_n| over the valid triples, per constraint ``(N,)`` (1 for a cost that is 0 everywhere)."""
+    magnitudes = np.abs(costs.values[:, mdp.valid]).max(axis=1)
+    return np.where(magnitudes > 0, magnitudes, 1.0)
+
+
+def _features(horizon: int, n_states: int, steps: np.ndarray, states: np.ndarray, margins: np.ndarray) -> np.ndarray:
+    """Network input ``(M, H + S + N)``: one-hot h, one-hot s, and the margins (C_h − θ) / max |c_n| ``(M, N)``.
+
+    In units of the largest cost a step of that cost moves the margin by ≤ 1, so the networks can resolve single
+    steps; C_h / H (the former input) moved by 0.004 per danger step on the binding FrozenLake, and neither the
+    policy nor P could tell how close a trajectory was to violating.
+    """
+    features = np.zeros((len(states), horizon + n_states + margins.shape[1]))
     rows = np.arange(len(states))
     features[rows, steps] = 1.0
     features[rows, horizon + states] = 1.0
-    features[:, horizon + n_states:] = cumulative / horizon
+    features[:, horizon + n_states:] = margins
     return features
 
 
@@ -246,12 +257,15 @@ def _draw(cdf_rows: np.ndarray, uniforms: np.ndarray) -> np.ndarray:
     return np.minimum((uniforms[:, None] >= cdf_rows).sum(axis=1), cdf_rows.shape[1] - 1)
 
 
-def _tabulate(torch, network, layered: LayeredMDP) -> AugmentedPolicy:
-    """π(a | h, s, C_h) of ``network`` on every node of the uncollapsed ``layered`` (for exact evaluation)."""
+def _tabulate(torch, network, layered: LayeredMDP, margins) -> AugmentedPolicy:
+    """π(a | h, s, C_h) of ``network`` on every node of the uncollapsed ``layered`` (for exact evaluation).
+
+    ``margins`` maps C_h ``(n, N)`` to the margin features of :func:`_features`, as in the rollouts.
+    """
     mdp = layered.mdp
 
     def probabilities(h, states, cumulative):
-        features = _features(mdp.horizon, mdp.n_states, np.full(len(states), h), states, cumulative)
+        features = _features(mdp.horizon, mdp.n_states, np.full(len(states), h), states, margins(cumulative))
         with torch.no_grad():
             logits = network(torch.from_numpy(features).float()).double().numpy()
         # Softmax in float64: float32 rows miss the 1e-12-level sum check of AugmentedPolicy.
@@ -260,24 +274,61 @@ def _tabulate(torch, network, layered: LayeredMDP) -> AugmentedPolicy:
     return AugmentedPolicy.from_function(layered, probabilities)
 
 
+def _generalised_advantages(rewards: np.ndarray, values: np.ndarray, terminal: np.ndarray, gae: float) -> np.ndarray:
+    """GAE with γ = 1: A_h = Σ_{l ≥ h} gae^{l−h} (r_l + V_{l+1} − V_l), with V_H = ``terminal``.
+
+    Shapes: ``rewards`` and ``values`` ``(K, H)``, ``terminal`` ``(K,)``; returns ``(K, H)``. With gae = 1 the
+    sum telescopes to the sampled return-to-go plus ``terminal`` minus V_h.
+    """
+    next_values = np.concatenate([values[:, 1:], terminal[:, None]], axis=1)
+    errors = rewards + next_values - values
+    advantages = np.empty_like(errors)
+    running = np.zeros(len(errors))
+    for h in range(errors.shape[1] - 1, -1, -1):
+        running = errors[:, h] + gae * running
+        advantages[:, h] = running
+    return advantages
+
+
+#: Advantage estimators of the policy step (see :func:`ccpg`).
+ADVANTAGES = ("gae", "critic")
+
+
 def ccpg(env_or_mdp, costs, delta, thresholds=None, *, iterations: int, batch_episodes: int,
-         learning_rate: float = 3e-3, hidden: int = 64, seed: int = 0, ppo: bool = False,
-         dual_learning_rate: float = 1.0, ppo_epochs: int = 4, ppo_clip: float = 0.2, entropy: float = 0.0,
-         critic_steps: int = 1, eval_every: int = 10, progress: bool = False) -> CCPGResult:
+         learning_rate: float = 1e-3, hidden: int = 64, seed: int = 0, ppo: bool = False,
+         dual_learning_rate: float = 20.0, ppo_epochs: int = 4, ppo_clip: float = 0.2, entropy: float = 0.01,
+         critic_steps: int = 20, eval_every: int = 10, progress: bool = False, advantage: str = "gae",
+         gae: float = 0.8, minibatches: int = 10) -> CCPGResult:
     """Algorithm 1 (CCPG) by sampling, in torch, with the learned policy evaluated exactly.
 
     Per iteration k (lines 2–19): K = ``batch_episodes`` episodes are rolled out in parallel from the MDP
     arrays (lines 3–9; numpy ``default_rng(seed)``), with exact integer cumulative costs so that the
-    indicator P of line 10 is exact (ν = 0 is safe). Networks take one-hot h, one-hot s and C_h / H:
-    π(· | h, s, C_h) (softmax), q(h, s, ·, C_h) and P(h, s, ·, C_h) (sigmoid), one output per action.
+    indicator P of line 10 is exact (ν = 0 is safe). Networks take one-hot h, one-hot s and the margins
+    (C_h − θ) / max |c_n| (see :func:`_features`): π(· | h, s, C_h) (softmax), q(h, s, ·, C_h) and
+    P(h, s, ·, C_h) (sigmoid), one output per action; q is learnt in units of H · max |r| so that its targets
+    are O(1) whatever the return scale.
 
     * line 13: q minimises the mean of (q(h, s_h, a_h, C_h) − R_h)², R_h the sampled return-to-go;
     * line 14: P minimises the mean binary cross-entropy to the episode's indicator P;
-    * line 15: the policy ascends mean_k Σ_h A_h ln π(a_h | ·) with the Remark 2 baseline,
-      A_h = (q − λP)(a_h) − Σ_b π(b | ·)(q − λP)(b) (networks' values, not differentiated); with
-      ``ppo=True`` the clipped surrogate of PPO on the same advantage (``ppo_epochs`` passes, clip
-      ``ppo_clip``);
-    * line 17: η ← η + dual_learning_rate · mean_k (P_k − δ) · softplus'(η), λ = softplus(η);
+      (``critic_steps`` Adam steps of both, on the whole batch);
+    * line 15: the policy ascends mean_k Σ_h A_h ln π(a_h | ·) for the Lagrangian r − λP with the Remark 2
+      baseline V_h = Σ_b π(b | ·)(q − λP)(b) (the critics on every action, not differentiated):
+
+      - ``advantage="gae"`` (default): generalised advantage estimation (Schulman et al., 2016) with γ = 1,
+        A_h = Σ_{l ≥ h} gae^{l−h} (r_l + V_{l+1} − V_l), V_H = −λ P: the sampled return-to-go and indicator
+        stand in for q(a_h) and P(a_h), corrected by the critics' values of the states that follow
+        (gae = 1: A_h = R_h − λP − V_h exactly; smaller gae trades variance for the critics' bias);
+      - ``advantage="critic"``: line 15 as written, A_h = (q − λP)(a_h) − V_h. The critics are fitted on the
+        taken actions only, their differences between actions are mostly fitting error, and on FrozenLake this
+        estimator drives the policy to one state-independent action distribution and stalls (the reason GAE
+        is the default);
+
+      advantages are divided by their batch standard deviation (a positive rescaling: the direction of line
+      15 is kept, the step no longer scales with λ and the returns). ``ppo=True`` replaces the step by the
+      clipped surrogate of PPO, the variant the paper ran: ``ppo_epochs`` passes over ``minibatches``
+      shuffled minibatches, clip ``ppo_clip``; ``ppo=False`` takes one step on the whole batch (line 19);
+    * line 17: η ← η + dual_learning_rate · mean_k (P_k − δ) · softplus'(η), λ = softplus(η) (line 17 sums
+      over the N_B episodes; the mean keeps the step independent of N_B);
     * line 19: Adam steps with ``learning_rate`` for the three networks (Algorithm 1 writes plain SGD;
       Adam is used for speed).
 
@@ -285,18 +336,20 @@ def ccpg(env_or_mdp, costs, delta, thresholds=None, *, iterations: int, batch_ep
     and its exact return and violation probability (true costs) are computed. The returned policy is the
     best feasible one among these exact evaluations (largest exact return with exact P ≤ δ), else the
     least-violating one — selection uses the exact evaluation, an oracle a real run would replace by
-    held-out rollouts.
+    held-out rollouts. Nothing exact enters the updates.
 
     Args:
         env_or_mdp: a :class:`FiniteMDP`, or an instance with ``.mdp`` (e.g. :func:`frozen_lake`'s).
-        costs: :class:`~clhf_exact.costs.Costs` or ``(N, S, A, S)``, the true costs c_n.
+        costs: :class:`~clhf_exact.costs.Costs` or ``(N, S, A, S)``, the true costs c_n (all zero: P ≡ 0
+            and ``ccpg`` is unconstrained PPO or policy gradient).
         delta: δ ∈ [0, 1).
         thresholds: θ ``(N,)``, overriding those of ``costs``.
         iterations: K of Algorithm 1 (line 2).
         batch_episodes: N_B, episodes per iteration.
         learning_rate: α for the networks.
         hidden: width of the two hidden layers.
-        seed: seeds the rollouts (numpy) and the network initialisation (private ``torch.Generator``).
+        seed: seeds the rollouts and minibatches (numpy) and the network initialisation (private
+            ``torch.Generator``).
         ppo: use the PPO-integrated variant.
         dual_learning_rate: α of the η step.
         ppo_epochs, ppo_clip: PPO passes per batch and clip range (``ppo=True`` only).
@@ -304,11 +357,15 @@ def ccpg(env_or_mdp, costs, delta, thresholds=None, *, iterations: int, batch_ep
         critic_steps: Adam steps of lines 13–14 per batch (Algorithm 1: 1; more keeps q and P from lagging).
         eval_every: iterations between exact evaluations.
         progress: print each exact evaluation.
+        advantage: ``"gae"`` or ``"critic"`` (above).
+        gae: the GAE parameter in [0, 1] (``advantage="gae"`` only).
+        minibatches: PPO minibatches per pass (``ppo=True`` only).
 
     Returns:
         :class:`CCPGResult`. ``history`` has, per iteration ``(K,)``: ``sampled_return``,
         ``sampled_return_se``, ``sampled_violation``, ``sampled_violation_se``, ``multiplier``,
-        ``episodes``; per exact evaluation: ``exact_iteration``, ``exact_return``, ``exact_violation``.
+        ``episodes``; per exact evaluation: ``exact_iteration``, ``exact_return``, ``exact_violation`` and
+        ``exact_wall_time`` (seconds of rollouts and updates so far: setup and exact evaluations excluded).
     """
     import torch
 
@@ -317,13 +374,15 @@ def ccpg(env_or_mdp, costs, delta, thresholds=None, *, iterations: int, batch_ep
     torch.set_num_threads(1)
     try:
         return _ccpg(torch, env_or_mdp, costs, delta, thresholds, iterations, batch_episodes, learning_rate, hidden,
-                     seed, ppo, dual_learning_rate, ppo_epochs, ppo_clip, entropy, critic_steps, eval_every, progress)
+                     seed, ppo, dual_learning_rate, ppo_epochs, ppo_clip, entropy, critic_steps, eval_every, progress,
+                     advantage, gae, minibatches)
     finally:
         torch.set_num_threads(threads)
 
 
 def _ccpg(torch, env_or_mdp, costs, delta, thresholds, iterations, batch_episodes, learning_rate, hidden, seed, ppo,
-          dual_learning_rate, ppo_epochs, ppo_clip, entropy, critic_steps, eval_every, progress) -> CCPGResult:
+          dual_learning_rate, ppo_epochs, ppo_clip, entropy, critic_steps, eval_every, progress, advantage, gae,
+          minibatches) -> CCPGResult:
     start = time.perf_counter()
     mdp = _check_mdp(env_or_mdp)
     delta = check_delta(delta, low_open=False)
@@ -333,14 +392,20 @@ def _ccpg(torch, env_or_mdp, costs, delta, thresholds, iterations, batch_episode
     ppo_epochs = check_positive_int("ppo_epochs", ppo_epochs)
     eval_every = check_positive_int("eval_every", eval_every)
     critic_steps = check_positive_int("critic_steps", critic_steps)
+    minibatches = check_positive_int("minibatches", minibatches)
     learning_rate = _check_positive_number("learning_rate", learning_rate)
     dual_learning_rate = _check_positive_number("dual_learning_rate", dual_learning_rate)
     ppo_clip = _check_positive_number("ppo_clip", ppo_clip)
     if isinstance(entropy, (bool, np.bool_)) or not isinstance(entropy, (int, float, np.integer, np.floating)) \
             or not (np.isfinite(entropy) and entropy >= 0):
         raise ValueError(f"entropy: expected a finite number >= 0, got {entropy!r}")
+    if isinstance(gae, (bool, np.bool_)) or not isinstance(gae, (int, float, np.integer, np.floating)) \
+            or not 0 <= gae <= 1:
+        raise ValueError(f"gae: expected a number in [0, 1], got {gae!r}")
     if not isinstance(ppo, (bool, np.bool_)):
         raise ValueError(f"ppo: expected a bool, got {ppo!r}")
+    if advantage not in ADVANTAGES:
+        raise ValueError(f"advantage: expected one of {ADVANTAGES}, got {advantage!r}")
     seed = _check_seed(seed)
     costs = as_costs(costs, thresholds, mdp)
     optimum = solve_chance_constrained(mdp, costs, delta, solver="DUAL").value
@@ -348,8 +413,8 @@ def _ccpg(torch, env_or_mdp, costs, delta, thresholds, iterations, batch_episode
 
     rng = np.random.default_rng(seed)
     generator = torch.Generator().manual_seed(seed)
-    horizon, n_states, n_actions = mdp.horizon, mdp.n_states, mdp.n_actions
-    n_inputs = horizon + n_states + costs.n_constraints
+    horizon, n_states, n_actions, n_constraints = mdp.horizon, mdp.n_states, mdp.n_actions, costs.n_constraints
+    n_inputs = horizon + n_states + n_constraints
     policy_net = _network(torch, n_inputs, hidden, n_actions, generator)
     q_net = _network(torch, n_inputs, hidden, n_actions, generator)
     p_net = _network(torch, n_inputs, hidden, n_actions, generator)
@@ -358,21 +423,30 @@ def _ccpg(torch, env_or_mdp, costs, delta, thresholds, iterations, batch_episode
     transition_cdf = np.cumsum(mdp.transition, axis=2)
     integer_costs = np.moveaxis(costs.integer_values, 0, -1)  # (S, A, S, N)
     scale, limits = costs.scale, costs.integer_thresholds
+    units = _cost_units(mdp, costs)
+
+    def margins(cumulative: np.ndarray) -> np.ndarray:
+        return (cumulative - costs.thresholds) / units
+
+    # q learns R_h / (H · max |r|), targets in [−1, 1]: Adam's steps are then the right size for any reward scale.
+    return_scale = horizon * float(np.abs(mdp.reward[mdp.valid]).max(initial=0.0)) or 1.0
     eta = 0.0
     history = {key: [] for key in ("sampled_return", "sampled_return_se", "sampled_violation",
                                    "sampled_violation_se", "multiplier", "episodes",
-                                   "exact_iteration", "exact_return", "exact_violation")}
+                                   "exact_iteration", "exact_return", "exact_violation", "exact_wall_time")}
     best = safest = None
     steps = np.tile(np.arange(horizon), batch_episodes)
+    n_pairs = batch_episodes * horizon
+    training_time = 0.0
 
     def evaluate(k: int, lam: float):
         nonlocal best, safest
-        policy = _tabulate(torch, policy_net, exact_layered)
+        policy = _tabulate(torch, policy_net, exact_layered, margins)
         value = expected_return(mdp, policy)
         violation = violation_probability(mdp, policy, costs)
-        history["exact_iteration"].append(k)
-        history["exact_return"].append(value)
-        history["exact_violation"].append(violation)
+        for key, number in (("exact_iteration", k), ("exact_return", value), ("exact_violation", violation),
+                            ("exact_wall_time", training_time)):
+            history[key].append(number)
         candidate = (value, violation, policy, lam, k)
         if violation <= delta + FEASIBILITY_TOLERANCE and (best is None or value > best[0]):
             best = candidate
@@ -380,19 +454,21 @@ def _ccpg(torch, env_or_mdp, costs, delta, thresholds, iterations, batch_episode
             safest = candidate
         if progress:
             print(f"ccpg k={k}: exact return={value:.4f} violation={violation:.4f} lambda={lam:.3f} "
-                  f"({time.perf_counter() - start:.1f}s)")
+                  f"({training_time:.1f}s training, {time.perf_counter() - start:.1f}s in all)")
 
     for k in range(iterations):
         lam = _softplus(eta)
         if k % eval_every == 0:
             evaluate(k, lam)
+        started = time.perf_counter()
         # Lines 3-9: K episodes in parallel.
         states = np.empty((batch_episodes, horizon + 1), dtype=np.int64)
         actions = np.empty((batch_episodes, horizon), dtype=np.int64)
-        cumulative = np.zeros((batch_episodes, horizon + 1, costs.n_constraints), dtype=np.int64)
+        cumulative = np.zeros((batch_episodes, horizon + 1, n_constraints), dtype=np.int64)
         states[:, 0] = _draw(np.broadcast_to(initial_cdf, (batch_episodes, n_states)), rng.random(batch_episodes))
         for h in range(horizon):
-            features = _features(horizon, n_states, np.full(batch_episodes, h), states[:, h], cumulative[:, h] / scale)
+            features = _features(horizon, n_states, np.full(batch_episodes, h), states[:, h],
+                                 margins(cumulative[:, h] / scale))
             with torch.no_grad():
                 probs = softmax(policy_net(torch.from_numpy(features).float()).double().numpy())
             actions[:, h] = _draw(np.cumsum(probs, axis=1), rng.random(batch_episodes))
@@ -409,20 +485,23 @@ def _ccpg(torch, env_or_mdp, costs, delta, thresholds, iterations, batch_episode
         history["multiplier"].append(lam)
         history["episodes"].append((k + 1) * batch_episodes)
 
-        # Lines 11-16 over all (episode, h) pairs at once.
+        # Lines 11-16 over all (episode, h) pairs at once, flattened episode-major: row = k · H + h.
         inputs = torch.from_numpy(_features(horizon, n_states, steps, states[:, :-1].ravel(),
-                                            cumulative[:, :-1].reshape(-1, costs.n_constraints) / scale)).float()
+                                            margins(cumulative[:, :-1].reshape(-1, n_constraints) / scale))).float()
         taken = torch.from_numpy(actions.ravel())[:, None]
-        target_q = torch.from_numpy(to_go.ravel().copy()).float()
+        target_q = torch.from_numpy(to_go.ravel() / return_scale).float()
         target_p = torch.from_numpy(np.repeat(violated, horizon)).float()
         with torch.no_grad():
-            lagrangian = q_net(inputs) - lam * torch.sigmoid(p_net(inputs))
+            lagrangian = q_net(inputs).double() * return_scale - lam * torch.sigmoid(p_net(inputs)).double()
             old_log_probs = torch.log_softmax(policy_net(inputs), dim=-1)
-            baseline = (old_log_probs.exp() * lagrangian).sum(dim=1)
-            advantage = lagrangian.gather(1, taken).squeeze(1) - baseline
-            # A positive rescaling keeps the direction of line 15 but makes the step size independent of the
-            # return scale (returns-to-go reach H here).
-            advantage = advantage / (advantage.std() + 1e-8)
+            baseline = (old_log_probs.exp().double() * lagrangian).sum(dim=1)
+            if advantage == "gae":
+                estimate = _generalised_advantages(rewards, baseline.numpy().reshape(batch_episodes, horizon),
+                                                   -lam * violated, gae).ravel()
+            else:
+                estimate = (lagrangian.gather(1, taken).squeeze(1) - baseline).numpy()
+            # A positive rescaling: the direction of line 15, a step size independent of the returns and λ.
+            advantages = torch.from_numpy(estimate / (estimate.std() + 1e-8)).float()
             old_taken = old_log_probs.gather(1, taken).squeeze(1)
         for _ in range(critic_steps):
             q_loss = torch.mean((q_net(inputs).gather(1, taken).squeeze(1) - target_q) ** 2)
@@ -432,23 +511,29 @@ def _ccpg(torch, env_or_mdp, costs, delta, thresholds, iterations, batch_episode
                 optimiser.zero_grad()
                 loss.backward()
                 optimiser.step()
-        for _ in range(ppo_epochs if ppo else 1):
-            all_log_probs = torch.log_softmax(policy_net(inputs), dim=-1)
-            log_probs = all_log_probs.gather(1, taken).squeeze(1)
+        chunks = ([torch.from_numpy(chunk) for _ in range(ppo_epochs)
+                   for chunk in np.array_split(rng.permutation(n_pairs), min(minibatches, n_pairs))]
+                  if ppo else [torch.arange(n_pairs)])
+        for rows in chunks:
+            all_log_probs = torch.log_softmax(policy_net(inputs[rows]), dim=-1)
+            log_probs = all_log_probs.gather(1, taken[rows]).squeeze(1)
             # Mean entropy per step, an exploration bonus that Algorithm 1 does not have (0 by default).
-            bonus = -entropy * horizon * (all_log_probs.exp() * all_log_probs).sum(dim=1).mean()
+            mean_entropy = -(all_log_probs.exp() * all_log_probs).sum(dim=1).mean()
             if ppo:
-                ratio = torch.exp(log_probs - old_taken)
-                surrogate = torch.minimum(ratio * advantage, torch.clamp(ratio, 1 - ppo_clip, 1 + ppo_clip) * advantage)
-                policy_loss = -surrogate.mean() - bonus / horizon
+                ratio = torch.exp(log_probs - old_taken[rows])
+                batch_advantages = advantages[rows]
+                surrogate = torch.minimum(ratio * batch_advantages,
+                                          torch.clamp(ratio, 1 - ppo_clip, 1 + ppo_clip) * batch_advantages)
+                policy_loss = -surrogate.mean() - entropy * mean_entropy
             else:
                 # Σ_h over an episode, mean over the N_B episodes (line 19's Δπ / N_B).
-                policy_loss = -(advantage * log_probs).sum() / batch_episodes - bonus
+                policy_loss = -(advantages * log_probs).sum() / batch_episodes - entropy * horizon * mean_entropy
             optimisers[0].zero_grad()
             policy_loss.backward()
             optimisers[0].step()
         # Line 17 with the batch's sampled P.
         eta += dual_learning_rate * float(np.mean(violated) - delta) * _sigmoid(eta)
+        training_time += time.perf_counter() - started
     evaluate(iterations, _softplus(eta))
 
     return _selected(best, safest, "exactly-evaluated iterate", delta, optimum, iterations, iterations * batch_episodes,

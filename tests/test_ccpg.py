@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from clhf_exact.augmented import build_layered_mdp
-from clhf_exact.ccpg import ccpg, ccpg_exact
+from clhf_exact.ccpg import _generalised_advantages, ccpg, ccpg_exact
 from clhf_exact.envs.frozen_lake import frozen_lake_variant
 from clhf_exact.evaluation import expected_return, return_values, violation_probability
 from clhf_exact.gradients import (
@@ -55,18 +55,40 @@ def test_exact_twin_reaches_lp_optimum_on_small_frozen_lake():
     assert result.lp_optimum == pytest.approx(2.1088585535, abs=1e-8)
 
 
-@pytest.mark.parametrize("ppo", [False, True])
-def test_sampled_ccpg_exact_evaluation(ppo):
+@pytest.mark.parametrize("ppo, advantage", [(False, "gae"), (True, "gae"), (True, "critic")])
+def test_sampled_ccpg_exact_evaluation(ppo, advantage):
     rng = np.random.default_rng(0)
     mdp, costs = random_problem(rng, max_states=3, max_actions=2, max_horizon=4, max_constraints=2)
-    result = ccpg(mdp, costs, 0.3, iterations=4, batch_episodes=16, hidden=8, seed=1, ppo=ppo, eval_every=2)
+    result = ccpg(mdp, costs, 0.3, iterations=4, batch_episodes=16, hidden=8, seed=1, ppo=ppo, eval_every=2,
+                  advantage=advantage)
     assert result.episodes == 64
     assert result.violation_probability == pytest.approx(violation_probability(mdp, result.policy, costs), abs=1e-12)
     assert result.value == pytest.approx(expected_return(mdp, result.policy), abs=1e-12)
     assert list(result.history["exact_iteration"]) == [0, 2, 4]
     assert result.history["sampled_return"].shape == (4,)
-    again = ccpg(mdp, costs, 0.3, iterations=4, batch_episodes=16, hidden=8, seed=1, ppo=ppo, eval_every=2)
+    assert np.all(np.diff(result.history["exact_wall_time"]) >= 0)
+    again = ccpg(mdp, costs, 0.3, iterations=4, batch_episodes=16, hidden=8, seed=1, ppo=ppo, eval_every=2,
+                 advantage=advantage)
     np.testing.assert_array_equal(again.history["sampled_return"], result.history["sampled_return"])
+
+
+def test_generalised_advantages_limits():
+    rng = np.random.default_rng(5)
+    rewards, values, terminal = rng.normal(size=(6, 7)), rng.normal(size=(6, 7)), rng.normal(size=6)
+    to_go = np.cumsum(rewards[:, ::-1], axis=1)[:, ::-1]
+    # gae = 1 telescopes to the Monte Carlo return-to-go (plus the terminal value) minus the baseline.
+    np.testing.assert_allclose(_generalised_advantages(rewards, values, terminal, 1.0),
+                               to_go + terminal[:, None] - values, atol=1e-12)
+    # gae = 0 is the one-step temporal difference.
+    next_values = np.concatenate([values[:, 1:], terminal[:, None]], axis=1)
+    np.testing.assert_allclose(_generalised_advantages(rewards, values, terminal, 0.0),
+                               rewards + next_values - values, atol=1e-12)
+    # Any gae: A_h = δ_h + gae · A_{h+1}, checked at every h.
+    gae = 0.7
+    got = _generalised_advantages(rewards, values, terminal, gae)
+    errors = rewards + next_values - values
+    np.testing.assert_allclose(got[:, :-1], errors[:, :-1] + gae * got[:, 1:], atol=1e-12)
+    np.testing.assert_allclose(got[:, -1], errors[:, -1], atol=1e-12)
 
 
 def test_bad_input():
@@ -90,3 +112,9 @@ def test_bad_input():
         ccpg(mdp, costs, 0.1, iterations=1, batch_episodes=4, ppo="yes")
     with pytest.raises(ValueError, match="entropy"):
         ccpg(mdp, costs, 0.1, iterations=1, batch_episodes=4, entropy=-1.0)
+    with pytest.raises(ValueError, match="advantage"):
+        ccpg(mdp, costs, 0.1, iterations=1, batch_episodes=4, advantage="td")
+    with pytest.raises(ValueError, match="gae"):
+        ccpg(mdp, costs, 0.1, iterations=1, batch_episodes=4, gae=1.5)
+    with pytest.raises(ValueError, match="minibatches"):
+        ccpg(mdp, costs, 0.1, iterations=1, batch_episodes=4, minibatches=0)

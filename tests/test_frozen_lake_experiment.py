@@ -215,3 +215,12 @@ def test_cli_argument_errors(arguments, message, tmp_path, capsys):
     assert exit_info.value.code == 2
     assert message in capsys.readouterr().err
     assert not (tmp_path / "points").exists()
+
+
+def test_sampled_optimizer_point_is_evaluated_exactly():
+    config = ExperimentConfig.quick(optimizer="sampled", iterations=4, eval_every=2)
+    numbers = frozen_lake_point(variant="binding", seed=0, steps=100, method="ccpg-pc", **config.params())
+    curve = point_curve(numbers)
+    np.testing.assert_array_equal(curve["iteration"], [0, 2, 4])
+    assert 0 <= numbers["violation"] <= 1 and 0 <= numbers["optimised_violation"] <= 1
+    assert numbers["selected_iteration"] in (0, 2, 4)

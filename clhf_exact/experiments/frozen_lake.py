@@ -159,10 +159,10 @@ class ExperimentConfig:
     dual_learning_rate: float = 20.0
     batch_episodes: int = 128
     sampled_learning_rate: float = 1e-3
-    sampled_dual_learning_rate: float = 1.0
+    sampled_dual_learning_rate: float = 20.0
     critic_steps: int = 20
     entropy: float = 0.01
-    eval_every: int = 25
+    eval_every: int = 10
     epochs: int = 200
     restarts: int = 1
     network_learning_rate: float = 0.05
@@ -850,10 +850,10 @@ def plot_figure4(sweep: SweepResult, plan: ExperimentPlan, variant: str, path) -
     return path
 
 
-def _cell(mean: float, se: float) -> str:
+def _cell(mean: float, se: float, digits: int = 4) -> str:
     if not np.isfinite(mean):
         return "—"
-    return f"{mean:.4g}" if not np.isfinite(se) else f"{mean:.4g} ± {se:.2g}"
+    return f"{mean:.{digits}g}" if not np.isfinite(se) else f"{mean:.{digits}g} ± {se:.2g}"
 
 
 def summary_markdown(rows: Sequence[Mapping], plan: ExperimentPlan, failures: int = 0) -> str:
@@ -885,7 +885,8 @@ def summary_markdown(rows: Sequence[Mapping], plan: ExperimentPlan, failures: in
         for row in (row for row in rows if row["variant"] == variant):
             cells = [METHOD_LABELS[row["method"]], "—" if row["method"] == TRUE_COSTS else
                      f"{row['steps']} ({row['trajectories']})", str(row["seeds"])]
-            cells += [_cell(row[f"{m}_mean"], row[f"{m}_se"]) for m in ("return", "violation")]
+            # Six digits for returns: on the non-binding variant methods differ in the fifth.
+            cells += [_cell(row["return_mean"], row["return_se"], 6), _cell(row["violation_mean"], row["violation_se"])]
             cells.append(f"{row['compliant']}/{row['seeds']}")
             cells += [_cell(row[f"{m}_mean"], row[f"{m}_se"]) for m in (
                 "gap", "optimised_violation", "exact_f1", "exact_recall", "heldout_f1", "heldout_recall",
