@@ -36,6 +36,13 @@ def as_float_array(name: str, value, shape: Sequence[int | None] | None = None) 
     return array
 
 
+def read_only_float_array(values) -> np.ndarray:
+    """A read-only float64 copy of ``values``: the arrays of frozen result objects cannot be edited in place."""
+    array = np.array(values, dtype=np.float64)
+    array.setflags(write=False)
+    return array
+
+
 def are_probability_rows(array: np.ndarray) -> bool:
     """Whether ``array`` is non-negative and sums to one over its last axis (the test of
     :func:`check_probability_rows`, without the message)."""

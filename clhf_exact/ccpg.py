@@ -22,7 +22,7 @@ import time
 
 import numpy as np
 
-from clhf_exact._validation import check_delta, check_positive_int
+from clhf_exact._validation import check_delta, check_positive_int, read_only_float_array
 from clhf_exact.augmented import LayeredMDP, build_layered_mdp, layered_mdp
 from clhf_exact.costs import as_costs
 from clhf_exact.evaluation import (
@@ -110,12 +110,7 @@ class CCPGResult:
     seed: int
 
     def __post_init__(self) -> None:
-        frozen = {}
-        for key, values in self.history.items():
-            array = np.array(values, dtype=np.float64)
-            array.setflags(write=False)
-            frozen[key] = array
-        object.__setattr__(self, "history", frozen)
+        object.__setattr__(self, "history", {key: read_only_float_array(values) for key, values in self.history.items()})
 
 
 def _selected(best, safest, what: str, delta, optimum, iterations, episodes, start, history, seed) -> CCPGResult:

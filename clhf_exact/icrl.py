@@ -66,7 +66,7 @@ import time
 
 import numpy as np
 
-from clhf_exact._validation import check_delta, check_positive_int
+from clhf_exact._validation import check_delta, check_positive_int, read_only_float_array
 from clhf_exact.augmented import layered_mdp
 from clhf_exact.ccpg import FEASIBILITY_TOLERANCE, ccpg, ccpg_exact
 from clhf_exact.costs import Costs, as_costs
@@ -145,21 +145,7 @@ class ICRLResult:
     seed: int
 
     def __post_init__(self) -> None:
-        frozen = {}
-        for key, values in self.history.items():
-            array = np.array(values, dtype=np.float64)
-            array.setflags(write=False)
-            frozen[key] = array
-        object.__setattr__(self, "history", frozen)
-
-
-def _markov(policy: AugmentedPolicy) -> MarkovPolicy:
-    """The Markov policy of a cost-augmented policy whose layers have one node per state (zero costs)."""
-    mdp = policy.layered.mdp
-    probs = np.full((mdp.horizon, mdp.n_states, mdp.n_actions), 1.0 / mdp.n_actions)
-    for h in range(mdp.horizon):
-        probs[h, policy.layered.layers[h].states] = policy.probs[h]
-    return MarkovPolicy(probs)
+        object.__setattr__(self, "history", {key: read_only_float_array(values) for key, values in self.history.items()})
 
 
 def learned_costs(feasibility_logits, threshold: float, denominator: int) -> Costs:
@@ -376,7 +362,7 @@ def fit_icrl(mdp, expert_states, expert_actions, *, delta, iterations: int, thre
             run = ccpg_exact(mdp, run_costs, run_delta, **options)
         else:
             run = ccpg(mdp, run_costs, run_delta, seed=int(rng.integers(2**31)), **options)
-        policy = AugmentedPolicy.from_markov(layered_mdp(mdp, costs), _markov(run.policy)) if vacuous else run.policy
+        policy = AugmentedPolicy.from_markov(layered_mdp(mdp, costs), run.policy.to_markov()) if vacuous else run.policy
         learned = violation_probability(mdp, policy, costs)
         if level > delta:
             relaxed.append(k)

@@ -29,7 +29,7 @@ import dataclasses
 
 import numpy as np
 
-from clhf_exact._validation import check_delta, check_positive_int
+from clhf_exact._validation import check_delta, check_positive_int, read_only_float_array
 from clhf_exact.augmented import LayeredMDP, layered_mdp
 from clhf_exact.costs import as_costs
 from clhf_exact.evaluation import node_distribution, violation_values
@@ -79,9 +79,7 @@ class MarkovChanceResult:
 
     def __post_init__(self) -> None:
         for name in ("restart_values", "restart_violations"):
-            array = np.array(getattr(self, name), dtype=np.float64)
-            array.setflags(write=False)
-            object.__setattr__(self, name, array)
+            object.__setattr__(self, name, read_only_float_array(getattr(self, name)))
 
 
 @dataclasses.dataclass(frozen=True)

@@ -35,7 +35,7 @@ import time
 import numpy as np
 import scipy.sparse as sp
 
-from clhf_exact._validation import check_delta
+from clhf_exact._validation import check_delta, read_only_float_array
 from clhf_exact.augmented import LayeredMDP, build_layered_mdp, layered_mdp
 from clhf_exact.costs import Costs, as_costs
 from clhf_exact.evaluation import expected_costs, expected_return, violation_probability
@@ -112,9 +112,7 @@ class ConstrainedResult:
 
     def __post_init__(self) -> None:
         for name in ("expected_costs", "lp_expected_costs", "multipliers"):
-            array = np.array(getattr(self, name), dtype=np.float64)
-            array.setflags(write=False)
-            object.__setattr__(self, name, array)
+            object.__setattr__(self, name, read_only_float_array(getattr(self, name)))
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

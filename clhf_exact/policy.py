@@ -133,6 +133,21 @@ class AugmentedPolicy:
             tables.append(np.asarray(function(h, layer.states, layer.cumulative / layered.costs.scale), dtype=float))
         return cls(layered, tuple(tables))
 
+    def to_markov(self) -> MarkovPolicy:
+        """π_h(a | s) ``(H, S, A)`` of a policy whose layers have one node per reachable state (all-zero costs).
+
+        States a layer does not reach get the uniform row (they are never visited, so nothing depends on it).
+        """
+        mdp = self.layered.mdp
+        probs = np.full((mdp.horizon, mdp.n_states, mdp.n_actions), 1.0 / mdp.n_actions)
+        for h in range(mdp.horizon):
+            states = self.layered.layers[h].states
+            if len(np.unique(states)) != len(states):
+                raise ValueError(f"policy: expected one node per state in layer {h} (all-zero costs), got "
+                                 f"{len(states)} nodes on {len(np.unique(states))} states")
+            probs[h, states] = self.probs[h]
+        return MarkovPolicy(probs)
+
     def layer_probs(self, layered: LayeredMDP, h: int) -> np.ndarray:
         if layered is not self.layered:
             raise ValueError("policy: this cost-augmented policy belongs to another layered MDP")

@@ -135,6 +135,28 @@ def test_markov_policy_as_augmented_policy_is_the_same_policy(data):
     assert ce.expected_return(mdp, augmented) == pytest.approx(ce.expected_return(mdp, policy), abs=1e-12)
 
 
+@PROPERTY
+@given(st.data())
+def test_to_markov_inverts_from_markov_on_zero_costs(data):
+    mdp = data.draw(finite_mdps())
+    policy = data.draw(markov_policies(mdp))
+    zero = ce.Costs(np.zeros((1, mdp.n_states, mdp.n_actions, mdp.n_states)))
+    layered = ce.build_layered_mdp(mdp, zero, collapse=False)
+    back = ce.AugmentedPolicy.from_markov(layered, policy).to_markov()
+    for h in range(mdp.horizon):
+        states = layered.layers[h].states
+        np.testing.assert_array_equal(back.probs[h, states], policy.probs[h, states])
+    assert ce.expected_return(mdp, back) == pytest.approx(ce.expected_return(mdp, policy), abs=1e-12)
+
+
+def test_to_markov_refuses_layers_that_track_costs():
+    mdp, costs = _two_state_walk(horizon=3)
+    policy = ce.AugmentedPolicy.from_markov(ce.build_layered_mdp(mdp, costs, collapse=False),
+                                            ce.MarkovPolicy(np.full((3, 2, 2), 0.5)))
+    with pytest.raises(ValueError, match="one node per state in layer 2"):
+        policy.to_markov()
+
+
 def _two_state_walk(horizon=50):
     """State 1 is 'danger': action 1 moves there (or stays), action 0 moves to state 0, deterministically."""
     transition = np.zeros((2, 2, 2))

@@ -322,22 +322,6 @@ _DEMONSTRATORS: OrderedDict = OrderedDict()
 _CACHE_SIZE = 8
 
 
-def _markov_from_zero_cost_policy(policy: AugmentedPolicy) -> MarkovPolicy:
-    """π_h(a | s) of a cost-augmented policy on the uncollapsed layered MDP of all-zero costs (one node per (h, s)).
-
-    States a layer does not reach get the uniform row (they are never visited, so nothing depends on it).
-    """
-    mdp = policy.layered.mdp
-    probs = np.full((mdp.horizon, mdp.n_states, mdp.n_actions), 1.0 / mdp.n_actions)
-    for h in range(mdp.horizon):
-        layer = policy.layered.layers[h]
-        if len(np.unique(layer.states)) != layer.size:
-            raise ValueError(f"policy: expected one node per state in layer {h} (all-zero costs), got {layer.size} "
-                             f"nodes on {len(np.unique(layer.states))} states")
-        probs[h, layer.states] = policy.probs[h]
-    return MarkovPolicy(probs)
-
-
 def demonstrator(mdp, config: ExperimentConfig, seed: int, delta: float) -> Demonstrator:
     """The demonstrator of ``config`` for ``seed`` (the soft-optimal one does not depend on it), cached per process.
 
@@ -360,7 +344,7 @@ def demonstrator(mdp, config: ExperimentConfig, seed: int, delta: float) -> Demo
         agent = ccpg(mdp, zero, delta, iterations=config.ppo_iterations, batch_episodes=config.ppo_batch_episodes,
                      seed=seed, ppo=True, learning_rate=config.sampled_learning_rate,
                      critic_steps=config.critic_steps, entropy=config.entropy, eval_every=config.eval_every)
-        policy = _markov_from_zero_cost_policy(agent.policy)
+        policy = agent.policy.to_markov()
     else:
         optimal = solve_unconstrained(mdp).policy.probs
         policy = MarkovPolicy((1.0 - config.exploration) * optimal + config.exploration / mdp.n_actions)
