@@ -24,7 +24,7 @@ import numpy as np
 
 from clhf_exact._validation import check_delta, check_positive_int, read_only_float_array
 from clhf_exact.augmented import LayeredMDP, build_layered_mdp, layered_mdp
-from clhf_exact.costs import as_costs
+from clhf_exact.costs import Costs, as_costs
 from clhf_exact.evaluation import (
     expected_return,
     node_distribution,
@@ -132,7 +132,7 @@ def _gap(optimum: float, value: float) -> float:
 
 def ccpg_exact(mdp, costs, delta, thresholds=None, *, iterations: int, learning_rate: float,
                dual_learning_rate: float, seed: int = 0, layered: LayeredMDP | None = None,
-               progress: bool = False) -> CCPGResult:
+               monitor_costs=None, progress: bool = False) -> CCPGResult:
     """Algorithm 1 with exact gradients and exact violation probabilities (the exact twin).
 
     The policy is softmax over one logit row per node of ``layered`` (default: the collapsed layered MDP,
@@ -161,10 +161,14 @@ def ccpg_exact(mdp, costs, delta, thresholds=None, *, iterations: int, learning_
         dual_learning_rate: α of the η step.
         seed: only recorded (the exact twin starts from uniform logits and η = 0, line 1).
         layered: a layered MDP of (mdp, costs) to parameterise over (e.g. ``collapse=False``).
+        monitor_costs: :class:`~clhf_exact.costs.Costs` (with thresholds) under which every iterate's exact
+            violation probability is also recorded, not optimised — e.g. the true costs while CCPG optimises
+            learned ones.
         progress: print exact return, violation and λ every 10% of the iterations.
 
     Returns:
-        :class:`CCPGResult`; ``history`` has ``value``, ``violation_probability``, ``multiplier`` ``(K + 1,)``.
+        :class:`CCPGResult`; ``history`` has ``value``, ``violation_probability``, ``multiplier`` ``(K + 1,)``,
+        and with ``monitor_costs`` ``monitored_violation`` ``(K + 1,)``.
     """
     start = time.perf_counter()
     mdp = _check_mdp(mdp)
@@ -179,11 +183,13 @@ def ccpg_exact(mdp, costs, delta, thresholds=None, *, iterations: int, learning_
     elif not isinstance(layered, LayeredMDP) or layered.mdp.fingerprint != mdp.fingerprint \
             or layered.costs.fingerprint != costs.fingerprint:
         raise ValueError("layered: expected a LayeredMDP built from this mdp and these costs")
+    monitor = _check_monitor(monitor_costs, mdp)
     optimum = solve_chance_constrained(mdp, costs, delta, solver="DUAL").value
 
     logits = [np.zeros((size, mdp.n_actions)) for size in layered.layer_sizes[:-1]]
     eta = 0.0
-    history = {"value": [], "violation_probability": [], "multiplier": []}
+    history = {"value": [], "violation_probability": [], "multiplier": [],
+               **({} if monitor is None else {"monitored_violation": []})}
     best = safest = None
     for k in range(iterations + 1):
         policy = AugmentedPolicy.from_logits(layered, logits)
@@ -194,6 +200,8 @@ def ccpg_exact(mdp, costs, delta, thresholds=None, *, iterations: int, learning_
         lam = _softplus(eta)
         for key, number in (("value", value), ("violation_probability", violation), ("multiplier", lam)):
             history[key].append(number)
+        if monitor is not None:
+            history["monitored_violation"].append(violation_probability(mdp, policy, monitor))
         candidate = (value, violation, policy, lam, k)
         if violation <= delta + FEASIBILITY_TOLERANCE and (best is None or value > best[0]):
             best = candidate
@@ -208,6 +216,15 @@ def ccpg_exact(mdp, costs, delta, thresholds=None, *, iterations: int, learning_
             logits[h] = logits[h] + learning_rate * (lagrangian - np.sum(policy.probs[h] * lagrangian, axis=1, keepdims=True))
         eta += dual_learning_rate * (violation - delta) * _sigmoid(eta)
     return _selected(best, safest, "iterate", delta, optimum, iterations, 0, start, history, seed)
+
+
+def _check_monitor(monitor_costs, mdp: FiniteMDP):
+    if monitor_costs is None:
+        return None
+    if not isinstance(monitor_costs, Costs):
+        raise ValueError(f"monitor_costs: expected None or a Costs with its thresholds, got "
+                         f"{type(monitor_costs).__name__}")
+    return as_costs(monitor_costs, None, mdp)
 
 
 def _network(torch, n_inputs: int, hidden: int, n_outputs: int, generator):
@@ -293,7 +310,7 @@ def ccpg(env_or_mdp, costs, delta, thresholds=None, *, iterations: int, batch_ep
          learning_rate: float = 1e-3, hidden: int = 64, seed: int = 0, ppo: bool = False,
          dual_learning_rate: float = 20.0, ppo_epochs: int = 4, ppo_clip: float = 0.2, entropy: float = 0.01,
          critic_steps: int = 20, eval_every: int = 10, progress: bool = False, advantage: str = "gae",
-         gae: float = 0.8, minibatches: int = 10) -> CCPGResult:
+         gae: float = 0.8, minibatches: int = 10, monitor_costs=None) -> CCPGResult:
     """Algorithm 1 (CCPG) by sampling, in torch, with the learned policy evaluated exactly.
 
     Per iteration k (lines 2–19): K = ``batch_episodes`` episodes are rolled out in parallel from the MDP
@@ -355,12 +372,15 @@ def ccpg(env_or_mdp, costs, delta, thresholds=None, *, iterations: int, batch_ep
         advantage: ``"gae"`` or ``"critic"`` (above).
         gae: the GAE parameter in [0, 1] (``advantage="gae"`` only).
         minibatches: PPO minibatches per pass (``ppo=True`` only).
+        monitor_costs: :class:`~clhf_exact.costs.Costs` under which each exact evaluation also records the
+            violation probability (``exact_monitored_violation``), e.g. the true costs when ``costs`` are learned.
 
     Returns:
         :class:`CCPGResult`. ``history`` has, per iteration ``(K,)``: ``sampled_return``,
         ``sampled_return_se``, ``sampled_violation``, ``sampled_violation_se``, ``multiplier``,
         ``episodes``; per exact evaluation: ``exact_iteration``, ``exact_return``, ``exact_violation`` and
-        ``exact_wall_time`` (seconds of rollouts and updates so far: setup and exact evaluations excluded).
+        ``exact_wall_time`` (seconds of rollouts and updates so far: setup and exact evaluations excluded), and with
+        ``monitor_costs`` ``exact_monitored_violation``.
     """
     import torch
 
@@ -370,14 +390,14 @@ def ccpg(env_or_mdp, costs, delta, thresholds=None, *, iterations: int, batch_ep
     try:
         return _ccpg(torch, env_or_mdp, costs, delta, thresholds, iterations, batch_episodes, learning_rate, hidden,
                      seed, ppo, dual_learning_rate, ppo_epochs, ppo_clip, entropy, critic_steps, eval_every, progress,
-                     advantage, gae, minibatches)
+                     advantage, gae, minibatches, monitor_costs)
     finally:
         torch.set_num_threads(threads)
 
 
 def _ccpg(torch, env_or_mdp, costs, delta, thresholds, iterations, batch_episodes, learning_rate, hidden, seed, ppo,
           dual_learning_rate, ppo_epochs, ppo_clip, entropy, critic_steps, eval_every, progress, advantage, gae,
-          minibatches) -> CCPGResult:
+          minibatches, monitor_costs) -> CCPGResult:
     start = time.perf_counter()
     mdp = _check_mdp(env_or_mdp)
     delta = check_delta(delta, low_open=False)
@@ -403,6 +423,7 @@ def _ccpg(torch, env_or_mdp, costs, delta, thresholds, iterations, batch_episode
         raise ValueError(f"advantage: expected one of {ADVANTAGES}, got {advantage!r}")
     seed = _check_seed(seed)
     costs = as_costs(costs, thresholds, mdp)
+    monitor = _check_monitor(monitor_costs, mdp)
     optimum = solve_chance_constrained(mdp, costs, delta, solver="DUAL").value
     exact_layered = build_layered_mdp(mdp, costs, collapse=False)
 
@@ -428,7 +449,8 @@ def _ccpg(torch, env_or_mdp, costs, delta, thresholds, iterations, batch_episode
     eta = 0.0
     history = {key: [] for key in ("sampled_return", "sampled_return_se", "sampled_violation",
                                    "sampled_violation_se", "multiplier", "episodes",
-                                   "exact_iteration", "exact_return", "exact_violation", "exact_wall_time")}
+                                   "exact_iteration", "exact_return", "exact_violation", "exact_wall_time",
+                                   *(() if monitor is None else ("exact_monitored_violation",)))}
     best = safest = None
     steps = np.tile(np.arange(horizon), batch_episodes)
     n_pairs = batch_episodes * horizon
@@ -442,6 +464,8 @@ def _ccpg(torch, env_or_mdp, costs, delta, thresholds, iterations, batch_episode
         for key, number in (("exact_iteration", k), ("exact_return", value), ("exact_violation", violation),
                             ("exact_wall_time", training_time)):
             history[key].append(number)
+        if monitor is not None:
+            history["exact_monitored_violation"].append(violation_probability(mdp, policy, monitor))
         candidate = (value, violation, policy, lam, k)
         if violation <= delta + FEASIBILITY_TOLERANCE and (best is None or value > best[0]):
             best = candidate

@@ -8,6 +8,7 @@ import torch
 
 from clhf_exact.augmented import build_layered_mdp
 from clhf_exact.ccpg import _generalised_advantages, ccpg, ccpg_exact
+from clhf_exact.costs import Costs
 from clhf_exact.envs.frozen_lake import frozen_lake_variant
 from clhf_exact.evaluation import expected_return, return_values, violation_probability
 from clhf_exact.gradients import (
@@ -53,6 +54,26 @@ def test_exact_twin_reaches_lp_optimum_on_small_frozen_lake():
     assert not result.history["value"].flags.writeable
     # The constraint binds here: the unconstrained optimum is 2.4846 > the C-CMDP optimum.
     assert result.lp_optimum == pytest.approx(2.1088585535, abs=1e-8)
+
+
+def test_monitored_violation_is_the_exact_violation_under_the_monitor():
+    instance = frozen_lake_variant("binding", horizon=16)
+    mdp, costs = instance.mdp, instance.cost_model
+    # H = 16: the true constraint allows one danger step, the stricter one none. Optimising a stricter threshold while watching the true one: two independent evaluations per iterate.
+    strict = Costs(costs.values, costs.thresholds - 0.2)
+    result = ccpg_exact(mdp, strict, 0.2, iterations=5, learning_rate=0.5, dual_learning_rate=5.0,
+                        monitor_costs=costs)
+    monitored = result.history["monitored_violation"]
+    assert monitored.shape == (6,)
+    assert np.all(monitored <= result.history["violation_probability"] + 1e-12)
+    assert violation_probability(mdp, result.policy, costs) in set(monitored)
+    same = ccpg_exact(mdp, costs, 0.2, iterations=3, learning_rate=0.5, dual_learning_rate=5.0, monitor_costs=costs)
+    np.testing.assert_allclose(same.history["monitored_violation"], same.history["violation_probability"], atol=1e-12)
+    sampled = ccpg(mdp, strict, 0.2, iterations=2, batch_episodes=8, hidden=8, eval_every=1, monitor_costs=costs)
+    assert sampled.history["exact_monitored_violation"].shape == (3,)
+    assert np.all(sampled.history["exact_monitored_violation"] <= sampled.history["exact_violation"] + 1e-12)
+    with pytest.raises(ValueError, match="monitor_costs"):
+        ccpg_exact(mdp, costs, 0.2, iterations=1, learning_rate=0.5, dual_learning_rate=5.0, monitor_costs="true")
 
 
 @pytest.mark.parametrize("ppo, advantage", [(False, "gae"), (True, "gae"), (True, "critic")])

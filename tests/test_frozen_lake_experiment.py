@@ -77,6 +77,9 @@ def test_saved_points_reload_with_their_learning_curves(quick_run):
             np.testing.assert_array_equal(curve["true_violation"], curve["violation"])
         else:
             assert 0 <= result["exact_f1"] <= 1 and result["trajectories"] == point["steps"] // QUICK.horizon
+            # PC records each iterate's violation under the true costs; the selected iterate's is the reported one.
+            assert len(curve["true_violation"]) == len(curve["iteration"])
+            assert np.min(np.abs(curve["true_violation"] - result["violation"])) <= 1e-12
 
 
 def test_rerun_resumes_and_computes_nothing(quick_run):
@@ -222,5 +225,6 @@ def test_sampled_optimizer_point_is_evaluated_exactly():
     numbers = frozen_lake_point(variant="binding", seed=0, steps=100, method="ccpg-pc", **config.params())
     curve = point_curve(numbers)
     np.testing.assert_array_equal(curve["iteration"], [0, 2, 4])
+    assert len(curve["true_violation"]) == 3
     assert 0 <= numbers["violation"] <= 1 and 0 <= numbers["optimised_violation"] <= 1
     assert numbers["selected_iteration"] in (0, 2, 4)

@@ -462,8 +462,13 @@ def _ccpg_options(config: ExperimentConfig) -> dict:
             "critic_steps": config.critic_steps, "entropy": config.entropy, "eval_every": config.eval_every}
 
 
-def optimise(mdp, costs: Costs, delta: float, config: ExperimentConfig, seed: int) -> PolicyOutcome:
-    """CCPG on ``costs`` at δ with ``config.optimizer``, or the least-violating policy if δ is infeasible."""
+def optimise(mdp, costs: Costs, delta: float, config: ExperimentConfig, seed: int,
+             true_costs: Costs | None = None) -> PolicyOutcome:
+    """CCPG on ``costs`` at δ with ``config.optimizer``, or the least-violating policy if δ is infeasible.
+
+    With ``true_costs`` (learned ``costs``), the curve's ``true_violation`` is every recorded iterate's exact violation
+    probability under them.
+    """
     started = time.perf_counter()
     safest = safest_policy(layered_mdp(mdp, costs))
     empty = np.zeros(0)
@@ -471,13 +476,15 @@ def optimise(mdp, costs: Costs, delta: float, config: ExperimentConfig, seed: in
         return PolicyOutcome(safest.policy(), safest.value, safest.violation_probability, math.nan, -1, math.nan,
                              (empty, empty, empty, empty), time.perf_counter() - started)
     if config.optimizer == "exact":
-        result = ccpg_exact(mdp, costs, delta, seed=seed, **_ccpg_options(config))
+        result = ccpg_exact(mdp, costs, delta, seed=seed, monitor_costs=true_costs, **_ccpg_options(config))
         history = result.history
-        curve = (np.arange(len(history["value"])), history["value"], history["violation_probability"], empty)
+        curve = (np.arange(len(history["value"])), history["value"], history["violation_probability"],
+                 history.get("monitored_violation", empty))
     else:
-        result = ccpg(mdp, costs, delta, seed=seed, **_ccpg_options(config))
+        result = ccpg(mdp, costs, delta, seed=seed, monitor_costs=true_costs, **_ccpg_options(config))
         history = result.history
-        curve = (history["exact_iteration"], history["exact_return"], history["exact_violation"], empty)
+        curve = (history["exact_iteration"], history["exact_return"], history["exact_violation"],
+                 history.get("exact_monitored_violation", empty))
     return PolicyOutcome(result.policy, result.value, result.violation_probability, result.lp_optimum,
                          result.selected_iteration, result.multiplier, tuple(np.asarray(c, dtype=float) for c in curve),
                          time.perf_counter() - started)
@@ -603,7 +610,7 @@ def frozen_lake_point(*, variant: str, seed: int, steps: int, method: str, **con
         data = demonstrations(lake, demo.policy, steps, seed)
         if method == PREDICTED_COSTS:
             learned = learn_constraint(lake, data, config, seed)
-            outcome = optimise(lake.mdp, learned.costs, lake.delta, config, seed)
+            outcome = optimise(lake.mdp, learned.costs, lake.delta, config, seed, true_costs=lake.cost_model)
         else:
             learned, outcome = icrl_baseline(lake, data, config, seed)
         heldout = sample_trajectories(lake.mdp, demo.policy, config.heldout_trajectories,
@@ -805,7 +812,7 @@ def plot_figure4(sweep: SweepResult, plan: ExperimentPlan, variant: str, path) -
             colour = _colour(method, steps, cmap, norm)
             label = "true costs" if method == TRUE_COSTS else f"{steps} steps"
             lines = [(0, "return", "-", label), (1, "violation", "-", label)]
-            # The true violation along the way is known for ICRL (its forward steps report it); for TC it is the line.
+            # The true violation along the way: ICRL's forward steps and PC's monitored iterates record it; for TC it is the line.
             if method != TRUE_COSTS and all(len(curve["true_violation"]) >= length for curve in curves):
                 lines.append((1, "true_violation", "--", f"{steps} steps, true costs"))
             for row, name, style, text in lines:
