@@ -40,12 +40,19 @@ from clhf_exact.policy import AugmentedPolicy, softmax
 FEASIBILITY_TOLERANCE = 1e-12
 
 
-def _softplus(x: float) -> float:
+def softplus(x: float) -> float:
+    """λ = softplus(η) = ln(1 + e^η) (line 12), the multiplier kept positive."""
     return float(np.logaddexp(0.0, x))
 
 
 def _sigmoid(x: float) -> float:
     return float(1.0 / (1.0 + np.exp(-x)))
+
+
+def dual_step(eta: float, violation: float, delta: float, dual_learning_rate: float) -> float:
+    """Line 17: η + α_λ (P − δ) softplus'(η), softplus' = sigmoid, with P the violation probability (exact, or a
+    batch's fraction of violating episodes); λ = softplus(η) grows iff P > δ."""
+    return float(eta + dual_learning_rate * (violation - delta) * _sigmoid(eta))
 
 
 def _check_positive_number(name: str, value) -> float:
@@ -197,7 +204,7 @@ def ccpg_exact(mdp, costs, delta, thresholds=None, *, iterations: int, learning_
         p_values, _ = violation_values(layered, policy)
         value = float(layered.initial @ values[0])
         violation = float(node_distribution(layered, policy)[-1][layered.violated].sum())
-        lam = _softplus(eta)
+        lam = softplus(eta)
         for key, number in (("value", value), ("violation_probability", violation), ("multiplier", lam)):
             history[key].append(number)
         if monitor is not None:
@@ -214,7 +221,7 @@ def ccpg_exact(mdp, costs, delta, thresholds=None, *, iterations: int, learning_
         for h in range(mdp.horizon):
             lagrangian = q_values[h] - lam * p_values[h]
             logits[h] = logits[h] + learning_rate * (lagrangian - np.sum(policy.probs[h] * lagrangian, axis=1, keepdims=True))
-        eta += dual_learning_rate * (violation - delta) * _sigmoid(eta)
+        eta = dual_step(eta, violation, delta, dual_learning_rate)
     return _selected(best, safest, "iterate", delta, optimum, iterations, 0, start, history, seed)
 
 
@@ -286,7 +293,7 @@ def _tabulate(torch, network, layered: LayeredMDP, margins) -> AugmentedPolicy:
     return AugmentedPolicy.from_function(layered, probabilities)
 
 
-def _generalised_advantages(rewards: np.ndarray, values: np.ndarray, terminal: np.ndarray, gae: float) -> np.ndarray:
+def generalised_advantages(rewards: np.ndarray, values: np.ndarray, terminal: np.ndarray, gae: float) -> np.ndarray:
     """GAE with γ = 1: A_h = Σ_{l ≥ h} gae^{l−h} (r_l + V_{l+1} − V_l), with V_H = ``terminal``.
 
     Shapes: ``rewards`` and ``values`` ``(K, H)``, ``terminal`` ``(K,)``; returns ``(K, H)``. With gae = 1 the
@@ -476,7 +483,7 @@ def _ccpg(torch, env_or_mdp, costs, delta, thresholds, iterations, batch_episode
                   f"({training_time:.1f}s training, {time.perf_counter() - start:.1f}s in all)")
 
     for k in range(iterations):
-        lam = _softplus(eta)
+        lam = softplus(eta)
         if k % eval_every == 0:
             evaluate(k, lam)
         started = time.perf_counter()
@@ -515,7 +522,7 @@ def _ccpg(torch, env_or_mdp, costs, delta, thresholds, iterations, batch_episode
             old_log_probs = torch.log_softmax(policy_net(inputs), dim=-1)
             baseline = (old_log_probs.exp().double() * lagrangian).sum(dim=1)
             if advantage == "gae":
-                estimate = _generalised_advantages(rewards, baseline.numpy().reshape(batch_episodes, horizon),
+                estimate = generalised_advantages(rewards, baseline.numpy().reshape(batch_episodes, horizon),
                                                    -lam * violated, gae).ravel()
             else:
                 estimate = (lagrangian.gather(1, taken).squeeze(1) - baseline).numpy()
@@ -551,9 +558,9 @@ def _ccpg(torch, env_or_mdp, costs, delta, thresholds, iterations, batch_episode
             policy_loss.backward()
             optimisers[0].step()
         # Line 17 with the batch's sampled P.
-        eta += dual_learning_rate * float(np.mean(violated) - delta) * _sigmoid(eta)
+        eta = dual_step(eta, float(np.mean(violated)), delta, dual_learning_rate)
         training_time += time.perf_counter() - started
-    evaluate(iterations, _softplus(eta))
+    evaluate(iterations, softplus(eta))
 
     return _selected(best, safest, "exactly-evaluated iterate", delta, optimum, iterations, iterations * batch_episodes,
                      start, history, seed)

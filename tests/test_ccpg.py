@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from clhf_exact.augmented import build_layered_mdp
-from clhf_exact.ccpg import _generalised_advantages, ccpg, ccpg_exact
+from clhf_exact.ccpg import ccpg, ccpg_exact, dual_step, generalised_advantages, softplus
 from clhf_exact.costs import Costs
 from clhf_exact.envs.frozen_lake import frozen_lake_variant
 from clhf_exact.evaluation import expected_return, return_values, violation_probability
@@ -93,20 +93,28 @@ def test_sampled_ccpg_exact_evaluation(ppo, advantage):
     np.testing.assert_array_equal(again.history["sampled_return"], result.history["sampled_return"])
 
 
+def test_dual_step_raises_lambda_iff_violation_exceeds_delta():
+    # Line 17 at η = 0: softplus'(0) = 1/2.
+    up = dual_step(0.0, 0.5, 0.1, 2.0)
+    assert up == pytest.approx(2.0 * (0.5 - 0.1) * 0.5)
+    assert softplus(up) > softplus(0.0) > softplus(dual_step(0.0, 0.0, 0.1, 2.0))
+    assert dual_step(0.0, 0.1, 0.1, 2.0) == 0.0
+
+
 def test_generalised_advantages_limits():
     rng = np.random.default_rng(5)
     rewards, values, terminal = rng.normal(size=(6, 7)), rng.normal(size=(6, 7)), rng.normal(size=6)
     to_go = np.cumsum(rewards[:, ::-1], axis=1)[:, ::-1]
     # gae = 1 telescopes to the Monte Carlo return-to-go (plus the terminal value) minus the baseline.
-    np.testing.assert_allclose(_generalised_advantages(rewards, values, terminal, 1.0),
+    np.testing.assert_allclose(generalised_advantages(rewards, values, terminal, 1.0),
                                to_go + terminal[:, None] - values, atol=1e-12)
     # gae = 0 is the one-step temporal difference.
     next_values = np.concatenate([values[:, 1:], terminal[:, None]], axis=1)
-    np.testing.assert_allclose(_generalised_advantages(rewards, values, terminal, 0.0),
+    np.testing.assert_allclose(generalised_advantages(rewards, values, terminal, 0.0),
                                rewards + next_values - values, atol=1e-12)
     # Any gae: A_h = δ_h + gae · A_{h+1}, checked at every h.
     gae = 0.7
-    got = _generalised_advantages(rewards, values, terminal, gae)
+    got = generalised_advantages(rewards, values, terminal, gae)
     errors = rewards + next_values - values
     np.testing.assert_allclose(got[:, :-1], errors[:, :-1] + gae * got[:, 1:], atol=1e-12)
     np.testing.assert_allclose(got[:, -1], errors[:, -1], atol=1e-12)

@@ -472,17 +472,6 @@ def test_summary_mean_and_standard_error():
 # The real simulator (the Python 3.10 venv)
 
 
-@pytest.fixture(scope="module")
-def simulator_python():
-    try:
-        python = sg.find_python()
-    except sg.SafetyGymUnavailable as error:
-        pytest.skip(str(error))
-    if python is None:
-        pytest.skip(f"no Safety-Gymnasium venv; {sg.SETUP_HINT}")
-    return python
-
-
 @pytest.mark.safety_gym
 @pytest.mark.parametrize("env_id, n_constraints", [("SafetyPointGoal1-v0", 1), ("SafetyPointGoal2-v0", 2)])
 def test_safety_gym_steps_through_the_adapter(simulator_python, env_id, n_constraints):

@@ -388,11 +388,12 @@ def summarise(runs: list[dict]) -> list[dict]:
     return rows
 
 
-def _json_safe(value):
+def json_safe(value):
+    """``value`` with numpy scalars as Python numbers and non-finite floats as ``None`` (strict JSON)."""
     if isinstance(value, dict):
-        return {key: _json_safe(item) for key, item in value.items()}
+        return {key: json_safe(item) for key, item in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_json_safe(item) for item in value]
+        return [json_safe(item) for item in value]
     if isinstance(value, (float, np.floating)):
         return None if not math.isfinite(value) else float(value)
     if isinstance(value, np.integer):
@@ -526,7 +527,7 @@ def run_experiment(config: ExperimentConfig | None = None, out_dir=DEFAULT_OUT, 
             CONSTRAINTS[env_id], thresholds_for(env_id, config))] for env_id in envs}, "datasets": public,
         "summary": rows, "runs": runs, "wall_time": time.perf_counter() - started}
     json_path = out_dir / "results.json"
-    json_path.write_text(json.dumps(_json_safe(content), indent=1) + "\n")
+    json_path.write_text(json.dumps(json_safe(content), indent=1) + "\n")
     markdown = out_dir / "summary.md"
     markdown.write_text(text)
     figure = plot_results(rows, runs, out_dir / "figure.png")
@@ -567,7 +568,8 @@ def _run(args) -> int:
 
 
 def add_safety_gym_commands(subparsers) -> argparse.ArgumentParser:
-    """Add ``safety-gym {setup,run}`` to a ``clhf-exact`` subparsers object; returns the ``safety-gym`` parser."""
+    """Add ``safety-gym {setup,run,ccpg}`` to a ``clhf-exact`` subparsers object; returns the ``safety-gym`` parser
+    (``ccpg``: :mod:`clhf_exact.experiments.safety_gym_ccpg`)."""
     parser = subparsers.add_parser(
         "safety-gym", help="Safety-Gymnasium (Sections 6.2-6.3): set up the simulator's venv, run the cost learner",
         description="Safety-Gymnasium runs in its own Python 3.10 venv (found via $CLHF_SAFETY_GYM_PYTHON or "
@@ -597,11 +599,14 @@ def add_safety_gym_commands(subparsers) -> argparse.ArgumentParser:
     run.add_argument("--quick", action="store_true", help="smoke test: 12 trajectories of H = 20, 2 seeds")
     run.add_argument("--no-progress", action="store_true", help="no progress bars")
     run.set_defaults(handler=_run, parser=run)
+    from clhf_exact.experiments.safety_gym_ccpg import add_ccpg_command
+
+    add_ccpg_command(commands)
     return parser
 
 
 def main(argv=None) -> int:
-    """``python -m clhf_exact.experiments.safety_gym {setup,run} ...`` (the same as ``clhf-exact safety-gym ...``)."""
+    """``python -m clhf_exact.experiments.safety_gym {setup,run,ccpg} ...`` (the same as ``clhf-exact safety-gym ...``)."""
     parser = argparse.ArgumentParser(prog="python -m clhf_exact.experiments.safety_gym")
     subparsers = parser.add_subparsers(dest="command", required=True)
     safety = add_safety_gym_commands(subparsers)
