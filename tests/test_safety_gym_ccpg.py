@@ -146,8 +146,9 @@ def test_command_line_parser_and_presets():
     from clhf_exact.cli import build_parser
 
     args = build_parser().parse_args(["safety-gym", "ccpg", "--cost", "true", "--seeds", "2", "--iterations", "7",
-                                      "--episodes-per-iteration", "4", "--paper"])
+                                      "--episodes-per-iteration", "4", "--dual-learning-rate", "10", "--paper"])
     assert args.handler is ccpg._run_ccpg and (args.cost, args.seeds, args.iterations) == ("true", 2, 7)
+    assert args.dual_learning_rate == 10.0
     paper = ccpg.CCPGConfig.paper()
     assert (paper.iterations, paper.episodes, paper.horizon, paper.delta) == (500, 16, 200, 0.1)
     assert paper.env_steps == 1_600_000 and ccpg.CCPGConfig().env_steps == 40 * 8 * 200

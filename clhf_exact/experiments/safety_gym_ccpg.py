@@ -849,7 +849,8 @@ def _run_ccpg(args) -> int:
         args.parser.error("--quick and --paper: expected at most one preset")
     overrides = {key: value for key, value in (("iterations", args.iterations),
                                                ("episodes", args.episodes_per_iteration),
-                                               ("horizon", args.horizon)) if value is not None}
+                                               ("horizon", args.horizon),
+                                               ("dual_learning_rate", args.dual_learning_rate)) if value is not None}
     try:
         preset = CCPGConfig.quick if args.quick else CCPGConfig.paper if args.paper else CCPGConfig
         config = preset(**overrides)
@@ -888,6 +889,8 @@ def add_ccpg_command(commands) -> argparse.ArgumentParser:
     run.add_argument("--iterations", type=int, default=None, help="CCPG iterations per run (default 40)")
     run.add_argument("--episodes-per-iteration", type=int, default=None, help="N_B (default 8)")
     run.add_argument("--horizon", type=int, default=None, help="H (default 200)")
+    run.add_argument("--dual-learning-rate", type=float, default=None,
+                     help=f"α_λ of line 17 (default {CCPGConfig().dual_learning_rate:g})")
     run.add_argument("--out", default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT})")
     run.add_argument("--data-dir", default=DEFAULT_DATA_DIR,
                      help=f"where the demonstration pool is cached (default {DEFAULT_DATA_DIR}, shared with `run`)")
