@@ -6,6 +6,7 @@ was found, and never modifies its input (arrays are copied before they are store
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -72,6 +73,17 @@ def check_positive_int(name: str, value, minimum: int = 1) -> int:
     if value < minimum:
         raise ValueError(f"{name}: expected an integer >= {minimum}, got {value}")
     return int(value)
+
+
+def check_number(name: str, value, low: float, high: float = math.inf, *, low_open: bool = False) -> float:
+    """A finite real in [low, high] (``low_open``: (low, high]), as a float."""
+    interval = f"{'(' if low_open else '['}{low}, {high}]"
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{name}: expected a number in {interval}, got {value!r}")
+    inside = (value > low if low_open else value >= low) and value <= high
+    if not (math.isfinite(value) and inside):
+        raise ValueError(f"{name}: expected a number in {interval}, got {value!r}")
+    return float(value)
 
 
 def check_delta(value, *, low_open: bool = True, high_open: bool = True, name: str = "delta") -> float:

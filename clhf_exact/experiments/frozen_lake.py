@@ -59,7 +59,7 @@ from pathlib import Path
 
 import numpy as np
 
-from clhf_exact._validation import check_positive_int
+from clhf_exact._validation import check_number, check_positive_int
 from clhf_exact.augmented import layered_mdp
 from clhf_exact.ccpg import FEASIBILITY_TOLERANCE, ccpg, ccpg_exact
 from clhf_exact.costs import Costs
@@ -103,15 +103,6 @@ def _choice(name: str, value, allowed: Sequence[str]) -> str:
     if value not in allowed:
         raise ValueError(f"{name}: expected one of {list(allowed)}, got {value!r}")
     return value
-
-
-def _number(name: str, value, low: float, high: float = math.inf, *, low_open: bool = False) -> float:
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ValueError(f"{name}: expected a number in {'(' if low_open else '['}{low}, {high}], got {value!r}")
-    inside = (value > low if low_open else value >= low) and value <= high
-    if not (math.isfinite(value) and inside):
-        raise ValueError(f"{name}: expected a number in {'(' if low_open else '['}{low}, {high}], got {value!r}")
-    return float(value)
 
 
 #: The :class:`ExperimentConfig` fields each part of the pipeline reads (:meth:`ExperimentConfig.params`).
@@ -176,11 +167,11 @@ class ExperimentConfig:
         _choice("optimizer", self.optimizer, OPTIMIZERS)
         _choice("demonstrator", self.demonstrator, DEMONSTRATORS)
         _choice("learner", self.learner, LEARNERS)
-        _number("exploration", self.exploration, 0.0, 1.0)
+        check_number("exploration", self.exploration, 0.0, 1.0)
         for name in ("learning_rate", "dual_learning_rate", "sampled_learning_rate", "sampled_dual_learning_rate",
                      "network_learning_rate"):
-            _number(name, getattr(self, name), 0.0, low_open=True)
-        _number("entropy", self.entropy, 0.0)
+            check_number(name, getattr(self, name), 0.0, low_open=True)
+        check_number("entropy", self.entropy, 0.0)
         for name in ("denominator", "horizon", "iterations", "critic_steps", "eval_every", "epochs", "restarts",
                      "hidden", "ppo_iterations", "heldout_trajectories", "icrl_iterations"):
             check_positive_int(name, getattr(self, name))

@@ -54,6 +54,7 @@ from pathlib import Path
 
 import numpy as np
 
+from clhf_exact._validation import check_number, check_positive_int
 from clhf_exact.ccpg import dual_step, generalised_advantages, softplus
 from clhf_exact.envs.safety_gym import require_python
 from clhf_exact.experiments.safety_gym import json_safe
@@ -73,20 +74,6 @@ HISTORY_FIELDS = ("return_mean", "return_se", "violation_mean", "violation_se", 
                   "f1", "recall", "precision", "wall_time", "env_steps")
 _HISTORY_PREFIX = "history_"
 _STREAM_RESETS, _STREAM_ACTIONS, _STREAM_SHUFFLE = 0, 1, 2
-
-
-def _integer(name: str, value, low: int) -> int:
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or value < low:
-        raise ValueError(f"{name}: expected an integer >= {low}, got {value!r}")
-    return int(value)
-
-
-def _real(name: str, value, low: float, high: float = math.inf, *, open_low: bool = False) -> float:
-    ok = (isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
-          and math.isfinite(value) and (value > low if open_low else value >= low) and value <= high)
-    if not ok:
-        raise ValueError(f"{name}: expected a number in {'(' if open_low else '['}{low}, {high}], got {value!r}")
-    return float(value)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -137,15 +124,15 @@ class CCPGConfig:
     def __post_init__(self):
         for name in ("iterations", "episodes", "horizon", "hidden", "ppo_epochs", "minibatches", "n_heads",
                      "demo_trajectories", "demo_horizon", "train_trajectories", "learner_epochs"):
-            _integer(name, getattr(self, name), 1)
-        _real("delta", self.delta, 0.0, 1.0)
+            check_positive_int(name, getattr(self, name))
+        check_number("delta", self.delta, 0.0, 1.0)
         if self.delta >= 1:
             raise ValueError(f"delta: expected a number in [0, 1), got {self.delta!r}")
         for name in ("learning_rate", "critic_learning_rate", "dual_learning_rate", "ppo_clip", "margin_scale"):
-            _real(name, getattr(self, name), 0.0, open_low=True)
-        _real("gae", self.gae, 0.0, 1.0)
-        _real("entropy", self.entropy, 0.0)
-        _real("initial_log_std", self.initial_log_std, -10.0, 2.0)
+            check_number(name, getattr(self, name), 0.0, low_open=True)
+        check_number("gae", self.gae, 0.0, 1.0)
+        check_number("entropy", self.entropy, 0.0)
+        check_number("initial_log_std", self.initial_log_std, -10.0, 2.0)
         if self.train_trajectories >= self.demo_trajectories:
             raise ValueError(f"train_trajectories: expected fewer than demo_trajectories = {self.demo_trajectories}, "
                              f"got {self.train_trajectories}")
@@ -364,7 +351,7 @@ def train_ccpg(env, cost, config: CCPGConfig, seed: int, *, progress: bool = Fal
 
     if not isinstance(config, CCPGConfig):
         raise ValueError(f"config: expected a CCPGConfig, got {type(config).__name__}")
-    seed = _integer("seed", seed, 0)
+    seed = check_positive_int("seed", seed, minimum=0)
     if not isinstance(cost, (TrueCost, LearnedCost)):
         raise ValueError(f"cost: expected a TrueCost or LearnedCost, got {type(cost).__name__}")
     _check_env(env, config)
@@ -778,9 +765,9 @@ class ExperimentReport:
 
 def _check_seeds(seeds) -> tuple[int, ...]:
     if isinstance(seeds, (int, np.integer)) and not isinstance(seeds, bool):
-        seeds = range(_integer("seeds", seeds, 1))
+        seeds = range(check_positive_int("seeds", seeds, minimum=1))
     try:
-        seeds = tuple(_integer("seeds", s, 0) for s in seeds)
+        seeds = tuple(check_positive_int("seeds", s, minimum=0) for s in seeds)
     except TypeError:
         raise ValueError(f"seeds: expected a number of seeds or a list of seeds, got {seeds!r}") from None
     if not seeds or len(set(seeds)) != len(seeds):
