@@ -1,11 +1,114 @@
-"""The `clhf-exact` command line."""
+"""The `clhf-exact` command line.
+
+Every argument is checked before any work starts, and a bad one ends the command with argparse's usage message
+and exit code 2 (no traceback): seeds are integers >= 0, counts integers >= 1, lists parse, and each output folder
+(``--out``, ``--data-dir``) is a directory that can be created and written, proven by creating it and writing a
+temporary file into it at parse time (and removing both again, so that a rejected command leaves nothing behind).
+The options of the ``safety-gym`` subcommands are built in :mod:`clhf_exact.experiments.safety_gym`; their output
+folders and ``--n-jobs`` get the same argument types here (:func:`_checked_everywhere`), the rest is checked by
+their configurations before anything runs.
+"""
 
 from __future__ import annotations
 
 import argparse
 import os
 import sys
+import tempfile
 from pathlib import Path
+
+
+def non_negative_int(text: str) -> int:
+    """An argparse type: an integer >= 0 (a seed)."""
+    return _integer(text, 0)
+
+
+def positive_int(text: str) -> int:
+    """An argparse type: an integer >= 1 (a count)."""
+    return _integer(text, 1)
+
+
+def nonzero_int(text: str) -> int:
+    """An argparse type for ``--n-jobs``: a non-zero integer (joblib's -1 = all cores, -2 = all but one, ...)."""
+    value = _integer(text, None)
+    if value == 0:
+        raise argparse.ArgumentTypeError("expected a non-zero integer (-1 = all cores), got 0")
+    return value
+
+
+def _integer(text: str, minimum: int | None) -> int:
+    expected = "an integer" if minimum is None else f"an integer >= {minimum}"
+    try:
+        value = int(text.strip(), 10)
+    except (AttributeError, ValueError):
+        raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}") from None
+    if minimum is not None and value < minimum:
+        raise argparse.ArgumentTypeError(f"expected {expected}, got {value}")
+    return value
+
+
+def output_folder(text: str) -> str:
+    """An argparse type: a folder that is, or can be created as, a writable directory.
+
+    Proven rather than guessed (permission bits say nothing for root or on a read-only filesystem): the missing
+    part of the path is created, a temporary file written into it and deleted, and the folders this created are
+    removed again. The command creates the folder for real when it writes its results.
+    """
+    if not text or not text.strip():
+        raise argparse.ArgumentTypeError(f"expected a folder path, got {text!r}")
+    folder = Path(text)
+    if folder.exists() and not folder.is_dir():
+        raise argparse.ArgumentTypeError(f"expected a folder, got {text!r}, which is an existing file")
+    created = [parent for parent in (folder, *folder.parents) if not parent.exists()]
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=folder, prefix=".clhf-exact-write-probe.") as probe:
+            probe.write(b"probe")
+            probe.flush()
+    except OSError as error:
+        raise argparse.ArgumentTypeError(
+            f"expected a folder that can be created and written, got {text!r}: {error.strerror or error}") from None
+    finally:
+        for parent in created:  # deepest first
+            try:
+                parent.rmdir()
+            except OSError:
+                break
+    return text
+
+
+def _names(text: str) -> tuple[str, ...]:
+    """An argparse type: a comma-separated list of names (the command checks them against its choices)."""
+    items = tuple(item.strip() for item in text.split(","))
+    if not text.strip() or any(not item for item in items):
+        raise argparse.ArgumentTypeError(f"expected comma-separated names, got {text!r}")
+    return items
+
+
+def _positive_ints(text: str) -> tuple[int, ...]:
+    """An argparse type: a comma-separated list of integers >= 1, e.g. ``500,1000``."""
+    items = tuple(item.strip() for item in text.split(","))
+    try:
+        values = tuple(int(item, 10) for item in items)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
+    if any(value < 1 for value in values):
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers >= 1, got {text!r}")
+    return values
+
+
+#: Argument types given to an option of this name in every subcommand (also those built elsewhere).
+_TYPES_EVERYWHERE = {"out": output_folder, "data_dir": output_folder, "n_jobs": nonzero_int}
+
+
+def _checked_everywhere(parser: argparse.ArgumentParser) -> None:
+    """Give the options named in :data:`_TYPES_EVERYWHERE` of ``parser`` and its subcommands their checked type."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for subparser in dict.fromkeys(action.choices.values()):
+                _checked_everywhere(subparser)
+        elif action.dest in _TYPES_EVERYWHERE and action.type in (None, str, int):
+            action.type = _TYPES_EVERYWHERE[action.dest]
 
 
 def _check(args: argparse.Namespace) -> int:
@@ -23,17 +126,6 @@ def _check(args: argparse.Namespace) -> int:
     return 0
 
 
-def _list(text: str, name: str, kind=str) -> tuple:
-    """A comma-separated command-line list, e.g. ``500,1000``; errors name the option."""
-    items = tuple(item.strip() for item in text.split(",") if item.strip())
-    if kind is int:
-        for item in items:
-            if not item.lstrip("-").isdigit():
-                raise ValueError(f"{name}: expected comma-separated integers, got {text!r}")
-        return tuple(int(item) for item in items)
-    return items
-
-
 def _frozenlake(args: argparse.Namespace) -> int:
     os.environ.setdefault("MPLBACKEND", "Agg")
     from clhf_exact.experiments import frozen_lake as experiment
@@ -45,8 +137,8 @@ def _frozenlake(args: argparse.Namespace) -> int:
             ("denominator", args.denominator), ("iterations", args.iterations)) if value is not None}
         config = (experiment.ExperimentConfig.quick if args.quick else experiment.ExperimentConfig)(**overrides)
         settings = {"variants": variants, "config": config,
-                    "methods": experiment.METHODS if args.methods is None else _list(args.methods, "--methods"),
-                    "seeds": args.seeds, "steps": None if args.steps is None else _list(args.steps, "--steps", int)}
+                    "methods": experiment.METHODS if args.methods is None else args.methods,
+                    "seeds": args.seeds, "steps": args.steps}
         plan = (experiment.ExperimentPlan.quick(**settings) if args.quick
                 else experiment.ExperimentPlan(**{k: v for k, v in settings.items() if v is not None}))
         experiment.check_backend(args.backend, args.n_jobs)
@@ -72,9 +164,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="clhf-exact", description="Exact analytical toolkit for constraint learning from human feedback.")
     commands = parser.add_subparsers(dest="command", required=True)
     check = commands.add_parser("check", help="check every formal claim of the paper and write a report")
-    check.add_argument("--out", default="clhf-exact-report", help="output folder for report.md, results.json and figures")
+    check.add_argument("--out", default="clhf-exact-report", type=output_folder,
+                       help="output folder for report.md, results.json and figures")
     check.add_argument("--full", action="store_true", help="the longer run: more random instances, finer grids")
-    check.add_argument("--seed", type=int, default=0, help="seed of every random generator (default 0)")
+    check.add_argument("--seed", type=non_negative_int, default=0,
+                       help="seed of every random generator (default 0)")
     check.add_argument("--no-progress", action="store_true", help="no progress bar")
     check.set_defaults(handler=_check)
 
@@ -83,14 +177,16 @@ def build_parser() -> argparse.ArgumentParser:
         description="Demonstrations from an unconstrained agent, labelled by the true costs; CCPG with the true (TC) "
                     "or learned (PC, ICRL) constraint; exact return and violation under the true costs; figures and "
                     "a summary (mean ± SE over seeds). Saved per point: a rerun resumes.")
-    lake.add_argument("--out", default="clhf-exact-frozenlake", help="output folder (default clhf-exact-frozenlake)")
+    lake.add_argument("--out", default="clhf-exact-frozenlake", type=output_folder,
+                      help="output folder (default clhf-exact-frozenlake)")
     lake.add_argument("--variant", default="both", choices=["paper", "binding", "both"],
                       help="FrozenLake variant: as specified, the binding one, or both (default)")
-    lake.add_argument("--seeds", type=int, default=None, help="number of seeds 0..N-1 (default 5; 2 with --quick)")
-    lake.add_argument("--steps", default=None,
+    lake.add_argument("--seeds", type=positive_int, default=None,
+                      help="number of seeds 0..N-1 (default 5; 2 with --quick)")
+    lake.add_argument("--steps", type=_positive_ints, default=None,
                       help="comma-separated demonstration sizes in steps, multiples of H (default "
                            "500,1000,2500,5000,10000,25000,50000; 100,200 with --quick)")
-    lake.add_argument("--methods", default=None,
+    lake.add_argument("--methods", type=_names, default=None,
                       help="comma-separated subset of ccpg-tc,ccpg-pc,icrl (default: all three)")
     lake.add_argument("--optimizer", default=None, choices=["exact", "sampled"],
                       help="CCPG: its exact twin (default) or sampled CCPG with PPO")
@@ -98,10 +194,12 @@ def build_parser() -> argparse.ArgumentParser:
                       help="the unconstrained demonstrator: softened exact optimum (default) or a PPO agent")
     lake.add_argument("--learner", default=None, choices=["neural", "tabular"],
                       help="decision function: the paper's network (default) or convex tabular ERM")
-    lake.add_argument("--denominator", type=int, default=None, help="grid k/D of the learned costs (default 4)")
-    lake.add_argument("--iterations", type=int, default=None, help="CCPG iterations (default 200; 30 with --quick)")
+    lake.add_argument("--denominator", type=positive_int, default=None,
+                      help="grid k/D of the learned costs (default 4)")
+    lake.add_argument("--iterations", type=positive_int, default=None,
+                      help="CCPG iterations (default 200; 30 with --quick)")
     lake.add_argument("--backend", default="joblib", choices=["joblib", "dask", "serial"], help="sweep backend")
-    lake.add_argument("--n-jobs", type=int, default=None,
+    lake.add_argument("--n-jobs", type=nonzero_int, default=None,
                       help="parallel workers (joblib/dask; default 1 for joblib, one per core for dask)")
     lake.add_argument("--quick", action="store_true", help="a smoke test: H = 10, short runs, 2 seeds, 2 sizes")
     lake.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -110,6 +208,7 @@ def build_parser() -> argparse.ArgumentParser:
     from clhf_exact.experiments.safety_gym import add_safety_gym_commands
 
     add_safety_gym_commands(commands)
+    _checked_everywhere(parser)
     return parser
 
 

@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import abc
 import dataclasses
+import zipfile
+import zlib
 from collections.abc import Callable
 from fractions import Fraction
 from pathlib import Path
@@ -30,6 +32,7 @@ from typing import ClassVar
 import numpy as np
 from scipy.special import expit, logsumexp
 
+from clhf_exact._files import atomic_write
 from clhf_exact._validation import as_float_array, check_positive_int
 from clhf_exact.augmented import layered_mdp
 from clhf_exact.costs import MAX_DENOMINATOR, Costs, as_costs
@@ -725,25 +728,66 @@ class FeedbackDataset:
                 raise ValueError(f"dataset: nu[{k}] = {self.nu[k]!r}, expected ν(τ_{k}) = {expected[k]!r}")
 
     def save(self, path) -> Path:
-        """Write the dataset to ``path`` as ``.npz`` (the suffix is appended if missing); returns the path written."""
+        """Write the dataset to ``path`` as ``.npz`` (the suffix is appended if missing); returns the path written.
+
+        The write is atomic (:func:`clhf_exact._files.atomic_write`): a reader, or a rerun after a kill, sees the
+        previous file or the complete new one, never a truncated archive.
+        """
         path = Path(path)
         if path.suffix != ".npz":
             path = path.with_name(path.name + ".npz")
-        np.savez(path, format=np.array(DATASET_FORMAT), states=self.states, actions=self.actions, labels=self.labels,
-                 nu=self.nu)
-        return path
+        arrays = {"format": np.array(DATASET_FORMAT), "states": self.states, "actions": self.actions,
+                  "labels": self.labels, "nu": self.nu}
+        return atomic_write(path, lambda handle: np.savez(handle, **arrays))
 
     @classmethod
     def load(cls, path) -> FeedbackDataset:
-        """Read a dataset written by :meth:`save`."""
-        with np.load(Path(path), allow_pickle=False) as data:
-            missing = {"format", "states", "actions", "labels", "nu"} - set(data.files)
-            if missing:
-                raise ValueError(f"path: expected a FeedbackDataset file with keys format, states, actions, labels, nu; "
-                                 f"missing {sorted(missing)}")
-            if str(data["format"]) != DATASET_FORMAT:
-                raise ValueError(f"path: expected format {DATASET_FORMAT!r}, got {str(data['format'])!r}")
-            return cls(data["states"], data["actions"], data["labels"], data["nu"])
+        """Read a dataset written by :meth:`save`.
+
+        Raises:
+            FileNotFoundError: if ``path`` does not exist.
+            ValueError: naming the file and what is wrong with it: not a readable ``.npz`` (truncated or
+                corrupt), a missing field, another format version, a field of the wrong dtype or shape, or
+                values a :class:`FeedbackDataset` refuses (labels not ±1, NaN or infinite ν, negative indices).
+        """
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"path: no FeedbackDataset file at {str(path)!r}")
+        where = f"path: FeedbackDataset file {str(path)!r}"
+        try:
+            data = np.load(path, allow_pickle=False)
+            if not isinstance(data, np.lib.npyio.NpzFile):
+                raise ValueError(f"{where}: expected an .npz archive of the fields {_DATASET_FIELDS}, got a "
+                                 f"single {type(data).__name__} (an .npy file)")
+            with data:
+                missing = sorted(set(_DATASET_FIELDS) - set(data.files))
+                if missing:
+                    raise ValueError(f"path: expected a FeedbackDataset file with the fields {_DATASET_FIELDS}, got "
+                                     f"{str(path)!r} with {sorted(data.files)}, missing {missing}")
+                arrays = {name: data[name] for name in _DATASET_FIELDS}
+        except (zipfile.BadZipFile, EOFError, OSError, zlib.error) as error:
+            raise ValueError(f"{where}: the file is truncated or corrupt, not a readable .npz archive "
+                             f"({type(error).__name__}: {error})") from None
+        except ValueError as error:
+            if str(error).startswith("path: "):
+                raise
+            # np.load's own refusals: object (pickled) members, a file that is not numpy data at all.
+            raise ValueError(f"{where}: the file is corrupt or not a FeedbackDataset ({error})") from None
+        version = arrays["format"]
+        if version.dtype.kind != "U" or version.shape != () or str(version) != DATASET_FORMAT:
+            raise ValueError(f"{where}: expected format version {DATASET_FORMAT!r}, got {version.tolist()!r}")
+        for name, kinds, expected in (("states", "iu", "an integer"), ("actions", "iu", "an integer"),
+                                      ("labels", "iu", "an integer"), ("nu", "f", "a float")):
+            if arrays[name].dtype.kind not in kinds:
+                raise ValueError(f"{where}: field {name!r}: expected {expected} array, got dtype {arrays[name].dtype}")
+        try:
+            return cls(arrays["states"], arrays["actions"], arrays["labels"], arrays["nu"])
+        except ValueError as error:
+            raise ValueError(f"{where}: {error}") from None
+
+
+#: The fields of a saved :class:`FeedbackDataset`, in the order :meth:`FeedbackDataset.load` checks them.
+_DATASET_FIELDS = ["format", "states", "actions", "labels", "nu"]
 
 
 def _as_int_array(name: str, value, ndim: int) -> np.ndarray:

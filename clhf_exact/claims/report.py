@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from clhf_exact._files import atomic_write_text
 from clhf_exact.claims.base import CheckConfig, ClaimResult
 
 #: The paper's formal claims in the paper's order, each with the module that checks it, or ``None`` with
@@ -77,8 +78,12 @@ def format_table(results: list[ClaimResult]) -> str:
 
 
 def write_report(results: list[ClaimResult], config: CheckConfig) -> tuple[Path, Path]:
-    """Write ``report.md`` and ``results.json`` to ``config.out_dir``."""
+    """Write ``report.md`` and ``results.json`` to ``config.out_dir`` (created if missing), each atomically."""
+    if config.out_dir is None:
+        raise ValueError("config.out_dir: expected the folder to write report.md and results.json to, got None")
     out = Path(config.out_dir)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"config.out_dir: expected a folder, got {str(out)!r}, which is an existing file")
     out.mkdir(parents=True, exist_ok=True)
     lines = [
         "# clhf-exact check: the paper's claims, computed",
@@ -100,7 +105,7 @@ def write_report(results: list[ClaimResult], config: CheckConfig) -> tuple[Path,
         lines += [f"| {_cell(c.location)} | {_cell(c.issue)} | {_cell(c.corrected)} | {'yes' if c.verified else 'NO'} | {_cell(c.evidence)} |"
                   for _, c in errata]
     report = out / "report.md"
-    report.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    atomic_write_text(report, "\n".join(lines) + "\n")
     payload = {
         "config": {"full": config.full, "seed": config.seed},
         "claims": [
@@ -117,7 +122,7 @@ def write_report(results: list[ClaimResult], config: CheckConfig) -> tuple[Path,
         ],
     }
     data = out / "results.json"
-    data.write_text(json.dumps(payload, indent=2, default=_json_default), encoding="utf-8")
+    atomic_write_text(data, json.dumps(payload, indent=2, default=_json_default))
     return report, data
 
 

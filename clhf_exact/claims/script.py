@@ -8,14 +8,15 @@ from pathlib import Path
 
 from clhf_exact.claims.base import CheckConfig
 from clhf_exact.claims.report import run_claim
+from clhf_exact.cli import non_negative_int, output_folder
 
 
 def main(claim: str) -> None:
     os.environ.setdefault("MPLBACKEND", "Agg")
     parser = argparse.ArgumentParser(description=f"Check {claim} of the paper.")
     parser.add_argument("--full", action="store_true")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", default=None, help="folder for figures")
+    parser.add_argument("--seed", type=non_negative_int, default=0)
+    parser.add_argument("--out", default=None, type=output_folder, help="folder for figures")
     args = parser.parse_args()
     result = run_claim(claim, CheckConfig(full=args.full, seed=args.seed, out_dir=Path(args.out) if args.out else None))
     print(f"{result.claim}: {result.verdict}\n  claim: {result.statement}\n  evidence: {result.evidence}")

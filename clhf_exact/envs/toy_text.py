@@ -23,9 +23,11 @@ triple here, so only its conditional mean can be kept; expected returns are unch
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
+from clhf_exact._validation import PROBABILITY_ATOL, are_probability_rows, as_float_array
 from clhf_exact.mdp import FiniteMDP
 
 
@@ -78,8 +80,58 @@ class ToyTextTables:
         return mapped
 
 
+def _is_real(value) -> bool:
+    """A Python or numpy real number that is not a bool (``True`` is not a probability or a reward)."""
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
+
+
+def _read_row(row, where: str, n_gym: int) -> list[tuple[float, int, float, bool]]:
+    """The validated ``(p, next_state, reward, terminated)`` tuples of one ``P[s][a]`` (named ``where``)."""
+    if not isinstance(row, (list, tuple)) or len(row) == 0:
+        raise ValueError(f"{where}: expected a non-empty list of (probability, next_state, reward, terminated) "
+                         f"tuples, got {row!r}")
+    entries = []
+    for entry in row:
+        if not isinstance(entry, (list, tuple)) or len(entry) != 4:
+            raise ValueError(f"{where}: expected (probability, next_state, reward, terminated) tuples, got {entry!r}")
+        prob, next_state, reward, terminated = entry
+        if not _is_real(prob) or not 0.0 <= prob <= 1.0:  # also False for NaN
+            raise ValueError(f"{where}: expected probabilities in [0, 1], got {prob!r} in {entry!r}")
+        # Only true integers: a float 1.7 (or 1.0) next state is a bug in the table, not a state to round to.
+        if isinstance(next_state, (bool, np.bool_)) or not isinstance(next_state, (int, np.integer)):
+            raise ValueError(f"{where}: expected an integer next state, got {next_state!r} "
+                             f"({type(next_state).__name__}) in {entry!r}")
+        if not 0 <= next_state < n_gym:
+            raise ValueError(f"{where}: expected next states in [0, {n_gym}), got {next_state!r} in {entry!r}")
+        if not _is_real(reward) or not np.isfinite(reward):
+            raise ValueError(f"{where}: expected a finite real reward, got {reward!r} in {entry!r}")
+        if not isinstance(terminated, (bool, np.bool_)):
+            raise ValueError(f"{where}: expected a bool terminated flag, got {terminated!r} in {entry!r}")
+        entries.append((float(prob), int(next_state), float(reward), bool(terminated)))
+    # Merging duplicates adds their probabilities, so the row sum is the sum of the listed ones.
+    total = math.fsum(prob for prob, _, _, _ in entries)
+    if abs(total - 1.0) > PROBABILITY_ATOL:
+        raise ValueError(f"{where}: expected probabilities summing to 1 (within {PROBABILITY_ATOL:g}), got sum "
+                         f"{total!r} of {[prob for prob, _, _, _ in entries]}")
+    return entries
+
+
+def _check_space(env, unwrapped, space: str, expected: int, what: str) -> None:
+    """If the env has a discrete ``space`` (``observation_space``/``action_space``), its ``n`` must match P."""
+    n = getattr(getattr(unwrapped, space, getattr(env, space, None)), "n", None)
+    if n is not None and (not isinstance(n, (int, np.integer)) or int(n) != expected):
+        raise ValueError(f"env.unwrapped.{space}.n: expected {expected} ({what} of env.unwrapped.P), got {n!r}")
+
+
 def gymnasium_tables(env) -> ToyTextTables:
-    """Read ``env.unwrapped.P`` and ``initial_state_distrib`` into :class:`ToyTextTables`."""
+    """Read ``env.unwrapped.P`` and ``initial_state_distrib`` into :class:`ToyTextTables`.
+
+    Every tuple is checked, and a bad one raises ``ValueError`` naming ``env.unwrapped.P[s][a]`` and the value:
+    probabilities must be reals in [0, 1] (no NaN, inf, bool or string) summing to 1 per ``P[s][a]``; next
+    states integers (not floats or bools) in [0, S_gym); rewards finite reals; ``terminated`` a bool. The start
+    distribution must be finite, non-negative and sum to 1; ``observation_space.n``/``action_space.n``, when the
+    env has them, must match the table.
+    """
     unwrapped = getattr(env, "unwrapped", env)
     table = getattr(unwrapped, "P", None)
     start = getattr(unwrapped, "initial_state_distrib", None)
@@ -89,29 +141,33 @@ def gymnasium_tables(env) -> ToyTextTables:
             f"env.unwrapped.initial_state_distrib, got {type(unwrapped).__name__}"
         )
     n_gym = len(table)
-    if n_gym == 0 or sorted(table) != list(range(n_gym)):
-        raise ValueError(f"env.P: expected state keys 0..S-1 with S >= 1, got {sorted(table)[:5]}...")
+    if n_gym == 0 or set(table) != set(range(n_gym)):
+        raise ValueError(f"env.unwrapped.P: expected state keys 0..S-1 with S >= 1, got {list(table)[:5]}...")
+    if not all(isinstance(table[s], dict) for s in range(n_gym)):
+        bad = next(s for s in range(n_gym) if not isinstance(table[s], dict))
+        raise ValueError(f"env.unwrapped.P[{bad}]: expected a dict of actions, got {type(table[bad]).__name__}")
     n_actions = len(table[0])
-    if n_actions == 0 or any(sorted(table[s]) != list(range(n_actions)) for s in table):
-        raise ValueError(f"env.P: expected action keys 0..A-1 with A >= 1 for every state, got {n_actions} for state 0")
-    start = np.asarray(start, dtype=np.float64)
-    if start.shape != (n_gym,):
-        raise ValueError(f"env.initial_state_distrib: expected shape ({n_gym},), got {start.shape}")
+    for s in range(n_gym):
+        if n_actions == 0 or set(table[s]) != set(range(n_actions)):
+            raise ValueError(f"env.unwrapped.P[{s}]: expected action keys 0..A-1 with A = {n_actions} >= 1 (as "
+                             f"for state 0), got {list(table[s])[:5]}")
+    _check_space(env, unwrapped, "observation_space", n_gym, "the number of states")
+    _check_space(env, unwrapped, "action_space", n_actions, "the number of actions")
+    start = as_float_array("env.unwrapped.initial_state_distrib", start, (n_gym,))
+    if not are_probability_rows(start):
+        raise ValueError(f"env.unwrapped.initial_state_distrib: expected non-negative probabilities summing to 1, "
+                         f"got minimum {start.min()!r} and sum {math.fsum(start)!r}")
 
     # One flat record per tuple of P; the loop only reads Python objects, the rest is array work.
     records = np.array(
         [
-            (s, a, float(p), int(next_state), float(r), bool(t))
+            (s, a, *entry)
             for s in range(n_gym)
             for a in range(n_actions)
-            for p, next_state, r, t in table[s][a]
+            for entry in _read_row(table[s][a], f"env.unwrapped.P[{s}][{a}]", n_gym)
         ],
         dtype=[("s", np.int64), ("a", np.int64), ("p", np.float64), ("next", np.int64), ("r", np.float64), ("t", bool)],
     )
-    if np.any((records["next"] < 0) | (records["next"] >= n_gym)):
-        raise ValueError(
-            f"env.P: expected next states in [0, {n_gym}), got {records['next'].min()}..{records['next'].max()}"
-        )
     # Zero-probability entries cannot happen, so they must not decide what a state is reached by.
     records = records[records["p"] > 0]
     source, action, prob, target, rew, term = (records[field] for field in records.dtype.names)
