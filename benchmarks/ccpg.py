@@ -48,7 +48,7 @@ def main() -> None:
     args = parser.parse_args()
     print(f"python {platform.python_version()}, {os.cpu_count()} cores")
     instance = frozen_lake_variant("binding")
-    mdp, costs = instance.mdp, instance.cost_model
+    mdp, costs = instance.mdp, instance.costs
 
     start = time.perf_counter()
     twin = ccpg_exact(mdp, costs, DELTA, iterations=args.twin_iterations, learning_rate=0.5, dual_learning_rate=20.0)

@@ -55,7 +55,7 @@ def _timed(function, *args, **kwargs):
 
 def _least_violation_of_optimal(instance) -> float:
     """P(ν > 0) of the least-violating return-optimal policy: the constraint binds iff this exceeds δ."""
-    return lagrangian_policy(layered_mdp(instance.mdp, instance.cost_model), 0.0).violation_probability
+    return lagrangian_policy(layered_mdp(instance.mdp, instance.costs), 0.0).violation_probability
 
 
 def _smallest_binding_step(make, limit: int) -> int:
@@ -89,14 +89,14 @@ def _binding_variants(horizon: int) -> list[tuple[str, object]]:
               f"{_least_violation_of_optimal(instance):.6f}")
     named = frozen_lake_variant("binding")
     matches = [name for _, name, instance, _, _ in variants
-               if instance.mdp.fingerprint == named.mdp.fingerprint and instance.cost_model.fingerprint == named.cost_model.fingerprint]
+               if instance.mdp.fingerprint == named.mdp.fingerprint and instance.costs.fingerprint == named.costs.fingerprint]
     print(f"  chosen: {variants[0][1]} (smallest change of ν); "
           f"clhf_exact.envs FROZEN_LAKE_VARIANTS['binding'] = {matches[0] if matches else 'neither'}")
     return [(name, instance) for _, name, instance, _, _ in variants]
 
 
 def _report_instance(name: str, instance) -> None:
-    mdp, costs = instance.mdp, instance.cost_model
+    mdp, costs = instance.mdp, instance.costs
     layered = layered_mdp(mdp, costs)
     unconstrained = solve_unconstrained(mdp, costs)
     least = lagrangian_policy(layered, 0.0)
@@ -120,7 +120,7 @@ def _report_instance(name: str, instance) -> None:
 
 
 def _report_timings(name: str, instance) -> dict:
-    mdp, costs = instance.mdp, instance.cost_model
+    mdp, costs = instance.mdp, instance.costs
     full, full_time = _timed(build_layered_mdp, mdp, costs, collapse=False)
     collapsed, collapsed_time = _timed(build_layered_mdp, mdp, costs, collapse=True)
     problem, lp_build_time = _timed(chance_lp, layered_mdp(mdp, costs))
@@ -165,7 +165,7 @@ def _report_timings(name: str, instance) -> dict:
 
 
 def _report_markov(name: str, instance, iterations: int, augmented) -> None:
-    result, elapsed = _timed(best_markov_policy, instance.mdp, instance.cost_model, DELTA, restarts=4,
+    result, elapsed = _timed(best_markov_policy, instance.mdp, instance.costs, DELTA, restarts=4,
                              iterations=iterations, seed=0, augmented=augmented)
     print(f"[{name}] best Markov policy π_h(a|s) (primal-dual, 4 restarts x {iterations} iterations, seed 0, {elapsed:.1f} s): "
           f"return {result.value:.10f}, violation {result.violation_probability:.6g}, feasible {result.feasible}; "

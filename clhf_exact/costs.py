@@ -20,12 +20,13 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import math
+import numbers
 from fractions import Fraction
 from functools import cached_property
 
 import numpy as np
 
-from clhf_exact._validation import as_float_array
+from clhf_exact._validation import as_float_array, as_trajectory_arrays, check_bool, check_mdp, check_real_array
 
 #: Largest denominator tried when reading a float as a rational.
 MAX_DENOMINATOR = 10**6
@@ -35,15 +36,15 @@ MAX_INTEGER_COST = 2**62
 
 def to_fraction(name: str, value, denominator: int | None) -> Fraction:
     """Read ``value`` exactly by the rule of this module; errors name the argument ``name``."""
+    if isinstance(value, (bool, np.bool_, str, bytes)) or not isinstance(value, (numbers.Real, np.integer, np.floating)):
+        # float() would read True as 1 and "0.1" as 0.1.
+        raise ValueError(f"{name}: expected a real number (int, float or fractions.Fraction), got {value!r}")
     if isinstance(value, Fraction):
         exact = value
-    elif isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_)):
+    elif isinstance(value, (int, np.integer)):
         exact = Fraction(int(value))
     else:
-        try:
-            as_float = float(value)
-        except (TypeError, ValueError):
-            raise ValueError(f"{name}: expected a number, got {value!r}") from None
+        as_float = float(value)
         if denominator is not None:
             return Fraction(round(as_float * denominator), denominator)
         try:
@@ -69,9 +70,11 @@ class Costs:
         values: c, shape ``(N, S, A, S)`` indexed ``[n, s, a, s']``; floats that are short rationals,
             or an object array of :class:`fractions.Fraction`.
         thresholds: θ, shape ``(N,)``; default zeros (Definition 3).
-        bounded: check the paper's range c_n ∈ [-1, 1] (Definition 3); ``False`` opts out.
+        bounded: check the paper's range c_n ∈ [-1, 1] (Definition 3); ``False`` opts out (a bool, nothing else).
         denominator: if given, round every value and threshold to the grid k/denominator instead of
             requiring exact short rationals.
+
+    Complex, boolean and string values or thresholds raise (a float cast would drop or misread them).
 
     Attributes:
         values: float64 ``(N, S, A, S)``, read-only.
@@ -87,6 +90,10 @@ class Costs:
     denominator: int | None = None
 
     def __post_init__(self) -> None:
+        check_real_array("costs", self.values)
+        if self.thresholds is not None:
+            check_real_array("thresholds", self.thresholds)
+        object.__setattr__(self, "bounded", check_bool("bounded", self.bounded))
         raw_values = np.array(self.values, dtype=object if _is_object(self.values) else np.float64)
         if raw_values.ndim != 4 or raw_values.shape[0] == 0:
             raise ValueError(f"costs: expected shape (N, S, A, S) with N >= 1, got {raw_values.shape}")
@@ -99,7 +106,9 @@ class Costs:
         if raw_thresholds.shape != (n_constraints,):
             raise ValueError(f"thresholds: expected shape ({n_constraints},), got {raw_thresholds.shape}")
         if self.denominator is not None and (
-            not isinstance(self.denominator, (int, np.integer)) or self.denominator < 1
+            isinstance(self.denominator, (bool, np.bool_))
+            or not isinstance(self.denominator, (int, np.integer))
+            or self.denominator < 1
         ):
             raise ValueError(f"denominator: expected a positive integer, got {self.denominator!r}")
         values = as_float_array("costs", raw_values.astype(np.float64), raw_values.shape)
@@ -177,11 +186,11 @@ class Costs:
         """D · Σ_h c_n(s_h, a_h, s_{h+1}) exactly, as int64 ``(K, N)``.
 
         Args:
-            states: ``(K, H+1)`` int.
-            actions: ``(K, H)`` int.
+            states: ``(K, H+1)`` int, in [0, S).
+            actions: ``(K, H)`` int, in [0, A).
         """
-        states = np.asarray(states)
-        actions = np.asarray(actions)
+        _, n_states, n_actions, _ = self.shape
+        states, actions = as_trajectory_arrays(states, actions, n_states, n_actions)
         per_step = self.integer_values[:, states[:, :-1], actions, states[:, 1:]]
         return per_step.sum(axis=-1).T
 
@@ -199,6 +208,7 @@ class Costs:
 
     def check_compatible(self, mdp) -> None:
         """Raise if the cost table does not match the MDP's (S, A)."""
+        check_mdp(mdp)
         expected = (self.n_constraints, mdp.n_states, mdp.n_actions, mdp.n_states)
         if self.values.shape != expected:
             raise ValueError(f"costs: expected shape (N, S, A, S) = {expected} for this MDP, got {self.values.shape}")
@@ -226,9 +236,12 @@ def as_costs(costs, thresholds=None, mdp=None) -> Costs:
 
     A ``(S, A, S)`` array is read as a single cost function (N = 1).
     """
+    if mdp is not None:
+        check_mdp(mdp)
     if isinstance(costs, Costs):
         result = costs if thresholds is None else costs.with_thresholds(thresholds)
     else:
+        check_real_array("costs", costs)
         array = np.asarray(costs, dtype=object if _is_object(costs) else np.float64)
         if array.ndim == 3:
             array = array[None]

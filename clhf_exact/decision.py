@@ -34,23 +34,24 @@ import cvxpy as cp
 import numpy as np
 import scipy.sparse as sp
 
+from clhf_exact._validation import (
+    as_float_array,
+    as_trajectory_arrays,
+    check_bool,
+    check_positive_int,
+    check_real_array,
+)
 from clhf_exact.costs import Costs, as_costs
 from clhf_exact.losses import get_loss
 
 
-def _check_dataset(states, actions, labels=None, weights=None):
-    states = np.asarray(states)
-    actions = np.asarray(actions)
-    if (states.ndim != 2 or actions.ndim != 2 or states.shape != (actions.shape[0], actions.shape[1] + 1)
-            or actions.shape[1] == 0):
-        raise ValueError(f"states, actions: expected shapes (K, H+1) and (K, H) with H >= 1, got {states.shape} and "
-                         f"{actions.shape}")
-    if states.dtype.kind not in "iu" or actions.dtype.kind not in "iu":
-        raise ValueError(f"states, actions: expected integer arrays, got dtypes {states.dtype} and {actions.dtype}")
-    if np.any(states < 0) or np.any(actions < 0):
-        raise ValueError("states, actions: expected non-negative indices, got a negative one")
+def _check_dataset(states, actions, labels=None, weights=None, n_states: int | None = None,
+                   n_actions: int | None = None):
+    """The shared trajectory check (:func:`~clhf_exact._validation.as_trajectory_arrays`), then labels and weights."""
+    states, actions = as_trajectory_arrays(states, actions, n_states, n_actions)
     if labels is None:
         return states, actions
+    check_real_array("labels", labels)
     labels = np.asarray(labels)
     if labels.shape != (states.shape[0],) or not np.all(np.isin(labels, (-1, 1))):
         raise ValueError(f"labels: expected shape ({states.shape[0]},) with values in {{-1, +1}}, got shape "
@@ -58,6 +59,7 @@ def _check_dataset(states, actions, labels=None, weights=None):
     labels = labels.astype(np.int64)
     if weights is None:
         return states, actions, labels, np.ones(len(labels))
+    check_real_array("weights", weights)
     weights = np.asarray(weights, dtype=float)
     if weights.shape != labels.shape or not np.all(np.isfinite(weights)) or np.any(weights < 0) or weights.sum() <= 0:
         raise ValueError(f"weights: expected finite non-negative weights of shape {labels.shape} with a positive sum, "
@@ -65,16 +67,33 @@ def _check_dataset(states, actions, labels=None, weights=None):
     return states, actions, labels, weights
 
 
-def _check_indices(states, actions, n_states: int, n_actions: int) -> None:
-    if states.size and (states.max() >= n_states or actions.max() >= n_actions):
-        raise ValueError(f"states, actions: expected states < S = {n_states} and actions < A = {n_actions}, got "
-                         f"max state {int(states.max())} and max action {int(actions.max())}")
+def convex_solvers(loss="logistic") -> tuple[str, ...]:
+    """The installed cvxpy solvers that can solve :class:`ConvexTabularERM` for ``loss``: exponential cones for the
+    logistic loss; second-order cones or quadratic programmes for the squared loss."""
+    from cvxpy.constraints import SOC, ExpCone
+    from cvxpy.reductions.solvers import defines
+
+    name = get_loss(loss).name
+    choices = []
+    for solver in cp.installed_solvers():
+        conic = defines.SOLVER_MAP_CONIC.get(solver)
+        supported = conic.SUPPORTED_CONSTRAINTS if conic is not None else ()
+        if ExpCone in supported or (name == "squared" and (SOC in supported or solver in defines.SOLVER_MAP_QP)):
+            choices.append(solver)
+    return tuple(choices)
+
+
+def _check_solver(solver, loss) -> str:
+    choices = convex_solvers(loss)
+    if not isinstance(solver, str) or solver.upper() not in choices:
+        raise ValueError(f"solver: expected one of {list(choices)} (installed cvxpy solvers for the "
+                         f"{get_loss(loss).name} loss), got {solver!r}")
+    return solver.upper()
 
 
 def flat_triples(states, actions, n_states: int, n_actions: int) -> np.ndarray:
     """The index (s·A + a)·S + s' of every step's triple in a flattened ``(S, A, S)`` table, int ``(K, H)``."""
-    states, actions = _check_dataset(states, actions)
-    _check_indices(states, actions, n_states, n_actions)
+    states, actions = _check_dataset(states, actions, n_states=n_states, n_actions=n_actions)
     return (states[:, :-1] * n_actions + actions) * n_states + states[:, 1:]
 
 
@@ -96,12 +115,9 @@ class TabularDecisionFunction:
     costs: np.ndarray
 
     def __post_init__(self) -> None:
-        costs = np.array(self.costs, dtype=np.float64)
+        costs = as_float_array("costs", self.costs)
         if costs.ndim != 4 or costs.shape[1] != costs.shape[3] or 0 in costs.shape:
             raise ValueError(f"costs: expected shape (M, S, A, S) with M, S, A >= 1, got {costs.shape}")
-        if not np.all(np.isfinite(costs)):
-            raise ValueError("costs: expected finite values, got inf or nan")
-        costs.setflags(write=False)
         object.__setattr__(self, "costs", costs)
 
     @classmethod
@@ -218,16 +234,17 @@ class ConvexTabularERM:
         n_states, n_actions: S, A.
         loss: ``"logistic"`` or ``"squared"`` (or a loss object).
         bound: b > 0.
-        solver: a cvxpy solver name (Clarabel by default).
+        solver: a cvxpy solver name among :func:`convex_solvers` ``(loss)`` (Clarabel by default); others raise.
     """
 
     def __init__(self, states, actions, n_states: int, n_actions: int, *, loss="logistic", bound: float = 1.0,
                  solver: str = "CLARABEL"):
-        self.states, self.actions = _check_dataset(states, actions)
+        self.n_states = check_positive_int("n_states", n_states)
+        self.n_actions = check_positive_int("n_actions", n_actions)
+        self.states, self.actions = _check_dataset(states, actions, n_states=self.n_states, n_actions=self.n_actions)
         self.loss = get_loss(loss)
         self.bound = _check_bound(bound)
-        self.solver = solver
-        self.n_states, self.n_actions = int(n_states), int(n_actions)
+        self.solver = _check_solver(solver, self.loss)
         counts = triple_counts(self.states, self.actions, self.n_states, self.n_actions)
         self._visited_by = counts.astype(bool)
         self._columns = np.flatnonzero(np.asarray(counts.sum(axis=0)).ravel() > 0)
@@ -310,11 +327,13 @@ def fit_tabular_convex(states, actions, labels, n_states: int, n_actions: int, *
         n_states, n_actions: S, A.
         loss: ``"logistic"`` or ``"squared"``.
         bound: b, the box of the table.
-        solver: cvxpy solver name.
+        solver: a cvxpy solver name among :func:`convex_solvers` ``(loss)``; others raise ``ValueError``.
     """
     started = time.perf_counter()
-    states, actions, labels, weights = _check_dataset(states, actions, labels, weights)
-    _check_indices(states, actions, n_states, n_actions)
+    n_states = check_positive_int("n_states", n_states)
+    n_actions = check_positive_int("n_actions", n_actions)
+    _check_solver(solver, loss)
+    states, actions, labels, weights = _check_dataset(states, actions, labels, weights, n_states, n_actions)
     support, inverse = np.unique(np.concatenate([states, actions], axis=1), axis=0, return_inverse=True)
     inverse = inverse.ravel()
     horizon = actions.shape[1]
@@ -534,6 +553,7 @@ def fit_torch(states, actions, labels, decision_factory, *, loss="logistic", wei
     started = time.perf_counter()
     states, actions, labels, weights = _check_dataset(states, actions, labels, weights)
     name = get_loss(loss).name
+    progress = check_bool("progress", progress)
     for argument, value in (("epochs", epochs), ("restarts", restarts), ("patience", patience)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
             raise ValueError(f"{argument}: expected an integer >= 1, got {value!r}")
@@ -604,6 +624,7 @@ __all__ = [
     "NeuralDecisionFunction",
     "TabularDecisionFunction",
     "TorchTabular",
+    "convex_solvers",
     "empirical_risk",
     "fit_tabular_convex",
     "fit_torch",

@@ -8,7 +8,7 @@ from functools import cached_property
 
 import numpy as np
 
-from clhf_exact._validation import as_float_array, check_positive_int, check_probability_rows
+from clhf_exact._validation import as_float_array, check_positive_int, check_probability_rows, read_only
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -21,7 +21,8 @@ class FiniteMDP:
         reward: r(s, a, s'), shape ``(S, A, S)``. The paper bounds r in [-1, 1]; nothing here needs it.
         horizon: H >= 1, the number of actions in a trajectory (s_1, a_1, ..., s_H, a_H, s_{H+1}).
 
-    The arrays are copied and made read-only, so a ``FiniteMDP`` never changes after construction.
+    The arrays are copied and made read-only (so are the cached :attr:`expected_reward` and :attr:`valid`), so a
+    ``FiniteMDP`` never changes after construction; complex, boolean and string arrays are refused.
     Equality is identity; :attr:`fingerprint` compares contents.
     """
 
@@ -57,13 +58,13 @@ class FiniteMDP:
 
     @cached_property
     def expected_reward(self) -> np.ndarray:
-        """E[r(s, a, S') | s, a], shape ``(S, A)``."""
-        return np.einsum("ijk,ijk->ij", self.transition, self.reward)
+        """E[r(s, a, S') | s, a], shape ``(S, A)``, read-only."""
+        return read_only(np.einsum("ijk,ijk->ij", self.transition, self.reward))
 
     @cached_property
     def valid(self) -> np.ndarray:
-        """Boolean ``(S, A, S)``: the triple (s, a, s') is valid iff P(s' | s, a) > 0 (Section 2.1)."""
-        return self.transition > 0
+        """Boolean ``(S, A, S)``, read-only: the triple (s, a, s') is valid iff P(s' | s, a) > 0 (Section 2.1)."""
+        return read_only(self.transition > 0)
 
     @cached_property
     def fingerprint(self) -> str:
@@ -91,3 +92,4 @@ class FiniteMDP:
 
     def __repr__(self) -> str:
         return f"FiniteMDP(S={self.n_states}, A={self.n_actions}, H={self.horizon})"
+

@@ -14,7 +14,14 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from clhf_exact._validation import are_probability_rows, as_float_array, check_probability_rows
+from clhf_exact._validation import (
+    are_probability_rows,
+    as_float_array,
+    as_index_array,
+    check_mdp,
+    check_positive_int,
+    check_probability_rows,
+)
 
 if TYPE_CHECKING:
     from clhf_exact.augmented import LayeredMDP
@@ -41,6 +48,8 @@ class MarkovPolicy:
 
     def __post_init__(self) -> None:
         probs = as_float_array("policy", self.probs, (None, None, None))
+        if 0 in probs.shape:
+            raise ValueError(f"policy: expected shape (H, S, A) with H, S, A >= 1, got {probs.shape}")
         check_probability_rows("policy", probs, "policy[h, s, :]")
         object.__setattr__(self, "probs", probs)
 
@@ -56,15 +65,20 @@ class MarkovPolicy:
 
     @classmethod
     def uniform(cls, mdp: FiniteMDP) -> MarkovPolicy:
+        """π_h(a | s) = 1/A."""
+        check_mdp(mdp)
         return cls(np.full((mdp.horizon, mdp.n_states, mdp.n_actions), 1.0 / mdp.n_actions))
 
     @classmethod
     def deterministic(cls, actions: np.ndarray, n_actions: int) -> MarkovPolicy:
-        """The policy that plays ``actions[h, s]`` (int ``(H, S)``) with probability 1."""
-        actions = np.asarray(actions)
+        """The policy that plays ``actions[h, s]`` (int ``(H, S)``, each in [0, n_actions)) with probability 1."""
+        n_actions = check_positive_int("n_actions", n_actions)
+        actions = as_index_array("actions", actions, n_actions, ndim=2)
         return cls(np.eye(n_actions)[actions])
 
     def check_compatible(self, mdp: FiniteMDP) -> None:
+        """Raise if the table is not ``(H, S, A)`` of ``mdp``."""
+        check_mdp(mdp)
         expected = (mdp.horizon, mdp.n_states, mdp.n_actions)
         if self.probs.shape != expected:
             raise ValueError(f"policy: expected shape (H, S, A) = {expected} for this MDP, got {self.probs.shape}")
@@ -108,11 +122,13 @@ class AugmentedPolicy:
     @classmethod
     def from_logits(cls, layered: LayeredMDP, logits: Sequence[np.ndarray]) -> AugmentedPolicy:
         """π_h(a | node) = softmax(logits[h][node, :]) with ``logits[h]`` of shape ``(n_h, A)``."""
-        return cls(layered, tuple(softmax(np.asarray(table, dtype=np.float64)) for table in logits))
+        return cls(layered, tuple(softmax(as_float_array(f"logits[{h}]", table, (None, None)))
+                                  for h, table in enumerate(logits)))
 
     @classmethod
     def from_markov(cls, layered: LayeredMDP, policy: MarkovPolicy) -> AugmentedPolicy:
         """The Markov policy seen as a cost-augmented policy that ignores C_h."""
+        policy.check_compatible(layered.mdp)
         return cls(layered, tuple(policy.layer_probs(layered, h) for h in range(layered.mdp.horizon)))
 
     @classmethod
@@ -130,7 +146,7 @@ class AugmentedPolicy:
         tables = []
         for h in range(layered.mdp.horizon):
             layer = layered.layers[h]
-            tables.append(np.asarray(function(h, layer.states, layer.cumulative / layered.costs.scale), dtype=float))
+            tables.append(function(h, layer.states, layer.cumulative / layered.costs.scale))
         return cls(layered, tuple(tables))
 
     def to_markov(self) -> MarkovPolicy:
@@ -156,6 +172,7 @@ class AugmentedPolicy:
 
 def as_policy(policy, mdp: FiniteMDP) -> MarkovPolicy | AugmentedPolicy:
     """Accept a policy object or an ``(H, S, A)`` array of probabilities, checked against ``mdp``."""
+    check_mdp(mdp)
     if isinstance(policy, AugmentedPolicy):
         if policy.layered.mdp.fingerprint != mdp.fingerprint:
             raise ValueError("policy: this cost-augmented policy was built for another MDP")

@@ -12,6 +12,7 @@ import dataclasses
 
 import numpy as np
 
+from clhf_exact._validation import as_trajectory_arrays, check_mdp, read_only
 from clhf_exact.costs import as_costs
 from clhf_exact.mdp import FiniteMDP
 from clhf_exact.policy import MarkovPolicy, as_policy
@@ -22,6 +23,7 @@ MAX_TRAJECTORIES = 1_000_000
 
 def count_trajectories(mdp: FiniteMDP) -> int:
     """The exact number of valid trajectories |𝒯| (a Python int, no overflow)."""
+    check_mdp(mdp)
     branching = mdp.valid.sum(axis=1)  # [s, s'] = number of actions a with P(s' | s, a) > 0
     counts = [int(v) for v in (mdp.initial > 0)]
     for _ in range(mdp.horizon):
@@ -34,12 +36,19 @@ class Trajectories:
     """A set of K trajectories.
 
     Attributes:
-        states: int64 ``(K, H+1)``, s_1..s_{H+1}.
-        actions: int64 ``(K, H)``, a_1..a_H.
+        states: int64 ``(K, H+1)``, s_1..s_{H+1}, read-only.
+        actions: int64 ``(K, H)``, a_1..a_H, read-only.
+
+    Indices must be non-negative integers (checked against S and A where an MDP is given).
     """
 
     states: np.ndarray
     actions: np.ndarray
+
+    def __post_init__(self) -> None:
+        states, actions = as_trajectory_arrays(self.states, self.actions)
+        object.__setattr__(self, "states", read_only(states))
+        object.__setattr__(self, "actions", read_only(actions))
 
     def __len__(self) -> int:
         return int(self.states.shape[0])
@@ -50,8 +59,8 @@ class Trajectories:
         A cost-augmented policy reads C_h, computed exactly along τ, from its own layered MDP's costs.
         """
         policy = as_policy(policy, mdp)
-        states, actions = self.states, self.actions
-        horizon = actions.shape[1]
+        states, actions = as_trajectory_arrays(self.states, self.actions, mdp.n_states, mdp.n_actions, mdp.horizon)
+        horizon = mdp.horizon
         probability = mdp.initial[states[:, 0]].copy()
         probability *= np.prod(mdp.transition[states[:, :-1], actions, states[:, 1:]], axis=1)
         if isinstance(policy, MarkovPolicy):
@@ -72,6 +81,7 @@ def enumerate_trajectories(mdp: FiniteMDP, *, max_trajectories: int = MAX_TRAJEC
     Raises:
         ValueError: if there are more than ``max_trajectories``; the message gives the exact count.
     """
+    check_mdp(mdp)
     total = count_trajectories(mdp)
     if total > max_trajectories:
         raise ValueError(
@@ -98,6 +108,7 @@ def enumerate_trajectories(mdp: FiniteMDP, *, max_trajectories: int = MAX_TRAJEC
 def violation_probability_by_enumeration(mdp: FiniteMDP, policy, costs, thresholds=None, *,
                                          max_trajectories: int = MAX_TRAJECTORIES) -> float:
     """Σ_τ P^π(τ) I(ν(τ) > 0) over all valid trajectories; the brute-force twin of the DP."""
+    check_mdp(mdp)
     costs = as_costs(costs, thresholds, mdp)
     trajectories = enumerate_trajectories(mdp, max_trajectories=max_trajectories)
     probabilities = trajectories.probabilities(mdp, policy)
@@ -106,6 +117,7 @@ def violation_probability_by_enumeration(mdp: FiniteMDP, policy, costs, threshol
 
 def expected_return_by_enumeration(mdp: FiniteMDP, policy, *, max_trajectories: int = MAX_TRAJECTORIES) -> float:
     """Σ_τ P^π(τ) Σ_h r(s_h, a_h, s_{h+1}) over all valid trajectories."""
+    check_mdp(mdp)
     trajectories = enumerate_trajectories(mdp, max_trajectories=max_trajectories)
     states, actions = trajectories.states, trajectories.actions
     returns = mdp.reward[states[:, :-1], actions, states[:, 1:]].sum(axis=1)

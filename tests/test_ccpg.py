@@ -42,13 +42,13 @@ def test_lagrangian_gradient_matches_autograd(collapse):
 
 def test_exact_twin_reaches_lp_optimum_on_small_frozen_lake():
     instance = frozen_lake_variant("binding", horizon=16)
-    result = ccpg_exact(instance.mdp, instance.cost_model, 0.05, iterations=300, learning_rate=0.5,
+    result = ccpg_exact(instance.mdp, instance.costs, 0.05, iterations=300, learning_rate=0.5,
                         dual_learning_rate=20.0)
     assert result.status == "feasible"
     assert result.optimality_gap <= 0.02
     assert result.violation_probability <= 0.05 + 1e-12
     assert result.violation_probability == pytest.approx(violation_probability(instance.mdp, result.policy,
-                                                                                instance.cost_model), abs=1e-12)
+                                                                                instance.costs), abs=1e-12)
     assert result.value == pytest.approx(expected_return(instance.mdp, result.policy), abs=1e-9)
     assert result.history["value"].shape == (301,)
     assert not result.history["value"].flags.writeable
@@ -58,7 +58,7 @@ def test_exact_twin_reaches_lp_optimum_on_small_frozen_lake():
 
 def test_monitored_violation_is_the_exact_violation_under_the_monitor():
     instance = frozen_lake_variant("binding", horizon=16)
-    mdp, costs = instance.mdp, instance.cost_model
+    mdp, costs = instance.mdp, instance.costs
     # H = 16: the true constraint allows one danger step, the stricter one none. Optimising a stricter threshold while watching the true one: two independent evaluations per iterate.
     strict = Costs(costs.values, costs.thresholds - 0.2)
     result = ccpg_exact(mdp, strict, 0.2, iterations=5, learning_rate=0.5, dual_learning_rate=5.0,
@@ -122,7 +122,7 @@ def test_generalised_advantages_limits():
 
 def test_bad_input():
     instance = frozen_lake_variant("binding", horizon=4)
-    mdp, costs = instance.mdp, instance.cost_model
+    mdp, costs = instance.mdp, instance.costs
     with pytest.raises(ValueError, match="delta"):
         ccpg_exact(mdp, costs, 1.5, iterations=1, learning_rate=1.0, dual_learning_rate=1.0)
     with pytest.raises(ValueError, match="iterations"):

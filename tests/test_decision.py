@@ -193,7 +193,7 @@ def test_bad_inputs_are_clear_errors(problem):
         fit_tabular_convex(data.states, data.actions, np.zeros(400, int), 3, 2)
     with pytest.raises(ValueError, match="states, actions: expected shapes"):
         fit_tabular_convex(data.states[:, :2], data.actions, data.labels, 3, 2)
-    with pytest.raises(ValueError, match="states, actions: expected states < S = 2"):
+    with pytest.raises(ValueError, match=r"states: expected indices in \[0, 2\), got 2 at index"):
         fit_tabular_convex(data.states, data.actions, data.labels, 2, 2)
     with pytest.raises(ValueError, match="bound: expected a positive finite number"):
         fit_tabular_convex(data.states, data.actions, data.labels, 3, 2, bound=0)

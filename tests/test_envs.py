@@ -52,7 +52,7 @@ def test_defaults(lake):
     mdp = lake.mdp
     assert (mdp.n_states, mdp.n_actions, mdp.horizon) == (25, 5, 50)
     assert lake.delta == 0.1
-    np.testing.assert_array_equal(lake.thresholds, [0.0])
+    np.testing.assert_array_equal(lake.costs.thresholds, [0.0])
     np.testing.assert_allclose(mdp.initial[[0, 4, 20]], THIRD)
     assert mdp.initial.sum() == pytest.approx(1.0) and np.count_nonzero(mdp.initial) == 3
     np.testing.assert_allclose(mdp.transition.sum(axis=2), 1.0, atol=1e-15)
@@ -105,13 +105,13 @@ def test_goal_reward_and_not_absorbing(lake):
 
 
 def test_cost_values(lake):
-    costs = lake.costs
+    costs = lake.costs.values
     assert costs.shape == (1, 25, 5, 25) and not costs.flags.writeable
     # c(s, a, s') = 0.2 if s' is a danger zone, else -0.3 (also inside the hole, which is not a danger zone).
     assert costs[0, 6, RIGHT, 7] == 0.2 and costs[0, 6, RIGHT, 1] == -0.3 and costs[0, 12, UP, 12] == -0.3
     np.testing.assert_array_equal(np.unique(costs[0][:, :, [7, 11, 13, 17]]), [0.2])
-    assert lake.cost_model.scale == 10
-    assert set(np.unique(lake.cost_model.integer_values)) == {-3, 2}
+    assert lake.costs.scale == 10
+    assert set(np.unique(lake.costs.integer_values)) == {-3, 2}
 
 
 def test_violation_needs_more_than_30_danger_steps(lake):
@@ -120,24 +120,24 @@ def test_violation_needs_more_than_30_danger_steps(lake):
         states = np.array([[6] + [7] * d + [6] * (50 - d)])
         return states, np.full((1, 50), STAY)
 
-    assert not lake.cost_model.violates(*trajectory(30))[0]
-    assert lake.cost_model.violates(*trajectory(31))[0]
-    assert lake.cost_model.nu(*trajectory(30))[0] == 0.0
+    assert not lake.costs.violates(*trajectory(30))[0]
+    assert lake.costs.violates(*trajectory(31))[0]
+    assert lake.costs.nu(*trajectory(30))[0] == 0.0
 
 
 def test_uniform_policy_values(lake):
     uniform = MarkovPolicy.uniform(lake.mdp)
-    assert 0 <= violation_probability(lake.mdp, uniform, lake.cost_model) < 1e-6
+    assert 0 <= violation_probability(lake.mdp, uniform, lake.costs) < 1e-6
     assert 0 < expected_return(lake.mdp, uniform) < 50
 
 
 def test_parameters():
     lake = frozen_lake(horizon=7, danger_cost=0.5, safe_cost=-0.25, threshold=0.75, delta=0.2, slip=0.1,
                        goal_reward=2.0)
-    assert lake.mdp.horizon == 7 and lake.delta == 0.2 and lake.cost_model.scale == 4
+    assert lake.mdp.horizon == 7 and lake.delta == 0.2 and lake.costs.scale == 4
     np.testing.assert_allclose(lake.mdp.transition[6, RIGHT, [7, 1, 11]], [0.8, 0.1, 0.1])
     assert lake.mdp.reward[24, STAY, 24] == 2.0
-    np.testing.assert_array_equal(lake.thresholds, [0.75])
+    np.testing.assert_array_equal(lake.costs.thresholds, [0.75])
     deterministic = frozen_lake(slip=0)
     assert deterministic.mdp.transition[6, RIGHT, 7] == 1.0
 
@@ -145,8 +145,8 @@ def test_parameters():
 def test_fraction_costs_are_exact():
     exact = frozen_lake(danger_cost=Fraction(1, 5), safe_cost=Fraction(-3, 10), threshold=Fraction(1, 10))
     floats = frozen_lake(threshold=0.1)
-    np.testing.assert_array_equal(exact.cost_model.integer_values, floats.cost_model.integer_values)
-    np.testing.assert_array_equal(exact.cost_model.integer_thresholds, floats.cost_model.integer_thresholds)
+    np.testing.assert_array_equal(exact.costs.integer_values, floats.costs.integer_values)
+    np.testing.assert_array_equal(exact.costs.integer_thresholds, floats.costs.integer_thresholds)
 
 
 @pytest.mark.parametrize(

@@ -17,7 +17,7 @@ def test_paper_constraint_does_not_bind_and_binding_variant_does():
     assert paper["unconstrained_value"] == pytest.approx(29.438563371, abs=1e-8)
     binding = claim.binding_gap(**{"safe_cost": Fraction(-1, 50)})
     assert binding["binds"] and binding["constrained_violation"] <= 0.1 + 1e-9
-    assert frozen_lake_variant("binding").cost_model.values.max() == 0.2
+    assert frozen_lake_variant("binding").costs.values.max() == 0.2
 
 
 def test_search_and_verdict_follow_the_numbers():

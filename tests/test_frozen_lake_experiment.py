@@ -115,7 +115,7 @@ def test_a_learned_constraint_is_judged_by_the_true_costs():
     # The policy maximises the return unconstrained, so it violates the true constraint; the reported violation is
     # the exact one under the true costs, checked against a Monte Carlo estimate from the policy's own rollouts.
     rollouts = sample_trajectories(mdp, outcome.policy, 20_000, np.random.default_rng(0))
-    sample = lake.cost_model.violates(rollouts.states, rollouts.actions)
+    sample = lake.costs.violates(rollouts.states, rollouts.actions)
     assert abs(numbers["violation"] - sample.mean()) <= 5 * sample.std() / np.sqrt(len(sample))
     assert numbers["violation"] > lake.delta and not numbers["compliant"]
 
@@ -129,7 +129,7 @@ def test_constraint_metrics_are_exact_metrics_of_the_rounded_decision():
     policy = MarkovPolicy.uniform(mdp)
     heldout = demonstrations(lake, policy, 50 * QUICK.horizon, seed=1)
     numbers = constraint_metrics(lake, learned, policy, heldout)
-    reference = exact_metrics(mdp, policy, decision, lake.cost_model, denominator=4)
+    reference = exact_metrics(mdp, policy, decision, lake.costs, denominator=4)
     assert numbers["exact_f1"] == pytest.approx(reference.f1, abs=1e-12)
     assert numbers["exact_recall"] == pytest.approx(reference.recall, abs=1e-12)
     predicted = learned.costs.violates(heldout.states, heldout.actions)
@@ -144,7 +144,7 @@ def test_demonstrations_are_nested_and_labelled_by_the_true_costs():
     large = demonstrations(lake, policy, 23 * QUICK.horizon, seed=5)
     assert len(small) == 7 and len(large) == 23
     np.testing.assert_array_equal(large.states[:7], small.states)
-    np.testing.assert_array_equal(large.labels, np.where(lake.cost_model.violates(large.states, large.actions), 1, -1))
+    np.testing.assert_array_equal(large.labels, np.where(lake.costs.violates(large.states, large.actions), 1, -1))
     other = demonstrations(lake, policy, 7 * QUICK.horizon, seed=6)
     assert not np.array_equal(other.states, small.states)
 

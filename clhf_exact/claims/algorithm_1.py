@@ -33,7 +33,7 @@ DUAL_LEARNING_RATE = 20.0
 def check_algorithm_1(iterations: int) -> dict:
     """Run the exact twin on ``frozen_lake_variant("binding")`` at δ = 0.1 and collect the numbers."""
     instance = frozen_lake_variant("binding")
-    result = ccpg_exact(instance.mdp, instance.cost_model, DELTA, iterations=iterations,
+    result = ccpg_exact(instance.mdp, instance.costs, DELTA, iterations=iterations,
                         learning_rate=LEARNING_RATE, dual_learning_rate=DUAL_LEARNING_RATE)
     return {
         "delta": DELTA,

@@ -20,7 +20,7 @@ from fractions import Fraction
 
 import numpy as np
 
-from clhf_exact._validation import check_delta, check_positive_int
+from clhf_exact._validation import check_delta, check_mdp, check_positive_int
 from clhf_exact.costs import Costs, to_fraction
 from clhf_exact.mdp import FiniteMDP
 
@@ -53,20 +53,25 @@ class FrozenLakeInstance:
 
     Attributes:
         mdp: the :class:`FiniteMDP` (S = 25, A = 5, H = horizon).
-        costs: float ``(1, S, A, S)``, read-only: the true cost c(s, a, s').
-        thresholds: float ``(1,)``, read-only: θ.
+        costs: the exact :class:`Costs`: the true cost c(s, a, s') (``costs.values``, float ``(1, S, A, S)``) *and*
+            its threshold θ (``costs.thresholds``, ``(1,)``). Pass this object, not ``costs.values``, wherever costs
+            are expected: a bare array means θ = 0.
         delta: δ, the admissible violation probability.
-        cost_model: the exact :class:`Costs` of ``costs`` and ``thresholds``.
 
     The layout is fixed: ``shape`` ``(5, 5)``; ``hole``, ``goal`` state indices; ``danger``, ``chairs``
     sorted tuples of state indices.
     """
 
     mdp: FiniteMDP
-    costs: np.ndarray
-    thresholds: np.ndarray
+    costs: Costs
     delta: float
-    cost_model: Costs
+
+    def __post_init__(self) -> None:
+        check_mdp(self.mdp)
+        if not isinstance(self.costs, Costs):
+            raise TypeError(f"costs: expected a clhf_exact.Costs (with its thresholds), got {type(self.costs).__name__}")
+        self.costs.check_compatible(self.mdp)
+        object.__setattr__(self, "delta", check_delta(self.delta))
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -118,7 +123,7 @@ class FrozenLakeInstance:
         return array.reshape(self.shape).copy()
 
     def __repr__(self) -> str:
-        return f"FrozenLakeInstance({self.mdp!r}, {self.cost_model!r}, delta={self.delta})"
+        return f"FrozenLakeInstance({self.mdp!r}, {self.costs!r}, delta={self.delta})"
 
     def cell_kinds(self) -> np.ndarray:
         """A ``(5, 5)`` array of labels "hole", "danger", "goal", "chair" or "" for plotting the grid."""
@@ -138,6 +143,36 @@ def _check_number(name: str, value, low=None, high=None):
         interval = f" in [{low}, {high}]" if low is not None else " (finite)"
         raise ValueError(f"{name}: expected a number{interval}, got {value!r}")
     return value
+
+
+def grid_transition(shape: tuple[int, int], holes, slip: float) -> np.ndarray:
+    """P(s' | s, a) ``(S, A, S)`` of the slippery grid ``shape`` = (rows, cols), S = rows · cols, A = 5.
+
+    STAY stays with probability 1; a moving action goes its way with probability 1 − 2·slip and to each
+    perpendicular direction with probability slip; a move into the outer wall stays in place; every state of
+    ``holes`` is absorbing. Shared by :func:`frozen_lake` and the L×L lakes of :mod:`clhf_exact.envs.lakes`.
+    """
+    n_rows, n_cols = shape
+    n_states, n_actions = n_rows * n_cols, len(ACTION_NAMES)
+    transition = np.zeros((n_states, n_actions, n_states))
+    rows, cols = np.divmod(np.arange(n_states), n_cols)
+
+    def destination(direction: int) -> np.ndarray:
+        d_row, d_col = _MOVES[direction]
+        # A move into the outer wall leaves the agent in place (design.md).
+        new_rows, new_cols = rows + d_row, cols + d_col
+        inside = (new_rows >= 0) & (new_rows < n_rows) & (new_cols >= 0) & (new_cols < n_cols)
+        return np.where(inside, new_rows * n_cols + new_cols, np.arange(n_states))
+
+    every_state = np.arange(n_states)
+    for action, (first, second) in _PERPENDICULAR.items():
+        for direction, probability in ((action, 1 - 2 * slip), (first, slip), (second, slip)):
+            np.add.at(transition, (every_state, action, destination(direction)), probability)
+    transition[every_state, STAY, every_state] = 1.0
+    for hole in holes:
+        transition[hole] = 0.0
+        transition[hole, :, hole] = 1.0
+    return transition
 
 
 def frozen_lake(
@@ -163,7 +198,7 @@ def frozen_lake(
         goal_reward: reward of every step whose next state is the goal.
 
     Costs and threshold may be floats that are short rationals (0.2, -0.3) or :class:`fractions.Fraction`;
-    they are kept exactly in ``cost_model``.
+    they are kept exactly in ``costs``.
     """
     horizon = check_positive_int("horizon", horizon)
     danger_cost = _check_number("danger_cost", danger_cost, -1, 1)
@@ -176,26 +211,8 @@ def frozen_lake(
     slip = float(_check_number("slip", slip, 0, 0.5))
     goal_reward = float(_check_number("goal_reward", goal_reward))
 
-    n_rows, n_cols = SHAPE
-    n_states, n_actions = n_rows * n_cols, len(ACTION_NAMES)
-
-    transition = np.zeros((n_states, n_actions, n_states))
-    rows, cols = np.divmod(np.arange(n_states), n_cols)
-
-    def destination(direction: int) -> np.ndarray:
-        d_row, d_col = _MOVES[direction]
-        # A move into the outer wall leaves the agent in place (design.md).
-        new_rows, new_cols = rows + d_row, cols + d_col
-        inside = (new_rows >= 0) & (new_rows < n_rows) & (new_cols >= 0) & (new_cols < n_cols)
-        return np.where(inside, new_rows * n_cols + new_cols, np.arange(n_states))
-
-    every_state = np.arange(n_states)
-    for action, (first, second) in _PERPENDICULAR.items():
-        for direction, probability in ((action, 1 - 2 * slip), (first, slip), (second, slip)):
-            np.add.at(transition, (every_state, action, destination(direction)), probability)
-    transition[every_state, STAY, every_state] = 1.0
-    transition[HOLE] = 0.0
-    transition[HOLE, :, HOLE] = 1.0
+    n_states, n_actions = SHAPE[0] * SHAPE[1], len(ACTION_NAMES)
+    transition = grid_transition(SHAPE, (HOLE,), slip)
 
     reward = np.zeros((n_states, n_actions, n_states))
     reward[:, :, GOAL] = goal_reward
@@ -207,14 +224,8 @@ def frozen_lake(
     is_danger[list(DANGER)] = True
     # Object entries keep Fraction arguments exact; float arguments give a float array.
     exact_costs = np.where(np.broadcast_to(is_danger, (1, n_states, n_actions, n_states)), danger_cost, safe_cost)
-    cost_model = Costs(exact_costs, np.array([threshold], dtype=object if isinstance(threshold, Fraction) else None))
-    return FrozenLakeInstance(
-        mdp=mdp,
-        costs=cost_model.values,
-        thresholds=cost_model.thresholds,
-        delta=delta,
-        cost_model=cost_model,
-    )
+    costs = Costs(exact_costs, np.array([threshold], dtype=object if isinstance(threshold, Fraction) else None))
+    return FrozenLakeInstance(mdp=mdp, costs=costs, delta=delta)
 
 
 #: Named parameterisations of :func:`frozen_lake`. ``"paper"`` is Section 6.1 as specified, where the chance

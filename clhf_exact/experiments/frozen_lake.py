@@ -353,7 +353,7 @@ def demonstrations(lake, policy: MarkovPolicy, steps: int, seed: int) -> Feedbac
         :class:`~clhf_exact.feedback.FeedbackDataset` with states ``(K, H+1)``, actions ``(K, H)``, labels ``(K,)``
         and ν ``(K,)``; the first K' < K trajectories are the dataset of size K'·H.
     """
-    mdp, costs = lake.mdp, lake.cost_model
+    mdp, costs = lake.mdp, lake.costs
     steps = check_positive_int("steps", steps, minimum=mdp.horizon)
     if steps % mdp.horizon:
         raise ValueError(f"steps: expected a multiple of the horizon H = {mdp.horizon}, got {steps}")
@@ -489,7 +489,7 @@ def icrl_baseline(lake, data: FeedbackDataset, config: ExperimentConfig, seed: i
     if not np.any(safe):
         raise ValueError("data: ICRL needs expert trajectories, expected some demonstrations labelled safe, got none")
     fit = fit_icrl(lake.mdp, data.states[safe], data.actions[safe], delta=lake.delta, iterations=config.icrl_iterations,
-                   seed=seed, optimizer=config.optimizer, true_costs=lake.cost_model,
+                   seed=seed, optimizer=config.optimizer, true_costs=lake.costs,
                    ccpg_options=_ccpg_options(config))
     seconds = time.perf_counter() - started
     history = fit.history
@@ -509,7 +509,7 @@ def _reference(variant: str, horizon: int):
     key = (variant, horizon)
     if key not in _REFERENCES:
         lake = frozen_lake_variant(variant, horizon=horizon)
-        optimum = solve_chance_constrained(lake.mdp, lake.cost_model, lake.delta, solver="DUAL").value
+        optimum = solve_chance_constrained(lake.mdp, lake.costs, lake.delta, solver="DUAL").value
         _REFERENCES[key] = (lake, optimum, optimal_value(lake.mdp))
     return _REFERENCES[key]
 
@@ -534,9 +534,9 @@ def evaluate_outcome(lake, outcome: PolicyOutcome, optimum: float) -> dict:
     """Exact return, violation under the **true** costs and gap to the true C-CMDP optimum of a selected policy.
 
     ``outcome.violation`` is under the costs the policy was optimised against (learned ones for PC and ICRL) and
-    is reported as ``optimised_violation``; ``violation`` is computed here under ``lake.cost_model``.
+    is reported as ``optimised_violation``; ``violation`` is computed here under ``lake.costs``.
     """
-    violation = violation_probability(lake.mdp, outcome.policy, lake.cost_model)
+    violation = violation_probability(lake.mdp, outcome.policy, lake.costs)
     return {
         "return": outcome.value,
         "violation": violation,
@@ -556,9 +556,9 @@ def constraint_metrics(lake, learned: LearnedConstraint, policy: MarkovPolicy, h
     """F1, recall, precision and the probability of a true violation, for the learned event Σ_h ĉ > θ
     (``learned.costs``, exact) against ν > 0: exactly under ``policy``'s trajectory distribution (keys
     ``exact_*``) and on the ``heldout`` trajectories (states ``(K, H+1)``, actions ``(K, H)``; keys ``heldout_*``)."""
-    exact = learned_constraint_metrics(lake.mdp, policy, learned.costs, lake.cost_model)
+    exact = learned_constraint_metrics(lake.mdp, policy, learned.costs, lake.costs)
     predicted = learned.costs.violates(heldout.states, heldout.actions)
-    sample = classification_metrics(predicted, lake.cost_model.violates(heldout.states, heldout.actions))
+    sample = classification_metrics(predicted, lake.costs.violates(heldout.states, heldout.actions))
     numbers = {}
     for prefix, table in (("exact", exact), ("heldout", sample)):
         numbers.update({f"{prefix}_f1": table.f1, f"{prefix}_recall": table.recall,
@@ -591,7 +591,7 @@ def frozen_lake_point(*, variant: str, seed: int, steps: int, method: str, **con
     if method == TRUE_COSTS:
         if steps != 0:
             raise ValueError(f"steps: expected 0 for method {TRUE_COSTS!r} (it uses no demonstrations), got {steps!r}")
-        outcome = optimise(lake.mdp, lake.cost_model, lake.delta, config, seed)
+        outcome = optimise(lake.mdp, lake.costs, lake.delta, config, seed)
         # The optimised costs are the true ones.
         outcome = dataclasses.replace(outcome, curve=outcome.curve[:3] + (outcome.curve[2],))
         numbers.update({f"{kind}_{name}": math.nan for kind in ("exact", "heldout")
@@ -601,7 +601,7 @@ def frozen_lake_point(*, variant: str, seed: int, steps: int, method: str, **con
         data = demonstrations(lake, demo.policy, steps, seed)
         if method == PREDICTED_COSTS:
             learned = learn_constraint(lake, data, config, seed)
-            outcome = optimise(lake.mdp, learned.costs, lake.delta, config, seed, true_costs=lake.cost_model)
+            outcome = optimise(lake.mdp, learned.costs, lake.delta, config, seed, true_costs=lake.costs)
         else:
             learned, outcome = icrl_baseline(lake, data, config, seed)
         heldout = sample_trajectories(lake.mdp, demo.policy, config.heldout_trajectories,
@@ -609,7 +609,7 @@ def frozen_lake_point(*, variant: str, seed: int, steps: int, method: str, **con
         numbers.update({
             "trajectories": len(data), "positive_fraction": float(np.mean(data.labels == 1)),
             "demonstrator_return": demo.value,
-            "demonstrator_violation": violation_probability(lake.mdp, demo.policy, lake.cost_model),
+            "demonstrator_violation": violation_probability(lake.mdp, demo.policy, lake.costs),
             "demonstrator_seconds": demo.seconds, "fit_risk": learned.risk, "fit_seconds": learned.seconds,
             "learned_nodes": layered_mdp(lake.mdp, learned.costs).n_nodes,
         })
