@@ -22,7 +22,7 @@ import time
 
 import numpy as np
 
-from clhf_exact._validation import check_delta, check_positive_int, read_only_float_array
+from clhf_exact._validation import check_delta, check_mdp, check_positive_int, read_only_float_array
 from clhf_exact.augmented import LayeredMDP, build_layered_mdp, layered_mdp
 from clhf_exact.costs import Costs, as_costs
 from clhf_exact.evaluation import (
@@ -74,7 +74,7 @@ def _check_mdp(mdp) -> FiniteMDP:
         inner = getattr(mdp, "mdp", None)
         if isinstance(inner, FiniteMDP):
             return inner
-        raise ValueError(f"mdp: expected a FiniteMDP or an environment instance with .mdp, got {type(mdp).__name__}")
+        return check_mdp(mdp)
     return mdp
 
 
