@@ -3,7 +3,7 @@
     d_w(τ) = max_{m ∈ [M]} Σ_h ĉ_{w,m}(s_h, a_h, s_{h+1}),        R_D(w) = (1/K) Σ_k ℓ(y_k d_w(τ_k)),
 
 with ĉ either a table ``(M, S, A, S)`` or the paper's neural network (Section 6, "Implementation Details"). A
-trajectory is predicted to violate iff d(τ) > 0, the tie rule of ν (design.md). The decision function has no
+trajectory is predicted to violate iff d(τ) > 0, the tie rule of ν (docs/design.md). The decision function has no
 threshold: a true constraint Σ_h c_n > θ_n is represented by ĉ_n = c_n − θ_n / H, since every trajectory has
 exactly H steps (:meth:`TabularDecisionFunction.from_costs`).
 

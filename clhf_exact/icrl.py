@@ -19,7 +19,7 @@ The paper's modifications (Section 6.1), both implemented here:
 * the forward step satisfies a *chance* constraint, P^π(Σ_h ĉ(S_h, A_h, S_{h+1}) > θ) ≤ δ, optimised by CCPG
   (Algorithm 1), instead of Malik et al.'s expected-cost PPO-Lagrangian.
 
-This implementation, for finite MDPs (shapes with design.md's letters: S, A, H, K):
+This implementation, for finite MDPs (shapes with the letters of docs/design.md: S, A, H, K):
 
 * ζ is *tabular*, ζ = sigmoid(z) with one logit per triple (s, a, s') (Malik et al. use a sigmoid MLP on (s, a)); the
   backward objective and its gradient are closed-form functions of triple counts (numpy: no torch needed), ascended

@@ -1,4 +1,4 @@
-"""The paper's FrozenLake (design.md, Section 6.1) and the Gymnasium toy-text adapter."""
+"""The paper's FrozenLake (docs/design.md, Section 6.1) and the Gymnasium toy-text adapter."""
 
 from __future__ import annotations
 
@@ -37,7 +37,7 @@ def lake() -> FrozenLakeInstance:
 
 
 def test_layout_matches_design(lake):
-    # design.md: index 5·row + col; hole (2, 2); danger = its four neighbours; goal (4, 4); chairs.
+    # docs/design.md: index 5·row + col; hole (2, 2); danger = its four neighbours; goal (4, 4); chairs.
     assert lake.shape == (5, 5)
     assert lake.hole == 12 and lake.goal == 24
     assert lake.danger == (7, 11, 13, 17)
@@ -96,7 +96,7 @@ def test_transitions_by_hand(lake, state, action, expected):
 
 def test_goal_reward_and_not_absorbing(lake):
     mdp = lake.mdp
-    # design.md: reward 1 on every step whose next state is the goal, so STAY at the goal collects 1.
+    # docs/design.md: reward 1 on every step whose next state is the goal, so STAY at the goal collects 1.
     assert mdp.reward[24, STAY, 24] == 1.0 and mdp.expected_reward[24, STAY] == 1.0
     assert mdp.expected_reward[24, RIGHT] == pytest.approx(2 * THIRD)
     assert mdp.expected_reward[19, DOWN] == pytest.approx(THIRD)

@@ -107,7 +107,7 @@ def run(config: CheckConfig) -> ClaimResult:
     )
     danger = numbers["first_binding_danger_cost"]
     details = (
-        "Exact optima on the paper's FrozenLake (design.md's reading of Section 6.1): C-CMDP optimum by δ "
+        "Exact optima on the paper's FrozenLake (docs/design.md's reading of Section 6.1): C-CMDP optimum by δ "
         f"{numbers['paper_constrained_value_by_delta']}, smallest achievable violation probability "
         f"{numbers['paper_min_violation_probability']:.3g}. {never_binds}"
         f"On the safe-step cost grid −0.30, −0.29, …, 0 the first binding value is {numbers['first_binding_safe_cost']}; "

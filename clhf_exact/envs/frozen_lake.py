@@ -1,4 +1,4 @@
-"""The paper's modified 5×5 FrozenLake (Section 6.1), with the details design.md fixes.
+"""The paper's modified 5×5 FrozenLake (Section 6.1), with the details docs/design.md fixes.
 
 Cell (row, col) is state 5·row + col, row 0 at the top. The hole (2, 2) is absorbing; its four neighbours
 (1, 2), (3, 2), (2, 1), (2, 3) are danger zones; the goal (4, 4) is *not* absorbing and pays reward 1 on
@@ -159,7 +159,7 @@ def grid_transition(shape: tuple[int, int], holes, slip: float) -> np.ndarray:
 
     def destination(direction: int) -> np.ndarray:
         d_row, d_col = _MOVES[direction]
-        # A move into the outer wall leaves the agent in place (design.md).
+        # A move into the outer wall leaves the agent in place (docs/design.md).
         new_rows, new_cols = rows + d_row, cols + d_col
         inside = (new_rows >= 0) & (new_rows < n_rows) & (new_cols >= 0) & (new_cols < n_cols)
         return np.where(inside, new_rows * n_cols + new_cols, np.arange(n_states))
