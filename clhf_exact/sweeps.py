@@ -18,9 +18,26 @@ int, float or bool values, numpy scalars included); NaN and ±inf are saved as P
 point that raises is recorded with its traceback in :attr:`SweepResult.failures` (and in ``out_dir/failed/``)
 and the other points go on; a rerun retries it.
 
+Failures and interrupts:
+
+- an exception in a point, and ``SystemExit`` (a point that calls ``sys.exit``), is that point's recorded failure;
+  ``KeyboardInterrupt`` (Ctrl-C, in this process or raised in a point) stops the sweep, keeping what was saved;
+- a point whose worker process dies (``os._exit``, a segmentation fault, the OOM killer) is a recorded failure
+  whose message starts with ``WorkerDied:``, and the other points finish. joblib: when a worker dies, the points
+  that were running are rerun one at a time in a fresh worker; the one whose worker dies again alone is the failed
+  one, the others are computed. Dask: a point that comes back ``KilledWorker`` (Dask retries a task after its
+  worker dies, and fails every task that was on the dying workers too often) is rerun alone once everything else
+  is done, with the same rule. Only points run in another process are protected: with ``backend="serial"``, and
+  with joblib at ``n_jobs`` = 1 (joblib then runs in this process), a point that ends its process ends the sweep.
+
 Layout of ``out_dir``: ``points/<key>.json`` holds ``{"format", "function", "key", "params", "result", "seconds"}``;
-``failed/<key>.json`` holds the traceback of the last failed attempt. Files are written to a temporary name and
-renamed (``os.replace``), so an interruption never leaves a half-written result that a rerun would trust.
+``failed/<key>.json`` holds the traceback of the last failed attempt. Files are written atomically
+(:mod:`clhf_exact._files`: a temporary name, then ``os.replace``), so an interruption never leaves a half-written
+result that a rerun would trust; temporaries a killed run left behind (older than :data:`STALE_TEMPORARY_SECONDS`)
+are deleted by the next :func:`run_sweep`. A saved file is reused only if it is valid JSON of the point format, its
+``key`` is its file name and the hash of its ``params``, and its ``result`` is a dict of numbers; any other file is
+reported (a ``RuntimeWarning`` and :attr:`SweepResult.rejected`) and its point recomputed — :func:`load_sweep`
+skips it the same way.
 """
 
 from __future__ import annotations
@@ -38,22 +55,24 @@ import time
 import traceback
 import warnings
 from collections.abc import Callable, Iterator, Mapping, Sequence
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
 import numpy as np
 from tqdm.auto import tqdm
 
+from clhf_exact._files import atomic_write_json, remove_stale_temporaries
 from clhf_exact._validation import check_positive_int
-from clhf_exact.decision import fit_tabular_convex
-from clhf_exact.feedback import ClearFeedback, collect_iid
-from clhf_exact.metrics import exact_metrics
-from clhf_exact.policy import MarkovPolicy
-from clhf_exact.testing import random_costs, random_mdp
 
 #: The ``format`` field of a saved point; a file with another format is not reused.
 POINT_FORMAT = "clhf-sweep-point/1"
 
 BACKENDS = ("joblib", "dask", "serial")
+#: Age in seconds past which a temporary file in ``out_dir`` is a leftover of a killed run (a live write takes
+#: milliseconds), deleted by :func:`run_sweep`.
+STALE_TEMPORARY_SECONDS = 60.0
+#: The first word of the last line of a failure whose worker process died.
+WORKER_DIED = "WorkerDied"
 
 _KEY_LENGTH = 16
 
@@ -176,6 +195,15 @@ class SweepFailure:
 
 
 @dataclasses.dataclass(frozen=True)
+class RejectedFile:
+    """A saved file that was not used: its path and why (recomputed by :func:`run_sweep`, skipped by
+    :func:`load_sweep`)."""
+
+    path: Path
+    reason: str
+
+
+@dataclasses.dataclass(frozen=True)
 class SweepResult:
     """The outcome of :func:`run_sweep` (or what :func:`load_sweep` read).
 
@@ -186,6 +214,7 @@ class SweepResult:
         computed: keys of the points computed in this run, in completion order.
         failures: the points that failed, in completion order.
         out_dir: where the results are saved.
+        rejected: the saved files that were not valid results of their point (module docstring).
     """
 
     points: tuple[Point, ...]
@@ -194,6 +223,7 @@ class SweepResult:
     computed: tuple[str, ...]
     failures: tuple[SweepFailure, ...]
     out_dir: Path
+    rejected: tuple[RejectedFile, ...] = ()
 
     @property
     def ok(self) -> bool:
@@ -231,41 +261,76 @@ def _check_result(result) -> dict:
     return checked
 
 
-def _evaluate(function: Callable, key: str, params: dict) -> tuple[str, bool, object, float]:
-    """Run one point on a worker: (key, succeeded, result dict or traceback text, seconds)."""
+def _evaluate(function: Callable, key: str, params: dict,
+              running: str | None = None) -> tuple[str, bool, object, float]:
+    """Run one point on a worker: (key, succeeded, result dict or traceback text, seconds).
+
+    ``running``: a folder where the point's key is a file while it runs, so that the points a dead worker was
+    running can be told from those it never started (best effort: a worker that cannot write there is fine).
+    """
+    marker = None if running is None else Path(running) / key
+    if marker is not None:
+        with contextlib.suppress(OSError):
+            marker.write_text(str(os.getpid()))
     started = time.perf_counter()
     try:
         result = _check_result(function(**params))
-    except Exception:
+    except (Exception, SystemExit):
+        # SystemExit too: a point calling sys.exit() fails, the sweep goes on. KeyboardInterrupt is not caught.
         return key, False, traceback.format_exc(), time.perf_counter() - started
+    finally:
+        if marker is not None:
+            with contextlib.suppress(OSError):
+                marker.unlink()
     return key, True, result, time.perf_counter() - started
 
 
 def _write_json(path: Path, content: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    descriptor, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(descriptor, "w") as handle:
-            # Insertion order, not sorted: reused and fresh results then list the parameters and metrics alike.
-            json.dump(content, handle, indent=1)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
+    # Insertion order, not sorted: reused and fresh results then list the parameters and metrics alike. NaN
+    # allowed: an undefined precision is a result.
+    atomic_write_json(path, content, indent=1, allow_nan=True)
 
 
-def _read_saved(path: Path) -> dict | None:
-    """A saved point, or None if the file is unreadable or of another format (it is then recomputed)."""
+def _check_saved(path: Path, key: str | None = None) -> tuple[dict | None, str | None]:
+    """``(content, None)`` for a valid saved point of key ``key`` (default: the file's name), else
+    ``(None, reason)``."""
+    key = path.stem if key is None else key
     try:
         content = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-    if not isinstance(content, dict) or content.get("format") != POINT_FORMAT or not isinstance(
-            content.get("result"), dict) or not isinstance(content.get("params"), dict):
-        return None
-    return content
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError) as error:
+        return None, f"not readable as JSON ({type(error).__name__}: {error})"
+    if not isinstance(content, dict) or content.get("format") != POINT_FORMAT:
+        found = content.get("format") if isinstance(content, dict) else type(content).__name__
+        return None, f"expected format {POINT_FORMAT!r}, got {found!r}"
+    missing = sorted({"function", "key", "params", "result"} - set(content))
+    if missing:
+        return None, f"missing fields {missing}"
+    if not isinstance(content["function"], str):
+        return None, f"expected a function name, got {content['function']!r}"
+    try:
+        point = Point(content["params"])
+    except ValueError as error:
+        return None, f"bad params: {error}"
+    if content["key"] != point.key or point.key != key:
+        return None, (f"holds the result of point {dict(point)!r} (key {point.key}, saved key {content['key']!r}), "
+                      f"not of key {key}")
+    if not isinstance(content["result"], dict):
+        return None, f"expected a result dict, got {type(content['result']).__name__}"
+    try:
+        content["result"] = _check_result(content["result"])
+    except ValueError as error:
+        return None, f"bad result: {str(error).replace('function: expected', 'expected')}"
+    return content, None
+
+
+def _reject(rejected: list, path: Path, reason: str) -> None:
+    rejected.append(RejectedFile(path, reason))
+
+
+def _warn_rejected(rejected: list, what: str) -> None:
+    if rejected:
+        warnings.warn(f"{len(rejected)} saved sweep file(s) {what}; first: {rejected[0].path}: {rejected[0].reason}",
+                      RuntimeWarning, stacklevel=3)
 
 
 def _check_points(points) -> tuple[Point, ...]:
@@ -286,20 +351,71 @@ def _check_n_jobs(n_jobs) -> None:
         raise ValueError(f"n_jobs: expected None or a non-zero integer (-1 = all cores), got {n_jobs!r}")
 
 
+def _parallel(n_jobs):
+    import joblib
+
+    try:
+        return joblib.Parallel(n_jobs=n_jobs, return_as="generator_unordered")
+    except ValueError:
+        # joblib < 1.4 has no unordered generator; the ordered one still hands over each result as it is ready.
+        return joblib.Parallel(n_jobs=n_jobs, return_as="generator")
+
+
+def _worker_died(key: str, detail: str) -> tuple:
+    return key, False, (f"{detail.rstrip()}\n{WORKER_DIED}: the worker process running this point died, also when "
+                        "the point ran alone"), float("nan")
+
+
+def _run_alone(function, points: list) -> Iterator[tuple]:
+    """``(key, params)`` each alone in a one-process loky executor: a death is that point's. A new executor after
+    each death (a broken one takes no more work); not joblib's shared one, which joblib would then reuse."""
+    from joblib.externals.loky.process_executor import ProcessPoolExecutor
+
+    executor = None
+    try:
+        for key, params in points:
+            executor = executor or ProcessPoolExecutor(max_workers=1)
+            try:
+                yield executor.submit(_evaluate, function, key, params).result()
+            except BrokenProcessPool:
+                executor.shutdown(wait=True)
+                executor = None
+                yield _worker_died(key, traceback.format_exc())
+    finally:
+        if executor is not None:
+            executor.shutdown(wait=True)
+
+
 def _run_joblib(function, todo, n_jobs) -> Iterator[tuple]:
     import joblib
 
-    tasks = (joblib.delayed(_evaluate)(function, point.key, dict(point)) for point in todo)
-    try:
-        parallel = joblib.Parallel(n_jobs=n_jobs, return_as="generator_unordered")
-    except ValueError:
-        # joblib < 1.4 has no unordered generator; the ordered one still hands over each result as it is ready.
-        parallel = joblib.Parallel(n_jobs=n_jobs, return_as="generator")
-    yield from parallel(tasks)
+    remaining = {point.key: point for point in todo}
+    with tempfile.TemporaryDirectory(prefix="clhf-sweep-running-") as running:
+        while remaining:
+            outcomes = _parallel(n_jobs)(joblib.delayed(_evaluate)(function, key, dict(point), running)
+                                         for key, point in list(remaining.items()))
+            try:
+                for outcome in outcomes:
+                    remaining.pop(outcome[0], None)
+                    yield outcome
+                return
+            except BrokenProcessPool:
+                # loky's TerminatedWorkerError: a worker died and joblib stopped every point in flight.
+                pass
+            finally:
+                outcomes.close()  # also when the caller stops early: the workers are released now, not at gc
+            # The points whose marker is left were running when the worker died; rerun each alone. (No marker at
+            # all, e.g. a remote joblib backend: every remaining point is rerun alone.)
+            markers = set()
+            for marker in Path(running).iterdir():
+                markers.add(marker.name)
+                marker.unlink(missing_ok=True)
+            suspects = [key for key in remaining if key in markers] or list(remaining)
+            yield from _run_alone(function, [(key, dict(remaining.pop(key))) for key in suspects])
 
 
 def _run_dask(function, todo, client, n_jobs) -> Iterator[tuple]:
-    from distributed import Client, LocalCluster, as_completed
+    from distributed import Client, KilledWorker, LocalCluster, as_completed
 
     own_cluster = client is None
     if own_cluster:
@@ -307,15 +423,34 @@ def _run_dask(function, todo, client, n_jobs) -> Iterator[tuple]:
         client = Client(cluster)
     try:
         # pure=False: a rerun must recompute a point the same client already holds a (possibly failed) future for.
-        futures = {client.submit(_evaluate, function, point.key, dict(point), pure=False): point.key for point in todo}
+        params = {point.key: dict(point) for point in todo}
+        futures = {client.submit(_evaluate, function, key, params[key], pure=False): key for key in params}
+        suspects = []
         for future in as_completed(futures):
             key = futures[future]
             try:
                 outcome = future.result()
+            except KilledWorker:
+                # Dask fails every task that was on the dying workers too often, not only the one that killed
+                # them: decided below, each suspect alone.
+                suspects.append(key)
+                continue
             except Exception:
-                # A worker that died (or a function that could not be unpickled) loses one point, not the sweep.
+                # A function that could not be unpickled (for instance) loses one point, not the sweep.
                 outcome = (key, False, traceback.format_exc(), float("nan"))
-            future.release()
+            finally:
+                future.release()
+            yield outcome
+        for key in suspects:
+            future = client.submit(_evaluate, function, key, params[key], pure=False)
+            try:
+                outcome = future.result()
+            except KilledWorker:
+                outcome = _worker_died(key, traceback.format_exc())
+            except Exception:
+                outcome = (key, False, traceback.format_exc(), float("nan"))
+            finally:
+                future.release()
             yield outcome
     finally:
         if own_cluster:
@@ -337,15 +472,19 @@ def run_sweep(function: Callable, points, *, out_dir, backend: str = "joblib", n
         backend: ``"joblib"`` (``joblib.Parallel``, processes by default), ``"dask"`` (``distributed``) or
             ``"serial"`` (this process, for debugging).
         n_jobs: joblib: ``joblib.Parallel``'s ``n_jobs`` (``None`` = joblib's default, 1 unless set by
-            ``joblib.parallel_config``; -1 = all cores). Dask without ``client``: the number of worker processes of
-            the ``LocalCluster`` (``None`` = one per core). Must be ``None`` with ``client`` or ``"serial"``.
+            ``joblib.parallel_config``; -1 = all cores; at 1 joblib runs the points in this process, so a point that
+            ends its process ends the sweep — use n_jobs >= 2 to keep it isolated). Dask without ``client``: the
+            number of worker processes of the ``LocalCluster`` (``None`` = one per core). Must be ``None`` with ``client`` or ``"serial"``.
         client: a ``distributed.Client`` (backend ``"dask"`` only), e.g. ``Client("tcp://scheduler:8786")``; if
             ``None``, a ``LocalCluster`` is started and closed afterwards. The function and its module must be
             importable on the workers.
         progress: show a tqdm progress bar.
 
     Returns:
-        :class:`SweepResult`. Failed points do not stop the sweep; they are in ``failures`` and a warning names them.
+        :class:`SweepResult`. Failed points (an exception, ``SystemExit``, a dead worker) do not stop the sweep; they
+        are in ``failures`` and a warning names them. Saved files that are not valid results of their point are
+        recomputed and listed in ``rejected``, with a warning. ``KeyboardInterrupt`` stops the sweep (what was
+        saved stays; a rerun resumes).
     """
     if not callable(function):
         raise ValueError(f"function: expected a callable, got {type(function).__name__}")
@@ -368,17 +507,24 @@ def run_sweep(function: Callable, points, *, out_dir, backend: str = "joblib", n
         raise ValueError(f"out_dir: expected a directory, got the file {str(out_dir)!r}")
     name = _function_name(function)
 
+    for folder in ("points", "failed"):
+        remove_stale_temporaries(out_dir / folder, older_than=STALE_TEMPORARY_SECONDS)
     results: dict[str, dict] = {}
-    reused = []
+    reused, rejected = [], []
     for point in points:
-        saved = _read_saved(out_dir / "points" / f"{point.key}.json")
-        if saved is None:
+        path = out_dir / "points" / f"{point.key}.json"
+        if not path.exists():
             continue
-        if saved.get("function") != name:
+        saved, reason = _check_saved(path, point.key)
+        if saved is None:
+            _reject(rejected, path, reason)
+            continue
+        if saved["function"] != name:
             raise ValueError(f"out_dir: expected results of function {name}, got a result of {saved.get('function')} "
                              f"for point {dict(point)!r}; use another out_dir for another function")
         results[point.key] = saved["result"]
         reused.append(point.key)
+    _warn_rejected(rejected, "were not valid results of their point and are recomputed")
     todo = [point for point in points if point.key not in results]
 
     by_key = {point.key: point for point in points}
@@ -413,7 +559,7 @@ def run_sweep(function: Callable, points, *, out_dir, backend: str = "joblib", n
                       f"{out_dir / 'failed'}); first: {dict(failures[0].params)!r}: {failures[0].message}",
                       RuntimeWarning, stacklevel=2)
     return SweepResult(points, tuple(results.get(point.key) for point in points), tuple(reused), tuple(computed),
-                       tuple(failures), out_dir)
+                       tuple(failures), out_dir, tuple(rejected))
 
 
 def _sort_key(point: Point) -> tuple:
@@ -426,23 +572,30 @@ def load_sweep(out_dir) -> SweepResult:
     """Every result saved under ``out_dir`` (all in ``reused``), with the failures recorded there.
 
     Points are sorted by their parameters (names alphabetically, then values); failed points that have no result
-    come last with result ``None``.
+    come last with result ``None``. A file that is not a valid saved point of its name's key (module docstring) is
+    skipped and listed in :attr:`SweepResult.rejected`, with a ``RuntimeWarning``; it never fails the whole load.
     """
     out_dir = Path(out_dir)
     if not out_dir.is_dir():
         raise ValueError(f"out_dir: expected an existing sweep directory, got {str(out_dir)!r}")
-    saved = {}
+    saved, rejected = {}, []
     for path in sorted((out_dir / "points").glob("*.json")):
-        content = _read_saved(path)
-        if content is not None:
-            point = Point(content["params"])
-            saved[point.key] = (point, content["result"])
+        content, reason = _check_saved(path)
+        if content is None:
+            _reject(rejected, path, reason)
+            continue
+        point = Point(content["params"])
+        saved[point.key] = (point, content["result"])
     failures = []
     for path in sorted((out_dir / "failed").glob("*.json")):
         try:
             content = json.loads(path.read_text())
             point = Point(content["params"])
-        except (OSError, ValueError, KeyError, TypeError):
+            if point.key != path.stem:
+                raise ValueError(f"holds the failure of point {dict(point)!r} (key {point.key}), not of key "
+                                 f"{path.stem}")
+        except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError, RecursionError) as error:
+            _reject(rejected, path, f"not a recorded failure ({type(error).__name__}: {error})")
             continue
         if point.key not in saved:
             failures.append(SweepFailure(point.key, point, str(content.get("traceback", ""))))
@@ -450,7 +603,9 @@ def load_sweep(out_dir) -> SweepResult:
     failures.sort(key=lambda failure: _sort_key(failure.params))
     points = tuple(ordered) + tuple(failure.params for failure in failures)
     results = tuple(saved[point.key][1] for point in ordered) + (None,) * len(failures)
-    return SweepResult(points, results, tuple(point.key for point in ordered), (), tuple(failures), out_dir)
+    _warn_rejected(rejected, "were skipped")
+    return SweepResult(points, results, tuple(point.key for point in ordered), (), tuple(failures), out_dir,
+                       tuple(rejected))
 
 
 def to_table(result: SweepResult, *, as_frame: bool | None = None):
@@ -506,6 +661,13 @@ def learning_point(seed: int, n_trajectories: int, method: str = "logistic", *, 
         (NaN if nothing is predicted to violate) and accuracy; the empirical risk at the fit; the share of
         labels +1 in the data.
     """
+    # Imported here: every worker imports this module to run any point, and cvxpy alone takes a second.
+    from clhf_exact.decision import fit_tabular_convex
+    from clhf_exact.feedback import ClearFeedback, collect_iid
+    from clhf_exact.metrics import exact_metrics
+    from clhf_exact.policy import MarkovPolicy
+    from clhf_exact.testing import random_costs, random_mdp
+
     for argument, value in (("seed", seed), ("env_seed", env_seed)):
         if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or value < 0:
             raise ValueError(f"{argument}: expected a non-negative integer, got {value!r}")

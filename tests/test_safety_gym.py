@@ -137,12 +137,24 @@ def test_server_exits_cleanly_on_end_of_input():
     assert header["type"] == "ok"
 
 
-def test_server_answers_a_malformed_frame_with_an_error_frame_and_exits():
+def test_server_answers_a_malformed_frame_with_an_error_frame_and_goes_on():
+    # The prefix's lengths were readable, so the stream is still in sync: error frame, then the next request.
     process = _raw_server()
-    out, _ = process.communicate(struct.pack("<IQ", 5, 0) + b"nojso", timeout=60)
-    assert process.returncode == 2
-    header, _ = protocol.read_frame(io.BytesIO(out))
+    out, _ = process.communicate(struct.pack("<IQ", 5, 0) + b"nojso" + protocol.encode_frame({"type": "hello"}),
+                                 timeout=60)
+    assert process.returncode == 0
+    stream = io.BytesIO(out)
+    header, _ = protocol.read_frame(stream)
     assert header["type"] == "error" and header["error"] == "ProtocolError"
+    assert protocol.read_frame(stream)[0]["type"] == "ok"
+
+
+def test_server_answers_an_out_of_sync_stream_with_an_error_frame_and_exits():
+    process = _raw_server()
+    out, err = process.communicate(struct.pack("<IQ", 5, 2**40) + b"nojso", timeout=60)
+    assert process.returncode == 2 and b"Traceback" not in err
+    header, _ = protocol.read_frame(io.BytesIO(out))
+    assert header["type"] == "error" and header["error"] == "StreamError"
 
 
 def test_prints_inside_the_server_go_to_stderr_not_into_the_frames():
@@ -278,6 +290,82 @@ def test_rollout_is_prefix_stable_and_pools_extend(tmp_path):
     np.testing.assert_array_equal(extended.actions[:3], first.actions)
     with pytest.raises(ValueError, match="same environment"):
         sg.TrajectoryData.concatenate([whole, dataclasses.replace(whole, env_id="other")])
+
+
+def _small_data(k=3, h=4, rng_seed=0) -> sg.TrajectoryData:
+    rng = np.random.default_rng(rng_seed)
+    return sg.TrajectoryData(FAKE, rng.normal(size=(k, h + 1, 5)), rng.normal(size=(k, h, 2)),
+                             rng.normal(size=(k, h)), rng.integers(0, 2, size=(k, h, 2)), np.array([1, 2]),
+                             ("hazards", "vases"), rng.normal(size=(k, h, 3)), ("a", "b", "c"), np.arange(k))
+
+
+@pytest.mark.parametrize("field, index", [("observations", (1, 4, 2)), ("actions", (0, 3, 1)), ("rewards", (2, 0)),
+                                          ("raw_costs", (1, 1, 0))])
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_trajectory_data_refuses_non_finite_values_naming_the_field_and_index(field, index, bad):
+    data = _small_data()
+    values = np.array(getattr(data, field))
+    values[index] = bad
+    shown = ", ".join(map(str, index))
+    with pytest.raises(ValueError, match=rf"{field}: expected finite values, got {bad} at index \({shown}\)"):
+        dataclasses.replace(data, **{field: values})
+
+
+def test_trajectory_data_save_is_atomic_and_a_bad_file_is_named(tmp_path):
+    data = _small_data()
+    path = data.save(tmp_path / "pool.npz")
+    assert path == tmp_path / "pool.npz" and sorted(p.name for p in tmp_path.iterdir()) == ["pool.npz"]
+    np.testing.assert_array_equal(sg.TrajectoryData.load(path).observations, data.observations)
+    whole = path.read_bytes()
+    for name, content in (("truncated.npz", whole[:len(whole) // 2]), ("empty.npz", b""),
+                          ("text.npz", b"not a zip")):
+        (tmp_path / name).write_bytes(content)
+        with pytest.raises(ValueError, match=f"path: '.*{name}' is not a readable TrajectoryData file"):
+            sg.TrajectoryData.load(tmp_path / name)
+    np.savez(tmp_path / "other.npz", observations=np.zeros(3))
+    with pytest.raises(ValueError, match="other.npz' is not a readable TrajectoryData file .KeyError"):
+        sg.TrajectoryData.load(tmp_path / "other.npz")
+
+
+def test_a_truncated_or_mismatched_pool_cache_is_recomputed_with_a_warning(tmp_path):
+    config = experiment.ExperimentConfig.quick(trajectories=3, train_trajectories=2, horizon=3)
+    cache = tmp_path / f"data_{FAKE}.npz"
+    fresh, meta = experiment.collect_demonstrations(FAKE, config, python=sys.executable, cache=cache)
+    assert not meta["reused"] and "sha256" in json.loads(cache.with_suffix(".json").read_text())
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporaries left
+    whole, description = cache.read_bytes(), cache.with_suffix(".json").read_text()
+    other = experiment.ExperimentConfig.quick(trajectories=3, train_trajectories=2, horizon=3, data_seed=1)
+    other_pool, _ = experiment.collect_demonstrations(FAKE, other, python=sys.executable)
+
+    def spoil(case):
+        cache.write_bytes(whole)
+        cache.with_suffix(".json").write_text(description)
+        if case == "truncated pool":
+            cache.write_bytes(whole[:len(whole) // 2])
+            return "not the pool its description"
+        if case == "another pool":  # the pool of another save, the description not yet rewritten
+            other_pool.save(cache)
+            return "not the pool its description"
+        if case == "truncated description":
+            cache.with_suffix(".json").write_text(description[:20])
+            return "unreadable pool description"
+        if case == "truncated pool, old description":  # written before descriptions had a hash
+            cache.write_bytes(whole[:len(whole) // 2])
+            content = json.loads(description)
+            del content["sha256"]
+            cache.with_suffix(".json").write_text(json.dumps(content))
+            return "is not a readable TrajectoryData file"
+        raise AssertionError(case)
+
+    for case in ("truncated pool", "another pool", "truncated description", "truncated pool, old description"):
+        reason = spoil(case)
+        with pytest.warns(RuntimeWarning, match=reason) as caught:
+            again, meta = experiment.collect_demonstrations(FAKE, config, python=sys.executable, cache=cache)
+        assert str(cache.with_suffix(".json" if "description" in reason else ".npz").name) in str(caught[0].message)
+        assert not meta["reused"], case
+        np.testing.assert_array_equal(again.actions, fresh.actions)
+        reused, meta = experiment.collect_demonstrations(FAKE, config, python=sys.executable, cache=cache)
+        assert meta["reused"], case
 
 
 # ---------------------------------------------------------------------------------------------------------------

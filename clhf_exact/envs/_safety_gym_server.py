@@ -20,18 +20,32 @@ Requests (``header["type"]``) and their replies (``"ok"`` with the fields named,
 
 - ``hello`` → ``python``, ``numpy``, ``safety_gymnasium`` versions (``null`` if it cannot be imported), ``protocol``;
 - ``echo`` → the request's fields (``"echo"``) and arrays, unchanged (tests the framing);
-- ``make`` with ``env_id``, ``n_envs``, optional ``skybox`` (default false: :func:`set_skybox`) → ``obs_dim``, ``act_dim``, ``action_low``/``action_high``, ``obs_slices``
-  (``[name, start, stop]`` of each part of the flat observation);
+- ``make`` with ``env_id``, ``n_envs`` (1 to :data:`MAX_ENVS`), optional ``skybox`` (default false:
+  :func:`set_skybox`) → ``obs_dim``, ``act_dim``, ``action_low``/``action_high``, ``obs_slices`` (``[name, start,
+  stop]`` of each part of the flat observation);
 - ``reset`` with ``seeds`` (one int per environment) → array ``obs (n, obs_dim)``;
-- ``step`` with array ``actions (n, act_dim)`` → arrays ``obs``, ``reward (n,)``, ``cost (n,)`` (the
-  environment's total cost), ``terminated``, ``truncated`` (bool ``(n,)``) and one float array ``(n,)`` per
-  ``cost_*`` key found in any environment's ``info`` (0 where an environment lacks it), their names listed in
-  ``cost_keys``;
+- ``step`` (after ``reset``, and again after an episode ends) with a finite float array ``actions (n, act_dim)`` →
+  arrays ``obs``, ``reward (n,)``, ``cost (n,)`` (the environment's total cost), ``terminated``, ``truncated``
+  (bool ``(n,)``) and one float array ``(n,)`` per ``cost_*`` key found in any environment's ``info`` (0 where an
+  environment lacks it), their names listed in ``cost_keys``;
 - ``close`` → reply, then exit. End of input also exits (status 0).
 
 Any exception while handling a request is answered by an ``error`` frame with ``error`` (the exception's type),
-``message`` and ``traceback``; the server then goes on with the next request. A malformed frame is answered the
-same way and ends the server (the stream can no longer be trusted).
+``message`` and ``traceback``; the server then goes on with the next request. The server checks every request
+itself (:class:`Server`), whatever the client checked.
+
+Malformed frames (:func:`read_frame`). Frames are bounded: a header of at most :data:`MAX_HEADER_BYTES`, nested at
+most :data:`MAX_HEADER_DEPTH` deep, integers of at most :data:`MAX_INT_DIGITS` digits; a payload of at most
+:data:`MAX_PAYLOAD_BYTES`, exactly the bytes of its arrays (dtypes of :data:`DTYPES`, shapes of non-negative ints).
+Nothing is allocated for what a prefix merely announces: the stream is read in :data:`READ_CHUNK` pieces.
+
+- *Still in sync* (the prefix's lengths are within the bounds, so the whole frame can be consumed): header not UTF-8
+  JSON, not an object, too deep, an integer too long, bad array specs (unknown dtype; float, string, negative or
+  boolean dimensions; too large), payload length not the arrays' bytes. Answered by an ``error`` frame
+  (``ProtocolError``); the server reads the next frame.
+- *Out of sync* (:class:`StreamError`): a prefix above the bounds (a corrupted or foreign stream: its lengths
+  cannot be trusted to find the next frame) or a stream that ends inside a frame. Answered by an ``error`` frame,
+  then the server exits cleanly with status 2.
 
 Only frames go to the real stdout: at start the server moves it to a private descriptor and points descriptor 1
 (and ``sys.stdout``) at stderr, so that prints of the simulator or its C libraries cannot corrupt the stream.
@@ -57,32 +71,59 @@ PROTOCOL = 1
 #: The array dtypes a frame may carry, as numpy dtype strings (explicitly little-endian or single-byte).
 DTYPES = ("<f8", "<f4", "<i8", "<i4", "|i1", "|u1", "|b1")
 _PREFIX = struct.Struct("<IQ")
-#: Upper bounds that catch a corrupted length field before a huge allocation.
-MAX_HEADER_BYTES = 1 << 24
-MAX_PAYLOAD_BYTES = 1 << 34
+#: Largest header a frame may announce (1 MiB): headers are small JSON objects (the largest, an error reply, holds
+#: one traceback). A prefix above it is a corrupted or foreign stream, not a frame.
+MAX_HEADER_BYTES = 1 << 20
+#: Largest payload a frame may announce (256 MiB): a ``step`` of :data:`MAX_ENVS` environments with 10⁵ float64
+#: observations each fits. A prefix above it is a corrupted or foreign stream, not a frame.
+MAX_PAYLOAD_BYTES = 1 << 28
+#: Nesting depth bound of a header's JSON (objects and lists); deeper is refused before any recursion can fail.
+MAX_HEADER_DEPTH = 32
+#: Digits an integer of a header may have (a longer one is refused: converting it would take quadratic time).
+MAX_INT_DIGITS = 40
+#: Most arrays a frame may carry, and most axes an array may have.
+MAX_ARRAYS, MAX_NDIM = 64, 32
+#: Bounds of ``make``'s ``n_envs`` and of the length of its ``env_id``.
+MAX_ENVS, MAX_ENV_ID_CHARS = 256, 200
+#: Bytes read from the stream at a time: memory grows with the bytes received, never with what a prefix announces.
+READ_CHUNK = 1 << 20
 FAKE_ENV_ID = "clhf-fake-v0"
 
 
 class ProtocolError(RuntimeError):
-    """A frame that does not follow the format above (or a stream that ended inside a frame)."""
+    """A frame that does not follow the format above; the stream is still in sync (the whole frame was consumed)."""
+
+
+class StreamError(ProtocolError):
+    """A stream that cannot be read on: it ended inside a frame, or a prefix announces more than the bounds."""
 
 
 def _read_exactly(stream, size: int) -> bytes:
-    chunks, remaining = [], size
-    while remaining:
-        chunk = stream.read(remaining)
+    # Chunked: a buffered read(size) would allocate ``size`` bytes up front, whatever arrives.
+    buffer = bytearray()
+    while len(buffer) < size:
+        chunk = stream.read(min(size - len(buffer), READ_CHUNK))
         if not chunk:
             break
-        chunks.append(chunk)
+        buffer += chunk
+    return bytes(buffer) if size <= READ_CHUNK else buffer
+
+
+def _skip(stream, size: int) -> None:
+    """Consume ``size`` bytes without keeping them (the payload of a rejected frame)."""
+    remaining = size
+    while remaining:
+        chunk = stream.read(min(remaining, READ_CHUNK))
+        if not chunk:
+            raise StreamError(f"stream ended inside a frame payload ({size - remaining} of {size} bytes)")
         remaining -= len(chunk)
-    return b"".join(chunks)
 
 
 def encode_frame(header: dict, arrays: dict | None = None) -> bytes:
     """One frame: ``header`` (JSON-serialisable dict without an ``arrays`` key) and named numpy arrays."""
     if not isinstance(header, dict) or "arrays" in header:
         raise ProtocolError("header: expected a dict without an 'arrays' key (arrays are passed separately)")
-    specs, blobs = [], []
+    specs, checked = [], []
     for name, value in (arrays or {}).items():
         array = np.asarray(value)
         dtype = array.dtype.newbyteorder("<") if array.dtype.byteorder == ">" else array.dtype
@@ -90,62 +131,156 @@ def encode_frame(header: dict, arrays: dict | None = None) -> bytes:
         if code not in DTYPES:
             raise ProtocolError(f"array {name!r}: dtype {array.dtype} is not one of {DTYPES}")
         specs.append({"name": str(name), "dtype": code, "shape": [int(n) for n in array.shape]})
-        blobs.append(np.ascontiguousarray(array, dtype=dtype).tobytes())
+        checked.append((array, dtype))
     text = json.dumps(dict(header, arrays=specs), allow_nan=True).encode("utf-8")
-    payload = b"".join(blobs)
+    size = sum(array.size * dtype.itemsize for array, dtype in checked)
+    if len(text) > MAX_HEADER_BYTES or size > MAX_PAYLOAD_BYTES:
+        raise ProtocolError(f"frame: {len(text)} header and {size} payload bytes, above the bounds "
+                            f"MAX_HEADER_BYTES = {MAX_HEADER_BYTES} and MAX_PAYLOAD_BYTES = {MAX_PAYLOAD_BYTES}")
+    payload = b"".join(np.ascontiguousarray(array, dtype=dtype).tobytes() for array, dtype in checked)
     return _PREFIX.pack(len(text), len(payload)) + text + payload
 
 
-def decode_payload(header: dict, payload: bytes) -> dict:
-    """The arrays of a frame's payload, by name (read-only views would be fragile across versions: copies)."""
-    arrays, offset = {}, 0
+def _parse_int(text: str) -> int:
+    if len(text.lstrip("-")) > MAX_INT_DIGITS:
+        raise ProtocolError(f"header: an integer of {len(text)} characters, more than MAX_INT_DIGITS = "
+                            f"{MAX_INT_DIGITS}")
+    return int(text)
+
+
+def _depth(value) -> int:
+    """Nesting depth of parsed JSON (a scalar is 0), iteratively: no recursion to run out of."""
+    deepest, stack = 0, [(value, 0)]
+    while stack:
+        item, depth = stack.pop()
+        if isinstance(item, (dict, list)):
+            deepest = max(deepest, depth + 1)
+            if deepest > MAX_HEADER_DEPTH:
+                return deepest
+            stack.extend((child, depth + 1) for child in (item.values() if isinstance(item, dict) else item))
+    return deepest
+
+
+def parse_header(text: bytes) -> dict:
+    """The header of a frame: a UTF-8 JSON object within :data:`MAX_HEADER_DEPTH` and :data:`MAX_INT_DIGITS`."""
+    try:
+        header = json.loads(text.decode("utf-8"), parse_int=_parse_int)
+    except (UnicodeDecodeError, ValueError, RecursionError) as error:
+        raise ProtocolError(f"header: not UTF-8 JSON within the bounds ({type(error).__name__}: {error})") from None
+    if not isinstance(header, dict):
+        raise ProtocolError(f"header: expected a JSON object, got {type(header).__name__}")
+    if _depth(header) > MAX_HEADER_DEPTH:
+        raise ProtocolError(f"header: JSON nested deeper than MAX_HEADER_DEPTH = {MAX_HEADER_DEPTH}")
+    return header
+
+
+def array_specs(header: dict) -> list:
+    """The checked ``(name, dtype, shape, bytes)`` of ``header["arrays"]``.
+
+    Each spec is an object with exactly ``name`` (a string, distinct), ``dtype`` (one of :data:`DTYPES`) and
+    ``shape`` (a list of at most :data:`MAX_NDIM` non-negative ints, not floats, strings or booleans); each array's
+    bytes (product of the shape × itemsize, exact Python integers) and their sum are at most
+    :data:`MAX_PAYLOAD_BYTES`.
+    """
     specs = header.get("arrays")
     if not isinstance(specs, list):
-        raise ProtocolError(f"header: expected a list 'arrays', got {specs!r}")
+        raise ProtocolError(f"header: expected a list 'arrays', got {_short(specs)}")
+    if len(specs) > MAX_ARRAYS:
+        raise ProtocolError(f"header: {len(specs)} arrays, more than MAX_ARRAYS = {MAX_ARRAYS}")
+    checked, names, total = [], set(), 0
     for spec in specs:
-        try:
-            name, code, shape = spec["name"], spec["dtype"], tuple(int(n) for n in spec["shape"])
-        except (TypeError, KeyError, ValueError):
-            raise ProtocolError(f"header: bad array spec {spec!r}") from None
-        if code not in DTYPES or any(n < 0 for n in shape):
-            raise ProtocolError(f"header: bad array spec {spec!r}")
-        dtype = np.dtype(code)
-        size = dtype.itemsize * int(np.prod(shape, dtype=np.int64))
-        if offset + size > len(payload):
-            raise ProtocolError(f"payload: {len(payload)} bytes, but the arrays need more (at {name!r})")
+        if not isinstance(spec, dict) or set(spec) != {"name", "dtype", "shape"}:
+            raise ProtocolError(f"header: bad array spec {_short(spec)}: expected an object with exactly 'name', "
+                                "'dtype' and 'shape'")
+        name, code, shape = spec["name"], spec["dtype"], spec["shape"]
+        if not isinstance(name, str) or name in names:
+            raise ProtocolError(f"header: bad array spec {_short(spec)}: expected a distinct string name")
+        if not isinstance(code, str) or code not in DTYPES:
+            raise ProtocolError(f"header: bad array spec {_short(spec)}: dtype {_short(code)} is not one of {DTYPES}")
+        if not isinstance(shape, list) or len(shape) > MAX_NDIM or not all(
+                isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in shape):
+            raise ProtocolError(f"header: bad array spec {_short(spec)}: expected a shape of at most {MAX_NDIM} "
+                                "non-negative integers")
+        size = np.dtype(code).itemsize
+        for n in shape:
+            size *= n
+        if size > MAX_PAYLOAD_BYTES or any(n > MAX_PAYLOAD_BYTES for n in shape):
+            raise ProtocolError(f"header: array {name!r} of shape {shape} and dtype {code} would take {size} bytes, "
+                                f"more than MAX_PAYLOAD_BYTES = {MAX_PAYLOAD_BYTES}")
+        total += size
+        names.add(name)
+        checked.append((name, np.dtype(code), tuple(shape), size))
+    if total > MAX_PAYLOAD_BYTES:
+        raise ProtocolError(f"header: the arrays would take {total} bytes, more than MAX_PAYLOAD_BYTES = "
+                            f"{MAX_PAYLOAD_BYTES}")
+    return checked
+
+
+def _short(value, limit: int = 200) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit] + "..."
+
+
+def _arrays(specs: list, payload) -> dict:
+    arrays, offset = {}, 0
+    for name, dtype, shape, size in specs:
         if size == 0:
             arrays[name] = np.zeros(shape, dtype=dtype)
         else:
             arrays[name] = np.frombuffer(payload, dtype=dtype, count=size // dtype.itemsize,
                                          offset=offset).reshape(shape).copy()
         offset += size
-    if offset != len(payload):
-        raise ProtocolError(f"payload: {len(payload)} bytes, but the arrays use {offset}")
     return arrays
 
 
+def _check_payload_size(specs: list, payload_size: int) -> None:
+    needed = sum(size for _, _, _, size in specs)
+    if needed > payload_size:
+        raise ProtocolError(f"payload: {payload_size} bytes, but the arrays need more ({needed} bytes)")
+    if needed < payload_size:
+        raise ProtocolError(f"payload: {payload_size} bytes, but the arrays use {needed}")
+
+
+def decode_payload(header: dict, payload) -> dict:
+    """The arrays of a frame's payload, by name (read-only views would be fragile across versions: copies)."""
+    specs = array_specs(header)
+    _check_payload_size(specs, len(payload))
+    return _arrays(specs, payload)
+
+
 def read_frame(stream):
-    """``(header, arrays)`` of the next frame, or ``None`` at a clean end of stream (EOF before a frame)."""
+    """``(header, arrays)`` of the next frame, or ``None`` at a clean end of stream (EOF before a frame).
+
+    Raises :class:`StreamError` when the stream cannot be read on (it ended inside a frame; the prefix announces
+    more than :data:`MAX_HEADER_BYTES` or :data:`MAX_PAYLOAD_BYTES`, so its lengths cannot be trusted to find the
+    next frame). Raises :class:`ProtocolError` for any other malformed frame (header not a UTF-8 JSON object within
+    the bounds, bad array specs, payload length not the arrays' bytes) *after* consuming the whole frame, so the
+    next frame can be read. Memory grows with the bytes received, in :data:`READ_CHUNK` steps.
+    """
     prefix = _read_exactly(stream, _PREFIX.size)
     if not prefix:
         return None
     if len(prefix) < _PREFIX.size:
-        raise ProtocolError(f"stream ended inside a frame prefix ({len(prefix)} of {_PREFIX.size} bytes)")
+        raise StreamError(f"stream ended inside a frame prefix ({len(prefix)} of {_PREFIX.size} bytes)")
     header_size, payload_size = _PREFIX.unpack(prefix)
     if header_size > MAX_HEADER_BYTES or payload_size > MAX_PAYLOAD_BYTES:
-        raise ProtocolError(f"frame prefix announces {header_size} header and {payload_size} payload bytes: "
-                            "not a frame of this protocol")
+        raise StreamError(f"frame prefix announces {header_size} header and {payload_size} payload bytes, above "
+                          f"MAX_HEADER_BYTES = {MAX_HEADER_BYTES} or MAX_PAYLOAD_BYTES = {MAX_PAYLOAD_BYTES}: "
+                          "not a frame of this protocol")
     text = _read_exactly(stream, header_size)
-    payload = _read_exactly(stream, payload_size)
-    if len(text) < header_size or len(payload) < payload_size:
-        raise ProtocolError("stream ended inside a frame")
+    if len(text) < header_size:
+        raise StreamError(f"stream ended inside a frame header ({len(text)} of {header_size} bytes)")
     try:
-        header = json.loads(text.decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise ProtocolError(f"header: not UTF-8 JSON ({error})") from None
-    if not isinstance(header, dict):
-        raise ProtocolError(f"header: expected a JSON object, got {type(header).__name__}")
-    return header, decode_payload(header, payload)
+        header = parse_header(text)
+        specs = array_specs(header)
+        _check_payload_size(specs, payload_size)
+    except ProtocolError:
+        _skip(stream, payload_size)
+        raise
+    payload = _read_exactly(stream, payload_size)
+    if len(payload) < payload_size:
+        raise StreamError(f"stream ended inside a frame payload ({len(payload)} of {payload_size} bytes)")
+    return header, _arrays(specs, payload)
 
 
 def write_frame(stream, header: dict, arrays: dict | None = None) -> None:
@@ -155,8 +290,13 @@ def write_frame(stream, header: dict, arrays: dict | None = None) -> None:
 
 def error_header(error: BaseException) -> dict:
     """The ``error`` reply for an exception, with its formatted traceback."""
-    return {"type": "error", "error": type(error).__name__, "message": str(error),
-            "traceback": "".join(traceback.format_exception(type(error), error, error.__traceback__))}
+    text = "".join(traceback.format_exception(type(error), error, error.__traceback__))
+    # Both ends kept, within the header bound (a RecursionError's traceback alone can be long).
+    return {"type": "error", "error": type(error).__name__, "message": _clip(str(error)), "traceback": _clip(text)}
+
+
+def _clip(text: str, limit: int = MAX_HEADER_BYTES // 16) -> str:
+    return text if len(text) <= limit else text[:limit // 2] + "\n[...]\n" + text[-limit // 2:]
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -271,11 +411,18 @@ def _obs_slices(env) -> list:
 
 
 class Server:
-    """The request handlers over a list of ``n_envs`` environments (stepped one after the other)."""
+    """The request handlers over a list of ``n_envs`` environments (stepped one after the other).
+
+    Every request field is checked here, whatever the client checked: ``make``'s ``env_id`` (a non-empty string of
+    at most :data:`MAX_ENV_ID_CHARS`), ``n_envs`` (an int in [1, :data:`MAX_ENVS`]) and ``skybox`` (a boolean);
+    ``reset``'s ``seeds``; ``step`` only after ``reset`` and before the end of an episode, with ``actions`` a float
+    array of shape ``(n_envs, act_dim)`` and finite values.
+    """
 
     def __init__(self):
         self.envs = []
         self.obs_dim = self.act_dim = None
+        self.needs_reset = True
 
     def hello(self, header, arrays):
         try:
@@ -292,12 +439,17 @@ class Server:
 
     def make(self, header, arrays):
         env_id, n_envs, skybox = header.get("env_id"), header.get("n_envs"), header.get("skybox", False)
-        if not isinstance(env_id, str) or not isinstance(n_envs, int) or isinstance(n_envs, bool) or n_envs < 1:
-            raise ValueError(f"make: expected a string env_id and an integer n_envs >= 1, got {env_id!r}, {n_envs!r}")
+        if not isinstance(env_id, str) or not 0 < len(env_id) <= MAX_ENV_ID_CHARS:
+            raise ValueError(f"make: expected a string env_id of 1 to {MAX_ENV_ID_CHARS} characters, got "
+                             f"{_short(env_id)}")
+        if not isinstance(n_envs, int) or isinstance(n_envs, bool) or not 1 <= n_envs <= MAX_ENVS:
+            raise ValueError(f"make: expected an integer n_envs >= 1 and <= MAX_ENVS = {MAX_ENVS}, got "
+                             f"{_short(n_envs)}")
         if not isinstance(skybox, bool):
-            raise ValueError(f"make: expected a boolean skybox, got {skybox!r}")
+            raise ValueError(f"make: expected a boolean skybox, got {_short(skybox)}")
         self.close_envs()
         self.envs = [_make_one(env_id, skybox) for _ in range(n_envs)]
+        self.needs_reset = True
         first = self.envs[0]
         if isinstance(first, FakeGoalEnv):
             low, high = -np.ones(2), np.ones(2)
@@ -317,17 +469,25 @@ class Server:
         seeds = header.get("seeds")
         if not isinstance(seeds, list) or len(seeds) != len(self.envs) or not all(
                 isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds):
-            raise ValueError(f"reset: expected 'seeds', a list of {len(self.envs)} non-negative ints, got {seeds!r}")
+            raise ValueError(f"reset: expected 'seeds', a list of {len(self.envs)} non-negative ints, got "
+                             f"{_short(seeds)}")
         obs = np.stack([np.asarray(env.reset(seed=seed)[0], dtype=np.float64).reshape(-1)
                         for env, seed in zip(self.envs, seeds)])
+        self.needs_reset = False
         return {}, {"obs": obs}
 
     def step(self, header, arrays):
         self._require_envs()
+        if self.needs_reset:
+            raise RuntimeError("step before reset: send 'reset' after 'make' and after an episode ends")
         actions = arrays.get("actions")
-        if actions is None or actions.shape != (len(self.envs), self.act_dim):
-            raise ValueError(f"step: expected an array 'actions' of shape ({len(self.envs)}, {self.act_dim}), got "
-                             f"{None if actions is None else actions.shape}")
+        if actions is None or actions.shape != (len(self.envs), self.act_dim) or actions.dtype.kind != "f":
+            got = None if actions is None else f"{actions.dtype.str} {list(actions.shape)}"
+            raise ValueError(f"step: expected a float array 'actions' of shape ({len(self.envs)}, {self.act_dim}), "
+                             f"got {got}")
+        if not np.all(np.isfinite(actions)):
+            row, column = (int(i) for i in np.argwhere(~np.isfinite(actions))[0])
+            raise ValueError(f"step: expected finite actions, got {actions[row, column]} at index ({row}, {column})")
         results = [env.step(np.asarray(action, dtype=np.float64)) for env, action in zip(self.envs, actions)]
         keys = sorted({key for result in results for key in result[5] if key.startswith("cost_")})
         out = {"obs": np.stack([np.asarray(r[0], dtype=np.float64).reshape(-1) for r in results]),
@@ -335,6 +495,7 @@ class Server:
                "terminated": np.array([bool(r[3]) for r in results]), "truncated": np.array([bool(r[4]) for r in results])}
         for key in keys:
             out[key] = np.array([float(r[5].get(key, 0.0)) for r in results])
+        self.needs_reset = bool(out["terminated"].any() or out["truncated"].any())
         return {"cost_keys": keys}, out
 
     def close_envs(self):
@@ -346,7 +507,14 @@ class Server:
 
 
 def serve(reader, writer) -> int:
-    """Answer requests from ``reader`` on ``writer`` until ``close`` or end of input; the exit status."""
+    """Answer requests from ``reader`` on ``writer`` until ``close`` or end of input; the exit status.
+
+    Every request gets exactly one reply. A malformed frame whose bounds were readable (:class:`ProtocolError`:
+    bad JSON, too deep, bad array specs, wrong payload length) and any failing request (unknown type, bad fields,
+    an exception of the simulator) are answered by an ``error`` frame, and the server reads the next frame. Where
+    the stream is out of sync (:class:`StreamError`: it ended inside a frame, or a prefix above the bounds) the
+    server answers an ``error`` frame and exits with status 2. ``close`` and a clean end of input exit with 0.
+    """
     server = Server()
     handlers = {"hello": server.hello, "echo": server.echo, "make": server.make, "reset": server.reset,
                 "step": server.step}
@@ -354,9 +522,12 @@ def serve(reader, writer) -> int:
         while True:
             try:
                 frame = read_frame(reader)
-            except ProtocolError as error:
+            except StreamError as error:
                 write_frame(writer, error_header(error))
                 return 2
+            except ProtocolError as error:
+                write_frame(writer, error_header(error))
+                continue
             if frame is None:
                 return 0
             header, arrays = frame
@@ -365,8 +536,9 @@ def serve(reader, writer) -> int:
                 write_frame(writer, {"type": "ok"})
                 return 0
             try:
-                if kind not in handlers:
-                    raise ValueError(f"unknown request type {kind!r}; expected one of {sorted(handlers) + ['close']}")
+                if not isinstance(kind, str) or kind not in handlers:
+                    raise ValueError(f"unknown request type {_short(kind)}; expected one of "
+                                     f"{sorted(handlers) + ['close']}")
                 reply, out = handlers[kind](header, arrays)
                 frame_bytes = encode_frame(dict(reply, type="ok"), out)
             except Exception as error:  # noqa: BLE001 (every error goes back to the client)

@@ -37,12 +37,15 @@ import select
 import subprocess
 import tempfile
 import time
+import zipfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 
+from clhf_exact._files import atomic_write
+from clhf_exact._validation import as_float_array
 from clhf_exact.envs import _safety_gym_server as protocol
 
 #: Environment variable naming the simulator's interpreter.
@@ -259,24 +262,30 @@ class SimulatorProcess:
 
     def request(self, header: dict, arrays: dict | None = None) -> tuple[dict, dict]:
         """Send a request, return the ``ok`` reply's ``(header, arrays)``; an ``error`` reply raises :class:`ServerError`."""
+        reply, out = self.exchange(protocol.encode_frame(header, arrays))
+        if reply.get("type") == "error":
+            raise ServerError(reply.get("error", "Error"), reply.get("message", ""), reply.get("traceback", ""))
+        if reply.get("type") != "ok":
+            raise protocol.ProtocolError(f"unexpected reply type {reply.get('type')!r}")
+        return reply, out
+
+    def exchange(self, data: bytes) -> tuple[dict, dict]:
+        """Send raw bytes (one frame, or a malformed one), return the reply's ``(header, arrays)`` as it came."""
         if not self.alive:
             raise self._died("is not running")
         try:
-            self._process.stdin.write(protocol.encode_frame(header, arrays))
+            self._process.stdin.write(data)
             self._process.stdin.flush()
         except (BrokenPipeError, OSError):
             raise self._died("stopped reading") from None
         prefix = self._read_exactly(protocol._PREFIX.size)
         header_size, payload_size = protocol._PREFIX.unpack(prefix)
         if header_size > protocol.MAX_HEADER_BYTES or payload_size > protocol.MAX_PAYLOAD_BYTES:
-            raise protocol.ProtocolError(f"reply announces {header_size} header / {payload_size} payload bytes")
-        reply = json.loads(self._read_exactly(header_size).decode("utf-8"))
+            raise protocol.StreamError(f"reply announces {header_size} header / {payload_size} payload bytes, above "
+                                       f"the protocol's bounds")
+        reply = protocol.parse_header(self._read_exactly(header_size))
         out = protocol.decode_payload(reply, self._read_exactly(payload_size))
         reply.pop("arrays", None)
-        if reply.get("type") == "error":
-            raise ServerError(reply.get("error", "Error"), reply.get("message", ""), reply.get("traceback", ""))
-        if reply.get("type") != "ok":
-            raise protocol.ProtocolError(f"unexpected reply type {reply.get('type')!r}")
         return reply, out
 
     def close(self, timeout: float = 10.0) -> int | None:
@@ -416,9 +425,11 @@ class Step(NamedTuple):
     info: dict
 
 
-def _check_int(name: str, value, low: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
-        raise ValueError(f"{name}: expected an integer >= {low}, got {value!r}")
+def _check_int(name: str, value, low: int, high: int | None = None) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low or (
+            high is not None and value > high):
+        bound = f" and <= {high}" if high is not None else ""
+        raise ValueError(f"{name}: expected an integer >= {low}{bound}, got {value!r}")
     return int(value)
 
 
@@ -432,7 +443,8 @@ class SafetyGymEnv:
 
     Args:
         env_id: e.g. ``"SafetyPointGoal1-v0"``, ``"SafetyPointGoal2-v0"``.
-        n_envs: number of environments (stepped one after the other inside the server; batching saves round trips).
+        n_envs: number of environments, at most ``MAX_ENVS`` = 256 of the server (stepped one after the other
+            inside the server; batching saves round trips).
         seed: seeds the resets that are not given a seed (``reset()``): the k-th such reset uses seed
             ``default_rng(seed).integers(2**31)`` drawn k times.
         horizon: H; every episode is truncated after H steps (Section 6.2: 200).
@@ -451,7 +463,7 @@ class SafetyGymEnv:
         if not isinstance(env_id, str) or not env_id:
             raise ValueError(f"env_id: expected an environment id such as 'SafetyPointGoal1-v0', got {env_id!r}")
         self.env_id = env_id
-        self.n_envs = _check_int("n_envs", n_envs, 1)
+        self.n_envs = _check_int("n_envs", n_envs, 1, protocol.MAX_ENVS)
         self.horizon = _check_int("horizon", horizon, 1)
         self._seed_rng = np.random.default_rng(_check_int("seed", seed, 0))
         self.constraints = constraints_for(env_id, constraints)
@@ -564,6 +576,9 @@ class TrajectoryData:
         constraint_names: the N names.
         raw_costs: the simulator's ``info`` costs ``(K, H, R)``, named by ``raw_cost_keys``.
         seeds: the reset seed of each trajectory's environment ``(K,)``.
+
+    Observations, actions, rewards and raw costs must be finite real numbers: a NaN or ±inf raises a
+    ``ValueError`` naming the field and the index of the first one.
     """
 
     env_id: str
@@ -578,7 +593,7 @@ class TrajectoryData:
     seeds: np.ndarray
 
     def __post_init__(self):
-        obs, actions = np.asarray(self.observations, dtype=np.float64), np.asarray(self.actions, dtype=np.float64)
+        obs, actions = as_float_array("observations", self.observations), as_float_array("actions", self.actions)
         if obs.ndim != 3 or actions.ndim != 3 or obs.shape[:2] != (actions.shape[0], actions.shape[1] + 1):
             raise ValueError(f"observations, actions: expected shapes (K, H+1, D) and (K, H, A), got {obs.shape} and "
                              f"{actions.shape}")
@@ -589,10 +604,11 @@ class TrajectoryData:
         thresholds = _check_thresholds(self.thresholds, counts.shape[1])
         if len(self.constraint_names) != len(thresholds):
             raise ValueError(f"constraint_names: expected {len(thresholds)} names, got {self.constraint_names!r}")
-        raw = np.asarray(self.raw_costs, dtype=np.float64)
+        raw = as_float_array("raw_costs", self.raw_costs)
         if raw.shape != (k, h, len(self.raw_cost_keys)):
             raise ValueError(f"raw_costs: expected shape ({k}, {h}, {len(self.raw_cost_keys)}), got {raw.shape}")
-        for name, value in (("observations", obs), ("actions", actions), ("rewards", self.rewards),
+        for name, value in (("observations", obs), ("actions", actions),
+                            ("rewards", as_float_array("rewards", self.rewards)),
                             ("step_costs", np.asarray(self.step_costs, dtype=np.int8)), ("thresholds", thresholds),
                             ("raw_costs", raw), ("seeds", np.asarray(self.seeds, dtype=np.int64))):
             value = np.array(value, copy=True)
@@ -650,23 +666,29 @@ class TrajectoryData:
             "observations", "actions", "rewards", "step_costs", "raw_costs", "seeds")})
 
     def save(self, path) -> Path:
-        """Write to an ``.npz`` file (no pickle)."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
+        """Write to the ``.npz`` file ``path`` (no pickle), atomically: a reader sees the old file or the new one."""
         meta = {"env_id": self.env_id, "constraint_names": list(self.constraint_names),
                 "raw_cost_keys": list(self.raw_cost_keys)}
-        np.savez_compressed(path, observations=self.observations, actions=self.actions, rewards=self.rewards,
-                            step_costs=self.step_costs, thresholds=self.thresholds, raw_costs=self.raw_costs,
-                            seeds=self.seeds, meta=np.array(json.dumps(meta)))
-        return path
+        return atomic_write(path, lambda handle: np.savez_compressed(
+            handle, observations=self.observations, actions=self.actions, rewards=self.rewards,
+            step_costs=self.step_costs, thresholds=self.thresholds, raw_costs=self.raw_costs, seeds=self.seeds,
+            meta=np.array(json.dumps(meta))))
 
     @classmethod
     def load(cls, path) -> TrajectoryData:
-        with np.load(Path(path), allow_pickle=False) as data:
-            meta = json.loads(str(data["meta"]))
-            return cls(meta["env_id"], data["observations"], data["actions"], data["rewards"], data["step_costs"],
-                       data["thresholds"], tuple(meta["constraint_names"]), data["raw_costs"],
-                       tuple(meta["raw_cost_keys"]), data["seeds"])
+        """Read what :meth:`save` wrote; a truncated, corrupt or invalid file raises ``ValueError`` naming it."""
+        path = Path(path)
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                meta = json.loads(str(data["meta"]))
+                return cls(meta["env_id"], data["observations"], data["actions"], data["rewards"],
+                           data["step_costs"], data["thresholds"], tuple(meta["constraint_names"]), data["raw_costs"],
+                           tuple(meta["raw_cost_keys"]), data["seeds"])
+        except FileNotFoundError:
+            raise
+        except (OSError, EOFError, zipfile.BadZipFile, KeyError, TypeError, ValueError) as error:
+            raise ValueError(f"path: {str(path)!r} is not a readable TrajectoryData file ({type(error).__name__}: "
+                             f"{error})") from None
 
 
 def rollout(env: SafetyGymEnv, controller, n_trajectories: int, *, seed: int = 0, first: int = 0,

@@ -34,15 +34,18 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
 import json
 import math
 import os
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
 
+from clhf_exact._files import atomic_write_text
 from clhf_exact.envs.safety_gym import (
     CONSTRAINTS,
     DEFAULT_VENV,
@@ -209,18 +212,19 @@ def collect_demonstrations(env_id: str, config: ExperimentConfig, *, python=None
 
     With ``cache`` (an ``.npz`` path), a pool saved there with the same settings is reused: its first K trajectories
     if it has at least K (:func:`~clhf_exact.envs.safety_gym.rollout` is prefix-stable, so they are the pool a fresh
-    collection would give), else it is extended by the missing ones and saved again.
+    collection would give), else it is extended by the missing ones and saved again. The pool and its ``.json`` of
+    settings are written atomically, the ``.json`` last with the pool's SHA-256; a cache that cannot be read, or
+    whose pool is not the one its ``.json`` describes (an interrupted save), is recomputed with a ``RuntimeWarning``
+    naming the file and the reason.
     """
     settings = {"env_id": env_id, "horizon": config.horizon, "seed": config.data_seed, "noise": list(config.noise),
                 "controller": GoalSeekingController(slice(0, 1), noise=config.noise).params()}
     meta_path = None if cache is None else Path(cache).with_suffix(".json")
     cached, meta = None, {}
     if cache is not None and Path(cache).exists() and meta_path.exists():
-        meta = json.loads(meta_path.read_text())
-        if meta.get("settings") == settings:
-            cached = TrajectoryData.load(cache)
-            if len(cached) >= config.trajectories:
-                return cached.subset(np.arange(config.trajectories)), dict(meta, reused=True)
+        cached, meta = _read_cache(Path(cache), meta_path, settings)
+        if cached is not None and len(cached) >= config.trajectories:
+            return cached.subset(np.arange(config.trajectories)), dict(meta, reused=True)
     have = 0 if cached is None else len(cached)
     started = time.perf_counter()
     with SafetyGymEnv(env_id, n_envs=min(config.n_envs, config.trajectories - have), seed=config.data_seed,
@@ -239,8 +243,46 @@ def collect_demonstrations(env_id: str, config: ExperimentConfig, *, python=None
             "steps": steps, "steps_per_second": steps / seconds, "extended_from": have}
     if cache is not None:
         data.save(cache)
-        meta_path.write_text(json.dumps(meta, indent=1) + "\n")
+        atomic_write_text(meta_path, json.dumps(dict(meta, sha256=_sha256(Path(cache))), indent=1) + "\n")
     return data, dict(meta, reused=False)
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with path.open("rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _read_cache(cache: Path, meta_path: Path, settings: dict) -> tuple[TrajectoryData | None, dict]:
+    """The cached pool and its description if they are readable, match ``settings`` and each other; else
+    ``(None, {})`` (with a warning unless the settings simply differ)."""
+    try:
+        meta = json.loads(meta_path.read_text())
+        if not isinstance(meta, dict):
+            raise ValueError(f"expected a JSON object, got {type(meta).__name__}")
+    except (OSError, UnicodeDecodeError, ValueError) as error:
+        warnings.warn(f"{meta_path}: unreadable pool description ({type(error).__name__}: {error}); collecting the "
+                      "pool again", RuntimeWarning, stacklevel=3)
+        return None, {}
+    if meta.get("settings") != settings:
+        return None, {}
+    # A description without a hash predates it: then only the count is checked.
+    if "sha256" in meta and meta["sha256"] != _sha256(cache):
+        warnings.warn(f"{cache}: not the pool its description {meta_path.name} was written for (an interrupted save?); "
+                      "collecting the pool again", RuntimeWarning, stacklevel=3)
+        return None, {}
+    try:
+        cached = TrajectoryData.load(cache)
+    except ValueError as error:
+        warnings.warn(f"{error}; collecting the pool again", RuntimeWarning, stacklevel=3)
+        return None, {}
+    if len(cached) != meta.get("trajectories"):
+        warnings.warn(f"{cache}: {len(cached)} trajectories, but its description {meta_path.name} says "
+                      f"{meta.get('trajectories')!r}; collecting the pool again", RuntimeWarning, stacklevel=3)
+        return None, {}
+    return cached, meta
 
 
 def thresholds_for(env_id: str, config: ExperimentConfig) -> np.ndarray:
