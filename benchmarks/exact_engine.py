@@ -15,13 +15,26 @@ Run ``python benchmarks/exact_engine.py``. It prints
 
 Timings are the best of several repeats (time.perf_counter), each repeat looping a fast call enough
 times to last at least ``MIN_BATCH_SECONDS``.
+
+``python benchmarks/exact_engine.py --scale [--out DIR]`` instead runs issue 13's scale cases on the L×L lakes of
+:func:`clhf_exact.envs.lake` (each in its own subprocess, timed cold: building every structure is included, and
+its peak RSS is the child's ``ru_maxrss``): the exact violation probability plus Theorem 2 gradient of a random
+full-support Markov policy, and the DUAL C-CMDP optimum, against L, H and N. Each figure is printed with its ratio
+to the 5×5 FrozenLake Monte Carlo baseline (binding costs, SE 1e-3) measured in the same run, and the acceptance
+points are checked; ``DIR/scale.png`` and ``DIR/scale.md`` (default ``benchmarks/results/``) hold the curves.
 """
 
 from __future__ import annotations
 
+import argparse
+import json
 import math
+import resource
+import subprocess
+import sys
 import time
 from functools import partial
+from pathlib import Path
 
 import numpy as np
 
@@ -33,7 +46,7 @@ from clhf_exact import (
     violation_probability,
     violation_probability_gradient,
 )
-from clhf_exact.envs import frozen_lake
+from clhf_exact.envs import frozen_lake, lake
 from clhf_exact.trajectories import count_trajectories, violation_probability_by_enumeration
 
 REPEATS = 5
@@ -97,7 +110,7 @@ def monte_carlo_violation(mdp: FiniteMDP, policy: MarkovPolicy, costs: Costs, n_
 
 
 def frozen_lake_rows(label: str, lake, logits: np.ndarray, rng: np.random.Generator) -> dict:
-    mdp, costs = lake.mdp, lake.cost_model
+    mdp, costs = lake.mdp, lake.costs
     policy = MarkovPolicy.from_logits(logits)
     build = best_time(lambda: build_layered_mdp(mdp, costs), repeats=3)
     collapsed = build_layered_mdp(mdp, costs)
@@ -195,13 +208,164 @@ def crossover(rng: np.random.Generator, max_horizon: int = 7) -> None:
     print(f"First H where enumeration is slower than the DP on a built layered MDP (warm): H = {first_slower['warm']}")
 
 
+#: Issue 13's scale cases: name -> (L, H, constraints, danger cost, safe cost, task).
+SCALE_CASES = {
+    "N1 L20 H200": (20, 200, "one", "1/5", "-3/10", "gradient"),
+    "N2 L20 H200": (20, 200, "two_holes", "1/5", "-1/50", "gradient"),
+    "DUAL N1 L20 H200": (20, 200, "one", "1/5", "-1/50", "dual"),
+    "N1 L5 H200": (5, 200, "one", "1/5", "-3/10", "gradient"),
+    "N1 L10 H200": (10, 200, "one", "1/5", "-3/10", "gradient"),
+    "N1 L30 H200": (30, 200, "one", "1/5", "-3/10", "gradient"),
+    "N1 L20 H50": (20, 50, "one", "1/5", "-3/10", "gradient"),
+    "N1 L20 H100": (20, 100, "one", "1/5", "-3/10", "gradient"),
+    "N1 L20 H400": (20, 400, "one", "1/5", "-3/10", "gradient"),
+    "N2 L10 H100": (10, 100, "two_holes", "1/5", "-1/50", "gradient"),
+    "N2 L20 H100": (20, 100, "two_holes", "1/5", "-1/50", "gradient"),
+    "N2 moving L10 H100": (10, 100, "moving", "1/5", "-3/10", "gradient"),
+    "DUAL N1 L10 H100": (10, 100, "one", "1/5", "-1/50", "dual"),
+}
+#: (case, limit as a multiple of the baseline, RSS limit in bytes) of issue 13.
+ACCEPTANCE = (("N1 L20 H200", 1.0, 1 << 30), ("N2 L20 H200", 8.0, 2 << 30), ("DUAL N1 L20 H200", 1.0, None))
+CASE_TIMEOUT = 300
+
+
+def scale_instance(size: int, horizon: int, constraints: str, danger: str, safe: str):
+    """The L×L lake of a scale case (costs given as exact fractions)."""
+    from fractions import Fraction
+
+    return lake(size, constraints=constraints, horizon=horizon, danger_cost=Fraction(danger),
+                safe_cost=Fraction(safe))
+
+
+def run_case(name: str) -> dict:
+    """One scale case, cold, in this process: seconds, the result and this process's peak RSS."""
+    from clhf_exact import solve_chance_constrained
+
+    size, horizon, constraints, danger, safe, task = SCALE_CASES[name]
+    rng = np.random.default_rng(SEED)
+    start = time.perf_counter()
+    instance = scale_instance(size, horizon, constraints, danger, safe)
+    mdp, costs = instance.mdp, instance.costs
+    result = {"name": name}
+    if task == "gradient":
+        logits = rng.normal(size=(mdp.horizon, mdp.n_states, mdp.n_actions))
+        result["probability"] = violation_probability(mdp, MarkovPolicy.from_logits(logits), costs)
+        gradient = violation_probability_gradient(mdp, logits, costs)
+        result["gradient_norm"] = float(np.abs(gradient).sum())
+    else:
+        solution = solve_chance_constrained(mdp, costs, instance.delta, solver="DUAL")
+        result["probability"] = solution.violation_probability
+        result["value"] = solution.value
+    result["seconds"] = time.perf_counter() - start
+    result["rss"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    return result
+
+
+def monte_carlo_baseline(rng: np.random.Generator) -> float:
+    """Seconds of the 5×5 FrozenLake (binding, safe cost −0.01, uniform policy) Monte Carlo estimate at SE 1e-3."""
+    instance = frozen_lake(safe_cost=-0.01)
+    policy = MarkovPolicy.uniform(instance.mdp)
+    pilot = monte_carlo_violation(instance.mdp, policy, instance.costs, PILOT_EPISODES, rng)
+    n_episodes = max(PILOT_EPISODES, math.ceil(pilot * (1 - pilot) / TARGET_STANDARD_ERROR**2))
+    return best_time(lambda: monte_carlo_violation(instance.mdp, policy, instance.costs, n_episodes, rng), repeats=3)
+
+
+def scale(out: Path) -> None:
+    rng = np.random.default_rng(SEED)
+    baseline = monte_carlo_baseline(rng)
+    print(f"Baseline: 5x5 FrozenLake Monte Carlo at SE 1e-3 (binding costs, uniform policy): {baseline:.3f} s")
+    print()
+    header = f"{'case':<22}{'seconds':>10}{'x baseline':>12}{'peak RSS':>12}  result"
+    print(header)
+    print("-" * (len(header) + 30))
+    rows = {}
+    for name in SCALE_CASES:
+        try:
+            finished = subprocess.run([sys.executable, __file__, "--case", name], capture_output=True, text=True,
+                                      timeout=CASE_TIMEOUT)
+            row = json.loads(finished.stdout.strip().splitlines()[-1]) if finished.returncode == 0 else \
+                {"name": name, "error": finished.stderr.strip().splitlines()[-1][:120]}
+        except subprocess.TimeoutExpired:
+            row = {"name": name, "error": f"timeout after {CASE_TIMEOUT} s"}
+        rows[name] = row
+        if "error" in row:
+            print(f"{name:<22}{'-':>10}{'-':>12}{'-':>12}  {row['error']}")
+            continue
+        detail = f"P = {row['probability']:.6g}" + (f", optimum {row['value']:.6g}" if "value" in row else "")
+        print(f"{name:<22}{row['seconds']:>10.3f}{row['seconds'] / baseline:>12.2f}{row['rss'] / 2**20:>10.0f}MB  "
+              f"{detail}")
+    print()
+    print("Acceptance (issue 13):")
+    for name, limit, rss_limit in ACCEPTANCE:
+        row = rows[name]
+        if "error" in row:
+            print(f"  {name:<20} NOT met: {row['error']}")
+            continue
+        ratio = row["seconds"] / baseline
+        time_ok = ratio <= limit
+        rss_ok = rss_limit is None or row["rss"] <= rss_limit
+        rss_text = "" if rss_limit is None else f", RSS {row['rss'] / 2**20:.0f} MB <= {rss_limit / 2**20:.0f} MB: " \
+            f"{'met' if rss_ok else 'NOT met'}"
+        print(f"  {name:<20} {ratio:.2f}x <= {limit:g}x: {'met' if time_ok else 'NOT met'}{rss_text}")
+    write_curves(rows, baseline, out)
+
+
+def write_curves(rows: dict, baseline: float, out: Path) -> None:
+    """``out/scale.md`` (every case) and ``out/scale.png`` (time and peak RSS against L, H and N)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out.mkdir(parents=True, exist_ok=True)
+    lines = [f"Baseline (5x5 FrozenLake Monte Carlo, SE 1e-3): {baseline:.3f} s", "",
+             "| case | L | H | constraints | task | seconds | x baseline | peak RSS (MB) |", "|---|---|---|---|---|---|---|---|"]
+    for name, row in rows.items():
+        size, horizon, constraints, _, _, task = SCALE_CASES[name]
+        if "error" in row:
+            lines.append(f"| {name} | {size} | {horizon} | {constraints} | {task} | {row['error']} | | |")
+        else:
+            lines.append(f"| {name} | {size} | {horizon} | {constraints} | {task} | {row['seconds']:.3f} | "
+                         f"{row['seconds'] / baseline:.2f} | {row['rss'] / 2**20:.0f} |")
+    (out / "scale.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
+    series = {
+        "L (H = 200, N = 1)": [(SCALE_CASES[n][0], n) for n in ("N1 L5 H200", "N1 L10 H200", "N1 L20 H200", "N1 L30 H200")],
+        "H (L = 20, N = 1)": [(SCALE_CASES[n][1], n) for n in ("N1 L20 H50", "N1 L20 H100", "N1 L20 H200", "N1 L20 H400")],
+        "L (H = 100, N = 2 two holes)": [(SCALE_CASES[n][0], n) for n in ("N2 L10 H100", "N2 L20 H100")],
+    }
+    figure, axes = plt.subplots(2, len(series), figsize=(4 * len(series), 6))
+    for column, (label, points) in enumerate(series.items()):
+        points = [(x, rows[n]) for x, n in points if "error" not in rows[n]]
+        xs = [x for x, _ in points]
+        axes[0, column].plot(xs, [r["seconds"] for _, r in points], "o-")
+        axes[0, column].axhline(baseline, color="grey", linestyle="--", label="5x5 MC baseline")
+        axes[0, column].set(xlabel=label, ylabel="seconds (P + Theorem 2 gradient)", yscale="log")
+        axes[0, column].legend()
+        axes[1, column].plot(xs, [r["rss"] / 2**20 for _, r in points], "o-")
+        axes[1, column].set(xlabel=label, ylabel="peak RSS (MB)")
+    figure.tight_layout()
+    figure.savefig(out / "scale.png", dpi=120)
+    print(f"wrote {out / 'scale.md'} and {out / 'scale.png'}")
+
+
 def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scale", action="store_true", help="run issue 13's scale cases instead")
+    parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results")
+    parser.add_argument("--case", choices=sorted(SCALE_CASES), help=argparse.SUPPRESS)
+    arguments = parser.parse_args()
+    if arguments.case:
+        print(json.dumps(run_case(arguments.case)))
+        return
+    if arguments.scale:
+        scale(arguments.out)
+        return
     rng = np.random.default_rng(SEED)
     logits = rng.normal(size=(50, 25, 5))
     rows = []
-    for cost_label, lake in (("paper costs", frozen_lake()), ("binding: safe_cost=-0.01", frozen_lake(safe_cost=-0.01))):
-        rows.append(frozen_lake_rows(f"softmax, {cost_label}", lake, logits, rng))
-        rows.append(frozen_lake_rows(f"uniform, {cost_label}", lake, np.zeros_like(logits), rng))
+    for cost_label, instance in (("paper costs", frozen_lake()), ("binding: safe_cost=-0.01", frozen_lake(safe_cost=-0.01))):
+        rows.append(frozen_lake_rows(f"softmax, {cost_label}", instance, logits, rng))
+        rows.append(frozen_lake_rows(f"uniform, {cost_label}", instance, np.zeros_like(logits), rng))
     print_frozen_lake(rows)
     crossover(rng)
 

@@ -50,6 +50,7 @@ from clhf_exact.optimal import (
     solve_expected_constrained,
     solve_unconstrained,
 )
+from clhf_exact.persistence import load, save
 from clhf_exact.policy import AugmentedPolicy, MarkovPolicy, softmax
 
 __version__ = "0.1.0"
@@ -78,11 +79,13 @@ __all__ = [
     "expected_return_gradient_autograd",
     "envs",
     "layered_mdp",
+    "load",
     "min_violation_probability",
     "node_distribution",
     "occupancy_measure",
     "optimal_value",
     "return_values",
+    "save",
     "softmax",
     "solve_chance_constrained",
     "solve_expected_constrained",

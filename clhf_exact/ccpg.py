@@ -137,8 +137,14 @@ def _gap(optimum: float, value: float) -> float:
     return (optimum - value) / max(abs(optimum), 1e-12)
 
 
-def ccpg_exact(mdp, costs, delta, thresholds=None, *, iterations: int, learning_rate: float,
-               dual_learning_rate: float, seed: int = 0, layered: LayeredMDP | None = None,
+#: Defaults of :func:`ccpg_exact` (those of ``benchmarks/ccpg.py``); on the paper's FrozenLake and its binding
+#: variant (δ = 0.1) they reach the exact C-CMDP optimum within 1e-4 (relative) with exact P ≤ δ.
+EXACT_ITERATIONS, EXACT_LEARNING_RATE, EXACT_DUAL_LEARNING_RATE = 300, 0.5, 20.0
+
+
+def ccpg_exact(mdp, costs, delta, thresholds=None, *, iterations: int = EXACT_ITERATIONS,
+               learning_rate: float = EXACT_LEARNING_RATE, dual_learning_rate: float = EXACT_DUAL_LEARNING_RATE,
+               seed: int = 0, layered: LayeredMDP | None = None,
                monitor_costs=None, progress: bool = False) -> CCPGResult:
     """Algorithm 1 with exact gradients and exact violation probabilities (the exact twin).
 
@@ -158,14 +164,31 @@ def ccpg_exact(mdp, costs, delta, thresholds=None, *, iterations: int, learning_
     The returned policy is the best feasible iterate (largest exact return among iterates with exact
     P ≤ δ), the model-selection rule of Section 6; if none is feasible, the least-violating iterate.
 
+    Example (the binding FrozenLake, δ = 0.1; about 3 s)::
+
+        import clhf_exact as ce
+
+        lake = ce.envs.frozen_lake_variant("binding")
+        result = ce.ccpg_exact(lake.mdp, lake.costs, lake.delta)      # the defaults below
+        result.value, result.violation_probability, result.optimality_gap   # 29.0508, 0.0999, 3.4e-05
+
+    Tuning: ``result.status == "infeasible"`` or a large ``optimality_gap`` means the run has not converged; look
+    at ``result.history``. If the violation probability oscillates around δ from one iterate to the next (λ
+    overshoots), lower ``dual_learning_rate``; if it stays above δ while λ (``history["multiplier"]``) is still
+    rising at the end, raise ``dual_learning_rate`` or ``iterations``. If the return creeps up slowly, raise
+    ``learning_rate`` (the natural-gradient step moves each node's logits by ``learning_rate`` times its
+    advantage, so its effect grows with the size of the return: the defaults suit returns of order 10–30, as on
+    the lakes; scale it inversely for much larger or smaller returns); if the return jumps between iterates, lower
+    it. ``iterations`` costs linearly.
+
     Args:
         mdp: the :class:`FiniteMDP` (S, A, H).
         costs: :class:`~clhf_exact.costs.Costs` or ``(N, S, A, S)``.
         delta: δ ∈ [0, 1).
         thresholds: θ ``(N,)``, overriding those of ``costs``.
-        iterations: K ≥ 1.
-        learning_rate: α of the natural-gradient policy step.
-        dual_learning_rate: α of the η step.
+        iterations: K ≥ 1 (default 300).
+        learning_rate: α of the natural-gradient policy step (default 0.5).
+        dual_learning_rate: α of the η step (default 20).
         seed: only recorded (the exact twin starts from uniform logits and η = 0, line 1).
         layered: a layered MDP of (mdp, costs) to parameterise over (e.g. ``collapse=False``).
         monitor_costs: :class:`~clhf_exact.costs.Costs` (with thresholds) under which every iterate's exact

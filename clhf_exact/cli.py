@@ -111,6 +111,11 @@ def _checked_everywhere(parser: argparse.ArgumentParser) -> None:
             action.type = _TYPES_EVERYWHERE[action.dest]
 
 
+#: Verdicts that make ``clhf-exact check --strict`` fail, and its exit code then (1 is kept for a check that raised).
+STRICT_FAILURES = ("refuted", "inconclusive")
+STRICT_EXIT_CODE = 3
+
+
 def _check(args: argparse.Namespace) -> int:
     os.environ.setdefault("MPLBACKEND", "Agg")
     from clhf_exact.claims import CheckConfig, format_table, run_all, write_report
@@ -123,6 +128,10 @@ def _check(args: argparse.Namespace) -> int:
     if errors:
         print(f"checks that raised an error: {', '.join(errors)}", file=sys.stderr)
         return 1
+    failing = [f"{result.claim} ({result.verdict})" for result in results if result.verdict in STRICT_FAILURES]
+    if args.strict and failing:
+        print(f"--strict: {len(failing)} claim(s) refuted or inconclusive: {', '.join(failing)}", file=sys.stderr)
+        return STRICT_EXIT_CODE
     return 0
 
 
@@ -162,14 +171,22 @@ def _frozenlake(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="clhf-exact", description="Exact analytical toolkit for constraint learning from human feedback.")
+    from clhf_exact import __version__
+
+    parser.add_argument("--version", action="version", version=f"clhf-exact {__version__}")
     commands = parser.add_subparsers(dest="command", required=True)
-    check = commands.add_parser("check", help="check every formal claim of the paper and write a report")
+    check = commands.add_parser(
+        "check", help="check every formal claim of the paper and write a report",
+        description="Exit code: 0 when every check ran (whatever the verdicts), 1 if a check raised an error, "
+                    f"{STRICT_EXIT_CODE} with --strict if a verdict is refuted or inconclusive.")
     check.add_argument("--out", default="clhf-exact-report", type=output_folder,
                        help="output folder for report.md, results.json and figures")
     check.add_argument("--full", action="store_true", help="the longer run: more random instances, finer grids")
     check.add_argument("--seed", type=non_negative_int, default=0,
                        help="seed of every random generator (default 0)")
     check.add_argument("--no-progress", action="store_true", help="no progress bar")
+    check.add_argument("--strict", action="store_true",
+                       help=f"for CI: exit {STRICT_EXIT_CODE} if any verdict is refuted or inconclusive")
     check.set_defaults(handler=_check)
 
     lake = commands.add_parser(

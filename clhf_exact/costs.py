@@ -211,7 +211,11 @@ class Costs:
         check_mdp(mdp)
         expected = (self.n_constraints, mdp.n_states, mdp.n_actions, mdp.n_states)
         if self.values.shape != expected:
-            raise ValueError(f"costs: expected shape (N, S, A, S) = {expected} for this MDP, got {self.values.shape}")
+            hint = ("; for an MDP from Gymnasium (absorbing copies appended after Gymnasium's states), write the costs "
+                    "with clhf_exact.envs.gymnasium_mdp(env).lift_costs(...) or its entering/reward_below/taking helpers"
+                    if self.values.shape[1] < mdp.n_states else "")
+            raise ValueError(f"costs: expected shape (N, S, A, S) = {expected} for this MDP, got {self.values.shape}"
+                             f"{hint}")
         largest = int(np.max(np.abs(self.integer_values))) * mdp.horizon + int(np.max(np.abs(self.integer_thresholds)))
         if largest >= MAX_INTEGER_COST:
             raise ValueError(

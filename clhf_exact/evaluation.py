@@ -13,6 +13,8 @@ import numpy as np
 
 from clhf_exact.augmented import LayeredMDP, layered_mdp
 from clhf_exact.costs import Costs, as_costs
+from clhf_exact.lattice import lattice_for
+from clhf_exact.lattice import violation_probability as lattice_violation_probability
 from clhf_exact.mdp import FiniteMDP
 from clhf_exact.policy import AugmentedPolicy, MarkovPolicy, as_policy
 
@@ -64,8 +66,31 @@ def expected_costs(mdp: FiniteMDP, policy, costs) -> np.ndarray:
     return sum(np.einsum("ia,nia->n", occupancy[h], per_pair[:, states[h]]) for h in range(mdp.horizon))
 
 
+def check_layered_policy(layered: LayeredMDP, policy) -> MarkovPolicy | AugmentedPolicy:
+    """Check that ``policy`` acts on the nodes of ``layered``: a Markov policy ``(H, S, A)`` of its MDP (or such an
+    array of probabilities), or a cost-augmented policy on ``layered`` itself; errors name ``policy``."""
+    if not isinstance(layered, LayeredMDP):
+        raise TypeError(f"layered: expected a LayeredMDP, got {type(layered).__name__}")
+    if isinstance(policy, AugmentedPolicy):
+        if policy.layered is not layered:
+            raise ValueError("policy: expected a cost-augmented policy on this layered MDP, got one on another "
+                             "layered MDP (AugmentedPolicy.layered is not `layered`)")
+        return policy
+    if not isinstance(policy, MarkovPolicy):
+        if not isinstance(policy, (np.ndarray, list, tuple)):
+            raise TypeError(f"policy: expected a MarkovPolicy, an (H, S, A) array or an AugmentedPolicy, "
+                            f"got {type(policy).__name__}")
+        policy = MarkovPolicy(policy)
+    policy.check_compatible(layered.mdp)
+    return policy
+
+
 def node_distribution(layered: LayeredMDP, policy) -> list[np.ndarray]:
-    """P^π(X_h = x) over the nodes x = (s, C_h) of every layer h = 0..H; a list of ``(n_h,)`` arrays."""
+    """P^π(X_h = x) over the nodes x = (s, C_h) of every layer h = 0..H; a list of ``(n_h,)`` arrays.
+
+    ``policy``: a Markov policy ``(H, S, A)`` of ``layered.mdp`` or a cost-augmented policy on ``layered``.
+    """
+    policy = check_layered_policy(layered, policy)
     distribution = [np.asarray(layered.initial, dtype=np.float64)]
     for h in range(layered.horizon):
         flow = (distribution[h][:, None] * policy.layer_probs(layered, h)).ravel()
@@ -93,7 +118,9 @@ def violation_values(layered: LayeredMDP, policy) -> tuple[list[np.ndarray], lis
     Returns ``(P, V)``: ``P[h]`` of shape ``(n_h, A)`` is P_h^π(s, a, C_h) = P^π(ν(T) > 0 | S_h = s,
     A_h = a, C_h) for the node (s, C_h), h = 0..H-1; ``V[h]`` of shape ``(n_h,)`` is
     V_h^π(s, C_h) = Σ_a π(a | ·) P_h(s, a, C_h), h = 0..H (``V[H]`` is the violation indicator).
+    ``policy`` as in :func:`node_distribution`.
     """
+    policy = check_layered_policy(layered, policy)
     return _backward(layered, policy, False, layered.violated)
 
 
@@ -102,7 +129,9 @@ def return_values(layered: LayeredMDP, policy) -> tuple[list[np.ndarray], list[n
 
     ``Q[h]`` ``(n_h, A)`` is E[Σ_{h' ≥ h} r_{h'} | node, a] (the target R_h of Algorithm 1 line 13);
     ``V[h]`` ``(n_h,)`` is Σ_a π(a | node) Q[h][node, a], h = 0..H (``V[H]`` = 0).
+    ``policy`` as in :func:`node_distribution`.
     """
+    policy = check_layered_policy(layered, policy)
     return _backward(layered, policy, True, np.zeros(layered.layers[-1].size))
 
 
@@ -121,10 +150,16 @@ def violation_probability(mdp: FiniteMDP, policy, costs, thresholds=None) -> flo
             joint augmented state).
         costs: :class:`Costs` or an ``(N, S, A, S)`` array; ν(τ) = 0 counts as safe.
         thresholds: θ ``(N,)``; default those of ``costs`` (zeros for an array).
+
+    A Markov policy on a large problem whose cumulative costs fill a small integer range is evaluated on the
+    dense cost lattice (:mod:`clhf_exact.lattice`, same exact result), otherwise on the layered MDP.
     """
     policy = as_policy(policy, mdp)
     costs = as_costs(costs, thresholds, mdp)
     if isinstance(policy, MarkovPolicy):
+        lattice = lattice_for(mdp, costs)
+        if lattice is not None:
+            return _probability(lattice_violation_probability(lattice, policy.probs))
         layered = layered_mdp(mdp, costs)
         return _probability(node_distribution(layered, policy)[-1][layered.violated].sum())
     if policy.layered.costs.fingerprint == costs.fingerprint:
@@ -208,6 +243,12 @@ class CostDistribution:
     scale: int
     probabilities: np.ndarray
     violates: np.ndarray
+
+    def __post_init__(self) -> None:
+        for name in ("values", "numerators", "probabilities", "violates"):
+            array = np.array(getattr(self, name))
+            array.setflags(write=False)
+            object.__setattr__(self, name, array)
 
     def exact_values(self) -> list[tuple[Fraction, ...]]:
         """The cost vectors as exact fractions."""

@@ -16,6 +16,7 @@ from clhf_exact._validation import as_float_array
 from clhf_exact.augmented import LayeredMDP, layered_mdp
 from clhf_exact.costs import as_costs
 from clhf_exact.evaluation import node_distribution, return_values, state_distribution, violation_values
+from clhf_exact.lattice import lattice_for, violation_gradient
 from clhf_exact.mdp import FiniteMDP
 from clhf_exact.policy import AugmentedPolicy, MarkovPolicy, softmax
 
@@ -25,6 +26,20 @@ def _softmax_score_expectation(occupancy: np.ndarray, probs: np.ndarray, weights
     n_actions = probs.shape[1]
     score = np.eye(n_actions)[None, :, :] - probs[:, None, :]  # [x, a, b] = ∂ ln π(a|x) / ∂θ(x, b)
     return np.einsum("x,xa,xa,xab->xb", occupancy, probs, weights, score)
+
+
+def _augmented_logits(layered: LayeredMDP, logits) -> tuple[np.ndarray, ...]:
+    """Check the logits of a cost-augmented softmax policy: ``H`` finite arrays, layer h of shape ``(n_h, A)``."""
+    if not isinstance(layered, LayeredMDP):
+        raise TypeError(f"layered: expected a LayeredMDP, got {type(layered).__name__}")
+    if isinstance(logits, np.ndarray) or not isinstance(logits, (list, tuple)):
+        raise ValueError(f"logits: expected a sequence of {layered.horizon} arrays (n_h, A), one per layer "
+                         f"h = 0..H-1, got {type(logits).__name__}")
+    if len(logits) != layered.horizon:
+        raise ValueError(f"logits: expected {layered.horizon} layers (h = 0..H-1), got {len(logits)}")
+    n_actions = layered.mdp.n_actions
+    return tuple(as_float_array(f"logits[{h}]", table, (layered.layers[h].size, n_actions))
+                 for h, table in enumerate(logits))
 
 
 def _theorem2_layers(layered: LayeredMDP, policy, baseline: bool) -> list[np.ndarray]:
@@ -50,9 +65,16 @@ def violation_probability_gradient(mdp: FiniteMDP, logits, costs, thresholds=Non
 
     Returns:
         ``(H, S, A)`` indexed ``[h, s, b]``: ∂P(ν(T) > 0) / ∂θ[h, s, b].
+
+    Large problems whose cumulative costs fill a small integer range run on the dense cost lattice
+    (:func:`clhf_exact.lattice.violation_gradient`), the others on the layered MDP; both are exact.
     """
     logits = as_float_array("logits", logits, (mdp.horizon, mdp.n_states, mdp.n_actions))
-    layered = layered_mdp(mdp, as_costs(costs, thresholds, mdp))
+    costs = as_costs(costs, thresholds, mdp)
+    lattice = lattice_for(mdp, costs)
+    if lattice is not None:
+        return violation_gradient(lattice, softmax(logits), baseline)
+    layered = layered_mdp(mdp, costs)
     policy = MarkovPolicy(softmax(logits))
     gradient = np.zeros_like(logits)
     for h, node_gradient in enumerate(_theorem2_layers(layered, policy, baseline)):
@@ -70,7 +92,7 @@ def augmented_violation_probability_gradient(layered: LayeredMDP, logits, *, bas
     Returns:
         One ``(n_h, A)`` array per layer: ∂P / ∂logits[h][node, b].
     """
-    policy = AugmentedPolicy.from_logits(layered, logits)
+    policy = AugmentedPolicy.from_logits(layered, _augmented_logits(layered, logits))
     return _theorem2_layers(layered, policy, baseline)
 
 
@@ -84,7 +106,7 @@ def augmented_expected_return_gradient(layered: LayeredMDP, logits) -> list[np.n
     Returns:
         One ``(n_h, A)`` array per layer: ∂v_r / ∂logits[h][node, b] = μ_h(x) π(b|x) (Q_h(x, b) − V_h(x)).
     """
-    policy = AugmentedPolicy.from_logits(layered, logits)
+    policy = AugmentedPolicy.from_logits(layered, _augmented_logits(layered, logits))
     occupancy = node_distribution(layered, policy)
     q_values, values = return_values(layered, policy)
     return [
@@ -152,7 +174,7 @@ def augmented_violation_probability_gradient_autograd(layered: LayeredMDP, logit
     """:func:`augmented_violation_probability_gradient` by torch autograd; one ``(n_h, A)`` array per layer."""
     import torch
 
-    parameters = [torch.tensor(np.asarray(table, dtype=np.float64), requires_grad=True) for table in logits]
+    parameters = [torch.tensor(table, requires_grad=True) for table in _augmented_logits(layered, logits)]
     probability, _ = _torch_forward(layered, lambda h: torch.softmax(parameters[h], dim=-1))
     probability.backward()
     return [p.grad.numpy().copy() for p in parameters]

@@ -84,7 +84,9 @@ class FiniteMDP:
         """Build the MDP from a Gymnasium toy-text environment's table ``env.unwrapped.P``.
 
         See :func:`clhf_exact.envs.toy_text.mdp_from_gymnasium` for how terminal transitions become
-        absorbing states.
+        absorbing states. Those may be appended after Gymnasium's states (Taxi: 500 → 504), so costs written in
+        Gymnasium's indexing do not fit this MDP: :func:`clhf_exact.envs.gymnasium_mdp` returns the MDP with
+        its index mapping, which lifts such costs and builds the common ones.
         """
         from clhf_exact.envs.toy_text import mdp_from_gymnasium
 

@@ -21,10 +21,17 @@ whose outcome no policy can change are solved in closed form (reward-optimal con
 of the LP (:class:`ChanceLP`), which is what keeps the paper's FrozenLake LP at ~60k variables.
 
 Both LPs are assembled as one sparse matrix (``scipy.sparse.bmat`` of the per-layer blocks) and solved
-through cvxpy (Clarabel by default, or HiGHS), or with ``scipy.optimize.linprog(method="highs")``
-(``"SCIPY"``). The C-CMDP also has the exact Lagrangian-dual path ``solver="DUAL"``
-(:mod:`clhf_exact.lagrangian`), far faster. Every returned policy is re-evaluated by the exact engine
-(:mod:`clhf_exact.evaluation`) and the result records how far that is from the solver's own numbers.
+through cvxpy (Clarabel or HiGHS), or with ``scipy.optimize.linprog(method="highs")`` (``"SCIPY"``). The
+C-CMDP has the exact Lagrangian-dual path ``solver="DUAL"`` (:mod:`clhf_exact.lagrangian`), its default: exact
+up to float round-off and ~60× faster than Clarabel on the binding FrozenLake, where every LP backend returns
+a policy whose exact violation exceeds δ by 1e-8 to 1e-7 (their feasibility tolerances).
+
+Every returned policy is re-evaluated by the exact engine (:mod:`clhf_exact.evaluation`); a result is
+``"optimal"`` only if that re-evaluation satisfies the constraint up to the engine's round-off
+(:data:`VIOLATION_TOLERANCE`, :data:`EXPECTED_COST_TOLERANCE`), never on the solver's word alone (see
+:class:`ConstrainedResult` for the statuses). Before an LP is built its size is estimated
+(:func:`lp_memory_estimate`) and checked against the memory budget (:mod:`clhf_exact.budget`), so a problem too
+large for the solver is refused in seconds instead of aborting the process.
 """
 
 from __future__ import annotations
@@ -37,6 +44,8 @@ import scipy.sparse as sp
 
 from clhf_exact._validation import check_delta, read_only_float_array
 from clhf_exact.augmented import LayeredMDP, build_layered_mdp, layered_mdp
+from clhf_exact.budget import check_within_budget
+from clhf_exact.budget import memory_budget as memory_budget_bytes
 from clhf_exact.costs import Costs, as_costs
 from clhf_exact.evaluation import expected_costs, expected_return, violation_probability
 from clhf_exact.lagrangian import VIOLATION_TOLERANCE, infeasible_message, safest_policy, solve_dual
@@ -52,6 +61,17 @@ LP_SOLVERS = ("CLARABEL", "HIGHS", "SCIPY")
 CLARABEL_DEFAULTS = {"direct_solve_method": "qdldl", "tol_feas": 3e-9, "tol_gap_abs": 3e-9, "tol_gap_rel": 3e-9}
 #: The Lagrangian-dual path of :mod:`clhf_exact.lagrangian` (C-CMDP and smallest violation only).
 DUAL = "DUAL"
+#: Statuses of a :class:`ConstrainedResult` (see there).
+OPTIMAL, OPTIMAL_INACCURATE, OPTIMAL_VIOLATING = "optimal", "optimal_inaccurate", "optimal_violating"
+#: An E-CMDP policy counts as feasible if max_n v_{c_n} ≤ this times max(1, H·max|c|) (float round-off of the
+#: engine's H-step sums; the LP solvers' own feasibility tolerances are ~1e-8 and are not accepted).
+EXPECTED_COST_TOLERANCE = 1e-12
+#: Bytes a solver takes per entry of its problem (nonzeros of the constraint matrix plus variables plus
+#: constraints), for :func:`lp_memory_estimate`. Measured by peak RSS on FrozenLake (H = 50, 100): cvxpy's
+#: canonicalisation copies the matrices several times and Clarabel's LDLᵀ factorisation of the KKT system adds
+#: fill-in (~450 B per entry at H = 100, growing with size); HiGHS through cvxpy is similar, scipy's linprog
+#: skips cvxpy. The factors round those measurements up; fill-in can still exceed them on other sparsity patterns.
+SOLVER_BYTES_PER_ENTRY = {"CLARABEL": 600, "HIGHS": 600, "SCIPY": 400}
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -60,8 +80,14 @@ class ConstrainedResult:
 
     Attributes:
         problem: ``"C-CMDP"`` (Definition 3), ``"E-CMDP"`` (Definition 4) or ``"unconstrained"``.
-        status: the solver's status (``"optimal"`` or ``"optimal_inaccurate"``).
-        message: a one-line human-readable summary.
+        status: ``"optimal"`` — the solver reports an optimum and the exact re-evaluation of ``policy``
+            satisfies the constraint (C-CMDP: P^π(ν(T) > 0) ≤ δ + :data:`VIOLATION_TOLERANCE`, the engine's
+            round-off, not the solver's 1e-8; E-CMDP: max_n v_{c_n} ≤ :data:`EXPECTED_COST_TOLERANCE` ·
+            max(1, H·max|c|)); ``"optimal_inaccurate"`` — the same, but cvxpy reports reduced accuracy;
+            ``"optimal_violating"`` — the solver reports an optimum but the exact re-evaluation violates the
+            constraint by more than that tolerance (``message`` gives the excess; use ``solver="DUAL"``).
+        solver_status: the solver's own status (cvxpy's, scipy's, or ``"optimal"`` for the dual path).
+        message: a one-line human-readable summary (with the excess if the policy violates).
         value: the return v_r^π(P_1) of ``policy``, re-evaluated exactly by the engine.
         lp_value: the solver's own optimal value (LP objective, D(λ*) for the dual path, the
             backward-induction value for the unconstrained problem).
@@ -90,6 +116,7 @@ class ConstrainedResult:
 
     problem: str
     status: str
+    solver_status: str
     message: str
     value: float
     lp_value: float
@@ -151,8 +178,27 @@ def _check_solver(solver, allowed: tuple[str, ...]) -> str:
     return name
 
 
-def _solve_lp(lp: _LinearProgram, solver: str, options: dict | None) -> _Solution:
-    """Solve ``lp`` with cvxpy (``"CLARABEL"``, ``"HIGHS"``) or scipy's linprog (``"SCIPY"``)."""
+def lp_memory_estimate(n_variables: int, n_constraints: int, n_nonzeros: int, solver: str) -> int:
+    """Bytes ``solver`` is expected to take for an LP of this size: :data:`SOLVER_BYTES_PER_ENTRY` times
+    (nonzeros of the constraint matrix + variables + constraints), the nonnegativity rows included."""
+    return int(SOLVER_BYTES_PER_ENTRY[solver] * (n_nonzeros + 2 * n_variables + n_constraints))
+
+
+def _check_lp_memory(what: str, n_variables: int, n_constraints: int, n_nonzeros: int, solver: str, budget: int,
+                     advice: str) -> None:
+    """Refuse, before anything is allocated for it, an LP whose solver would exceed the memory budget."""
+    check_within_budget(
+        f"the {what} LP for {solver} ({n_variables:,} variables, {n_constraints:,} constraints, {n_nonzeros:,} "
+        f"nonzeros; {SOLVER_BYTES_PER_ENTRY[solver]} bytes per entry for the solver and its factorisation)",
+        lp_memory_estimate(n_variables, n_constraints, n_nonzeros, solver), budget, advice=advice)
+
+
+def _solve_lp(lp: _LinearProgram, solver: str, options: dict | None, *, what: str, advice: str) -> _Solution:
+    """Solve ``lp`` with cvxpy (``"CLARABEL"``, ``"HIGHS"``) or scipy's linprog (``"SCIPY"``).
+
+    A failure inside the solver (cvxpy's ``SolverError``, a ``ValueError`` from linprog's options) raises
+    :class:`RuntimeError` naming the solver, ``what`` was solved and ``advice``.
+    """
     options = dict(options or {})
     if lp.n_variables == 0:
         # Every node is decided: the constraints are constants (sums of probabilities, so round-off only).
@@ -164,16 +210,19 @@ def _solve_lp(lp: _LinearProgram, solver: str, options: dict | None) -> _Solutio
 
         has_inequality = lp.inequality.shape[0] > 0
         start = time.perf_counter()
-        result = linprog(
-            -lp.objective,
-            A_ub=lp.inequality if has_inequality else None,
-            b_ub=lp.bound if has_inequality else None,
-            A_eq=lp.equality,
-            b_eq=lp.rhs,
-            bounds=(0, None),
-            method="highs",
-            options=options or None,
-        )
+        try:
+            result = linprog(
+                -lp.objective,
+                A_ub=lp.inequality if has_inequality else None,
+                b_ub=lp.bound if has_inequality else None,
+                A_eq=lp.equality,
+                b_eq=lp.rhs,
+                bounds=(0, None),
+                method="highs",
+                options=options or None,
+            )
+        except (ValueError, TypeError) as error:
+            raise RuntimeError(f"solver: SCIPY (linprog, HiGHS) failed on the {what} LP: {error}; {advice}") from error
         elapsed = time.perf_counter() - start
         status = {0: "optimal", 2: "infeasible", 3: "unbounded"}.get(result.status, f"scipy status {result.status}")
         if result.status != 0:
@@ -193,7 +242,13 @@ def _solve_lp(lp: _LinearProgram, solver: str, options: dict | None) -> _Solutio
         constraints.append(lp.inequality @ x <= lp.bound)
     problem = cp.Problem(cp.Maximize(lp.objective @ x), constraints)
     start = time.perf_counter()
-    problem.solve(solver=solver, **options)
+    try:
+        problem.solve(solver=solver, **options)
+    except cp.error.SolverError as error:
+        raise RuntimeError(
+            f"solver: {solver} (through cvxpy) failed on the {what} LP ({lp.n_variables:,} variables): {error}; "
+            f"{advice}"
+        ) from error
     elapsed = time.perf_counter() - start
     status = str(problem.status)
     if status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
@@ -385,8 +440,28 @@ def _discrepancy(*pairs) -> float:
     return float(max(gaps)) if gaps else 0.0
 
 
-def solve_chance_constrained(mdp: FiniteMDP, costs, delta, thresholds=None, solver: str = "CLARABEL", *,
-                             collapse: bool = True, solver_options: dict | None = None) -> ConstrainedResult:
+def _open_lp_size(layered: LayeredMDP) -> tuple[int, int, int]:
+    """(variables, constraints, nonzeros) of :func:`chance_lp` ``(layered)``, counted without building it.
+
+    Nonzeros are bounded by the successors of the open (node, action) pairs plus two per variable (the action
+    sums and the violation row).
+    """
+    can_violate, can_be_safe = _reachable_outcomes(layered)
+    n_actions = layered.mdp.n_actions
+    n_variables = n_nonzeros = 0
+    for h in range(layered.horizon):
+        nodes = np.flatnonzero(can_violate[h] & can_be_safe[h])
+        rows = (nodes[:, None] * n_actions + np.arange(n_actions)).ravel()
+        indptr = layered.transitions[h].indptr
+        n_variables += len(rows)
+        n_nonzeros += int(np.sum(indptr[rows + 1] - indptr[rows]))
+    n_open = n_variables // n_actions
+    return n_variables, n_open + 1, n_nonzeros + 2 * n_variables
+
+
+def solve_chance_constrained(mdp: FiniteMDP, costs, delta, thresholds=None, solver: str = DUAL, *,
+                             collapse: bool = True, solver_options: dict | None = None,
+                             memory_budget=None) -> ConstrainedResult:
     """The C-CMDP optimum max_π v_r^π s.t. P^π(ν(T) > 0) ≤ δ over all history-dependent policies.
 
     Definition 3 with the thresholds θ_n of Algorithm 1: ν(τ) = max_n Σ_h c_n(s_h, a_h, s_{h+1}) − θ_n, and
@@ -397,27 +472,35 @@ def solve_chance_constrained(mdp: FiniteMDP, costs, delta, thresholds=None, solv
         costs: :class:`Costs` or an ``(N, S, A, S)`` array.
         delta: δ ∈ [0, 1] (Definition 3 asks (0, 1); the closed ends are meaningful here).
         thresholds: θ ``(N,)``, overriding those of ``costs``.
-        solver: ``"CLARABEL"`` (default), ``"HIGHS"`` (both through cvxpy), ``"SCIPY"`` (linprog with HiGHS)
-            or ``"DUAL"`` (the Lagrangian-dual path, :func:`clhf_exact.lagrangian.solve_dual`).
+        solver: ``"DUAL"`` (default: the exact Lagrangian-dual path, :func:`clhf_exact.lagrangian.solve_dual`),
+            or an occupancy-LP backend: ``"CLARABEL"``, ``"HIGHS"`` (both through cvxpy), ``"SCIPY"`` (linprog
+            with HiGHS). The LP backends stop at their feasibility tolerance (~1e-8), so their policy may
+            violate δ by that much; the result then has status ``"optimal_violating"``.
         collapse: build the layered MDP with decided nodes collapsed (same optimum, fewer variables).
         solver_options: keyword arguments for ``cvxpy.Problem.solve`` or ``linprog``'s ``options``.
+        memory_budget: bytes (int, or a string like ``"2GB"``) the layered MDP and the LP solver may take;
+            default :func:`clhf_exact.budget.memory_budget`.
 
     Returns:
-        A :class:`ConstrainedResult` whose policy is an :class:`AugmentedPolicy` π_h(a | s, C_h).
+        A :class:`ConstrainedResult` whose policy is an :class:`AugmentedPolicy` π_h(a | s, C_h); its status is
+        ``"optimal"`` only if the exact re-evaluation satisfies P^π(ν(T) > 0) ≤ δ + 1e-12.
 
     Raises:
-        ValueError: for δ outside [0, 1], an unknown solver, or a δ below the smallest achievable
-            violation probability (the message states it).
+        ValueError: for δ outside [0, 1], an unknown solver, a δ below the smallest achievable violation
+            probability (the message states it), or an LP whose estimated solver memory
+            (:func:`lp_memory_estimate`) exceeds the budget (the message states both; use ``solver="DUAL"``).
+        RuntimeError: if an LP solver fails (the message names it and suggests ``solver="DUAL"``).
     """
     delta = check_delta(delta, low_open=False, high_open=False)
     solver = _check_solver(solver, LP_SOLVERS + (DUAL,))
     costs = as_costs(costs, thresholds, mdp)
+    budget = memory_budget_bytes(memory_budget)
     start = time.perf_counter()
-    layered = layered_mdp(mdp, costs) if collapse else build_layered_mdp(mdp, costs, collapse=False)
+    layered = (layered_mdp(mdp, costs, memory_budget=budget) if collapse
+               else build_layered_mdp(mdp, costs, collapse=False, memory_budget=budget))
+    n_variables, n_constraints, n_nonzeros = _open_lp_size(layered)
 
     if solver == DUAL:
-        can_violate, can_be_safe = _reachable_outcomes(layered)
-        open_nodes = sum(int(np.count_nonzero(v & s)) for v, s in zip(can_violate[:-1], can_be_safe[:-1]))
         build_time = time.perf_counter() - start
         start = time.perf_counter()
         dual = solve_dual(layered, delta)
@@ -427,17 +510,19 @@ def solve_chance_constrained(mdp: FiniteMDP, costs, delta, thresholds=None, solv
         high_costs = np.asarray(expected_costs(mdp, dual.high.policy(), costs))
         lp_costs = (1.0 - dual.weight) * low_costs + dual.weight * high_costs
         return _chance_result(
-            "optimal", value, dual.dual_value, dual.policy, violation, dual.violation_probability, cost_values,
+            OPTIMAL, value, dual.dual_value, dual.policy, violation, dual.violation_probability, cost_values,
             lp_costs, delta, np.array([dual.lam]), DUAL, build_time, solve_time, solve_time,
-            open_nodes * mdp.n_actions, open_nodes + 1, dual.iterations,
+            n_variables, n_constraints, dual.iterations,
         )
 
+    advice = "use solver='DUAL' (exact, no LP)"
+    _check_lp_memory("C-CMDP", n_variables, n_constraints, n_nonzeros, solver, budget, advice)
     smallest = safest_policy(layered).violation_probability
     if smallest > delta + VIOLATION_TOLERANCE:
         raise ValueError(infeasible_message(delta, smallest))
     problem = chance_lp(layered)
     build_time = time.perf_counter() - start
-    solution = _solve_lp(problem.linear_program(delta), solver, solver_options)
+    solution = _solve_lp(problem.linear_program(delta), solver, solver_options, what="C-CMDP", advice=advice)
     if solution.x is None:
         if solution.status.startswith("infeasible"):
             raise ValueError(
@@ -445,7 +530,7 @@ def solve_chance_constrained(mdp: FiniteMDP, costs, delta, thresholds=None, solv
                 f"within solver tolerance of the smallest achievable violation probability {smallest:.12g} "
                 "(exact backward induction); use solver='DUAL' (exact) or a slightly larger delta"
             )
-        raise RuntimeError(f"solver: {solver} failed on the C-CMDP LP with status {solution.status!r}")
+        raise RuntimeError(f"solver: {solver} failed on the C-CMDP LP with status {solution.status!r}; {advice}")
     policy = problem.policy(solution.x)
     value, violation, cost_values = _evaluate(mdp, policy, costs)
     return _chance_result(
@@ -457,25 +542,38 @@ def solve_chance_constrained(mdp: FiniteMDP, costs, delta, thresholds=None, solv
     )
 
 
+def _verdict(solver_status: str, excess: float, tolerance: float, what: str, solver: str) -> tuple[str, str]:
+    """(status, note): ``"optimal_violating"`` with the excess if the exact re-evaluation exceeds ``tolerance``."""
+    if excess > tolerance:
+        advice = ("use solver='DUAL' (exact)" if what == "delta"
+                  else "tighten the solver's tolerances (solver_options) or another LP backend")
+        return OPTIMAL_VIOLATING, (
+            f"; the exact re-evaluation VIOLATES the constraint: {what} exceeded by {excess:.3e} (more than the "
+            f"engine's round-off {tolerance:.0e}) although {solver} reports {solver_status!r}; {advice}"
+        )
+    return (OPTIMAL if solver_status == OPTIMAL else OPTIMAL_INACCURATE), ""
+
+
 def _chance_result(status, value, lp_value, policy, violation, lp_violation, cost_values, lp_costs, delta,
                    multipliers, solver, build_time, solve_time, solver_time, n_variables, n_constraints,
                    iterations) -> ConstrainedResult:
     discrepancy = _discrepancy((value, lp_value), (violation, lp_violation), (cost_values, lp_costs))
     gap = delta - violation
+    verdict, note = _verdict(status, -gap, VIOLATION_TOLERANCE, "delta", solver)
     message = (
-        f"C-CMDP {status} ({solver}): return {value:.10g}, violation probability {violation:.6g} "
+        f"C-CMDP {verdict} ({solver}): return {value:.10g}, violation probability {violation:.12g} "
         f"(delta = {delta:g}, multiplier {float(multipliers[0]):.6g}); exact re-evaluation differs from the "
-        f"solver's numbers by {discrepancy:.2e}"
+        f"solver's numbers by {discrepancy:.2e}{note}"
     )
     return ConstrainedResult(
-        "C-CMDP", status, message, value, lp_value, policy, violation, lp_violation, cost_values, lp_costs, delta,
-        multipliers, gap, discrepancy, solver, build_time, solve_time, solver_time, n_variables, n_constraints,
-        iterations,
+        "C-CMDP", verdict, status, message, value, lp_value, policy, violation, lp_violation, cost_values, lp_costs,
+        delta, multipliers, gap, discrepancy, solver, build_time, solve_time, solver_time, n_variables,
+        n_constraints, iterations,
     )
 
 
 def min_violation_probability(mdp: FiniteMDP, costs, thresholds=None, *, solver: str = DUAL,
-                              solver_options: dict | None = None) -> float:
+                              solver_options: dict | None = None, memory_budget=None) -> float:
     """min_π P^π(ν(T) > 0) over all history-dependent policies: the smallest δ for which the C-CMDP is feasible.
 
     Args:
@@ -484,18 +582,22 @@ def min_violation_probability(mdp: FiniteMDP, costs, thresholds=None, *, solver:
             end of the dual path, :func:`clhf_exact.lagrangian.safest_policy`; exact up to float round-off,
             and the value the infeasibility errors quote) or ``"CLARABEL"``, ``"HIGHS"``, ``"SCIPY"`` (the
             occupancy LP with the violation as objective, to solver tolerance; ~500× slower on FrozenLake).
-        solver_options: as in :func:`solve_chance_constrained`.
+        solver_options, memory_budget: as in :func:`solve_chance_constrained`.
     """
     solver = _check_solver(solver, LP_SOLVERS + (DUAL,))
-    layered = layered_mdp(mdp, as_costs(costs, thresholds, mdp))
+    budget = memory_budget_bytes(memory_budget)
+    layered = layered_mdp(mdp, as_costs(costs, thresholds, mdp), memory_budget=budget)
     if solver == DUAL:
         return safest_policy(layered).violation_probability
+    advice = "use solver='DUAL' (exact, no LP)"
+    _check_lp_memory("smallest-violation", *_open_lp_size(layered), solver, budget, advice)
     problem = chance_lp(layered)
     lp = _LinearProgram(-problem.violation, problem.equality, problem.rhs,
                         sp.csr_matrix((0, problem.n_variables)), np.zeros(0))
-    solution = _solve_lp(lp, solver, solver_options)
+    solution = _solve_lp(lp, solver, solver_options, what="smallest-violation", advice=advice)
     if solution.x is None:
-        raise RuntimeError(f"solver: {solver} failed on the smallest-violation LP with status {solution.status!r}")
+        raise RuntimeError(f"solver: {solver} failed on the smallest-violation LP with status {solution.status!r}; "
+                           f"{advice}")
     return float(np.clip(problem.violation @ solution.x + problem.constant_violation, 0.0, 1.0))
 
 
@@ -530,14 +632,19 @@ def _smallest_max_expected_cost(pieces: dict, solver: str, options: dict | None)
     equality = sp.hstack([pieces["equality"], sp.csr_matrix((pieces["equality"].shape[0], 2))], format="csr")
     objective = np.concatenate([np.zeros(n_pairs), [-1.0, 1.0]])
     solution = _solve_lp(_LinearProgram(objective, equality, pieces["rhs"], inequality, np.zeros(n_constraints)),
-                         solver, options)
+                         solver, options, what="smallest-expected-cost", advice=_EXPECTED_ADVICE)
     if solution.x is None:
-        raise RuntimeError(f"solver: {solver} failed on the smallest-expected-cost LP with status {solution.status!r}")
+        raise RuntimeError(f"solver: {solver} failed on the smallest-expected-cost LP with status {solution.status!r}; "
+                           f"{_EXPECTED_ADVICE}")
     return float(solution.x[-2] - solution.x[-1])
 
 
+#: What to try when an E-CMDP LP fails (it has no dual path: N constraints).
+_EXPECTED_ADVICE = "try another LP backend (solver='CLARABEL', 'HIGHS' or 'SCIPY')"
+
+
 def solve_expected_constrained(mdp: FiniteMDP, costs, solver: str = "CLARABEL", *,
-                               solver_options: dict | None = None) -> ConstrainedResult:
+                               solver_options: dict | None = None, memory_budget=None) -> ConstrainedResult:
     """The E-CMDP optimum max_π v_r^π s.t. v_{c_n}^π(P_1) ≤ 0 for every n (Definition 4).
 
     The thresholds of a :class:`Costs` do not enter the constraints (Definition 4 has none, as in
@@ -546,26 +653,40 @@ def solve_expected_constrained(mdp: FiniteMDP, costs, solver: str = "CLARABEL", 
     Args:
         mdp: the MDP.
         costs: :class:`Costs` or an ``(N, S, A, S)`` array.
-        solver: ``"CLARABEL"`` (default), ``"HIGHS"`` or ``"SCIPY"``.
+        solver: ``"CLARABEL"`` (default), ``"HIGHS"`` or ``"SCIPY"``: an LP is the only path here (there is no
+            exact dual path for N expected constraints), and every backend stops at its feasibility tolerance
+            (~1e-8), so a binding constraint may come back violated by that much: status ``"optimal_violating"``.
         solver_options: keyword arguments for ``cvxpy.Problem.solve`` or ``linprog``'s ``options``.
+        memory_budget: bytes (int, or a string like ``"2GB"``) the LP solver may take; default
+            :func:`clhf_exact.budget.memory_budget`.
 
     Returns:
-        A :class:`ConstrainedResult` whose policy is a :class:`MarkovPolicy` ``(H, S, A)``.
+        A :class:`ConstrainedResult` whose policy is a :class:`MarkovPolicy` ``(H, S, A)``; its status is
+        ``"optimal"`` only if the exact re-evaluation has max_n v_{c_n} ≤ :data:`EXPECTED_COST_TOLERANCE` ·
+        max(1, H·max|c|).
 
     Raises:
-        ValueError: if no policy satisfies the constraints (the message states min_π max_n v_{c_n}^π).
+        ValueError: if no policy satisfies the constraints (the message states min_π max_n v_{c_n}^π), or if
+            the LP's estimated solver memory exceeds the budget.
+        RuntimeError: if the solver fails (the message names it).
     """
     solver = _check_solver(solver, LP_SOLVERS)
     costs = as_costs(costs, mdp=mdp)
+    budget = memory_budget_bytes(memory_budget)
+    n_pairs = mdp.horizon * mdp.n_states * mdp.n_actions
+    _check_lp_memory("E-CMDP", n_pairs, mdp.horizon * mdp.n_states + costs.n_constraints,
+                     n_pairs * (1 + costs.n_constraints) + mdp.horizon * int(np.count_nonzero(mdp.valid)), solver,
+                     budget, "use a shorter horizon or fewer constraints")
     start = time.perf_counter()
     pieces = expected_lp_matrices(mdp, costs)
     lp = _LinearProgram(pieces["objective"], pieces["equality"], pieces["rhs"], sp.csr_matrix(pieces["costs"]),
                         np.zeros(costs.n_constraints))
     build_time = time.perf_counter() - start
-    solution = _solve_lp(lp, solver, solver_options)
+    solution = _solve_lp(lp, solver, solver_options, what="E-CMDP", advice=_EXPECTED_ADVICE)
     if solution.x is None:
         if not solution.status.startswith("infeasible"):
-            raise RuntimeError(f"solver: {solver} failed on the E-CMDP LP with status {solution.status!r}")
+            raise RuntimeError(f"solver: {solver} failed on the E-CMDP LP with status {solution.status!r}; "
+                               f"{_EXPECTED_ADVICE}")
         smallest = _smallest_max_expected_cost(pieces, solver, solver_options)
         raise ValueError(
             f"costs: the expected constraints max_n v_c_n <= 0 are infeasible ({solver} reports "
@@ -578,12 +699,14 @@ def solve_expected_constrained(mdp: FiniteMDP, costs, solver: str = "CLARABEL", 
     lp_costs = pieces["costs"] @ solution.x
     discrepancy = _discrepancy((value, lp_value), (cost_values, lp_costs))
     gap = -float(np.max(cost_values))
+    scale = max(1.0, mdp.horizon * float(np.max(np.abs(costs.values))))
+    verdict, note = _verdict(solution.status, -gap, EXPECTED_COST_TOLERANCE * scale, "max_n v_c_n <= 0", solver)
     message = (
-        f"E-CMDP {solution.status} ({solver}): return {value:.10g}, max_n v_c_n {-gap:.6g}; exact re-evaluation "
-        f"differs from the solver's numbers by {discrepancy:.2e}"
+        f"E-CMDP {verdict} ({solver}): return {value:.10g}, max_n v_c_n {-gap:.6g}; exact re-evaluation "
+        f"differs from the solver's numbers by {discrepancy:.2e}{note}"
     )
     return ConstrainedResult(
-        "E-CMDP", solution.status, message, value, lp_value, policy, violation, float("nan"), cost_values, lp_costs,
+        "E-CMDP", verdict, solution.status, message, value, lp_value, policy, violation, float("nan"), cost_values, lp_costs,
         None, solution.multipliers, gap, discrepancy, solver, build_time, solution.solve_time, solution.solver_time,
         lp.n_variables, lp.n_constraints, solution.iterations,
     )
@@ -613,7 +736,7 @@ def solve_unconstrained(mdp: FiniteMDP, costs=None, thresholds=None) -> Constrai
     n_constraints = 0 if costs is None else costs.n_constraints
     message = f"unconstrained optimum {value:.10g} (backward induction); re-evaluation differs by {discrepancy:.2e}"
     return ConstrainedResult(
-        "unconstrained", "optimal", message, value, lp_value, policy, violation, float("nan"), cost_values,
+        "unconstrained", OPTIMAL, OPTIMAL, message, value, lp_value, policy, violation, float("nan"), cost_values,
         np.full(n_constraints, np.nan), None, np.zeros(0), float("nan"), discrepancy, "BACKWARD_INDUCTION", 0.0,
         solve_time, solve_time, mdp.horizon * mdp.n_states * mdp.n_actions, mdp.horizon * mdp.n_states, mdp.horizon,
     )

@@ -8,8 +8,13 @@ the upper concave envelope of those points at the constraint level.
 
 from __future__ import annotations
 
+import inspect
 import itertools
+import subprocess
+import sys
+import time
 import warnings
+from fractions import Fraction
 
 import numpy as np
 import pytest
@@ -19,11 +24,13 @@ from hypothesis.extra import numpy as hnp
 
 from clhf_exact.augmented import build_layered_mdp, layered_mdp
 from clhf_exact.costs import Costs
+from clhf_exact.envs import frozen_lake, frozen_lake_variant
 from clhf_exact.evaluation import expected_costs, expected_return, state_distribution, violation_probability
 from clhf_exact.gradients import expected_return_gradient, violation_probability_gradient
 from clhf_exact.lagrangian import (
     LESS_VIOLATION,
     MORE_VIOLATION,
+    VIOLATION_TOLERANCE,
     lagrangian_policy,
     mix,
     safest_policy,
@@ -32,7 +39,9 @@ from clhf_exact.lagrangian import (
 from clhf_exact.markov_chance import best_markov_policy, natural_gradient_direction
 from clhf_exact.mdp import FiniteMDP
 from clhf_exact.optimal import (
+    SOLVER_BYTES_PER_ENTRY,
     chance_lp,
+    lp_memory_estimate,
     min_violation_probability,
     optimal_value,
     solve_chance_constrained,
@@ -409,3 +418,118 @@ def test_bad_solver_and_arguments_are_rejected():
         best_markov_policy(mdp, costs, 0.5, restarts=0)
     with pytest.raises(ValueError, match=r"seed: expected an integer, got 1\.5"):
         best_markov_policy(mdp, costs, 0.5, seed=1.5)
+
+
+# --------------------------------------------------------------------------------------------------------
+# Safe defaults: DUAL, no "optimal" while violating, solver failures and memory named (issue 12 items 3, 8)
+
+
+def test_the_default_solver_is_the_exact_dual_path():
+    for function in (solve_chance_constrained, min_violation_probability):
+        assert inspect.signature(function).parameters["solver"].default == "DUAL"
+    lake = frozen_lake_variant("binding")
+    result = solve_chance_constrained(lake.mdp, lake.costs, 0.1)
+    assert result.solver == "DUAL" and result.status == "optimal" and result.solver_status == "optimal"
+    assert result.violation_probability <= 0.1 + VIOLATION_TOLERANCE
+    assert result.value == pytest.approx(29.0517612531, abs=1e-9)
+
+
+_LOOSE = {"tol_feas": 1e-3, "tol_gap_abs": 1e-3, "tol_gap_rel": 1e-3}
+
+
+def test_an_lp_policy_that_violates_delta_is_not_called_optimal():
+    mdp, costs = _binding_problem()
+    result = solve_chance_constrained(mdp, costs, 0.1, solver="CLARABEL", solver_options=_LOOSE)
+    excess = result.violation_probability - 0.1
+    assert excess > 1e-9
+    assert result.solver_status == "optimal" and result.status == "optimal_violating"
+    assert result.constraint_gap == pytest.approx(-excess)
+    assert f"delta exceeded by {excess:.3e}" in result.message and "solver='DUAL'" in result.message
+    for solver in ("HIGHS", "SCIPY", "DUAL"):
+        exact = solve_chance_constrained(mdp, costs, 0.1, solver=solver)
+        assert exact.status == "optimal" and exact.violation_probability <= 0.1 + VIOLATION_TOLERANCE
+
+
+def test_an_expected_constraint_policy_that_violates_is_not_called_optimal():
+    # A FrozenLake whose E-CMDP constraint binds; Clarabel stops at its tolerance on the wrong side (~3e-8).
+    lake = frozen_lake(danger_cost=1.0, safe_cost=Fraction(-1, 200))
+    result = solve_expected_constrained(lake.mdp, lake.costs, solver="CLARABEL")
+    excess = float(np.max(result.expected_costs))
+    assert excess > 1e-9 and result.status == "optimal_violating" and result.solver_status == "optimal"
+    assert f"max_n v_c_n <= 0 exceeded by {excess:.3e}" in result.message
+    assert result.constraint_gap == pytest.approx(-excess)
+
+
+def test_a_cvxpy_solver_error_names_the_solver_and_suggests_dual(monkeypatch):
+    import cvxpy as cp
+
+    def failing(self, *args, **kwargs):
+        raise cp.error.SolverError("Solver 'HIGHS' failed. Try another solver.")
+
+    monkeypatch.setattr(cp.Problem, "solve", failing)
+    mdp, costs = _binding_problem()
+    with pytest.raises(RuntimeError, match=r"solver: HIGHS \(through cvxpy\) failed on the C-CMDP LP .*"
+                                           r"Try another solver\.; use solver='DUAL'"):
+        solve_chance_constrained(mdp, costs, 0.1, solver="HIGHS")
+    with pytest.raises(RuntimeError, match=r"solver: CLARABEL \(through cvxpy\) failed on the E-CMDP LP"):
+        solve_expected_constrained(mdp, costs, solver="CLARABEL")
+    with pytest.raises(RuntimeError, match=r"solver: HIGHS \(through cvxpy\) failed on the smallest-violation LP"):
+        min_violation_probability(mdp, costs, solver="HIGHS")
+
+
+@pytest.mark.slow
+def test_highs_through_cvxpy_on_the_long_lake_fails_clearly_or_succeeds():
+    lake = frozen_lake(horizon=100)
+    try:
+        result = solve_chance_constrained(lake.mdp, lake.costs, 0.1, solver="HIGHS")
+    except RuntimeError as error:
+        assert "HIGHS" in str(error) and "solver='DUAL'" in str(error)
+    else:
+        assert result.status in ("optimal", "optimal_inaccurate", "optimal_violating")
+
+
+_UNDER_RLIMIT = """
+import resource, sys, time
+limit = {limit}
+resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
+start = time.perf_counter()
+from clhf_exact.envs import frozen_lake
+from clhf_exact.optimal import min_violation_probability, solve_chance_constrained, solve_expected_constrained
+lake = frozen_lake(horizon={horizon})
+calls = [
+    lambda: solve_chance_constrained(lake.mdp, lake.costs, 0.1, solver="CLARABEL", memory_budget="{budget}"),
+    lambda: min_violation_probability(lake.mdp, lake.costs, solver="HIGHS", memory_budget="{budget}"),
+    lambda: solve_expected_constrained(lake.mdp.with_horizon(10**6), lake.costs, memory_budget="{budget}"),
+]
+for call in calls:
+    try:
+        call()
+    except ValueError as error:
+        print("REFUSED", round(time.perf_counter() - start, 2), error)
+    else:
+        print("SOLVED")
+"""
+
+
+def test_an_lp_too_large_for_the_budget_is_refused_quickly_under_an_address_space_limit():
+    # FrozenLake at H = 200: the C-CMDP LP has 1.1M variables and 5M nonzeros, ~4 GiB for Clarabel; the
+    # process may map only 2 GiB, so without the check the solver would die of an allocation failure.
+    code = _UNDER_RLIMIT.format(limit=2 * 2**30, horizon=200, budget="1GB")
+    start = time.perf_counter()
+    completed = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    elapsed = time.perf_counter() - start
+    assert completed.returncode == 0, completed.stderr
+    lines = completed.stdout.strip().splitlines()
+    assert len(lines) == 3 and all(line.startswith("REFUSED") for line in lines), completed.stdout
+    assert elapsed < 30
+    for line, what in zip(lines, ("C-CMDP LP for CLARABEL", "smallest-violation LP for HIGHS", "E-CMDP LP for CLARABEL")):
+        assert f"memory_budget: the {what}" in line and "more than the memory budget of 953.67 MiB" in line
+    assert "use solver='DUAL'" in lines[0] and "use solver='DUAL'" in lines[1]
+
+
+def test_lp_memory_estimate_is_checked_before_building():
+    mdp, costs = _binding_problem()
+    with pytest.raises(ValueError, match=r"memory_budget: the C-CMDP LP for SCIPY \(\d+ variables"):
+        solve_chance_constrained(mdp, costs, 0.1, solver="SCIPY", memory_budget=1000)
+    assert solve_chance_constrained(mdp, costs, 0.1, memory_budget=10**6).status == "optimal"
+    assert lp_memory_estimate(10, 5, 20, "CLARABEL") == SOLVER_BYTES_PER_ENTRY["CLARABEL"] * (20 + 2 * 10 + 5)

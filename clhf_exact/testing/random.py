@@ -6,7 +6,9 @@ import numpy as np
 
 from clhf_exact.costs import Costs
 from clhf_exact.mdp import FiniteMDP
-from clhf_exact.testing.strategies import COST_GRID
+
+#: Short decimals whose float sums are not exact (0.1 + 0.2 != 0.3), so exact ties Σ c = θ are frequent.
+COST_GRID = (-1.0, -0.5, -0.3, -0.2, -0.1, 0.0, 0.1, 0.2, 0.3, 0.5, 1.0)
 
 
 def random_mdp(rng: np.random.Generator, n_states: int, n_actions: int, horizon: int, zero_fraction: float = 0.3) -> FiniteMDP:

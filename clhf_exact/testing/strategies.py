@@ -13,8 +13,7 @@ from hypothesis.extra import numpy as hnp
 from clhf_exact.costs import Costs
 from clhf_exact.mdp import FiniteMDP
 from clhf_exact.policy import MarkovPolicy
-
-COST_GRID = (-1.0, -0.5, -0.3, -0.2, -0.1, 0.0, 0.1, 0.2, 0.3, 0.5, 1.0)
+from clhf_exact.testing.random import COST_GRID
 
 
 def _stochastic(draw, shape: tuple[int, ...], allow_zeros: bool = True) -> np.ndarray:

@@ -1,0 +1,138 @@
+"""The paper's FrozenLake layout (Section 6.1) generalised to L×L, with N = 1 or 2 constraints, to grow the problem.
+
+Cell (row, col) is state L·row + col, row 0 at the top. Goal (L−1, L−1) (reward 1 on every step whose next state
+is the goal, not absorbing); chairs (start cells, uniformly) at the other three corners; actions, slip and walls as
+in :func:`clhf_exact.envs.frozen_lake.frozen_lake` (whose transition code, :func:`grid_transition`, is used here).
+
+- ``constraints="one"`` (N = 1): one absorbing hole at the centre (⌊L/2⌋, ⌊L/2⌋); c(s, a, s') = danger_cost if
+  s' is one of its four neighbours, safe_cost otherwise. ``lake(5)`` is exactly the paper's instance
+  :func:`~clhf_exact.envs.frozen_lake.frozen_lake` (``tests/test_scale.py`` checks it).
+- ``constraints="two_holes"`` (N = 2): two absorbing holes at (⌊L/3⌋, ⌊2L/3⌋) and (⌊2L/3⌋, ⌊L/3⌋); c_n is
+  danger_cost on entering a neighbour of hole n, safe_cost otherwise.
+- ``constraints="moving"`` (N = 2): the centre hole's constraint plus a moving cost c_2(s, a, s') = +moving_cost
+  for UP/DOWN/LEFT/RIGHT and −moving_cost for STAY (a trajectory violates it if it moves more often than it stays).
+
+All costs and thresholds are exact (:class:`~clhf_exact.costs.Costs`); ν(τ) = 0 is safe.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from fractions import Fraction
+
+import numpy as np
+
+from clhf_exact._validation import check_delta, check_positive_int
+from clhf_exact.costs import Costs, to_fraction
+from clhf_exact.envs.frozen_lake import _MOVES, ACTION_NAMES, STAY, _check_number, grid_transition
+from clhf_exact.mdp import FiniteMDP
+
+CONSTRAINT_KINDS = ("one", "two_holes", "moving")
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class LakeInstance:
+    """An L×L lake built by :func:`lake`.
+
+    Attributes:
+        mdp: the :class:`FiniteMDP` (S = L², A = 5, H = horizon).
+        costs: the exact :class:`Costs` ``(N, S, A, S)`` with thresholds θ ``(N,)``.
+        delta: δ.
+        size: L.
+        holes: the absorbing hole states.
+        danger: per constraint kind with holes, the sorted danger states of each hole (a tuple of tuples).
+        goal: the goal state; chairs: the start states (sorted).
+    """
+
+    mdp: FiniteMDP
+    costs: Costs
+    delta: float
+    size: int
+    holes: tuple
+    danger: tuple
+    goal: int
+    chairs: tuple
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.mdp, FiniteMDP):
+            raise TypeError(f"mdp: expected a FiniteMDP, got {type(self.mdp).__name__}")
+        if not isinstance(self.costs, Costs):
+            raise TypeError(f"costs: expected a clhf_exact.Costs, got {type(self.costs).__name__}")
+        self.costs.check_compatible(self.mdp)
+        object.__setattr__(self, "delta", check_delta(self.delta))
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return (self.size, self.size)
+
+    @property
+    def n_states(self) -> int:
+        return self.mdp.n_states
+
+    def __repr__(self) -> str:
+        return f"LakeInstance(L={self.size}, {self.mdp!r}, {self.costs!r}, delta={self.delta})"
+
+
+def _neighbours(cell: tuple[int, int], size: int) -> tuple[int, ...]:
+    return tuple(sorted((cell[0] + dr) * size + cell[1] + dc for dr, dc in _MOVES.values()
+                        if 0 <= cell[0] + dr < size and 0 <= cell[1] + dc < size))
+
+
+def lake(size: int, *, constraints: str = "one", horizon: int = 50, danger_cost=0.2, safe_cost=-0.3,
+         moving_cost=Fraction(1, 10), threshold=0.0, delta=0.1, slip=1 / 3, goal_reward=1.0) -> LakeInstance:
+    """The L×L lake (see the module docstring).
+
+    Args:
+        size: L ≥ 5 (the holes' danger zones must not touch the corners).
+        constraints: ``"one"``, ``"two_holes"`` or ``"moving"``.
+        horizon: H.
+        danger_cost, safe_cost: c on entering a danger zone, and otherwise; in [-1, 1], short rationals.
+        moving_cost: the ± cost of ``"moving"``'s second constraint, in [-1, 1].
+        threshold: θ, the same for every constraint.
+        delta: δ ∈ (0, 1).
+        slip: probability of each perpendicular move, in [0, 1/2].
+        goal_reward: reward of every step whose next state is the goal.
+    """
+    size = check_positive_int("size", size, minimum=5)
+    if constraints not in CONSTRAINT_KINDS:
+        raise ValueError(f"constraints: expected one of {CONSTRAINT_KINDS}, got {constraints!r}")
+    horizon = check_positive_int("horizon", horizon)
+    values = {}
+    for name, value, low, high in (("danger_cost", danger_cost, -1, 1), ("safe_cost", safe_cost, -1, 1),
+                                   ("moving_cost", moving_cost, -1, 1), ("threshold", threshold, None, None)):
+        _check_number(name, value, low, high)
+        values[name] = to_fraction(name, value, None)
+    delta = check_delta(delta)
+    slip = float(_check_number("slip", slip, 0, 0.5))
+    goal_reward = float(_check_number("goal_reward", goal_reward))
+
+    n_states, n_actions = size * size, len(ACTION_NAMES)
+    if constraints == "two_holes":
+        hole_cells = ((size // 3, 2 * size // 3), (2 * size // 3, size // 3))
+    else:
+        hole_cells = ((size // 2, size // 2),)
+    holes = tuple(row * size + col for row, col in hole_cells)
+    danger = tuple(_neighbours(cell, size) for cell in hole_cells)
+    goal = n_states - 1
+    chairs = (0, size - 1, (size - 1) * size)
+    transition = grid_transition((size, size), holes, slip)
+    reward = np.zeros((n_states, n_actions, n_states))
+    reward[:, :, goal] = goal_reward
+    initial = np.zeros(n_states)
+    initial[list(chairs)] = 1 / len(chairs)
+    mdp = FiniteMDP(initial, transition, reward, horizon)
+
+    # Float tables on the exact grid k/D with denominator=D: exact, and fast to read for large S.
+    scale = int(np.lcm.reduce([value.denominator for value in values.values()]))
+    tables = []
+    for zone in danger:
+        table = np.full((n_states, n_actions, n_states), float(values["safe_cost"]))
+        table[:, :, list(zone)] = float(values["danger_cost"])
+        tables.append(table)
+    if constraints == "moving":
+        table = np.full((n_states, n_actions, n_states), float(values["moving_cost"]))
+        table[:, STAY, :] = -float(values["moving_cost"])
+        tables.append(table)
+    thresholds = np.full(len(tables), float(values["threshold"]))
+    costs = Costs(np.stack(tables), thresholds, denominator=scale)
+    return LakeInstance(mdp, costs, delta, size, holes, danger, goal, chairs)

@@ -1,0 +1,417 @@
+"""The cost-augmented layered MDP as dense arrays over the cost lattice: the engine for large lakes.
+
+The nodes (h, s, C_h) of :mod:`clhf_exact.augmented` are kept here, for each state, as a dense array over the
+reachable integer offsets of C_h. Every C_{n,h} lies on the lattice h·low_n + g_n·j_n, j_n ≥ 0 an integer
+(low_n = min c_n over valid triples, g_n the gcd of c_n − low_n; integer-scaled costs, :mod:`clhf_exact.costs`),
+and with r = H − h steps left:
+
+- violation is certain once some n has C_{n,h} + r·low_n > θ_n, i.e. j_n > J_n = ⌊(θ_n − H·low_n)/g_n⌋ (the same
+  bound for every h): the whole node collapses into a per-state VIOLATED mass;
+- constraint n can no longer be the one that violates once C_{n,h} + r·high_n ≤ θ_n, i.e. j_n ≤ L_n(h) =
+  ⌊(θ_n − h·low_n − r·high_n)/g_n⌋: its offset collapses into a sentinel slot (index 0 on its axis). When every
+  axis is at its sentinel the node is SAFE (violation impossible), the collapse of :mod:`clhf_exact.augmented`.
+
+So layer h is an array ``(S, K_1(h) + 1, ..., K_N(h) + 1)`` (index i ≥ 1 on axis n is j_n = lo_n(h) + i − 1, the
+open window lo_n(h) = max(0, L_n(h) + 1) ≤ j_n ≤ hi_n(h) = min(J_n, h·span_n)) plus a VIOLATED vector ``(S,)``.
+For the paper's costs (0.2 / −0.3, scale 10: C = 5d − 3h) this is h + 1 offsets at most, cut by the window to at
+most r, per state. A step is, for each distinct cost increment u = (c − low)/g of the valid triples, one sparse
+``(S, S·A)`` product B_u @ F on the ``(S·A, P_h)`` flow F (P_h = Π_n (K_n + 1)) followed by a shifted add: the
+work is the number of reachable (node, successor) pairs at a small constant, with no sorting and no per-node
+index. Exactness is that of the node engine: integer C, ties safe (ν = 0 is not > 0), collapse.
+
+Forward quantities keep one layer; Theorem 2's gradient keeps the per-layer node masses and runs the backward
+pass one layer at a time. The representation pays when the box of offsets is dense (few distinct cost values);
+:func:`use_lattice` decides, and the public functions of :mod:`clhf_exact.evaluation` and
+:mod:`clhf_exact.gradients` fall back to the node engine otherwise.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+from collections import OrderedDict
+
+import numpy as np
+import scipy.sparse as sp
+
+from clhf_exact.budget import check_within_budget
+from clhf_exact.budget import memory_budget as memory_budget_bytes
+from clhf_exact.costs import Costs, as_costs
+from clhf_exact.mdp import FiniteMDP
+
+#: Use the lattice only if its boxes are at most this many times the a-priori count of distinct cumulative
+#: costs (the multiset bound C(h + k − 1, k − 1) of k distinct cost vectors): a mostly empty box wastes work.
+MAX_EMPTY_FACTOR = 8.0
+#: Largest box P_h = Π_n (K_n + 1) per state the lattice accepts (beyond it the node engine is used).
+MAX_BOX = 1 << 22
+#: Below this many lattice entries Σ_h S·P_h the node engine is used: its build is cheap there, its cached
+#: structure makes repeated evaluations faster, and the lattice's per-layer numpy overhead would dominate.
+MIN_ENTRIES = 50_000
+
+
+def _read_only(array: np.ndarray) -> np.ndarray:
+    array.setflags(write=False)
+    return array
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class CostLattice:
+    """The lattice description of (mdp, costs): windows, increments and the per-increment transition blocks.
+
+    Attributes:
+        mdp, costs: what it was built from.
+        low, steps, top: int64 ``(N,)``: low_n, g_n and J_n (see the module docstring).
+        windows: int64 ``(H + 1, N, 2)``: ``[h, n] = (lo_n(h), hi_n(h))``; K_n(h) = max(0, hi − lo + 1).
+        increments: int64 ``(U, N)``: the distinct u = (c − low)/g over valid triples.
+        triples: per increment, the valid triples with that u: ``(s, a, s', P(s' | s, a), pair)`` arrays, ``pair``
+            the index of (s', s) in that increment's pattern.
+        patterns: per increment, the (s', s) pairs ``(rows, columns)`` of its ``(S, S)`` one-step matrix, sorted by
+            s' then s, and the order that sorts them by s then s' (for the transpose).
+        all_triples: ``(s, a, s', P)`` over every valid triple (for the VIOLATED nodes).
+    """
+
+    mdp: FiniteMDP
+    costs: Costs
+    low: np.ndarray
+    steps: np.ndarray
+    top: np.ndarray
+    windows: np.ndarray
+    increments: np.ndarray
+    triples: tuple
+    patterns: tuple
+    all_triples: tuple
+
+    @property
+    def horizon(self) -> int:
+        return self.mdp.horizon
+
+    def dims(self, h: int) -> tuple[int, ...]:
+        """``(K_1(h) + 1, ..., K_N(h) + 1)``: the offset axes of layer h (index 0 the sentinel)."""
+        low, high = self.windows[h, :, 0], self.windows[h, :, 1]
+        return tuple(int(k) for k in np.maximum(0, high - low + 1) + 1)
+
+    def box(self, h: int) -> int:
+        """P_h = Π_n (K_n(h) + 1)."""
+        return int(np.prod(self.dims(h)))
+
+    @property
+    def n_entries(self) -> int:
+        """Σ_h S·P_h: the dense entries over all layers (the lattice's node count, decided nodes included)."""
+        return self.mdp.n_states * sum(self.box(h) for h in range(self.horizon + 1))
+
+    def initial_layer(self) -> tuple[np.ndarray, np.ndarray]:
+        """Layer 0: masses ``(S, P_0)`` and VIOLATED ``(S,)`` (C_1 = 0 at every start state)."""
+        n_states = self.mdp.n_states
+        mass = np.zeros((n_states, self.box(0)))
+        violated = np.zeros(n_states)
+        if np.any(self.top < 0):
+            violated[:] = self.mdp.initial
+            return mass, violated
+        index = []
+        for n in range(len(self.low)):
+            lo, hi = self.windows[0, n]
+            index.append(1 if lo <= 0 <= hi else 0)
+        mass[:, int(np.ravel_multi_index(index, self.dims(0)))] = self.mdp.initial
+        return mass, violated
+
+    def _parts(self, h: int, u: np.ndarray) -> list[list[tuple]]:
+        """Per axis, the (source slice, target, reduce) pieces of the shift from layer h to h + 1 by increment u.
+
+        Target is a slice of the extended next axis (length K'_n + 2, last slot VIOLATED) or an index; ``reduce``
+        says the source piece is summed onto that index.
+        """
+        parts = []
+        for n in range(len(self.low)):
+            k = max(0, int(self.windows[h, n, 1] - self.windows[h, n, 0] + 1))
+            k_next = max(0, int(self.windows[h + 1, n, 1] - self.windows[h + 1, n, 0] + 1))
+            shift = int(self.windows[h, n, 0] + u[n] - self.windows[h + 1, n, 0])
+            axis = []
+            # Sentinel and offsets that fall at or below L_n(h + 1): constraint n can no longer violate.
+            to_sentinel = 1 + max(0, min(k, -shift))
+            axis.append((slice(0, to_sentinel), 0, True))
+            first, last = max(1, 1 - shift), min(k, k_next - shift)
+            if first <= last:
+                axis.append((slice(first, last + 1), slice(first + shift, last + shift + 1), False))
+            first_violated = max(1, k_next - shift + 1, to_sentinel)
+            if first_violated <= k:
+                axis.append((slice(first_violated, k + 1), k_next + 1, True))
+            parts.append(axis)
+        return parts
+
+    def gather_index(self, h: int, u: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Per axis n, the index ``(K_n(h) + 1,)`` into the extended next axis that each offset of layer h reaches."""
+        index = []
+        for n in range(len(self.low)):
+            k = max(0, int(self.windows[h, n, 1] - self.windows[h, n, 0] + 1))
+            k_next = max(0, int(self.windows[h + 1, n, 1] - self.windows[h + 1, n, 0] + 1))
+            shift = int(self.windows[h, n, 0] + u[n] - self.windows[h + 1, n, 0])
+            target = np.arange(k + 1) + shift
+            target = np.where(target <= 0, 0, np.minimum(target, k_next + 1))
+            target[0] = 0
+            index.append(target)
+        return tuple(index)
+
+    def _plan(self, h: int) -> tuple:
+        """Per layer h < H, computed once: dims, next dims, and per increment its shift pieces and gather index."""
+        plans = self.__dict__.setdefault("_plans", {})
+        if h not in plans:
+            plans[h] = (self.dims(h), self.dims(h + 1),
+                        tuple(list(itertools.product(*self._parts(h, u))) for u in self.increments),
+                        tuple(self.gather_index(h, u) for u in self.increments))
+        return plans[h]
+
+    def step_data(self, probs_h: np.ndarray) -> list[np.ndarray]:
+        """Per increment u, the entries of T_u[s', s] = Σ_a π_h(a | s) P(s' | s, a) over its (s', s) pattern, for
+        π_h = ``probs_h`` ``(S, A)`` (see :class:`_StepMatrices`)."""
+        return [np.bincount(pair, weights=probability * probs_h[s, a], minlength=len(rows))
+                for (s, a, _, probability, pair), (rows, *_) in zip(self.triples, self.patterns)]
+
+    def forward(self, h: int, mass: np.ndarray, violated: np.ndarray, probs_h: np.ndarray,
+                matrices: list) -> tuple[np.ndarray, np.ndarray]:
+        """One step h → h + 1 of the node masses under the Markov policy row ``probs_h`` = π_h ``(S, A)``.
+
+        Args:
+            mass: ``(S, P_h)``; violated: ``(S,)``.
+            matrices: the T_u of π_h (:meth:`_StepMatrices.forward`).
+
+        Returns:
+            ``(S, P_{h+1})`` and ``(S,)``.
+        """
+        n_states = self.mdp.n_states
+        dims, dims_next, pieces_of, _ = self._plan(h)
+        extended = np.zeros((n_states,) + tuple(d + 1 for d in dims_next))
+        for matrix, all_pieces in zip(matrices, pieces_of):
+            moved = (matrix @ mass).reshape((n_states,) + dims)
+            for pieces in all_pieces:
+                source = moved[(slice(None),) + tuple(piece[0] for piece in pieces)]
+                reduce_axes = tuple(1 + n for n, piece in enumerate(pieces) if piece[2])
+                if reduce_axes:
+                    source = source.sum(axis=reduce_axes, keepdims=True)
+                target = tuple(slice(t, t + 1) if isinstance(t, int) else t for t in (piece[1] for piece in pieces))
+                extended[(slice(None),) + target] += source
+        s, a, s_next, probability = self.all_triples
+        next_violated = np.bincount(s_next, weights=probability * probs_h[s, a] * violated[s], minlength=n_states)
+        # The VIOLATED slots, summed directly (a difference of totals would cancel tiny probabilities): the
+        # entries whose first axis at its VIOLATED slot is n, for each n.
+        for n, last in enumerate(dims_next):
+            slot = (slice(None),) + tuple(slice(0, d) for d in dims_next[:n]) + (last,)
+            next_violated += extended[slot].reshape(n_states, -1).sum(axis=1)
+        inside = (slice(None),) + tuple(slice(0, d) for d in dims_next)
+        return np.ascontiguousarray(extended[inside]).reshape(n_states, -1), next_violated
+
+    def gathered(self, h: int, values: np.ndarray, violated_values: np.ndarray) -> list[np.ndarray]:
+        """Per increment u, G_u[s', i] = V_{h+1}(node reached from offset i of layer h by u, at s'): ``(S, P_h)``.
+
+        Args:
+            values: ``(S, P_{h+1})``, V_{h+1} on the nodes of layer h + 1; violated_values: ``(S,)`` on its VIOLATED.
+        """
+        n_states = self.mdp.n_states
+        _, dims_next, _, indices = self._plan(h)
+        extended = np.empty((n_states,) + tuple(d + 1 for d in dims_next))
+        extended[...] = violated_values.reshape((n_states,) + (1,) * len(dims_next))
+        extended[(slice(None),) + tuple(slice(0, d) for d in dims_next)] = values.reshape((n_states,) + dims_next)
+        if len(dims_next) == 1:
+            return [extended[:, index[0]] for index in indices]
+        return [extended[(slice(None),) + np.ix_(*index)].reshape(n_states, -1) for index in indices]
+
+
+class _StepMatrices:
+    """The one-step matrices T_u ``(S, S)`` of a policy layer, and their transposes, as CSR matrices whose
+    structure is fixed by the lattice and whose entries are rewritten for each layer (no per-layer construction)."""
+
+    def __init__(self, lattice: CostLattice):
+        n_states = lattice.mdp.n_states
+        self._orders = []
+        self._forward, self._backward = [], []
+        for rows, columns, order, indptr, indptr_t in lattice.patterns:
+            self._forward.append(sp.csr_matrix((np.zeros(len(rows)), columns.copy(), indptr.copy()),
+                                               shape=(n_states, n_states)))
+            self._backward.append(sp.csr_matrix((np.zeros(len(rows)), rows[order], indptr_t.copy()),
+                                                shape=(n_states, n_states)))
+            self._orders.append(order)
+
+    def forward(self, data: list[np.ndarray]) -> list[sp.csr_matrix]:
+        for matrix, values in zip(self._forward, data):
+            matrix.data[:] = values
+        return self._forward
+
+    def backward(self, data: list[np.ndarray]) -> list[sp.csr_matrix]:
+        for matrix, values, order in zip(self._backward, data, self._orders):
+            matrix.data[:] = values[order]
+        return self._backward
+
+
+def _windows(mdp: FiniteMDP, low, high, steps, thresholds) -> tuple[np.ndarray, np.ndarray]:
+    horizon = mdp.horizon
+    h = np.arange(horizon + 1, dtype=object)[:, None]
+    low_o, high_o, steps_o, theta = (np.array([int(v) for v in x], dtype=object) for x in (low, high, steps, thresholds))
+    top = (theta - horizon * low_o) // steps_o
+    span = (high_o - low_o) // steps_o
+    never = (theta - h * low_o - (horizon - h) * high_o) // steps_o
+    lo = np.maximum(0, never + 1)
+    hi = np.minimum(top[None, :], h * span[None, :])
+    windows = np.stack([lo, hi], axis=-1)
+    windows = np.maximum(np.minimum(windows, 2**62), -(2**62)).astype(np.int64)
+    return windows, np.array([int(v) for v in top], dtype=np.int64)
+
+
+def build_cost_lattice(mdp: FiniteMDP, costs, thresholds=None) -> CostLattice:
+    """The :class:`CostLattice` of ``mdp`` and ``costs`` (thresholds θ ``(N,)`` overriding those of ``costs``)."""
+    costs = as_costs(costs, thresholds, mdp)
+    n_states = mdp.n_states
+    valid = mdp.valid
+    values = costs.integer_values[:, valid]  # (N, T)
+    low, high = values.min(axis=1), values.max(axis=1)
+    steps = np.gcd.reduce(values - low[:, None], axis=1)
+    steps = np.where(steps > 0, steps, 1)
+    windows, top = _windows(mdp, low, high, steps, costs.integer_thresholds)
+    s, a, s_next = np.nonzero(valid)
+    increments_of_triples = ((values - low[:, None]) // steps[:, None]).T  # (T, N)
+    increments, which = np.unique(increments_of_triples, axis=0, return_inverse=True)
+    which = which.ravel()
+    probability = mdp.transition[s, a, s_next]
+    triples, patterns = [], []
+    for index in range(len(increments)):
+        chosen = which == index
+        ts, ta, tn, tp = s[chosen], a[chosen], s_next[chosen], probability[chosen]
+        pairs, pair = np.unique(tn * n_states + ts, return_inverse=True)
+        rows, columns = np.divmod(pairs, n_states)
+        order = np.lexsort((rows, columns))
+        indptr = np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=n_states))])
+        indptr_t = np.concatenate([[0], np.cumsum(np.bincount(columns, minlength=n_states))])
+        triples.append(tuple(_read_only(x) for x in (ts, ta, tn, tp, pair.ravel())))
+        patterns.append(tuple(_read_only(x) for x in (rows, columns, order, indptr, indptr_t)))
+    all_triples = tuple(_read_only(x) for x in (s, a, s_next, probability))
+    return CostLattice(mdp, costs, _read_only(low.astype(np.int64)), _read_only(steps.astype(np.int64)),
+                       _read_only(top), _read_only(windows), _read_only(increments.astype(np.int64)),
+                       tuple(triples), tuple(patterns), all_triples)
+
+
+def use_lattice(lattice: CostLattice, budget: int) -> bool:
+    """Whether the dense lattice suits this problem: boxes not mostly empty, and within the memory budget.
+
+    The count of distinct cumulative cost vectors after h steps is at most C(h + k − 1, k − 1) for k distinct
+    increments (multisets); a box much larger than that is mostly unreachable.
+    """
+    from scipy.special import gammaln
+
+    boxes = np.array([lattice.box(h) for h in range(lattice.horizon + 1)], dtype=np.float64)
+    if boxes.max() > MAX_BOX:
+        return False
+    k = len(lattice.increments) - 1
+    h = np.arange(lattice.horizon + 1, dtype=np.float64)
+    multisets = np.exp(np.minimum(gammaln(h + k + 1) - gammaln(k + 1) - gammaln(h + 1), 700.0)) if k else np.ones_like(h)
+    reachable = np.minimum(boxes, multisets)
+    if boxes.sum() > MAX_EMPTY_FACTOR * reachable.sum():
+        return False
+    # Theorem 2 keeps every layer's masses; a step holds the flow (S·A, P) and a few (S, P) arrays.
+    n_states, n_actions = lattice.mdp.n_states, lattice.mdp.n_actions
+    needed = 8.0 * n_states * (boxes.sum() + (2 * n_actions + 6) * boxes.max())
+    return needed <= budget
+
+
+_CACHE: OrderedDict = OrderedDict()
+_CACHE_SIZE = 8
+
+
+def cost_lattice(mdp: FiniteMDP, costs, thresholds=None) -> CostLattice:
+    """:func:`build_cost_lattice`, cached on the contents of ``mdp`` and ``costs`` (the last few builds)."""
+    costs = as_costs(costs, thresholds, mdp)
+    key = (mdp.fingerprint, costs.fingerprint)
+    if key in _CACHE:
+        _CACHE.move_to_end(key)
+        return _CACHE[key]
+    built = build_cost_lattice(mdp, costs)
+    _CACHE[key] = built
+    if len(_CACHE) > _CACHE_SIZE:
+        _CACHE.popitem(last=False)
+    return built
+
+
+_ENTRY_COUNTS: OrderedDict = OrderedDict()
+
+
+def _entry_count(mdp: FiniteMDP, costs: Costs) -> int:
+    """Σ_h S·P_h from the windows alone (cheap, cached): decides small problems without building the lattice."""
+    key = (mdp.fingerprint, costs.fingerprint)
+    if key not in _ENTRY_COUNTS:
+        values = costs.integer_values[:, mdp.valid]
+        low, high = values.min(axis=1), values.max(axis=1)
+        steps = np.gcd.reduce(values - low[:, None], axis=1)
+        windows, _ = _windows(mdp, low, high, np.where(steps > 0, steps, 1), costs.integer_thresholds)
+        boxes = np.prod(np.maximum(0, windows[:, :, 1] - windows[:, :, 0] + 1).astype(np.float64) + 1, axis=1)
+        _ENTRY_COUNTS[key] = int(min(mdp.n_states * boxes.sum(), 2**62))
+        if len(_ENTRY_COUNTS) > 64:
+            _ENTRY_COUNTS.popitem(last=False)
+    return _ENTRY_COUNTS[key]
+
+
+def lattice_for(mdp: FiniteMDP, costs: Costs, memory_budget=None) -> CostLattice | None:
+    """The cached lattice of (mdp, costs) if it has at least :data:`MIN_ENTRIES` entries and :func:`use_lattice`
+    accepts it, else ``None`` (use the node engine of :mod:`clhf_exact.augmented`)."""
+    if _entry_count(mdp, costs) < MIN_ENTRIES:
+        return None
+    lattice = cost_lattice(mdp, costs)
+    return lattice if use_lattice(lattice, memory_budget_bytes(memory_budget)) else None
+
+
+def violation_probability(lattice: CostLattice, probs: np.ndarray) -> float:
+    """P^π(ν(T) > 0) for a Markov policy ``probs`` ``(H, S, A)``, one layer in memory at a time."""
+    matrices = _StepMatrices(lattice)
+    mass, violated = lattice.initial_layer()
+    for h in range(lattice.horizon):
+        mass, violated = lattice.forward(h, mass, violated, probs[h], matrices.forward(lattice.step_data(probs[h])))
+    return float(violated.sum())
+
+
+def violation_gradient(lattice: CostLattice, probs: np.ndarray, baseline: bool, memory_budget=None) -> np.ndarray:
+    """Theorem 2 (``baseline=False``) or Remark 2 (``True``) for softmax logits of the Markov policy ``probs``.
+
+    ∂P/∂θ[h, s, b] = π_h(b | s) (W_h(s, b) − Σ_a π_h(a | s) W_h(s, a)) with W_h(s, a) = Σ_C μ_h(s, C) P_h(s, a, C)
+    (Remark 2: minus Σ_C μ_h(s, C) V_h(s, C), which does not depend on a), summed over the lattice nodes of (h, s)
+    and its VIOLATED node (P_h = 1 there). With P_h(s, a, C) = Σ_{s'} P(s' | s, a) V_{h+1}(s', C + c(s, a, s')),
+    W_h(s, a) = Σ_{s'} P(s' | s, a) E_u(s, s'), E_u(s, s') = Σ_C μ_h(s, C) G_u(s', C) for the increment u of
+    (s, a, s'): work per (s, s') pair, not per (s, a, s') triple. The forward pass stores the masses μ_h
+    ``(S, P_h)``; the backward pass keeps one V_h.
+
+    Returns:
+        ``(H, S, A)`` indexed ``[h, s, b]``.
+    """
+    horizon, n_states, n_actions = lattice.horizon, lattice.mdp.n_states, lattice.mdp.n_actions
+    check_within_budget(f"the node masses of the cost lattice ({lattice.n_entries:,} entries)",
+                        8.0 * lattice.n_entries, memory_budget_bytes(memory_budget),
+                        advice="coarsen the costs or shorten the horizon")
+    matrices = _StepMatrices(lattice)
+    masses, violated_masses, step_data = [], [], []
+    mass, violated = lattice.initial_layer()
+    for h in range(horizon):
+        masses.append(mass)
+        violated_masses.append(violated)
+        step_data.append(lattice.step_data(probs[h]))
+        mass, violated = lattice.forward(h, mass, violated, probs[h], matrices.forward(step_data[h]))
+    values = np.zeros((n_states, lattice.box(horizon)))
+    violated_values = np.ones(n_states)
+    gradient = np.empty((horizon, n_states, n_actions))
+    all_s, all_a, all_next, all_p = lattice.all_triples
+    for h in range(horizon - 1, -1, -1):
+        transposes = matrices.backward(step_data[h])
+        weights = np.bincount(all_s * n_actions + all_a, weights=all_p * violated_values[all_next],
+                              minlength=n_states * n_actions).reshape(n_states, n_actions)
+        violated_weights = violated_masses[h][:, None] * weights
+        new_values = None
+        mu = masses[h]
+        for gathered, transpose, (s, a, _, probability, pair), (rows, columns, *_) in zip(
+                lattice.gathered(h, values, violated_values), transposes, lattice.triples, lattice.patterns):
+            pair_terms = np.einsum("ek,ek->e", mu[columns], gathered[rows])
+            violated_weights += np.bincount(s * n_actions + a, weights=probability * pair_terms[pair],
+                                            minlength=n_states * n_actions).reshape(n_states, n_actions)
+            part = transpose @ gathered
+            new_values = part if new_values is None else new_values + part
+        violated_values = np.sum(probs[h] * weights, axis=1)
+        weights = violated_weights
+        if baseline:
+            weights = weights - (np.einsum("sk,sk->s", mu, new_values) + violated_masses[h] * violated_values)[:, None]
+        values = new_values
+        gradient[h] = probs[h] * (weights - np.sum(probs[h] * weights, axis=1, keepdims=True))
+        masses[h] = None
+    return gradient
