@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from clhf_exact._validation import as_float_array
+from clhf_exact._validation import as_float_array, check_mdp
 from clhf_exact.augmented import LayeredMDP, layered_mdp
 from clhf_exact.costs import as_costs
 from clhf_exact.evaluation import node_distribution, return_values, state_distribution, violation_values
@@ -69,7 +69,7 @@ def violation_probability_gradient(mdp: FiniteMDP, logits, costs, thresholds=Non
     Large problems whose cumulative costs fill a small integer range run on the dense cost lattice
     (:func:`clhf_exact.lattice.violation_gradient`), the others on the layered MDP; both are exact.
     """
-    logits = as_float_array("logits", logits, (mdp.horizon, mdp.n_states, mdp.n_actions))
+    logits = as_float_array("logits", logits, (check_mdp(mdp).horizon, mdp.n_states, mdp.n_actions))
     costs = as_costs(costs, thresholds, mdp)
     lattice = lattice_for(mdp, costs)
     if lattice is not None:
@@ -117,7 +117,7 @@ def augmented_expected_return_gradient(layered: LayeredMDP, logits) -> list[np.n
 
 def expected_return_gradient(mdp: FiniteMDP, logits) -> np.ndarray:
     """Exact ∇ v^π_{r,1}(P_1) for a softmax Markov policy (the policy gradient theorem); ``(H, S, A)``."""
-    logits = as_float_array("logits", logits, (mdp.horizon, mdp.n_states, mdp.n_actions))
+    logits = as_float_array("logits", logits, (check_mdp(mdp).horizon, mdp.n_states, mdp.n_actions))
     policy = MarkovPolicy(softmax(logits))
     distribution = state_distribution(mdp, policy)
     values = np.zeros(mdp.n_states)
@@ -160,7 +160,7 @@ def violation_probability_gradient_autograd(mdp: FiniteMDP, logits, costs, thres
     """
     import torch
 
-    logits = as_float_array("logits", logits, (mdp.horizon, mdp.n_states, mdp.n_actions))
+    logits = as_float_array("logits", logits, (check_mdp(mdp).horizon, mdp.n_states, mdp.n_actions))
     layered = layered_mdp(mdp, as_costs(costs, thresholds, mdp))
     parameters = torch.tensor(logits, dtype=torch.float64, requires_grad=True)
     probs = torch.softmax(parameters, dim=-1)
@@ -184,7 +184,7 @@ def expected_return_gradient_autograd(mdp: FiniteMDP, logits) -> np.ndarray:
     """:func:`expected_return_gradient` by torch autograd through the forward pass; ``(H, S, A)``."""
     import torch
 
-    logits = as_float_array("logits", logits, (mdp.horizon, mdp.n_states, mdp.n_actions))
+    logits = as_float_array("logits", logits, (check_mdp(mdp).horizon, mdp.n_states, mdp.n_actions))
     parameters = torch.tensor(logits, dtype=torch.float64, requires_grad=True)
     probs = torch.softmax(parameters, dim=-1)
     transition = torch.tensor(mdp.transition)

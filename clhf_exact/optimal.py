@@ -42,7 +42,7 @@ import time
 import numpy as np
 import scipy.sparse as sp
 
-from clhf_exact._validation import check_delta, read_only_float_array
+from clhf_exact._validation import check_delta, check_mdp, read_only_float_array
 from clhf_exact.augmented import LayeredMDP, build_layered_mdp, layered_mdp
 from clhf_exact.budget import check_within_budget
 from clhf_exact.budget import memory_budget as memory_budget_bytes
@@ -714,7 +714,7 @@ def solve_expected_constrained(mdp: FiniteMDP, costs, solver: str = "CLARABEL", 
 
 def optimal_value(mdp: FiniteMDP) -> float:
     """The unconstrained optimum max_π v_r^π(P_1) (Definition 2), by backward induction."""
-    values, _ = _reward_optimal(mdp)
+    values, _ = _reward_optimal(check_mdp(mdp))
     return float(mdp.initial @ values[0])
 
 
@@ -725,9 +725,9 @@ def solve_unconstrained(mdp: FiniteMDP, costs=None, thresholds=None) -> Constrai
     violation probability and expected costs are reported (other optimal policies may violate less:
     :func:`clhf_exact.lagrangian.lagrangian_policy` at λ = 0 gives the least-violating one).
     """
-    costs = None if costs is None else as_costs(costs, thresholds, mdp)
+    costs = None if costs is None else as_costs(costs, thresholds, check_mdp(mdp))
     start = time.perf_counter()
-    values, actions = _reward_optimal(mdp)
+    values, actions = _reward_optimal(check_mdp(mdp))
     lp_value = float(mdp.initial @ values[0])
     solve_time = time.perf_counter() - start
     policy = MarkovPolicy.deterministic(actions, mdp.n_actions)

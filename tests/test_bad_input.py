@@ -102,10 +102,17 @@ GYM_MESSAGE = r"mdp: expected a clhf_exact.FiniteMDP, got gymnasium\..*call Fini
     lambda env, mdp, costs: ce.violation_probability(env, ce.MarkovPolicy.uniform(mdp), costs),
     lambda env, mdp, costs: ce.expected_return(env, ce.MarkovPolicy.uniform(mdp)),
     lambda env, mdp, costs: ce.solve_chance_constrained(env, costs, 0.5, solver="DUAL"),
+    lambda env, mdp, costs: ce.violation_probability_gradient(env, np.zeros((mdp.horizon, 3, 2)), costs),
+    lambda env, mdp, costs: ce.violation_probability_gradient_autograd(env, np.zeros((mdp.horizon, 3, 2)), costs),
+    lambda env, mdp, costs: ce.expected_return_gradient(env, np.zeros((mdp.horizon, 3, 2))),
+    lambda env, mdp, costs: ce.expected_return_gradient_autograd(env, np.zeros((mdp.horizon, 3, 2))),
+    lambda env, mdp, costs: ce.optimal_value(env),
+    lambda env, mdp, costs: ce.solve_unconstrained(env, costs),
 ], ids=["as_policy", "as_costs", "Costs.check_compatible", "MarkovPolicy.uniform", "MarkovPolicy.check_compatible",
         "count_trajectories", "enumerate_trajectories", "violation_probability_by_enumeration",
         "expected_return_by_enumeration", "Trajectories.probabilities", "violation_probability", "expected_return",
-        "solve_chance_constrained"])
+        "solve_chance_constrained", "violation_probability_gradient", "violation_probability_gradient_autograd",
+        "expected_return_gradient", "expected_return_gradient_autograd", "optimal_value", "solve_unconstrained"])
 def test_a_gymnasium_env_is_a_type_error_naming_mdp(gym_env, small, call):
     mdp, costs = small
     with pytest.raises(TypeError, match=GYM_MESSAGE):
