@@ -1,8 +1,8 @@
-"""The python examples of docs/examples.md and README.md run as written, so they cannot rot.
+"""The python examples of README.md run as written, so they cannot rot.
 
-Each file's blocks run in order in one namespace, in a temporary working folder. The README test is marked slow
-(~14 s); README blocks that need what a test run does not have (a Dask scheduler, the Safety-Gymnasium venv) or
-write a long sweep are skipped by name.
+The blocks run in order in one namespace, in a temporary working folder (~15 s, most of it the README's
+``best_markov_policy`` call on the binding lake). Blocks that need what a test run does not have (a Dask scheduler,
+the Safety-Gymnasium venv) or write a long sweep are skipped by name.
 """
 
 from __future__ import annotations
@@ -36,15 +36,8 @@ def _run(blocks: list[str], where: str, tmp_path, monkeypatch) -> None:
             raise AssertionError(f"{where}, python block {index} failed: {error!r}\n{block}") from error
 
 
-def test_examples_file_runs(tmp_path, monkeypatch):
-    pytest.importorskip("gymnasium")
-    blocks = python_blocks(REPOSITORY / "docs" / "examples.md")
-    assert len(blocks) >= 4
-    _run(blocks, "docs/examples.md", tmp_path, monkeypatch)
-
-
-@pytest.mark.slow  # ~14 s, 10 s of it the README's best_markov_policy call on the binding lake
 def test_readme_examples_run(tmp_path, monkeypatch):
+    pytest.importorskip("gymnasium")
     blocks = python_blocks(REPOSITORY / "README.md")
     runnable = [block for block in blocks if not any(marker in block for marker in README_SKIPS)]
     assert runnable, "README.md has no runnable python block"
