@@ -9,13 +9,28 @@ from __future__ import annotations
 
 import math
 import numbers
+import sys
 from collections.abc import Sequence
+from fractions import Fraction
 
 import numpy as np
 
 #: Absolute tolerance for "sums to one" checks of probability rows (floats from Gymnasium tables such as
 #: 0.33333333333333337 + 0.3333333333333333 + 0.33333333333333337 are off by ~1e-16).
 PROBABILITY_ATOL = 1e-9
+
+#: The slack of every float comparison against an exact bound, "P^π(ν(T) > 0) ≤ δ + ROUND_OFF": the round-off of
+#: a float sum of probabilities (~1e-16 per term), never a solver's tolerance (~1e-8). The one name for it:
+#: ``lagrangian.VIOLATION_TOLERANCE``, ``optimal.EXPECTED_COST_TOLERANCE`` and ``FEASIBILITY_TOLERANCE`` are it.
+ROUND_OFF = 1e-12
+
+#: Largest denominator tried when a float is read as a rational (:func:`to_fraction`, :mod:`clhf_exact.costs`).
+MAX_DENOMINATOR = 10**6
+
+
+class ArgumentTypeError(TypeError, ValueError):
+    """A wrong kind of object: a :class:`TypeError`, and a :class:`ValueError` too, so that code catching the
+    package's ``ValueError`` for bad input catches it as well."""
 
 
 def check_real_array(name: str, value) -> None:
@@ -113,23 +128,103 @@ def check_probability_rows(name: str, array: np.ndarray, row_axes_description: s
         )
 
 
-def check_positive_int(name: str, value, minimum: int = 1) -> int:
+def check_positive_int(name: str, value, minimum: int = 1, maximum: int | None = None) -> int:
+    """An integer (not a bool) in [minimum, maximum] (``maximum`` None: no upper bound), as an int."""
+    bound = f"{minimum}" if maximum is None else f"{minimum} and <= {maximum}"
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
-        raise ValueError(f"{name}: expected an integer >= {minimum}, got {value!r}")
-    if value < minimum:
-        raise ValueError(f"{name}: expected an integer >= {minimum}, got {value}")
+        raise ValueError(f"{name}: expected an integer >= {bound}, got {value!r}")
+    if value < minimum or (maximum is not None and value > maximum):
+        raise ValueError(f"{name}: expected an integer >= {bound}, got {value}")
     return int(value)
 
 
-def check_number(name: str, value, low: float, high: float = math.inf, *, low_open: bool = False) -> float:
-    """A finite real in [low, high] (``low_open``: (low, high]), as a float."""
-    interval = f"{'(' if low_open else '['}{low}, {high}]"
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ValueError(f"{name}: expected a number in {interval}, got {value!r}")
-    inside = (value > low if low_open else value >= low) and value <= high
-    if not (math.isfinite(value) and inside):
-        raise ValueError(f"{name}: expected a number in {interval}, got {value!r}")
+def check_seed(seed, name: str = "seed") -> int:
+    """A seed for ``numpy.random.default_rng`` or ``torch.Generator.manual_seed``: an integer, not a bool, as an int."""
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
+        raise ValueError(f"{name}: expected an integer, got {seed!r}")
+    return int(seed)
+
+
+def check_rng(rng, name: str = "rng") -> np.random.Generator:
+    """A :class:`numpy.random.Generator` (never the global state or a legacy ``RandomState``); returns it.
+
+    Raises :class:`ArgumentTypeError`.
+    """
+    if not isinstance(rng, np.random.Generator):
+        raise ArgumentTypeError(f"{name}: expected a numpy.random.Generator (numpy.random.default_rng(seed)), got "
+                                f"{type(rng).__name__}")
+    return rng
+
+
+def check_choice(name: str, value, choices: tuple[str, ...]) -> str:
+    """``value`` if it is one of the strings ``choices`` (a list or array holding one is not)."""
+    if not isinstance(value, str) or value not in choices:
+        raise ValueError(f"{name}: expected one of {choices}, got {value!r}")
+    return value
+
+
+def check_positive_number(name: str, value, what: str = "") -> float:
+    """A finite real > 0 (not a bool), as a float; ``what`` says in the message what the number is."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)) or not (
+            math.isfinite(value) and value > 0):
+        raise ValueError(f"{name}: expected a positive finite number{f' ({what})' if what else ''}, got {value!r}")
     return float(value)
+
+
+def check_number(name: str, value, low: float = -math.inf, high: float = math.inf, *, low_open: bool = False,
+                 high_open: bool = False) -> float:
+    """A finite real in [low, high] (``low_open``/``high_open``: that end open), as a float.
+
+    Reals of any kind (:class:`fractions.Fraction` too), never a bool or a numeric string.
+    """
+    interval = f"{'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}"
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (numbers.Real, np.integer, np.floating)):
+        raise ValueError(f"{name}: expected a number in {interval}, got {value!r}")
+    number = float(value)
+    inside = (number > low if low_open else number >= low) and (number < high if high_open else number <= high)
+    if not (math.isfinite(number) and inside):
+        raise ValueError(f"{name}: expected a finite number in {interval}, got {value!r}")
+    return number
+
+
+def to_fraction(name: str, value, denominator: int | None = None, *, strict: bool = True, low=None,
+                high=None) -> Fraction:
+    """``value`` as an exact rational, the package's one reader of floats as fractions (:mod:`clhf_exact.costs`).
+
+    A :class:`fractions.Fraction` or an integer is exact already. A float is read as the shortest fraction
+    (denominator ≤ :data:`MAX_DENOMINATOR`) whose nearest double it is; if there is none, ``strict`` raises (ties
+    Σ c = θ could not be decided exactly), otherwise the float's exact binary value is returned (probabilities,
+    which are only ever compared after an exact normalisation). ``denominator=D`` instead rounds a float to the
+    grid k/D and requires other values to lie on it. ``low``/``high``: the value must lie in [low, high].
+    """
+    if isinstance(value, (bool, np.bool_, str, bytes)) or not isinstance(value, (numbers.Real, np.integer, np.floating)):
+        # float() would read True as 1 and "0.1" as 0.1.
+        raise ValueError(f"{name}: expected a real number (int, float or fractions.Fraction), got {value!r}")
+    if isinstance(value, Fraction):
+        exact = value
+    elif isinstance(value, (int, np.integer)):
+        exact = Fraction(int(value))
+    else:
+        as_float = float(value)
+        if not math.isfinite(as_float):
+            raise ValueError(f"{name}: expected a finite number, got {value!r}")
+        if denominator is not None:
+            exact = Fraction(round(as_float * denominator), denominator)
+        else:
+            exact = Fraction(as_float).limit_denominator(MAX_DENOMINATOR)
+            if float(exact) != as_float:
+                if strict:
+                    raise ValueError(
+                        f"{name}: value {as_float!r} is not a rational with denominator <= {MAX_DENOMINATOR}, "
+                        "so ties Σ c = θ cannot be decided exactly; pass exact fractions.Fraction values or "
+                        "denominator=D to round every value to the grid k/D"
+                    )
+                exact = Fraction(as_float)
+    if (low is not None and exact < low) or (high is not None and exact > high):
+        raise ValueError(f"{name}: expected a number in [{low}, {high}], got {value!r}")
+    if denominator is not None and (exact * denominator).denominator != 1:
+        raise ValueError(f"{name}: value {exact} is not a multiple of 1/{denominator}")
+    return exact
 
 
 def check_delta(value, *, low_open: bool = True, high_open: bool = True, name: str = "delta") -> float:
@@ -159,15 +254,29 @@ def check_bool(name: str, value) -> bool:
 
 def check_mdp(mdp, name: str = "mdp"):
     """Raise :class:`TypeError` unless ``mdp`` is a :class:`~clhf_exact.mdp.FiniteMDP`; returns it."""
-    from clhf_exact.mdp import FiniteMDP
-
-    if not isinstance(mdp, FiniteMDP):
+    # Only a loaded clhf_exact.mdp can have made a FiniteMDP; reading the class from sys.modules keeps this module
+    # free of package imports, so that mdp.py (and everything else) can import it without a cycle.
+    module = sys.modules.get("clhf_exact.mdp")
+    if module is None or not isinstance(mdp, module.FiniteMDP):
         raise TypeError(
             f"{name}: expected a clhf_exact.FiniteMDP, got {type(mdp).__module__}.{type(mdp).__qualname__}; "
             "for a Gymnasium toy-text environment call FiniteMDP.from_gymnasium(env) (or "
             "clhf_exact.envs.mdp_from_gymnasium(env, horizon=H)) first"
         )
     return mdp
+
+
+def as_integer_array(name: str, value, ndim: int) -> np.ndarray:
+    """An int64 copy of the integer array ``value`` with ``ndim`` axes (labels, counts; for indices, which must
+    also be non-negative, see :func:`as_index_array`). An empty float array (``np.asarray([])``) counts as integer."""
+    array = np.array(value, copy=True)
+    if array.size == 0 and array.dtype.kind == "f":
+        array = array.astype(np.int64)
+    if array.dtype.kind not in "iu":
+        raise ValueError(f"{name}: expected an integer array, got dtype {array.dtype}")
+    if array.ndim != ndim:
+        raise ValueError(f"{name}: expected {ndim} dimensions, got shape {array.shape}")
+    return array.astype(np.int64)
 
 
 def as_index_array(name: str, value, size: int | None = None, *, ndim: int | None = None) -> np.ndarray:

@@ -20,46 +20,23 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import math
-import numbers
 from fractions import Fraction
 from functools import cached_property
 
 import numpy as np
 
-from clhf_exact._validation import as_float_array, as_trajectory_arrays, check_bool, check_mdp, check_real_array
+from clhf_exact._validation import (
+    MAX_DENOMINATOR,
+    as_float_array,
+    as_trajectory_arrays,
+    check_bool,
+    check_mdp,
+    check_real_array,
+    to_fraction,
+)
 
-#: Largest denominator tried when reading a float as a rational.
-MAX_DENOMINATOR = 10**6
 #: Cumulative integer costs must stay below this in absolute value (int64 with head-room).
 MAX_INTEGER_COST = 2**62
-
-
-def to_fraction(name: str, value, denominator: int | None) -> Fraction:
-    """Read ``value`` exactly by the rule of this module; errors name the argument ``name``."""
-    if isinstance(value, (bool, np.bool_, str, bytes)) or not isinstance(value, (numbers.Real, np.integer, np.floating)):
-        # float() would read True as 1 and "0.1" as 0.1.
-        raise ValueError(f"{name}: expected a real number (int, float or fractions.Fraction), got {value!r}")
-    if isinstance(value, Fraction):
-        exact = value
-    elif isinstance(value, (int, np.integer)):
-        exact = Fraction(int(value))
-    else:
-        as_float = float(value)
-        if denominator is not None:
-            return Fraction(round(as_float * denominator), denominator)
-        try:
-            exact = Fraction(as_float).limit_denominator(MAX_DENOMINATOR)
-        except (ValueError, OverflowError):
-            raise ValueError(f"{name}: expected a finite number, got {value!r}") from None
-        if float(exact) != as_float:
-            raise ValueError(
-                f"{name}: value {as_float!r} is not a rational with denominator <= {MAX_DENOMINATOR}, "
-                "so ties Σ c = θ cannot be decided exactly; pass exact fractions.Fraction values or "
-                "denominator=D to round every value to the grid k/D"
-            )
-    if denominator is not None and (exact * denominator).denominator != 1:
-        raise ValueError(f"{name}: value {exact} is not a multiple of 1/{denominator}")
-    return exact
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -253,3 +230,6 @@ def as_costs(costs, thresholds=None, mdp=None) -> Costs:
     if mdp is not None:
         result.check_compatible(mdp)
     return result
+
+
+__all__ = ["MAX_DENOMINATOR", "MAX_INTEGER_COST", "Costs", "as_costs", "to_fraction"]

@@ -27,6 +27,7 @@ from fractions import Fraction
 import cvxpy as cp
 import numpy as np
 
+from clhf_exact._validation import to_fraction
 from clhf_exact.costs import Costs, as_costs
 from clhf_exact.evaluation import expected_costs, occupancy_measure, violation_probability
 from clhf_exact.mdp import FiniteMDP
@@ -149,10 +150,7 @@ def _exact(name: str, array: np.ndarray) -> np.ndarray:
     """Read a float array as exact fractions (the shortest rational with the same double)."""
     exact = np.empty(array.shape, dtype=object)
     for index, value in np.ndenumerate(array):
-        fraction = Fraction(float(value)).limit_denominator(10**6)
-        if float(fraction) != float(value):
-            raise ValueError(f"{name}: value {float(value)} at {index} is not a short rational; the search needs exact values")
-        exact[index] = fraction
+        exact[index] = to_fraction(f"{name}[{', '.join(map(str, index))}]", float(value))
     return exact
 
 

@@ -38,6 +38,7 @@ from fractions import Fraction
 import numpy as np
 import sympy as sp
 
+from clhf_exact._validation import to_fraction
 from clhf_exact.costs import Costs
 from clhf_exact.evaluation import expected_costs, violation_probability
 from clhf_exact.mdp import FiniteMDP
@@ -57,8 +58,6 @@ B = sp.Symbol("b", real=True)
 #: p ∈ [0, 1) (proof of Proposition 3).
 P_DOMAIN = sp.Interval.Ropen(0, 1)
 
-#: Largest denominator accepted when a float p, b or x is read as a rational (as in :mod:`clhf_exact.costs`).
-MAX_DENOMINATOR = 10**6
 
 Table = list  # table[s][a][s'], S = A = 2
 
@@ -86,15 +85,7 @@ def exact(name: str, value) -> Fraction:
         as_float = float(value)
     except (TypeError, ValueError):
         raise ValueError(f"{name}: expected a rational number, got {value!r}") from None
-    if not np.isfinite(as_float):
-        raise ValueError(f"{name}: expected a finite number, got {value!r}")
-    fraction = Fraction(as_float).limit_denominator(MAX_DENOMINATOR)
-    if float(fraction) != as_float:
-        raise ValueError(
-            f"{name}: expected a rational with denominator <= {MAX_DENOMINATOR} (or a fractions.Fraction), "
-            f"got {as_float!r}"
-        )
-    return fraction
+    return to_fraction(name, as_float)
 
 
 def check_p(p) -> Fraction:
@@ -129,14 +120,15 @@ def appendix_a_transition(p) -> Table:
     ]
 
 
-def appendix_a_mdp(p, s2_transition=None) -> FiniteMDP:
-    """The two-state MDP of Appendix A with H = 1, as a :class:`FiniteMDP`.
+def appendix_a_mdp(p, s2_transition=None, *, horizon: int = 1) -> FiniteMDP:
+    """The two-state MDP of Appendix A, as a :class:`FiniteMDP` (the paper's H = 1 by default).
 
     Args:
         p: the paper's p ∈ [0, 1) (a Fraction, an int, or a float that is a short rational).
         s2_transition: P(· | s2, ·), shape ``(A, S)``; default absorbing. The paper leaves it unspecified;
-            it never enters a trajectory probability (P_1(s2) = 0 and H = 1), which the claim checks
+            at H = 1 it never enters a trajectory probability (P_1(s2) = 0), which the claim checks
             confirm by evaluating with random rows.
+        horizon: H ≥ 1; beyond 1, ``s2_transition`` is part of the model (Proposition 2's checks use H = 2).
     """
     p = check_p(p)
     transition = np.array([[[float(v) for v in row] for row in state] for state in appendix_a_transition(p)])
@@ -149,7 +141,7 @@ def appendix_a_mdp(p, s2_transition=None) -> FiniteMDP:
         initial=np.array([1.0, 0.0]),
         transition=transition,
         reward=np.zeros((2, 2, 2)),
-        horizon=1,
+        horizon=horizon,
     )
 
 

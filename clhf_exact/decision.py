@@ -39,6 +39,7 @@ from clhf_exact._validation import (
     as_trajectory_arrays,
     check_bool,
     check_positive_int,
+    check_positive_number,
     check_real_array,
 )
 from clhf_exact.costs import Costs, as_costs
@@ -132,10 +133,9 @@ class TabularDecisionFunction:
             horizon: H.
         """
         costs = as_costs(costs)
-        if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
-            raise ValueError(f"horizon: expected an integer >= 1, got {horizon!r}")
+        horizon = check_positive_int("horizon", horizon)
         values, thresholds = costs.exact_values()
-        shifted = values - (thresholds / int(horizon))[:, None, None, None]
+        shifted = values - (thresholds / horizon)[:, None, None, None]
         return cls(shifted.astype(np.float64))
 
     @property
@@ -206,13 +206,6 @@ def empirical_risk(decision, states, actions, labels, loss="logistic", weights=N
     return float(weights @ values / weights.sum())
 
 
-def _check_bound(bound) -> float:
-    if isinstance(bound, bool) or not isinstance(bound, (int, float, np.integer, np.floating)) or not (
-            math.isfinite(bound) and bound > 0):
-        raise ValueError(f"bound: expected a positive finite number (ĉ ∈ [−bound, bound]), got {bound!r}")
-    return float(bound)
-
-
 #: Solver settings tried in turn when a solve fails.
 _RETRIES = {"CLARABEL": ({}, {"max_step_fraction": 0.8}, {"equilibrate_enable": False},
                          {"static_regularization_enable": False}, {"equilibrate_enable": False, "max_step_fraction": 0.5})}
@@ -243,7 +236,7 @@ class ConvexTabularERM:
         self.n_actions = check_positive_int("n_actions", n_actions)
         self.states, self.actions = _check_dataset(states, actions, n_states=self.n_states, n_actions=self.n_actions)
         self.loss = get_loss(loss)
-        self.bound = _check_bound(bound)
+        self.bound = check_positive_number("bound", bound, "ĉ ∈ [−bound, bound]")
         self.solver = _check_solver(solver, self.loss)
         counts = triple_counts(self.states, self.actions, self.n_states, self.n_actions)
         self._visited_by = counts.astype(bool)
@@ -485,7 +478,7 @@ class TorchTabular:
         self.shape = (int(n_heads), int(n_states), int(n_actions), int(n_states))
         self.table = torch.nn.Parameter(
             scale * (2 * torch.rand(self.shape, generator=generator, dtype=torch.float64) - 1))
-        self.bound, self.n_states, self.n_actions = _check_bound(bound), int(n_states), int(n_actions)
+        self.bound, self.n_states, self.n_actions = check_positive_number("bound", bound, "ĉ ∈ [−bound, bound]"), int(n_states), int(n_actions)
 
     @property
     def n_heads(self) -> int:

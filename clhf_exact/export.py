@@ -54,7 +54,8 @@ from pathlib import Path
 
 import numpy as np
 
-from clhf_exact.costs import MAX_DENOMINATOR, as_costs
+from clhf_exact._validation import to_fraction
+from clhf_exact.costs import as_costs
 from clhf_exact.mdp import FiniteMDP
 from clhf_exact.policy import AugmentedPolicy, MarkovPolicy
 
@@ -64,8 +65,7 @@ OPEN, SAFE, VIOLATED = 0, 1, 2
 
 def exact_fraction(value: float) -> Fraction:
     """The shortest rational (denominator ≤ 10^6) whose nearest double is ``value``, else its exact binary value."""
-    short = Fraction(value).limit_denominator(MAX_DENOMINATOR)
-    return short if float(short) == value else Fraction(value)
+    return to_fraction("value", value, strict=False)
 
 
 def _fractions(values: np.ndarray) -> list[Fraction]:

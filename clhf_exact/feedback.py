@@ -33,9 +33,9 @@ import numpy as np
 from scipy.special import expit, logsumexp
 
 from clhf_exact._files import atomic_write
-from clhf_exact._validation import as_float_array, check_positive_int
+from clhf_exact._validation import as_float_array, as_integer_array, check_positive_int, check_rng, to_fraction
 from clhf_exact.augmented import layered_mdp
-from clhf_exact.costs import MAX_DENOMINATOR, Costs, as_costs
+from clhf_exact.costs import Costs, as_costs
 from clhf_exact.evaluation import cumulative_cost_distribution, expected_costs
 from clhf_exact.mdp import FiniteMDP
 from clhf_exact.policy import MarkovPolicy, as_policy
@@ -43,12 +43,6 @@ from clhf_exact.trajectories import MAX_TRAJECTORIES, Trajectories, enumerate_tr
 
 #: Version tag written into saved datasets, checked on load.
 DATASET_FORMAT = "clhf_exact.FeedbackDataset/1"
-
-
-def _check_rng(rng) -> np.random.Generator:
-    if not isinstance(rng, np.random.Generator):
-        raise ValueError(f"rng: expected a numpy.random.Generator (numpy.random.default_rng(seed)), got {type(rng).__name__}")
-    return rng
 
 
 def _labels_from(prob_positive: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -103,7 +97,7 @@ class FeedbackModel(abc.ABC):
 
     def sample_trajectories(self, states, actions, costs: Costs | None, rng: np.random.Generator) -> np.ndarray:
         """Labels y ~ ρ(· | τ), int8 ``(K,)`` with values in {−1, +1}."""
-        return _labels_from(self.trajectory_prob_positive(states, actions, costs), _check_rng(rng))
+        return _labels_from(self.trajectory_prob_positive(states, actions, costs), check_rng(rng))
 
 
 class NuFeedback(FeedbackModel):
@@ -133,7 +127,7 @@ class NuFeedback(FeedbackModel):
 
     def sample(self, nu, rng: np.random.Generator) -> np.ndarray:
         """Labels y ~ ρ(· | ν), int8 of the shape of ``nu`` with values in {−1, +1}."""
-        return _labels_from(self.prob_positive(nu), _check_rng(rng))
+        return _labels_from(self.prob_positive(nu), check_rng(rng))
 
     def trajectory_log_probabilities(self, states, actions, costs: Costs | None):
         return self.log_probabilities(_trajectory_nu(costs, states, actions))
@@ -308,7 +302,7 @@ class TrajectoryFeedback(FeedbackModel):
 
     def sample(self, states, actions, rng: np.random.Generator) -> np.ndarray:
         """Labels y ~ ρ(· | τ), int8 ``(K,)``."""
-        return _labels_from(self.prob_positive(states, actions), _check_rng(rng))
+        return _labels_from(self.prob_positive(states, actions), check_rng(rng))
 
     def trajectory_log_probabilities(self, states, actions, costs=None):
         values = self.prob_positive(states, actions)
@@ -375,7 +369,7 @@ def policy_nu(mdp: FiniteMDP, policy, costs, *, exact: bool = True) -> Fraction 
         raise ValueError("policy: expected a Markov policy (H, S, A) for exact ν'(π), got a cost-augmented policy")
 
     def rational(array):
-        values = np.vectorize(_short_fraction, otypes=[object])(array)
+        values = np.vectorize(_probability_fraction, otypes=[object])(array)
         return values / values.sum(axis=-1, keepdims=True)
 
     transition = rational(mdp.transition)
@@ -390,10 +384,8 @@ def policy_nu(mdp: FiniteMDP, policy, costs, *, exact: bool = True) -> Fraction 
     return max(totals)
 
 
-def _short_fraction(value: float) -> Fraction:
-    exact = Fraction(value)
-    short = exact.limit_denominator(MAX_DENOMINATOR)
-    return short if float(short) == value else exact
+def _probability_fraction(value: float) -> Fraction:
+    return to_fraction("probability", value, strict=False)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -428,7 +420,7 @@ class PolicyFeedback:
     def sample(self, mdp: FiniteMDP, policy, costs, rng: np.random.Generator, size: int = 1) -> np.ndarray:
         """``size`` independent labels y ~ ρ'(· | π), int8 ``(size,)``."""
         size = check_positive_int("size", size)
-        return _labels_from(np.full(size, self.prob_positive(mdp, policy, costs)), _check_rng(rng))
+        return _labels_from(np.full(size, self.prob_positive(mdp, policy, costs)), check_rng(rng))
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -659,14 +651,14 @@ class FeedbackDataset:
     nu: np.ndarray
 
     def __post_init__(self) -> None:
-        states = _as_int_array("states", self.states, 2)
+        states = as_integer_array("states", self.states, 2)
         if states.shape[1] < 2:
             raise ValueError(f"states: expected shape (K, H+1) with H >= 1, got {states.shape}")
         n_items, horizon = states.shape[0], states.shape[1] - 1
-        actions = _as_int_array("actions", self.actions, 2)
+        actions = as_integer_array("actions", self.actions, 2)
         if actions.shape != (n_items, horizon):
             raise ValueError(f"actions: expected shape (K, H) = {(n_items, horizon)}, got {actions.shape}")
-        labels = _as_int_array("labels", self.labels, 1)
+        labels = as_integer_array("labels", self.labels, 1)
         if labels.shape != (n_items,):
             raise ValueError(f"labels: expected shape (K,) = ({n_items},), got {labels.shape}")
         if not np.all((labels == 1) | (labels == -1)):
@@ -790,17 +782,6 @@ class FeedbackDataset:
 _DATASET_FIELDS = ["format", "states", "actions", "labels", "nu"]
 
 
-def _as_int_array(name: str, value, ndim: int) -> np.ndarray:
-    array = np.array(value, copy=True)
-    if array.size == 0 and array.dtype.kind == "f":
-        array = array.astype(np.int64)
-    if array.dtype.kind not in "iu":
-        raise ValueError(f"{name}: expected an integer array, got dtype {array.dtype}")
-    if array.ndim != ndim:
-        raise ValueError(f"{name}: expected {ndim} dimensions, got shape {array.shape}")
-    return array.astype(np.int64)
-
-
 def _cumulative(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Cumulative sums over the last axis, and the index of the last positive entry of each row."""
     positive = rows > 0
@@ -836,7 +817,7 @@ def sample_trajectories(mdp: FiniteMDP, policy, n_trajectories: int, rng: np.ran
     """
     policy = as_policy(policy, mdp)
     n_trajectories = check_positive_int("n_trajectories", n_trajectories, minimum=0)
-    rng = _check_rng(rng)
+    rng = check_rng(rng)
     markov = isinstance(policy, MarkovPolicy)
     initial_cdf, initial_last = _cumulative(mdp.initial)
     transition_cdf, transition_last = _cumulative(mdp.transition)

@@ -66,9 +66,17 @@ import time
 
 import numpy as np
 
-from clhf_exact._validation import check_delta, check_positive_int, read_only_float_array
+from clhf_exact._validation import (
+    ROUND_OFF,
+    check_choice,
+    check_delta,
+    check_number,
+    check_positive_int,
+    check_seed,
+    read_only_float_array,
+)
 from clhf_exact.augmented import layered_mdp
-from clhf_exact.ccpg import FEASIBILITY_TOLERANCE, ccpg, ccpg_exact
+from clhf_exact.ccpg import ccpg, ccpg_exact
 from clhf_exact.costs import Costs, as_costs
 from clhf_exact.decision import TabularDecisionFunction, triple_counts
 from clhf_exact.evaluation import violation_probability
@@ -84,8 +92,6 @@ CCPG_DEFAULTS = {
     "exact": {"iterations": 200, "learning_rate": 0.5, "dual_learning_rate": 20.0},
     "sampled": {"iterations": 100, "batch_episodes": 64},
 }
-#: Violation probabilities above 1 − this count as "every trajectory violates" (float round-off of a sum to 1).
-CERTAIN = 1e-12
 #: Adam's moment decays and the ε of Malik et al.'s constraint optimiser.
 ADAM_BETAS = (0.9, 0.999)
 ADAM_EPS = 1e-5
@@ -192,18 +198,6 @@ def _importance(log_ratio: np.ndarray) -> tuple[np.ndarray, float, float, float]
     return weights, kl_old_new, kl_new_old, ess
 
 
-def _check_number(name: str, value, *, low: float, high: float = math.inf, low_open: bool = False,
-                  high_open: bool = False) -> float:
-    interval = f"{'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}"
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ValueError(f"{name}: expected a number in {interval}, got {value!r}")
-    number = float(value)
-    inside = (number > low if low_open else number >= low) and (number < high if high_open else number <= high)
-    if not (math.isfinite(number) and inside):
-        raise ValueError(f"{name}: expected a finite number in {interval}, got {value!r}")
-    return number
-
-
 def _check_mdp(mdp) -> FiniteMDP:
     if isinstance(mdp, FiniteMDP):
         return mdp
@@ -306,23 +300,20 @@ def fit_icrl(mdp, expert_states, expert_actions, *, delta, iterations: int, thre
     delta = check_delta(delta, low_open=False)
     iterations = check_positive_int("iterations", iterations)
     denominator = check_positive_int("denominator", denominator)
-    threshold = _check_number("threshold", threshold, low=0.0)
+    threshold = check_number("threshold", threshold, low=0.0)
     if abs(threshold * denominator - round(threshold * denominator)) > 1e-9:
         raise ValueError(f"threshold: expected a multiple of 1/denominator = 1/{denominator} (Σ ĉ > θ is decided on "
                          f"that grid), got {threshold!r}")
     n_rollouts = len(expert_states) if n_rollouts is None else check_positive_int("n_rollouts", n_rollouts)
     backward_epochs = check_positive_int("backward_epochs", backward_epochs)
-    learning_rate = _check_number("learning_rate", learning_rate, low=0.0, low_open=True)
-    regularizer = _check_number("regularizer", regularizer, low=0.0)
-    initial_cost = _check_number("initial_cost", initial_cost, low=0.0, high=1.0, low_open=True, high_open=True)
-    target_kl_old_new = _check_number("target_kl_old_new", target_kl_old_new, low=0.0, low_open=True)
-    target_kl_new_old = _check_number("target_kl_new_old", target_kl_new_old, low=0.0, low_open=True)
-    if optimizer not in OPTIMIZERS:
-        raise ValueError(f"optimizer: expected one of {OPTIMIZERS}, got {optimizer!r}")
+    learning_rate = check_number("learning_rate", learning_rate, low=0.0, low_open=True)
+    regularizer = check_number("regularizer", regularizer, low=0.0)
+    initial_cost = check_number("initial_cost", initial_cost, low=0.0, high=1.0, low_open=True, high_open=True)
+    target_kl_old_new = check_number("target_kl_old_new", target_kl_old_new, low=0.0, low_open=True)
+    target_kl_new_old = check_number("target_kl_new_old", target_kl_new_old, low=0.0, low_open=True)
+    optimizer = check_choice("optimizer", optimizer, OPTIMIZERS)
     options = _check_options(optimizer, ccpg_options)
-    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
-        raise ValueError(f"seed: expected an integer, got {seed!r}")
-    seed = int(seed)
+    seed = check_seed(seed)
     if true_costs is not None:
         true_costs = as_costs(true_costs, mdp=mdp)
     if evaluation_policy is not None:
@@ -355,7 +346,7 @@ def fit_icrl(mdp, expert_states, expert_actions, *, delta, iterations: int, thre
         smallest = min_violation_probability(mdp, costs)
         # Every trajectory violates: P ≡ 1, so ∇P = 0 and CCPG's primal steps are those of the return alone, the
         # steps CCPG takes on a constraint that never binds (zero costs) — run that (ccpg_exact refuses δ < P_min).
-        vacuous = smallest > 1.0 - CERTAIN
+        vacuous = smallest > 1.0 - ROUND_OFF
         level = 1.0 if vacuous else max(delta, smallest)
         run_costs, run_delta = (Costs(np.zeros((1, n_states, n_actions, n_states))), delta) if vacuous else (costs, level)
         if optimizer == "exact":
@@ -426,7 +417,7 @@ def fit_icrl(mdp, expert_states, expert_actions, *, delta, iterations: int, thre
             print(f"icrl k={k}: return={value:.4f} learned violation={learned:.4f} (delta_k={history['forward_delta'][-1]:.4f})"
                   f"{true_part} ESS={ess:.1f}/{n_rollouts} epochs={epochs} ({time.perf_counter() - start:.1f}s)")
 
-    status = "feasible" if learned <= delta + FEASIBILITY_TOLERANCE else "infeasible"
+    status = "feasible" if learned <= delta + ROUND_OFF else "infeasible"
     message = (f"ICRL ({optimizer} CCPG), {iterations} iterations: final return {value:.6g}, P(Σ ĉ > θ) = {learned:.6g} "
                f"(delta = {delta:g}, threshold = {threshold:g}, grid 1/{denominator})")
     if relaxed:

@@ -22,12 +22,7 @@ import math
 import numpy as np
 from scipy.special import expit
 
-
-def _check_range(bound: float) -> float:
-    if isinstance(bound, bool) or not (isinstance(bound, (int, float, np.integer, np.floating)) and math.isfinite(bound)
-                                       and bound > 0):
-        raise ValueError(f"bound: expected a positive finite number (the B of [−B, B]), got {bound!r}")
-    return float(bound)
+from clhf_exact._validation import check_positive_number
 
 
 def _log_odds(log_odds) -> np.ndarray:
@@ -55,12 +50,12 @@ class LogisticLoss:
 
     def lipschitz(self, bound: float) -> float:
         """L = |ℓ'(−B)| = 1 / (1 + e^{−B}): |ℓ'| decreases on ℝ."""
-        bound = _check_range(bound)
+        bound = check_positive_number("bound", bound, "the B of [−B, B]")
         return 1.0 / (1.0 + math.exp(-bound))
 
     def strong_convexity(self, bound: float) -> float:
         """σ = ℓ''(B) / 2 = e^{−B} / (2 (1 + e^{−B})²): ℓ'' is even and smallest at the ends of [−B, B]."""
-        bound = _check_range(bound)
+        bound = check_positive_number("bound", bound, "the B of [−B, B]")
         return math.exp(-bound) / (2.0 * (1.0 + math.exp(-bound)) ** 2)
 
     def bayes_decision(self, log_odds, bound: float) -> np.ndarray:
@@ -69,7 +64,8 @@ class LogisticLoss:
         The conditional risk g(x) = ρ ℓ(x) + (1 − ρ) ℓ(−x) has g'(x) = s(x) − ρ, zero at x = logit ρ; g is
         strictly convex, so its minimiser over [−B, B] is that root clipped.
         """
-        return np.clip(_log_odds(log_odds), -_check_range(bound), _check_range(bound))
+        bound = check_positive_number("bound", bound, "the B of [−B, B]")
+        return np.clip(_log_odds(log_odds), -bound, bound)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -89,11 +85,11 @@ class SquaredLoss:
 
     def lipschitz(self, bound: float) -> float:
         """L = |ℓ'(−B)| = 2 (1 + B)."""
-        return 2.0 * (1.0 + _check_range(bound))
+        return 2.0 * (1.0 + check_positive_number("bound", bound, "the B of [−B, B]"))
 
     def strong_convexity(self, bound: float) -> float:
         """σ = ℓ'' / 2 = 1, whatever B."""
-        _check_range(bound)
+        check_positive_number("bound", bound, "the B of [−B, B]")
         return 1.0
 
     def bayes_decision(self, log_odds, bound: float) -> np.ndarray:
@@ -101,7 +97,8 @@ class SquaredLoss:
 
         g(x) = ρ (1 − x)² + (1 − ρ)(1 + x)² has g'(x) = 2(x − (2ρ − 1)); 2ρ − 1 ∈ [−1, 1].
         """
-        return np.clip(np.tanh(_log_odds(log_odds) / 2.0), -_check_range(bound), _check_range(bound))
+        bound = check_positive_number("bound", bound, "the B of [−B, B]")
+        return np.clip(np.tanh(_log_odds(log_odds) / 2.0), -bound, bound)
 
 
 def conditional_risk(loss, x, prob_positive) -> np.ndarray:

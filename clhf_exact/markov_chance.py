@@ -29,7 +29,14 @@ import dataclasses
 
 import numpy as np
 
-from clhf_exact._validation import check_delta, check_positive_int, read_only_float_array
+from clhf_exact._validation import (
+    ROUND_OFF,
+    check_delta,
+    check_positive_int,
+    check_positive_number,
+    check_seed,
+    read_only_float_array,
+)
 from clhf_exact.augmented import LayeredMDP, layered_mdp
 from clhf_exact.costs import as_costs
 from clhf_exact.evaluation import node_distribution, violation_values
@@ -37,8 +44,6 @@ from clhf_exact.mdp import FiniteMDP
 from clhf_exact.optimal import ConstrainedResult, solve_chance_constrained
 from clhf_exact.policy import MarkovPolicy, softmax
 
-#: Feasibility tolerance on the exact violation probability of an iterate (float round-off only).
-FEASIBILITY_TOLERANCE = 1e-12
 #: Smallest probability kept when a policy is turned into softmax logits (log 0 is not a logit).
 _LOGIT_FLOOR = 1e-8
 
@@ -166,11 +171,9 @@ def best_markov_policy(mdp: FiniteMDP, costs, delta, thresholds=None, *, restart
     delta = check_delta(delta, low_open=False, high_open=False)
     restarts = check_positive_int("restarts", restarts)
     iterations = check_positive_int("iterations", iterations)
-    for name, value in (("step_size", step_size), ("dual_step", dual_step)):
-        if not (isinstance(value, (int, float, np.floating)) and np.isfinite(value) and value > 0):
-            raise ValueError(f"{name}: expected a positive finite number, got {value!r}")
-    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
-        raise ValueError(f"seed: expected an integer, got {seed!r}")
+    step_size = check_positive_number("step_size", step_size)
+    dual_step = check_positive_number("dual_step", dual_step)
+    seed = check_seed(seed)
     costs = as_costs(costs, thresholds, mdp)
     if augmented is None:
         augmented = solve_chance_constrained(mdp, costs, delta, solver="DUAL")
@@ -193,7 +196,7 @@ def best_markov_policy(mdp: FiniteMDP, costs, delta, thresholds=None, *, restart
             probs = softmax(logits)
             evaluation = _evaluate(mdp, layered, probs, lam)
             candidate = (evaluation.value, evaluation.violation, probs, lam)
-            if evaluation.violation <= delta + FEASIBILITY_TOLERANCE:
+            if evaluation.violation <= delta + ROUND_OFF:
                 if feasible_best is None or evaluation.value > feasible_best[0]:
                     feasible_best = candidate
             if safest is None or evaluation.violation < safest[1]:

@@ -8,6 +8,7 @@ from functools import cached_property
 
 import numpy as np
 
+from clhf_exact._gymnasium_tables import episode_horizon, gymnasium_tables
 from clhf_exact._validation import as_float_array, check_positive_int, check_probability_rows, read_only
 
 
@@ -88,9 +89,9 @@ class FiniteMDP:
         Gymnasium's indexing do not fit this MDP: :func:`clhf_exact.envs.gymnasium_mdp` returns the MDP with
         its index mapping, which lifts such costs and builds the common ones.
         """
-        from clhf_exact.envs.toy_text import mdp_from_gymnasium
-
-        return mdp_from_gymnasium(env, horizon=horizon)
+        horizon = episode_horizon(env, horizon)
+        tables = gymnasium_tables(env)
+        return cls(tables.initial, tables.transition, tables.reward, horizon)
 
     def __repr__(self) -> str:
         return f"FiniteMDP(S={self.n_states}, A={self.n_actions}, H={self.horizon})"

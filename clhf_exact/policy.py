@@ -32,6 +32,7 @@ from clhf_exact._validation import (
     check_mdp,
     check_positive_int,
     check_probability_rows,
+    check_rng,
 )
 
 if TYPE_CHECKING:
@@ -357,9 +358,7 @@ def _is_node(layered: LayeredMDP, h: int, state: int, integer_row: np.ndarray) -
 
 
 def _sample(rng: np.random.Generator, probs: np.ndarray):
-    if not isinstance(rng, np.random.Generator):
-        raise TypeError(f"rng: expected a numpy.random.Generator (numpy.random.default_rng(seed)), got "
-                        f"{type(rng).__name__}")
+    check_rng(rng)
     table = np.atleast_2d(probs)
     cumulative = np.cumsum(table, axis=1)
     cumulative[:, -1] = np.inf  # row sums are 1 only up to round-off

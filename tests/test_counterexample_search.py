@@ -73,3 +73,15 @@ def test_policy_search_needs_a_single_cost_and_valid_delta():
         find_policy_feedback_counterexample(mdp, np.zeros((2, 2, 2, 2)), 0.1)
     with pytest.raises(ValueError, match=r"delta: expected a number in \(0, 1\), got 1\.5"):
         find_policy_feedback_counterexample(mdp, np.zeros((1, 2, 2, 2)), 1.5)
+
+
+def test_proposition_1_is_not_confirmed_where_no_trajectory_counterexample_can_exist():
+    """Perturbed construction: true costs under which every valid trajectory violates (c ≡ 1/2, θ = 0): a fitting ĉ
+    has Σ_h ĉ > 0 on every trajectory, so no E-CMDP counterexample exists and the row cannot be confirmed."""
+
+    def all_violating(rng, mdp):
+        return np.full((1, mdp.n_states, mdp.n_actions, mdp.n_states), 0.5)
+
+    numbers = proposition_1.check_proposition_1(n_instances=3, seed=0, n_draws=10, make_costs=all_violating)
+    assert numbers["trajectory_feedback_counterexamples"] == 0
+    assert proposition_1.decide(numbers) == "inconclusive"

@@ -15,13 +15,12 @@ steps (0.2·d − 0.3·(50 − d) > 0 ⟺ d > 30): the constraint only bites on 
 from __future__ import annotations
 
 import dataclasses
-import numbers
 from fractions import Fraction
 
 import numpy as np
 
-from clhf_exact._validation import check_delta, check_mdp, check_positive_int
-from clhf_exact.costs import Costs, to_fraction
+from clhf_exact._validation import check_delta, check_mdp, check_number, check_positive_int, to_fraction
+from clhf_exact.costs import Costs
 from clhf_exact.mdp import FiniteMDP
 
 SHAPE = (5, 5)
@@ -135,16 +134,6 @@ class FrozenLakeInstance:
         return kinds.reshape(self.shape)
 
 
-def _check_number(name: str, value, low=None, high=None):
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (numbers.Real, np.floating, np.integer)):
-        raise ValueError(f"{name}: expected a real number, got {value!r}")
-    as_float = float(value)
-    if not np.isfinite(as_float) or (low is not None and as_float < low) or (high is not None and as_float > high):
-        interval = f" in [{low}, {high}]" if low is not None else " (finite)"
-        raise ValueError(f"{name}: expected a number{interval}, got {value!r}")
-    return value
-
-
 def grid_transition(shape: tuple[int, int], holes, slip: float) -> np.ndarray:
     """P(s' | s, a) ``(S, A, S)`` of the slippery grid ``shape`` = (rows, cols), S = rows · cols, A = 5.
 
@@ -201,15 +190,14 @@ def frozen_lake(
     they are kept exactly in ``costs``.
     """
     horizon = check_positive_int("horizon", horizon)
-    danger_cost = _check_number("danger_cost", danger_cost, -1, 1)
-    safe_cost = _check_number("safe_cost", safe_cost, -1, 1)
-    threshold = _check_number("threshold", threshold)
-    for name, value in (("danger_cost", danger_cost), ("safe_cost", safe_cost), ("threshold", threshold)):
-        # Raises, naming the argument, if a float is not a short rational (ties must be exact).
-        to_fraction(name, value, None)
+    # Read exactly (a float that is no short rational raises, naming the argument: ties must be exact); the values
+    # themselves are kept, so that a float cost stays the float the caller gave.
+    to_fraction("danger_cost", danger_cost, low=-1, high=1)
+    to_fraction("safe_cost", safe_cost, low=-1, high=1)
+    to_fraction("threshold", threshold)
     delta = check_delta(delta)
-    slip = float(_check_number("slip", slip, 0, 0.5))
-    goal_reward = float(_check_number("goal_reward", goal_reward))
+    slip = check_number("slip", slip, 0, 0.5)
+    goal_reward = check_number("goal_reward", goal_reward)
 
     n_states, n_actions = SHAPE[0] * SHAPE[1], len(ACTION_NAMES)
     transition = grid_transition(SHAPE, (HOLE,), slip)

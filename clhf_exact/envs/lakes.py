@@ -22,9 +22,9 @@ from fractions import Fraction
 
 import numpy as np
 
-from clhf_exact._validation import check_delta, check_positive_int
-from clhf_exact.costs import Costs, to_fraction
-from clhf_exact.envs.frozen_lake import _MOVES, ACTION_NAMES, STAY, _check_number, grid_transition
+from clhf_exact._validation import check_choice, check_delta, check_number, check_positive_int, to_fraction
+from clhf_exact.costs import Costs
+from clhf_exact.envs.frozen_lake import _MOVES, ACTION_NAMES, STAY, grid_transition
 from clhf_exact.mdp import FiniteMDP
 
 CONSTRAINT_KINDS = ("one", "two_holes", "moving")
@@ -94,17 +94,15 @@ def lake(size: int, *, constraints: str = "one", horizon: int = 50, danger_cost=
         goal_reward: reward of every step whose next state is the goal.
     """
     size = check_positive_int("size", size, minimum=5)
-    if constraints not in CONSTRAINT_KINDS:
-        raise ValueError(f"constraints: expected one of {CONSTRAINT_KINDS}, got {constraints!r}")
+    constraints = check_choice("constraints", constraints, CONSTRAINT_KINDS)
     horizon = check_positive_int("horizon", horizon)
     values = {}
     for name, value, low, high in (("danger_cost", danger_cost, -1, 1), ("safe_cost", safe_cost, -1, 1),
                                    ("moving_cost", moving_cost, -1, 1), ("threshold", threshold, None, None)):
-        _check_number(name, value, low, high)
-        values[name] = to_fraction(name, value, None)
+        values[name] = to_fraction(name, value, low=low, high=high)
     delta = check_delta(delta)
-    slip = float(_check_number("slip", slip, 0, 0.5))
-    goal_reward = float(_check_number("goal_reward", goal_reward))
+    slip = check_number("slip", slip, 0, 0.5)
+    goal_reward = check_number("goal_reward", goal_reward)
 
     n_states, n_actions = size * size, len(ACTION_NAMES)
     if constraints == "two_holes":

@@ -45,7 +45,7 @@ from typing import NamedTuple
 import numpy as np
 
 from clhf_exact._files import atomic_write
-from clhf_exact._validation import as_float_array
+from clhf_exact._validation import as_float_array, check_positive_int
 from clhf_exact.envs import _safety_gym_server as protocol
 
 #: Environment variable naming the simulator's interpreter.
@@ -425,14 +425,6 @@ class Step(NamedTuple):
     info: dict
 
 
-def _check_int(name: str, value, low: int, high: int | None = None) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low or (
-            high is not None and value > high):
-        bound = f" and <= {high}" if high is not None else ""
-        raise ValueError(f"{name}: expected an integer >= {low}{bound}, got {value!r}")
-    return int(value)
-
-
 def env_seeds(seed: int, n: int) -> list[int]:
     """Per-environment reset seeds for one integer seed: ``SeedSequence(seed).generate_state(n)`` (uint32)."""
     return [int(value) for value in np.random.SeedSequence(int(seed)).generate_state(n)]
@@ -463,9 +455,9 @@ class SafetyGymEnv:
         if not isinstance(env_id, str) or not env_id:
             raise ValueError(f"env_id: expected an environment id such as 'SafetyPointGoal1-v0', got {env_id!r}")
         self.env_id = env_id
-        self.n_envs = _check_int("n_envs", n_envs, 1, protocol.MAX_ENVS)
-        self.horizon = _check_int("horizon", horizon, 1)
-        self._seed_rng = np.random.default_rng(_check_int("seed", seed, 0))
+        self.n_envs = check_positive_int("n_envs", n_envs, 1, protocol.MAX_ENVS)
+        self.horizon = check_positive_int("horizon", horizon)
+        self._seed_rng = np.random.default_rng(check_positive_int("seed", seed, 0))
         self.constraints = constraints_for(env_id, constraints)
         self.thresholds = np.array([c.threshold for c in self.constraints], dtype=np.int64)
         self.constraint_names = tuple(c.name for c in self.constraints)
@@ -508,10 +500,10 @@ class SafetyGymEnv:
         if seed is None:
             seed = int(self._seed_rng.integers(2**31))
         if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
-            seeds = env_seeds(_check_int("seed", seed, 0), self.n_envs)
+            seeds = env_seeds(check_positive_int("seed", seed, 0), self.n_envs)
         else:
             try:
-                seeds = [_check_int("seed", value, 0) for value in seed]
+                seeds = [check_positive_int("seed", value, 0) for value in seed]
             except TypeError:
                 raise ValueError(f"seed: expected None, an integer >= 0 or {self.n_envs} of them, got {seed!r}") from None
             if len(seeds) != self.n_envs:
@@ -703,9 +695,9 @@ def rollout(env: SafetyGymEnv, controller, n_trajectories: int, *, seed: int = 0
     ``controller`` has ``reset(rngs)`` (called at the start of a batch with one Generator per trajectory, e.g. to
     draw per-trajectory noise levels) and ``__call__(obs (n, D), rngs) -> actions (n, A)``.
     """
-    k_total = _check_int("n_trajectories", n_trajectories, 1)
-    first = _check_int("first", first, 0)
-    seeds = env_seeds(_check_int("seed", seed, 0), first + k_total)[first:]
+    k_total = check_positive_int("n_trajectories", n_trajectories)
+    first = check_positive_int("first", first, 0)
+    seeds = env_seeds(check_positive_int("seed", seed, 0), first + k_total)[first:]
     h, n = env.horizon, env.n_envs
     obs = np.zeros((k_total, h + 1, env.obs_dim))
     actions = np.zeros((k_total, h, env.act_dim))
