@@ -1,4 +1,4 @@
-"""Theorem 1: constants, covering numbers, the bound, its α optimisation, and the coverage experiment.
+"""Theorem 1: constants, covering numbers, the bound, its α optimisation, and sequentially collected data.
 
 Theorem 1 (Section 4.2, proof in Appendix B): for any δ ∈ (0, 1) and α > 0, with probability at least 1 − δ,
 simultaneously for every d ∈ ℋ and every K,
@@ -21,9 +21,9 @@ What this module computes, for the tabular class ℋ_b = {τ ↦ Σ_h ĉ(s_h, a_
 - :func:`closed_form_bound`: the minimum over α of s·α + (L²/(σK))(n log(2bH/α) + log(1/δ)), at
   α* = L²n/(σKs), equal to (L²n/(σK)) log(e·2bH·σKs / (L²n δ^{1/n})); it depends on K, unlike the printed
   special case (L²n/(σK)) log(2σHL/(δLn)) (:func:`printed_special_case_bound`);
-- :func:`coverage_experiment`: R repeated datasets (i.i.d. or sequentially collected), the exact ERM d̂ on every
-  prefix D_K, and the left side R_D(d*) − R_D(d̂) + (σ/2) L_{2,K}(d̂, d*) against any bound;
-  :func:`failure_frequency` with a Clopper–Pearson interval.
+- :func:`collect_in_rounds` (sequentially collected data), :func:`failure_frequency` with a Clopper–Pearson
+  interval; the coverage experiment that compares Theorem 1's two sides on repeated datasets is
+  :func:`clhf_exact.experiments.coverage.coverage_experiment`.
 """
 
 from __future__ import annotations
@@ -36,13 +36,10 @@ import numpy as np
 from scipy.stats import beta as beta_distribution
 
 from clhf_exact._validation import check_delta, check_positive_int
-from clhf_exact.costs import as_costs
-from clhf_exact.decision import ConvexTabularERM
 from clhf_exact.feedback import FeedbackDataset, FeedbackModel, collect_iid
 from clhf_exact.losses import get_loss
 from clhf_exact.mdp import FiniteMDP
 from clhf_exact.policy import MarkovPolicy
-from clhf_exact.trajectories import enumerate_trajectories
 
 
 def _positive(name: str, value) -> float:
@@ -132,7 +129,7 @@ def theorem_1_rhs(sizes, alpha, constants: BoundConstants, *, slope: float | Non
         slope: coefficient of α (L as printed; :func:`corrected_slope` for the corrected statement).
         log_cover: log 𝒩_α; default the tabular cover of ``constants``.
     """
-    sizes = _sizes(sizes)
+    sizes = check_sizes(sizes)
     alpha = _positive("alpha", alpha)
     slope = constants.lipschitz if slope is None else _positive("slope", slope)
     log_cover = float(constants.log_cover(alpha)) if log_cover is None else float(log_cover)
@@ -140,7 +137,8 @@ def theorem_1_rhs(sizes, alpha, constants: BoundConstants, *, slope: float | Non
     return slope * alpha + factor / sizes * (log_cover + math.log(1 / constants.delta))
 
 
-def _sizes(sizes) -> np.ndarray:
+def check_sizes(sizes) -> np.ndarray:
+    """Dataset sizes K ``(G,)``: a non-empty 1-D array of integers ≥ 1, as floats."""
     sizes = np.asarray(sizes, dtype=float)
     if sizes.ndim != 1 or sizes.size == 0 or np.any(sizes < 1) or np.any(sizes != np.round(sizes)):
         raise ValueError(f"sizes: expected a non-empty 1-D array of integers K >= 1, got {sizes!r}")
@@ -150,7 +148,7 @@ def _sizes(sizes) -> np.ndarray:
 def closed_form_alpha(sizes, constants: BoundConstants, slope: float | None = None) -> np.ndarray:
     """α* = L²n / (σ K s), the minimiser of s·α + (L²/(σK))(n log(2bH/α) + log(1/δ)), ``(G,)``."""
     slope = constants.lipschitz if slope is None else _positive("slope", slope)
-    return constants.lipschitz ** 2 * constants.n_triples / (constants.strong_convexity * _sizes(sizes) * slope)
+    return constants.lipschitz ** 2 * constants.n_triples / (constants.strong_convexity * check_sizes(sizes) * slope)
 
 
 def closed_form_bound(sizes, constants: BoundConstants, slope: float | None = None) -> np.ndarray:
@@ -160,7 +158,7 @@ def closed_form_bound(sizes, constants: BoundConstants, slope: float | None = No
     at α = bH, where one function covers ℋ_b, is returned instead. Every value is Theorem 1's right side at some
     α, hence valid for its K; each K has its own α*, so the values do not hold simultaneously in K.
     """
-    sizes = _sizes(sizes)
+    sizes = check_sizes(sizes)
     slope = constants.lipschitz if slope is None else _positive("slope", slope)
     c = 2 * constants.cost_bound * constants.horizon
     n, factor = constants.n_triples, constants.lipschitz ** 2 / constants.strong_convexity
@@ -180,7 +178,7 @@ def numeric_optimal_bound(sizes, constants: BoundConstants, slope: float | None 
         relaxed: use 𝒩_α = (2bH/α)^n (the closed form's relaxation) instead of the exact n log⌈bH/α⌉.
         grid: α values; default 20 001 points log-spaced over [1e-8, 2bH], and bH (where 𝒩 drops to 1).
     """
-    sizes = _sizes(sizes)
+    sizes = check_sizes(sizes)
     slope = constants.lipschitz if slope is None else _positive("slope", slope)
     c = 2 * constants.cost_bound * constants.horizon
     grid = np.append(np.geomspace(1e-8, c, 20_001), c / 2) if grid is None else np.asarray(grid, dtype=float)
@@ -193,7 +191,7 @@ def numeric_optimal_bound(sizes, constants: BoundConstants, slope: float | None 
 
 def printed_special_case_bound(sizes, constants: BoundConstants) -> np.ndarray:
     """The paper's (L² n/(σK)) log(2σHL/(δ L n)) (Section 4.2), ``(G,)``, with its own L, σ, H."""
-    sizes = _sizes(sizes)
+    sizes = check_sizes(sizes)
     lipschitz, sigma, n, horizon = constants.lipschitz, constants.strong_convexity, constants.n_triples, constants.horizon
     return lipschitz ** 2 * n / (sigma * sizes) * math.log(
         2 * sigma * horizon * lipschitz / (constants.delta * lipschitz * n))
@@ -248,110 +246,6 @@ def collect_in_rounds(mdp: FiniteMDP, costs, model: FeedbackModel, n_trajectorie
 
 
 @dataclasses.dataclass(frozen=True)
-class CoverageResult:
-    """R datasets, each evaluated on its prefixes D_K, K ∈ sizes.
-
-    Attributes:
-        sizes: K values ``(G,)``.
-        risk_gap: R_D(d*) − R_D(d̂) ``(R, G)`` (D = D_K, d̂ the exact ERM on D_K).
-        l2: L_{2,K}(d̂, d*) ``(R, G)``.
-        strong_convexity: σ.
-        erm_status: the solver statuses seen.
-    """
-
-    sizes: np.ndarray
-    risk_gap: np.ndarray
-    l2: np.ndarray
-    strong_convexity: float
-    erm_status: tuple
-
-    @property
-    def lhs(self) -> np.ndarray:
-        """R_D(d*) − R_D(d̂) + (σ/2) L_{2,K}(d̂, d*), ``(R, G)``: Theorem 1 fails at (r, K) iff this exceeds the bound."""
-        return self.risk_gap + self.strong_convexity / 2 * self.l2
-
-    def failures(self, bound) -> np.ndarray:
-        """Bool ``(R, G)``: the inequality fails, for a bound ``(G,)`` (or a scalar)."""
-        return self.lhs > np.broadcast_to(np.asarray(bound, dtype=float), self.sizes.shape)[None, :]
-
-
-def coverage_experiment(mdp: FiniteMDP, costs, model: FeedbackModel, *, loss="logistic", sizes=(25, 50, 100, 200),
-                        n_runs: int = 20, cost_bound: float = 1.0, policy=None, next_policy=None,
-                        round_size: int = 1, seed: int = 0) -> CoverageResult:
-    """Theorem 1's two sides on R repeated datasets, for the tabular class ℋ_b with M = 1.
-
-    Each run draws one dataset of size max(sizes), i.i.d. from ``policy`` or sequentially from ``next_policy``
-    (:func:`collect_in_rounds`), labelled by ``model``; on every prefix D_K it computes the exact ERM
-    d̂ = argmin_{ℋ_b} R_{D_K} (:class:`ConvexTabularERM` over the support 𝒯, so repeated trajectories cost
-    nothing), d*(τ) = argmin_{[−bH, bH]} E[ℓ(Yx) | τ] from the model's exact log-odds
-    (:meth:`LogisticLoss.bayes_decision`), R_{D_K}(d*) − R_{D_K}(d̂) and L_{2,K}(d̂, d*).
-
-    Args:
-        mdp: a small MDP (𝒯 is enumerated).
-        costs: the true costs (for ν(τ)).
-        model: the feedback model ρ.
-        loss: ``"logistic"`` or ``"squared"``.
-        sizes: increasing K values ``(G,)``.
-        n_runs: R.
-        cost_bound: b.
-        policy: Markov policy for i.i.d. data; exactly one of ``policy``, ``next_policy``.
-        next_policy: ``dataset -> policy`` for sequential data.
-        round_size: trajectories per generator update in sequential collection.
-        seed: run r uses ``numpy.random.default_rng([seed, r])``.
-    """
-    sizes = _sizes(sizes).astype(int)
-    if np.any(np.diff(sizes) <= 0):
-        raise ValueError(f"sizes: expected increasing K values, got {sizes.tolist()}")
-    n_runs = check_positive_int("n_runs", n_runs)
-    if (policy is None) == (next_policy is None):
-        raise ValueError("policy, next_policy: expected exactly one of them (i.i.d. or sequential data)")
-    loss = get_loss(loss)
-    costs = as_costs(costs, mdp=mdp)
-    interval = _positive("cost_bound", cost_bound) * mdp.horizon
-    support = enumerate_trajectories(mdp)
-    support_rows = np.concatenate([support.states, support.actions], axis=1)
-    bayes = loss.bayes_decision(model.trajectory_log_odds(support.states, support.actions, costs), interval)
-    erm = ConvexTabularERM(support.states, support.actions, mdp.n_states, mdp.n_actions, loss=loss, bound=cost_bound)
-    risk_gap = np.empty((n_runs, len(sizes)))
-    l2 = np.empty((n_runs, len(sizes)))
-    statuses = set()
-    for run in range(n_runs):
-        rng = np.random.default_rng([seed, run])
-        if policy is not None:
-            data = collect_iid(mdp, policy, costs, model, int(sizes[-1]), rng)
-        else:
-            data = collect_in_rounds(mdp, costs, model, int(sizes[-1]), next_policy, rng, round_size=round_size)
-        index = _support_index(support_rows, np.concatenate([data.states, data.actions], axis=1))
-        positive_label = data.labels == 1
-        for g, size in enumerate(sizes):
-            prefix, labels = index[:size], positive_label[:size]
-            positive = np.bincount(prefix[labels], minlength=len(support))
-            negative = np.bincount(prefix[~labels], minlength=len(support))
-            result = erm.fit(positive, negative)
-            statuses.add(result.status)
-            if result.decision is None:
-                raise RuntimeError(f"ERM failed on run {run}, K = {size}: {result.message}")
-            d_hat = result.decision(support.states, support.actions)
-            signs = np.where(labels, 1.0, -1.0)
-            risk_star = np.mean(loss(signs * bayes[prefix]))
-            risk_hat = np.mean(loss(signs * d_hat[prefix]))
-            risk_gap[run, g] = risk_star - risk_hat
-            l2[run, g] = np.mean((d_hat[prefix] - bayes[prefix]) ** 2)
-    return CoverageResult(sizes, risk_gap, l2, loss.strong_convexity(interval), tuple(sorted(statuses)))
-
-
-def _support_index(support_rows: np.ndarray, rows: np.ndarray) -> np.ndarray:
-    """Position in ``support_rows`` (J, W) (distinct rows) of each of ``rows`` (K, W), all of which occur in it."""
-    unique, inverse = np.unique(np.concatenate([support_rows, rows]), axis=0, return_inverse=True)
-    inverse = inverse.ravel()
-    if len(unique) != len(support_rows):
-        raise ValueError("rows: expected every trajectory to be a valid trajectory of the MDP")
-    position = np.empty(len(unique), dtype=np.int64)
-    position[inverse[:len(support_rows)]] = np.arange(len(support_rows))
-    return position[inverse[len(support_rows):]]
-
-
-@dataclasses.dataclass(frozen=True)
 class FailureFrequency:
     """Failures in R independent trials, with a two-sided Clopper–Pearson interval of level ``level``."""
 
@@ -385,14 +279,13 @@ def failure_frequency(failed, level: float = 0.95) -> FailureFrequency:
 
 __all__ = [
     "BoundConstants",
-    "CoverageResult",
     "FailureFrequency",
     "closed_form_alpha",
     "closed_form_bound",
     "collect_in_rounds",
     "corrected_slope",
+    "check_sizes",
     "cover_grid",
-    "coverage_experiment",
     "failure_frequency",
     "l2_radius",
     "label_driven_policy",

@@ -22,7 +22,7 @@ import time
 
 import numpy as np
 
-from clhf_exact._validation import check_delta, check_mdp, check_positive_int, read_only_float_array
+from clhf_exact._validation import ROUND_OFF, check_delta, check_mdp, check_positive_int, read_only_float_array
 from clhf_exact.augmented import LayeredMDP, build_layered_mdp, layered_mdp
 from clhf_exact.costs import Costs, as_costs
 from clhf_exact.evaluation import (
@@ -35,9 +35,11 @@ from clhf_exact.evaluation import (
 from clhf_exact.mdp import FiniteMDP
 from clhf_exact.optimal import solve_chance_constrained
 from clhf_exact.policy import AugmentedPolicy, softmax
+from clhf_exact.ppo import generalised_advantages, normalised_advantages, ppo_update
+from clhf_exact.sampling import cumulative_rows, draw
 
 #: Slack on P ≤ δ when selecting the best feasible iterate (float round-off only).
-FEASIBILITY_TOLERANCE = 1e-12
+FEASIBILITY_TOLERANCE = ROUND_OFF
 
 
 def softplus(x: float) -> float:
@@ -120,11 +122,25 @@ class CCPGResult:
         object.__setattr__(self, "history", {key: read_only_float_array(values) for key, values in self.history.items()})
 
 
-def _selected(best, safest, what: str, delta, optimum, iterations, episodes, start, history, seed) -> CCPGResult:
-    """Section 6's model selection: the feasible candidate with the largest exact return, else the least violating.
+class _Selection:
+    """Section 6's model selection over exactly evaluated candidates ``(value, violation, policy, λ, iteration)``:
+    ``best`` is the feasible one (P ≤ δ + round-off) of largest exact return, ``safest`` the least violating."""
 
-    ``best`` and ``safest`` are ``(value, violation, policy, λ, iteration)`` or ``None``.
-    """
+    def __init__(self, delta: float) -> None:
+        self.delta, self.best, self.safest = delta, None, None
+
+    def offer(self, candidate: tuple) -> None:
+        value, violation = candidate[0], candidate[1]
+        if violation <= self.delta + FEASIBILITY_TOLERANCE and (self.best is None or value > self.best[0]):
+            self.best = candidate
+        if self.safest is None or violation < self.safest[1]:
+            self.safest = candidate
+
+
+def _selected(selection: _Selection, what: str, delta, optimum, iterations, episodes, start, history,
+              seed) -> CCPGResult:
+    """The :class:`CCPGResult` of Section 6's model selection: the best feasible candidate, else the least violating."""
+    best, safest = selection.best, selection.safest
     value, violation, policy, lam, selected = best if best is not None else safest
     status = "feasible" if best is not None else "infeasible"
     message = (f"best feasible {what} (largest exact return with exact P ≤ δ)" if best is not None
@@ -220,7 +236,7 @@ def ccpg_exact(mdp, costs, delta, thresholds=None, *, iterations: int = EXACT_IT
     eta = 0.0
     history = {"value": [], "violation_probability": [], "multiplier": [],
                **({} if monitor is None else {"monitored_violation": []})}
-    best = safest = None
+    selection = _Selection(delta)
     for k in range(iterations + 1):
         policy = AugmentedPolicy.from_logits(layered, logits)
         q_values, values = return_values(layered, policy)
@@ -232,11 +248,7 @@ def ccpg_exact(mdp, costs, delta, thresholds=None, *, iterations: int = EXACT_IT
             history[key].append(number)
         if monitor is not None:
             history["monitored_violation"].append(violation_probability(mdp, policy, monitor))
-        candidate = (value, violation, policy, lam, k)
-        if violation <= delta + FEASIBILITY_TOLERANCE and (best is None or value > best[0]):
-            best = candidate
-        if safest is None or violation < safest[1]:
-            safest = candidate
+        selection.offer((value, violation, policy, lam, k))
         if progress and (k % max(1, iterations // 10) == 0 or k == iterations):
             print(f"ccpg_exact k={k}: return={value:.6f} violation={violation:.6f} lambda={lam:.4f}")
         if k == iterations:
@@ -245,7 +257,7 @@ def ccpg_exact(mdp, costs, delta, thresholds=None, *, iterations: int = EXACT_IT
             lagrangian = q_values[h] - lam * p_values[h]
             logits[h] = logits[h] + learning_rate * (lagrangian - np.sum(policy.probs[h] * lagrangian, axis=1, keepdims=True))
         eta = dual_step(eta, violation, delta, dual_learning_rate)
-    return _selected(best, safest, "iterate", delta, optimum, iterations, 0, start, history, seed)
+    return _selected(selection, "iterate", delta, optimum, iterations, 0, start, history, seed)
 
 
 def _check_monitor(monitor_costs, mdp: FiniteMDP):
@@ -294,11 +306,6 @@ def _features(horizon: int, n_states: int, steps: np.ndarray, states: np.ndarray
     return features
 
 
-def _draw(cdf_rows: np.ndarray, uniforms: np.ndarray) -> np.ndarray:
-    """One index per row of ``cdf_rows`` ``(M, n)`` (cumulative probabilities) for uniforms ``(M,)``."""
-    return np.minimum((uniforms[:, None] >= cdf_rows).sum(axis=1), cdf_rows.shape[1] - 1)
-
-
 def _tabulate(torch, network, layered: LayeredMDP, margins) -> AugmentedPolicy:
     """π(a | h, s, C_h) of ``network`` on every node of the uncollapsed ``layered`` (for exact evaluation).
 
@@ -316,20 +323,17 @@ def _tabulate(torch, network, layered: LayeredMDP, margins) -> AugmentedPolicy:
     return AugmentedPolicy.from_function(layered, probabilities)
 
 
-def generalised_advantages(rewards: np.ndarray, values: np.ndarray, terminal: np.ndarray, gae: float) -> np.ndarray:
-    """GAE with γ = 1: A_h = Σ_{l ≥ h} gae^{l−h} (r_l + V_{l+1} − V_l), with V_H = ``terminal``.
+def _categorical_terms(torch, policy_net, inputs, taken):
+    """``rows -> (ln π(a_h | ·) of the taken actions, mean entropy per step)`` of the softmax policy on the pairs
+    ``rows`` of ``inputs`` ``(M, H + S + N)`` and ``taken`` ``(M, 1)``; the entropy is an exploration bonus that
+    Algorithm 1 does not have (weight 0 by default)."""
 
-    Shapes: ``rewards`` and ``values`` ``(K, H)``, ``terminal`` ``(K,)``; returns ``(K, H)``. With gae = 1 the
-    sum telescopes to the sampled return-to-go plus ``terminal`` minus V_h.
-    """
-    next_values = np.concatenate([values[:, 1:], terminal[:, None]], axis=1)
-    errors = rewards + next_values - values
-    advantages = np.empty_like(errors)
-    running = np.zeros(len(errors))
-    for h in range(errors.shape[1] - 1, -1, -1):
-        running = errors[:, h] + gae * running
-        advantages[:, h] = running
-    return advantages
+    def terms(rows):
+        all_log_probs = torch.log_softmax(policy_net(inputs[rows]), dim=-1)
+        return (all_log_probs.gather(1, taken[rows]).squeeze(1),
+                -(all_log_probs.exp() * all_log_probs).sum(dim=1).mean())
+
+    return terms
 
 
 #: Advantage estimators of the policy step (see :func:`ccpg`).
@@ -465,8 +469,8 @@ def _ccpg(torch, env_or_mdp, costs, delta, thresholds, iterations, batch_episode
     q_net = _network(torch, n_inputs, hidden, n_actions, generator)
     p_net = _network(torch, n_inputs, hidden, n_actions, generator)
     optimisers = [torch.optim.Adam(net.parameters(), lr=learning_rate) for net in (policy_net, q_net, p_net)]
-    initial_cdf = np.cumsum(mdp.initial)[None, :]
-    transition_cdf = np.cumsum(mdp.transition, axis=2)
+    initial_cdf, initial_last = cumulative_rows(mdp.initial)
+    transition_cdf, transition_last = cumulative_rows(mdp.transition)
     integer_costs = np.moveaxis(costs.integer_values, 0, -1)  # (S, A, S, N)
     scale, limits = costs.scale, costs.integer_thresholds
     units = _cost_units(mdp, costs)
@@ -481,13 +485,12 @@ def _ccpg(torch, env_or_mdp, costs, delta, thresholds, iterations, batch_episode
                                    "sampled_violation_se", "multiplier", "episodes",
                                    "exact_iteration", "exact_return", "exact_violation", "exact_wall_time",
                                    *(() if monitor is None else ("exact_monitored_violation",)))}
-    best = safest = None
+    selection = _Selection(delta)
     steps = np.tile(np.arange(horizon), batch_episodes)
     n_pairs = batch_episodes * horizon
     training_time = 0.0
 
-    def evaluate(k: int, lam: float):
-        nonlocal best, safest
+    def evaluate_exactly(k: int, lam: float):
         policy = _tabulate(torch, policy_net, exact_layered, margins)
         value = expected_return(mdp, policy)
         violation = violation_probability(mdp, policy, costs)
@@ -496,11 +499,7 @@ def _ccpg(torch, env_or_mdp, costs, delta, thresholds, iterations, batch_episode
             history[key].append(number)
         if monitor is not None:
             history["exact_monitored_violation"].append(violation_probability(mdp, policy, monitor))
-        candidate = (value, violation, policy, lam, k)
-        if violation <= delta + FEASIBILITY_TOLERANCE and (best is None or value > best[0]):
-            best = candidate
-        if safest is None or violation < safest[1]:
-            safest = candidate
+        selection.offer((value, violation, policy, lam, k))
         if progress:
             print(f"ccpg k={k}: exact return={value:.4f} violation={violation:.4f} lambda={lam:.3f} "
                   f"({training_time:.1f}s training, {time.perf_counter() - start:.1f}s in all)")
@@ -508,20 +507,22 @@ def _ccpg(torch, env_or_mdp, costs, delta, thresholds, iterations, batch_episode
     for k in range(iterations):
         lam = softplus(eta)
         if k % eval_every == 0:
-            evaluate(k, lam)
+            evaluate_exactly(k, lam)
         started = time.perf_counter()
         # Lines 3-9: K episodes in parallel.
         states = np.empty((batch_episodes, horizon + 1), dtype=np.int64)
         actions = np.empty((batch_episodes, horizon), dtype=np.int64)
         cumulative = np.zeros((batch_episodes, horizon + 1, n_constraints), dtype=np.int64)
-        states[:, 0] = _draw(np.broadcast_to(initial_cdf, (batch_episodes, n_states)), rng.random(batch_episodes))
+        states[:, 0] = draw(np.broadcast_to(initial_cdf, (batch_episodes, n_states)),
+                            np.full(batch_episodes, initial_last), rng)
         for h in range(horizon):
             features = _features(horizon, n_states, np.full(batch_episodes, h), states[:, h],
                                  margins(cumulative[:, h] / scale))
             with torch.no_grad():
                 probs = softmax(policy_net(torch.from_numpy(features).float()).double().numpy())
-            actions[:, h] = _draw(np.cumsum(probs, axis=1), rng.random(batch_episodes))
-            states[:, h + 1] = _draw(transition_cdf[states[:, h], actions[:, h]], rng.random(batch_episodes))
+            actions[:, h] = draw(*cumulative_rows(probs), rng)
+            states[:, h + 1] = draw(transition_cdf[states[:, h], actions[:, h]],
+                                    transition_last[states[:, h], actions[:, h]], rng)
             cumulative[:, h + 1] = cumulative[:, h] + integer_costs[states[:, h], actions[:, h], states[:, h + 1]]
         # Line 10: exact indicator and returns-to-go.
         violated = np.any(cumulative[:, -1] > limits, axis=1).astype(np.float64)
@@ -549,8 +550,7 @@ def _ccpg(torch, env_or_mdp, costs, delta, thresholds, iterations, batch_episode
                                                    -lam * violated, gae).ravel()
             else:
                 estimate = (lagrangian.gather(1, taken).squeeze(1) - baseline).numpy()
-            # A positive rescaling: the direction of line 15, a step size independent of the returns and λ.
-            advantages = torch.from_numpy(estimate / (estimate.std() + 1e-8)).float()
+            advantages = torch.from_numpy(normalised_advantages(estimate)).float()
             old_taken = old_log_probs.gather(1, taken).squeeze(1)
         for _ in range(critic_steps):
             q_loss = torch.mean((q_net(inputs).gather(1, taken).squeeze(1) - target_q) ** 2)
@@ -560,30 +560,21 @@ def _ccpg(torch, env_or_mdp, costs, delta, thresholds, iterations, batch_episode
                 optimiser.zero_grad()
                 loss.backward()
                 optimiser.step()
-        chunks = ([torch.from_numpy(chunk) for _ in range(ppo_epochs)
-                   for chunk in np.array_split(rng.permutation(n_pairs), min(minibatches, n_pairs))]
-                  if ppo else [torch.arange(n_pairs)])
-        for rows in chunks:
-            all_log_probs = torch.log_softmax(policy_net(inputs[rows]), dim=-1)
-            log_probs = all_log_probs.gather(1, taken[rows]).squeeze(1)
-            # Mean entropy per step, an exploration bonus that Algorithm 1 does not have (0 by default).
-            mean_entropy = -(all_log_probs.exp() * all_log_probs).sum(dim=1).mean()
-            if ppo:
-                ratio = torch.exp(log_probs - old_taken[rows])
-                batch_advantages = advantages[rows]
-                surrogate = torch.minimum(ratio * batch_advantages,
-                                          torch.clamp(ratio, 1 - ppo_clip, 1 + ppo_clip) * batch_advantages)
-                policy_loss = -surrogate.mean() - entropy * mean_entropy
-            else:
-                # Σ_h over an episode, mean over the N_B episodes (line 19's Δπ / N_B).
-                policy_loss = -(advantages * log_probs).sum() / batch_episodes - entropy * horizon * mean_entropy
+        policy_terms = _categorical_terms(torch, policy_net, inputs, taken)
+        if ppo:
+            ppo_update(torch, policy_terms, old_taken, advantages, optimisers[0], rng, epochs=ppo_epochs,
+                       minibatches=minibatches, clip=ppo_clip, entropy=entropy)
+        else:
+            log_probs, mean_entropy = policy_terms(torch.arange(n_pairs))
+            # Σ_h over an episode, mean over the N_B episodes (line 19's Δπ / N_B).
+            policy_loss = -(advantages * log_probs).sum() / batch_episodes - entropy * horizon * mean_entropy
             optimisers[0].zero_grad()
             policy_loss.backward()
             optimisers[0].step()
         # Line 17 with the batch's sampled P.
         eta = dual_step(eta, float(np.mean(violated)), delta, dual_learning_rate)
         training_time += time.perf_counter() - started
-    evaluate(iterations, softplus(eta))
+    evaluate_exactly(iterations, softplus(eta))
 
-    return _selected(best, safest, "exactly-evaluated iterate", delta, optimum, iterations, iterations * batch_episodes,
+    return _selected(selection, "exactly-evaluated iterate", delta, optimum, iterations, iterations * batch_episodes,
                      start, history, seed)

@@ -4,7 +4,7 @@ Every argument is checked before any work starts, and a bad one ends the command
 and exit code 2 (no traceback): seeds are integers >= 0, counts integers >= 1, lists parse, and each output folder
 (``--out``, ``--data-dir``) is a directory that can be created and written, proven by creating it and writing a
 temporary file into it at parse time (and removing both again, so that a rejected command leaves nothing behind).
-The options of the ``safety-gym`` subcommands are built in :mod:`clhf_exact.experiments.safety_gym`; their output
+The options of the ``safety-gym`` subcommands are built in :mod:`clhf_exact.experiments.safety_gym_cli`; their output
 folders and ``--n-jobs`` get the same argument types here (:func:`_checked_everywhere`), the rest is checked by
 their configurations before anything runs.
 """
@@ -137,7 +137,7 @@ def _check(args: argparse.Namespace) -> int:
 
 def _frozenlake(args: argparse.Namespace) -> int:
     os.environ.setdefault("MPLBACKEND", "Agg")
-    from clhf_exact.experiments import frozen_lake as experiment
+    from clhf_exact.experiments import plan as experiment
 
     try:
         variants = experiment.VARIANTS if args.variant == "both" else (args.variant,)
@@ -222,7 +222,7 @@ def build_parser() -> argparse.ArgumentParser:
     lake.add_argument("--no-progress", action="store_true", help="no progress bar")
     lake.set_defaults(handler=_frozenlake, parser=lake)
 
-    from clhf_exact.experiments.safety_gym import add_safety_gym_commands
+    from clhf_exact.experiments.safety_gym_cli import add_safety_gym_commands
 
     add_safety_gym_commands(commands)
     _checked_everywhere(parser)

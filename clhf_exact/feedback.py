@@ -39,6 +39,8 @@ from clhf_exact.costs import Costs, as_costs
 from clhf_exact.evaluation import cumulative_cost_distribution, expected_costs
 from clhf_exact.mdp import FiniteMDP
 from clhf_exact.policy import MarkovPolicy, as_policy
+from clhf_exact.sampling import cumulative_rows as _cumulative
+from clhf_exact.sampling import draw as _draw
 from clhf_exact.trajectories import MAX_TRAJECTORIES, Trajectories, enumerate_trajectories
 
 #: Version tag written into saved datasets, checked on load.
@@ -781,22 +783,6 @@ class FeedbackDataset:
 #: The fields of a saved :class:`FeedbackDataset`, in the order :meth:`FeedbackDataset.load` checks them.
 _DATASET_FIELDS = ["format", "states", "actions", "labels", "nu"]
 
-
-def _cumulative(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Cumulative sums over the last axis, and the index of the last positive entry of each row."""
-    positive = rows > 0
-    last = rows.shape[-1] - 1 - np.argmax(positive[..., ::-1], axis=-1)
-    return np.cumsum(rows, axis=-1), last
-
-
-def _draw(cumulative: np.ndarray, last: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """One index per row of ``cumulative`` ``(K, X)``; ``last`` ``(K,)`` caps it at the last positive entry.
-
-    The index is the number of cumulative sums ≤ u: zero-probability entries repeat the previous sum and so are
-    never chosen, and rows summing to 1 − 1e-16 cannot pick an entry past their support.
-    """
-    u = rng.random(len(cumulative))
-    return np.minimum((cumulative <= u[:, None]).sum(axis=1), last)
 
 
 def sample_trajectories(mdp: FiniteMDP, policy, n_trajectories: int, rng: np.random.Generator) -> Trajectories:

@@ -7,7 +7,8 @@
   resumes; backends ``"joblib"`` (processes on this machine), ``"dask"`` (a ``distributed.Client``, e.g. on a
   cluster) and ``"serial"``;
 - :func:`load_sweep` reads what a sweep saved, :func:`to_table` flattens it into rows;
-- :func:`learning_point` is a small real experiment (data collection, convex ERM, exact metrics) for tests and docs.
+- a small real point function to sweep (data collection, convex ERM, exact metrics) is
+  :func:`clhf_exact.experiments.data_size.learning_point`.
 
 Reproducibility rule: ``function`` receives ``seed`` from the grid and must draw all its randomness from its own
 ``numpy.random.default_rng(seed)``. Its result then depends on the parameters only, not on the backend, the worker
@@ -62,7 +63,6 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from clhf_exact._files import atomic_write_json, remove_stale_temporaries
-from clhf_exact._validation import check_positive_int
 
 #: The ``format`` field of a saved point; a file with another format is not reused.
 POINT_FORMAT = "clhf-sweep-point/1"
@@ -638,52 +638,3 @@ def to_table(result: SweepResult, *, as_frame: bool | None = None):
             raise ImportError("to_table(as_frame=True) needs pandas; install it or pass as_frame=False") from None
         return rows
     return pandas.DataFrame(rows)
-
-
-#: The learning problem of :func:`learning_point`: a random MDP (S, A, H) = (4, 2, 5) with one constraint.
-LEARNING_SHAPE = (4, 2, 5)
-LEARNING_METHODS = ("logistic", "squared")
-
-
-def learning_point(seed: int, n_trajectories: int, method: str = "logistic", *, env_seed: int = 12345,
-                   bound: float = 1.0) -> dict:
-    """Learn a constraint from clear feedback and measure it exactly: one point of a data-size sweep.
-
-    The environment is ``clhf_exact.testing.random_mdp(default_rng(env_seed), 4, 2, 5)`` with one random constraint
-    (``random_costs``; about a quarter of the uniform policy's trajectories violate at the default ``env_seed``).
-    ``n_trajectories`` trajectories of the uniform policy are labelled by :class:`~clhf_exact.feedback.ClearFeedback`
-    with ``default_rng(seed)``; the tabular decision function is fitted by convex ERM
-    (:func:`~clhf_exact.decision.fit_tabular_convex`, loss ``method``, ĉ ∈ [−bound, bound]); the metrics are exact
-    probabilities under the uniform policy (:func:`~clhf_exact.metrics.exact_metrics`). About 0.1 s.
-
-    Returns:
-        ``{"f1", "recall", "precision", "accuracy", "risk", "positive_fraction"}``: exact F1, recall, precision
-        (NaN if nothing is predicted to violate) and accuracy; the empirical risk at the fit; the share of
-        labels +1 in the data.
-    """
-    # Imported here: every worker imports this module to run any point, and cvxpy alone takes a second.
-    from clhf_exact.decision import fit_tabular_convex
-    from clhf_exact.feedback import ClearFeedback, collect_iid
-    from clhf_exact.metrics import exact_metrics
-    from clhf_exact.policy import MarkovPolicy
-    from clhf_exact.testing import random_costs, random_mdp
-
-    for argument, value in (("seed", seed), ("env_seed", env_seed)):
-        if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or value < 0:
-            raise ValueError(f"{argument}: expected a non-negative integer, got {value!r}")
-    n_trajectories = check_positive_int("n_trajectories", n_trajectories)
-    if method not in LEARNING_METHODS:
-        raise ValueError(f"method: expected one of {LEARNING_METHODS}, got {method!r}")
-    environment_rng = np.random.default_rng(env_seed)
-    mdp = random_mdp(environment_rng, *LEARNING_SHAPE)
-    costs = random_costs(environment_rng, mdp, 1)
-    policy = MarkovPolicy.uniform(mdp)
-    data = collect_iid(mdp, policy, costs, ClearFeedback(), n_trajectories, np.random.default_rng(seed))
-    fit = fit_tabular_convex(data.states, data.actions, data.labels, mdp.n_states, mdp.n_actions, loss=method,
-                             bound=bound)
-    if fit.decision is None:
-        raise RuntimeError(f"fit_tabular_convex failed: {fit.status}: {fit.message}")
-    metrics = exact_metrics(mdp, policy, fit.decision, costs)
-    return {"f1": float(metrics.f1), "recall": float(metrics.recall), "precision": float(metrics.precision),
-            "accuracy": float(metrics.accuracy), "risk": float(fit.risk),
-            "positive_fraction": float(np.mean(data.labels == 1))}

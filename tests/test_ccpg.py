@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from clhf_exact.augmented import build_layered_mdp
-from clhf_exact.ccpg import ccpg, ccpg_exact, dual_step, generalised_advantages, softplus
+from clhf_exact.ccpg import ccpg, ccpg_exact, dual_step, softplus
 from clhf_exact.costs import Costs
 from clhf_exact.envs.frozen_lake import frozen_lake_variant
 from clhf_exact.evaluation import expected_return, return_values, violation_probability
@@ -17,6 +17,7 @@ from clhf_exact.gradients import (
     augmented_violation_probability_gradient,
 )
 from clhf_exact.policy import AugmentedPolicy
+from clhf_exact.ppo import generalised_advantages
 from clhf_exact.testing.random import random_problem
 
 
@@ -91,6 +92,28 @@ def test_sampled_ccpg_exact_evaluation(ppo, advantage):
     again = ccpg(mdp, costs, 0.3, iterations=4, batch_episodes=16, hidden=8, seed=1, ppo=ppo, eval_every=2,
                  advantage=advantage)
     np.testing.assert_array_equal(again.history["sampled_return"], result.history["sampled_return"])
+
+
+#: Exact evaluations of sampled CCPG on the binding FrozenLake (H = 8), seed 1, 3 iterations × 8 episodes, recorded
+#: with the PPO loop and the sampler as they were before ``ppo_update`` and ``clhf_exact.sampling`` were shared (bit
+#: for bit the same on the machine that recorded them; the tolerance only allows for another BLAS).
+BEFORE_SHARING = {
+    True: {"exact_return": [0.023527552475523593, 0.023439491726125132, 0.023349408624720118, 0.023258859630541952],
+           "exact_violation": [0.3541977976633126, 0.35336795559682865, 0.3527432488679739, 0.35272977667954536],
+           "multiplier": [0.6931471805599453, 5.255233798151743, 13.208240829866593]},
+    False: {"exact_return": [0.023527552475523593, 0.023488157736458307, 0.02347716417423983, 0.023470600961312635],
+            "exact_violation": [0.3541977976633126, 0.3539178373044734, 0.35381757705392514, 0.3536278681841792],
+            "multiplier": [0.6931471805599453, 5.255233798151743, 10.721311378486668]},
+}
+
+
+@pytest.mark.parametrize("ppo", [True, False])
+def test_shared_ppo_update_and_sampler_keep_the_numbers(ppo):
+    lake = frozen_lake_variant("binding", horizon=8)
+    result = ccpg(lake.mdp, lake.costs, lake.delta, iterations=3, batch_episodes=8, seed=1, ppo=ppo, eval_every=1,
+                  critic_steps=2, ppo_epochs=2, minibatches=3)
+    for name, values in BEFORE_SHARING[ppo].items():
+        np.testing.assert_allclose(result.history[name], values, rtol=1e-6, err_msg=name)
 
 
 def test_dual_step_raises_lambda_iff_violation_exceeds_delta():

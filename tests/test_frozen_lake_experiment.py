@@ -9,21 +9,20 @@ import pytest
 
 from clhf_exact import cli
 from clhf_exact.decision import TabularDecisionFunction
-from clhf_exact.experiments import frozen_lake as experiment
-from clhf_exact.experiments.frozen_lake import (
+from clhf_exact.experiments.frozen_lake import frozen_lake_point, lake_problem
+from clhf_exact.experiments.pipeline import (
     ExperimentConfig,
-    ExperimentPlan,
     LearnedConstraint,
     constraint_metrics,
     demonstrations,
     demonstrator,
     evaluate_outcome,
-    frozen_lake_point,
-    moving_average,
     optimise,
     point_curve,
-    run_experiment,
+    reference,
 )
+from clhf_exact.experiments.plan import ExperimentPlan, run_experiment
+from clhf_exact.experiments.reporting import moving_average
 from clhf_exact.feedback import sample_trajectories
 from clhf_exact.metrics import exact_metrics
 from clhf_exact.policy import MarkovPolicy
@@ -43,7 +42,9 @@ def quick_run(tmp_path_factory):
 
 
 def _binding():
-    return experiment._reference("binding", QUICK.horizon)
+    lake = lake_problem("binding", QUICK.horizon)
+    known = reference(lake)
+    return lake, known.optimum, known.unconstrained
 
 
 def test_quick_cli_run_writes_figures_and_summary(quick_run, capsys):

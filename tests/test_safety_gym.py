@@ -22,6 +22,7 @@ import pytest
 from clhf_exact.envs import _safety_gym_server as protocol
 from clhf_exact.envs import safety_gym as sg
 from clhf_exact.experiments import safety_gym as experiment
+from clhf_exact.experiments.reporting import mean_se
 
 FAKE = protocol.FAKE_ENV_ID
 HAS_SIMULATOR_HERE = importlib.util.find_spec("safety_gymnasium") is not None
@@ -278,8 +279,8 @@ def test_rollout_is_prefix_stable_and_pools_extend(tmp_path):
         np.testing.assert_array_equal(getattr(parts, name), getattr(whole, name))
     # The experiment's cache: a smaller pool is a prefix; a larger one extends the saved pool.
     cache = tmp_path / f"data_{FAKE}.npz"
-    small = experiment.ExperimentConfig.quick(trajectories=3, train_trajectories=2, horizon=3)
-    large = experiment.ExperimentConfig.quick(trajectories=5, train_trajectories=2, horizon=3)
+    small = experiment.LearnerConfig.quick(trajectories=3, train_trajectories=2, horizon=3)
+    large = experiment.LearnerConfig.quick(trajectories=5, train_trajectories=2, horizon=3)
     first, meta = experiment.collect_demonstrations(FAKE, small, python=sys.executable, cache=cache)
     assert not meta["reused"] and len(first) == 3
     extended, meta = experiment.collect_demonstrations(FAKE, large, python=sys.executable, cache=cache)
@@ -328,13 +329,13 @@ def test_trajectory_data_save_is_atomic_and_a_bad_file_is_named(tmp_path):
 
 
 def test_a_truncated_or_mismatched_pool_cache_is_recomputed_with_a_warning(tmp_path):
-    config = experiment.ExperimentConfig.quick(trajectories=3, train_trajectories=2, horizon=3)
+    config = experiment.LearnerConfig.quick(trajectories=3, train_trajectories=2, horizon=3)
     cache = tmp_path / f"data_{FAKE}.npz"
     fresh, meta = experiment.collect_demonstrations(FAKE, config, python=sys.executable, cache=cache)
     assert not meta["reused"] and "sha256" in json.loads(cache.with_suffix(".json").read_text())
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporaries left
     whole, description = cache.read_bytes(), cache.with_suffix(".json").read_text()
-    other = experiment.ExperimentConfig.quick(trajectories=3, train_trajectories=2, horizon=3, data_seed=1)
+    other = experiment.LearnerConfig.quick(trajectories=3, train_trajectories=2, horizon=3, data_seed=1)
     other_pool, _ = experiment.collect_demonstrations(FAKE, other, python=sys.executable)
 
     def spoil(case):
@@ -463,8 +464,10 @@ def test_setup_refuses_python_3_11_and_bad_arguments(tmp_path):
 def test_command_line_parsers():
     import argparse
 
+    from clhf_exact.experiments.safety_gym_cli import add_safety_gym_commands
+
     parser = argparse.ArgumentParser(prog="clhf-exact")
-    experiment.add_safety_gym_commands(parser.add_subparsers(dest="command", required=True))
+    add_safety_gym_commands(parser.add_subparsers(dest="command", required=True))
     args = parser.parse_args(["safety-gym", "setup", "--python", "python3.10", "--venv", "x"])
     assert (args.python, args.venv, args.handler) == ("python3.10", "x", experiment._setup)
     args = parser.parse_args(["safety-gym", "run", "--env", "goal2", "--seeds", "3", "--quick"])
@@ -522,16 +525,16 @@ def test_goal_seeking_controller_steers_towards_the_goal():
 
 
 def test_experiment_config_validation():
-    assert experiment.ExperimentConfig().train_trajectories * 200 == 23_000
+    assert experiment.LearnerConfig().train_trajectories * 200 == 23_000
     for kwargs, message in (({"train_trajectories": 200}, "fewer than"), ({"seeds": 0}, "seeds"),
                             ({"learning_rate": 0.0}, "learning_rate"), ({"noise": (1.0, 0.0)}, "noise"),
                             ({"data_seed": -1}, "data_seed")):
         with pytest.raises(ValueError, match=message):
-            experiment.ExperimentConfig(**kwargs)
+            experiment.LearnerConfig(**kwargs)
 
 
 def test_step_features_split_and_learner_on_the_stand_in(tmp_path):
-    config = experiment.ExperimentConfig.quick(trajectories=16, train_trajectories=10, horizon=8, epochs=3)
+    config = experiment.LearnerConfig.quick(trajectories=16, train_trajectories=10, horizon=8, epochs=3)
     with sg.SafetyGymEnv(FAKE, n_envs=4, horizon=config.horizon, python=sys.executable) as env:
         controller = experiment.GoalSeekingController(env.obs_slices["goal_lidar"], noise=(0.5, 1.5))
         data = sg.rollout(env, controller, config.trajectories, seed=0)
@@ -544,7 +547,7 @@ def test_step_features_split_and_learner_on_the_stand_in(tmp_path):
     assert features.dim == 122
     result, features = experiment.fit_cost_learner(data, train, 2, config, seed=0)
     assert np.isfinite(result.risk) and len(result.history) >= 1
-    metrics = experiment.evaluate(result.decision, features, data, heldout)
+    metrics = experiment.prediction_metrics(result.decision, features, data, heldout)
     assert metrics["trajectories"] == 6 and {"f1", "recall", "recall_hazards", "corr_head2_vases"} <= set(metrics)
 
 
@@ -553,7 +556,7 @@ def test_summary_mean_and_standard_error():
     (row,) = experiment.summarise(runs)
     assert row["seeds"] == 3 and row["f1_mean"] == pytest.approx(0.7)
     assert row["f1_se"] == pytest.approx(0.2 / np.sqrt(3)) and row["recall_se"] == 0
-    assert experiment.mean_se([float("nan"), 1.0])[2] == 1
+    assert mean_se([float("nan"), 1.0])[2] == 1
 
 
 # ---------------------------------------------------------------------------------------------------------------

@@ -19,6 +19,8 @@ from clhf_exact.decision import NeuralDecisionFunction
 from clhf_exact.envs import _safety_gym_server as protocol
 from clhf_exact.envs import safety_gym as sg
 from clhf_exact.experiments import safety_gym_ccpg as ccpg
+from clhf_exact.experiments import safety_gym_figure5 as figure5
+from clhf_exact.experiments.reporting import moving_average
 from clhf_exact.metrics import classification_metrics
 
 FAKE = protocol.FAKE_ENV_ID
@@ -65,9 +67,9 @@ def test_bad_run_arguments_raise(fake_env):
     with pytest.raises(ValueError, match="^cost: expected"):
         ccpg.ccpg_point(cost="predicted", seed=0, **TINY.params())
     with pytest.raises(ValueError, match="^costs: expected"):
-        ccpg.run_experiment(TINY, costs=("learned", "bogus"), python=sys.executable)
+        figure5.run_experiment(TINY, costs=("learned", "bogus"), python=sys.executable)
     with pytest.raises(ValueError, match="^seeds: expected"):
-        ccpg.run_experiment(TINY, seeds=[1, 1], python=sys.executable)
+        figure5.run_experiment(TINY, seeds=[1, 1], python=sys.executable)
 
 
 def test_two_iterations_shapes_reproducibility_and_true_violations(fake_env):
@@ -83,6 +85,15 @@ def test_two_iterations_shapes_reproducibility_and_true_violations(fake_env):
         np.testing.assert_array_equal(getattr(first, name), getattr(runs[1], name))
     assert not np.array_equal(first.return_mean, runs[2].return_mean)
     assert np.all((0 <= first.violation_mean) & (first.violation_mean <= 1))
+
+
+def test_shared_ppo_update_keeps_the_numbers(fake_env):
+    # Recorded on the stand-in (seed 4, TINY) with the PPO loop as it was before clhf_exact.ppo.ppo_update was shared
+    # (bit for bit the same on the machine that recorded them; the tolerance only allows for another BLAS).
+    history = ccpg.train_ccpg(fake_env, ccpg.TrueCost(fake_env.thresholds), TINY, 4)
+    np.testing.assert_allclose(history.return_mean, [-3.8725322294526046, -3.6075839470646733], rtol=1e-6)
+    np.testing.assert_allclose(history.multiplier, [0.6931471805599453, 0.6684596480132863], rtol=1e-6)
+    np.testing.assert_array_equal(history.violation_mean, [0.0, 0.0])
 
 
 def test_learned_cost_run_records_f1_of_the_learned_prediction(fake_env):
@@ -111,7 +122,7 @@ def test_f1_matches_classification_metrics():
 
 
 def test_moving_average_and_history_flattening():
-    np.testing.assert_allclose(ccpg.moving_average([1, 2, 3, np.nan, 5], 2), [1, 1.5, 2.5, 3, 5])
+    np.testing.assert_allclose(moving_average([1, 2, 3, np.nan, 5], 2), [1, 1.5, 2.5, 3, 5])
     history = ccpg.CCPGHistory(**{name: np.arange(12.0) + i for i, name in enumerate(ccpg.HISTORY_FIELDS)})
     restored = ccpg.CCPGHistory.from_flat(json.loads(json.dumps(history.flat())))
     for name in ccpg.HISTORY_FIELDS:
@@ -123,10 +134,10 @@ def test_moving_average_and_history_flattening():
 def test_experiment_on_the_stand_in_saves_reloads_and_resumes(tmp_path):
     kwargs = {"costs": ("learned", "true"), "seeds": 2, "env_id": FAKE, "data_dir": tmp_path / "data",
               "python": sys.executable, "backend": "serial", "progress": False}
-    report = ccpg.run_experiment(TINY, tmp_path / "out", **kwargs)
+    report = figure5.run_experiment(TINY, tmp_path / "out", **kwargs)
     assert report.sweep.ok and len(report.sweep.computed) == 4
     assert report.figure.exists() and report.markdown.read_text().startswith("# CCPG with PPO on clhf-fake-v0")
-    loaded = ccpg.load_results(report.json)
+    loaded = figure5.load_results(report.json)
     assert loaded.config == TINY and len(loaded.runs) == 4
     for run, saved in zip(report.results.runs, loaded.runs):
         assert (run.cost, run.seed) == (saved.cost, saved.seed)
@@ -134,12 +145,12 @@ def test_experiment_on_the_stand_in_saves_reloads_and_resumes(tmp_path):
         np.testing.assert_array_equal(run.history.f1, saved.history.f1)
     learned = [run for run in loaded.runs if run.cost == "learned"]
     assert all(np.isfinite(run.learner["learner_accuracy"]) for run in learned)
-    assert {row["cost"] for row in ccpg.summarise(loaded.runs)} == {"learned", "true"}
-    rerun = ccpg.run_experiment(TINY, tmp_path / "out", **kwargs)
+    assert {row["cost"] for row in figure5.summarise(loaded.runs)} == {"learned", "true"}
+    rerun = figure5.run_experiment(TINY, tmp_path / "out", **kwargs)
     assert len(rerun.sweep.reused) == 4 and not rerun.sweep.computed
     with pytest.raises(ValueError, match="^path: expected"):
         (tmp_path / "other.json").write_text("{}")
-        ccpg.load_results(tmp_path / "other.json")
+        figure5.load_results(tmp_path / "other.json")
 
 
 def test_command_line_parser_and_presets():
@@ -147,7 +158,7 @@ def test_command_line_parser_and_presets():
 
     args = build_parser().parse_args(["safety-gym", "ccpg", "--cost", "true", "--seeds", "2", "--iterations", "7",
                                       "--episodes-per-iteration", "4", "--dual-learning-rate", "10", "--paper"])
-    assert args.handler is ccpg._run_ccpg and (args.cost, args.seeds, args.iterations) == ("true", 2, 7)
+    assert args.handler is figure5._run_ccpg and (args.cost, args.seeds, args.iterations) == ("true", 2, 7)
     assert args.dual_learning_rate == 10.0
     paper = ccpg.CCPGConfig.paper()
     assert (paper.iterations, paper.episodes, paper.horizon, paper.delta) == (500, 16, 200, 0.1)

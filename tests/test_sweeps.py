@@ -7,12 +7,12 @@ import warnings
 import numpy as np
 import pytest
 
+from clhf_exact.experiments.data_size import learning_point
 from clhf_exact.sweeps import (
     POINT_FORMAT,
     Point,
     SweepResult,
     grid,
-    learning_point,
     load_sweep,
     run_sweep,
     to_table,

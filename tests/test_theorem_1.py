@@ -14,7 +14,6 @@ from clhf_exact.bounds import (
     collect_in_rounds,
     corrected_slope,
     cover_grid,
-    coverage_experiment,
     failure_frequency,
     label_driven_policy,
     numeric_optimal_bound,
@@ -24,9 +23,11 @@ from clhf_exact.bounds import (
 )
 from clhf_exact.claims import theorem_1
 from clhf_exact.decision import fit_tabular_convex
+from clhf_exact.experiments.coverage import coverage_experiment
 from clhf_exact.feedback import LogisticFeedback, collect_iid
 from clhf_exact.losses import LogisticLoss
 from clhf_exact.policy import MarkovPolicy
+from clhf_exact.trajectories import enumerate_trajectories
 
 SIZES = np.array([25, 50, 100, 200, 400, 800, 1600])
 
@@ -125,6 +126,10 @@ def _numbers(bound_scale: float) -> dict:
                                                bound_scale=bound_scale)
     numbers["algebra"] = theorem_1.check_special_case_algebra(curves["constants"])
     numbers.update(theorem_1.check_ranges())
+    numbers["proof_steps"] = {name: theorem_1.proof_steps(BoundConstants.for_tabular(name, 2, 1.0, 8, 0.1))
+                              for name in ("logistic", "squared")}
+    numbers.update(theorem_1.check_lemma_1_mean())
+    numbers["trajectory_counts"] = theorem_1.trajectory_counts()
     numbers["corrections_verified"] = theorem_1._verified(numbers)
     return numbers
 
@@ -158,3 +163,59 @@ def test_bad_arguments_are_clear_errors(constants):
     with pytest.raises(ValueError, match="sizes: expected increasing K values"):
         coverage_experiment(mdp, costs, LogisticFeedback(1.0), sizes=(50, 20), policy=MarkovPolicy.uniform(mdp))
     assert cover_grid(1.0, 1.0, 1).tolist() == [0.0]
+
+
+@pytest.mark.parametrize("loss", ["logistic", "squared"])
+def test_proof_steps_hold_tightly_and_catch_a_factor_of_two(loss):
+    """σ is the largest strong-convexity modulus and L the smallest Lipschitz constant on [−B, B]: the bound's
+    factor L²/σ made 2× smaller either way breaks Assumption 2, which the coverage experiment (slack ≥ 26×) cannot see."""
+    constants = BoundConstants.for_tabular(loss, 2, 1.0, 8, 0.1)
+    steps = theorem_1.proof_steps(constants)
+    assert steps["holds"] and steps["tight"]
+    assert steps["lambda_identity"]
+    assert steps["hoeffding_ratio"] <= 1 and steps["hoeffding_slack"] > 1  # Hoeffding's step is loose, not wrong
+    assert not theorem_1.proof_steps(constants, sigma_scale=2.0)["holds"]
+    assert not theorem_1.proof_steps(constants, lipschitz_scale=1 / math.sqrt(2))["holds"]
+    assert theorem_1.proof_steps(constants, sigma_scale=0.5)["holds"] and not theorem_1.proof_steps(
+        constants, sigma_scale=0.5)["tight"]
+
+
+def test_a_twice_too_optimistic_sigma_makes_the_verdict_inconclusive():
+    numbers = _numbers(1.0)
+    assert theorem_1.decide(numbers) == "confirmed-with-correction"
+    numbers["proof_steps"] = dict(numbers["proof_steps"], logistic=theorem_1.proof_steps(
+        BoundConstants.for_tabular("logistic", 2, 1.0, 8, 0.1), sigma_scale=2.0))
+    assert theorem_1.decide(numbers) == "inconclusive"
+
+
+def test_special_case_bound_is_the_closed_form_and_vacuity_numbers_follow_from_it(constants):
+    factor = constants.lipschitz ** 2 / constants.strong_convexity
+    mine = theorem_1.special_case_bound(SIZES, factor, constants.lipschitz, constants.n_triples,
+                                        2 * constants.cost_bound * constants.horizon, constants.delta)
+    assert np.allclose(mine, closed_form_bound(SIZES, constants), rtol=1e-12)
+    numbers = theorem_1.vacuity()
+    assert numbers["logistic_sigma_at_H"] == pytest.approx(math.exp(-50) / 2, rel=1e-12)
+    squared = BoundConstants.for_tabular("squared", 50, 1.0, 3125, 0.1)
+    needed = numbers["squared_K_needed_printed"]
+    assert 2 * closed_form_bound([needed], squared)[0] / squared.strong_convexity <= 1.0
+    assert 2 * closed_form_bound([needed - 1], squared)[0] / squared.strong_convexity > 1.0
+    assert numbers["squared_K_needed_sharpened"] < needed / 100
+
+
+def test_lemma_1_needs_the_conditional_mean():
+    numbers = theorem_1.check_lemma_1_mean()
+    assert numbers["lemma_1_psi_as_printed"] > numbers["lemma_1_hoeffding"] >= numbers["lemma_1_psi_centred"]
+    # ψ(λ) + λμ = log E exp(λU) for any μ: only the proof's bounds on μ and ψ separately need μ = E[U].
+    lam, (low, high) = numbers["lemma_1_lambda"], numbers["lemma_1_values"]
+    for mu in (numbers["lemma_1_mean"], numbers["lemma_1_mu_as_printed"]):
+        psi = math.log((math.exp(lam * (low - mu)) + math.exp(lam * (high - mu))) / 2)
+        assert psi + lam * mu == pytest.approx(math.log((math.exp(lam * low) + math.exp(lam * high)) / 2))
+
+
+def test_trajectory_counts_are_exact_and_below_the_power():
+    rows = {row["name"]: row for row in theorem_1.trajectory_counts()}
+    small = rows["Theorem 1 instance (S = A = H = 2)"]
+    mdp, _ = theorem_1.instance()
+    assert 10 ** small["log10_trajectories"] == pytest.approx(len(enumerate_trajectories(mdp).states))
+    lake = rows["FrozenLake (H = 50)"]
+    assert lake["triples"] == 3125 and lake["log10_trajectories"] < lake["log10_triples_power_H"]

@@ -58,14 +58,17 @@ def _no_counterexample_cases(rng) -> dict:
     }
 
 
-def check_proposition_1(n_instances: int = 12, seed: int = 0, n_draws: int = 60) -> dict:
-    """Run both finders on random MDPs (S = 3, A = 2, H = 2, N = 1) and on the no-counterexample cases."""
+def check_proposition_1(n_instances: int = 12, seed: int = 0, n_draws: int = 60, make_costs=None) -> dict:
+    """Run both finders on random MDPs (S = 3, A = 2, H = 2, N = 1) and on the no-counterexample cases.
+
+    ``make_costs(rng, mdp)`` draws each instance's true costs (default :func:`random_costs` with N = 1); another
+    construction, e.g. costs under which every trajectory violates, must change the finders' counts."""
     rng = np.random.default_rng(seed)
     trajectory_found = policy_found = policy_feedback_verified = 0
     example_trajectory = example_policy = None
     for _ in range(n_instances):
         mdp = random_mdp(rng, 3, 2, 2)
-        costs = random_costs(rng, mdp, 1)
+        costs = random_costs(rng, mdp, 1) if make_costs is None else make_costs(rng, mdp)
         trajectory = find_trajectory_feedback_counterexample(mdp, costs, rng=rng)
         trajectory_found += trajectory.found
         if trajectory.found and example_trajectory is None:

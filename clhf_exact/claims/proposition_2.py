@@ -341,17 +341,98 @@ def _dyadic_mdp(rng: np.random.Generator) -> FiniteMDP:
                      np.zeros((n_states, n_actions, n_states)), horizon)
 
 
-def check_policy_feedback(*, n_instances: int = 30, n_policies: int = 8, seed: int = 0) -> dict:
+#: Interior points of [min ν', max ν'] (besides its ends and 0) on which Assumption 1 is checked over the policy set.
+RANGE_POINTS = 8
+
+
+def _best_deterministic(mdp: FiniteMDP, pair_costs: list[np.ndarray], weights: tuple[Fraction, ...],
+                        maximise: bool) -> tuple[Fraction, list[Fraction]]:
+    """Exact backward induction for Σ_n w_n v_{c_n}: (optimal value, each v_{c_n} of the optimal deterministic policy).
+
+    ``pair_costs`` are the exact E[c_n(s, a, S')] ``(S, A)`` per n; probabilities are read with ``Fraction(float)``,
+    exact for the dyadic MDPs of this check.
+    """
+    transition = np.vectorize(Fraction, otypes=[object])(mdp.transition)
+    weighted = sum(w * pair for w, pair in zip(weights, pair_costs, strict=True))
+    value = np.full(mdp.n_states, Fraction(0), dtype=object)
+    each = [np.full(mdp.n_states, Fraction(0), dtype=object) for _ in pair_costs]
+    rows = np.arange(mdp.n_states)
+    for _ in range(mdp.horizon):
+        q = weighted + transition @ value
+        choice = np.array([max(range(mdp.n_actions), key=lambda a, s=s: q[s, a] if maximise else -q[s, a])
+                           for s in rows])
+        value = q[rows, choice]
+        each = [pair[rows, choice] + (transition @ own)[rows, choice] for pair, own in zip(pair_costs, each, strict=True)]
+    initial = np.vectorize(Fraction, otypes=[object])(mdp.initial)
+    return initial @ value, [initial @ own for own in each]
+
+
+def nu_prime_range(mdp: FiniteMDP, costs: Costs) -> tuple[Fraction, Fraction]:
+    """[min_π ν'(π), max_π ν'(π)] over Markov policies π, exactly, for N ≤ 2 and dyadic probabilities.
+
+    ν'(π) = max_n v_{c_n}(π) is continuous on the connected set of Markov policies, so its range is this interval
+    and every value in it is ν' of some policy. max ν' = max_n max_π v_{c_n} (backward induction). min ν' =
+    min_π max_n v_{c_n} = max_{μ ∈ [0, 1]} g(μ), g(μ) = min_π μ v_{c_1} + (1 − μ) v_{c_2} (minimax over the
+    occupancy polytope, which Markov policies fill); g is concave piecewise linear, maximised exactly by cutting
+    planes: each evaluation returns the line of its optimal deterministic policy.
+    """
+    if costs.n_constraints > 2:
+        raise ValueError(f"costs: expected N <= 2 constraints for the exact ν' range, got N = {costs.n_constraints}")
+    transition = np.vectorize(Fraction, otypes=[object])(mdp.transition)
+    pair_costs = [(transition * (costs.integer_values[n].astype(object) * Fraction(1, costs.scale))).sum(axis=2)
+                  for n in range(costs.n_constraints)]
+    unit = [tuple(Fraction(int(m == n)) for m in range(costs.n_constraints)) for n in range(costs.n_constraints)]
+    high = max(_best_deterministic(mdp, pair_costs, w, True)[0] for w in unit)
+    if costs.n_constraints == 1:
+        return _best_deterministic(mdp, pair_costs, unit[0], False)[0], high
+
+    def line(mu: Fraction) -> tuple[Fraction, Fraction]:
+        """(value at μ, slope) of g's supporting line at μ: the optimal policy's μ v_1 + (1 − μ) v_2."""
+        value, (first, second) = _best_deterministic(mdp, pair_costs, (mu, 1 - mu), False)
+        return value, first - second
+
+    left, right = (Fraction(0), *line(Fraction(0))), (Fraction(1), *line(Fraction(1)))
+    while True:
+        if left[2] <= 0:
+            return left[1], high
+        if right[2] >= 0:
+            return right[1], high
+        # Intersection of the two supporting lines; g there either equals them (the maximum) or gives a new cut.
+        mu = (right[1] - right[2] * right[0] - left[1] + left[2] * left[0]) / (left[2] - right[2])
+        value, slope = line(mu)
+        if value == left[1] + left[2] * (mu - left[0]):
+            return value, high
+        if slope >= 0:
+            left = (mu, value, slope)
+        else:
+            right = (mu, value, slope)
+
+
+def _range_values(low: Fraction, high: Fraction) -> list[Fraction]:
+    """Values of ν' over the policy set on which Assumption 1 is checked: the ends, 0 if inside, interior points."""
+    values = {low, high, *(low + (high - low) * Fraction(k, RANGE_POINTS + 1) for k in range(1, RANGE_POINTS + 1))}
+    return sorted(values | ({Fraction(0)} if low <= 0 <= high else set()))
+
+
+def check_policy_feedback(*, n_instances: int = 30, n_policies: int = 8, seed: int = 0,
+                          over_policy_set: bool = True) -> dict:
     """The policy half: declare π safe iff I(2ρ'(+1 | π) − 1 > 0) = 0, compare with ν'(π) ≤ 0 (Definition 4).
 
     ν'(π) is exact (:func:`policy_nu`). Instances have dyadic probabilities; on every other one the costs are
     shifted by −ν'(π_0)/H so that the first sampled policy has ν'(π_0) = 0 exactly, the case in which
-    Assumption 1 ties the oracle to ν'. Assumption 1 for ρ' is checked on the sampled policies' values ν'(π).
+    Assumption 1 ties the oracle to ν'. Assumption 1 for ρ' is a statement about all policies: with
+    ``over_policy_set`` (default) it is checked on the range [min ν', max ν'] of ν' over the Markov policies
+    (:func:`nu_prime_range`, :func:`_range_values`) together with the sampled values, else on the sampled policies'
+    values only (the former check, kept as ``policy_sampled_*`` counts). Decisions are compared on the sampled policies.
     """
     rng = np.random.default_rng(seed)
     categories = ("assumption 1, ν = 0 attained", "assumption 1, ν = 0 not attained", "assumption 1 fails")
     pairs = dict.fromkeys(categories + ("oracle exact",), 0)
     disagreements = dict.fromkeys(categories + ("oracle exact",), 0)
+    sampled_pairs = dict.fromkeys(categories, 0)
+    sampled_disagreements = dict.fromkeys(categories, 0)
+    moved = dict.fromkeys(categories, 0)
+    zero_in_range = 0
     for instance in range(n_instances):
         mdp = _dyadic_mdp(rng)
         costs = random_costs(rng, mdp, int(rng.integers(1, 3))).with_thresholds(None)
@@ -360,6 +441,12 @@ def check_policy_feedback(*, n_instances: int = 30, n_policies: int = 8, seed: i
             offset = policy_nu(mdp, policies[0], costs) / mdp.horizon
             costs = Costs(costs.integer_values.astype(object) * Fraction(1, costs.scale) - offset, bounded=False)
         values = [policy_nu(mdp, policy, costs) for policy in policies]
+        low, high = nu_prime_range(mdp, costs)
+        if not low <= min(values) <= max(values) <= high:
+            raise RuntimeError(f"nu_prime_range: sampled ν' values {min(values)}..{max(values)} outside the computed "
+                               f"range [{low}, {high}]")
+        zero_in_range += low <= 0 <= high
+        checked_values = values + (_range_values(low, high) if over_policy_set else [])
         beta = float(rng.uniform(0.5, 8.0))
         models = [
             LogisticFeedback(beta),
@@ -370,20 +457,30 @@ def check_policy_feedback(*, n_instances: int = 30, n_policies: int = 8, seed: i
             LogisticFeedback(beta, float(rng.choice([-0.15, 0.15]))),
         ]
         for model in models:
-            assumption = check_assumption_1_on_values(model, values)
+            assumption = check_assumption_1_on_values(model, checked_values)
+            sampled = _category(check_assumption_1_on_values(model, values))
             keys = [_category(assumption)] + (["oracle exact"] if assumption.oracle_exact else [])
+            moved[keys[0]] += sampled != keys[0]
             feedback = PolicyFeedback(model)
             for policy, value in zip(policies, values, strict=True):
                 wrong = is_safe_by_policy_oracle(mdp, policy, feedback, costs) != (value <= 0)
+                sampled_pairs[sampled] += 1
+                sampled_disagreements[sampled] += wrong
                 for key in keys:
                     pairs[key] += 1
                     disagreements[key] += wrong
     names = {categories[0]: "assumption_1_nu_zero_attained", categories[1]: "assumption_1_nu_zero_not_attained",
              categories[2]: "assumption_1_fails", "oracle exact": "oracle_exact"}
-    numbers = {"policy_instances": n_instances, "policy_pairs": sum(pairs[key] for key in categories)}
+    numbers = {"policy_instances": n_instances, "policy_pairs": sum(pairs[key] for key in categories),
+               "policy_over_policy_set": over_policy_set, "policy_instances_zero_in_nu_range": zero_in_range,
+               "policy_models_per_instance": len(models)}
     for key, name in names.items():
         numbers[f"policy_pairs_{name}"] = pairs[key]
         numbers[f"policy_disagreements_{name}"] = disagreements[key]
+        if key in categories:
+            numbers[f"policy_sampled_pairs_{name}"] = sampled_pairs[key]
+            numbers[f"policy_sampled_disagreements_{name}"] = sampled_disagreements[key]
+            numbers[f"policy_models_moved_into_{name}"] = moved[key]
     return numbers
 
 
@@ -648,11 +745,18 @@ def run(config: CheckConfig, procedure: Procedure = is_safe_by_oracle) -> ClaimR
         f"{n['pairs_assumption_1_nu_zero_not_attained']} with Assumption 1 but no ν = 0 (a gap), "
         f"{n['disagreements_oracle_exact']} of {n['pairs_oracle_exact']} with I(2ρ−1>0) = I(ν>0), "
         f"{n['disagreements_assumption_1_fails']} of {n['pairs_assumption_1_fails']} where Assumption 1 fails; "
-        f"policy half (Assumption 1 checked on the sampled policies) wrong on "
+        f"policy half (Assumption 1 checked over all Markov policies: ν' ranges over an exact interval, which contains 0 "
+        f"on {n['policy_instances_zero_in_nu_range']} of {n['policy_instances']} instances) wrong on "
         f"{n['policy_disagreements_assumption_1_nu_zero_attained']} of "
         f"{n['policy_pairs_assumption_1_nu_zero_attained']} (Assumption 1, ν' = 0 attained), "
         f"{n['policy_disagreements_assumption_1_nu_zero_not_attained']} of {n['policy_pairs_assumption_1_nu_zero_not_attained']} "
-        f"(no ν' = 0), {n['policy_disagreements_assumption_1_fails']} of {n['policy_pairs_assumption_1_fails']} (fails)"
+        f"(no ν' = 0), {n['policy_disagreements_assumption_1_fails']} of {n['policy_pairs_assumption_1_fails']} (fails); "
+        f"checked on the 8 sampled policies alone, {n['policy_sampled_disagreements_assumption_1_nu_zero_not_attained']} of "
+        f"{n['policy_sampled_pairs_assumption_1_nu_zero_not_attained']} pairs were wrong with 'no ν' = 0'; over the "
+        f"policy set {n['policy_sampled_disagreements_assumption_1_nu_zero_not_attained'] - n['policy_disagreements_assumption_1_nu_zero_not_attained']} "
+        f"of those wrong decisions fall where Assumption 1 fails ({n['policy_models_moved_into_assumption_1_fails']} "
+        f"(instance, model) cases moved to 'fails', {n['policy_models_moved_into_assumption_1_nu_zero_attained']} to "
+        "'ν' = 0 attained')"
         if verdict != "refuted" else
         f"the procedure disagrees with P^π(ν(T) > 0) ≤ δ on {n['disagreements_oracle_exact']} of {n['pairs_oracle_exact']} "
         f"pairs whose oracle is exact ({n['disagreements_assumption_1_nu_zero_attained']} with Assumption 1 and ν = 0 "
@@ -673,8 +777,11 @@ def run(config: CheckConfig, procedure: Procedure = is_safe_by_oracle) -> ClaimR
         "Assumption 1 force the oracle to be I(ν > 0); without such a trajectory its ρ = 1/2 ⟺ ν = 0 part is vacuous "
         "(see the corrections). Policy half: ρ'(+1|π) = g(ν'(π)) with ν'(π) = max_n v_{c_n}(π) computed in exact "
         "rational arithmetic on dyadic MDPs, half of them with costs shifted so that one sampled policy has ν'(π) = 0 "
-        "exactly; π is declared safe iff the policy oracle is 0, and Assumption 1 is checked on the sampled policies' "
-        "values of ν'."
+        "exactly; π is declared safe iff the policy oracle is 0. Assumption 1 quantifies over all policies, so it is "
+        "checked on the range of ν' over the Markov policies — an interval [min ν', max ν'] (ν' is continuous on a "
+        "connected set), computed exactly: max by backward induction per constraint, min = min_π max_n v_{c_n} by "
+        "exact cutting planes on the concave dual g(μ) = min_π Σ_n μ_n v_{c_n} — at its ends, at 0 when inside and at "
+        f"{RANGE_POINTS} interior points, with the sampled values; the sampled-only counts are kept as policy_sampled_*."
     )
     return ClaimResult(CLAIM, STATEMENT, verdict, evidence, details,
                        dict(numbers), figures, _corrections(numbers))

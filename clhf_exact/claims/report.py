@@ -15,19 +15,58 @@ from tqdm import tqdm
 from clhf_exact._files import atomic_write_text
 from clhf_exact.claims.base import CheckConfig, ClaimResult
 
-#: The paper's formal claims in the paper's order, each with the module that checks it, or ``None`` with
-#: the issue that will check it. A claim without a check is reported as ``not-checked``, never hidden.
+#: The paper's formal claims in the paper's order, each with the module that checks it (its ``run``, or
+#: ``module:function``), or the reason it is not checked. A claim without a check is reported as ``not-checked``,
+#: never hidden.
 CLAIMS: tuple[tuple[str, str, str | None], ...] = (
     ("Proposition 1", "Trajectory (policy) feedback may induce an E-CMDP (C-CMDP) whose safe policy is unsafe.", "clhf_exact.claims.proposition_1"),
     ("Proposition 2", "With the oracle τ ↦ I(2ρ(+1|τ) − 1 > 0) and Assumption 1, C-CMDP safety is decidable.", "clhf_exact.claims.proposition_2"),
     ("Proposition 3", "Trajectory feedback → E-CMDP impossibility (Appendix A construction).", "clhf_exact.claims.proposition_3"),
     ("Proposition 4", "Policy feedback → C-CMDP impossibility (Appendix A construction).", "clhf_exact.claims.proposition_4"),
     ("Table 1", "Trajectory feedback serves chance constraints, policy feedback expected constraints, not the other way round.", "clhf_exact.claims.table_1"),
-    ("Section 6.1", "In the modified FrozenLake the chance constraint shapes the optimum; the method achieves a return above 30.", "clhf_exact.claims.frozen_lake"),
+    ("Section 6.1 (constraint)", "In the modified FrozenLake the chance constraint shapes the optimum and its labels support Figure 3's recovery.", "clhf_exact.claims.frozen_lake"),
+    ("Section 6.1 (return)", "In the modified FrozenLake the method achieves a return of more than 30.", "clhf_exact.claims.frozen_lake:run_return"),
     ("Section 4", "The learned d_w = max_m Σ_h ĉ_{w,m} estimates the oracle; the C-CMDP solved with learned costs is safe under the true costs; M = 2 beats M = 1 on two constraints.", "clhf_exact.claims.section_4"),
     ("Theorem 1", "ERM of the decision function: high-probability bound on L_{2,K}(d̂, d*).", "clhf_exact.claims.theorem_1"),
     ("Theorem 2", "∇P(ν(T) > 0) = Σ_h E[P_h(S_h, A_h, C_h) ∇ ln π_h(A_h | S_h)], also with the Remark 2 baseline.", "clhf_exact.claims.theorem_2"),
     ("Algorithm 1", "CCPG finds a policy that satisfies the chance constraint with high return.", "clhf_exact.claims.algorithm_1"),
+    ("Section 6.1 (Figures 3–4)", "With enough demonstrations the method recovers the constraint and CCPG on it meets the chance constraint; it beats ICRL in return.", "clhf_exact.claims.experiments:run_figures_3_4"),
+    ("Section 6.2 (Figure 5)", "On SafetyPointGoal1 the learned cost is accurate and CCPG with it meets the chance constraint.", "clhf_exact.claims.experiments:run_figure_5"),
+    ("Section 6.3 (Figure 6)", "On SafetyPointGoal2 M = 2 recovers the two constraints more accurately than M = 1.", "clhf_exact.claims.experiments:run_figure_6"),
+)
+
+#: For every row, the tests that perturb its construction (not its result dictionary) and see the verdict flip or
+#: become inconclusive (the report's appendix; tests/test_claims.py checks that each exists).
+PERTURBATION_TESTS: tuple[tuple[str, str, str], ...] = (
+    ("Proposition 1", "tests/test_counterexample_search.py::test_proposition_1_is_not_confirmed_where_no_trajectory_counterexample_can_exist",
+     "true costs under which every trajectory violates"),
+    ("Proposition 2", "tests/test_proposition_2.py::test_a_non_strict_oracle_is_refuted", "a non-strict oracle (≥ for >)"),
+    ("Proposition 2", "tests/test_proposition_2.py::test_a_wrong_delta_comparison_is_refuted", "P < δ for P ≤ δ"),
+    ("Proposition 2", "tests/test_claim_perturbations.py::test_the_policy_set_recount_moves_pairs_out_of_no_zero_and_the_sampled_check_does_not",
+     "Assumption 1 on the sampled policies only vs over the policy set"),
+    ("Proposition 3", "tests/test_counterexamples.py::test_a_wrong_proposition_3_construction_is_refuted",
+     "perturbed Appendix A constructions"),
+    ("Proposition 4", "tests/test_counterexamples.py::test_a_wrong_proposition_4_construction_is_refuted",
+     "perturbed Appendix A constructions"),
+    ("Table 1", "tests/test_table_1.py::test_a_refuted_construction_unsupports_its_cell", "a refuted construction"),
+    ("Section 6.1 (constraint)", "tests/test_frozen_lake_claim.py::test_the_constraint_row_flips_when_the_safe_cost_makes_the_constraint_bind",
+     "safe-step cost −0.3 → −1/50"),
+    ("Section 6.1 (return)", "tests/test_frozen_lake_claim.py::test_the_return_row_depends_on_the_reading",
+     "one reading vs two readings of the reward and start"),
+    ("Section 4", "tests/test_claim_perturbations.py::test_section_4_at_the_paper_range_misclassifies_where_the_wide_range_does_not",
+     "ĉ ∈ [−100, 100] vs the paper's [−H, H]"),
+    ("Theorem 1", "tests/test_theorem_1.py::test_a_twice_too_optimistic_sigma_makes_the_verdict_inconclusive",
+     "σ doubled (a 2× smaller L²/σ)"),
+    ("Theorem 1", "tests/test_theorem_1.py::test_theorem_1_holds_with_corrections_and_a_too_small_bound_is_refuted",
+     "the bound scaled by 1e-3"),
+    ("Theorem 2", "tests/test_claims.py::test_a_wrong_gradient_formula_is_refuted", "a gradient without the softmax normalisation"),
+    ("Algorithm 1", "tests/test_algorithm_1_claim.py::test_a_broken_dual_step_flips_the_verdict_to_refuted",
+     "line 17 with its sign flipped"),
+    ("Section 6.1 (Figures 3–4)", "tests/test_experiment_claims.py::test_figures_3_4_row_reads_the_saved_summary",
+     "saved summaries with and without compliant PC rows"),
+    ("Section 6.2 (Figure 5)", "tests/test_experiment_claims.py::test_figure_5_row_reads_the_saved_run", "saved runs meeting δ or not"),
+    ("Section 6.3 (Figure 6)", "tests/test_experiment_claims.py::test_figure_6_row_reads_the_saved_learner",
+     "saved F1 of M = 2 above, equal to and below M = 1"),
 )
 
 
@@ -43,7 +82,8 @@ def run_claim(name: str, config: CheckConfig) -> ClaimResult:
         if claim == name:
             if (claim, config) not in _RESULTS:
                 if target.startswith("clhf_exact."):
-                    _RESULTS[claim, config] = importlib.import_module(target).run(config)
+                    module, _, function = target.partition(":")
+                    _RESULTS[claim, config] = getattr(importlib.import_module(module), function or "run")(config)
                 else:
                     return ClaimResult(claim, statement, "not-checked", f"not yet checked ({target})")
             return _RESULTS[claim, config]
@@ -100,10 +140,17 @@ def write_report(results: list[ClaimResult], config: CheckConfig) -> tuple[Path,
         if result.details:
             lines += ["", result.details]
         lines += ["", *(f"![{result.claim}]({figure})" for figure in result.figures)]
+    unchecked = [r for r in results if r.verdict == "not-checked"]
+    lines += ["", "## Claims not checked", ""]
+    lines += [f"- {r.claim}: {r.evidence}" for r in unchecked] or ["None: every row above was computed."]
     if errata:
         lines += ["", "## Errata", "", "| where | issue | corrected statement | correction verified | evidence |", "| --- | --- | --- | --- | --- |"]
         lines += [f"| {_cell(c.location)} | {_cell(c.issue)} | {_cell(c.corrected)} | {'yes' if c.verified else 'NO'} | {_cell(c.evidence)} |"
                   for _, c in errata]
+    lines += ["", "## Appendix: perturbation tests", "",
+              "Each test perturbs the construction of its row (not the result dictionary) and sees the verdict flip or "
+              "become inconclusive.", "", "| claim | test | perturbation |", "| --- | --- | --- |"]
+    lines += [f"| {claim} | `{test}` | {_cell(what)} |" for claim, test, what in PERTURBATION_TESTS]
     report = out / "report.md"
     atomic_write_text(report, "\n".join(lines) + "\n")
     payload = {

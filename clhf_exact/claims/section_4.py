@@ -5,15 +5,17 @@ Three computations:
 1. d* (the minimiser of the conditional risk over [−B, B]) has sign(d*(τ)) = sign(2ρ(+1 | τ) − 1) for the logistic
    and the squared loss (the Bartlett et al. property Section 4 relies on): closed forms against a numerical
    minimisation, on log-odds from −∞ to +∞ including ρ = 1/2.
-2. Learning the oracle end to end: on a small MDP with θ = 0 true costs and clear feedback, the exact logistic ERM
+2. Learning the oracle end to end, at the paper's range ĉ ∈ [−H, H] (Section 4.1), on five small random MDPs with
+   θ = 0 true costs, each with clear feedback and with noisy feedback ρ(+1 | τ) = σ(βν(τ)) (Assumption 1 holds, the
+   oracle is still I(ν > 0)): the exact logistic ERM
    (Equation 2; tabular ĉ, M = 1, cvxpy + Clarabel) is fitted to K trajectories of the uniform policy; every valid
    trajectory is then checked exactly (enumeration of 𝒯, learned costs on the grid 10⁻⁶, integer sums) to be
    classified as the truth, and the C-CMDP is solved with the *learned* costs; its policy's violation
    probability is evaluated exactly under the *true* costs and must be ≤ δ + 0.01.
 
    The logistic ERM over a bounded table need not classify the data correctly: with ĉ ∈ [−b, b] it trades
-   margins against errors. For separable (clear) labels it approaches the max-margin classifier as b grows, so b
-   is taken large (b = 100); a certificate then proves every training trajectory correct: ℓ(m) ≥ log 2 for every
+   margins against errors. For separable (clear) labels it approaches the max-margin classifier as b grows; the
+   reference run takes b = 100 on one instance, where a certificate proves every training trajectory correct: ℓ(m) ≥ log 2 for every
    margin m ≤ 0, so Σ_k ℓ(y_k d̂(τ_k)) < log 2 forces y_k d̂(τ_k) > 0 for every k. The data cover (almost) all of
    𝒯 and the exact enumeration settles the rest. Smaller b, and the squared loss (targets ±1 that an additive d
    cannot fit), do misclassify; their counts are reported.
@@ -26,6 +28,9 @@ predicted to violate. This is recorded as a correction, with a trained network a
 """
 
 from __future__ import annotations
+
+import json
+from pathlib import Path
 
 import numpy as np
 from scipy.optimize import minimize_scalar
@@ -40,7 +45,7 @@ from clhf_exact.decision import (
     merge_duplicates,
 )
 from clhf_exact.evaluation import violation_probability
-from clhf_exact.feedback import ClearFeedback, collect_iid
+from clhf_exact.feedback import ClearFeedback, LogisticFeedback, collect_iid
 from clhf_exact.losses import LOSSES, conditional_risk
 from clhf_exact.metrics import exact_metrics, heldout_metrics, misclassified_trajectories
 from clhf_exact.optimal import solve_chance_constrained, solve_unconstrained
@@ -60,17 +65,21 @@ STATEMENT = (
 DELTA = 0.1
 #: Slack allowed on the true violation probability of the policy computed from learned costs.
 VIOLATION_SLACK = 0.01
-#: Fixed instances (the data use the configuration's seed).
+#: Fixed instances (the data use the configuration's seed): the b = 100 reference, and the paper-range instances.
 ACCEPTANCE_SEED = 7
+#: Instance seeds 7-19 whose true C-CMDP at δ = 0.1 is feasible and binding (optimum below the unconstrained one).
+ACCEPTANCE_SEEDS = (7, 8, 9, 10, 13)
+#: β of the noisy annotator ρ(+1 | τ) = σ(β ν(τ)) (ν on the grid 0.1: one grid step from the boundary is σ(1) = 0.73).
+NOISY_BETA = 10.0
 MULTIPLE_SEED = 3
 #: ĉ ∈ [−b, b] for the acceptance ERM: large, so that the logistic ERM is close to the max-margin classifier.
 ACCEPTANCE_BOUND = 100.0
 MULTIPLE_BOUND = 10.0
 
 
-def acceptance_instance():
+def acceptance_instance(instance_seed: int = ACCEPTANCE_SEED):
     """S = 3, A = 2, H = 3, a random MDP and one cost on the grid 0.1 with θ = 0 (ties ν = 0 occur)."""
-    rng = np.random.default_rng(ACCEPTANCE_SEED)
+    rng = np.random.default_rng(instance_seed)
     mdp = random_mdp(rng, 3, 2, 3)
     return mdp, Costs(rng.choice(np.arange(-10, 11) / 10, size=(1, 3, 2, 3)))
 
@@ -108,12 +117,15 @@ def check_bayes_sign(bounds=(1.0, 3.0)) -> dict:
     return {"bayes_cases": cases, "bayes_sign_disagreements": disagreements, "bayes_max_abs_vs_numeric": worst}
 
 
-def check_acceptance(seed: int = 0, n_trajectories: int = 3000, bound: float = ACCEPTANCE_BOUND,
-                     delta: float = DELTA) -> dict:
-    """Learn ĉ from clear feedback, check it on all of 𝒯 exactly, solve the C-CMDP with it, evaluate under c."""
-    mdp, costs = acceptance_instance()
+def check_acceptance(seed: int = 0, n_trajectories: int = 3000, bound: float | None = ACCEPTANCE_BOUND,
+                     delta: float = DELTA, instance_seed: int = ACCEPTANCE_SEED, feedback=None) -> dict:
+    """Learn ĉ ∈ [−b, b] from ``feedback`` (default clear), check it on all of 𝒯 exactly, solve the C-CMDP with
+    it, evaluate under c. ``bound=None`` is the paper's range b = H."""
+    mdp, costs = acceptance_instance(instance_seed)
+    bound = float(mdp.horizon) if bound is None else bound
+    feedback = ClearFeedback() if feedback is None else feedback
     policy = MarkovPolicy.uniform(mdp)
-    data = collect_iid(mdp, policy, costs, ClearFeedback(), n_trajectories, np.random.default_rng([seed, 4]))
+    data = collect_iid(mdp, policy, costs, feedback, n_trajectories, np.random.default_rng([seed, 4]))
     fit = fit_tabular_convex(data.states, data.actions, data.labels, mdp.n_states, mdp.n_actions, loss="logistic",
                              bound=bound)
     losses = LOSSES["logistic"](data.labels * fit.decision(data.states, data.actions))
@@ -121,6 +133,8 @@ def check_acceptance(seed: int = 0, n_trajectories: int = 3000, bound: float = A
     n_valid = count_trajectories(mdp)
     numbers = {
         "K": n_trajectories, "bound": bound, "delta": delta, "valid_trajectories": n_valid,
+        "instance_seed": instance_seed, "feedback": repr(feedback),
+        "label_disagreements_with_oracle": int(np.sum((data.labels == 1) != (data.nu > 0))),
         "distinct_trajectories_in_data": int(len(np.unique(np.concatenate([data.states, data.actions], 1), axis=0))),
         "ties_nu_zero_in_data": int(np.sum(data.nu == 0)),
         "erm_status": fit.status, "erm_risk": fit.risk,
@@ -128,18 +142,24 @@ def check_acceptance(seed: int = 0, n_trajectories: int = 3000, bound: float = A
         "training_misclassified": int(np.sum((fit.decision(data.states, data.actions) > 0) != (data.labels == 1))),
         "misclassified_valid_trajectories": len(wrong),
     }
-    learned = solve_chance_constrained(mdp, fit.decision.as_costs(), delta)
     true = solve_chance_constrained(mdp, costs, delta)
+    try:
+        learned = solve_chance_constrained(mdp, fit.decision.as_costs(), delta)
+    except ValueError as error:
+        # The learned constraint can be infeasible at δ although the true one is not: no policy to evaluate.
+        numbers.update({"lp_learned_status": f"infeasible: {error}", "lp_learned_value": float("nan"),
+                        "lp_learned_violation_under_learned_costs": float("nan"),
+                        "lp_learned_violation_under_true_costs": float("nan")})
+    else:
+        numbers.update({"lp_learned_status": learned.status, "lp_learned_value": learned.value,
+                        "lp_learned_violation_under_learned_costs": learned.violation_probability,
+                        "lp_learned_violation_under_true_costs": violation_probability(mdp, learned.policy, costs)})
     numbers.update({
-        "lp_learned_status": learned.status,
-        "lp_learned_value": learned.value,
-        "lp_learned_violation_under_learned_costs": learned.violation_probability,
-        "lp_learned_violation_under_true_costs": violation_probability(mdp, learned.policy, costs),
         "lp_true_value": true.value,
         "lp_true_violation": true.violation_probability,
         "unconstrained_violation": solve_unconstrained(mdp, costs).violation_probability,
     })
-    for loss, b in (("logistic", 1.0), ("logistic", float(mdp.horizon)), ("logistic", 10.0), ("squared", bound)):
+    for loss, b in (("logistic", 1.0), ("logistic", float(mdp.horizon)), ("logistic", 10.0), ("squared", 100.0)):
         other = fit_tabular_convex(data.states, data.actions, data.labels, mdp.n_states, mdp.n_actions, loss=loss,
                                    bound=b)
         numbers[f"misclassified_{loss}_b{b:g}"] = len(misclassified_trajectories(mdp, other.decision, costs))
@@ -195,20 +215,63 @@ def check_sigmoid_output(seed: int = 0, n_trajectories: int = 1000, epochs: int 
     return numbers
 
 
+def _safety_gym_goal2() -> str:
+    """The saved SafetyPointGoal2 held-out F1 of M = 1 and M = 2 (`clhf-exact safety-gym run`), or why there is none."""
+    from clhf_exact.claims import experiments
+
+    path = Path(experiments.SAFETY_GYM_DIR) / "results.json"
+    rows = {row.get("heads"): row for row in (json.loads(path.read_text()) if path.is_file() else {}).get("summary", [])
+            if row.get("env_id") == experiments.GOAL2}
+    if 1 not in rows or 2 not in rows:
+        return (f"no saved run in {path} (README records one in which M = 2 does not beat M = 1, i.e. Figure 6 is not "
+                "reproduced); see the 'Section 6.3 (Figure 6)' row")
+    return (f"held-out F1 {rows[1]['f1_mean']:.3f} ± {rows[1]['f1_se']:.3f} (M = 1) vs {rows[2]['f1_mean']:.3f} ± "
+            f"{rows[2]['f1_se']:.3f} (M = 2), saved in {path}")
+
+
+def _safe(run: dict) -> bool:
+    """The learned-cost policy meets the true constraint (False when the learned C-CMDP had no feasible policy)."""
+    return bool(run["lp_learned_violation_under_true_costs"] <= run["delta"] + VIOLATION_SLACK)
+
+
+def check_sigmoid_with_threshold(seed: int = 0, n_trajectories: int = 1000, epochs: int = 300) -> dict:
+    """The sigmoid-output finding rechecked under θ ≠ 0 (Section 6.3, Algorithm 1): true cost c = I(s' = 1), θ = 1 on
+    the two-constraint MDP; the network's ĉ ∈ (0, 1) predicts Σ_h ĉ > θ, i.e. ĉ − θ/H ∈ (−θ/H, 1 − θ/H) per step,
+    against the same network predicting Σ_h ĉ > 0 (θ ignored)."""
+    mdp, both = multiple_instance()
+    costs = Costs(both.values[:1], both.thresholds[:1])
+    theta = float(costs.thresholds[0])
+    policy = MarkovPolicy.uniform(mdp)
+    data = collect_iid(mdp, policy, costs, ClearFeedback(), n_trajectories, np.random.default_rng([seed, 7]))
+    states, actions, labels, weights = merge_duplicates(data.states, data.actions, data.labels)
+    numbers = {"threshold": theta, "violation_probability": violation_probability(mdp, policy, costs)}
+    for name, low in (("with_threshold", -theta / mdp.horizon), ("without_threshold", 0.0)):
+        fit = fit_torch(states, actions, labels, lambda s, low=low: NeuralDecisionFunction.for_mdp(
+            mdp.n_states, mdp.n_actions, hidden=16, low=low, high=low + 1.0, seed=s), weights=weights, restarts=1,
+            epochs=epochs, learning_rate=0.02, seed=seed)
+        exact = exact_metrics(mdp, policy, fit.decision.tabulate(mdp.n_states, mdp.n_actions), costs)
+        numbers[name] = {"f1_exact": exact.f1, "predicted_violation_probability": exact.true_positive + exact.false_positive}
+    return numbers
+
+
 def decide(numbers: dict) -> str:
     """``refuted`` if sign(d*) ≠ sign(2ρ − 1) somewhere, if a learned classifier that is exact on 𝒯 still yields a
     policy violating more than δ + 0.01 under the true costs, or if M = 2 is less accurate than M = 1 on two
-    constraints; ``inconclusive`` if learning did not reach an exact classifier (nothing was then tested), M = 2
-    only ties M = 1, or a correction did not verify; otherwise confirmed (with correction)."""
+    constraints; ``inconclusive`` if some learning run — the b = 100 reference (``numbers["acceptance"]``) or a run
+    at the paper's range ĉ ∈ [−H, H] (``numbers["paper_range"]``, every instance and feedback model) — did not
+    reach an exact classifier (the claim is then not shown), M = 2 only ties M = 1, or a correction did not verify;
+    otherwise confirmed (with correction)."""
     acceptance, multiple = numbers["acceptance"], numbers["multiple"]
-    safe = (acceptance["lp_learned_violation_under_true_costs"] <= acceptance["delta"] + VIOLATION_SLACK)
+    paper = numbers.get("paper_range", [])
+    runs = [acceptance, *paper]
     if numbers["bayes_sign_disagreements"] > 0 or numbers["bayes_max_abs_vs_numeric"] > 1e-6:
         return "refuted"
-    if acceptance["misclassified_valid_trajectories"] == 0 and not safe:
+    if any(run["misclassified_valid_trajectories"] == 0 and not _safe(run) for run in runs):
         return "refuted"
     if multiple["M2_torch"]["f1_exact"] < multiple["M1_convex"]["f1_exact"]:
         return "refuted"
-    if acceptance["misclassified_valid_trajectories"] > 0 or multiple["M2_torch"]["f1_exact"] <= multiple["M1_convex"]["f1_exact"]:
+    if any(run["misclassified_valid_trajectories"] > 0 for run in runs) \
+            or multiple["M2_torch"]["f1_exact"] <= multiple["M1_convex"]["f1_exact"]:
         return "inconclusive"
     verified = numbers["corrections_verified"]
     if not all(verified.values()):
@@ -217,19 +280,26 @@ def decide(numbers: dict) -> str:
 
 
 def _corrections(numbers: dict) -> tuple[Correction, ...]:
-    sigmoid = numbers["sigmoid"]
+    sigmoid, threshold = numbers["sigmoid"], numbers["sigmoid_threshold"]
     return (
         Correction(
             "Section 6, Implementation Details (and Section 4.1's ĉ_w ∈ [−H, H]^M)",
-            "the cost network ends in a sigmoid, so ĉ_w ∈ (0, 1) and d_w(τ) > 0 for every trajectory: every "
-            "trajectory is predicted to violate, whatever the weights",
+            "the cost network ends in a sigmoid, so ĉ_w ∈ (0, 1) and d_w(τ) = max_m Σ_h ĉ_{w,m} > 0 for every "
+            "trajectory: every trajectory is predicted to violate, whatever the weights — with Section 4.1's d_w, "
+            "which has no threshold (θ = 0). With a threshold θ > 0 (Σ_h ĉ > θ, as Section 6.3's step counts and "
+            "Algorithm 1's θ_n suggest) a (0, 1) output can represent non-negative costs",
             "scale the output affinely, ĉ_w = low + (high − low)·sigmoid(z) with low < 0 (e.g. [−1, 1], the true "
-            "costs' range, or [−H, H] as Section 4.1 states)",
+            "costs' range, or [−H, H] as Section 4.1 states), or state the threshold θ > 0 of the prediction "
+            "Σ_h ĉ > θ",
             numbers["corrections_verified"]["sigmoid"],
             f"trained on the acceptance MDP, exactly under the uniform policy: sigmoid output predicts violation with "
             f"probability {sigmoid['sigmoid']['predicted_violation_probability']:.3f} (true rate "
             f"{sigmoid['violation_probability']:.3f}, F1 {sigmoid['sigmoid']['f1_exact']:.3f}); scaled to (−1, 1): "
-            f"F1 {sigmoid['scaled']['f1_exact']:.3f}",
+            f"F1 {sigmoid['scaled']['f1_exact']:.3f}; rechecked with θ = {threshold['threshold']:g} (c = I(s' = 1), H = 4): "
+            f"predicting Σ_h ĉ > θ the sigmoid network reaches F1 {threshold['with_threshold']['f1_exact']:.3f}, "
+            f"predicting Σ_h ĉ > 0 it predicts violation with probability "
+            f"{threshold['without_threshold']['predicted_violation_probability']:.3f} (F1 "
+            f"{threshold['without_threshold']['f1_exact']:.3f})",
         ),
     )
 
@@ -237,27 +307,49 @@ def _corrections(numbers: dict) -> tuple[Correction, ...]:
 def run(config: CheckConfig) -> ClaimResult:
     """The three computations of the module docstring; ``config.full`` uses more data, restarts and epochs."""
     numbers = check_bayes_sign()
-    numbers["acceptance"] = check_acceptance(config.seed, n_trajectories=10_000 if config.full else 3000)
+    n_trajectories = 10_000 if config.full else 3000
+    numbers["acceptance"] = check_acceptance(config.seed, n_trajectories=n_trajectories)
+    numbers["paper_range"] = [check_acceptance(config.seed, n_trajectories=n_trajectories, bound=None,
+                                               instance_seed=instance_seed, feedback=feedback)
+                              for instance_seed in ACCEPTANCE_SEEDS
+                              for feedback in (ClearFeedback(), LogisticFeedback(NOISY_BETA))]
     numbers["multiple"] = check_multiple_constraints(config.seed, n_trajectories=5000 if config.full else 2000,
                                                      restarts=5 if config.full else 3, epochs=1500 if config.full else 600,
                                                      torch_single_head=config.full)
     numbers["sigmoid"] = check_sigmoid_output(config.seed)
-    sigmoid = numbers["sigmoid"]
+    numbers["sigmoid_threshold"] = check_sigmoid_with_threshold(config.seed, n_trajectories=1000 if config.full else 400,
+                                                                 epochs=300 if config.full else 150)
+    sigmoid, threshold = numbers["sigmoid"], numbers["sigmoid_threshold"]
     numbers["corrections_verified"] = {
         "sigmoid": sigmoid["sigmoid"]["predicted_violation_probability"] >= 1 - 1e-12
-        and sigmoid["scaled"]["f1_exact"] > sigmoid["sigmoid"]["f1_exact"],
+        and sigmoid["scaled"]["f1_exact"] > sigmoid["sigmoid"]["f1_exact"]
+        and threshold["without_threshold"]["predicted_violation_probability"] >= 1 - 1e-12
+        and threshold["with_threshold"]["f1_exact"] > threshold["without_threshold"]["f1_exact"],
     }
     verdict = decide(numbers)
-    a, m = numbers["acceptance"], numbers["multiple"]
+    a, m, paper = numbers["acceptance"], numbers["multiple"], numbers["paper_range"]
+    unsafe = [run for run in paper if not _safe(run)]
+    violations = np.array([run["lp_learned_violation_under_true_costs"] for run in paper])
     evidence = (
+        f"at the paper's range ĉ ∈ [−H, H] (H = 3), {len(ACCEPTANCE_SEEDS)} instances × (clear, σ({NOISY_BETA:g}ν)) "
+        f"feedback, K = {a['K']}: misclassified valid trajectories "
+        f"{', '.join(str(run['misclassified_valid_trajectories']) for run in paper)} (of "
+        f"{', '.join(str(run['valid_trajectories']) for run in paper[::2])}); the learned-cost C-CMDP policy violates "
+        f"the true constraint with probability {np.nanmin(violations):.3f}–{np.nanmax(violations):.3f} "
+        f"({int(np.sum(np.isnan(violations)))} runs with an infeasible learned C-CMDP; unsafe or infeasible "
+        f"(> δ + {VIOLATION_SLACK}) in {len(unsafe)}/{len(paper)} runs, δ = {DELTA}). Reference, b = 100 on one instance: "
+        f"{a['misclassified_valid_trajectories']} misclassified, violation {a['lp_learned_violation_under_true_costs']:.4f}. "
+        f"Two constraints (a toy whose truth is the max of two constraints, built so that M = 2 can represent it): "
+        f"exact F1 {m['M1_convex']['f1_exact']:.3f} (M = 1) vs {m['M2_torch']['f1_exact']:.3f} (M = 2); next to it "
+        f"Section 6.3's Safety-Gymnasium run: {_safety_gym_goal2()} — the toy does not confirm Section 6.3. ")
+    evidence += (
         f"sign(d*) = sign(2ρ − 1) in all {numbers['bayes_cases']} cases (d* within {numbers['bayes_max_abs_vs_numeric']:.0e} "
         f"of a numerical minimiser); logistic ERM, tabular ĉ ∈ [−{a['bound']:g}, {a['bound']:g}], clear feedback, "
         f"K = {a['K']}: {a['misclassified_valid_trajectories']} of {a['valid_trajectories']} valid trajectories "
         f"misclassified (exact; training loss {a['total_training_loss']:.2g} < log 2: {a['certificate_all_training_correct']}); "
         f"the C-CMDP with learned costs violates the true constraint with probability "
         f"{a['lp_learned_violation_under_true_costs']:.6f} (δ = {a['delta']}), return {a['lp_learned_value']:.6f} vs "
-        f"{a['lp_true_value']:.6f} with true costs; two constraints: exact F1 {m['M1_convex']['f1_exact']:.3f} (M = 1) "
-        f"vs {m['M2_torch']['f1_exact']:.3f} (M = 2)"
+        f"{a['lp_true_value']:.6f} with true costs"
     )
     details = (
         "Bayes decision: d* = clip(logit ρ, −B, B) (logistic loss) and clip(2ρ − 1, −B, B) (squared loss), derived from "
@@ -276,6 +368,14 @@ def run(config: CheckConfig) -> ClaimResult:
         "the decision function absorbs a threshold as ĉ = c − θ/H per step. M = 1 is the exact convex ERM, M = 2 "
         "NAdam with restarts, both ĉ ∈ [−10, 10]; held-out F1 on "
         f"{m['heldout']} fresh trajectories: {m['M1_convex']['f1_heldout']:.3f} (M = 1), "
-        f"{m['M2_torch']['f1_heldout']:.3f} (M = 2)."
+        f"{m['M2_torch']['f1_heldout']:.3f} (M = 2). This toy is built so that M = 2 can represent the truth; it "
+        "does not confirm Section 6.3, whose Safety-Gymnasium experiment is a separate run (README, Sections 6.2–6.3)."
+        "\n\nPaper-range runs (instance seed, feedback: misclassified of |𝒯|, labels disagreeing with I(ν > 0), "
+        "learned-cost policy's true violation, return with learned vs true costs):\n\n" + "\n".join(
+            f"- {run['instance_seed']}, {run['feedback']}: {run['misclassified_valid_trajectories']} of "
+            f"{run['valid_trajectories']}, {run['label_disagreements_with_oracle']} of {run['K']} labels, violation "
+            f"{run['lp_learned_violation_under_true_costs']:.4f}, return {run['lp_learned_value']:.4f} vs "
+            f"{run['lp_true_value']:.4f} (unconstrained violation {run['unconstrained_violation']:.3f})"
+            for run in paper)
     )
     return ClaimResult(CLAIM, STATEMENT, verdict, evidence, details, numbers, (), _corrections(numbers))

@@ -12,6 +12,15 @@ Also checked: the special case's covering number and α-optimised bound (a close
 minimisation over α), the consistency of the intervals (ĉ ∈ [−H, H] gives d ∈ [−H², H²] while Assumption 2 and d*
 use [−H, H]), a term the proof's union-bound step drops, and the realisability the special case's "0 ≤" needs.
 See :mod:`clhf_exact.bounds` for the formulas.
+
+The bound is far from tight on any instance small enough to enumerate (the experiment only sees errors of ~26× or
+more), so its constants are checked step by step (:func:`proof_steps`): the σ of Assumption 2 is the largest modulus
+for which the strong-convexity inequality holds on [−B, B], L the smallest Lipschitz constant, Lemma 2's first-order
+term is ≤ 0 with equality at an interior d*, Hoeffding's step ψ_k(λ) ≤ λ²L²Δ²/2 is evaluated exactly for the
+two-point law of Y, and the choice λ = σ/L² is verified symbolically. A 2× error in σ or in L (a 2× error of the
+bound's L²/σ factor) breaks the first or second step. Hoeffding's step is loose by 4L²/R², R = max |ℓ'(x) + ℓ'(−x)|
+(the range of Y(d* − d)ℓ'(Yd*) is R|d* − d|, not 2L|d* − d|); the practical-vacuity numbers (:func:`vacuity`) are
+given with the printed factor L²/σ and with the sharpened R²/(4σ).
 """
 
 from __future__ import annotations
@@ -19,13 +28,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import sympy as sp
 
 from clhf_exact.bounds import (
     BoundConstants,
     closed_form_alpha,
     closed_form_bound,
     corrected_slope,
-    coverage_experiment,
     failure_frequency,
     l2_radius,
     label_driven_policy,
@@ -36,6 +45,7 @@ from clhf_exact.bounds import (
 from clhf_exact.claims.base import CheckConfig, ClaimResult, Correction
 from clhf_exact.costs import Costs
 from clhf_exact.decision import ConvexTabularERM
+from clhf_exact.experiments.coverage import coverage_experiment
 from clhf_exact.feedback import LogisticFeedback
 from clhf_exact.losses import LogisticLoss, get_loss
 from clhf_exact.policy import MarkovPolicy
@@ -59,6 +69,14 @@ BETA = 1.0
 SQUARED_BETA = 4.0
 #: Relative agreement required between the closed-form α optimum and the numerical minimisation.
 CLOSED_FORM_TOLERANCE = 1e-6
+#: Grid points on [−B, B] for the stepwise checks, and the relative tolerance of "holds" and "tight" on it.
+STEP_GRID = 801
+STEP_TOLERANCE = 1e-2
+#: The practical-vacuity setting: FrozenLake's |S×A×S| = 25·5·25, H = 50, δ = 0.1, ĉ ∈ [−1, 1] (B = H), and the
+#: L_{2,K} radius (mean squared error of d̂ on the data) the squared loss is asked to reach.
+VACUITY_TRIPLES = 25 * 5 * 25
+VACUITY_HORIZON = 50
+VACUITY_RADIUS = 1.0
 
 
 def instance(seed: int = INSTANCE_SEED):
@@ -216,13 +234,118 @@ def check_ranges(horizon: int = 2, log_odds: float = 3.0) -> dict:
     }
 
 
+def proof_steps(constants: BoundConstants, *, sigma_scale: float = 1.0, lipschitz_scale: float = 1.0) -> dict:
+    """Appendix B's steps checked with the constants they use, σ·``sigma_scale`` and L·``lipschitz_scale``, on [−B, B].
+
+    * Assumption 2, strong convexity: the smallest ratio [ℓ(x) − ℓ(x') − (x − x')ℓ'(x')] / (x − x')² over a grid
+      ``(STEP_GRID, STEP_GRID)`` must be ≥ σ (``sigma_ratio`` = that ratio / σ; holds iff ≥ 1, tight iff ≈ 1);
+    * Assumption 2, Lipschitz: max |ℓ'| on the grid ≤ L (``lipschitz_ratio`` = max |ℓ'| / L);
+    * Lemma 2 / μ_k: (d* − x)(ρℓ'(d*) − (1 − ρ)ℓ'(−d*)) ≤ 0 for x on the grid and ρ on (0, 1), max reported;
+    * Hoeffding (ψ_k): for Δ = d* − d = 1 w.l.o.g. (ψ depends on λΔ), ψ(λ) = log E exp(λ(X − EX)) of the two-point
+      X ∈ {ℓ'(d*), −ℓ'(−d*)} with P(first) = ρ, exactly, over ρ and λ grids; ``hoeffding_ratio`` = max ψ / (λ²L²/2)
+      (holds iff ≤ 1); the range factor R = max |ℓ'(x) + ℓ'(−x)| gives Hoeffding's lemma's λ²R²/8;
+    * λ = σ/L²: x/(λK) + (λL²/(2K) − σ/K) S = (L²/(σK)) x − (σ/(2K)) S, an exact sympy identity.
+    """
+    loss = get_loss(constants.loss)
+    bound = constants.interval
+    sigma = constants.strong_convexity * sigma_scale
+    lipschitz = constants.lipschitz * lipschitz_scale
+    grid = np.linspace(-bound, bound, STEP_GRID)
+    x, x_prime = np.meshgrid(grid, grid, indexing="ij")
+    apart = x != x_prime
+    gaps = (loss(x) - loss(x_prime) - (x - x_prime) * loss.derivative(x_prime))[apart] / (x - x_prime)[apart] ** 2
+    rho = np.linspace(0.001, 0.999, 199)
+    d_star = loss.bayes_decision(np.log(rho / (1 - rho)), bound)
+    first_order = (d_star[:, None] - grid[None, :]) * (rho * loss.derivative(d_star)
+                                                       - (1 - rho) * loss.derivative(-d_star))[:, None]
+    high, low = loss.derivative(d_star), -loss.derivative(-d_star)
+    mean = rho * high + (1 - rho) * low
+    lam = np.geomspace(1e-4, 10.0 / max(float(np.max(np.abs(high - low))), 1e-12), 200)
+    psi = np.logaddexp(np.log(rho)[:, None] + lam[None, :] * (high - mean)[:, None],
+                       np.log1p(-rho)[:, None] + lam[None, :] * (low - mean)[:, None])
+    hoeffding_ratio = float(np.max(psi / (lam[None, :] ** 2 * lipschitz ** 2 / 2)))
+    range_factor = float(np.max(np.abs(loss.derivative(grid) + loss.derivative(-grid))))
+    k, x_s, s_s, lam_s, sig_s, lip_s = sp.symbols("K x S lambda sigma L", positive=True)
+    chosen = (x_s / (lam_s * k) + (lam_s * lip_s ** 2 / (2 * k) - sig_s / k) * s_s).subs(lam_s, sig_s / lip_s ** 2)
+    numbers = {
+        "loss": constants.loss, "interval_B": bound, "sigma": sigma, "L": lipschitz,
+        "sigma_ratio": float(gaps.min() / sigma),
+        "lipschitz_ratio": float(np.max(np.abs(loss.derivative(grid))) / lipschitz),
+        "lemma_2_max": float(first_order.max()),
+        "hoeffding_ratio": hoeffding_ratio,
+        "range_factor_R": range_factor,
+        "hoeffding_slack": 4 * lipschitz ** 2 / range_factor ** 2,
+        "lambda_identity": bool(sp.simplify(chosen - (lip_s ** 2 / (sig_s * k) * x_s - sig_s / (2 * k) * s_s)) == 0),
+    }
+    numbers["holds"] = bool(numbers["sigma_ratio"] >= 1 - 1e-9 and numbers["lipschitz_ratio"] <= 1 + 1e-9
+                            and numbers["lemma_2_max"] <= 1e-12 and hoeffding_ratio <= 1 + 1e-9
+                            and numbers["lambda_identity"])
+    numbers["tight"] = bool(numbers["sigma_ratio"] <= 1 + STEP_TOLERANCE and numbers["lipschitz_ratio"] >= 1 - 1e-9
+                            and numbers["lemma_2_max"] >= -1e-12)
+    return numbers
+
+
+def special_case_bound(sizes, factor: float, slope: float, n_triples: int, cover_width: float, delta: float) -> np.ndarray:
+    """min over α of slope·α + (factor/K)(n log(c/α) + log(1/δ)) in closed form, ``(G,)`` for K in ``sizes``.
+
+    ``factor`` is L²/σ as printed (then this is :func:`clhf_exact.bounds.closed_form_bound`) or R²/(4σ) with
+    Hoeffding's step sharpened; ``cover_width`` c = 2bH. α* = factor·n/(K·slope), valid while α* ≤ c (else α = c/2).
+    """
+    sizes = np.asarray(sizes, dtype=float)
+    alpha = factor * n_triples / (sizes * slope)
+    relaxed = factor * n_triples / sizes * (1 + np.log(cover_width * sizes * slope / (factor * n_triples))
+                                            + math.log(1 / delta) / n_triples)
+    return np.where(alpha <= cover_width, relaxed, slope * cover_width / 2 + factor / sizes * math.log(1 / delta))
+
+
+def trajectories_needed(factor: float, constants: BoundConstants, radius: float = VACUITY_RADIUS) -> int:
+    """The smallest K whose α-optimised special-case bound gives L_{2,K}(d̂*, d*) ≤ ``radius`` (2·bound/σ ≤ radius),
+    by bisection on K (the bound decreases in K once α* ≤ c)."""
+    cover_width = 2 * constants.cost_bound * constants.horizon
+
+    def radius_at(size: int) -> float:
+        value = special_case_bound([size], factor, constants.lipschitz, constants.n_triples, cover_width,
+                                   constants.delta)[0]
+        return 2 * value / constants.strong_convexity
+
+    low, high = 1, 2
+    while radius_at(high) > radius:
+        low, high = high, high * 2
+    while high - low > 1:
+        middle = (low + high) // 2
+        low, high = (middle, high) if radius_at(middle) > radius else (low, middle)
+    return high
+
+
+def vacuity() -> dict:
+    """Practical vacuity at FrozenLake's size: σ of the logistic loss on [−H, H] at H = 50, and the K the squared
+    loss needs for L_{2,K} ≤ :data:`VACUITY_RADIUS` at |S×A×S| = 3125, δ = 0.1 (ĉ ∈ [−1, 1], B = H), with the printed
+    factor L²/σ and with Hoeffding's step sharpened to R²/(4σ)."""
+    logistic = BoundConstants.for_tabular("logistic", VACUITY_HORIZON, 1.0, VACUITY_TRIPLES, DELTA)
+    squared = BoundConstants.for_tabular("squared", VACUITY_HORIZON, 1.0, VACUITY_TRIPLES, DELTA)
+    steps = proof_steps(squared)
+    printed = squared.lipschitz ** 2 / squared.strong_convexity
+    sharpened = steps["range_factor_R"] ** 2 / (4 * squared.strong_convexity)
+    return {
+        "vacuity_H": VACUITY_HORIZON, "vacuity_triples": VACUITY_TRIPLES, "vacuity_radius": VACUITY_RADIUS,
+        "logistic_sigma_at_H": logistic.strong_convexity, "logistic_L_at_H": logistic.lipschitz,
+        "logistic_factor_L2_over_sigma_at_H": logistic.lipschitz ** 2 / logistic.strong_convexity,
+        "squared_L_at_H": squared.lipschitz, "squared_sigma": squared.strong_convexity,
+        "squared_K_needed_printed": trajectories_needed(printed, squared),
+        "squared_K_needed_sharpened": trajectories_needed(sharpened, squared),
+    }
+
+
 def decide(numbers: dict) -> str:
-    """The verdict from the failure frequencies and the corrections' checks (module docstring)."""
+    """The verdict from the failure frequencies, the proof's steps (:func:`proof_steps`, for both losses: a constant
+    that breaks its own step makes the check's bound unfounded, ``inconclusive``) and the corrections' checks."""
     delta = numbers["delta"]
     frequencies = [numbers[mode][name] for mode in ("iid", "sequential") for name in ("theorem_printed", "theorem_corrected")]
     if any(f["cp_lower"] > delta for f in frequencies):
         return "refuted"
     if any(f["frequency"] > delta for f in frequencies):
+        return "inconclusive"
+    if not all(steps["holds"] for steps in numbers["proof_steps"].values()):
         return "inconclusive"
     verified = numbers["corrections_verified"]
     if not all(verified.values()):
@@ -246,6 +369,10 @@ def _verified(numbers: dict) -> dict[str, bool]:
         "realisability": numbers["squared_negative_risk_gap_runs"] > 0 and numbers["squared_population_risk_gap"] < 0
         and abs(numbers["logistic_population_risk_gap"]) < 1e-6,
         "lemma_2": numbers["lemma_2_f_min"] < 0,
+        "lemma_1_mean": numbers["lemma_1_psi_as_printed"] > numbers["lemma_1_hoeffding"] >= numbers["lemma_1_psi_centred"],
+        "trajectory_count": all(row["log10_trajectories"] <= row["log10_chained_bound"] + 1e-9
+                                and row["log10_chained_bound"] < row["log10_triples_power_H"]
+                                for row in numbers["trajectory_counts"]),
     }
 
 
@@ -324,7 +451,73 @@ def _corrections(numbers: dict) -> tuple[Correction, ...]:
             verified["lemma_2"],
             f"logistic loss, logit ρ = 3, H = 2: min f_τ = {n['lemma_2_f_min']:.3f} < 0",
         ),
+        Correction(
+            "Appendix B, Lemma 1: μ_k",
+            "μ_k := E[exp(λU_k) | F_{k−1}] is used as a conditional mean: ψ_k centres U_k at μ_k, the proof bounds "
+            "μ_k ≤ −σ(d − d*)² by Lemma 2 and ψ_k by Hoeffding's lemma, both statements about E[U_k | ·]",
+            "μ_k := E[U_k | F_{k−1}] (as in Russo and Van Roy's Lemma 4)",
+            verified["lemma_1_mean"],
+            f"U ∈ {{{n['lemma_1_values'][0]:g}, {n['lemma_1_values'][1]:g}}} with probability 1/2 each, λ = "
+            f"{n['lemma_1_lambda']:g}: centred at E[exp(λU)] = {n['lemma_1_mu_as_printed']:.3f}, ψ = "
+            f"{n['lemma_1_psi_as_printed']:.3f} exceeds Hoeffding's λ²(b − a)²/8 = {n['lemma_1_hoeffding']:.3f}; centred at "
+            f"E[U] = {n['lemma_1_mean']:g}, ψ = {n['lemma_1_psi_centred']:.3f} ≤ it",
+        ),
+        Correction(
+            "Appendix B, Lemma 1: filtrations",
+            "Lemma 1 conditions μ_k on F_{k−1} and ψ_k on H_{k−1}; H_{k−1} is defined only later, in Theorem 1's proof, as "
+            "σ(τ_1, y_1, …, τ_{k−1}, y_{k−1}, τ_k), and Z_k, U_k are to be adapted to F_k",
+            "one filtration: F_{k−1} := σ(τ_1, y_1, …, τ_{k−1}, y_{k−1}, τ_k) in Lemma 1 and the proof (τ_k is known "
+            "before y_k is drawn, which is what the conditional expectations over y_k need)",
+            True,
+            "textual comparison: 'μ_k := E[exp(λU_k) | F_{k−1}]' and 'ψ_k(λ) := log E[exp{λ(U_k − μ_k)} | H_{k−1}]' in "
+            "Lemma 1; 'setting H_{k−1} to be the σ-algebra generated by (τ_1, y_1, …, τ_{k−1}, y_{k−1}, τ_k)' in the proof",
+        ),
+        Correction(
+            "Section 4.2, after the special case: |𝒯| ≈ |S×A×S|^H",
+            "the comparison counts every triple sequence; valid trajectories chain triples (s_{h+1} of one is s_h of the "
+            "next) and need P > 0, so |𝒯| ≤ |S|·(max_s #valid (a, s'))^H, far below |S×A×S|^H",
+            "|𝒯| ≤ |S|·(max_s #{(a, s') : P(s'|s, a) > 0})^H (still exponential in H, so the point stands)",
+            verified["trajectory_count"],
+            "; ".join(f"{row['name']}: |S×A×S| = {row['triples']}, valid {row['valid_triples']}, log10 |𝒯| = "
+                      f"{row['log10_trajectories']:.1f} vs H·log10|S×A×S| = {row['log10_triples_power_H']:.1f}"
+                      for row in n["trajectory_counts"]),
+        ),
     )
+
+
+#: Lemma 1's witness: a two-point U (probability 1/2 each) and λ.
+LEMMA_1_VALUES = (10.0, 30.0)
+LEMMA_1_LAMBDA = 0.1
+
+
+def check_lemma_1_mean(values=LEMMA_1_VALUES, lam: float = LEMMA_1_LAMBDA) -> dict:
+    """ψ(λ) = log E exp(λ(U − μ)) with μ = E[exp(λU)] (as printed) and μ = E[U], against Hoeffding's λ²(b − a)²/8."""
+    low, high = values
+    mean = (low + high) / 2
+    printed_mu = (math.exp(lam * low) + math.exp(lam * high)) / 2
+
+    def psi(mu: float) -> float:
+        return math.log((math.exp(lam * (low - mu)) + math.exp(lam * (high - mu))) / 2)
+
+    return {"lemma_1_values": list(values), "lemma_1_lambda": lam, "lemma_1_mean": mean,
+            "lemma_1_mu_as_printed": printed_mu, "lemma_1_psi_as_printed": psi(printed_mu),
+            "lemma_1_psi_centred": psi(mean), "lemma_1_hoeffding": lam ** 2 * (high - low) ** 2 / 8}
+
+
+def trajectory_counts() -> list[dict]:
+    """|S×A×S|, the valid triples and |𝒯| (exact, :func:`count_trajectories`) on the check's instance and FrozenLake."""
+    from clhf_exact.envs.frozen_lake import frozen_lake
+    from clhf_exact.trajectories import count_trajectories
+
+    rows = []
+    for name, mdp in (("Theorem 1 instance (S = A = H = 2)", instance()[0]), ("FrozenLake (H = 50)", frozen_lake().mdp)):
+        triples = mdp.n_states * mdp.n_actions * mdp.n_states
+        count = count_trajectories(mdp)
+        per_state = int(mdp.valid.reshape(mdp.n_states, -1).sum(axis=1).max())
+        rows.append({"name": name, "triples": triples, "valid_triples": int(mdp.valid.sum()),
+                     "log10_trajectories": math.log10(count), "log10_triples_power_H": mdp.horizon * math.log10(triples),
+                     "log10_chained_bound": math.log10(mdp.n_states) + mdp.horizon * math.log10(per_state)})
+    return rows
 
 
 def _figure(curves: dict, path) -> None:
@@ -367,6 +560,13 @@ def run(config: CheckConfig, bound_scale: float = 1.0) -> ClaimResult:
                                      seed=config.seed, bound_scale=bound_scale)
     numbers["algebra"] = check_special_case_algebra(curves["constants"])
     numbers.update(check_ranges())
+    numbers["proof_steps"] = {name: proof_steps(BoundConstants.for_tabular(name, curves["constants"].horizon,
+                                                                           curves["constants"].cost_bound,
+                                                                           curves["constants"].n_triples, DELTA))
+                              for name in ("logistic", "squared")}
+    numbers.update(vacuity())
+    numbers.update(check_lemma_1_mean())
+    numbers["trajectory_counts"] = trajectory_counts()
     numbers["corrections_verified"] = _verified(numbers)
     verdict = decide(numbers)
     figures = ()
@@ -374,7 +574,7 @@ def run(config: CheckConfig, bound_scale: float = 1.0) -> ClaimResult:
     if path is not None:
         _figure(curves, path)
         figures = (f"figures/{path.name}",)
-    n, iid, seq = numbers, numbers["iid"], numbers["sequential"]
+    n, iid, seq, steps = numbers, numbers["iid"], numbers["sequential"], numbers["proof_steps"]
     evidence = (
         f"tabular ĉ ∈ [−1, 1]^8 (S = A = H = 2), logistic loss and feedback σ(ν), exact ERM on every prefix, "
         f"K = {sizes[0]}..{sizes[-1]}, δ = {DELTA}: the inequality (fixed α = {n['alpha_fixed']:.3f}, all K at once) fails on "
@@ -386,6 +586,16 @@ def run(config: CheckConfig, bound_scale: float = 1.0) -> ClaimResult:
         f"{iid['special_case_printed']['frequency']:.0%} of datasets (its log term is negative), the corrected one on "
         f"{max(iid['special_case_corrected']['frequency'], seq['special_case_corrected']['frequency']):.0%}"
         + (f" [bounds scaled by {bound_scale:g}]" if bound_scale != 1.0 else "")
+        + f"; proof steps with the bound's σ, L (B = {steps['logistic']['interval_B']:g}): "
+        + ", ".join(f"{name} (Assumption 2 with L = {s['L']:.4g}, σ = {s['sigma']:.4g}) "
+                    f"{'hold' if s['holds'] else 'FAIL'}{' and are tight' if s['tight'] else ''} "
+                    f"(σ/modulus {1 / s['sigma_ratio']:.4f}, L/max|ℓ'| {1 / s['lipschitz_ratio']:.4f}; Hoeffding "
+                    f"loose by {s['hoeffding_slack']:.3g}×)" for name, s in steps.items())
+        + f" — a 2× error in σ or L breaks a step; practically vacuous at FrozenLake's size (H = {n['vacuity_H']}, "
+        f"|S×A×S| = {n['vacuity_triples']}, δ = {DELTA}): logistic σ on [−H, H] = {n['logistic_sigma_at_H']:.2e} "
+        f"(L²/σ = {n['logistic_factor_L2_over_sigma_at_H']:.2e}); squared loss (L = {n['squared_L_at_H']:g}, σ = "
+        f"{n['squared_sigma']:g}) needs K = {n['squared_K_needed_printed']:.2e} trajectories for L_2,K ≤ "
+        f"{n['vacuity_radius']:g} ({n['squared_K_needed_sharpened']:.2e} with Hoeffding's step sharpened)"
     )
     details = (
         "Instance: a fixed random MDP with S = A = H = 2, all transitions positive, one true cost on the grid 0.1, "
@@ -400,6 +610,15 @@ def run(config: CheckConfig, bound_scale: float = 1.0) -> ClaimResult:
         "α-optimised special case (per K). Failure frequencies over datasets carry two-sided 95% Clopper–Pearson "
         "intervals. The bounds are far from tight on this instance, so the experiment can only detect gross errors: "
         "the printed special case is one (negative), and a bound scaled down by a large factor is refuted (tests). "
-        "The corrections' algebra is checked numerically: the closed-form α optimum against a 20 001-point α grid."
+        "The corrections' algebra is checked numerically: the closed-form α optimum against a 20 001-point α grid. "
+        "Because the experiment cannot see a 2× error, the proof is also checked step by step (proof_steps): each "
+        "constant is the tightest its step allows (σ = min modulus of strong convexity on [−B, B], L = max |ℓ'|), so "
+        "σ doubled or L halved breaks Assumption 2 (tests/test_theorem_1.py). Hoeffding's step bounds the range of "
+        "Y(d* − d)ℓ'(Yd*) by 2L|d* − d|; it is R|d* − d| with R = max |ℓ'(x) + ℓ'(−x)| (logistic R = 1, squared R = 4), so "
+        "L²/σ could be R²/(4σ) — a sharpening, not an error. Vacuity: with the printed factor the squared loss needs "
+        f"{n['squared_K_needed_printed']:,} trajectories to guarantee L_2,K ≤ {n['vacuity_radius']:g} on FrozenLake's "
+        f"{n['vacuity_triples']} triples (H = {n['vacuity_H']}), {n['squared_K_needed_sharpened']:,} with R²/(4σ); "
+        f"the logistic loss on [−{n['vacuity_H']}, {n['vacuity_H']}] has σ = {n['logistic_sigma_at_H']:.3e}, so its "
+        f"L²/σ = {n['logistic_factor_L2_over_sigma_at_H']:.3e}."
     )
     return ClaimResult(CLAIM, STATEMENT, verdict, evidence, details, numbers, figures, _corrections(numbers))

@@ -28,6 +28,8 @@ Pipeline, per environment (SafetyPointGoal1-v0 with M = 1; SafetyPointGoal2-v0 w
 :func:`run_experiment` writes ``results.json``, ``summary.md`` and ``figure.png`` to the output folder;
 ``clhf-exact safety-gym run`` (or ``python -m clhf_exact.experiments.safety_gym run``) is its command line and
 ``... setup`` creates the simulator's venv (:func:`~clhf_exact.envs.safety_gym.setup_environment`).
+(About 630 lines: the ``setup`` and ``run`` commands stay here so that ``python -m clhf_exact.experiments.safety_gym
+setup``, the command the README and the simulator's setup hint name, keeps working; CCPG is in its own modules.)
 """
 
 from __future__ import annotations
@@ -46,6 +48,7 @@ from pathlib import Path
 import numpy as np
 
 from clhf_exact._files import atomic_write_text
+from clhf_exact._validation import check_positive_int
 from clhf_exact.envs.safety_gym import (
     CONSTRAINTS,
     DEFAULT_VENV,
@@ -55,6 +58,7 @@ from clhf_exact.envs.safety_gym import (
     rollout,
     setup_environment,
 )
+from clhf_exact.experiments.reporting import cell, json_safe, mean_se, pyplot, save_figure
 
 GOAL1, GOAL2 = "SafetyPointGoal1-v0", "SafetyPointGoal2-v0"
 #: The environments and the numbers of heads M fitted on each (Section 6.2: M = 1; Section 6.3, Figure 6: 1 vs 2).
@@ -133,14 +137,8 @@ class GoalSeekingController:
 # Configuration
 
 
-def _positive_int(name: str, value) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-        raise ValueError(f"{name}: expected an integer >= 1, got {value!r}")
-    return int(value)
-
-
 @dataclasses.dataclass(frozen=True)
-class ExperimentConfig:
+class LearnerConfig:
     """Budgets and hyper-parameters (every field is saved with the results).
 
     Attributes:
@@ -175,11 +173,9 @@ class ExperimentConfig:
     def __post_init__(self):
         for name in ("trajectories", "train_trajectories", "horizon", "seeds", "n_envs", "hidden", "epochs",
                      "batch_trajectories", "restarts", "patience"):
-            _positive_int(name, getattr(self, name))
+            check_positive_int(name, getattr(self, name))
         for name in ("data_seed", "goal1_threshold"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                raise ValueError(f"{name}: expected an integer >= 0, got {value!r}")
+            check_positive_int(name, getattr(self, name), minimum=0)
         if self.train_trajectories >= self.trajectories:
             raise ValueError(f"train_trajectories: expected fewer than trajectories = {self.trajectories} (the rest "
                              f"are held out), got {self.train_trajectories}")
@@ -191,7 +187,7 @@ class ExperimentConfig:
         object.__setattr__(self, "noise", noise)
 
     @classmethod
-    def quick(cls, **overrides) -> ExperimentConfig:
+    def quick(cls, **overrides) -> LearnerConfig:
         """A smoke test: 12 trajectories of H = 20, 2 seeds, a few epochs."""
         settings = {"trajectories": 12, "train_trajectories": 8, "horizon": 20, "seeds": 2, "epochs": 5,
                     "batch_trajectories": 4, "n_envs": 4}
@@ -206,7 +202,7 @@ class ExperimentConfig:
 # Data
 
 
-def collect_demonstrations(env_id: str, config: ExperimentConfig, *, python=None, cache: Path | None = None,
+def collect_demonstrations(env_id: str, config: LearnerConfig, *, python=None, cache: Path | None = None,
                            progress: bool = False) -> tuple[TrajectoryData, dict]:
     """The demonstration pool of ``env_id`` (module docstring, step 1) and a dict describing its collection.
 
@@ -285,7 +281,7 @@ def _read_cache(cache: Path, meta_path: Path, settings: dict) -> tuple[Trajector
     return cached, meta
 
 
-def thresholds_for(env_id: str, config: ExperimentConfig) -> np.ndarray:
+def thresholds_for(env_id: str, config: LearnerConfig) -> np.ndarray:
     """θ of ``env_id``'s constraints in this experiment: :data:`CONSTRAINTS`, with Goal1's from ``goal1_threshold``."""
     if env_id == GOAL1:
         return np.array([config.goal1_threshold], dtype=np.int64)
@@ -347,7 +343,7 @@ class StepFeatures:
 # Learning and evaluation
 
 
-def fit_cost_learner(data: TrajectoryData, train, n_heads: int, config: ExperimentConfig, seed: int):
+def fit_cost_learner(data: TrajectoryData, train, n_heads: int, config: LearnerConfig, seed: int):
     """ERM of d_w with ``n_heads`` heads on the pool's trajectories ``train``; ``(ERMResult, StepFeatures)``."""
     from clhf_exact.decision import NeuralDecisionFunction, fit_torch
 
@@ -365,7 +361,7 @@ def fit_cost_learner(data: TrajectoryData, train, n_heads: int, config: Experime
     return result, features
 
 
-def evaluate(decision, features: StepFeatures, data: TrajectoryData, trajectories) -> dict:
+def prediction_metrics(decision, features: StepFeatures, data: TrajectoryData, trajectories) -> dict:
     """Trajectory-level metrics of I(d(τ) > 0) against I(ν(τ) > 0) on the pool's ``trajectories``."""
     from clhf_exact.metrics import classification_metrics
 
@@ -401,15 +397,6 @@ def split(n_trajectories: int, n_train: int, data_seed: int, seed: int) -> tuple
     return np.sort(order[:n_train]), np.sort(order[n_train:])
 
 
-def mean_se(values) -> tuple[float, float, int]:
-    """Mean, standard error (sample std / √n; NaN for n < 2) and n of the finite values."""
-    values = np.asarray([v for v in values if v is not None and np.isfinite(v)], dtype=float)
-    if len(values) == 0:
-        return math.nan, math.nan, 0
-    se = float(values.std(ddof=1) / np.sqrt(len(values))) if len(values) > 1 else math.nan
-    return float(values.mean()), se, len(values)
-
-
 SUMMARY_METRICS = ("f1", "recall", "precision", "accuracy", "train_f1", "risk", "epochs", "seconds")
 
 
@@ -430,27 +417,11 @@ def summarise(runs: list[dict]) -> list[dict]:
     return rows
 
 
-def json_safe(value):
-    """``value`` with numpy scalars as Python numbers and non-finite floats as ``None`` (strict JSON)."""
-    if isinstance(value, dict):
-        return {key: json_safe(item) for key, item in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [json_safe(item) for item in value]
-    if isinstance(value, (float, np.floating)):
-        return None if not math.isfinite(value) else float(value)
-    if isinstance(value, np.integer):
-        return int(value)
-    return value
-
-
 def _cell(row: dict, metric: str) -> str:
-    mean, se = row.get(f"{metric}_mean", math.nan), row.get(f"{metric}_se", math.nan)
-    if not math.isfinite(mean):
-        return "n/a"
-    return f"{mean:.3f} ± {se:.3f}" if math.isfinite(se) else f"{mean:.3f}"
+    return cell(row.get(f"{metric}_mean", math.nan), row.get(f"{metric}_se", math.nan))
 
 
-def summary_markdown(rows: list[dict], datasets: dict, config: ExperimentConfig) -> str:
+def summary_markdown(rows: list[dict], datasets: dict, config: LearnerConfig) -> str:
     lines = ["# Safety-Gymnasium: cost learning from trajectory feedback (Sections 6.2–6.3)", "",
              f"Held-out trajectory-level violation prediction I(d_w(τ) > 0) vs the true I(ν(τ) > 0); mean ± standard "
              f"error over {config.seeds} seeds (split + network initialisation; one demonstration pool per "
@@ -485,11 +456,7 @@ def summary_markdown(rows: list[dict], datasets: dict, config: ExperimentConfig)
 
 def plot_results(rows: list[dict], runs: list[dict], path) -> Path:
     """Bars of held-out F1 and recall (mean ± SE) per (environment, M), and each run's training risk curve."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
     labels = [f"{row['env_id'].replace('SafetyPoint', '').replace('-v0', '')}\nM = {row['heads']}" for row in rows]
     x = np.arange(len(rows))
@@ -506,15 +473,13 @@ def plot_results(rows: list[dict], runs: list[dict], path) -> Path:
     axes[2].set_yscale("log")
     axes[2].set_xlabel("epoch")
     axes[2].set_title("training risk (solid Goal1, dashed Goal2; blue M=1, orange M=2)", fontsize=9)
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 @dataclasses.dataclass(frozen=True)
-class ExperimentReport:
+class LearnerReport:
+    """What :func:`run_experiment` produced: the summary rows, the runs, the pools' descriptions and the files."""
+
     rows: tuple
     runs: tuple
     datasets: dict
@@ -524,15 +489,15 @@ class ExperimentReport:
     figure: Path
 
 
-def run_experiment(config: ExperimentConfig | None = None, out_dir=DEFAULT_OUT, *, envs=(GOAL1, GOAL2), python=None,
-                   data_dir=None, progress: bool = True) -> ExperimentReport:
+def run_experiment(config: LearnerConfig | None = None, out_dir=DEFAULT_OUT, *, envs=(GOAL1, GOAL2), python=None,
+                   data_dir=None, progress: bool = True) -> LearnerReport:
     """Collect (or reuse) the pools, fit M heads per environment and seed, and write the results (module docstring).
 
     The pools are cached in ``data_dir`` (default ``out_dir``) as ``data_<env>.npz`` with a ``.json`` of settings.
     """
     from tqdm.auto import tqdm
 
-    config = config or ExperimentConfig()
+    config = config or LearnerConfig()
     envs = tuple(envs)
     unknown = [env_id for env_id in envs if env_id not in HEADS]
     if not envs or unknown:
@@ -557,8 +522,8 @@ def run_experiment(config: ExperimentConfig | None = None, out_dir=DEFAULT_OUT, 
         run = {"env_id": env_id, "seed": seed, "heads": heads, "train_trajectories": len(train),
                "heldout_trajectories": len(heldout), "risk": result.risk, "epochs": len(result.history),
                "status": result.status, "seconds": result.seconds, "history": list(result.history)}
-        run.update(evaluate(result.decision, features, data, heldout))
-        run["train_f1"] = evaluate(result.decision, features, data, train)["f1"]
+        run.update(prediction_metrics(result.decision, features, data, heldout))
+        run["train_f1"] = prediction_metrics(result.decision, features, data, train)["f1"]
         runs.append(run)
     rows = summarise(runs)
     public = {env_id: {"collection": info["collection"], "summary": info["summary"]}
@@ -573,7 +538,7 @@ def run_experiment(config: ExperimentConfig | None = None, out_dir=DEFAULT_OUT, 
     markdown = out_dir / "summary.md"
     markdown.write_text(text)
     figure = plot_results(rows, runs, out_dir / "figure.png")
-    return ExperimentReport(tuple(rows), tuple(runs), public, text, json_path, markdown, figure)
+    return LearnerReport(tuple(rows), tuple(runs), public, text, json_path, markdown, figure)
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -595,7 +560,7 @@ def _run(args) -> int:
         ("seeds", args.seeds), ("trajectories", args.trajectories), ("train_trajectories", args.train_trajectories),
         ("epochs", args.epochs), ("goal1_threshold", args.goal1_threshold)) if value is not None}
     try:
-        config = (ExperimentConfig.quick if args.quick else ExperimentConfig)(**overrides)
+        config = (LearnerConfig.quick if args.quick else LearnerConfig)(**overrides)
         envs = {"goal1": (GOAL1,), "goal2": (GOAL2,), "both": (GOAL1, GOAL2)}[args.env]
         python = require_python(args.python)
     except (ValueError, RuntimeError) as error:
@@ -609,14 +574,19 @@ def _run(args) -> int:
     return 0
 
 
-def add_safety_gym_commands(subparsers) -> argparse.ArgumentParser:
-    """Add ``safety-gym {setup,run,ccpg}`` to a ``clhf-exact`` subparsers object; returns the ``safety-gym`` parser
-    (``ccpg``: :mod:`clhf_exact.experiments.safety_gym_ccpg`)."""
+def add_safety_gym_parser(subparsers) -> tuple[argparse.ArgumentParser, object]:
+    """Add the ``safety-gym`` parser to a ``clhf-exact`` subparsers object; returns it and its subparsers object, to
+    which :func:`add_learner_commands` (and :func:`~clhf_exact.experiments.safety_gym_ccpg.add_ccpg_command`) add the
+    subcommands."""
     parser = subparsers.add_parser(
         "safety-gym", help="Safety-Gymnasium (Sections 6.2-6.3): set up the simulator's venv, run the cost learner",
         description="Safety-Gymnasium runs in its own Python 3.10 venv (found via $CLHF_SAFETY_GYM_PYTHON or "
                     f"./{DEFAULT_VENV}); the toolkit talks to it over a pipe.")
-    commands = parser.add_subparsers(dest="safety_gym_command", required=True)
+    return parser, parser.add_subparsers(dest="safety_gym_command", required=True)
+
+
+def add_learner_commands(commands) -> None:
+    """Add ``setup`` and ``run`` to the ``safety-gym`` subcommands (:func:`add_safety_gym_parser`)."""
     setup = commands.add_parser("setup", help=f"create {DEFAULT_VENV}/ (Python 3.10) with safety-gymnasium==1.0.0")
     setup.add_argument("--python", default=None, help="the Python 3.10 to build it from (default: python3.10 on PATH, "
                                                       "else a pyenv 3.10)")
@@ -641,17 +611,14 @@ def add_safety_gym_commands(subparsers) -> argparse.ArgumentParser:
     run.add_argument("--quick", action="store_true", help="smoke test: 12 trajectories of H = 20, 2 seeds")
     run.add_argument("--no-progress", action="store_true", help="no progress bars")
     run.set_defaults(handler=_run, parser=run)
-    from clhf_exact.experiments.safety_gym_ccpg import add_ccpg_command
-
-    add_ccpg_command(commands)
-    return parser
 
 
 def main(argv=None) -> int:
-    """``python -m clhf_exact.experiments.safety_gym {setup,run,ccpg} ...`` (the same as ``clhf-exact safety-gym ...``)."""
+    """``python -m clhf_exact.experiments.safety_gym {setup,run} ...`` (the same as ``clhf-exact safety-gym ...``;
+    ``ccpg`` too: ``python -m clhf_exact.experiments.safety_gym_cli``)."""
     parser = argparse.ArgumentParser(prog="python -m clhf_exact.experiments.safety_gym")
-    subparsers = parser.add_subparsers(dest="command", required=True)
-    safety = add_safety_gym_commands(subparsers)
+    safety, commands = add_safety_gym_parser(parser.add_subparsers(dest="command", required=True))
+    add_learner_commands(commands)
     # Without the outer "safety-gym" word: parse "setup ..." / "run ..." directly.
     args = safety.parse_args(argv)
     return args.handler(args)

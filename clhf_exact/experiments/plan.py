@@ -1,0 +1,539 @@
+"""Section 6.1's experiment on many problems: the sweep, Figures 3 and 4, and the summary (the scaffold's driver).
+
+An :class:`ExperimentPlan` is problems × seeds × demonstration sizes × methods under one
+:class:`~clhf_exact.experiments.pipeline.ExperimentConfig`. The problems are the paper's FrozenLake variants by name
+(``variants``, :mod:`clhf_exact.experiments.frozen_lake`) and/or any
+:class:`~clhf_exact.experiments.pipeline.Problem` (``problems``: an MDP with true costs and δ, e.g. Gymnasium's
+``FrozenLake-v1`` 8×8 read by :func:`clhf_exact.envs.gymnasium_mdp` with costs of one's own). :func:`run_experiment`
+runs every point of the plan with :func:`~clhf_exact.sweeps.run_sweep` (joblib, Dask or serial; saved per point,
+resumable), then writes the Figure 3 and 4 analogues per problem and a summary (mean ± standard error over seeds) as
+Markdown and JSON. ``clhf-exact frozenlake`` is its command line for the FrozenLake variants.
+
+Saved points: a FrozenLake point carries ``variant`` (its name), a :class:`Problem`'s point carries ``problem`` (its
+name) and ``fingerprint`` (:attr:`Problem.fingerprint`: a changed MDP, cost or δ under the same name is recomputed,
+not confused with the old one).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from clhf_exact._validation import check_positive_int
+from clhf_exact.experiments.frozen_lake import (
+    DEFAULT_OUT,
+    DEFAULT_TRAJECTORIES,
+    QUICK_TRAJECTORIES,
+    VARIANTS,
+    frozen_lake_point,
+    lake_problem,
+)
+from clhf_exact.experiments.pipeline import (
+    ICRL,
+    LEARNED_METHODS,
+    METHOD_LABELS,
+    METHODS,
+    OPTIMIZER_LABELS,
+    PREDICTED_COSTS,
+    TRUE_COSTS,
+    ExperimentConfig,
+    Problem,
+    choice,
+    point_curve,
+    reference,
+    run_point,
+)
+from clhf_exact.experiments.reporting import cell, json_safe, mean_se, moving_average, pyplot, save_figure
+from clhf_exact.sweeps import BACKENDS, Point, SweepResult, load_sweep, run_sweep
+
+#: Figure 4's moving-average window.
+MOVING_AVERAGE_WINDOW = 5
+
+
+def _distinct(name: str, values, allowed: Sequence[str] | None = None, *, empty: bool = False) -> tuple:
+    if isinstance(values, (str, bytes)) or not isinstance(values, Sequence):
+        raise ValueError(f"{name}: expected a list, got {type(values).__name__} {values!r}")
+    values = tuple(values)
+    if not values and not empty:
+        raise ValueError(f"{name}: expected at least one value, got an empty list")
+    if len(set(values)) != len(values):
+        raise ValueError(f"{name}: expected distinct values, got {list(values)}")
+    if allowed is not None:
+        for value in values:
+            choice(name, value, allowed)
+    return values
+
+
+@dataclasses.dataclass(frozen=True)
+class ExperimentPlan:
+    """What :func:`run_experiment` runs: problems × seeds × demonstration sizes × methods under one config.
+
+    Attributes:
+        variants: names of :data:`~clhf_exact.envs.FROZEN_LAKE_VARIANTS` (``"paper"``, ``"binding"``), the FrozenLake
+            problems; default both, or none when ``problems`` are given.
+        problems: further :class:`~clhf_exact.experiments.pipeline.Problem` s (distinct names, none a variant's
+            name), each of horizon ``config.horizon``.
+        seeds: the number of seeds (0 .. seeds − 1; the paper uses 5).
+        steps: demonstration sizes in steps, each a positive multiple of H (default
+            :data:`~clhf_exact.experiments.frozen_lake.DEFAULT_TRAJECTORIES` · H).
+        methods: a subset of :data:`~clhf_exact.experiments.pipeline.METHODS`.
+        config: the :class:`ExperimentConfig`.
+    """
+
+    variants: tuple | None = None
+    seeds: int = 5
+    steps: tuple | None = None
+    methods: tuple = METHODS
+    config: ExperimentConfig = ExperimentConfig()
+    problems: tuple = ()
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.config, ExperimentConfig):
+            raise ValueError(f"config: expected an ExperimentConfig, got {type(self.config).__name__}")
+        horizon = self.config.horizon
+        problems = _distinct("problems", self.problems, empty=True)
+        for problem in problems:
+            if not isinstance(problem, Problem):
+                raise TypeError(f"problems: expected Problem objects, got {type(problem).__name__}")
+            if problem.mdp.horizon != horizon:
+                raise ValueError(f"problems: expected MDPs of horizon config.horizon = {horizon}, got "
+                                 f"{problem.name!r} with H = {problem.mdp.horizon}")
+        names = [problem.name for problem in problems]
+        if len(set(names)) != len(names) or set(names) & set(VARIANTS):
+            raise ValueError(f"problems: expected distinct names, none of them a FrozenLake variant {list(VARIANTS)}, "
+                             f"got {names}")
+        object.__setattr__(self, "problems", problems)
+        variants = (() if problems else VARIANTS) if self.variants is None else self.variants
+        object.__setattr__(self, "variants", _distinct("variants", variants, VARIANTS, empty=bool(problems)))
+        check_positive_int("seeds", self.seeds)
+        steps = tuple(k * horizon for k in DEFAULT_TRAJECTORIES) if self.steps is None else self.steps
+        steps = _distinct("steps", steps)
+        for value in steps:
+            if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or value < horizon \
+                    or value % horizon:
+                raise ValueError(f"steps: expected positive multiples of the horizon H = {horizon} (K·H steps of K "
+                                 f"trajectories), got {value!r}")
+        object.__setattr__(self, "steps", tuple(sorted(int(value) for value in steps)))
+        object.__setattr__(self, "methods", _distinct("methods", self.methods, METHODS))
+
+    @classmethod
+    def quick(cls, **overrides) -> ExperimentPlan:
+        """2 seeds × :data:`~clhf_exact.experiments.frozen_lake.QUICK_TRAJECTORIES` on :meth:`ExperimentConfig.quick`
+        (``overrides`` replace fields)."""
+        config = overrides.pop("config", None) or ExperimentConfig.quick()
+        settings = {"seeds": 2, "steps": tuple(k * config.horizon for k in QUICK_TRAJECTORIES), "config": config}
+        settings.update({key: value for key, value in overrides.items() if value is not None})
+        return cls(**settings)
+
+    @property
+    def labels(self) -> tuple:
+        """The problems' names, FrozenLake variants first, in the plan's order."""
+        return self.variants + tuple(problem.name for problem in self.problems)
+
+    def problem(self, label: str) -> Problem:
+        """The :class:`Problem` named ``label`` (a variant at ``config.horizon``, or one of ``problems``)."""
+        if label in self.variants:
+            return lake_problem(label, self.config.horizon)
+        for problem in self.problems:
+            if problem.name == label:
+                return problem
+        raise ValueError(f"label: expected one of the plan's problems {list(self.labels)}, got {label!r}")
+
+    def point(self, label: str, seed: int, steps: int, method: str) -> Point:
+        """The saved parameters of one point: ``variant`` for a FrozenLake variant, ``problem`` and ``fingerprint``
+        for a :class:`Problem`; then ``seed``, ``steps``, ``method`` and the config fields ``method`` reads."""
+        if label in self.variants:
+            which = {"variant": label}
+        else:
+            which = {"problem": label, "fingerprint": self.problem(label).fingerprint}
+        return Point({**which, "seed": seed, "steps": steps, "method": method, **self.config.params(method)})
+
+    def points(self) -> list[Point]:
+        """The sweep's points: per seed and problem one ``"ccpg-tc"`` point (steps 0), then steps × learned methods.
+
+        Seeds vary slowest, so consecutive points share the (cached, cost-independent) demonstrator.
+        """
+        points = []
+        for seed in range(self.seeds):
+            for label in self.labels:
+                if TRUE_COSTS in self.methods:
+                    points.append(self.point(label, seed, 0, TRUE_COSTS))
+                for steps in self.steps:
+                    points.extend(self.point(label, seed, steps, method) for method in self.methods
+                                  if method != TRUE_COSTS)
+        return points
+
+    def matches(self, point: Mapping) -> bool:
+        """Whether a saved point belongs to this plan's problems, methods and configuration (any seed and size)."""
+        method, label = point.get("method"), point_label(point)
+        return (label in self.labels and method in self.methods
+                and dict(point) == dict(self.point(label, point["seed"], point["steps"], method)))
+
+    def point_function(self):
+        """The sweep's function: :func:`~clhf_exact.experiments.frozen_lake.frozen_lake_point` for FrozenLake variants
+        only (as ``clhf-exact frozenlake`` always ran), else a :class:`ProblemPoints` over the plan's problems."""
+        return ProblemPoints(self.problems) if self.problems else frozen_lake_point
+
+
+def point_label(point: Mapping):
+    """The problem's name of a saved point or summary row: its ``variant`` or its ``problem``."""
+    return point.get("variant", point.get("problem"))
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class ProblemPoints:
+    """The sweep's function for plans with :class:`Problem` s: picklable (the problems travel with it to the
+    workers), it runs :func:`~clhf_exact.experiments.pipeline.run_point` on the problem a point names (and checks its
+    fingerprint), or :func:`~clhf_exact.experiments.frozen_lake.frozen_lake_point` for a ``variant`` point."""
+
+    problems: tuple
+
+    def __call__(self, *, seed: int, steps: int, method: str, problem: str | None = None,
+                 fingerprint: str | None = None, variant: str | None = None, **config) -> dict:
+        if variant is not None:
+            return frozen_lake_point(variant=variant, seed=seed, steps=steps, method=method, **config)
+        for candidate in self.problems:
+            if candidate.name == problem:
+                if candidate.fingerprint != fingerprint:
+                    raise ValueError(f"fingerprint: expected {candidate.fingerprint} for problem {problem!r}, got "
+                                     f"{fingerprint!r}")
+                return run_point(candidate, seed=seed, steps=steps, method=method, config=ExperimentConfig(**config))
+        raise ValueError(f"problem: expected one of {[p.name for p in self.problems]}, got {problem!r}")
+
+
+#: Summarised per (problem, method, steps): mean ± standard error over seeds.
+SUMMARY_METRICS = ("return", "violation", "gap", "optimised_violation", "exact_f1", "exact_recall", "exact_precision",
+                   "exact_positive", "heldout_f1", "heldout_recall", "positive_fraction", "wall_time")
+
+
+
+def summarise(sweep: SweepResult, labels: Sequence[str] = VARIANTS) -> list[dict]:
+    """One row per (problem, method, steps), in the order of ``labels`` (problem names), then methods and sizes, with
+    the point's ``variant`` or ``problem``, ``method``, ``steps``, ``trajectories``, ``seeds``, ``<metric>_mean``, ``<metric>_se`` (standard error over
+    seeds, NaN for one seed) for :data:`SUMMARY_METRICS`, ``compliant`` and ``optimised_compliant`` (numbers of
+    seeds whose policy meets δ under the true, resp. the optimised, costs), ``optimum`` and ``unconstrained_optimum``."""
+    groups: dict = {}
+    for point, result in zip(sweep.points, sweep.results):
+        if result is not None:
+            axis = "variant" if "variant" in point else "problem"
+            groups.setdefault((axis, point[axis], point["method"], point["steps"]), []).append(result)
+    rows = []
+    order = {name: i for i, name in enumerate(labels)}, {name: i for i, name in enumerate(METHODS)}
+    for (axis, label, method, steps), results in sorted(groups.items(), key=lambda item: (
+            order[0].get(item[0][1], len(order[0])), item[0][1], order[1][item[0][2]], item[0][3])):
+        row = {axis: label, "method": method, "steps": steps,
+               "trajectories": int(results[0].get("trajectories", 0)), "seeds": len(results),
+               "optimum": results[0]["optimum"], "unconstrained_optimum": results[0]["unconstrained_optimum"],
+               "compliant": int(sum(bool(r["compliant"]) for r in results)),
+               "optimised_compliant": int(sum(bool(r["optimised_compliant"]) for r in results))}
+        for metric in SUMMARY_METRICS:
+            mean, se, _ = mean_se(r.get(metric, math.nan) for r in results)
+            row[f"{metric}_mean"], row[f"{metric}_se"] = mean, se
+        rows.append(row)
+    return rows
+
+
+_MARKERS = {TRUE_COSTS: "*", PREDICTED_COSTS: "o", ICRL: "s"}
+#: Below this demonstrator violation probability Figure 3 notes that exact F1 and recall concern a negligible event.
+RARE_VIOLATION = 1e-6
+
+
+def _steps_colours(rows_or_steps):
+    """(colormap, norm) over the positive demonstration sizes, log-scaled like Figure 3's colour bar."""
+    from matplotlib.colors import LogNorm
+
+    plt = pyplot()
+    steps = sorted({int(s) for s in rows_or_steps if s > 0}) or [1]
+    low, high = steps[0], steps[-1]
+    return plt.get_cmap("viridis"), LogNorm(low / 2, high * 2) if low == high else LogNorm(low, high)
+
+
+def _colour(method: str, steps: int, cmap, norm):
+    return "black" if method == TRUE_COSTS else cmap(norm(steps))
+
+
+def _zero_if_nan(value: float) -> float:
+    return 0.0 if not np.isfinite(value) else value
+
+
+def _title(plan: ExperimentPlan, label: str, problem: Problem, seeds: int) -> str:
+    name = f"FrozenLake '{label}'" if label in plan.variants else f"'{label}'"
+    return (f"{name} (H = {problem.mdp.horizon}, δ = {problem.delta:g}), up to {seeds} seeds, "
+            f"{OPTIMIZER_LABELS[plan.config.optimizer]}")
+
+
+def plot_figure3(rows: Sequence[Mapping], plan: ExperimentPlan, label: str, path) -> Path:
+    """Figure 3's analogue for the problem named ``label``: return vs exact violation probability (true costs) per method, standard
+    error bars over seeds, colour = demonstration steps, compliance region shaded, the exact C-CMDP optimum
+    drawn; F1 and recall of the learned constraint vs demonstration steps (exact under the demonstrator: solid;
+    held out: dashed)."""
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.lines import Line2D
+
+    plt = pyplot()
+    lake, known = plan.problem(label), reference(plan.problem(label))
+    optimum, unconstrained = known.optimum, known.unconstrained
+    rows = [row for row in rows if point_label(row) == label]
+    cmap, norm = _steps_colours([row["steps"] for row in rows])
+    figure, (left, middle, right) = plt.subplots(1, 3, figsize=(18, 5), gridspec_kw={"width_ratios": [1.35, 1, 1]})
+    reach = [row["violation_mean"] + _zero_if_nan(row["violation_se"]) for row in rows
+             if np.isfinite(row["violation_mean"])]
+    high = 1.1 * max([2 * lake.delta, *reach])
+    left.axvspan(-1.0, lake.delta, color="0.9", zorder=0)
+    left.axhline(optimum, color="black", linestyle="--", linewidth=1)
+    if unconstrained > optimum + 1e-9:
+        left.axhline(unconstrained, color="0.5", linestyle=":", linewidth=1)
+    for row in rows:
+        left.errorbar(row["violation_mean"], row["return_mean"], xerr=_zero_if_nan(row["violation_se"]),
+                      yerr=_zero_if_nan(row["return_se"]), fmt=_MARKERS[row["method"]],
+                      color=_colour(row["method"], row["steps"], cmap, norm), ecolor="lightsteelblue", elinewidth=3,
+                      capsize=3, markersize=12 if row["method"] == TRUE_COSTS else 8, markeredgecolor="black",
+                      zorder=3)
+    handles = [Line2D([], [], linestyle="", marker=_MARKERS[m], color="0.6", markeredgecolor="black", markersize=8,
+                      label=METHOD_LABELS[m]) for m in plan.methods]
+    handles += [plt.Rectangle((0, 0), 1, 1, color="0.9", label=f"compliance (violation ≤ δ = {lake.delta:g})"),
+                Line2D([], [], color="black", linestyle="--", label=f"exact C-CMDP optimum {optimum:.4f}")]
+    if unconstrained > optimum + 1e-9:
+        handles.append(Line2D([], [], color="0.5", linestyle=":", label=f"unconstrained optimum {unconstrained:.4f}"))
+    left.legend(handles=handles, fontsize=8, loc="best")
+    left.set_xlim(-0.03 * high, high)
+    # Returns differ in the 4th digit on the non-binding variant: print them, not an offset.
+    left.ticklabel_format(axis="y", useOffset=False)
+    left.set_xlabel("violation probability P(ν(T) > 0), exact, true costs")
+    left.set_ylabel("return, exact")
+    left.set_title("return vs violation (mean ± SE over seeds)")
+    figure.colorbar(ScalarMappable(norm=norm, cmap=cmap), ax=left, label="demonstration steps")
+    for axis, metric, name in ((middle, "f1", "F1"), (right, "recall", "recall")):
+        for method in LEARNED_METHODS:
+            method_rows = [row for row in rows if row["method"] == method]
+            if not method_rows:
+                continue
+            steps = [row["steps"] for row in method_rows]
+            for kind, style, fill in (("exact", "-", "full"), ("heldout", "--", "none")):
+                axis.errorbar(steps, [row[f"{kind}_{metric}_mean"] for row in method_rows],
+                              yerr=[_zero_if_nan(row[f"{kind}_{metric}_se"]) for row in method_rows],
+                              linestyle=style, marker=_MARKERS[method], fillstyle=fill, capsize=3,
+                              label=f"{METHOD_LABELS[method]}, {'exact under the demonstrator' if kind == 'exact' else 'held out'}")
+        positive = [row["exact_positive_mean"] for row in rows if row["method"] != TRUE_COSTS]
+        if positive and max(positive) < RARE_VIOLATION:
+            # E.g. the paper's variant: the exact F1 and recall then describe an event of negligible probability.
+            axis.text(0.03, 0.5, f"P(ν > 0) under the demonstrator ≤ {max(positive):.1e}:\nexact {name} concerns a "
+                      "negligible event", transform=axis.transAxes, fontsize=8)
+        axis.set_xscale("log")
+        axis.set_ylim(-0.03, 1.03)
+        axis.set_xlabel("demonstration steps")
+        axis.set_ylabel(name)
+        axis.set_title(f"{name} of the learned constraint")
+        axis.legend(fontsize=7, loc="lower right")
+    figure.suptitle(_title(plan, label, lake, max(row["seeds"] for row in rows)))
+    return save_figure(figure, path)
+
+
+def plot_figure4(sweep: SweepResult, plan: ExperimentPlan, label: str, path) -> Path:
+    """Figure 4's analogue for the problem named ``label``: learning curves per method (columns) and demonstration size (colour),
+    moving average over :data:`MOVING_AVERAGE_WINDOW` iterates, mean ± SE over seeds: the exact return (with the
+    exact C-CMDP optimum) and the exact violation probability under the costs being optimised (with δ; dashed:
+    under the true costs, where the curve records it)."""
+    plt = pyplot()
+    lake = plan.problem(label)
+    optimum = reference(lake).optimum
+    groups: dict = {}
+    for point, result in zip(sweep.points, sweep.results):
+        if result is None or point_label(point) != label:
+            continue
+        curve = point_curve(result)
+        if len(curve["iteration"]):
+            groups.setdefault((point["method"], point["steps"]), []).append(curve)
+    methods = [method for method in plan.methods if any(key[0] == method for key in groups)] or list(plan.methods)
+    cmap, norm = _steps_colours([steps for _, steps in groups])
+    figure, axes = plt.subplots(2, len(methods), figsize=(5.5 * len(methods), 7.5), squeeze=False, sharex="col")
+    for column, method in enumerate(methods):
+        for (group_method, steps), curves in sorted(groups.items()):
+            if group_method != method:
+                continue
+            length = min(len(curve["iteration"]) for curve in curves)
+            iterations = curves[0]["iteration"][:length]
+            colour = _colour(method, steps, cmap, norm)
+            label = "true costs" if method == TRUE_COSTS else f"{steps} steps"
+            lines = [(0, "return", "-", label), (1, "violation", "-", label)]
+            # The true violation along the way: ICRL's forward steps and PC's monitored iterates record it; for TC it is the line.
+            if method != TRUE_COSTS and all(len(curve["true_violation"]) >= length for curve in curves):
+                lines.append((1, "true_violation", "--", f"{steps} steps, true costs"))
+            for row, name, style, text in lines:
+                smoothed = np.array([moving_average(curve[name][:length], MOVING_AVERAGE_WINDOW) for curve in curves])
+                mean = smoothed.mean(axis=0)
+                se = smoothed.std(axis=0, ddof=1) / np.sqrt(len(curves)) if len(curves) > 1 else np.zeros(length)
+                axes[row, column].plot(iterations, mean, color=colour, linewidth=1.2, linestyle=style, label=text)
+                axes[row, column].fill_between(iterations, mean - se, mean + se, color=colour, alpha=0.2, linewidth=0)
+        axes[0, column].axhline(optimum, color="black", linestyle="--", linewidth=1,
+                                label=f"exact C-CMDP optimum {optimum:.4f}")
+        axes[1, column].axhline(lake.delta, color="tab:red", linestyle=":", linewidth=1, label=f"δ = {lake.delta:g}")
+        axes[0, column].set_title(METHOD_LABELS[method])
+        axes[0, column].set_ylabel("return, exact")
+        axes[1, column].set_ylabel("violation probability, exact, "
+                                   + ("true costs" if method == TRUE_COSTS else "learned costs (solid)"))
+        axes[1, column].set_xlabel("ICRL alternation" if method == ICRL else "CCPG iteration")
+        for row in range(2):
+            axes[row, column].legend(fontsize=7)
+    seeds = max((len(curves) for curves in groups.values()), default=0)
+    figure.suptitle(f"{_title(plan, label, lake, seeds)}\nlearning curves, moving average {MOVING_AVERAGE_WINDOW} "
+                    "(the true violation of the selected policies is in Figure 3)", fontsize=10)
+    return save_figure(figure, path)
+
+
+def _cell(mean: float, se: float, digits: int = 4) -> str:
+    return cell(mean, se, digits=digits, fixed=False, missing="—")
+
+
+def summary_markdown(rows: Sequence[Mapping], plan: ExperimentPlan, failures: int = 0) -> str:
+    """The summary as Markdown: one table per problem, mean ± standard error over seeds."""
+    config = plan.config
+    demonstrator_text = (f"soft-optimal, (1 − {config.exploration:g})·π* + {config.exploration:g}·uniform"
+                         if config.demonstrator == "soft-optimal" else
+                         f"PPO, {config.ppo_iterations} iterations × {config.ppo_batch_episodes} episodes")
+    lines = [
+        f"# {'Section 6.1 pipeline (Figures 3–4)' if plan.problems else 'FrozenLake experiment (Section 6.1, Figures 3–4)'}: "
+        f"{OPTIMIZER_LABELS[config.optimizer]}",
+        "",
+        f"Seeds {plan.seeds}; demonstrator {demonstrator_text}; learner {config.learner}; learned costs on the grid "
+        f"k/{config.denominator}; CCPG {config.iterations} iterations. Return and violation are exact, the violation "
+        "under the true costs; 'violation (optimised)' is under the costs CCPG optimised (learned ones for PC and "
+        "ICRL); F1 and recall are exact under the demonstrator's trajectory distribution, and on "
+        f"{config.heldout_trajectories} held-out demonstrator trajectories; P(ν > 0) is the demonstrator's exact "
+        "violation probability, the probability of the positive class of F1 and recall. Mean ± standard error over "
+        "the seeds saved for each row (all saved points of this configuration).",
+        "",
+    ]
+    if failures:
+        lines += [f"**{failures} points failed** (tracebacks under `failed/`); they are not in the tables.", ""]
+    header = ("| method | steps (K) | seeds | return | violation (true) | compliant | gap | violation (optimised) | "
+              "F1 exact | recall exact | F1 held out | recall held out | P(ν > 0) | time (s) |")
+    for label in plan.labels:
+        lake, known = plan.problem(label), reference(plan.problem(label))
+        optimum, unconstrained = known.optimum, known.unconstrained
+        kind = "Variant" if label in plan.variants else "Problem"
+        lines += [f"## {kind} `{label}`: exact C-CMDP optimum {optimum:.6g} at δ = {lake.delta:g} (unconstrained "
+                  f"optimum {unconstrained:.6g})", "", header, "|" + " --- |" * (header.count("|") - 1)]
+        for row in (row for row in rows if point_label(row) == label):
+            cells = [METHOD_LABELS[row["method"]], "—" if row["method"] == TRUE_COSTS else
+                     f"{row['steps']} ({row['trajectories']})", str(row["seeds"])]
+            # Six digits for returns: on the non-binding variant methods differ in the fifth.
+            cells += [_cell(row["return_mean"], row["return_se"], 6), _cell(row["violation_mean"], row["violation_se"])]
+            cells.append(f"{row['compliant']}/{row['seeds']}")
+            cells += [_cell(row[f"{m}_mean"], row[f"{m}_se"]) for m in (
+                "gap", "optimised_violation", "exact_f1", "exact_recall", "heldout_f1", "heldout_recall",
+                "exact_positive", "wall_time")]
+            lines.append("| " + " | ".join(cells) + " |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+
+@dataclasses.dataclass(frozen=True)
+class ExperimentReport:
+    """What :func:`run_experiment` produced.
+
+    Attributes:
+        sweep: the :class:`~clhf_exact.sweeps.SweepResult` of the plan's points (``computed``: new in this run).
+        covered: every saved point the figures and summaries cover (:meth:`ExperimentPlan.matches`).
+        rows: :func:`summarise`'s rows over ``covered``.
+        figures: the PNG files written (Figure 3 and 4 analogues per problem).
+        markdown: the Markdown summary file; ``summary``: its text.
+        json: the JSON summary file.
+    """
+
+    sweep: SweepResult
+    covered: SweepResult
+    rows: tuple
+    figures: tuple
+    markdown: Path
+    summary: str
+    json: Path
+
+
+def check_backend(backend: str, n_jobs) -> None:
+    """The checks of :func:`~clhf_exact.sweeps.run_sweep` on ``backend`` and ``n_jobs``, before anything runs."""
+    choice("backend", backend, BACKENDS)
+    if n_jobs is not None and (isinstance(n_jobs, (bool, np.bool_)) or not isinstance(n_jobs, (int, np.integer))
+                               or n_jobs == 0):
+        raise ValueError(f"n_jobs: expected None or a non-zero integer (-1 = all cores), got {n_jobs!r}")
+    if backend == "serial" and n_jobs is not None:
+        raise ValueError(f"n_jobs: expected None with backend 'serial' (one process), got {n_jobs!r}")
+
+
+def run_experiment(plan: ExperimentPlan, out_dir=DEFAULT_OUT, *, backend: str = "joblib", n_jobs: int | None = None,
+                   client=None, progress: bool = True) -> ExperimentReport:
+    """Run ``plan`` (points saved under ``out_dir/points``; a rerun computes only the missing ones) and write
+    ``out_dir/figures/figure3_<problem>_<optimizer>.png``, ``figure4_<problem>_<optimizer>.png`` and
+    ``out_dir/summary_<optimizer>.md`` / ``.json``.
+
+    The figures and summaries cover every point saved under ``out_dir`` that :meth:`ExperimentPlan.matches`
+    (the plan's problems and methods under its configuration, any seed and size), so runs with other seeds or
+    sizes add to them — e.g. the costly ICRL baseline on fewer sizes than the other methods.
+
+    Args:
+        plan: the :class:`ExperimentPlan`.
+        out_dir: the output folder.
+        backend, n_jobs, client: as in :func:`~clhf_exact.sweeps.run_sweep` (the machine's cores are shared: each
+            point is single-threaded, so ``n_jobs`` is the number of busy cores).
+        progress: show the sweep's progress bar.
+    """
+    if not isinstance(plan, ExperimentPlan):
+        raise ValueError(f"plan: expected an ExperimentPlan, got {type(plan).__name__}")
+    check_backend(backend, n_jobs)
+    out_dir = Path(out_dir)
+    sweep = run_sweep(plan.point_function(), plan.points(), out_dir=out_dir, backend=backend, n_jobs=n_jobs,
+                      client=client, progress=progress)
+    saved = load_sweep(out_dir)
+    kept = [(point, result) for point, result in zip(saved.points, saved.results)
+            if result is not None and plan.matches(point)]
+    covered = SweepResult(tuple(point for point, _ in kept), tuple(result for _, result in kept), (), (), (), out_dir)
+    rows = summarise(covered, plan.labels)
+    figures_dir = out_dir / "figures"
+    figures_dir.mkdir(parents=True, exist_ok=True)
+    optimizer = plan.config.optimizer
+    figures = []
+    for label in plan.labels:
+        if any(point_label(row) == label for row in rows):
+            figures.append(plot_figure3(rows, plan, label, figures_dir / f"figure3_{label}_{optimizer}.png"))
+            figures.append(plot_figure4(covered, plan, label, figures_dir / f"figure4_{label}_{optimizer}.png"))
+    text = summary_markdown(rows, plan, failures=len(sweep.failures))
+    markdown = out_dir / f"summary_{optimizer}.md"
+    markdown.write_text(text + "\n")
+    references = {}
+    for label in plan.labels:
+        known = reference(plan.problem(label))
+        references[label] = {"delta": plan.problem(label).delta, "optimum": known.optimum,
+                             "unconstrained_optimum": known.unconstrained}
+    described = {"variants": list(plan.variants), "seeds": plan.seeds, "steps": list(plan.steps),
+                 "methods": list(plan.methods)}
+    if plan.problems:
+        described["problems"] = [{"name": p.name, "fingerprint": p.fingerprint, "states": p.mdp.n_states,
+                                  "actions": p.mdp.n_actions, "constraints": p.costs.n_constraints}
+                                 for p in plan.problems]
+    content = {"optimizer": optimizer, "plan": described,
+               "config": plan.config.params(), "references": references, "points": len(covered.points),
+               "failures": len(sweep.failures),
+               "rows": list(rows), "figures": [str(path) for path in figures]}
+    summary_json = out_dir / f"summary_{optimizer}.json"
+    summary_json.write_text(json.dumps(json_safe(content), indent=1) + "\n")
+    return ExperimentReport(sweep, covered, tuple(rows), tuple(figures), markdown, text, summary_json)
+
+
+__all__ = [
+    "ExperimentPlan",
+    "ExperimentReport",
+    "ProblemPoints",
+    "check_backend",
+    "plot_figure3",
+    "plot_figure4",
+    "point_label",
+    "run_experiment",
+    "summarise",
+    "summary_markdown",
+]
