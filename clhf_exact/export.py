@@ -54,7 +54,7 @@ from pathlib import Path
 
 import numpy as np
 
-from clhf_exact._validation import to_fraction
+from clhf_exact._validation import check_mdp, to_fraction
 from clhf_exact.costs import as_costs
 from clhf_exact.mdp import FiniteMDP
 from clhf_exact.policy import AugmentedPolicy, MarkovPolicy
@@ -85,11 +85,6 @@ def _distribution(probabilities: np.ndarray) -> list[Fraction]:
 
 def _text(value: Fraction) -> str:
     return str(value.numerator) if value.denominator == 1 else f"{value.numerator}/{value.denominator}"
-
-
-def _check_mdp(mdp) -> None:
-    if not isinstance(mdp, FiniteMDP):
-        raise TypeError(f"mdp: expected a FiniteMDP, got {type(mdp).__name__}")
 
 
 def _as_markov(policy, mdp: FiniteMDP) -> MarkovPolicy:
@@ -212,7 +207,7 @@ def to_prism(mdp: FiniteMDP, costs, policy=None, *, thresholds=None, collapse: b
     Returns:
         The PRISM program text, with label ``"violated"`` and reward structure ``"r"``.
     """
-    _check_mdp(mdp)
+    check_mdp(mdp)
     costs = as_costs(costs, thresholds, mdp)
     if not isinstance(collapse, (bool, np.bool_)):
         raise ValueError(f"collapse: expected True or False, got {collapse!r}")

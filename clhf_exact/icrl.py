@@ -70,6 +70,7 @@ from clhf_exact._validation import (
     ROUND_OFF,
     check_choice,
     check_delta,
+    check_mdp,
     check_number,
     check_positive_int,
     check_seed,
@@ -198,15 +199,6 @@ def _importance(log_ratio: np.ndarray) -> tuple[np.ndarray, float, float, float]
     return weights, kl_old_new, kl_new_old, ess
 
 
-def _check_mdp(mdp) -> FiniteMDP:
-    if isinstance(mdp, FiniteMDP):
-        return mdp
-    inner = getattr(mdp, "mdp", None)
-    if isinstance(inner, FiniteMDP):
-        return inner
-    raise ValueError(f"mdp: expected a FiniteMDP or an environment instance with .mdp, got {type(mdp).__name__}")
-
-
 def _check_demonstrations(mdp: FiniteMDP, states, actions) -> tuple[np.ndarray, np.ndarray]:
     states, actions = np.asarray(states), np.asarray(actions)
     horizon = mdp.horizon
@@ -295,7 +287,7 @@ def fit_icrl(mdp, expert_states, expert_actions, *, delta, iterations: int, thre
         :class:`ICRLResult`.
     """
     start = time.perf_counter()
-    mdp = _check_mdp(mdp)
+    mdp = check_mdp(mdp, carried=True)
     expert_states, expert_actions = _check_demonstrations(mdp, expert_states, expert_actions)
     delta = check_delta(delta, low_open=False)
     iterations = check_positive_int("iterations", iterations)

@@ -201,7 +201,6 @@ def test_bad_input(problem):
     impossible = states.copy()
     impossible[0, 2] = 1  # from 1 or 2 every action leads to 0
     cases = [
-        ({"mdp": "frozen lake"}, "mdp: expected a FiniteMDP"),
         ({"expert_states": states[:, :-1]}, r"expert_states, expert_actions: expected shapes \(K, H\+1\) = \(K, 5\)"),
         ({"expert_states": states[:0], "expert_actions": actions[:0]}, "with K >= 1"),
         ({"expert_states": states.astype(float)}, "expected integer arrays, got dtypes float64"),
@@ -225,3 +224,6 @@ def test_bad_input(problem):
     for changes, message in cases:
         with pytest.raises(ValueError, match=message):
             fit(**changes)
+    # Issue 12 item 4: something that is not an MDP is the wrong kind of object, a TypeError naming mdp.
+    with pytest.raises(TypeError, match="mdp: expected a clhf_exact.FiniteMDP"):
+        fit(mdp="frozen lake")

@@ -157,7 +157,7 @@ def test_ties_are_safe_in_the_exported_model(tmp_path):
 
 def test_bad_arguments_are_rejected():
     lake = LAKES["paper"]
-    with pytest.raises(TypeError, match=r"mdp: expected a FiniteMDP, got ndarray"):
+    with pytest.raises(TypeError, match=r"mdp: expected a clhf_exact.FiniteMDP, got numpy.ndarray"):
         to_prism(lake.mdp.transition, lake.costs)
     with pytest.raises(ValueError, match=r"policy: expected shape \(H, S, A\) = \(50, 25, 5\)"):
         to_prism(lake.mdp, lake.costs, np.full((49, 25, 5), 0.2))
