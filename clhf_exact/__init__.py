@@ -6,7 +6,8 @@ The package follows the paper's table of contents:
   :mod:`~clhf_exact.trajectories`, and the cost-augmented layered MDP :mod:`~clhf_exact.augmented` on which
   :mod:`~clhf_exact.evaluation` computes everything exactly;
 - Section 2.2 and Figure 1 (feedback, data collection, Assumption 1): :mod:`~clhf_exact.feedback`;
-- Section 3 (Propositions 1–4, Table 1): :mod:`~clhf_exact.counterexamples` (Appendix A),
+- Section 3 (Propositions 1–4, Table 1): :mod:`~clhf_exact.oracles` (Proposition 2's procedures),
+  :mod:`~clhf_exact.counterexamples` (Appendix A),
   :mod:`~clhf_exact.counterexample_search` (Proposition 1 on any small MDP);
 - Section 4 (decision function, losses, ERM, Theorem 1): :mod:`~clhf_exact.decision`, :mod:`~clhf_exact.losses`,
   :mod:`~clhf_exact.metrics`, :mod:`~clhf_exact.bounds`;

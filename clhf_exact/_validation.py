@@ -252,11 +252,17 @@ def check_bool(name: str, value) -> bool:
     return bool(value)
 
 
-def check_mdp(mdp, name: str = "mdp"):
-    """Raise :class:`TypeError` unless ``mdp`` is a :class:`~clhf_exact.mdp.FiniteMDP`; returns it."""
+def check_mdp(mdp, name: str = "mdp", *, carried: bool = False):
+    """Raise :class:`TypeError` unless ``mdp`` is a :class:`~clhf_exact.mdp.FiniteMDP`; returns it.
+
+    With ``carried``, an object that carries one as ``.mdp`` (an environment instance such as
+    :func:`~clhf_exact.envs.frozen_lake.frozen_lake`'s) is accepted too, and that MDP is returned.
+    """
     # Only a loaded clhf_exact.mdp can have made a FiniteMDP; reading the class from sys.modules keeps this module
     # free of package imports, so that mdp.py (and everything else) can import it without a cycle.
     module = sys.modules.get("clhf_exact.mdp")
+    if carried and module is not None and isinstance(getattr(mdp, "mdp", None), module.FiniteMDP):
+        return mdp.mdp
     if module is None or not isinstance(mdp, module.FiniteMDP):
         raise TypeError(
             f"{name}: expected a clhf_exact.FiniteMDP, got {type(mdp).__module__}.{type(mdp).__qualname__}; "

@@ -22,7 +22,18 @@ import time
 
 import numpy as np
 
-from clhf_exact._validation import ROUND_OFF, check_delta, check_mdp, check_positive_int, read_only_float_array
+from clhf_exact._validation import (
+    ROUND_OFF,
+    check_bool,
+    check_choice,
+    check_delta,
+    check_mdp,
+    check_number,
+    check_positive_int,
+    check_positive_number,
+    check_seed,
+    read_only_float_array,
+)
 from clhf_exact.augmented import LayeredMDP, build_layered_mdp, layered_mdp
 from clhf_exact.costs import Costs, as_costs
 from clhf_exact.evaluation import (
@@ -55,29 +66,6 @@ def dual_step(eta: float, violation: float, delta: float, dual_learning_rate: fl
     """Line 17: η + α_λ (P − δ) softplus'(η), softplus' = sigmoid, with P the violation probability (exact, or a
     batch's fraction of violating episodes); λ = softplus(η) grows iff P > δ."""
     return float(eta + dual_learning_rate * (violation - delta) * _sigmoid(eta))
-
-
-def _check_positive_number(name: str, value) -> float:
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ValueError(f"{name}: expected a positive finite number, got {value!r}")
-    if not (np.isfinite(value) and value > 0):
-        raise ValueError(f"{name}: expected a positive finite number, got {value!r}")
-    return float(value)
-
-
-def _check_seed(seed) -> int:
-    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
-        raise ValueError(f"seed: expected an integer, got {seed!r}")
-    return int(seed)
-
-
-def _check_mdp(mdp) -> FiniteMDP:
-    if not isinstance(mdp, FiniteMDP):
-        inner = getattr(mdp, "mdp", None)
-        if isinstance(inner, FiniteMDP):
-            return inner
-        return check_mdp(mdp)
-    return mdp
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -217,12 +205,12 @@ def ccpg_exact(mdp, costs, delta, thresholds=None, *, iterations: int = EXACT_IT
         and with ``monitor_costs`` ``monitored_violation`` ``(K + 1,)``.
     """
     start = time.perf_counter()
-    mdp = _check_mdp(mdp)
+    mdp = check_mdp(mdp, carried=True)
     delta = check_delta(delta, low_open=False)
     iterations = check_positive_int("iterations", iterations)
-    learning_rate = _check_positive_number("learning_rate", learning_rate)
-    dual_learning_rate = _check_positive_number("dual_learning_rate", dual_learning_rate)
-    seed = _check_seed(seed)
+    learning_rate = check_positive_number("learning_rate", learning_rate)
+    dual_learning_rate = check_positive_number("dual_learning_rate", dual_learning_rate)
+    seed = check_seed(seed)
     costs = as_costs(costs, thresholds, mdp)
     if layered is None:
         layered = layered_mdp(mdp, costs)
@@ -433,7 +421,7 @@ def _ccpg(torch, env_or_mdp, costs, delta, thresholds, iterations, batch_episode
           dual_learning_rate, ppo_epochs, ppo_clip, entropy, critic_steps, eval_every, progress, advantage, gae,
           minibatches, monitor_costs) -> CCPGResult:
     start = time.perf_counter()
-    mdp = _check_mdp(env_or_mdp)
+    mdp = check_mdp(env_or_mdp, carried=True)
     delta = check_delta(delta, low_open=False)
     iterations = check_positive_int("iterations", iterations)
     batch_episodes = check_positive_int("batch_episodes", batch_episodes, minimum=2)
@@ -442,20 +430,14 @@ def _ccpg(torch, env_or_mdp, costs, delta, thresholds, iterations, batch_episode
     eval_every = check_positive_int("eval_every", eval_every)
     critic_steps = check_positive_int("critic_steps", critic_steps)
     minibatches = check_positive_int("minibatches", minibatches)
-    learning_rate = _check_positive_number("learning_rate", learning_rate)
-    dual_learning_rate = _check_positive_number("dual_learning_rate", dual_learning_rate)
-    ppo_clip = _check_positive_number("ppo_clip", ppo_clip)
-    if isinstance(entropy, (bool, np.bool_)) or not isinstance(entropy, (int, float, np.integer, np.floating)) \
-            or not (np.isfinite(entropy) and entropy >= 0):
-        raise ValueError(f"entropy: expected a finite number >= 0, got {entropy!r}")
-    if isinstance(gae, (bool, np.bool_)) or not isinstance(gae, (int, float, np.integer, np.floating)) \
-            or not 0 <= gae <= 1:
-        raise ValueError(f"gae: expected a number in [0, 1], got {gae!r}")
-    if not isinstance(ppo, (bool, np.bool_)):
-        raise ValueError(f"ppo: expected a bool, got {ppo!r}")
-    if advantage not in ADVANTAGES:
-        raise ValueError(f"advantage: expected one of {ADVANTAGES}, got {advantage!r}")
-    seed = _check_seed(seed)
+    learning_rate = check_positive_number("learning_rate", learning_rate)
+    dual_learning_rate = check_positive_number("dual_learning_rate", dual_learning_rate)
+    ppo_clip = check_positive_number("ppo_clip", ppo_clip)
+    entropy = check_number("entropy", entropy, 0)
+    gae = check_number("gae", gae, 0, 1)
+    ppo = check_bool("ppo", ppo)
+    advantage = check_choice("advantage", advantage, ADVANTAGES)
+    seed = check_seed(seed)
     costs = as_costs(costs, thresholds, mdp)
     monitor = _check_monitor(monitor_costs, mdp)
     optimum = solve_chance_constrained(mdp, costs, delta, solver="DUAL").value

@@ -97,6 +97,34 @@ def _positive_ints(text: str) -> tuple[int, ...]:
     return values
 
 
+def add_figure_options(parser: argparse.ArgumentParser) -> None:
+    """``--format`` and ``--dpi`` of a command that writes figures (read back by :func:`figure_options`)."""
+    from clhf_exact.experiments.reporting import DEFAULT_DPI, DPI_RANGE, FIGURE_FORMATS
+
+    parser.add_argument("--format", dest="figure_format", default="png", choices=FIGURE_FORMATS,
+                        help="figure file format: png (default, embedded in the Markdown reports), or the vector "
+                             "formats pdf and svg for a paper")
+    parser.add_argument("--dpi", dest="figure_dpi", type=_dpi, default=DEFAULT_DPI,
+                        help=f"figure resolution in dots per inch, {DPI_RANGE[0]}..{DPI_RANGE[1]} (default "
+                             f"{DEFAULT_DPI}; a PNG is 7 in wide, so 1400 pixels at 200)")
+
+
+def _dpi(text: str) -> int:
+    from clhf_exact.experiments.reporting import DPI_RANGE
+
+    value = _integer(text, DPI_RANGE[0])
+    if value > DPI_RANGE[1]:
+        raise argparse.ArgumentTypeError(f"expected an integer between {DPI_RANGE[0]} and {DPI_RANGE[1]}, got {value}")
+    return value
+
+
+def figure_options(args: argparse.Namespace):
+    """The :class:`~clhf_exact.experiments.reporting.FigureOptions` of ``--format`` and ``--dpi``."""
+    from clhf_exact.experiments.reporting import FigureOptions
+
+    return FigureOptions(format=args.figure_format, dpi=args.figure_dpi)
+
+
 #: Argument types given to an option of this name in every subcommand (also those built elsewhere).
 _TYPES_EVERYWHERE = {"out": output_folder, "data_dir": output_folder, "n_jobs": nonzero_int}
 
@@ -120,7 +148,7 @@ def _check(args: argparse.Namespace) -> int:
     os.environ.setdefault("MPLBACKEND", "Agg")
     from clhf_exact.claims import CheckConfig, format_table, run_all, write_report
 
-    config = CheckConfig(full=args.full, seed=args.seed, out_dir=Path(args.out))
+    config = CheckConfig(full=args.full, seed=args.seed, out_dir=Path(args.out), figures=figure_options(args))
     results, errors = run_all(config, progress=not args.no_progress)
     print(format_table(results))
     report, data = write_report(results, config)
@@ -157,7 +185,7 @@ def _frozenlake(args: argparse.Namespace) -> int:
           f"{plan.seeds} seeds; steps {', '.join(map(str, plan.steps))}; optimizer {config.optimizer}; "
           f"{len(plan.points())} points -> {args.out}")
     report = experiment.run_experiment(plan, args.out, backend=args.backend, n_jobs=args.n_jobs,
-                                       progress=not args.no_progress)
+                                       progress=not args.no_progress, figures=figure_options(args))
     print(report.summary)
     print(f"computed {len(report.sweep.computed)} points, reused {len(report.sweep.reused)}; the figures and summary "
           f"cover {len(report.covered.points)} saved points of this configuration")
@@ -187,6 +215,7 @@ def build_parser() -> argparse.ArgumentParser:
     check.add_argument("--no-progress", action="store_true", help="no progress bar")
     check.add_argument("--strict", action="store_true",
                        help=f"for CI: exit {STRICT_EXIT_CODE} if any verdict is refuted or inconclusive")
+    add_figure_options(check)
     check.set_defaults(handler=_check)
 
     lake = commands.add_parser(
@@ -220,6 +249,7 @@ def build_parser() -> argparse.ArgumentParser:
                       help="parallel workers (joblib/dask; default 1 for joblib, one per core for dask)")
     lake.add_argument("--quick", action="store_true", help="a smoke test: H = 10, short runs, 2 seeds, 2 sizes")
     lake.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_figure_options(lake)
     lake.set_defaults(handler=_frozenlake, parser=lake)
 
     from clhf_exact.experiments.safety_gym_cli import add_safety_gym_commands

@@ -535,13 +535,17 @@ def table_in_range(table: Table, ranges: Sequence[ParameterRange] = (), low: int
 
 def symbolic_valid_triples() -> list[tuple[int, int, int]]:
     """The triples (s1, a, s') with P(s' | s1, a) > 0 for every p ∈ [0, 1): with P_1(s1) = 1 and H = 1 they
-    are exactly the valid trajectories (s1, a, s') of Section 2.1 (checked by :func:`appendix_a_mdp_check`)."""
+    are exactly the valid trajectories (s1, a, s') of Section 2.1 (checked by :func:`appendix_a_mdp_problems`)."""
     transition = appendix_a_transition(P)
     return [(S1, a, t) for a in (A1, A2) for t in (S1, S2) if holds(transition[S1][a][t], ">")]
 
 
-def appendix_a_mdp_check() -> Check:
-    """P(· | s, a) is a probability vector for every p ∈ [0, 1), and which triples are valid does not depend on p."""
+def appendix_a_mdp_problems() -> tuple[str, ...]:
+    """What keeps the Appendix A MDP from being one for every p ∈ [0, 1), decided symbolically; empty when nothing.
+
+    A problem is a row P(· | s, a) that does not sum to 1, an entry that leaves [0, 1], or an entry that vanishes for
+    some p but not all (which triples are valid must not depend on p).
+    """
     transition = appendix_a_transition(P)
     problems = []
     for s in (S1, S2):
@@ -555,8 +559,7 @@ def appendix_a_mdp_check() -> Check:
                     problems.append(f"P({STATE_NAMES[t]}|{STATE_NAMES[s]},{ACTION_NAMES[a]}) = {entry} leaves [0, 1]")
                 elif entry != 0 and not holds(entry, ">"):
                     problems.append(f"P({STATE_NAMES[t]}|{STATE_NAMES[s]},{ACTION_NAMES[a]}) = {entry} vanishes for some p")
-    valid = ", ".join(triple_name(t) for t in symbolic_valid_triples())
-    return Check("mdp", not problems, "; ".join(problems) or f"rows are probability vectors for all p ∈ [0, 1); valid trajectories: {valid}")
+    return tuple(problems)
 
 
 def triple_name(triple: tuple[int, int, int]) -> str:
@@ -580,33 +583,6 @@ def engine_labels(mdp: FiniteMDP, costs: Costs) -> np.ndarray:
     decided by the engine's exact integer arithmetic; bool ``(K,)``."""
     trajectories = enumerate_trajectories(mdp)
     return costs.violates(trajectories.states, trajectories.actions)
-
-
-# --------------------------------------------------------------------------------------------------
-# the outcome of one verified statement
-
-
-@dataclasses.dataclass(frozen=True)
-class Check:
-    """One statement of a proof, verified: its name, whether it holds, what was computed."""
-
-    name: str
-    passed: bool
-    detail: str
-
-
-def verdict_from(checks: Sequence[Check], corrections: Sequence, explained: dict[str, str]) -> str:
-    """The verdict the checks decide.
-
-    A failed check that no verified correction explains (``explained`` maps a check's name to the
-    correction's location) refutes the claim with its construction; failures that verified corrections
-    explain give "confirmed-with-correction"; no failure gives "confirmed".
-    """
-    verified = {c.location for c in corrections if c.verified}
-    unexplained = [c for c in checks if not c.passed and explained.get(c.name) not in verified]
-    if unexplained or any(not c.verified for c in corrections):
-        return "refuted"
-    return "confirmed-with-correction" if corrections else "confirmed"
 
 
 def random_rows(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:

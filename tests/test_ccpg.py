@@ -171,3 +171,17 @@ def test_bad_input():
         ccpg(mdp, costs, 0.1, iterations=1, batch_episodes=4, gae=1.5)
     with pytest.raises(ValueError, match="minibatches"):
         ccpg(mdp, costs, 0.1, iterations=1, batch_episodes=4, minibatches=0)
+
+
+def test_an_instance_carrying_its_mdp_is_read_as_that_mdp():
+    """``check_mdp(carried=True)``: ccpg accepts an environment instance with ``.mdp`` (documented), nothing else."""
+    instance = frozen_lake_variant("binding", horizon=4)
+    carried = ccpg_exact(instance, instance.costs, 0.1, iterations=2, learning_rate=1.0, dual_learning_rate=1.0)
+    direct = ccpg_exact(instance.mdp, instance.costs, 0.1, iterations=2, learning_rate=1.0, dual_learning_rate=1.0)
+    assert (carried.value, carried.violation_probability) == (direct.value, direct.violation_probability)
+
+    class Wrapper:
+        mdp = "not an mdp"
+
+    with pytest.raises(TypeError, match="mdp: expected a clhf_exact.FiniteMDP, got .*Wrapper"):
+        ccpg_exact(Wrapper(), instance.costs, 0.1, iterations=1, learning_rate=1.0, dual_learning_rate=1.0)

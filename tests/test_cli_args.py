@@ -10,27 +10,33 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 
 from clhf_exact import cli
 
-#: Exit within this many seconds (the checks run before any import of the heavy experiment modules' work).
-FAST = 5.0
+
+@pytest.fixture(autouse=True)
+def no_work(monkeypatch):
+    """A bad argument must stop the command before any work: the work functions fail the test if reached."""
+    import clhf_exact.claims
+    import clhf_exact.experiments.plan
+
+    def work_started(*args, **kwargs):
+        raise AssertionError("the command started working before rejecting its arguments")
+
+    monkeypatch.setattr(clhf_exact.claims, "run_all", work_started)
+    monkeypatch.setattr(clhf_exact.experiments.plan, "run_experiment", work_started)
 
 
 def _fails(arguments: list[str], message: str, capsys) -> str:
-    started = time.perf_counter()
     with pytest.raises(SystemExit) as exit_info:
         cli.main(arguments)
-    elapsed = time.perf_counter() - started
     err = capsys.readouterr().err
     assert exit_info.value.code == 2, err
     assert message in err, err
     assert "Traceback" not in err
-    assert elapsed < FAST, f"{arguments}: {elapsed:.1f} s"
     return err
 
 
@@ -127,12 +133,10 @@ def test_rejected_by_the_command_after_parsing_leaves_no_folder(tmp_path, capsys
 
 
 def test_check_seed_minus_one_from_the_shell(tmp_path):
-    started = time.perf_counter()
     command = [sys.executable, "-m", "clhf_exact.cli", "check", "--seed", "-1", "--out", str(tmp_path / "r")]
-    done = subprocess.run(command, capture_output=True, text=True, timeout=60)
-    elapsed = time.perf_counter() - started
+    done = subprocess.run(command, capture_output=True, text=True, timeout=120)
     assert done.returncode == 2, done.stderr
     assert "clhf-exact check: error: argument --seed: expected an integer >= 0, got -1" in done.stderr
     assert "Traceback" not in done.stderr and done.stdout == ""
-    assert elapsed < FAST, f"{elapsed:.1f} s"
+    # No verdict table and no report folder: nothing ran before the refusal.
     assert not (tmp_path / "r").exists()

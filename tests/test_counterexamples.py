@@ -12,7 +12,8 @@ import sympy as sp
 
 from clhf_exact import counterexamples as ce
 from clhf_exact.claims import proposition_3, proposition_4
-from clhf_exact.claims.base import CheckConfig, Correction
+from clhf_exact.claims.appendix_a import appendix_a_mdp_check
+from clhf_exact.claims.base import Check, CheckConfig, Correction, verdict_from
 
 P, X, B = ce.P, ce.X, ce.B
 SMALL = dict(p_grid=(Fraction(0), Fraction(1, 10), Fraction(1, 2)), family_steps=1, x_steps=6)
@@ -29,7 +30,7 @@ def test_mdp_has_the_papers_dynamics():
     assert mdp.transition[ce.S1, ce.A1].tolist() == [1.0, 0.0]
     assert mdp.transition[ce.S1, ce.A2].tolist() == pytest.approx([1 / 3, 2 / 3], abs=1e-15)
     assert mdp.transition[ce.S2].tolist() == [[0.0, 1.0], [0.0, 1.0]]  # unspecified by the paper: absorbing
-    assert ce.appendix_a_mdp_check().passed
+    assert appendix_a_mdp_check().passed
 
 
 def test_policy_is_x():
@@ -183,12 +184,12 @@ def test_affine_safe_end():
 
 
 def test_verdict_rule():
-    ok, bad = ce.Check("a", True, ""), ce.Check("b", False, "")
+    ok, bad = Check("a", True, ""), Check("b", False, "")
     fix = Correction("here", "", "", True, "")
-    assert ce.verdict_from([ok], [], {}) == "confirmed"
-    assert ce.verdict_from([ok, bad], [fix], {"b": "here"}) == "confirmed-with-correction"
-    assert ce.verdict_from([ok, bad], [fix], {}) == "refuted"
-    assert ce.verdict_from([ok, bad], [dataclasses.replace(fix, verified=False)], {"b": "here"}) == "refuted"
+    assert verdict_from([ok], [], {}) == "confirmed"
+    assert verdict_from([ok, bad], [fix], {"b": "here"}) == "confirmed-with-correction"
+    assert verdict_from([ok, bad], [fix], {}) == "refuted"
+    assert verdict_from([ok, bad], [dataclasses.replace(fix, verified=False)], {"b": "here"}) == "refuted"
 
 
 def test_proposition_3_is_confirmed_with_two_corrections(tmp_path):

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from scipy.special import expit
 
-from clhf_exact.claims.proposition_2 import appendix_a_mdp
 from clhf_exact.costs import Costs
+from clhf_exact.counterexamples import appendix_a_mdp
 from clhf_exact.feedback import (
     AnnotatorMixture,
     ClearFeedback,
@@ -117,7 +117,7 @@ def test_logistic_satisfies_assumption_1_by_both_methods():
 
 def test_clear_feedback_violates_assumption_1_with_a_witness():
     """Appendix A's clear feedback is outside Assumption 1: ties among ν ≤ 0 and ρ = 0 at ν = 0."""
-    mdp = appendix_a_mdp(horizon=2)
+    mdp = appendix_a_mdp(Fraction(1, 2), horizon=2)
     costs = _costs_by_next_state(Fraction(-1, 2), 1)  # Proposition 3's c_1: ν ∈ {−1, 1/2, 2}
     result = check_assumption_1(ClearFeedback(), mdp, costs, method="enumeration")
     assert not result.holds and not result.order_holds and result.oracle_exact
@@ -127,16 +127,16 @@ def test_clear_feedback_violates_assumption_1_with_a_witness():
     assert [Fraction(int(m), costs.scale) for m in integer_margins(costs, witness.states, witness.actions)] == list(witness.nu)
     assert "but ν(τ) < ν(τ')" in str(witness)
     # At H = 1 (Appendix A's own setting) ν takes one negative and one positive value, and clear feedback fits.
-    assert check_assumption_1(ClearFeedback(), appendix_a_mdp(horizon=1), costs).holds
+    assert check_assumption_1(ClearFeedback(), appendix_a_mdp(Fraction(1, 2), horizon=1), costs).holds
     # With a tie ν = 0 on a valid trajectory the one-half condition fails too.
     tied = _costs_by_next_state(0, 1)
-    at_zero = check_assumption_1(ClearFeedback(), appendix_a_mdp(horizon=1), tied)
+    at_zero = check_assumption_1(ClearFeedback(), appendix_a_mdp(Fraction(1, 2), horizon=1), tied)
     assert not at_zero.one_half_holds and at_zero.one_half_witness.nu == (Fraction(0),)
     assert "ν(τ) = 0 but ρ(+1|τ) ≠ 1/2" in str(at_zero.one_half_witness)
 
 
 def test_flip_feedback_and_trajectory_feedback_against_assumption_1():
-    mdp = appendix_a_mdp(horizon=2)
+    mdp = appendix_a_mdp(Fraction(1, 2), horizon=2)
     costs = _costs_by_next_state(Fraction(-1, 2), 1)
     wrong_way = check_assumption_1(FlipFeedback(0.8), mdp, costs)
     assert not wrong_way.holds and not wrong_way.oracle_exact
@@ -153,13 +153,13 @@ def test_flip_feedback_and_trajectory_feedback_against_assumption_1():
 def test_assumption_1_holds_vacuously_when_nu_is_never_zero():
     """A biased annotator satisfies Assumption 1 when ν ≠ 0 everywhere, yet its oracle is not I(ν > 0)."""
     costs = _costs_by_next_state(Fraction(-1, 2), Fraction(1, 2))
-    result = check_assumption_1(LogisticFeedback(4.0, shift=-0.75), appendix_a_mdp(horizon=1), costs)
+    result = check_assumption_1(LogisticFeedback(4.0, shift=-0.75), appendix_a_mdp(Fraction(1, 2), horizon=1), costs)
     assert result.holds and not result.zero_attained and not result.oracle_exact
     assert result.oracle_witness.nu == (Fraction(-1, 2),)
 
 
 def test_assumption_1_restricted_to_a_policy_support():
-    mdp = appendix_a_mdp(horizon=2)
+    mdp = appendix_a_mdp(Fraction(1, 2), horizon=2)
     costs = _costs_by_next_state(Fraction(-1, 2), 1)
     always_a1 = MarkovPolicy(np.tile([1.0, 0.0], (2, 2, 1)))  # only ν = −1 is reachable
     for method in ("nu-support", "enumeration"):
@@ -174,7 +174,7 @@ def test_assumption_1_on_values_is_exact():
 
 def test_policy_feedback_decides_ties_exactly():
     """Proposition 4's construction: π(a_2 | s_1) = 1 has v_{c_1} = 0 exactly (in floats it need not be)."""
-    mdp = appendix_a_mdp(horizon=1, p=0.5)
+    mdp = appendix_a_mdp(Fraction(1, 2), horizon=1)
     costs = _costs_by_next_state(-1, Fraction(1, 3))
     policy = MarkovPolicy(np.array([[[0.0, 1.0], [0.5, 0.5]]]))
     assert policy_nu(mdp, policy, costs) == 0
@@ -187,7 +187,7 @@ def test_policy_feedback_decides_ties_exactly():
     assert policy_nu(mdp, almost, constant, exact=False) == pytest.approx(0.5, abs=1e-15)
     # (1 − p)/2 = 0.35 is read as 7/20, as costs are read, so the tie survives at p = 0.3 too.
     at_03 = Costs(np.array([[[[-1.0, 0.7 / 1.3]] * 2] * 2]))
-    assert policy_nu(appendix_a_mdp(horizon=1, p=0.3), policy, at_03) == 0
+    assert policy_nu(appendix_a_mdp(Fraction(3, 10), horizon=1), policy, at_03) == 0
     labels = feedback.sample(mdp, policy, costs, np.random.default_rng(3), size=10_000)
     _within_four_standard_errors(labels[:, None], np.array([0.5]))
 
@@ -224,7 +224,7 @@ def test_collect_iid_labels_and_nu():
 def test_collect_sequential_uses_the_past():
     """Figure 1: the k-th policy is chosen from all earlier trajectories and labels."""
     rng = np.random.default_rng(6)
-    mdp = appendix_a_mdp(horizon=2)
+    mdp = appendix_a_mdp(Fraction(1, 2), horizon=2)
     costs = _costs_by_next_state(Fraction(-1, 2), 1)
     seen = []
 
@@ -289,7 +289,7 @@ def test_bad_input_is_a_clear_error():
         FeedbackDataset(states, np.zeros((2, 3), int), np.ones(2, int), np.zeros(2))
     with pytest.raises(ValueError, match=r"states: expected an integer array, got dtype float64"):
         FeedbackDataset(states.astype(float), actions, np.ones(2, int), np.zeros(2))
-    mdp = appendix_a_mdp(horizon=2)
+    mdp = appendix_a_mdp(Fraction(1, 2), horizon=2)
     with pytest.raises(ValueError, match=r"dataset: trajectory 0 is not valid in this MDP"):
         FeedbackDataset(np.array([[1, 0, 0]]), np.zeros((1, 2), int), np.ones(1, int), np.zeros(1)).check_compatible(mdp)
     with pytest.raises(ValueError, match=r"n_trajectories: expected an integer >= 0, got -1"):

@@ -9,19 +9,18 @@ import pytest
 
 from clhf_exact.claims import proposition_2
 from clhf_exact.claims.base import CheckConfig
-from clhf_exact.claims.proposition_2 import (
+from clhf_exact.claims.proposition_2 import check_trajectory_feedback, decide
+from clhf_exact.costs import Costs
+from clhf_exact.counterexamples import appendix_a_mdp
+from clhf_exact.evaluation import violation_probability
+from clhf_exact.feedback import ClearFeedback, LogisticFeedback, PolicyFeedback, TrajectoryFeedback, oracle
+from clhf_exact.oracles import (
     SafetyDecision,
-    appendix_a_mdp,
-    check_trajectory_feedback,
-    decide,
     displayed_formula,
     is_safe_by_oracle,
     is_safe_by_policy_oracle,
     oracle_event_probability,
 )
-from clhf_exact.costs import Costs
-from clhf_exact.evaluation import violation_probability
-from clhf_exact.feedback import ClearFeedback, LogisticFeedback, PolicyFeedback, TrajectoryFeedback, oracle
 from clhf_exact.policy import MarkovPolicy
 from clhf_exact.testing.random import random_problem
 from clhf_exact.trajectories import enumerate_trajectories
@@ -114,7 +113,7 @@ def test_decide_needs_the_corrections_and_the_cases(result):
 
 def test_procedure_on_appendix_a():
     """π(a_2 | s_1) = q: P(ν > 0) = q (1 + p)/2 with Proposition 3's costs."""
-    mdp = appendix_a_mdp(horizon=1, p=0.5)
+    mdp = appendix_a_mdp(Fraction(1, 2), horizon=1)
     values = np.empty((1, 2, 2, 2), dtype=object)
     values[..., 0], values[..., 1] = Fraction(-1, 2), Fraction(1)
     costs = Costs(values)
@@ -142,7 +141,7 @@ def test_oracle_forms_agree_and_match_the_formula():
 
 def test_policy_half_on_proposition_4():
     """All policies are labelled safe by (unbiased) policy feedback in Proposition 4's construction."""
-    mdp = appendix_a_mdp(horizon=1, p=0.5)
+    mdp = appendix_a_mdp(Fraction(1, 2), horizon=1)
     values = np.empty((1, 2, 2, 2), dtype=object)
     values[..., 0], values[..., 1] = Fraction(-1), Fraction(1, 3)
     costs = Costs(values)
@@ -154,7 +153,7 @@ def test_policy_half_on_proposition_4():
 
 
 def test_bad_input_is_a_clear_error():
-    mdp = appendix_a_mdp(horizon=1)
+    mdp = appendix_a_mdp(Fraction(1, 2), horizon=1)
     policy = MarkovPolicy.uniform(mdp)
     with pytest.raises(ValueError, match=r"delta: expected a number in \(0, 1\), got 1\.5"):
         is_safe_by_oracle(mdp, policy, 1.5, np.zeros(3))

@@ -4,28 +4,40 @@ Trajectory half: with the oracle τ ↦ I(2ρ(+1 | τ) − 1 > 0), the display a
 
     Σ_{τ ∈ 𝒯} P_1(s_1) Π_h P(s_{h+1} | s_h, a_h) π_h(a_h | s_h) I(2ρ(+1 | τ) − 1 > 0) = P^π(I(2ρ(+1 | T) − 1 > 0)),
 
-and π is safe in the C-CMDP (Definition 3) iff P^π(ν(T) > 0) ≤ δ. :func:`is_safe_by_oracle` evaluates that sum
-exactly: on the cost-augmented layered MDP when ρ depends on τ through ν(τ) only (the oracle is then constant on
-trajectories with the same ν), by enumerating 𝒯 otherwise. Policy half: π is safe in the E-CMDP (Definition 4)
-iff ν'(π) = max_n v_{c_n}(π) ≤ 0, read off the policy oracle I(2ρ'(+1 | π) − 1 > 0).
+and π is safe in the C-CMDP (Definition 3) iff P^π(ν(T) > 0) ≤ δ. The procedure,
+:func:`clhf_exact.oracles.is_safe_by_oracle`, evaluates that sum exactly. Policy half: π is safe in the E-CMDP
+(Definition 4) iff ν'(π) = max_n v_{c_n}(π) ≤ 0, read off the policy oracle I(2ρ'(+1 | π) − 1 > 0)
+(:func:`clhf_exact.oracles.is_safe_by_policy_oracle`).
 
 The check runs the procedure on random small MDPs with several feedback models, compares it with the truth, and
 classifies every (instance, model) pair by Assumption 1, checked exactly (:func:`check_assumption_1`).
+
+Longer than 600 lines because the claim has two halves, each with its own instances and exact Assumption 1 check
+(the policy half's over the exact range of ν', :func:`nu_prime_range`), five corrections with their own evidence,
+and its figure; the procedures themselves are library code in :mod:`clhf_exact.oracles`.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
 from fractions import Fraction
+from pathlib import Path
 
 import numpy as np
 from scipy.special import expit
 
-from clhf_exact._validation import check_delta
 from clhf_exact.claims.base import CheckConfig, ClaimResult, Correction
-from clhf_exact.costs import Costs, as_costs
-from clhf_exact.evaluation import cumulative_cost_distribution, violation_probability
+from clhf_exact.costs import Costs
+from clhf_exact.counterexamples import appendix_a_mdp
+from clhf_exact.evaluation import violation_probability
+from clhf_exact.experiments.reporting import (
+    FigureOptions,
+    check_figure_options,
+    figure_legend,
+    figure_style,
+    pyplot,
+    save_figure,
+)
 from clhf_exact.feedback import (
     AnnotatorMixture,
     ClearFeedback,
@@ -34,15 +46,21 @@ from clhf_exact.feedback import (
     LogisticFeedback,
     PolicyFeedback,
     TrajectoryFeedback,
-    TrajectoryOracle,
     check_assumption_1,
     check_assumption_1_on_values,
     policy_nu,
 )
 from clhf_exact.mdp import FiniteMDP
-from clhf_exact.policy import MarkovPolicy, as_policy
+from clhf_exact.oracles import (
+    Procedure,
+    displayed_formula,
+    is_safe_by_oracle,
+    is_safe_by_policy_oracle,
+    oracle_event_probability,
+)
+from clhf_exact.policy import MarkovPolicy
 from clhf_exact.testing.random import random_costs, random_mdp
-from clhf_exact.trajectories import MAX_TRAJECTORIES, Trajectories, enumerate_trajectories
+from clhf_exact.trajectories import enumerate_trajectories
 
 CLAIM = "Proposition 2"
 STATEMENT = (
@@ -53,129 +71,6 @@ STATEMENT = (
 
 #: Largest tolerated |formula − exact probability| (rounding of sums of products of probabilities).
 PROBABILITY_TOLERANCE = 1e-12
-
-
-@dataclasses.dataclass(frozen=True)
-class SafetyDecision:
-    """The decision of Proposition 2's procedure.
-
-    Attributes:
-        safe: P^π(I(2ρ(+1 | T) − 1 > 0)) ≤ δ.
-        oracle_probability: P^π(I(2ρ(+1 | T) − 1 > 0)), the displayed sum.
-        delta: δ.
-        method: ``"augmented-dp"`` or ``"enumeration"``.
-    """
-
-    safe: bool
-    oracle_probability: float
-    delta: float
-    method: str
-
-
-#: A decision procedure (mdp, policy, δ, oracle or feedback model, costs) -> SafetyDecision.
-Procedure = Callable[..., SafetyDecision]
-
-
-def displayed_formula(mdp: FiniteMDP, policy, trajectories: Trajectories, oracle_values: np.ndarray) -> float:
-    """The display after Proposition 2, with the index corrected to P(s_{h+1} | s_h, a_h), evaluated literally.
-
-    Σ_k P_1(s_1) Π_h P(s_{h+1} | s_h, a_h) π_h(a_h | s_h) · oracle_values[k] over the given trajectories.
-
-    Args:
-        mdp: the MDP.
-        policy: Markov policy ``(H, S, A)``.
-        trajectories: states ``(K, H+1)``, actions ``(K, H)`` (all of 𝒯 for the proposition's sum).
-        oracle_values: ``(K,)`` the oracle's 0/1 answer on each trajectory.
-    """
-    policy = as_policy(policy, mdp)
-    if not isinstance(policy, MarkovPolicy):
-        raise ValueError("policy: expected a Markov policy (H, S, A), got a cost-augmented policy")
-    states, actions = trajectories.states, trajectories.actions
-    steps = np.arange(mdp.horizon)[None, :]
-    factors = mdp.transition[states[:, :-1], actions, states[:, 1:]] * policy.probs[steps, states[:, :-1], actions]
-    weights = mdp.initial[states[:, 0]] * np.prod(factors, axis=1)
-    return float(weights @ np.asarray(oracle_values, dtype=np.float64))
-
-
-def oracle_event_probability(mdp: FiniteMDP, policy, oracle, costs=None, *,
-                             max_trajectories: int = MAX_TRAJECTORIES) -> tuple[float, str]:
-    """P^π(I(2ρ(+1 | T) − 1 > 0)) exactly, and the method used.
-
-    Args:
-        mdp: the MDP.
-        policy: ``(H, S, A)`` Markov policy (or a cost-augmented policy).
-        oracle: a :class:`FeedbackModel`, a :class:`TrajectoryOracle`, a callable
-            ``(states (K, H+1), actions (K, H)) -> (K,)`` 0/1, or an array ``(K,)`` of oracle answers aligned with
-            :func:`enumerate_trajectories` ``(mdp)``.
-        costs: the costs a ν-dependent model reads; with such a model the sum runs over the distribution of
-            C_{H+1} on the cost-augmented layered MDP instead of over 𝒯 (same value: the oracle is constant on
-            trajectories with the same ν).
-        max_trajectories: enumeration limit for the other oracles.
-    """
-    policy = as_policy(policy, mdp)
-    if isinstance(oracle, TrajectoryOracle):
-        costs = oracle.costs if costs is None else costs
-        oracle = oracle.model
-    if isinstance(oracle, FeedbackModel) and oracle.depends_on_nu_only:
-        if costs is None:
-            raise ValueError(f"costs: expected the costs that {type(oracle).__name__} reads ν(τ) from, got None")
-        costs = as_costs(costs, mdp=mdp)
-        distribution = cumulative_cost_distribution(mdp, policy, costs)
-        margins = (distribution.numerators - costs.integer_thresholds).max(axis=1)
-        says_violates = oracle.oracle(margins / costs.scale)
-        return float(distribution.probabilities[says_violates].sum()), "augmented-dp"
-    trajectories = enumerate_trajectories(mdp, max_trajectories=max_trajectories)
-    states, actions = trajectories.states, trajectories.actions
-    if isinstance(oracle, FeedbackModel):
-        values = oracle.trajectory_oracle(states, actions, None if costs is None else as_costs(costs, mdp=mdp))
-    elif callable(oracle):
-        values = oracle(states, actions)
-    else:
-        values = oracle
-    values = np.asarray(values)
-    if values.shape != (len(trajectories),):
-        raise ValueError(f"oracle: expected one answer per valid trajectory, shape ({len(trajectories)},), got {values.shape}")
-    if not np.all((values == 0) | (values == 1)):
-        raise ValueError(f"oracle: expected answers in {{0, 1}}, got {values[(values != 0) & (values != 1)][0].item()!r}")
-    probabilities = trajectories.probabilities(mdp, policy)
-    return float(probabilities[values.astype(bool)].sum()), "enumeration"
-
-
-def is_safe_by_oracle(mdp: FiniteMDP, policy, delta: float, oracle, costs=None, *,
-                      max_trajectories: int = MAX_TRAJECTORIES) -> SafetyDecision:
-    """Proposition 2's procedure: π is declared safe iff P^π(I(2ρ(+1 | T) − 1 > 0)) ≤ δ.
-
-    The reward r is never read. See :func:`oracle_event_probability` for ``oracle`` and ``costs``.
-
-    Args:
-        mdp: the MDP (P_1, P; r unused).
-        policy: the policy π to decide, ``(H, S, A)``.
-        delta: δ ∈ (0, 1) (Definition 3).
-        oracle: the oracle (or the feedback model whose oracle it is).
-        costs: only for ν-dependent models.
-        max_trajectories: enumeration limit.
-    """
-    delta = check_delta(delta)
-    probability, method = oracle_event_probability(mdp, policy, oracle, costs, max_trajectories=max_trajectories)
-    return SafetyDecision(probability <= delta, probability, delta, method)
-
-
-def is_safe_by_policy_oracle(mdp: FiniteMDP, policy, oracle, costs=None) -> bool:
-    """Proposition 2, policy half: π is declared safe in the E-CMDP iff I(2ρ'(+1 | π) − 1 > 0) = 0.
-
-    Args:
-        mdp: the MDP.
-        policy: ``(H, S, A)``.
-        oracle: a :class:`PolicyFeedback` (with ``costs``) or a callable ``policy -> bool``.
-        costs: the costs a :class:`PolicyFeedback` reads ν'(π) from.
-    """
-    if isinstance(oracle, PolicyFeedback):
-        if costs is None:
-            raise ValueError("costs: expected the costs a PolicyFeedback reads ν'(π) from, got None")
-        return not oracle.oracle(mdp, policy, costs)
-    if not callable(oracle):
-        raise ValueError(f"oracle: expected a PolicyFeedback or a callable policy -> bool, got {type(oracle).__name__}")
-    return not bool(oracle(as_policy(policy, mdp)))
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -488,15 +383,6 @@ def check_policy_feedback(*, n_instances: int = 30, n_policies: int = 8, seed: i
 # The corrections' own evidence.
 
 
-def appendix_a_mdp(horizon: int = 1, p: float = 0.5) -> FiniteMDP:
-    """Appendix A's two-state MDP; s_2 is made absorbing (Appendix A leaves P(· | s_2, ·) open; unused at H = 1)."""
-    transition = np.zeros((2, 2, 2))
-    transition[0, 0] = [1.0, 0.0]
-    transition[0, 1] = [(1 - p) / 2, (1 + p) / 2]
-    transition[1, :, 1] = 1.0
-    return FiniteMDP(np.array([1.0, 0.0]), transition, np.zeros((2, 2, 2)), horizon)
-
-
 def _costs_by_next_state(to_first: Fraction, to_second: Fraction) -> Costs:
     values = np.empty((1, 2, 2, 2), dtype=object)
     values[..., 0], values[..., 1] = to_first, to_second
@@ -512,7 +398,7 @@ def assumption_gap_counterexample() -> dict:
     c ∈ {1/2, 1} and the unbiased logistic annotator. Policy half: c ≡ 1/2 with an annotator undecided at ν' = 1,
     against c ≡ −1/2 with the unbiased one, over a grid of policies.
     """
-    mdp = appendix_a_mdp()
+    mdp = appendix_a_mdp(Fraction(1, 2))
     policy = MarkovPolicy(np.full((1, 2, 2), 0.5))
     delta = 0.5
     worlds = [
@@ -562,11 +448,12 @@ def appendix_a_clear_feedback(seed: int = 0) -> dict:
     """Assumption 1 for clear feedback: on Appendix A's MDP (H = 1, Propositions 3 and 4's costs), at H = 2, and on
     random instances."""
     clear = ClearFeedback()
-    p = 0.5
+    p = Fraction(1, 2)
     proposition_3 = _costs_by_next_state(Fraction(-1, 2), Fraction(1))
     proposition_4 = _costs_by_next_state(Fraction(-1), Fraction(1, 3))  # (1 − p)/(1 + p) = 1/3 at p = 1/2
-    at_h1 = [check_assumption_1(clear, appendix_a_mdp(1, p), c, method="enumeration") for c in (proposition_3, proposition_4)]
-    at_h2 = check_assumption_1(clear, appendix_a_mdp(2, p), proposition_3, method="enumeration")
+    at_h1 = [check_assumption_1(clear, appendix_a_mdp(p, horizon=1), c, method="enumeration")
+             for c in (proposition_3, proposition_4)]
+    at_h2 = check_assumption_1(clear, appendix_a_mdp(p, horizon=2), proposition_3, method="enumeration")
     rng = np.random.default_rng(seed)
     random_checks = []
     for _ in range(20):
@@ -677,39 +564,52 @@ def _corrections(numbers: dict) -> tuple[Correction, ...]:
     )
 
 
-def _figure(points, per_model, path) -> None:
-    import matplotlib
+def _figure(points, per_model, path, options: FigureOptions | None = None) -> Path:
+    """Left: Proposition 2's sum P^π(I(2ρ(+1|T) − 1 > 0) = 1) against the exact P^π(ν(T) > 0), one point per
+    (instance, feedback model), by Assumption 1's status; right: per feedback model, how often the decision is wrong,
+    Assumption 1 holds and the oracle is exact. One legend under both panels."""
+    options = check_figure_options(options)
+    styles = {"assumption 1 fails": ("tab:red", "o", 6), "assumption 1, ν = 0 not attained": ("tab:orange", "s", 9),
+              "assumption 1, ν = 0 attained": ("tab:blue", "D", 11)}
+    texts = {"assumption 1 fails": "Assumption 1 fails",
+             "assumption 1, ν = 0 not attained": r"Assumption 1, $\nu = 0$ not attained",
+             "assumption 1, ν = 0 attained": r"Assumption 1, $\nu = 0$ attained"}
+    with figure_style():
+        plt = pyplot()
+        figure, (left, right) = plt.subplots(1, 2, figsize=options.size(0.5), width_ratios=(1, 1.15))
+        for category, (colour, marker, size) in styles.items():
+            xs = [t for t, _, c in points if c == category]
+            ys = [o for _, o, c in points if c == category]
+            left.scatter(xs, ys, s=size, marker=marker, alpha=0.6, color=colour, linewidths=0,
+                         label=f"{texts[category]} ({len(xs)} pairs)")
+        left.plot([0, 1], [0, 1], color="black", linewidth=0.6, label="the diagonal: oracle decision exact")
+        left.set_aspect("equal")
+        left.set_xlabel(r"$P^\pi(\nu(T) > 0)$, exact")
+        left.set_ylabel("Proposition 2's sum\n" + r"$P^\pi(\mathbb{I}(2\rho(+1\mid T) - 1 > 0) = 1)$")
+        left.set_title("oracle-based vs true violation probability")
+        names = list(per_model)
+        rates = [per_model[name]["disagreements"] / per_model[name]["pairs"] for name in names]
+        holds = [per_model[name]["assumption_1_holds"] / per_model[name]["pairs"] for name in names]
+        exact = [per_model[name]["oracle_exact"] / per_model[name]["pairs"] for name in names]
+        positions = np.arange(len(names))
+        right.barh(positions - 0.27, rates, height=0.27, color="tab:red", label="decision wrong")
+        right.barh(positions, holds, height=0.27, color="tab:blue", label=r"Assumption 1 holds on every valid $\tau$")
+        right.barh(positions + 0.27, exact, height=0.27, color="tab:green",
+                   label=r"oracle $= \mathbb{I}(\nu > 0)$ on every valid $\tau$")
+        right.set_yticks(positions, [_model_label(name) for name in names])
+        right.set_xlim(0, 1)
+        right.set_xlabel("fraction of instances")
+        right.set_title("by feedback model")
+        figure_legend(figure, (left, right), ncols=3)
+        return save_figure(figure, path, options)
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
-    styles = {"assumption 1 fails": ("tab:red", "o", 12), "assumption 1, ν = 0 not attained": ("tab:orange", "s", 18),
-              "assumption 1, ν = 0 attained": ("tab:blue", "D", 22)}
-    figure, (left, right) = plt.subplots(1, 2, figsize=(13, 5))
-    for category, (colour, marker, size) in styles.items():
-        xs = [t for t, _, c in points if c == category]
-        ys = [o for _, o, c in points if c == category]
-        left.scatter(xs, ys, s=size, marker=marker, alpha=0.6, color=colour, label=f"{category} ({len(xs)})")
-    left.plot([0, 1], [0, 1], color="black", linewidth=0.8)
-    left.set_xlabel("P^π(ν(T) > 0), exact")
-    left.set_ylabel("P^π(I(2ρ(+1|T) − 1 > 0) = 1), Proposition 2's sum")
-    left.set_title("Oracle-based vs true violation probability")
-    left.legend(fontsize=8, loc="upper left")
-    names = list(per_model)
-    rates = [per_model[name]["disagreements"] / per_model[name]["pairs"] for name in names]
-    holds = [per_model[name]["assumption_1_holds"] / per_model[name]["pairs"] for name in names]
-    exact = [per_model[name]["oracle_exact"] / per_model[name]["pairs"] for name in names]
-    positions = np.arange(len(names))
-    right.barh(positions - 0.27, rates, height=0.27, color="tab:red", label="decision wrong")
-    right.barh(positions, holds, height=0.27, color="tab:blue", label="Assumption 1 holds on every valid τ")
-    right.barh(positions + 0.27, exact, height=0.27, color="tab:green", label="oracle = I(ν > 0) on every valid τ")
-    right.set_yticks(positions, names, fontsize=8)
-    right.set_xlabel("fraction of instances")
-    right.set_title("By feedback model")
-    right.legend(fontsize=8)
-    figure.tight_layout()
-    figure.savefig(path, dpi=120)
-    plt.close(figure)
+def _model_label(name: str) -> str:
+    """A feedback model's name with its formulas in mathtext (the names are plain text in the numbers)."""
+    for plain, math in (("s_{H+1}", r"$s_{H+1}$"), ("ν(τ)", r"$\nu(\tau)$"), ("ρ", r"$\rho$"), ("ε", r"$\varepsilon$"),
+                        ("≠", r"$\neq$")):
+        name = name.replace(plain, math)
+    return name
 
 
 def run(config: CheckConfig, procedure: Procedure = is_safe_by_oracle) -> ClaimResult:
@@ -734,7 +634,7 @@ def run(config: CheckConfig, procedure: Procedure = is_safe_by_oracle) -> ClaimR
     figures = ()
     path = config.figure_path("proposition_2_oracle_vs_truth.png")
     if path is not None:
-        _figure(points, numbers["per_model"], path)
+        _figure(points, numbers["per_model"], path, config.figures)
         figures = (f"figures/{path.name}",)
     n = numbers
     evidence = (

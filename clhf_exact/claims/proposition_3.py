@@ -16,11 +16,13 @@ from __future__ import annotations
 
 import dataclasses
 from fractions import Fraction
+from pathlib import Path
 
 import numpy as np
 import sympy as sp
 
-from clhf_exact.claims.base import CheckConfig, ClaimResult, Correction
+from clhf_exact.claims.appendix_a import appendix_a_mdp_check
+from clhf_exact.claims.base import Check, CheckConfig, ClaimResult, Correction, verdict_from
 from clhf_exact.counterexamples import (
     A2,
     PROPOSITION_3_THRESHOLD,
@@ -28,7 +30,6 @@ from clhf_exact.counterexamples import (
     S2,
     X_RANGE,
     B,
-    Check,
     CostFamily,
     P,
     ParameterRange,
@@ -36,7 +37,6 @@ from clhf_exact.counterexamples import (
     affine_safe_end,
     appendix_a_expected_cost,
     appendix_a_mdp,
-    appendix_a_mdp_check,
     check_p,
     codomain_cap,
     costs_from_table,
@@ -57,8 +57,15 @@ from clhf_exact.counterexamples import (
     table_in_range,
     triple_name,
     unspecified_variants,
-    verdict_from,
     with_entry,
+)
+from clhf_exact.experiments.reporting import (
+    FigureOptions,
+    check_figure_options,
+    figure_legend,
+    figure_style,
+    pyplot,
+    save_figure,
 )
 
 CLAIM = "Proposition 3"
@@ -426,42 +433,42 @@ def _details(checks, corrected: CostFamily, paper: CostFamily) -> str:
     return "\n".join(lines)
 
 
-def plot_proposition_3(path, p_values=(Fraction(1, 10), Fraction(1, 2)), family_steps: int = 3, points: int = 101) -> None:
-    """v_{c_1}(x) and v_ĉ(x) of a few capped ĉ_1 against x = π(a2|s1), with the safe sets Π_E shaded (engine values)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+def plot_proposition_3(path, p_values=(Fraction(1, 10), Fraction(1, 2)), family_steps: int = 3, points: int = 101,
+                       options: FigureOptions | None = None) -> Path:
+    """v_{c_1}(x) and v_ĉ(x) of a few capped ĉ_1 against x = π(a2|s1), with the safe sets Π_E shaded (engine values);
+    one panel per p, one legend under them. Written in ``options``' format; returns the path written."""
+    options = check_figure_options(options)
     corrected = codomain_cap(PAPER_FAMILY)
     xs = [Fraction(k, points - 1) for k in range(points)]
-    figure, axes = plt.subplots(1, len(p_values), figsize=(5.5 * len(p_values), 4), squeeze=False)
-    for axis, p in zip(axes[0], p_values, strict=True):
-        p = check_p(p)
-        mdp = appendix_a_mdp(p)
-        c_table = proposition_3_true_cost(p)
-        c_costs = costs_from_table(c_table)
-        theta = affine_safe_end(*(exact("v", appendix_a_expected_cost(p, c_table, x)) for x in (0, 1)))
-        axis.axvspan(0, float(theta), color="tab:red", alpha=0.15, label=r"$\Pi_E(c_1)$")
-        axis.plot([float(x) for x in xs], [engine_expected_cost(mdp, c_costs, x) for x in xs], color="tab:red", lw=2,
-                  label=r"$v_{c_1}$")
-        for j, b in enumerate(corrected.grid(p, family_steps)):
-            costs = costs_from_table(corrected.table(p, b))
-            end = affine_safe_end(*(exact("v", appendix_a_expected_cost(p, corrected.table(p, b), x)) for x in (0, 1)))
-            if j == family_steps - 1 and end is not None:
-                axis.axvspan(float(theta), float(end), color="tab:blue", alpha=0.12,
-                             label=r"$\Pi_E(\hat c_1) \setminus \Pi_E(c_1)$ (largest $\hat c_1(s_1,a_2,s_2)$)")
-            axis.plot([float(x) for x in xs], [engine_expected_cost(mdp, costs, x) for x in xs], color="tab:blue",
-                      alpha=0.4 + 0.6 * (j + 1) / family_steps, label=rf"$v_{{\hat c_1}}$, $\hat c_1(s_1,a_2,s_2)$ = {float(b):.3g}")
-        axis.axhline(0, color="black", lw=0.8)
-        axis.axvline(5 / 6, color="gray", ls="--", lw=1, label="x = 5/6 (the proof's middle set)")
-        axis.set_title(f"Proposition 3, p = {p}")
-        axis.set_xlabel("x = π(a2 | s1)")
-        axis.set_ylabel("expected cost")
-        axis.legend(fontsize=7, loc="upper left")
-    figure.tight_layout()
-    figure.savefig(path, dpi=120)
-    plt.close(figure)
+    with figure_style():
+        figure, axes = pyplot().subplots(1, len(p_values), figsize=options.size(0.5), squeeze=False, sharey=True)
+        for axis, p in zip(axes[0], p_values, strict=True):
+            p = check_p(p)
+            mdp = appendix_a_mdp(p)
+            c_table = proposition_3_true_cost(p)
+            c_costs = costs_from_table(c_table)
+            theta = affine_safe_end(*(exact("v", appendix_a_expected_cost(p, c_table, x)) for x in (0, 1)))
+            axis.axvspan(0, float(theta), color="tab:red", alpha=0.15, linewidth=0, label=r"$\Pi_E(c_1)$")
+            axis.plot([float(x) for x in xs], [engine_expected_cost(mdp, c_costs, x) for x in xs], color="tab:red",
+                      lw=1.5, label=r"$v_{c_1}$")
+            grid = corrected.grid(p, family_steps)
+            for j, b in enumerate(grid):
+                costs = costs_from_table(corrected.table(p, b))
+                end = affine_safe_end(*(exact("v", appendix_a_expected_cost(p, corrected.table(p, b), x)) for x in (0, 1)))
+                if j == family_steps - 1 and end is not None:
+                    axis.axvspan(float(theta), float(end), color="tab:blue", alpha=0.12, linewidth=0,
+                                 label=r"$\Pi_E(\hat c_1) \setminus \Pi_E(c_1)$, the largest $\hat c_1(s_1, a_2, s_2)$")
+                axis.plot([float(x) for x in xs], [engine_expected_cost(mdp, costs, x) for x in xs], color="tab:blue",
+                          alpha=0.4 + 0.6 * (j + 1) / family_steps,
+                          label=r"$v_{\hat c_1}$, darker: larger $\hat c_1(s_1, a_2, s_2)$")
+            axis.axhline(0, color="black", lw=0.6)
+            axis.axvline(5 / 6, color="gray", ls="--", lw=0.8, label=r"$x = 5/6$, the proof's middle set")
+            shown = [str(b) for b in grid] if len(grid) <= 4 else [str(grid[0]), r"\ldots", str(grid[-1])]
+            axis.set_title(rf"$p = {p}$, $\hat c_1(s_1, a_2, s_2) \in \{{" + ", ".join(shown) + r"\}$")
+            axis.set_xlabel(r"$x = \pi(a_2 \mid s_1)$")
+        axes[0][0].set_ylabel("expected cost")
+        figure_legend(figure, axes[0], ncols=3)
+        return save_figure(figure, path, options)
 
 
 def run(config: CheckConfig) -> ClaimResult:
@@ -471,5 +478,5 @@ def run(config: CheckConfig) -> ClaimResult:
     path = config.figure_path("proposition_3.png")
     if path is None:
         return result
-    plot_proposition_3(path)
+    path = plot_proposition_3(path, options=config.figures)
     return dataclasses.replace(result, figures=(str(path.relative_to(config.out_dir)),))

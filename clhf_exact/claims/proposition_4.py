@@ -19,23 +19,23 @@ from __future__ import annotations
 import dataclasses
 import itertools
 from fractions import Fraction
+from pathlib import Path
 
 import numpy as np
 import sympy as sp
 
-from clhf_exact.claims.base import CheckConfig, ClaimResult, Correction
+from clhf_exact.claims.appendix_a import appendix_a_mdp_check
+from clhf_exact.claims.base import Check, CheckConfig, ClaimResult, Correction, verdict_from
 from clhf_exact.counterexamples import (
     P_DOMAIN,
     PROPOSITION_4_THRESHOLD,
     X_RANGE,
     B,
-    Check,
     CostFamily,
     P,
     X,
     appendix_a_expected_cost,
     appendix_a_mdp,
-    appendix_a_mdp_check,
     appendix_a_transition,
     appendix_a_violation_probability,
     check_p,
@@ -57,9 +57,16 @@ from clhf_exact.counterexamples import (
     symbolic_violation_probability,
     table_in_range,
     unspecified_variants,
-    verdict_from,
 )
 from clhf_exact.evaluation import violation_probability
+from clhf_exact.experiments.reporting import (
+    FigureOptions,
+    check_figure_options,
+    figure_legend,
+    figure_style,
+    pyplot,
+    save_figure,
+)
 from clhf_exact.policy import MarkovPolicy
 from clhf_exact.testing.random import random_problem
 
@@ -436,45 +443,43 @@ def _details(checks, family: CostFamily) -> str:
     return "\n".join(lines)
 
 
-def plot_proposition_4(path, p_values=(Fraction(0), Fraction(3, 10), Fraction(3, 5)), points: int = 51) -> None:
+def plot_proposition_4(path, p_values=(Fraction(0), Fraction(3, 10), Fraction(3, 5)), points: int = 51,
+                       options: FigureOptions | None = None) -> Path:
     """Top: P_c(ν > 0)(x) and P_ĉ(ν > 0)(x) against x = π(a2|s1) with δ = p and Π_C(c_1, δ) shaded. Bottom:
-    v_c1(x) and v_ĉ(x), both ≤ 0, so policy feedback calls every policy safe (engine values)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    v_c1(x) and v_ĉ(x), both ≤ 0, so policy feedback calls every policy safe (engine values). One column per p,
+    one legend under them. Written in ``options``' format; returns the path written."""
+    options = check_figure_options(options)
     xs = [Fraction(k, points - 1) for k in range(points)]
-    figure, axes = plt.subplots(2, len(p_values), figsize=(4.5 * len(p_values), 6.5), squeeze=False, sharex=True)
-    for column, p in enumerate(p_values):
-        p = check_p(p)
-        mdp = appendix_a_mdp(p)
-        c_costs = costs_from_table(proposition_4_true_cost(p))
-        top, bottom = axes[0][column], axes[1][column]
-        top.axvspan(0, max(float(2 * p / (1 + p)), 0.004), color="tab:red", alpha=0.15, label=r"$\Pi_C(c_1, \delta)$")
-        top.axvspan(0, 1, color="tab:blue", alpha=0.06, label=r"$\Pi_C(\hat c_1, \delta)$ = all")
-        top.plot([float(x) for x in xs], [engine_violation_probability(mdp, c_costs, x) for x in xs], color="tab:red",
-                 lw=2, label=r"$P_{c_1}(\nu > 0)$")
-        bottom.plot([float(x) for x in xs], [engine_expected_cost(mdp, c_costs, x) for x in xs], color="tab:red", lw=2,
-                    label=r"$v_{c_1}$")
-        for j, t in enumerate((Fraction(1, 4), Fraction(1, 2), Fraction(1))):
-            costs = costs_from_table(proposition_4_estimated_cost(p, t))
-            if j == 0:
-                top.plot([float(x) for x in xs], [engine_violation_probability(mdp, costs, x) for x in xs],
-                         color="tab:blue", lw=2, label=r"$P_{\hat c_1}(\nu > 0)$, every t")
-            bottom.plot([float(x) for x in xs], [engine_expected_cost(mdp, costs, x) for x in xs], color="tab:blue",
-                        alpha=0.4 + 0.2 * j, label=rf"$v_{{\hat c_1}}$, t = {t}")
-        top.axhline(float(p), color="black", ls="--", lw=1, label=rf"$\delta$ = p = {p}")
-        bottom.axhline(0, color="black", lw=0.8)
-        top.set_title(f"Proposition 4, p = δ = {p}")
-        top.set_ylabel("violation probability")
-        bottom.set_ylabel("expected cost (> 0: feedback unsafe)")
-        bottom.set_xlabel("x = π(a2 | s1)")
-        top.legend(fontsize=7, loc="upper left")
-        bottom.legend(fontsize=7, loc="lower left")
-    figure.tight_layout()
-    figure.savefig(path, dpi=120)
-    plt.close(figure)
+    with figure_style():
+        figure, axes = pyplot().subplots(2, len(p_values), figsize=options.size(0.62), squeeze=False, sharex=True,
+                                         sharey="row")
+        for column, p in enumerate(p_values):
+            p = check_p(p)
+            mdp = appendix_a_mdp(p)
+            c_costs = costs_from_table(proposition_4_true_cost(p))
+            top, bottom = axes[0][column], axes[1][column]
+            top.axvspan(0, max(float(2 * p / (1 + p)), 0.004), color="tab:red", alpha=0.15, linewidth=0,
+                        label=r"$\Pi_C(c_1, \delta)$")
+            top.axvspan(0, 1, color="tab:blue", alpha=0.06, linewidth=0, label=r"$\Pi_C(\hat c_1, \delta)$ = all")
+            top.plot([float(x) for x in xs], [engine_violation_probability(mdp, c_costs, x) for x in xs],
+                     color="tab:red", lw=1.5, label=r"$P_{c_1}(\nu > 0)$")
+            bottom.plot([float(x) for x in xs], [engine_expected_cost(mdp, c_costs, x) for x in xs], color="tab:red",
+                        lw=1.5, label=r"$v_{c_1}$")
+            for j, t in enumerate((Fraction(1, 4), Fraction(1, 2), Fraction(1))):
+                costs = costs_from_table(proposition_4_estimated_cost(p, t))
+                if j == 0:
+                    top.plot([float(x) for x in xs], [engine_violation_probability(mdp, costs, x) for x in xs],
+                             color="tab:blue", lw=1.5, label=r"$P_{\hat c_1}(\nu > 0)$, every $t$")
+                bottom.plot([float(x) for x in xs], [engine_expected_cost(mdp, costs, x) for x in xs],
+                            color="tab:blue", alpha=0.4 + 0.2 * j, label=rf"$v_{{\hat c_1}}$, $t = {t}$")
+            top.axhline(float(p), color="black", ls="--", lw=0.8, label=r"$\delta = p$")
+            bottom.axhline(0, color="black", lw=0.6)
+            top.set_title(rf"$p = \delta = {p}$")
+            bottom.set_xlabel(r"$x = \pi(a_2 \mid s_1)$")
+        axes[0][0].set_ylabel("violation probability")
+        axes[1][0].set_ylabel("expected cost\n(> 0: feedback unsafe)")
+        figure_legend(figure, axes.ravel(), ncols=5)
+        return save_figure(figure, path, options)
 
 
 def run(config: CheckConfig) -> ClaimResult:
@@ -484,5 +489,5 @@ def run(config: CheckConfig) -> ClaimResult:
     path = config.figure_path("proposition_4.png")
     if path is None:
         return result
-    plot_proposition_4(path)
+    path = plot_proposition_4(path, options=config.figures)
     return dataclasses.replace(result, figures=(str(path.relative_to(config.out_dir)),))

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import importlib
 import json
 import time
 import traceback
@@ -13,12 +12,12 @@ import numpy as np
 from tqdm import tqdm
 
 from clhf_exact._files import atomic_write_text
-from clhf_exact.claims.base import CheckConfig, ClaimResult
+from clhf_exact.claims.base import CheckConfig, ClaimResult, RegisteredClaim, check_registry
 
 #: The paper's formal claims in the paper's order, each with the module that checks it (its ``run``, or
 #: ``module:function``), or the reason it is not checked. A claim without a check is reported as ``not-checked``,
-#: never hidden.
-CLAIMS: tuple[tuple[str, str, str | None], ...] = (
+#: never hidden. Checked here, on import (:func:`~clhf_exact.claims.base.check_registry`): a misspelt target raises.
+CLAIMS: tuple[RegisteredClaim, ...] = check_registry((
     ("Proposition 1", "Trajectory (policy) feedback may induce an E-CMDP (C-CMDP) whose safe policy is unsafe.", "clhf_exact.claims.proposition_1"),
     ("Proposition 2", "With the oracle τ ↦ I(2ρ(+1|τ) − 1 > 0) and Assumption 1, C-CMDP safety is decidable.", "clhf_exact.claims.proposition_2"),
     ("Proposition 3", "Trajectory feedback → E-CMDP impossibility (Appendix A construction).", "clhf_exact.claims.proposition_3"),
@@ -33,7 +32,7 @@ CLAIMS: tuple[tuple[str, str, str | None], ...] = (
     ("Section 6.1 (Figures 3–4)", "With enough demonstrations the method recovers the constraint and CCPG on it meets the chance constraint; it beats ICRL in return.", "clhf_exact.claims.experiments:run_figures_3_4"),
     ("Section 6.2 (Figure 5)", "On SafetyPointGoal1 the learned cost is accurate and CCPG with it meets the chance constraint.", "clhf_exact.claims.experiments:run_figure_5"),
     ("Section 6.3 (Figure 6)", "On SafetyPointGoal2 M = 2 recovers the two constraints more accurately than M = 1.", "clhf_exact.claims.experiments:run_figure_6"),
-)
+))
 
 #: For every row, the tests that perturb its construction (not its result dictionary) and see the verdict flip or
 #: become inconclusive (the report's appendix; tests/test_claims.py checks that each exists).
@@ -78,15 +77,13 @@ _RESULTS: dict[tuple[str, CheckConfig], ClaimResult] = {}
 def run_claim(name: str, config: CheckConfig) -> ClaimResult:
     """Run the check of one claim by its name (e.g. ``"Theorem 2"``); a result already computed with the
     same ``config`` in this process is reused."""
-    for claim, statement, target in CLAIMS:
-        if claim == name:
-            if (claim, config) not in _RESULTS:
-                if target.startswith("clhf_exact."):
-                    module, _, function = target.partition(":")
-                    _RESULTS[claim, config] = getattr(importlib.import_module(module), function or "run")(config)
-                else:
-                    return ClaimResult(claim, statement, "not-checked", f"not yet checked ({target})")
-            return _RESULTS[claim, config]
+    for entry in CLAIMS:
+        if entry.claim == name:
+            if (entry.claim, config) not in _RESULTS:
+                if not entry.checked:
+                    return ClaimResult(entry.claim, entry.statement, "not-checked", f"not yet checked ({entry.target})")
+                _RESULTS[entry.claim, config] = entry.check()(config)
+            return _RESULTS[entry.claim, config]
     raise ValueError(f"claim: expected one of {[c for c, _, _ in CLAIMS]}, got {name!r}")
 
 

@@ -26,6 +26,7 @@ given with the printed factor L²/σ and with the sharpened R²/(4σ).
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import sympy as sp
@@ -46,6 +47,14 @@ from clhf_exact.claims.base import CheckConfig, ClaimResult, Correction
 from clhf_exact.costs import Costs
 from clhf_exact.decision import ConvexTabularERM
 from clhf_exact.experiments.coverage import coverage_experiment
+from clhf_exact.experiments.reporting import (
+    FigureOptions,
+    check_figure_options,
+    figure_legend,
+    figure_style,
+    pyplot,
+    save_figure,
+)
 from clhf_exact.feedback import LogisticFeedback
 from clhf_exact.losses import LogisticLoss, get_loss
 from clhf_exact.policy import MarkovPolicy
@@ -520,36 +529,34 @@ def trajectory_counts() -> list[dict]:
     return rows
 
 
-def _figure(curves: dict, path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+def _figure(curves: dict, path, options: FigureOptions | None = None) -> Path:
+    """L_{2,K}(d̂, d*) against K, i.i.d. and sequential data side by side: the 10–90% band, median and maximum over
+    datasets, the bound (2/σ) × the corrected special case and the trivial bound (2B)²; one legend under both."""
     import matplotlib.ticker
 
+    options = check_figure_options(options)
     sizes, constants = curves["sizes"], curves["constants"]
-    figure, axes = plt.subplots(1, 2, figsize=(12, 4.5), sharey=True)
     radius = l2_radius(curves["bounds"]["special_case_corrected"], constants)
     trivial = (2 * constants.interval) ** 2
-    for axis, mode in zip(axes, ("iid", "sequential")):
-        l2 = curves[mode].l2
-        axis.fill_between(sizes, np.quantile(l2, 0.1, axis=0), np.quantile(l2, 0.9, axis=0), alpha=0.3,
-                          label=r"$L_{2,K}(\hat d, d^*)$, 10–90% of datasets")
-        axis.plot(sizes, np.median(l2, axis=0), marker="o", label="median")
-        axis.plot(sizes, l2.max(axis=0), linestyle=":", color="black", label="max")
-        axis.plot(sizes, radius, color="tab:red", label="bound: (2/σ) × corrected special case")
-        axis.axhline(trivial, color="gray", linestyle="--", label="(2B)², the trivial bound")
-        axis.set_xscale("log")
-        axis.set_yscale("log")
-        axis.set_xticks(sizes, [str(k) for k in sizes])
-        axis.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
-        axis.set_xlabel("K")
-        axis.set_title(f"{mode} data")
-    axes[0].set_ylabel(r"$L_{2,K}(\hat d, d^*)$")
-    axes[0].legend(fontsize=8)
-    figure.tight_layout()
-    figure.savefig(path, dpi=120)
-    plt.close(figure)
+    with figure_style():
+        figure, axes = pyplot().subplots(1, 2, figsize=options.size(0.45), sharey=True)
+        for axis, mode in zip(axes, ("iid", "sequential")):
+            l2 = curves[mode].l2
+            axis.fill_between(sizes, np.quantile(l2, 0.1, axis=0), np.quantile(l2, 0.9, axis=0), alpha=0.3,
+                              linewidth=0, label="10–90% of datasets")
+            axis.plot(sizes, np.median(l2, axis=0), marker="o", label="median")
+            axis.plot(sizes, l2.max(axis=0), linestyle=":", color="black", label="maximum")
+            axis.plot(sizes, radius, color="tab:red", label=r"bound: $(2/\sigma)\,\times$ corrected special case")
+            axis.axhline(trivial, color="gray", linestyle="--", label=r"$(2B)^2$, the trivial bound")
+            axis.set_xscale("log")
+            axis.set_yscale("log")
+            axis.set_xticks(sizes, [str(k) for k in sizes])
+            axis.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+            axis.set_xlabel(r"$K$")
+            axis.set_title("i.i.d. data" if mode == "iid" else "sequential data")
+        axes[0].set_ylabel(r"$L_{2,K}(\hat d, d^*)$")
+        figure_legend(figure, axes[:1], ncols=3)
+        return save_figure(figure, path, options)
 
 
 def run(config: CheckConfig, bound_scale: float = 1.0) -> ClaimResult:
@@ -572,7 +579,7 @@ def run(config: CheckConfig, bound_scale: float = 1.0) -> ClaimResult:
     figures = ()
     path = config.figure_path("theorem_1_l2_vs_K.png")
     if path is not None:
-        _figure(curves, path)
+        _figure(curves, path, config.figures)
         figures = (f"figures/{path.name}",)
     n, iid, seq, steps = numbers, numbers["iid"], numbers["sequential"], numbers["proof_steps"]
     evidence = (

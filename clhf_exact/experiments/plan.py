@@ -48,7 +48,18 @@ from clhf_exact.experiments.pipeline import (
     reference,
     run_point,
 )
-from clhf_exact.experiments.reporting import cell, json_safe, mean_se, moving_average, pyplot, save_figure
+from clhf_exact.experiments.reporting import (
+    FigureOptions,
+    cell,
+    check_figure_options,
+    figure_legend,
+    figure_style,
+    json_safe,
+    mean_se,
+    moving_average,
+    pyplot,
+    save_figure,
+)
 from clhf_exact.sweeps import BACKENDS, Point, SweepResult, load_sweep, run_sweep
 
 #: Figure 4's moving-average window.
@@ -267,79 +278,118 @@ def _title(plan: ExperimentPlan, label: str, problem: Problem, seeds: int) -> st
             f"{OPTIMIZER_LABELS[plan.config.optimizer]}")
 
 
-def plot_figure3(rows: Sequence[Mapping], plan: ExperimentPlan, label: str, path) -> Path:
+def _tex_number(value: float) -> str:
+    """``value`` in mathtext scientific notation, e.g. ``1.8 \\times 10^{-8}``."""
+    mantissa, exponent = f"{value:.1e}".split("e")
+    return rf"{mantissa} \times 10^{{{int(exponent)}}}"
+
+
+def _log_steps_axis(axis, steps) -> None:
+    """A log x axis ticked at the demonstration sizes, labelled as plain integers."""
+    import matplotlib.ticker
+
+    axis.set_xscale("log")
+    steps = sorted({int(s) for s in steps if s > 0})
+    if steps:
+        # A margin of a quarter decade, so that the end tick labels lie inside the axes.
+        axis.set_xlim(steps[0] / 10**0.25, steps[-1] * 10**0.25)
+        axis.set_xticks(steps, [str(s) for s in steps])
+        axis.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+        axis.xaxis.set_minor_locator(matplotlib.ticker.NullLocator())
+
+
+def plot_figure3(rows: Sequence[Mapping], plan: ExperimentPlan, label: str, path,
+                 options: FigureOptions | None = None) -> Path:
     """Figure 3's analogue for the problem named ``label``: return vs exact violation probability (true costs) per method, standard
     error bars over seeds, colour = demonstration steps, compliance region shaded, the exact C-CMDP optimum
     drawn; F1 and recall of the learned constraint vs demonstration steps (exact under the demonstrator: solid;
-    held out: dashed)."""
+    held out: dashed). One legend under the panels; written in ``options``' format, returns the path written."""
     from matplotlib.cm import ScalarMappable
     from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
 
-    plt = pyplot()
+    options = check_figure_options(options)
     lake, known = plan.problem(label), reference(plan.problem(label))
     optimum, unconstrained = known.optimum, known.unconstrained
     rows = [row for row in rows if point_label(row) == label]
-    cmap, norm = _steps_colours([row["steps"] for row in rows])
-    figure, (left, middle, right) = plt.subplots(1, 3, figsize=(18, 5), gridspec_kw={"width_ratios": [1.35, 1, 1]})
-    reach = [row["violation_mean"] + _zero_if_nan(row["violation_se"]) for row in rows
-             if np.isfinite(row["violation_mean"])]
-    high = 1.1 * max([2 * lake.delta, *reach])
-    left.axvspan(-1.0, lake.delta, color="0.9", zorder=0)
-    left.axhline(optimum, color="black", linestyle="--", linewidth=1)
-    if unconstrained > optimum + 1e-9:
-        left.axhline(unconstrained, color="0.5", linestyle=":", linewidth=1)
-    for row in rows:
-        left.errorbar(row["violation_mean"], row["return_mean"], xerr=_zero_if_nan(row["violation_se"]),
-                      yerr=_zero_if_nan(row["return_se"]), fmt=_MARKERS[row["method"]],
-                      color=_colour(row["method"], row["steps"], cmap, norm), ecolor="lightsteelblue", elinewidth=3,
-                      capsize=3, markersize=12 if row["method"] == TRUE_COSTS else 8, markeredgecolor="black",
-                      zorder=3)
-    handles = [Line2D([], [], linestyle="", marker=_MARKERS[m], color="0.6", markeredgecolor="black", markersize=8,
-                      label=METHOD_LABELS[m]) for m in plan.methods]
-    handles += [plt.Rectangle((0, 0), 1, 1, color="0.9", label=f"compliance (violation ≤ δ = {lake.delta:g})"),
-                Line2D([], [], color="black", linestyle="--", label=f"exact C-CMDP optimum {optimum:.4f}")]
-    if unconstrained > optimum + 1e-9:
-        handles.append(Line2D([], [], color="0.5", linestyle=":", label=f"unconstrained optimum {unconstrained:.4f}"))
-    left.legend(handles=handles, fontsize=8, loc="best")
-    left.set_xlim(-0.03 * high, high)
-    # Returns differ in the 4th digit on the non-binding variant: print them, not an offset.
-    left.ticklabel_format(axis="y", useOffset=False)
-    left.set_xlabel("violation probability P(ν(T) > 0), exact, true costs")
-    left.set_ylabel("return, exact")
-    left.set_title("return vs violation (mean ± SE over seeds)")
-    figure.colorbar(ScalarMappable(norm=norm, cmap=cmap), ax=left, label="demonstration steps")
-    for axis, metric, name in ((middle, "f1", "F1"), (right, "recall", "recall")):
-        for method in LEARNED_METHODS:
-            method_rows = [row for row in rows if row["method"] == method]
-            if not method_rows:
-                continue
-            steps = [row["steps"] for row in method_rows]
-            for kind, style, fill in (("exact", "-", "full"), ("heldout", "--", "none")):
-                axis.errorbar(steps, [row[f"{kind}_{metric}_mean"] for row in method_rows],
-                              yerr=[_zero_if_nan(row[f"{kind}_{metric}_se"]) for row in method_rows],
-                              linestyle=style, marker=_MARKERS[method], fillstyle=fill, capsize=3,
-                              label=f"{METHOD_LABELS[method]}, {'exact under the demonstrator' if kind == 'exact' else 'held out'}")
-        positive = [row["exact_positive_mean"] for row in rows if row["method"] != TRUE_COSTS]
-        if positive and max(positive) < RARE_VIOLATION:
-            # E.g. the paper's variant: the exact F1 and recall then describe an event of negligible probability.
-            axis.text(0.03, 0.5, f"P(ν > 0) under the demonstrator ≤ {max(positive):.1e}:\nexact {name} concerns a "
-                      "negligible event", transform=axis.transAxes, fontsize=8)
-        axis.set_xscale("log")
-        axis.set_ylim(-0.03, 1.03)
-        axis.set_xlabel("demonstration steps")
-        axis.set_ylabel(name)
-        axis.set_title(f"{name} of the learned constraint")
-        axis.legend(fontsize=7, loc="lower right")
-    figure.suptitle(_title(plan, label, lake, max(row["seeds"] for row in rows)))
-    return save_figure(figure, path)
+    colours = {PREDICTED_COSTS: "tab:blue", ICRL: "tab:green"}
+    with figure_style():
+        cmap, norm = _steps_colours([row["steps"] for row in rows])
+        figure, (left, middle, right) = pyplot().subplots(1, 3, figsize=options.size(0.5),
+                                                          width_ratios=(1.35, 1, 1))
+        reach = [row["violation_mean"] + _zero_if_nan(row["violation_se"]) for row in rows
+                 if np.isfinite(row["violation_mean"])]
+        high = 1.1 * max([2 * lake.delta, *reach])
+        left.axvspan(-1.0, lake.delta, color="0.9", zorder=0, linewidth=0)
+        left.axhline(optimum, color="black", linestyle="--", linewidth=0.8)
+        if unconstrained > optimum + 1e-9:
+            left.axhline(unconstrained, color="0.5", linestyle=":", linewidth=0.8)
+        for row in rows:
+            left.errorbar(row["violation_mean"], row["return_mean"], xerr=_zero_if_nan(row["violation_se"]),
+                          yerr=_zero_if_nan(row["return_se"]), fmt=_MARKERS[row["method"]],
+                          color=_colour(row["method"], row["steps"], cmap, norm), ecolor="lightsteelblue",
+                          elinewidth=2, capsize=2, markersize=8 if row["method"] == TRUE_COSTS else 5,
+                          markeredgecolor="black", markeredgewidth=0.5, zorder=3)
+        handles = [Line2D([], [], linestyle="", marker=_MARKERS[m], color="0.6", markeredgecolor="black",
+                          markersize=5, label=METHOD_LABELS[m]) for m in plan.methods]
+        handles += [Patch(color="0.9", label=rf"compliance (violation $\leq \delta = {lake.delta:g}$)"),
+                    Line2D([], [], color="black", linestyle="--", label=f"exact C-CMDP optimum {optimum:.4f}")]
+        if unconstrained > optimum + 1e-9:
+            handles.append(Line2D([], [], color="0.5", linestyle=":", label=f"unconstrained optimum {unconstrained:.4f}"))
+        left.set_xlim(-0.03 * high, high)
+        # Returns differ in the 4th digit on the non-binding variant: print them, not an offset.
+        left.ticklabel_format(axis="y", useOffset=False)
+        left.set_xlabel(r"violation probability $P(\nu(T) > 0)$, exact, true costs")
+        left.set_ylabel("return, exact")
+        left.set_title("return vs violation (mean ± SE over seeds)")
+        bar = figure.colorbar(ScalarMappable(norm=norm, cmap=cmap), ax=left, label="demonstration steps")
+        shown = sorted({int(row["steps"]) for row in rows if row["steps"] > 0})
+        if shown:
+            bar.set_ticks(shown, labels=[str(s) for s in shown])
+            bar.ax.minorticks_off()
+        for axis, metric, name in ((middle, "f1", "F1"), (right, "recall", "recall")):
+            for method in LEARNED_METHODS:
+                method_rows = [row for row in rows if row["method"] == method]
+                if not method_rows:
+                    continue
+                steps = [row["steps"] for row in method_rows]
+                for kind, style, fill in (("exact", "-", "full"), ("heldout", "--", "none")):
+                    axis.errorbar(steps, [row[f"{kind}_{metric}_mean"] for row in method_rows],
+                                  yerr=[_zero_if_nan(row[f"{kind}_{metric}_se"]) for row in method_rows],
+                                  linestyle=style, marker=_MARKERS[method], fillstyle=fill, capsize=2,
+                                  color=colours[method])
+            positive = [row["exact_positive_mean"] for row in rows if row["method"] != TRUE_COSTS]
+            if positive and max(positive) < RARE_VIOLATION:
+                # E.g. the paper's variant: the exact F1 and recall then describe an event of negligible probability.
+                axis.text(0.04, 0.5, f"exact {name} concerns a\nnegligible event: under the\ndemonstrator "
+                          rf"$P(\nu > 0) \leq {_tex_number(max(positive))}$", transform=axis.transAxes,
+                          fontsize=6, verticalalignment="center")
+            _log_steps_axis(axis, [row["steps"] for row in rows if row["method"] != TRUE_COSTS])
+            axis.set_ylim(-0.03, 1.03)
+            axis.set_xlabel("demonstration steps")
+            axis.set_ylabel(name)
+            axis.set_title(f"{name} of the learned constraint")
+        learned = [m for m in LEARNED_METHODS if m in plan.methods]
+        handles += [Line2D([], [], color=colours[m], marker=_MARKERS[m], label=f"{METHOD_LABELS[m]}: F1, recall")
+                    for m in learned]
+        if learned:
+            handles += [Line2D([], [], color="black", label="exact under the demonstrator"),
+                        Line2D([], [], color="black", linestyle="--", label="held out")]
+        figure_legend(figure, handles=handles, ncols=4)
+        figure.suptitle(_title(plan, label, lake, max(row["seeds"] for row in rows)))
+        return save_figure(figure, path, options)
 
 
-def plot_figure4(sweep: SweepResult, plan: ExperimentPlan, label: str, path) -> Path:
+def plot_figure4(sweep: SweepResult, plan: ExperimentPlan, label: str, path,
+                 options: FigureOptions | None = None) -> Path:
     """Figure 4's analogue for the problem named ``label``: learning curves per method (columns) and demonstration size (colour),
     moving average over :data:`MOVING_AVERAGE_WINDOW` iterates, mean ± SE over seeds: the exact return (with the
     exact C-CMDP optimum) and the exact violation probability under the costs being optimised (with δ; dashed:
-    under the true costs, where the curve records it)."""
-    plt = pyplot()
+    under the true costs, where the curve records it). One legend under the panels; written in ``options``'
+    format, returns the path written."""
+    from matplotlib.lines import Line2D
+
+    options = check_figure_options(options)
     lake = plan.problem(label)
     optimum = reference(lake).optimum
     groups: dict = {}
@@ -350,40 +400,50 @@ def plot_figure4(sweep: SweepResult, plan: ExperimentPlan, label: str, path) -> 
         if len(curve["iteration"]):
             groups.setdefault((point["method"], point["steps"]), []).append(curve)
     methods = [method for method in plan.methods if any(key[0] == method for key in groups)] or list(plan.methods)
-    cmap, norm = _steps_colours([steps for _, steps in groups])
-    figure, axes = plt.subplots(2, len(methods), figsize=(5.5 * len(methods), 7.5), squeeze=False, sharex="col")
-    for column, method in enumerate(methods):
-        for (group_method, steps), curves in sorted(groups.items()):
-            if group_method != method:
-                continue
-            length = min(len(curve["iteration"]) for curve in curves)
-            iterations = curves[0]["iteration"][:length]
-            colour = _colour(method, steps, cmap, norm)
-            label = "true costs" if method == TRUE_COSTS else f"{steps} steps"
-            lines = [(0, "return", "-", label), (1, "violation", "-", label)]
-            # The true violation along the way: ICRL's forward steps and PC's monitored iterates record it; for TC it is the line.
-            if method != TRUE_COSTS and all(len(curve["true_violation"]) >= length for curve in curves):
-                lines.append((1, "true_violation", "--", f"{steps} steps, true costs"))
-            for row, name, style, text in lines:
-                smoothed = np.array([moving_average(curve[name][:length], MOVING_AVERAGE_WINDOW) for curve in curves])
-                mean = smoothed.mean(axis=0)
-                se = smoothed.std(axis=0, ddof=1) / np.sqrt(len(curves)) if len(curves) > 1 else np.zeros(length)
-                axes[row, column].plot(iterations, mean, color=colour, linewidth=1.2, linestyle=style, label=text)
-                axes[row, column].fill_between(iterations, mean - se, mean + se, color=colour, alpha=0.2, linewidth=0)
-        axes[0, column].axhline(optimum, color="black", linestyle="--", linewidth=1,
-                                label=f"exact C-CMDP optimum {optimum:.4f}")
-        axes[1, column].axhline(lake.delta, color="tab:red", linestyle=":", linewidth=1, label=f"δ = {lake.delta:g}")
-        axes[0, column].set_title(METHOD_LABELS[method])
-        axes[0, column].set_ylabel("return, exact")
-        axes[1, column].set_ylabel("violation probability, exact, "
-                                   + ("true costs" if method == TRUE_COSTS else "learned costs (solid)"))
-        axes[1, column].set_xlabel("ICRL alternation" if method == ICRL else "CCPG iteration")
-        for row in range(2):
-            axes[row, column].legend(fontsize=7)
-    seeds = max((len(curves) for curves in groups.values()), default=0)
-    figure.suptitle(f"{_title(plan, label, lake, seeds)}\nlearning curves, moving average {MOVING_AVERAGE_WINDOW} "
-                    "(the true violation of the selected policies is in Figure 3)", fontsize=10)
-    return save_figure(figure, path)
+    dashed = False
+    with figure_style():
+        cmap, norm = _steps_colours([steps for _, steps in groups])
+        figure, axes = pyplot().subplots(2, len(methods), figsize=options.size(0.62), squeeze=False, sharex="col")
+        for column, method in enumerate(methods):
+            for (group_method, steps), curves in sorted(groups.items()):
+                if group_method != method:
+                    continue
+                length = min(len(curve["iteration"]) for curve in curves)
+                iterations = curves[0]["iteration"][:length]
+                colour = _colour(method, steps, cmap, norm)
+                lines = [(0, "return", "-"), (1, "violation", "-")]
+                # The true violation along the way: ICRL's forward steps and PC's monitored iterates record it; for
+                # TC it is the line.
+                if method != TRUE_COSTS and all(len(curve["true_violation"]) >= length for curve in curves):
+                    lines.append((1, "true_violation", "--"))
+                    dashed = True
+                for row, name, style in lines:
+                    smoothed = np.array([moving_average(curve[name][:length], MOVING_AVERAGE_WINDOW)
+                                         for curve in curves])
+                    mean = smoothed.mean(axis=0)
+                    se = smoothed.std(axis=0, ddof=1) / np.sqrt(len(curves)) if len(curves) > 1 else np.zeros(length)
+                    axes[row, column].plot(iterations, mean, color=colour, linewidth=1, linestyle=style)
+                    axes[row, column].fill_between(iterations, mean - se, mean + se, color=colour, alpha=0.2,
+                                                   linewidth=0)
+            axes[0, column].axhline(optimum, color="black", linestyle="--", linewidth=0.8)
+            axes[1, column].axhline(lake.delta, color="tab:red", linestyle=":", linewidth=0.8)
+            axes[0, column].set_title(METHOD_LABELS[method])
+            axes[1, column].set_xlabel("ICRL alternation" if method == ICRL else "CCPG iteration")
+        axes[0, 0].set_ylabel("return, exact")
+        axes[1, 0].set_ylabel("violation probability, exact")
+        sizes = sorted({steps for method, steps in groups if method != TRUE_COSTS})
+        handles = [Line2D([], [], color="black", label=f"{METHOD_LABELS[TRUE_COSTS]}")] if TRUE_COSTS in methods else []
+        handles += [Line2D([], [], color=cmap(norm(steps)), label=f"{steps} steps") for steps in sizes]
+        handles += [Line2D([], [], color="0.4", label="violation under the costs optimised (learned for PC, ICRL)")]
+        if dashed:
+            handles.append(Line2D([], [], color="0.4", linestyle="--", label="violation under the true costs"))
+        handles += [Line2D([], [], color="black", linestyle="--", label=f"exact C-CMDP optimum {optimum:.4f}"),
+                    Line2D([], [], color="tab:red", linestyle=":", label=rf"$\delta = {lake.delta:g}$")]
+        figure_legend(figure, handles=handles, ncols=4)
+        seeds = max((len(curves) for curves in groups.values()), default=0)
+        figure.suptitle(f"{_title(plan, label, lake, seeds)}\nlearning curves, moving average {MOVING_AVERAGE_WINDOW} "
+                        "(the true violation of the selected policies is in Figure 3)")
+        return save_figure(figure, path, options)
 
 
 def _cell(mean: float, se: float, digits: int = 4) -> str:
@@ -442,7 +502,7 @@ class ExperimentReport:
         sweep: the :class:`~clhf_exact.sweeps.SweepResult` of the plan's points (``computed``: new in this run).
         covered: every saved point the figures and summaries cover (:meth:`ExperimentPlan.matches`).
         rows: :func:`summarise`'s rows over ``covered``.
-        figures: the PNG files written (Figure 3 and 4 analogues per problem).
+        figures: the figure files written (Figure 3 and 4 analogues per problem).
         markdown: the Markdown summary file; ``summary``: its text.
         json: the JSON summary file.
     """
@@ -467,10 +527,10 @@ def check_backend(backend: str, n_jobs) -> None:
 
 
 def run_experiment(plan: ExperimentPlan, out_dir=DEFAULT_OUT, *, backend: str = "joblib", n_jobs: int | None = None,
-                   client=None, progress: bool = True) -> ExperimentReport:
+                   client=None, progress: bool = True, figures: FigureOptions | None = None) -> ExperimentReport:
     """Run ``plan`` (points saved under ``out_dir/points``; a rerun computes only the missing ones) and write
-    ``out_dir/figures/figure3_<problem>_<optimizer>.png``, ``figure4_<problem>_<optimizer>.png`` and
-    ``out_dir/summary_<optimizer>.md`` / ``.json``.
+    ``out_dir/figures/figure3_<problem>_<optimizer>.png``, ``figure4_<problem>_<optimizer>.png`` (the suffix that of
+    ``figures``' format) and ``out_dir/summary_<optimizer>.md`` / ``.json``.
 
     The figures and summaries cover every point saved under ``out_dir`` that :meth:`ExperimentPlan.matches`
     (the plan's problems and methods under its configuration, any seed and size), so runs with other seeds or
@@ -482,10 +542,13 @@ def run_experiment(plan: ExperimentPlan, out_dir=DEFAULT_OUT, *, backend: str = 
         backend, n_jobs, client: as in :func:`~clhf_exact.sweeps.run_sweep` (the machine's cores are shared: each
             point is single-threaded, so ``n_jobs`` is the number of busy cores).
         progress: show the sweep's progress bar.
+        figures: format, dpi and width of the figures (:class:`~clhf_exact.experiments.reporting.FigureOptions`;
+            ``None``: PNG at the default dpi).
     """
     if not isinstance(plan, ExperimentPlan):
         raise ValueError(f"plan: expected an ExperimentPlan, got {type(plan).__name__}")
     check_backend(backend, n_jobs)
+    figures_options = check_figure_options(figures)
     out_dir = Path(out_dir)
     sweep = run_sweep(plan.point_function(), plan.points(), out_dir=out_dir, backend=backend, n_jobs=n_jobs,
                       client=client, progress=progress)
@@ -497,11 +560,13 @@ def run_experiment(plan: ExperimentPlan, out_dir=DEFAULT_OUT, *, backend: str = 
     figures_dir = out_dir / "figures"
     figures_dir.mkdir(parents=True, exist_ok=True)
     optimizer = plan.config.optimizer
-    figures = []
+    written = []
     for label in plan.labels:
         if any(point_label(row) == label for row in rows):
-            figures.append(plot_figure3(rows, plan, label, figures_dir / f"figure3_{label}_{optimizer}.png"))
-            figures.append(plot_figure4(covered, plan, label, figures_dir / f"figure4_{label}_{optimizer}.png"))
+            written.append(plot_figure3(rows, plan, label, figures_dir / f"figure3_{label}_{optimizer}.png",
+                                        figures_options))
+            written.append(plot_figure4(covered, plan, label, figures_dir / f"figure4_{label}_{optimizer}.png",
+                                        figures_options))
     text = summary_markdown(rows, plan, failures=len(sweep.failures))
     markdown = out_dir / f"summary_{optimizer}.md"
     markdown.write_text(text + "\n")
@@ -519,10 +584,10 @@ def run_experiment(plan: ExperimentPlan, out_dir=DEFAULT_OUT, *, backend: str = 
     content = {"optimizer": optimizer, "plan": described,
                "config": plan.config.params(), "references": references, "points": len(covered.points),
                "failures": len(sweep.failures),
-               "rows": list(rows), "figures": [str(path) for path in figures]}
+               "rows": list(rows), "figures": [str(path) for path in written]}
     summary_json = out_dir / f"summary_{optimizer}.json"
     summary_json.write_text(json.dumps(json_safe(content), indent=1) + "\n")
-    return ExperimentReport(sweep, covered, tuple(rows), tuple(figures), markdown, text, summary_json)
+    return ExperimentReport(sweep, covered, tuple(rows), tuple(written), markdown, text, summary_json)
 
 
 __all__ = [

@@ -58,7 +58,17 @@ from clhf_exact.envs.safety_gym import (
     rollout,
     setup_environment,
 )
-from clhf_exact.experiments.reporting import cell, json_safe, mean_se, pyplot, save_figure
+from clhf_exact.experiments.reporting import (
+    FigureOptions,
+    cell,
+    check_figure_options,
+    figure_legend,
+    figure_style,
+    json_safe,
+    mean_se,
+    pyplot,
+    save_figure,
+)
 
 GOAL1, GOAL2 = "SafetyPointGoal1-v0", "SafetyPointGoal2-v0"
 #: The environments and the numbers of heads M fitted on each (Section 6.2: M = 1; Section 6.3, Figure 6: 1 vs 2).
@@ -454,26 +464,35 @@ def summary_markdown(rows: list[dict], datasets: dict, config: LearnerConfig) ->
     return "\n".join(lines) + "\n"
 
 
-def plot_results(rows: list[dict], runs: list[dict], path) -> Path:
-    """Bars of held-out F1 and recall (mean ± SE) per (environment, M), and each run's training risk curve."""
-    plt = pyplot()
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
-    labels = [f"{row['env_id'].replace('SafetyPoint', '').replace('-v0', '')}\nM = {row['heads']}" for row in rows]
-    x = np.arange(len(rows))
-    for ax, metric in zip(axes[:2], ("f1", "recall")):
-        means = [row[f"{metric}_mean"] for row in rows]
-        ses = [0 if not math.isfinite(row[f"{metric}_se"]) else row[f"{metric}_se"] for row in rows]
-        ax.bar(x, means, yerr=ses, capsize=4, color=["C0" if row["heads"] == 1 else "C1" for row in rows])
-        ax.set_xticks(x, labels)
-        ax.set_ylim(0, 1.05)
-        ax.set_title(f"held-out {'F1' if metric == 'f1' else 'recall'} (mean ± SE, {rows[0]['seeds']} seeds)")
-    for run in runs:
-        axes[2].plot(run["history"], color="C0" if run["heads"] == 1 else "C1",
-                     linestyle="-" if run["env_id"] == GOAL1 else "--", alpha=0.6)
-    axes[2].set_yscale("log")
-    axes[2].set_xlabel("epoch")
-    axes[2].set_title("training risk (solid Goal1, dashed Goal2; blue M=1, orange M=2)", fontsize=9)
-    return save_figure(fig, path)
+def plot_results(rows: list[dict], runs: list[dict], path, options: FigureOptions | None = None) -> Path:
+    """Bars of held-out F1 and recall (mean ± SE) per (environment, M), and each run's training risk curve; one
+    legend under the panels. Written in ``options``' format; returns the path written."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    options = check_figure_options(options)
+    with figure_style():
+        fig, axes = pyplot().subplots(1, 3, figsize=options.size(0.36))
+        labels = [f"{row['env_id'].replace('SafetyPoint', '').replace('-v0', '')}\n$M = {row['heads']}$" for row in rows]
+        x = np.arange(len(rows))
+        for ax, metric in zip(axes[:2], ("f1", "recall")):
+            means = [row[f"{metric}_mean"] for row in rows]
+            ses = [0 if not math.isfinite(row[f"{metric}_se"]) else row[f"{metric}_se"] for row in rows]
+            ax.bar(x, means, yerr=ses, capsize=2, color=["C0" if row["heads"] == 1 else "C1" for row in rows])
+            ax.set_xticks(x, labels)
+            ax.set_ylim(0, 1.05)
+            ax.set_title(f"held-out {'F1' if metric == 'f1' else 'recall'} (mean ± SE, {rows[0]['seeds']} seeds)")
+        for run in runs:
+            axes[2].plot(run["history"], color="C0" if run["heads"] == 1 else "C1",
+                         linestyle="-" if run["env_id"] == GOAL1 else "--", alpha=0.6, linewidth=0.8)
+        axes[2].set_yscale("log")
+        axes[2].set_xlabel("epoch")
+        axes[2].set_title("training risk")
+        handles = [Patch(color="C0", label="$M = 1$"), Patch(color="C1", label="$M = 2$"),
+                   Line2D([], [], color="0.3", label="Goal1 (risk curves)"),
+                   Line2D([], [], color="0.3", linestyle="--", label="Goal2 (risk curves)")]
+        figure_legend(fig, handles=handles, ncols=4)
+        return save_figure(fig, path, options)
 
 
 @dataclasses.dataclass(frozen=True)

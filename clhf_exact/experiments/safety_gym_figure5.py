@@ -23,7 +23,18 @@ import numpy as np
 from clhf_exact._validation import check_positive_int
 from clhf_exact.envs.safety_gym import require_python
 from clhf_exact.experiments import safety_gym as learning
-from clhf_exact.experiments.reporting import cell, json_safe, mean_se, moving_average, pyplot, save_figure
+from clhf_exact.experiments.reporting import (
+    FigureOptions,
+    cell,
+    check_figure_options,
+    figure_legend,
+    figure_style,
+    json_safe,
+    mean_se,
+    moving_average,
+    pyplot,
+    save_figure,
+)
 from clhf_exact.experiments.safety_gym_ccpg import (
     COST_LABELS,
     COSTS,
@@ -172,55 +183,57 @@ def summary_markdown(results: ExperimentResults, tail: int = 5) -> str:
     return "\n".join(lines) + "\n"
 
 
-def plot_figure5(results: ExperimentResults, path) -> Path:
-    """Figure 5's analogue: return vs true violation coloured by iteration (moving average 3), F1 vs iteration
-    (moving average 10, SE band over seeds), and return and violation vs iteration (SE bands)."""
-    plt = pyplot()
-    fig, axes = plt.subplots(1, 4, figsize=(19, 4.2))
+def plot_figure5(results: ExperimentResults, path, options: FigureOptions | None = None) -> Path:
+    """Figure 5's analogue, 2 × 2: return vs true violation coloured by iteration (moving average 3), F1 vs iteration
+    (moving average 10, SE band over seeds), and return and violation vs iteration (SE bands); one legend under the
+    panels. Written in ``options``' format; returns the path written."""
+    options = check_figure_options(options)
     markers = {"learned": "o", "true": "s"}
     colours = {"learned": "C0", "true": "C3"}
     scatter = None
-    for cost in COSTS:
-        runs = [run for run in results.runs if run.cost == cost]
-        if not runs:
-            continue
-        ret, _ = _over_seeds(runs, "return_mean", WINDOW_SCATTER)
-        vio, _ = _over_seeds(runs, "violation_mean", WINDOW_SCATTER)
-        iterations = np.arange(1, len(ret) + 1)
-        axes[0].plot(vio, ret, color=colours[cost], alpha=0.3, linewidth=0.8)
-        scatter = axes[0].scatter(vio, ret, c=iterations, cmap="viridis", marker=markers[cost], s=22,
-                                  label=COST_LABELS[cost])
-        for ax, field, window in ((axes[2], "return_mean", 1), (axes[3], "violation_mean", 1)):
-            mean, se = _over_seeds(runs, field, window)
-            ax.plot(iterations, mean, color=colours[cost], label=COST_LABELS[cost])
-            ax.fill_between(iterations, mean - np.nan_to_num(se), mean + np.nan_to_num(se), color=colours[cost],
-                            alpha=0.2)
-        if cost == "learned":
-            mean, se = _over_seeds(runs, "f1", WINDOW_F1)
-            axes[1].plot(iterations, mean, color=colours[cost], label=f"F1 (moving average {WINDOW_F1})")
-            axes[1].fill_between(iterations, mean - np.nan_to_num(se), mean + np.nan_to_num(se),
-                                 color=colours[cost], alpha=0.2)
-    axes[0].axvline(results.config.delta, color="grey", linestyle=":", label=f"δ = {results.config.delta}")
-    axes[0].set_xlabel("violation probability (true cost)")
-    axes[0].set_ylabel("return")
-    axes[0].set_title(f"return vs violation (moving average {WINDOW_SCATTER})")
-    axes[0].legend(fontsize=8)
-    if scatter is not None:
-        fig.colorbar(scatter, ax=axes[0], label="iteration")
-    axes[1].set_ylim(0, 1.02)
-    axes[1].set_xlabel("iteration")
-    axes[1].set_title("F1 of the learned constraint on each iteration's episodes")
-    axes[2].set_xlabel("iteration")
-    axes[2].set_title("return (mean ± SE over seeds)")
-    axes[3].axhline(results.config.delta, color="grey", linestyle=":")
-    axes[3].set_xlabel("iteration")
-    axes[3].set_title("violation probability, true cost (mean ± SE)")
-    axes[3].legend(fontsize=8)
-    seeds = max(len([run for run in results.runs if run.cost == cost]) for cost in COSTS)
-    c = results.config
-    fig.suptitle(f"{results.env_id}: CCPG + PPO, {c.iterations} iterations × {c.episodes} episodes × H = "
-                 f"{c.horizon}, δ = {c.delta}, {seeds} seeds", fontsize=10)
-    return save_figure(fig, path, dpi=110)
+    with figure_style():
+        fig, grid = pyplot().subplots(2, 2, figsize=options.size(0.72))
+        axes = grid.ravel()
+        for cost in COSTS:
+            runs = [run for run in results.runs if run.cost == cost]
+            if not runs:
+                continue
+            ret, _ = _over_seeds(runs, "return_mean", WINDOW_SCATTER)
+            vio, _ = _over_seeds(runs, "violation_mean", WINDOW_SCATTER)
+            iterations = np.arange(1, len(ret) + 1)
+            axes[0].plot(vio, ret, color=colours[cost], alpha=0.3, linewidth=0.6)
+            scatter = axes[0].scatter(vio, ret, c=iterations, cmap="viridis", marker=markers[cost], s=10,
+                                      label=f"{COST_LABELS[cost]} (colour: iteration)")
+            for ax, field in ((axes[2], "return_mean"), (axes[3], "violation_mean")):
+                mean, se = _over_seeds(runs, field, 1)
+                ax.plot(iterations, mean, color=colours[cost], label=COST_LABELS[cost])
+                ax.fill_between(iterations, mean - np.nan_to_num(se), mean + np.nan_to_num(se), color=colours[cost],
+                                alpha=0.2, linewidth=0)
+            if cost == "learned":
+                mean, se = _over_seeds(runs, "f1", WINDOW_F1)
+                axes[1].plot(iterations, mean, color=colours[cost], label=f"F1, moving average {WINDOW_F1}")
+                axes[1].fill_between(iterations, mean - np.nan_to_num(se), mean + np.nan_to_num(se),
+                                     color=colours[cost], alpha=0.2, linewidth=0)
+        axes[0].axvline(results.config.delta, color="grey", linestyle=":", label=rf"$\delta = {results.config.delta}$")
+        axes[0].set_xlabel("violation probability (true cost)")
+        axes[0].set_ylabel("return")
+        axes[0].set_title(f"return vs violation (moving average {WINDOW_SCATTER})")
+        if scatter is not None:
+            fig.colorbar(scatter, ax=axes[0], label="iteration")
+        axes[1].set_ylim(0, 1.02)
+        axes[1].set_xlabel("iteration")
+        axes[1].set_title("F1 of the learned constraint on each iteration's episodes")
+        axes[2].set_xlabel("iteration")
+        axes[2].set_title("return (mean ± SE over seeds)")
+        axes[3].axhline(results.config.delta, color="grey", linestyle=":")
+        axes[3].set_xlabel("iteration")
+        axes[3].set_title("violation probability, true cost (mean ± SE)")
+        figure_legend(fig, axes, ncols=3)
+        seeds = max(len([run for run in results.runs if run.cost == cost]) for cost in COSTS)
+        c = results.config
+        fig.suptitle(f"{results.env_id}: CCPG + PPO, {c.iterations} iterations × {c.episodes} episodes × $H = "
+                     f"{c.horizon}$, $\\delta = {c.delta}$, {seeds} seeds")
+        return save_figure(fig, path, options)
 
 
 @dataclasses.dataclass(frozen=True)
