@@ -109,7 +109,7 @@ def run_seed(mdp, costs, optimum: float, seed: int, settings: dict) -> dict:
     reached = np.nonzero((exact["exact_return"] >= target) & (exact["exact_violation"] <= DELTA + VIOLATION_SLACK))[0]
     row = {"seed": seed, "selected_iteration": result.selected_iteration,
            "selected_episodes": result.selected_iteration * settings["batch_episodes"], "value": result.value,
-           "gap": result.optimality_gap, "violation": result.violation_probability, "status": result.status,
+           "gap": result.relative_gap, "violation": result.violation_probability, "status": result.status,
            "last_value": float(exact["exact_return"][-1]), "last_violation": float(exact["exact_violation"][-1]),
            "last_multiplier": float(exact["multiplier"][-1]), "episodes": result.episodes,
            "training_time": float(exact["exact_wall_time"][-1]), "wall_time": result.wall_time,
@@ -220,14 +220,14 @@ def main() -> None:
     twin = ccpg_exact(mdp, costs, DELTA, iterations=args.twin_iterations, learning_rate=args.twin_learning_rate,
                       dual_learning_rate=args.twin_dual_learning_rate)
     wall = time.perf_counter() - start
-    accepted = twin.optimality_gap <= TWIN_GAP and twin.violation_probability <= DELTA + TWIN_SLACK
+    accepted = twin.relative_gap <= TWIN_GAP and twin.violation_probability <= DELTA + TWIN_SLACK
     print(f"exact twin (lr {args.twin_learning_rate}, dual lr {args.twin_dual_learning_rate}): {args.twin_iterations} "
           f"iterations, {wall:.2f} s (load {load} -> {_load()}), selected iteration {twin.selected_iteration}: "
-          f"return {twin.value:.6f}, gap {100 * twin.optimality_gap:.4f}%, violation {twin.violation_probability:.6f}, "
+          f"return {twin.value:.6f}, gap {100 * twin.relative_gap:.4f}%, violation {twin.violation_probability:.6f}, "
           f"λ {twin.multiplier:.3f} -> {'PASS' if accepted else 'FAIL'} (gap ≤ {100 * TWIN_GAP:.0f}%, violation ≤ "
           f"δ + {TWIN_SLACK})")
     history = twin.history
-    first_within = np.nonzero((twin.lp_optimum - history["value"] <= TWIN_GAP * abs(twin.lp_optimum))
+    first_within = np.nonzero((twin.optimum - history["value"] <= TWIN_GAP * abs(twin.optimum))
                               & (history["violation_probability"] <= DELTA + TWIN_SLACK))[0]
     if len(first_within):
         print(f"  first iterate within {100 * TWIN_GAP:.0f}% and ≤ δ + {TWIN_SLACK}: iteration {first_within[0]}")
@@ -238,7 +238,7 @@ def main() -> None:
               "twin": {"iterations": args.twin_iterations, "learning_rate": args.twin_learning_rate,
                        "dual_learning_rate": args.twin_dual_learning_rate, "wall_time": wall,
                        "selected_iteration": twin.selected_iteration, "value": twin.value,
-                       "gap": twin.optimality_gap, "violation": twin.violation_probability,
+                       "gap": twin.relative_gap, "violation": twin.violation_probability,
                        "multiplier": twin.multiplier, "accepted": bool(accepted),
                        "first_within_iteration": int(first_within[0]) if len(first_within) else None}}
 
@@ -256,7 +256,7 @@ def main() -> None:
         seeds = range(args.first_seed, args.first_seed + args.seeds)
         if args.jobs > 1:
             with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-                futures = [pool.submit(run_seed, mdp, costs, twin.lp_optimum, seed, settings) for seed in seeds]
+                futures = [pool.submit(run_seed, mdp, costs, twin.optimum, seed, settings) for seed in seeds]
                 rows = []
                 for future in futures:
                     rows.append(future.result())
@@ -264,11 +264,11 @@ def main() -> None:
         else:
             rows = []
             for seed in seeds:
-                rows.append(run_seed(mdp, costs, twin.lp_optimum, seed, settings))
+                rows.append(run_seed(mdp, costs, twin.optimum, seed, settings))
                 print(_seed_line(rows[-1]), flush=True)
         mean_value = float(np.mean([row["value"] for row in rows]))
         mean_violation = float(np.mean([row["violation"] for row in rows]))
-        gap = (twin.lp_optimum - mean_value) / abs(twin.lp_optimum)
+        gap = (twin.optimum - mean_value) / abs(twin.optimum)
         reached = gap <= GAP and mean_violation <= DELTA + VIOLATION_SLACK
         print(f"sampled CCPG, {len(rows)}-seed mean: exact return {mean_value:.4f} (gap {100 * gap:.2f}%), exact "
               f"violation {mean_violation:.4f} -> target (gap ≤ {100 * GAP:.0f}%, violation ≤ δ + {VIOLATION_SLACK}) "

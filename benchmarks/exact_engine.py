@@ -19,7 +19,8 @@ times to last at least ``MIN_BATCH_SECONDS``.
 ``python benchmarks/exact_engine.py --scale [--out DIR]`` instead runs issue 13's scale cases on the L×L lakes of
 :func:`clhf_exact.envs.lake` (each in its own subprocess, timed cold: building every structure is included, and
 its peak RSS is the child's ``ru_maxrss``): the exact violation probability plus Theorem 2 gradient of a random
-full-support Markov policy, and the DUAL C-CMDP optimum, against L, H and N. Each figure is printed with its ratio
+full-support Markov policy, the DUAL C-CMDP optimum and the smallest violation probability (its λ → ∞ end), against
+L, H and N. Each figure is printed with its ratio
 to the 5×5 FrozenLake Monte Carlo baseline (binding costs, SE 1e-3) measured in the same run, and the acceptance
 points are checked; ``DIR/scale.png`` and ``DIR/scale.md`` (default ``benchmarks/results/``) hold the curves.
 """
@@ -223,6 +224,8 @@ SCALE_CASES = {
     "N2 L20 H100": (20, 100, "two_holes", "1/5", "-1/50", "gradient"),
     "N2 moving L10 H100": (10, 100, "moving", "1/5", "-3/10", "gradient"),
     "DUAL N1 L10 H100": (10, 100, "one", "1/5", "-1/50", "dual"),
+    "DUAL N1 L20 H200 paper": (20, 200, "one", "1/5", "-3/10", "dual"),
+    "MIN N1 L20 H200": (20, 200, "one", "1/5", "-1/50", "min_violation"),
 }
 #: (case, limit as a multiple of the baseline, RSS limit in bytes) of issue 13.
 ACCEPTANCE = (("N1 L20 H200", 1.0, 1 << 30), ("N2 L20 H200", 8.0, 2 << 30), ("DUAL N1 L20 H200", 1.0, None))
@@ -239,7 +242,7 @@ def scale_instance(size: int, horizon: int, constraints: str, danger: str, safe:
 
 def run_case(name: str) -> dict:
     """One scale case, cold, in this process: seconds, the result and this process's peak RSS."""
-    from clhf_exact import solve_chance_constrained
+    from clhf_exact import min_violation_probability, solve_chance_constrained
 
     size, horizon, constraints, danger, safe, task = SCALE_CASES[name]
     rng = np.random.default_rng(SEED)
@@ -252,10 +255,12 @@ def run_case(name: str) -> dict:
         result["probability"] = violation_probability(mdp, MarkovPolicy.from_logits(logits), costs)
         gradient = violation_probability_gradient(mdp, logits, costs)
         result["gradient_norm"] = float(np.abs(gradient).sum())
-    else:
+    elif task == "dual":
         solution = solve_chance_constrained(mdp, costs, instance.delta, solver="DUAL")
         result["probability"] = solution.violation_probability
         result["value"] = solution.value
+    else:
+        result["probability"] = min_violation_probability(mdp, costs)
     result["seconds"] = time.perf_counter() - start
     result["rss"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     return result

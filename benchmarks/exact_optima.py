@@ -116,7 +116,7 @@ def _report_instance(name: str, instance) -> None:
         result = solve_chance_constrained(mdp, costs, delta, solver="DUAL")
         binds = result.value < unconstrained.value - 1e-9
         print(f"[{name}] C-CMDP optimum, δ = {delta:g}: {result.value:.10f} (violation {result.violation_probability:.6g}, "
-              f"λ* = {result.multipliers[0]:.6g}); constraint binds: {'yes' if binds else 'no'}")
+              f"λ* = {result.multiplier:.6g}); constraint binds: {'yes' if binds else 'no'}")
 
 
 def _report_timings(name: str, instance) -> dict:
@@ -149,7 +149,7 @@ def _report_timings(name: str, instance) -> dict:
     results["DUAL"] = dual
     print(f"[{name}] {'DUAL':22s} solve {min(dual_times):8.4f} s (best of {DUAL_REPEATS}; median {np.median(dual_times):.4f} s, "
           f"{dual.iterations} batched backward sweeps) build {dual.build_time:.3f} s; optimum {dual.value:.10f} "
-          f"(D(λ*) = {dual.lp_value:.10f}, λ* = {dual.multipliers[0]:.6g}), violation {dual.violation_probability:.12g}")
+          f"(D(λ*) = {dual.lp_value:.10f}, λ* = {dual.multiplier:.6g}), violation {dual.violation_probability:.12g}")
     clarabel = results["CLARABEL"]
     speedup = clarabel.solve_time / min(dual_times)
     agreement = abs(clarabel.lp_value - dual.value)
@@ -169,7 +169,7 @@ def _report_markov(name: str, instance, iterations: int, augmented) -> None:
                              iterations=iterations, seed=0, augmented=augmented)
     print(f"[{name}] best Markov policy π_h(a|s) (primal-dual, 4 restarts x {iterations} iterations, seed 0, {elapsed:.1f} s): "
           f"return {result.value:.10f}, violation {result.violation_probability:.6g}, feasible {result.feasible}; "
-          f"gap to the augmented optimum {result.augmented_optimum:.10f}: {result.gap_to_augmented_optimum:.6g}")
+          f"gap to the augmented optimum {result.optimum:.10f}: {result.gap:.6g}")
     print(f"[{name}]   per restart (projection of the augmented optimum, uniform, random, random): "
           + ", ".join(f"{v:.6f}" for v in result.restart_values))
 

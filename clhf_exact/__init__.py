@@ -52,7 +52,7 @@ from clhf_exact.optimal import (
     solve_unconstrained,
 )
 from clhf_exact.persistence import load, save
-from clhf_exact.policy import AugmentedPolicy, MarkovPolicy, softmax
+from clhf_exact.policy import AugmentedPolicy, MarkovPolicy, SoftmaxPolicy, softmax
 
 __version__ = "0.1.0"
 
@@ -87,6 +87,7 @@ __all__ = [
     "optimal_value",
     "return_values",
     "save",
+    "SoftmaxPolicy",
     "softmax",
     "solve_chance_constrained",
     "solve_expected_constrained",

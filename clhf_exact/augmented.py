@@ -11,6 +11,12 @@ so the violation test C_n > θ_n at the end is exact, and ν = 0 counts as safe.
 Collapse (``collapse=True``): with r steps left, violation is already certain if some n has
 C_n + r · min c_n > θ_n, and impossible if every n has C_n + r · max c_n ≤ θ_n (min and max over the valid
 triples of the cost table); then C is forgotten and the node becomes one of two absorbing flags per state.
+
+Two builds give the same nodes and transitions (up to the order of the nodes within a layer): with collapse, the
+nodes are indexed by their cell on the cost lattice (every C_{n,h} is h·min c_n + g_n·j_n, j_n a small integer;
+see :class:`_LatticePlan`), so a layer's successors are found by integer arithmetic and a dense mask, with no
+sorting; otherwise (``collapse=False``, or costs whose lattice index would not fit in int64) by sorting structured
+byte keys (state, status, C) with ``np.unique``. ``build_layered_mdp(..., method=...)`` chooses.
 """
 
 from __future__ import annotations
@@ -282,8 +288,22 @@ def _matrix_bytes(matrix: sp.csr_matrix) -> int:
     return 2 * (matrix.data.nbytes + matrix.indices.nbytes + matrix.indptr.nbytes)
 
 
+#: Build methods of :func:`build_layered_mdp`.
+BUILD_METHODS = ("auto", "lattice", "keys")
+#: Largest |value| the lattice index arithmetic accepts for J_n, h·span_n and S·W_h (int64 with room to spare).
+_LATTICE_INDEX_LIMIT = 1 << 52
+#: "auto" builds by the keys below this many (layer, valid triple) pairs, H·T: on tiny problems the lattice's fixed
+#: per-layer work costs more than sorting (measured: S = 3, A = 2, H ≤ 7 about 1.2× slower; FrozenLake, H·T ≈ 10⁴,
+#: 1.5–2.5× faster).
+_LATTICE_MIN_WORK = 4096
+#: A layer is indexed by a dense mask over its S·W_h cells when that is at most this many times its candidate
+#: successors (plus a constant); otherwise by ``np.unique`` of the integer cell keys (same order).
+_DENSE_FACTOR = 4
+
+
 def build_layered_mdp(mdp: FiniteMDP, costs, thresholds=None, *, collapse: bool = True,
-                      max_layer_nodes: int = MAX_LAYER_NODES, memory_budget=None) -> LayeredMDP:
+                      max_layer_nodes: int = MAX_LAYER_NODES, memory_budget=None,
+                      method: str = "auto") -> LayeredMDP:
     """Build the cost-augmented layered MDP (see the module docstring).
 
     Args:
@@ -296,6 +316,13 @@ def build_layered_mdp(mdp: FiniteMDP, costs, thresholds=None, *, collapse: bool 
         memory_budget: bytes (int, or a string like ``"2GB"``) the structure may take; default
             :func:`clhf_exact.budget.memory_budget` (a fraction of the available memory, or
             ``$CLHF_EXACT_MEMORY_BUDGET``).
+        method: ``"lattice"`` indexes the nodes by their cell on the cost lattice (:func:`_lattice_plan`):
+            integer arithmetic, no sorting, CSR rows written directly; ``"keys"`` sorts structured byte keys
+            (state, status, C) with ``np.unique`` (any costs, and ``collapse=False``); ``"auto"`` (default) takes
+            the lattice whenever it applies (``collapse=True`` and the lattice index fits in int64) and the problem
+            is not tiny (H · valid triples ≥ :data:`_LATTICE_MIN_WORK`, where sorting is cheaper). Both give the
+            same nodes and transitions; the lattice orders each layer by (s, status, C) numerically, the keys by
+            their bytes.
 
     Raises:
         ValueError: before allocating, if the next layer's expansion would exceed the budget, or if the
@@ -303,7 +330,17 @@ def build_layered_mdp(mdp: FiniteMDP, costs, thresholds=None, *, collapse: bool 
             the smaller of its a-priori bound and the current layer's size, times the bytes per node).
     """
     costs = as_costs(costs, thresholds, mdp)
+    if method not in BUILD_METHODS:
+        raise ValueError(f"method: expected one of {', '.join(map(repr, BUILD_METHODS))}, got {method!r}")
     budget = memory_budget_bytes(memory_budget)
+    small = mdp.horizon * int(np.count_nonzero(mdp.valid)) < _LATTICE_MIN_WORK
+    if method == "lattice" or (method == "auto" and not small):
+        plan = _lattice_plan(mdp, costs) if collapse else None
+        if plan is not None:
+            return _build_on_lattice(mdp, costs, plan, max_layer_nodes, budget)
+        if method == "lattice":
+            raise ValueError("method: 'lattice' needs collapse=True and cumulative costs whose lattice index fits in "
+                             "int64; use method='keys' or 'auto'")
     n_actions = mdp.n_actions
     horizon = mdp.horizon
     bounds = _cost_bounds(mdp, costs)
@@ -389,6 +426,257 @@ def _check_projection(layers, held: int, size_bound: _SizeBound, node_bytes: flo
             f"{h + 1:,}..{size_bound.horizon:,} projected as the smaller of layer {h}'s size ({current:,} nodes) and "
             "their a-priori bound from the cost lattice and the collapse window, so it",
             projected, budget, in_use=held, advice=advice)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class _LatticePlan:
+    """The cost lattice of (mdp, costs) for :func:`_build_on_lattice`.
+
+    Every C_{n,h} lies on h·low_n + g_n·j_n with an integer j_n ≥ 0 (g_n the gcd of c_n − low_n over valid
+    triples). With r = H − h steps left, violation is certain iff some j_n > J_n = ⌊(θ_n − H·low_n)/g_n⌋ and
+    impossible iff every j_n ≤ L_n(h) = ⌊(θ_n − h·low_n − r·high_n)/g_n⌋: the collapse rule of
+    :func:`_status` in integers. The undecided j of layer h lie in the box Π_n [first_n(h), last_n(h)],
+    last_n = min(J_n, h·span_n) and first_n = max(0, L_n(h) + 1) for N = 1 (0 for N ≥ 2, where one axis at or
+    below L_n does not decide the node); a node's cell is its row-major index in that box, and the cells
+    ``P_h`` and ``P_h + 1`` of a state are its SAFE and VIOLATED nodes (W_h = P_h + 2 cells per state).
+
+    Attributes (int64 ``(N,)``): low, high, steps, top (low_n, high_n, g_n, J_n), span ((high_n − low_n)/g_n),
+    thresholds (θ_n); increments ``(T, N)``, (c − low)/g of each valid triple in ``np.nonzero(mdp.valid)`` order;
+    horizon H. The per-layer windows are computed on demand (:meth:`window`): H may be far too large for arrays.
+    """
+
+    low: np.ndarray
+    high: np.ndarray
+    steps: np.ndarray
+    top: np.ndarray
+    span: np.ndarray
+    thresholds: np.ndarray
+    increments: np.ndarray
+    horizon: int
+
+    def window(self, h: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(first(h), safe_below(h), dims(h))``, each int64 ``(N,)``: first_n(h), L_n(h) and K_n(h)."""
+        safe_below = (self.thresholds - h * self.low - (self.horizon - h) * self.high) // self.steps
+        last = np.minimum(self.top, h * self.span)
+        first = np.maximum(0, safe_below + 1) if len(self.low) == 1 else np.zeros_like(last)
+        return first, safe_below, np.maximum(0, last - first + 1)
+
+    def first(self, h: int) -> np.ndarray:
+        return self.window(h)[0]
+
+    def dims(self, h: int) -> np.ndarray:
+        return self.window(h)[2]
+
+    def box(self, h: int) -> int:
+        return int(np.prod(self.dims(h)))
+
+    @property
+    def distinct_increments(self) -> tuple[np.ndarray, np.ndarray]:
+        """For N = 1: the distinct increments ``(U,)`` and the index of each triple's among them ``(T,)``."""
+        cached = self.__dict__.get("_distinct")
+        if cached is None:
+            values, which = np.unique(self.increments[:, 0], return_inverse=True)
+            cached = (_frozen(values), _frozen(which.ravel()))
+            object.__setattr__(self, "_distinct", cached)
+        return cached
+
+    def classify(self, h: int, offsets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Status int8 ``(K,)`` and cell int64 ``(K,)`` in layer h of the lattice offsets j ``(K, N)``."""
+        first, safe_below, dims = self.window(h)
+        violated = np.any(offsets > self.top, axis=1)
+        safe = np.all(offsets <= safe_below, axis=1)
+        status = np.where(violated, VIOLATED, np.where(safe, SAFE, UNDECIDED)).astype(np.int8)
+        cell = np.zeros(len(offsets), dtype=np.int64)
+        for n, side in enumerate(dims):
+            cell = cell * side + (offsets[:, n] - first[n])
+        return status, np.where(status == UNDECIDED, cell, int(np.prod(dims)) - 1 + status.astype(np.int64))
+
+    def offsets(self, h: int, cells: np.ndarray) -> np.ndarray:
+        """The offsets j ``(K, N)`` of undecided cells ``(K,)`` of layer h (row-major in the box)."""
+        first, _, dims = self.window(h)
+        if len(self.low) == 1:
+            return cells.astype(np.int64)[:, None] + first
+        columns = np.unravel_index(cells, tuple(int(d) for d in dims)) if len(cells) else \
+            [np.zeros(0, dtype=np.int64)] * len(self.low)
+        return np.column_stack([np.asarray(c, dtype=np.int64) for c in columns]) + first
+
+
+def _lattice_plan(mdp: FiniteMDP, costs: Costs) -> _LatticePlan | None:
+    """The :class:`_LatticePlan` of (mdp, costs), or None if its index arithmetic could leave int64."""
+    values = costs.integer_values[:, mdp.valid]
+    if values.shape[1] == 0:
+        return None
+    low, high = values.min(axis=1), values.max(axis=1)
+    steps = np.gcd.reduce(values - low[:, None], axis=1)
+    steps = np.where(steps > 0, steps, 1)
+    horizon, n_states = mdp.horizon, mdp.n_states
+    # Python integers first: thresholds and horizons can be large, and nothing here may wrap around.
+    low_o, high_o, steps_o, theta = ([int(v) for v in x] for x in (low, high, steps, costs.integer_thresholds))
+    top = [(t - horizon * lo) // g for t, lo, g in zip(theta, low_o, steps_o)]
+    span = [(hi - lo) // g for hi, lo, g in zip(high_o, low_o, steps_o)]
+    limit = _LATTICE_INDEX_LIMIT
+    if any(abs(v) > limit for v in top) or any(horizon * v > limit for v in span) \
+            or any(abs(t) + horizon * (abs(lo) + abs(hi)) > limit for t, lo, hi in zip(theta, low_o, high_o)):
+        return None
+    # The largest box over the layers is at most Π_n (min(J_n, H·span_n) + 1): bound the cell keys by it.
+    largest = 1
+    for t, v in zip(top, span):
+        largest *= max(0, min(t, horizon * v)) + 1
+    if n_states * (largest + 2) > limit:
+        return None
+    increments = ((values - low[:, None]) // steps[:, None]).T.astype(np.int64)
+    arrays = (low, high, steps, np.array(top), np.array(span), costs.integer_thresholds, increments)
+    return _LatticePlan(*(_frozen(np.asarray(a, dtype=np.int64)) for a in arrays), horizon)
+
+
+def _frozen(array: np.ndarray) -> np.ndarray:
+    array = np.ascontiguousarray(array)
+    array.setflags(write=False)
+    return array
+
+
+def _build_on_lattice(mdp: FiniteMDP, costs: Costs, plan: _LatticePlan, max_layer_nodes: int,
+                      budget: int) -> LayeredMDP:
+    """:func:`build_layered_mdp` with ``collapse=True`` by lattice cells (see :class:`_LatticePlan`).
+
+    Per layer: every (node, valid triple) candidate gets its successor's key s'·W_{h+1} + cell by integer
+    arithmetic; the keys present are found by a dense mask over the S·W_{h+1} cells (or ``np.unique`` of the
+    integer keys when the mask would be much larger than the candidates) and numbered in key order, which is
+    (s', status, C) order; the CSR rows (node, a) are then written directly (the triples of (s, a) are
+    consecutive and sorted by s', so each row's column indices come out sorted).
+    """
+    n_states, n_actions, horizon, n_constraints = mdp.n_states, mdp.n_actions, mdp.horizon, costs.n_constraints
+    bounds = _cost_bounds(mdp, costs)
+    size_bound = _SizeBound(mdp, costs, bounds, True)
+    advice = ("coarsen the costs (Costs(..., denominator=D): fewer distinct cumulative values), shorten the "
+              "horizon, or use fewer constraints")
+    triple_s, triple_a, triple_next = np.nonzero(mdp.valid)
+    triple_p = mdp.transition[triple_s, triple_a, triple_next]
+    increments = plan.increments
+    data_table = triple_p
+    counts = np.bincount(triple_s, minlength=n_states)
+    offsets = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    row_counts = np.count_nonzero(mdp.valid, axis=2)  # (S, A): entries of the CSR row of (node at s, a)
+
+    start = np.nonzero(mdp.initial > 0)[0].astype(np.int64)
+    offsets_now = np.zeros((len(start), n_constraints), dtype=np.int64)
+    status, _ = plan.classify(0, offsets_now)
+    layers = [_lattice_layer(plan, 0, start, status, offsets_now)]
+    initial = mdp.initial[start].copy()
+    transitions = []
+    held = _layer_bytes(layers[0])
+    node_bytes, edge_bytes = 9 + 8 * n_constraints, 8 * n_actions + 24 * float(counts.mean())
+    _check_projection(layers, held, size_bound, node_bytes, edge_bytes, budget, advice)
+    for h in range(horizon):
+        layer = layers[-1]
+        per_node = counts[layer.states]
+        n_candidates = int(per_node.sum())
+        needed = n_candidates * (_CANDIDATE_BYTES + _CANDIDATE_BYTES_PER_CONSTRAINT * n_constraints)
+        if held + needed > budget:
+            check_within_budget(
+                f"expanding layer {h} of the layered MDP ({layer.size:,} nodes, {n_candidates:,} candidate successors)",
+                needed, budget, in_use=held, advice=advice)
+        index_type = np.int32 if max(n_candidates, len(triple_p)) < 2**31 - 1 else np.int64
+        before = np.cumsum(per_node) - per_node
+        width = plan.box(h + 1) + 2
+        key_type = np.int32 if n_states * width < 2**31 else np.int64
+        next_base = triple_next.astype(key_type) * key_type(width)
+        table = _key_table(plan, h, layer, offsets_now, next_base, n_candidates) if n_constraints == 1 else None
+        if table is not None:
+            # N = 1, few offsets: each candidate is one position in a (row, triple) table of successor keys.
+            rows, key_table = table
+            position_type = np.int32 if len(key_table) + n_candidates < 2**31 else np.int64
+            position = np.repeat((rows * len(triple_p) + offsets[layer.states] - before).astype(position_type),
+                                 per_node)
+            position += np.arange(n_candidates, dtype=position_type)
+            keys = key_table[position]
+            if len(data_table) < len(key_table):
+                data_table = np.tile(triple_p, len(key_table) // len(triple_p))
+            data = data_table[position]
+            del position
+        else:
+            triple = np.repeat((offsets[layer.states] - before).astype(index_type), per_node)
+            triple += np.arange(n_candidates, dtype=index_type)
+            parent_status = np.repeat(layer.status, per_node)
+            _, cell = plan.classify(h + 1, np.repeat(offsets_now, per_node, axis=0) + increments[triple])
+            decided = parent_status != UNDECIDED
+            cell[decided] = width - 3 + parent_status[decided].astype(np.int64)
+            del parent_status, decided
+            keys = next_base[triple] + cell.astype(key_type, copy=False)
+            data = triple_p[triple]
+            del cell, triple
+        if n_states * width <= _DENSE_FACTOR * n_candidates + (1 << 16):
+            present = np.zeros(n_states * width, dtype=bool)
+            present[keys] = True
+            unique_keys = np.flatnonzero(present)
+            del present
+            rank = np.empty(n_states * width, dtype=index_type)
+            rank[unique_keys] = np.arange(len(unique_keys), dtype=index_type)
+            columns = rank[keys]
+            del rank
+        else:
+            unique_keys, columns = np.unique(keys, return_inverse=True)
+        del keys
+        if len(unique_keys) > max_layer_nodes:
+            raise ValueError(
+                f"layer {h + 1} would have {len(unique_keys)} augmented states, more than "
+                f"max_layer_nodes={max_layer_nodes}; coarsen the costs (fewer distinct cumulative values) "
+                "or raise max_layer_nodes"
+            )
+        next_states, cells = np.divmod(unique_keys, width)
+        box = width - 2
+        next_status = np.where(cells < box, UNDECIDED, cells - box + 1).astype(np.int8)
+        undecided = next_status == UNDECIDED
+        offsets_now = np.zeros((len(cells), n_constraints), dtype=np.int64)
+        offsets_now[undecided] = plan.offsets(h + 1, cells[undecided])
+        layers.append(_lattice_layer(plan, h + 1, next_states, next_status, offsets_now))
+        indptr = np.zeros(layer.size * n_actions + 1, dtype=index_type)
+        np.cumsum(row_counts[layer.states].ravel(), out=indptr[1:])
+        transitions.append(freeze_csr(sp.csr_matrix(
+            (data, columns.astype(index_type, copy=False).ravel(), indptr),
+            shape=(layer.size * n_actions, len(unique_keys)))))
+        del data, columns
+        held += _layer_bytes(layers[-1]) + _matrix_bytes(transitions[-1])
+        _check_projection(layers, held, size_bound, node_bytes, edge_bytes, budget, advice)
+    for layer in layers:
+        for array in (layer.states, layer.cumulative, layer.status):
+            array.setflags(write=False)
+    initial.setflags(write=False)
+    return LayeredMDP(mdp, costs, True, tuple(layers), tuple(transitions), initial)
+
+
+def _key_table(plan: _LatticePlan, h: int, layer: Layer, offsets: np.ndarray, next_base: np.ndarray,
+               n_candidates: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """For N = 1: a row per node of layer h and a flat ``(K_h + 2, T)`` table whose entry [row, t] is the key
+    s'·W_{h+1} + cell of the successor by the valid triple t of a node in that row; None if the table would be
+    larger than about twice the layer's candidates (then the cells are classified per candidate).
+
+    Row i < K_h is the undecided offset j = first(h) + i, rows K_h and K_h + 1 the SAFE and VIOLATED nodes (their
+    successors stay SAFE / VIOLATED whatever the increment).
+    """
+    n_triples = len(next_base)
+    first, side = int(plan.first(h)[0]), int(plan.dims(h)[0])
+    if (side + 2) * n_triples > 2 * n_candidates + 4096:
+        return None
+    box = plan.box(h + 1)
+    # Classified once per (row, distinct increment), then spread over the triples by their increment's index.
+    values, which = plan.distinct_increments
+    reached = first + np.arange(side, dtype=np.int64)[:, None] + values[None, :]
+    _, cells = plan.classify(h + 1, reached.reshape(-1, 1))
+    cells = np.concatenate([cells.reshape(side, len(values)), np.full((2, len(values)), box)])
+    cells[-1] += 1
+    table = cells.astype(next_base.dtype)[:, which]
+    table += next_base
+    rows = np.where(layer.status == UNDECIDED, offsets[:, 0] - first, side - 1 + layer.status.astype(np.int64))
+    return rows, table.ravel()
+
+
+def _lattice_layer(plan: _LatticePlan, h: int, states: np.ndarray, status: np.ndarray,
+                   offsets: np.ndarray) -> Layer:
+    """The :class:`Layer` of nodes at ``states`` with lattice ``offsets`` ``(n, N)``: D·C_h = h·low + g·j on
+    undecided nodes, 0 on decided ones (their C is forgotten)."""
+    cumulative = np.where((status == UNDECIDED)[:, None], h * plan.low + plan.steps * offsets, 0)
+    return Layer(states.astype(np.int64), cumulative.astype(np.int64), status.astype(np.int8))
 
 
 def freeze_csr(matrix: sp.csr_matrix) -> sp.csr_matrix:

@@ -32,7 +32,6 @@ from clhf_exact._validation import (
     check_positive_int,
     check_positive_number,
     check_seed,
-    read_only_float_array,
 )
 from clhf_exact.augmented import LayeredMDP, build_layered_mdp, layered_mdp
 from clhf_exact.costs import Costs, as_costs
@@ -47,6 +46,7 @@ from clhf_exact.mdp import FiniteMDP
 from clhf_exact.optimal import solve_chance_constrained
 from clhf_exact.policy import AugmentedPolicy, softmax
 from clhf_exact.ppo import generalised_advantages, normalised_advantages, ppo_update
+from clhf_exact.results import EMPTY_CURVE, LearningCurve, PolicyResult, relative_gap
 from clhf_exact.sampling import cumulative_rows, draw
 
 #: Slack on P ≤ δ when selecting the best feasible iterate (float round-off only).
@@ -68,9 +68,9 @@ def dual_step(eta: float, violation: float, delta: float, dual_learning_rate: fl
     return float(eta + dual_learning_rate * (violation - delta) * _sigmoid(eta))
 
 
-@dataclasses.dataclass(frozen=True, eq=False)
-class CCPGResult:
-    """The outcome of a CCPG run, evaluated exactly.
+@dataclasses.dataclass(frozen=True, eq=False, kw_only=True, repr=False)
+class CCPGResult(PolicyResult):
+    """The outcome of a CCPG run, evaluated exactly (a :class:`~clhf_exact.results.PolicyResult`).
 
     Attributes:
         status: ``"feasible"`` if the selected policy has exact P ≤ δ (+ round-off), else ``"infeasible"``.
@@ -80,34 +80,35 @@ class CCPGResult:
         violation_probability: its exact P^π(ν(T) > 0) under the true costs.
         delta: δ.
         multiplier: λ = softplus(η) at the selected iterate.
-        lp_optimum: the exact C-CMDP optimum (cost-augmented LP).
-        optimality_gap: ``(lp_optimum − value) / |lp_optimum|``.
+        optimum: the exact C-CMDP optimum (cost-augmented LP).
+        relative_gap: ``(optimum − value) / |optimum|``.
         iterations: primal–dual iterations run (K of Algorithm 1).
         episodes: sampled episodes used (0 for the exact twin).
         wall_time: seconds.
-        selected_iteration: the iteration whose policy was selected.
-        history: per-iteration arrays (read-only); keys depend on the variant (see the functions).
+        selected_iteration: the iteration whose policy was selected (−1 if none ran).
+        history: per-iteration read-only arrays; keys depend on the variant (see the functions).
         seed: the seed.
     """
 
-    status: str
-    message: str
-    policy: AugmentedPolicy
-    value: float
-    violation_probability: float
-    delta: float
-    multiplier: float
-    lp_optimum: float
-    optimality_gap: float
     iterations: int
     episodes: int
-    wall_time: float
     selected_iteration: int
-    history: dict
     seed: int
 
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "history", {key: read_only_float_array(values) for key, values in self.history.items()})
+    def learning_curve(self) -> LearningCurve:
+        """Exact return and violation per evaluated iterate: every iterate of the exact twin, every
+        ``eval_every``-th of the sampled CCPG; ``true_violation`` under ``monitor_costs`` (empty if not given)."""
+        history = self.history
+        if not history:
+            return EMPTY_CURVE
+        if self.episodes == 0:
+            return LearningCurve(np.arange(len(history["value"])), history["value"], history["violation_probability"],
+                                 history.get("monitored_violation", np.zeros(0)))
+        return LearningCurve(history["exact_iteration"], history["exact_return"], history["exact_violation"],
+                             history.get("exact_monitored_violation", np.zeros(0)))
+
+    def _summary(self) -> list[str]:
+        return [f"multiplier={self.multiplier:.4g}", f"iterations={self.iterations}"]
 
 
 class _Selection:
@@ -133,12 +134,10 @@ def _selected(selection: _Selection, what: str, delta, optimum, iterations, epis
     status = "feasible" if best is not None else "infeasible"
     message = (f"best feasible {what} (largest exact return with exact P ≤ δ)" if best is not None
                else f"no feasible {what}: least-violating one returned")
-    return CCPGResult(status, message, policy, value, violation, delta, lam, optimum, _gap(optimum, value),
-                      iterations, episodes, time.perf_counter() - start, selected, history, seed)
-
-
-def _gap(optimum: float, value: float) -> float:
-    return (optimum - value) / max(abs(optimum), 1e-12)
+    return CCPGResult(status=status, message=message, policy=policy, value=value, violation_probability=violation,
+                      delta=delta, multiplier=lam, optimum=optimum, relative_gap=relative_gap(optimum, value),
+                      iterations=iterations, episodes=episodes, wall_time=time.perf_counter() - start,
+                      selected_iteration=selected, history=history, seed=seed)
 
 
 #: Defaults of :func:`ccpg_exact` (those of ``benchmarks/ccpg.py``); on the paper's FrozenLake and its binding
@@ -174,9 +173,9 @@ def ccpg_exact(mdp, costs, delta, thresholds=None, *, iterations: int = EXACT_IT
 
         lake = ce.envs.frozen_lake_variant("binding")
         result = ce.ccpg_exact(lake.mdp, lake.costs, lake.delta)      # the defaults below
-        result.value, result.violation_probability, result.optimality_gap   # 29.0508, 0.0999, 3.4e-05
+        result.value, result.violation_probability, result.relative_gap   # 29.0508, 0.0999, 3.4e-05
 
-    Tuning: ``result.status == "infeasible"`` or a large ``optimality_gap`` means the run has not converged; look
+    Tuning: ``result.status == "infeasible"`` or a large ``relative_gap`` means the run has not converged; look
     at ``result.history``. If the violation probability oscillates around δ from one iterate to the next (λ
     overshoots), lower ``dual_learning_rate``; if it stays above δ while λ (``history["multiplier"]``) is still
     rising at the end, raise ``dual_learning_rate`` or ``iterations``. If the return creeps up slowly, raise

@@ -98,6 +98,32 @@ def node_distribution(layered: LayeredMDP, policy) -> list[np.ndarray]:
     return distribution
 
 
+def layered_outcomes(layered: LayeredMDP, policy) -> tuple[float, float, np.ndarray]:
+    """The return v_r^π (Definition 2), P^π(ν(T) > 0) under ``layered``'s costs and the expected costs
+    v^π_{c_n,1}(P_1) ``(N,)`` (Definition 4) of ``policy``, from one forward pass over the nodes.
+
+    The numbers of :func:`expected_return`, :func:`violation_probability` and :func:`expected_costs` at once (equal
+    up to float summation order): the node masses are pushed through ``transitions[h]ᵀ`` (no transposed copies
+    are built) and the occupancy is summed per (s, a) over all layers before r̄ and c̄_n are applied.
+    ``policy`` as in :func:`node_distribution`.
+    """
+    policy = check_layered_policy(layered, policy)
+    mdp = layered.mdp
+    n_states, n_actions = mdp.n_states, mdp.n_actions
+    occupancy = np.zeros((n_actions, n_states))
+    mass = np.asarray(layered.initial, dtype=np.float64)
+    for h in range(layered.horizon):
+        flow = mass[:, None] * policy.layer_probs(layered, h)
+        states = layered.layers[h].states
+        for a in range(n_actions):
+            occupancy[a] += np.bincount(states, weights=flow[:, a], minlength=n_states)
+        mass = layered.transitions[h].T @ flow.ravel()
+    occupancy = occupancy.T
+    per_pair = np.einsum("sat,nsat->nsa", mdp.transition, layered.costs.values)
+    return (float(np.sum(occupancy * mdp.expected_reward)), _probability(mass[layered.violated].sum()),
+            np.einsum("sa,nsa->n", occupancy, per_pair))
+
+
 def _backward(layered: LayeredMDP, policy, rewarded: bool, terminal: np.ndarray) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Backward induction on the layered MDP: action values ``(n_h, A)`` for h < H and values ``(n_h,)`` for h ≤ H."""
     n_actions = layered.mdp.n_actions

@@ -4,27 +4,30 @@ and an independent torch-autograd path through the exact forward pass for cross-
 Theorem 2:  ∇_v P^{π_v}(ν(T) > 0) = Σ_h E^{π_v}[ P_h(S_h, A_h, C_h) ∇_v ln π_{v,h}(A_h | S_h) ],
 and Remark 2: the same with P_h replaced by P_h − V_h, V_h(s, c) = Σ_a π(a | s) P_h(s, a, c); both hold for
 cost-augmented policies π_h(a | s, C_h) too. Here the expectation is computed exactly over the nodes of the
-layered MDP (:mod:`clhf_exact.augmented`), for softmax policies whose score is
-∇_{θ_h(x, b)} ln π_h(a | x) = I(a = b) − π_h(b | x).
+layered MDP (:mod:`clhf_exact.augmented`), for softmax policies π_v = softmax(v) (:class:`SoftmaxPolicy`) whose
+score is ∇_{v_h(x, b)} ln π_h(a | x) = I(a = b) − π_h(b | x). The paper's letter v names the policy parameters
+throughout; θ_n are the constraints' thresholds.
 """
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
-from clhf_exact._validation import as_float_array, check_mdp
+from clhf_exact._validation import are_probability_rows, as_float_array, check_mdp
 from clhf_exact.augmented import LayeredMDP, layered_mdp
 from clhf_exact.costs import as_costs
 from clhf_exact.evaluation import node_distribution, return_values, state_distribution, violation_values
 from clhf_exact.lattice import lattice_for, violation_gradient
 from clhf_exact.mdp import FiniteMDP
-from clhf_exact.policy import AugmentedPolicy, MarkovPolicy, softmax
+from clhf_exact.policy import AugmentedPolicy, MarkovPolicy, SoftmaxPolicy, softmax
 
 
 def _softmax_score_expectation(occupancy: np.ndarray, probs: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """Σ_a μ(x) π(a|x) w(x, a) ∇_{θ(x, ·)} ln π(a|x) for softmax π; inputs ``(n,)``, ``(n, A)``, ``(n, A)``."""
+    """Σ_a μ(x) π(a|x) w(x, a) ∇_{v(x, ·)} ln π(a|x) for softmax π; inputs ``(n,)``, ``(n, A)``, ``(n, A)``."""
     n_actions = probs.shape[1]
-    score = np.eye(n_actions)[None, :, :] - probs[:, None, :]  # [x, a, b] = ∂ ln π(a|x) / ∂θ(x, b)
+    score = np.eye(n_actions)[None, :, :] - probs[:, None, :]  # [x, a, b] = ∂ ln π(a|x) / ∂v(x, b)
     return np.einsum("x,xa,xa,xab->xb", occupancy, probs, weights, score)
 
 
@@ -53,23 +56,52 @@ def _theorem2_layers(layered: LayeredMDP, policy, baseline: bool) -> list[np.nda
     return gradients
 
 
-def violation_probability_gradient(mdp: FiniteMDP, logits, costs, thresholds=None, *, baseline: bool = True) -> np.ndarray:
-    """Exact ∇ P^π(ν(T) > 0) with respect to the logits of a softmax Markov policy, by Theorem 2.
+def _softmax_parameters(mdp: FiniteMDP, policy) -> np.ndarray:
+    """The softmax parameters v ``(H, S, A)`` of ``policy``: a :class:`SoftmaxPolicy`, or v itself as an array.
+
+    A :class:`MarkovPolicy` or :class:`AugmentedPolicy` is refused: the gradient is with respect to softmax
+    parameters, which a table of probabilities does not fix. An array whose rows all look like probability vectors
+    is accepted as v (it is a valid one) with a warning, since passing π where v is meant is the usual slip.
+    """
+    if isinstance(policy, (MarkovPolicy, AugmentedPolicy)):
+        raise TypeError(
+            f"policy: expected a SoftmaxPolicy or its logits v (H, S, A) — the gradient is with respect to v — got a "
+            f"{type(policy).__name__}; use SoftmaxPolicy.from_markov(policy) for a Markov policy with full support")
+    shape = (check_mdp(mdp).horizon, mdp.n_states, mdp.n_actions)
+    if isinstance(policy, SoftmaxPolicy):
+        logits = policy.logits
+        if logits.shape != shape:
+            raise ValueError(f"policy: expected logits of shape (H, S, A) = {shape} for this MDP, got {logits.shape}")
+        return logits
+    logits = as_float_array("logits", policy, shape)
+    if mdp.n_actions > 1 and are_probability_rows(logits) and np.any(logits > 0):
+        warnings.warn("logits: every row is a probability vector; they are read as softmax logits v (π = softmax(v)), "
+                      "not as π — pass SoftmaxPolicy(v), or SoftmaxPolicy.from_markov(MarkovPolicy(π))",
+                      UserWarning, stacklevel=3)
+    return logits
+
+
+def violation_probability_gradient(mdp: FiniteMDP, policy, costs, thresholds=None, *, baseline: bool = True) -> np.ndarray:
+    """Exact ∇_v P^{π_v}(ν(T) > 0) with respect to the parameters v of a softmax Markov policy, by Theorem 2.
+
+    The pair of :func:`clhf_exact.evaluation.violation_probability` (the value at π_v) and this function (its
+    gradient in v) take the same :class:`SoftmaxPolicy`.
 
     Args:
         mdp: the MDP.
-        logits: θ, shape ``(H, S, A)``; π_h(a | s) = softmax(θ[h, s, :]).
+        policy: a :class:`SoftmaxPolicy`, or its parameters v ``(H, S, A)`` with π_{v,h}(a | s) = softmax(v[h, s, :]).
+            Probabilities are not parameters: a :class:`MarkovPolicy` is refused.
         costs: :class:`Costs` or ``(N, S, A, S)``.
-        thresholds: θ_n ``(N,)``.
+        thresholds: θ_n ``(N,)`` (the constraints' thresholds; v names the policy parameters).
         baseline: use the Remark 2 form P_h − V_h (``True``) or the plain Theorem 2 form (``False``).
 
     Returns:
-        ``(H, S, A)`` indexed ``[h, s, b]``: ∂P(ν(T) > 0) / ∂θ[h, s, b].
+        ``(H, S, A)`` indexed ``[h, s, b]``: ∂P(ν(T) > 0) / ∂v[h, s, b].
 
     Large problems whose cumulative costs fill a small integer range run on the dense cost lattice
     (:func:`clhf_exact.lattice.violation_gradient`), the others on the layered MDP; both are exact.
     """
-    logits = as_float_array("logits", logits, (check_mdp(mdp).horizon, mdp.n_states, mdp.n_actions))
+    logits = _softmax_parameters(mdp, policy)
     costs = as_costs(costs, thresholds, mdp)
     lattice = lattice_for(mdp, costs)
     if lattice is not None:
@@ -115,9 +147,10 @@ def augmented_expected_return_gradient(layered: LayeredMDP, logits) -> list[np.n
     ]
 
 
-def expected_return_gradient(mdp: FiniteMDP, logits) -> np.ndarray:
-    """Exact ∇ v^π_{r,1}(P_1) for a softmax Markov policy (the policy gradient theorem); ``(H, S, A)``."""
-    logits = as_float_array("logits", logits, (check_mdp(mdp).horizon, mdp.n_states, mdp.n_actions))
+def expected_return_gradient(mdp: FiniteMDP, policy) -> np.ndarray:
+    """Exact ∇_v v^{π_v}_{r,1}(P_1) for a softmax Markov policy (the policy gradient theorem); ``(H, S, A)``
+    indexed ``[h, s, b]``. ``policy``: a :class:`SoftmaxPolicy` or its parameters v ``(H, S, A)``."""
+    logits = _softmax_parameters(mdp, policy)
     policy = MarkovPolicy(softmax(logits))
     distribution = state_distribution(mdp, policy)
     values = np.zeros(mdp.n_states)
@@ -153,14 +186,14 @@ def _torch_forward(layered: LayeredMDP, layer_probs):
     return distribution[violated].sum(), expected_return
 
 
-def violation_probability_gradient_autograd(mdp: FiniteMDP, logits, costs, thresholds=None) -> np.ndarray:
+def violation_probability_gradient_autograd(mdp: FiniteMDP, policy, costs, thresholds=None) -> np.ndarray:
     """The same gradient as :func:`violation_probability_gradient`, by torch autograd; ``(H, S, A)``.
 
     Independent of Theorem 2: it differentiates the exact forward pass over the layered MDP.
     """
     import torch
 
-    logits = as_float_array("logits", logits, (check_mdp(mdp).horizon, mdp.n_states, mdp.n_actions))
+    logits = _softmax_parameters(mdp, policy)
     layered = layered_mdp(mdp, as_costs(costs, thresholds, mdp))
     parameters = torch.tensor(logits, dtype=torch.float64, requires_grad=True)
     probs = torch.softmax(parameters, dim=-1)
@@ -180,11 +213,11 @@ def augmented_violation_probability_gradient_autograd(layered: LayeredMDP, logit
     return [p.grad.numpy().copy() for p in parameters]
 
 
-def expected_return_gradient_autograd(mdp: FiniteMDP, logits) -> np.ndarray:
+def expected_return_gradient_autograd(mdp: FiniteMDP, policy) -> np.ndarray:
     """:func:`expected_return_gradient` by torch autograd through the forward pass; ``(H, S, A)``."""
     import torch
 
-    logits = as_float_array("logits", logits, (check_mdp(mdp).horizon, mdp.n_states, mdp.n_actions))
+    logits = _softmax_parameters(mdp, policy)
     parameters = torch.tensor(logits, dtype=torch.float64, requires_grad=True)
     probs = torch.softmax(parameters, dim=-1)
     transition = torch.tensor(mdp.transition)

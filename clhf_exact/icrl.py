@@ -74,7 +74,6 @@ from clhf_exact._validation import (
     check_number,
     check_positive_int,
     check_seed,
-    read_only_float_array,
 )
 from clhf_exact.augmented import layered_mdp
 from clhf_exact.ccpg import ccpg, ccpg_exact
@@ -86,6 +85,7 @@ from clhf_exact.mdp import FiniteMDP
 from clhf_exact.metrics import learned_constraint_metrics
 from clhf_exact.optimal import min_violation_probability
 from clhf_exact.policy import AugmentedPolicy, MarkovPolicy, as_policy
+from clhf_exact.results import LearningCurve, PolicyResult
 
 OPTIMIZERS = ("exact", "sampled")
 #: CCPG settings used unless ``ccpg_options`` overrides them (keyword arguments of ccpg_exact / ccpg).
@@ -98,9 +98,9 @@ ADAM_BETAS = (0.9, 0.999)
 ADAM_EPS = 1e-5
 
 
-@dataclasses.dataclass(frozen=True, eq=False)
-class ICRLResult:
-    """The outcome of :func:`fit_icrl`.
+@dataclasses.dataclass(frozen=True, eq=False, kw_only=True, repr=False)
+class ICRLResult(PolicyResult):
+    """The outcome of :func:`fit_icrl` (a :class:`~clhf_exact.results.PolicyResult`).
 
     Attributes:
         status: ``"feasible"`` if the final policy meets P^π(Σ_h ĉ > θ) ≤ δ exactly under the learned costs,
@@ -111,9 +111,11 @@ class ICRLResult:
             was optimised against.
         policy: the final CCPG policy (an :class:`AugmentedPolicy` on the layered MDP of ``costs``).
         value: its exact return v_r^π.
-        learned_violation_probability: its exact P^π(Σ_h ĉ > θ).
+        violation_probability: its exact P^π(Σ_h ĉ > θ) under the learned costs.
         true_violation_probability: its exact violation probability under ``true_costs`` (nan if not given).
         delta: δ.
+        multiplier: λ of the final forward step's CCPG at its selected iterate.
+        optimum, relative_gap: NaN (ICRL computes no optimum).
         threshold: θ.
         iterations: ICRL iterations (backward + forward steps after the initial forward step).
         wall_time: seconds.
@@ -136,23 +138,26 @@ class ICRLResult:
         seed: the seed.
     """
 
-    status: str
-    message: str
     decision: TabularDecisionFunction
     costs: Costs
-    policy: AugmentedPolicy
-    value: float
-    learned_violation_probability: float
     true_violation_probability: float
-    delta: float
     threshold: float
     iterations: int
-    wall_time: float
-    history: dict
     seed: int
 
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "history", {key: read_only_float_array(values) for key, values in self.history.items()})
+    def learning_curve(self) -> LearningCurve:
+        """Per alternation k = 0..K: the forward step's exact return, P(Σ ĉ > θ) and (if known) true violation."""
+        history = self.history
+        return LearningCurve(np.arange(len(history["value"])), history["value"], history["learned_violation"],
+                             history.get("true_violation", np.zeros(0)))
+
+    @property
+    def selected_iteration(self) -> int:
+        """The alternation whose policy is returned: the last one, ``iterations``."""
+        return self.iterations
+
+    def _summary(self) -> list[str]:
+        return [f"true violation={self.true_violation_probability:.4f}", f"iterations={self.iterations}"]
 
 
 def learned_costs(feasibility_logits, threshold: float, denominator: int) -> Costs:
@@ -333,6 +338,8 @@ def fit_icrl(mdp, expert_states, expert_actions, *, delta, iterations: int, thre
         history.update({"f1": [], "recall": [], "precision": []})
     relaxed = []
 
+    multipliers = []
+
     def forward(k: int):
         costs = learned_costs(logits.reshape(n_states, n_actions, n_states), threshold, denominator)
         smallest = min_violation_probability(mdp, costs)
@@ -349,6 +356,7 @@ def fit_icrl(mdp, expert_states, expert_actions, *, delta, iterations: int, thre
         learned = violation_probability(mdp, policy, costs)
         if level > delta:
             relaxed.append(k)
+        multipliers.append(run.multiplier)
         history["value"].append(run.value)
         history["learned_violation"].append(learned)
         history["forward_delta"].append(level)
@@ -417,5 +425,8 @@ def fit_icrl(mdp, expert_states, expert_actions, *, delta, iterations: int, thre
                     "smallest achievable violation probability instead")
     true_violation = history["true_violation"][-1] if true_costs is not None else float("nan")
     decision = TabularDecisionFunction.from_costs(costs, horizon)
-    return ICRLResult(status, message, decision, costs, policy, value, learned, true_violation, delta, threshold,
-                      iterations, time.perf_counter() - start, history, seed)
+    multiplier = multipliers[-1]
+    return ICRLResult(status=status, message=message, decision=decision, costs=costs, policy=policy, value=value,
+                      violation_probability=learned, true_violation_probability=true_violation, delta=delta,
+                      multiplier=multiplier, optimum=float("nan"), relative_gap=float("nan"), threshold=threshold,
+                      iterations=iterations, wall_time=time.perf_counter() - start, history=history, seed=seed)

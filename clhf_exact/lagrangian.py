@@ -41,6 +41,7 @@ import dataclasses
 
 import numpy as np
 
+from clhf_exact._validation import ROUND_OFF
 from clhf_exact.augmented import LayeredMDP
 from clhf_exact.policy import AugmentedPolicy
 
@@ -48,7 +49,7 @@ from clhf_exact.policy import AugmentedPolicy
 #: scale max(1, H·max|r|) + λ of the values); float round-off over H layers is ~1e-14 of that scale.
 TIE_TOLERANCE = 1e-11
 #: Absolute tolerance on violation probabilities when classifying a policy as feasible (p ≤ δ + tol).
-VIOLATION_TOLERANCE = 1e-12
+VIOLATION_TOLERANCE = ROUND_OFF
 #: Limit on the breakpoint search; each step adds a vertex of g's envelope, so this is never reached on
 #: problems whose envelope has fewer vertices.
 MAX_ITERATIONS = 200
@@ -328,11 +329,13 @@ def solve_dual(layered: LayeredMDP, delta: float, *, max_iterations: int = MAX_I
     """
     sweeps = _Sweeps(layered)
     reward_scale = _reward_scale(layered)
-    objectives = np.concatenate([_lagrangian_objectives([0.0], LESS_VIOLATION), _SAFEST])
-    low, feasible = sweeps.run(objectives, np.array([0.0, np.inf]))
+    # The safest policy only matters if the constraint binds: when it does not (a common case at scale), one
+    # single-objective sweep settles it; when it does, the second sweep costs about what batching it saved.
+    low = sweeps.run_less_violating(np.array([0.0]))[0]
     if low.violation_probability <= delta + VIOLATION_TOLERANCE:
         return DualSolution(low.policy(), low.value, low.violation_probability, 0.0, low.value, 0.0, low, low,
                             sweeps.count)
+    feasible = sweeps.run(_SAFEST, np.array([np.inf]))[0]
     if feasible.violation_probability > delta + VIOLATION_TOLERANCE:
         raise ValueError(infeasible_message(delta, feasible.violation_probability))
     # Invariant: ``infeasible`` (p > δ) is optimal at λ = infeasible.lam < λ*, ``feasible`` (p ≤ δ) at

@@ -26,6 +26,7 @@ Its gap to the C-CMDP optimum over all history-dependent policies (the augmented
 from __future__ import annotations
 
 import dataclasses
+import time
 
 import numpy as np
 
@@ -43,48 +44,56 @@ from clhf_exact.evaluation import node_distribution, violation_values
 from clhf_exact.mdp import FiniteMDP
 from clhf_exact.optimal import ConstrainedResult, solve_chance_constrained
 from clhf_exact.policy import MarkovPolicy, softmax
+from clhf_exact.results import PolicyResult, relative_gap
 
 #: Smallest probability kept when a policy is turned into softmax logits (log 0 is not a logit).
 _LOGIT_FLOOR = 1e-8
 
 
-@dataclasses.dataclass(frozen=True, eq=False)
-class MarkovChanceResult:
-    """The best Markov policy found for the C-CMDP, and how far it is from the augmented optimum.
+@dataclasses.dataclass(frozen=True, eq=False, kw_only=True, repr=False)
+class MarkovChanceResult(PolicyResult):
+    """The best Markov policy found for the C-CMDP, and how far it is from the augmented optimum (a
+    :class:`~clhf_exact.results.PolicyResult`).
 
     Attributes:
+        status: ``"feasible"`` if ``violation_probability`` ≤ δ (+ round-off), else ``"infeasible"``: no iterate
+            was feasible and ``policy`` is the least-violating one seen.
+        message: a one-line summary.
         policy: the Markov policy π_h(a | s), ``(H, S, A)``.
         value: its return v_r^π(P_1), exact.
         violation_probability: its P^π(ν(T) > 0), exact.
-        feasible: whether ``violation_probability`` ≤ δ; if no iterate was feasible, ``policy`` is the
-            least-violating one seen.
         delta: δ.
         multiplier: the dual variable λ at the end of the restart that produced ``policy``.
-        augmented_optimum: the C-CMDP optimum over all history-dependent policies (cost-augmented LP).
-        gap_to_augmented_optimum: ``augmented_optimum − value`` (≥ 0 up to round-off when feasible).
+        optimum: the C-CMDP optimum over all history-dependent policies (cost-augmented LP).
+        relative_gap: ``(optimum − value) / |optimum|``.
+        wall_time: seconds (including the augmented LP if it was not passed in).
         restart_values: ``(restarts,)``, the best feasible return of each restart (NaN if none).
         restart_violations: ``(restarts,)``, the violation probability of that iterate (or of the
             least-violating one if none was feasible).
         iterations: primal–dual iterations per restart.
         seed: the seed of ``numpy.random.default_rng`` used for the random restarts.
+        history: empty.
     """
 
-    policy: MarkovPolicy
-    value: float
-    violation_probability: float
-    feasible: bool
-    delta: float
-    multiplier: float
-    augmented_optimum: float
-    gap_to_augmented_optimum: float
     restart_values: np.ndarray
     restart_violations: np.ndarray
     iterations: int
     seed: int
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         for name in ("restart_values", "restart_violations"):
             object.__setattr__(self, name, read_only_float_array(getattr(self, name)))
+
+    @property
+    def feasible(self) -> bool:
+        """Whether ``policy`` meets the chance constraint (``status == "feasible"``)."""
+        return self.status == "feasible"
+
+    @property
+    def gap(self) -> float:
+        """``optimum − value``: what conditioning on C_h is worth (≥ 0 up to round-off when feasible)."""
+        return self.optimum - self.value
 
 
 @dataclasses.dataclass(frozen=True)
@@ -162,7 +171,7 @@ def best_markov_policy(mdp: FiniteMDP, costs, delta, thresholds=None, *, restart
             Lagrangian-dual path).
 
     Returns:
-        A :class:`MarkovChanceResult`; its ``gap_to_augmented_optimum`` is what conditioning on C_h is worth
+        A :class:`MarkovChanceResult`; its ``gap`` (``optimum − value``) is what conditioning on C_h is worth
         here (at least, since the Markov policy found is only locally optimal).
 
     Raises:
@@ -174,12 +183,13 @@ def best_markov_policy(mdp: FiniteMDP, costs, delta, thresholds=None, *, restart
     step_size = check_positive_number("step_size", step_size)
     dual_step = check_positive_number("dual_step", dual_step)
     seed = check_seed(seed)
+    start = time.perf_counter()
     costs = as_costs(costs, thresholds, mdp)
     if augmented is None:
         augmented = solve_chance_constrained(mdp, costs, delta, solver="DUAL")
     layered = layered_mdp(mdp, costs)
     rng = np.random.default_rng(seed)
-    lam_scale = max(1.0, float(augmented.multipliers[0]))
+    lam_scale = max(1.0, augmented.multiplier)
     dual_rate = dual_step * lam_scale / max(delta, 0.01)
     shape = (mdp.horizon, mdp.n_states, mdp.n_actions)
 
@@ -189,7 +199,7 @@ def best_markov_policy(mdp: FiniteMDP, costs, delta, thresholds=None, *, restart
     restart_values, restart_violations = [], []
     for logits in starts[:restarts]:
         logits = logits.copy()
-        lam = float(augmented.multipliers[0])
+        lam = augmented.multiplier
         feasible_best = None
         safest = None
         for t in range(iterations + 1):
@@ -211,9 +221,14 @@ def best_markov_policy(mdp: FiniteMDP, costs, delta, thresholds=None, *, restart
         if best is None or _better(chosen, feasible_best is not None, best):
             best = (*chosen, feasible_best is not None)
     value, violation, probs, lam, feasible = best
+    status = "feasible" if feasible else "infeasible"
+    message = (f"best Markov policy over {restarts} restarts ({status}): return {value:.10g}, violation probability "
+               f"{violation:.6g} (delta = {delta:g}); the augmented optimum is {augmented.value:.10g}")
     return MarkovChanceResult(
-        MarkovPolicy(probs), value, violation, feasible, delta, lam, augmented.value, augmented.value - value,
-        np.array(restart_values), np.array(restart_violations), iterations, int(seed),
+        status=status, message=message, policy=MarkovPolicy(probs), value=value, violation_probability=violation,
+        delta=delta, multiplier=lam, optimum=augmented.value, relative_gap=relative_gap(augmented.value, value),
+        wall_time=time.perf_counter() - start, restart_values=np.array(restart_values),
+        restart_violations=np.array(restart_violations), iterations=iterations, seed=int(seed),
     )
 
 

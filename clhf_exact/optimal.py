@@ -42,15 +42,16 @@ import time
 import numpy as np
 import scipy.sparse as sp
 
-from clhf_exact._validation import check_delta, check_mdp, read_only_float_array
+from clhf_exact._validation import ROUND_OFF, check_delta, check_mdp, read_only_float_array
 from clhf_exact.augmented import LayeredMDP, build_layered_mdp, layered_mdp
 from clhf_exact.budget import check_within_budget
 from clhf_exact.budget import memory_budget as memory_budget_bytes
 from clhf_exact.costs import Costs, as_costs
-from clhf_exact.evaluation import expected_costs, expected_return, violation_probability
+from clhf_exact.evaluation import expected_costs, expected_return, layered_outcomes, violation_probability
 from clhf_exact.lagrangian import VIOLATION_TOLERANCE, infeasible_message, safest_policy, solve_dual
 from clhf_exact.mdp import FiniteMDP
 from clhf_exact.policy import AugmentedPolicy, MarkovPolicy
+from clhf_exact.results import PolicyResult
 
 #: Solvers of the occupancy LPs: cvxpy with Clarabel or HiGHS, or scipy's HiGHS directly.
 LP_SOLVERS = ("CLARABEL", "HIGHS", "SCIPY")
@@ -65,7 +66,7 @@ DUAL = "DUAL"
 OPTIMAL, OPTIMAL_INACCURATE, OPTIMAL_VIOLATING = "optimal", "optimal_inaccurate", "optimal_violating"
 #: An E-CMDP policy counts as feasible if max_n v_{c_n} ≤ this times max(1, H·max|c|) (float round-off of the
 #: engine's H-step sums; the LP solvers' own feasibility tolerances are ~1e-8 and are not accepted).
-EXPECTED_COST_TOLERANCE = 1e-12
+EXPECTED_COST_TOLERANCE = ROUND_OFF
 #: Bytes a solver takes per entry of its problem (nonzeros of the constraint matrix plus variables plus
 #: constraints), for :func:`lp_memory_estimate`. Measured by peak RSS on FrozenLake (H = 50, 100): cvxpy's
 #: canonicalisation copies the matrices several times and Clarabel's LDLᵀ factorisation of the KKT system adds
@@ -74,9 +75,11 @@ EXPECTED_COST_TOLERANCE = 1e-12
 SOLVER_BYTES_PER_ENTRY = {"CLARABEL": 600, "HIGHS": 600, "SCIPY": 400}
 
 
-@dataclasses.dataclass(frozen=True, eq=False)
-class ConstrainedResult:
+@dataclasses.dataclass(frozen=True, eq=False, kw_only=True, repr=False)
+class ConstrainedResult(PolicyResult):
     """The optimum of a constrained (or unconstrained) MDP problem, with an exact re-evaluation.
+
+    A :class:`~clhf_exact.results.PolicyResult`; its fields, with what they mean here:
 
     Attributes:
         problem: ``"C-CMDP"`` (Definition 3), ``"E-CMDP"`` (Definition 4) or ``"unconstrained"``.
@@ -91,6 +94,8 @@ class ConstrainedResult:
         value: the return v_r^π(P_1) of ``policy``, re-evaluated exactly by the engine.
         lp_value: the solver's own optimal value (LP objective, D(λ*) for the dual path, the
             backward-induction value for the unconstrained problem).
+        optimum: the exact optimum of the problem, i.e. ``value`` (the result is the optimum it is compared
+            with); ``relative_gap`` is 0.
         policy: the optimal policy: :class:`AugmentedPolicy` π_h(a | s, C_h) for the C-CMDP,
             :class:`MarkovPolicy` ``(H, S, A)`` otherwise.
         violation_probability: P^π(ν(T) > 0) of ``policy`` under the problem's costs and thresholds,
@@ -99,8 +104,9 @@ class ConstrainedResult:
         expected_costs: v^π_{c_n,1}(P_1) of ``policy``, ``(N,)``, re-evaluated exactly.
         lp_expected_costs: the solver's own values, ``(N,)`` (NaN where not computed).
         delta: δ for the C-CMDP, None otherwise.
-        multipliers: the optimal Lagrange multipliers of the constraints: ``(1,)`` (λ* of the chance
-            constraint) for the C-CMDP, ``(N,)`` for the E-CMDP, ``(0,)`` unconstrained.
+        multiplier: the optimal Lagrange multiplier: λ* of the chance constraint (a float) for the C-CMDP, the
+            ``(N,)`` read-only array of the N expected-cost constraints' multipliers for the E-CMDP, NaN
+            unconstrained.
         constraint_gap: the exact slack of the constraint at ``policy``: δ − P^π(ν(T) > 0) for the
             C-CMDP, −max_n v_{c_n} for the E-CMDP (NaN unconstrained); negative means violated by that much.
         discrepancy: the largest absolute difference between the exact re-evaluation (value, violation,
@@ -110,23 +116,18 @@ class ConstrainedResult:
         build_time: seconds to obtain the (cached) layered MDP and assemble the problem.
         solve_time: wall-clock seconds of the solve (for cvxpy including its canonicalisation).
         solver_time: seconds reported by the solver itself (NaN if it reports none).
+        wall_time: ``build_time + solve_time``.
         n_variables, n_constraints: size of the LP (for the dual path: of the LP it replaces).
         iterations: solver iterations (batched backward sweeps for the dual path), None if unknown.
+        history: empty (the solvers record no iterates).
     """
 
     problem: str
-    status: str
     solver_status: str
-    message: str
-    value: float
     lp_value: float
-    policy: MarkovPolicy | AugmentedPolicy
-    violation_probability: float
     lp_violation_probability: float
     expected_costs: np.ndarray
     lp_expected_costs: np.ndarray
-    delta: float | None
-    multipliers: np.ndarray
     constraint_gap: float
     discrepancy: float
     solver: str
@@ -138,8 +139,12 @@ class ConstrainedResult:
     iterations: int | None
 
     def __post_init__(self) -> None:
-        for name in ("expected_costs", "lp_expected_costs", "multipliers"):
+        super().__post_init__()
+        for name in ("expected_costs", "lp_expected_costs"):
             object.__setattr__(self, name, read_only_float_array(getattr(self, name)))
+
+    def _summary(self) -> list[str]:
+        return [f"solver={self.solver}"]
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -398,9 +403,12 @@ def _reachable_outcomes(layered: LayeredMDP) -> tuple[list[np.ndarray], list[np.
     can_violate, can_be_safe = [None] * (layered.horizon + 1), [None] * (layered.horizon + 1)
     can_violate[-1], can_be_safe[-1] = layered.violated, ~layered.violated
     for h in range(layered.horizon - 1, -1, -1):
-        reach = layered.transitions[h] @ np.column_stack([can_violate[h + 1], can_be_safe[h + 1]]).astype(np.float64)
-        reach = (reach > 0).reshape(-1, n_actions, 2).any(axis=1)
-        can_violate[h], can_be_safe[h] = reach[:, 0], reach[:, 1]
+        # Bit 0: can violate, bit 1: can be safe; OR-ed over each node's entries (its A rows are consecutive, and
+        # every row has an entry, so the node ranges start strictly increasing as reduceat needs).
+        matrix = layered.transitions[h]
+        codes = can_violate[h + 1].astype(np.uint8) | (can_be_safe[h + 1].astype(np.uint8) << 1)
+        reach = np.bitwise_or.reduceat(codes[matrix.indices], matrix.indptr[:-1:n_actions])
+        can_violate[h], can_be_safe[h] = (reach & 1).astype(bool), (reach & 2).astype(bool)
     return can_violate, can_be_safe
 
 
@@ -505,10 +513,14 @@ def solve_chance_constrained(mdp: FiniteMDP, costs, delta, thresholds=None, solv
         start = time.perf_counter()
         dual = solve_dual(layered, delta)
         solve_time = time.perf_counter() - start
-        value, violation, cost_values = _evaluate(mdp, dual.policy, costs)
-        low_costs = np.asarray(expected_costs(mdp, dual.low.policy(), costs))
-        high_costs = np.asarray(expected_costs(mdp, dual.high.policy(), costs))
-        lp_costs = (1.0 - dual.weight) * low_costs + dual.weight * high_costs
+        # The exact re-evaluation of the returned policy: one forward pass for its return, violation and costs.
+        value, violation, cost_values = layered_outcomes(layered, dual.policy)
+        if dual.weight > 0:
+            low_costs = layered_outcomes(layered, dual.low.policy())[2]
+            high_costs = layered_outcomes(layered, dual.high.policy())[2]
+            lp_costs = (1.0 - dual.weight) * low_costs + dual.weight * high_costs
+        else:
+            lp_costs = cost_values  # the policy is ``low`` itself
         return _chance_result(
             OPTIMAL, value, dual.dual_value, dual.policy, violation, dual.violation_probability, cost_values,
             lp_costs, delta, np.array([dual.lam]), DUAL, build_time, solve_time, solve_time,
@@ -560,15 +572,19 @@ def _chance_result(status, value, lp_value, policy, violation, lp_violation, cos
     discrepancy = _discrepancy((value, lp_value), (violation, lp_violation), (cost_values, lp_costs))
     gap = delta - violation
     verdict, note = _verdict(status, -gap, VIOLATION_TOLERANCE, "delta", solver)
+    multiplier = float(np.asarray(multipliers)[0])
     message = (
         f"C-CMDP {verdict} ({solver}): return {value:.10g}, violation probability {violation:.12g} "
-        f"(delta = {delta:g}, multiplier {float(multipliers[0]):.6g}); exact re-evaluation differs from the "
+        f"(delta = {delta:g}, multiplier {multiplier:.6g}); exact re-evaluation differs from the "
         f"solver's numbers by {discrepancy:.2e}{note}"
     )
     return ConstrainedResult(
-        "C-CMDP", verdict, status, message, value, lp_value, policy, violation, lp_violation, cost_values, lp_costs,
-        delta, multipliers, gap, discrepancy, solver, build_time, solve_time, solver_time, n_variables,
-        n_constraints, iterations,
+        problem="C-CMDP", status=verdict, solver_status=status, message=message, value=value, lp_value=lp_value,
+        optimum=value, relative_gap=0.0, policy=policy, violation_probability=violation,
+        lp_violation_probability=lp_violation, expected_costs=cost_values, lp_expected_costs=lp_costs, delta=delta,
+        multiplier=multiplier, constraint_gap=gap, discrepancy=discrepancy, solver=solver, build_time=build_time,
+        solve_time=solve_time, solver_time=solver_time, wall_time=build_time + solve_time, n_variables=n_variables,
+        n_constraints=n_constraints, iterations=iterations,
     )
 
 
@@ -706,9 +722,13 @@ def solve_expected_constrained(mdp: FiniteMDP, costs, solver: str = "CLARABEL", 
         f"differs from the solver's numbers by {discrepancy:.2e}{note}"
     )
     return ConstrainedResult(
-        "E-CMDP", verdict, solution.status, message, value, lp_value, policy, violation, float("nan"), cost_values, lp_costs,
-        None, solution.multipliers, gap, discrepancy, solver, build_time, solution.solve_time, solution.solver_time,
-        lp.n_variables, lp.n_constraints, solution.iterations,
+        problem="E-CMDP", status=verdict, solver_status=solution.status, message=message, value=value,
+        lp_value=lp_value, optimum=value, relative_gap=0.0, policy=policy, violation_probability=violation,
+        lp_violation_probability=float("nan"), expected_costs=cost_values, lp_expected_costs=lp_costs, delta=None,
+        multiplier=np.asarray(solution.multipliers, dtype=float), constraint_gap=gap, discrepancy=discrepancy,
+        solver=solver, build_time=build_time, solve_time=solution.solve_time, solver_time=solution.solver_time,
+        wall_time=build_time + solution.solve_time, n_variables=lp.n_variables, n_constraints=lp.n_constraints,
+        iterations=solution.iterations,
     )
 
 
@@ -736,7 +756,12 @@ def solve_unconstrained(mdp: FiniteMDP, costs=None, thresholds=None) -> Constrai
     n_constraints = 0 if costs is None else costs.n_constraints
     message = f"unconstrained optimum {value:.10g} (backward induction); re-evaluation differs by {discrepancy:.2e}"
     return ConstrainedResult(
-        "unconstrained", OPTIMAL, OPTIMAL, message, value, lp_value, policy, violation, float("nan"), cost_values,
-        np.full(n_constraints, np.nan), None, np.zeros(0), float("nan"), discrepancy, "BACKWARD_INDUCTION", 0.0,
-        solve_time, solve_time, mdp.horizon * mdp.n_states * mdp.n_actions, mdp.horizon * mdp.n_states, mdp.horizon,
+        problem="unconstrained", status=OPTIMAL, solver_status=OPTIMAL, message=message, value=value,
+        lp_value=lp_value, optimum=value, relative_gap=0.0, policy=policy, violation_probability=violation,
+        lp_violation_probability=float("nan"), expected_costs=cost_values,
+        lp_expected_costs=np.full(n_constraints, np.nan), delta=None, multiplier=float("nan"),
+        constraint_gap=float("nan"), discrepancy=discrepancy, solver="BACKWARD_INDUCTION", build_time=0.0,
+        solve_time=solve_time, solver_time=solve_time, wall_time=solve_time,
+        n_variables=mdp.horizon * mdp.n_states * mdp.n_actions, n_constraints=mdp.horizon * mdp.n_states,
+        iterations=mdp.horizon,
     )

@@ -35,11 +35,14 @@ from clhf_exact._files import atomic_write
 from clhf_exact.costs import Costs
 from clhf_exact.mdp import FiniteMDP
 from clhf_exact.policy import AugmentedPolicy, MarkovPolicy
+from clhf_exact.results import History
 
 #: The ``format`` entry of every header.
 FORMAT = "clhf-exact"
-#: The version this module writes and reads; a file of any other version is refused with an explanation.
-FORMAT_VERSION = 1
+#: The version this module writes; a file of a version it cannot read is refused with an explanation. Version 2
+#: stores a ConstrainedResult with the fields of the :mod:`clhf_exact.results` family (``multiplier``, ``optimum``,
+#: ``relative_gap``, ``wall_time``, ``history``); version 1 files of the other kinds are unchanged and still read.
+FORMAT_VERSION = 2
 KINDS = ("FiniteMDP", "Costs", "MarkovPolicy", "AugmentedPolicy", "ConstrainedResult")
 
 
@@ -92,7 +95,14 @@ def load(path, kind: str | None = None):
         found = header.get("format") if isinstance(header, dict) else header
         raise ValueError(f"{path}: expected format {FORMAT!r}, got {found!r}")
     version = header.get("version")
-    if version != FORMAT_VERSION:
+    if version == 1 and header.get("kind") == "ConstrainedResult":
+        raise ValueError(
+            f"{path}: a ConstrainedResult of format version 1 (written by clhf_exact "
+            f"{header.get('package_version', '?')}) has the fields before the one result family (``multipliers`` for "
+            f"``multiplier``, no ``optimum``/``relative_gap``/``wall_time``); this clhf_exact reads ConstrainedResult "
+            f"files of version {FORMAT_VERSION} only: solve the problem again and save the new result"
+        )
+    if version not in (1, FORMAT_VERSION):
         raise ValueError(
             f"{path}: format version {version!r} (written by clhf_exact {header.get('package_version', '?')}) is not "
             f"readable by this clhf_exact, which reads version {FORMAT_VERSION}; load it with the clhf_exact release "
@@ -153,6 +163,10 @@ def _encode(obj, prefix: str, arrays: dict) -> dict:
         value = getattr(obj, field.name)
         if field.name == "policy":
             content["policy"] = _encode(value, prefix + "policy.", arrays)
+        elif field.name == "history":
+            for key, array in value.items():
+                arrays[f"{prefix}history.{key}"] = array
+            content["history"] = list(value)
         elif isinstance(value, np.ndarray):
             arrays[prefix + field.name] = value
             content["arrays"].append(field.name)
@@ -188,6 +202,7 @@ def _decode(kind: str, content: dict, prefix: str, arrays: dict):
         array = arrays[prefix + name]
         values[name] = float(array) if array.ndim == 0 else array
     values["policy"] = _decode(content["policy_kind"], content["policy"], prefix + "policy.", arrays)
+    values["history"] = History({key: arrays[f"{prefix}history.{key}"] for key in content["history"]})
     expected = {field.name for field in dataclasses.fields(ConstrainedResult)}
     if set(values) != expected:
         raise ValueError(f"the saved result has fields {sorted(set(values) ^ expected)} that this clhf_exact's "

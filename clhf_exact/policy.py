@@ -132,6 +132,42 @@ class MarkovPolicy:
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
+class SoftmaxPolicy:
+    """A softmax Markov policy π_{v,h}(a | s) = softmax(v[h, s, :]) (the policy class π_v of Theorem 2).
+
+    The value functions take it like any policy; the gradient functions
+    (:func:`clhf_exact.gradients.violation_probability_gradient`, :func:`~clhf_exact.gradients.expected_return_gradient`)
+    differentiate with respect to its parameters v.
+
+    Args:
+        logits: v, shape ``(H, S, A)`` indexed ``[h, s, a]``: real numbers, not probabilities.
+    """
+
+    logits: np.ndarray
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "logits", as_float_array("logits", self.logits, (None, None, None)))
+
+    @classmethod
+    def from_markov(cls, policy: MarkovPolicy) -> SoftmaxPolicy:
+        """The softmax parameters v = log π of a Markov policy with full support (every probability > 0)."""
+        if not isinstance(policy, MarkovPolicy):
+            raise TypeError(f"policy: expected a MarkovPolicy, got {type(policy).__name__}")
+        if np.any(policy.probs <= 0):
+            index = tuple(int(i) for i in np.argwhere(policy.probs <= 0)[0])
+            raise ValueError(f"policy: expected full support (softmax logits are finite), got probability 0 at {index}")
+        return cls(np.log(policy.probs))
+
+    @property
+    def horizon(self) -> int:
+        return self.logits.shape[0]
+
+    def to_markov(self) -> MarkovPolicy:
+        """π_v as a :class:`MarkovPolicy` ``(H, S, A)``."""
+        return MarkovPolicy(softmax(self.logits))
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
 class AugmentedPolicy:
     """A cost-augmented policy π_h(a | s, C_h), tabular over the nodes of a :class:`LayeredMDP`.
 
@@ -400,13 +436,16 @@ def _format_table(keys: tuple[str, ...], rows: list, n_actions: int, digits: int
 
 
 def as_policy(policy, mdp: FiniteMDP) -> MarkovPolicy | AugmentedPolicy:
-    """Accept a policy object or an ``(H, S, A)`` array of probabilities, checked against ``mdp``."""
+    """Accept a policy object (Markov, softmax or cost-augmented) or an ``(H, S, A)`` array of probabilities,
+    checked against ``mdp``."""
     check_mdp(mdp)
     if isinstance(policy, AugmentedPolicy):
         if policy.layered.mdp.fingerprint != mdp.fingerprint:
             raise ValueError("policy: this cost-augmented policy was built for another MDP")
         return policy
-    if not isinstance(policy, MarkovPolicy):
+    if isinstance(policy, SoftmaxPolicy):
+        policy = policy.to_markov()
+    elif not isinstance(policy, MarkovPolicy):
         policy = MarkovPolicy(policy)
     policy.check_compatible(mdp)
     return policy

@@ -46,7 +46,7 @@ def test_exact_twin_reaches_lp_optimum_on_small_frozen_lake():
     result = ccpg_exact(instance.mdp, instance.costs, 0.05, iterations=300, learning_rate=0.5,
                         dual_learning_rate=20.0)
     assert result.status == "feasible"
-    assert result.optimality_gap <= 0.02
+    assert result.relative_gap <= 0.02
     assert result.violation_probability <= 0.05 + 1e-12
     assert result.violation_probability == pytest.approx(violation_probability(instance.mdp, result.policy,
                                                                                 instance.costs), abs=1e-12)
@@ -54,7 +54,7 @@ def test_exact_twin_reaches_lp_optimum_on_small_frozen_lake():
     assert result.history["value"].shape == (301,)
     assert not result.history["value"].flags.writeable
     # The constraint binds here: the unconstrained optimum is 2.4846 > the C-CMDP optimum.
-    assert result.lp_optimum == pytest.approx(2.1088585535, abs=1e-8)
+    assert result.optimum == pytest.approx(2.1088585535, abs=1e-8)
 
 
 def test_monitored_violation_is_the_exact_violation_under_the_monitor():

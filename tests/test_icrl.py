@@ -150,7 +150,7 @@ def test_result_fields(problem, fitted):
     assert fitted.costs.thresholds.tolist() == [0.5]
     np.testing.assert_array_equal(fitted.costs.values * 10, np.round(fitted.costs.values * 10))
     assert fitted.value == pytest.approx(expected_return(mdp, fitted.policy), abs=1e-12) == history["value"][-1]
-    assert fitted.learned_violation_probability == pytest.approx(
+    assert fitted.violation_probability == pytest.approx(
         violation_probability(mdp, fitted.policy, fitted.costs), abs=1e-12)
     assert fitted.true_violation_probability == pytest.approx(violation_probability(mdp, fitted.policy, costs),
                                                               abs=1e-12)

@@ -127,8 +127,8 @@ def _rewrite(path, change):
 
 def test_other_versions_and_foreign_files_give_clear_errors(tmp_path):
     path = ce.save(tmp_path / "mdp.npz", random_mdp(np.random.default_rng(4), 2, 2, 2))
-    _rewrite(path, lambda header, arrays: header.update(version=2))
-    with pytest.raises(ValueError, match=r"mdp.npz: format version 2 .* reads version 1"):
+    _rewrite(path, lambda header, arrays: header.update(version=3))
+    with pytest.raises(ValueError, match=r"mdp.npz: format version 3 .* reads version 2"):
         ce.load(path)
     np.savez(tmp_path / "plain.npz", x=np.zeros(3))
     with pytest.raises(ValueError, match="plain.npz: expected a clhf_exact .npz file .* found no JSON header"):

@@ -323,7 +323,7 @@ def test_dual_path_mixes_two_policies_to_spend_exactly_delta(delta):
         assert result.violation_probability == pytest.approx(min(delta, 0.5), abs=1e-7)
         if 0 < delta < 0.5:
             # D(λ) = λδ + 1/2 + max(1 − λ, 0)/2 has its unique minimum at λ* = 1.
-            assert result.multipliers[0] == pytest.approx(1.0, abs=1e-5)
+            assert result.multiplier == pytest.approx(1.0, abs=1e-5)
     dual = solve_dual(layered_mdp(mdp, costs), delta)
     assert dual.dual_value == pytest.approx(dual.value, abs=1e-12)
     if 0 < delta < 0.5:
@@ -336,8 +336,8 @@ def test_markov_policies_lose_what_conditioning_on_the_cost_is_worth():
     # Markov: action 1 at s3 with probability q violates with probability q/2 ≤ 0.1, so q ≤ 0.2.
     assert result.feasible and result.violation_probability <= 0.1 + 1e-12
     assert result.value == pytest.approx(0.2, abs=1e-3)
-    assert result.augmented_optimum == pytest.approx(0.6, abs=1e-9)
-    assert result.gap_to_augmented_optimum == pytest.approx(0.4, abs=1e-3)
+    assert result.optimum == pytest.approx(0.6, abs=1e-9)
+    assert result.gap == pytest.approx(0.4, abs=1e-3)
     again = best_markov_policy(mdp, costs, 0.1, restarts=3, iterations=300, seed=0)
     np.testing.assert_array_equal(again.policy.probs, result.policy.probs)
 
@@ -351,7 +351,7 @@ def test_best_markov_policy_is_feasible_and_below_the_augmented_optimum(problem)
     assert result.violation_probability == pytest.approx(violation_probability(mdp, result.policy, costs), abs=1e-12)
     if result.feasible:
         assert result.violation_probability <= delta + 1e-12
-        assert result.gap_to_augmented_optimum >= -1e-9
+        assert result.gap >= -1e-9
 
 
 @PROPERTY

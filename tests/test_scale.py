@@ -178,3 +178,123 @@ def test_tiny_probabilities_keep_their_relative_precision():
     gradient = lt.violation_gradient(lattice, policy.probs, True)
     reference = _node_engine_gradient(instance.mdp, policy, instance.costs)
     np.testing.assert_allclose(gradient, reference, rtol=0, atol=1e-12 * np.abs(reference).max())
+
+
+def _node_rows(layer) -> np.ndarray:
+    return np.column_stack([layer.states, layer.status, layer.cumulative])
+
+
+def _assert_same_structure(first, second) -> None:
+    """Identical node sets per layer and identical transitions and start masses up to the order of the nodes."""
+    assert first.layer_sizes == second.layer_sizes
+    orders = []
+    for one, other in zip(first.layers, second.layers):
+        rows, other_rows = _node_rows(one), _node_rows(other)
+        order, other_order = np.lexsort(rows.T[::-1]), np.lexsort(other_rows.T[::-1])
+        np.testing.assert_array_equal(rows[order], other_rows[other_order])
+        position = np.empty(len(order), dtype=np.int64)
+        position[order] = other_order  # node i of ``first`` is node position[i] of ``second``
+        orders.append(position)
+    np.testing.assert_array_equal(first.initial, second.initial[orders[0]])
+    n_actions = first.mdp.n_actions
+    for h, (matrix, other) in enumerate(zip(first.transitions, second.transitions)):
+        rows = (orders[h][:, None] * n_actions + np.arange(n_actions)).ravel()
+        assert (matrix != other[rows][:, orders[h + 1]]).nnz == 0
+        assert matrix.has_sorted_indices
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.data())
+def test_lattice_build_equals_the_key_build(data):
+    """The lattice-indexed build and the byte-key build give the same nodes and transitions (random MDPs, N ≤ 3,
+    exact ties from the cost grid), and the lattice build's arrays are read-only too."""
+    mdp = data.draw(finite_mdps(max_states=5, max_actions=3, max_horizon=6))
+    costs = data.draw(cost_functions(mdp))
+    on_lattice = ce.build_layered_mdp(mdp, costs, method="lattice")
+    _assert_same_structure(on_lattice, ce.build_layered_mdp(mdp, costs, method="keys"))
+    layer, matrix = on_lattice.layers[-1], on_lattice.transitions[-1]
+    for array in (layer.states, layer.cumulative, layer.status, matrix.data, matrix.indices, matrix.indptr):
+        assert not array.flags.writeable
+
+
+@pytest.mark.parametrize(("size", "constraints", "safe"), [(7, "one", -0.3), (7, "one", -0.02),
+                                                           (7, "two_holes", -0.02), (6, "moving", -0.3)])
+def test_lattice_build_on_lakes_equals_the_key_build(size, constraints, safe):
+    instance = lake(size, constraints=constraints, horizon=25, danger_cost=0.2, safe_cost=safe)
+    _assert_same_structure(ce.build_layered_mdp(instance.mdp, instance.costs, method="lattice"),
+                           ce.build_layered_mdp(instance.mdp, instance.costs, method="keys"))
+
+
+def test_build_method_is_checked():
+    instance = lake(5, horizon=5)
+    with pytest.raises(ValueError, match=r"method: expected one of 'auto', 'lattice', 'keys', got 'dense'"):
+        ce.build_layered_mdp(instance.mdp, instance.costs, method="dense")
+    with pytest.raises(ValueError, match="method: 'lattice' needs collapse=True"):
+        ce.build_layered_mdp(instance.mdp, instance.costs, collapse=False, method="lattice")
+    # collapse=False (every C kept) is built by the keys under "auto".
+    assert ce.build_layered_mdp(instance.mdp, instance.costs, collapse=False).layer_sizes == \
+        ce.build_layered_mdp(instance.mdp, instance.costs, collapse=False, method="keys").layer_sizes
+
+
+def test_layered_outcomes_are_the_three_evaluations():
+    from clhf_exact.evaluation import layered_outcomes
+
+    instance = frozen_lake(safe_cost=-0.02, horizon=30)
+    layered = ce.layered_mdp(instance.mdp, instance.costs)
+    rng = np.random.default_rng(5)
+    policy = ce.AugmentedPolicy.from_logits(layered, [rng.normal(size=(n, 5)) for n in layered.layer_sizes[:-1]])
+    value, violation, costs = layered_outcomes(layered, policy)
+    assert 0.01 < violation < 0.99
+    assert value == pytest.approx(ce.expected_return(instance.mdp, policy), abs=1e-12)
+    assert violation == pytest.approx(ce.violation_probability(instance.mdp, policy, instance.costs), abs=1e-13)
+    np.testing.assert_allclose(costs, ce.expected_costs(instance.mdp, policy, instance.costs), atol=1e-12)
+
+
+@settings(max_examples=60, deadline=None)
+@given(problems(max_horizon=6))
+def test_reachable_outcomes_match_float_reachability(problem):
+    """The bitwise reachability of the C-CMDP LP's open nodes equals sums of positive probabilities > 0."""
+    from clhf_exact.optimal import _reachable_outcomes
+
+    mdp, costs, _ = problem
+    layered = ce.build_layered_mdp(mdp, costs)
+    can_violate, can_be_safe = _reachable_outcomes(layered)
+    violate, safe = layered.violated, ~layered.violated
+    for h in range(mdp.horizon - 1, -1, -1):
+        reach = layered.transitions[h] @ np.column_stack([violate, safe]).astype(np.float64)
+        reach = (reach > 0).reshape(-1, mdp.n_actions, 2).any(axis=1)
+        violate, safe = reach[:, 0], reach[:, 1]
+        np.testing.assert_array_equal(can_violate[h], violate)
+        np.testing.assert_array_equal(can_be_safe[h], safe)
+
+
+@pytest.mark.parametrize("instance", [frozen_lake(safe_cost=-0.02), lake(8, horizon=40, safe_cost=-0.02)],
+                         ids=["binding FrozenLake", "binding 8x8 lake"])
+def test_dual_path_on_either_build_gives_the_same_optimum(instance):
+    from clhf_exact.lagrangian import safest_policy, solve_dual
+
+    keys = ce.build_layered_mdp(instance.mdp, instance.costs, method="keys")
+    on_lattice = ce.build_layered_mdp(instance.mdp, instance.costs, method="lattice")
+    first, second = solve_dual(keys, instance.delta), solve_dual(on_lattice, instance.delta)
+    assert first.weight > 0  # the constraint binds: two policies are mixed
+    assert second.value == pytest.approx(first.value, abs=1e-11)
+    assert second.violation_probability == pytest.approx(first.violation_probability, abs=1e-13)
+    assert second.lam == pytest.approx(first.lam, rel=1e-9)
+    assert safest_policy(on_lattice).violation_probability == \
+        pytest.approx(safest_policy(keys).violation_probability, abs=1e-14)
+    result = ce.solve_chance_constrained(instance.mdp, instance.costs, instance.delta)
+    assert result.status == "optimal" and result.value == pytest.approx(first.value, abs=1e-11)
+    assert result.discrepancy < 1e-11
+
+
+@pytest.mark.slow
+def test_dual_and_smallest_violation_at_20x20():
+    """Issue 13's DUAL case: the 20×20, H = 200 lake (danger 1/5, safe −1/50) solves in seconds, and the smallest
+    violation probability (the λ → ∞ end) is below the optimum's."""
+    from fractions import Fraction
+
+    instance = lake(20, horizon=200, danger_cost=Fraction(1, 5), safe_cost=Fraction(-1, 50))
+    result = ce.solve_chance_constrained(instance.mdp, instance.costs, instance.delta)
+    assert result.status == "optimal" and result.build_time + result.solve_time < 30
+    smallest = ce.min_violation_probability(instance.mdp, instance.costs)
+    assert 0 <= smallest <= result.violation_probability <= instance.delta

@@ -205,14 +205,14 @@ def test_ccpg_exact_defaults_reach_the_optimum_on_the_binding_lake():
     result = ce.ccpg_exact(instance.mdp, instance.costs, instance.delta)
     assert result.status == "feasible" and result.iterations == 300
     assert result.violation_probability <= instance.delta + 1e-12
-    assert 0 <= result.optimality_gap < 1e-4
+    assert 0 <= result.relative_gap < 1e-4
 
 
 @pytest.mark.slow
 def test_ccpg_exact_defaults_reach_the_optimum_on_the_paper_lake_and_two_holes():
     for instance in (frozen_lake(), lake(6, constraints="two_holes")):
         result = ce.ccpg_exact(instance.mdp, instance.costs, instance.delta)
-        assert result.status == "feasible" and result.optimality_gap < 2e-4
+        assert result.status == "feasible" and result.relative_gap < 2e-4
 
 
 # Item 6: the package's lakes as Gymnasium environments, agents as policies -------------------------------------

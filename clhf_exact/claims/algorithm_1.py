@@ -203,9 +203,9 @@ def check_sampled(instance: Instance, seeds: tuple[int, ...]) -> list[dict]:
         result = ccpg(instance.mdp, instance.costs, instance.delta, seed=seed, **SAMPLED)
         feasible = result.status == "feasible"
         runs.append({"seed": seed, "value": result.value, "violation_probability": result.violation_probability,
-                     "relative_gap": result.optimality_gap, "episodes": result.episodes,
+                     "relative_gap": result.relative_gap, "episodes": result.episodes,
                      "wall_time_seconds": result.wall_time,
-                     "outcome": outcome(result.optimality_gap, result.violation_probability, instance.delta, feasible)})
+                     "outcome": outcome(result.relative_gap, result.violation_probability, instance.delta, feasible)})
     return runs
 
 
@@ -221,11 +221,11 @@ def check_algorithm_1(iterations: int, instance: Instance | None = None) -> dict
         "iterations": iterations,
         "learning_rate": LEARNING_RATE,
         "dual_learning_rate": DUAL_LEARNING_RATE,
-        "lp_optimum": result.lp_optimum,
+        "lp_optimum": result.optimum,
         "value": result.value,
         "violation_probability": result.violation_probability,
         "feasible": result.status == "feasible",
-        "relative_gap": result.optimality_gap,
+        "relative_gap": result.relative_gap,
         "selected_iteration": result.selected_iteration,
         "final_iterate_value": float(result.history["value"][-1]),
         "final_iterate_violation": float(result.history["violation_probability"][-1]),

@@ -61,17 +61,17 @@ import numpy as np
 
 from clhf_exact._validation import check_delta, check_mdp, check_number, check_positive_int
 from clhf_exact.augmented import layered_mdp
-from clhf_exact.ccpg import FEASIBILITY_TOLERANCE, ccpg, ccpg_exact
+from clhf_exact.ccpg import FEASIBILITY_TOLERANCE, CCPGResult, ccpg, ccpg_exact
 from clhf_exact.costs import Costs
 from clhf_exact.decision import NeuralDecisionFunction, TabularDecisionFunction, fit_tabular_convex, fit_torch
 from clhf_exact.evaluation import expected_return, violation_probability
 from clhf_exact.feedback import ClearFeedback, FeedbackDataset, sample_trajectories
-from clhf_exact.icrl import fit_icrl
+from clhf_exact.icrl import ICRLResult, fit_icrl
 from clhf_exact.lagrangian import VIOLATION_TOLERANCE, safest_policy
 from clhf_exact.mdp import FiniteMDP
 from clhf_exact.metrics import classification_metrics, learned_constraint_metrics
 from clhf_exact.optimal import optimal_value, solve_chance_constrained, solve_unconstrained
-from clhf_exact.policy import AugmentedPolicy, MarkovPolicy
+from clhf_exact.policy import MarkovPolicy
 from clhf_exact.trajectories import Trajectories
 
 TRUE_COSTS, PREDICTED_COSTS, ICRL = "ccpg-tc", "ccpg-pc", "icrl"
@@ -402,32 +402,6 @@ def learn_constraint(problem, data: FeedbackDataset, config: ExperimentConfig, s
                                            seconds=time.perf_counter() - started, message=fit.message)
 
 
-@dataclasses.dataclass(frozen=True, eq=False)
-class PolicyOutcome:
-    """The selected policy and its learning curve under the costs it was optimised against.
-
-    Attributes:
-        policy: the selected cost-augmented policy π_h(a | s, C_h) (C_h under those costs).
-        value: its exact return.
-        violation: its exact violation probability under those costs.
-        optimised_optimum: the exact C-CMDP optimum under those costs (NaN if infeasible or not computed).
-        selected_iteration: the CCPG iteration (ICRL: alternation) selected; −1 if CCPG could not run.
-        multiplier: λ at that iteration (NaN if unknown).
-        curve: ``(iteration, return, violation, true_violation)``, float arrays ``(T,)``: exact return and
-            violation under the optimised costs per iterate, and under the true costs where known (else empty).
-        seconds: wall time.
-    """
-
-    policy: AugmentedPolicy
-    value: float
-    violation: float
-    optimised_optimum: float
-    selected_iteration: int
-    multiplier: float
-    curve: tuple
-    seconds: float
-
-
 def _ccpg_options(config: ExperimentConfig) -> dict:
     """Keyword arguments of :func:`ccpg_exact` or of :func:`ccpg` (PPO) from ``config``, without the seed."""
     if config.optimizer == "exact":
@@ -439,35 +413,29 @@ def _ccpg_options(config: ExperimentConfig) -> dict:
 
 
 def optimise(mdp, costs: Costs, delta: float, config: ExperimentConfig, seed: int,
-             true_costs: Costs | None = None) -> PolicyOutcome:
+             true_costs: Costs | None = None) -> CCPGResult:
     """CCPG on ``costs`` at δ with ``config.optimizer``, or the least-violating policy if δ is infeasible.
 
-    With ``true_costs`` (learned ``costs``), the curve's ``true_violation`` is every recorded iterate's exact violation
-    probability under them.
+    Returns the :class:`~clhf_exact.ccpg.CCPGResult` (status ``"infeasible"``, ``selected_iteration`` −1 and no
+    history if CCPG could not run), its ``wall_time`` including the feasibility check. With ``true_costs`` (learned
+    ``costs``), its learning curve's ``true_violation`` is every recorded iterate's exact violation probability
+    under them.
     """
     started = time.perf_counter()
     safest = safest_policy(layered_mdp(mdp, costs))
-    empty = np.zeros(0)
     if safest.violation_probability > delta + VIOLATION_TOLERANCE:
-        return PolicyOutcome(safest.policy(), safest.value, safest.violation_probability, math.nan, -1, math.nan,
-                             (empty, empty, empty, empty), time.perf_counter() - started)
-    if config.optimizer == "exact":
-        result = ccpg_exact(mdp, costs, delta, seed=seed, monitor_costs=true_costs, **_ccpg_options(config))
-        history = result.history
-        curve = (np.arange(len(history["value"])), history["value"], history["violation_probability"],
-                 history.get("monitored_violation", empty))
-    else:
-        result = ccpg(mdp, costs, delta, seed=seed, monitor_costs=true_costs, **_ccpg_options(config))
-        history = result.history
-        curve = (history["exact_iteration"], history["exact_return"], history["exact_violation"],
-                 history.get("exact_monitored_violation", empty))
-    return PolicyOutcome(result.policy, result.value, result.violation_probability, result.lp_optimum,
-                         result.selected_iteration, result.multiplier, tuple(np.asarray(c, dtype=float) for c in curve),
-                         time.perf_counter() - started)
+        return CCPGResult(status="infeasible", message="delta is below the smallest achievable violation "
+                          "probability: the least-violating policy, no CCPG run", policy=safest.policy(),
+                          value=safest.value, violation_probability=safest.violation_probability, delta=delta,
+                          multiplier=math.nan, optimum=math.nan, relative_gap=math.nan, iterations=0, episodes=0,
+                          selected_iteration=-1, seed=seed, wall_time=time.perf_counter() - started)
+    run = ccpg_exact if config.optimizer == "exact" else ccpg
+    result = run(mdp, costs, delta, seed=seed, monitor_costs=true_costs, **_ccpg_options(config))
+    return dataclasses.replace(result, wall_time=time.perf_counter() - started)
 
 
 def icrl_baseline(problem, data: FeedbackDataset, config: ExperimentConfig, seed: int) -> tuple[LearnedConstraint,
-                                                                                                PolicyOutcome]:
+                                                                                                ICRLResult]:
     """The ICRL baseline (step 3, ``"icrl"``): :func:`~clhf_exact.icrl.fit_icrl` on the safe demonstrations."""
     started = time.perf_counter()
     safe = data.labels == -1
@@ -477,13 +445,8 @@ def icrl_baseline(problem, data: FeedbackDataset, config: ExperimentConfig, seed
                    iterations=config.icrl_iterations, seed=seed, optimizer=config.optimizer,
                    true_costs=problem.costs, ccpg_options=_ccpg_options(config))
     seconds = time.perf_counter() - started
-    history = fit.history
     learned = LearnedConstraint(fit.decision, fit.costs, math.nan, seconds, fit.message)
-    curve = (np.arange(len(history["value"])), history["value"], history["learned_violation"],
-             history["true_violation"])
-    outcome = PolicyOutcome(fit.policy, fit.value, fit.learned_violation_probability, math.nan, fit.iterations,
-                            math.nan, tuple(np.asarray(c, dtype=float) for c in curve), seconds)
-    return learned, outcome
+    return learned, dataclasses.replace(fit, wall_time=seconds)
 
 
 def _flat_curve(curve: tuple) -> dict:
@@ -502,10 +465,10 @@ def point_curve(result) -> dict[str, np.ndarray]:
     return curve
 
 
-def evaluate_outcome(problem, outcome: PolicyOutcome, optimum: float) -> dict:
+def evaluate_outcome(problem, outcome: CCPGResult | ICRLResult, optimum: float) -> dict:
     """Exact return, violation under the **true** costs and gap to the true C-CMDP optimum of a selected policy.
 
-    ``outcome.violation`` is under the costs the policy was optimised against (learned ones for PC and ICRL) and
+    ``outcome.violation_probability`` is under the costs the policy was optimised against (learned ones for PC and ICRL) and
     is reported as ``optimised_violation``; ``violation`` is computed here under ``problem.costs``.
     """
     violation = violation_probability(problem.mdp, outcome.policy, problem.costs)
@@ -515,12 +478,12 @@ def evaluate_outcome(problem, outcome: PolicyOutcome, optimum: float) -> dict:
         "optimum": optimum,
         "gap": (optimum - outcome.value) / max(abs(optimum), 1e-12),
         "compliant": bool(violation <= problem.delta + FEASIBILITY_TOLERANCE),
-        "optimised_violation": outcome.violation,
-        "optimised_compliant": bool(outcome.violation <= problem.delta + FEASIBILITY_TOLERANCE),
-        "optimised_optimum": outcome.optimised_optimum,
+        "optimised_violation": outcome.violation_probability,
+        "optimised_compliant": bool(outcome.violation_probability <= problem.delta + FEASIBILITY_TOLERANCE),
+        "optimised_optimum": outcome.optimum,
         "selected_iteration": outcome.selected_iteration,
         "multiplier": outcome.multiplier,
-        "policy_seconds": outcome.seconds,
+        "policy_seconds": outcome.wall_time,
     }
 
 
@@ -569,8 +532,9 @@ def run_point(problem: Problem, *, seed: int, steps: int, method: str, config: E
         if steps != 0:
             raise ValueError(f"steps: expected 0 for method {TRUE_COSTS!r} (it uses no demonstrations), got {steps!r}")
         outcome = optimise(problem.mdp, problem.costs, problem.delta, config, seed)
+        curve = outcome.learning_curve().astuple()
         # The optimised costs are the true ones.
-        outcome = dataclasses.replace(outcome, curve=outcome.curve[:3] + (outcome.curve[2],))
+        curve = curve[:3] + (curve[2],)
         numbers.update({f"{kind}_{name}": math.nan for kind in ("exact", "heldout")
                         for name in ("f1", "recall", "precision", "positive")})
     else:
@@ -581,6 +545,7 @@ def run_point(problem: Problem, *, seed: int, steps: int, method: str, config: E
             outcome = optimise(problem.mdp, learned.costs, problem.delta, config, seed, true_costs=problem.costs)
         else:
             learned, outcome = icrl_baseline(problem, data, config, seed)
+        curve = outcome.learning_curve().astuple()
         heldout = sample_trajectories(problem.mdp, demo.policy, config.heldout_trajectories,
                                       np.random.default_rng([seed, _HELDOUT_STREAM]))
         numbers.update({
@@ -593,7 +558,7 @@ def run_point(problem: Problem, *, seed: int, steps: int, method: str, config: E
         numbers.update(constraint_metrics(problem, learned, demo.policy, heldout))
     numbers.update(evaluate_outcome(problem, outcome, known.optimum))
     numbers["wall_time"] = time.perf_counter() - started
-    numbers.update(_flat_curve(outcome.curve))
+    numbers.update(_flat_curve(curve))
     return numbers
 
 
@@ -603,7 +568,6 @@ __all__ = [
     "ExperimentConfig",
     "LearnedConstraint",
     "METHODS",
-    "PolicyOutcome",
     "Problem",
     "Reference",
     "constraint_metrics",
