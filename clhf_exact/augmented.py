@@ -370,13 +370,7 @@ def build_layered_mdp(mdp: FiniteMDP, costs, thresholds=None, *, collapse: bool 
     _check_projection(layers, held, size_bound, node_bytes, edge_bytes, budget, advice)
     for h in range(horizon):
         layer = layers[-1]
-        per_node = counts[layer.states]
-        n_candidates = int(per_node.sum())
-        needed = n_candidates * (_CANDIDATE_BYTES + _CANDIDATE_BYTES_PER_CONSTRAINT * n_constraints)
-        if held + needed > budget:
-            check_within_budget(
-                f"expanding layer {h} of the layered MDP ({layer.size:,} nodes, {n_candidates:,} candidate successors)",
-                needed, budget, in_use=held, advice=advice)
+        per_node, n_candidates = _expansion(layer, h, counts, n_constraints, held, budget, advice)
         node = np.repeat(np.arange(layer.size), per_node)
         triple = np.repeat(offsets[layer.states] - np.cumsum(np.concatenate([[0], per_node[:-1]])), per_node)
         triple = triple + np.arange(len(node))
@@ -409,6 +403,20 @@ def build_layered_mdp(mdp: FiniteMDP, costs, thresholds=None, *, collapse: bool 
             array.setflags(write=False)
     initial.setflags(write=False)
     return LayeredMDP(mdp, costs, collapse, tuple(layers), tuple(transitions), initial)
+
+
+def _expansion(layer: Layer, h: int, counts: np.ndarray, n_constraints: int, held: float, budget: int,
+               advice: str) -> tuple[np.ndarray, int]:
+    """Successor counts ``(n_h,)`` of layer h's nodes and their total, refusing before the candidates are allocated
+    if they would not fit the memory budget next to the ``held`` bytes."""
+    per_node = counts[layer.states]
+    n_candidates = int(per_node.sum())
+    needed = n_candidates * (_CANDIDATE_BYTES + _CANDIDATE_BYTES_PER_CONSTRAINT * n_constraints)
+    if held + needed > budget:
+        check_within_budget(
+            f"expanding layer {h} of the layered MDP ({layer.size:,} nodes, {n_candidates:,} candidate successors)",
+            needed, budget, in_use=held, advice=advice)
+    return per_node, n_candidates
 
 
 def _check_projection(layers, held: int, size_bound: _SizeBound, node_bytes: float, edge_bytes: float, budget,
@@ -569,13 +577,7 @@ def _build_on_lattice(mdp: FiniteMDP, costs: Costs, plan: _LatticePlan, max_laye
     _check_projection(layers, held, size_bound, node_bytes, edge_bytes, budget, advice)
     for h in range(horizon):
         layer = layers[-1]
-        per_node = counts[layer.states]
-        n_candidates = int(per_node.sum())
-        needed = n_candidates * (_CANDIDATE_BYTES + _CANDIDATE_BYTES_PER_CONSTRAINT * n_constraints)
-        if held + needed > budget:
-            check_within_budget(
-                f"expanding layer {h} of the layered MDP ({layer.size:,} nodes, {n_candidates:,} candidate successors)",
-                needed, budget, in_use=held, advice=advice)
+        per_node, n_candidates = _expansion(layer, h, counts, n_constraints, held, budget, advice)
         index_type = np.int32 if max(n_candidates, len(triple_p)) < 2**31 - 1 else np.int64
         before = np.cumsum(per_node) - per_node
         width = plan.box(h + 1) + 2
