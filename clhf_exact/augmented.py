@@ -17,6 +17,10 @@ nodes are indexed by their cell on the cost lattice (every C_{n,h} is h·min c_n
 see :class:`_LatticePlan`), so a layer's successors are found by integer arithmetic and a dense mask, with no
 sorting; otherwise (``collapse=False``, or costs whose lattice index would not fit in int64) by sorting structured
 byte keys (state, status, C) with ``np.unique``. ``build_layered_mdp(..., method=...)`` chooses.
+
+Longer than 600 lines because it holds two builds of the one structure (sorted keys for costs with many
+distinct rationals, lattice index arithmetic otherwise) and their shared budget checks side by side; the tests
+compare the two node for node.
 """
 
 from __future__ import annotations

@@ -24,6 +24,9 @@ exact :class:`fractions.Fraction` values for a rational p and sympy expressions 
 The symbolic tools decide statements "for all p ∈ [0, 1)" exactly with sympy (root isolation), also over
 parameters in which the statement is affine (x = π(a2 | s1), the family parameter b), by reducing them to
 their interval's end points.
+
+Longer than 600 lines because Appendix A's two constructions each come numeric (the engine) and symbolic
+(sympy).
 """
 
 from __future__ import annotations

@@ -21,6 +21,9 @@ Two solvers:
 
 torch is imported inside the torch-based classes only: it takes seconds to import, and the convex path and the exact
 engine never need it.
+
+Longer than 600 lines because the decision function d_w has a tabular form (convex ERM by cvxpy) and a
+neural one (torch), which share the dataset checks and the prediction rule d(τ) > 0.
 """
 
 from __future__ import annotations

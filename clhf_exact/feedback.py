@@ -16,6 +16,9 @@ as σ(βν) does in floating point (σ(40) == σ(41) == 1.0), and its sign is th
 annotators that all say 1/2 has two bit-identical log-probabilities, hence log-odds exactly 0, even when its
 weights do not sum to 1 in floating point. ν is compared exactly, by integer margins
 D·(Σ_h c_n − θ_n) (:mod:`clhf_exact.costs`).
+
+Longer than 600 lines because Section 2.2 is one idea here: the feedback models, the exact Assumption 1
+checker and the datasets all act on the same exact margins ν(τ).
 """
 
 from __future__ import annotations

@@ -32,6 +32,9 @@ Every returned policy is re-evaluated by the exact engine (:mod:`clhf_exact.eval
 :class:`ConstrainedResult` for the statuses). Before an LP is built its size is estimated
 (:func:`lp_memory_estimate`) and checked against the memory budget (:mod:`clhf_exact.budget`), so a problem too
 large for the solver is refused in seconds instead of aborting the process.
+
+Longer than 600 lines because every solver path (the E-CMDP and C-CMDP LPs on three backends, the dual path,
+backward induction) ends in the same memory estimate, exact re-evaluation and status rule, which live here once.
 """
 
 from __future__ import annotations

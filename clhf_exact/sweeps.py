@@ -39,6 +39,9 @@ are deleted by the next :func:`run_sweep`. A saved file is reused only if it is 
 ``key`` is its file name and the hash of its ``params``, and its ``result`` is a dict of numbers; any other file is
 reported (a ``RuntimeWarning`` and :attr:`SweepResult.rejected`) and its point recomputed — :func:`load_sweep`
 skips it the same way.
+
+Longer than 600 lines because of the failure handling of two backends (joblib worker deaths, Dask's
+KilledWorker) and the checked saved-file format, which must agree with each other.
 """
 
 from __future__ import annotations

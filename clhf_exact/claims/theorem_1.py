@@ -21,6 +21,9 @@ two-point law of Y, and the choice λ = σ/L² is verified symbolically. A 2× e
 bound's L²/σ factor) breaks the first or second step. Hoeffding's step is loose by 4L²/R², R = max |ℓ'(x) + ℓ'(−x)|
 (the range of Y(d* − d)ℓ'(Yd*) is R|d* − d|, not 2L|d* − d|); the practical-vacuity numbers (:func:`vacuity`) are
 given with the printed factor L²/σ and with the sharpened R²/(4σ).
+
+Longer than 600 lines because the claim is checked three ways (the bound on data, each proof step, the
+special case and its practical vacuity) and draws its figure.
 """
 
 from __future__ import annotations

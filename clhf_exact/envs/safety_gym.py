@@ -25,6 +25,9 @@ So the simulator gets its own interpreter and this module talks to it:
 
 Horizon H = 200 as in Section 6.2: the adapter truncates every episode there (the simulator's own episodes last
 1000 steps). The toolkit side needs only numpy and the standard library.
+
+Longer than 600 lines because it is the whole client side of the process boundary (venv setup, the framed
+pipe, constraints, the environment, rollouts and their data), which changes together with the server's protocol.
 """
 
 from __future__ import annotations
