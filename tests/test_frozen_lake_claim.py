@@ -6,7 +6,7 @@ from fractions import Fraction
 
 import pytest
 
-from clhf_exact.claims import frozen_lake as claim
+from clhf_exact.claims import section_6_1 as claim
 from clhf_exact.envs import frozen_lake_variant
 
 
