@@ -209,7 +209,8 @@ def build_parser() -> argparse.ArgumentParser:
                     f"{STRICT_EXIT_CODE} with --strict if a verdict is refuted or inconclusive.")
     check.add_argument("--out", default="clhf-exact-report", type=output_folder,
                        help="output folder for report.md, results.json and figures")
-    check.add_argument("--full", action="store_true", help="the longer run: more random instances, finer grids")
+    check.add_argument("--full", action="store_true", help="the longer run: more random instances, finer grids, the sampled CCPG and every duality LP "
+                       "(about 10 minutes on 2 cores, against about 45 s by default)")
     check.add_argument("--seed", type=non_negative_int, default=0,
                        help="seed of every random generator (default 0)")
     check.add_argument("--no-progress", action="store_true", help="no progress bar")
