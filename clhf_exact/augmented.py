@@ -368,9 +368,7 @@ def build_layered_mdp(mdp: FiniteMDP, costs, thresholds=None, *, collapse: bool 
     initial = mdp.initial[start].copy()
     transitions = []
     held = _layer_bytes(layers[0])
-    # A node: its state, status and N costs; its rows of ``transitions`` and ``transposed`` (int32 indptr per
-    # action, float64 data and int32 indices per edge, both twice), with the successors averaged over states.
-    node_bytes, edge_bytes = 9 + 8 * n_constraints, 8 * n_actions + 24 * float(counts.mean())
+    node_bytes, edge_bytes = _bytes_per_node(n_constraints, n_actions, counts)
     _check_projection(layers, held, size_bound, node_bytes, edge_bytes, budget, advice)
     for h in range(horizon):
         layer = layers[-1]
@@ -407,6 +405,13 @@ def build_layered_mdp(mdp: FiniteMDP, costs, thresholds=None, *, collapse: bool 
             array.setflags(write=False)
     initial.setflags(write=False)
     return LayeredMDP(mdp, costs, collapse, tuple(layers), tuple(transitions), initial)
+
+
+def _bytes_per_node(n_constraints: int, n_actions: int, counts: np.ndarray) -> tuple[float, float]:
+    """The memory model of both builds: bytes of a node (its state, status and N costs) and of its edges (its rows
+    of ``transitions`` and ``transposed``: int32 indptr per action, float64 data and int32 indices per edge, both
+    twice), with the successors per node ``counts`` ``(S,)`` averaged over states."""
+    return 9 + 8 * n_constraints, 8 * n_actions + 24 * float(counts.mean())
 
 
 def _expansion(layer: Layer, h: int, counts: np.ndarray, n_constraints: int, held: float, budget: int,
@@ -577,7 +582,7 @@ def _build_on_lattice(mdp: FiniteMDP, costs: Costs, plan: _LatticePlan, max_laye
     initial = mdp.initial[start].copy()
     transitions = []
     held = _layer_bytes(layers[0])
-    node_bytes, edge_bytes = 9 + 8 * n_constraints, 8 * n_actions + 24 * float(counts.mean())
+    node_bytes, edge_bytes = _bytes_per_node(n_constraints, n_actions, counts)
     _check_projection(layers, held, size_bound, node_bytes, edge_bytes, budget, advice)
     for h in range(horizon):
         layer = layers[-1]
