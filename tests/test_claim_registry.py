@@ -30,7 +30,7 @@ def test_the_registry_is_checked_on_import_and_every_row_resolves():
                                r"\['CLAIM', 'STATEMENT', 'run'\]"),
     ("clhf_exact.claims.theorem_1", r"expected clhf_exact.claims.theorem_1.CLAIM == 'Theorem 2', got 'Theorem 1'"),
     ("clhf_exact.claim.theorem_2", r"expected a target in clhf_exact.claims.\* or a reason for not checking"),
-    ("clhf_exact.claims.experiments:decide_figure_5", r"to take the config alone, got the signature \(ccpg: .dict \| None., learner"),
+    ("clhf_exact.claims.experiments:paired_f1", r"to take the config alone, got the signature \(content: .Mapping\[str, Any\]., env_id"),
 ])
 def test_a_misspelt_or_misshapen_entry_fails(target, message):
     with pytest.raises(ValueError, match=message):

@@ -74,15 +74,27 @@ class CheckConfig:
         seed: seed of every ``numpy.random.Generator`` a check uses.
         out_dir: folder for figures; ``None`` to write none.
         figures: format, dpi and width of the figures (PNG by default, which the report embeds).
+        results: folders of saved experiment results the experiment rows read (``--results DIR``); ``None``: the
+            experiment commands' default output folders under the working directory (the rows say so).
+        shipped_evidence: whether the experiment rows also read the package's shipped evidence
+            (:mod:`clhf_exact.claims.evidence`).
     """
 
     full: bool = False
     seed: int = 0
     out_dir: Path | None = None
     figures: FigureOptions = dataclasses.field(default_factory=FigureOptions)
+    results: tuple[Path, ...] | None = None
+    shipped_evidence: bool = True
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "figures", check_figure_options(self.figures))
+        if self.results is not None:
+            if isinstance(self.results, (str, Path)) or not all(isinstance(f, (str, Path)) for f in self.results):
+                raise ValueError(f"results: expected None or a sequence of folder paths, got {self.results!r}")
+            object.__setattr__(self, "results", tuple(Path(folder) for folder in self.results))
+        if not isinstance(self.shipped_evidence, bool):
+            raise ValueError(f"shipped_evidence: expected a bool, got {self.shipped_evidence!r}")
 
     def figure_path(self, name: str) -> Path | None:
         """``out_dir/figures/name`` with the suffix of :attr:`figures`' format (the folder created), or ``None``."""

@@ -29,9 +29,6 @@ predicted to violate. This is recorded as a correction, with a trained network a
 
 from __future__ import annotations
 
-import json
-from pathlib import Path
-
 import numpy as np
 from scipy.optimize import minimize_scalar
 
@@ -215,18 +212,12 @@ def check_sigmoid_output(seed: int = 0, n_trajectories: int = 1000, epochs: int 
     return numbers
 
 
-def _safety_gym_goal2() -> str:
-    """The saved SafetyPointGoal2 held-out F1 of M = 1 and M = 2 (`clhf-exact safety-gym run`), or why there is none."""
+def _safety_gym_goal2(config: CheckConfig) -> str:
+    """Section 6.3's Safety-Gymnasium result on Goal2, as the "Section 6.3 (Figure 6)" row decides it."""
     from clhf_exact.claims import experiments
 
-    path = Path(experiments.SAFETY_GYM_DIR) / "results.json"
-    rows = {row.get("heads"): row for row in (json.loads(path.read_text()) if path.is_file() else {}).get("summary", [])
-            if row.get("env_id") == experiments.GOAL2}
-    if 1 not in rows or 2 not in rows:
-        return (f"no saved run in {path} (README records one in which M = 2 does not beat M = 1, i.e. Figure 6 is not "
-                "reproduced); see the 'Section 6.3 (Figure 6)' row")
-    return (f"held-out F1 {rows[1]['f1_mean']:.3f} ± {rows[1]['f1_se']:.3f} (M = 1) vs {rows[2]['f1_mean']:.3f} ± "
-            f"{rows[2]['f1_se']:.3f} (M = 2), saved in {path}")
+    row = experiments.run_figure_6(config)
+    return f"{row.evidence} ({row.verdict} in the 'Section 6.3 (Figure 6)' row)"
 
 
 def _safe(run: dict) -> bool:
@@ -341,7 +332,7 @@ def run(config: CheckConfig) -> ClaimResult:
         f"{a['misclassified_valid_trajectories']} misclassified, violation {a['lp_learned_violation_under_true_costs']:.4f}. "
         f"Two constraints (a toy whose truth is the max of two constraints, built so that M = 2 can represent it): "
         f"exact F1 {m['M1_convex']['f1_exact']:.3f} (M = 1) vs {m['M2_torch']['f1_exact']:.3f} (M = 2); next to it "
-        f"Section 6.3's Safety-Gymnasium run: {_safety_gym_goal2()} — the toy does not confirm Section 6.3. ")
+        f"Section 6.3's Safety-Gymnasium run: {_safety_gym_goal2(config)} — the toy does not confirm Section 6.3. ")
     evidence += (
         f"sign(d*) = sign(2ρ − 1) in all {numbers['bayes_cases']} cases (d* within {numbers['bayes_max_abs_vs_numeric']:.0e} "
         f"of a numerical minimiser); logistic ERM, tabular ĉ ∈ [−{a['bound']:g}, {a['bound']:g}], clear feedback, "

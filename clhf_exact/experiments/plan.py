@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from clhf_exact._files import atomic_write_text
 from clhf_exact._validation import check_positive_int
 from clhf_exact.experiments.frozen_lake import (
     DEFAULT_OUT,
@@ -48,6 +49,7 @@ from clhf_exact.experiments.pipeline import (
     reference,
     run_point,
 )
+from clhf_exact.experiments.provenance import provenance
 from clhf_exact.experiments.reporting import (
     FigureOptions,
     cell,
@@ -516,6 +518,21 @@ class ExperimentReport:
     json: Path
 
 
+def learning_curves(sweep: SweepResult) -> list[dict]:
+    """Every point's learning curve (:func:`~clhf_exact.experiments.pipeline.point_curve`) with its problem, method,
+    steps and seed: ``iteration``, exact ``return``, ``violation`` under the optimised costs and ``true_violation``
+    (empty where unknown), as lists rounded to 10 significant digits (the summary stays small)."""
+    curves = []
+    for point, result in zip(sweep.points, sweep.results):
+        if result is None:
+            continue
+        curve = point_curve(result)
+        axis = "variant" if "variant" in point else "problem"
+        curves.append({axis: point[axis], "method": point["method"], "steps": point["steps"], "seed": point["seed"],
+                       **{name: [float(f"{value:.10g}") for value in values] for name, values in curve.items()}})
+    return curves
+
+
 def check_backend(backend: str, n_jobs) -> None:
     """The checks of :func:`~clhf_exact.sweeps.run_sweep` on ``backend`` and ``n_jobs``, before anything runs."""
     choice("backend", backend, BACKENDS)
@@ -527,7 +544,8 @@ def check_backend(backend: str, n_jobs) -> None:
 
 
 def run_experiment(plan: ExperimentPlan, out_dir=DEFAULT_OUT, *, backend: str = "joblib", n_jobs: int | None = None,
-                   client=None, progress: bool = True, figures: FigureOptions | None = None) -> ExperimentReport:
+                   client=None, progress: bool = True, figures: FigureOptions | None = None,
+                   smoke: bool = False) -> ExperimentReport:
     """Run ``plan`` (points saved under ``out_dir/points``; a rerun computes only the missing ones) and write
     ``out_dir/figures/figure3_<problem>_<optimizer>.png``, ``figure4_<problem>_<optimizer>.png`` (the suffix that of
     ``figures``' format) and ``out_dir/summary_<optimizer>.md`` / ``.json``.
@@ -544,6 +562,13 @@ def run_experiment(plan: ExperimentPlan, out_dir=DEFAULT_OUT, *, backend: str = 
         progress: show the sweep's progress bar.
         figures: format, dpi and width of the figures (:class:`~clhf_exact.experiments.reporting.FigureOptions`;
             ``None``: PNG at the default dpi).
+        smoke: whether this is a smoke run (``clhf-exact frozenlake --quick``), recorded in the summary's provenance:
+            a smoke run never decides a claim, whatever its budget.
+
+    The JSON summary carries ``"provenance"`` (:func:`clhf_exact.experiments.provenance.provenance`, kind
+    ``"frozenlake"``): the config, the budget of the points it covers (``horizon``, ``iterations``, ``optimizer``,
+    ``min_seeds``: the fewest seeds of any row, ``max_steps``, ``steps``, ``methods``, ``points``) and the version; and
+    ``"curves"``: every covered point's learning curve (exact return and violation per evaluated iteration).
     """
     if not isinstance(plan, ExperimentPlan):
         raise ValueError(f"plan: expected an ExperimentPlan, got {type(plan).__name__}")
@@ -569,7 +594,7 @@ def run_experiment(plan: ExperimentPlan, out_dir=DEFAULT_OUT, *, backend: str = 
                                         figures_options))
     text = summary_markdown(rows, plan, failures=len(sweep.failures))
     markdown = out_dir / f"summary_{optimizer}.md"
-    markdown.write_text(text + "\n")
+    atomic_write_text(markdown, text + "\n")
     references = {}
     for label in plan.labels:
         known = reference(plan.problem(label))
@@ -581,12 +606,20 @@ def run_experiment(plan: ExperimentPlan, out_dir=DEFAULT_OUT, *, backend: str = 
         described["problems"] = [{"name": p.name, "fingerprint": p.fingerprint, "states": p.mdp.n_states,
                                   "actions": p.mdp.n_actions, "constraints": p.costs.n_constraints}
                                  for p in plan.problems]
-    content = {"optimizer": optimizer, "plan": described,
+    budget = {"horizon": plan.config.horizon, "iterations": plan.config.iterations, "optimizer": optimizer,
+              "min_seeds": min((row["seeds"] for row in rows), default=0),
+              "max_steps": max((row["steps"] for row in rows), default=0),
+              "steps": sorted({row["steps"] for row in rows}), "methods": sorted({row["method"] for row in rows}),
+              "variants": sorted({point_label(row) for row in rows}, key=str), "points": len(covered.points)}
+    content = {"provenance": provenance("frozenlake", {"plan": described, "config": plan.config.params()}, budget,
+                                        smoke=smoke),
+               "optimizer": optimizer, "plan": described,
                "config": plan.config.params(), "references": references, "points": len(covered.points),
                "failures": len(sweep.failures),
-               "rows": list(rows), "figures": [str(path) for path in written]}
+               "rows": list(rows), "figures": [str(path) for path in written],
+               "curves": learning_curves(covered)}
     summary_json = out_dir / f"summary_{optimizer}.json"
-    summary_json.write_text(json.dumps(json_safe(content), indent=1) + "\n")
+    atomic_write_text(summary_json, json.dumps(json_safe(content), indent=1, allow_nan=False) + "\n")
     return ExperimentReport(sweep, covered, tuple(rows), tuple(written), markdown, text, summary_json)
 
 
@@ -595,6 +628,7 @@ __all__ = [
     "ExperimentReport",
     "ProblemPoints",
     "check_backend",
+    "learning_curves",
     "plot_figure3",
     "plot_figure4",
     "point_label",
