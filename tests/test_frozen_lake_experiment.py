@@ -66,6 +66,24 @@ def test_quick_cli_run_writes_figures_and_summary(quick_run, capsys):
     assert "Variant `binding`" in markdown and "CCPG w/ PC" in markdown and "exact twin" in markdown
 
 
+def test_the_summary_carries_provenance_and_a_smoke_run_never_decides_the_figure_3_4_row(quick_run, monkeypatch):
+    from clhf_exact.claims import CheckConfig, evidence, experiments
+    from clhf_exact.experiments.provenance import check_provenance
+
+    _, out = quick_run
+    summary = json.loads((out / "summary_exact.json").read_text(), parse_constant=lambda name: 1 / 0)
+    record = check_provenance(summary, "summary_exact.json")
+    assert record["kind"] == "frozenlake" and record["smoke"] is True and record["budget"]["horizon"] == 10
+    assert record["budget"]["min_seeds"] == 2 and record["budget"]["max_steps"] == 200
+    assert {curve["method"] for curve in summary["curves"]} == {"ccpg-tc", "ccpg-pc"} and len(summary["curves"]) == 6
+    with_smoke = experiments.run_figures_3_4(CheckConfig(results=(out,)))
+    without = experiments.run_figures_3_4(CheckConfig(results=()))
+    assert with_smoke.verdict == without.verdict
+    assert f"{out / 'summary_exact.json'}: smoke run, not evidence" in with_smoke.details
+    monkeypatch.setattr(evidence, "SHIPPED_DIR", out / "nothing-shipped")
+    assert experiments.run_figures_3_4(CheckConfig(results=(out,))).verdict == "not-checked"
+
+
 def test_saved_points_reload_with_their_learning_curves(quick_run):
     _, out = quick_run
     sweep = load_sweep(out)
