@@ -16,6 +16,8 @@ The package follows the paper's table of contents:
 - the paper's environments: :mod:`~clhf_exact.envs`; the paper's claims, checked: :mod:`~clhf_exact.claims`.
 """
 
+from importlib import metadata as _metadata
+
 from clhf_exact import envs, trajectories
 from clhf_exact.augmented import LayeredMDP, build_layered_mdp, layered_mdp
 from clhf_exact.ccpg import CCPGResult, ccpg, ccpg_exact
@@ -54,7 +56,11 @@ from clhf_exact.optimal import (
 from clhf_exact.persistence import load, save
 from clhf_exact.policy import AugmentedPolicy, MarkovPolicy, SoftmaxPolicy, softmax
 
-__version__ = "0.1.0"
+try:
+    # One source for the version: pyproject.toml, read from the installed distribution's metadata.
+    __version__ = _metadata.version("clhf-exact")
+except _metadata.PackageNotFoundError:  # run from a source tree that was never installed
+    __version__ = "0+unknown"
 
 __all__ = [
     "AugmentedPolicy",
