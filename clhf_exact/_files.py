@@ -23,7 +23,8 @@ def atomic_write(path, write: Callable[[IO[bytes]], None]) -> Path:
     """Create or replace ``path`` atomically with what ``write(handle)`` writes to a binary handle."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    descriptor, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=TEMPORARY_SUFFIX)
+    descriptor, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{_shortened(path.name)}.",
+                                             suffix=TEMPORARY_SUFFIX)
     try:
         # mkstemp creates 0600; a saved file should get the permissions an ordinary open() would give it.
         os.chmod(temporary, 0o666 & ~_umask())
@@ -36,6 +37,19 @@ def atomic_write(path, write: Callable[[IO[bytes]], None]) -> Path:
         Path(temporary).unlink(missing_ok=True)
         raise
     return path
+
+
+#: At most this many bytes of the target's name go into its temporary name: with the dots, mkstemp's 8 random
+#: characters and :data:`TEMPORARY_SUFFIX` it stays within the 255-byte file names of common filesystems, so that
+#: any name legal for the target is legal for its temporary.
+_NAME_BYTES = 200
+
+
+def _shortened(name: str) -> str:
+    """``name`` cut to at most :data:`_NAME_BYTES` bytes in the filesystem encoding (never inside a character)."""
+    while len(os.fsencode(name)) > _NAME_BYTES:
+        name = name[:-1]
+    return name
 
 
 def _umask() -> int:

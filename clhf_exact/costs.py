@@ -32,6 +32,7 @@ from clhf_exact._validation import (
     check_bool,
     check_mdp,
     check_real_array,
+    read_only,
     to_fraction,
 )
 
@@ -75,13 +76,7 @@ class Costs:
         if raw_values.ndim != 4 or raw_values.shape[0] == 0:
             raise ValueError(f"costs: expected shape (N, S, A, S) with N >= 1, got {raw_values.shape}")
         n_constraints = raw_values.shape[0]
-        raw_thresholds = (
-            np.zeros(n_constraints)
-            if self.thresholds is None
-            else np.array(self.thresholds, dtype=object if _is_object(self.thresholds) else np.float64)
-        )
-        if raw_thresholds.shape != (n_constraints,):
-            raise ValueError(f"thresholds: expected shape ({n_constraints},), got {raw_thresholds.shape}")
+        raw_thresholds = _raw_thresholds(self.thresholds, n_constraints)
         if self.denominator is not None and (
             isinstance(self.denominator, (bool, np.bool_))
             or not isinstance(self.denominator, (int, np.integer))
@@ -110,9 +105,7 @@ class Costs:
         for key, position in zip(unique_keys, first):
             index = np.unravel_index(int(position), raw_values.shape)
             unique_fractions.append(to_fraction(f"costs[{', '.join(map(str, index))}]", key, self.denominator))
-        threshold_fractions = [
-            to_fraction(f"thresholds[{n}]", value, self.denominator) for n, value in enumerate(raw_thresholds)
-        ]
+        threshold_fractions = _threshold_fractions(raw_thresholds, self.denominator)
         scale = math.lcm(*(f.denominator for f in unique_fractions + threshold_fractions))
         unique_integers = [int(f * scale) for f in unique_fractions]
         threshold_integers = [int(f * scale) for f in threshold_fractions]
@@ -156,8 +149,38 @@ class Costs:
         return as_fraction(self.integer_values), as_fraction(self.integer_thresholds)
 
     def with_thresholds(self, thresholds) -> Costs:
-        """The same cost functions with other thresholds θ ``(N,)``."""
-        return Costs(self.values, thresholds, bounded=self.bounded, denominator=self.denominator)
+        """The same cost functions with other thresholds θ ``(N,)`` (None: zeros), exactly.
+
+        The costs are taken from their exact integers D·c, never re-read from their floats (costs given as
+        fractions such as 333333333333333334/10¹⁸ have floats that are not short rationals, or that round to
+        another rational); the result equals ``Costs(c, thresholds)`` built from the same exact c (same scale,
+        integers and fingerprint). ``denominator``, if set, applies to the new thresholds as in the constructor.
+        """
+        raw_thresholds = _raw_thresholds(thresholds, self.n_constraints)
+        float_thresholds = as_float_array("thresholds", raw_thresholds.astype(np.float64), (self.n_constraints,))
+        threshold_fractions = _threshold_fractions(raw_thresholds, self.denominator)
+        # c = k / D for the stored integers k and scale D; the c alone need only D / gcd(D, k...) (what the
+        # constructor would have found without the old thresholds).
+        common = math.gcd(self.scale, int(np.gcd.reduce(np.abs(self.integer_values), axis=None)))
+        value_scale = self.scale // common
+        scale = math.lcm(value_scale, *(f.denominator for f in threshold_fractions))
+        factor = scale // value_scale
+        threshold_integers = [int(f * scale) for f in threshold_fractions]
+        largest_value = int(np.max(np.abs(self.integer_values))) // common * factor
+        largest = max([largest_value] + [abs(v) for v in threshold_integers])
+        if largest >= MAX_INTEGER_COST:
+            raise ValueError(
+                f"thresholds: common denominator {scale} with the costs is too large for exact integer arithmetic "
+                f"(scaled magnitude {largest}); use thresholds on the costs' grid or denominator=D with a smaller D"
+            )
+        integer_values = read_only((self.integer_values // common) * factor)
+        integer_thresholds = read_only(np.array(threshold_integers, dtype=np.int64))
+        result = object.__new__(Costs)
+        for name, value in (("values", self.values), ("thresholds", float_thresholds), ("bounded", self.bounded),
+                            ("denominator", self.denominator), ("scale", scale),
+                            ("integer_values", integer_values), ("integer_thresholds", integer_thresholds)):
+            object.__setattr__(result, name, value)
+        return result
 
     def cumulative_integer_costs(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """D · Σ_h c_n(s_h, a_h, s_{h+1}) exactly, as int64 ``(K, N)``.
@@ -202,6 +225,21 @@ class Costs:
 
     def __repr__(self) -> str:
         return f"Costs(N={self.n_constraints}, scale={self.scale}, thresholds={self.thresholds.tolist()})"
+
+
+def _raw_thresholds(thresholds, n_constraints: int) -> np.ndarray:
+    """θ as given, ``(N,)``: an object array if it holds fractions (kept exact), float64 otherwise; None is zeros."""
+    if thresholds is None:
+        return np.zeros(n_constraints)
+    check_real_array("thresholds", thresholds)
+    raw = np.array(thresholds, dtype=object if _is_object(thresholds) else np.float64)
+    if raw.shape != (n_constraints,):
+        raise ValueError(f"thresholds: expected shape ({n_constraints},), got {raw.shape}")
+    return raw
+
+
+def _threshold_fractions(raw_thresholds: np.ndarray, denominator: int | None) -> list[Fraction]:
+    return [to_fraction(f"thresholds[{n}]", value, denominator) for n, value in enumerate(raw_thresholds)]
 
 
 def _is_object(value) -> bool:

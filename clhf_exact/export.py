@@ -20,11 +20,25 @@ E[r(s, a, S')] for the action taken at step h < H, so the total reward ``[C]`` i
 Markov policy π_h(a | s) ``(H, S, A)`` it is the ``dtmc`` of the product under π: formulas ``pi_s_a`` give
 π_h(a | s) as a function of h, and the rewards are π-averaged state rewards of the states with h < H.
 
-Numbers are written as exact rationals p/q: each float is read as the shortest rational whose nearest double
-it is (denominator ≤ 10^6, as for costs), else as the float's exact binary value; a probability row that then
-does not sum to exactly 1 (a float row off by round-off, ≤ 1e-9 by :class:`~clhf_exact.mdp.FiniteMDP`'s check)
-gives the difference to its largest entry. Storm's exact mode needs exact row sums; PRISM reads p/q as a
-double division.
+Numbers are written as rationals p/q whose numerator and denominator stay below :data:`MAX_LITERAL` = 2^62
+(Storm parses integer literals as 64-bit integers and refuses longer ones), by this rule:
+
+- a probability row (of P_1, of P(· | s, a), of π_h(· | s)) whose entries are all short rationals (the shortest
+  rational whose nearest double is the float has denominator ≤ 10^6, as for costs) is written exactly, the
+  difference of its sum to 1 (a float row off by round-off, ≤ 1e-9 by :class:`~clhf_exact.mdp.FiniteMDP`'s check)
+  given to its largest entry;
+- any other row (probabilities estimated from data, ``rng.dirichlet``) is written on the grid k / 10^15
+  (:data:`PROBABILITY_GRID`): each entry rounded to the nearest multiple, a positive entry kept ≥ 10^-15 (the
+  support, which the model checkers' graph analyses read, is unchanged), and the difference of the sum to exactly 1
+  given to the largest entry; each written entry is within 10^-15 · (row length) + |row sum − 1| of its float;
+- an expected reward r̄(s, a) = Σ_s' P(s' | s, a) r(s, a, s') is the exact sum over the written probabilities
+  when that is such a short literal, else that sum rounded to the grid k / 10^j with the largest j ≤ 15 that keeps
+  k < 2^62 (an absolute error ≤ 10^-j / 2 per step); a reward with |r̄| ≥ 2^62 is refused before anything is
+  written (scale the rewards).
+
+Each row sums to exactly 1 (Storm's exact mode needs exact row sums; PRISM reads p/q as a double division), and
+the exported model's numbers differ from the engine's by at most H times those per-step errors (≤ 1e-12 for
+H ≤ 100 and rewards below 1000).
 
 How a PRISM/Storm user checks this package's numbers (``stormpy`` 2.0, exact arithmetic)::
 
@@ -54,7 +68,8 @@ from pathlib import Path
 
 import numpy as np
 
-from clhf_exact._validation import check_mdp, to_fraction
+from clhf_exact._files import atomic_write_text
+from clhf_exact._validation import MAX_DENOMINATOR, check_mdp, to_fraction
 from clhf_exact.costs import as_costs
 from clhf_exact.mdp import FiniteMDP
 from clhf_exact.policy import AugmentedPolicy, MarkovPolicy
@@ -63,24 +78,59 @@ from clhf_exact.policy import AugmentedPolicy, MarkovPolicy
 OPEN, SAFE, VIOLATED = 0, 1, 2
 
 
+#: Numerators and denominators of written literals stay below this (Storm's integer literals are 64-bit).
+MAX_LITERAL = 2**62
+#: The grid k / PROBABILITY_GRID of a probability row that is not made of short rationals (module docstring).
+PROBABILITY_GRID = 10**15
+
+
 def exact_fraction(value: float) -> Fraction:
     """The shortest rational (denominator ≤ 10^6) whose nearest double is ``value``, else its exact binary value."""
     return to_fraction("value", value, strict=False)
 
 
-def _fractions(values: np.ndarray) -> list[Fraction]:
-    cache: dict[float, Fraction] = {}
-    return [cache.setdefault(v, exact_fraction(v)) for v in map(float, values)]
+def _short(value: float) -> Fraction | None:
+    """The shortest rational with denominator ≤ 10^6 whose nearest double is ``value``, or None."""
+    exact = Fraction(value).limit_denominator(MAX_DENOMINATOR)
+    return exact if float(exact) == value else None
+
+
+def _literal(value: Fraction) -> bool:
+    """Whether ``value`` is written with a numerator and a denominator below :data:`MAX_LITERAL`."""
+    return abs(value.numerator) < MAX_LITERAL and value.denominator < MAX_LITERAL
 
 
 def _distribution(probabilities: np.ndarray) -> list[Fraction]:
-    """Exact rationals for one probability row ``(k,)`` that sum to exactly 1 (see the module docstring)."""
-    exact = _fractions(probabilities)
-    residual = 1 - sum(exact)
-    if residual:
-        largest = int(np.argmax(probabilities))
-        exact[largest] += residual
-    return exact
+    """Rationals for one probability row ``(k,)`` that sum to exactly 1, by the rule of the module docstring."""
+    floats = [float(p) for p in probabilities]
+    exact = [_short(p) for p in floats]
+    if all(value is not None for value in exact):
+        residual = 1 - sum(exact)
+        if residual:
+            exact[int(np.argmax(floats))] += residual
+        if all(_literal(value) and value >= 0 for value in exact):
+            return exact
+    counts = [max(1, round(p * PROBABILITY_GRID)) if p > 0 else 0 for p in floats]
+    largest = int(np.argmax(floats))
+    counts[largest] += PROBABILITY_GRID - sum(counts)
+    if counts[largest] <= 0:  # only for a row of more than 10^15 entries or far from summing to 1
+        raise ValueError(f"probabilities: a row of {len(floats)} entries summing to {sum(floats)!r} cannot be written "
+                         f"on the grid 1/{PROBABILITY_GRID}")
+    return [Fraction(count, PROBABILITY_GRID) for count in counts]
+
+
+def _reward(probabilities: list[Fraction], rewards: np.ndarray, where: str) -> Fraction:
+    """r̄ = Σ p·r over the written probabilities, as a literal by the rule of the module docstring."""
+    exact = sum((p * exact_fraction(float(r)) for p, r in zip(probabilities, rewards)), Fraction(0))
+    if _literal(exact):
+        return exact
+    if abs(exact) >= MAX_LITERAL:
+        raise ValueError(f"mdp: the expected reward {float(exact):.6g} of {where} is beyond the 64-bit literals "
+                         f"Storm parses (|r̄| < 2^62); scale the rewards before exporting")
+    grid = PROBABILITY_GRID
+    while abs(exact) * grid >= MAX_LITERAL:
+        grid //= 10
+    return Fraction(round(exact * grid), grid)
 
 
 def _text(value: Fraction) -> str:
@@ -223,8 +273,7 @@ def to_prism(mdp: FiniteMDP, costs, policy=None, *, thresholds=None, collapse: b
                     updates = " + ".join(f"{_text(p)}:{writer.update(t, c, open_node)}"
                                          for p, t, c in zip(probabilities, targets, step_costs))
                     body.append(f"  [a{action}] {guard} -> {updates};")
-                reward = sum(p * exact_fraction(float(mdp.reward[state, action, t]))
-                             for p, t in zip(probabilities, targets))
+                reward = _reward(probabilities, mdp.reward[state, action, targets], f"(s, a) = ({state}, {action})")
                 if reward:
                     rewards.append(f"  [a{action}] h<H & s={state} : {_text(reward)};")
         body.append("  [done] h=H -> true;")
@@ -242,8 +291,8 @@ def to_prism(mdp: FiniteMDP, costs, policy=None, *, thresholds=None, collapse: b
                 probabilities = _distribution(mdp.transition[state, action, targets])
                 steps += [(f"pi_{state}_{action}*{_text(p)}", t, c) for p, t, c in
                           zip(probabilities, targets, writer.step_costs(state, action, targets))]
-                expected = sum(p * exact_fraction(float(mdp.reward[state, action, t]))
-                               for p, t in zip(probabilities, targets))
+                expected = _reward(probabilities, mdp.reward[state, action, targets],
+                                   f"(s, a) = ({state}, {action})")
                 if expected:
                     reward.append(f"pi_{state}_{action}*{_text(expected)}")
             for guard, open_node in writer.guards(f"h<H & s={state}"):
@@ -268,8 +317,7 @@ def to_prism(mdp: FiniteMDP, costs, policy=None, *, thresholds=None, collapse: b
 
 
 def write_prism(path, mdp: FiniteMDP, costs, policy=None, **options) -> Path:
-    """Write :func:`to_prism` ``(mdp, costs, policy, **options)`` to ``path`` (a ``.prism`` file); returns the path."""
+    """Write :func:`to_prism` ``(mdp, costs, policy, **options)`` to ``path`` (a ``.prism`` file), atomically
+    (:mod:`clhf_exact._files`: a reader never sees half a model); returns the path."""
     text = to_prism(mdp, costs, policy, **options)
-    path = Path(path)
-    path.write_text(text, encoding="utf-8")
-    return path
+    return atomic_write_text(path, text)

@@ -18,7 +18,11 @@ of these (divide by the Fisher information d_h(s)(diag π − ππᵀ)), θ[h, s
 on the states with d_h(s) > 0, which is well conditioned where the plain gradient vanishes. The dual step
 is projected gradient descent on λ. The best feasible iterate (exact P ≤ δ) over several restarts is kept.
 
-It is a local method: the result is a feasible Markov policy and a lower bound on the Markov optimum.
+It is a local method: the result is a feasible Markov policy and a lower bound on the Markov optimum. Next to
+the local search a few deterministic Markov policies are evaluated exactly (every constant action, the most likely
+action of the least-violating and of the optimal cost-augmented policy, and the Markov projection of the
+least-violating one), so that where one of these is feasible the result is too; when none of them is, the status
+says that no feasible Markov policy was *found*, never that none exists.
 Its gap to the C-CMDP optimum over all history-dependent policies (the augmented LP,
 :func:`clhf_exact.optimal.solve_chance_constrained`) measures what conditioning on C_h is worth (at least).
 """
@@ -41,10 +45,15 @@ from clhf_exact._validation import (
 from clhf_exact.augmented import LayeredMDP, layered_mdp
 from clhf_exact.costs import as_costs
 from clhf_exact.evaluation import node_distribution, violation_values
+from clhf_exact.lagrangian import safest_policy
 from clhf_exact.mdp import FiniteMDP
 from clhf_exact.optimal import ConstrainedResult, solve_chance_constrained
-from clhf_exact.policy import MarkovPolicy, softmax
+from clhf_exact.policy import AugmentedPolicy, MarkovPolicy, softmax
 from clhf_exact.results import PolicyResult, relative_gap
+
+#: The statuses of :class:`MarkovChanceResult`. There is no "infeasible": a local method cannot prove that no
+#: Markov policy meets δ (an infeasible C-CMDP over *all* policies is refused with a ValueError instead).
+FEASIBLE, NOT_FOUND = "feasible", "no_feasible_found"
 
 #: Smallest probability kept when a policy is turned into softmax logits (log 0 is not a logit).
 _LOGIT_FLOOR = 1e-8
@@ -56,14 +65,19 @@ class MarkovChanceResult(PolicyResult):
     :class:`~clhf_exact.results.PolicyResult`).
 
     Attributes:
-        status: ``"feasible"`` if ``violation_probability`` ≤ δ (+ round-off), else ``"infeasible"``: no iterate
-            was feasible and ``policy`` is the least-violating one seen.
-        message: a one-line summary.
+        status: ``"feasible"`` if ``violation_probability`` ≤ δ (+ round-off), else ``"no_feasible_found"``:
+            neither the local search nor the exact deterministic candidates (constant actions, projections of the
+            least-violating and of the optimal cost-augmented policy) met δ, and ``policy`` is the least-violating
+            one seen. This is not a proof that no Markov policy meets δ (the method is local), so the status is
+            never ``"infeasible"``; a δ below the smallest violation over all policies raises instead.
+        message: a one-line summary (saying which search found ``policy`` and, if none was feasible, that the
+            search was local).
         policy: the Markov policy π_h(a | s), ``(H, S, A)``.
         value: its return v_r^π(P_1), exact.
         violation_probability: its P^π(ν(T) > 0), exact.
         delta: δ.
-        multiplier: the dual variable λ at the end of the restart that produced ``policy``.
+        multiplier: the dual variable λ at the end of the restart that produced ``policy`` (λ* of the augmented
+            optimum if a deterministic candidate did).
         optimum: the C-CMDP optimum over all history-dependent policies (cost-augmented LP).
         relative_gap: ``(optimum − value) / |optimum|``.
         wall_time: seconds (including the augmented LP if it was not passed in).
@@ -138,9 +152,8 @@ def natural_gradient_direction(mdp: FiniteMDP, logits, costs, lam: float, thresh
     return _evaluate(mdp, layered, probs, float(lam)).direction
 
 
-def _markov_projection(mdp: FiniteMDP, augmented: ConstrainedResult) -> np.ndarray:
+def _markov_projection(mdp: FiniteMDP, policy: AugmentedPolicy) -> np.ndarray:
     """π_h(a | s) ∝ Σ_C P(S_h = s, C_h = C) π_h(a | s, C): same (h, s, a) occupancy, hence same return."""
-    policy = augmented.policy
     layered = policy.layered
     nodes = node_distribution(layered, policy)
     probs = np.zeros((mdp.horizon, mdp.n_states, mdp.n_actions))
@@ -193,7 +206,8 @@ def best_markov_policy(mdp: FiniteMDP, costs, delta, thresholds=None, *, restart
     dual_rate = dual_step * lam_scale / max(delta, 0.01)
     shape = (mdp.horizon, mdp.n_states, mdp.n_actions)
 
-    starts = [np.log(np.maximum(_markov_projection(mdp, augmented), _LOGIT_FLOOR)), np.zeros(shape)]
+    projection = _markov_projection(mdp, augmented.policy)
+    starts = [np.log(np.maximum(projection, _LOGIT_FLOOR)), np.zeros(shape)]
     starts += [rng.standard_normal(shape) for _ in range(max(0, restarts - 2))]
     best = None
     restart_values, restart_violations = [], []
@@ -220,16 +234,42 @@ def best_markov_policy(mdp: FiniteMDP, costs, delta, thresholds=None, *, restart
         restart_violations.append(chosen[1])
         if best is None or _better(chosen, feasible_best is not None, best):
             best = (*chosen, feasible_best is not None)
+    searched = f"the local search over {restarts} restarts"
+    for name, probs in _exact_candidates(mdp, layered, projection):
+        evaluation = _evaluate(mdp, layered, probs, 0.0)
+        candidate = (evaluation.value, evaluation.violation, probs, augmented.multiplier)
+        feasible = evaluation.violation <= delta + ROUND_OFF
+        if _better(candidate, feasible, best):
+            best = (*candidate, feasible)
+            searched = f"the deterministic candidate {name} (better than the local search over {restarts} restarts)"
     value, violation, probs, lam, feasible = best
-    status = "feasible" if feasible else "infeasible"
-    message = (f"best Markov policy over {restarts} restarts ({status}): return {value:.10g}, violation probability "
-               f"{violation:.6g} (delta = {delta:g}); the augmented optimum is {augmented.value:.10g}")
+    status = FEASIBLE if feasible else NOT_FOUND
+    what = "feasible Markov policy" if feasible else (
+        "no feasible Markov policy found (local search; this does not prove that none exists), least-violating one")
+    message = (f"{what} from {searched}: return {value:.10g}, violation probability {violation:.6g} (delta = "
+               f"{delta:g}); the augmented optimum is {augmented.value:.10g}")
     return MarkovChanceResult(
         status=status, message=message, policy=MarkovPolicy(probs), value=value, violation_probability=violation,
         delta=delta, multiplier=lam, optimum=augmented.value, relative_gap=relative_gap(augmented.value, value),
         wall_time=time.perf_counter() - start, restart_values=np.array(restart_values),
         restart_violations=np.array(restart_violations), iterations=iterations, seed=int(seed),
     )
+
+
+def _exact_candidates(mdp: FiniteMDP, layered: LayeredMDP, projection: np.ndarray) -> list[tuple[str, np.ndarray]]:
+    """Markov policies ``(H, S, A)`` evaluated exactly besides the local search, so that a feasible one is not
+    missed where a cheap one exists: every constant action ("always a"), the Markov projection of the least-violating
+    cost-augmented policy (equal to it, hence of least violation over *all* policies, when that policy does not
+    look at C_h) and the deterministic policies playing the most likely action of that projection and of the
+    augmented optimum's."""
+    shape = (mdp.horizon, mdp.n_states, mdp.n_actions)
+    eye = np.eye(mdp.n_actions)
+    safest = _markov_projection(mdp, safest_policy(layered).policy())
+    candidates = [(f"'always action {a}'", np.broadcast_to(eye[a], shape).copy()) for a in range(mdp.n_actions)]
+    candidates += [("'Markov projection of the least-violating policy'", safest),
+                   ("'most likely action of the least-violating policy'", eye[np.argmax(safest, axis=2)]),
+                   ("'most likely action of the augmented optimum'", eye[np.argmax(projection, axis=2)])]
+    return candidates
 
 
 def _better(candidate: tuple, candidate_feasible: bool, incumbent: tuple) -> bool:

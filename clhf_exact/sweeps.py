@@ -40,6 +40,12 @@ are deleted by the next :func:`run_sweep`. A saved file is reused only if it is 
 reported (a ``RuntimeWarning`` and :attr:`SweepResult.rejected`) and its point recomputed — :func:`load_sweep`
 skips it the same way.
 
+Two sweeps into one ``out_dir`` at the same time are not coordinated (there is no lock): each computes the points
+that had no saved result when it looked, so points both have still to do are computed twice. That costs time only,
+not correctness: each save is atomic and complete, both computations of a point give the same numbers (the
+reproducibility rule above), and the last save wins. To split work between machines, give each sweep its own
+points (e.g. its own seeds) instead.
+
 Longer than 600 lines because of the failure handling of two backends (joblib worker deaths, Dask's
 KilledWorker) and the checked saved-file format, which must agree with each other.
 """
@@ -471,7 +477,8 @@ def run_sweep(function: Callable, points, *, out_dir, backend: str = "joblib", n
             every backend gives the same numbers (module docstring).
         points: a list of :class:`Point` (from :func:`grid`) or of plain dicts.
         out_dir: the directory of the saved results (created if missing); a point with a saved result of the same
-            function is reused, not recomputed.
+            function is reused, not recomputed. Not locked: two sweeps running into one folder at once compute the
+            points neither has saved twice (same numbers, atomic saves; module docstring).
         backend: ``"joblib"`` (``joblib.Parallel``, processes by default), ``"dask"`` (``distributed``) or
             ``"serial"`` (this process, for debugging).
         n_jobs: joblib: ``joblib.Parallel``'s ``n_jobs`` (``None`` = joblib's default, 1 unless set by
