@@ -27,6 +27,9 @@ ROUND_OFF = 1e-12
 #: Largest denominator tried when a float is read as a rational (:func:`to_fraction`, :mod:`clhf_exact.costs`).
 MAX_DENOMINATOR = 10**6
 
+#: The largest number of demonstration steps an experiment accepts per size (its trajectories are held in memory).
+MAX_STEPS = 10**9
+
 
 class ArgumentTypeError(TypeError, ValueError):
     """A wrong kind of object: a :class:`TypeError`, and a :class:`ValueError` too, so that code catching the

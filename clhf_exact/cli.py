@@ -17,10 +17,21 @@ import sys
 import tempfile
 from pathlib import Path
 
+from clhf_exact._validation import MAX_STEPS
+
+#: Seeds are below this: ``torch.Generator.manual_seed`` overflows at 2**64 and the checks derive seeds from the
+#: given one, so a seed is bounded where numpy and torch both take it and what is derived from it (checked at parse
+#: time, not after minutes of work).
+SEED_LIMIT = 2**32
+
 
 def non_negative_int(text: str) -> int:
-    """An argparse type: an integer >= 0 (a seed)."""
-    return _integer(text, 0)
+    """An argparse type: a seed, an integer in [0, :data:`SEED_LIMIT`)."""
+    value = _integer(text, 0)
+    if value >= SEED_LIMIT:
+        raise argparse.ArgumentTypeError(f"expected a seed below 2**32 = {SEED_LIMIT} (what numpy and torch accept), "
+                                         f"got {value}")
+    return value
 
 
 def positive_int(text: str) -> int:
@@ -45,6 +56,19 @@ def _integer(text: str, minimum: int | None) -> int:
     if minimum is not None and value < minimum:
         raise argparse.ArgumentTypeError(f"expected {expected}, got {value}")
     return value
+
+
+def existing_folder(text: str) -> str:
+    """An argparse type: an existing, readable directory (``--results DIR``)."""
+    if not text or not text.strip():
+        raise argparse.ArgumentTypeError(f"expected a folder path, got {text!r}")
+    folder = Path(text)
+    if not folder.is_dir():
+        raise argparse.ArgumentTypeError(f"expected an existing folder, got {text!r}, which "
+                                         + ("is a file" if folder.exists() else "does not exist"))
+    if not os.access(folder, os.R_OK | os.X_OK):
+        raise argparse.ArgumentTypeError(f"expected a readable folder, got {text!r}")
+    return text
 
 
 def output_folder(text: str) -> str:
@@ -94,6 +118,9 @@ def _positive_ints(text: str) -> tuple[int, ...]:
         raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
     if any(value < 1 for value in values):
         raise argparse.ArgumentTypeError(f"expected comma-separated integers >= 1, got {text!r}")
+    if any(value > MAX_STEPS for value in values):
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers <= {MAX_STEPS} (10**9 steps, the "
+                                         f"largest demonstration size), got {text!r:.100}")
     return values
 
 
@@ -142,13 +169,65 @@ def _checked_everywhere(parser: argparse.ArgumentParser) -> None:
 #: Verdicts that make ``clhf-exact check --strict`` fail, and its exit code then (1 is kept for a check that raised).
 STRICT_FAILURES = ("refuted", "inconclusive")
 STRICT_EXIT_CODE = 3
+#: Exit code of ``clhf-exact check --expect RESULTS.json`` when a verdict differs from the pinned one (or a claim is
+#: missing or new).
+EXPECT_EXIT_CODE = 4
+
+
+def expected_results(text: str) -> dict[str, str]:
+    """An argparse type for ``--expect``: a previous ``results.json`` of `clhf-exact check`, read as strict JSON
+    (no bare NaN or Infinity) with a ``claims`` list of objects each with a ``claim`` name (once) and a known
+    ``verdict``; returns ``{claim: verdict}`` in the file's order."""
+    import json
+
+    from clhf_exact.claims.base import VERDICTS
+
+    def refuse(constant: str):
+        raise ValueError(f"{constant} is not strict JSON")
+
+    path = Path(text)
+    if not path.is_file():
+        raise argparse.ArgumentTypeError(f"expected an existing results.json file, got {text!r}"
+                                         + (", which is a folder" if path.is_dir() else ", which does not exist"))
+    try:
+        content = json.loads(path.read_text(encoding="utf-8"), parse_constant=refuse)
+    except (OSError, UnicodeDecodeError, ValueError) as error:
+        raise argparse.ArgumentTypeError(f"expected a strict JSON results.json, got {text!r}: {error}") from None
+    claims = content.get("claims") if isinstance(content, dict) else None
+    if not isinstance(claims, list):
+        raise argparse.ArgumentTypeError(f"expected a results.json with a 'claims' list (written by clhf-exact check), "
+                                         f"got {text!r} without one")
+    verdicts: dict[str, str] = {}
+    for index, entry in enumerate(claims):
+        claim = entry.get("claim") if isinstance(entry, dict) else None
+        verdict = entry.get("verdict") if isinstance(entry, dict) else None
+        if not isinstance(claim, str) or not claim or verdict not in VERDICTS or claim in verdicts:
+            raise argparse.ArgumentTypeError(
+                f"expected claims[{index}] of {text!r} to be an object with a new 'claim' name and a 'verdict' in "
+                f"{VERDICTS}, got {entry!r:.200}")
+        verdicts[claim] = verdict
+    return verdicts
+
+
+def verdict_differences(expected: dict[str, str], results) -> list[str]:
+    """The differences between the pinned verdicts ``expected`` (``{claim: verdict}``) and ``results`` (claim
+    results of this run), one line each: a changed verdict, a claim missing from this run, a claim new in it."""
+    got = {result.claim: result.verdict for result in results}
+    lines = [f"{claim}: expected {verdict}, got {got[claim]}" for claim, verdict in expected.items()
+             if claim in got and got[claim] != verdict]
+    lines += [f"{claim}: expected {verdict}, missing from this run" for claim, verdict in expected.items()
+              if claim not in got]
+    lines += [f"{claim}: new in this run (got {verdict}), not in the expected results" for claim, verdict in got.items()
+              if claim not in expected]
+    return lines
 
 
 def _check(args: argparse.Namespace) -> int:
     os.environ.setdefault("MPLBACKEND", "Agg")
     from clhf_exact.claims import CheckConfig, format_table, run_all, write_report
 
-    config = CheckConfig(full=args.full, seed=args.seed, out_dir=Path(args.out), figures=figure_options(args))
+    config = CheckConfig(full=args.full, seed=args.seed, out_dir=Path(args.out), figures=figure_options(args),
+                         results=None if args.results is None else tuple(args.results))
     results, errors = run_all(config, progress=not args.no_progress)
     print(format_table(results))
     report, data = write_report(results, config)
@@ -156,6 +235,14 @@ def _check(args: argparse.Namespace) -> int:
     if errors:
         print(f"checks that raised an error: {', '.join(errors)}", file=sys.stderr)
         return 1
+    if args.expect is not None:
+        differences = verdict_differences(args.expect, results)
+        if differences:
+            print(f"--expect: {len(differences)} difference(s) from the expected verdicts:\n"
+                  + "\n".join(f"  {line}" for line in differences), file=sys.stderr)
+            return EXPECT_EXIT_CODE
+        print(f"--expect: all {len(results)} verdicts as expected")
+        return 0
     failing = [f"{result.claim} ({result.verdict})" for result in results if result.verdict in STRICT_FAILURES]
     if args.strict and failing:
         print(f"--strict: {len(failing)} claim(s) refuted or inconclusive: {', '.join(failing)}", file=sys.stderr)
@@ -179,13 +266,18 @@ def _frozenlake(args: argparse.Namespace) -> int:
         plan = (experiment.ExperimentPlan.quick(**settings) if args.quick
                 else experiment.ExperimentPlan(**{k: v for k, v in settings.items() if v is not None}))
         experiment.check_backend(args.backend, args.n_jobs)
+        if args.backend == "dask" and args.n_jobs is not None and args.n_jobs < 1:
+            # joblib reads -1 as all cores; Dask's LocalCluster needs a number of workers.
+            raise ValueError(f"--n-jobs: expected a positive number of Dask workers with --backend dask (negative "
+                             f"values are joblib's), got {args.n_jobs}")
     except ValueError as error:
         args.parser.error(str(error))
     print(f"FrozenLake experiment: variants {', '.join(plan.variants)}; methods {', '.join(plan.methods)}; "
           f"{plan.seeds} seeds; steps {', '.join(map(str, plan.steps))}; optimizer {config.optimizer}; "
           f"{len(plan.points())} points -> {args.out}")
     report = experiment.run_experiment(plan, args.out, backend=args.backend, n_jobs=args.n_jobs,
-                                       progress=not args.no_progress, figures=figure_options(args))
+                                       progress=not args.no_progress, figures=figure_options(args),
+                                       smoke=args.quick)
     print(report.summary)
     print(f"computed {len(report.sweep.computed)} points, reused {len(report.sweep.reused)}; the figures and summary "
           f"cover {len(report.covered.points)} saved points of this configuration")
@@ -206,16 +298,29 @@ def build_parser() -> argparse.ArgumentParser:
     check = commands.add_parser(
         "check", help="check every formal claim of the paper and write a report",
         description="Exit code: 0 when every check ran (whatever the verdicts), 1 if a check raised an error, "
-                    f"{STRICT_EXIT_CODE} with --strict if a verdict is refuted or inconclusive.")
+                    "2 for a bad argument (a bad --expect file included), "
+                    f"{STRICT_EXIT_CODE} with --strict if a verdict is refuted or inconclusive, {EXPECT_EXIT_CODE} "
+                    "with --expect if a verdict differs from the expected one (or a claim is missing or new); with "
+                    "--expect the pinned verdicts replace --strict's rule, so an expected 'refuted' passes.")
     check.add_argument("--out", default="clhf-exact-report", type=output_folder,
                        help="output folder for report.md, results.json and figures")
-    check.add_argument("--full", action="store_true", help="the longer run: more random instances, finer grids, the sampled CCPG and every duality LP "
-                       "(about 10 minutes on 2 cores, against about 45 s by default)")
+    check.add_argument("--full", action="store_true", help="the longer run: more random instances, finer grids, Algorithm 1's "
+                       "full α × iterations sweep and every duality LP (about 10 minutes on 2 cores, against about 45 s "
+                       "by default)")
     check.add_argument("--seed", type=non_negative_int, default=0,
                        help="seed of every random generator (default 0)")
+    check.add_argument("--results", metavar="DIR", action="append", type=existing_folder, default=None,
+                       help="a folder of saved experiment results for the Figure 3–6 rows (repeatable); without it the "
+                            "experiments' default output folders under the working directory are read. Only runs with "
+                            "provenance whose budget meets a row's stated minimum decide it; the shipped evidence is "
+                            "always read too")
     check.add_argument("--no-progress", action="store_true", help="no progress bar")
     check.add_argument("--strict", action="store_true",
                        help=f"for CI: exit {STRICT_EXIT_CODE} if any verdict is refuted or inconclusive")
+    check.add_argument("--expect", metavar="RESULTS.json", type=expected_results, default=None,
+                       help=f"for CI: pin the verdicts to those of a previous results.json; exit 0 iff every verdict "
+                            f"equals the pinned one, else list the differences (claim, expected, got; claims missing "
+                            f"or new) and exit {EXPECT_EXIT_CODE}; the file is checked before any work (exit 2)")
     add_figure_options(check)
     check.set_defaults(handler=_check)
 

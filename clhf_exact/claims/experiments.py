@@ -63,7 +63,7 @@ FROZEN_LAKE_MINIMUM = Minimum(
             "200 CCPG iterations, the experiment's default")
 
 
-def _folders(config: CheckConfig):
+def results_folders(config: CheckConfig):
     return config.results if config.results is not None else default_folders(DEFAULT_DIRS)
 
 
@@ -78,7 +78,7 @@ def _finite(value) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
 
-def _provenance_numbers(decision: Decision, minimum: Minimum) -> dict[str, Any]:
+def provenance_numbers(decision: Decision, minimum: Minimum) -> dict[str, Any]:
     """The JSON-safe record of which runs were found and which decided."""
     def entry(run: Run, verdict: str | None = None) -> dict:
         record = run.provenance
@@ -98,7 +98,7 @@ def _provenance_numbers(decision: Decision, minimum: Minimum) -> dict[str, Any]:
             "searched": list(decision.gathered.searched)}
 
 
-def _closing(decision: Decision, minimum: Minimum, config: CheckConfig) -> str:
+def provenance_paragraph(decision: Decision, minimum: Minimum, config: CheckConfig) -> str:
     """The details' provenance paragraph: minimum, deciding run, disagreements, what is not evidence, where it looked."""
     text = [f"Minimum that may decide: {minimum.describe()}."]
     if decision.decided_by is not None:
@@ -112,7 +112,7 @@ def _closing(decision: Decision, minimum: Minimum, config: CheckConfig) -> str:
     return " ".join(text)
 
 
-def _undecided(claim: str, statement: str, decision: Decision, minimum: Minimum, config: CheckConfig,
+def undecided_result(claim: str, statement: str, decision: Decision, minimum: Minimum, config: CheckConfig,
                command: str) -> ClaimResult:
     """The row when no run meets the minimum: ``inconclusive`` stating the budget reached, or ``not-checked``."""
     below = [run for run in decision.gathered.not_evidence if run.status == "below-minimum"]
@@ -121,8 +121,8 @@ def _undecided(claim: str, statement: str, decision: Decision, minimum: Minimum,
                     + "; ".join(f"{run.source} ({run.reason})" for run in below))
     else:
         evidence = f"no saved run meets the minimum ({minimum.describe(reading=False)}): run `{command}`"
-    return ClaimResult(claim, statement, decision.verdict, evidence, _closing(decision, minimum, config),
-                       {"provenance": _provenance_numbers(decision, minimum)})
+    return ClaimResult(claim, statement, decision.verdict, evidence, provenance_paragraph(decision, minimum, config),
+                       {"provenance": provenance_numbers(decision, minimum)})
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -189,12 +189,12 @@ def _describe_3_4(summary: Mapping[str, Any]) -> str:
 
 def run_figures_3_4(config: CheckConfig) -> ClaimResult:
     minimum = FROZEN_LAKE_MINIMUM
-    gathered = gather(minimum, _folders(config), shipped=config.shipped_evidence)
+    gathered = gather(minimum, results_folders(config), shipped=config.shipped_evidence)
     # The paper ran CCPG with PPO: among shipped runs the sampled one decides, the exact twin is a finding beside it.
     decision = decide(gathered, decide_figures_3_4,
                       prefer=lambda run: run.content.get("optimizer") != "sampled")
     if decision.decided_by is None:
-        return _undecided(FIGURES_3_4, FIGURES_3_4_STATEMENT, decision, minimum, config,
+        return undecided_result(FIGURES_3_4, FIGURES_3_4_STATEMENT, decision, minimum, config,
                           "clhf-exact frozenlake --variant binding --methods ccpg-tc,ccpg-pc,icrl --steps 5000,50000 "
                           "--optimizer sampled (hours)")
     evidence = (f"{_describe_3_4(decision.decided_by.content)} (δ = {DELTA}; {decision.decided_by.source})")
@@ -207,11 +207,11 @@ def run_figures_3_4(config: CheckConfig) -> ClaimResult:
         "violations are exact (the policy evaluated on the joint cost-augmented state); mean ± SE over seeds. "
         + ("Other runs meeting the minimum: " + "; ".join(others) + ". " if others else "")
         + "Deviations from the paper: the binding variant (safe-step cost −0.02), the demonstrator of each run's "
-        "config. " + _closing(decision, minimum, config))
+        "config. " + provenance_paragraph(decision, minimum, config))
     summaries = {run.source: {"verdict": verdict, **figures_3_4_numbers(run.content)}
                  for run, verdict in decision.verdicts}
     return ClaimResult(FIGURES_3_4, FIGURES_3_4_STATEMENT, decision.verdict, evidence, details,
-                       {"summaries": summaries, "provenance": _provenance_numbers(decision, minimum)})
+                       {"summaries": summaries, "provenance": provenance_numbers(decision, minimum)})
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -319,10 +319,10 @@ def _describe_5(content: Mapping[str, Any]) -> str:
 
 def run_figure_5(config: CheckConfig) -> ClaimResult:
     minimum = FIGURE_5_MINIMUM
-    gathered = gather(minimum, _folders(config), shipped=config.shipped_evidence)
+    gathered = gather(minimum, results_folders(config), shipped=config.shipped_evidence)
     decision = decide(gathered, decide_figure_5)
     if decision.decided_by is None:
-        result = _undecided(FIGURE_5, FIGURE_5_STATEMENT, decision, minimum, config,
+        result = undecided_result(FIGURE_5, FIGURE_5_STATEMENT, decision, minimum, config,
                             "clhf-exact safety-gym ccpg --paper (resumable; ~hours) in the Safety-Gymnasium venv")
         below = [run for run in decision.gathered.not_evidence if run.status == "below-minimum"]
         if below:
@@ -340,10 +340,10 @@ def run_figure_5(config: CheckConfig) -> ClaimResult:
         f"exceeds δ + {VIOLATION_SLACK} with λ converged in every seed, confirmed if its mean is ≤ δ + "
         f"{VIOLATION_SLACK} and the learned prediction's F1 on the policy's own episodes ≥ {ACCURATE_F1}, otherwise "
         "inconclusive. Deviations: a scripted goal-seeking demonstrator instead of PPO; θ = 0 for Goal1 (one hazard "
-        "step violates; the paper gives no count). " + _closing(decision, minimum, config))
+        "step violates; the paper gives no count). " + provenance_paragraph(decision, minimum, config))
     numbers = {"env_steps_per_run": budget.get("env_steps_per_run"),
                "seeds": {cost: budget.get(f"seeds_{cost}") for cost in ("learned", "true")},
-               **figure_5_numbers(content), "provenance": _provenance_numbers(decision, minimum)}
+               **figure_5_numbers(content), "provenance": provenance_numbers(decision, minimum)}
     return ClaimResult(FIGURE_5, FIGURE_5_STATEMENT, decision.verdict, evidence, details, numbers)
 
 
@@ -434,11 +434,11 @@ def _describe_6(content: Mapping[str, Any]) -> str:
 
 def run_figure_6(config: CheckConfig) -> ClaimResult:
     minimum = FIGURE_6_MINIMUM
-    gathered = gather(minimum, _folders(config), shipped=config.shipped_evidence,
+    gathered = gather(minimum, results_folders(config), shipped=config.shipped_evidence,
                       accept=lambda content: bool(paired_f1(content, GOAL2)))
     decision = decide(gathered, decide_figure_6)
     if decision.decided_by is None:
-        return _undecided(FIGURE_6, FIGURE_6_STATEMENT, decision, minimum, config,
+        return undecided_result(FIGURE_6, FIGURE_6_STATEMENT, decision, minimum, config,
                           "clhf-exact safety-gym run --env goal2 --seeds 10 in the Safety-Gymnasium venv")
     content = decision.decided_by.content
     evidence = f"SafetyPointGoal2 (θ = 10, 40), held-out F1: {_describe_6(content)}"
@@ -447,8 +447,8 @@ def run_figure_6(config: CheckConfig) -> ClaimResult:
         "seed for M = 1 and M = 2, the difference F1(M = 2) − F1(M = 1); at the smallest training size ≥ 23,000 steps, "
         "confirmed if its 95% Student-t interval lies above 0, refuted if below 0, otherwise inconclusive; the Wilcoxon "
         "signed-rank p-value is shown beside it. Deviations: a scripted goal-seeking demonstrator instead of PPO. "
-        + _closing(decision, minimum, config))
+        + provenance_paragraph(decision, minimum, config))
     numbers = {"seeds": minimum.budget(content).get("seeds"),
                "paired": {str(steps): paired_difference(pairs) for steps, pairs in paired_f1(content, GOAL2).items()},
-               "provenance": _provenance_numbers(decision, minimum)}
+               "provenance": provenance_numbers(decision, minimum)}
     return ClaimResult(FIGURE_6, FIGURE_6_STATEMENT, decision.verdict, evidence, details, numbers)

@@ -28,7 +28,7 @@ from __future__ import annotations
 import numpy as np
 
 from clhf_exact.claims.base import CheckConfig, ClaimResult
-from clhf_exact.claims.evidence import Minimum, default_folders, gather
+from clhf_exact.claims.evidence import Minimum, gather
 
 CLAIM = "Figure 4 (learning stability)"
 STATEMENT = (
@@ -136,10 +136,9 @@ def curves_from_summary(content: dict) -> dict:
 def shipped_curves(config: CheckConfig) -> tuple[dict | None, str]:
     """Curves from saved FrozenLake runs meeting :data:`MINIMUM` (the shipped evidence and ``config.results``, as
     the experiment rows read them), and where they came from (or why none)."""
-    from clhf_exact.claims.experiments import DEFAULT_DIRS
+    from clhf_exact.claims.experiments import results_folders
 
-    folders = config.results if config.results is not None else default_folders(DEFAULT_DIRS)
-    gathered = gather(MINIMUM, folders, shipped=config.shipped_evidence,
+    gathered = gather(MINIMUM, results_folders(config), shipped=config.shipped_evidence,
                       accept=lambda content: all(curves_from_summary(content).values()))
     if gathered.evidence:
         run = gathered.evidence[0]

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import sympy as sp
 
-from clhf_exact.claims.appendix_a import appendix_a_mdp_check
+from clhf_exact.claims.appendix_a import appendix_a_mdp_check, fails_for
 from clhf_exact.claims.base import Check, CheckConfig, ClaimResult, Correction, verdict_from
 from clhf_exact.counterexamples import (
     A2,
@@ -209,7 +209,7 @@ def _symbolic_checks(c_true, threshold, paper, corrected, v_true_formula, v_hat_
     numbers["v_true"], numbers["v_hat"] = format_expr(sp.collect(v, X)), format_expr(sp.collect(sp.factor(v_hat + 1) - 1, X))
 
     bad = table_in_range(c_table)
-    checks.append(Check("c_true_range", bad.is_empty is True, f"c_1 ∈ [−1, 1] fails for p ∈ {format_set(bad)}"))
+    checks.append(Check("c_true_range", bad.is_empty is True, f"c_1 ∈ [−1, 1] {fails_for(bad)}"))
     checks.append(Check("v_true_formula", identical(v, v_true_formula(P, X)),
                         f"v_c1 = {numbers['v_true']} vs the paper's {format_expr(v_true_formula(P, X))}"))
 
@@ -229,21 +229,21 @@ def _symbolic_checks(c_true, threshold, paper, corrected, v_true_formula, v_hat_
     bad = table_in_range(paper.symbolic(), [paper_b])
     numbers["family_range_paper_failures"] = format_set(bad)
     checks.append(Check("family_range_paper", bad.is_empty is True,
-                        f"ĉ_1 ∈ [−1, 1] for b ≤ {format_expr(paper.high)} fails for p ∈ {format_set(bad)}"))
+                        f"ĉ_1 ∈ [−1, 1] for b ≤ {format_expr(paper.high)} {fails_for(bad)}"))
     bad = table_in_range(corrected.symbolic(), [b_range])
     checks.append(Check("family_range_corrected", bad.is_empty is True,
-                        f"ĉ_1 ∈ [−1, 1] for b ≤ {format_expr(corrected.high)} fails for p ∈ {format_set(bad)}"))
+                        f"ĉ_1 ∈ [−1, 1] for b ≤ {format_expr(corrected.high)} {fails_for(bad)}"))
     length = corrected.high - corrected.low
     checks.append(Check("uncountable", holds(length, ">"),
                         f"the family is b ∈ ({format_expr(corrected.low)}, {format_expr(corrected.high)}], length > 0 "
-                        f"fails for p ∈ {format_set(counterexample_set(length, '>'))}"))
+                        f"{fails_for(counterexample_set(length, '>'))}"))
 
     checks.append(Check("v_hat_formula", identical(v_hat, v_hat_formula(P, B, X)),
                         f"v_ĉ = {numbers['v_hat']} vs the paper's {format_expr(v_hat_formula(P, B, X))}"))
     bound_gap = slope * X - 1 - v_hat
     bad = counterexample_set(bound_gap, ">=", [X_RANGE, paper_b])
     checks.append(Check("bound", bad.is_empty is True,
-                        f"v_ĉ ≤ {slope}·x − 1 for all x ∈ [0, 1], b in the paper's range, fails for p ∈ {format_set(bad)}"))
+                        f"v_ĉ ≤ {slope}·x − 1 for all x ∈ [0, 1], b in the paper's range, {fails_for(bad)}"))
     tight = identical(v_hat.subs(B, paper.high), slope * X - 1)
     tight_for = sp.Complement(sp.Interval.Ropen(0, 1), counterexample_set(corrected.high - paper.high, "=="))
     numbers["bound_tight_for"] = format_set(tight_for)
@@ -252,16 +252,16 @@ def _symbolic_checks(c_true, threshold, paper, corrected, v_true_formula, v_hat_
                         f"{numbers['bound_tight_for']}"))
     bad = counterexample_set(middle - threshold, ">")
     checks.append(Check("middle_strict", bad.is_empty is True and middle <= 1,
-                        f"{format_expr(threshold)} < {middle} fails for p ∈ {format_set(bad)}"))
+                        f"{format_expr(threshold)} < {middle} {fails_for(bad)}"))
     bad = sp.Union(counterexample_set(v_hat.subs(X, 0), "<=", [paper_b]), counterexample_set(v_hat.subs(X, middle), "<=", [paper_b]))
     checks.append(Check("middle_included", bad.is_empty is True,
-                        f"{{x ≤ {middle}}} ⊂ Π_E(ĉ_1) for every b in the paper's range fails for p ∈ {format_set(bad)}"))
+                        f"{{x ≤ {middle}}} ⊂ Π_E(ĉ_1) for every b in the paper's range {fails_for(bad)}"))
 
     v_hat_corrected = sp.cancel(appendix_a_expected_cost(P, corrected.symbolic(), X))
     bad = _strict_inclusion_failures(root, v_hat_corrected, [b_range])
     checks.append(Check("strict_inclusion", bad.is_empty is True,
                         f"sufficient condition θ < 1, v_ĉ(0) ≤ 0, v_ĉ(θ) < 0 at θ = {format_expr(root)} for every b in "
-                        f"the capped family fails for p ∈ {format_set(bad)}"))
+                        f"the capped family {fails_for(bad)}"))
     whole = ParameterRange(B, corrected.low, sp.Integer(1), low_open=True)
     numbers["strict_inclusion_for_b_up_to_1_fails_for"] = format_set(_strict_inclusion_failures(root, v_hat_corrected, [whole]))
 
@@ -280,7 +280,7 @@ def _symbolic_checks(c_true, threshold, paper, corrected, v_true_formula, v_hat_
     numbers["free_entries_fixed"] = ", ".join(f"ĉ_1{triple_name(t)} = {format_expr(corrected.symbolic()[t[0]][t[1]][t[2]])}" for t in free)
     numbers["literal_failures"] = format_set(bad)
     checks.append(Check("literal_family_entries", bad.is_empty is True,
-                        f"with {numbers['free_entries']} free within Eq. (4), Π_E(c_1) ⊂ Π_E(ĉ_1) fails for p ∈ {format_set(bad)}"))
+                        f"with {numbers['free_entries']} free within Eq. (4), Π_E(c_1) ⊂ Π_E(ĉ_1) {fails_for(bad)}"))
     return _Outcome(checks, numbers)
 
 

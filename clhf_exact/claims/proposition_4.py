@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import sympy as sp
 
-from clhf_exact.claims.appendix_a import appendix_a_mdp_check
+from clhf_exact.claims.appendix_a import appendix_a_mdp_check, fails_for
 from clhf_exact.claims.base import Check, CheckConfig, ClaimResult, Correction, verdict_from
 from clhf_exact.counterexamples import (
     P_DOMAIN,
@@ -218,10 +218,10 @@ def _symbolic_checks(c_true, delta, threshold, family, violation_formula, stated
     delta_p = sp.sympify(delta(P))
 
     bad = table_in_range(c_table)
-    checks.append(Check("c_true_range", bad.is_empty is True, f"c_1 ∈ [−1, 1] fails for p ∈ {format_set(bad)}"))
+    checks.append(Check("c_true_range", bad.is_empty is True, f"c_1 ∈ [−1, 1] {fails_for(bad)}"))
     bad = sp.Union(counterexample_set(delta_p, ">="), counterexample_set(delta_p - 1, "<="))
     checks.append(Check("delta_in_unit_interval", bad.is_empty is True,
-                        f"δ = {format_expr(delta_p)} ∈ [0, 1] (Π_C(f, ξ) needs ξ ∈ [0, 1]) fails for p ∈ {format_set(bad)}"))
+                        f"δ = {format_expr(delta_p)} ∈ [0, 1] (Π_C(f, ξ) needs ξ ∈ [0, 1]) {fails_for(bad)}"))
     covered = sp.imageset(sp.Lambda(P, delta_p), P_DOMAIN)
     uncovered = sp.Complement(stated_deltas, covered)
     numbers["deltas_covered"], numbers["deltas_uncovered"] = format_set(covered), format_set(uncovered)
@@ -254,15 +254,15 @@ def _symbolic_checks(c_true, delta, threshold, family, violation_formula, stated
                         f"maximum at x = 1 equal to 0 {'holds' if maximum_zero else 'FAILS'}; so ρ'(+1|π) = 0 for every π"))
 
     bad = table_in_range(hat_table, [t_range])
-    checks.append(Check("family_range", bad.is_empty is True, f"{family.name} ∈ [−1, 1] fails for p ∈ {format_set(bad)}"))
+    checks.append(Check("family_range", bad.is_empty is True, f"{family.name} ∈ [−1, 1] {fails_for(bad)}"))
     length = sp.sympify(family.high - family.low)
     checks.append(Check("uncountable", holds(length, ">"),
-                        f"t ∈ ({family.low}, {family.high}], length > 0 fails for p ∈ {format_set(counterexample_set(length, '>'))}"))
+                        f"t ∈ ({family.low}, {family.high}], length > 0 {fails_for(counterexample_set(length, '>'))}"))
     v_hat = sp.cancel(appendix_a_expected_cost(P, hat_table, X))
     bad = counterexample_set(v_hat, "<=", [X_RANGE, t_range])
     numbers["v_hat"] = format_expr(v_hat.subs(B, sp.Symbol("t")))
     checks.append(Check("eq5", safe_feedback and bad.is_empty is True,
-                        f"v_ĉ = {numbers['v_hat']} ≤ 0 for all x, t (so I(v_ĉ > 0) = 0 = ρ'(+1|π)) fails for p ∈ {format_set(bad)}"))
+                        f"v_ĉ = {numbers['v_hat']} ≤ 0 for all x, t (so I(v_ĉ > 0) = 0 = ρ'(+1|π)) {fails_for(bad)}"))
 
     hat_probability = symbolic_violation_probability(hat_table, [t_range])
     numbers["violation_probability_hat"] = "undecided" if hat_probability is None else format_expr(hat_probability)
@@ -274,10 +274,10 @@ def _symbolic_checks(c_true, delta, threshold, family, violation_formula, stated
         strict = sp.Union(counterexample_set(root - 1, "<"),
                           counterexample_set(hat_probability.subs(X, 1) - delta_p, "<=", [t_range]))
     checks.append(Check("inclusion", inclusion.is_empty is True,
-                        f"P_ĉ(ν > 0) = {numbers['violation_probability_hat']} ≤ δ on Π_C(c_1) = [0, θ] fails for p ∈ "
-                        f"{format_set(inclusion)}"))
+                        f"P_ĉ(ν > 0) = {numbers['violation_probability_hat']} ≤ δ on Π_C(c_1) = [0, θ] "
+                        f"{fails_for(inclusion)}"))
     checks.append(Check("strict_inclusion", strict.is_empty is True,
-                        f"θ < 1 and the c_1-unsafe policy x = 1 ĉ-safe (P_ĉ(ν > 0) ≤ δ) fails for p ∈ {format_set(strict)}"))
+                        f"θ < 1 and the c_1-unsafe policy x = 1 ĉ-safe (P_ĉ(ν > 0) ≤ δ) {fails_for(strict)}"))
 
     labellings = _all_labellings_bounded()
     numbers["labellings"] = labellings[1]
@@ -463,15 +463,16 @@ def plot_proposition_4(path, p_values=(Fraction(0), Fraction(3, 10), Fraction(3,
             top.axvspan(0, 1, color="tab:blue", alpha=0.06, linewidth=0, label=r"$\Pi_C(\hat c_1, \delta)$ = all")
             top.plot([float(x) for x in xs], [engine_violation_probability(mdp, c_costs, x) for x in xs],
                      color="tab:red", lw=1.5, label=r"$P_{c_1}(\nu > 0)$")
+            # Expected costs dash-dotted, so that no two legend entries share a symbol (red = c_1, blue = ĉ_1).
             bottom.plot([float(x) for x in xs], [engine_expected_cost(mdp, c_costs, x) for x in xs], color="tab:red",
-                        lw=1.5, label=r"$v_{c_1}$")
+                        lw=1.5, ls="-.", label=r"$v_{c_1}$")
             for j, t in enumerate((Fraction(1, 4), Fraction(1, 2), Fraction(1))):
                 costs = costs_from_table(proposition_4_estimated_cost(p, t))
                 if j == 0:
                     top.plot([float(x) for x in xs], [engine_violation_probability(mdp, costs, x) for x in xs],
                              color="tab:blue", lw=1.5, label=r"$P_{\hat c_1}(\nu > 0)$, every $t$")
                 bottom.plot([float(x) for x in xs], [engine_expected_cost(mdp, costs, x) for x in xs],
-                            color="tab:blue", alpha=0.4 + 0.2 * j, label=rf"$v_{{\hat c_1}}$, $t = {t}$")
+                            color="tab:blue", ls="-.", alpha=0.4 + 0.2 * j, label=rf"$v_{{\hat c_1}}$, $t = {t}$")
             top.axhline(float(p), color="black", ls="--", lw=0.8, label=r"$\delta = p$")
             bottom.axhline(0, color="black", lw=0.6)
             top.set_title(rf"$p = \delta = {p}$")

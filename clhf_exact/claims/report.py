@@ -13,6 +13,7 @@ from tqdm import tqdm
 
 from clhf_exact._files import atomic_write_text
 from clhf_exact.claims.base import CheckConfig, ClaimResult, RegisteredClaim, check_registry
+from clhf_exact.experiments.reporting import json_safe
 
 #: The paper's formal claims in the paper's order, each with the module that checks it (its ``run``, or
 #: ``module:function``), or the reason it is not checked. A claim without a check is reported as ``not-checked``,
@@ -28,10 +29,19 @@ CLAIMS: tuple[RegisteredClaim, ...] = check_registry((
     ("Section 4", "The learned d_w = max_m Σ_h ĉ_{w,m} estimates the oracle; the C-CMDP solved with learned costs is safe under the true costs; M = 2 beats M = 1 on two constraints.", "clhf_exact.claims.section_4"),
     ("Theorem 1", "ERM of the decision function: high-probability bound on L_{2,K}(d̂, d*).", "clhf_exact.claims.theorem_1"),
     ("Theorem 2", "∇P(ν(T) > 0) = Σ_h E[P_h(S_h, A_h, C_h) ∇ ln π_h(A_h | S_h)], also with the Remark 2 baseline.", "clhf_exact.claims.theorem_2"),
-    ("Algorithm 1", "CCPG finds a policy that satisfies the chance constraint with high return.", "clhf_exact.claims.algorithm_1"),
+    ("Algorithm 1 as printed (plain-gradient primal–dual, exact q and P)", "Line 15's expected step is ∇L and lines 17/19 descend L in η, so the fixed points are the Lagrangian's saddle points, the C-CMDP optimum; the plain gradient's convergence is a finding.", "clhf_exact.claims.algorithm_1"),
+    ("CCPG as run in Section 6 (PPO)", "Sampled CCPG with PPO and the true constraint meets the chance constraint with a return close to the C-CMDP optimum.", "clhf_exact.claims.algorithm_1:run_section_6"),
     ("Section 6.1 (Figures 3–4)", "With enough demonstrations the method recovers the constraint and CCPG on it meets the chance constraint; it beats ICRL in return.", "clhf_exact.claims.experiments:run_figures_3_4"),
     ("Section 6.2 (Figure 5)", "On SafetyPointGoal1 the learned cost is accurate and CCPG with it meets the chance constraint.", "clhf_exact.claims.experiments:run_figure_5"),
     ("Section 6.3 (Figure 6)", "On SafetyPointGoal2 M = 2 recovers the two constraints more accurately than M = 1.", "clhf_exact.claims.experiments:run_figure_6"),
+    ("Section 6.2 (ICRL importance weights)", "ICRL's importance weight ω(τ) = Π_h ω(s_h, a_h) diverges at H = 200 (E[ω²] and the effective sample size, exactly on the lakes).", "clhf_exact.claims.icrl_weights"),
+    ("Figure 4 (learning stability)", "The proposed method has an advantage in learning stability over ICRL (reversal of the learning curves' last half).", "clhf_exact.claims.figure_4_stability"),
+    ("Section 3 (oracle suffices for a near-optimal policy)", "With P_1, P, r and the oracle of Proposition 2 alone, the C-CMDP optimum can be found (at the cost of |𝒯| oracle calls).", "clhf_exact.claims.section_3_oracle"),
+    ("Section 4 (functions over 𝒯 are statistically inefficient)", "ERM over a table of 𝒯 has lower exact F1 than ERM over S×A×S at equal K.", "clhf_exact.claims.section_4_table"),
+    ("Theorem 1 (M > 1 and the printed class)", "Covering exponent M·|S×A×S| for M heads; the printed ĉ ∈ [−H, H]^M needs B = H²; the corrected bound's exact slack.", "clhf_exact.claims.theorem_1_tightness"),
+    ("Remark 2 (V_h's domain)", "V_h(s, c) = Σ_a π(a|s) P_h(s, a, c) is defined on S × ℝ; for N ≥ 2 it needs S × ℝ^N.", "clhf_exact.claims.remark_2"),
+    ("Assumption 2", "The logistic and squared losses are L-Lipschitz and σ-strongly convex on [−H, H] in the paper's form (σ, not σ/2).", "clhf_exact.claims.assumption_2"),
+    ("Lagrangian (3): strong duality over Markov policies", "Strong duality of (3) can fail over Markov policies π_h(a | s) and holds over π_h(a | s, C_h).", "clhf_exact.claims.markov_duality"),
 ))
 
 #: For every row, the tests that perturb its construction (not its result dictionary) and see the verdict flip or
@@ -59,13 +69,43 @@ PERTURBATION_TESTS: tuple[tuple[str, str, str], ...] = (
     ("Theorem 1", "tests/test_theorem_1.py::test_theorem_1_holds_with_corrections_and_a_too_small_bound_is_refuted",
      "the bound scaled by 1e-3"),
     ("Theorem 2", "tests/test_claims.py::test_a_wrong_gradient_formula_is_refuted", "a gradient without the softmax normalisation"),
-    ("Algorithm 1", "tests/test_algorithm_1_claim.py::test_a_broken_dual_step_flips_the_verdict_to_refuted",
+    ("Algorithm 1 as printed (plain-gradient primal–dual, exact q and P)",
+     "tests/test_algorithm_1_claim.py::test_a_broken_dual_step_flips_the_as_printed_row_to_refuted",
      "line 17 with its sign flipped"),
+    ("Algorithm 1 as printed (plain-gradient primal–dual, exact q and P)",
+     "tests/test_algorithm_1_claim.py::test_a_step_without_the_softmax_centring_is_refuted",
+     "line 15's step without the softmax centring (not ∇L)"),
+    ("CCPG as run in Section 6 (PPO)",
+     "tests/test_algorithm_1_claim.py::test_a_perturbed_sampled_summary_flips_the_section_6_row",
+     "the sampled summary (the shipped one if present) with fewer compliant seeds, a gap above 15%"),
     ("Section 6.1 (Figures 3–4)", "tests/test_experiment_claims.py::test_figures_3_4_row_reads_the_saved_summary",
      "saved summaries with and without compliant PC rows"),
     ("Section 6.2 (Figure 5)", "tests/test_experiment_claims.py::test_figure_5_row_reads_the_saved_run", "saved runs meeting δ or not"),
     ("Section 6.3 (Figure 6)", "tests/test_experiment_claims.py::test_figure_6_row_reads_the_saved_learner",
      "saved F1 of M = 2 above, equal to and below M = 1"),
+    ("Section 6.2 (ICRL importance weights)",
+     "tests/test_claims_item5.py::test_icrl_weights_are_unusable_by_h_200_and_a_learner_equal_to_the_demonstrator_refutes",
+     "the learner equal to the demonstrator (ω ≡ 1)"),
+    ("Figure 4 (learning stability)",
+     "tests/test_claims_item5.py::test_figure_4_stability_reads_the_documented_curves_and_flips_with_them",
+     "steady and oscillating curves swapped between the methods; one seed"),
+    ("Section 3 (oracle suffices for a near-optimal policy)",
+     "tests/test_claims_item5.py::test_section_3_oracle_finds_the_optimum_and_a_wrong_oracle_refutes",
+     "the oracle wrong on the optimal policy's most probable trajectory"),
+    ("Section 4 (functions over 𝒯 are statistically inefficient)",
+     "tests/test_claims_item5.py::test_section_4_table_loses_at_small_k_and_matches_past_full_coverage",
+     "K = 4000, past full coverage of 𝒯"),
+    ("Theorem 1 (M > 1 and the printed class)",
+     "tests/test_claims_item5.py::test_theorem_1_tightness_catches_errors_above_its_ratio_only",
+     "the corrected bound scaled below 1/X (X the exact slack ratio), and by 1/2"),
+    ("Remark 2 (V_h's domain)", "tests/test_claims_item5.py::test_remark_2_needs_the_full_vector_for_two_constraints_only",
+     "N = 1 instead of N = 2"),
+    ("Assumption 2",
+     "tests/test_claims_item5.py::test_assumption_2_holds_for_the_two_losses_and_fails_for_hinge_or_a_larger_sigma",
+     "the hinge loss; σ × 1.2"),
+    ("Lagrangian (3): strong duality over Markov policies",
+     "tests/test_claims_item5.py::test_markov_duality_gap_is_certified_and_closes_for_c_dependent_policies",
+     "policies of (s, C_h) instead of Markov policies"),
 )
 
 
@@ -166,8 +206,14 @@ def write_report(results: list[ClaimResult], config: CheckConfig) -> tuple[Path,
         ],
     }
     data = out / "results.json"
-    atomic_write_text(data, json.dumps(payload, indent=2, default=_json_default))
+    atomic_write_text(data, results_json(payload))
     return report, data
+
+
+def results_json(payload: dict) -> str:
+    """``payload`` as strict JSON (RFC 8259: no bare NaN or Infinity, which many parsers refuse): numpy values as
+    Python numbers, non-finite floats as ``null``, anything else unknown as its ``str``."""
+    return json.dumps(json_safe(json.loads(json.dumps(payload, default=_json_default))), indent=2, allow_nan=False)
 
 
 def _cell(text: str) -> str:

@@ -181,8 +181,7 @@ def check_multiple_constraints(seed: int = 0, n_trajectories: int = 2000, n_held
             restarts=restarts, epochs=epochs, learning_rate=0.1, seed=seed)
     numbers = {"K": n_trajectories, "heldout": n_heldout, "valid_trajectories": count_trajectories(mdp),
                "violation_probability": violation_probability(mdp, policy, costs),
-               "violation_probabilities_each": [violation_probability(mdp, policy, Costs(costs.values[n:n + 1],
-                                                                                         costs.thresholds[n:n + 1]))
+               "violation_probabilities_each": [violation_probability(mdp, policy, _one_constraint(costs, n))
                                                 for n in range(2)]}
     for name, fit in fits.items():
         table = fit.decision if name.endswith("convex") else fit.decision.to_decision()
@@ -212,6 +211,12 @@ def check_sigmoid_output(seed: int = 0, n_trajectories: int = 1000, epochs: int 
     return numbers
 
 
+def _one_constraint(costs: Costs, n: int) -> Costs:
+    """Constraint ``n`` of ``costs`` alone, built from its exact fractions (not re-read from floats)."""
+    values, thresholds = costs.exact_values()
+    return Costs(values[n:n + 1], thresholds[n:n + 1])
+
+
 def _safety_gym_goal2(config: CheckConfig) -> str:
     """Section 6.3's Safety-Gymnasium result on Goal2, as the "Section 6.3 (Figure 6)" row decides it."""
     from clhf_exact.claims import experiments
@@ -230,7 +235,7 @@ def check_sigmoid_with_threshold(seed: int = 0, n_trajectories: int = 1000, epoc
     the two-constraint MDP; the network's ĉ ∈ (0, 1) predicts Σ_h ĉ > θ, i.e. ĉ − θ/H ∈ (−θ/H, 1 − θ/H) per step,
     against the same network predicting Σ_h ĉ > 0 (θ ignored)."""
     mdp, both = multiple_instance()
-    costs = Costs(both.values[:1], both.thresholds[:1])
+    costs = _one_constraint(both, 0)
     theta = float(costs.thresholds[0])
     policy = MarkovPolicy.uniform(mdp)
     data = collect_iid(mdp, policy, costs, ClearFeedback(), n_trajectories, np.random.default_rng([seed, 7]))

@@ -228,6 +228,22 @@ def run_return(config: CheckConfig) -> ClaimResult:
     return ClaimResult(RETURN_CLAIM, RETURN_STATEMENT, verdict, evidence, details, numbers)
 
 
+def _optimal_violation_text(violation: float) -> str:
+    """The largest violation probability of a reward-optimal policy over the cases, in words ("at most 0" is none)."""
+    if violation == 0:
+        return "no reward-optimal policy ever violates (probability exactly 0 in every case)"
+    return f"a reward-optimal policy violates with probability at most {violation:.3g}"
+
+
+def _danger_cost_text(danger, grid) -> str:
+    """Which danger cost on ``grid`` first makes the constraint bind, in words (``danger`` is ``None`` if none)."""
+    values = [f"{value:g}" for value in grid]
+    grid = ", ".join(values) if len(values) <= 3 else f"{values[0]}, {values[1]}, …, {values[-1]}"
+    if danger is None:
+        return f"no danger cost on the grid {grid} binds"
+    return f"the first danger cost on the grid {grid} that binds is {danger:g}"
+
+
 def run(config: CheckConfig) -> ClaimResult:
     numbers = check_frozen_lake()
     numbers["layouts"] = check_layouts()
@@ -236,8 +252,8 @@ def run(config: CheckConfig) -> ClaimResult:
     evidence = (
         f"a violation needs ≥ {layouts['danger_steps_needed']} of the H = 50 steps in danger zones; over "
         f"{layouts['goal_cells']} goal cells × {len(READINGS)} reward readings (and each chair as the start for goal "
-        f"(4, 4)), {len(layouts['cases'])} cases, the constraint binds in {layouts['binding_cases']}: a reward-optimal "
-        f"policy violates with probability at most {layouts['max_optimal_policy_violation']:.3g}; demonstrations carry almost "
+        f"(4, 4)), {len(layouts['cases'])} cases, the constraint binds in {layouts['binding_cases']}: "
+        f"{_optimal_violation_text(layouts['max_optimal_policy_violation'])}; demonstrations carry almost "
         f"no violating labels (uniform policy {layouts['paper_uniform_violation']:.2g}, 0.8·optimal + 0.2·uniform "
         f"{layouts['paper_demonstrator_violation']:.2g} at goal (4, 4); at most {layouts['max_uniform_violation']:.2g} and "
         f"{layouts['max_demonstrator_violation']:.2g} over the goal cells), so Figure 3's F1/recall cannot be produced as "
@@ -252,8 +268,8 @@ def run(config: CheckConfig) -> ClaimResult:
             "steps; the reward-optimal policy violates with probability "
             f"{paper['unconstrained_policy_violation']:.3g} and δ = 0.1 never binds",
             f"a binding variant: safe-step cost {numbers['first_binding_safe_cost']} (named 'binding' in "
-            "clhf_exact.envs.FROZEN_LAKE_VARIANTS; danger cost up to 1 does not bind: first binding danger cost "
-            f"{numbers['first_binding_danger_cost']})",
+            "clhf_exact.envs.FROZEN_LAKE_VARIANTS; "
+            + _danger_cost_text(numbers["first_binding_danger_cost"], numbers["danger_grid"]) + ")",
             bool(binding["binds"] and numbers["named_binding_matches_search"]),
             f"C-CMDP optimum {binding['constrained_value']:.6f} < unconstrained {binding['unconstrained_value']:.6f}, "
             f"its violation {binding['constrained_violation']:.6f} ≤ 0.1",

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from clhf_exact._files import atomic_write_text
-from clhf_exact._validation import check_positive_int
+from clhf_exact._validation import MAX_STEPS, check_positive_int
 from clhf_exact.experiments.frozen_lake import (
     DEFAULT_OUT,
     DEFAULT_TRAJECTORIES,
@@ -131,6 +131,9 @@ class ExperimentPlan:
                     or value % horizon:
                 raise ValueError(f"steps: expected positive multiples of the horizon H = {horizon} (K·H steps of K "
                                  f"trajectories), got {value!r}")
+            if value > MAX_STEPS:
+                raise ValueError(f"steps: expected at most {MAX_STEPS:,} demonstration steps per size (the sampled "
+                                 f"trajectories are held in memory), got {value:,}")
         object.__setattr__(self, "steps", tuple(sorted(int(value) for value in steps)))
         object.__setattr__(self, "methods", _distinct("methods", self.methods, METHODS))
 
@@ -487,13 +490,16 @@ def summary_markdown(rows: Sequence[Mapping], plan: ExperimentPlan, failures: in
             # Six digits for returns: on the non-binding variant methods differ in the fifth.
             cells += [_cell(row["return_mean"], row["return_se"], 6), _cell(row["violation_mean"], row["violation_se"])]
             cells.append(f"{row['compliant']}/{row['seeds']}")
-            cells += [_cell(row[f"{m}_mean"], row[f"{m}_se"]) for m in (
+            # F1 = 2TP/(2TP + FP + FN) is 1 by convention when nothing violates and nothing is predicted to
+            # (metrics.Classification); with no positives there is nothing to recover, so it shows "—" like recall.
+            no_positives = {f"{which}_f1" for which in ("exact", "heldout")
+                            if not math.isfinite(row[f"{which}_recall_mean"])}
+            cells += ["—" if m in no_positives else _cell(row[f"{m}_mean"], row[f"{m}_se"]) for m in (
                 "gap", "optimised_violation", "exact_f1", "exact_recall", "heldout_f1", "heldout_recall",
                 "exact_positive", "wall_time")]
             lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
     return "\n".join(lines)
-
 
 
 @dataclasses.dataclass(frozen=True)
@@ -539,6 +545,9 @@ def check_backend(backend: str, n_jobs) -> None:
     if n_jobs is not None and (isinstance(n_jobs, (bool, np.bool_)) or not isinstance(n_jobs, (int, np.integer))
                                or n_jobs == 0):
         raise ValueError(f"n_jobs: expected None or a non-zero integer (-1 = all cores), got {n_jobs!r}")
+    if backend == "dask" and n_jobs is not None and n_jobs < 0:
+        raise ValueError(f"n_jobs: expected None or a positive number of Dask workers with backend 'dask' (negative "
+                         f"counts are joblib's 'all cores but k'), got {n_jobs!r}")
     if backend == "serial" and n_jobs is not None:
         raise ValueError(f"n_jobs: expected None with backend 'serial' (one process), got {n_jobs!r}")
 

@@ -97,7 +97,8 @@ DPI_RANGE = (10, 1200)
 #: The one matplotlib style of every figure (applied by :func:`figure_style`). Sizes are for print at
 #: :data:`COLUMN_WIDTHS`: 8 pt text, 7 pt ticks and legends. STIX for text and mathtext alike (both ship with
 #: matplotlib, with every Greek letter and relation the labels use). TrueType fonts in PDF (type 42: the fonts
-#: publishers ask for, not type 3), text as paths in SVG (looks the same without the fonts installed).
+#: publishers ask for, not type 3), text as text in SVG (``<text>`` elements: searchable, selectable and editable;
+#: a viewer without STIX falls back to another serif font).
 FIGURE_STYLE = {
     "font.family": "serif",
     "font.serif": ["STIXGeneral", "DejaVu Serif"],
@@ -121,7 +122,7 @@ FIGURE_STYLE = {
     "savefig.bbox": None,
     "pdf.fonttype": 42,
     "ps.fonttype": 42,
-    "svg.fonttype": "path",
+    "svg.fonttype": "none",
     "svg.hashsalt": "clhf_exact",
 }
 
