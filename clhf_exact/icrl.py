@@ -115,7 +115,8 @@ class ICRLResult(PolicyResult):
         true_violation_probability: its exact violation probability under ``true_costs`` (nan if not given).
         delta: δ.
         multiplier: λ of the final forward step's CCPG at its selected iterate.
-        optimum, relative_gap: NaN (ICRL computes no optimum).
+        optimum: NaN (ICRL computes no optimum).
+        relative_gap: NaN.
         threshold: θ.
         iterations: ICRL iterations (backward + forward steps after the initial forward step).
         wall_time: seconds.

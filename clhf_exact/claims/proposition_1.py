@@ -2,6 +2,7 @@
 :mod:`clhf_exact.counterexample_search`, and their silence where no counterexample can exist.
 
 Where none can exist (argued by hand, then confirmed by the finder):
+
 - trajectory half, every valid trajectory violates: any fitting ĉ has Σ_h ĉ(τ_h) > 0 on every τ, so
   v_ĉ^π > 0 for every π; every trajectory is safe: no policy is unsafe in the true E-CMDP;
 - policy half, one start state, H = 1, deterministic transitions: sign agreement of v_ĉ and v_c on the
