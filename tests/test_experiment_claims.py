@@ -232,3 +232,17 @@ def test_every_row_has_a_perturbation_test_that_exists():
         file, _, name = test.partition("::")
         text = (root / file).read_text()
         assert re.search(rf"^def {re.escape(name)}\(", text, re.MULTILINE), test
+
+
+def test_figure_6_reads_trajectory_counts_and_the_papers_size_decides(no_shipped, tmp_path):
+    small = _learner([0.03, 0.05, 0.04])
+    for run in small["runs"]:
+        run["train_trajectories"] = run.pop("train_steps") // 200
+    large = _learner([-0.03, -0.05, -0.04], train_steps=100_000)
+    large["provenance"]["created"] = "2999-01-01T00:00:00+00:00"  # newer, but not the paper's size
+    _write(no_shipped / "figure6_goal2_23000.json", small)
+    _write(no_shipped / "figure6_goal2_100000.json", large)
+    result = experiments.run_figure_6(CheckConfig(results=()))
+    assert result.verdict == "confirmed"
+    assert "100,000 steps" in result.evidence and "→ refuted" in result.evidence
+    assert set(result.numbers["paired"]) == {"23000", "100000"}

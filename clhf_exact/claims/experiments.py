@@ -377,12 +377,14 @@ def learner_budget(content: Mapping[str, Any], env_id: str) -> dict[str, Any]:
 
 def paired_f1(content: Mapping[str, Any], env_id: str, train_steps: int | None = None) -> dict[int, np.ndarray]:
     """Per-seed F1 differences are paired by seed: ``{train_steps: (n, 2) array of F1 for M = 1, M = 2}`` from the
-    file's per-seed ``runs`` (``env_id``, ``train_steps``, ``seed``, ``heads``, ``f1``)."""
+    file's per-seed ``runs`` (``env_id``, ``seed``, ``heads``, ``f1`` and ``train_steps``, or ``train_trajectories``
+    of the budget's horizon H)."""
+    horizon = content.get("provenance", {}).get("budget", {}).get("horizon", 0)
     table: dict[int, dict[int, dict[int, float]]] = {}
     for run in content.get("runs", []):
         if run.get("env_id") != env_id or not _finite(run.get("f1")):
             continue
-        steps = int(run.get("train_steps", 0))
+        steps = int(run.get("train_steps") or run.get("train_trajectories", 0) * horizon)
         if train_steps is not None and steps != train_steps:
             continue
         table.setdefault(steps, {}).setdefault(int(run["seed"]), {})[int(run["heads"])] = float(run["f1"])
@@ -436,12 +438,16 @@ def run_figure_6(config: CheckConfig) -> ClaimResult:
     minimum = FIGURE_6_MINIMUM
     gathered = gather(minimum, results_folders(config), shipped=config.shipped_evidence,
                       accept=lambda content: bool(paired_f1(content, GOAL2)))
-    decision = decide(gathered, decide_figure_6)
+    # The paper's 23,000 steps decide; a larger training size is shown beside it.
+    decision = decide(gathered, decide_figure_6, prefer=lambda run: minimum.budget(run.content).get("train_steps", 0))
     if decision.decided_by is None:
         return undecided_result(FIGURE_6, FIGURE_6_STATEMENT, decision, minimum, config,
                           "clhf-exact safety-gym run --env goal2 --seeds 10 in the Safety-Gymnasium venv")
     content = decision.decided_by.content
     evidence = f"SafetyPointGoal2 (θ = 10, 40), held-out F1: {_describe_6(content)}"
+    others = [f"{_describe_6(run.content)} → {verdict}" for run, verdict in decision.verdicts[1:]]
+    if others:
+        evidence += "; also " + "; ".join(others)
     details = (
         "Rule (`clhf_exact.claims.experiments.decide_figure_6`): per seed the same train/held-out split and network "
         "seed for M = 1 and M = 2, the difference F1(M = 2) − F1(M = 1); at the smallest training size ≥ 23,000 steps, "
@@ -449,6 +455,7 @@ def run_figure_6(config: CheckConfig) -> ClaimResult:
         "signed-rank p-value is shown beside it. Deviations: a scripted goal-seeking demonstrator instead of PPO. "
         + provenance_paragraph(decision, minimum, config))
     numbers = {"seeds": minimum.budget(content).get("seeds"),
-               "paired": {str(steps): paired_difference(pairs) for steps, pairs in paired_f1(content, GOAL2).items()},
+               "paired": {str(steps): paired_difference(pairs) for run, _ in decision.verdicts
+                          for steps, pairs in paired_f1(run.content, GOAL2).items()},
                "provenance": provenance_numbers(decision, minimum)}
     return ClaimResult(FIGURE_6, FIGURE_6_STATEMENT, decision.verdict, evidence, details, numbers)
