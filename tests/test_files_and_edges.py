@@ -208,7 +208,7 @@ def test_item_5_limits_are_checked_before_any_work(monkeypatch, capsys, tmp_path
         cli.main([*arguments, "--out", str(tmp_path / "out")])
     err = capsys.readouterr().err
     assert exit_info.value.code == 2 and message in err and "Traceback" not in err, err
-    assert cli.non_negative_int(str(2**32 - 1)) == 2**32 - 1 and cli._positive_ints("1000000000") == (10**9,)
+    assert cli.non_negative_int(str(2**32 - 1)) == 2**32 - 1 and cli.comma_positive_ints("1000000000") == (10**9,)
 
 
 # Item 6 ---------------------------------------------------------------------------------------------------------

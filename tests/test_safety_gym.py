@@ -215,6 +215,44 @@ def test_adapter_reset_step_costs_and_horizon():
     assert not env._process.alive
 
 
+def test_worker_slices_split_the_environments_into_disjoint_contiguous_parts():
+    assert sg.worker_slices(5, 2) == [slice(0, 3), slice(3, 5)]
+    assert sg.worker_slices(16, 3) == [slice(0, 6), slice(6, 11), slice(11, 16)]
+    for n, w in ((1, 1), (7, 7), (16, 2), (9, 4)):
+        parts = sg.worker_slices(n, w)
+        assert len(parts) == w and [i for part in parts for i in range(n)[part]] == list(range(n))
+
+
+def test_several_server_workers_give_the_same_numbers_and_keep_errors_in_sync():
+    runs = []
+    for workers in (1, 2, 3):
+        with sg.SafetyGymEnv(FAKE, n_envs=5, horizon=4, python=sys.executable, workers=workers) as env:
+            assert env.workers == workers and len(env._processes) == workers
+            observations = [env.reset(11)]
+            actions = np.linspace(-1, 1, 10).reshape(5, 2)
+            for _ in range(4):
+                step = env.step(actions)
+                observations.append(step.obs)
+            runs.append((np.stack(observations), step.costs, step.reward, dict(step.info)))
+            # An error frame from every server is raised once, and each stream stays in sync.
+            with pytest.raises(sg.ServerError, match="step before reset"):
+                env._request_all([({"type": "make", "env_id": FAKE, "n_envs": 1}, None)] * workers)
+                env._request_all([({"type": "step"}, {"actions": np.zeros((1, 2))})] * workers)
+            assert all(process.request({"type": "hello"})[0]["protocol"] == protocol.PROTOCOL
+                       for process in env._processes)
+        assert not any(process.alive for process in env._processes)
+    for other in runs[1:]:
+        for a, b in zip(runs[0][:3], other[:3]):
+            np.testing.assert_array_equal(a, b)
+        assert runs[0][3].keys() == other[3].keys()
+        for key in runs[0][3]:
+            np.testing.assert_array_equal(runs[0][3][key], other[3][key])
+    with pytest.raises(ValueError, match="^workers: expected an integer >= 1 and <= 2"):
+        sg.SafetyGymEnv(FAKE, n_envs=2, python=sys.executable, workers=3)
+    with sg.SafetyGymEnv(FAKE, n_envs=1, python=sys.executable) as env:
+        assert env.workers == 1
+
+
 @pytest.mark.parametrize("kwargs, message", [
     ({"n_envs": 0}, "n_envs: expected an integer >= 1"), ({"horizon": 0}, "horizon: expected an integer >= 1"),
     ({"seed": -1}, "seed: expected an integer >= 0"), ({"n_envs": 1.5}, "n_envs"), ({"skybox": "no"}, "skybox"),
@@ -606,3 +644,15 @@ def test_safety_gym_without_skybox_is_bit_for_bit_the_same(simulator_python):
             runs.append(sg.rollout(env, controller, 1, seed=5))
     for name in ("observations", "actions", "rewards", "step_costs", "raw_costs"):
         np.testing.assert_array_equal(getattr(runs[0], name), getattr(runs[1], name))
+
+
+@pytest.mark.safety_gym
+def test_safety_gym_numbers_do_not_depend_on_the_server_workers(simulator_python):
+    pools = []
+    for workers in (1, 2):
+        with sg.SafetyGymEnv("SafetyPointGoal1-v0", n_envs=3, horizon=10, python=simulator_python,
+                             workers=workers) as env:
+            controller = experiment.GoalSeekingController(env.obs_slices["goal_lidar"], noise=(0.3, 0.3))
+            pools.append(sg.rollout(env, controller, 3, seed=4))
+    for name in ("observations", "actions", "rewards", "step_costs", "raw_costs", "seeds"):
+        np.testing.assert_array_equal(getattr(pools[0], name), getattr(pools[1], name))

@@ -195,3 +195,160 @@ def test_learned_step_costs_sum_to_the_decision_functions_head_sums():
     stepwise = sum(cost.step_costs(None, data.observations[:, t], data.actions[:, t], data.observations[:, t + 1])
                    for t in range(h))
     np.testing.assert_allclose(stepwise, decision.head_sums(*features.indices(np.arange(k))), atol=1e-10)
+
+
+class _Interrupted(Exception):
+    pass
+
+
+class _StopAfter:
+    """The environment, raising after ``steps`` steps (a run killed in the middle of an iteration)."""
+
+    def __init__(self, env, steps: int):
+        self.env, self.left = env, steps
+
+    def __getattr__(self, name):
+        return getattr(self.env, name)
+
+    def step(self, actions):
+        if self.left == 0:
+            raise _Interrupted
+        self.left -= 1
+        return self.env.step(actions)
+
+
+def _same_history(a, b) -> bool:
+    return all(np.array_equal(getattr(a, name), getattr(b, name), equal_nan=True)
+               for name in set(ccpg.HISTORY_FIELDS) - {"wall_time"})
+
+
+@pytest.mark.parametrize("learned", [False, True])
+def test_an_interrupted_run_resumes_to_exactly_the_uninterrupted_history(tmp_path, learned):
+    config = ccpg.CCPGConfig(**{**TINY.params(), "iterations": 5})
+    make_cost = _learned if learned else (lambda: ccpg.TrueCost(np.array([10, 40])))
+    with sg.SafetyGymEnv(FAKE, n_envs=config.episodes, horizon=config.horizon, python=sys.executable) as env:
+        whole = ccpg.train_ccpg(env, make_cost(), config, 3)
+        path = tmp_path / "run.pt"
+        # Killed in iteration 3 (after 2 iterations and 4 steps): the checkpoint holds 2 iterations.
+        with pytest.raises(_Interrupted):
+            ccpg.train_ccpg(_StopAfter(env, 2 * config.horizon + 4), make_cost(), config, 3, checkpoint=path)
+        assert ccpg.read_checkpoint(path)["iterations"] == 2
+        assert len(ccpg.checkpoint_history(ccpg.read_checkpoint(path))) == 2
+    # Resumed in a fresh simulator (a new process, as after a crash), with another number of server workers.
+    with sg.SafetyGymEnv(FAKE, n_envs=config.episodes, horizon=config.horizon, python=sys.executable,
+                         workers=3) as env:
+        resumed = ccpg.train_ccpg(env, make_cost(), config, 3, checkpoint=path)
+        assert _same_history(whole, resumed) and len(resumed) == 5
+        assert ccpg.read_checkpoint(path)["iterations"] == 5
+        # The test can fail: a checkpoint whose random streams are not restored continues differently.
+        import torch
+
+        content = ccpg.read_checkpoint(path)  # the networks and streams after 5 iterations, the records of 2
+        content["iterations"] = 2
+        content["records"] = {name: values[:2] for name, values in content["records"].items()}
+        torch.save(content, tmp_path / "wrong.pt")
+        assert not _same_history(whole, ccpg.train_ccpg(env, make_cost(), config, 3, checkpoint=tmp_path / "wrong.pt"))
+
+
+def test_a_checkpoint_of_another_run_is_refused(tmp_path, fake_env):
+    path = tmp_path / "run.pt"
+    cost = ccpg.TrueCost(fake_env.thresholds)
+    ccpg.train_ccpg(fake_env, cost, TINY, 0, checkpoint=path)
+    with pytest.raises(ValueError, match=r"^checkpoint: .* belongs to another run \(differs in \['seed'\]\)"):
+        ccpg.train_ccpg(fake_env, cost, TINY, 1, checkpoint=path)
+    with pytest.raises(ValueError, match="differs in"):
+        ccpg.train_ccpg(fake_env, cost, ccpg.CCPGConfig(**{**TINY.params(), "gae": 0.9}), 0, checkpoint=path)
+    with pytest.raises(ValueError, match="more than config.iterations = 1"):
+        ccpg.train_ccpg(fake_env, cost, ccpg.CCPGConfig(**{**TINY.params(), "iterations": 1}), 0, checkpoint=path)
+    learned = tmp_path / "learned.pt"
+    ccpg.train_ccpg(fake_env, _learned(seed=3), TINY, 0, checkpoint=learned)
+    with pytest.raises(ValueError, match="another learned cost"):
+        ccpg.train_ccpg(fake_env, _learned(seed=4), TINY, 0, checkpoint=learned)
+    other = _learned(seed=4)
+    other.load_state(ccpg.read_checkpoint(learned)["cost_state"])
+    assert len(ccpg.train_ccpg(fake_env, other, TINY, 0, checkpoint=learned)) == TINY.iterations
+    (tmp_path / "bad.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="^checkpoint: .* is not a readable checkpoint"):
+        ccpg.read_checkpoint(tmp_path / "bad.pt")
+
+
+def test_histories_do_not_depend_on_the_number_of_server_workers():
+    histories = []
+    for workers in (1, 2, 3):
+        with sg.SafetyGymEnv(FAKE, n_envs=TINY.episodes, horizon=TINY.horizon, python=sys.executable,
+                             workers=workers) as env:
+            assert env.workers == workers
+            histories.append(ccpg.train_ccpg(env, ccpg.TrueCost(env.thresholds), TINY, 5))
+    assert _same_history(histories[0], histories[1]) and _same_history(histories[0], histories[2])
+
+
+@pytest.mark.parametrize("cost", ["true", "learned"])
+def test_sweep_points_resume_from_their_checkpoints(tmp_path, cost):
+    kwargs = {"cost": cost, "seed": 2, "env_id": FAKE, "python": sys.executable, "data_dir": str(tmp_path / "data"),
+              "checkpoint_dir": str(tmp_path / "checkpoints")}
+    short = ccpg.ccpg_point(**kwargs, **TINY.params())
+    path = ccpg.checkpoint_path(tmp_path / "checkpoints", FAKE, cost, 2)
+    assert ccpg.read_checkpoint(path)["iterations"] == TINY.iterations
+    longer = ccpg.CCPGConfig(**{**TINY.params(), "iterations": 4})
+    extended = ccpg.ccpg_point(**kwargs, **longer.params())
+    whole = ccpg.ccpg_point(**{**kwargs, "checkpoint_dir": None}, **longer.params())
+    for key in whole:
+        if key.startswith("history_") and "wall_time" not in key:
+            assert extended[key] == whole[key] or (math.isnan(extended[key]) and math.isnan(whole[key])), key
+    assert short["history_return_mean_00001"] == whole["history_return_mean_00001"]
+    assert extended["learner_f1"] == whole["learner_f1"] or cost == "true"
+
+
+def test_results_carry_provenance_and_a_partial_experiment_is_reported(tmp_path):
+    from clhf_exact.claims.experiments import ccpg_budget, figure_5_numbers
+    from clhf_exact.experiments.provenance import check_provenance
+
+    out = tmp_path / "out"
+    kwargs = {"costs": ("learned", "true"), "seeds": 2, "env_id": FAKE, "data_dir": tmp_path / "data",
+              "python": sys.executable, "backend": "serial", "progress": False}
+    # Seed 0 of each cost finishes; seed 1 is stopped after one iteration (its checkpoint stays), as if killed.
+    report = figure5.run_experiment(TINY, out, **{**kwargs, "seeds": [0]})
+    for cost in ("learned", "true"):
+        ccpg.ccpg_point(cost=cost, seed=1, env_id=FAKE, data_dir=str(tmp_path / "data"), python=sys.executable,
+                        checkpoint_dir=str(out / "checkpoints"), **{**TINY.params(), "iterations": 1})
+    report = figure5.write_outputs(TINY, out, costs=kwargs["costs"], seeds=2, env_id=FAKE)
+    content = json.loads(report.json.read_text())
+    record = check_provenance(content, str(report.json))
+    assert record["kind"] == "safety-gym-ccpg" and record["smoke"] is False
+    budget = record["budget"]
+    assert (budget["env_steps_per_run"], budget["iterations"], budget["episodes_per_iteration"], budget["horizon"]) \
+        == (TINY.env_steps, 2, 3, 6)
+    assert (budget["seeds_learned"], budget["seeds_true"], budget["partial"]) == (1, 1, True)
+    assert budget["iterations_done_learned"] == {"0": 2, "1": 1}
+    runs = {(run["cost"], run["seed"]): run for run in content["runs"]}
+    assert runs["learned", 0]["finished"] and not runs["learned", 1]["finished"]
+    assert len(runs["true", 1]["violation"]) == 1 and len(runs["true", 0]["multiplier"]) == 2
+    assert "f1" in runs["learned", 1] and "f1" not in runs["true", 0]
+    assert ccpg_budget(content)["seeds_learned"] == 1 and figure_5_numbers(content)["learned"]["seeds"] == 1
+    assert "PARTIAL" in report.markdown.read_text() and "1 of 2 (in progress)" in report.markdown.read_text()
+    assert report.figure.exists()
+    # Finishing the runs (a rerun resumes from the checkpoints) makes the experiment whole.
+    whole = figure5.run_experiment(TINY, out, **kwargs)
+    assert len(whole.sweep.reused) == 2 and len(whole.sweep.computed) == 2
+    budget = json.loads(whole.json.read_text())["provenance"]["budget"]
+    assert (budget["seeds_learned"], budget["seeds_true"], budget["partial"]) == (2, 2, False)
+    fresh = figure5.run_experiment(TINY, tmp_path / "fresh", **kwargs)
+    for run, again in zip(whole.results.runs, fresh.results.runs):
+        assert (run.cost, run.seed) == (again.cost, again.seed) and _same_history(run.history, again.history)
+
+
+def test_report_only_and_figure_options_on_the_command_line(tmp_path):
+    from clhf_exact.cli import build_parser, figure_options
+
+    out = tmp_path / "out"
+    figure5.run_experiment(TINY, out, costs=("true",), seeds=1, env_id=FAKE, python=sys.executable,
+                           backend="serial", progress=False)
+    (out / "results.json").unlink()
+    args = build_parser().parse_args(["safety-gym", "ccpg", "--report-only", "--out", str(out), "--cost", "true",
+                                      "--seeds", "1", "--format", "svg", "--dpi", "50", "--workers", "1"])
+    assert args.report_only and args.handler is figure5._run_ccpg and args.workers == 1
+    report = figure5.write_outputs(TINY, out, costs=("true",), seeds=1, env_id=FAKE, figure=figure_options(args))
+    assert report.figure.suffix == ".svg" and report.figure.exists() and (out / "results.json").exists()
+    assert len(report.results.runs) == 1 and report.results.runs[0].finished
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["safety-gym", "ccpg", "--dpi", "0"])

@@ -6,9 +6,9 @@ import argparse
 import os
 from pathlib import Path
 
+from clhf_exact._arguments import non_negative_int, output_folder
 from clhf_exact.claims.base import CheckConfig
 from clhf_exact.claims.report import run_claim
-from clhf_exact.cli import non_negative_int, output_folder
 
 
 def main(claim: str) -> None:

@@ -265,7 +265,16 @@ class SimulatorProcess:
 
     def request(self, header: dict, arrays: dict | None = None) -> tuple[dict, dict]:
         """Send a request, return the ``ok`` reply's ``(header, arrays)``; an ``error`` reply raises :class:`ServerError`."""
-        reply, out = self.exchange(protocol.encode_frame(header, arrays))
+        self.send(header, arrays)
+        return self.receive()
+
+    def send(self, header: dict, arrays: dict | None = None) -> None:
+        """Send a request without waiting for its reply (:meth:`receive` reads it): lets several servers work at once."""
+        self._write(protocol.encode_frame(header, arrays))
+
+    def receive(self) -> tuple[dict, dict]:
+        """The reply to the oldest request sent and not yet answered, as :meth:`request` returns it."""
+        reply, out = self._read_reply()
         if reply.get("type") == "error":
             raise ServerError(reply.get("error", "Error"), reply.get("message", ""), reply.get("traceback", ""))
         if reply.get("type") != "ok":
@@ -274,6 +283,10 @@ class SimulatorProcess:
 
     def exchange(self, data: bytes) -> tuple[dict, dict]:
         """Send raw bytes (one frame, or a malformed one), return the reply's ``(header, arrays)`` as it came."""
+        self._write(data)
+        return self._read_reply()
+
+    def _write(self, data: bytes) -> None:
         if not self.alive:
             raise self._died("is not running")
         try:
@@ -281,6 +294,8 @@ class SimulatorProcess:
             self._process.stdin.flush()
         except (BrokenPipeError, OSError):
             raise self._died("stopped reading") from None
+
+    def _read_reply(self) -> tuple[dict, dict]:
         prefix = self._read_exactly(protocol._PREFIX.size)
         header_size, payload_size = protocol._PREFIX.unpack(prefix)
         if header_size > protocol.MAX_HEADER_BYTES or payload_size > protocol.MAX_PAYLOAD_BYTES:
@@ -433,13 +448,30 @@ def env_seeds(seed: int, n: int) -> list[int]:
     return [int(value) for value in np.random.SeedSequence(int(seed)).generate_state(n)]
 
 
+#: Server processes of a :class:`SafetyGymEnv` by default: one per core of the 2-core machines this runs on (the
+#: simulator steps on one core per process; ``benchmarks/safety_gym_throughput.py`` measures the gain).
+DEFAULT_WORKERS = 2
+
+
+def worker_slices(n_envs: int, workers: int) -> list[slice]:
+    """The environments of each server process: ``workers`` contiguous, disjoint slices of ``range(n_envs)``, sizes
+    differing by at most one (the first ones larger)."""
+    base, extra = divmod(n_envs, workers)
+    slices, start = [], 0
+    for w in range(workers):
+        stop = start + base + (w < extra)
+        slices.append(slice(start, stop))
+        start = stop
+    return slices
+
+
 class SafetyGymEnv:
     """``n_envs`` Safety-Gymnasium environments in the simulator's interpreter, stepped in lock-step.
 
     Args:
         env_id: e.g. ``"SafetyPointGoal1-v0"``, ``"SafetyPointGoal2-v0"``.
         n_envs: number of environments, at most ``MAX_ENVS`` = 256 of the server (stepped one after the other
-            inside the server; batching saves round trips).
+            inside each server process; batching saves round trips).
         seed: seeds the resets that are not given a seed (``reset()``): the k-th such reset uses seed
             ``default_rng(seed).integers(2**31)`` drawn k times.
         horizon: H; every episode is truncated after H steps (Section 6.2: 200).
@@ -449,12 +481,16 @@ class SafetyGymEnv:
             makes every reset take 7-14 s instead of 0.1 s, and nothing but rendering depends on it
             (:func:`~clhf_exact.envs._safety_gym_server.set_skybox`).
         timeout: seconds to wait for any reply.
+        workers: server processes W (default ``min(DEFAULT_WORKERS, n_envs)``), each stepping the disjoint slice
+            :func:`worker_slices` of the environments; a step or reset is sent to all of them before any reply is
+            read, so they simulate in parallel. Every environment is reset with its own seed and never shares
+            state with another, so the numbers do not depend on W (tested).
 
     Use as a context manager, or call :meth:`close`.
     """
 
     def __init__(self, env_id: str, n_envs: int = 1, seed: int = 0, horizon: int = DEFAULT_HORIZON, python=None,
-                 *, constraints=None, skybox: bool = False, timeout: float | None = 600.0):
+                 *, constraints=None, skybox: bool = False, timeout: float | None = 600.0, workers: int | None = None):
         if not isinstance(env_id, str) or not env_id:
             raise ValueError(f"env_id: expected an environment id such as 'SafetyPointGoal1-v0', got {env_id!r}")
         self.env_id = env_id
@@ -467,23 +503,50 @@ class SafetyGymEnv:
         if not isinstance(skybox, bool):
             raise ValueError(f"skybox: expected True or False, got {skybox!r}")
         self.skybox = skybox
-        self._process = SimulatorProcess(python, timeout=timeout)
+        self.workers = min(DEFAULT_WORKERS, self.n_envs) if workers is None else check_positive_int(
+            "workers", workers, 1, self.n_envs)
+        self._slices = worker_slices(self.n_envs, self.workers)
+        self._processes: list[SimulatorProcess] = []
         try:
-            hello, _ = self._process.request({"type": "hello"})
-            if hello.get("protocol") != protocol.PROTOCOL:
-                raise protocol.ProtocolError(f"server speaks protocol {hello.get('protocol')}, expected "
-                                             f"{protocol.PROTOCOL}")
-            self.versions = {key: hello.get(key) for key in ("python", "numpy", "safety_gymnasium")}
-            spec, _ = self._process.request({"type": "make", "env_id": env_id, "n_envs": self.n_envs,
-                                             "skybox": self.skybox})
+            for _ in range(self.workers):
+                self._processes.append(SimulatorProcess(python, timeout=timeout))
+            hellos = self._request_all([({"type": "hello"}, None)] * self.workers)
+            for hello, _ in hellos:
+                if hello.get("protocol") != protocol.PROTOCOL:
+                    raise protocol.ProtocolError(f"server speaks protocol {hello.get('protocol')}, expected "
+                                                 f"{protocol.PROTOCOL}")
+            self.versions = {key: hellos[0][0].get(key) for key in ("python", "numpy", "safety_gymnasium")}
+            specs = self._request_all([({"type": "make", "env_id": env_id, "n_envs": part.stop - part.start,
+                                         "skybox": self.skybox}, None) for part in self._slices])
         except BaseException:
-            self._process.close()
+            self.close()
             raise
+        spec = specs[0][0]
         self.obs_dim, self.act_dim = int(spec["obs_dim"]), int(spec["act_dim"])
         self.action_low, self.action_high = np.array(spec["action_low"]), np.array(spec["action_high"])
         self.obs_slices = {name: slice(start, stop) for name, start, stop in spec["obs_slices"]}
         self.t = None
         self._done = None
+
+    @property
+    def _process(self) -> SimulatorProcess:
+        """The first server process (the only one when W = 1)."""
+        return self._processes[0]
+
+    def _request_all(self, requests) -> list[tuple[dict, dict]]:
+        """Send request w to server w, all before reading any reply; the replies in order. Every reply is read
+        before an error reply is raised (as :class:`ServerError`), so that every stream stays in sync."""
+        for process, (header, arrays) in zip(self._processes, requests):
+            process.send(header, arrays)
+        replies, error = [], None
+        for process in self._processes:
+            try:
+                replies.append(process.receive())
+            except ServerError as failure:
+                error = error or failure
+        if error is not None:
+            raise error
+        return replies
 
     @property
     def n_constraints(self) -> int:
@@ -511,10 +574,10 @@ class SafetyGymEnv:
                 raise ValueError(f"seed: expected None, an integer >= 0 or {self.n_envs} of them, got {seed!r}") from None
             if len(seeds) != self.n_envs:
                 raise ValueError(f"seed: expected {self.n_envs} seeds (one per environment), got {len(seeds)}")
-        _, out = self._process.request({"type": "reset", "seeds": seeds})
+        replies = self._request_all([({"type": "reset", "seeds": seeds[part]}, None) for part in self._slices])
         self.t = 0
         self._done = np.zeros(self.n_envs, dtype=bool)
-        return out["obs"]
+        return replies[0][1]["obs"] if self.workers == 1 else np.concatenate([out["obs"] for _, out in replies])
 
     def step(self, actions) -> Step:
         """Step every environment with ``actions (n_envs, act_dim)`` (finite; the simulator clips them to its box).
@@ -534,8 +597,19 @@ class SafetyGymEnv:
             raise ValueError(f"actions: expected shape ({self.n_envs}, {self.act_dim}), got {actions.shape}")
         if not np.all(np.isfinite(actions)):
             raise ValueError("actions: expected finite values, got inf or nan")
-        reply, out = self._process.request({"type": "step"}, {"actions": actions})
-        raw = {key: out[key] for key in reply["cost_keys"]}
+        replies = self._request_all([({"type": "step"}, {"actions": actions[part]}) for part in self._slices])
+        if self.workers == 1:
+            reply, out = replies[0]
+            keys = reply["cost_keys"]
+        else:
+            # A key some server's environments lack is 0 there, as the server itself does for its environments.
+            keys = sorted({key for reply, _ in replies for key in reply["cost_keys"]})
+            out = {name: np.concatenate([part[name] for _, part in replies])
+                   for name in ("obs", "reward", "cost", "terminated", "truncated")}
+            for key in keys:
+                out[key] = np.concatenate([part[key] if key in part else np.zeros(len(part["reward"]))
+                                           for _, part in replies])
+        raw = {key: out[key] for key in keys}
         costs = step_costs_from_info(raw, self.constraints)
         self.t += 1
         truncated = out["truncated"] | (self.t >= self.horizon)
@@ -543,8 +617,9 @@ class SafetyGymEnv:
         return Step(out["obs"], out["reward"], costs, out["terminated"], truncated, dict(raw, cost=out["cost"]))
 
     def close(self) -> None:
-        """Stop the server (idempotent)."""
-        self._process.close()
+        """Stop the servers (idempotent)."""
+        for process in self._processes:
+            process.close()
 
     def __enter__(self):
         return self
@@ -743,6 +818,7 @@ def rollout(env: SafetyGymEnv, controller, n_trajectories: int, *, seed: int = 0
 __all__ = [
     "CONSTRAINTS",
     "DEFAULT_HORIZON",
+    "DEFAULT_WORKERS",
     "DEFAULT_VENV",
     "PYTHON_ENV_VAR",
     "SETUP_COMMAND",
@@ -762,4 +838,5 @@ __all__ = [
     "step_costs_from_info",
     "violation_counts",
     "violation_labels",
+    "worker_slices",
 ]

@@ -6,12 +6,17 @@ Pipeline, per environment (SafetyPointGoal1-v0 with M = 1; SafetyPointGoal2-v0 w
    (:class:`~clhf_exact.envs.safety_gym.SafetyGymEnv`, its own Python 3.10 process) driven by
    :class:`GoalSeekingController`, labelled with the true costs (y = +1 iff some constraint's count of cost steps
    exceeds θ_n; :data:`~clhf_exact.envs.safety_gym.CONSTRAINTS`). The paper's demonstrator is "an RL agent trained
-   by PPO to maximize returns without any constraints" and Section 6.2 uses 23,000 expert steps; training PPO on
-   SafetyPointGoal is beyond these machines (two shared cores), so a scripted return-seeking controller that,
-   like that agent, ignores the costs stands in for it. The pool is saved (``data_<env>.npz``) and reused by a rerun
-   with the same settings.
+   by PPO to maximize returns without any constraints" and Section 6.2 uses 23,000 expert steps; a scripted
+   return-seeking controller that, like that agent, ignores the costs stands in for it (the cost of the PPO
+   demonstrator: below). The pool is saved (``data_<env>.npz``) and reused, or extended, by a rerun with the same
+   settings.
 2. **Splits**: per seed s, a random permutation (``default_rng([data_seed, s])``) of the pool; the first
-   ``train_trajectories`` (115 = 23,000 steps, the paper's budget) train, the rest are held out.
+   ``train_trajectories`` (115 = 23,000 steps, the paper's budget; 500 = 100,000 steps) train, the rest are held
+   out. Seeds differ in split and network initialisation; M = 1 and M = 2 share both within a seed, so
+   F1(M = 2) − F1(M = 1) is a paired difference (:func:`paired_difference`). Two seeds' training sets share
+   ``train_trajectories / trajectories`` of their trajectories on average (:func:`split_overlap`, in the summary):
+   29% for 115 of a pool of 400 (19% of 600), but 83% for 500 of 600, so at 100,000 steps the seeds' training sets
+   necessarily overlap and are far from independent.
 3. **Cost learner**: the decision function of Section 4.1, d_w(τ) = max_m Σ_h ĉ_{w,m}(s_h, a_h, s_{h+1}), with the
    paper's network (:class:`~clhf_exact.decision.NeuralDecisionFunction`: three linear layers, batch norm and ReLU
    between them, sigmoid output scaled to ĉ ∈ [−1, 1]) on per-step features (s_h, a_h, s_{h+1}) — observation,
@@ -23,13 +28,29 @@ Pipeline, per environment (SafetyPointGoal1-v0 with M = 1; SafetyPointGoal2-v0 w
 4. **Metrics**: F1, recall, precision and accuracy of the trajectory-level prediction I(d_w(τ) > 0) against the true
    I(ν(τ) > 0) on the held-out trajectories (:func:`~clhf_exact.metrics.classification_metrics`), per-constraint
    recall (among held-out trajectories violating constraint n), and the correlation of each head's Σ_h ĉ_m with each
-   true count; mean ± standard error over seeds.
+   true count; mean ± standard error over seeds, and per environment with M = 1 and 2 the paired difference of F1
+   (mean, standard error, 95% t-interval, paired t-test, Wilcoxon signed-rank and sign-test p-values).
+
+**The PPO demonstrator, not trained here (issue 20, item 5).** Unconstrained PPO on SafetyPointGoal is usually
+trained for 10^7 environment steps (Ray et al. 2019's Safety Gym benchmark; the SafePO and OmniSafe defaults). The
+scripted controller's mean return per H = 200 steps is 3.6 on Goal1 and 3.3 on Goal2 (pools of 400 and 600); our own
+PPO (CCPG with the true cost, :mod:`~clhf_exact.experiments.safety_gym_ccpg`, so penalised by λ) was at 1.7 after
+64,000 steps and still rising. Measured on these 2 shared cores (``benchmarks/results/safety_gym_throughput.json``,
+two server workers): the CCPG/PPO rollout end to end at 191 steps/s under the day's load of 6–11, 749 steps/s implied
+by its CPU seconds on a quiet machine; the scripted collection here ran at 40–155 steps/s under that load, niced.
+Training to the scripted controller's return would take 10^6 steps at the very least (0.4 h at 749 steps/s, 1.5 h
+at 191) and 10^7 at the usual budget (3.7 h quiet, 14.5 h loaded), PPO's updates (~6% more, the same benchmark) not
+counted. Only the optimistic 10^6 steps on a quiet machine fit under 1 h of CPU, and nothing measured here shows
+that 10^6 suffice, so it has not been started (it needs the lead's go-ahead); the shipped results are the scripted
+controller's.
 
 :func:`run_experiment` writes ``results.json``, ``summary.md`` and ``figure.png`` to the output folder;
-``clhf-exact safety-gym run`` (or ``python -m clhf_exact.experiments.safety_gym run``) is its command line and
+``clhf-exact safety-gym run`` (or ``python -m clhf_exact.experiments.safety_gym run``, ``--format``/``--dpi`` for
+the figures) is its command line and
 ``... setup`` creates the simulator's venv (:func:`~clhf_exact.envs.safety_gym.setup_environment`).
-(About 630 lines: the ``setup`` and ``run`` commands stay here so that ``python -m clhf_exact.experiments.safety_gym
-setup``, the command the README and the simulator's setup hint name, keeps working; CCPG is in its own modules.)
+(About 840 lines: the ``setup`` and ``run`` commands stay here so that ``python -m clhf_exact.experiments.safety_gym
+setup``, the command the README and the simulator's setup hint name, keeps working, and Figure 6's paired statistic
+and figure stay with the per-seed results they read; CCPG is in its own modules.)
 """
 
 from __future__ import annotations
@@ -47,7 +68,7 @@ from pathlib import Path
 
 import numpy as np
 
-from clhf_exact._files import atomic_write_text
+from clhf_exact._files import atomic_write_json, atomic_write_text
 from clhf_exact._validation import check_positive_int
 from clhf_exact.envs.safety_gym import (
     CONSTRAINTS,
@@ -58,6 +79,7 @@ from clhf_exact.envs.safety_gym import (
     rollout,
     setup_environment,
 )
+from clhf_exact.experiments.provenance import provenance
 from clhf_exact.experiments.reporting import (
     FigureOptions,
     cell,
@@ -155,7 +177,8 @@ class LearnerConfig:
         trajectories: K, the pool of demonstrations per environment (train + held out).
         train_trajectories: trajectories per training split (115·200 = 23,000 steps, Section 6.2's budget).
         horizon: H (Section 6.2: 200).
-        seeds: number of seeds 0..seeds−1 (split and network initialisation; the pool is shared).
+        seeds: number of seeds 0..seeds−1 (split and network initialisation; the pool is shared; M = 1 and M = 2
+            share each seed's split, so their per-seed F1 are paired).
         data_seed: seed of the pool (environment resets and controller noise) and of the splits.
         n_envs: environments per simulator batch.
         noise: range of the controller's per-trajectory noise level σ.
@@ -168,7 +191,7 @@ class LearnerConfig:
     trajectories: int = 200
     train_trajectories: int = 115
     horizon: int = 200
-    seeds: int = 5
+    seeds: int = 10
     data_seed: int = 0
     n_envs: int = 8
     noise: tuple = (0.0, 0.5)
@@ -427,11 +450,117 @@ def summarise(runs: list[dict]) -> list[dict]:
     return rows
 
 
+def per_seed(runs: list[dict], metrics=("f1", "recall", "train_f1")) -> dict:
+    """Per environment, the seeds and each metric per seed and M: ``{env_id: {"seeds": [s...], "f1": {"1": [...],
+    "2": [...]}, ...}}`` (lists in the order of ``seeds``; NaN where a seed lacks that M)."""
+    table: dict = {}
+    for env_id in dict.fromkeys(run["env_id"] for run in runs):
+        group = [run for run in runs if run["env_id"] == env_id]
+        seeds = sorted({run["seed"] for run in group})
+        heads = sorted({run["heads"] for run in group})
+        by = {(run["seed"], run["heads"]): run for run in group}
+        table[env_id] = {"seeds": seeds, "heads": heads, **{
+            metric: {str(m): [by[(s, m)].get(metric, math.nan) if (s, m) in by else math.nan for s in seeds]
+                     for m in heads} for metric in metrics}}
+    return table
+
+
+def paired_difference(first, second, *, confidence: float = 0.95) -> dict:
+    """The paired difference d_s = ``second``[s] − ``first``[s] over seeds s (e.g. F1 of M = 2 minus M = 1 on one
+    split per seed), vectors ``(n,)``; pairs with a non-finite member are left out.
+
+    Returns ``n``, ``mean``, ``sd`` (ddof 1), ``se`` = sd/√n, the t-interval ``ci_low``, ``ci_high`` at
+    ``confidence`` (mean ± t_{n−1} · se), ``t_p`` (paired t-test), ``wilcoxon_p`` (two-sided Wilcoxon signed-rank,
+    zero differences dropped) and ``sign_test_p`` (two-sided binomial test of the signs, zeros dropped), the counts
+    ``positive``/``negative``/``zero`` and the ``values``. Statistics that need more pairs (n < 2, or no non-zero
+    difference for the rank tests) are NaN.
+    """
+    from scipy import stats
+
+    first, second = np.asarray(first, dtype=np.float64), np.asarray(second, dtype=np.float64)
+    if first.ndim != 1 or first.shape != second.shape:
+        raise ValueError(f"first, second: expected two vectors (n,) of the same length, got shapes {first.shape} and "
+                         f"{second.shape}")
+    if not (isinstance(confidence, float) and 0 < confidence < 1):
+        raise ValueError(f"confidence: expected a float in (0, 1), got {confidence!r}")
+    keep = np.isfinite(first) & np.isfinite(second)
+    d = second[keep] - first[keep]
+    n = len(d)
+    out = {"n": n, "confidence": confidence, "mean": float(d.mean()) if n else math.nan, "sd": math.nan,
+           "se": math.nan, "ci_low": math.nan, "ci_high": math.nan, "t_p": math.nan, "wilcoxon_p": math.nan,
+           "sign_test_p": math.nan, "positive": int((d > 0).sum()), "negative": int((d < 0).sum()),
+           "zero": int((d == 0).sum()), "values": d.tolist()}
+    if n >= 2:
+        sd = float(d.std(ddof=1))
+        se = sd / math.sqrt(n)
+        half = float(stats.t.ppf(0.5 + confidence / 2, n - 1)) * se
+        out.update(sd=sd, se=se, ci_low=out["mean"] - half, ci_high=out["mean"] + half)
+        if se > 0:
+            out["t_p"] = float(stats.ttest_1samp(d, 0.0).pvalue)
+    nonzero = out["positive"] + out["negative"]
+    if nonzero:
+        out["sign_test_p"] = float(stats.binomtest(out["positive"], nonzero, 0.5).pvalue)
+        out["wilcoxon_p"] = float(stats.wilcoxon(d[d != 0]).pvalue)
+    return out
+
+
+def paired_differences(table: dict, metric: str = "f1") -> dict:
+    """Per environment with M = 1 and M = 2 in :func:`per_seed`'s ``table``: :func:`paired_difference` of ``metric``,
+    M = 2 minus M = 1, with the seeds it pairs."""
+    out = {}
+    for env_id, entry in table.items():
+        if {"1", "2"} <= set(entry[metric]):
+            out[env_id] = {"metric": metric, "difference": "M=2 - M=1", "seeds": entry["seeds"],
+                           **paired_difference(entry[metric]["1"], entry[metric]["2"])}
+    return out
+
+
+def split_overlap(n_trajectories: int, n_train: int, data_seed: int, seeds: int) -> dict:
+    """How much the seeds' training sets (:func:`split`) share: the mean and largest fraction |T_s ∩ T_s'| / |T|
+    over pairs of seeds, against the fraction ``n_train / n_trajectories`` two random subsets share on average."""
+    sets = [split(n_trajectories, n_train, data_seed, seed)[0] for seed in range(seeds)]
+    shared = [len(np.intersect1d(a, b)) / n_train for i, a in enumerate(sets) for b in sets[i + 1:]]
+    return {"pool_trajectories": n_trajectories, "train_trajectories": n_train, "seeds": seeds,
+            "expected": n_train / n_trajectories, "mean": float(np.mean(shared)) if shared else math.nan,
+            "max": float(np.max(shared)) if shared else math.nan}
+
+
+#: Above this mean shared fraction the seeds' training sets are said to overlap heavily (summary and command output).
+HEAVY_OVERLAP = 0.5
+
+
+def learner_budget(config: LearnerConfig, envs) -> dict:
+    """The ``budget`` of the results' provenance: the shared numbers, and per environment the pool size, training
+    trajectories and steps (× H), held-out trajectories, seeds, heads (the M values), horizon and epochs."""
+    heldout = config.trajectories - config.train_trajectories
+    shared = {"seeds": config.seeds, "horizon": config.horizon, "epochs": config.epochs,
+              "pool_trajectories": config.trajectories, "train_trajectories": config.train_trajectories,
+              "train_steps": config.train_trajectories * config.horizon, "heldout_trajectories": heldout}
+    return {"demonstrator": GoalSeekingController.__name__, **shared,
+            "environments": {env_id: {**shared, "heads": list(HEADS[env_id])} for env_id in envs}}
+
+
 def _cell(row: dict, metric: str) -> str:
     return cell(row.get(f"{metric}_mean", math.nan), row.get(f"{metric}_se", math.nan))
 
 
-def summary_markdown(rows: list[dict], datasets: dict, config: LearnerConfig) -> str:
+def _p(value: float) -> str:
+    return "n/a" if not math.isfinite(value) else f"{value:.3g}"
+
+
+def overlap_sentence(overlap: dict, config: LearnerConfig) -> str:
+    """One sentence on how much the seeds' training sets share (:func:`split_overlap`)."""
+    text = (f"Training sets: {config.train_trajectories} of a pool of {config.trajectories} per seed; two seeds' sets "
+            f"share {overlap['mean']:.0%} of their trajectories on average (at most {overlap['max']:.0%}; random "
+            f"subsets share {overlap['expected']:.0%}).")
+    if overlap["mean"] > HEAVY_OVERLAP:
+        text += (" They overlap heavily, necessarily at this pool size, so the seeds are not independent samples of "
+                 "training sets: the standard errors reflect the splits' and initialisations' variation on one pool.")
+    return text
+
+
+def summary_markdown(rows: list[dict], datasets: dict, config: LearnerConfig, paired: dict | None = None,
+                     overlap: dict | None = None) -> str:
     lines = ["# Safety-Gymnasium: cost learning from trajectory feedback (Sections 6.2–6.3)", "",
              f"Held-out trajectory-level violation prediction I(d_w(τ) > 0) vs the true I(ν(τ) > 0); mean ± standard "
              f"error over {config.seeds} seeds (split + network initialisation; one demonstration pool per "
@@ -446,6 +575,18 @@ def summary_markdown(rows: list[dict], datasets: dict, config: LearnerConfig) ->
         per = ", ".join(f"{name} {_cell(row, 'recall_' + name)}" for name in names)
         lines.append(f"| {row['env_id']} | {row['heads']} | {_cell(row, 'f1')} | {_cell(row, 'recall')} | "
                      f"{_cell(row, 'precision')} | {_cell(row, 'accuracy')} | {_cell(row, 'train_f1')} | {per} |")
+    if paired:
+        lines += ["", "## Paired difference F1(M = 2) − F1(M = 1) (Figure 6)", "",
+                  "Per seed one split and one pair of fits, so the difference is paired; 95% t-interval, two-sided "
+                  "p-values of the paired t-test, the Wilcoxon signed-rank test and the sign test.", "",
+                  "| environment | seeds | mean ± SE | 95% interval | M = 2 better / worse / tied | t p | Wilcoxon p | "
+                  "sign p |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+        for env_id, d in paired.items():
+            lines.append(f"| {env_id} | {d['n']} | {cell(d['mean'], d['se'])} | [{d['ci_low']:.3f}, "
+                         f"{d['ci_high']:.3f}] | {d['positive']} / {d['negative']} / {d['zero']} | {_p(d['t_p'])} | "
+                         f"{_p(d['wilcoxon_p'])} | {_p(d['sign_test_p'])} |")
+    if overlap:
+        lines += ["", overlap_sentence(overlap, config)]
     lines += ["", "## Demonstration pools", ""]
     for env_id, info in datasets.items():
         summary, meta = info["summary"], info["collection"]
@@ -458,8 +599,8 @@ def summary_markdown(rows: list[dict], datasets: dict, config: LearnerConfig) ->
                      f"the cached pool ({meta.get('trajectories', summary['trajectories'])} trajectories, of which "
                      f"these are the first) took {meta['seconds']:.0f} s to collect ({meta['steps_per_second']:.0f} "
                      f"steps/s)" + (", reused" if meta.get("reused") else "") + ".")
-    lines += ["", f"Demonstrator: {GoalSeekingController.__name__} (scripted; the paper's unconstrained PPO agent is "
-              "beyond this machine's budget). Configuration: "
+    lines += ["", f"Demonstrator: {GoalSeekingController.__name__} (scripted; the paper's unconstrained PPO agent, "
+              "~10^6–10^7 simulator steps, 1–13 h on these 2 cores, is not trained: module docstring). Configuration: "
               + ", ".join(f"{k} = {v}" for k, v in config.params().items()) + "."]
     return "\n".join(lines) + "\n"
 
@@ -495,6 +636,46 @@ def plot_results(rows: list[dict], runs: list[dict], path, options: FigureOption
         return save_figure(fig, path, options)
 
 
+def plot_paired(table: dict, paired: dict, path, options: FigureOptions | None = None) -> Path:
+    """Figure 6 paired: per environment with M = 1 and M = 2, each seed's held-out F1 for M = 1 and M = 2 joined by a
+    line (left), and the differences F1(M = 2) − F1(M = 1) per seed with their mean and 95% t-interval (right).
+    ``table``: :func:`per_seed`; ``paired``: :func:`paired_differences`. Returns the path written."""
+    from matplotlib.lines import Line2D
+
+    options = check_figure_options(options)
+    if not paired:
+        raise ValueError("paired: expected at least one environment with M = 1 and M = 2, got none")
+    with figure_style():
+        fig, axes = pyplot().subplots(len(paired), 2, figsize=options.size(0.4 * len(paired)), squeeze=False)
+        for (env_id, d), (left, right) in zip(paired.items(), axes):
+            name = env_id.replace("SafetyPoint", "").replace("-v0", "")
+            one, two = (np.asarray(table[env_id]["f1"][m], dtype=float) for m in ("1", "2"))
+            for a, b in zip(one, two):
+                color = "C2" if b > a else "C3" if b < a else "0.5"
+                left.plot([1, 2], [a, b], color=color, marker="o", alpha=0.7, linewidth=0.8)
+            left.plot([1, 2], [np.nanmean(one), np.nanmean(two)], color="k", marker="s", linewidth=2)
+            left.set_xticks([1, 2], ["$M = 1$", "$M = 2$"])
+            left.set_xlim(0.7, 2.3)
+            left.set_ylabel("held-out F1")
+            left.set_title(f"{name}: F1 per seed ({d['n']} seeds, lines join a seed's pair)")
+            jitter = np.linspace(-0.15, 0.15, len(d["values"])) if len(d["values"]) > 1 else np.zeros(1)
+            right.axhline(0, color="0.5", linewidth=0.6)
+            right.scatter(jitter, d["values"], color="C0", s=10, zorder=3)
+            if math.isfinite(d["ci_low"]):
+                right.errorbar([0.45], [d["mean"]], yerr=[[d["mean"] - d["ci_low"]], [d["ci_high"] - d["mean"]]],
+                               color="k", marker="s", capsize=3)
+            right.set_xlim(-0.4, 0.8)
+            right.set_xticks([0, 0.45], ["per seed", "mean, 95% CI"])
+            right.set_ylabel("F1($M = 2$) − F1($M = 1$)")
+            right.set_title(f"paired difference {d['mean']:+.3f} [{d['ci_low']:+.3f}, {d['ci_high']:+.3f}], "
+                            f"Wilcoxon p = {_p(d['wilcoxon_p'])}")
+        handles = [Line2D([], [], color="C2", marker="o", label="seed with F1($M = 2$) > F1($M = 1$)"),
+                   Line2D([], [], color="C3", marker="o", label="seed with F1($M = 2$) < F1($M = 1$)"),
+                   Line2D([], [], color="k", marker="s", linewidth=2, label="mean over seeds")]
+        figure_legend(fig, handles=handles, ncols=3)
+        return save_figure(fig, path, options)
+
+
 @dataclasses.dataclass(frozen=True)
 class LearnerReport:
     """What :func:`run_experiment` produced: the summary rows, the runs, the pools' descriptions and the files."""
@@ -506,17 +687,28 @@ class LearnerReport:
     json: Path
     markdown: Path
     figure: Path
+    paired_figure: Path | None = None
 
 
 def run_experiment(config: LearnerConfig | None = None, out_dir=DEFAULT_OUT, *, envs=(GOAL1, GOAL2), python=None,
-                   data_dir=None, progress: bool = True) -> LearnerReport:
+                   data_dir=None, progress: bool = True, smoke: bool = False,
+                   figures: FigureOptions | None = None) -> LearnerReport:
     """Collect (or reuse) the pools, fit M heads per environment and seed, and write the results (module docstring).
 
     The pools are cached in ``data_dir`` (default ``out_dir``) as ``data_<env>.npz`` with a ``.json`` of settings.
+    ``results.json`` (strict JSON, written atomically) holds ``provenance`` (kind ``"safety-gym-learner"``, the
+    configuration, :func:`learner_budget`; ``smoke`` marks ``--quick`` runs), ``summary`` (mean ± SE per environment
+    and M), ``per_seed`` (:func:`per_seed`: F1, recall and train F1 per seed and M), ``paired_difference``
+    (:func:`paired_differences`: F1(M = 2) − F1(M = 1) per seed, for environments with both), ``split_overlap``
+    (:func:`split_overlap`) and ``runs`` (every fit). ``figure.<format>`` shows the summary;
+    ``figure_paired.<format>`` the paired per-seed F1 (:func:`plot_paired`) when some environment has M = 1 and 2.
     """
     from tqdm.auto import tqdm
 
     config = config or LearnerConfig()
+    if not isinstance(smoke, bool):
+        raise ValueError(f"smoke: expected True or False, got {smoke!r}")
+    figures = check_figure_options(figures)
     envs = tuple(envs)
     unknown = [env_id for env_id in envs if env_id not in HEADS]
     if not envs or unknown:
@@ -545,19 +737,24 @@ def run_experiment(config: LearnerConfig | None = None, out_dir=DEFAULT_OUT, *, 
         run["train_f1"] = prediction_metrics(result.decision, features, data, train)["f1"]
         runs.append(run)
     rows = summarise(runs)
+    table = per_seed(runs)
+    paired = paired_differences(table)
+    overlap = split_overlap(config.trajectories, config.train_trajectories, config.data_seed, config.seeds)
     public = {env_id: {"collection": info["collection"], "summary": info["summary"]}
               for env_id, info in datasets.items()}
-    text = summary_markdown(rows, public, config)
-    content = {"config": config.params(), "paper_expert_steps": PAPER_EXPERT_STEPS, "constraints": {
+    text = summary_markdown(rows, public, config, paired, overlap)
+    settings = {**config.params(), "envs": list(envs)}
+    content = {"provenance": provenance("safety-gym-learner", settings, learner_budget(config, envs), smoke=smoke),
+               "config": config.params(), "paper_expert_steps": PAPER_EXPERT_STEPS, "constraints": {
         env_id: [dict(dataclasses.asdict(c), threshold=int(theta)) for c, theta in zip(
             CONSTRAINTS[env_id], thresholds_for(env_id, config))] for env_id in envs}, "datasets": public,
-        "summary": rows, "runs": runs, "wall_time": time.perf_counter() - started}
-    json_path = out_dir / "results.json"
-    json_path.write_text(json.dumps(json_safe(content), indent=1) + "\n")
-    markdown = out_dir / "summary.md"
-    markdown.write_text(text)
-    figure = plot_results(rows, runs, out_dir / "figure.png")
-    return LearnerReport(tuple(rows), tuple(runs), public, text, json_path, markdown, figure)
+        "summary": rows, "per_seed": table, "paired_difference": paired, "split_overlap": overlap, "runs": runs,
+        "wall_time": time.perf_counter() - started}
+    json_path = atomic_write_json(out_dir / "results.json", json_safe(content))
+    markdown = atomic_write_text(out_dir / "summary.md", text)
+    figure = plot_results(rows, runs, out_dir / "figure", figures)
+    paired_figure = plot_paired(table, paired, out_dir / "figure_paired", figures) if paired else None
+    return LearnerReport(tuple(rows), tuple(runs), public, text, json_path, markdown, figure, paired_figure)
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -586,10 +783,13 @@ def _run(args) -> int:
         args.parser.error(str(error))
     print(f"Safety-Gymnasium experiment: {', '.join(envs)}; {config.seeds} seeds; pool {config.trajectories} "
           f"trajectories (train {config.train_trajectories}) of H = {config.horizon}; simulator {python} -> {args.out}")
+    from clhf_exact._arguments import figure_options
+
     report = run_experiment(config, args.out, envs=envs, python=python, data_dir=args.data_dir,
-                            progress=not args.no_progress)
+                            progress=not args.no_progress, smoke=args.quick, figures=figure_options(args))
     print(report.summary)
-    print(f"numbers: {report.json}\nsummary: {report.markdown}\nfigure: {report.figure}")
+    print(f"numbers: {report.json}\nsummary: {report.markdown}\nfigure: {report.figure}"
+          + (f"\npaired figure: {report.paired_figure}" if report.paired_figure else ""))
     return 0
 
 
@@ -606,6 +806,8 @@ def add_safety_gym_parser(subparsers) -> tuple[argparse.ArgumentParser, object]:
 
 def add_learner_commands(commands) -> None:
     """Add ``setup`` and ``run`` to the ``safety-gym`` subcommands (:func:`add_safety_gym_parser`)."""
+    from clhf_exact._arguments import add_figure_options
+
     setup = commands.add_parser("setup", help=f"create {DEFAULT_VENV}/ (Python 3.10) with safety-gymnasium==1.0.0")
     setup.add_argument("--python", default=None, help="the Python 3.10 to build it from (default: python3.10 on PATH, "
                                                       "else a pyenv 3.10)")
@@ -620,7 +822,7 @@ def add_learner_commands(commands) -> None:
     run.add_argument("--out", default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT})")
     run.add_argument("--env", default="both", choices=["goal1", "goal2", "both"], help="environments (default both)")
     run.add_argument("--python", default=None, help="the simulator's interpreter (default: discovered)")
-    run.add_argument("--seeds", type=int, default=None, help="number of seeds (default 5; 2 with --quick)")
+    run.add_argument("--seeds", type=int, default=None, help="number of seeds (default 10; 2 with --quick)")
     run.add_argument("--trajectories", type=int, default=None, help="pool size per environment (default 200)")
     run.add_argument("--train-trajectories", type=int, default=None, help="training split size (default 115)")
     run.add_argument("--epochs", type=int, default=None, help="largest number of NAdam epochs per fit (default 30)")
@@ -629,6 +831,7 @@ def add_learner_commands(commands) -> None:
     run.add_argument("--data-dir", default=None, help="where the demonstration pools are cached (default: --out)")
     run.add_argument("--quick", action="store_true", help="smoke test: 12 trajectories of H = 20, 2 seeds")
     run.add_argument("--no-progress", action="store_true", help="no progress bars")
+    add_figure_options(run)
     run.set_defaults(handler=_run, parser=run)
 
 

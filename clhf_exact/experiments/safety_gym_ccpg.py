@@ -28,6 +28,12 @@ costs estimated by the fraction of the iteration's episodes that violate ± SE, 
 the learned cost, λ, F1 / recall / precision of I(d_w(τ) > 0) against I(ν(τ) > 0) on the iteration's episodes (the
 "F1 against iterations" of Figure 5; NaN for the true cost), wall time and environment steps.
 
+Resumable (:func:`train_ccpg`'s ``checkpoint``): the run's whole state between iterations (:class:`CCPGAgent`:
+networks, Adam states, η, the normaliser, every random stream; the learned cost's network; the history so far) is
+written atomically after each iteration, and a run started on an existing checkpoint continues bit for bit. The
+simulator needs no state of its own there: each iteration resets every episode with a seed drawn from the saved
+resets stream.
+
 :func:`clhf_exact.experiments.safety_gym_figure5.run_experiment` runs seeds × cost sources of :func:`ccpg_point`
 through :func:`clhf_exact.sweeps.run_sweep` (joblib, Dask or serial; one JSON per run saved as it finishes, a rerun
 resumes), then writes ``results.json``, ``summary.md`` and ``figure.png`` (Figure 5's analogue);
@@ -38,6 +44,10 @@ Budgets: the paper states none for Figure 5 (no iteration count, batch size or s
 iterations). :meth:`CCPGConfig.paper` is therefore a reading, not a quotation: 500 iterations × 16 episodes × H = 200
 (1.6·10⁶ environment steps per run), five seeds (Section 6: "all experiments were conducted with five different
 random seeds"), both cost sources. The default (:class:`CCPGConfig`) is the short run these 2-core machines allow.
+
+Longer than 600 lines because one run is one unit here: the configuration, the cost sources, the networks, the
+agent whose state the checkpoints hold and the loop that writes and resumes them change together (a field of the
+agent missed by its checkpoint would break the bit-for-bit resume).
 """
 
 from __future__ import annotations
@@ -192,6 +202,19 @@ class LearnedCost:
                              f"{mean.shape} and {std.shape}")
         self.decision, self.mean, self.std = decision.eval(), mean, std
         self.thresholds = np.zeros(decision.n_heads)
+
+    def state(self) -> dict:
+        """The network's parameters and buffers and the feature statistics, as tensors (for checkpoints)."""
+        import torch
+
+        return {"network": {k: v.detach().clone() for k, v in self.decision.network.state_dict().items()},
+                "features": {"mean": torch.from_numpy(self.mean.copy()), "std": torch.from_numpy(self.std.copy())}}
+
+    def load_state(self, state: dict) -> None:
+        """Restore :meth:`state` (a resumed run continues with exactly the cost it started with)."""
+        self.decision.network.load_state_dict(state["network"])
+        self.decision.eval()
+        self.mean, self.std = state["features"]["mean"].numpy().copy(), state["features"]["std"].numpy().copy()
 
     def step_costs(self, step, obs, actions, next_obs) -> np.ndarray:
         import torch
@@ -355,8 +378,199 @@ def _check_env(env, config: CCPGConfig) -> None:
                          f"{env.n_envs}")
 
 
-def train_ccpg(env, cost, config: CCPGConfig, seed: int, *, progress: bool = False,
-               description: str = "ccpg") -> CCPGHistory:
+@dataclasses.dataclass(frozen=True, eq=False)
+class IterationBatch:
+    """Lines 3–10 of one iteration: N_B = K episodes of H steps (arrays, episode-major).
+
+    Attributes:
+        x: the networks' inputs ``(K, H, D + 1 + N)``.
+        raw_actions: the unclipped Gaussian samples ``(K, H, A)``.
+        rewards: ``(K, H)``.
+        observations: s_1 .. s_{H+1} ``(K, H+1, D)``.
+        violated: I(C_{n,H+1} > θ_n for some n) of the optimised cost ``(K,)``.
+        truly_violated: the same under the true costs ``(K,)``.
+    """
+
+    x: np.ndarray
+    raw_actions: np.ndarray
+    rewards: np.ndarray
+    observations: np.ndarray
+    violated: np.ndarray
+    truly_violated: np.ndarray
+
+
+class CCPGAgent:
+    """The state of one CCPG-with-PPO run between iterations (module docstring): the policy, its log-std, the two
+    critics, their Adam optimisers, η, the observation normaliser, and the three numpy streams (resets, action noise,
+    minibatch shuffles) plus the torch generator of the initial weights.
+
+    :meth:`rollout` is lines 3–10, :meth:`update` lines 11–17; :meth:`state` / :meth:`load_state` is everything a
+    resumed run needs to continue bit for bit (:func:`train_ccpg`'s ``checkpoint``). The environment needs no state
+    of its own: every iteration resets each episode with a seed drawn from the resets stream, whose state is saved.
+    """
+
+    def __init__(self, torch, env, cost, config: CCPGConfig, seed: int):
+        self.torch, self.config, self.cost = torch, config, cost
+        self.reset_rng, self.action_rng, self.shuffle_rng = (np.random.default_rng([seed, s]) for s in (
+            _STREAM_RESETS, _STREAM_ACTIONS, _STREAM_SHUFFLE))
+        self.generator = torch.Generator().manual_seed(seed)
+        self.obs_dim, self.act_dim = env.obs_dim, env.act_dim
+        self.thresholds = cost.thresholds
+        self.true_thresholds = np.asarray(env.thresholds, dtype=np.float64)
+        self.n_inputs = self.obs_dim + 1 + len(self.thresholds)
+        sizes = (self.n_inputs, config.hidden, config.hidden)
+        self.policy = _mlp(torch, sizes + (self.act_dim,), self.generator, last_gain=0.01)
+        self.log_std = torch.nn.Parameter(torch.full((self.act_dim,), float(config.initial_log_std)))
+        self.value_net = _mlp(torch, sizes + (1,), self.generator)
+        self.violation_net = _mlp(torch, sizes + (1,), self.generator)
+        self.policy_opt = torch.optim.Adam(list(self.policy.parameters()) + [self.log_std], lr=config.learning_rate)
+        self.critic_opt = torch.optim.Adam(list(self.value_net.parameters()) + list(self.violation_net.parameters()),
+                                           lr=config.critic_learning_rate)
+        self.normaliser = RunningNormaliser(self.obs_dim)
+        self.low = np.broadcast_to(np.asarray(getattr(env, "action_low", -1.0), dtype=np.float64), (self.act_dim,))
+        self.high = np.broadcast_to(np.asarray(getattr(env, "action_high", 1.0), dtype=np.float64), (self.act_dim,))
+        self.eta = 0.0
+
+    @property
+    def multiplier(self) -> float:
+        """λ = softplus(η)."""
+        return softplus(self.eta)
+
+    def _inputs(self, obs, h_feature: float, cumulative):
+        # obs (n, D), cumulative (n, N) -> (n, D + 1 + N)
+        return np.concatenate([self.normaliser(obs), np.full((len(obs), 1), h_feature),
+                               (cumulative - self.thresholds) / self.config.margin_scale], axis=1)
+
+    def rollout(self, env) -> IterationBatch:
+        """Lines 3–10: N_B episodes in lock-step, one batched policy forward per step."""
+        torch, config = self.torch, self.config
+        k_eps, h_len = config.episodes, config.horizon
+        x = np.empty((k_eps, h_len, self.n_inputs))
+        raw_actions = np.empty((k_eps, h_len, self.act_dim))
+        rewards = np.empty((k_eps, h_len))
+        observations = np.empty((k_eps, h_len + 1, self.obs_dim))
+        cumulative = np.zeros((k_eps, len(self.thresholds)))
+        true_counts = np.zeros((k_eps, len(self.true_thresholds)))
+        obs = np.asarray(env.reset([int(s) for s in self.reset_rng.integers(2**31, size=k_eps)]), dtype=np.float64)
+        observations[:, 0] = obs
+        std = np.exp(self.log_std.detach().double().numpy())
+        for h in range(h_len):
+            x[:, h] = self._inputs(obs, h / h_len, cumulative)
+            with torch.no_grad():
+                mean = self.policy(torch.from_numpy(x[:, h]).float()).double().numpy()
+            raw = mean + std * self.action_rng.standard_normal((k_eps, self.act_dim))
+            executed = np.clip(raw, self.low, self.high)
+            step = env.step(executed)
+            next_obs = np.asarray(step.obs, dtype=np.float64)
+            cumulative = cumulative + self.cost.step_costs(step, obs, executed, next_obs)
+            true_counts = true_counts + np.asarray(step.costs, dtype=np.float64)
+            raw_actions[:, h], rewards[:, h], observations[:, h + 1] = raw, step.reward, next_obs
+            if np.any(step.terminated) or (h < h_len - 1 and np.any(step.truncated)):
+                raise RuntimeError(f"an episode ended at step {h + 1} < H = {h_len}; CCPG needs episodes of length H")
+            obs = next_obs
+        # Line 10: the indicator of the optimised cost, and the true one.
+        return IterationBatch(x, raw_actions, rewards, observations, np.any(cumulative > self.thresholds, axis=1),
+                              np.any(true_counts > self.true_thresholds, axis=1))
+
+    def update(self, batch: IterationBatch) -> None:
+        """Lines 11–17 on all (episode, h) pairs of ``batch``, episode-major, then the observation statistics."""
+        torch, config = self.torch, self.config
+        k_eps, h_len = batch.rewards.shape
+        lam = self.multiplier
+        to_go = np.cumsum(batch.rewards[:, ::-1], axis=1)[:, ::-1]
+        flat_x = torch.from_numpy(batch.x.reshape(-1, self.n_inputs)).float()
+        flat_a = torch.from_numpy(batch.raw_actions.reshape(-1, self.act_dim)).float()
+        target_r = torch.from_numpy(to_go.ravel().copy()).float()
+        target_p = torch.from_numpy(np.repeat(batch.violated.astype(np.float64), h_len)).float()
+        with torch.no_grad():
+            baseline = (self.value_net(flat_x).squeeze(1).double()
+                        - lam * torch.sigmoid(self.violation_net(flat_x).squeeze(1)).double()).numpy()
+            estimate = generalised_advantages(batch.rewards, baseline.reshape(k_eps, h_len),
+                                              -lam * batch.violated.astype(np.float64), config.gae).ravel()
+            advantages = torch.from_numpy(normalised_advantages(estimate)).float()
+            distribution = torch.distributions.Normal(self.policy(flat_x), self.log_std.exp())
+            old_log_probs = distribution.log_prob(flat_a).sum(dim=1)
+        # The critics step on each minibatch right after the policy.
+        ppo_update(torch, _gaussian_terms(torch, self.policy, self.log_std, flat_x, flat_a), old_log_probs, advantages,
+                   self.policy_opt, self.shuffle_rng, epochs=config.ppo_epochs, minibatches=config.minibatches,
+                   clip=config.ppo_clip, entropy=config.entropy,
+                   after_step=_critic_step(torch, self.value_net, self.violation_net, self.critic_opt, flat_x,
+                                           target_r, target_p))
+        # Line 17, then the observation statistics for the next iteration's inputs.
+        self.eta = dual_step(self.eta, float(np.mean(batch.violated)), config.delta, config.dual_learning_rate)
+        self.normaliser.update(batch.observations)
+
+    def state(self) -> dict:
+        """Everything the run needs to continue (tensors, ints, floats, strings, lists and dicts only)."""
+        torch = self.torch
+        return {"policy": self.policy.state_dict(), "log_std": self.log_std.detach().clone(),
+                "value_net": self.value_net.state_dict(), "violation_net": self.violation_net.state_dict(),
+                "policy_opt": self.policy_opt.state_dict(), "critic_opt": self.critic_opt.state_dict(),
+                "generator": self.generator.get_state(), "eta": float(self.eta),
+                "rngs": [rng.bit_generator.state for rng in (self.reset_rng, self.action_rng, self.shuffle_rng)],
+                "normaliser": {"count": int(self.normaliser.count), "mean": torch.from_numpy(self.normaliser.mean.copy()),
+                               "m2": torch.from_numpy(self.normaliser.m2.copy())}}
+
+    def load_state(self, state: dict) -> None:
+        """Restore what :meth:`state` returned."""
+        self.policy.load_state_dict(state["policy"])
+        with self.torch.no_grad():
+            self.log_std.copy_(state["log_std"])
+        self.value_net.load_state_dict(state["value_net"])
+        self.violation_net.load_state_dict(state["violation_net"])
+        self.policy_opt.load_state_dict(state["policy_opt"])
+        self.critic_opt.load_state_dict(state["critic_opt"])
+        self.generator.set_state(state["generator"])
+        self.eta = float(state["eta"])
+        for rng, saved in zip((self.reset_rng, self.action_rng, self.shuffle_rng), state["rngs"]):
+            rng.bit_generator.state = saved
+        normaliser = state["normaliser"]
+        self.normaliser.count = int(normaliser["count"])
+        self.normaliser.mean = normaliser["mean"].numpy().copy()
+        self.normaliser.m2 = normaliser["m2"].numpy().copy()
+
+
+CHECKPOINT_FORMAT = "clhf-ccpg-checkpoint/1"
+
+
+def _run_identity(env, cost, config: CCPGConfig, seed: int) -> dict:
+    """What a checkpoint must match to be resumed: everything but the number of iterations (a run can be extended)."""
+    params = {key: value for key, value in config.params().items() if key != "iterations"}
+    return {"config": params, "seed": int(seed), "cost": cost.name, "env_id": str(getattr(env, "env_id", "")),
+            "thresholds": [float(t) for t in cost.thresholds]}
+
+
+def read_checkpoint(path) -> dict:
+    """The content of a checkpoint :func:`train_ccpg` wrote (``weights_only``: tensors and plain containers, no
+    arbitrary pickled objects); a corrupt file or another format raises ``ValueError`` naming it.
+
+    Keys: ``format``, ``identity`` (config without ``iterations``, seed, cost, env_id, thresholds), ``iterations``
+    (done), ``records`` (the history so far, :data:`HISTORY_FIELDS` → lists), ``agent`` (:meth:`CCPGAgent.state`),
+    ``cost_state`` (the learned cost's network, or ``None``) and ``extra`` (what the caller stored, e.g. the learner's
+    metrics).
+    """
+    import torch
+
+    path = Path(path)
+    try:
+        content = torch.load(path, weights_only=True)
+    except FileNotFoundError:
+        raise
+    except Exception as error:  # noqa: BLE001 (any unreadable file is named, whatever torch raised)
+        raise ValueError(f"checkpoint: {str(path)!r} is not a readable checkpoint ({type(error).__name__}: "
+                         f"{error})") from None
+    if not isinstance(content, dict) or content.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"checkpoint: expected a {CHECKPOINT_FORMAT} file at {str(path)!r}")
+    return content
+
+
+def checkpoint_history(content: dict) -> CCPGHistory:
+    """The history a checkpoint holds (its first ``content["iterations"]`` iterations)."""
+    return CCPGHistory(**{name: content["records"][name] for name in HISTORY_FIELDS})
+
+
+def train_ccpg(env, cost, config: CCPGConfig, seed: int, *, progress: bool = False, description: str = "ccpg",
+               checkpoint=None, extra: dict | None = None, log=None) -> CCPGHistory:
     """CCPG with PPO (module docstring) on ``env`` (a :class:`~clhf_exact.envs.safety_gym.SafetyGymEnv` with
     ``n_envs = config.episodes`` and ``horizon = config.horizon``) against ``cost`` (:class:`TrueCost` or
     :class:`LearnedCost`); its per-iteration :class:`CCPGHistory`.
@@ -364,9 +578,19 @@ def train_ccpg(env, cost, config: CCPGConfig, seed: int, *, progress: bool = Fal
     Randomness: environment reset seeds from ``default_rng([seed, 0])``, action noise from ``default_rng([seed, 1])``,
     minibatch shuffles from ``default_rng([seed, 2])``, initial weights from a private ``torch.Generator`` seeded
     with ``seed``; no global random state is read or written. One torch thread.
+
+    ``checkpoint``: a file path. After every iteration the run's whole state (:meth:`CCPGAgent.state`, the learned
+    cost's network, the history so far and ``extra``) is written there atomically; if the file exists when the run
+    starts, the run continues after its last iteration, giving bit for bit the history of an uninterrupted run
+    (except ``wall_time``). The checkpoint must come from the same configuration (bar ``iterations``: a run can be
+    extended), seed, cost source, environment and learned cost, else ``ValueError``.
+
+    ``log``: called with ``(k, records)`` after every iteration k (0-based; ``records``: the history so far as lists).
     """
     import torch
     from tqdm.auto import tqdm
+
+    from clhf_exact._files import atomic_write
 
     if not isinstance(config, CCPGConfig):
         raise ValueError(f"config: expected a CCPGConfig, got {type(config).__name__}")
@@ -375,103 +599,71 @@ def train_ccpg(env, cost, config: CCPGConfig, seed: int, *, progress: bool = Fal
         raise ValueError(f"cost: expected a TrueCost or LearnedCost, got {type(cost).__name__}")
     _check_env(env, config)
     torch.set_num_threads(1)
-    reset_rng, action_rng, shuffle_rng = (np.random.default_rng([seed, s]) for s in (
-        _STREAM_RESETS, _STREAM_ACTIONS, _STREAM_SHUFFLE))
-    generator = torch.Generator().manual_seed(seed)
-    k_eps, h_len, obs_dim, act_dim = config.episodes, config.horizon, env.obs_dim, env.act_dim
-    thresholds = cost.thresholds
-    n_costs = len(thresholds)
-    true_thresholds = np.asarray(env.thresholds, dtype=np.float64)
-    n_inputs = obs_dim + 1 + n_costs
-    sizes = (n_inputs, config.hidden, config.hidden)
-    policy = _mlp(torch, sizes + (act_dim,), generator, last_gain=0.01)
-    log_std = torch.nn.Parameter(torch.full((act_dim,), float(config.initial_log_std)))
-    value_net = _mlp(torch, sizes + (1,), generator)
-    violation_net = _mlp(torch, sizes + (1,), generator)
-    policy_opt = torch.optim.Adam(list(policy.parameters()) + [log_std], lr=config.learning_rate)
-    critic_opt = torch.optim.Adam(list(value_net.parameters()) + list(violation_net.parameters()),
-                                  lr=config.critic_learning_rate)
-    normaliser = RunningNormaliser(obs_dim)
-    low = np.broadcast_to(np.asarray(getattr(env, "action_low", -1.0), dtype=np.float64), (act_dim,))
-    high = np.broadcast_to(np.asarray(getattr(env, "action_high", 1.0), dtype=np.float64), (act_dim,))
-    h_feature = np.arange(h_len) / h_len
-
-    def inputs(obs, h, cumulative):
-        # obs (n, D), h (n,), cumulative (n, N) -> (n, D + 1 + N)
-        return np.concatenate([normaliser(obs), h[:, None], (cumulative - thresholds) / config.margin_scale], axis=1)
-
-    eta = 0.0
+    agent = CCPGAgent(torch, env, cost, config, seed)
+    identity = _run_identity(env, cost, config, seed)
     records = {name: [] for name in HISTORY_FIELDS}
-    for k in tqdm(range(config.iterations), desc=description, disable=not progress, unit="it"):
+    done = 0
+    if checkpoint is not None:
+        checkpoint = Path(checkpoint)
+        if checkpoint.exists():
+            content = read_checkpoint(checkpoint)
+            if content["identity"] != identity:
+                differ = sorted(key for key in identity if content["identity"].get(key) != identity[key])
+                raise ValueError(f"checkpoint: {str(checkpoint)!r} belongs to another run (differs in {differ}); "
+                                 "remove it or use another folder")
+            if content["iterations"] > config.iterations:
+                raise ValueError(f"checkpoint: {str(checkpoint)!r} has {content['iterations']} iterations, more than "
+                                 f"config.iterations = {config.iterations}")
+            if not _same_cost_state(cost, content["cost_state"]):
+                raise ValueError(f"checkpoint: {str(checkpoint)!r} was made with another learned cost (its network "
+                                 "differs); load it with LearnedCost.load_state(read_checkpoint(path)['cost_state'])")
+            agent.load_state(content["agent"])
+            records = {name: list(content["records"][name]) for name in HISTORY_FIELDS}
+            done = int(content["iterations"])
+    n_pairs = config.episodes * config.horizon
+    for k in tqdm(range(done, config.iterations), desc=description, disable=not progress, unit="it",
+                  initial=done, total=config.iterations):
         started = time.perf_counter()
-        lam = softplus(eta)
-        # Lines 3-9: N_B episodes in lock-step.
-        x = np.empty((k_eps, h_len, n_inputs))
-        raw_actions = np.empty((k_eps, h_len, act_dim))
-        rewards = np.empty((k_eps, h_len))
-        observations = np.empty((k_eps, h_len + 1, obs_dim))
-        cumulative = np.zeros((k_eps, n_costs))
-        true_counts = np.zeros((k_eps, len(true_thresholds)))
-        obs = np.asarray(env.reset([int(s) for s in reset_rng.integers(2**31, size=k_eps)]), dtype=np.float64)
-        observations[:, 0] = obs
-        for h in range(h_len):
-            x[:, h] = inputs(obs, np.full(k_eps, h_feature[h]), cumulative)
-            with torch.no_grad():
-                mean = policy(torch.from_numpy(x[:, h]).float()).double().numpy()
-            std = np.exp(log_std.detach().double().numpy())
-            raw = mean + std * action_rng.standard_normal((k_eps, act_dim))
-            executed = np.clip(raw, low, high)
-            step = env.step(executed)
-            next_obs = np.asarray(step.obs, dtype=np.float64)
-            cumulative = cumulative + cost.step_costs(step, obs, executed, next_obs)
-            true_counts = true_counts + np.asarray(step.costs, dtype=np.float64)
-            raw_actions[:, h], rewards[:, h], observations[:, h + 1] = raw, step.reward, next_obs
-            if np.any(step.terminated) or (h < h_len - 1 and np.any(step.truncated)):
-                raise RuntimeError(f"an episode ended at step {h + 1} < H = {h_len}; CCPG needs episodes of length H")
-            obs = next_obs
-        # Line 10: the indicator of the optimised cost, and the true one.
-        violated = np.any(cumulative > thresholds, axis=1)
-        truly_violated = np.any(true_counts > true_thresholds, axis=1)
-        to_go = np.cumsum(rewards[:, ::-1], axis=1)[:, ::-1]
-
-        # Lines 11-16 on all (episode, h) pairs, episode-major.
-        flat_x = torch.from_numpy(x.reshape(-1, n_inputs)).float()
-        flat_a = torch.from_numpy(raw_actions.reshape(-1, act_dim)).float()
-        target_r = torch.from_numpy(to_go.ravel().copy()).float()
-        target_p = torch.from_numpy(np.repeat(violated.astype(np.float64), h_len)).float()
-        with torch.no_grad():
-            baseline = (value_net(flat_x).squeeze(1).double()
-                        - lam * torch.sigmoid(violation_net(flat_x).squeeze(1)).double()).numpy()
-            estimate = generalised_advantages(rewards, baseline.reshape(k_eps, h_len), -lam * violated.astype(np.float64),
-                                      config.gae).ravel()
-            advantages = torch.from_numpy(normalised_advantages(estimate)).float()
-            distribution = torch.distributions.Normal(policy(flat_x), log_std.exp())
-            old_log_probs = distribution.log_prob(flat_a).sum(dim=1)
-        n_pairs = k_eps * h_len
-        # The critics step on each minibatch right after the policy.
-        ppo_update(torch, _gaussian_terms(torch, policy, log_std, flat_x, flat_a), old_log_probs, advantages,
-                   policy_opt, shuffle_rng, epochs=config.ppo_epochs, minibatches=config.minibatches,
-                   clip=config.ppo_clip, entropy=config.entropy,
-                   after_step=_critic_step(torch, value_net, violation_net, critic_opt, flat_x, target_r, target_p))
-        # Line 17, then the observation statistics for the next iteration's inputs.
-        eta = dual_step(eta, float(np.mean(violated)), config.delta, config.dual_learning_rate)
-        normaliser.update(observations)
-
-        returns = rewards.sum(axis=1)
+        lam = agent.multiplier
+        batch = agent.rollout(env)
+        agent.update(batch)
+        returns = batch.rewards.sum(axis=1)
         for name, value in zip(("return_mean", "return_se"), mean_se(returns)[:2]):
             records[name].append(value)
-        for name, value in zip(("violation_mean", "violation_se"), mean_se(truly_violated)[:2]):
+        for name, value in zip(("violation_mean", "violation_se"), mean_se(batch.truly_violated)[:2]):
             records[name].append(value)
         learned = isinstance(cost, LearnedCost)
-        records["learned_violation"].append(float(violated.mean()) if learned else math.nan)
-        scores = violation_metrics(violated, truly_violated) if learned else dict.fromkeys(
+        records["learned_violation"].append(float(batch.violated.mean()) if learned else math.nan)
+        scores = violation_metrics(batch.violated, batch.truly_violated) if learned else dict.fromkeys(
             ("f1", "recall", "precision"), math.nan)
         for name in ("f1", "recall", "precision"):
             records[name].append(scores[name])
         records["multiplier"].append(lam)
         records["wall_time"].append(time.perf_counter() - started)
         records["env_steps"].append((k + 1) * n_pairs)
+        if checkpoint is not None:
+            state = {"format": CHECKPOINT_FORMAT, "identity": identity, "iterations": k + 1,
+                     "records": {name: [float(v) for v in values] for name, values in records.items()},
+                     "agent": agent.state(), "cost_state": _cost_state(cost), "extra": dict(extra or {})}
+            atomic_write(checkpoint, lambda handle, state=state: torch.save(state, handle))
+        if log is not None:
+            log(k, records)
     return CCPGHistory(**records)
+
+
+def _cost_state(cost) -> dict | None:
+    return cost.state() if isinstance(cost, LearnedCost) else None
+
+
+def _same_cost_state(cost, saved) -> bool:
+    import torch
+
+    current = _cost_state(cost)
+    if current is None or saved is None:
+        return current is None and saved is None
+    return set(current) == set(saved) and all(
+        set(current[part]) == set(saved[part]) and all(torch.equal(current[part][k], saved[part][k])
+                                                       for k in current[part]) for part in current)
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -508,13 +700,46 @@ def learned_cost(env_id: str, config: CCPGConfig, seed: int, *, data_dir=DEFAULT
     return LearnedCost(result.decision, features.mean, features.std), summary
 
 
+def checkpoint_path(checkpoint_dir, env_id: str, cost: str, seed: int) -> Path:
+    """The checkpoint file of one run: ``<checkpoint_dir>/<env_id>_<cost>_seed<seed>.pt``."""
+    return Path(checkpoint_dir) / f"{env_id}_{cost}_seed{seed}.pt"
+
+
+#: ``ccpg_point`` prints a line to stderr every this many iterations (and after the first and the last).
+LOG_EVERY = 10
+
+
+def _iteration_log(name: str, config: CCPGConfig):
+    import sys
+
+    last = [time.perf_counter()]
+
+    def log(k: int, records: dict) -> None:
+        if k % LOG_EVERY and k not in (0, config.iterations - 1):
+            return
+        now = time.perf_counter()
+        f1 = records["f1"][-1]
+        print(f"[{time.strftime('%Y-%m-%d %H:%M:%S')}] {name}: iteration {k + 1}/{config.iterations}, return "
+              f"{records['return_mean'][-1]:.3f}, true violation {records['violation_mean'][-1]:.3f}, λ "
+              f"{records['multiplier'][-1]:.3f}" + ("" if math.isnan(f1) else f", F1 {f1:.3f}")
+              + f", {records['wall_time'][-1]:.1f} s/iteration ({now - last[0]:.0f} s since the last line)",
+              file=sys.stderr, flush=True)
+        last[0] = now
+
+    return log
+
+
 def ccpg_point(*, cost: str, seed: int, env_id: str = GOAL1, data_dir: str = DEFAULT_DATA_DIR,
-               python: str | None = None, **config) -> dict:
+               python: str | None = None, checkpoint_dir: str | None = None, workers: int | None = None,
+               **config) -> dict:
     """One sweep point: fit the learned cost if ``cost == "learned"``, run :func:`train_ccpg`, return numbers.
 
-    ``config``: the fields of :class:`CCPGConfig`. Returns the flattened history (:meth:`CCPGHistory.flat`), the
-    learner's held-out metrics on the demonstrations (NaN for the true cost), ``wall_time`` (seconds, including
-    the learner's fit) and ``env_steps``.
+    ``config``: the fields of :class:`CCPGConfig`. ``checkpoint_dir``: if given, the run checkpoints every iteration
+    to :func:`checkpoint_path` and resumes from it (the learned cost is refitted, then replaced by the checkpoint's
+    network, so the resumed run optimises exactly the cost it started with; the learner's metrics are the ones saved
+    with the first iteration). ``workers``: the simulator's server processes (:class:`SafetyGymEnv`). Returns the
+    flattened history (:meth:`CCPGHistory.flat`), the learner's held-out metrics on the demonstrations (NaN for the
+    true cost), ``wall_time`` (seconds of this call, including the learner's fit) and ``env_steps``.
     """
     import torch
 
@@ -528,13 +753,21 @@ def ccpg_point(*, cost: str, seed: int, env_id: str = GOAL1, data_dir: str = DEF
     python = require_python(python)
     numbers = dict.fromkeys(("learner_f1", "learner_recall", "learner_precision", "learner_accuracy",
                              "learner_seconds"), math.nan)
-    with SafetyGymEnv(env_id, n_envs=config.episodes, seed=seed, horizon=config.horizon, python=python) as env:
+    path = None if checkpoint_dir is None else checkpoint_path(checkpoint_dir, env_id, cost, seed)
+    saved = read_checkpoint(path) if path is not None and path.exists() else None
+    with SafetyGymEnv(env_id, n_envs=config.episodes, seed=seed, horizon=config.horizon, python=python,
+                      workers=workers) as env:
         if cost == "learned":
             source, learner = learned_cost(env_id, config, seed, data_dir=data_dir, python=python)
+            if saved is not None and saved.get("cost_state") is not None:
+                source.load_state(saved["cost_state"])
+                learner = {key: saved["extra"].get(key, value) for key, value in learner.items()}
             numbers.update(learner)
         else:
             source = TrueCost(env.thresholds)
-        history = train_ccpg(env, source, config, seed)
+        history = train_ccpg(env, source, config, seed, checkpoint=path,
+                             extra={key: float(value) for key, value in numbers.items()},
+                             log=_iteration_log(f"{env_id} {cost} cost, seed {seed}", config))
     numbers.update(history.flat())
     numbers["wall_time"] = time.perf_counter() - started
     numbers["env_steps"] = config.env_steps
@@ -547,7 +780,12 @@ __all__ = [
     "CCPGHistory",
     "LearnedCost",
     "TrueCost",
+    "CCPGAgent",
+    "IterationBatch",
     "ccpg_point",
+    "checkpoint_history",
+    "checkpoint_path",
+    "read_checkpoint",
     "learned_cost",
     "learner_config",
     "pool_path",
