@@ -226,9 +226,20 @@ SCALE_CASES = {
     "DUAL N1 L10 H100": (10, 100, "one", "1/5", "-1/50", "dual"),
     "DUAL N1 L20 H200 paper": (20, 200, "one", "1/5", "-3/10", "dual"),
     "MIN N1 L20 H200": (20, 200, "one", "1/5", "-1/50", "min_violation"),
+    # Issue 21's rows (the 7th field overrides the lake's δ = 0.1).
+    "DUAL N2 L20 H200 d1e-6": (20, 200, "two_holes", "1/5", "-1/50", "dual", 1e-6),
+    **{f"DUAL N1 L20 H200 d{d:g}": (20, 200, "one", "1/5", "-1/50", "dual", d) for d in (1e-6, 1e-4, 1e-3, 1e-2, 0.1)},
+    "N1 L50 H500": (50, 500, "one", "1/5", "-3/10", "gradient"),
+    "N2 L50 H500": (50, 500, "two_holes", "1/5", "-1/50", "gradient"),
 }
 #: (case, limit as a multiple of the baseline, RSS limit in bytes) of issue 13.
-ACCEPTANCE = (("N1 L20 H200", 1.0, 1 << 30), ("N2 L20 H200", 8.0, 2 << 30), ("DUAL N1 L20 H200", 1.0, None))
+ACCEPTANCE = (("N1 L20 H200", 1.0, 1 << 30), ("N2 L20 H200", 8.0, 2 << 30), ("DUAL N1 L20 H200", 1.0, None),
+              # Issue 21.
+              ("DUAL N2 L20 H200 d1e-6", 3.0, 2 * 10**9),
+              *((f"DUAL N1 L20 H200 d{d:g}", 1.0, None) for d in (1e-6, 1e-4, 1e-3, 1e-2, 0.1)),
+              ("N1 L50 H500", 3.0, 1.5 * 10**9), ("N2 L50 H500", 15.0, 4 * 10**9))
+#: The cases ``--scale --issue 21`` runs (with the baseline).
+ISSUE_21 = tuple(name for name, *_ in ACCEPTANCE[3:])
 CASE_TIMEOUT = 300
 
 
@@ -244,7 +255,7 @@ def run_case(name: str) -> dict:
     """One scale case, cold, in this process: seconds, the result and this process's peak RSS."""
     from clhf_exact import min_violation_probability, solve_chance_constrained
 
-    size, horizon, constraints, danger, safe, task = SCALE_CASES[name]
+    size, horizon, constraints, danger, safe, task, *delta = SCALE_CASES[name]
     rng = np.random.default_rng(SEED)
     start = time.perf_counter()
     instance = scale_instance(size, horizon, constraints, danger, safe)
@@ -256,9 +267,11 @@ def run_case(name: str) -> dict:
         gradient = violation_probability_gradient(mdp, logits, costs)
         result["gradient_norm"] = float(np.abs(gradient).sum())
     elif task == "dual":
-        solution = solve_chance_constrained(mdp, costs, instance.delta, solver="DUAL")
+        solution = solve_chance_constrained(mdp, costs, delta[0] if delta else instance.delta, solver="DUAL")
         result["probability"] = solution.violation_probability
         result["value"] = solution.value
+        result["sweeps"] = solution.iterations
+        result["multiplier"] = solution.multiplier
     else:
         result["probability"] = min_violation_probability(mdp, costs)
     result["seconds"] = time.perf_counter() - start
@@ -275,8 +288,11 @@ def monte_carlo_baseline(rng: np.random.Generator) -> float:
     return best_time(lambda: monte_carlo_violation(instance.mdp, policy, instance.costs, n_episodes, rng), repeats=3)
 
 
-def scale(out: Path) -> None:
+def scale(out: Path, names=tuple(SCALE_CASES)) -> None:
+    import os
+
     rng = np.random.default_rng(SEED)
+    load_before = os.getloadavg()
     baseline = monte_carlo_baseline(rng)
     print(f"Baseline: 5x5 FrozenLake Monte Carlo at SE 1e-3 (binding costs, uniform policy): {baseline:.3f} s")
     print()
@@ -284,7 +300,7 @@ def scale(out: Path) -> None:
     print(header)
     print("-" * (len(header) + 30))
     rows = {}
-    for name in SCALE_CASES:
+    for name in names:
         try:
             finished = subprocess.run([sys.executable, __file__, "--case", name], capture_output=True, text=True,
                                       timeout=CASE_TIMEOUT)
@@ -299,12 +315,18 @@ def scale(out: Path) -> None:
         detail = f"P = {row['probability']:.6g}" + (f", optimum {row['value']:.6g}" if "value" in row else "")
         print(f"{name:<22}{row['seconds']:>10.3f}{row['seconds'] / baseline:>12.2f}{row['rss'] / 2**20:>10.0f}MB  "
               f"{detail}")
+    load_after = os.getloadavg()
+    print(f"Load average (1, 5, 15 min) before {load_before}, after {load_after}; 2 cores")
     print()
-    print("Acceptance (issue 13):")
+    print("Acceptance (issue 13, issue 21):")
+    verdicts = {}
     for name, limit, rss_limit in ACCEPTANCE:
+        if name not in rows:
+            continue
         row = rows[name]
         if "error" in row:
             print(f"  {name:<20} NOT met: {row['error']}")
+            verdicts[name] = {"ratio": None, "limit": limit, "rss_limit": rss_limit, "met": False}
             continue
         ratio = row["seconds"] / baseline
         time_ok = ratio <= limit
@@ -312,27 +334,57 @@ def scale(out: Path) -> None:
         rss_text = "" if rss_limit is None else f", RSS {row['rss'] / 2**20:.0f} MB <= {rss_limit / 2**20:.0f} MB: " \
             f"{'met' if rss_ok else 'NOT met'}"
         print(f"  {name:<20} {ratio:.2f}x <= {limit:g}x: {'met' if time_ok else 'NOT met'}{rss_text}")
-    write_curves(rows, baseline, out)
+        verdicts[name] = {"ratio": ratio, "limit": limit, "rss_limit": rss_limit, "met": bool(time_ok and rss_ok)}
+    write_results(rows, baseline, verdicts, (load_before, load_after), out)
+    if set(names) >= set(SERIES_CASES):
+        write_curves(rows, baseline, out)
+
+
+def write_results(rows: dict, baseline: float, verdicts: dict, load, out: Path) -> None:
+    """``out/scale.md`` (every case run, with its ratio to the baseline and the acceptance verdicts) and
+    ``out/scale.json`` (the same numbers, with provenance)."""
+    from clhf_exact._files import atomic_write_json, atomic_write_text
+    from clhf_exact.experiments import provenance as provenance_module
+
+    out.mkdir(parents=True, exist_ok=True)
+    lines = [f"Baseline (5x5 FrozenLake Monte Carlo, SE 1e-3): {baseline:.3f} s, measured in the same run; load "
+             f"average before {load[0][0]:.1f}, after {load[1][0]:.1f} (2 cores)", "",
+             "| case | L | H | constraints | task | seconds | x baseline | target | peak RSS (MB) | met |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for name, row in rows.items():
+        size, horizon, constraints, _, _, task, *delta = SCALE_CASES[name]
+        verdict = verdicts.get(name)
+        target = "" if verdict is None else f"<= {verdict['limit']:g}x" + (
+            f", <= {verdict['rss_limit'] / 1e9:g} GB" if verdict["rss_limit"] else "")
+        met = "" if verdict is None else ("yes" if verdict["met"] else "**no**")
+        if "error" in row:
+            lines.append(f"| {name} | {size} | {horizon} | {constraints} | {task} | {row['error']} | | {target} | "
+                         f"| {met} |")
+        else:
+            lines.append(f"| {name} | {size} | {horizon} | {constraints} | {task} | {row['seconds']:.3f} | "
+                         f"{row['seconds'] / baseline:.2f} | {target} | {row['rss'] / 2**20:.0f} | {met} |")
+    atomic_write_text(out / "scale.md", "\n".join(lines) + "\n")
+    content = {"baseline_seconds": baseline, "load_average": {"before": load[0], "after": load[1]}, "rows": rows,
+               "acceptance": verdicts}
+    config = {"cases": {name: SCALE_CASES[name] for name in rows}, "seed": SEED}
+    if "benchmark" in provenance_module.KINDS:
+        content["provenance"] = provenance_module.provenance("benchmark", config, {"cases": len(rows)}, smoke=False)
+    atomic_write_json(out / "scale.json", content)
+    print(f"wrote {out / 'scale.md'} and {out / 'scale.json'}")
+
+
+#: The cases of the curves in ``scale.png``.
+SERIES_CASES = ("N1 L5 H200", "N1 L10 H200", "N1 L20 H200", "N1 L30 H200", "N1 L20 H50", "N1 L20 H100", "N1 L20 H400",
+                "N2 L10 H100", "N2 L20 H100")
 
 
 def write_curves(rows: dict, baseline: float, out: Path) -> None:
-    """``out/scale.md`` (every case) and ``out/scale.png`` (time and peak RSS against L, H and N)."""
+    """``out/scale.png``: time and peak RSS against L, H and N."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    out.mkdir(parents=True, exist_ok=True)
-    lines = [f"Baseline (5x5 FrozenLake Monte Carlo, SE 1e-3): {baseline:.3f} s", "",
-             "| case | L | H | constraints | task | seconds | x baseline | peak RSS (MB) |", "|---|---|---|---|---|---|---|---|"]
-    for name, row in rows.items():
-        size, horizon, constraints, _, _, task = SCALE_CASES[name]
-        if "error" in row:
-            lines.append(f"| {name} | {size} | {horizon} | {constraints} | {task} | {row['error']} | | |")
-        else:
-            lines.append(f"| {name} | {size} | {horizon} | {constraints} | {task} | {row['seconds']:.3f} | "
-                         f"{row['seconds'] / baseline:.2f} | {row['rss'] / 2**20:.0f} |")
-    (out / "scale.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
     series = {
         "L (H = 200, N = 1)": [(SCALE_CASES[n][0], n) for n in ("N1 L5 H200", "N1 L10 H200", "N1 L20 H200", "N1 L30 H200")],
         "H (L = 20, N = 1)": [(SCALE_CASES[n][1], n) for n in ("N1 L20 H50", "N1 L20 H100", "N1 L20 H200", "N1 L20 H400")],
@@ -350,20 +402,53 @@ def write_curves(rows: dict, baseline: float, out: Path) -> None:
         axes[1, column].set(xlabel=label, ylabel="peak RSS (MB)")
     figure.tight_layout()
     figure.savefig(out / "scale.png", dpi=120)
-    print(f"wrote {out / 'scale.md'} and {out / 'scale.png'}")
+    print(f"wrote {out / 'scale.png'}")
+
+
+def frontier_figure(out: Path) -> None:
+    """``out/frontier.png``: the exact C-CMDP frontier V(δ) of the binding FrozenLake (H = 50) and of the 10×10 lake
+    (H = 100, danger 1/5, safe −1/50), with the time each took (:func:`clhf_exact.frontier.chance_constrained_frontier`)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from clhf_exact.envs import frozen_lake_variant
+    from clhf_exact.frontier import chance_constrained_frontier
+
+    figure, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    for ax, (label, instance) in zip(axes, (("binding FrozenLake 5x5, H = 50", frozen_lake_variant("binding")),
+                                            ("lake 10x10, H = 100, N = 1", scale_instance(10, 100, "one", "1/5",
+                                                                                         "-1/50")))):
+        start = time.perf_counter()
+        frontier = chance_constrained_frontier(instance.mdp, instance.costs)
+        seconds = time.perf_counter() - start
+        frontier.plot(ax)
+        ax.set_title(f"{label}\n{len(frontier.deltas)} breakpoints, {seconds:.2f} s", fontsize=10)
+        print(f"{label}: {len(frontier.deltas)} breakpoints on [{frontier.smallest_delta:.3g}, "
+              f"{frontier.deltas[-1]:.3g}], {frontier.sweeps} sweeps, {seconds:.2f} s")
+    figure.tight_layout()
+    out.mkdir(parents=True, exist_ok=True)
+    figure.savefig(out / "frontier.png", dpi=120)
+    print(f"wrote {out / 'frontier.png'}")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scale", action="store_true", help="run issue 13's scale cases instead")
+    parser.add_argument("--frontier", action="store_true", help="draw the exact C-CMDP frontiers (frontier.png)")
+    parser.add_argument("--issue", type=int, choices=(21,), help="with --scale: only that issue's cases")
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results")
     parser.add_argument("--case", choices=sorted(SCALE_CASES), help=argparse.SUPPRESS)
     arguments = parser.parse_args()
     if arguments.case:
         print(json.dumps(run_case(arguments.case)))
         return
+    if arguments.frontier:
+        frontier_figure(arguments.out)
+        return
     if arguments.scale:
-        scale(arguments.out)
+        scale(arguments.out, ISSUE_21 if arguments.issue == 21 else tuple(SCALE_CASES))
         return
     rng = np.random.default_rng(SEED)
     logits = rng.normal(size=(50, 25, 5))

@@ -34,6 +34,7 @@ from clhf_exact.evaluation import (
     violation_probability,
     violation_values,
 )
+from clhf_exact.frontier import Frontier, chance_constrained_frontier
 from clhf_exact.gradients import (
     augmented_expected_return_gradient,
     augmented_violation_probability_gradient,
@@ -43,6 +44,7 @@ from clhf_exact.gradients import (
     violation_probability_gradient,
     violation_probability_gradient_autograd,
 )
+from clhf_exact.lattice_dual import LatticePolicy
 from clhf_exact.markov_chance import MarkovChanceResult, best_markov_policy
 from clhf_exact.mdp import FiniteMDP
 from clhf_exact.optimal import (
@@ -69,6 +71,8 @@ __all__ = [
     "CostDistribution",
     "Costs",
     "FiniteMDP",
+    "Frontier",
+    "LatticePolicy",
     "LayeredMDP",
     "MarkovChanceResult",
     "MarkovPolicy",
@@ -79,6 +83,7 @@ __all__ = [
     "build_layered_mdp",
     "ccpg",
     "ccpg_exact",
+    "chance_constrained_frontier",
     "cumulative_cost_distribution",
     "expected_costs",
     "expected_return",

@@ -704,13 +704,19 @@ _CACHE_SIZE = 8
 def layered_mdp(mdp: FiniteMDP, costs, thresholds=None, *, collapse: bool = True, memory_budget=None) -> LayeredMDP:
     """:func:`build_layered_mdp`, cached on the contents of ``mdp`` and ``costs`` (the last few builds).
 
-    ``memory_budget`` applies to a build (a cached structure is returned whatever the budget).
+    ``memory_budget`` applies to a build; a cached structure is already held, so an explicit budget is checked
+    against the working memory of one pass over it (a few float64 vectors of its largest layer, per action).
     """
     costs = as_costs(costs, thresholds, mdp)
     key = (mdp.fingerprint, costs.fingerprint, collapse)
     if key in _CACHE:
         _CACHE.move_to_end(key)
-        return _CACHE[key]
+        cached = _CACHE[key]
+        if memory_budget is not None:
+            check_within_budget(f"a pass over the cached layered MDP ({cached.n_nodes:,} nodes)",
+                                8.0 * (mdp.n_actions + 2) * max(cached.layer_sizes), memory_budget_bytes(memory_budget),
+                                advice="coarsen the costs or shorten the horizon")
+        return cached
     built = build_layered_mdp(mdp, costs, collapse=collapse, memory_budget=memory_budget)
     _CACHE[key] = built
     if len(_CACHE) > _CACHE_SIZE:

@@ -142,10 +142,6 @@ def _frozenlake(args: argparse.Namespace) -> int:
         plan = (experiment.ExperimentPlan.quick(**settings) if args.quick
                 else experiment.ExperimentPlan(**{k: v for k, v in settings.items() if v is not None}))
         experiment.check_backend(args.backend, args.n_jobs)
-        if args.backend == "dask" and args.n_jobs is not None and args.n_jobs < 1:
-            # joblib reads -1 as all cores; Dask's LocalCluster needs a number of workers.
-            raise ValueError(f"--n-jobs: expected a positive number of Dask workers with --backend dask (negative "
-                             f"values are joblib's), got {args.n_jobs}")
     except ValueError as error:
         args.parser.error(str(error))
     print(f"FrozenLake experiment: variants {', '.join(plan.variants)}; methods {', '.join(plan.methods)}; "

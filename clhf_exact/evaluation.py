@@ -12,6 +12,8 @@ from fractions import Fraction
 import numpy as np
 
 from clhf_exact.augmented import LayeredMDP, layered_mdp
+from clhf_exact.budget import check_within_budget
+from clhf_exact.budget import memory_budget as memory_budget_bytes
 from clhf_exact.costs import Costs, as_costs
 from clhf_exact.lattice import lattice_for
 from clhf_exact.lattice import violation_probability as lattice_violation_probability
@@ -19,9 +21,15 @@ from clhf_exact.mdp import FiniteMDP
 from clhf_exact.policy import AugmentedPolicy, MarkovPolicy, as_policy
 
 
-def state_distribution(mdp: FiniteMDP, policy) -> np.ndarray:
-    """P^π(S_h = s) for h = 1..H+1 under a Markov policy; shape ``(H+1, S)`` indexed ``[h, s]``."""
+def state_distribution(mdp: FiniteMDP, policy, *, memory_budget=None) -> np.ndarray:
+    """P^π(S_h = s) for h = 1..H+1 under a Markov policy; shape ``(H+1, S)`` indexed ``[h, s]``.
+
+    ``memory_budget`` (here and in every function of this module): bytes the computation may take, an int or a
+    string like ``"2GB"`` (default :func:`clhf_exact.budget.memory_budget`); past it a ``ValueError`` says so before
+    anything large is allocated.
+    """
     policy = _markov(policy, mdp)
+    _check_output("the state distribution (H + 1, S)", (mdp.horizon + 1) * mdp.n_states, memory_budget)
     distribution = np.empty((mdp.horizon + 1, mdp.n_states))
     distribution[0] = mdp.initial
     for h in range(mdp.horizon):
@@ -29,37 +37,56 @@ def state_distribution(mdp: FiniteMDP, policy) -> np.ndarray:
     return distribution
 
 
-def occupancy_measure(mdp: FiniteMDP, policy):
+def occupancy_measure(mdp: FiniteMDP, policy, *, memory_budget=None):
     """State-action occupancy d_h(x, a) = P^π(X_h = x, A_h = a).
 
     Returns ``(H, S, A)`` indexed ``[h, s, a]`` for a Markov policy, and for a cost-augmented policy a list
     of ``H`` arrays ``(n_h, A)`` over the nodes x = (s, C_h) of its layered MDP.
     """
     policy = as_policy(policy, mdp)
+    if _is_lattice_policy(policy):
+        raise ValueError("policy: the per-node occupancy of a policy on the cost lattice is not kept (it is streamed "
+                         "layer by layer); use expected_return / expected_costs / violation_probability")
     if isinstance(policy, MarkovPolicy):
-        return state_distribution(mdp, policy)[:-1, :, None] * policy.probs
-    nodes = node_distribution(policy.layered, policy)
+        _check_output("the occupancy measure (H, S, A)", 2 * policy.probs.size, memory_budget)
+        return state_distribution(mdp, policy, memory_budget=memory_budget)[:-1, :, None] * policy.probs
+    nodes = node_distribution(policy.layered, policy, memory_budget=memory_budget)
     return [nodes[h][:, None] * policy.probs[h] for h in range(mdp.horizon)]
 
 
-def expected_return(mdp: FiniteMDP, policy) -> float:
-    """The return v^π_{r,1}(P_1) = E^π[Σ_h r(S_h, A_h, S_{h+1})] (Definition 2)."""
+def expected_return(mdp: FiniteMDP, policy, *, memory_budget=None, exact: bool = False) -> float | Fraction:
+    """The return v^π_{r,1}(P_1) = E^π[Σ_h r(S_h, A_h, S_{h+1})] (Definition 2).
+
+    ``exact=True`` returns a :class:`fractions.Fraction` computed in rational arithmetic
+    (:mod:`clhf_exact.exact_rational`; the floats of the MDP and the policy read as short rationals); the float
+    result differs from it by at most :data:`FLOAT_ERROR_BOUND` · (H + 1) · H · max|r̄| (rounding of the sums).
+    """
     policy = as_policy(policy, mdp)
-    occupancy = occupancy_measure(mdp, policy)
+    if _check_exact(exact):
+        return _exact_outcomes(mdp, policy, None, memory_budget)[0]
+    if _is_lattice_policy(policy):
+        return float(np.sum(_lattice_occupancy(policy)[0] * mdp.expected_reward))
+    occupancy = occupancy_measure(mdp, policy, memory_budget=memory_budget)
     if isinstance(policy, MarkovPolicy):
         return float(np.sum(occupancy * mdp.expected_reward[None]))
     return float(sum(np.sum(occupancy[h] * policy.layered.expected_reward(h)) for h in range(mdp.horizon)))
 
 
-def expected_costs(mdp: FiniteMDP, policy, costs) -> np.ndarray:
+def expected_costs(mdp: FiniteMDP, policy, costs, *, memory_budget=None, exact: bool = False) -> np.ndarray:
     """v^π_{c_n,1}(P_1) = E^π[Σ_h c_n(S_h, A_h, S_{h+1})] for each n (Definition 4); shape ``(N,)``.
 
-    Thresholds do not enter: the E-CMDP constrains the expected sums themselves.
+    Thresholds do not enter: the E-CMDP constrains the expected sums themselves. ``exact=True``: an object array
+    ``(N,)`` of :class:`fractions.Fraction` (see :func:`expected_return`; float error ≤ :data:`FLOAT_ERROR_BOUND` ·
+    (H + 1) · H · max|c|).
     """
     policy = as_policy(policy, mdp)
     costs = as_costs(costs, mdp=mdp)
+    if _check_exact(exact):
+        return np.array(_exact_outcomes(mdp, policy, costs, memory_budget)[2], dtype=object)
     per_pair = np.einsum("sat,nsat->nsa", mdp.transition, costs.values)
-    occupancy = occupancy_measure(mdp, policy)
+    if _is_lattice_policy(policy):
+        return np.einsum("sa,nsa->n", _lattice_occupancy(policy)[0], per_pair)
+    occupancy = occupancy_measure(mdp, policy, memory_budget=memory_budget)
     if isinstance(policy, MarkovPolicy):
         return np.einsum("hsa,nsa->n", occupancy, per_pair)
     states = [layer.states for layer in policy.layered.layers]
@@ -85,12 +112,13 @@ def check_layered_policy(layered: LayeredMDP, policy) -> MarkovPolicy | Augmente
     return policy
 
 
-def node_distribution(layered: LayeredMDP, policy) -> list[np.ndarray]:
+def node_distribution(layered: LayeredMDP, policy, *, memory_budget=None) -> list[np.ndarray]:
     """P^π(X_h = x) over the nodes x = (s, C_h) of every layer h = 0..H; a list of ``(n_h,)`` arrays.
 
     ``policy``: a Markov policy ``(H, S, A)`` of ``layered.mdp`` or a cost-augmented policy on ``layered``.
     """
     policy = check_layered_policy(layered, policy)
+    _check_output("the node distribution", layered.n_nodes, memory_budget)
     distribution = [np.asarray(layered.initial, dtype=np.float64)]
     for h in range(layered.horizon):
         flow = (distribution[h][:, None] * policy.layer_probs(layered, h)).ravel()
@@ -138,7 +166,7 @@ def _backward(layered: LayeredMDP, policy, rewarded: bool, terminal: np.ndarray)
     return action_values, values
 
 
-def violation_values(layered: LayeredMDP, policy) -> tuple[list[np.ndarray], list[np.ndarray]]:
+def violation_values(layered: LayeredMDP, policy, *, memory_budget=None) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Backward pass of Theorem 2 and Remark 2.
 
     Returns ``(P, V)``: ``P[h]`` of shape ``(n_h, A)`` is P_h^π(s, a, C_h) = P^π(ν(T) > 0 | S_h = s,
@@ -147,10 +175,11 @@ def violation_values(layered: LayeredMDP, policy) -> tuple[list[np.ndarray], lis
     ``policy`` as in :func:`node_distribution`.
     """
     policy = check_layered_policy(layered, policy)
+    _check_output("the violation values P_h and V_h", (layered.mdp.n_actions + 1) * layered.n_nodes, memory_budget)
     return _backward(layered, policy, False, layered.violated)
 
 
-def return_values(layered: LayeredMDP, policy) -> tuple[list[np.ndarray], list[np.ndarray]]:
+def return_values(layered: LayeredMDP, policy, *, memory_budget=None) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Backward induction of the return on the layered MDP: ``(Q, V)``.
 
     ``Q[h]`` ``(n_h, A)`` is E[Σ_{h' ≥ h} r_{h'} | node, a] (the target R_h of Algorithm 1 line 13);
@@ -158,6 +187,7 @@ def return_values(layered: LayeredMDP, policy) -> tuple[list[np.ndarray], list[n
     ``policy`` as in :func:`node_distribution`.
     """
     policy = check_layered_policy(layered, policy)
+    _check_output("the return values Q_h and V_h", (layered.mdp.n_actions + 1) * layered.n_nodes, memory_budget)
     return _backward(layered, policy, True, np.zeros(layered.layers[-1].size))
 
 
@@ -166,7 +196,8 @@ def _probability(value: float) -> float:
     return float(min(1.0, max(0.0, value)))
 
 
-def violation_probability(mdp: FiniteMDP, policy, costs, thresholds=None) -> float:
+def violation_probability(mdp: FiniteMDP, policy, costs, thresholds=None, *, memory_budget=None,
+                          exact: bool = False) -> float | Fraction:
     """P^π(ν(T) > 0), exactly, for N ≥ 1 constraints with thresholds θ_n (Equation 1, Algorithm 1 line 10).
 
     Args:
@@ -176,22 +207,36 @@ def violation_probability(mdp: FiniteMDP, policy, costs, thresholds=None) -> flo
             joint augmented state).
         costs: :class:`Costs` or an ``(N, S, A, S)`` array; ν(τ) = 0 counts as safe.
         thresholds: θ ``(N,)``; default those of ``costs`` (zeros for an array).
+        memory_budget: bytes the computation may take (int, or a string like ``"2GB"``); default
+            :func:`clhf_exact.budget.memory_budget`.
+        exact: return a :class:`fractions.Fraction` computed in rational arithmetic on the same layered MDP
+            (:mod:`clhf_exact.exact_rational`: the floats of the MDP and the policy are read as the short rationals
+            the PRISM export writes, so the result equals Storm's exact-mode value). The float result is within
+            :data:`FLOAT_ERROR_BOUND` · (H + 1) of it: each of the H + 1 layers sums nonnegative probabilities (total
+            ≤ 1) with relative rounding error ≤ a few ulp per product and sum.
 
     A Markov policy on a large problem whose cumulative costs fill a small integer range is evaluated on the
     dense cost lattice (:mod:`clhf_exact.lattice`, same exact result), otherwise on the layered MDP.
     """
     policy = as_policy(policy, mdp)
     costs = as_costs(costs, thresholds, mdp)
+    if _check_exact(exact):
+        return _exact_outcomes(mdp, policy, costs, memory_budget)[1]
+    if _is_lattice_policy(policy):
+        if policy.lattice.costs.fingerprint != costs.fingerprint:
+            raise ValueError("policy: a policy on the cost lattice is evaluated under the costs it was built for only; "
+                             "pass those costs (policy.lattice.costs)")
+        return _probability(_lattice_occupancy(policy)[1])
     if isinstance(policy, MarkovPolicy):
-        lattice = lattice_for(mdp, costs)
+        lattice = lattice_for(mdp, costs, memory_budget)
         if lattice is not None:
             return _probability(lattice_violation_probability(lattice, policy.probs))
-        layered = layered_mdp(mdp, costs)
+        layered = layered_mdp(mdp, costs, memory_budget=memory_budget)
         return _probability(node_distribution(layered, policy)[-1][layered.violated].sum())
     if policy.layered.costs.fingerprint == costs.fingerprint:
         layered = policy.layered
-        return _probability(node_distribution(layered, policy)[-1][layered.violated].sum())
-    return _violation_under_other_costs(mdp, policy, costs)
+        return _probability(node_distribution(layered, policy, memory_budget=memory_budget)[-1][layered.violated].sum())
+    return _violation_under_other_costs(mdp, policy, costs, memory_budget)
 
 
 def _successors(layered: LayeredMDP, h: int) -> np.ndarray:
@@ -205,7 +250,8 @@ def _successors(layered: LayeredMDP, h: int) -> np.ndarray:
     return table
 
 
-def joint_outcomes(mdp: FiniteMDP, policy, first: LayeredMDP, second: LayeredMDP) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def joint_outcomes(mdp: FiniteMDP, policy, first: LayeredMDP, second: LayeredMDP, *,
+                   memory_budget=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The exact joint distribution of the final nodes of two layered MDPs of ``mdp`` (two cost models) under π.
 
     A forward pass over the pairs (x, y) of nodes of ``first`` and ``second`` that share their state s: from (x, y),
@@ -228,6 +274,7 @@ def joint_outcomes(mdp: FiniteMDP, policy, first: LayeredMDP, second: LayeredMDP
             raise ValueError(f"{name}: expected a LayeredMDP of this mdp")
     if isinstance(policy, AugmentedPolicy) and policy.layered is not first:
         raise ValueError("policy: expected a Markov policy or a cost-augmented policy on the layered MDP `first`")
+    budget = memory_budget_bytes(memory_budget)
     n_actions = mdp.n_actions
     # Layer 0 holds one node per initial state (C_1 = 0) in both: pair them by state.
     x, y = np.argsort(first.layers[0].states), np.argsort(second.layers[0].states)
@@ -236,6 +283,8 @@ def joint_outcomes(mdp: FiniteMDP, policy, first: LayeredMDP, second: LayeredMDP
         states = first.layers[h].states[x]
         acting = policy.probs[h][x] if isinstance(policy, AugmentedPolicy) else policy.probs[h][states]
         step = probability[:, None, None] * acting[:, :, None] * mdp.transition[states]  # (V, A, S)
+        check_within_budget(f"step {h} of the joint forward pass ({len(x):,} node pairs)",
+                            8.0 * step.size * 6, budget, advice="use fewer or coarser cost models")
         pair, action, next_state = np.nonzero(step)
         next_x = _successors(first, h)[x[pair] * n_actions + action, next_state]
         next_y = _successors(second, h)[y[pair] * n_actions + action, next_state]
@@ -245,10 +294,10 @@ def joint_outcomes(mdp: FiniteMDP, policy, first: LayeredMDP, second: LayeredMDP
     return x, y, probability
 
 
-def _violation_under_other_costs(mdp: FiniteMDP, policy: AugmentedPolicy, costs: Costs) -> float:
+def _violation_under_other_costs(mdp: FiniteMDP, policy: AugmentedPolicy, costs: Costs, memory_budget=None) -> float:
     """A cost-augmented policy under costs other than those it conditions on, by :func:`joint_outcomes`."""
-    truth = layered_mdp(mdp, costs)
-    _, final, probability = joint_outcomes(mdp, policy, policy.layered, truth)
+    truth = layered_mdp(mdp, costs, memory_budget=memory_budget)
+    _, final, probability = joint_outcomes(mdp, policy, policy.layered, truth, memory_budget=memory_budget)
     return _probability(probability[truth.violated[final]].sum())
 
 
@@ -285,7 +334,8 @@ class CostDistribution:
         return float(self.probabilities[self.violates].sum())
 
 
-def cumulative_cost_distribution(mdp: FiniteMDP, policy, costs, thresholds=None) -> CostDistribution:
+def cumulative_cost_distribution(mdp: FiniteMDP, policy, costs, thresholds=None, *,
+                                 memory_budget=None) -> CostDistribution:
     """The full distribution of C_{H+1} under a Markov policy (or a cost-augmented one on uncollapsed nodes)."""
     policy = as_policy(policy, mdp)
     costs = as_costs(costs, thresholds, mdp)
@@ -297,14 +347,59 @@ def cumulative_cost_distribution(mdp: FiniteMDP, policy, costs, thresholds=None)
                 "collapse=False for the same costs"
             )
     else:
-        layered = layered_mdp(mdp, costs, collapse=False)
-    final = node_distribution(layered, policy)[-1]
+        layered = layered_mdp(mdp, costs, collapse=False, memory_budget=memory_budget)
+    final = node_distribution(layered, policy, memory_budget=memory_budget)[-1]
     numerators, inverse = np.unique(layered.layers[-1].cumulative, axis=0, return_inverse=True)
     probabilities = np.bincount(inverse.ravel(), weights=final, minlength=len(numerators))
     support = probabilities > 0
     numerators, probabilities = numerators[support], probabilities[support]
     violates = np.any(numerators > costs.integer_thresholds, axis=1)
     return CostDistribution(numerators / costs.scale, numerators, costs.scale, probabilities, violates)
+
+
+#: Per layer, the relative rounding error of the float engine's nonnegative sums of products (a bound of a few
+#: units in the last place, 2⁻⁵³ ≈ 1.1e-16 each, for the multiply and the accumulate; summation trees of scipy's
+#: sparse products and numpy's pairwise sums keep the per-layer growth logarithmic in the number of terms).
+FLOAT_ERROR_BOUND = 8 * 2.0**-53
+
+
+def _check_exact(exact) -> bool:
+    if not isinstance(exact, (bool, np.bool_)):
+        raise ValueError(f"exact: expected True or False, got {exact!r}")
+    return bool(exact)
+
+
+def _exact_outcomes(mdp: FiniteMDP, policy, costs, memory_budget):
+    from clhf_exact.exact_rational import outcomes
+
+    if _is_lattice_policy(policy):
+        raise ValueError("exact: a policy on the cost lattice is evaluated in floats only; exact=True takes a "
+                         "MarkovPolicy or an AugmentedPolicy")
+    if costs is None:
+        costs = policy.layered.costs if isinstance(policy, AugmentedPolicy) else \
+            as_costs(np.zeros((1,) + mdp.transition.shape), mdp=mdp)
+    if isinstance(policy, AugmentedPolicy) and policy.layered.costs.fingerprint != costs.fingerprint:
+        raise ValueError("exact: a cost-augmented policy is evaluated exactly under the costs it was built for only")
+    return outcomes(mdp, policy, costs, memory_budget)
+
+
+def _is_lattice_policy(policy) -> bool:
+    return bool(getattr(policy, "is_lattice_policy", False))
+
+
+def _lattice_occupancy(policy) -> tuple[np.ndarray, float]:
+    """The occupancy summed over layers ``(S, A)`` and P^π(ν(T) > 0) of a lattice policy (one streamed forward pass)."""
+    from clhf_exact.lattice_dual import policy_occupancy
+
+    return policy_occupancy(policy.lattice, policy)
+
+
+def _check_output(what: str, n_floats: int, memory_budget) -> None:
+    """Refuse an output (and its float64 temporaries, counted twice) beyond the budget; small ones pass unchecked."""
+    if memory_budget is None and n_floats < 1 << 22:
+        return
+    check_within_budget(f"{what} ({int(n_floats):,} floats)", 16.0 * n_floats, memory_budget_bytes(memory_budget),
+                        advice="shorten the horizon or coarsen the costs")
 
 
 def _markov(policy, mdp: FiniteMDP) -> MarkovPolicy:

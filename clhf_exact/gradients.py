@@ -17,6 +17,8 @@ import numpy as np
 
 from clhf_exact._validation import are_probability_rows, as_float_array, check_mdp
 from clhf_exact.augmented import LayeredMDP, layered_mdp
+from clhf_exact.budget import check_within_budget
+from clhf_exact.budget import memory_budget as memory_budget_bytes
 from clhf_exact.costs import as_costs
 from clhf_exact.evaluation import node_distribution, return_values, state_distribution, violation_values
 from clhf_exact.lattice import lattice_for, violation_gradient
@@ -45,10 +47,10 @@ def _augmented_logits(layered: LayeredMDP, logits) -> tuple[np.ndarray, ...]:
                  for h, table in enumerate(logits))
 
 
-def _theorem2_layers(layered: LayeredMDP, policy, baseline: bool) -> list[np.ndarray]:
+def _theorem2_layers(layered: LayeredMDP, policy, baseline: bool, memory_budget=None) -> list[np.ndarray]:
     """Per-layer node gradients ``(n_h, A)`` of Theorem 2 (``baseline=False``) or Remark 2 (``True``)."""
-    occupancy = node_distribution(layered, policy)
-    action_values, values = violation_values(layered, policy)
+    occupancy = node_distribution(layered, policy, memory_budget=memory_budget)
+    action_values, values = violation_values(layered, policy, memory_budget=memory_budget)
     gradients = []
     for h in range(layered.horizon):
         weights = action_values[h] - values[h][:, None] if baseline else action_values[h]
@@ -81,7 +83,8 @@ def _softmax_parameters(mdp: FiniteMDP, policy) -> np.ndarray:
     return logits
 
 
-def violation_probability_gradient(mdp: FiniteMDP, policy, costs, thresholds=None, *, baseline: bool = True) -> np.ndarray:
+def violation_probability_gradient(mdp: FiniteMDP, policy, costs, thresholds=None, *, baseline: bool = True,
+                                   memory_budget=None, exact: bool = False) -> np.ndarray:
     """Exact ∇_v P^{π_v}(ν(T) > 0) with respect to the parameters v of a softmax Markov policy, by Theorem 2.
 
     The pair of :func:`clhf_exact.evaluation.violation_probability` (the value at π_v) and this function (its
@@ -94,6 +97,13 @@ def violation_probability_gradient(mdp: FiniteMDP, policy, costs, thresholds=Non
         costs: :class:`Costs` or ``(N, S, A, S)``.
         thresholds: θ_n ``(N,)`` (the constraints' thresholds; v names the policy parameters).
         baseline: use the Remark 2 form P_h − V_h (``True``) or the plain Theorem 2 form (``False``).
+        memory_budget: bytes the computation may take (int, or a string like ``"2GB"``); default
+            :func:`clhf_exact.budget.memory_budget`.
+        exact: return an object array ``(H, S, A)`` of :class:`fractions.Fraction`, Theorem 2 in rational
+            arithmetic at the rational policy read from π_v's floats (:mod:`clhf_exact.exact_rational`; both
+            forms of ``baseline`` are equal exactly). The float gradient's error is bounded by
+            :data:`clhf_exact.evaluation.FLOAT_ERROR_BOUND` · 2(H + 1) relative to Σ|terms| (a forward and a
+            backward pass of nonnegative sums, then one difference per entry).
 
     Returns:
         ``(H, S, A)`` indexed ``[h, s, b]``: ∂P(ν(T) > 0) / ∂v[h, s, b].
@@ -103,18 +113,25 @@ def violation_probability_gradient(mdp: FiniteMDP, policy, costs, thresholds=Non
     """
     logits = _softmax_parameters(mdp, policy)
     costs = as_costs(costs, thresholds, mdp)
-    lattice = lattice_for(mdp, costs)
+    if not isinstance(exact, (bool, np.bool_)):
+        raise ValueError(f"exact: expected True or False, got {exact!r}")
+    if exact:
+        from clhf_exact.exact_rational import violation_gradient as exact_gradient
+
+        return exact_gradient(mdp, softmax(logits), costs, memory_budget)
+    lattice = lattice_for(mdp, costs, memory_budget)
     if lattice is not None:
-        return violation_gradient(lattice, softmax(logits), baseline)
-    layered = layered_mdp(mdp, costs)
+        return violation_gradient(lattice, softmax(logits), baseline, memory_budget)
+    layered = layered_mdp(mdp, costs, memory_budget=memory_budget)
     policy = MarkovPolicy(softmax(logits))
     gradient = np.zeros_like(logits)
-    for h, node_gradient in enumerate(_theorem2_layers(layered, policy, baseline)):
+    for h, node_gradient in enumerate(_theorem2_layers(layered, policy, baseline, memory_budget)):
         np.add.at(gradient[h], layered.layers[h].states, node_gradient)
     return gradient
 
 
-def augmented_violation_probability_gradient(layered: LayeredMDP, logits, *, baseline: bool = True) -> list[np.ndarray]:
+def augmented_violation_probability_gradient(layered: LayeredMDP, logits, *, baseline: bool = True,
+                                             memory_budget=None) -> list[np.ndarray]:
     """Exact ∇ P^π(ν(T) > 0) for a softmax cost-augmented policy (Theorem 2 with Remark 2).
 
     Args:
@@ -125,10 +142,10 @@ def augmented_violation_probability_gradient(layered: LayeredMDP, logits, *, bas
         One ``(n_h, A)`` array per layer: ∂P / ∂logits[h][node, b].
     """
     policy = AugmentedPolicy.from_logits(layered, _augmented_logits(layered, logits))
-    return _theorem2_layers(layered, policy, baseline)
+    return _theorem2_layers(layered, policy, baseline, memory_budget)
 
 
-def augmented_expected_return_gradient(layered: LayeredMDP, logits) -> list[np.ndarray]:
+def augmented_expected_return_gradient(layered: LayeredMDP, logits, *, memory_budget=None) -> list[np.ndarray]:
     """Exact ∇ v_r^π for a softmax cost-augmented policy (policy gradient theorem on the nodes).
 
     Args:
@@ -139,20 +156,20 @@ def augmented_expected_return_gradient(layered: LayeredMDP, logits) -> list[np.n
         One ``(n_h, A)`` array per layer: ∂v_r / ∂logits[h][node, b] = μ_h(x) π(b|x) (Q_h(x, b) − V_h(x)).
     """
     policy = AugmentedPolicy.from_logits(layered, _augmented_logits(layered, logits))
-    occupancy = node_distribution(layered, policy)
-    q_values, values = return_values(layered, policy)
+    occupancy = node_distribution(layered, policy, memory_budget=memory_budget)
+    q_values, values = return_values(layered, policy, memory_budget=memory_budget)
     return [
         _softmax_score_expectation(occupancy[h], policy.probs[h], q_values[h] - values[h][:, None])
         for h in range(layered.horizon)
     ]
 
 
-def expected_return_gradient(mdp: FiniteMDP, policy) -> np.ndarray:
+def expected_return_gradient(mdp: FiniteMDP, policy, *, memory_budget=None) -> np.ndarray:
     """Exact ∇_v v^{π_v}_{r,1}(P_1) for a softmax Markov policy (the policy gradient theorem); ``(H, S, A)``
     indexed ``[h, s, b]``. ``policy``: a :class:`SoftmaxPolicy` or its parameters v ``(H, S, A)``."""
     logits = _softmax_parameters(mdp, policy)
     policy = MarkovPolicy(softmax(logits))
-    distribution = state_distribution(mdp, policy)
+    distribution = state_distribution(mdp, policy, memory_budget=memory_budget)
     values = np.zeros(mdp.n_states)
     gradient = np.empty_like(logits)
     for h in range(mdp.horizon - 1, -1, -1):
@@ -186,7 +203,8 @@ def _torch_forward(layered: LayeredMDP, layer_probs):
     return distribution[violated].sum(), expected_return
 
 
-def violation_probability_gradient_autograd(mdp: FiniteMDP, policy, costs, thresholds=None) -> np.ndarray:
+def violation_probability_gradient_autograd(mdp: FiniteMDP, policy, costs, thresholds=None, *,
+                                            memory_budget=None) -> np.ndarray:
     """The same gradient as :func:`violation_probability_gradient`, by torch autograd; ``(H, S, A)``.
 
     Independent of Theorem 2: it differentiates the exact forward pass over the layered MDP.
@@ -194,7 +212,10 @@ def violation_probability_gradient_autograd(mdp: FiniteMDP, policy, costs, thres
     import torch
 
     logits = _softmax_parameters(mdp, policy)
-    layered = layered_mdp(mdp, as_costs(costs, thresholds, mdp))
+    layered = layered_mdp(mdp, as_costs(costs, thresholds, mdp), memory_budget=memory_budget)
+    # The autograd tape keeps every layer's flow and indices: about 40 bytes per transition entry.
+    check_within_budget("the autograd tape of the forward pass", 40.0 * sum(m.nnz for m in layered.transitions),
+                        memory_budget_bytes(memory_budget), advice="use violation_probability_gradient (Theorem 2)")
     parameters = torch.tensor(logits, dtype=torch.float64, requires_grad=True)
     probs = torch.softmax(parameters, dim=-1)
     states = [torch.tensor(layer.states, dtype=torch.long) for layer in layered.layers]
@@ -203,21 +224,26 @@ def violation_probability_gradient_autograd(mdp: FiniteMDP, policy, costs, thres
     return parameters.grad.numpy().copy()
 
 
-def augmented_violation_probability_gradient_autograd(layered: LayeredMDP, logits) -> list[np.ndarray]:
+def augmented_violation_probability_gradient_autograd(layered: LayeredMDP, logits, *,
+                                                      memory_budget=None) -> list[np.ndarray]:
     """:func:`augmented_violation_probability_gradient` by torch autograd; one ``(n_h, A)`` array per layer."""
     import torch
 
+    check_within_budget("the autograd tape of the forward pass", 40.0 * sum(m.nnz for m in layered.transitions),
+                        memory_budget_bytes(memory_budget), advice="use augmented_violation_probability_gradient")
     parameters = [torch.tensor(table, requires_grad=True) for table in _augmented_logits(layered, logits)]
     probability, _ = _torch_forward(layered, lambda h: torch.softmax(parameters[h], dim=-1))
     probability.backward()
     return [p.grad.numpy().copy() for p in parameters]
 
 
-def expected_return_gradient_autograd(mdp: FiniteMDP, policy) -> np.ndarray:
+def expected_return_gradient_autograd(mdp: FiniteMDP, policy, *, memory_budget=None) -> np.ndarray:
     """:func:`expected_return_gradient` by torch autograd through the forward pass; ``(H, S, A)``."""
     import torch
 
     logits = _softmax_parameters(mdp, policy)
+    check_within_budget("the autograd tape of the forward pass", 64.0 * logits.size + 16.0 * mdp.transition.size,
+                        memory_budget_bytes(memory_budget), advice="use expected_return_gradient")
     parameters = torch.tensor(logits, dtype=torch.float64, requires_grad=True)
     probs = torch.softmax(parameters, dim=-1)
     transition = torch.tensor(mdp.transition)

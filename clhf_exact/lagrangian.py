@@ -327,8 +327,14 @@ def solve_dual(layered: LayeredMDP, delta: float, *, max_iterations: int = MAX_I
     Raises:
         ValueError: if δ is below the smallest achievable violation probability (stated in the message).
     """
-    sweeps = _Sweeps(layered)
-    reward_scale = _reward_scale(layered)
+    return breakpoint_search(_Sweeps(layered), _reward_scale(layered), delta, mix, max_iterations)
+
+
+def breakpoint_search(sweeps, reward_scale: float, delta: float, mixer, max_iterations: int = MAX_ITERATIONS):
+    """The breakpoint search of :func:`solve_dual` on any structure: ``sweeps`` has ``run(objectives, lams)``,
+    ``run_less_violating(lams)`` and ``count`` (:class:`_Sweeps`, or :class:`clhf_exact.lattice_dual.LatticeSweeps`
+    on the dense cost lattice), its policies ``value``, ``violation_probability``, ``lam``, ``lagrangian`` and
+    ``policy()``; ``mixer(low, high, weight)`` folds the two policies at λ* into one."""
     # The safest policy only matters if the constraint binds: when it does not (a common case at scale), one
     # single-objective sweep settles it; when it does, the second sweep costs about what batching it saved.
     low = sweeps.run_less_violating(np.array([0.0]))[0]
@@ -373,6 +379,6 @@ def solve_dual(layered: LayeredMDP, delta: float, *, max_iterations: int = MAX_I
     value = (1.0 - weight) * feasible.value + weight * infeasible.value
     violation = (1.0 - weight) * feasible.violation_probability + weight * infeasible.violation_probability
     dual_value = lam * delta + (feasible.value - lam * feasible.violation_probability)
-    policy = mix(feasible, infeasible, weight) if weight > 0 else feasible.policy()
+    policy = mixer(feasible, infeasible, weight) if weight > 0 else feasible.policy()
     return DualSolution(policy, float(value), float(violation), float(lam), float(dual_value), weight,
                         feasible, infeasible, sweeps.count)

@@ -19,10 +19,13 @@ most r, per state. A step is, for each distinct cost increment u = (c − low)/g
 work is the number of reachable (node, successor) pairs at a small constant, with no sorting and no per-node
 index. Exactness is that of the node engine: integer C, ties safe (ν = 0 is not > 0), collapse.
 
-Forward quantities keep one layer; Theorem 2's gradient keeps the per-layer node masses and runs the backward
-pass one layer at a time. The representation pays when the box of offsets is dense (few distinct cost values);
+Forward quantities keep one layer; Theorem 2's gradient keeps the node masses of every ⌈√H⌉-th layer, recomputes
+each segment's masses from its checkpoint as the backward pass reaches it, and runs the backward pass one layer at a
+time (memory O(√H) layers for one extra forward pass). The representation pays when the box of offsets is dense (few distinct cost values);
 :func:`use_lattice` decides, and the public functions of :mod:`clhf_exact.evaluation` and
-:mod:`clhf_exact.gradients` fall back to the node engine otherwise.
+:mod:`clhf_exact.gradients` fall back to the node engine otherwise. The batched passes at the end of this module
+(a trailing axis of m columns per layer) serve :mod:`clhf_exact.lattice_dual`: the C-CMDP dual path, the smallest
+violation and cost-augmented policies streamed on the lattice.
 """
 
 from __future__ import annotations
@@ -93,6 +96,11 @@ class CostLattice:
     def box(self, h: int) -> int:
         """P_h = Π_n (K_n(h) + 1)."""
         return int(np.prod(self.dims(h)))
+
+    @property
+    def largest_box(self) -> int:
+        """max_h P_h."""
+        return max(self.box(h) for h in range(self.horizon + 1))
 
     @property
     def n_entries(self) -> int:
@@ -304,10 +312,7 @@ def use_lattice(lattice: CostLattice, budget: int) -> bool:
     reachable = np.minimum(boxes, multisets)
     if boxes.sum() > MAX_EMPTY_FACTOR * reachable.sum():
         return False
-    # Theorem 2 keeps every layer's masses; a step holds the flow (S·A, P) and a few (S, P) arrays.
-    n_states, n_actions = lattice.mdp.n_states, lattice.mdp.n_actions
-    needed = 8.0 * n_states * (boxes.sum() + (2 * n_actions + 6) * boxes.max())
-    return needed <= budget
+    return gradient_bytes(lattice) <= budget
 
 
 _CACHE: OrderedDict = OrderedDict()
@@ -372,28 +377,46 @@ def violation_gradient(lattice: CostLattice, probs: np.ndarray, baseline: bool, 
     and its VIOLATED node (P_h = 1 there). With P_h(s, a, C) = Σ_{s'} P(s' | s, a) V_{h+1}(s', C + c(s, a, s')),
     W_h(s, a) = Σ_{s'} P(s' | s, a) E_u(s, s'), E_u(s, s') = Σ_C μ_h(s, C) G_u(s', C) for the increment u of
     (s, a, s'): work per (s, s') pair, not per (s, a, s') triple. The forward pass stores the masses μ_h
-    ``(S, P_h)``; the backward pass keeps one V_h.
+    ``(S, P_h)`` of every ⌈√H⌉-th layer and each segment's are recomputed from them; the backward pass keeps one V_h.
 
     Returns:
         ``(H, S, A)`` indexed ``[h, s, b]``.
     """
     horizon, n_states, n_actions = lattice.horizon, lattice.mdp.n_states, lattice.mdp.n_actions
-    check_within_budget(f"the node masses of the cost lattice ({lattice.n_entries:,} entries)",
-                        8.0 * lattice.n_entries, memory_budget_bytes(memory_budget),
+    stride = checkpoint_stride(horizon)
+    check_within_budget(f"the checkpointed node masses of the cost lattice ({2 * stride} of {horizon + 1} layers, "
+                        f"largest {n_states * lattice.largest_box:,} entries)",
+                        gradient_bytes(lattice), memory_budget_bytes(memory_budget),
                         advice="coarsen the costs or shorten the horizon")
     matrices = _StepMatrices(lattice)
-    masses, violated_masses, step_data = [], [], []
+    # Checkpoints: the masses of every ``stride``-th layer from one forward pass; each segment's masses are
+    # recomputed from its checkpoint (the same operations, so the same floats) when the backward pass reaches it.
+    checkpoints = {}
     mass, violated = lattice.initial_layer()
     for h in range(horizon):
-        masses.append(mass)
-        violated_masses.append(violated)
-        step_data.append(lattice.step_data(probs[h]))
-        mass, violated = lattice.forward(h, mass, violated, probs[h], matrices.forward(step_data[h]))
+        if h % stride == 0:
+            checkpoints[h] = (mass, violated)
+        mass, violated = lattice.forward(h, mass, violated, probs[h], matrices.forward(lattice.step_data(probs[h])))
+    masses, violated_masses, step_data = {}, {}, {}
+
+    def segment(h: int) -> None:
+        """Fill the masses and step data of the segment holding layer h (and drop the previous segment's)."""
+        first = h - h % stride
+        masses.clear(), violated_masses.clear(), step_data.clear()
+        mass, violated = checkpoints.pop(first)
+        for t in range(first, min(first + stride, horizon)):
+            masses[t], violated_masses[t] = mass, violated
+            step_data[t] = lattice.step_data(probs[t])
+            if t + 1 < min(first + stride, horizon):
+                mass, violated = lattice.forward(t, mass, violated, probs[t], matrices.forward(step_data[t]))
+
     values = np.zeros((n_states, lattice.box(horizon)))
     violated_values = np.ones(n_states)
     gradient = np.empty((horizon, n_states, n_actions))
     all_s, all_a, all_next, all_p = lattice.all_triples
     for h in range(horizon - 1, -1, -1):
+        if h not in masses:
+            segment(h)
         transposes = matrices.backward(step_data[h])
         weights = np.bincount(all_s * n_actions + all_a, weights=all_p * violated_values[all_next],
                               minlength=n_states * n_actions).reshape(n_states, n_actions)
@@ -413,5 +436,84 @@ def violation_gradient(lattice: CostLattice, probs: np.ndarray, baseline: bool, 
             weights = weights - (np.einsum("sk,sk->s", mu, new_values) + violated_masses[h] * violated_values)[:, None]
         values = new_values
         gradient[h] = probs[h] * (weights - np.sum(probs[h] * weights, axis=1, keepdims=True))
-        masses[h] = None
+        del masses[h], violated_masses[h], step_data[h]
     return gradient
+
+
+def checkpoint_stride(horizon: int) -> int:
+    """Layers per segment of the gradient's recomputation: ⌈√(H)⌉, so that the checkpoints and one segment each hold
+    about √H layers (memory O(√H) layers for one extra forward pass)."""
+    return max(1, int(np.ceil(np.sqrt(horizon))))
+
+
+def gradient_bytes(lattice: CostLattice) -> float:
+    """Peak bytes of :func:`violation_gradient` beyond its inputs: the checkpoints and one segment (2·⌈√H⌉ layers at
+    most), the backward pass's values, gathers and flows (a few dozen ``(S, P)`` arrays), and the gradient."""
+    n_states, n_actions, horizon = lattice.mdp.n_states, lattice.mdp.n_actions, lattice.horizon
+    largest = n_states * lattice.largest_box
+    return 8.0 * (2 * checkpoint_stride(horizon) * largest + (2 * n_actions + 6 + 4 * len(lattice.increments))
+                  * largest + horizon * n_states * n_actions)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Batched passes for policies on the lattice nodes (the dual path, cost-augmented policies): a trailing axis of m
+# columns (k policies, or their return and violation) on every layer array ``(S, P_h, m)``.
+
+
+def pair_matrices(lattice: CostLattice) -> tuple[list[sp.csr_matrix], list[sp.csr_matrix], sp.csr_matrix]:
+    """Per increment u, B_u ``(S·A, S)`` with [s·A + a, s'] = P(s' | s, a) on the triples of increment u, its
+    transpose ``(S, S·A)`` (CSR), and the full transpose Σ_u B_uᵀ (for the VIOLATED nodes); built once, cached."""
+    cached = lattice.__dict__.get("_pair_matrices")
+    if cached is None:
+        n_states, n_actions = lattice.mdp.n_states, lattice.mdp.n_actions
+        shape = (n_states * n_actions, n_states)
+        backward, forward = [], []
+        for s, a, s_next, probability, _ in lattice.triples:
+            matrix = sp.csr_matrix((probability, (s * n_actions + a, s_next)), shape=shape)
+            backward.append(matrix)
+            forward.append(matrix.T.tocsr())
+        s, a, s_next, probability = lattice.all_triples
+        full = sp.csr_matrix((probability, (s_next, s * n_actions + a)), shape=shape[::-1])
+        cached = (backward, forward, full)
+        lattice.__dict__["_pair_matrices"] = cached
+    return cached
+
+
+def gathered_batched(lattice: CostLattice, h: int, values: np.ndarray, violated_values: np.ndarray) -> list[np.ndarray]:
+    """:meth:`CostLattice.gathered` with m columns: ``values`` ``(S, P_{h+1}, m)``, ``violated_values`` ``(S, m)``;
+    per increment u, ``(S, P_h·m)`` (the column axis innermost)."""
+    n_states = lattice.mdp.n_states
+    _, dims_next, _, indices = lattice._plan(h)
+    m = values.shape[-1]
+    extended = np.empty((n_states,) + tuple(d + 1 for d in dims_next) + (m,))
+    extended[...] = violated_values.reshape((n_states,) + (1,) * len(dims_next) + (m,))
+    extended[(slice(None),) + tuple(slice(0, d) for d in dims_next)] = values.reshape((n_states,) + dims_next + (m,))
+    if len(dims_next) == 1:
+        return [extended[:, index[0]].reshape(n_states, -1) for index in indices]
+    return [extended[(slice(None),) + np.ix_(*index)].reshape(n_states, -1) for index in indices]
+
+
+def advance_batched(lattice: CostLattice, h: int, moved: list[np.ndarray], m: int) -> tuple[np.ndarray, np.ndarray]:
+    """Shift the per-increment inflows ``moved[u]`` ``(S, P_h·m)`` (B_uᵀ @ flow) into layer h + 1.
+
+    Returns the masses ``(S, P_{h+1}, m)`` and the part of the next VIOLATED masses ``(S, m)`` that comes from
+    undecided nodes (the VIOLATED nodes' own flow is the caller's).
+    """
+    n_states = lattice.mdp.n_states
+    dims, dims_next, pieces_of, _ = lattice._plan(h)
+    extended = np.zeros((n_states,) + tuple(d + 1 for d in dims_next) + (m,))
+    for inflow, all_pieces in zip(moved, pieces_of):
+        inflow = inflow.reshape((n_states,) + dims + (m,))
+        for pieces in all_pieces:
+            source = inflow[(slice(None),) + tuple(piece[0] for piece in pieces)]
+            reduce_axes = tuple(1 + n for n, piece in enumerate(pieces) if piece[2])
+            if reduce_axes:
+                source = source.sum(axis=reduce_axes, keepdims=True)
+            target = tuple(slice(t, t + 1) if isinstance(t, int) else t for t in (piece[1] for piece in pieces))
+            extended[(slice(None),) + target] += source
+    violated = np.zeros((n_states, m))
+    for n, last in enumerate(dims_next):
+        slot = (slice(None),) + tuple(slice(0, d) for d in dims_next[:n]) + (last,)
+        violated += extended[slot].reshape(n_states, -1, m).sum(axis=1)
+    inside = (slice(None),) + tuple(slice(0, d) for d in dims_next)
+    return np.ascontiguousarray(extended[inside]).reshape(n_states, -1, m), violated

@@ -24,7 +24,10 @@ Both LPs are assembled as one sparse matrix (``scipy.sparse.bmat`` of the per-la
 through cvxpy (Clarabel or HiGHS), or with ``scipy.optimize.linprog(method="highs")`` (``"SCIPY"``). The
 C-CMDP has the exact Lagrangian-dual path ``solver="DUAL"`` (:mod:`clhf_exact.lagrangian`), its default: exact
 up to float round-off and ~60× faster than Clarabel on the binding FrozenLake, where every LP backend returns
-a policy whose exact violation exceeds δ by 1e-8 to 1e-7 (their feasibility tolerances).
+a policy whose exact violation exceeds δ by 1e-8 to 1e-7 (their feasibility tolerances). On large problems whose
+cumulative costs fill a small integer box (:func:`clhf_exact.lattice.lattice_for`) the dual path and the smallest
+violation stream layer by layer on the dense cost lattice (:mod:`clhf_exact.lattice_dual`) instead: no layered MDP
+is built, and the policy returned is a :class:`~clhf_exact.lattice_dual.LatticePolicy`.
 
 Every returned policy is re-evaluated by the exact engine (:mod:`clhf_exact.evaluation`); a result is
 ``"optimal"`` only if that re-evaluation satisfies the constraint up to the engine's round-off
@@ -52,6 +55,7 @@ from clhf_exact.budget import memory_budget as memory_budget_bytes
 from clhf_exact.costs import Costs, as_costs
 from clhf_exact.evaluation import expected_costs, expected_return, layered_outcomes, violation_probability
 from clhf_exact.lagrangian import VIOLATION_TOLERANCE, infeasible_message, safest_policy, solve_dual
+from clhf_exact.lattice import lattice_for
 from clhf_exact.mdp import FiniteMDP
 from clhf_exact.policy import AugmentedPolicy, MarkovPolicy
 from clhf_exact.results import PolicyResult
@@ -99,7 +103,8 @@ class ConstrainedResult(PolicyResult):
             backward-induction value for the unconstrained problem).
         optimum: the exact optimum of the problem, i.e. ``value`` (the result is the optimum it is compared
             with); ``relative_gap`` is 0.
-        policy: the optimal policy: :class:`AugmentedPolicy` π_h(a | s, C_h) for the C-CMDP,
+        policy: the optimal policy: :class:`AugmentedPolicy` π_h(a | s, C_h) for the C-CMDP (a
+            :class:`~clhf_exact.lattice_dual.LatticePolicy` when the dual path streamed on the cost lattice),
             :class:`MarkovPolicy` ``(H, S, A)`` otherwise.
         violation_probability: P^π(ν(T) > 0) of ``policy`` under the problem's costs and thresholds,
             re-evaluated exactly (NaN when no costs were given).
@@ -507,6 +512,10 @@ def solve_chance_constrained(mdp: FiniteMDP, costs, delta, thresholds=None, solv
     costs = as_costs(costs, thresholds, mdp)
     budget = memory_budget_bytes(memory_budget)
     start = time.perf_counter()
+    if solver == DUAL and collapse:
+        lattice = lattice_for(mdp, costs, budget)
+        if lattice is not None:
+            return _chance_on_lattice(lattice, delta, start)
     layered = (layered_mdp(mdp, costs, memory_budget=budget) if collapse
                else build_layered_mdp(mdp, costs, collapse=False, memory_budget=budget))
     n_variables, n_constraints, n_nonzeros = _open_lp_size(layered)
@@ -554,6 +563,26 @@ def solve_chance_constrained(mdp: FiniteMDP, costs, delta, thresholds=None, solv
         problem.costs @ solution.x + problem.constant_costs, delta, solution.multipliers, solver, build_time,
         solution.solve_time, solution.solver_time, problem.n_variables, problem.equality.shape[0] + 1,
         solution.iterations,
+    )
+
+
+def _chance_on_lattice(lattice, delta: float, start: float) -> ConstrainedResult:
+    """The DUAL path streamed on the dense cost lattice (:mod:`clhf_exact.lattice_dual`): no layered MDP is built,
+    the policy is a :class:`~clhf_exact.lattice_dual.LatticePolicy`, and the LP it replaces is counted as one variable
+    per (lattice node, action) and one flow constraint per lattice node."""
+    from clhf_exact import lattice_dual
+
+    build_time = time.perf_counter() - start
+    start = time.perf_counter()
+    dual = lattice_dual.solve_dual(lattice, delta)
+    solve_time = time.perf_counter() - start
+    value, violation, cost_values = lattice_dual.policy_outcomes(lattice, dual.policy)
+    lp_costs = dual.policy.mixed_costs if dual.weight > 0 else cost_values
+    n_nodes = lattice.n_entries + lattice.mdp.n_states * (lattice.horizon + 1)
+    return _chance_result(
+        OPTIMAL, value, dual.dual_value, dual.policy, violation, dual.violation_probability, cost_values, lp_costs,
+        delta, np.array([dual.lam]), DUAL, build_time, solve_time, solve_time, n_nodes * lattice.mdp.n_actions,
+        n_nodes, dual.iterations,
     )
 
 
@@ -605,7 +634,14 @@ def min_violation_probability(mdp: FiniteMDP, costs, thresholds=None, *, solver:
     """
     solver = _check_solver(solver, LP_SOLVERS + (DUAL,))
     budget = memory_budget_bytes(memory_budget)
-    layered = layered_mdp(mdp, as_costs(costs, thresholds, mdp), memory_budget=budget)
+    costs = as_costs(costs, thresholds, mdp)
+    if solver == DUAL:
+        lattice = lattice_for(mdp, costs, budget)
+        if lattice is not None:
+            from clhf_exact.lattice_dual import safest_policy as safest_on_lattice
+
+            return safest_on_lattice(lattice).violation_probability
+    layered = layered_mdp(mdp, costs, memory_budget=budget)
     if solver == DUAL:
         return safest_policy(layered).violation_probability
     advice = "use solver='DUAL' (exact, no LP)"

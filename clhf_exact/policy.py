@@ -34,10 +34,29 @@ from clhf_exact._validation import (
     check_probability_rows,
     check_rng,
 )
+from clhf_exact.budget import check_within_budget
+from clhf_exact.budget import memory_budget as memory_budget_bytes
 
 if TYPE_CHECKING:
     from clhf_exact.augmented import LayeredMDP
     from clhf_exact.mdp import FiniteMDP
+
+
+#: Peak bytes per entry of a policy table while a policy is constructed: the caller's table, the validated copy, the
+#: softmax temporaries (shifted logits, exponentials, quotient) and the row checks.
+POLICY_BYTES_PER_ENTRY = 40
+#: Tables below this many bytes are not checked against the budget (reading the budget costs ~0.1 ms).
+_UNCHECKED_BYTES = 1 << 26
+
+
+def check_policy_size(what: str, n_entries: int, memory_budget=None) -> None:
+    """Refuse, before allocating, a policy table of ``n_entries`` entries whose construction would exceed the memory
+    budget (:mod:`clhf_exact.budget`); small tables pass unchecked unless ``memory_budget`` is given."""
+    needed = POLICY_BYTES_PER_ENTRY * int(n_entries)
+    if memory_budget is None and needed < _UNCHECKED_BYTES:
+        return
+    check_within_budget(f"{what} ({int(n_entries):,} entries)", needed, memory_budget_bytes(memory_budget),
+                        advice="use a smaller horizon or problem")
 
 
 def softmax(logits: np.ndarray, axis: int = -1) -> np.ndarray:
@@ -59,6 +78,7 @@ class MarkovPolicy:
     probs: np.ndarray
 
     def __post_init__(self) -> None:
+        check_policy_size("the Markov policy table (H, S, A)", np.size(self.probs))
         probs = as_float_array("policy", self.probs, (None, None, None))
         if 0 in probs.shape:
             raise ValueError(f"policy: expected shape (H, S, A) with H, S, A >= 1, got {probs.shape}")
@@ -70,21 +90,29 @@ class MarkovPolicy:
         return self.probs.shape[0]
 
     @classmethod
-    def from_logits(cls, logits: np.ndarray) -> MarkovPolicy:
-        """π_h(a | s) = softmax(logits[h, s, :]); ``logits`` has shape ``(H, S, A)``."""
+    def from_logits(cls, logits: np.ndarray, *, memory_budget=None) -> MarkovPolicy:
+        """π_h(a | s) = softmax(logits[h, s, :]); ``logits`` has shape ``(H, S, A)``.
+
+        ``memory_budget`` (here and in the other constructors): bytes the construction may take (default
+        :func:`clhf_exact.budget.memory_budget`); past it a ``ValueError`` is raised before allocating.
+        """
+        check_policy_size("the Markov policy table (H, S, A)", np.size(logits), memory_budget)
         logits = as_float_array("logits", logits, (None, None, None))
         return cls(softmax(logits))
 
     @classmethod
-    def uniform(cls, mdp: FiniteMDP) -> MarkovPolicy:
+    def uniform(cls, mdp: FiniteMDP, *, memory_budget=None) -> MarkovPolicy:
         """π_h(a | s) = 1/A."""
         check_mdp(mdp)
+        check_policy_size("the Markov policy table (H, S, A)", mdp.horizon * mdp.n_states * mdp.n_actions,
+                          memory_budget)
         return cls(np.full((mdp.horizon, mdp.n_states, mdp.n_actions), 1.0 / mdp.n_actions))
 
     @classmethod
-    def deterministic(cls, actions: np.ndarray, n_actions: int) -> MarkovPolicy:
+    def deterministic(cls, actions: np.ndarray, n_actions: int, *, memory_budget=None) -> MarkovPolicy:
         """The policy that plays ``actions[h, s]`` (int ``(H, S)``, each in [0, n_actions)) with probability 1."""
         n_actions = check_positive_int("n_actions", n_actions)
+        check_policy_size("the Markov policy table (H, S, A)", np.size(actions) * n_actions, memory_budget)
         actions = as_index_array("actions", actions, n_actions, ndim=2)
         return cls(np.eye(n_actions)[actions])
 
@@ -146,6 +174,7 @@ class SoftmaxPolicy:
     logits: np.ndarray
 
     def __post_init__(self) -> None:
+        check_policy_size("the softmax policy's logits (H, S, A)", np.size(self.logits))
         object.__setattr__(self, "logits", as_float_array("logits", self.logits, (None, None, None)))
 
     @classmethod
@@ -186,6 +215,7 @@ class AugmentedPolicy:
         horizon = self.layered.mdp.horizon
         if len(self.probs) != horizon:
             raise ValueError(f"policy: expected {horizon} layers of probabilities (h = 0..H-1), got {len(self.probs)}")
+        check_policy_size("the cost-augmented policy tables (n_h, A)", sum(np.size(table) for table in self.probs))
         checked = [as_float_array(f"policy[{h}]", table, (self.layered.layers[h].size, self.layered.mdp.n_actions))
                    for h, table in enumerate(self.probs)]
         if not are_probability_rows(np.concatenate(checked)):
@@ -441,6 +471,11 @@ def as_policy(policy, mdp: FiniteMDP) -> MarkovPolicy | AugmentedPolicy:
     check_mdp(mdp)
     if isinstance(policy, AugmentedPolicy):
         if policy.layered.mdp.fingerprint != mdp.fingerprint:
+            raise ValueError("policy: this cost-augmented policy was built for another MDP")
+        return policy
+    if getattr(policy, "is_lattice_policy", False):
+        # A cost-augmented policy on the dense cost lattice (clhf_exact.lattice_dual.LatticePolicy).
+        if policy.lattice.mdp.fingerprint != mdp.fingerprint:
             raise ValueError("policy: this cost-augmented policy was built for another MDP")
         return policy
     if isinstance(policy, SoftmaxPolicy):

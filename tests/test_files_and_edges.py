@@ -191,7 +191,7 @@ def test_item_4_a_dirichlet_mdp_exports_with_64_bit_literals_only():
     (["check", "--seed", "18446744073709551616"], "argument --seed: expected a seed below 2**32"),
     (["check", "--seed", str(2**32)], "argument --seed: expected a seed below 2**32"),
     (["frozenlake", "--backend", "dask", "--n-jobs", "-3"],
-     "--n-jobs: expected a positive number of Dask workers with --backend dask"),
+     "n_jobs: expected None or a positive number of Dask workers with backend 'dask'"),
     (["frozenlake", "--steps", "99999999999999999990"], "argument --steps: expected comma-separated integers <= "
                                                         "1000000000"),
 ])

@@ -298,3 +298,72 @@ def test_dual_and_smallest_violation_at_20x20():
     assert result.status == "optimal" and result.build_time + result.solve_time < 30
     smallest = ce.min_violation_probability(instance.mdp, instance.costs)
     assert 0 <= smallest <= result.violation_probability <= instance.delta
+
+
+# Issue 21 item 1: the dual path, the smallest violation and cost-augmented policies streamed on the lattice.
+
+from clhf_exact import lagrangian as lg  # noqa: E402
+from clhf_exact import lattice_dual as ld  # noqa: E402
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.data())
+def test_lattice_dual_matches_the_layered_dual_path(data):
+    mdp = data.draw(finite_mdps())
+    costs = data.draw(cost_functions(mdp))
+    lattice = lt.build_cost_lattice(mdp, costs)
+    layered = ce.build_layered_mdp(mdp, costs)
+    smallest = lg.safest_policy(layered).violation_probability
+    assert ld.safest_policy(lattice).violation_probability == pytest.approx(smallest, abs=1e-12)
+    delta = data.draw(st.floats(min(1.0, smallest + 1e-6), 1.0))
+    expected = lg.solve_dual(layered, delta)
+    found = ld.solve_dual(lattice, delta)
+    assert found.value == pytest.approx(expected.value, abs=1e-9)
+    assert found.violation_probability <= delta + 1e-12
+    value, violation, cost_values = ld.policy_outcomes(lattice, found.policy)
+    assert value == pytest.approx(expected.value, abs=1e-9)
+    assert violation <= delta + 1e-12
+    assert violation == pytest.approx(found.violation_probability, abs=1e-12)
+    # The re-evaluation is independent of the search: enumeration of the folded policy's trajectories agrees.
+    np.testing.assert_allclose(cost_values, ce.expected_costs(mdp, found.policy, costs), atol=1e-12)
+
+
+@pytest.mark.parametrize(("constraints", "safe", "horizon", "delta"), [
+    ("one", "-1/50", 60, 0.05), ("two_holes", "-1/50", 40, 0.02), ("moving", "-3/10", 20, 0.3)])
+def test_solve_chance_constrained_streams_large_lakes_on_the_lattice(constraints, safe, horizon, delta):
+    from fractions import Fraction
+
+    instance = lake(12, constraints=constraints, horizon=horizon, danger_cost=Fraction(1, 5), safe_cost=Fraction(safe))
+    mdp, costs = instance.mdp, instance.costs
+    assert lt.lattice_for(mdp, costs) is not None
+    result = ce.solve_chance_constrained(mdp, costs, delta)
+    assert isinstance(result.policy, ld.LatticePolicy)
+    layered = ce.build_layered_mdp(mdp, costs)
+    reference = lg.solve_dual(layered, delta)
+    assert result.value == pytest.approx(reference.value, abs=1e-9)
+    assert result.status == "optimal" and result.violation_probability <= delta + 1e-12
+    assert ce.violation_probability(mdp, result.policy, costs) == pytest.approx(result.violation_probability, abs=1e-15)
+    assert ce.expected_return(mdp, result.policy) == pytest.approx(result.value, abs=1e-12)
+    assert ce.min_violation_probability(mdp, costs) == pytest.approx(
+        lg.safest_policy(layered).violation_probability, abs=1e-12)
+    # The lattice policy answers for a node (h, s, C) like the layered one where both are deterministic.
+    probs = result.policy.action_probabilities(0, instance.chairs[0], 0 if costs.n_constraints == 1 else [0, 0])
+    assert probs.shape == (mdp.n_actions,) and probs.sum() == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="C: "):
+        result.policy.action_probabilities(0, instance.chairs[0], 1 if costs.n_constraints == 1 else [1, 1])
+
+
+def test_lattice_dual_binds_and_mixes_two_policies():
+    from fractions import Fraction
+
+    instance = lake(6, horizon=30, danger_cost=Fraction(1, 5), safe_cost=Fraction(-1, 50))
+    lattice = lt.build_cost_lattice(instance.mdp, instance.costs)
+    free = ld.solve_dual(lattice, 1.0)
+    delta = free.violation_probability / 2
+    bound = ld.solve_dual(lattice, delta)
+    assert bound.lam > 0 and 0 < bound.weight < 1
+    assert bound.violation_probability == pytest.approx(delta, abs=1e-12)
+    assert bound.value < free.value
+    assert ld.policy_outcomes(lattice, bound.policy)[1] == pytest.approx(delta, abs=1e-12)
+    # Dropping the mixture (playing ``low`` alone) leaves the constraint slack: the shares carry the binding.
+    assert ld.policy_outcomes(lattice, bound.low.policy())[1] < delta - 1e-6

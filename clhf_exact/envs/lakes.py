@@ -23,11 +23,24 @@ from fractions import Fraction
 import numpy as np
 
 from clhf_exact._validation import check_choice, check_delta, check_number, check_positive_int, to_fraction
+from clhf_exact.budget import check_within_budget
+from clhf_exact.budget import memory_budget as memory_budget_bytes
 from clhf_exact.costs import Costs
 from clhf_exact.envs.frozen_lake import _MOVES, ACTION_NAMES, STAY, grid_transition
 from clhf_exact.mdp import FiniteMDP
 
 CONSTRAINT_KINDS = ("one", "two_holes", "moving")
+#: Peak bytes per entry of an ``(S, A, S)`` table while a lake is built: the MDP's transition, reward and validity
+#: tables with their copies and hashes, and per constraint the cost table, its exact integers and the temporaries of
+#: :class:`~clhf_exact.costs.Costs`. Measured (peak RSS, L = 40): 106 for N = 1, 180 for N = 2; rounded up.
+BUILD_BYTES_PER_ENTRY = 40
+BUILD_BYTES_PER_ENTRY_PER_CONSTRAINT = 80
+
+
+def build_memory_estimate(size: int, n_constraints: int) -> int:
+    """Peak bytes of :func:`lake` ``(size, ...)`` with N = ``n_constraints``: dense ``(S, A, S)`` tables, S = L²."""
+    entries = (size * size) ** 2 * len(ACTION_NAMES)
+    return entries * (BUILD_BYTES_PER_ENTRY + BUILD_BYTES_PER_ENTRY_PER_CONSTRAINT * n_constraints)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -79,7 +92,8 @@ def _neighbours(cell: tuple[int, int], size: int) -> tuple[int, ...]:
 
 
 def lake(size: int, *, constraints: str = "one", horizon: int = 50, danger_cost=0.2, safe_cost=-0.3,
-         moving_cost=Fraction(1, 10), threshold=0.0, delta=0.1, slip=1 / 3, goal_reward=1.0) -> LakeInstance:
+         moving_cost=Fraction(1, 10), threshold=0.0, delta=0.1, slip=1 / 3, goal_reward=1.0,
+         memory_budget=None) -> LakeInstance:
     """The L×L lake (see the module docstring).
 
     Args:
@@ -92,6 +106,10 @@ def lake(size: int, *, constraints: str = "one", horizon: int = 50, danger_cost=
         delta: δ ∈ (0, 1).
         slip: probability of each perpendicular move, in [0, 1/2].
         goal_reward: reward of every step whose next state is the goal.
+        memory_budget: bytes (int, or a string like ``"2GB"``) the build may take; default
+            :func:`clhf_exact.budget.memory_budget`. The tables are dense ``(S, A, S)`` with S = L², so the size
+            grows as L⁴ (:func:`build_memory_estimate`: about 1.3 GB at L = 50, N = 1); past the budget the call
+            refuses before allocating.
     """
     size = check_positive_int("size", size, minimum=5)
     constraints = check_choice("constraints", constraints, CONSTRAINT_KINDS)
@@ -103,6 +121,10 @@ def lake(size: int, *, constraints: str = "one", horizon: int = 50, danger_cost=
     delta = check_delta(delta)
     slip = check_number("slip", slip, 0, 0.5)
     goal_reward = check_number("goal_reward", goal_reward)
+    n_constraints = 1 if constraints == "one" else 2
+    check_within_budget(f"the {size}x{size} lake ({constraints!r}: N = {n_constraints}, dense (S, A, S) tables with "
+                        f"S = {size * size:,})", build_memory_estimate(size, n_constraints),
+                        memory_budget_bytes(memory_budget), advice="use a smaller size L")
 
     n_states, n_actions = size * size, len(ACTION_NAMES)
     if constraints == "two_holes":
@@ -119,18 +141,19 @@ def lake(size: int, *, constraints: str = "one", horizon: int = 50, danger_cost=
     initial = np.zeros(n_states)
     initial[list(chairs)] = 1 / len(chairs)
     mdp = FiniteMDP(initial, transition, reward, horizon)
+    del transition, reward  # the MDP holds its own copies; the cost tables below are as large
 
     # Float tables on the exact grid k/D with denominator=D: exact, and fast to read for large S.
     scale = int(np.lcm.reduce([value.denominator for value in values.values()]))
-    tables = []
-    for zone in danger:
-        table = np.full((n_states, n_actions, n_states), float(values["safe_cost"]))
-        table[:, :, list(zone)] = float(values["danger_cost"])
-        tables.append(table)
+    # Filled in place (no list and np.stack copy): these tables dominate the build's memory.
+    tables = np.empty((n_constraints, n_states, n_actions, n_states))
+    for n, zone in enumerate(danger):
+        tables[n] = float(values["safe_cost"])
+        tables[n][:, :, list(zone)] = float(values["danger_cost"])
     if constraints == "moving":
-        table = np.full((n_states, n_actions, n_states), float(values["moving_cost"]))
-        table[:, STAY, :] = -float(values["moving_cost"])
-        tables.append(table)
-    thresholds = np.full(len(tables), float(values["threshold"]))
-    costs = Costs(np.stack(tables), thresholds, denominator=scale)
+        tables[-1] = float(values["moving_cost"])
+        tables[-1][:, STAY, :] = -float(values["moving_cost"])
+    thresholds = np.full(n_constraints, float(values["threshold"]))
+    costs = Costs(tables, thresholds, denominator=scale)
+    del tables
     return LakeInstance(mdp, costs, delta, size, holes, danger, goal, chairs)

@@ -4,7 +4,8 @@ Every result file an experiment command writes (``summary_<optimizer>.json`` of 
 ``results.json`` of ``clhf-exact safety-gym run`` and ``safety-gym ccpg``) carries a top-level ``"provenance"``
 object made by :func:`provenance`:
 
-- ``kind``: which experiment (``"frozenlake"``, ``"safety-gym-learner"``, ``"safety-gym-ccpg"``);
+- ``kind``: which experiment (``"frozenlake"``, ``"safety-gym-learner"``, ``"safety-gym-ccpg"``, or a
+  ``"benchmark"``);
 - ``config``: every setting of the run (strict JSON);
 - ``config_hash``: the first 16 hex digits of the SHA-256 of ``config`` written canonically (sorted keys, no
   spaces), so two files of one configuration can be recognised without comparing every field;
@@ -27,7 +28,7 @@ from typing import Any
 
 from clhf_exact.experiments.reporting import json_safe
 
-KINDS = ("frozenlake", "safety-gym-learner", "safety-gym-ccpg")
+KINDS = ("frozenlake", "safety-gym-learner", "safety-gym-ccpg", "benchmark")
 
 
 def config_hash(config: Mapping[str, Any]) -> str:

@@ -1,0 +1,402 @@
+"""The C-CMDP dual path, the smallest violation and cost-augmented policies, streamed on the dense cost lattice.
+
+The layered MDP of :mod:`clhf_exact.augmented` holds every layer's CSR transition matrix; on large problems that is
+most of the memory (14.6 GB for the 20×20 lake with N = 2, H = 200). Here the same quantities run layer by layer
+on the lattice of :mod:`clhf_exact.lattice`: a layer is ``(S, P_h)`` plus a VIOLATED vector ``(S,)``, and each
+layer's transitions are rebuilt from the per-increment blocks B_u ``(S·A, S)`` (:func:`clhf_exact.lattice.pair_matrices`)
+and the shift of the lattice offsets, so nothing of size (nodes × successors) is kept. What persists across layers
+is O(nodes): one int8 action per node and policy, and a mixing share on the nodes where the two policies mixed at
+λ* differ. The lattice collapses per axis (an axis n whose constraint can no longer violate sits at its sentinel),
+which the layered MDP does only when every axis is decided.
+
+Exactness is that of :mod:`clhf_exact.lagrangian`: the same lexicographic backward induction (maximise the primary
+objective, ties within :data:`~clhf_exact.lagrangian.TIE_TOLERANCE` broken by the secondary one), the same
+breakpoint search (:func:`~clhf_exact.lagrangian.breakpoint_search`), the same folding of the two policies at λ*
+into one cost-augmented policy by their occupancies, and an exact re-evaluation by a forward pass. The lattice node
+of (h, s, C_h) stands for every C_h with the same undecided offsets; two histories in one node have the same future
+(violation depends on C only through those offsets), so an optimal policy on the lattice is optimal over all
+history-dependent policies, as on the layered MDP.
+
+Shapes: layer arrays ``(S, P_h, m)`` with m columns (k policies, or their returns and violations), per-(s, a)
+arrays ``(S, A)``, policy tables ``(k, S, P_h)``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import scipy.sparse as sp
+
+from clhf_exact.lagrangian import (
+    _SAFEST,
+    LESS_VIOLATION,
+    MAX_ITERATIONS,
+    TIE_TOLERANCE,
+    DualSolution,
+    _lagrangian_objectives,
+    breakpoint_search,
+)
+from clhf_exact.lattice import CostLattice, advance_batched, pair_matrices
+
+
+def _reward_scale(lattice: CostLattice) -> float:
+    return max(1.0, lattice.horizon * float(np.max(np.abs(lattice.mdp.expected_reward))))
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class LatticePolicy:
+    """A cost-augmented policy π_h(a | s, C_h) on the nodes of a :class:`~clhf_exact.lattice.CostLattice`: the
+    mixture, node by node, of two deterministic policies ``low`` and ``high`` (``high`` None: deterministic).
+
+    Attributes:
+        lattice: the lattice whose nodes index the tables.
+        low, high: per layer h = 0..H-1, int8 ``(S, P_h)``: the action of each policy on each lattice node.
+        shares: per layer, ``(flat indices into (S, P_h), probabilities)`` of playing ``high`` on the nodes where
+            the two differ and the mixture has mass (elsewhere ``low`` is played).
+        violated_low, violated_high: per layer, int8 ``(S,)``: the actions on the VIOLATED nodes.
+        violated_shares: per layer, float ``(S,)``: the probability of ``violated_high`` there.
+        mixed_costs: for a mixture, (1 − w)·v_c(low) + w·v_c(high) ``(N,)`` from the pass that computed the shares.
+    """
+
+    lattice: CostLattice
+    low: tuple
+    high: tuple | None
+    shares: tuple | None
+    violated_low: tuple
+    violated_high: tuple | None
+    violated_shares: tuple | None
+    mixed_costs: np.ndarray | None = None
+
+    is_lattice_policy = True
+
+    @property
+    def horizon(self) -> int:
+        return len(self.low)
+
+    def layer_probs(self, h: int) -> tuple[np.ndarray, np.ndarray]:
+        """π_h on layer h: ``(S, A, P_h)`` on the lattice nodes and ``(S, A)`` on the VIOLATED nodes."""
+        n_actions = self.lattice.mdp.n_actions
+        choices = np.arange(n_actions, dtype=np.int8)[None, :, None]
+        probs = (self.low[h][:, None, :] == choices).astype(np.float64)
+        violated = (self.violated_low[h][:, None] == choices[:, :, 0]).astype(np.float64)
+        if self.high is not None:
+            indices, share = self.shares[h]
+            n_states, size = self.low[h].shape
+            s, i = np.divmod(indices, size)
+            probs[s, self.low[h].ravel()[indices], i] -= share
+            probs[s, self.high[h].ravel()[indices], i] += share
+            rows = np.arange(len(violated))
+            violated[rows, self.violated_low[h]] -= self.violated_shares[h]
+            violated[rows, self.violated_high[h]] += self.violated_shares[h]
+        return probs, violated
+
+    def node(self, h: int, s: int, C) -> tuple[int, int | None]:
+        """``(s, lattice index)`` of the node (h, s, C_h), index None for the VIOLATED node; ``C`` as in
+        :meth:`clhf_exact.policy.AugmentedPolicy.action_probabilities` (real cumulative costs, read exactly)."""
+        from clhf_exact.policy import _integer_cumulative, _step_and_states
+
+        lattice = self.lattice
+        h, states, _ = _step_and_states(h, s, self.horizon, lattice.mdp.n_states)
+        costs = lattice.costs
+        integer = _integer_cumulative(C, 1, costs.n_constraints, costs.scale, True)[0]
+        offsets = integer - h * lattice.low
+        if np.any(offsets % lattice.steps) or np.any(offsets < 0):
+            raise ValueError(f"C: (h, s, C) = ({h}, {int(states[0])}, {C}) is not reachable under any policy")
+        offsets //= lattice.steps
+        if np.any(offsets > lattice.top):
+            return int(states[0]), None
+        index = []
+        for n, j in enumerate(offsets):
+            lo, hi = lattice.windows[h, n]
+            if j > hi:
+                raise ValueError(f"C: (h, s, C) = ({h}, {int(states[0])}, {C}) is not reachable under any policy")
+            index.append(0 if j < lo else int(j - lo + 1))
+        return int(states[0]), int(np.ravel_multi_index(index, lattice.dims(h)))
+
+    def action_probabilities(self, h: int, s: int, C) -> np.ndarray:
+        """π_h(· | s, C_h = C), shape ``(A,)`` (one state; h is 0..H-1, C the real cumulative cost before step h)."""
+        state, index = self.node(h, s, C)
+        n_actions = self.lattice.mdp.n_actions
+        row = np.zeros(n_actions)
+        if index is None:
+            row[self.violated_low[h][state]] = 1.0
+            if self.high is not None:
+                share = self.violated_shares[h][state]
+                row[self.violated_low[h][state]] -= share
+                row[self.violated_high[h][state]] += share
+            return row
+        row[self.low[h][state, index]] = 1.0
+        if self.high is not None:
+            indices, shares = self.shares[h]
+            flat = state * self.low[h].shape[1] + index
+            found = np.searchsorted(indices, flat)
+            if found < len(indices) and indices[found] == flat:
+                row[self.low[h][state, index]] -= shares[found]
+                row[self.high[h][state, index]] += shares[found]
+        return row
+
+    def sample(self, rng: np.random.Generator, h: int, s: int, C) -> int:
+        """Draw A_h ~ π_h(· | s, C)."""
+        from clhf_exact.policy import _sample
+
+        return _sample(rng, self.action_probabilities(h, s, C))
+
+    def act(self, h: int, s: int, C) -> int:
+        """The most probable action under π_h(· | s, C) (lowest index among ties)."""
+        return int(np.argmax(self.action_probabilities(h, s, C)))
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class LatticeGreedy:
+    """A deterministic policy on the lattice from backward induction (the lattice twin of
+    :class:`clhf_exact.lagrangian.GreedyPolicy`): per layer, int8 actions ``(S, P_h)`` and ``(S,)`` on VIOLATED."""
+
+    lattice: CostLattice
+    lam: float
+    actions: tuple
+    violated_actions: tuple
+    value: float
+    violation_probability: float
+
+    @property
+    def lagrangian(self) -> float:
+        return self.value - self.lam * self.violation_probability
+
+    def policy(self) -> LatticePolicy:
+        return LatticePolicy(self.lattice, self.actions, None, None, self.violated_actions, None, None)
+
+
+class LatticeSweeps:
+    """Batched lexicographic backward inductions on the lattice (:meth:`clhf_exact.lagrangian._Sweeps.run`)."""
+
+    def __init__(self, lattice: CostLattice):
+        self.lattice = lattice
+        self.count = 0
+        self._scale = _reward_scale(lattice)
+        backward, _, full = pair_matrices(lattice)
+        n_states, n_actions = lattice.mdp.n_states, lattice.mdp.n_actions
+        # Rows reordered from s·A + a to a·S + s, and the increments side by side: one product per layer gives
+        # every action value, action-major.
+        order = (np.arange(n_states)[None, :] * n_actions + np.arange(n_actions)[:, None]).ravel()
+        self._stacked = sp.hstack(backward, format="csr")[order]
+        self._full_backward = full.T.tocsr()[order]
+        self._reward = np.ascontiguousarray(lattice.mdp.expected_reward.T)
+
+    def run_less_violating(self, lams: np.ndarray) -> list[LatticeGreedy]:
+        return self.run(_lagrangian_objectives(lams, LESS_VIOLATION), np.asarray(lams, dtype=np.float64))
+
+    def run(self, objectives: np.ndarray, lams: np.ndarray) -> list[LatticeGreedy]:
+        """k backward inductions in one sweep; ``objectives`` ``(k, 4)`` rows (a, b, c, d) as in
+        :meth:`clhf_exact.lagrangian._Sweeps.run`."""
+        lattice = self.lattice
+        mdp = lattice.mdp
+        n_states, n_actions, horizon = mdp.n_states, mdp.n_actions, lattice.horizon
+        k = len(objectives)
+        self.count += 1
+        a, b, c, d = (objectives[:, i] for i in range(4))
+        tolerance = TIE_TOLERANCE * (np.abs(a) * self._scale + np.abs(b))
+        reward = self._reward  # (A, S)
+        # Returns and violations to go of the k policies, [R_1..R_k, P_1..P_k] on the last axis.
+        values = np.zeros((n_states, 2 * k, lattice.box(horizon)))
+        violated_return = np.zeros((n_states, k))
+        actions, violated_actions = [None] * horizon, [None] * horizon
+        a_column, b_column, c_column, d_column, tolerance_column = (x[:, None] for x in (a, b, c, d, tolerance))
+        # The breakpoint search's objective (1, −λ, 0, −1) has a cheaper exact form (:func:`_choose_less_violating`).
+        less_violating = bool(np.all(a == 1) and np.all(c == 0) and np.all(d == -1))
+        for h in range(horizon - 1, -1, -1):
+            # VIOLATED nodes: violation 1 whatever the policy, so both objectives see only the return.
+            q_violated = (self._full_backward @ violated_return).reshape(n_actions, n_states, k) + reward[:, :, None]
+            chosen_violated = _choose(a * q_violated + b, c * q_violated + d, tolerance)
+            columns = np.concatenate([violated_return, np.ones((n_states, k))], axis=1)
+            size = lattice.box(h)
+            # [a, s, R or P of policy j, node]: the action axis first (reductions over it are elementwise) and the
+            # nodes last (contiguous runs).
+            q = (self._stacked @ _gather_columns(lattice, h, values, columns)).reshape(n_actions, n_states, 2 * k, size)
+            q_return, q_violation = q[:, :, :k], q[:, :, k:]
+            q_return += reward[:, :, None, None]
+            if less_violating:
+                chosen, values = _choose_less_violating(q_return, q_violation, b_column, tolerance_column)
+            else:
+                chosen = _choose(a_column * q_return + b_column * q_violation,
+                                 c_column * q_return + d_column * q_violation, tolerance_column)
+                values = np.take_along_axis(q, np.concatenate([chosen, chosen], axis=1)[None], axis=0)[0]
+            violated_return = np.take_along_axis(q_violated, chosen_violated[None], axis=0)[0]
+            actions[h] = np.ascontiguousarray(chosen.transpose(1, 0, 2)).astype(np.int8)
+            violated_actions[h] = np.ascontiguousarray(chosen_violated.T).astype(np.int8)
+        mass, violated = lattice.initial_layer()
+        returns = np.einsum("sp,sjp->j", mass, values[:, :k]) + violated @ violated_return
+        violations = np.einsum("sp,sjp->j", mass, values[:, k:]) + violated.sum()
+        for table in actions + violated_actions:
+            table.setflags(write=False)
+        return [LatticeGreedy(lattice, float(lams[j]), tuple(table[j] for table in actions),
+                              tuple(table[j] for table in violated_actions), float(returns[j]),
+                              float(min(1.0, max(0.0, violations[j])))) for j in range(k)]
+
+
+def _gather_columns(lattice: CostLattice, h: int, values: np.ndarray, violated_values: np.ndarray) -> np.ndarray:
+    """Per increment u (stacked), the values V_{h+1} ``(S, m, P_{h+1})`` (VIOLATED ``(S, m)``) of the node reached
+    from each node of layer h by u: ``(U·S, m·P_h)``."""
+    n_states, m = values.shape[:2]
+    _, dims_next, _, indices = lattice._plan(h)
+    extended = np.empty((n_states, m) + tuple(d + 1 for d in dims_next))
+    extended[(slice(None), slice(None)) + tuple(slice(0, d) for d in dims_next)] = values.reshape(
+        (n_states, m) + dims_next)
+    # Only the VIOLATED slots (the last index of some axis) take the VIOLATED values.
+    violated = violated_values.reshape((n_states, m) + (1,) * (len(dims_next) - 1))
+    for n, last in enumerate(dims_next):
+        extended[(slice(None), slice(None)) + (slice(None),) * n + (last,)] = violated
+    dims = lattice._plan(h)[0]
+    gathered = np.empty((len(indices), n_states, m) + dims)
+    for out, index in zip(gathered, indices):
+        if len(dims_next) == 1:
+            np.take(extended, index[0], axis=2, out=out)
+        else:
+            out[...] = extended[(slice(None), slice(None)) + np.ix_(*index)]
+    return gathered.reshape(len(indices) * n_states, -1)
+
+
+def _choose_less_violating(q_return: np.ndarray, q_violation: np.ndarray, minus_lam: np.ndarray,
+                           tolerance: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_choose` for the objectives (1, −λ, 0, −1) on ``(A, S, k, P)`` action values, action by action (a few
+    elementwise passes instead of an argmax and a gather over the action axis; measured 1.5–2× faster), with the
+    chosen ``(S, k, P)`` and the values ``(S, 2k, P)`` it picks: among the actions within the tolerance of
+    max R − λP, the first of least P."""
+    primary = q_return + minus_lam * q_violation
+    threshold = primary.max(axis=0) - tolerance
+    n_actions = q_return.shape[0]
+    chosen = np.zeros(threshold.shape, dtype=np.int8)
+    best_return, best_violation = q_return[0].copy(), np.where(primary[0] >= threshold, q_violation[0], np.inf)
+    for action in range(1, n_actions):
+        better = (primary[action] >= threshold) & (q_violation[action] < best_violation)
+        chosen[better] = action
+        np.copyto(best_return, q_return[action], where=better)
+        np.copyto(best_violation, q_violation[action], where=better)
+    return chosen, np.concatenate([best_return, best_violation], axis=1)
+
+
+def _choose(primary: np.ndarray, secondary: np.ndarray, tolerance: np.ndarray) -> np.ndarray:
+    """The lexicographic choice over the leading action axis of ``(A, ..., k)`` arrays: among the actions within
+    ``tolerance`` ``(k,)`` of the largest primary objective, the first of largest secondary objective."""
+    candidates = primary >= primary.max(axis=0) - tolerance
+    return np.argmax(np.where(candidates, secondary, -np.inf), axis=0)
+
+
+def forward(lattice: CostLattice, layer_probs, k: int, on_layer=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Forward induction of k policies on the lattice, one layer in memory.
+
+    Args:
+        layer_probs: ``layer_probs(h)`` → ``(S, A, P_h, k)`` and ``(S, A, k)``: the policies on layer h's lattice and
+            VIOLATED nodes.
+        on_layer: if given, called as ``on_layer(h, mass (S, P_h, k), violated (S, k))`` before each step.
+
+    Returns:
+        The final masses ``(S, P_H, k)``, the final VIOLATED masses ``(S, k)`` and the occupancy summed over layers
+        and nodes ``(S, A, k)``.
+    """
+    mdp = lattice.mdp
+    n_states, n_actions = mdp.n_states, mdp.n_actions
+    _, forward_blocks, full = pair_matrices(lattice)
+    start, start_violated = lattice.initial_layer()
+    mass = np.repeat(start[:, :, None], k, axis=2)
+    violated = np.repeat(start_violated[:, None], k, axis=1)
+    occupancy = np.zeros((n_states, n_actions, k))
+    for h in range(lattice.horizon):
+        if on_layer is not None:
+            on_layer(h, mass, violated)
+        probs, violated_probs = layer_probs(h)
+        flow = mass[:, None, :, :] * probs
+        violated_flow = violated[:, None, :] * violated_probs
+        occupancy += flow.sum(axis=2) + violated_flow
+        flat = flow.reshape(n_states * n_actions, -1)
+        mass, violated = advance_batched(lattice, h, [matrix @ flat for matrix in forward_blocks], k)
+        violated += full @ violated_flow.reshape(n_states * n_actions, k)
+    return mass, violated, occupancy
+
+
+def _deterministic_probs(policies: list[LatticeGreedy], n_actions: int):
+    choices = np.arange(n_actions, dtype=np.int8)
+
+    def layer_probs(h: int):
+        actions = np.stack([policy.actions[h] for policy in policies], axis=-1)  # (S, P_h, k)
+        violated = np.stack([policy.violated_actions[h] for policy in policies], axis=-1)  # (S, k)
+        return ((actions[:, None, :, :] == choices[None, :, None, None]).astype(np.float64),
+                (violated[:, None, :] == choices[None, :, None]).astype(np.float64))
+
+    return layer_probs
+
+
+def outcomes(lattice: CostLattice, occupancy: np.ndarray, violated: np.ndarray) -> tuple[np.ndarray, np.ndarray,
+                                                                                          np.ndarray]:
+    """Returns ``(k,)``, violation probabilities ``(k,)`` and expected costs ``(N, k)`` from a :func:`forward` pass's
+    occupancy ``(S, A, k)`` and final VIOLATED masses ``(S, k)`` (the final lattice nodes are all SAFE)."""
+    mdp = lattice.mdp
+    per_pair = np.einsum("sat,nsat->nsa", mdp.transition, lattice.costs.values)
+    return (np.einsum("sak,sa->k", occupancy, mdp.expected_reward), np.clip(violated.sum(axis=0), 0.0, 1.0),
+            np.einsum("sak,nsa->nk", occupancy, per_pair))
+
+
+def policy_occupancy(lattice: CostLattice, policy: LatticePolicy) -> tuple[np.ndarray, float]:
+    """The occupancy of a :class:`LatticePolicy` summed over layers and nodes, ``(S, A)``, and its P^π(ν(T) > 0), by
+    one streamed forward pass."""
+    if policy.lattice is not lattice:
+        raise ValueError("policy: expected a lattice policy on this lattice")
+
+    def layer_probs(h: int):
+        probs, violated = policy.layer_probs(h)
+        return probs[..., None], violated[..., None]
+
+    _, violated, occupancy = forward(lattice, layer_probs, 1)
+    return occupancy[:, :, 0], float(min(1.0, max(0.0, violated.sum())))
+
+
+def policy_outcomes(lattice: CostLattice, policy: LatticePolicy) -> tuple[float, float, np.ndarray]:
+    """The return, P^π(ν(T) > 0) and the expected costs ``(N,)`` of a :class:`LatticePolicy`, by one forward pass
+    (the exact re-evaluation)."""
+    occupancy, violation = policy_occupancy(lattice, policy)
+    value, _, costs = outcomes(lattice, occupancy[:, :, None], np.zeros((1, 1)))
+    return float(value[0]), violation, costs[:, 0]
+
+
+def mix(low: LatticeGreedy, high: LatticeGreedy, weight: float) -> LatticePolicy:
+    """One lattice policy whose occupancy is (1 − w)·occupancy(low) + w·occupancy(high): at each node where the two
+    differ, ``high`` is played with the probability w·d⁺_h / ((1 − w)·d⁻_h + w·d⁺_h) of having arrived under it
+    (:func:`clhf_exact.lagrangian.mix`), computed layer by layer in one forward pass of both."""
+    lattice = low.lattice
+    horizon = lattice.horizon
+    shares, violated_shares = [None] * horizon, [None] * horizon
+
+    def record(h: int, mass: np.ndarray, violated: np.ndarray) -> None:
+        low_flow, high_flow = (1.0 - weight) * mass[:, :, 0], weight * mass[:, :, 1]
+        total = low_flow + high_flow
+        differ = (low.actions[h] != high.actions[h]) & (total > 0)
+        indices = np.flatnonzero(differ)
+        share = high_flow.ravel()[indices] / total.ravel()[indices]
+        for array in (indices, share):
+            array.setflags(write=False)
+        shares[h] = (indices, share)
+        low_violated, high_violated = (1.0 - weight) * violated[:, 0], weight * violated[:, 1]
+        total_violated = low_violated + high_violated
+        violated_share = np.divide(high_violated, total_violated, out=np.zeros_like(total_violated),
+                                   where=(total_violated > 0) & (low.violated_actions[h] != high.violated_actions[h]))
+        violated_share.setflags(write=False)
+        violated_shares[h] = violated_share
+
+    _, violated, occupancy = forward(lattice, _deterministic_probs([low, high], lattice.mdp.n_actions), 2, record)
+    # The two policies' expected costs come out of the same pass (the dual path reports their mixture as the
+    # solver's own numbers, next to the mixed policy's independent re-evaluation).
+    costs = outcomes(lattice, occupancy, violated)[2] @ np.array([1.0 - weight, weight])
+    costs.setflags(write=False)
+    return LatticePolicy(lattice, low.actions, high.actions, tuple(shares), low.violated_actions,
+                         high.violated_actions, tuple(violated_shares), costs)
+
+
+def solve_dual(lattice: CostLattice, delta: float, *, max_iterations: int = MAX_ITERATIONS) -> DualSolution:
+    """:func:`clhf_exact.lagrangian.solve_dual` on the lattice: the C-CMDP optimum, its λ*, and the optimal policy as a
+    :class:`LatticePolicy` (``low``/``high`` are :class:`LatticeGreedy`)."""
+    return breakpoint_search(LatticeSweeps(lattice), _reward_scale(lattice), delta, mix, max_iterations)
+
+
+def safest_policy(lattice: CostLattice) -> LatticeGreedy:
+    """:func:`clhf_exact.lagrangian.safest_policy` on the lattice: least violation, then largest return."""
+    return LatticeSweeps(lattice).run(_SAFEST, np.array([np.inf]))[0]
