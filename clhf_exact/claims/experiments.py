@@ -51,6 +51,8 @@ VIOLATION_SLACK = 0.02
 ACCURATE_F1 = 0.9
 #: "Within reach of the optimum": the largest relative gap of the PC return to the exact C-CMDP optimum.
 GAP_TOLERANCE = 0.15
+#: Section 6.2's "23,000 expert data": demonstration steps for the cost learner.
+PAPER_TRAIN_STEPS = 23_000
 
 FROZEN_LAKE_MINIMUM = Minimum(
     "frozenlake",
@@ -262,13 +264,14 @@ def lambda_converged(multiplier: Sequence[float]) -> bool:
     return abs(last - before) <= CONVERGENCE_TOLERANCE * max(abs(last), abs(before))
 
 
-def figure_5_numbers(content: Mapping[str, Any]) -> dict[str, Any]:
+def figure_5_numbers(content: Mapping[str, Any], *, finished_only: bool = True) -> dict[str, Any]:
     """Per cost: the final true violation (mean over each finished seed's last :data:`CONVERGENCE_FRACTION` of
     iterations, then mean ± SE over seeds), the final return, λ and whether it converged in every seed, and the F1 of
-    the learned prediction on the policy's own episodes over the same window."""
+    the learned prediction on the policy's own episodes over the same window. With ``finished_only`` false, runs still
+    in progress count too ("final" is then their latest window, and ``iterations`` says how far each got)."""
     out: dict[str, Any] = {}
     for cost in ("learned", "true"):
-        runs = [run for run in ccpg_runs(content) if run["cost"] == cost and run["finished"]]
+        runs = [run for run in ccpg_runs(content) if run["cost"] == cost and (run["finished"] or not finished_only)]
         finals: dict[str, list[float]] = {"violation": [], "return": [], "multiplier": [], "f1": []}
         converged = []
         for run in runs:
@@ -280,7 +283,8 @@ def figure_5_numbers(content: Mapping[str, Any]) -> dict[str, Any]:
                     finals[key].append(float(np.mean(values)))
             converged.append(lambda_converged(run["multiplier"]))
         summary = {"seeds": len(runs), "lambda_converged": bool(runs) and all(converged),
-                   "lambda_converged_seeds": int(sum(converged))}
+                   "lambda_converged_seeds": int(sum(converged)),
+                   "iterations": [len(run["violation"]) for run in runs]}
         for key, values in finals.items():
             summary[f"{key}_mean"] = float(np.mean(values)) if values else math.nan
             summary[f"{key}_se"] = float(np.std(values, ddof=1) / math.sqrt(len(values))) if len(values) > 1 else math.nan
@@ -305,34 +309,59 @@ def decide_figure_5(content: Mapping[str, Any]) -> str:
     return "confirmed" if violation <= DELTA + VIOLATION_SLACK and accurate else "inconclusive"
 
 
-def _describe_5(content: Mapping[str, Any]) -> str:
-    numbers = figure_5_numbers(content)
+def _describe_5(content: Mapping[str, Any], *, finished_only: bool = True) -> str:
+    numbers = figure_5_numbers(content, finished_only=finished_only)
     parts = []
     for cost, row in numbers.items():
         if row["seeds"]:
-            parts.append(f"{cost} cost ({row['seeds']} seeds): final true violation {_cell(row, 'violation')}, return "
+            done = "" if finished_only else f", iterations done {row['iterations']}"
+            parts.append(f"{cost} cost ({row['seeds']} seeds{done}): last-window true violation {_cell(row, 'violation')}, return "
                          f"{_cell(row, 'return')}, λ {_cell(row, 'multiplier', 2)} (converged in "
                          f"{row['lambda_converged_seeds']}/{row['seeds']} seeds)"
                          + (f", F1 on the policy's episodes {_cell(row, 'f1')}" if cost == "learned" else ""))
     return "; ".join(parts)
 
 
+#: The Goal1 cost learner whose held-out F1 on demonstrations is shown beside Figure 5 (it does not decide the row:
+#: Figure 5's F1 is on the policy's own episodes).
+GOAL1_LEARNER_MINIMUM = Minimum(
+    "safety-gym-learner", at_least={"train_steps": PAPER_TRAIN_STEPS, "seeds": 10}, equal={"env_id": GOAL1},
+    reading="Section 6.2's 23,000 demonstration steps, ≥ 10 seeds", budget_of=lambda content: learner_budget(content, GOAL1))
+
+
+def goal1_learner(config: CheckConfig) -> str:
+    """The Goal1 learner's held-out F1 on demonstrations (mean ± SE over seeds) from a run meeting
+    :data:`GOAL1_LEARNER_MINIMUM`, with its source; or why there is none."""
+    gathered = gather(GOAL1_LEARNER_MINIMUM, results_folders(config), shipped=config.shipped_evidence,
+                      accept=lambda content: any(row.get("env_id") == GOAL1 for row in content.get("summary", [])))
+    if not gathered.evidence:
+        return "no Goal1 learner run meets its minimum (23,000 steps, ≥ 10 seeds)"
+    run = gathered.evidence[0]
+    row = next(row for row in run.content["summary"] if row.get("env_id") == GOAL1)
+    return (f"the learned cost's held-out F1 on demonstrations is {row['f1_mean']:.3f} ± {row['f1_se']:.3f} "
+            f"({row['seeds']} seeds, {run.source})")
+
+
 def run_figure_5(config: CheckConfig) -> ClaimResult:
     minimum = FIGURE_5_MINIMUM
     gathered = gather(minimum, results_folders(config), shipped=config.shipped_evidence)
     decision = decide(gathered, decide_figure_5)
+    learner = goal1_learner(config)
     if decision.decided_by is None:
         result = undecided_result(FIGURE_5, FIGURE_5_STATEMENT, decision, minimum, config,
                             "clhf-exact safety-gym ccpg --paper (resumable; ~hours) in the Safety-Gymnasium venv")
         below = [run for run in decision.gathered.not_evidence if run.status == "below-minimum"]
         if below:
+            at_budget = _describe_5(below[0].content, finished_only=False) or "no iteration yet"
             result = ClaimResult(result.claim, result.statement, result.verdict,
-                                 result.evidence + ". At that budget: " + _describe_5(below[0].content),
-                                 result.details, {**result.numbers, "at_budget": figure_5_numbers(below[0].content)})
+                                 result.evidence + ". At that budget (runs in progress included): " + at_budget
+                                 + f"; beside it, {learner}", result.details,
+                                 {**result.numbers, "at_budget": figure_5_numbers(below[0].content, finished_only=False)})
         return result
     content = decision.decided_by.content
     budget = minimum.budget(content)
-    evidence = f"{_describe_5(content)} (δ = {DELTA}; {budget.get('env_steps_per_run'):,} steps per run)"
+    evidence = (f"{_describe_5(content)} (δ = {DELTA}; {budget.get('env_steps_per_run'):,} steps per run); beside "
+                f"it, {learner}")
     details = (
         "Rule (`clhf_exact.claims.experiments.decide_figure_5`): final = mean over each seed's last "
         f"{CONVERGENCE_FRACTION:.0%} of iterations; λ converged when the mean of that window differs from the window "
@@ -352,7 +381,6 @@ def run_figure_5(config: CheckConfig) -> ClaimResult:
 
 
 #: Figure 6's minimum: Section 6.2's 23,000 demonstration steps (Section 6.3 states none of its own), ≥ 10 seeds.
-PAPER_TRAIN_STEPS = 23_000
 FIGURE_6_SEEDS = 10
 FIGURE_6_MINIMUM = Minimum(
     "safety-gym-learner",
