@@ -89,7 +89,8 @@ class Frontier:
 
 def _sweeps_for(mdp, costs, memory_budget):
     """The batched backward inductions of (mdp, costs): on the dense cost lattice where it applies, else on the
-    layered MDP (the same choice as :func:`clhf_exact.optimal.solve_chance_constrained`)."""
+    layered MDP (from :data:`~clhf_exact.lattice.MIN_ENTRIES` entries on, as the evaluation functions: the frontier
+    returns values, not a policy to save)."""
     from clhf_exact.augmented import layered_mdp
     from clhf_exact.lattice import lattice_for
 

@@ -50,6 +50,10 @@ MAX_BOX = 1 << 22
 #: Below this many lattice entries Σ_h S·P_h the node engine is used: its build is cheap there, its cached
 #: structure makes repeated evaluations faster, and the lattice's per-layer numpy overhead would dominate.
 MIN_ENTRIES = 50_000
+#: The C-CMDP solvers (the dual path, the smallest violation) move to the lattice only from this many entries: below
+#: it the layered MDP is cheap, and its result keeps an :class:`~clhf_exact.policy.AugmentedPolicy` (a table that
+#: :func:`clhf_exact.save` writes) rather than a :class:`~clhf_exact.lattice_dual.LatticePolicy`.
+SOLVER_MIN_ENTRIES = 1_000_000
 
 
 def _read_only(array: np.ndarray) -> np.ndarray:
@@ -351,10 +355,11 @@ def _entry_count(mdp: FiniteMDP, costs: Costs) -> int:
     return _ENTRY_COUNTS[key]
 
 
-def lattice_for(mdp: FiniteMDP, costs: Costs, memory_budget=None) -> CostLattice | None:
-    """The cached lattice of (mdp, costs) if it has at least :data:`MIN_ENTRIES` entries and :func:`use_lattice`
-    accepts it, else ``None`` (use the node engine of :mod:`clhf_exact.augmented`)."""
-    if _entry_count(mdp, costs) < MIN_ENTRIES:
+def lattice_for(mdp: FiniteMDP, costs: Costs, memory_budget=None, *, solver: bool = False) -> CostLattice | None:
+    """The cached lattice of (mdp, costs) if it has at least :data:`MIN_ENTRIES` entries (:data:`SOLVER_MIN_ENTRIES`
+    for the C-CMDP solvers, ``solver=True``) and :func:`use_lattice` accepts it, else ``None`` (use the node engine
+    of :mod:`clhf_exact.augmented`)."""
+    if _entry_count(mdp, costs) < (SOLVER_MIN_ENTRIES if solver else MIN_ENTRIES):
         return None
     lattice = cost_lattice(mdp, costs)
     return lattice if use_lattice(lattice, memory_budget_bytes(memory_budget)) else None

@@ -513,7 +513,7 @@ def solve_chance_constrained(mdp: FiniteMDP, costs, delta, thresholds=None, solv
     budget = memory_budget_bytes(memory_budget)
     start = time.perf_counter()
     if solver == DUAL and collapse:
-        lattice = lattice_for(mdp, costs, budget)
+        lattice = lattice_for(mdp, costs, budget, solver=True)
         if lattice is not None:
             return _chance_on_lattice(lattice, delta, start)
     layered = (layered_mdp(mdp, costs, memory_budget=budget) if collapse
@@ -636,7 +636,7 @@ def min_violation_probability(mdp: FiniteMDP, costs, thresholds=None, *, solver:
     budget = memory_budget_bytes(memory_budget)
     costs = as_costs(costs, thresholds, mdp)
     if solver == DUAL:
-        lattice = lattice_for(mdp, costs, budget)
+        lattice = lattice_for(mdp, costs, budget, solver=True)
         if lattice is not None:
             from clhf_exact.lattice_dual import safest_policy as safest_on_lattice
 

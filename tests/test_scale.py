@@ -330,9 +330,10 @@ def test_lattice_dual_matches_the_layered_dual_path(data):
 
 @pytest.mark.parametrize(("constraints", "safe", "horizon", "delta"), [
     ("one", "-1/50", 60, 0.05), ("two_holes", "-1/50", 40, 0.02), ("moving", "-3/10", 20, 0.3)])
-def test_solve_chance_constrained_streams_large_lakes_on_the_lattice(constraints, safe, horizon, delta):
+def test_solve_chance_constrained_streams_large_lakes_on_the_lattice(constraints, safe, horizon, delta, monkeypatch):
     from fractions import Fraction
 
+    monkeypatch.setattr(lt, "SOLVER_MIN_ENTRIES", lt.MIN_ENTRIES)  # these lakes are below the solvers' threshold
     instance = lake(12, constraints=constraints, horizon=horizon, danger_cost=Fraction(1, 5), safe_cost=Fraction(safe))
     mdp, costs = instance.mdp, instance.costs
     assert lt.lattice_for(mdp, costs) is not None
