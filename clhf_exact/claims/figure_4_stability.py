@@ -9,8 +9,10 @@ iteration for PC, alternation for ICRL), as :func:`clhf_exact.experiments.pipeli
 The measure: **reversal over the last half**, Σ_t |x_{t+1} − x_t| − |x_end − x_start| over the second half of a curve,
 i.e. the total variation beyond monotone progress (0 for a curve that only rises or only falls, however fast; it
 counts oscillation, not learning). It does not depend on how finely a monotone stretch is sampled, so curves with
-different numbers of iterates (30 CCPG iterations against 5 ICRL alternations) are comparable. Per method, the mean
-over seeds, for the return and for the violation.
+different numbers of iterates (30 CCPG iterations against 5 ICRL alternations) are comparable for steady progress;
+oscillation, though, shows only at the resolution a curve is sampled at, so every curve is first resampled at the
+coarser method's number of evenly spaced iterates. Per method, the mean over seeds, for the return and for the
+violation.
 
 Verdict: confirmed if the proposed method's mean reversal is below ICRL's for both the return and the violation;
 refuted if it is at least ICRL's for both; inconclusive if they split, if nothing moved (every reversal 0), or if the
@@ -64,19 +66,31 @@ def check_curves(curves: dict) -> dict:
     for method in (PROPOSED, BASELINE):
         if method not in curves:
             raise ValueError(f"curves: expected the methods {PROPOSED!r} and {BASELINE!r}, got {sorted(curves)}")
-        runs = curves[method]
-        for run in runs:
+        for run in curves[method]:
             for quantity in QUANTITIES:
                 if quantity not in run:
                     raise ValueError(f"curves[{method!r}]: expected {QUANTITIES} in every curve, got {sorted(run)}")
-        entry = {"seeds": len(runs), "min_half_points": min((len(run["return"]) - len(run["return"]) // 2
-                                                              for run in runs), default=0)}
+    # Oscillation shows only at the resolution a curve is sampled at: both methods are compared at the coarser one
+    # (every curve resampled at the same number of evenly spaced iterates).
+    points = min((len(run["return"]) for method in (PROPOSED, BASELINE) for run in curves[method]), default=0)
+    for method in (PROPOSED, BASELINE):
+        runs = [{quantity: _resample(run[quantity], points) for quantity in QUANTITIES} for run in curves[method]]
+        entry = {"seeds": len(runs), "points_compared": points,
+                 "min_half_points": min((len(run["return"]) - len(run["return"]) // 2 for run in runs), default=0)}
         for quantity in QUANTITIES:
             values = [reversal(run[quantity]) for run in runs]
             entry[f"{quantity}_reversal"] = values
             entry[f"{quantity}_reversal_mean"] = float(np.mean(values)) if values else float("nan")
         numbers[method] = entry
     return numbers
+
+
+def _resample(values, points: int) -> list[float]:
+    """``points`` evenly spaced entries of ``values``, first and last included."""
+    values = list(values)
+    if points <= 0 or len(values) <= points:
+        return values
+    return [values[i] for i in np.linspace(0, len(values) - 1, points).round().astype(int)]
 
 
 def decide(numbers: dict) -> str:
