@@ -16,6 +16,7 @@ from clhf_exact.envs import frozen_lake
 from clhf_exact.evaluation import FLOAT_ERROR_BOUND
 from clhf_exact.export import to_prism
 from clhf_exact.testing import cost_functions, finite_mdps, markov_policies
+from clhf_exact.testing.storm import storm_values
 
 SMALL = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow,
                                                                         HealthCheck.filter_too_much])
@@ -28,15 +29,8 @@ def small_problems(draw):
 
 
 def _storm(tmp_path, text: str, formulas: list[str]) -> list[Fraction]:
-    stormpy = pytest.importorskip("stormpy")
-    path = tmp_path / "model.prism"
-    path.write_text(text, encoding="utf-8")
-    program = stormpy.parse_prism_program(str(path))
-    properties = stormpy.parse_properties(";".join(formulas), program)
-    model = stormpy.build_model[stormpy.Rational](program, properties)
-    environment = stormpy.environments.exact()
-    return [Fraction(str(stormpy.model_checking(model, prop, only_initial_states=True, environment=environment)
-                         .get_value(model.initial_states[0]))) for prop in properties]
+    pytest.importorskip("stormpy")
+    return storm_values(text, formulas, tmp_path)
 
 
 @SMALL

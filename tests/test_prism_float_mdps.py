@@ -23,9 +23,10 @@ from clhf_exact.export import MAX_LITERAL, PROBABILITY_GRID, to_prism
 from clhf_exact.mdp import FiniteMDP
 from clhf_exact.optimal import min_violation_probability, optimal_value
 from clhf_exact.policy import MarkovPolicy
+from clhf_exact.testing.storm import storm_values
 
 try:
-    import stormpy
+    import stormpy  # noqa: F401  (the module skips without it)
 except ImportError as error:  # stormpy==2.0.0 is in the test extra; a plain install may lack it
     pytest.skip(f"stormpy is not importable ({error}); install the test extra: pip install -e '.[test]'",
                 allow_module_level=True)
@@ -49,15 +50,7 @@ def _float_problem(seed: int) -> tuple[FiniteMDP, Costs, MarkovPolicy]:
 
 
 def _storm(tmp_path, text: str, formulas: list[str]) -> list[Fraction]:
-    path = tmp_path / "model.prism"
-    path.write_text(text, encoding="utf-8")
-    program = stormpy.parse_prism_program(str(path))
-    properties = stormpy.parse_properties(";".join(formulas), program)
-    model = stormpy.build_model[stormpy.Rational](program, properties)
-    environment = stormpy.environments.exact()
-    environment.modelchecker().multi().precision = stormpy.Rational(0)
-    return [Fraction(str(stormpy.model_checking(model, prop, only_initial_states=True, environment=environment)
-                         .get_value(model.initial_states[0]))) for prop in properties]
+    return storm_values(text, formulas, tmp_path)
 
 
 def _largest_literal(text: str) -> int:

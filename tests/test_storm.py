@@ -26,9 +26,10 @@ from clhf_exact.mdp import FiniteMDP
 from clhf_exact.optimal import min_violation_probability, optimal_value, solve_chance_constrained
 from clhf_exact.policy import MarkovPolicy
 from clhf_exact.testing import cost_functions, finite_mdps, markov_policies
+from clhf_exact.testing.storm import storm_values
 
 try:
-    import stormpy
+    import stormpy  # noqa: F401  (the module skips without it)
 except ImportError as error:  # stormpy==2.0.0 is in the test extra; a plain install may lack it
     pytest.skip(f"stormpy is not importable ({error}); install the test extra: pip install -e '.[test]'",
                 allow_module_level=True)
@@ -38,22 +39,7 @@ SMALL = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCh
 
 
 def _storm(tmp_path, text: str, formulas: list[str]) -> list[Fraction]:
-    """Storm's exact value at the initial state of each formula on the PRISM program ``text``."""
-    path = tmp_path / "model.prism"
-    path.write_text(text, encoding="utf-8")
-    program = stormpy.parse_prism_program(str(path))
-    properties = stormpy.parse_properties(";".join(formulas), program)
-    model = stormpy.build_model[stormpy.Rational](program, properties)
-    assert len(model.initial_states) == 1
-    environment = stormpy.environments.exact()
-    # Storm's multi-objective (PCAA) stops at an absolute precision, 1e-4 by default even in exact mode; at 0
-    # it refines until the Pareto vertex is exact.
-    environment.modelchecker().multi().precision = stormpy.Rational(0)
-    values = []
-    for prop in properties:
-        result = stormpy.model_checking(model, prop, only_initial_states=True, environment=environment)
-        values.append(Fraction(str(result.get_value(model.initial_states[0]))))
-    return values
+    return storm_values(text, formulas, tmp_path)
 
 
 def _multi(delta: Fraction) -> str:
