@@ -102,9 +102,10 @@ def test_figure_4_reads_the_curves_of_a_saved_summary_meeting_its_minimum(tmp_pa
 
 @pytest.mark.slow
 def test_figure_4_row_computes_its_curves_when_nothing_is_shipped():
-    result = figure_4_stability.run(CONFIG)
-    assert result.verdict in ("confirmed", "refuted", "inconclusive")
-    assert "computed here" in result.numbers["source"] or "shipped" in result.numbers["source"]
+    result = figure_4_stability.run(CheckConfig(results=(), shipped_evidence=False))
+    assert "computed here" in result.numbers["source"] and "H = 10" in result.numbers["source"]
+    assert result.verdict == figure_4_stability.decide(result.numbers)
+    assert result.numbers["ccpg-pc"]["seeds"] == result.numbers["icrl"]["seeds"] == 2
 
 
 def test_section_3_oracle_finds_the_optimum_and_a_wrong_oracle_refutes():
