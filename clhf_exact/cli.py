@@ -177,7 +177,7 @@ def build_parser() -> argparse.ArgumentParser:
     check.add_argument("--out", default="clhf-exact-report", type=output_folder,
                        help="output folder for report.md, results.json and figures")
     check.add_argument("--full", action="store_true", help="the longer run: more random instances, finer grids, Algorithm 1's "
-                       "full α × iterations sweep and every duality LP (about 10 minutes on 2 cores, against about 45 s "
+                       "full α × iterations sweep and every duality LP (measured 19 min 54 s on 2 cores, against 48 s "
                        "by default)")
     check.add_argument("--seed", type=non_negative_int, default=0,
                        help="seed of every random generator (default 0)")

@@ -42,7 +42,9 @@ STATEMENT = (
 #: ĉ ∈ [−b, b] for the additive class (Section 4's row: b = H misclassifies with the logistic loss; 10 does not).
 COST_BOUND = 10.0
 DEFAULT_SIZES = (10, 20, 50, 100, 200, 500)
-FULL_SIZES = DEFAULT_SIZES + (1000, 2000)
+#: The full run takes more datasets per K, not larger K: from K ≈ 1000 on the data cover all of 𝒯 (81
+#: trajectories) and both classes reach F1 = 1, the regime of the perturbation test, not of the claim.
+FULL_SIZES = DEFAULT_SIZES
 
 
 def instance(seed: int = 7):
@@ -115,7 +117,7 @@ def decide(numbers: dict) -> str:
 
 
 def run(config: CheckConfig, sizes=None) -> ClaimResult:
-    """The check over K in ``sizes`` (default 10..500; full 10..2000)."""
+    """The check over K in ``sizes`` (default 10..500, 3 datasets per K; full the same K with 10 datasets)."""
     sizes = (FULL_SIZES if config.full else DEFAULT_SIZES) if sizes is None else tuple(sizes)
     numbers = check_sizes(config.seed, sizes, 10 if config.full else 3)
     verdict = decide(numbers)
