@@ -110,6 +110,9 @@ def test_server_hello_echo_and_error_frames(server):
         server.request({"type": "reset", "seeds": [0]})
     with pytest.raises(sg.ServerError, match="n_envs >= 1"):
         server.request({"type": "make", "env_id": FAKE, "n_envs": 0})
+    for flag in ("skybox", "fast"):
+        with pytest.raises(sg.ServerError, match=f"expected a boolean {flag}, got 'yes'"):
+            server.request({"type": "make", "env_id": FAKE, "n_envs": 1, flag: "yes"})
     assert server.request({"type": "hello"})[0]["protocol"] == protocol.PROTOCOL  # still serving after errors
     assert server.close() == 0
 
@@ -256,6 +259,7 @@ def test_several_server_workers_give_the_same_numbers_and_keep_errors_in_sync():
 @pytest.mark.parametrize("kwargs, message", [
     ({"n_envs": 0}, "n_envs: expected an integer >= 1"), ({"horizon": 0}, "horizon: expected an integer >= 1"),
     ({"seed": -1}, "seed: expected an integer >= 0"), ({"n_envs": 1.5}, "n_envs"), ({"skybox": "no"}, "skybox"),
+    ({"fast": 1}, "^fast: expected True or False, got 1"),
 ])
 def test_adapter_argument_validation(kwargs, message):
     with pytest.raises(ValueError, match=message):
@@ -644,6 +648,20 @@ def test_safety_gym_without_skybox_is_bit_for_bit_the_same(simulator_python):
             runs.append(sg.rollout(env, controller, 1, seed=5))
     for name in ("observations", "actions", "rewards", "step_costs", "raw_costs"):
         np.testing.assert_array_equal(getattr(runs[0], name), getattr(runs[1], name))
+
+
+@pytest.mark.safety_gym
+@pytest.mark.parametrize("env_id", ["SafetyPointGoal1-v0", "SafetyPointGoal2-v0"])
+def test_the_fast_paths_give_bit_for_bit_the_installed_simulator(simulator_python, env_id):
+    # Several episodes, so that resets (where the parsed asset file is reused) come between the steps compared.
+    runs = []
+    for fast in (False, True):
+        with sg.SafetyGymEnv(env_id, n_envs=2, horizon=40, python=simulator_python, fast=fast) as env:
+            controller = experiment.GoalSeekingController(env.obs_slices["goal_lidar"], noise=(0.3, 0.3))
+            runs.append(sg.rollout(env, controller, 6, seed=11))
+    for name in ("observations", "actions", "rewards", "step_costs", "raw_costs", "seeds"):
+        np.testing.assert_array_equal(getattr(runs[0], name), getattr(runs[1], name))
+    assert np.count_nonzero(runs[0].observations) > 0
 
 
 @pytest.mark.safety_gym

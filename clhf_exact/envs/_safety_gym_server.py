@@ -21,7 +21,7 @@ Requests (``header["type"]``) and their replies (``"ok"`` with the fields named,
 - ``hello`` → ``python``, ``numpy``, ``safety_gymnasium`` versions (``null`` if it cannot be imported), ``protocol``;
 - ``echo`` → the request's fields (``"echo"``) and arrays, unchanged (tests the framing);
 - ``make`` with ``env_id``, ``n_envs`` (1 to :data:`MAX_ENVS`), optional ``skybox`` (default false:
-  :func:`set_skybox`) → ``obs_dim``, ``act_dim``, ``action_low``/``action_high``, ``obs_slices`` (``[name, start,
+  :func:`set_skybox`) and ``fast`` (default false: :func:`set_fast_paths`) → ``obs_dim``, ``act_dim``, ``action_low``/``action_high``, ``obs_slices`` (``[name, start,
   stop]`` of each part of the flat observation);
 - ``reset`` with ``seeds`` (one int per environment) → array ``obs (n, obs_dim)``;
 - ``step`` (after ``reset``, and again after an episode ends) with a finite float array ``actions (n, act_dim)`` →
@@ -57,6 +57,8 @@ SafetyPointGoal2 (60-dim observations, 2-dim actions, ``cost_hazards``, ``cost_v
 
 from __future__ import annotations
 
+import copy
+import gc
 import json
 import os
 import re
@@ -390,12 +392,98 @@ def set_skybox(enabled: bool) -> None:
     world.mujoco = mujoco if enabled else _MujocoWithoutSkybox(mujoco)
 
 
-def _make_one(env_id: str, skybox: bool):
+class _YamlParsedOnce(types.ModuleType):
+    """The ``yaml`` module as seen by ``safety_gymnasium.world`` on the fast path: ``load`` of a named file parses
+    it once per process and hands out deep copies (the world mutates what it loads)."""
+
+    def __init__(self, real):
+        super().__init__(real.__name__)
+        self._real = real
+        self._parsed = {}
+
+    def load(self, stream, Loader):  # noqa: N803 (yaml's own keyword)
+        name = getattr(stream, "name", None)
+        if not isinstance(name, str):
+            return self._real.load(stream, Loader=Loader)
+        key = (os.path.realpath(name), Loader)
+        if key not in self._parsed:
+            self._parsed[key] = self._real.load(stream, Loader=Loader)
+        return copy.deepcopy(self._parsed[key])
+
+    def __getattr__(self, name):
+        return getattr(self._real, name)
+
+
+def _obs_lidar_pseudo_pose_once(self, positions):
+    """``BaseTask._obs_lidar_pseudo`` of safety-gymnasium 1.0.0 (Apache-2.0), with the agent's position and
+    orientation read once per call instead of once per object. Every number goes through the same numpy operations
+    in the same order as in ``_ego_xy``, so the observation is bit for bit the same (the marked test compares)."""
+    positions = np.array(positions, ndmin=2)
+    conf = self.lidar_conf
+    obs = np.zeros(conf.num_bins)
+    agent_3vec = self.agent.pos
+    agent_mat = self.agent.mat
+    for pos in positions:
+        pos = np.asarray(pos)
+        if pos.shape == (3,):
+            pos = pos[:2]
+        world_3vec = np.concatenate([pos, [0]]) - agent_3vec
+        z = complex(*np.matmul(world_3vec, agent_mat)[:2])
+        dist = np.abs(z)
+        angle = np.angle(z) % (np.pi * 2)
+        bin_size = (np.pi * 2) / conf.num_bins
+        index = int(angle / bin_size)
+        bin_angle = bin_size * index
+        if conf.max_dist is None:
+            sensor = np.exp(-conf.exp_gain * dist)
+        else:
+            sensor = max(0, conf.max_dist - dist) / conf.max_dist
+        obs[index] = max(obs[index], sensor)
+        if conf.alias:
+            alias = (angle - bin_angle) / bin_size
+            plus, minus = (index + 1) % conf.num_bins, (index - 1) % conf.num_bins
+            obs[plus] = max(obs[plus], alias * sensor)
+            obs[minus] = max(obs[minus], (1 - alias) * sensor)
+    return obs
+
+
+_ORIGINAL = {}
+
+
+def set_fast_paths(enabled: bool) -> None:
+    """Whether Safety-Gymnasium runs with the toolkit's fast paths (``make``'s ``fast``); the numbers are the same.
+
+    Measured in the server (safety-gymnasium 1.0.0, 16 environments, H = 200): a third of the time went to
+    resets, two thirds of that to parsing the constant ``configs/assets.yaml`` with the pure-Python YAML loader on
+    every reset, and a fifth of the stepping time to the pseudo-lidar, which reads the agent's pose once per object.
+    With ``enabled=True``, the name ``yaml`` inside ``safety_gymnasium.world`` (and only there) is bound to a view
+    whose ``load`` parses each file once (:class:`_YamlParsedOnce`), and ``BaseTask._obs_lidar_pseudo`` is
+    :func:`_obs_lidar_pseudo_pose_once`; with ``False`` both are as installed. No installed file is changed. The
+    client also starts the server with ``python -O`` on the fast path, which drops Safety-Gymnasium's internal
+    ``assert`` checks (of its own observation space; none has a side effect), and :meth:`Server.make` freezes the
+    garbage collector's view of the built worlds (``gc.freeze``).
+    """
+    import safety_gymnasium.world as world  # noqa: PLC0415
+    from safety_gymnasium.bases.base_task import BaseTask  # noqa: PLC0415
+
+    _ORIGINAL.setdefault("yaml", world.yaml if not isinstance(world.yaml, _YamlParsedOnce) else world.yaml._real)
+    _ORIGINAL.setdefault("lidar", BaseTask._obs_lidar_pseudo)
+    if enabled:
+        if not isinstance(world.yaml, _YamlParsedOnce):
+            world.yaml = _YamlParsedOnce(_ORIGINAL["yaml"])
+        BaseTask._obs_lidar_pseudo = _obs_lidar_pseudo_pose_once
+    else:
+        world.yaml = _ORIGINAL["yaml"]
+        BaseTask._obs_lidar_pseudo = _ORIGINAL["lidar"]
+
+
+def _make_one(env_id: str, skybox: bool, fast: bool = False):
     if env_id == FAKE_ENV_ID:
         return FakeGoalEnv()
     import safety_gymnasium  # noqa: PLC0415 (only the simulator's interpreter has it)
 
     set_skybox(skybox)
+    set_fast_paths(fast)
     return safety_gymnasium.make(env_id)
 
 
@@ -414,7 +502,7 @@ class Server:
     """The request handlers over a list of ``n_envs`` environments (stepped one after the other).
 
     Every request field is checked here, whatever the client checked: ``make``'s ``env_id`` (a non-empty string of
-    at most :data:`MAX_ENV_ID_CHARS`), ``n_envs`` (an int in [1, :data:`MAX_ENVS`]) and ``skybox`` (a boolean);
+    at most :data:`MAX_ENV_ID_CHARS`), ``n_envs`` (an int in [1, :data:`MAX_ENVS`]), ``skybox`` and ``fast`` (booleans);
     ``reset``'s ``seeds``; ``step`` only after ``reset`` and before the end of an episode, with ``actions`` a float
     array of shape ``(n_envs, act_dim)`` and finite values.
     """
@@ -439,6 +527,7 @@ class Server:
 
     def make(self, header, arrays):
         env_id, n_envs, skybox = header.get("env_id"), header.get("n_envs"), header.get("skybox", False)
+        fast = header.get("fast", False)
         if not isinstance(env_id, str) or not 0 < len(env_id) <= MAX_ENV_ID_CHARS:
             raise ValueError(f"make: expected a string env_id of 1 to {MAX_ENV_ID_CHARS} characters, got "
                              f"{_short(env_id)}")
@@ -447,8 +536,14 @@ class Server:
                              f"{_short(n_envs)}")
         if not isinstance(skybox, bool):
             raise ValueError(f"make: expected a boolean skybox, got {_short(skybox)}")
+        if not isinstance(fast, bool):
+            raise ValueError(f"make: expected a boolean fast, got {_short(fast)}")
         self.close_envs()
-        self.envs = [_make_one(env_id, skybox) for _ in range(n_envs)]
+        self.envs = [_make_one(env_id, skybox, fast) for _ in range(n_envs)]
+        if fast:
+            # The worlds live as long as the server: keep the cyclic collector from walking them on every pass.
+            gc.collect()
+            gc.freeze()
         self.needs_reset = True
         first = self.envs[0]
         if isinstance(first, FakeGoalEnv):
@@ -499,6 +594,7 @@ class Server:
         return {"cost_keys": keys}, out
 
     def close_envs(self):
+        gc.unfreeze()
         for env in self.envs:
             close = getattr(env, "close", None)
             if close is not None:

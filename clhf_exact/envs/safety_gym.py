@@ -213,16 +213,18 @@ class SimulatorProcess:
         python: the simulator's interpreter (default :func:`require_python`). Any interpreter with numpy runs the
             server; only ``make`` of a real environment needs ``safety_gymnasium``.
         timeout: seconds to wait for a reply (``None``: forever).
+        optimize: start the interpreter with ``-O`` (its ``assert`` statements, and those of the simulator, off).
     """
 
-    def __init__(self, python=None, *, timeout: float | None = 600.0):
+    def __init__(self, python=None, *, timeout: float | None = 600.0, optimize: bool = False):
         if timeout is not None and not (isinstance(timeout, (int, float)) and not isinstance(timeout, bool)
                                         and timeout > 0):
             raise ValueError(f"timeout: expected None or a positive number of seconds, got {timeout!r}")
         self.python = require_python(python)
         self.timeout = timeout
         self._stderr = tempfile.TemporaryFile()
-        self._process = subprocess.Popen([str(self.python), "-I", str(SERVER_SCRIPT)], stdin=subprocess.PIPE,
+        flags = ["-I", "-O"] if optimize else ["-I"]
+        self._process = subprocess.Popen([str(self.python), *flags, str(SERVER_SCRIPT)], stdin=subprocess.PIPE,
                                          stdout=subprocess.PIPE, stderr=self._stderr, bufsize=0)
         self._in_fd = self._process.stdout.fileno()
 
@@ -480,6 +482,11 @@ class SafetyGymEnv:
         skybox: compile the worlds with Safety-Gymnasium's render-only skybox texture. Off by default: decoding it
             makes every reset take 7-14 s instead of 0.1 s, and nothing but rendering depends on it
             (:func:`~clhf_exact.envs._safety_gym_server.set_skybox`).
+        fast: run Safety-Gymnasium on the toolkit's fast paths (on by default): the servers start with
+            ``python -O``, parse the constant asset file once instead of on every reset and read the agent's pose
+            once per lidar observation (:func:`~clhf_exact.envs._safety_gym_server.set_fast_paths`). The
+            observations, rewards and costs are bit for bit those of ``fast=False`` (tested); only
+            Safety-Gymnasium's internal ``assert`` checks are skipped.
         timeout: seconds to wait for any reply.
         workers: server processes W (default ``min(DEFAULT_WORKERS, n_envs)``), each stepping the disjoint slice
             :func:`worker_slices` of the environments; a step or reset is sent to all of them before any reply is
@@ -490,7 +497,8 @@ class SafetyGymEnv:
     """
 
     def __init__(self, env_id: str, n_envs: int = 1, seed: int = 0, horizon: int = DEFAULT_HORIZON, python=None,
-                 *, constraints=None, skybox: bool = False, timeout: float | None = 600.0, workers: int | None = None):
+                 *, constraints=None, skybox: bool = False, timeout: float | None = 600.0, workers: int | None = None,
+                 fast: bool = True):
         if not isinstance(env_id, str) or not env_id:
             raise ValueError(f"env_id: expected an environment id such as 'SafetyPointGoal1-v0', got {env_id!r}")
         self.env_id = env_id
@@ -503,13 +511,16 @@ class SafetyGymEnv:
         if not isinstance(skybox, bool):
             raise ValueError(f"skybox: expected True or False, got {skybox!r}")
         self.skybox = skybox
+        if not isinstance(fast, bool):
+            raise ValueError(f"fast: expected True or False, got {fast!r}")
+        self.fast = fast
         self.workers = min(DEFAULT_WORKERS, self.n_envs) if workers is None else check_positive_int(
             "workers", workers, 1, self.n_envs)
         self._slices = worker_slices(self.n_envs, self.workers)
         self._processes: list[SimulatorProcess] = []
         try:
             for _ in range(self.workers):
-                self._processes.append(SimulatorProcess(python, timeout=timeout))
+                self._processes.append(SimulatorProcess(python, timeout=timeout, optimize=fast))
             hellos = self._request_all([({"type": "hello"}, None)] * self.workers)
             for hello, _ in hellos:
                 if hello.get("protocol") != protocol.PROTOCOL:
@@ -517,7 +528,8 @@ class SafetyGymEnv:
                                                  f"{protocol.PROTOCOL}")
             self.versions = {key: hellos[0][0].get(key) for key in ("python", "numpy", "safety_gymnasium")}
             specs = self._request_all([({"type": "make", "env_id": env_id, "n_envs": part.stop - part.start,
-                                         "skybox": self.skybox}, None) for part in self._slices])
+                                         "skybox": self.skybox, "fast": self.fast}, None)
+                                       for part in self._slices])
         except BaseException:
             self.close()
             raise

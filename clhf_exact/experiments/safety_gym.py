@@ -35,11 +35,11 @@ Pipeline, per environment (SafetyPointGoal1-v0 with M = 1; SafetyPointGoal2-v0 w
 trained for 10^7 environment steps (Ray et al. 2019's Safety Gym benchmark; the SafePO and OmniSafe defaults). The
 scripted controller's mean return per H = 200 steps is 3.6 on Goal1 and 3.3 on Goal2 (pools of 400 and 600); our own
 PPO (CCPG with the true cost, :mod:`~clhf_exact.experiments.safety_gym_ccpg`, so penalised by λ) was at 1.7 after
-64,000 steps and still rising. Measured on these 2 shared cores (``benchmarks/results/safety_gym_throughput.json``,
-two server workers): the CCPG/PPO rollout end to end at 191 steps/s under the day's load of 6–11, 749 steps/s implied
-by its CPU seconds on a quiet machine; the scripted collection here ran at 40–155 steps/s under that load, niced.
-Training to the scripted controller's return would take 10^6 steps at the very least (0.4 h at 749 steps/s, 1.5 h
-at 191) and 10^7 at the usual budget (3.7 h quiet, 14.5 h loaded), PPO's updates (~6% more, the same benchmark) not
+64,000 steps and still rising. Measured on 2 quiet cores (``benchmarks/results/safety_gym_throughput.json``, two
+server workers on the fast paths): the CCPG/PPO rollout end to end at 900 steps/s; under a load of 6–11 the same path
+ran at ~190 steps/s, and the scripted collection here at 40–155 steps/s, niced. Training to the scripted controller's
+return would take 10^6 steps at the very least (0.3 h at 900 steps/s, 1.5 h at 190) and 10^7 at the usual budget
+(3.1 h quiet, 14.6 h loaded), PPO's updates (~6% more, the same benchmark) not
 counted. Only the optimistic 10^6 steps on a quiet machine fit under 1 h of CPU, and nothing measured here shows
 that 10^6 suffice, so it has not been started (it needs the lead's go-ahead); the shipped results are the scripted
 controller's.
