@@ -83,7 +83,8 @@ class Costs:
             or self.denominator < 1
         ):
             raise ValueError(f"denominator: expected a positive integer, got {self.denominator!r}")
-        values = as_float_array("costs", raw_values.astype(np.float64), raw_values.shape)
+        values = as_float_array("costs", raw_values if raw_values.dtype != object else raw_values.astype(np.float64),
+                                raw_values.shape)
         thresholds = as_float_array("thresholds", raw_thresholds.astype(np.float64), (n_constraints,))
         if self.bounded and (np.any(values < -1) or np.any(values > 1)):
             index = tuple(int(i) for i in np.argwhere((values < -1) | (values > 1))[0])
@@ -99,8 +100,7 @@ class Costs:
             inverse = np.array([lookup[v] for v in flat])
             first = np.unique(inverse, return_index=True)[1]
         else:
-            unique_keys, first, inverse = np.unique(values.reshape(-1), return_index=True, return_inverse=True)
-            unique_keys = list(unique_keys)
+            unique_keys, first, inverse = _factorize(values.reshape(-1))
         unique_fractions = []
         for key, position in zip(unique_keys, first):
             index = np.unravel_index(int(position), raw_values.shape)
@@ -138,8 +138,8 @@ class Costs:
     @cached_property
     def fingerprint(self) -> str:
         digest = hashlib.sha1()
-        digest.update(np.ascontiguousarray(self.integer_values).tobytes())
-        digest.update(np.ascontiguousarray(self.integer_thresholds).tobytes())
+        digest.update(np.ascontiguousarray(self.integer_values).data)
+        digest.update(np.ascontiguousarray(self.integer_thresholds).data)
         digest.update(str(self.scale).encode())
         return digest.hexdigest()
 
@@ -206,6 +206,10 @@ class Costs:
         margin = (self.cumulative_integer_costs(states, actions) - self.integer_thresholds).max(axis=1)
         return margin / self.scale
 
+    @cached_property
+    def _largest_integer_value(self) -> int:
+        return int(np.max(np.abs(self.integer_values)))
+
     def check_compatible(self, mdp) -> None:
         """Raise if the cost table does not match the MDP's (S, A)."""
         check_mdp(mdp)
@@ -216,7 +220,7 @@ class Costs:
                     if self.values.shape[1] < mdp.n_states else "")
             raise ValueError(f"costs: expected shape (N, S, A, S) = {expected} for this MDP, got {self.values.shape}"
                              f"{hint}")
-        largest = int(np.max(np.abs(self.integer_values))) * mdp.horizon + int(np.max(np.abs(self.integer_thresholds)))
+        largest = self._largest_integer_value * mdp.horizon + int(np.max(np.abs(self.integer_thresholds)))
         if largest >= MAX_INTEGER_COST:
             raise ValueError(
                 f"costs: cumulative integer costs over H = {mdp.horizon} steps may reach {largest}, "
@@ -225,6 +229,33 @@ class Costs:
 
     def __repr__(self) -> str:
         return f"Costs(N={self.n_constraints}, scale={self.scale}, thresholds={self.thresholds.tolist()})"
+
+
+#: Above this many distinct cost values :func:`_factorize` sorts (``np.unique``) instead of comparing.
+FEW_DISTINCT = 16
+
+
+def _factorize(flat: np.ndarray) -> tuple[list, np.ndarray, np.ndarray]:
+    """The distinct values of ``flat`` (float64, finite), the position of each one's first occurrence and each
+    entry's index into them: ``np.unique(..., return_index=True, return_inverse=True)`` up to the order of the
+    values. Cost tables usually hold a handful of values (a hole, a step, zero), so one comparison pass per value
+    replaces a sort of all S·A·S·N entries (at S = 2,500 seconds and several copies of the table); past
+    :data:`FEW_DISTINCT` values it falls back to the sort."""
+    codes = np.full(flat.shape, -1, dtype=np.int8)
+    keys, first = [], []
+    start = 0
+    while True:
+        unassigned = codes[start:] < 0
+        if not unassigned.any():
+            return keys, np.array(first, dtype=np.int64), codes
+        if len(keys) == FEW_DISTINCT:
+            unique_keys, positions, inverse = np.unique(flat, return_index=True, return_inverse=True)
+            return list(unique_keys), positions, inverse
+        start += int(unassigned.argmax())
+        key = flat[start]
+        codes[flat == key] = len(keys)
+        keys.append(key)
+        first.append(start)
 
 
 def _raw_thresholds(thresholds, n_constraints: int) -> np.ndarray:

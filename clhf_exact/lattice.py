@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import math
 from collections import OrderedDict
 
 import numpy as np
@@ -305,14 +306,13 @@ def use_lattice(lattice: CostLattice, budget: int) -> bool:
     The count of distinct cumulative cost vectors after h steps is at most C(h + k − 1, k − 1) for k distinct
     increments (multisets); a box much larger than that is mostly unreachable.
     """
-    from scipy.special import gammaln
-
     boxes = np.array([lattice.box(h) for h in range(lattice.horizon + 1)], dtype=np.float64)
     if boxes.max() > MAX_BOX:
         return False
     k = len(lattice.increments) - 1
-    h = np.arange(lattice.horizon + 1, dtype=np.float64)
-    multisets = np.exp(np.minimum(gammaln(h + k + 1) - gammaln(k + 1) - gammaln(h + 1), 700.0)) if k else np.ones_like(h)
+    # math.lgamma over the H + 1 layers: importing scipy.special for it costs a cold process 0.3 s.
+    multisets = np.array([math.exp(min(math.lgamma(h + k + 1) - math.lgamma(k + 1) - math.lgamma(h + 1), 700.0))
+                          for h in range(lattice.horizon + 1)]) if k else np.ones(lattice.horizon + 1)
     reachable = np.minimum(boxes, multisets)
     if boxes.sum() > MAX_EMPTY_FACTOR * reachable.sum():
         return False

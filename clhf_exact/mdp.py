@@ -72,7 +72,7 @@ class FiniteMDP:
         """A hash of the contents, used to cache derived structures."""
         digest = hashlib.sha1()
         for array in (self.initial, self.transition, self.reward):
-            digest.update(np.ascontiguousarray(array).tobytes())
+            digest.update(np.ascontiguousarray(array).data)  # the buffer itself: no copy of the bytes
         digest.update(str(self.horizon).encode())
         return digest.hexdigest()
 
