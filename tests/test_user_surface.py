@@ -278,6 +278,40 @@ def test_tabulate_agent_gives_the_agents_markov_policy():
     seen = []
     tabulate_agent(lambda obs: seen.append(obs) or 0, taxi.mdp, observations=taxi.gym_state)
     assert max(seen) < 500 and len(seen) == 504
+    # Given what gymnasium_mdp returns, the mapping is its own: a Gymnasium Q-table indexes without help.
+    q_table = np.random.default_rng(2).normal(size=(500, 6))
+    greedy = tabulate_agent(lambda obs: int(np.argmax(q_table[obs])), taxi)
+    expected = np.argmax(q_table[taxi.gym_state], axis=1)
+    np.testing.assert_array_equal(greedy.probs[0].argmax(axis=1), expected)
+
+
+class _SB3Like:
+    """The part of a Stable-Baselines3 model tabulate_agent uses: predict(obs, deterministic=True) → (action, state)."""
+
+    def __init__(self, table):
+        self.table, self.calls = table, []
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=False):
+        self.calls.append(deterministic)
+        return np.array(self.table[observation]), None
+
+
+def test_tabulate_agent_accepts_a_stable_baselines3_style_predict():
+    from clhf_exact.envs.gym_register import tabulate_agent
+
+    instance = frozen_lake()
+    table = np.arange(25) % 5
+    model = _SB3Like(table)
+    policy = tabulate_agent(model, instance.mdp)
+    np.testing.assert_array_equal(policy.probs[3].argmax(axis=1), table)
+    assert all(model.calls) and len(model.calls) == 25
+    # A plain callable returning predict's tuple is read the same way.
+    same = tabulate_agent(lambda obs: (np.array([table[obs]]), None), instance.mdp)
+    np.testing.assert_array_equal(same.probs, policy.probs)
+    with pytest.raises(ValueError, match="time_dependent: an agent with predict"):
+        tabulate_agent(model, instance.mdp, time_dependent=True)
+    with pytest.raises(TypeError, match="agent: expected a callable"):
+        tabulate_agent(42, instance.mdp)
 
 
 # Item 9: what the package imports ----------------------------------------------------------------------------

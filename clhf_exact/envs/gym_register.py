@@ -28,6 +28,7 @@ from gymnasium import spaces
 
 from clhf_exact._validation import are_probability_rows, as_index_array, check_mdp
 from clhf_exact.costs import Costs
+from clhf_exact.envs.toy_text import GymnasiumMDP
 from clhf_exact.mdp import FiniteMDP
 from clhf_exact.policy import MarkovPolicy
 
@@ -131,22 +132,39 @@ def register_environments() -> tuple[str, ...]:
     return tuple(env_id for env_id, _ in entries)
 
 
-def tabulate_agent(agent: Callable, mdp: FiniteMDP, *, time_dependent: bool = False,
-                   observations=None) -> MarkovPolicy:
+def tabulate_agent(agent: Callable | object, mdp: FiniteMDP | GymnasiumMDP, *, time_dependent: bool = False, observations=None) -> MarkovPolicy:
     """The Markov policy π_h(a | s) ``(H, S, A)`` of a Gymnasium-compatible agent, for exact evaluation.
 
     Args:
-        agent: ``agent(obs)`` (or ``agent(obs, h)`` with ``time_dependent=True``, h = 0..H-1 the 0-based step)
-            returning the action probabilities ``(A,)``, or an int action (read as probability 1).
-        mdp: the MDP the agent acts in.
+        agent: one of
+            - a callable ``agent(obs)`` (or ``agent(obs, h)`` with ``time_dependent=True``, h = 0..H-1 the 0-based
+              step) returning the action probabilities ``(A,)`` or an int action (read as probability 1);
+            - an object with a Stable-Baselines3-style ``predict(obs, deterministic=True)`` returning
+              ``(action, state)`` (its deterministic action; ``time_dependent`` does not apply);
+            - a callable returning such an ``(action, state)`` tuple.
+        mdp: the :class:`~clhf_exact.mdp.FiniteMDP` the agent acts in, or what
+            :func:`~clhf_exact.envs.toy_text.gymnasium_mdp` returns (then each MDP state is shown to the agent as
+            its Gymnasium state, ``.gym_state``: an absorbing copy as the state it copies).
         time_dependent: call the agent once per (h, s) instead of once per s.
-        observations: int ``(S,)``, the observation the agent sees in each MDP state; default the state itself.
-            For an MDP from :func:`~clhf_exact.envs.toy_text.gymnasium_mdp` pass ``.gym_state`` (an absorbing
-            copy is observed as the Gymnasium state it copies).
+        observations: int ``(S,)``, the observation the agent sees in each MDP state; default the state itself
+            (or ``.gym_state`` for a :class:`~clhf_exact.envs.toy_text.GymnasiumMDP`).
     """
+    if isinstance(mdp, GymnasiumMDP):
+        if observations is None:
+            observations = mdp.gym_state
+        mdp = mdp.mdp
     check_mdp(mdp)
+    predict = getattr(agent, "predict", None)
+    if callable(predict) and not isinstance(agent, np.ndarray):
+        if time_dependent:
+            raise ValueError("time_dependent: an agent with predict(obs) sees no step h; pass a callable "
+                             "agent(obs, h) instead")
+
+        def agent(obs, _predict=predict):
+            return _predict(obs, deterministic=True)
     if not callable(agent):
-        raise TypeError(f"agent: expected a callable obs -> action probabilities, got {type(agent).__name__}")
+        raise TypeError(f"agent: expected a callable obs -> action probabilities or an object with predict(obs), "
+                        f"got {type(agent).__name__}")
     n_states, n_actions, horizon = mdp.n_states, mdp.n_actions, mdp.horizon
     if observations is None:
         observations = np.arange(n_states)
@@ -166,6 +184,11 @@ def tabulate_agent(agent: Callable, mdp: FiniteMDP, *, time_dependent: bool = Fa
 
 def _agent_row(output, n_actions: int, obs: int, h) -> np.ndarray:
     where = f"agent({obs}{'' if h is None else f', {h}'})"
+    if isinstance(output, tuple) and len(output) == 2:
+        # Stable-Baselines3's predict: (action, recurrent state); the action may be a 0-d or 1-element array.
+        output = output[0]
+        if isinstance(output, np.ndarray) and output.size == 1 and output.dtype.kind in "iu":
+            output = output.reshape(-1)[0]
     if isinstance(output, (int, np.integer)) and not isinstance(output, (bool, np.bool_)):
         if not 0 <= output < n_actions:
             raise ValueError(f"{where}: expected an action in [0, {n_actions}), got {output}")
