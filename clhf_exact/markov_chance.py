@@ -33,9 +33,11 @@ import dataclasses
 import time
 
 import numpy as np
+from tqdm.auto import tqdm
 
 from clhf_exact._validation import (
     ROUND_OFF,
+    check_bool,
     check_delta,
     check_positive_int,
     check_positive_number,
@@ -165,7 +167,7 @@ def _markov_projection(mdp: FiniteMDP, policy: AugmentedPolicy) -> np.ndarray:
 
 def best_markov_policy(mdp: FiniteMDP, costs, delta, thresholds=None, *, restarts: int = 4,
                        iterations: int = 300, step_size: float = 1.0, dual_step: float = 0.5, seed: int = 0,
-                       augmented: ConstrainedResult | None = None) -> MarkovChanceResult:
+                       augmented: ConstrainedResult | None = None, progress: bool = False) -> MarkovChanceResult:
     """A locally optimal Markov policy for the C-CMDP, by exact-gradient primal–dual ascent with restarts.
 
     Args:
@@ -182,6 +184,7 @@ def best_markov_policy(mdp: FiniteMDP, costs, delta, thresholds=None, *, restart
         seed: seed of ``numpy.random.default_rng`` for the random starts.
         augmented: the augmented C-CMDP optimum if already computed (otherwise solved with the exact
             Lagrangian-dual path).
+        progress: show a bar over the restarts' iterations (the binding FrozenLake takes ~9 s).
 
     Returns:
         A :class:`MarkovChanceResult`; its ``gap`` (``optimum − value``) is what conditioning on C_h is worth
@@ -196,6 +199,7 @@ def best_markov_policy(mdp: FiniteMDP, costs, delta, thresholds=None, *, restart
     step_size = check_positive_number("step_size", step_size)
     dual_step = check_positive_number("dual_step", dual_step)
     seed = check_seed(seed)
+    progress = check_bool("progress", progress)
     start = time.perf_counter()
     costs = as_costs(costs, thresholds, mdp)
     if augmented is None:
@@ -211,6 +215,7 @@ def best_markov_policy(mdp: FiniteMDP, costs, delta, thresholds=None, *, restart
     starts += [rng.standard_normal(shape) for _ in range(max(0, restarts - 2))]
     best = None
     restart_values, restart_violations = [], []
+    bar = tqdm(total=restarts * (iterations + 1), desc="Markov C-CMDP restarts", unit="step", disable=not progress)
     for logits in starts[:restarts]:
         logits = logits.copy()
         lam = augmented.multiplier
@@ -220,6 +225,7 @@ def best_markov_policy(mdp: FiniteMDP, costs, delta, thresholds=None, *, restart
             probs = softmax(logits)
             evaluation = _evaluate(mdp, layered, probs, lam)
             candidate = (evaluation.value, evaluation.violation, probs, lam)
+            bar.update(1)
             if evaluation.violation <= delta + ROUND_OFF:
                 if feasible_best is None or evaluation.value > feasible_best[0]:
                     feasible_best = candidate
@@ -234,6 +240,7 @@ def best_markov_policy(mdp: FiniteMDP, costs, delta, thresholds=None, *, restart
         restart_violations.append(chosen[1])
         if best is None or _better(chosen, feasible_best is not None, best):
             best = (*chosen, feasible_best is not None)
+    bar.close()
     searched = f"the local search over {restarts} restarts"
     for name, probs in _exact_candidates(mdp, layered, projection):
         evaluation = _evaluate(mdp, layered, probs, 0.0)

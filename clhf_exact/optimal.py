@@ -48,6 +48,7 @@ import time
 import numpy as np
 import scipy.sparse as sp
 
+from clhf_exact._progress import Stages
 from clhf_exact._validation import ROUND_OFF, check_delta, check_mdp, read_only_float_array
 from clhf_exact.augmented import LayeredMDP, build_layered_mdp, layered_mdp
 from clhf_exact.budget import check_within_budget
@@ -477,7 +478,7 @@ def _open_lp_size(layered: LayeredMDP) -> tuple[int, int, int]:
 
 def solve_chance_constrained(mdp: FiniteMDP, costs, delta, thresholds=None, solver: str = DUAL, *,
                              collapse: bool = True, solver_options: dict | None = None,
-                             memory_budget=None) -> ConstrainedResult:
+                             memory_budget=None, progress: bool = False) -> ConstrainedResult:
     """The C-CMDP optimum max_π v_r^π s.t. P^π(ν(T) > 0) ≤ δ over all history-dependent policies.
 
     Definition 3 with the thresholds θ_n of Algorithm 1: ν(τ) = max_n Σ_h c_n(s_h, a_h, s_{h+1}) − θ_n, and
@@ -496,6 +497,8 @@ def solve_chance_constrained(mdp: FiniteMDP, costs, delta, thresholds=None, solv
         solver_options: keyword arguments for ``cvxpy.Problem.solve`` or ``linprog``'s ``options``.
         memory_budget: bytes (int, or a string like ``"2GB"``) the layered MDP and the LP solver may take;
             default :func:`clhf_exact.budget.memory_budget`.
+        progress: show a bar of the stages (structure, solve, exact re-evaluation); an LP on the binding
+            FrozenLake takes ~20 s.
 
     Returns:
         A :class:`ConstrainedResult` whose policy is an :class:`AugmentedPolicy` π_h(a | s, C_h); its status is
@@ -511,20 +514,30 @@ def solve_chance_constrained(mdp: FiniteMDP, costs, delta, thresholds=None, solv
     solver = _check_solver(solver, LP_SOLVERS + (DUAL,))
     costs = as_costs(costs, thresholds, mdp)
     budget = memory_budget_bytes(memory_budget)
+    stages = ["cost-augmented structure", "dual path" if solver == DUAL else f"LP ({solver})", "exact re-evaluation"]
+    with Stages(stages, progress, "C-CMDP") as bar:
+        return _solve_chance(mdp, costs, delta, solver, collapse, solver_options, budget, bar)
+
+
+def _solve_chance(mdp: FiniteMDP, costs: Costs, delta: float, solver: str, collapse: bool,
+                  solver_options: dict | None, budget: int, bar: Stages) -> ConstrainedResult:
     start = time.perf_counter()
     if solver == DUAL and collapse:
         lattice = lattice_for(mdp, costs, budget, solver=True)
         if lattice is not None:
-            return _chance_on_lattice(lattice, delta, start)
+            bar.next()
+            return _chance_on_lattice(lattice, delta, start, bar)
     layered = (layered_mdp(mdp, costs, memory_budget=budget) if collapse
                else build_layered_mdp(mdp, costs, collapse=False, memory_budget=budget))
     n_variables, n_constraints, n_nonzeros = _open_lp_size(layered)
 
     if solver == DUAL:
         build_time = time.perf_counter() - start
+        bar.next()
         start = time.perf_counter()
         dual = solve_dual(layered, delta)
         solve_time = time.perf_counter() - start
+        bar.next()
         # The exact re-evaluation of the returned policy: one forward pass for its return, violation and costs.
         value, violation, cost_values = layered_outcomes(layered, dual.policy)
         if dual.weight > 0:
@@ -546,7 +559,9 @@ def solve_chance_constrained(mdp: FiniteMDP, costs, delta, thresholds=None, solv
         raise ValueError(infeasible_message(delta, smallest))
     problem = chance_lp(layered)
     build_time = time.perf_counter() - start
+    bar.next()
     solution = _solve_lp(problem.linear_program(delta), solver, solver_options, what="C-CMDP", advice=advice)
+    bar.next()
     if solution.x is None:
         if solution.status.startswith("infeasible"):
             raise ValueError(
@@ -566,7 +581,7 @@ def solve_chance_constrained(mdp: FiniteMDP, costs, delta, thresholds=None, solv
     )
 
 
-def _chance_on_lattice(lattice, delta: float, start: float) -> ConstrainedResult:
+def _chance_on_lattice(lattice, delta: float, start: float, bar: Stages) -> ConstrainedResult:
     """The DUAL path streamed on the dense cost lattice (:mod:`clhf_exact.lattice_dual`): no layered MDP is built,
     the policy is a :class:`~clhf_exact.lattice_dual.LatticePolicy`, and the LP it replaces is counted as one variable
     per (lattice node, action) and one flow constraint per lattice node."""
@@ -576,6 +591,7 @@ def _chance_on_lattice(lattice, delta: float, start: float) -> ConstrainedResult
     start = time.perf_counter()
     dual = lattice_dual.solve_dual(lattice, delta)
     solve_time = time.perf_counter() - start
+    bar.next()
     value, violation, cost_values = lattice_dual.policy_outcomes(lattice, dual.policy)
     lp_costs = dual.policy.mixed_costs if dual.weight > 0 else cost_values
     n_nodes = lattice.n_entries + lattice.mdp.n_states * (lattice.horizon + 1)
@@ -699,7 +715,8 @@ _EXPECTED_ADVICE = "try another LP backend (solver='CLARABEL', 'HIGHS' or 'SCIPY
 
 
 def solve_expected_constrained(mdp: FiniteMDP, costs, solver: str = "CLARABEL", *,
-                               solver_options: dict | None = None, memory_budget=None) -> ConstrainedResult:
+                               solver_options: dict | None = None, memory_budget=None,
+                               progress: bool = False) -> ConstrainedResult:
     """The E-CMDP optimum max_π v_r^π s.t. v_{c_n}^π(P_1) ≤ 0 for every n (Definition 4).
 
     The thresholds of a :class:`Costs` do not enter the constraints (Definition 4 has none, as in
@@ -714,6 +731,7 @@ def solve_expected_constrained(mdp: FiniteMDP, costs, solver: str = "CLARABEL", 
         solver_options: keyword arguments for ``cvxpy.Problem.solve`` or ``linprog``'s ``options``.
         memory_budget: bytes (int, or a string like ``"2GB"``) the LP solver may take; default
             :func:`clhf_exact.budget.memory_budget`.
+        progress: show a bar of the stages (LP build, solve, exact re-evaluation).
 
     Returns:
         A :class:`ConstrainedResult` whose policy is a :class:`MarkovPolicy` ``(H, S, A)``; its status is
@@ -728,6 +746,12 @@ def solve_expected_constrained(mdp: FiniteMDP, costs, solver: str = "CLARABEL", 
     solver = _check_solver(solver, LP_SOLVERS)
     costs = as_costs(costs, mdp=mdp)
     budget = memory_budget_bytes(memory_budget)
+    with Stages(["LP build", f"LP ({solver})", "exact re-evaluation"], progress, "E-CMDP") as bar:
+        return _solve_expected(mdp, costs, solver, solver_options, budget, bar)
+
+
+def _solve_expected(mdp: FiniteMDP, costs: Costs, solver: str, solver_options: dict | None, budget: int,
+                    bar: Stages) -> ConstrainedResult:
     n_pairs = mdp.horizon * mdp.n_states * mdp.n_actions
     _check_lp_memory("E-CMDP", n_pairs, mdp.horizon * mdp.n_states + costs.n_constraints,
                      n_pairs * (1 + costs.n_constraints) + mdp.horizon * int(np.count_nonzero(mdp.valid)), solver,
@@ -737,7 +761,9 @@ def solve_expected_constrained(mdp: FiniteMDP, costs, solver: str = "CLARABEL", 
     lp = _LinearProgram(pieces["objective"], pieces["equality"], pieces["rhs"], sp.csr_matrix(pieces["costs"]),
                         np.zeros(costs.n_constraints))
     build_time = time.perf_counter() - start
+    bar.next()
     solution = _solve_lp(lp, solver, solver_options, what="E-CMDP", advice=_EXPECTED_ADVICE)
+    bar.next()
     if solution.x is None:
         if not solution.status.startswith("infeasible"):
             raise RuntimeError(f"solver: {solver} failed on the E-CMDP LP with status {solution.status!r}; "

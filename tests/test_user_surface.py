@@ -369,3 +369,28 @@ def test_check_strict_exit_codes(verdict, strict, code, monkeypatch, tmp_path, c
     assert main(argv) == code
     if code:
         assert f"Proposition 4 ({verdict})" in capsys.readouterr().err
+
+
+# progress= on the calls that take seconds ---------------------------------------------------------------------
+
+def test_progress_bars_name_the_stages_and_change_no_number(capsys):
+    from clhf_exact import best_markov_policy, solve_chance_constrained, solve_expected_constrained
+
+    instance = frozen_lake(horizon=8)
+    quiet = solve_chance_constrained(instance.mdp, instance.costs, 0.2, solver="SCIPY")
+    shown = solve_chance_constrained(instance.mdp, instance.costs, 0.2, solver="SCIPY", progress=True)
+    assert shown.value == quiet.value and shown.violation_probability == quiet.violation_probability
+    err = capsys.readouterr().err
+    assert "C-CMDP" in err and "3/3" in err
+    solve_chance_constrained(instance.mdp, instance.costs, 0.2, progress=True)
+    expected = solve_expected_constrained(instance.mdp, instance.costs, solver="SCIPY", progress=True)
+    assert expected.status.startswith("optimal")
+    markov = best_markov_policy(instance.mdp, instance.costs, 0.2, restarts=2, iterations=3, progress=True)
+    assert markov.value == best_markov_policy(instance.mdp, instance.costs, 0.2, restarts=2, iterations=3).value
+    err = capsys.readouterr().err
+    assert "E-CMDP" in err and "Markov C-CMDP restarts" in err and "8/8" in err
+    for call in (lambda: solve_chance_constrained(instance.mdp, instance.costs, 0.2, progress="yes"),
+                 lambda: solve_expected_constrained(instance.mdp, instance.costs, progress=1),
+                 lambda: best_markov_policy(instance.mdp, instance.costs, 0.2, progress="no")):
+        with pytest.raises(ValueError, match="^progress: expected True or False"):
+            call()
