@@ -72,7 +72,10 @@ class Costs:
         if self.thresholds is not None:
             check_real_array("thresholds", self.thresholds)
         object.__setattr__(self, "bounded", check_bool("bounded", self.bounded))
-        raw_values = np.array(self.values, dtype=object if _is_object(self.values) else np.float64)
+        if isinstance(self.values, np.ndarray) and self.values.dtype == np.float64:
+            raw_values = self.values  # read only; as_float_array below makes the one copy kept
+        else:
+            raw_values = np.array(self.values, dtype=object if _is_object(self.values) else np.float64)
         if raw_values.ndim != 4 or raw_values.shape[0] == 0:
             raise ValueError(f"costs: expected shape (N, S, A, S) with N >= 1, got {raw_values.shape}")
         n_constraints = raw_values.shape[0]
