@@ -154,6 +154,7 @@ else:
 """
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize("case", sorted(_CASES))
 def test_hopeless_builds_refuse_within_seconds_under_an_address_space_limit(case):
     script = _SCRIPT.format(limit=_ADDRESS_LIMIT, case=textwrap.dedent(_CASES[case]), budget=_BUDGET)

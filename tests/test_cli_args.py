@@ -16,6 +16,8 @@ import pytest
 
 from clhf_exact import cli
 
+pytestmark = pytest.mark.integration
+
 
 @pytest.fixture(autouse=True)
 def no_work(monkeypatch):

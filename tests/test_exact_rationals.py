@@ -33,6 +33,7 @@ def _storm(tmp_path, text: str, formulas: list[str]) -> list[Fraction]:
     return storm_values(text, formulas, tmp_path)
 
 
+@pytest.mark.integration
 @SMALL
 @given(small_problems())
 def test_exact_violation_and_return_equal_storm_exact_rationals(tmp_path_factory, problem):
@@ -85,6 +86,7 @@ def test_exact_ties_stay_safe_and_exact_is_checked():
         ce.violation_probability(mdp, policy, cost, exact="yes")
 
 
+@pytest.mark.integration
 def test_exact_binding_frozen_lake_equals_storm(tmp_path):
     """The binding lake at H = 6 under a policy with thirds and quarters: many distinct rationals, one exact value."""
     from clhf_exact.envs import frozen_lake_variant

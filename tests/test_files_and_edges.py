@@ -79,10 +79,9 @@ def _rewrite(source, target, change, *, keep_digest: bool = False):
 
 
 @pytest.fixture(scope="module")
-def lake_results(tmp_path_factory):
-    lake = frozen_lake_variant("binding")
+def lake_results(tmp_path_factory, binding_lake_optimum):
+    lake, chance = binding_lake_optimum
     folder = tmp_path_factory.mktemp("results")
-    chance = ce.solve_chance_constrained(lake.mdp, lake.costs, lake.delta)
     expected = ce.solve_expected_constrained(lake.mdp, lake.costs)
     return lake, ce.save(folder / "chance.npz", chance), ce.save(folder / "expected.npz", expected)
 

@@ -79,6 +79,7 @@ def test_frontier_on_the_lattice_equals_the_layered_one():
         assert on_lattice(delta) == pytest.approx(lg.solve_dual(layered, float(delta)).value, abs=1e-9)
 
 
+@pytest.mark.integration
 def test_frontier_matches_storm_multi_objective_points(tmp_path):
     stormpy = pytest.importorskip("stormpy")
     from clhf_exact.export import to_prism

@@ -11,7 +11,6 @@ import pytest
 
 import clhf_exact as ce
 from clhf_exact import persistence
-from clhf_exact.envs import frozen_lake_variant
 from clhf_exact.testing import random_costs, random_mdp
 from clhf_exact.trajectories import enumerate_trajectories
 
@@ -98,12 +97,11 @@ def _same(a, b) -> bool:
 
 
 @pytest.mark.parametrize("problem", ["C-CMDP", "E-CMDP"])
-def test_results_round_trip(problem, tmp_path):
+def test_results_round_trip(problem, tmp_path, binding_lake_optimum):
     import dataclasses
 
-    instance = frozen_lake_variant("binding")
-    result = (ce.solve_chance_constrained(instance.mdp, instance.costs, instance.delta) if problem == "C-CMDP"
-              else ce.solve_expected_constrained(instance.mdp, instance.costs))
+    instance, chance = binding_lake_optimum
+    result = chance if problem == "C-CMDP" else ce.solve_expected_constrained(instance.mdp, instance.costs)
     back = _round_trip(tmp_path, result)
     assert isinstance(back, ce.ConstrainedResult)
     for field in dataclasses.fields(result):
@@ -146,7 +144,7 @@ def test_other_versions_and_foreign_files_give_clear_errors(tmp_path):
         ce.save(tmp_path / "x.npz", {"a": 1})
 
 
-def test_damaged_contents_are_refused(tmp_path):
+def test_damaged_contents_are_refused(tmp_path, binding_lake_optimum):
     mdp_path = ce.save(tmp_path / "mdp.npz", random_mdp(np.random.default_rng(5), 3, 2, 3))
     _rewrite(mdp_path, lambda header, arrays: arrays.update(reward=arrays["reward"] + 1))
     with pytest.raises(ValueError, match="fingerprint"):
@@ -155,8 +153,7 @@ def test_damaged_contents_are_refused(tmp_path):
     _rewrite(costs_path, lambda header, arrays: arrays.update(integer_values=arrays["integer_values"] + 1))
     with pytest.raises(ValueError, match="costs.npz: the costs do not come back exactly"):
         ce.load(costs_path)
-    instance = frozen_lake_variant("binding")
-    result = ce.solve_chance_constrained(instance.mdp, instance.costs, instance.delta)
+    instance, result = binding_lake_optimum
     policy_path = ce.save(tmp_path / "policy.npz", result.policy)
 
     def shift(header, arrays):

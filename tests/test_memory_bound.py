@@ -15,6 +15,8 @@ import clhf_exact as ce
 from clhf_exact import budget
 from clhf_exact.envs import frozen_lake, lake
 
+pytestmark = pytest.mark.integration
+
 #: The address-space limit of the child processes: above the imports (~170 MiB mapped), far below the cases.
 _ADDRESS_LIMIT = 3 * 2**30
 _PRELUDE = """

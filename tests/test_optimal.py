@@ -511,6 +511,7 @@ for call in calls:
 """
 
 
+@pytest.mark.integration
 def test_an_lp_too_large_for_the_budget_is_refused_quickly_under_an_address_space_limit():
     # FrozenLake at H = 200: the C-CMDP LP has 1.1M variables and 5M nonzeros, ~4 GiB for Clarabel; the
     # process may map only 2 GiB, so without the check the solver would die of an allocation failure.

@@ -25,6 +25,8 @@ from clhf_exact.optimal import min_violation_probability, optimal_value
 from clhf_exact.policy import MarkovPolicy
 from clhf_exact.testing.storm import storm_values
 
+pytestmark = pytest.mark.integration
+
 try:
     import stormpy  # noqa: F401  (the module skips without it)
 except ImportError as error:  # stormpy==2.0.0 is in the test extra; a plain install may lack it

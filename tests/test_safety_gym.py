@@ -24,6 +24,8 @@ from clhf_exact.envs import safety_gym as sg
 from clhf_exact.experiments import safety_gym as experiment
 from clhf_exact.experiments.reporting import mean_se
 
+pytestmark = pytest.mark.integration
+
 FAKE = protocol.FAKE_ENV_ID
 HAS_SIMULATOR_HERE = importlib.util.find_spec("safety_gymnasium") is not None
 

@@ -23,6 +23,8 @@ from clhf_exact.experiments import safety_gym_figure5 as figure5
 from clhf_exact.experiments.reporting import moving_average
 from clhf_exact.metrics import classification_metrics
 
+pytestmark = pytest.mark.integration
+
 FAKE = protocol.FAKE_ENV_ID
 TINY = ccpg.CCPGConfig.quick(iterations=2, episodes=3, horizon=6, ppo_epochs=2, minibatches=2,
                              demo_trajectories=10, demo_horizon=6, train_trajectories=6, learner_epochs=2)

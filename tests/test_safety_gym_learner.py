@@ -20,6 +20,8 @@ from clhf_exact.experiments import safety_gym as experiment
 from clhf_exact.experiments.provenance import check_provenance
 from clhf_exact.experiments.reporting import FigureOptions
 
+pytestmark = pytest.mark.integration
+
 FAKE = protocol.FAKE_ENV_ID
 
 

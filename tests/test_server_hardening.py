@@ -19,6 +19,8 @@ import pytest
 from clhf_exact.envs import _safety_gym_server as protocol
 from clhf_exact.envs import safety_gym as sg
 
+pytestmark = pytest.mark.integration
+
 FAKE = protocol.FAKE_ENV_ID
 
 

@@ -28,6 +28,8 @@ from clhf_exact.policy import MarkovPolicy
 from clhf_exact.testing import cost_functions, finite_mdps, markov_policies
 from clhf_exact.testing.storm import storm_values
 
+pytestmark = pytest.mark.integration
+
 try:
     import stormpy  # noqa: F401  (the module skips without it)
 except ImportError as error:  # stormpy==2.0.0 is in the test extra; a plain install may lack it

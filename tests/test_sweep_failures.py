@@ -23,6 +23,8 @@ from clhf_exact.sweeps import (
     run_sweep,
 )
 
+pytestmark = pytest.mark.integration
+
 pytest.importorskip("joblib")
 
 #: Point 1 ends its worker process, point 2 calls sys.exit, the others return a number drawn from their seed.

@@ -18,6 +18,8 @@ from clhf_exact.sweeps import (
     to_table,
 )
 
+pytestmark = pytest.mark.integration
+
 distributed = pytest.importorskip("distributed")
 pytest.importorskip("joblib")
 

@@ -17,9 +17,8 @@ gymnasium = pytest.importorskip("gymnasium")
 
 
 @pytest.fixture(scope="module")
-def binding_optimum():
-    instance = frozen_lake_variant("binding")
-    return instance, ce.solve_chance_constrained(instance.mdp, instance.costs, instance.delta)
+def binding_optimum(binding_lake_optimum):
+    return binding_lake_optimum
 
 
 # Item 1: action_probabilities, sample, act, table ---------------------------------------------------------------
@@ -316,6 +315,7 @@ def test_tabulate_agent_accepts_a_stable_baselines3_style_predict():
 
 # Item 9: what the package imports ----------------------------------------------------------------------------
 
+@pytest.mark.integration
 def test_the_package_runs_without_hypothesis_and_gymnasium():
     code = (
         "import sys, pkgutil, importlib, clhf_exact\n"
