@@ -20,8 +20,8 @@ import numpy as np
 PROBABILITY_ATOL = 1e-9
 
 #: The slack of every float comparison against an exact bound, "P^π(ν(T) > 0) ≤ δ + ROUND_OFF": the round-off of
-#: a float sum of probabilities (~1e-16 per term), never a solver's tolerance (~1e-8). The one name for it:
-#: ``lagrangian.VIOLATION_TOLERANCE``, ``optimal.EXPECTED_COST_TOLERANCE`` and ``FEASIBILITY_TOLERANCE`` are it.
+#: a float sum of probabilities (~1e-16 per term), never a solver's tolerance (~1e-8). The one name for it,
+#: everywhere (the feasibility of a C-CMDP or E-CMDP policy, of a CCPG iterate, of a loaded result).
 ROUND_OFF = 1e-12
 
 #: Largest denominator tried when a float is read as a rational (:func:`to_fraction`, :mod:`clhf_exact.costs`).
@@ -159,10 +159,10 @@ def check_rng(rng, name: str = "rng") -> np.random.Generator:
     return rng
 
 
-def check_choice(name: str, value, choices: tuple[str, ...]) -> str:
+def check_choice(name: str, value, choices: Sequence[str]) -> str:
     """``value`` if it is one of the strings ``choices`` (a list or array holding one is not)."""
     if not isinstance(value, str) or value not in choices:
-        raise ValueError(f"{name}: expected one of {choices}, got {value!r}")
+        raise ValueError(f"{name}: expected one of {list(choices)}, got {value!r}")
     return value
 
 

@@ -49,9 +49,6 @@ from clhf_exact.ppo import generalised_advantages, normalised_advantages, ppo_up
 from clhf_exact.results import EMPTY_CURVE, LearningCurve, PolicyResult, relative_gap
 from clhf_exact.sampling import cumulative_rows, draw
 
-#: Slack on P ≤ δ when selecting the best feasible iterate (float round-off only).
-FEASIBILITY_TOLERANCE = ROUND_OFF
-
 
 def softplus(x: float) -> float:
     """λ = softplus(η) = ln(1 + e^η) (line 12), the multiplier kept positive."""
@@ -77,7 +74,8 @@ class CCPGResult(PolicyResult):
         message: how the policy was selected.
         policy: the selected :class:`AugmentedPolicy`.
         value: its exact return v_r^π(P_1).
-        violation_probability: its exact P^π(ν(T) > 0) under the true costs.
+        violation_probability: its exact P^π(ν(T) > 0) under the costs CCPG optimised (``costs``; the
+            history's monitored violation is the one under ``monitor_costs``, e.g. the true costs).
         delta: δ.
         multiplier: λ = softplus(η) at the selected iterate.
         optimum: the exact C-CMDP optimum (cost-augmented LP).
@@ -120,7 +118,7 @@ class _Selection:
 
     def offer(self, candidate: tuple) -> None:
         value, violation = candidate[0], candidate[1]
-        if violation <= self.delta + FEASIBILITY_TOLERANCE and (self.best is None or value > self.best[0]):
+        if violation <= self.delta + ROUND_OFF and (self.best is None or value > self.best[0]):
             self.best = candidate
         if self.safest is None or violation < self.safest[1]:
             self.safest = candidate

@@ -21,10 +21,10 @@ import dataclasses
 
 import numpy as np
 
-from clhf_exact._validation import check_mdp
+from clhf_exact._validation import ROUND_OFF, check_mdp
 from clhf_exact.budget import memory_budget as memory_budget_bytes
 from clhf_exact.costs import as_costs
-from clhf_exact.lagrangian import _SAFEST, TIE_TOLERANCE, VIOLATION_TOLERANCE, _reward_scale, _Sweeps
+from clhf_exact.lagrangian import _SAFEST, TIE_TOLERANCE, _reward_scale, _Sweeps
 
 #: Limit on the batched sweeps of the recursion (each round adds at least one envelope vertex or closes every pair).
 MAX_ROUNDS = 200
@@ -65,7 +65,7 @@ class Frontier:
         delta = float(delta)
         if not 0.0 <= delta <= 1.0:
             raise ValueError(f"delta: expected a number in [0, 1], got {delta!r}")
-        if delta < self.deltas[0] - VIOLATION_TOLERANCE:
+        if delta < self.deltas[0] - ROUND_OFF:
             raise ValueError(f"delta: the chance constraint is infeasible for delta = {delta!r}: the smallest "
                              f"achievable violation probability is {self.deltas[0]:.12g}")
         return float(np.interp(delta, self.deltas, self.values))
@@ -123,7 +123,7 @@ def chance_constrained_frontier(mdp, costs, thresholds=None, *, memory_budget=No
     sweeps, scale = _sweeps_for(mdp, costs, memory_budget)
     top = sweeps.run_less_violating(np.array([0.0]))[0]
     bottom = sweeps.run(_SAFEST, np.array([np.inf]))[0]
-    if top.violation_probability <= bottom.violation_probability + VIOLATION_TOLERANCE:
+    if top.violation_probability <= bottom.violation_probability + ROUND_OFF:
         return Frontier([top.violation_probability], [top.value], [], (top,), sweeps.count)
     # Adjacent pairs (higher violation, lower violation) still to be checked; closed pairs with their slope.
     pending, closed = [(top, bottom)], []
@@ -136,8 +136,8 @@ def chance_constrained_frontier(mdp, costs, thresholds=None, *, memory_budget=No
         refined = []
         for (high, low), lam, probe in zip(pending, lams, probes):
             crossing = high.value - lam * high.violation_probability
-            between = (low.violation_probability + VIOLATION_TOLERANCE < probe.violation_probability
-                       < high.violation_probability - VIOLATION_TOLERANCE)
+            between = (low.violation_probability + ROUND_OFF < probe.violation_probability
+                       < high.violation_probability - ROUND_OFF)
             if probe.lagrangian <= crossing + TIE_TOLERANCE * (scale + lam) or not between:
                 closed.append((high, low, lam))
             else:

@@ -48,8 +48,6 @@ from clhf_exact.policy import AugmentedPolicy
 #: Relative tolerance under which two action values count as tied in backward induction (relative to the
 #: scale max(1, H·max|r|) + λ of the values); float round-off over H layers is ~1e-14 of that scale.
 TIE_TOLERANCE = 1e-11
-#: Absolute tolerance on violation probabilities when classifying a policy as feasible (p ≤ δ + tol).
-VIOLATION_TOLERANCE = ROUND_OFF
 #: Limit on the breakpoint search; each step adds a vertex of g's envelope, so this is never reached on
 #: problems whose envelope has fewer vertices.
 MAX_ITERATIONS = 200
@@ -338,18 +336,18 @@ def breakpoint_search(sweeps, reward_scale: float, delta: float, mixer, max_iter
     # The safest policy only matters if the constraint binds: when it does not (a common case at scale), one
     # single-objective sweep settles it; when it does, the second sweep costs about what batching it saved.
     low = sweeps.run_less_violating(np.array([0.0]))[0]
-    if low.violation_probability <= delta + VIOLATION_TOLERANCE:
+    if low.violation_probability <= delta + ROUND_OFF:
         return DualSolution(low.policy(), low.value, low.violation_probability, 0.0, low.value, 0.0, low, low,
                             sweeps.count)
     feasible = sweeps.run(_SAFEST, np.array([np.inf]))[0]
-    if feasible.violation_probability > delta + VIOLATION_TOLERANCE:
+    if feasible.violation_probability > delta + ROUND_OFF:
         raise ValueError(infeasible_message(delta, feasible.violation_probability))
     # Invariant: ``infeasible`` (p > δ) is optimal at λ = infeasible.lam < λ*, ``feasible`` (p ≤ δ) at
     # feasible.lam ≥ λ*; both are least-violating there, so these λ bracket λ* (D is convex).
     infeasible = low
     for _ in range(max_iterations):
         spread = infeasible.violation_probability - feasible.violation_probability
-        if spread <= VIOLATION_TOLERANCE:
+        if spread <= ROUND_OFF:
             # Both lines lie within the tolerance of δ (δ at the safest violation, up to round-off): the
             # feasible one is optimal, and any λ past the crossing is a dual optimum.
             lam = feasible.lam if np.isfinite(feasible.lam) else infeasible.lam
@@ -363,7 +361,7 @@ def breakpoint_search(sweeps, reward_scale: float, delta: float, mixer, max_iter
             # Both lines are optimal at λ and their violations straddle δ: λ = λ* (complementary slackness).
             break
         for probe in results:
-            if probe.violation_probability > delta + VIOLATION_TOLERANCE:
+            if probe.violation_probability > delta + ROUND_OFF:
                 if probe.lam > infeasible.lam:
                     infeasible = probe
             elif probe.lam < feasible.lam:

@@ -38,6 +38,7 @@ from collections import OrderedDict
 import numpy as np
 import scipy.sparse as sp
 
+from clhf_exact._validation import read_only
 from clhf_exact.budget import check_within_budget
 from clhf_exact.budget import memory_budget as memory_budget_bytes
 from clhf_exact.costs import Costs, as_costs
@@ -55,11 +56,6 @@ MIN_ENTRIES = 50_000
 #: it the layered MDP is cheap, and its result keeps an :class:`~clhf_exact.policy.AugmentedPolicy` (a table that
 #: :func:`clhf_exact.save` writes) rather than a :class:`~clhf_exact.lattice_dual.LatticePolicy`.
 SOLVER_MIN_ENTRIES = 1_000_000
-
-
-def _read_only(array: np.ndarray) -> np.ndarray:
-    array.setflags(write=False)
-    return array
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -292,11 +288,11 @@ def build_cost_lattice(mdp: FiniteMDP, costs, thresholds=None) -> CostLattice:
         order = np.lexsort((rows, columns))
         indptr = np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=n_states))])
         indptr_t = np.concatenate([[0], np.cumsum(np.bincount(columns, minlength=n_states))])
-        triples.append(tuple(_read_only(x) for x in (ts, ta, tn, tp, pair.ravel())))
-        patterns.append(tuple(_read_only(x) for x in (rows, columns, order, indptr, indptr_t)))
-    all_triples = tuple(_read_only(x) for x in (s, a, s_next, probability))
-    return CostLattice(mdp, costs, _read_only(low.astype(np.int64)), _read_only(steps.astype(np.int64)),
-                       _read_only(top), _read_only(windows), _read_only(increments.astype(np.int64)),
+        triples.append(tuple(read_only(x) for x in (ts, ta, tn, tp, pair.ravel())))
+        patterns.append(tuple(read_only(x) for x in (rows, columns, order, indptr, indptr_t)))
+    all_triples = tuple(read_only(x) for x in (s, a, s_next, probability))
+    return CostLattice(mdp, costs, read_only(low.astype(np.int64)), read_only(steps.astype(np.int64)),
+                       read_only(top), read_only(windows), read_only(increments.astype(np.int64)),
                        tuple(triples), tuple(patterns), all_triples)
 
 

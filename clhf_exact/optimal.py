@@ -31,7 +31,7 @@ is built, and the policy returned is a :class:`~clhf_exact.lattice_dual.LatticeP
 
 Every returned policy is re-evaluated by the exact engine (:mod:`clhf_exact.evaluation`); a result is
 ``"optimal"`` only if that re-evaluation satisfies the constraint up to the engine's round-off
-(:data:`VIOLATION_TOLERANCE`, :data:`EXPECTED_COST_TOLERANCE`), never on the solver's word alone (see
+(:data:`~clhf_exact._validation.ROUND_OFF`), never on the solver's word alone (see
 :class:`ConstrainedResult` for the statuses). Before an LP is built its size is estimated
 (:func:`lp_memory_estimate`) and checked against the memory budget (:mod:`clhf_exact.budget`), so a problem too
 large for the solver is refused in seconds instead of aborting the process.
@@ -55,7 +55,7 @@ from clhf_exact.budget import check_within_budget
 from clhf_exact.budget import memory_budget as memory_budget_bytes
 from clhf_exact.costs import Costs, as_costs
 from clhf_exact.evaluation import expected_costs, expected_return, layered_outcomes, violation_probability
-from clhf_exact.lagrangian import VIOLATION_TOLERANCE, infeasible_message, safest_policy, solve_dual
+from clhf_exact.lagrangian import infeasible_message, safest_policy, solve_dual
 from clhf_exact.lattice import lattice_for
 from clhf_exact.mdp import FiniteMDP
 from clhf_exact.policy import AugmentedPolicy, MarkovPolicy
@@ -72,9 +72,6 @@ CLARABEL_DEFAULTS = {"direct_solve_method": "qdldl", "tol_feas": 3e-9, "tol_gap_
 DUAL = "DUAL"
 #: Statuses of a :class:`ConstrainedResult` (see there).
 OPTIMAL, OPTIMAL_INACCURATE, OPTIMAL_VIOLATING = "optimal", "optimal_inaccurate", "optimal_violating"
-#: An E-CMDP policy counts as feasible if max_n v_{c_n} ≤ this times max(1, H·max|c|) (float round-off of the
-#: engine's H-step sums; the LP solvers' own feasibility tolerances are ~1e-8 and are not accepted).
-EXPECTED_COST_TOLERANCE = ROUND_OFF
 #: Bytes a solver takes per entry of its problem (nonzeros of the constraint matrix plus variables plus
 #: constraints), for :func:`lp_memory_estimate`. Measured by peak RSS on FrozenLake (H = 50, 100): cvxpy's
 #: canonicalisation copies the matrices several times and Clarabel's LDLᵀ factorisation of the KKT system adds
@@ -92,8 +89,8 @@ class ConstrainedResult(PolicyResult):
     Attributes:
         problem: ``"C-CMDP"`` (Definition 3), ``"E-CMDP"`` (Definition 4) or ``"unconstrained"``.
         status: ``"optimal"`` — the solver reports an optimum and the exact re-evaluation of ``policy``
-            satisfies the constraint (C-CMDP: P^π(ν(T) > 0) ≤ δ + :data:`VIOLATION_TOLERANCE`, the engine's
-            round-off, not the solver's 1e-8; E-CMDP: max_n v_{c_n} ≤ :data:`EXPECTED_COST_TOLERANCE` ·
+            satisfies the constraint (C-CMDP: P^π(ν(T) > 0) ≤ δ + :data:`~clhf_exact._validation.ROUND_OFF`, the engine's
+            round-off, not the solver's 1e-8; E-CMDP: max_n v_{c_n} ≤ :data:`~clhf_exact._validation.ROUND_OFF` ·
             max(1, H·max|c|)); ``"optimal_inaccurate"`` — the same, but cvxpy reports reduced accuracy;
             ``"optimal_violating"`` — the solver reports an optimum but the exact re-evaluation violates the
             constraint by more than that tolerance (``message`` gives the excess; use ``solver="DUAL"``).
@@ -555,7 +552,7 @@ def _solve_chance(mdp: FiniteMDP, costs: Costs, delta: float, solver: str, colla
     advice = "use solver='DUAL' (exact, no LP)"
     _check_lp_memory("C-CMDP", n_variables, n_constraints, n_nonzeros, solver, budget, advice)
     smallest = safest_policy(layered).violation_probability
-    if smallest > delta + VIOLATION_TOLERANCE:
+    if smallest > delta + ROUND_OFF:
         raise ValueError(infeasible_message(delta, smallest))
     problem = chance_lp(layered)
     build_time = time.perf_counter() - start
@@ -619,7 +616,7 @@ def _chance_result(status, value, lp_value, policy, violation, lp_violation, cos
                    iterations) -> ConstrainedResult:
     discrepancy = _discrepancy((value, lp_value), (violation, lp_violation), (cost_values, lp_costs))
     gap = delta - violation
-    verdict, note = _verdict(status, -gap, VIOLATION_TOLERANCE, "delta", solver)
+    verdict, note = _verdict(status, -gap, ROUND_OFF, "delta", solver)
     multiplier = float(np.asarray(multipliers)[0])
     message = (
         f"C-CMDP {verdict} ({solver}): return {value:.10g}, violation probability {violation:.12g} "
@@ -735,7 +732,7 @@ def solve_expected_constrained(mdp: FiniteMDP, costs, solver: str = "CLARABEL", 
 
     Returns:
         A :class:`ConstrainedResult` whose policy is a :class:`MarkovPolicy` ``(H, S, A)``; its status is
-        ``"optimal"`` only if the exact re-evaluation has max_n v_{c_n} ≤ :data:`EXPECTED_COST_TOLERANCE` ·
+        ``"optimal"`` only if the exact re-evaluation has max_n v_{c_n} ≤ :data:`~clhf_exact._validation.ROUND_OFF` ·
         max(1, H·max|c|).
 
     Raises:
@@ -781,7 +778,7 @@ def _solve_expected(mdp: FiniteMDP, costs: Costs, solver: str, solver_options: d
     discrepancy = _discrepancy((value, lp_value), (cost_values, lp_costs))
     gap = -float(np.max(cost_values))
     scale = max(1.0, mdp.horizon * float(np.max(np.abs(costs.values))))
-    verdict, note = _verdict(solution.status, -gap, EXPECTED_COST_TOLERANCE * scale, "max_n v_c_n <= 0", solver)
+    verdict, note = _verdict(solution.status, -gap, ROUND_OFF * scale, "max_n v_c_n <= 0", solver)
     message = (
         f"E-CMDP {verdict} ({solver}): return {value:.10g}, max_n v_c_n {-gap:.6g}; exact re-evaluation "
         f"differs from the solver's numbers by {discrepancy:.2e}{note}"

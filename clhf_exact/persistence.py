@@ -414,9 +414,9 @@ _STATUSES = {"C-CMDP": ("optimal", "optimal_inaccurate", "optimal_violating"),
 
 def _check_result(result, mdp, costs) -> None:
     """Re-evaluate a loaded :class:`ConstrainedResult`: its numbers must be its policy's, its verdicts theirs."""
+    from clhf_exact._validation import ROUND_OFF
     from clhf_exact.costs import as_costs
     from clhf_exact.evaluation import expected_costs, expected_return, violation_probability
-    from clhf_exact.lagrangian import VIOLATION_TOLERANCE
 
     problem, policy = result.problem, result.policy
     if problem not in _STATUSES:
@@ -476,7 +476,7 @@ def _check_result(result, mdp, costs) -> None:
         if getattr(result, name) != expected:
             raise ValueError(f"the result's {name} {getattr(result, name)!r} does not follow from its other fields "
                              f"(expected {expected!r}): the file was damaged or edited")
-    if problem == "C-CMDP" and (result.status == "optimal_violating") != (-result.constraint_gap > VIOLATION_TOLERANCE):
+    if problem == "C-CMDP" and (result.status == "optimal_violating") != (-result.constraint_gap > ROUND_OFF):
         raise ValueError(f"the result's status {result.status!r} contradicts its violation probability "
                          f"{result.violation_probability!r} at delta = {result.delta!r}: the file was damaged or edited")
 

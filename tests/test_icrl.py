@@ -216,7 +216,7 @@ def test_bad_input(problem):
         ({"learning_rate": 0.0}, r"learning_rate: expected a finite number in \(0, inf\]"),
         ({"initial_cost": 1.0}, r"initial_cost: expected a finite number in \(0, 1\)"),
         ({"regularizer": float("nan")}, "regularizer: expected a finite number"),
-        ({"optimizer": "adam"}, r"optimizer: expected one of \('exact', 'sampled'\), got 'adam'"),
+        ({"optimizer": "adam"}, r"optimizer: expected one of \['exact', 'sampled'\], got 'adam'"),
         ({"ccpg_options": {"seed": 1}}, r"ccpg_options: expected no \['seed'\]"),
         ({"evaluation_policy": MarkovPolicy.uniform(mdp)}, "evaluation_policy: expected true_costs too"),
         ({"seed": "0"}, "seed: expected an integer, got '0'"),

@@ -22,6 +22,7 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
+from clhf_exact._validation import ROUND_OFF
 from clhf_exact.augmented import build_layered_mdp, layered_mdp
 from clhf_exact.costs import Costs
 from clhf_exact.envs import frozen_lake, frozen_lake_variant
@@ -30,7 +31,6 @@ from clhf_exact.gradients import expected_return_gradient, violation_probability
 from clhf_exact.lagrangian import (
     LESS_VIOLATION,
     MORE_VIOLATION,
-    VIOLATION_TOLERANCE,
     lagrangian_policy,
     mix,
     safest_policy,
@@ -430,7 +430,7 @@ def test_the_default_solver_is_the_exact_dual_path():
     lake = frozen_lake_variant("binding")
     result = solve_chance_constrained(lake.mdp, lake.costs, 0.1)
     assert result.solver == "DUAL" and result.status == "optimal" and result.solver_status == "optimal"
-    assert result.violation_probability <= 0.1 + VIOLATION_TOLERANCE
+    assert result.violation_probability <= 0.1 + ROUND_OFF
     assert result.value == pytest.approx(29.0517612531, abs=1e-9)
 
 
@@ -447,7 +447,7 @@ def test_an_lp_policy_that_violates_delta_is_not_called_optimal():
     assert f"delta exceeded by {excess:.3e}" in result.message and "solver='DUAL'" in result.message
     for solver in ("HIGHS", "SCIPY", "DUAL"):
         exact = solve_chance_constrained(mdp, costs, 0.1, solver=solver)
-        assert exact.status == "optimal" and exact.violation_probability <= 0.1 + VIOLATION_TOLERANCE
+        assert exact.status == "optimal" and exact.violation_probability <= 0.1 + ROUND_OFF
 
 
 def test_an_expected_constraint_policy_that_violates_is_not_called_optimal():

@@ -41,8 +41,9 @@ from typing import Any
 
 import numpy as np
 
+from clhf_exact._validation import ROUND_OFF
 from clhf_exact.augmented import LayeredMDP, layered_mdp
-from clhf_exact.ccpg import FEASIBILITY_TOLERANCE, ccpg_exact, dual_step, softplus
+from clhf_exact.ccpg import ccpg_exact, dual_step, softplus
 from clhf_exact.claims import evidence as saved_runs
 from clhf_exact.claims.base import CheckConfig, ClaimResult, Correction
 from clhf_exact.costs import Costs
@@ -194,7 +195,7 @@ def primal_dual(mdp: FiniteMDP, costs: Costs, delta: float, *, iterations: int, 
                      "start_natural_violation_step": max(
                          float(np.abs(natural_step(reached[h], policy.probs[h], p_values[h])[reached[h] > 0]).max(
                              initial=0.0)) for h in range(mdp.horizon))}
-        if violation <= delta + FEASIBILITY_TOLERANCE and (best is None or value > best[0]):
+        if violation <= delta + ROUND_OFF and (best is None or value > best[0]):
             best = (value, violation, k)
         if violation < safest[1]:
             safest = (value, violation, k)

@@ -11,8 +11,9 @@ point function :func:`frozen_lake_point`, whose points carry the variant's name 
 
 from __future__ import annotations
 
+from clhf_exact._validation import check_choice
 from clhf_exact.envs.frozen_lake import FROZEN_LAKE_VARIANTS, frozen_lake_variant
-from clhf_exact.experiments.pipeline import ExperimentConfig, Problem, choice, run_point
+from clhf_exact.experiments.pipeline import ExperimentConfig, Problem, run_point
 
 VARIANTS = tuple(FROZEN_LAKE_VARIANTS)
 #: Demonstration sizes in trajectories; the step counts are these times H.
@@ -26,7 +27,7 @@ _PROBLEMS: dict = {}
 def lake_problem(variant: str, horizon: int) -> Problem:
     """The FrozenLake variant ``variant`` (one of :data:`VARIANTS`) at horizon H as a :class:`Problem` named after
     it, cached per process."""
-    choice("variant", variant, VARIANTS)
+    check_choice("variant", variant, VARIANTS)
     key = (variant, horizon)
     if key not in _PROBLEMS:
         _PROBLEMS[key] = Problem.of(variant, frozen_lake_variant(variant, horizon=horizon))

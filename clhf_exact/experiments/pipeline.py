@@ -55,19 +55,18 @@ import hashlib
 import math
 import time
 from collections import OrderedDict
-from collections.abc import Sequence
 
 import numpy as np
 
-from clhf_exact._validation import check_delta, check_mdp, check_number, check_positive_int
+from clhf_exact._validation import ROUND_OFF, check_choice, check_delta, check_mdp, check_number, check_positive_int
 from clhf_exact.augmented import layered_mdp
-from clhf_exact.ccpg import FEASIBILITY_TOLERANCE, CCPGResult, ccpg, ccpg_exact
+from clhf_exact.ccpg import CCPGResult, ccpg, ccpg_exact
 from clhf_exact.costs import Costs
 from clhf_exact.decision import NeuralDecisionFunction, TabularDecisionFunction, fit_tabular_convex, fit_torch
 from clhf_exact.evaluation import expected_return, violation_probability
 from clhf_exact.feedback import ClearFeedback, FeedbackDataset, sample_trajectories
 from clhf_exact.icrl import ICRLResult, fit_icrl
-from clhf_exact.lagrangian import VIOLATION_TOLERANCE, safest_policy
+from clhf_exact.lagrangian import safest_policy
 from clhf_exact.mdp import FiniteMDP
 from clhf_exact.metrics import classification_metrics, learned_constraint_metrics
 from clhf_exact.optimal import optimal_value, solve_chance_constrained, solve_unconstrained
@@ -89,13 +88,6 @@ BLOCK = 10
 _DEMONSTRATION_STREAM, _LABEL_STREAM, _HELDOUT_STREAM = 0, 1, 2
 _CURVE_PREFIX = "curve_"
 _CURVE_NAMES = ("iteration", "return", "violation", "true_violation")
-
-
-def choice(name: str, value, allowed: Sequence[str]) -> str:
-    """``value`` if it is one of ``allowed``, else a ``ValueError`` naming ``name``."""
-    if value not in allowed:
-        raise ValueError(f"{name}: expected one of {list(allowed)}, got {value!r}")
-    return value
 
 
 #: The :class:`ExperimentConfig` fields each part of the pipeline reads (:meth:`ExperimentConfig.params`).
@@ -158,9 +150,9 @@ class ExperimentConfig:
     icrl_iterations: int = 20
 
     def __post_init__(self) -> None:
-        choice("optimizer", self.optimizer, OPTIMIZERS)
-        choice("demonstrator", self.demonstrator, DEMONSTRATORS)
-        choice("learner", self.learner, LEARNERS)
+        check_choice("optimizer", self.optimizer, OPTIMIZERS)
+        check_choice("demonstrator", self.demonstrator, DEMONSTRATORS)
+        check_choice("learner", self.learner, LEARNERS)
         check_number("exploration", self.exploration, 0.0, 1.0)
         for name in ("learning_rate", "dual_learning_rate", "sampled_learning_rate", "sampled_dual_learning_rate",
                      "network_learning_rate"):
@@ -188,7 +180,7 @@ class ExperimentConfig:
         fields = dataclasses.asdict(self)
         if method is None:
             return fields
-        choice("method", method, METHODS)
+        check_choice("method", method, METHODS)
         names = {"optimizer", "horizon", "iterations", *_CCPG_FIELDS[self.optimizer]}
         if method in LEARNED_METHODS:
             names |= {"demonstrator", "heldout_trajectories", *_DEMONSTRATOR_FIELDS[self.demonstrator]}
@@ -423,7 +415,7 @@ def optimise(mdp, costs: Costs, delta: float, config: ExperimentConfig, seed: in
     """
     started = time.perf_counter()
     safest = safest_policy(layered_mdp(mdp, costs))
-    if safest.violation_probability > delta + VIOLATION_TOLERANCE:
+    if safest.violation_probability > delta + ROUND_OFF:
         return CCPGResult(status="infeasible", message="delta is below the smallest achievable violation "
                           "probability: the least-violating policy, no CCPG run", policy=safest.policy(),
                           value=safest.value, violation_probability=safest.violation_probability, delta=delta,
@@ -477,9 +469,9 @@ def evaluate_outcome(problem, outcome: CCPGResult | ICRLResult, optimum: float) 
         "violation": violation,
         "optimum": optimum,
         "gap": (optimum - outcome.value) / max(abs(optimum), 1e-12),
-        "compliant": bool(violation <= problem.delta + FEASIBILITY_TOLERANCE),
+        "compliant": bool(violation <= problem.delta + ROUND_OFF),
         "optimised_violation": outcome.violation_probability,
-        "optimised_compliant": bool(outcome.violation_probability <= problem.delta + FEASIBILITY_TOLERANCE),
+        "optimised_compliant": bool(outcome.violation_probability <= problem.delta + ROUND_OFF),
         "optimised_optimum": outcome.optimum,
         "selected_iteration": outcome.selected_iteration,
         "multiplier": outcome.multiplier,
@@ -524,7 +516,7 @@ def run_point(problem: Problem, *, seed: int, steps: int, method: str, config: E
     if problem.mdp.horizon != config.horizon:
         raise ValueError(f"problem: expected an MDP of horizon config.horizon = {config.horizon}, got "
                          f"{problem.name!r} with H = {problem.mdp.horizon}")
-    choice("method", method, METHODS)
+    check_choice("method", method, METHODS)
     seed = check_positive_int("seed", seed, minimum=0)
     known = reference(problem)
     numbers = {"unconstrained_optimum": known.unconstrained}

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from clhf_exact._files import atomic_write_text
-from clhf_exact._validation import MAX_STEPS, check_positive_int
+from clhf_exact._validation import MAX_STEPS, check_choice, check_positive_int
 from clhf_exact.experiments.frozen_lake import (
     DEFAULT_OUT,
     DEFAULT_TRAJECTORIES,
@@ -44,7 +44,6 @@ from clhf_exact.experiments.pipeline import (
     TRUE_COSTS,
     ExperimentConfig,
     Problem,
-    choice,
     point_curve,
     reference,
     run_point,
@@ -78,7 +77,7 @@ def _distinct(name: str, values, allowed: Sequence[str] | None = None, *, empty:
         raise ValueError(f"{name}: expected distinct values, got {list(values)}")
     if allowed is not None:
         for value in values:
-            choice(name, value, allowed)
+            check_choice(name, value, allowed)
     return values
 
 
@@ -541,7 +540,7 @@ def learning_curves(sweep: SweepResult) -> list[dict]:
 
 def check_backend(backend: str, n_jobs) -> None:
     """The checks of :func:`~clhf_exact.sweeps.run_sweep` on ``backend`` and ``n_jobs``, before anything runs."""
-    choice("backend", backend, BACKENDS)
+    check_choice("backend", backend, BACKENDS)
     if n_jobs is not None and (isinstance(n_jobs, (bool, np.bool_)) or not isinstance(n_jobs, (int, np.integer))
                                or n_jobs == 0):
         raise ValueError(f"n_jobs: expected None or a non-zero integer (-1 = all cores), got {n_jobs!r}")
