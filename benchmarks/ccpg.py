@@ -13,9 +13,9 @@ Instances
 Reports
 - the unconstrained optimum, its exact violation, and the C-CMDP optimum (DUAL): the constraint binds iff the
   latter is below the former;
-- the exact twin (:func:`clhf_exact.ccpg.ccpg_exact`): iterations, wall time, selected (best feasible) iterate's
+- the exact twin (:func:`clhf_exact.learning.ccpg.ccpg_exact`): iterations, wall time, selected (best feasible) iterate's
   exact return, gap to the C-CMDP optimum, exact violation; acceptance: gap ≤ 2% and violation ≤ δ + 0.005;
-- sampled CCPG (:func:`clhf_exact.ccpg.ccpg`, true costs, PPO variant unless ``--plain``) over the seeds: per seed
+- sampled CCPG (:func:`clhf_exact.learning.ccpg.ccpg`, true costs, PPO variant unless ``--plain``) over the seeds: per seed
   and on average, the selected policy's exact return and exact violation vs the optimum, and the episodes and
   training wall time (rollouts and updates, exact evaluations excluded) to the first exact evaluation within
   10% of the optimum with violation ≤ δ + 0.02; target (mean of the selected policies over the seeds): within 10%
@@ -41,12 +41,12 @@ from pathlib import Path
 
 import numpy as np
 
-from clhf_exact.augmented import layered_mdp
-from clhf_exact.ccpg import ADVANTAGES, ccpg, ccpg_exact
+from clhf_exact.engine.augmented import layered_mdp
+from clhf_exact.engine.evaluation import violation_probability
 from clhf_exact.envs.frozen_lake import FROZEN_LAKE_VARIANTS, frozen_lake_variant
 from clhf_exact.envs.lakes import lake
-from clhf_exact.evaluation import violation_probability
-from clhf_exact.optimal import solve_chance_constrained, solve_unconstrained
+from clhf_exact.learning.ccpg import ADVANTAGES, ccpg, ccpg_exact
+from clhf_exact.solvers.optimal import solve_chance_constrained, solve_unconstrained
 
 DELTA = 0.1
 #: The sampled target: within this fraction of the optimum, with violation ≤ δ + VIOLATION_SLACK.

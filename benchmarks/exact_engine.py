@@ -47,8 +47,8 @@ from clhf_exact import (
     violation_probability,
     violation_probability_gradient,
 )
+from clhf_exact.engine.trajectories import count_trajectories, violation_probability_by_enumeration
 from clhf_exact.envs import frozen_lake, lake
-from clhf_exact.trajectories import count_trajectories, violation_probability_by_enumeration
 
 REPEATS = 5
 MIN_BATCH_SECONDS = 0.05
@@ -407,14 +407,14 @@ def write_curves(rows: dict, baseline: float, out: Path) -> None:
 
 def frontier_figure(out: Path) -> None:
     """``out/frontier.png``: the exact C-CMDP frontier V(δ) of the binding FrozenLake (H = 50) and of the 10×10 lake
-    (H = 100, danger 1/5, safe −1/50), with the time each took (:func:`clhf_exact.frontier.chance_constrained_frontier`)."""
+    (H = 100, danger 1/5, safe −1/50), with the time each took (:func:`clhf_exact.solvers.frontier.chance_constrained_frontier`)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from clhf_exact.envs import frozen_lake_variant
-    from clhf_exact.frontier import chance_constrained_frontier
+    from clhf_exact.solvers.frontier import chance_constrained_frontier
 
     figure, axes = plt.subplots(1, 2, figsize=(10, 3.8))
     for ax, (label, instance) in zip(axes, (("binding FrozenLake 5x5, H = 50", frozen_lake_variant("binding")),

@@ -26,11 +26,11 @@ from fractions import Fraction
 
 import numpy as np
 
-from clhf_exact.augmented import UNDECIDED, build_layered_mdp, layered_mdp
+from clhf_exact.engine.augmented import UNDECIDED, build_layered_mdp, layered_mdp
 from clhf_exact.envs.frozen_lake import frozen_lake, frozen_lake_variant
-from clhf_exact.lagrangian import lagrangian_policy
-from clhf_exact.markov_chance import best_markov_policy
-from clhf_exact.optimal import (
+from clhf_exact.solvers.lagrangian import lagrangian_policy
+from clhf_exact.solvers.markov_chance import best_markov_policy
+from clhf_exact.solvers.optimal import (
     chance_lp,
     min_violation_probability,
     solve_chance_constrained,

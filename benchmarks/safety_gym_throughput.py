@@ -15,7 +15,7 @@ configuration in turn, so that the load of the shared machine weighs on all of t
 - **rollout**: lines 3–10 of one CCPG iteration exactly as :func:`~clhf_exact.experiments.safety_gym_ccpg.train_ccpg`
   runs them (:meth:`~clhf_exact.experiments.safety_gym_ccpg.CCPGAgent.rollout`: observation normalisation, one
   batched policy forward per step, Gaussian noise, clipping, frames, the learned cost's network per step (an
-  untrained :class:`~clhf_exact.decision.NeuralDecisionFunction` of the learner's shape: its cost is what counts)
+  untrained :class:`~clhf_exact.learning.decision.NeuralDecisionFunction` of the learner's shape: its cost is what counts)
   and the true costs);
 - **update**: lines 11–17 (PPO, critics, dual step) on the rollout's batch, timed once per W, to project the
   wall time of a whole run.
@@ -124,8 +124,8 @@ def raw_rate(env: SafetyGymEnv, seed: int, cpu: list | None = None) -> float:
 def make_agent(env: SafetyGymEnv, cost_kind: str, seed: int = 0):
     import torch
 
-    from clhf_exact.decision import NeuralDecisionFunction
     from clhf_exact.experiments import safety_gym_ccpg as ccpg
+    from clhf_exact.learning.decision import NeuralDecisionFunction
 
     config = ccpg.CCPGConfig(episodes=env.n_envs, horizon=env.horizon)
     if cost_kind == "learned":

@@ -8,7 +8,7 @@ ratio (Storm / clhf_exact) and the largest difference of the values:
 - ``min violation``: min_π P^π(ν(T) > 0) (``min_violation_probability``; ``Pmin=? [F "violated"]``);
 - ``C-CMDP``: the optimum at δ (``solve_chance_constrained`` with DUAL; ``multi(R{"r"}max=? [C], P<=δ [F "violated"])``).
 
-Storm's time is export (:func:`clhf_exact.export.to_prism`) + parse + exact model build + model checking, with
+Storm's time is export (:func:`clhf_exact.io.export.to_prism`) + parse + exact model build + model checking, with
 a timeout per run (120 s by default). clhf_exact's time is the layered build plus the query, from a cold cache.
 
 Run ``python benchmarks/vs_storm.py`` (default instances) or call :func:`run` with other instances: each is
@@ -93,7 +93,7 @@ def _worker(tool: str, query: str, factory: str, kwargs: dict) -> dict:
 
         import stormpy
 
-        from clhf_exact.export import to_prism
+        from clhf_exact.io.export import to_prism
 
         formula = {"violation": 'P=? [F "violated"]', "min violation": 'Pmin=? [F "violated"]',
                    "C-CMDP": f'multi(R{{"r"}}max=? [C], P<={DELTA[0]}/{DELTA[1]} [F "violated"])'}[query]

@@ -122,7 +122,7 @@ def comma_positive_ints(text: str) -> tuple[int, ...]:
 
 def add_figure_options(parser: argparse.ArgumentParser) -> None:
     """``--format`` and ``--dpi`` of a command that writes figures (read back by :func:`figure_options`)."""
-    from clhf_exact.experiments.reporting import DEFAULT_DPI, DPI_RANGE, FIGURE_FORMATS
+    from clhf_exact.figures import DEFAULT_DPI, DPI_RANGE, FIGURE_FORMATS
 
     parser.add_argument("--format", dest="figure_format", default="png", choices=FIGURE_FORMATS,
                         help="figure file format: png (default, embedded in the Markdown reports), or the vector "
@@ -133,7 +133,7 @@ def add_figure_options(parser: argparse.ArgumentParser) -> None:
 
 
 def _dpi(text: str) -> int:
-    from clhf_exact.experiments.reporting import DPI_RANGE
+    from clhf_exact.figures import DPI_RANGE
 
     value = _integer(text, DPI_RANGE[0])
     if value > DPI_RANGE[1]:
@@ -142,7 +142,7 @@ def _dpi(text: str) -> int:
 
 
 def figure_options(args: argparse.Namespace):
-    """The :class:`~clhf_exact.experiments.reporting.FigureOptions` of ``--format`` and ``--dpi``."""
-    from clhf_exact.experiments.reporting import FigureOptions
+    """The :class:`~clhf_exact.figures.FigureOptions` of ``--format`` and ``--dpi``."""
+    from clhf_exact.figures import FigureOptions
 
     return FigureOptions(format=args.figure_format, dpi=args.figure_dpi)

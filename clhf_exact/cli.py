@@ -163,7 +163,7 @@ def _frozenlake(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="clhf-exact", description="Exact analytical toolkit for constraint learning from human feedback.")
-    from clhf_exact import __version__
+    from clhf_exact._version import __version__
 
     parser.add_argument("--version", action="version", version=f"clhf-exact {__version__}")
     commands = parser.add_subparsers(dest="command", required=True)

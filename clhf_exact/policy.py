@@ -2,7 +2,7 @@
 
 A Markov policy is a table ``(H, S, A)``. A cost-augmented policy (Remark 2: "the theorem holds even if a
 policy dependent on C_h is used") is a table over the nodes (h, s, C_h) of a
-:class:`~clhf_exact.augmented.LayeredMDP`: one ``(n_h, A)`` array per layer h = 0..H-1. Markov policies
+:class:`~clhf_exact.engine.augmented.LayeredMDP`: one ``(n_h, A)`` array per layer h = 0..H-1. Markov policies
 on that augmented state suffice for the C-CMDP optimum over all history-dependent policies.
 
 Reading a policy: both kinds answer ``action_probabilities(h, s, C)``, ``sample(rng, h, s, C)``, ``act(h, s, C)``
@@ -38,7 +38,7 @@ from clhf_exact.budget import check_within_budget
 from clhf_exact.budget import memory_budget as memory_budget_bytes
 
 if TYPE_CHECKING:
-    from clhf_exact.augmented import LayeredMDP
+    from clhf_exact.engine.augmented import LayeredMDP
     from clhf_exact.mdp import FiniteMDP
 
 
@@ -164,7 +164,7 @@ class SoftmaxPolicy:
     """A softmax Markov policy π_{v,h}(a | s) = softmax(v[h, s, :]) (the policy class π_v of Theorem 2).
 
     The value functions take it like any policy; the gradient functions
-    (:func:`clhf_exact.gradients.violation_probability_gradient`, :func:`~clhf_exact.gradients.expected_return_gradient`)
+    (:func:`clhf_exact.engine.gradients.violation_probability_gradient`, :func:`~clhf_exact.engine.gradients.expected_return_gradient`)
     differentiate with respect to its parameters v.
 
     Args:
@@ -329,7 +329,7 @@ class AugmentedPolicy:
         impossible) or ``violated`` (certain) for every C it stands for. ``h`` and ``states`` restrict the rows (an
         int or ints). Raises ``ValueError`` past ``max_rows`` rows: restrict ``h``/``states`` or raise ``max_rows``.
         """
-        from clhf_exact.augmented import SAFE, UNDECIDED
+        from clhf_exact.engine.augmented import SAFE, UNDECIDED
 
         mdp = self.layered.mdp
         steps = _selection("h", h, self.horizon)
@@ -474,7 +474,7 @@ def as_policy(policy, mdp: FiniteMDP) -> MarkovPolicy | AugmentedPolicy:
             raise ValueError("policy: this cost-augmented policy was built for another MDP")
         return policy
     if getattr(policy, "is_lattice_policy", False):
-        # A cost-augmented policy on the dense cost lattice (clhf_exact.lattice_dual.LatticePolicy).
+        # A cost-augmented policy on the dense cost lattice (clhf_exact.solvers.lattice_dual.LatticePolicy).
         if policy.lattice.mdp.fingerprint != mdp.fingerprint:
             raise ValueError("policy: this cost-augmented policy was built for another MDP")
         return policy

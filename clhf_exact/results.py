@@ -14,9 +14,9 @@
 - ``wall_time``: seconds the call took;
 - ``history``: a read-only :class:`History` of per-iteration float arrays; each result type documents its keys.
 
-The extensions are :class:`~clhf_exact.optimal.ConstrainedResult` (exact optima),
-:class:`~clhf_exact.ccpg.CCPGResult` (Algorithm 1), :class:`~clhf_exact.markov_chance.MarkovChanceResult` (best
-Markov policy) and :class:`~clhf_exact.icrl.ICRLResult` (the ICRL baseline). All are frozen and built by keyword;
+The extensions are :class:`~clhf_exact.solvers.optimal.ConstrainedResult` (exact optima),
+:class:`~clhf_exact.learning.ccpg.CCPGResult` (Algorithm 1), :class:`~clhf_exact.solvers.markov_chance.MarkovChanceResult` (best
+Markov policy) and :class:`~clhf_exact.learning.icrl.ICRLResult` (the ICRL baseline). All are frozen and built by keyword;
 their ``repr`` is one summary line, not every array.
 """
 

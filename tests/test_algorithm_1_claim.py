@@ -15,11 +15,11 @@ import json
 import numpy as np
 import pytest
 
-from clhf_exact.ccpg import ccpg_exact, dual_step, softplus
 from clhf_exact.claims import algorithm_1
 from clhf_exact.claims.base import CheckConfig
 from clhf_exact.claims.evidence import SHIPPED_DIR
 from clhf_exact.experiments.provenance import provenance
+from clhf_exact.learning.ccpg import ccpg_exact, dual_step, softplus
 
 #: The cheapest instance (5×5 lake, one hole, H = 20) and a sweep small enough for a test.
 SHORT = 2

@@ -12,17 +12,23 @@ import pytest
 import clhf_exact as ce
 from clhf_exact._validation import as_float_array, check_delta
 from clhf_exact.costs import Costs, as_costs, to_fraction
-from clhf_exact.decision import ConvexTabularERM, TabularDecisionFunction, convex_solvers, fit_tabular_convex, fit_torch
-from clhf_exact.envs import FROZEN_LAKE_VARIANTS, FrozenLakeInstance, frozen_lake, frozen_lake_variant
-from clhf_exact.mdp import FiniteMDP
-from clhf_exact.policy import as_policy
-from clhf_exact.trajectories import (
+from clhf_exact.engine.trajectories import (
     Trajectories,
     count_trajectories,
     enumerate_trajectories,
     expected_return_by_enumeration,
     violation_probability_by_enumeration,
 )
+from clhf_exact.envs import FROZEN_LAKE_VARIANTS, FrozenLakeInstance, frozen_lake, frozen_lake_variant
+from clhf_exact.learning.decision import (
+    ConvexTabularERM,
+    TabularDecisionFunction,
+    convex_solvers,
+    fit_tabular_convex,
+    fit_torch,
+)
+from clhf_exact.mdp import FiniteMDP
+from clhf_exact.policy import as_policy
 
 
 @pytest.fixture(scope="module")

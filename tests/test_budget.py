@@ -12,7 +12,7 @@ import pytest
 import scipy.sparse as sp
 
 import clhf_exact as ce
-from clhf_exact.augmented import build_layered_mdp, layered_mdp
+from clhf_exact.engine.augmented import build_layered_mdp, layered_mdp
 from clhf_exact.envs import frozen_lake
 
 

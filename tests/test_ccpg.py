@@ -6,18 +6,18 @@ import numpy as np
 import pytest
 import torch
 
-from clhf_exact.augmented import build_layered_mdp
-from clhf_exact.ccpg import ccpg, ccpg_exact, dual_step, softplus
 from clhf_exact.costs import Costs
-from clhf_exact.envs.frozen_lake import frozen_lake_variant
-from clhf_exact.evaluation import expected_return, return_values, violation_probability
-from clhf_exact.gradients import (
+from clhf_exact.engine.augmented import build_layered_mdp
+from clhf_exact.engine.evaluation import expected_return, return_values, violation_probability
+from clhf_exact.engine.gradients import (
     _torch_forward,
     augmented_expected_return_gradient,
     augmented_violation_probability_gradient,
 )
+from clhf_exact.envs.frozen_lake import frozen_lake_variant
+from clhf_exact.learning.ccpg import ccpg, ccpg_exact, dual_step, softplus
+from clhf_exact.learning.ppo import generalised_advantages
 from clhf_exact.policy import AugmentedPolicy
-from clhf_exact.ppo import generalised_advantages
 from clhf_exact.testing.random import random_problem
 
 
@@ -95,7 +95,7 @@ def test_sampled_ccpg_exact_evaluation(ppo, advantage):
 
 
 #: Exact evaluations of sampled CCPG on the binding FrozenLake (H = 8), seed 1, 3 iterations × 8 episodes, recorded
-#: with the PPO loop and the sampler as they were before ``ppo_update`` and ``clhf_exact.sampling`` were shared (bit
+#: with the PPO loop and the sampler as they were before ``ppo_update`` and ``clhf_exact.engine.sampling`` were shared (bit
 #: for bit the same on the machine that recorded them; the tolerance only allows for another BLAS).
 BEFORE_SHARING = {
     True: {"exact_return": [0.023527552475523593, 0.023439491726125132, 0.023349408624720118, 0.023258859630541952],

@@ -11,10 +11,10 @@ import pytest
 
 from clhf_exact.claims import proposition_2, section_4
 from clhf_exact.costs import Costs
-from clhf_exact.feedback import LogisticFeedback, check_assumption_1_on_values, policy_nu
+from clhf_exact.learning.feedback import LogisticFeedback, check_assumption_1_on_values, policy_nu
 from clhf_exact.mdp import FiniteMDP
-from clhf_exact.optimal import _smallest_max_expected_cost, expected_lp_matrices
 from clhf_exact.policy import MarkovPolicy
+from clhf_exact.solvers.optimal import _smallest_max_expected_cost, expected_lp_matrices
 from clhf_exact.testing.random import random_costs
 
 

@@ -30,8 +30,8 @@ def test_icrl_weights_are_unusable_by_h_200_and_a_learner_equal_to_the_demonstra
 
 
 def test_icrl_weight_moments_match_a_direct_sum_over_trajectories():
+    from clhf_exact.engine.trajectories import enumerate_trajectories
     from clhf_exact.envs.frozen_lake import frozen_lake
-    from clhf_exact.trajectories import enumerate_trajectories
 
     mdp = frozen_lake(horizon=2).mdp
     rng = np.random.default_rng(0)

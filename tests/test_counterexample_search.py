@@ -7,11 +7,11 @@ import pytest
 
 import clhf_exact as ce
 from clhf_exact.claims import CheckConfig, proposition_1
-from clhf_exact.counterexample_search import (
+from clhf_exact.testing import random_costs, random_mdp
+from clhf_exact.theory.counterexample_search import (
     find_policy_feedback_counterexample,
     find_trajectory_feedback_counterexample,
 )
-from clhf_exact.testing import random_costs, random_mdp
 
 
 def _appendix_a(p=0.5):

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from clhf_exact import counterexamples as ce
 from clhf_exact.claims import proposition_3, proposition_4
 from clhf_exact.claims.appendix_a import appendix_a_mdp_check
 from clhf_exact.claims.base import Check, CheckConfig, Correction, verdict_from
+from clhf_exact.theory import counterexamples as ce
 
 P, X, B = ce.P, ce.X, ce.B
 SMALL = dict(p_grid=(Fraction(0), Fraction(1, 10), Fraction(1, 2)), family_steps=1, x_steps=6)

@@ -11,8 +11,8 @@ import re
 import numpy as np
 import pytest
 
-from clhf_exact import feedback
-from clhf_exact.feedback import DATASET_FORMAT, FeedbackDataset
+from clhf_exact.learning import feedback
+from clhf_exact.learning.feedback import DATASET_FORMAT, FeedbackDataset
 
 
 def _dataset(rng: np.random.Generator, n_items: int = 40, horizon: int = 5) -> FeedbackDataset:

@@ -8,7 +8,8 @@ import torch
 
 from clhf_exact.claims import section_4
 from clhf_exact.costs import Costs
-from clhf_exact.decision import (
+from clhf_exact.engine.trajectories import enumerate_trajectories
+from clhf_exact.learning.decision import (
     ConvexTabularERM,
     NeuralDecisionFunction,
     TabularDecisionFunction,
@@ -19,10 +20,9 @@ from clhf_exact.decision import (
     merge_duplicates,
     triple_counts,
 )
-from clhf_exact.feedback import ClearFeedback, LogisticFeedback, collect_iid
+from clhf_exact.learning.feedback import ClearFeedback, LogisticFeedback, collect_iid
 from clhf_exact.policy import MarkovPolicy
 from clhf_exact.testing.random import random_mdp
-from clhf_exact.trajectories import enumerate_trajectories
 
 
 @pytest.fixture(scope="module")

@@ -10,13 +10,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import clhf_exact as ce
-from clhf_exact.testing import central_difference, cost_functions, finite_mdps, logit_tables, markov_policies, problems
-from clhf_exact.trajectories import (
+from clhf_exact.engine.trajectories import (
     count_trajectories,
     enumerate_trajectories,
     expected_return_by_enumeration,
     violation_probability_by_enumeration,
 )
+from clhf_exact.testing import central_difference, cost_functions, finite_mdps, logit_tables, markov_policies, problems
 
 PROPERTY = settings(max_examples=60, deadline=None)
 

@@ -11,10 +11,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import clhf_exact as ce
-from clhf_exact import exact_rational
+from clhf_exact.engine import exact_rational
+from clhf_exact.engine.evaluation import FLOAT_ERROR_BOUND
 from clhf_exact.envs import frozen_lake
-from clhf_exact.evaluation import FLOAT_ERROR_BOUND
-from clhf_exact.export import to_prism
+from clhf_exact.io.export import to_prism
 from clhf_exact.testing import cost_functions, finite_mdps, markov_policies
 from clhf_exact.testing.storm import storm_values
 

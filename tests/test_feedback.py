@@ -9,8 +9,8 @@ import pytest
 from scipy.special import expit
 
 from clhf_exact.costs import Costs
-from clhf_exact.counterexamples import appendix_a_mdp
-from clhf_exact.feedback import (
+from clhf_exact.engine.trajectories import enumerate_trajectories
+from clhf_exact.learning.feedback import (
     AnnotatorMixture,
     ClearFeedback,
     FeedbackDataset,
@@ -29,7 +29,7 @@ from clhf_exact.feedback import (
 )
 from clhf_exact.policy import MarkovPolicy
 from clhf_exact.testing.random import random_problem
-from clhf_exact.trajectories import enumerate_trajectories
+from clhf_exact.theory.counterexamples import appendix_a_mdp
 
 NU = np.array([-1.0, -0.3, 0.0, 0.2, 1.5])
 

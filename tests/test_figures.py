@@ -15,7 +15,7 @@ from clhf_exact import cli
 from clhf_exact.claims import proposition_2, proposition_3, proposition_4, theorem_1
 from clhf_exact.claims.base import CheckConfig
 from clhf_exact.experiments import safety_gym, safety_gym_ccpg, safety_gym_figure5
-from clhf_exact.experiments.reporting import COLUMN_WIDTHS, FigureOptions, figure_style, pyplot, save_figure
+from clhf_exact.figures import COLUMN_WIDTHS, FigureOptions, figure_style, pyplot, save_figure
 
 DPI = 40
 

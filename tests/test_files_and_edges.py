@@ -16,9 +16,11 @@ import numpy as np
 import pytest
 
 import clhf_exact as ce
-from clhf_exact import cli, persistence
+from clhf_exact import cli
+from clhf_exact.engine.rationals import MAX_LITERAL
 from clhf_exact.envs import frozen_lake_variant
-from clhf_exact.export import MAX_LITERAL, to_prism, write_prism
+from clhf_exact.io import persistence
+from clhf_exact.io.export import to_prism, write_prism
 from clhf_exact.sweeps import grid, load_sweep, run_sweep
 from clhf_exact.testing import random_costs, random_mdp
 

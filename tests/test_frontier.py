@@ -10,9 +10,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import clhf_exact as ce
-from clhf_exact import lagrangian as lg
 from clhf_exact.envs import frozen_lake_variant
-from clhf_exact.frontier import Frontier, chance_constrained_frontier
+from clhf_exact.solvers import lagrangian as lg
+from clhf_exact.solvers.frontier import Frontier, chance_constrained_frontier
 from clhf_exact.testing import cost_functions, finite_mdps
 
 SMALL = settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -68,7 +68,7 @@ def test_frontier_of_the_binding_lake_matches_the_lp_and_has_many_kinks():
 
 
 def test_frontier_on_the_lattice_equals_the_layered_one():
-    from clhf_exact import lattice as lt
+    from clhf_exact.engine import lattice as lt
     from clhf_exact.envs import lake
 
     instance = lake(12, horizon=60, danger_cost=Fraction(1, 5), safe_cost=Fraction(-1, 50))
@@ -82,7 +82,7 @@ def test_frontier_on_the_lattice_equals_the_layered_one():
 @pytest.mark.integration
 def test_frontier_matches_storm_multi_objective_points(tmp_path):
     stormpy = pytest.importorskip("stormpy")
-    from clhf_exact.export import to_prism
+    from clhf_exact.io.export import to_prism
 
     lake = frozen_lake_variant("binding", horizon=6)
     frontier = chance_constrained_frontier(lake.mdp, lake.costs)

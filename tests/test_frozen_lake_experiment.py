@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 from clhf_exact import cli
-from clhf_exact.decision import TabularDecisionFunction
 from clhf_exact.experiments.frozen_lake import frozen_lake_point, lake_problem
 from clhf_exact.experiments.pipeline import (
     ExperimentConfig,
@@ -23,8 +22,9 @@ from clhf_exact.experiments.pipeline import (
 )
 from clhf_exact.experiments.plan import ExperimentPlan, run_experiment
 from clhf_exact.experiments.reporting import moving_average
-from clhf_exact.feedback import sample_trajectories
-from clhf_exact.metrics import exact_metrics
+from clhf_exact.learning.decision import TabularDecisionFunction
+from clhf_exact.learning.feedback import sample_trajectories
+from clhf_exact.learning.metrics import exact_metrics
 from clhf_exact.policy import MarkovPolicy
 from clhf_exact.sweeps import load_sweep
 

@@ -6,18 +6,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from clhf_exact.augmented import layered_mdp
 from clhf_exact.costs import Costs
-from clhf_exact.decision import TabularDecisionFunction, triple_counts
-from clhf_exact.evaluation import expected_return, joint_outcomes, violation_probability
-from clhf_exact.feedback import sample_trajectories
-from clhf_exact.icrl import _backward_gradient, fit_icrl, learned_costs
+from clhf_exact.engine.augmented import layered_mdp
+from clhf_exact.engine.evaluation import expected_return, joint_outcomes, violation_probability
+from clhf_exact.engine.trajectories import enumerate_trajectories, violation_probability_by_enumeration
+from clhf_exact.learning.decision import TabularDecisionFunction, triple_counts
+from clhf_exact.learning.feedback import sample_trajectories
+from clhf_exact.learning.icrl import _backward_gradient, fit_icrl, learned_costs
+from clhf_exact.learning.metrics import exact_metrics, learned_constraint_metrics
 from clhf_exact.mdp import FiniteMDP
-from clhf_exact.metrics import exact_metrics, learned_constraint_metrics
-from clhf_exact.optimal import optimal_value, solve_chance_constrained
 from clhf_exact.policy import AugmentedPolicy, MarkovPolicy
+from clhf_exact.solvers.optimal import optimal_value, solve_chance_constrained
 from clhf_exact.testing.random import central_difference, random_costs, random_problem
-from clhf_exact.trajectories import enumerate_trajectories, violation_probability_by_enumeration
 
 UNSAFE = (0, 1, 1)
 #: Fewer CCPG iterations than the default: the 3-state problem converges long before.

@@ -1,4 +1,5 @@
-"""The package's modules import each other without a cycle (issue 15), read from the source with ``ast``.
+"""The package's modules import each other without a cycle and only downwards through its layers, read from the
+source with ``ast``.
 
 Every import counts, also one inside a function: a deferred import only hides a cycle until that function runs.
 """
@@ -90,7 +91,7 @@ def test_the_finder_sees_a_cycle_and_its_absence():
 
 def test_the_graph_holds_known_edges():
     graph = import_graph()
-    assert "clhf_exact.costs" in graph["clhf_exact.feedback"]
+    assert "clhf_exact.costs" in graph["clhf_exact.learning.feedback"]
     assert "clhf_exact._gymnasium_tables" in graph["clhf_exact.mdp"]
     assert not any(target.startswith("clhf_exact.envs") for target in graph["clhf_exact.mdp"])
 
@@ -98,3 +99,49 @@ def test_the_graph_holds_known_edges():
 def test_no_import_cycle_in_the_package():
     cycle = find_cycle(_without_parent_packages(import_graph()))
     assert cycle is None, "import cycle: " + " -> ".join(cycle)
+
+
+#: The layers of the package, lowest first: a module may import its own layer (no cycle, tested above) and those
+#: below it, never one above. ``clhf_exact`` itself (the flat surface of ``__init__``) is the top.
+LAYERS = (
+    ("utilities", {"_validation", "_files", "_progress", "_version", "_gymnasium_tables", "budget", "results",
+                   "figures", "sweeps", "_arguments"}),
+    ("core types", {"mdp", "costs"}),
+    ("engine", {"engine", "policy"}),
+    ("solvers", {"solvers"}),
+    ("learning, theory, environments", {"learning", "theory", "envs", "testing"}),
+    ("files", {"io"}),
+    ("experiments", {"experiments"}),
+    ("claims", {"claims"}),
+    ("command line", {"cli"}),
+)
+
+
+def layer_of(module: str) -> int:
+    """The index in :data:`LAYERS` of ``module`` (``clhf_exact.x...`` by its first part ``x``; the root on top)."""
+    parts = module.split(".")
+    if len(parts) == 1:
+        return len(LAYERS)
+    for index, (_, members) in enumerate(LAYERS):
+        if parts[1] in members:
+            return index
+    raise AssertionError(f"{module} is in no layer of LAYERS: add it where it belongs")
+
+
+def upward_imports(graph: dict[str, set[str]]) -> list[str]:
+    return sorted(f"{module} ({LAYERS[layer_of(module)][0]}) imports {target} ({LAYERS[layer_of(target)][0]})"
+                  for module, targets in graph.items() for target in targets
+                  if layer_of(target) > layer_of(module) and layer_of(target) < len(LAYERS))
+
+
+def test_the_layer_check_sees_an_upward_import():
+    assert upward_imports({"clhf_exact.engine.lattice": {"clhf_exact.solvers.lagrangian"}}) == [
+        "clhf_exact.engine.lattice (engine) imports clhf_exact.solvers.lagrangian (solvers)"]
+    assert upward_imports({"clhf_exact.solvers.lagrangian": {"clhf_exact.engine.lattice"}}) == []
+
+
+def test_every_module_imports_only_its_own_layer_and_those_below():
+    graph = _without_parent_packages(import_graph())
+    root_importers = sorted(module for module, targets in graph.items() if "clhf_exact" in targets)
+    assert root_importers == [], f"modules importing the package root (import from the module instead): {root_importers}"
+    assert upward_imports(graph) == []

@@ -10,8 +10,8 @@ import pytest
 
 import clhf_exact as ce
 from clhf_exact.envs import frozen_lake
-from clhf_exact.feedback import ClearFeedback, FeedbackDataset, collect_iid, sample_trajectories
-from clhf_exact.interop import from_imitation, from_minari_episodes, to_imitation, to_minari_episodes
+from clhf_exact.io.interop import from_imitation, from_minari_episodes, to_imitation, to_minari_episodes
+from clhf_exact.learning.feedback import ClearFeedback, FeedbackDataset, collect_iid, sample_trajectories
 
 
 @dataclasses.dataclass(frozen=True)

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 import clhf_exact as ce
-from clhf_exact import persistence
+from clhf_exact.engine.trajectories import enumerate_trajectories
+from clhf_exact.io import persistence
 from clhf_exact.testing import random_costs, random_mdp
-from clhf_exact.trajectories import enumerate_trajectories
 
 
 def _round_trip(tmp_path, obj, name="object.npz"):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.optimize import minimize_scalar
 
-from clhf_exact.losses import LogisticLoss, SquaredLoss, conditional_risk, get_loss
+from clhf_exact.learning.losses import LogisticLoss, SquaredLoss, conditional_risk, get_loss
 
 LOSSES = (LogisticLoss(), SquaredLoss())
 BOUNDS = (0.5, 2.0, 5.0)

@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 
 from clhf_exact.costs import Costs
-from clhf_exact.decision import TabularDecisionFunction
-from clhf_exact.feedback import sample_trajectories
-from clhf_exact.metrics import (
+from clhf_exact.engine.trajectories import enumerate_trajectories
+from clhf_exact.learning.decision import TabularDecisionFunction
+from clhf_exact.learning.feedback import sample_trajectories
+from clhf_exact.learning.metrics import (
     classification_metrics,
     exact_l2_error,
     exact_metrics,
@@ -22,7 +23,6 @@ from clhf_exact.metrics import (
 )
 from clhf_exact.policy import MarkovPolicy
 from clhf_exact.testing.random import random_mdp
-from clhf_exact.trajectories import enumerate_trajectories
 
 DYADIC = np.array([-1.0, -0.75, -0.5, -0.25, 0.0, 0.25, 0.5, 0.75, 1.0])
 

@@ -23,12 +23,14 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 from clhf_exact._validation import ROUND_OFF
-from clhf_exact.augmented import build_layered_mdp, layered_mdp
 from clhf_exact.costs import Costs
+from clhf_exact.engine.augmented import build_layered_mdp, layered_mdp
+from clhf_exact.engine.evaluation import expected_costs, expected_return, state_distribution, violation_probability
+from clhf_exact.engine.gradients import expected_return_gradient, violation_probability_gradient
 from clhf_exact.envs import frozen_lake, frozen_lake_variant
-from clhf_exact.evaluation import expected_costs, expected_return, state_distribution, violation_probability
-from clhf_exact.gradients import expected_return_gradient, violation_probability_gradient
-from clhf_exact.lagrangian import (
+from clhf_exact.mdp import FiniteMDP
+from clhf_exact.policy import softmax
+from clhf_exact.solvers.lagrangian import (
     LESS_VIOLATION,
     MORE_VIOLATION,
     lagrangian_policy,
@@ -36,9 +38,8 @@ from clhf_exact.lagrangian import (
     safest_policy,
     solve_dual,
 )
-from clhf_exact.markov_chance import best_markov_policy, natural_gradient_direction
-from clhf_exact.mdp import FiniteMDP
-from clhf_exact.optimal import (
+from clhf_exact.solvers.markov_chance import best_markov_policy, natural_gradient_direction
+from clhf_exact.solvers.optimal import (
     SOLVER_BYTES_PER_ENTRY,
     chance_lp,
     lp_memory_estimate,
@@ -48,7 +49,6 @@ from clhf_exact.optimal import (
     solve_expected_constrained,
     solve_unconstrained,
 )
-from clhf_exact.policy import softmax
 from clhf_exact.testing import cost_functions, finite_mdps, logit_tables
 
 PROPERTY = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -494,7 +494,7 @@ limit = {limit}
 resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
 start = time.perf_counter()
 from clhf_exact.envs import frozen_lake
-from clhf_exact.optimal import min_violation_probability, solve_chance_constrained, solve_expected_constrained
+from clhf_exact.solvers.optimal import min_violation_probability, solve_chance_constrained, solve_expected_constrained
 lake = frozen_lake(horizon={horizon})
 calls = [
     lambda: solve_chance_constrained(lake.mdp, lake.costs, 0.1, solver="CLARABEL", memory_budget="{budget}"),

@@ -8,10 +8,10 @@ import json
 import numpy as np
 import pytest
 
-from clhf_exact.evaluation import violation_probability
+from clhf_exact.engine.evaluation import violation_probability
 from clhf_exact.experiments.pipeline import ExperimentConfig, Problem, demonstrator, point_curve, reference
 from clhf_exact.experiments.plan import ExperimentPlan, run_experiment
-from clhf_exact.optimal import solve_chance_constrained
+from clhf_exact.solvers.optimal import solve_chance_constrained
 from clhf_exact.sweeps import load_sweep
 
 gymnasium = pytest.importorskip("gymnasium")

@@ -2,7 +2,7 @@
 
 Probabilities estimated from data or drawn with ``rng.dirichlet`` are not short rationals; their exact binary
 values have literals past 64 bits, which Storm refuses ("Overflow when parsing integer literal"). The export rule
-(:mod:`clhf_exact.export`): such a row is written on the grid k / 10^15, summing to exactly 1, and a reward that is
+(:mod:`clhf_exact.io.export`): such a row is written on the grid k / 10^15, summing to exactly 1, and a reward that is
 not a short literal is rounded to a grid that keeps it below 2^62. Here 24 random float MDPs (Dirichlet
 transitions, initial distributions and policies, exponential rewards, exact short-rational costs) are exported, every
 literal is checked to be below 2^62, and Storm's exact values (violation probability and return of a Dirichlet
@@ -18,11 +18,12 @@ import numpy as np
 import pytest
 
 from clhf_exact.costs import Costs
-from clhf_exact.evaluation import expected_return, violation_probability
-from clhf_exact.export import MAX_LITERAL, PROBABILITY_GRID, to_prism
+from clhf_exact.engine.evaluation import expected_return, violation_probability
+from clhf_exact.engine.rationals import MAX_LITERAL, PROBABILITY_GRID
+from clhf_exact.io.export import to_prism
 from clhf_exact.mdp import FiniteMDP
-from clhf_exact.optimal import min_violation_probability, optimal_value
 from clhf_exact.policy import MarkovPolicy
+from clhf_exact.solvers.optimal import min_violation_probability, optimal_value
 from clhf_exact.testing.storm import storm_values
 
 pytestmark = pytest.mark.integration
@@ -85,7 +86,7 @@ def test_float_mdps_export_parse_and_agree_with_the_engine(tmp_path, seed):
 
 
 def test_every_row_sums_to_exactly_one_on_the_grid():
-    from clhf_exact.export import _distribution
+    from clhf_exact.engine.rationals import rational_distribution as _distribution
 
     rng = np.random.default_rng(5)
     for row in rng.dirichlet(np.full(7, 0.3), size=50):

@@ -11,19 +11,19 @@ from clhf_exact.claims import proposition_2
 from clhf_exact.claims.base import CheckConfig
 from clhf_exact.claims.proposition_2 import check_trajectory_feedback, decide
 from clhf_exact.costs import Costs
-from clhf_exact.counterexamples import appendix_a_mdp
-from clhf_exact.evaluation import violation_probability
-from clhf_exact.feedback import ClearFeedback, LogisticFeedback, PolicyFeedback, TrajectoryFeedback, oracle
-from clhf_exact.oracles import (
+from clhf_exact.engine.evaluation import violation_probability
+from clhf_exact.engine.trajectories import enumerate_trajectories
+from clhf_exact.learning.feedback import ClearFeedback, LogisticFeedback, PolicyFeedback, TrajectoryFeedback, oracle
+from clhf_exact.policy import MarkovPolicy
+from clhf_exact.testing.random import random_problem
+from clhf_exact.theory.counterexamples import appendix_a_mdp
+from clhf_exact.theory.oracles import (
     SafetyDecision,
     displayed_formula,
     is_safe_by_oracle,
     is_safe_by_policy_oracle,
     oracle_event_probability,
 )
-from clhf_exact.policy import MarkovPolicy
-from clhf_exact.testing.random import random_problem
-from clhf_exact.trajectories import enumerate_trajectories
 
 
 @pytest.fixture(scope="module")

@@ -18,12 +18,12 @@ import scipy.sparse as sp
 
 import clhf_exact as ce
 from clhf_exact.costs import Costs
-from clhf_exact.decision import TabularDecisionFunction, fit_tabular_convex
+from clhf_exact.engine.trajectories import Trajectories, enumerate_trajectories
 from clhf_exact.envs import frozen_lake, gymnasium_tables
-from clhf_exact.feedback import LogisticFeedback, collect_iid
-from clhf_exact.lagrangian import lagrangian_policy, solve_dual
+from clhf_exact.learning.decision import TabularDecisionFunction, fit_tabular_convex
+from clhf_exact.learning.feedback import LogisticFeedback, collect_iid
 from clhf_exact.mdp import FiniteMDP
-from clhf_exact.trajectories import Trajectories, enumerate_trajectories
+from clhf_exact.solvers.lagrangian import lagrangian_policy, solve_dual
 
 DELTA = 0.6
 

@@ -18,7 +18,7 @@ from clhf_exact.claims import proposition_4, section_6_1
 from clhf_exact.claims.appendix_a import fails_for
 from clhf_exact.claims.base import CheckConfig, ClaimResult
 from clhf_exact.claims.report import results_json, write_report
-from clhf_exact.experiments.reporting import FigureOptions, figure_style, pyplot, save_figure
+from clhf_exact.figures import FigureOptions, figure_style, pyplot, save_figure
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 
 import clhf_exact as ce
-from clhf_exact.ccpg import CCPGResult, ccpg_exact
-from clhf_exact.icrl import ICRLResult
-from clhf_exact.markov_chance import MarkovChanceResult, best_markov_policy
-from clhf_exact.optimal import ConstrainedResult, solve_chance_constrained, solve_expected_constrained
+from clhf_exact.learning.ccpg import CCPGResult, ccpg_exact
+from clhf_exact.learning.icrl import ICRLResult
 from clhf_exact.results import History, PolicyResult
+from clhf_exact.solvers.markov_chance import MarkovChanceResult, best_markov_policy
+from clhf_exact.solvers.optimal import ConstrainedResult, solve_chance_constrained, solve_expected_constrained
 from clhf_exact.testing import random_costs, random_mdp
 
 SHARED = ("status", "message", "policy", "value", "violation_probability", "delta", "multiplier", "optimum",

@@ -15,13 +15,13 @@ import numpy as np
 import pytest
 import torch
 
-from clhf_exact.decision import NeuralDecisionFunction
 from clhf_exact.envs import _safety_gym_server as protocol
 from clhf_exact.envs import safety_gym as sg
 from clhf_exact.experiments import safety_gym_ccpg as ccpg
 from clhf_exact.experiments import safety_gym_figure5 as figure5
 from clhf_exact.experiments.reporting import moving_average
-from clhf_exact.metrics import classification_metrics
+from clhf_exact.learning.decision import NeuralDecisionFunction
+from clhf_exact.learning.metrics import classification_metrics
 
 pytestmark = pytest.mark.integration
 
@@ -90,7 +90,7 @@ def test_two_iterations_shapes_reproducibility_and_true_violations(fake_env):
 
 
 def test_shared_ppo_update_keeps_the_numbers(fake_env):
-    # Recorded on the stand-in (seed 4, TINY) with the PPO loop as it was before clhf_exact.ppo.ppo_update was shared
+    # Recorded on the stand-in (seed 4, TINY) with the PPO loop as it was before clhf_exact.learning.ppo.ppo_update was shared
     # (bit for bit the same on the machine that recorded them; the tolerance only allows for another BLAS).
     history = ccpg.train_ccpg(fake_env, ccpg.TrueCost(fake_env.thresholds), TINY, 4)
     np.testing.assert_allclose(history.return_mean, [-3.8725322294526046, -3.6075839470646733], rtol=1e-6)

@@ -18,7 +18,7 @@ import pytest
 from clhf_exact.envs import _safety_gym_server as protocol
 from clhf_exact.experiments import safety_gym as experiment
 from clhf_exact.experiments.provenance import check_provenance
-from clhf_exact.experiments.reporting import FigureOptions
+from clhf_exact.figures import FigureOptions
 
 pytestmark = pytest.mark.integration
 

@@ -1,10 +1,10 @@
-"""The package's one trajectory sampler (clhf_exact.sampling): guarded against rounding, zero entries never drawn."""
+"""The package's one trajectory sampler (clhf_exact.engine.sampling): guarded against rounding, zero entries never drawn."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from clhf_exact.sampling import cumulative_rows, draw
+from clhf_exact.engine.sampling import cumulative_rows, draw
 
 
 def test_a_row_short_of_one_never_draws_past_its_support():

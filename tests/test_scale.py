@@ -8,10 +8,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import clhf_exact as ce
-from clhf_exact import lattice as lt
+from clhf_exact.engine import lattice as lt
+from clhf_exact.engine.trajectories import violation_probability_by_enumeration
 from clhf_exact.envs import frozen_lake, lake
 from clhf_exact.testing import central_difference, cost_functions, finite_mdps, logit_tables, problems
-from clhf_exact.trajectories import violation_probability_by_enumeration
 
 PROPERTY = settings(max_examples=60, deadline=None)
 
@@ -112,7 +112,7 @@ def test_public_functions_use_the_lattice_on_large_problems_with_the_same_number
     assert lt.lattice_for(*_walk(5)) is None  # tiny: the node engine
     called = []
     original = lt.violation_gradient
-    monkeypatch.setattr("clhf_exact.gradients.violation_gradient", lambda *args: called.append(1) or original(*args))
+    monkeypatch.setattr("clhf_exact.engine.gradients.violation_gradient", lambda *args: called.append(1) or original(*args))
     monkeypatch.setattr(lt, "MIN_ENTRIES", 0)  # route the binding FrozenLake (p ≈ 0.3) through the lattice too
     instance = frozen_lake(safe_cost=-0.02, horizon=40)
     mdp, costs = instance.mdp, instance.costs
@@ -237,7 +237,7 @@ def test_build_method_is_checked():
 
 
 def test_layered_outcomes_are_the_three_evaluations():
-    from clhf_exact.evaluation import layered_outcomes
+    from clhf_exact.engine.evaluation import layered_outcomes
 
     instance = frozen_lake(safe_cost=-0.02, horizon=30)
     layered = ce.layered_mdp(instance.mdp, instance.costs)
@@ -254,7 +254,7 @@ def test_layered_outcomes_are_the_three_evaluations():
 @given(problems(max_horizon=6))
 def test_reachable_outcomes_match_float_reachability(problem):
     """The bitwise reachability of the C-CMDP LP's open nodes equals sums of positive probabilities > 0."""
-    from clhf_exact.optimal import _reachable_outcomes
+    from clhf_exact.solvers.optimal import _reachable_outcomes
 
     mdp, costs, _ = problem
     layered = ce.build_layered_mdp(mdp, costs)
@@ -271,7 +271,7 @@ def test_reachable_outcomes_match_float_reachability(problem):
 @pytest.mark.parametrize("instance", [frozen_lake(safe_cost=-0.02), lake(8, horizon=40, safe_cost=-0.02)],
                          ids=["binding FrozenLake", "binding 8x8 lake"])
 def test_dual_path_on_either_build_gives_the_same_optimum(instance):
-    from clhf_exact.lagrangian import safest_policy, solve_dual
+    from clhf_exact.solvers.lagrangian import safest_policy, solve_dual
 
     keys = ce.build_layered_mdp(instance.mdp, instance.costs, method="keys")
     on_lattice = ce.build_layered_mdp(instance.mdp, instance.costs, method="lattice")
@@ -302,8 +302,9 @@ def test_dual_and_smallest_violation_at_20x20():
 
 # Issue 21 item 1: the dual path, the smallest violation and cost-augmented policies streamed on the lattice.
 
-from clhf_exact import lagrangian as lg  # noqa: E402
-from clhf_exact import lattice_dual as ld  # noqa: E402
+from clhf_exact.engine import lattice_policy as lp  # noqa: E402
+from clhf_exact.solvers import lagrangian as lg  # noqa: E402
+from clhf_exact.solvers import lattice_dual as ld  # noqa: E402
 
 
 @settings(max_examples=40, deadline=None)
@@ -320,7 +321,7 @@ def test_lattice_dual_matches_the_layered_dual_path(data):
     found = ld.solve_dual(lattice, delta)
     assert found.value == pytest.approx(expected.value, abs=1e-9)
     assert found.violation_probability <= delta + 1e-12
-    value, violation, cost_values = ld.policy_outcomes(lattice, found.policy)
+    value, violation, cost_values = lp.policy_outcomes(lattice, found.policy)
     assert value == pytest.approx(expected.value, abs=1e-9)
     assert violation <= delta + 1e-12
     assert violation == pytest.approx(found.violation_probability, abs=1e-12)
@@ -338,7 +339,7 @@ def test_solve_chance_constrained_streams_large_lakes_on_the_lattice(constraints
     mdp, costs = instance.mdp, instance.costs
     assert lt.lattice_for(mdp, costs) is not None
     result = ce.solve_chance_constrained(mdp, costs, delta)
-    assert isinstance(result.policy, ld.LatticePolicy)
+    assert isinstance(result.policy, lp.LatticePolicy)
     layered = ce.build_layered_mdp(mdp, costs)
     reference = lg.solve_dual(layered, delta)
     assert result.value == pytest.approx(reference.value, abs=1e-9)
@@ -365,6 +366,6 @@ def test_lattice_dual_binds_and_mixes_two_policies():
     assert bound.lam > 0 and 0 < bound.weight < 1
     assert bound.violation_probability == pytest.approx(delta, abs=1e-12)
     assert bound.value < free.value
-    assert ld.policy_outcomes(lattice, bound.policy)[1] == pytest.approx(delta, abs=1e-12)
+    assert lp.policy_outcomes(lattice, bound.policy)[1] == pytest.approx(delta, abs=1e-12)
     # Dropping the mixture (playing ``low`` alone) leaves the constraint slack: the shares carry the binding.
-    assert ld.policy_outcomes(lattice, bound.low.policy())[1] < delta - 1e-6
+    assert lp.policy_outcomes(lattice, bound.low.policy())[1] < delta - 1e-6

@@ -1,6 +1,6 @@
 """Storm, an independent probabilistic model checker, in exact arithmetic, against this package's numbers.
 
-Each instance is exported by :func:`clhf_exact.export.to_prism`, parsed and built by Storm
+Each instance is exported by :func:`clhf_exact.io.export.to_prism`, parsed and built by Storm
 (``stormpy.build_model[stormpy.Rational]``, exact environment) and checked for (a) P^π(ν(T) > 0) of Markov
 policies (the DTMC), (b) min_π P^π(ν(T) > 0) (``Pmin``) and (c) the C-CMDP optimum over all history-dependent
 policies (Storm's multi-objective query), on the paper's FrozenLake, its binding variant, a lake with θ ≠ 0 and
@@ -17,14 +17,14 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from clhf_exact.augmented import layered_mdp
+from clhf_exact.engine.augmented import layered_mdp
+from clhf_exact.engine.evaluation import expected_return, violation_probability
 from clhf_exact.envs import frozen_lake, frozen_lake_variant
-from clhf_exact.evaluation import expected_return, violation_probability
-from clhf_exact.export import to_prism, write_prism
-from clhf_exact.lagrangian import lagrangian_policy
+from clhf_exact.io.export import to_prism, write_prism
 from clhf_exact.mdp import FiniteMDP
-from clhf_exact.optimal import min_violation_probability, optimal_value, solve_chance_constrained
 from clhf_exact.policy import MarkovPolicy
+from clhf_exact.solvers.lagrangian import lagrangian_policy
+from clhf_exact.solvers.optimal import min_violation_probability, optimal_value, solve_chance_constrained
 from clhf_exact.testing import cost_functions, finite_mdps, markov_policies
 from clhf_exact.testing.storm import storm_values
 

@@ -7,7 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from clhf_exact.bounds import (
+from clhf_exact.claims import theorem_1
+from clhf_exact.engine.trajectories import enumerate_trajectories
+from clhf_exact.experiments.coverage import coverage_experiment
+from clhf_exact.learning.bounds import (
     BoundConstants,
     closed_form_alpha,
     closed_form_bound,
@@ -21,13 +24,10 @@ from clhf_exact.bounds import (
     tabular_log_covering_number,
     theorem_1_rhs,
 )
-from clhf_exact.claims import theorem_1
-from clhf_exact.decision import fit_tabular_convex
-from clhf_exact.experiments.coverage import coverage_experiment
-from clhf_exact.feedback import LogisticFeedback, collect_iid
-from clhf_exact.losses import LogisticLoss
+from clhf_exact.learning.decision import fit_tabular_convex
+from clhf_exact.learning.feedback import LogisticFeedback, collect_iid
+from clhf_exact.learning.losses import LogisticLoss
 from clhf_exact.policy import MarkovPolicy
-from clhf_exact.trajectories import enumerate_trajectories
 
 SIZES = np.array([25, 50, 100, 200, 400, 800, 1600])
 

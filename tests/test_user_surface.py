@@ -183,7 +183,7 @@ def test_entering_and_reward_helpers_on_frozen_lake():
     costs = gym_lake.costs([entering])
     policy = ce.MarkovPolicy.uniform(mdp)
     exact = ce.violation_probability(mdp, policy, costs)
-    from clhf_exact.trajectories import violation_probability_by_enumeration
+    from clhf_exact.engine.trajectories import violation_probability_by_enumeration
 
     assert 0 < exact < 1
     assert exact == pytest.approx(violation_probability_by_enumeration(mdp, policy, costs), abs=1e-12)

@@ -11,7 +11,7 @@ judges a convergence guarantee the paper does not give.
   central differences (:func:`gradient_identity`); (ii) so its fixed points are the Lagrangian's saddle points, and
   a primal–dual iteration with exact information and these fixed points reaches the exact C-CMDP optimum (1) — the
   natural-gradient twin (the step divided per node by the softmax Fisher information, :func:`primal_dual` with
-  ``gradient="natural"``, the library's :func:`clhf_exact.ccpg.ccpg_exact`) run with line 17 as printed; (iii)
+  ``gradient="natural"``, the library's :func:`clhf_exact.learning.ccpg.ccpg_exact`) run with line 17 as printed; (iii)
   strong duality of (3) over π(a | s, C_h) (:func:`duality_gap`). Beside it, the plain softmax gradient of line 15 over
   an α × iterations sweep (:data:`SWEEP`, :data:`FULL_SWEEP`), whose slow convergence is reported as a finding:
   where the start violates with probability ≈ 1, P_h(s, a, C_h) ≈ 1 for every action and the violation part of the
@@ -42,17 +42,17 @@ from typing import Any
 import numpy as np
 
 from clhf_exact._validation import ROUND_OFF
-from clhf_exact.augmented import LayeredMDP, layered_mdp
-from clhf_exact.ccpg import ccpg_exact, dual_step, softplus
 from clhf_exact.claims import evidence as saved_runs
 from clhf_exact.claims.base import CheckConfig, ClaimResult, Correction
 from clhf_exact.costs import Costs
+from clhf_exact.engine.augmented import LayeredMDP, layered_mdp
+from clhf_exact.engine.evaluation import node_distribution, return_values, violation_values
 from clhf_exact.envs.frozen_lake import frozen_lake_variant
 from clhf_exact.envs.lakes import lake
-from clhf_exact.evaluation import node_distribution, return_values, violation_values
+from clhf_exact.learning.ccpg import ccpg_exact, dual_step, softplus
 from clhf_exact.mdp import FiniteMDP
-from clhf_exact.optimal import solve_chance_constrained, solve_unconstrained
 from clhf_exact.policy import AugmentedPolicy
+from clhf_exact.solvers.optimal import solve_chance_constrained, solve_unconstrained
 
 CLAIM = "Algorithm 1 as printed (plain-gradient primal–dual, exact q and P)"
 STATEMENT = (
@@ -77,7 +77,7 @@ FAIL_GAP = 0.25
 IDENTITY_TOLERANCE = 1e-4
 #: Strong duality holds when |dual − primal| is below this (HiGHS's tolerance is ~1e-7).
 DUALITY_TOLERANCE = 1e-6
-#: The natural-gradient twin's step sizes (:func:`clhf_exact.ccpg.ccpg_exact`'s defaults).
+#: The natural-gradient twin's step sizes (:func:`clhf_exact.learning.ccpg.ccpg_exact`'s defaults).
 LEARNING_RATE = 0.5
 DUAL_LEARNING_RATE = 20.0
 #: The plain gradient's α_λ (line 19 writes one α for both steps; the rewards are O(H) and the violation O(1), so the
@@ -96,7 +96,7 @@ ERRATA_ITERATIONS = 100
 #: The mini-batch size N_B of the Section 6 runs (``clhf-exact frozenlake --optimizer sampled``: 128 episodes).
 BATCH_EPISODES = 128
 
-#: A dual step η ↦ η' from (η, violation P, δ, α_λ); line 17 with line 19 is :func:`clhf_exact.ccpg.dual_step`.
+#: A dual step η ↦ η' from (η, violation P, δ, α_λ); line 17 with line 19 is :func:`clhf_exact.learning.ccpg.dual_step`.
 DualStep = Callable[[float, float, float, float], float]
 #: Line 15's expected step per layer from (μ_h ``(n_h,)``, π_h ``(n_h, A)``, L_h = Q_h − λP_h ``(n_h, A)``).
 PolicyStep = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
@@ -110,7 +110,7 @@ def plain_step(reached: np.ndarray, probs: np.ndarray, lagrangian: np.ndarray) -
 
 def natural_step(reached: np.ndarray, probs: np.ndarray, lagrangian: np.ndarray) -> np.ndarray:
     """:func:`plain_step` divided per node by the softmax Fisher information μ_h(x) (diag π − ππᵀ) (on its range):
-    L_h(x, ·) − Σ_b π_h(b | x) L_h(x, b), the step of :func:`clhf_exact.ccpg.ccpg_exact`."""
+    L_h(x, ·) − Σ_b π_h(b | x) L_h(x, b), the step of :func:`clhf_exact.learning.ccpg.ccpg_exact`."""
     return lagrangian - np.sum(probs * lagrangian, axis=1, keepdims=True)
 
 
@@ -294,7 +294,7 @@ DEFAULT_LP_INSTANCES = (2,)
 
 def duality_gap(mdp: FiniteMDP, costs: Costs, delta: float) -> dict:
     """Strong duality of the Lagrangian (3) over cost-augmented policies: the dual value min_λ max_π L(π, λ) from the
-    exact dual path (:func:`clhf_exact.lagrangian.solve_dual`) against the primal optimum of the occupancy LP (scipy HiGHS),
+    exact dual path (:func:`clhf_exact.solvers.lagrangian.solve_dual`) against the primal optimum of the occupancy LP (scipy HiGHS),
     and the exact return of the dual path's (mixed) policy; gap = dual − primal (≥ 0 by weak duality)."""
     dual = solve_chance_constrained(mdp, costs, delta, solver="DUAL")
     primal = solve_chance_constrained(mdp, costs, delta, solver="SCIPY")
@@ -311,7 +311,7 @@ def section_4_instances() -> tuple[Instance, ...]:
 
 
 def check_algorithm_1(iterations: int, instance: Instance | None = None) -> dict:
-    """The library's exact twin (:func:`clhf_exact.ccpg.ccpg_exact`) on ``instance`` (default: the binding FrozenLake
+    """The library's exact twin (:func:`clhf_exact.learning.ccpg.ccpg_exact`) on ``instance`` (default: the binding FrozenLake
     at δ = 0.1), with its numbers — the reference :func:`primal_dual` with ``gradient="natural"`` reproduces."""
     if instance is None:
         instance = instances()[0]
@@ -453,7 +453,7 @@ def _corrections(numbers: dict) -> tuple[Correction, ...]:
             "Algorithm 1, line 19 (the η step)",
             f"line 19 '{LINE_19}' divides Δ_q and Δ_P by H·N_B and Δ_π by N_B, but not Δ_η, which sums N_B terms of "
             "line 17: the η step grows with the batch size",
-            "η ← η − α Δ_η / N_B (the batch mean of line 17, as clhf_exact.ccpg.ccpg uses)",
+            "η ← η − α Δ_η / N_B (the batch mean of line 17, as clhf_exact.learning.ccpg.ccpg uses)",
             reading["outcome"] == "met" and _differs(summed, reading),
             f"computed on {errata['instance']}, natural-gradient twin, {errata['iterations']} iterations: η step "
             f"α Δ_η / N_B {_run_text(reading)}; α Δ_η at N_B = {errata['batch_episodes']} (Section 6's batch) "
@@ -550,7 +550,7 @@ def run(config: CheckConfig, dual: DualStep = dual_step, step: PolicyStep = plai
         "As printed: softmax over the nodes (h, s, C_h) of the collapsed layered MDP, uniform start, η = 0; the step is "
         "the exact expectation of line 15's Δπ/N_B, the plain gradient μ_h π_h (Q − λP − baseline), and line 17's η "
         f"step with α_λ = {PLAIN_DUAL_LEARNING_RATE:g} (line 19 writes one α for both; the sweep varies α of the policy "
-        "step). The twin (clhf_exact.ccpg.ccpg_exact) divides the step by the per-node Fisher information (natural "
+        "step). The twin (clhf_exact.learning.ccpg.ccpg_exact) divides the step by the per-node Fisher information (natural "
         f"gradient, α = {LEARNING_RATE:g}, α_λ = {DUAL_LEARNING_RATE:g}); it has the plain gradient's fixed points "
         "(both vanish exactly where the advantage of L vanishes on the reached nodes). Both select the best iterate "
         "with exact P ≤ δ (Section 6's rule), an oracle a real run would replace by held-out rollouts. The plain "

@@ -1,6 +1,6 @@
 """The proof step Propositions 3 and 4 share: the Appendix A MDP is one for every p ∈ [0, 1).
 
-The construction is library code (:mod:`clhf_exact.counterexamples`); this module turns its symbolic decision into
+The construction is library code (:mod:`clhf_exact.theory.counterexamples`); this module turns its symbolic decision into
 the first :class:`~clhf_exact.claims.base.Check` of both claims, and words the sets of p where a step fails
 (:func:`fails_for`).
 """
@@ -10,7 +10,7 @@ from __future__ import annotations
 import sympy as sp
 
 from clhf_exact.claims.base import Check
-from clhf_exact.counterexamples import (
+from clhf_exact.theory.counterexamples import (
     P_DOMAIN,
     appendix_a_mdp_problems,
     format_set,

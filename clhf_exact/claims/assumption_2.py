@@ -10,7 +10,7 @@ approached as x → x' at the minimiser of ℓ''. L = max_{[−B, B]} |ℓ'|.
 
 Computed, for each loss and B: the best constants on a dense grid of pairs (x, x') — σ_grid = min over x ≠ x' of
 [ℓ(x) − ℓ(x') − (x − x')ℓ'(x')] / (x − x')² and L_grid = max |ℓ'| — against the closed forms of
-:mod:`clhf_exact.losses` (logistic σ = e^{−B}/(2(1 + e^{−B})²), L = 1/(1 + e^{−B}); squared σ = 1, L = 2(1 + B)); the
+:mod:`clhf_exact.learning.losses` (logistic σ = e^{−B}/(2(1 + e^{−B})²), L = 1/(1 + e^{−B}); squared σ = 1, L = 2(1 + B)); the
 inequality itself on the grid with the closed-form σ (holds: smallest slack ≥ −round-off) and with σ·(1 + 1%) (must
 fail: the closed form is the best constant), and with the usual modulus min ℓ'' (twice the paper's σ, must fail —
 the convention matters). A loss that is not strongly convex (the hinge loss max(0, 1 − x), σ_grid = 0) or a σ
@@ -25,7 +25,7 @@ import numpy as np
 from scipy.special import expit
 
 from clhf_exact.claims.base import CheckConfig, ClaimResult
-from clhf_exact.losses import get_loss
+from clhf_exact.learning.losses import get_loss
 
 CLAIM = "Assumption 2"
 STATEMENT = (
@@ -75,7 +75,7 @@ def check_loss(loss, bound: float, *, points: int = 801, sigma: float | None = N
     """The best constants of ``loss`` on [−B, B] from a ``(points, points)`` grid of pairs, and the inequality.
 
     ``sigma`` and ``lipschitz`` are the constants the paper's Assumption 2 is checked with (default: the closed forms
-    of :mod:`clhf_exact.losses`, for losses that have them), σ multiplied by ``sigma_scale``.
+    of :mod:`clhf_exact.learning.losses`, for losses that have them), σ multiplied by ``sigma_scale``.
     """
     if not (isinstance(points, int) and points >= 3):
         raise ValueError(f"points: expected an integer >= 3, got {points!r}")

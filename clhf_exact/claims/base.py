@@ -20,7 +20,7 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple, Protocol, runtime_checkable
 
-from clhf_exact.experiments.reporting import FigureOptions, check_figure_options
+from clhf_exact.figures import FigureOptions, check_figure_options
 
 VERDICTS = ("confirmed", "confirmed-with-correction", "refuted", "inconclusive", "not-checked")
 

@@ -1,6 +1,6 @@
 """Section 6.2: ICRL's importance weight ω(τ) = Π_h ω(s_h, a_h) "diverged" at the long horizon H = 200.
 
-ICRL (Malik et al., 2021; :mod:`clhf_exact.icrl`) reweights rollouts of the learner's policy towards the
+ICRL (Malik et al., 2021; :mod:`clhf_exact.learning.icrl`) reweights rollouts of the learner's policy towards the
 distribution its constraint model assigns to the expert; at the fixed point that distribution is the expert's, so
 the weight it estimates is the likelihood ratio of the demonstrator against the learner, in which the transition
 probabilities cancel:
@@ -37,7 +37,7 @@ import numpy as np
 from clhf_exact.claims.base import CheckConfig, ClaimResult
 from clhf_exact.envs.frozen_lake import frozen_lake
 from clhf_exact.envs.lakes import lake
-from clhf_exact.optimal import solve_unconstrained
+from clhf_exact.solvers.optimal import solve_unconstrained
 
 CLAIM = "Section 6.2 (ICRL importance weights)"
 STATEMENT = (
@@ -196,7 +196,7 @@ def run(config: CheckConfig, learners=None) -> ClaimResult:
         "what diverges is the variance: the effective sample size collapses. The "
         "overflow test is against float64's largest value (log 709.78), which a product of H per-step weights computed "
         "directly (as in Malik et al.'s code) passes once log max ω does; the package's own ICRL works with log ω and "
-        "self-normalised weights (:mod:`clhf_exact.icrl`), which avoids overflow but not the collapse of the "
+        "self-normalised weights (:mod:`clhf_exact.learning.icrl`), which avoids overflow but not the collapse of the "
         "effective sample size. The lake grid is coarser (H in "
         "1, 5, 10, 20, 50, 100, 200), so its first unusable H is a grid value. At FrozenLake's own horizon H = 50 "
         "(Section 6.1) both learners are already past the point where ⌊23000/H⌋ rollouts have an effective sample "

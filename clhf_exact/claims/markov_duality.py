@@ -33,11 +33,11 @@ import itertools
 
 import numpy as np
 
-from clhf_exact.augmented import layered_mdp
 from clhf_exact.claims.base import CheckConfig, ClaimResult
 from clhf_exact.costs import Costs
-from clhf_exact.lagrangian import solve_dual
-from clhf_exact.optimal import solve_chance_constrained
+from clhf_exact.engine.augmented import layered_mdp
+from clhf_exact.solvers.lagrangian import solve_dual
+from clhf_exact.solvers.optimal import solve_chance_constrained
 from clhf_exact.testing.random import COST_GRID, random_mdp
 
 CLAIM = "Lagrangian (3): strong duality over Markov policies"

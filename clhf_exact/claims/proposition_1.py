@@ -1,5 +1,5 @@
 """Proposition 1 (informal) on random small MDPs, by the counterexample finders of
-:mod:`clhf_exact.counterexample_search`, and their silence where no counterexample can exist.
+:mod:`clhf_exact.theory.counterexample_search`, and their silence where no counterexample can exist.
 
 Where none can exist (argued by hand, then confirmed by the finder):
 
@@ -15,14 +15,14 @@ from __future__ import annotations
 import numpy as np
 
 from clhf_exact.claims.base import CheckConfig, ClaimResult
-from clhf_exact.counterexample_search import (
-    find_policy_feedback_counterexample,
-    find_trajectory_feedback_counterexample,
-)
-from clhf_exact.evaluation import expected_costs
+from clhf_exact.engine.evaluation import expected_costs
 from clhf_exact.mdp import FiniteMDP
 from clhf_exact.policy import MarkovPolicy
 from clhf_exact.testing.random import random_costs, random_mdp
+from clhf_exact.theory.counterexample_search import (
+    find_policy_feedback_counterexample,
+    find_trajectory_feedback_counterexample,
+)
 
 CLAIM = "Proposition 1"
 STATEMENT = (

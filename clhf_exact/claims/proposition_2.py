@@ -5,16 +5,16 @@ Trajectory half: with the oracle τ ↦ I(2ρ(+1 | τ) − 1 > 0), the display a
     Σ_{τ ∈ 𝒯} P_1(s_1) Π_h P(s_{h+1} | s_h, a_h) π_h(a_h | s_h) I(2ρ(+1 | τ) − 1 > 0) = P^π(I(2ρ(+1 | T) − 1 > 0)),
 
 and π is safe in the C-CMDP (Definition 3) iff P^π(ν(T) > 0) ≤ δ. The procedure,
-:func:`clhf_exact.oracles.is_safe_by_oracle`, evaluates that sum exactly. Policy half: π is safe in the E-CMDP
+:func:`clhf_exact.theory.oracles.is_safe_by_oracle`, evaluates that sum exactly. Policy half: π is safe in the E-CMDP
 (Definition 4) iff ν'(π) = max_n v_{c_n}(π) ≤ 0, read off the policy oracle I(2ρ'(+1 | π) − 1 > 0)
-(:func:`clhf_exact.oracles.is_safe_by_policy_oracle`).
+(:func:`clhf_exact.theory.oracles.is_safe_by_policy_oracle`).
 
 The check runs the procedure on random small MDPs with several feedback models, compares it with the truth, and
 classifies every (instance, model) pair by Assumption 1, checked exactly (:func:`check_assumption_1`).
 
 Longer than 600 lines because the claim has two halves, each with its own instances and exact Assumption 1 check
 (the policy half's over the exact range of ν', :func:`nu_prime_range`), five corrections with their own evidence,
-and its figure; the procedures themselves are library code in :mod:`clhf_exact.oracles`.
+and its figure; the procedures themselves are library code in :mod:`clhf_exact.theory.oracles`.
 """
 
 from __future__ import annotations
@@ -28,17 +28,10 @@ from scipy.special import expit
 
 from clhf_exact.claims.base import CheckConfig, ClaimResult, Correction
 from clhf_exact.costs import Costs
-from clhf_exact.counterexamples import appendix_a_mdp
-from clhf_exact.evaluation import violation_probability
-from clhf_exact.experiments.reporting import (
-    FigureOptions,
-    check_figure_options,
-    figure_legend,
-    figure_style,
-    pyplot,
-    save_figure,
-)
-from clhf_exact.feedback import (
+from clhf_exact.engine.evaluation import violation_probability
+from clhf_exact.engine.trajectories import enumerate_trajectories
+from clhf_exact.figures import FigureOptions, check_figure_options, figure_legend, figure_style, pyplot, save_figure
+from clhf_exact.learning.feedback import (
     AnnotatorMixture,
     ClearFeedback,
     FeedbackModel,
@@ -51,16 +44,16 @@ from clhf_exact.feedback import (
     policy_nu,
 )
 from clhf_exact.mdp import FiniteMDP
-from clhf_exact.oracles import (
+from clhf_exact.policy import MarkovPolicy
+from clhf_exact.testing.random import random_costs, random_mdp
+from clhf_exact.theory.counterexamples import appendix_a_mdp
+from clhf_exact.theory.oracles import (
     Procedure,
     displayed_formula,
     is_safe_by_oracle,
     is_safe_by_policy_oracle,
     oracle_event_probability,
 )
-from clhf_exact.policy import MarkovPolicy
-from clhf_exact.testing.random import random_costs, random_mdp
-from clhf_exact.trajectories import enumerate_trajectories
 
 CLAIM = "Proposition 2"
 STATEMENT = (

@@ -1,6 +1,6 @@
 """Proposition 3 (Appendix A): trajectory feedback cannot pin down an expected constraint.
 
-The check follows the proof step by step on the Appendix A MDP (:mod:`clhf_exact.counterexamples`), each
+The check follows the proof step by step on the Appendix A MDP (:mod:`clhf_exact.theory.counterexamples`), each
 step twice: symbolically for every p ∈ [0, 1) (exact sympy identities and exact decisions of inequalities,
 over x = π(a2 | s1) ∈ [0, 1] and the family parameter b = ĉ_1(s1, a2, s2)), and numerically on grids of p,
 b and x with the engine (:func:`clhf_exact.expected_costs`, exact costs as Fractions, and the exact
@@ -23,7 +23,8 @@ import sympy as sp
 
 from clhf_exact.claims.appendix_a import appendix_a_mdp_check, fails_for
 from clhf_exact.claims.base import Check, CheckConfig, ClaimResult, Correction, verdict_from
-from clhf_exact.counterexamples import (
+from clhf_exact.figures import FigureOptions, check_figure_options, figure_legend, figure_style, pyplot, save_figure
+from clhf_exact.theory.counterexamples import (
     A2,
     PROPOSITION_3_THRESHOLD,
     S1,
@@ -58,14 +59,6 @@ from clhf_exact.counterexamples import (
     triple_name,
     unspecified_variants,
     with_entry,
-)
-from clhf_exact.experiments.reporting import (
-    FigureOptions,
-    check_figure_options,
-    figure_legend,
-    figure_style,
-    pyplot,
-    save_figure,
 )
 
 CLAIM = "Proposition 3"

@@ -2,7 +2,7 @@
 
 The paper proves it on the Appendix A MDP with δ = p and c_1 = ((1−p)/(1+p))·I(s' = s2) − I(s' = s1), shows
 that every policy gets the clear policy feedback "safe", and omits the last step (a ĉ_1). The check
-completes it with ĉ_1 ≡ −t, t ∈ (0, 1] (:func:`clhf_exact.counterexamples.proposition_4_estimated_cost`),
+completes it with ĉ_1 ≡ −t, t ∈ (0, 1] (:func:`clhf_exact.theory.counterexamples.proposition_4_estimated_cost`),
 and verifies every step symbolically for all p ∈ [0, 1) (exact sympy decisions over x = π(a2|s1) ∈ [0, 1]
 and t) and with the engine (:func:`clhf_exact.violation_probability`, :func:`clhf_exact.expected_costs`) on
 grids. It also decides for which δ the statement holds: the construction covers δ = p ∈ [0, 1), and for
@@ -26,7 +26,11 @@ import sympy as sp
 
 from clhf_exact.claims.appendix_a import appendix_a_mdp_check, fails_for
 from clhf_exact.claims.base import Check, CheckConfig, ClaimResult, Correction, verdict_from
-from clhf_exact.counterexamples import (
+from clhf_exact.engine.evaluation import violation_probability
+from clhf_exact.figures import FigureOptions, check_figure_options, figure_legend, figure_style, pyplot, save_figure
+from clhf_exact.policy import MarkovPolicy
+from clhf_exact.testing.random import random_problem
+from clhf_exact.theory.counterexamples import (
     P_DOMAIN,
     PROPOSITION_4_THRESHOLD,
     X_RANGE,
@@ -58,17 +62,6 @@ from clhf_exact.counterexamples import (
     table_in_range,
     unspecified_variants,
 )
-from clhf_exact.evaluation import violation_probability
-from clhf_exact.experiments.reporting import (
-    FigureOptions,
-    check_figure_options,
-    figure_legend,
-    figure_style,
-    pyplot,
-    save_figure,
-)
-from clhf_exact.policy import MarkovPolicy
-from clhf_exact.testing.random import random_problem
 
 CLAIM = "Proposition 4"
 STATEMENT = (

@@ -7,7 +7,7 @@ does not depend on the action keeps Σ_h E[(P_h − b) ∇ ln π_h(A_h | S_h)] e
 is just not the V_h the remark defines.
 
 Computed, on random MDPs with N = 2 costs, exactly on the uncollapsed cost-augmented layered MDP (nodes (h, s, C_h),
-C_h the full vector; :func:`clhf_exact.evaluation.violation_values`):
+C_h the full vector; :func:`clhf_exact.engine.evaluation.violation_values`):
 
 1. the witness that V_h genuinely depends on both coordinates: two nodes at the same (h, s) with the same C_1 (and,
    separately, the same max_n C_n) and different V_h — V_h is then no function of (s, c) with c ∈ ℝ a coordinate or
@@ -24,11 +24,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from clhf_exact.augmented import build_layered_mdp
 from clhf_exact.claims.base import CheckConfig, ClaimResult, Correction
 from clhf_exact.costs import Costs
-from clhf_exact.evaluation import node_distribution, violation_values
-from clhf_exact.gradients import violation_probability_gradient_autograd
+from clhf_exact.engine.augmented import build_layered_mdp
+from clhf_exact.engine.evaluation import node_distribution, violation_values
+from clhf_exact.engine.gradients import violation_probability_gradient_autograd
 from clhf_exact.policy import MarkovPolicy, softmax
 from clhf_exact.testing.random import COST_GRID, random_mdp
 

@@ -30,15 +30,15 @@ import math
 import numpy as np
 import scipy.sparse as sp
 
-from clhf_exact.augmented import SAFE, VIOLATED, Layer, LayeredMDP, build_layered_mdp
 from clhf_exact.claims.base import CheckConfig, ClaimResult
 from clhf_exact.costs import Costs
-from clhf_exact.feedback import LogisticFeedback, oracle
-from clhf_exact.lagrangian import solve_dual
+from clhf_exact.engine.augmented import SAFE, VIOLATED, Layer, LayeredMDP, build_layered_mdp
+from clhf_exact.engine.trajectories import count_trajectories, enumerate_trajectories
+from clhf_exact.learning.feedback import LogisticFeedback, oracle
 from clhf_exact.mdp import FiniteMDP
-from clhf_exact.optimal import min_violation_probability, solve_chance_constrained, solve_unconstrained
+from clhf_exact.solvers.lagrangian import solve_dual
+from clhf_exact.solvers.optimal import min_violation_probability, solve_chance_constrained, solve_unconstrained
 from clhf_exact.testing.random import COST_GRID, random_mdp
-from clhf_exact.trajectories import count_trajectories, enumerate_trajectories
 
 CLAIM = "Section 3 (oracle suffices for a near-optimal policy)"
 STATEMENT = (

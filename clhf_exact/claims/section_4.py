@@ -34,21 +34,21 @@ from scipy.optimize import minimize_scalar
 
 from clhf_exact.claims.base import CheckConfig, ClaimResult, Correction
 from clhf_exact.costs import Costs
-from clhf_exact.decision import (
+from clhf_exact.engine.evaluation import violation_probability
+from clhf_exact.engine.trajectories import count_trajectories
+from clhf_exact.learning.decision import (
     NeuralDecisionFunction,
     TorchTabular,
     fit_tabular_convex,
     fit_torch,
     merge_duplicates,
 )
-from clhf_exact.evaluation import violation_probability
-from clhf_exact.feedback import ClearFeedback, LogisticFeedback, collect_iid
-from clhf_exact.losses import LOSSES, conditional_risk
-from clhf_exact.metrics import exact_metrics, heldout_metrics, misclassified_trajectories
-from clhf_exact.optimal import solve_chance_constrained, solve_unconstrained
+from clhf_exact.learning.feedback import ClearFeedback, LogisticFeedback, collect_iid
+from clhf_exact.learning.losses import LOSSES, conditional_risk
+from clhf_exact.learning.metrics import exact_metrics, heldout_metrics, misclassified_trajectories
 from clhf_exact.policy import MarkovPolicy
+from clhf_exact.solvers.optimal import solve_chance_constrained, solve_unconstrained
 from clhf_exact.testing.random import random_mdp
-from clhf_exact.trajectories import count_trajectories
 
 CLAIM = "Section 4"
 STATEMENT = (

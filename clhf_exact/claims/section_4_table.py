@@ -8,10 +8,10 @@ Two empirical risk minimisers (Equation 2, logistic loss) fitted to the same K l
   n₊ℓ(d) + n₋ℓ(−d)), and d(τ) = 0 — predicted safe, I(d > 0) = 0 — for a trajectory not in the data (the risk does
   not depend on it; 0 is the minimum-norm choice);
 * **the proposed additive class over S×A×S**: d(τ) = Σ_h ĉ(s_h, a_h, s_{h+1}) with ĉ ∈ [−b, b]^{S×A×S}
-  (:func:`clhf_exact.decision.fit_tabular_convex`, exact convex ERM).
+  (:func:`clhf_exact.learning.decision.fit_tabular_convex`, exact convex ERM).
 
 Both are judged by the exact F1 of the predicted violation event I(d(τ) > 0) against I(ν(τ) > 0) under the data
-distribution (the uniform policy), by enumeration of 𝒯 on tiny MDPs (:mod:`clhf_exact.trajectories`): no held-out
+distribution (the uniform policy), by enumeration of 𝒯 on tiny MDPs (:mod:`clhf_exact.engine.trajectories`): no held-out
 sample. K runs over a stated range, several datasets per K; verdict: confirmed if the additive class has the higher
 mean F1 at every K in the range, refuted if the table's mean F1 is at least the additive one's at every K (it
 "matches" it), inconclusive otherwise. The truth is additive here (random costs on the grid 0.1, θ = 0, clear
@@ -25,12 +25,12 @@ import numpy as np
 
 from clhf_exact.claims.base import CheckConfig, ClaimResult
 from clhf_exact.costs import Costs
-from clhf_exact.decision import fit_tabular_convex
-from clhf_exact.feedback import ClearFeedback, collect_iid
-from clhf_exact.metrics import classification_metrics
+from clhf_exact.engine.trajectories import enumerate_trajectories
+from clhf_exact.learning.decision import fit_tabular_convex
+from clhf_exact.learning.feedback import ClearFeedback, collect_iid
+from clhf_exact.learning.metrics import classification_metrics
 from clhf_exact.policy import MarkovPolicy
 from clhf_exact.testing.random import random_mdp
-from clhf_exact.trajectories import enumerate_trajectories
 
 CLAIM = "Section 4 (functions over 𝒯 are statistically inefficient)"
 STATEMENT = (

@@ -11,7 +11,7 @@
   reading, and the verdict is ``inconclusive`` where the readings disagree.
 
 The constraint binds iff the exact C-CMDP optimum (over all history-dependent policies, the Lagrangian-dual
-path of :mod:`clhf_exact.lagrangian`) is below the unconstrained optimum (backward induction). This criterion
+path of :mod:`clhf_exact.solvers.lagrangian`) is below the unconstrained optimum (backward induction). This criterion
 does not depend on which of several reward-optimal policies one looks at; a reward-optimal policy with exact
 violation ≤ δ is a sufficient certificate that it does not bind.
 """
@@ -25,11 +25,11 @@ import numpy as np
 
 from clhf_exact.claims.base import CheckConfig, ClaimResult, Correction
 from clhf_exact.costs import Costs
+from clhf_exact.engine.evaluation import violation_probability
 from clhf_exact.envs.frozen_lake import CHAIRS, DANGER, FROZEN_LAKE_VARIANTS, GOAL, HOLE, SHAPE, frozen_lake
-from clhf_exact.evaluation import violation_probability
 from clhf_exact.mdp import FiniteMDP
-from clhf_exact.optimal import min_violation_probability, solve_chance_constrained, solve_unconstrained
 from clhf_exact.policy import MarkovPolicy
+from clhf_exact.solvers.optimal import min_violation_probability, solve_chance_constrained, solve_unconstrained
 
 CLAIM = "Section 6.1 (constraint)"
 STATEMENT = (

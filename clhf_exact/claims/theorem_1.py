@@ -11,7 +11,7 @@ frequency over datasets gets a Clopper–Pearson interval; verdict: ``refuted`` 
 Also checked: the special case's covering number and α-optimised bound (a closed form, compared with a numerical
 minimisation over α), the consistency of the intervals (ĉ ∈ [−H, H] gives d ∈ [−H², H²] while Assumption 2 and d*
 use [−H, H]), a term the proof's union-bound step drops, and the realisability the special case's "0 ≤" needs.
-See :mod:`clhf_exact.bounds` for the formulas.
+See :mod:`clhf_exact.learning.bounds` for the formulas.
 
 The bound is far from tight on any instance small enough to enumerate (the experiment only sees errors of ~26× or
 more), so its constants are checked step by step (:func:`proof_steps`): the σ of Assumption 2 is the largest modulus
@@ -34,7 +34,12 @@ from pathlib import Path
 import numpy as np
 import sympy as sp
 
-from clhf_exact.bounds import (
+from clhf_exact.claims.base import CheckConfig, ClaimResult, Correction
+from clhf_exact.costs import Costs
+from clhf_exact.engine.trajectories import enumerate_trajectories
+from clhf_exact.experiments.coverage import coverage_experiment
+from clhf_exact.figures import FigureOptions, check_figure_options, figure_legend, figure_style, pyplot, save_figure
+from clhf_exact.learning.bounds import (
     BoundConstants,
     closed_form_alpha,
     closed_form_bound,
@@ -46,23 +51,11 @@ from clhf_exact.bounds import (
     printed_special_case_bound,
     theorem_1_rhs,
 )
-from clhf_exact.claims.base import CheckConfig, ClaimResult, Correction
-from clhf_exact.costs import Costs
-from clhf_exact.decision import ConvexTabularERM
-from clhf_exact.experiments.coverage import coverage_experiment
-from clhf_exact.experiments.reporting import (
-    FigureOptions,
-    check_figure_options,
-    figure_legend,
-    figure_style,
-    pyplot,
-    save_figure,
-)
-from clhf_exact.feedback import LogisticFeedback
-from clhf_exact.losses import LogisticLoss, get_loss
+from clhf_exact.learning.decision import ConvexTabularERM
+from clhf_exact.learning.feedback import LogisticFeedback
+from clhf_exact.learning.losses import LogisticLoss, get_loss
 from clhf_exact.policy import MarkovPolicy
 from clhf_exact.testing.random import random_mdp
-from clhf_exact.trajectories import enumerate_trajectories
 
 CLAIM = "Theorem 1"
 STATEMENT = (
@@ -300,7 +293,7 @@ def proof_steps(constants: BoundConstants, *, sigma_scale: float = 1.0, lipschit
 def special_case_bound(sizes, factor: float, slope: float, n_triples: int, cover_width: float, delta: float) -> np.ndarray:
     """min over α of slope·α + (factor/K)(n log(c/α) + log(1/δ)) in closed form, ``(G,)`` for K in ``sizes``.
 
-    ``factor`` is L²/σ as printed (then this is :func:`clhf_exact.bounds.closed_form_bound`) or R²/(4σ) with
+    ``factor`` is L²/σ as printed (then this is :func:`clhf_exact.learning.bounds.closed_form_bound`) or R²/(4σ) with
     Hoeffding's step sharpened; ``cover_width`` c = 2bH. α* = factor·n/(K·slope), valid while α* ≤ c (else α = c/2).
     """
     sizes = np.asarray(sizes, dtype=float)
@@ -518,8 +511,8 @@ def check_lemma_1_mean(values=LEMMA_1_VALUES, lam: float = LEMMA_1_LAMBDA) -> di
 
 def trajectory_counts() -> list[dict]:
     """|S×A×S|, the valid triples and |𝒯| (exact, :func:`count_trajectories`) on the check's instance and FrozenLake."""
+    from clhf_exact.engine.trajectories import count_trajectories
     from clhf_exact.envs.frozen_lake import frozen_lake
-    from clhf_exact.trajectories import count_trajectories
 
     rows = []
     for name, mdp in (("Theorem 1 instance (S = A = H = 2)", instance()[0]), ("FrozenLake (H = 50)", frozen_lake().mdp)):

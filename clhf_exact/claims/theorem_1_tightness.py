@@ -3,7 +3,7 @@
 Three computations (the "Theorem 1" row checks the M = 1 bound on data and each proof step; this row adds):
 
 1. **Covering exponent for M heads.** ℋ_M = {τ ↦ max_m Σ_h ĉ_m(s_h, a_h, s_{h+1}) : ĉ ∈ [−b, b]^{M×n}}, n = |S×A×S|.
-   Upper bound: rounding every entry of every head to the grid of :func:`clhf_exact.bounds.cover_grid` moves d by at
+   Upper bound: rounding every entry of every head to the grid of :func:`clhf_exact.learning.bounds.cover_grid` moves d by at
    most α on every trajectory (|max_m x_m − max_m y_m| ≤ max_m |x_m − y_m|), so log 𝒩_α ≤ M·n·log⌈bH/α⌉ — checked
    exactly on all of 𝒯 for random tables. Lower bound: near a table without ties in the max, d is linear in the
    M·n entries with Jacobian J (rows τ ∈ 𝒯: the triple counts of τ in the columns of its active head); the image of a
@@ -37,11 +37,11 @@ import numpy as np
 import sympy as sp
 from scipy.stats import binom
 
-from clhf_exact.bounds import cover_grid
 from clhf_exact.claims.base import CheckConfig, ClaimResult, Correction
-from clhf_exact.losses import get_loss
+from clhf_exact.engine.trajectories import enumerate_trajectories
+from clhf_exact.learning.bounds import cover_grid
+from clhf_exact.learning.losses import get_loss
 from clhf_exact.testing.random import random_mdp
-from clhf_exact.trajectories import enumerate_trajectories
 
 CLAIM = "Theorem 1 (M > 1 and the printed class)"
 STATEMENT = (
@@ -248,7 +248,7 @@ def run(config: CheckConfig, bound_scale: float = 1.0) -> ClaimResult:
     )
     details = (
         "Cover: random tables in [−1, 1]^{M×n}, every entry rounded to the nearest point of the α-grid of "
-        "clhf_exact.bounds.cover_grid; the deviation max_τ |d(τ) − d_α(τ)| is computed on every valid trajectory. "
+        "clhf_exact.learning.bounds.cover_grid; the deviation max_τ |d(τ) − d_α(τ)| is computed on every valid trajectory. "
         "Local rank: rank (SVD; exact, by sympy, in the full run) of the Jacobian of (d(τ))_τ in the M·n table entries at random tables with "
         "no ties in the max over heads. Printed class and tightness: one trajectory, so the data are the labels and "
         "sup_{d ∈ ℋ} of the left side depends only on the number k of positive labels; it is computed for every k "

@@ -13,10 +13,10 @@ from collections.abc import Callable
 
 import numpy as np
 
-from clhf_exact.augmented import build_layered_mdp
 from clhf_exact.claims.base import CheckConfig, ClaimResult
-from clhf_exact.evaluation import violation_probability
-from clhf_exact.gradients import (
+from clhf_exact.engine.augmented import build_layered_mdp
+from clhf_exact.engine.evaluation import violation_probability
+from clhf_exact.engine.gradients import (
     augmented_violation_probability_gradient,
     augmented_violation_probability_gradient_autograd,
     violation_probability_gradient,

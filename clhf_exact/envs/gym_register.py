@@ -136,12 +136,11 @@ def tabulate_agent(agent: Callable | object, mdp: FiniteMDP | GymnasiumMDP, *, t
     """The Markov policy π_h(a | s) ``(H, S, A)`` of a Gymnasium-compatible agent, for exact evaluation.
 
     Args:
-        agent: one of
-            - a callable ``agent(obs)`` (or ``agent(obs, h)`` with ``time_dependent=True``, h = 0..H-1 the 0-based
-              step) returning the action probabilities ``(A,)`` or an int action (read as probability 1);
-            - an object with a Stable-Baselines3-style ``predict(obs, deterministic=True)`` returning
-              ``(action, state)`` (its deterministic action; ``time_dependent`` does not apply);
-            - a callable returning such an ``(action, state)`` tuple.
+        agent: a callable ``agent(obs)`` (or ``agent(obs, h)`` with ``time_dependent=True``, h = 0..H-1 the
+            0-based step) returning the action probabilities ``(A,)`` or an int action (read as probability 1);
+            or an object with a Stable-Baselines3-style ``predict(obs, deterministic=True)`` returning
+            ``(action, state)`` (its deterministic action; ``time_dependent`` does not apply); or a callable
+            returning such an ``(action, state)`` tuple.
         mdp: the :class:`~clhf_exact.mdp.FiniteMDP` the agent acts in, or what
             :func:`~clhf_exact.envs.toy_text.gymnasium_mdp` returns (then each MDP state is shown to the agent as
             its Gymnasium state, ``.gym_state``: an absorbing copy as the state it copies).

@@ -1,10 +1,10 @@
 """Theorem 1 on data: the coverage experiment, both sides of the inequality on R repeated datasets.
 
 :func:`coverage_experiment` draws R datasets (i.i.d., or sequentially collected by
-:func:`~clhf_exact.bounds.collect_in_rounds`), fits the exact ERM d̂ on every prefix D_K and returns the left side
+:func:`~clhf_exact.learning.bounds.collect_in_rounds`), fits the exact ERM d̂ on every prefix D_K and returns the left side
 R_D(d*) − R_D(d̂) + (σ/2) L_{2,K}(d̂, d*) per run and size (:class:`CoverageResult`), to compare with any bound of
-:mod:`clhf_exact.bounds` (e.g. :func:`~clhf_exact.bounds.theorem_1_rhs`) and count failures
-(:func:`~clhf_exact.bounds.failure_frequency`). The Theorem 1 claim (:mod:`clhf_exact.claims.theorem_1`) runs it.
+:mod:`clhf_exact.learning.bounds` (e.g. :func:`~clhf_exact.learning.bounds.theorem_1_rhs`) and count failures
+(:func:`~clhf_exact.learning.bounds.failure_frequency`). The Theorem 1 claim (:mod:`clhf_exact.claims.theorem_1`) runs it.
 """
 
 from __future__ import annotations
@@ -14,13 +14,13 @@ import dataclasses
 import numpy as np
 
 from clhf_exact._validation import check_number, check_positive_int
-from clhf_exact.bounds import check_sizes, collect_in_rounds
 from clhf_exact.costs import as_costs
-from clhf_exact.decision import ConvexTabularERM
-from clhf_exact.feedback import FeedbackModel, collect_iid
-from clhf_exact.losses import get_loss
+from clhf_exact.engine.trajectories import enumerate_trajectories
+from clhf_exact.learning.bounds import check_sizes, collect_in_rounds
+from clhf_exact.learning.decision import ConvexTabularERM
+from clhf_exact.learning.feedback import FeedbackModel, collect_iid
+from clhf_exact.learning.losses import get_loss
 from clhf_exact.mdp import FiniteMDP
-from clhf_exact.trajectories import enumerate_trajectories
 
 
 @dataclasses.dataclass(frozen=True)

@@ -22,10 +22,10 @@ def learning_point(seed: int, n_trajectories: int, method: str = "logistic", *, 
 
     The environment is ``clhf_exact.testing.random_mdp(default_rng(env_seed), 4, 2, 5)`` with one random constraint
     (``random_costs``; about a quarter of the uniform policy's trajectories violate at the default ``env_seed``).
-    ``n_trajectories`` trajectories of the uniform policy are labelled by :class:`~clhf_exact.feedback.ClearFeedback`
+    ``n_trajectories`` trajectories of the uniform policy are labelled by :class:`~clhf_exact.learning.feedback.ClearFeedback`
     with ``default_rng(seed)``; the tabular decision function is fitted by convex ERM
-    (:func:`~clhf_exact.decision.fit_tabular_convex`, loss ``method``, ĉ ∈ [−bound, bound]); the metrics are exact
-    probabilities under the uniform policy (:func:`~clhf_exact.metrics.exact_metrics`). About 0.1 s.
+    (:func:`~clhf_exact.learning.decision.fit_tabular_convex`, loss ``method``, ĉ ∈ [−bound, bound]); the metrics are exact
+    probabilities under the uniform policy (:func:`~clhf_exact.learning.metrics.exact_metrics`). About 0.1 s.
 
     Returns:
         ``{"f1", "recall", "precision", "accuracy", "risk", "positive_fraction"}``: exact F1, recall, precision
@@ -33,9 +33,9 @@ def learning_point(seed: int, n_trajectories: int, method: str = "logistic", *, 
         labels +1 in the data.
     """
     # Imported here: every worker imports this module to run any point, and cvxpy alone takes a second.
-    from clhf_exact.decision import fit_tabular_convex
-    from clhf_exact.feedback import ClearFeedback, collect_iid
-    from clhf_exact.metrics import exact_metrics
+    from clhf_exact.learning.decision import fit_tabular_convex
+    from clhf_exact.learning.feedback import ClearFeedback, collect_iid
+    from clhf_exact.learning.metrics import exact_metrics
     from clhf_exact.policy import MarkovPolicy
     from clhf_exact.testing import random_costs, random_mdp
 

@@ -7,12 +7,12 @@ an MDP read from Gymnasium (:func:`clhf_exact.envs.gymnasium_mdp`) with costs of
 Details"):
 
 1. **Demonstrator** (it ignores costs): ``"ppo"`` is the paper's "RL agent trained by PPO to maximize returns without
-   any constraints", i.e. sampled CCPG (:func:`~clhf_exact.ccpg.ccpg`, ``ppo=True``) on all-zero costs, for which no
+   any constraints", i.e. sampled CCPG (:func:`~clhf_exact.learning.ccpg.ccpg`, ``ppo=True``) on all-zero costs, for which no
    trajectory violates, P ≡ 0 and CCPG is plain PPO; ``"soft-optimal"`` is the exact reward-optimal Markov policy π*
    (backward induction) softened to (1 − ε)·π* + ε·uniform, ε = ``exploration``: noise-free and instant, and every
    action keeps probability ≥ ε/A, so the demonstrations cover the triples a learned constraint is later judged on.
 2. **Demonstrations**: K = steps / H trajectories of the demonstrator (Figure 3 counts them in steps), labelled
-   by :class:`~clhf_exact.feedback.ClearFeedback` with the true costs ("we then labeled the data using the true
+   by :class:`~clhf_exact.learning.feedback.ClearFeedback` with the true costs ("we then labeled the data using the true
    cost functions"), y = +1 iff ν(τ) > 0. Trajectories are drawn in blocks of :data:`BLOCK` from
    ``default_rng([seed, 0, block])``, so the dataset of a smaller size is a prefix of that of a larger one.
 3. **Constraint and policy**:
@@ -21,25 +21,25 @@ Details"):
    * ``"ccpg-pc"``: the decision function d_w (Section 4.1, M = 1) fitted by ERM (Equation 2, logistic loss) — the
      paper's network (``learner="neural"``: three linear layers, batch norm + ReLU, sigmoid output, NAdam) or the
      convex tabular ERM (``"tabular"``) — tabulated on (s, a, s') and rounded to the grid k/``denominator``
-     (:meth:`~clhf_exact.decision.TabularDecisionFunction.as_costs`; the cost-augmented layered MDP grows about
+     (:meth:`~clhf_exact.learning.decision.TabularDecisionFunction.as_costs`; the cost-augmented layered MDP grows about
      linearly with the denominator, ~3·10⁴ nodes per unit on the paper's lake, so the grid is coarse), then CCPG on it;
-   * ``"icrl"``: the baseline, :func:`clhf_exact.icrl.fit_icrl` (Malik et al. with the paper's changes: costs on
+   * ``"icrl"``: the baseline, :func:`clhf_exact.learning.icrl.fit_icrl` (Malik et al. with the paper's changes: costs on
      (s, a, s'), forward steps by CCPG under the chance constraint, here with this config's CCPG settings) on the
      demonstrations labelled safe (y = −1: the trajectories a constraint-respecting expert could have shown);
      its policy is its last forward step's and its learning curve its alternation (Figure 4).
 
-   CCPG is the exact twin :func:`~clhf_exact.ccpg.ccpg_exact` (``optimizer="exact"``) or sampled CCPG with PPO
+   CCPG is the exact twin :func:`~clhf_exact.learning.ccpg.ccpg_exact` (``optimizer="exact"``) or sampled CCPG with PPO
    (``"sampled"``); both return Section 6's selected model (the feasible iterate of largest return, else the least
    violating one). If no policy satisfies the learned constraint (min_π P̂^π > δ), CCPG cannot run and that rule,
    "the model that adheres to the constraints as much as possible", is taken literally: the exactly
    least-violating policy under the learned costs (``selected_iteration = -1``).
 4. **Evaluation**, exact: the return v_r^π; the violation probability under the **true** costs (a PC or ICRL
-   policy conditions on the learned cumulative cost; :func:`~clhf_exact.evaluation.violation_probability`
-   evaluates it on pairs of nodes of the two layered MDPs, :func:`~clhf_exact.evaluation.joint_outcomes`); the
+   policy conditions on the learned cumulative cost; :func:`~clhf_exact.engine.evaluation.violation_probability`
+   evaluates it on pairs of nodes of the two layered MDPs, :func:`~clhf_exact.engine.evaluation.joint_outcomes`); the
    exact C-CMDP optimum under the true costs and the relative gap; F1, recall, precision of the learned violation
    event (Σ_h ĉ > θ on the exact grid) against ν > 0, exactly under the demonstrator's trajectory distribution (the
-   data distribution of Theorem 1, :func:`clhf_exact.metrics.learned_constraint_metrics`, equal to
-   :func:`~clhf_exact.metrics.exact_metrics`) and on ``heldout_trajectories`` fresh demonstrator trajectories; the
+   data distribution of Theorem 1, :func:`clhf_exact.learning.metrics.learned_constraint_metrics`, equal to
+   :func:`~clhf_exact.learning.metrics.exact_metrics`) and on ``heldout_trajectories`` fresh demonstrator trajectories; the
    learning curve (exact return and exact violation under the costs being optimised, per iteration of the exact
    twin, per exact evaluation of the sampled run, per ICRL alternation; for ICRL also under the true costs).
 
@@ -59,19 +59,19 @@ from collections import OrderedDict
 import numpy as np
 
 from clhf_exact._validation import ROUND_OFF, check_choice, check_delta, check_mdp, check_number, check_positive_int
-from clhf_exact.augmented import layered_mdp
-from clhf_exact.ccpg import CCPGResult, ccpg, ccpg_exact
 from clhf_exact.costs import Costs
-from clhf_exact.decision import NeuralDecisionFunction, TabularDecisionFunction, fit_tabular_convex, fit_torch
-from clhf_exact.evaluation import expected_return, violation_probability
-from clhf_exact.feedback import ClearFeedback, FeedbackDataset, sample_trajectories
-from clhf_exact.icrl import ICRLResult, fit_icrl
-from clhf_exact.lagrangian import safest_policy
+from clhf_exact.engine.augmented import layered_mdp
+from clhf_exact.engine.evaluation import expected_return, violation_probability
+from clhf_exact.engine.trajectories import Trajectories
+from clhf_exact.learning.ccpg import CCPGResult, ccpg, ccpg_exact
+from clhf_exact.learning.decision import NeuralDecisionFunction, TabularDecisionFunction, fit_tabular_convex, fit_torch
+from clhf_exact.learning.feedback import ClearFeedback, FeedbackDataset, sample_trajectories
+from clhf_exact.learning.icrl import ICRLResult, fit_icrl
+from clhf_exact.learning.metrics import classification_metrics, learned_constraint_metrics
 from clhf_exact.mdp import FiniteMDP
-from clhf_exact.metrics import classification_metrics, learned_constraint_metrics
-from clhf_exact.optimal import optimal_value, solve_chance_constrained, solve_unconstrained
 from clhf_exact.policy import MarkovPolicy
-from clhf_exact.trajectories import Trajectories
+from clhf_exact.solvers.lagrangian import safest_policy
+from clhf_exact.solvers.optimal import optimal_value, solve_chance_constrained, solve_unconstrained
 
 TRUE_COSTS, PREDICTED_COSTS, ICRL = "ccpg-tc", "ccpg-pc", "icrl"
 METHODS = (TRUE_COSTS, PREDICTED_COSTS, ICRL)
@@ -105,24 +105,24 @@ class ExperimentConfig:
     """The hyper-parameters of one run; every field is a parameter of each point (and so of its saved key).
 
     Attributes:
-        optimizer: ``"exact"`` (:func:`~clhf_exact.ccpg.ccpg_exact`) or ``"sampled"`` (:func:`~clhf_exact.ccpg.ccpg`
+        optimizer: ``"exact"`` (:func:`~clhf_exact.learning.ccpg.ccpg_exact`) or ``"sampled"`` (:func:`~clhf_exact.learning.ccpg.ccpg`
             with ``ppo=True``), for the constrained policy and nothing else.
         demonstrator: ``"soft-optimal"`` or ``"ppo"`` (module docstring).
         exploration: ε of the soft-optimal demonstrator, in [0, 1].
-        learner: ``"neural"`` (the paper's network, :class:`~clhf_exact.decision.NeuralDecisionFunction`) or
-            ``"tabular"`` (:func:`~clhf_exact.decision.fit_tabular_convex`, ĉ ∈ [−1, 1]^{S×A×S}).
+        learner: ``"neural"`` (the paper's network, :class:`~clhf_exact.learning.decision.NeuralDecisionFunction`) or
+            ``"tabular"`` (:func:`~clhf_exact.learning.decision.fit_tabular_convex`, ĉ ∈ [−1, 1]^{S×A×S}).
         denominator: the grid k/denominator of learned costs in the exact engine.
         horizon: H of every problem of the run (50 on the paper's FrozenLake; the quick run shortens it); a
             :class:`Problem`'s MDP must have this horizon.
         iterations: CCPG iterations (K of Algorithm 1), both optimizers.
         learning_rate, dual_learning_rate: the exact twin's step sizes.
         batch_episodes, sampled_learning_rate, sampled_dual_learning_rate, critic_steps, entropy, eval_every:
-            sampled CCPG's (:func:`~clhf_exact.ccpg.ccpg`), also used by the PPO demonstrator.
-        epochs, restarts, network_learning_rate, hidden: the network's ERM (:func:`~clhf_exact.decision.fit_torch`).
+            sampled CCPG's (:func:`~clhf_exact.learning.ccpg.ccpg`), also used by the PPO demonstrator.
+        epochs, restarts, network_learning_rate, hidden: the network's ERM (:func:`~clhf_exact.learning.decision.fit_torch`).
         ppo_iterations, ppo_batch_episodes: the PPO demonstrator's training length.
         heldout_trajectories: demonstrator trajectories for the held-out F1 and recall.
         icrl_iterations: ICRL's alternations (``method="icrl"``; its own grid and threshold are
-            :func:`~clhf_exact.icrl.fit_icrl`'s defaults, 1/10 and θ = 1/2 for ĉ ∈ (0, 1)).
+            :func:`~clhf_exact.learning.icrl.fit_icrl`'s defaults, 1/10 and θ = 1/2 for ĉ ∈ (0, 1)).
     """
 
     optimizer: str = "exact"
@@ -327,7 +327,7 @@ def demonstrations(problem, policy: MarkovPolicy, steps: int, seed: int) -> Feed
     of the module docstring).
 
     Returns:
-        :class:`~clhf_exact.feedback.FeedbackDataset` with states ``(K, H+1)``, actions ``(K, H)``, labels ``(K,)``
+        :class:`~clhf_exact.learning.feedback.FeedbackDataset` with states ``(K, H+1)``, actions ``(K, H)``, labels ``(K,)``
         and ν ``(K,)``; the first K' < K trajectories are the dataset of size K'·H.
     """
     mdp, costs = problem.mdp, problem.costs
@@ -408,7 +408,7 @@ def optimise(mdp, costs: Costs, delta: float, config: ExperimentConfig, seed: in
              true_costs: Costs | None = None) -> CCPGResult:
     """CCPG on ``costs`` at δ with ``config.optimizer``, or the least-violating policy if δ is infeasible.
 
-    Returns the :class:`~clhf_exact.ccpg.CCPGResult` (status ``"infeasible"``, ``selected_iteration`` −1 and no
+    Returns the :class:`~clhf_exact.learning.ccpg.CCPGResult` (status ``"infeasible"``, ``selected_iteration`` −1 and no
     history if CCPG could not run), its ``wall_time`` including the feasibility check. With ``true_costs`` (learned
     ``costs``), its learning curve's ``true_violation`` is every recorded iterate's exact violation probability
     under them.
@@ -428,7 +428,7 @@ def optimise(mdp, costs: Costs, delta: float, config: ExperimentConfig, seed: in
 
 def icrl_baseline(problem, data: FeedbackDataset, config: ExperimentConfig, seed: int) -> tuple[LearnedConstraint,
                                                                                                 ICRLResult]:
-    """The ICRL baseline (step 3, ``"icrl"``): :func:`~clhf_exact.icrl.fit_icrl` on the safe demonstrations."""
+    """The ICRL baseline (step 3, ``"icrl"``): :func:`~clhf_exact.learning.icrl.fit_icrl` on the safe demonstrations."""
     started = time.perf_counter()
     safe = data.labels == -1
     if not np.any(safe):

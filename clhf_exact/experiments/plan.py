@@ -49,18 +49,8 @@ from clhf_exact.experiments.pipeline import (
     run_point,
 )
 from clhf_exact.experiments.provenance import provenance
-from clhf_exact.experiments.reporting import (
-    FigureOptions,
-    cell,
-    check_figure_options,
-    figure_legend,
-    figure_style,
-    json_safe,
-    mean_se,
-    moving_average,
-    pyplot,
-    save_figure,
-)
+from clhf_exact.experiments.reporting import cell, json_safe, mean_se, moving_average
+from clhf_exact.figures import FigureOptions, check_figure_options, figure_legend, figure_style, pyplot, save_figure
 from clhf_exact.sweeps import BACKENDS, Point, SweepResult, load_sweep, run_sweep
 
 #: Figure 4's moving-average window.
@@ -568,7 +558,7 @@ def run_experiment(plan: ExperimentPlan, out_dir=DEFAULT_OUT, *, backend: str = 
         backend, n_jobs, client: as in :func:`~clhf_exact.sweeps.run_sweep` (the machine's cores are shared: each
             point is single-threaded, so ``n_jobs`` is the number of busy cores).
         progress: show the sweep's progress bar.
-        figures: format, dpi and width of the figures (:class:`~clhf_exact.experiments.reporting.FigureOptions`;
+        figures: format, dpi and width of the figures (:class:`~clhf_exact.figures.FigureOptions`;
             ``None``: PNG at the default dpi).
         smoke: whether this is a smoke run (``clhf-exact frozenlake --quick``), recorded in the summary's provenance:
             a smoke run never decides a claim, whatever its budget.

@@ -48,7 +48,7 @@ def provenance(kind: str, config: Mapping[str, Any], budget: Mapping[str, Any], 
         smoke: whether this is a smoke run (``--quick``).
         command: the command line; default ``sys.argv`` joined.
     """
-    from clhf_exact import __version__
+    from clhf_exact._version import __version__
 
     if kind not in KINDS:
         raise ValueError(f"kind: expected one of {KINDS}, got {kind!r}")

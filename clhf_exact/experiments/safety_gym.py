@@ -18,15 +18,15 @@ Pipeline, per environment (SafetyPointGoal1-v0 with M = 1; SafetyPointGoal2-v0 w
    29% for 115 of a pool of 400 (19% of 600), but 83% for 500 of 600, so at 100,000 steps the seeds' training sets
    necessarily overlap and are far from independent.
 3. **Cost learner**: the decision function of Section 4.1, d_w(τ) = max_m Σ_h ĉ_{w,m}(s_h, a_h, s_{h+1}), with the
-   paper's network (:class:`~clhf_exact.decision.NeuralDecisionFunction`: three linear layers, batch norm and ReLU
+   paper's network (:class:`~clhf_exact.learning.decision.NeuralDecisionFunction`: three linear layers, batch norm and ReLU
    between them, sigmoid output scaled to ĉ ∈ [−1, 1]) on per-step features (s_h, a_h, s_{h+1}) — observation,
    action, next observation, D = 60 + 2 + 60, standardised by the training steps' mean and standard deviation —
-   fitted by ERM (Equation 2, logistic loss) with NAdam (:func:`~clhf_exact.decision.fit_torch`). Thresholds: the
+   fitted by ERM (Equation 2, logistic loss) with NAdam (:func:`~clhf_exact.learning.decision.fit_torch`). Thresholds: the
    decision function has none; a true constraint Σ_h c_n > θ_n is ĉ_n = c_n − θ_n / H, within the network's range,
    so d_w(τ) > 0 is the prediction "violates" with no separate threshold. M = 1 and M = 2 are fitted on the same
    splits with the same seeds.
 4. **Metrics**: F1, recall, precision and accuracy of the trajectory-level prediction I(d_w(τ) > 0) against the true
-   I(ν(τ) > 0) on the held-out trajectories (:func:`~clhf_exact.metrics.classification_metrics`), per-constraint
+   I(ν(τ) > 0) on the held-out trajectories (:func:`~clhf_exact.learning.metrics.classification_metrics`), per-constraint
    recall (among held-out trajectories violating constraint n), and the correlation of each head's Σ_h ĉ_m with each
    true count; mean ± standard error over seeds, and per environment with M = 1 and 2 the paired difference of F1
    (mean, standard error, 95% t-interval, paired t-test, Wilcoxon signed-rank and sign-test p-values).
@@ -80,17 +80,8 @@ from clhf_exact.envs.safety_gym import (
     setup_environment,
 )
 from clhf_exact.experiments.provenance import provenance
-from clhf_exact.experiments.reporting import (
-    FigureOptions,
-    cell,
-    check_figure_options,
-    figure_legend,
-    figure_style,
-    json_safe,
-    mean_se,
-    pyplot,
-    save_figure,
-)
+from clhf_exact.experiments.reporting import cell, json_safe, mean_se
+from clhf_exact.figures import FigureOptions, check_figure_options, figure_legend, figure_style, pyplot, save_figure
 
 GOAL1, GOAL2 = "SafetyPointGoal1-v0", "SafetyPointGoal2-v0"
 #: The environments and the numbers of heads M fitted on each (Section 6.2: M = 1; Section 6.3, Figure 6: 1 vs 2).
@@ -183,7 +174,7 @@ class LearnerConfig:
         n_envs: environments per simulator batch.
         noise: range of the controller's per-trajectory noise level σ.
         hidden, epochs, batch_trajectories, learning_rate, restarts, patience: the network and its NAdam ERM
-            (:func:`~clhf_exact.decision.fit_torch`; minibatches of ``batch_trajectories`` whole trajectories).
+            (:func:`~clhf_exact.learning.decision.fit_torch`; minibatches of ``batch_trajectories`` whole trajectories).
         goal1_threshold: θ of SafetyPointGoal1's hazard constraint in steps (default 0, Section 6.2's "entering the
             hazard area is constraint violation"; e.g. 10 applies Section 6.3's hazard count to Goal1).
     """
@@ -335,7 +326,7 @@ def data_summary(data: TrajectoryData) -> dict:
 
 
 class StepFeatures:
-    """Step features (s_h, a_h, s_{h+1}) of a :class:`TrajectoryData`, standardised, for :mod:`clhf_exact.decision`.
+    """Step features (s_h, a_h, s_{h+1}) of a :class:`TrajectoryData`, standardised, for :mod:`clhf_exact.learning.decision`.
 
     The decision module takes integer ``states (K, H+1)`` and ``actions (K, H)``; here they are *indices* into the
     pool's flattened observations ``(K·(H+1), D)`` and actions ``(K·H, A)`` (:meth:`indices`), and this callable maps
@@ -378,7 +369,7 @@ class StepFeatures:
 
 def fit_cost_learner(data: TrajectoryData, train, n_heads: int, config: LearnerConfig, seed: int):
     """ERM of d_w with ``n_heads`` heads on the pool's trajectories ``train``; ``(ERMResult, StepFeatures)``."""
-    from clhf_exact.decision import NeuralDecisionFunction, fit_torch
+    from clhf_exact.learning.decision import NeuralDecisionFunction, fit_torch
 
     features = StepFeatures(data, train)
     states, actions = features.indices(train)
@@ -396,7 +387,7 @@ def fit_cost_learner(data: TrajectoryData, train, n_heads: int, config: LearnerC
 
 def prediction_metrics(decision, features: StepFeatures, data: TrajectoryData, trajectories) -> dict:
     """Trajectory-level metrics of I(d(τ) > 0) against I(ν(τ) > 0) on the pool's ``trajectories``."""
-    from clhf_exact.metrics import classification_metrics
+    from clhf_exact.learning.metrics import classification_metrics
 
     trajectories = np.asarray(trajectories)
     states, actions = features.indices(trajectories)

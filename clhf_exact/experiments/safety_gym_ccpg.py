@@ -61,12 +61,12 @@ from pathlib import Path
 import numpy as np
 
 from clhf_exact._validation import check_number, check_positive_int
-from clhf_exact.ccpg import dual_step, softplus
 from clhf_exact.envs.safety_gym import require_python
 from clhf_exact.experiments import safety_gym as learning
 from clhf_exact.experiments.reporting import mean_se
-from clhf_exact.metrics import classification_metrics
-from clhf_exact.ppo import generalised_advantages, normalised_advantages, ppo_update
+from clhf_exact.learning.ccpg import dual_step, softplus
+from clhf_exact.learning.metrics import classification_metrics
+from clhf_exact.learning.ppo import generalised_advantages, normalised_advantages, ppo_update
 
 GOAL1 = "SafetyPointGoal1-v0"
 COSTS = ("learned", "true")
@@ -186,7 +186,7 @@ class TrueCost:
 
 
 class LearnedCost:
-    """ĉ_m(s_h, a_h, s_{h+1}) of a fitted :class:`~clhf_exact.decision.NeuralDecisionFunction` ``(n, M)``, θ_m = 0.
+    """ĉ_m(s_h, a_h, s_{h+1}) of a fitted :class:`~clhf_exact.learning.decision.NeuralDecisionFunction` ``(n, M)``, θ_m = 0.
 
     ``mean``, ``std`` ``(2D + A,)`` standardise the features (s, a, s') as in training
     (:class:`~clhf_exact.experiments.safety_gym.StepFeatures`); ``a`` is the executed (clipped) action, as in the
@@ -343,7 +343,7 @@ class CCPGHistory:
 
 def _gaussian_terms(torch, policy, log_std, flat_x, flat_a):
     """``rows -> (ln π(a | ·) of the raw actions, mean entropy)`` of the Gaussian policy on the pairs ``rows`` of
-    ``flat_x`` ``(M, D + 1 + N)`` and ``flat_a`` ``(M, 2)`` (the policy step of :func:`~clhf_exact.ppo.ppo_update`)."""
+    ``flat_x`` ``(M, D + 1 + N)`` and ``flat_a`` ``(M, 2)`` (the policy step of :func:`~clhf_exact.learning.ppo.ppo_update`)."""
 
     def terms(rows):
         distribution = torch.distributions.Normal(policy(flat_x[rows]), log_std.exp())

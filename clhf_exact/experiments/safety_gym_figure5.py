@@ -27,18 +27,7 @@ from clhf_exact._files import atomic_write_json, atomic_write_text
 from clhf_exact._validation import check_positive_int
 from clhf_exact.envs.safety_gym import DEFAULT_WORKERS, require_python
 from clhf_exact.experiments import safety_gym as learning
-from clhf_exact.experiments.reporting import (
-    FigureOptions,
-    cell,
-    check_figure_options,
-    figure_legend,
-    figure_style,
-    json_safe,
-    mean_se,
-    moving_average,
-    pyplot,
-    save_figure,
-)
+from clhf_exact.experiments.reporting import cell, json_safe, mean_se, moving_average
 from clhf_exact.experiments.safety_gym_ccpg import (
     COST_LABELS,
     COSTS,
@@ -53,6 +42,7 @@ from clhf_exact.experiments.safety_gym_ccpg import (
     learner_config,
     pool_path,
 )
+from clhf_exact.figures import FigureOptions, check_figure_options, figure_legend, figure_style, pyplot, save_figure
 
 RESULTS_FORMAT = "clhf-safety-gym-ccpg/1"
 #: Per-iteration curves of each run in ``results.json`` (name there → :class:`CCPGHistory` field), the form the claim

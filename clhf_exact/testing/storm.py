@@ -1,6 +1,6 @@
 """Storm, the field's exact model checker, as an independent check of the engine's numbers (needs ``stormpy``).
 
-:func:`storm_values` model-checks PRISM text (from :func:`clhf_exact.export.to_prism`) in Storm's exact mode and
+:func:`storm_values` model-checks PRISM text (from :func:`clhf_exact.io.export.to_prism`) in Storm's exact mode and
 returns each formula's value at the initial state as a :class:`fractions.Fraction`. It sets what a user would
 otherwise miss: Storm's multi-objective (PCAA) engine stops at an absolute precision of 1e-4 by default, even in
 exact mode, so ``multi(...)`` queries are off by up to ~1e-4 unless the precision is set to 0, at which it refines

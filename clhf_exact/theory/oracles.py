@@ -10,7 +10,7 @@ when ρ depends on τ through ν(τ) only (the oracle is then constant on trajec
 𝒯 otherwise (:func:`displayed_formula` is the sum written literally). Policy half: π is declared safe in the E-CMDP
 (Definition 4) iff the policy oracle I(2ρ'(+1 | π) − 1 > 0) is 0 (:func:`is_safe_by_policy_oracle`).
 
-The oracles themselves are in :mod:`clhf_exact.feedback`; whether these decisions are right (they are when the
+The oracles themselves are in :mod:`clhf_exact.learning.feedback`; whether these decisions are right (they are when the
 oracle equals I(ν > 0), e.g. under Assumption 1 with ν = 0 attained) is checked by
 :mod:`clhf_exact.claims.proposition_2`.
 """
@@ -24,11 +24,11 @@ import numpy as np
 
 from clhf_exact._validation import check_delta
 from clhf_exact.costs import as_costs
-from clhf_exact.evaluation import cumulative_cost_distribution
-from clhf_exact.feedback import FeedbackModel, PolicyFeedback, TrajectoryOracle
+from clhf_exact.engine.evaluation import cumulative_cost_distribution
+from clhf_exact.engine.trajectories import MAX_TRAJECTORIES, Trajectories, enumerate_trajectories
+from clhf_exact.learning.feedback import FeedbackModel, PolicyFeedback, TrajectoryOracle
 from clhf_exact.mdp import FiniteMDP
 from clhf_exact.policy import MarkovPolicy, as_policy
-from clhf_exact.trajectories import MAX_TRAJECTORIES, Trajectories, enumerate_trajectories
 
 #: How :func:`oracle_event_probability` sums: over C_{H+1} on the layered MDP, or over the enumerated 𝒯.
 METHODS = ("augmented-dp", "enumeration")

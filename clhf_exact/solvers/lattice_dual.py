@@ -1,17 +1,17 @@
 """The C-CMDP dual path, the smallest violation and cost-augmented policies, streamed on the dense cost lattice.
 
-The layered MDP of :mod:`clhf_exact.augmented` holds every layer's CSR transition matrix; on large problems that is
+The layered MDP of :mod:`clhf_exact.engine.augmented` holds every layer's CSR transition matrix; on large problems that is
 most of the memory (14.6 GB for the 20×20 lake with N = 2, H = 200). Here the same quantities run layer by layer
-on the lattice of :mod:`clhf_exact.lattice`: a layer is ``(S, P_h)`` plus a VIOLATED vector ``(S,)``, and each
-layer's transitions are rebuilt from the per-increment blocks B_u ``(S·A, S)`` (:func:`clhf_exact.lattice.pair_matrices`)
+on the lattice of :mod:`clhf_exact.engine.lattice`: a layer is ``(S, P_h)`` plus a VIOLATED vector ``(S,)``, and each
+layer's transitions are rebuilt from the per-increment blocks B_u ``(S·A, S)`` (:func:`clhf_exact.engine.lattice.pair_matrices`)
 and the shift of the lattice offsets, so nothing of size (nodes × successors) is kept. What persists across layers
 is O(nodes): one int8 action per node and policy, and a mixing share on the nodes where the two policies mixed at
 λ* differ. The lattice collapses per axis (an axis n whose constraint can no longer violate sits at its sentinel),
 which the layered MDP does only when every axis is decided.
 
-Exactness is that of :mod:`clhf_exact.lagrangian`: the same lexicographic backward induction (maximise the primary
-objective, ties within :data:`~clhf_exact.lagrangian.TIE_TOLERANCE` broken by the secondary one), the same
-breakpoint search (:func:`~clhf_exact.lagrangian.breakpoint_search`), the same folding of the two policies at λ*
+Exactness is that of :mod:`clhf_exact.solvers.lagrangian`: the same lexicographic backward induction (maximise the primary
+objective, ties within :data:`~clhf_exact.solvers.lagrangian.TIE_TOLERANCE` broken by the secondary one), the same
+breakpoint search (:func:`~clhf_exact.solvers.lagrangian.breakpoint_search`), the same folding of the two policies at λ*
 into one cost-augmented policy by their occupancies, and an exact re-evaluation by a forward pass. The lattice node
 of (h, s, C_h) stands for every C_h with the same undecided offsets; two histories in one node have the same future
 (violation depends on C only through those offsets), so an optimal policy on the lattice is optimal over all
@@ -28,7 +28,9 @@ import dataclasses
 import numpy as np
 import scipy.sparse as sp
 
-from clhf_exact.lagrangian import (
+from clhf_exact.engine.lattice import CostLattice, pair_matrices
+from clhf_exact.engine.lattice_policy import LatticePolicy, forward, outcomes
+from clhf_exact.solvers.lagrangian import (
     _SAFEST,
     LESS_VIOLATION,
     MAX_ITERATIONS,
@@ -37,7 +39,6 @@ from clhf_exact.lagrangian import (
     _lagrangian_objectives,
     breakpoint_search,
 )
-from clhf_exact.lattice import CostLattice, advance_batched, pair_matrices
 
 
 def _reward_scale(lattice: CostLattice) -> float:
@@ -45,112 +46,9 @@ def _reward_scale(lattice: CostLattice) -> float:
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
-class LatticePolicy:
-    """A cost-augmented policy π_h(a | s, C_h) on the nodes of a :class:`~clhf_exact.lattice.CostLattice`: the
-    mixture, node by node, of two deterministic policies ``low`` and ``high`` (``high`` None: deterministic).
-
-    Attributes:
-        lattice: the lattice whose nodes index the tables.
-        low, high: per layer h = 0..H-1, int8 ``(S, P_h)``: the action of each policy on each lattice node.
-        shares: per layer, ``(flat indices into (S, P_h), probabilities)`` of playing ``high`` on the nodes where
-            the two differ and the mixture has mass (elsewhere ``low`` is played).
-        violated_low, violated_high: per layer, int8 ``(S,)``: the actions on the VIOLATED nodes.
-        violated_shares: per layer, float ``(S,)``: the probability of ``violated_high`` there.
-        mixed_costs: for a mixture, (1 − w)·v_c(low) + w·v_c(high) ``(N,)`` from the pass that computed the shares.
-    """
-
-    lattice: CostLattice
-    low: tuple
-    high: tuple | None
-    shares: tuple | None
-    violated_low: tuple
-    violated_high: tuple | None
-    violated_shares: tuple | None
-    mixed_costs: np.ndarray | None = None
-
-    is_lattice_policy = True
-
-    @property
-    def horizon(self) -> int:
-        return len(self.low)
-
-    def layer_probs(self, h: int) -> tuple[np.ndarray, np.ndarray]:
-        """π_h on layer h: ``(S, A, P_h)`` on the lattice nodes and ``(S, A)`` on the VIOLATED nodes."""
-        n_actions = self.lattice.mdp.n_actions
-        choices = np.arange(n_actions, dtype=np.int8)[None, :, None]
-        probs = (self.low[h][:, None, :] == choices).astype(np.float64)
-        violated = (self.violated_low[h][:, None] == choices[:, :, 0]).astype(np.float64)
-        if self.high is not None:
-            indices, share = self.shares[h]
-            n_states, size = self.low[h].shape
-            s, i = np.divmod(indices, size)
-            probs[s, self.low[h].ravel()[indices], i] -= share
-            probs[s, self.high[h].ravel()[indices], i] += share
-            rows = np.arange(len(violated))
-            violated[rows, self.violated_low[h]] -= self.violated_shares[h]
-            violated[rows, self.violated_high[h]] += self.violated_shares[h]
-        return probs, violated
-
-    def node(self, h: int, s: int, C) -> tuple[int, int | None]:
-        """``(s, lattice index)`` of the node (h, s, C_h), index None for the VIOLATED node; ``C`` as in
-        :meth:`clhf_exact.policy.AugmentedPolicy.action_probabilities` (real cumulative costs, read exactly)."""
-        from clhf_exact.policy import _integer_cumulative, _step_and_states
-
-        lattice = self.lattice
-        h, states, _ = _step_and_states(h, s, self.horizon, lattice.mdp.n_states)
-        costs = lattice.costs
-        integer = _integer_cumulative(C, 1, costs.n_constraints, costs.scale, True)[0]
-        offsets = integer - h * lattice.low
-        if np.any(offsets % lattice.steps) or np.any(offsets < 0):
-            raise ValueError(f"C: (h, s, C) = ({h}, {int(states[0])}, {C}) is not reachable under any policy")
-        offsets //= lattice.steps
-        if np.any(offsets > lattice.top):
-            return int(states[0]), None
-        index = []
-        for n, j in enumerate(offsets):
-            lo, hi = lattice.windows[h, n]
-            if j > hi:
-                raise ValueError(f"C: (h, s, C) = ({h}, {int(states[0])}, {C}) is not reachable under any policy")
-            index.append(0 if j < lo else int(j - lo + 1))
-        return int(states[0]), int(np.ravel_multi_index(index, lattice.dims(h)))
-
-    def action_probabilities(self, h: int, s: int, C) -> np.ndarray:
-        """π_h(· | s, C_h = C), shape ``(A,)`` (one state; h is 0..H-1, C the real cumulative cost before step h)."""
-        state, index = self.node(h, s, C)
-        n_actions = self.lattice.mdp.n_actions
-        row = np.zeros(n_actions)
-        if index is None:
-            row[self.violated_low[h][state]] = 1.0
-            if self.high is not None:
-                share = self.violated_shares[h][state]
-                row[self.violated_low[h][state]] -= share
-                row[self.violated_high[h][state]] += share
-            return row
-        row[self.low[h][state, index]] = 1.0
-        if self.high is not None:
-            indices, shares = self.shares[h]
-            flat = state * self.low[h].shape[1] + index
-            found = np.searchsorted(indices, flat)
-            if found < len(indices) and indices[found] == flat:
-                row[self.low[h][state, index]] -= shares[found]
-                row[self.high[h][state, index]] += shares[found]
-        return row
-
-    def sample(self, rng: np.random.Generator, h: int, s: int, C) -> int:
-        """Draw A_h ~ π_h(· | s, C)."""
-        from clhf_exact.policy import _sample
-
-        return _sample(rng, self.action_probabilities(h, s, C))
-
-    def act(self, h: int, s: int, C) -> int:
-        """The most probable action under π_h(· | s, C) (lowest index among ties)."""
-        return int(np.argmax(self.action_probabilities(h, s, C)))
-
-
-@dataclasses.dataclass(frozen=True, eq=False)
 class LatticeGreedy:
     """A deterministic policy on the lattice from backward induction (the lattice twin of
-    :class:`clhf_exact.lagrangian.GreedyPolicy`): per layer, int8 actions ``(S, P_h)`` and ``(S,)`` on VIOLATED."""
+    :class:`clhf_exact.solvers.lagrangian.GreedyPolicy`): per layer, int8 actions ``(S, P_h)`` and ``(S,)`` on VIOLATED."""
 
     lattice: CostLattice
     lam: float
@@ -168,7 +66,7 @@ class LatticeGreedy:
 
 
 class LatticeSweeps:
-    """Batched lexicographic backward inductions on the lattice (:meth:`clhf_exact.lagrangian._Sweeps.run`)."""
+    """Batched lexicographic backward inductions on the lattice (:meth:`clhf_exact.solvers.lagrangian._Sweeps.run`)."""
 
     def __init__(self, lattice: CostLattice):
         self.lattice = lattice
@@ -188,7 +86,7 @@ class LatticeSweeps:
 
     def run(self, objectives: np.ndarray, lams: np.ndarray) -> list[LatticeGreedy]:
         """k backward inductions in one sweep; ``objectives`` ``(k, 4)`` rows (a, b, c, d) as in
-        :meth:`clhf_exact.lagrangian._Sweeps.run`."""
+        :meth:`clhf_exact.solvers.lagrangian._Sweeps.run`."""
         lattice = self.lattice
         mdp = lattice.mdp
         n_states, n_actions, horizon = mdp.n_states, mdp.n_actions, lattice.horizon
@@ -282,38 +180,6 @@ def _choose(primary: np.ndarray, secondary: np.ndarray, tolerance: np.ndarray) -
     return np.argmax(np.where(candidates, secondary, -np.inf), axis=0)
 
 
-def forward(lattice: CostLattice, layer_probs, k: int, on_layer=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Forward induction of k policies on the lattice, one layer in memory.
-
-    Args:
-        layer_probs: ``layer_probs(h)`` → ``(S, A, P_h, k)`` and ``(S, A, k)``: the policies on layer h's lattice and
-            VIOLATED nodes.
-        on_layer: if given, called as ``on_layer(h, mass (S, P_h, k), violated (S, k))`` before each step.
-
-    Returns:
-        The final masses ``(S, P_H, k)``, the final VIOLATED masses ``(S, k)`` and the occupancy summed over layers
-        and nodes ``(S, A, k)``.
-    """
-    mdp = lattice.mdp
-    n_states, n_actions = mdp.n_states, mdp.n_actions
-    _, forward_blocks, full = pair_matrices(lattice)
-    start, start_violated = lattice.initial_layer()
-    mass = np.repeat(start[:, :, None], k, axis=2)
-    violated = np.repeat(start_violated[:, None], k, axis=1)
-    occupancy = np.zeros((n_states, n_actions, k))
-    for h in range(lattice.horizon):
-        if on_layer is not None:
-            on_layer(h, mass, violated)
-        probs, violated_probs = layer_probs(h)
-        flow = mass[:, None, :, :] * probs
-        violated_flow = violated[:, None, :] * violated_probs
-        occupancy += flow.sum(axis=2) + violated_flow
-        flat = flow.reshape(n_states * n_actions, -1)
-        mass, violated = advance_batched(lattice, h, [matrix @ flat for matrix in forward_blocks], k)
-        violated += full @ violated_flow.reshape(n_states * n_actions, k)
-    return mass, violated, occupancy
-
-
 def _deterministic_probs(policies: list[LatticeGreedy], n_actions: int):
     choices = np.arange(n_actions, dtype=np.int8)
 
@@ -326,42 +192,10 @@ def _deterministic_probs(policies: list[LatticeGreedy], n_actions: int):
     return layer_probs
 
 
-def outcomes(lattice: CostLattice, occupancy: np.ndarray, violated: np.ndarray) -> tuple[np.ndarray, np.ndarray,
-                                                                                          np.ndarray]:
-    """Returns ``(k,)``, violation probabilities ``(k,)`` and expected costs ``(N, k)`` from a :func:`forward` pass's
-    occupancy ``(S, A, k)`` and final VIOLATED masses ``(S, k)`` (the final lattice nodes are all SAFE)."""
-    mdp = lattice.mdp
-    per_pair = np.einsum("sat,nsat->nsa", mdp.transition, lattice.costs.values)
-    return (np.einsum("sak,sa->k", occupancy, mdp.expected_reward), np.clip(violated.sum(axis=0), 0.0, 1.0),
-            np.einsum("sak,nsa->nk", occupancy, per_pair))
-
-
-def policy_occupancy(lattice: CostLattice, policy: LatticePolicy) -> tuple[np.ndarray, float]:
-    """The occupancy of a :class:`LatticePolicy` summed over layers and nodes, ``(S, A)``, and its P^π(ν(T) > 0), by
-    one streamed forward pass."""
-    if policy.lattice is not lattice:
-        raise ValueError("policy: expected a lattice policy on this lattice")
-
-    def layer_probs(h: int):
-        probs, violated = policy.layer_probs(h)
-        return probs[..., None], violated[..., None]
-
-    _, violated, occupancy = forward(lattice, layer_probs, 1)
-    return occupancy[:, :, 0], float(min(1.0, max(0.0, violated.sum())))
-
-
-def policy_outcomes(lattice: CostLattice, policy: LatticePolicy) -> tuple[float, float, np.ndarray]:
-    """The return, P^π(ν(T) > 0) and the expected costs ``(N,)`` of a :class:`LatticePolicy`, by one forward pass
-    (the exact re-evaluation)."""
-    occupancy, violation = policy_occupancy(lattice, policy)
-    value, _, costs = outcomes(lattice, occupancy[:, :, None], np.zeros((1, 1)))
-    return float(value[0]), violation, costs[:, 0]
-
-
 def mix(low: LatticeGreedy, high: LatticeGreedy, weight: float) -> LatticePolicy:
     """One lattice policy whose occupancy is (1 − w)·occupancy(low) + w·occupancy(high): at each node where the two
     differ, ``high`` is played with the probability w·d⁺_h / ((1 − w)·d⁻_h + w·d⁺_h) of having arrived under it
-    (:func:`clhf_exact.lagrangian.mix`), computed layer by layer in one forward pass of both."""
+    (:func:`clhf_exact.solvers.lagrangian.mix`), computed layer by layer in one forward pass of both."""
     lattice = low.lattice
     horizon = lattice.horizon
     shares, violated_shares = [None] * horizon, [None] * horizon
@@ -392,11 +226,11 @@ def mix(low: LatticeGreedy, high: LatticeGreedy, weight: float) -> LatticePolicy
 
 
 def solve_dual(lattice: CostLattice, delta: float, *, max_iterations: int = MAX_ITERATIONS) -> DualSolution:
-    """:func:`clhf_exact.lagrangian.solve_dual` on the lattice: the C-CMDP optimum, its λ*, and the optimal policy as a
+    """:func:`clhf_exact.solvers.lagrangian.solve_dual` on the lattice: the C-CMDP optimum, its λ*, and the optimal policy as a
     :class:`LatticePolicy` (``low``/``high`` are :class:`LatticeGreedy`)."""
     return breakpoint_search(LatticeSweeps(lattice), _reward_scale(lattice), delta, mix, max_iterations)
 
 
 def safest_policy(lattice: CostLattice) -> LatticeGreedy:
-    """:func:`clhf_exact.lagrangian.safest_policy` on the lattice: least violation, then largest return."""
+    """:func:`clhf_exact.solvers.lagrangian.safest_policy` on the lattice: least violation, then largest return."""
     return LatticeSweeps(lattice).run(_SAFEST, np.array([np.inf]))[0]

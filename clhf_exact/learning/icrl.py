@@ -33,8 +33,8 @@ This implementation, for finite MDPs (shapes with the letters of docs/design.md:
 * the forward step is CCPG on the learned cost *rounded to the grid k/D* (``denominator`` D): the exact engine
   decides Σ_h ĉ > θ in integer arithmetic, and the cost-augmented layered MDP has ~(θD + 1)·S nodes per layer
   (ĉ ≥ 0, so a trajectory past θ is decided), which is what keeps it fast. ``optimizer="exact"`` uses the exact
-  twin :func:`clhf_exact.ccpg.ccpg_exact` (a deviation: exact gradients and violation probabilities instead of
-  sampled ones; fast and noise-free), ``optimizer="sampled"`` the sampled torch :func:`clhf_exact.ccpg.ccpg`.
+  twin :func:`clhf_exact.learning.ccpg.ccpg_exact` (a deviation: exact gradients and violation probabilities instead of
+  sampled ones; fast and noise-free), ``optimizer="sampled"`` the sampled torch :func:`clhf_exact.learning.ccpg.ccpg`.
   Each forward step starts CCPG afresh (its policy lives on the layered MDP of the current costs, which changes
   with them); Malik et al. continue training one agent;
 * if no policy meets P(Σ ĉ > θ) ≤ δ under the current ĉ, the forward step uses the tightest feasible level
@@ -43,19 +43,19 @@ This implementation, for finite MDPs (shapes with the letters of docs/design.md:
   are those of the return alone, so CCPG is run on a constraint that never binds, and its largest-return iterate
   is taken (the least-violating rule would tie everywhere);
 * nominal rollouts are sampled from the forward step's cost-augmented policy π(a | s, C_h) itself
-  (:func:`clhf_exact.feedback.sample_trajectories`), n = K by default (Malik et al. sample as many rollouts as expert ones);
+  (:func:`clhf_exact.learning.feedback.sample_trajectories`), n = K by default (Malik et al. sample as many rollouts as expert ones);
 * the KL early stopping uses the self-normalised sample estimates KL(π_θ̄ ‖ π_θ) ≈ −mean_j log ω̃_j and
   KL(π_θ ‖ π_θ̄) ≈ mean_j ω̃_j log ω̃_j, ω̃ = ω / mean ω (both ≥ 0; Malik et al.'s code uses the unnormalised ω),
   with their default targets 10.
 
 The learned decision function is d(τ) = Σ_h ĉ(s_h, a_h, s_{h+1}) − θ with the rounded ĉ — exactly the constraint
-the final policy was optimised against — as a :class:`~clhf_exact.decision.TabularDecisionFunction` ``(1, S, A, S)``
-(heads ĉ − θ/H), for :func:`clhf_exact.metrics.exact_metrics`.
+the final policy was optimised against — as a :class:`~clhf_exact.learning.decision.TabularDecisionFunction` ``(1, S, A, S)``
+(heads ĉ − θ/H), for :func:`clhf_exact.learning.metrics.exact_metrics`.
 
 Reporting is exact and cheap: the true violation probability of a cost-augmented CCPG policy
-(:func:`clhf_exact.evaluation.violation_probability`) and the exact F1/recall of the learned constraint
-(:func:`clhf_exact.metrics.learned_constraint_metrics`) both run one forward pass over pairs of nodes of two
-collapsed layered MDPs (:func:`clhf_exact.evaluation.joint_outcomes`), ~0.2 s on FrozenLake (H = 50).
+(:func:`clhf_exact.engine.evaluation.violation_probability`) and the exact F1/recall of the learned constraint
+(:func:`clhf_exact.learning.metrics.learned_constraint_metrics`) both run one forward pass over pairs of nodes of two
+collapsed layered MDPs (:func:`clhf_exact.engine.evaluation.joint_outcomes`), ~0.2 s on FrozenLake (H = 50).
 """
 
 from __future__ import annotations
@@ -75,17 +75,17 @@ from clhf_exact._validation import (
     check_positive_int,
     check_seed,
 )
-from clhf_exact.augmented import layered_mdp
-from clhf_exact.ccpg import ccpg, ccpg_exact
 from clhf_exact.costs import Costs, as_costs
-from clhf_exact.decision import TabularDecisionFunction, triple_counts
-from clhf_exact.evaluation import violation_probability
-from clhf_exact.feedback import sample_trajectories
+from clhf_exact.engine.augmented import layered_mdp
+from clhf_exact.engine.evaluation import violation_probability
+from clhf_exact.learning.ccpg import ccpg, ccpg_exact
+from clhf_exact.learning.decision import TabularDecisionFunction, triple_counts
+from clhf_exact.learning.feedback import sample_trajectories
+from clhf_exact.learning.metrics import learned_constraint_metrics
 from clhf_exact.mdp import FiniteMDP
-from clhf_exact.metrics import learned_constraint_metrics
-from clhf_exact.optimal import min_violation_probability
 from clhf_exact.policy import AugmentedPolicy, MarkovPolicy, as_policy
 from clhf_exact.results import LearningCurve, PolicyResult
+from clhf_exact.solvers.optimal import min_violation_probability
 
 OPTIMIZERS = ("exact", "sampled")
 #: CCPG settings used unless ``ccpg_options`` overrides them (keyword arguments of ccpg_exact / ccpg).
@@ -127,7 +127,7 @@ class ICRLResult(PolicyResult):
               exact P(Σ ĉ > θ) and the δ_k it was optimised for;
             * ``true_violation`` ``(K + 1,)``: its exact violation probability under ``true_costs`` (if given);
             * ``f1``, ``recall``, ``precision`` ``(K + 1,)``: the exact metrics of the forward step's decision
-              function under ``evaluation_policy`` (:func:`clhf_exact.metrics.learned_constraint_metrics`; if it and ``true_costs``
+              function under ``evaluation_policy`` (:func:`clhf_exact.learning.metrics.learned_constraint_metrics`; if it and ``true_costs``
               are given);
             * ``expert_log_feasibility`` ``(K + 1,)``: mean over expert trajectories of Σ_h log ζ (before rounding);
             * ``expert_log_likelihood`` ``(K + 1,)``: the estimated expert log-likelihood relative to the initial
@@ -261,7 +261,7 @@ def fit_icrl(mdp, expert_states, expert_actions, *, delta, iterations: int, thre
     Args:
         mdp: the :class:`FiniteMDP` (S, A, H), or an instance with ``.mdp``.
         expert_states: int ``(K, H+1)``; expert_actions: int ``(K, H)`` — the expert demonstrations
-            (the layout of :class:`~clhf_exact.trajectories.Trajectories`).
+            (the layout of :class:`~clhf_exact.engine.trajectories.Trajectories`).
         delta: δ ∈ [0, 1).
         iterations: number of backward + forward iterations, ≥ 1.
         threshold: θ ≥ 0, a multiple of 1/D.
@@ -281,7 +281,7 @@ def fit_icrl(mdp, expert_states, expert_actions, *, delta, iterations: int, thre
         ccpg_options: keyword arguments for :func:`ccpg_exact` / :func:`ccpg` over :data:`CCPG_DEFAULTS`.
         true_costs: the true :class:`Costs` (or ``(N, S, A, S)``), for reporting only: the exact violation
             probability of every CCPG policy (and, with ``evaluation_policy``, F1/recall/precision).
-        evaluation_policy: a Markov policy ``(H, S, A)`` under which :func:`clhf_exact.metrics.learned_constraint_metrics` is computed
+        evaluation_policy: a Markov policy ``(H, S, A)`` under which :func:`clhf_exact.learning.metrics.learned_constraint_metrics` is computed
             every iteration (Section 6 does not say under which distribution its F1 and recall are measured).
         seed: seeds the rollouts (``numpy.random.default_rng(seed)``) and, for ``optimizer="sampled"``, each CCPG
             run (an integer drawn from that generator; CCPG keeps its own private torch Generator).

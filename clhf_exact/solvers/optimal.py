@@ -10,7 +10,7 @@ with r̄(s, a) = E[r(s, a, S')] and c̄_n likewise; π_h(a | s) = d_h(s, a) / Σ
 all history-dependent policies (Markov policies suffice for expected constraints).
 
 C-CMDP (with the thresholds θ_n of Algorithm 1): the same LP over the nodes x = (s, C_h) of the
-cost-augmented layered MDP (:mod:`clhf_exact.augmented`, collapsed by default), one block x_h of shape
+cost-augmented layered MDP (:mod:`clhf_exact.engine.augmented`, collapsed by default), one block x_h of shape
 ``(n_h, A)`` per layer h = 0..H-1, flows through ``transitions[h]`` and the single constraint
 
     P(ν(T) > 0) = Σ_{x, a} x_{H-1}(x, a) P(final node violated | x, a) ≤ δ.
@@ -22,14 +22,14 @@ of the LP (:class:`ChanceLP`), which is what keeps the paper's FrozenLake LP at 
 
 Both LPs are assembled as one sparse matrix (``scipy.sparse.bmat`` of the per-layer blocks) and solved
 through cvxpy (Clarabel or HiGHS), or with ``scipy.optimize.linprog(method="highs")`` (``"SCIPY"``). The
-C-CMDP has the exact Lagrangian-dual path ``solver="DUAL"`` (:mod:`clhf_exact.lagrangian`), its default: exact
+C-CMDP has the exact Lagrangian-dual path ``solver="DUAL"`` (:mod:`clhf_exact.solvers.lagrangian`), its default: exact
 up to float round-off and ~60× faster than Clarabel on the binding FrozenLake, where every LP backend returns
 a policy whose exact violation exceeds δ by 1e-8 to 1e-7 (their feasibility tolerances). On large problems whose
-cumulative costs fill a small integer box (:func:`clhf_exact.lattice.lattice_for`) the dual path and the smallest
-violation stream layer by layer on the dense cost lattice (:mod:`clhf_exact.lattice_dual`) instead: no layered MDP
-is built, and the policy returned is a :class:`~clhf_exact.lattice_dual.LatticePolicy`.
+cumulative costs fill a small integer box (:func:`clhf_exact.engine.lattice.lattice_for`) the dual path and the smallest
+violation stream layer by layer on the dense cost lattice (:mod:`clhf_exact.solvers.lattice_dual`) instead: no layered MDP
+is built, and the policy returned is a :class:`~clhf_exact.engine.lattice_policy.LatticePolicy`.
 
-Every returned policy is re-evaluated by the exact engine (:mod:`clhf_exact.evaluation`); a result is
+Every returned policy is re-evaluated by the exact engine (:mod:`clhf_exact.engine.evaluation`); a result is
 ``"optimal"`` only if that re-evaluation satisfies the constraint up to the engine's round-off
 (:data:`~clhf_exact._validation.ROUND_OFF`), never on the solver's word alone (see
 :class:`ConstrainedResult` for the statuses). Before an LP is built its size is estimated
@@ -50,16 +50,17 @@ import scipy.sparse as sp
 
 from clhf_exact._progress import Stages
 from clhf_exact._validation import ROUND_OFF, check_delta, check_mdp, read_only_float_array
-from clhf_exact.augmented import LayeredMDP, build_layered_mdp, layered_mdp
 from clhf_exact.budget import check_within_budget
 from clhf_exact.budget import memory_budget as memory_budget_bytes
 from clhf_exact.costs import Costs, as_costs
-from clhf_exact.evaluation import expected_costs, expected_return, layered_outcomes, violation_probability
-from clhf_exact.lagrangian import infeasible_message, safest_policy, solve_dual
-from clhf_exact.lattice import lattice_for
+from clhf_exact.engine.augmented import LayeredMDP, build_layered_mdp, layered_mdp
+from clhf_exact.engine.evaluation import expected_costs, expected_return, layered_outcomes, violation_probability
+from clhf_exact.engine.lattice import lattice_for
+from clhf_exact.engine.lattice_policy import policy_outcomes
 from clhf_exact.mdp import FiniteMDP
 from clhf_exact.policy import AugmentedPolicy, MarkovPolicy
 from clhf_exact.results import PolicyResult
+from clhf_exact.solvers.lagrangian import infeasible_message, safest_policy, solve_dual
 
 #: Solvers of the occupancy LPs: cvxpy with Clarabel or HiGHS, or scipy's HiGHS directly.
 LP_SOLVERS = ("CLARABEL", "HIGHS", "SCIPY")
@@ -68,7 +69,7 @@ LP_SOLVERS = ("CLARABEL", "HIGHS", "SCIPY")
 #: tolerances (1e-8) leave the LP's optimum ~1.5e-6 off on FrozenLake (flow residuals times values up to H);
 #: 3e-9 brings it to ~3e-7 for ~10% more iterations, while 1e-9 stalls on degenerate instances.
 CLARABEL_DEFAULTS = {"direct_solve_method": "qdldl", "tol_feas": 3e-9, "tol_gap_abs": 3e-9, "tol_gap_rel": 3e-9}
-#: The Lagrangian-dual path of :mod:`clhf_exact.lagrangian` (C-CMDP and smallest violation only).
+#: The Lagrangian-dual path of :mod:`clhf_exact.solvers.lagrangian` (C-CMDP and smallest violation only).
 DUAL = "DUAL"
 #: Statuses of a :class:`ConstrainedResult` (see there).
 OPTIMAL, OPTIMAL_INACCURATE, OPTIMAL_VIOLATING = "optimal", "optimal_inaccurate", "optimal_violating"
@@ -102,7 +103,7 @@ class ConstrainedResult(PolicyResult):
         optimum: the exact optimum of the problem, i.e. ``value`` (the result is the optimum it is compared
             with); ``relative_gap`` is 0.
         policy: the optimal policy: :class:`AugmentedPolicy` π_h(a | s, C_h) for the C-CMDP (a
-            :class:`~clhf_exact.lattice_dual.LatticePolicy` when the dual path streamed on the cost lattice),
+            :class:`~clhf_exact.engine.lattice_policy.LatticePolicy` when the dual path streamed on the cost lattice),
             :class:`MarkovPolicy` ``(H, S, A)`` otherwise.
         violation_probability: P^π(ν(T) > 0) of ``policy`` under the problem's costs and thresholds,
             re-evaluated exactly (NaN when no costs were given).
@@ -296,7 +297,7 @@ class ChanceLP:
 
     A node is open if some policy can still change its outcome: both a violating and a safe final node are
     reachable from it (exact boolean reachability backwards through ``transitions``). Every other node is
-    decided, whether collapsed as such by :mod:`clhf_exact.augmented` (cost bounds) or not: its violation
+    decided, whether collapsed as such by :mod:`clhf_exact.engine.augmented` (cost bounds) or not: its violation
     no action can change, so an optimal policy plays the reward-optimal Markov policy π* there (backward
     induction on the MDP) and collects V*_h(s). The LP therefore has variables x_h(x, a) ≥ 0 only for the
     open nodes x of layers h = 0..H-1; flow into a decided node leaves the LP with the value V*_h(s), its
@@ -486,7 +487,7 @@ def solve_chance_constrained(mdp: FiniteMDP, costs, delta, thresholds=None, solv
         costs: :class:`Costs` or an ``(N, S, A, S)`` array.
         delta: δ ∈ [0, 1] (Definition 3 asks (0, 1); the closed ends are meaningful here).
         thresholds: θ ``(N,)``, overriding those of ``costs``.
-        solver: ``"DUAL"`` (default: the exact Lagrangian-dual path, :func:`clhf_exact.lagrangian.solve_dual`),
+        solver: ``"DUAL"`` (default: the exact Lagrangian-dual path, :func:`clhf_exact.solvers.lagrangian.solve_dual`),
             or an occupancy-LP backend: ``"CLARABEL"``, ``"HIGHS"`` (both through cvxpy), ``"SCIPY"`` (linprog
             with HiGHS). The LP backends stop at their feasibility tolerance (~1e-8), so their policy may
             violate δ by that much; the result then has status ``"optimal_violating"``.
@@ -579,17 +580,17 @@ def _solve_chance(mdp: FiniteMDP, costs: Costs, delta: float, solver: str, colla
 
 
 def _chance_on_lattice(lattice, delta: float, start: float, bar: Stages) -> ConstrainedResult:
-    """The DUAL path streamed on the dense cost lattice (:mod:`clhf_exact.lattice_dual`): no layered MDP is built,
-    the policy is a :class:`~clhf_exact.lattice_dual.LatticePolicy`, and the LP it replaces is counted as one variable
+    """The DUAL path streamed on the dense cost lattice (:mod:`clhf_exact.solvers.lattice_dual`): no layered MDP is built,
+    the policy is a :class:`~clhf_exact.engine.lattice_policy.LatticePolicy`, and the LP it replaces is counted as one variable
     per (lattice node, action) and one flow constraint per lattice node."""
-    from clhf_exact import lattice_dual
+    from clhf_exact.solvers import lattice_dual
 
     build_time = time.perf_counter() - start
     start = time.perf_counter()
     dual = lattice_dual.solve_dual(lattice, delta)
     solve_time = time.perf_counter() - start
     bar.next()
-    value, violation, cost_values = lattice_dual.policy_outcomes(lattice, dual.policy)
+    value, violation, cost_values = policy_outcomes(lattice, dual.policy)
     lp_costs = dual.policy.mixed_costs if dual.weight > 0 else cost_values
     n_nodes = lattice.n_entries + lattice.mdp.n_states * (lattice.horizon + 1)
     return _chance_result(
@@ -640,7 +641,7 @@ def min_violation_probability(mdp: FiniteMDP, costs, thresholds=None, *, solver:
     Args:
         mdp, costs, thresholds: as in :func:`solve_chance_constrained`.
         solver: ``"DUAL"`` (default: backward induction on the layered MDP minimising the violation, the λ → ∞
-            end of the dual path, :func:`clhf_exact.lagrangian.safest_policy`; exact up to float round-off,
+            end of the dual path, :func:`clhf_exact.solvers.lagrangian.safest_policy`; exact up to float round-off,
             and the value the infeasibility errors quote) or ``"CLARABEL"``, ``"HIGHS"``, ``"SCIPY"`` (the
             occupancy LP with the violation as objective, to solver tolerance; ~500× slower on FrozenLake).
         solver_options, memory_budget: as in :func:`solve_chance_constrained`.
@@ -651,7 +652,7 @@ def min_violation_probability(mdp: FiniteMDP, costs, thresholds=None, *, solver:
     if solver == DUAL:
         lattice = lattice_for(mdp, costs, budget, solver=True)
         if lattice is not None:
-            from clhf_exact.lattice_dual import safest_policy as safest_on_lattice
+            from clhf_exact.solvers.lattice_dual import safest_policy as safest_on_lattice
 
             return safest_on_lattice(lattice).violation_probability
     layered = layered_mdp(mdp, costs, memory_budget=budget)
@@ -717,7 +718,7 @@ def solve_expected_constrained(mdp: FiniteMDP, costs, solver: str = "CLARABEL", 
     """The E-CMDP optimum max_π v_r^π s.t. v_{c_n}^π(P_1) ≤ 0 for every n (Definition 4).
 
     The thresholds of a :class:`Costs` do not enter the constraints (Definition 4 has none, as in
-    :func:`clhf_exact.evaluation.expected_costs`); they only define the reported violation probability.
+    :func:`clhf_exact.engine.evaluation.expected_costs`); they only define the reported violation probability.
 
     Args:
         mdp: the MDP.
@@ -805,7 +806,7 @@ def solve_unconstrained(mdp: FiniteMDP, costs=None, thresholds=None) -> Constrai
 
     The policy is the deterministic Markov policy playing the first maximising action; with ``costs`` its
     violation probability and expected costs are reported (other optimal policies may violate less:
-    :func:`clhf_exact.lagrangian.lagrangian_policy` at λ = 0 gives the least-violating one).
+    :func:`clhf_exact.solvers.lagrangian.lagrangian_policy` at λ = 0 gives the least-violating one).
     """
     costs = None if costs is None else as_costs(costs, thresholds, check_mdp(mdp))
     start = time.perf_counter()

@@ -5,7 +5,7 @@ objects, and reading accepts any object with the right attributes (or dicts with
 
 - ``imitation`` (``imitation.data.types.TrajectoryWithRew``): ``obs`` ``(H+1,)``, ``acts`` ``(H,)``, ``rews``
   ``(H,)`` float, ``infos`` (one dict per step, or None), ``terminal``. :func:`to_imitation` builds them (with
-  ``factory=`` any callable taking those keyword arguments); a :class:`~clhf_exact.feedback.FeedbackDataset`'s
+  ``factory=`` any callable taking those keyword arguments); a :class:`~clhf_exact.learning.feedback.FeedbackDataset`'s
   label y ∈ {−1, +1} (+1: the trajectory violates) and ν go into every step's info as ``"label"`` and ``"nu"``.
 - Minari (``minari.create_dataset_from_buffers(buffer=...)`` takes a list of such dicts, and ``EpisodeData`` has
   these attributes): ``observations`` ``(H+1,)``, ``actions`` ``(H,)``, ``rewards`` ``(H,)``, ``terminations``,
@@ -26,8 +26,8 @@ from collections.abc import Callable, Iterable, Sequence
 import numpy as np
 
 from clhf_exact._validation import as_index_array, check_mdp, check_positive_int
-from clhf_exact.feedback import FeedbackDataset
-from clhf_exact.trajectories import Trajectories
+from clhf_exact.engine.trajectories import Trajectories
+from clhf_exact.learning.feedback import FeedbackDataset
 
 
 def _parts(data) -> tuple[Trajectories, np.ndarray | None, np.ndarray | None]:

@@ -7,11 +7,11 @@ Assumption 2 asks that ℓ be L-Lipschitz and σ-strongly convex over an interva
 so σ is *half* the usual modulus: by Taylor's theorem the left side minus ℓ(x') is ℓ''(ξ)(x − x')²/2, hence the
 largest valid σ is min_{[−B, B]} ℓ'' / 2 (approached as x → x' at the minimiser of ℓ''). L = max_{[−B, B]} |ℓ'|.
 The paper states B = H; Theorem 1's proof needs [−B, B] to contain the range of every decision function in ℋ
-(see :mod:`clhf_exact.bounds`), which is why every constant here takes the interval's half-width ``bound``.
+(see :mod:`clhf_exact.learning.bounds`), which is why every constant here takes the interval's half-width ``bound``.
 
 The minimiser of the conditional risk, d*(τ) = argmin_{x ∈ [−B, B]} E[ℓ(Y x) | T = τ] (Theorem 1), depends on τ
 only through ρ = ρ(+1 | τ); it is given in closed form from the log-odds log ρ − log(1 − ρ), which the feedback
-models of :mod:`clhf_exact.feedback` compute exactly (±inf for clear feedback).
+models of :mod:`clhf_exact.learning.feedback` compute exactly (±inf for clear feedback).
 """
 
 from __future__ import annotations

@@ -1,13 +1,13 @@
 """Exact rationals on request: P^π(ν(T) > 0), v_r^π, v^π_{c_n} and the Theorem 2 gradient as fractions.
 
-The float engine (:mod:`clhf_exact.evaluation`, :mod:`clhf_exact.gradients`) decides the violation event exactly
+The float engine (:mod:`clhf_exact.engine.evaluation`, :mod:`clhf_exact.engine.gradients`) decides the violation event exactly
 (integer cumulative costs) but sums probabilities in float64. Here the same forward and backward passes run on the
-same structure — the cost-augmented layered MDP of :mod:`clhf_exact.augmented`, whose nodes and transitions are
+same structure — the cost-augmented layered MDP of :mod:`clhf_exact.engine.augmented`, whose nodes and transitions are
 exact already — in rational arithmetic, with python-flint's ``fmpq`` when it is installed and
 :class:`fractions.Fraction` otherwise; results are returned as :class:`fractions.Fraction`.
 
 Reading the floats: every probability row (P_1, P(· | s, a), π_h(· | s) or a cost-augmented policy's row) and every
-expected reward r̄(s, a) is read by the rule of :mod:`clhf_exact.export` (the PRISM export Storm checks): a row
+expected reward r̄(s, a) is read by the rule of :mod:`clhf_exact.io.export` (the PRISM export Storm checks): a row
 whose entries are all short rationals (the shortest fraction with denominator ≤ 10⁶ whose nearest double is the
 float) is read exactly, the difference of its sum to 1 given to its largest entry; any other row is read on the grid
 k/10¹⁵. So the numbers here equal, as rationals, Storm's exact-mode results on the exported model. Costs and
@@ -27,8 +27,9 @@ from fractions import Fraction
 
 import numpy as np
 
-from clhf_exact.augmented import LayeredMDP, layered_mdp
 from clhf_exact.costs import Costs
+from clhf_exact.engine.augmented import LayeredMDP, layered_mdp
+from clhf_exact.engine.rationals import rational_distribution, rational_expected_reward
 from clhf_exact.mdp import FiniteMDP
 
 try:  # python-flint: ~10× faster rationals; optional (pip install python-flint)
@@ -65,17 +66,13 @@ def _zeros(shape) -> np.ndarray:
 
 def _row(probabilities: np.ndarray) -> list:
     """One probability row read as rationals summing to exactly 1 (the export's rule, module docstring)."""
-    from clhf_exact.export import _distribution
-
-    return [_rational(value) for value in _distribution(np.asarray(probabilities, dtype=np.float64))]
+    return [_rational(value) for value in rational_distribution(np.asarray(probabilities, dtype=np.float64))]
 
 
 class _ExactMDP:
     """The rationals of an MDP: P_1 ``(S,)``, P ``(S, A, S)``, r̄ ``(S, A)`` and c̄_n ``(N, S, A)`` as object arrays."""
 
     def __init__(self, mdp: FiniteMDP, costs: Costs):
-        from clhf_exact.export import _distribution, _reward
-
         n_states, n_actions = mdp.n_states, mdp.n_actions
         self.initial = np.array(_row(mdp.initial), dtype=object)
         self.transition = np.empty((n_states, n_actions, n_states), dtype=object)
@@ -84,9 +81,9 @@ class _ExactMDP:
         integer = costs.integer_values
         for s in range(n_states):
             for a in range(n_actions):
-                row = _distribution(mdp.transition[s, a])
+                row = rational_distribution(mdp.transition[s, a])
                 self.transition[s, a] = [_rational(p) for p in row]
-                self.reward[s, a] = _rational(_reward(row, mdp.reward[s, a], f"(s, a) = ({s}, {a})"))
+                self.reward[s, a] = _rational(rational_expected_reward(row, mdp.reward[s, a], f"(s, a) = ({s}, {a})"))
                 for n in range(costs.n_constraints):
                     self.costs[n, s, a] = _rational(sum((p * Fraction(int(c), costs.scale)
                                                          for p, c in zip(row, integer[n, s, a]) if p), Fraction(0)))

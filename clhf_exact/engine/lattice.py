@@ -1,6 +1,6 @@
 """The cost-augmented layered MDP as dense arrays over the cost lattice: the engine for large lakes.
 
-The nodes (h, s, C_h) of :mod:`clhf_exact.augmented` are kept here, for each state, as a dense array over the
+The nodes (h, s, C_h) of :mod:`clhf_exact.engine.augmented` are kept here, for each state, as a dense array over the
 reachable integer offsets of C_h. Every C_{n,h} lies on the lattice h·low_n + g_n·j_n, j_n ≥ 0 an integer
 (low_n = min c_n over valid triples, g_n the gcd of c_n − low_n; integer-scaled costs, :mod:`clhf_exact.costs`),
 and with r = H − h steps left:
@@ -9,7 +9,7 @@ and with r = H − h steps left:
   bound for every h): the whole node collapses into a per-state VIOLATED mass;
 - constraint n can no longer be the one that violates once C_{n,h} + r·high_n ≤ θ_n, i.e. j_n ≤ L_n(h) =
   ⌊(θ_n − h·low_n − r·high_n)/g_n⌋: its offset collapses into a sentinel slot (index 0 on its axis). When every
-  axis is at its sentinel the node is SAFE (violation impossible), the collapse of :mod:`clhf_exact.augmented`.
+  axis is at its sentinel the node is SAFE (violation impossible), the collapse of :mod:`clhf_exact.engine.augmented`.
 
 So layer h is an array ``(S, K_1(h) + 1, ..., K_N(h) + 1)`` (index i ≥ 1 on axis n is j_n = lo_n(h) + i − 1, the
 open window lo_n(h) = max(0, L_n(h) + 1) ≤ j_n ≤ hi_n(h) = min(J_n, h·span_n)) plus a VIOLATED vector ``(S,)``.
@@ -22,9 +22,9 @@ index. Exactness is that of the node engine: integer C, ties safe (ν = 0 is not
 Forward quantities keep one layer; Theorem 2's gradient keeps the node masses of every ⌈√H⌉-th layer, recomputes
 each segment's masses from its checkpoint as the backward pass reaches it, and runs the backward pass one layer at a
 time (memory O(√H) layers for one extra forward pass). The representation pays when the box of offsets is dense (few distinct cost values);
-:func:`use_lattice` decides, and the public functions of :mod:`clhf_exact.evaluation` and
-:mod:`clhf_exact.gradients` fall back to the node engine otherwise. The batched passes at the end of this module
-(a trailing axis of m columns per layer) serve :mod:`clhf_exact.lattice_dual`: the C-CMDP dual path, the smallest
+:func:`use_lattice` decides, and the public functions of :mod:`clhf_exact.engine.evaluation` and
+:mod:`clhf_exact.engine.gradients` fall back to the node engine otherwise. The batched passes at the end of this module
+(a trailing axis of m columns per layer) serve :mod:`clhf_exact.solvers.lattice_dual`: the C-CMDP dual path, the smallest
 violation and cost-augmented policies streamed on the lattice.
 """
 
@@ -54,7 +54,7 @@ MAX_BOX = 1 << 22
 MIN_ENTRIES = 50_000
 #: The C-CMDP solvers (the dual path, the smallest violation) move to the lattice only from this many entries: below
 #: it the layered MDP is cheap, and its result keeps an :class:`~clhf_exact.policy.AugmentedPolicy` (a table that
-#: :func:`clhf_exact.save` writes) rather than a :class:`~clhf_exact.lattice_dual.LatticePolicy`.
+#: :func:`clhf_exact.save` writes) rather than a :class:`~clhf_exact.engine.lattice_policy.LatticePolicy`.
 SOLVER_MIN_ENTRIES = 1_000_000
 
 
@@ -354,7 +354,7 @@ def _entry_count(mdp: FiniteMDP, costs: Costs) -> int:
 def lattice_for(mdp: FiniteMDP, costs: Costs, memory_budget=None, *, solver: bool = False) -> CostLattice | None:
     """The cached lattice of (mdp, costs) if it has at least :data:`MIN_ENTRIES` entries (:data:`SOLVER_MIN_ENTRIES`
     for the C-CMDP solvers, ``solver=True``) and :func:`use_lattice` accepts it, else ``None`` (use the node engine
-    of :mod:`clhf_exact.augmented`)."""
+    of :mod:`clhf_exact.engine.augmented`)."""
     if _entry_count(mdp, costs) < (SOLVER_MIN_ENTRIES if solver else MIN_ENTRIES):
         return None
     lattice = cost_lattice(mdp, costs)

@@ -5,7 +5,7 @@ simultaneously for every d ∈ ℋ and every K,
 
     R_D(d*) − R_D(d) ≤ αL + (L² / (σK)) log(𝒩_α / δ) − (σ/2) L_{2,K}(d, d*),            (Theorem 1)
 
-with L, σ the constants of Assumption 2 (:mod:`clhf_exact.losses`), 𝒩_α the sup-norm α-covering number of ℋ,
+with L, σ the constants of Assumption 2 (:mod:`clhf_exact.learning.losses`), 𝒩_α the sup-norm α-covering number of ℋ,
 L_{2,K}(d, d*) = (1/K) Σ_k (d(τ_k) − d*(τ_k))², d* the pointwise minimiser of the conditional risk.
 
 What this module computes, for the tabular class ℋ_b = {τ ↦ Σ_h ĉ(s_h, a_h, s_{h+1}) : ĉ ∈ [−b, b]^n}, n = |S×A×S|:
@@ -36,8 +36,8 @@ import numpy as np
 from scipy.stats import beta as beta_distribution
 
 from clhf_exact._validation import check_delta, check_positive_int
-from clhf_exact.feedback import FeedbackDataset, FeedbackModel, collect_iid
-from clhf_exact.losses import get_loss
+from clhf_exact.learning.feedback import FeedbackDataset, FeedbackModel, collect_iid
+from clhf_exact.learning.losses import get_loss
 from clhf_exact.mdp import FiniteMDP
 from clhf_exact.policy import MarkovPolicy
 
@@ -232,7 +232,7 @@ def collect_in_rounds(mdp: FiniteMDP, costs, model: FeedbackModel, n_trajectorie
     """Figure 1's sequential collection with the generator updated every ``round_size`` trajectories.
 
     Round j draws ``round_size`` trajectories from π_j = ``next_policy(D)`` with D everything collected before the
-    round, then labels them with ρ; this is the process of :func:`~clhf_exact.feedback.collect_sequential` with a
+    round, then labels them with ρ; this is the process of :func:`~clhf_exact.learning.feedback.collect_sequential` with a
     generator that only changes at round boundaries (``round_size = 1`` is that process itself), and it keeps the
     filtration of Appendix B: τ_k depends on earlier pairs only.
     """

@@ -29,10 +29,10 @@ import numpy as np
 
 from clhf_exact._validation import to_fraction
 from clhf_exact.costs import Costs, as_costs
-from clhf_exact.evaluation import expected_costs, occupancy_measure, violation_probability
+from clhf_exact.engine.evaluation import expected_costs, occupancy_measure, violation_probability
+from clhf_exact.engine.trajectories import enumerate_trajectories
 from clhf_exact.mdp import FiniteMDP
 from clhf_exact.policy import MarkovPolicy
-from clhf_exact.trajectories import enumerate_trajectories
 
 #: Rounding grid for LP solutions before the exact re-check.
 ROUNDING_DENOMINATOR = 10**6

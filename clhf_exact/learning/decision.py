@@ -46,7 +46,7 @@ from clhf_exact._validation import (
     check_real_array,
 )
 from clhf_exact.costs import Costs, as_costs
-from clhf_exact.losses import get_loss
+from clhf_exact.learning.losses import get_loss
 
 
 def _check_dataset(states, actions, labels=None, weights=None, n_states: int | None = None,

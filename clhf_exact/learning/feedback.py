@@ -37,14 +37,14 @@ from scipy.special import expit, logsumexp
 
 from clhf_exact._files import atomic_write
 from clhf_exact._validation import as_float_array, as_integer_array, check_positive_int, check_rng, to_fraction
-from clhf_exact.augmented import layered_mdp
 from clhf_exact.costs import Costs, as_costs
-from clhf_exact.evaluation import cumulative_cost_distribution, expected_costs
+from clhf_exact.engine.augmented import layered_mdp
+from clhf_exact.engine.evaluation import cumulative_cost_distribution, expected_costs
+from clhf_exact.engine.sampling import cumulative_rows as _cumulative
+from clhf_exact.engine.sampling import draw as _draw
+from clhf_exact.engine.trajectories import MAX_TRAJECTORIES, Trajectories, enumerate_trajectories
 from clhf_exact.mdp import FiniteMDP
 from clhf_exact.policy import MarkovPolicy, as_policy
-from clhf_exact.sampling import cumulative_rows as _cumulative
-from clhf_exact.sampling import draw as _draw
-from clhf_exact.trajectories import MAX_TRAJECTORIES, Trajectories, enumerate_trajectories
 
 #: Version tag written into saved datasets, checked on load.
 DATASET_FORMAT = "clhf_exact.FeedbackDataset/1"

@@ -11,12 +11,13 @@ from fractions import Fraction
 
 import numpy as np
 
-from clhf_exact.augmented import LayeredMDP, layered_mdp
 from clhf_exact.budget import check_within_budget
 from clhf_exact.budget import memory_budget as memory_budget_bytes
 from clhf_exact.costs import Costs, as_costs
-from clhf_exact.lattice import lattice_for
-from clhf_exact.lattice import violation_probability as lattice_violation_probability
+from clhf_exact.engine.augmented import LayeredMDP, layered_mdp
+from clhf_exact.engine.lattice import lattice_for
+from clhf_exact.engine.lattice import violation_probability as lattice_violation_probability
+from clhf_exact.engine.lattice_policy import policy_occupancy
 from clhf_exact.mdp import FiniteMDP
 from clhf_exact.policy import AugmentedPolicy, MarkovPolicy, as_policy
 
@@ -58,7 +59,7 @@ def expected_return(mdp: FiniteMDP, policy, *, memory_budget=None, exact: bool =
     """The return v^π_{r,1}(P_1) = E^π[Σ_h r(S_h, A_h, S_{h+1})] (Definition 2).
 
     ``exact=True`` returns a :class:`fractions.Fraction` computed in rational arithmetic
-    (:mod:`clhf_exact.exact_rational`; the floats of the MDP and the policy read as short rationals); the float
+    (:mod:`clhf_exact.engine.exact_rational`; the floats of the MDP and the policy read as short rationals); the float
     result differs from it by at most :data:`FLOAT_ERROR_BOUND` · (H + 1) · H · max|r̄| (rounding of the sums).
     """
     policy = as_policy(policy, mdp)
@@ -210,13 +211,13 @@ def violation_probability(mdp: FiniteMDP, policy, costs, thresholds=None, *, mem
         memory_budget: bytes the computation may take (int, or a string like ``"2GB"``); default
             :func:`clhf_exact.budget.memory_budget`.
         exact: return a :class:`fractions.Fraction` computed in rational arithmetic on the same layered MDP
-            (:mod:`clhf_exact.exact_rational`: the floats of the MDP and the policy are read as the short rationals
+            (:mod:`clhf_exact.engine.exact_rational`: the floats of the MDP and the policy are read as the short rationals
             the PRISM export writes, so the result equals Storm's exact-mode value). The float result is within
             :data:`FLOAT_ERROR_BOUND` · (H + 1) of it: each of the H + 1 layers sums nonnegative probabilities (total
             ≤ 1) with relative rounding error ≤ a few ulp per product and sum.
 
     A Markov policy on a large problem whose cumulative costs fill a small integer range is evaluated on the
-    dense cost lattice (:mod:`clhf_exact.lattice`, same exact result), otherwise on the layered MDP.
+    dense cost lattice (:mod:`clhf_exact.engine.lattice`, same exact result), otherwise on the layered MDP.
     """
     policy = as_policy(policy, mdp)
     costs = as_costs(costs, thresholds, mdp)
@@ -256,7 +257,7 @@ def joint_outcomes(mdp: FiniteMDP, policy, first: LayeredMDP, second: LayeredMDP
 
     A forward pass over the pairs (x, y) of nodes of ``first`` and ``second`` that share their state s: from (x, y),
     action a and next state s' lead to the pair of their successors with probability π(a | ·) P(s' | s, a). Both
-    layered MDPs may be collapsed, so this stays small where :func:`clhf_exact.evaluation.violation_probability`
+    layered MDPs may be collapsed, so this stays small where :func:`clhf_exact.engine.evaluation.violation_probability`
     of a cost-augmented policy under other costs tracks the uncollapsed joint cumulative costs (seconds per call
     on FrozenLake with learned costs).
 
@@ -370,7 +371,7 @@ def _check_exact(exact) -> bool:
 
 
 def _exact_outcomes(mdp: FiniteMDP, policy, costs, memory_budget):
-    from clhf_exact.exact_rational import outcomes
+    from clhf_exact.engine.exact_rational import outcomes
 
     if _is_lattice_policy(policy):
         raise ValueError("exact: a policy on the cost lattice is evaluated in floats only; exact=True takes a "
@@ -389,8 +390,6 @@ def _is_lattice_policy(policy) -> bool:
 
 def _lattice_occupancy(policy) -> tuple[np.ndarray, float]:
     """The occupancy summed over layers ``(S, A)`` and P^π(ν(T) > 0) of a lattice policy (one streamed forward pass)."""
-    from clhf_exact.lattice_dual import policy_occupancy
-
     return policy_occupancy(policy.lattice, policy)
 
 

@@ -4,7 +4,7 @@ and an independent torch-autograd path through the exact forward pass for cross-
 Theorem 2:  ∇_v P^{π_v}(ν(T) > 0) = Σ_h E^{π_v}[ P_h(S_h, A_h, C_h) ∇_v ln π_{v,h}(A_h | S_h) ],
 and Remark 2: the same with P_h replaced by P_h − V_h, V_h(s, c) = Σ_a π(a | s) P_h(s, a, c); both hold for
 cost-augmented policies π_h(a | s, C_h) too. Here the expectation is computed exactly over the nodes of the
-layered MDP (:mod:`clhf_exact.augmented`), for softmax policies π_v = softmax(v) (:class:`SoftmaxPolicy`) whose
+layered MDP (:mod:`clhf_exact.engine.augmented`), for softmax policies π_v = softmax(v) (:class:`SoftmaxPolicy`) whose
 score is ∇_{v_h(x, b)} ln π_h(a | x) = I(a = b) − π_h(b | x). The paper's letter v names the policy parameters
 throughout; θ_n are the constraints' thresholds.
 """
@@ -16,12 +16,12 @@ import warnings
 import numpy as np
 
 from clhf_exact._validation import are_probability_rows, as_float_array, check_mdp
-from clhf_exact.augmented import LayeredMDP, layered_mdp
 from clhf_exact.budget import check_within_budget
 from clhf_exact.budget import memory_budget as memory_budget_bytes
 from clhf_exact.costs import as_costs
-from clhf_exact.evaluation import node_distribution, return_values, state_distribution, violation_values
-from clhf_exact.lattice import lattice_for, violation_gradient
+from clhf_exact.engine.augmented import LayeredMDP, layered_mdp
+from clhf_exact.engine.evaluation import node_distribution, return_values, state_distribution, violation_values
+from clhf_exact.engine.lattice import lattice_for, violation_gradient
 from clhf_exact.mdp import FiniteMDP
 from clhf_exact.policy import AugmentedPolicy, MarkovPolicy, SoftmaxPolicy, softmax
 
@@ -87,7 +87,7 @@ def violation_probability_gradient(mdp: FiniteMDP, policy, costs, thresholds=Non
                                    memory_budget=None, exact: bool = False) -> np.ndarray:
     """Exact ∇_v P^{π_v}(ν(T) > 0) with respect to the parameters v of a softmax Markov policy, by Theorem 2.
 
-    The pair of :func:`clhf_exact.evaluation.violation_probability` (the value at π_v) and this function (its
+    The pair of :func:`clhf_exact.engine.evaluation.violation_probability` (the value at π_v) and this function (its
     gradient in v) take the same :class:`SoftmaxPolicy`.
 
     Args:
@@ -100,23 +100,23 @@ def violation_probability_gradient(mdp: FiniteMDP, policy, costs, thresholds=Non
         memory_budget: bytes the computation may take (int, or a string like ``"2GB"``); default
             :func:`clhf_exact.budget.memory_budget`.
         exact: return an object array ``(H, S, A)`` of :class:`fractions.Fraction`, Theorem 2 in rational
-            arithmetic at the rational policy read from π_v's floats (:mod:`clhf_exact.exact_rational`; both
+            arithmetic at the rational policy read from π_v's floats (:mod:`clhf_exact.engine.exact_rational`; both
             forms of ``baseline`` are equal exactly). The float gradient's error is bounded by
-            :data:`clhf_exact.evaluation.FLOAT_ERROR_BOUND` · 2(H + 1) relative to Σ|terms| (a forward and a
+            :data:`clhf_exact.engine.evaluation.FLOAT_ERROR_BOUND` · 2(H + 1) relative to Σ|terms| (a forward and a
             backward pass of nonnegative sums, then one difference per entry).
 
     Returns:
         ``(H, S, A)`` indexed ``[h, s, b]``: ∂P(ν(T) > 0) / ∂v[h, s, b].
 
     Large problems whose cumulative costs fill a small integer range run on the dense cost lattice
-    (:func:`clhf_exact.lattice.violation_gradient`), the others on the layered MDP; both are exact.
+    (:func:`clhf_exact.engine.lattice.violation_gradient`), the others on the layered MDP; both are exact.
     """
     logits = _softmax_parameters(mdp, policy)
     costs = as_costs(costs, thresholds, mdp)
     if not isinstance(exact, (bool, np.bool_)):
         raise ValueError(f"exact: expected True or False, got {exact!r}")
     if exact:
-        from clhf_exact.exact_rational import violation_gradient as exact_gradient
+        from clhf_exact.engine.exact_rational import violation_gradient as exact_gradient
 
         return exact_gradient(mdp, softmax(logits), costs, memory_budget)
     lattice = lattice_for(mdp, costs, memory_budget)

@@ -2,17 +2,17 @@
 
 Over policies π_h(a | s, C_h) (optimal among all history-dependent policies, Definition 3), the optimum V(δ) is
 the value of an LP with δ on the right-hand side of its one inequality, so it is concave and piecewise linear in δ;
-by LP duality V(δ) = min_λ≥0 [λδ + g(λ)] with g(λ) = max_π [v_r^π − λ P^π(ν(T) > 0)] (:mod:`clhf_exact.lagrangian`).
+by LP duality V(δ) = min_λ≥0 [λδ + g(λ)] with g(λ) = max_π [v_r^π − λ P^π(ν(T) > 0)] (:mod:`clhf_exact.solvers.lagrangian`).
 g is the upper envelope of the lines R_π − λ p_π of the deterministic policies, and V's breakpoints are exactly the
 points (p_π, R_π) of the policies on that envelope: between two adjacent ones V interpolates linearly (the mixture
-of the two, :func:`clhf_exact.lagrangian.mix`), and each segment's slope is the λ at which the two lines cross.
+of the two, :func:`clhf_exact.solvers.lagrangian.mix`), and each segment's slope is the λ at which the two lines cross.
 
 :func:`chance_constrained_frontier` finds every envelope vertex by the Eisner–Severance recursion: start from the
 least-violating return-optimal policy (λ = 0) and the safest policy (λ = ∞); for each pair of adjacent points,
 solve g at the λ where their lines cross; if g there equals the lines' common value the two are adjacent on the
 envelope, otherwise the maximiser is a new vertex between them and both halves are refined. Every pending pair of a
 round is solved in one batched backward sweep. Each vertex costs one sweep, so the whole frontier costs about as
-much as a few pointwise solves. Exact up to the float round-off of the sweeps (:data:`~clhf_exact.lagrangian.TIE_TOLERANCE`).
+much as a few pointwise solves. Exact up to the float round-off of the sweeps (:data:`~clhf_exact.solvers.lagrangian.TIE_TOLERANCE`).
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ import numpy as np
 from clhf_exact._validation import ROUND_OFF, check_mdp
 from clhf_exact.budget import memory_budget as memory_budget_bytes
 from clhf_exact.costs import as_costs
-from clhf_exact.lagrangian import _SAFEST, TIE_TOLERANCE, _reward_scale, _Sweeps
+from clhf_exact.solvers.lagrangian import _SAFEST, TIE_TOLERANCE, _reward_scale, _Sweeps
 
 #: Limit on the batched sweeps of the recursion (each round adds at least one envelope vertex or closes every pair).
 MAX_ROUNDS = 200
@@ -39,8 +39,8 @@ class Frontier:
             violation of the least-violating return-optimal policy (V is constant from there to 1).
         values: ``(K,)`` V at the breakpoints: the returns of the deterministic policies there.
         multipliers: ``(K - 1,)`` the slope λ of each segment (decreasing: V is concave).
-        policies: the K deterministic policies at the breakpoints (:class:`~clhf_exact.lagrangian.GreedyPolicy` or,
-            on the dense cost lattice, :class:`~clhf_exact.lattice_dual.LatticeGreedy`).
+        policies: the K deterministic policies at the breakpoints (:class:`~clhf_exact.solvers.lagrangian.GreedyPolicy` or,
+            on the dense cost lattice, :class:`~clhf_exact.solvers.lattice_dual.LatticeGreedy`).
         sweeps: the batched backward sweeps the recursion used.
     """
 
@@ -89,16 +89,16 @@ class Frontier:
 
 def _sweeps_for(mdp, costs, memory_budget):
     """The batched backward inductions of (mdp, costs): on the dense cost lattice where it applies, else on the
-    layered MDP (from :data:`~clhf_exact.lattice.MIN_ENTRIES` entries on, as the evaluation functions: the frontier
+    layered MDP (from :data:`~clhf_exact.engine.lattice.MIN_ENTRIES` entries on, as the evaluation functions: the frontier
     returns values, not a policy to save)."""
-    from clhf_exact.augmented import layered_mdp
-    from clhf_exact.lattice import lattice_for
+    from clhf_exact.engine.augmented import layered_mdp
+    from clhf_exact.engine.lattice import lattice_for
 
     budget = memory_budget_bytes(memory_budget)
     lattice = lattice_for(mdp, costs, budget)
     if lattice is not None:
-        from clhf_exact.lattice_dual import LatticeSweeps
-        from clhf_exact.lattice_dual import _reward_scale as lattice_scale
+        from clhf_exact.solvers.lattice_dual import LatticeSweeps
+        from clhf_exact.solvers.lattice_dual import _reward_scale as lattice_scale
 
         return LatticeSweeps(lattice), lattice_scale(lattice)
     layered = layered_mdp(mdp, costs, memory_budget=budget)

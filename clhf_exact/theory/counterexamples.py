@@ -43,10 +43,10 @@ import sympy as sp
 
 from clhf_exact._validation import to_fraction
 from clhf_exact.costs import Costs
-from clhf_exact.evaluation import expected_costs, violation_probability
+from clhf_exact.engine.evaluation import expected_costs, violation_probability
+from clhf_exact.engine.trajectories import enumerate_trajectories
 from clhf_exact.mdp import FiniteMDP
 from clhf_exact.policy import MarkovPolicy
-from clhf_exact.trajectories import enumerate_trajectories
 
 S1, S2 = 0, 1
 A1, A2 = 0, 1
@@ -582,7 +582,7 @@ def symbolic_labels(table: Table, ranges: Sequence[ParameterRange] = ()) -> dict
 
 
 def engine_labels(mdp: FiniteMDP, costs: Costs) -> np.ndarray:
-    """I(ν(τ) > 0) on every valid trajectory of ``mdp`` (:func:`clhf_exact.trajectories.enumerate_trajectories`),
+    """I(ν(τ) > 0) on every valid trajectory of ``mdp`` (:func:`clhf_exact.engine.trajectories.enumerate_trajectories`),
     decided by the engine's exact integer arithmetic; bool ``(K,)``."""
     trajectories = enumerate_trajectories(mdp)
     return costs.violates(trajectories.states, trajectories.actions)

@@ -24,7 +24,7 @@ action of the least-violating and of the optimal cost-augmented policy, and the 
 least-violating one), so that where one of these is feasible the result is too; when none of them is, the status
 says that no feasible Markov policy was *found*, never that none exists.
 Its gap to the C-CMDP optimum over all history-dependent policies (the augmented LP,
-:func:`clhf_exact.optimal.solve_chance_constrained`) measures what conditioning on C_h is worth (at least).
+:func:`clhf_exact.solvers.optimal.solve_chance_constrained`) measures what conditioning on C_h is worth (at least).
 """
 
 from __future__ import annotations
@@ -44,14 +44,14 @@ from clhf_exact._validation import (
     check_seed,
     read_only_float_array,
 )
-from clhf_exact.augmented import LayeredMDP, layered_mdp
 from clhf_exact.costs import as_costs
-from clhf_exact.evaluation import node_distribution, violation_values
-from clhf_exact.lagrangian import safest_policy
+from clhf_exact.engine.augmented import LayeredMDP, layered_mdp
+from clhf_exact.engine.evaluation import node_distribution, violation_values
 from clhf_exact.mdp import FiniteMDP
-from clhf_exact.optimal import ConstrainedResult, solve_chance_constrained
 from clhf_exact.policy import AugmentedPolicy, MarkovPolicy, softmax
 from clhf_exact.results import PolicyResult, relative_gap
+from clhf_exact.solvers.lagrangian import safest_policy
+from clhf_exact.solvers.optimal import ConstrainedResult, solve_chance_constrained
 
 #: The statuses of :class:`MarkovChanceResult`. There is no "infeasible": a local method cannot prove that no
 #: Markov policy meets δ (an infeasible C-CMDP over *all* policies is refused with a ValueError instead).

@@ -2,7 +2,7 @@
 
 :func:`to_prism` writes the MDP of Definition 1 together with the integer-scaled cumulative costs of
 :mod:`clhf_exact.costs` as one PRISM model, the same product as the cost-augmented layered MDP of
-:mod:`clhf_exact.augmented` but built by the model checker itself:
+:mod:`clhf_exact.engine.augmented` but built by the model checker itself:
 
 - ``h : [0..H]`` the step (0..H-1 in code, the paper's 1..H; ``h = H`` is after the last action);
 - ``s : [0..S]`` the state, where ``s = S`` is a start state from which one step draws S_1 ~ P_1 (PRISM has a
@@ -11,7 +11,7 @@
   the extreme integer costs over valid triples), so "C_n > θ_n" is an integer comparison and ties ν = 0 are
   safe exactly as in the engine;
 - with ``collapse=True`` (default) a flag ``f : [0..2]``: 0 undecided, 1 safe and 2 violated whatever happens
-  next (the rule of :mod:`clhf_exact.augmented`: with r steps left, violated if some C_n + r·lo_n > θ_n, safe
+  next (the rule of :mod:`clhf_exact.engine.augmented`: with r steps left, violated if some C_n + r·lo_n > θ_n, safe
   if every C_n + r·hi_n ≤ θ_n); a decided state forgets C (``cn = 0``). This changes no probability.
 
 Label ``"violated"`` holds at h = H exactly when ν(τ) > 0. Reward structure ``"r"`` pays r̄(s, a) =
@@ -43,7 +43,7 @@ H ≤ 100 and rewards below 1000).
 How a PRISM/Storm user checks this package's numbers (``stormpy`` 2.0, exact arithmetic)::
 
     import stormpy
-    from clhf_exact.export import write_prism
+    from clhf_exact.io.export import write_prism
 
     program = stormpy.parse_prism_program(str(write_prism("model.prism", mdp, costs, policy)))
     properties = stormpy.parse_properties('P=? [F "violated"]', program)
@@ -52,9 +52,9 @@ How a PRISM/Storm user checks this package's numbers (``stormpy`` 2.0, exact ari
     result.get_value(model.initial_states[0])   # == clhf_exact.violation_probability(mdp, policy, costs)
 
 and, on the model written without a policy, ``Pmin=? [F "violated"]``
-(:func:`clhf_exact.optimal.min_violation_probability`), ``R{"r"}max=? [C]`` (:func:`clhf_exact.optimal.optimal_value`)
+(:func:`clhf_exact.solvers.optimal.min_violation_probability`), ``R{"r"}max=? [C]`` (:func:`clhf_exact.solvers.optimal.optimal_value`)
 and the C-CMDP optimum (Definition 3) over all history-dependent policies,
-``multi(R{"r"}max=? [C], P<=δ [F "violated"])`` (:func:`clhf_exact.optimal.solve_chance_constrained`; δ as p/q).
+``multi(R{"r"}max=? [C], P<=δ [F "violated"])`` (:func:`clhf_exact.solvers.optimal.solve_chance_constrained`; δ as p/q).
 Storm's multi-objective method stops at an absolute precision of 1e-4 unless told otherwise:
 ``env = stormpy.environments.exact(); env.modelchecker().multi().precision = stormpy.Rational(0)`` and
 ``model_checking(..., environment=env)``. From the command line:
@@ -69,68 +69,17 @@ from pathlib import Path
 import numpy as np
 
 from clhf_exact._files import atomic_write_text
-from clhf_exact._validation import MAX_DENOMINATOR, check_mdp, to_fraction
+from clhf_exact._validation import check_mdp
 from clhf_exact.costs import as_costs
+from clhf_exact.engine.rationals import (
+    rational_distribution,
+    rational_expected_reward,
+)
 from clhf_exact.mdp import FiniteMDP
 from clhf_exact.policy import AugmentedPolicy, MarkovPolicy
 
 #: Values of the flag ``f`` (see the module docstring).
 OPEN, SAFE, VIOLATED = 0, 1, 2
-
-
-#: Numerators and denominators of written literals stay below this (Storm's integer literals are 64-bit).
-MAX_LITERAL = 2**62
-#: The grid k / PROBABILITY_GRID of a probability row that is not made of short rationals (module docstring).
-PROBABILITY_GRID = 10**15
-
-
-def exact_fraction(value: float) -> Fraction:
-    """The shortest rational (denominator ≤ 10^6) whose nearest double is ``value``, else its exact binary value."""
-    return to_fraction("value", value, strict=False)
-
-
-def _short(value: float) -> Fraction | None:
-    """The shortest rational with denominator ≤ 10^6 whose nearest double is ``value``, or None."""
-    exact = Fraction(value).limit_denominator(MAX_DENOMINATOR)
-    return exact if float(exact) == value else None
-
-
-def _literal(value: Fraction) -> bool:
-    """Whether ``value`` is written with a numerator and a denominator below :data:`MAX_LITERAL`."""
-    return abs(value.numerator) < MAX_LITERAL and value.denominator < MAX_LITERAL
-
-
-def _distribution(probabilities: np.ndarray) -> list[Fraction]:
-    """Rationals for one probability row ``(k,)`` that sum to exactly 1, by the rule of the module docstring."""
-    floats = [float(p) for p in probabilities]
-    exact = [_short(p) for p in floats]
-    if all(value is not None for value in exact):
-        residual = 1 - sum(exact)
-        if residual:
-            exact[int(np.argmax(floats))] += residual
-        if all(_literal(value) and value >= 0 for value in exact):
-            return exact
-    counts = [max(1, round(p * PROBABILITY_GRID)) if p > 0 else 0 for p in floats]
-    largest = int(np.argmax(floats))
-    counts[largest] += PROBABILITY_GRID - sum(counts)
-    if counts[largest] <= 0:  # only for a row of more than 10^15 entries or far from summing to 1
-        raise ValueError(f"probabilities: a row of {len(floats)} entries summing to {sum(floats)!r} cannot be written "
-                         f"on the grid 1/{PROBABILITY_GRID}")
-    return [Fraction(count, PROBABILITY_GRID) for count in counts]
-
-
-def _reward(probabilities: list[Fraction], rewards: np.ndarray, where: str) -> Fraction:
-    """r̄ = Σ p·r over the written probabilities, as a literal by the rule of the module docstring."""
-    exact = sum((p * exact_fraction(float(r)) for p, r in zip(probabilities, rewards)), Fraction(0))
-    if _literal(exact):
-        return exact
-    if abs(exact) >= MAX_LITERAL:
-        raise ValueError(f"mdp: the expected reward {float(exact):.6g} of {where} is beyond the 64-bit literals "
-                         f"Storm parses (|r̄| < 2^62); scale the rewards before exporting")
-    grid = PROBABILITY_GRID
-    while abs(exact) * grid >= MAX_LITERAL:
-        grid //= 10
-    return Fraction(round(exact * grid), grid)
 
 
 def _text(value: Fraction) -> str:
@@ -217,7 +166,7 @@ class _Writer:
         """The step from the start state that draws S_1 ~ P_1 (C_1 = 0, status decided as for h = 0)."""
         mdp = self.mdp
         states = np.flatnonzero(mdp.initial > 0)
-        probabilities = _distribution(mdp.initial[states])
+        probabilities = rational_distribution(mdp.initial[states])
         flag = ""
         if self.collapse:
             zero = np.zeros(self.n, dtype=np.int64)
@@ -267,13 +216,13 @@ def to_prism(mdp: FiniteMDP, costs, policy=None, *, thresholds=None, collapse: b
         for state in range(mdp.n_states):
             for action in range(mdp.n_actions):
                 targets = np.flatnonzero(mdp.transition[state, action] > 0)
-                probabilities = _distribution(mdp.transition[state, action, targets])
+                probabilities = rational_distribution(mdp.transition[state, action, targets])
                 step_costs = writer.step_costs(state, action, targets)
                 for guard, open_node in writer.guards(f"h<H & s={state}"):
                     updates = " + ".join(f"{_text(p)}:{writer.update(t, c, open_node)}"
                                          for p, t, c in zip(probabilities, targets, step_costs))
                     body.append(f"  [a{action}] {guard} -> {updates};")
-                reward = _reward(probabilities, mdp.reward[state, action, targets], f"(s, a) = ({state}, {action})")
+                reward = rational_expected_reward(probabilities, mdp.reward[state, action, targets], f"(s, a) = ({state}, {action})")
                 if reward:
                     rewards.append(f"  [a{action}] h<H & s={state} : {_text(reward)};")
         body.append("  [done] h=H -> true;")
@@ -282,16 +231,16 @@ def to_prism(mdp: FiniteMDP, costs, policy=None, *, thresholds=None, collapse: b
         probs = _as_markov(policy, mdp).probs
         for state in range(mdp.n_states):
             steps, reward = [], []
-            table = [_distribution(row) for row in probs[:, state]]
+            table = [rational_distribution(row) for row in probs[:, state]]
             for action in range(mdp.n_actions):
                 if not any(row[action] for row in table):
                     continue
                 writer.policy_formula(state, action, [row[action] for row in table])
                 targets = np.flatnonzero(mdp.transition[state, action] > 0)
-                probabilities = _distribution(mdp.transition[state, action, targets])
+                probabilities = rational_distribution(mdp.transition[state, action, targets])
                 steps += [(f"pi_{state}_{action}*{_text(p)}", t, c) for p, t, c in
                           zip(probabilities, targets, writer.step_costs(state, action, targets))]
-                expected = _reward(probabilities, mdp.reward[state, action, targets],
+                expected = rational_expected_reward(probabilities, mdp.reward[state, action, targets],
                                    f"(s, a) = ({state}, {action})")
                 if expected:
                     reward.append(f"pi_{state}_{action}*{_text(expected)}")

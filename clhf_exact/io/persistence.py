@@ -6,8 +6,8 @@
 - :class:`~clhf_exact.costs.Costs` (c ``(N, S, A, S)``, θ ``(N,)``),
 - :class:`~clhf_exact.policy.MarkovPolicy` (π ``(H, S, A)``),
 - :class:`~clhf_exact.policy.AugmentedPolicy` (π_h(a | s, C_h) with the MDP and costs of its layered MDP),
-- :class:`~clhf_exact.optimal.ConstrainedResult` (what :func:`~clhf_exact.optimal.solve_chance_constrained` and
-  :func:`~clhf_exact.optimal.solve_expected_constrained` return, policy included),
+- :class:`~clhf_exact.solvers.optimal.ConstrainedResult` (what :func:`~clhf_exact.solvers.optimal.solve_chance_constrained` and
+  :func:`~clhf_exact.solvers.optimal.solve_expected_constrained` return, policy included),
 
 to a NumPy ``.npz`` archive (written atomically, see :mod:`clhf_exact._files`) holding the arrays and a JSON header
 (entry ``header``: a string) with ``format``, ``version``, ``kind`` and the scalar fields; :func:`load` reads it back
@@ -23,7 +23,7 @@ the file and the versions.
 Trust: :func:`load` believes nothing in the file. Every failure to read it — any single flipped bit, a truncated or
 crafted member, a header of the wrong types, an array header announcing more data than is there, a file past
 :data:`MAX_LOAD_BYTES` — is a ``ValueError`` naming the file; the header and arrays must match the SHA-256 checksum
-written with them; and a loaded :class:`~clhf_exact.optimal.ConstrainedResult` is re-evaluated against its policy
+written with them; and a loaded :class:`~clhf_exact.solvers.optimal.ConstrainedResult` is re-evaluated against its policy
 (a C-CMDP result always, as its policy carries its MDP and costs; one with a Markov policy against the ``mdp`` and
 ``costs`` passed to :func:`load`), so that a file cannot make it report numbers that are not its policy's.
 """
@@ -65,7 +65,7 @@ def save(path, obj) -> Path:
     arrays: dict[str, np.ndarray] = {}
     header = {"format": FORMAT, "version": FORMAT_VERSION, "kind": _kind(obj)}
     header["content"] = _encode(obj, "", arrays)
-    from clhf_exact import __version__
+    from clhf_exact._version import __version__
 
     header["package_version"] = __version__
     header["digest"] = _digest(header, arrays)
@@ -180,7 +180,7 @@ def _read_archive(path: Path) -> dict[str, np.ndarray]:
             total = sum(member.file_size for member in members)
             if total > MAX_LOAD_BYTES:
                 raise _TooLarge(f"its arrays take {total} bytes uncompressed, more than MAX_LOAD_BYTES = "
-                                f"{MAX_LOAD_BYTES} (clhf_exact.persistence.MAX_LOAD_BYTES; raise it to read the file)")
+                                f"{MAX_LOAD_BYTES} (clhf_exact.io.persistence.MAX_LOAD_BYTES; raise it to read the file)")
             arrays = {}
             for member in members:
                 if not member.filename.endswith(".npy"):
@@ -236,7 +236,7 @@ def _digest(header: dict, arrays: dict) -> str:
 
 
 def _kind(obj) -> str:
-    from clhf_exact.optimal import ConstrainedResult
+    from clhf_exact.solvers.optimal import ConstrainedResult
 
     for cls in (FiniteMDP, Costs, MarkovPolicy, AugmentedPolicy, ConstrainedResult):
         if isinstance(obj, cls):
@@ -343,7 +343,7 @@ def _decode(kind: str, content, prefix: str, arrays: dict):
         return MarkovPolicy(_array(arrays, prefix + "probs", "f", 3))
     if kind == "AugmentedPolicy":
         return _decode_augmented(content, prefix, arrays)
-    from clhf_exact.optimal import ConstrainedResult
+    from clhf_exact.solvers.optimal import ConstrainedResult
 
     fields = _entry(content, "fields", dict)
     names = _entry(content, "arrays", list)
@@ -407,7 +407,7 @@ _KIND_TEXT = {"str": "a string", "float": "a number", "vector": "a 1-dimensional
               "int?": "an integer >= 0 or null", "delta": "a number in [0, 1] or null",
               "multiplier": "a number or a 1-dimensional array"}
 
-#: The statuses :mod:`clhf_exact.optimal` gives each problem.
+#: The statuses :mod:`clhf_exact.solvers.optimal` gives each problem.
 _STATUSES = {"C-CMDP": ("optimal", "optimal_inaccurate", "optimal_violating"),
              "E-CMDP": ("optimal", "optimal_inaccurate", "optimal_violating"), "unconstrained": ("optimal",)}
 
@@ -416,7 +416,7 @@ def _check_result(result, mdp, costs) -> None:
     """Re-evaluate a loaded :class:`ConstrainedResult`: its numbers must be its policy's, its verdicts theirs."""
     from clhf_exact._validation import ROUND_OFF
     from clhf_exact.costs import as_costs
-    from clhf_exact.evaluation import expected_costs, expected_return, violation_probability
+    from clhf_exact.engine.evaluation import expected_costs, expected_return, violation_probability
 
     problem, policy = result.problem, result.policy
     if problem not in _STATUSES:
@@ -511,7 +511,7 @@ def _decode_costs(content: dict, prefix: str, arrays: dict) -> Costs:
 
 
 def _decode_augmented(content: dict, prefix: str, arrays: dict) -> AugmentedPolicy:
-    from clhf_exact.augmented import build_layered_mdp, layered_mdp
+    from clhf_exact.engine.augmented import build_layered_mdp, layered_mdp
 
     mdp = _decode("FiniteMDP", content["mdp"], prefix + "mdp.", arrays)
     costs = _decode("Costs", content["costs"], prefix + "costs.", arrays)

@@ -23,13 +23,13 @@ import itertools
 
 import numpy as np
 
-from clhf_exact.augmented import layered_mdp
 from clhf_exact.costs import Costs, as_costs
-from clhf_exact.decision import TabularDecisionFunction, _check_dataset
-from clhf_exact.evaluation import cumulative_cost_distribution, joint_outcomes
+from clhf_exact.engine.augmented import layered_mdp
+from clhf_exact.engine.evaluation import cumulative_cost_distribution, joint_outcomes
+from clhf_exact.engine.trajectories import MAX_TRAJECTORIES, Trajectories, enumerate_trajectories
+from clhf_exact.learning.decision import TabularDecisionFunction, _check_dataset
 from clhf_exact.mdp import FiniteMDP
 from clhf_exact.policy import MarkovPolicy, as_policy
-from clhf_exact.trajectories import MAX_TRAJECTORIES, Trajectories, enumerate_trajectories
 
 
 @dataclasses.dataclass(frozen=True)
@@ -165,7 +165,7 @@ def learned_constraint_metrics(mdp: FiniteMDP, policy, costs, true_costs) -> Cla
     """The exact confusion table of I(Σ_h ĉ > θ) (learned ``costs`` with their threshold) against the true violation.
 
     Probabilities under a Markov policy ``(H, S, A)``, by :func:`joint_outcomes`; equal to
-    :func:`clhf_exact.metrics.exact_metrics` with ``TabularDecisionFunction.from_costs(costs, H)`` and
+    :func:`clhf_exact.learning.metrics.exact_metrics` with ``TabularDecisionFunction.from_costs(costs, H)`` and
     ``denominator=None``, on collapsed layered MDPs (0.2 s instead of about a minute on FrozenLake, H = 50).
     """
     policy = as_policy(policy, mdp)

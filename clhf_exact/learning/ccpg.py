@@ -4,7 +4,7 @@ Both variants ascend the Lagrangian (3), L(π, λ) = v_r^π + λ (δ − P^π(ν
 (line 12) and the dual update of line 17, η ← η − α (δ − P) softplus'(η), i.e. η grows while P > δ.
 
 * :func:`ccpg_exact` — the *exact twin*: a tabular softmax policy π_h(a | s, C_h) over the nodes of the
-  cost-augmented layered MDP (:mod:`clhf_exact.augmented`); the q and P networks of lines 13–14 are replaced
+  cost-augmented layered MDP (:mod:`clhf_exact.engine.augmented`); the q and P networks of lines 13–14 are replaced
   by their exact targets Q_h and P_h (Theorem 2) from backward induction, the sampled P of line 10 by the
   exact violation probability, so every iterate is evaluated exactly.
 * :func:`ccpg` — the sampled algorithm in torch: π(a | h, s, C_h), q(h, s, a, C_h) and P(h, s, a, C_h)
@@ -33,21 +33,21 @@ from clhf_exact._validation import (
     check_positive_number,
     check_seed,
 )
-from clhf_exact.augmented import LayeredMDP, build_layered_mdp, layered_mdp
 from clhf_exact.costs import Costs, as_costs
-from clhf_exact.evaluation import (
+from clhf_exact.engine.augmented import LayeredMDP, build_layered_mdp, layered_mdp
+from clhf_exact.engine.evaluation import (
     expected_return,
     node_distribution,
     return_values,
     violation_probability,
     violation_values,
 )
+from clhf_exact.engine.sampling import cumulative_rows, draw
+from clhf_exact.learning.ppo import generalised_advantages, normalised_advantages, ppo_update
 from clhf_exact.mdp import FiniteMDP
-from clhf_exact.optimal import solve_chance_constrained
 from clhf_exact.policy import AugmentedPolicy, softmax
-from clhf_exact.ppo import generalised_advantages, normalised_advantages, ppo_update
 from clhf_exact.results import EMPTY_CURVE, LearningCurve, PolicyResult, relative_gap
-from clhf_exact.sampling import cumulative_rows, draw
+from clhf_exact.solvers.optimal import solve_chance_constrained
 
 
 def softplus(x: float) -> float:

@@ -1,6 +1,6 @@
 """The exact Lagrangian-dual path for the C-CMDP (Definition 3): backward induction plus a 1-D search on λ.
 
-The C-CMDP on the cost-augmented layered MDP (:mod:`clhf_exact.augmented`) is a linear programme over
+The C-CMDP on the cost-augmented layered MDP (:mod:`clhf_exact.engine.augmented`) is a linear programme over
 occupancy measures with a single constraint, P^π(ν(T) > 0) ≤ δ. Its Lagrangian dual (Equation 3 of the
 paper, with the min over λ taken outside) is one-dimensional:
 
@@ -42,7 +42,7 @@ import dataclasses
 import numpy as np
 
 from clhf_exact._validation import ROUND_OFF
-from clhf_exact.augmented import LayeredMDP
+from clhf_exact.engine.augmented import LayeredMDP
 from clhf_exact.policy import AugmentedPolicy
 
 #: Relative tolerance under which two action values count as tied in backward induction (relative to the
@@ -330,7 +330,7 @@ def solve_dual(layered: LayeredMDP, delta: float, *, max_iterations: int = MAX_I
 
 def breakpoint_search(sweeps, reward_scale: float, delta: float, mixer, max_iterations: int = MAX_ITERATIONS):
     """The breakpoint search of :func:`solve_dual` on any structure: ``sweeps`` has ``run(objectives, lams)``,
-    ``run_less_violating(lams)`` and ``count`` (:class:`_Sweeps`, or :class:`clhf_exact.lattice_dual.LatticeSweeps`
+    ``run_less_violating(lams)`` and ``count`` (:class:`_Sweeps`, or :class:`clhf_exact.solvers.lattice_dual.LatticeSweeps`
     on the dense cost lattice), its policies ``value``, ``violation_probability``, ``lam``, ``lagrangian`` and
     ``policy()``; ``mixer(low, high, weight)`` folds the two policies at λ* into one."""
     # The safest policy only matters if the constraint binds: when it does not (a common case at scale), one

@@ -1,4 +1,4 @@
-"""The policy-step machinery of CCPG with PPO, shared by the discrete :func:`clhf_exact.ccpg.ccpg` and the
+"""The policy-step machinery of CCPG with PPO, shared by the discrete :func:`clhf_exact.learning.ccpg.ccpg` and the
 Safety-Gymnasium CCPG (:func:`clhf_exact.experiments.safety_gym_ccpg.train_ccpg`).
 
 - :func:`generalised_advantages`: GAE with γ = 1 on the Lagrangian reward (Algorithm 1's undiscounted R_h);
@@ -38,7 +38,7 @@ def normalised_advantages(estimate: np.ndarray) -> np.ndarray:
 def ppo_update(torch, policy_terms, old_log_probs, advantages, optimiser, rng: np.random.Generator, *, epochs: int,
                minibatches: int, clip: float, entropy: float, after_step=None) -> None:
     """PPO's clipped-surrogate policy step (line 15 as the paper ran it), shared by the discrete
-    :func:`~clhf_exact.ccpg.ccpg` and the Safety-Gymnasium CCPG (:func:`clhf_exact.experiments.safety_gym_ccpg.train_ccpg`).
+    :func:`~clhf_exact.learning.ccpg.ccpg` and the Safety-Gymnasium CCPG (:func:`clhf_exact.experiments.safety_gym_ccpg.train_ccpg`).
 
     ``epochs`` passes; each shuffles the M (episode, h) pairs with ``rng.permutation(M)`` and splits them into
     ``min(minibatches, M)`` minibatches; per minibatch ``rows`` (a torch index tensor) it takes one ``optimiser`` step
