@@ -85,8 +85,9 @@ def _support_tables(transition: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return order, cdf
 
 
-def monte_carlo_violation(mdp: FiniteMDP, policy: MarkovPolicy, costs: Costs, n_episodes: int,
-                          rng: np.random.Generator) -> float:
+def monte_carlo_violation(
+    mdp: FiniteMDP, policy: MarkovPolicy, costs: Costs, n_episodes: int, rng: np.random.Generator
+) -> float:
     """Fraction of ``n_episodes`` sampled trajectories with ν(τ) > 0, all episodes stepped in parallel.
 
     Cumulative costs are carried as the exact integers of :attr:`Costs.integer_values`, so a tie ν = 0 is
@@ -146,28 +147,36 @@ def frozen_lake_rows(label: str, lake, logits: np.ndarray, rng: np.random.Genera
 
 def print_frozen_lake(rows: list[dict]) -> None:
     print("FrozenLake (paper, 5x5, H = 50): exact engine vs vectorised Monte Carlo to SE 1e-3")
-    header = (f"{'policy / costs':<34}{'P exact':>12}{'nodes':>8}{'uncoll.':>9}{'build':>10}{'P excl.':>10}"
-              f"{'P incl.':>10}{'grad':>10}{'MC N':>10}{'MC P':>9}{'MC SE':>9}{'z':>7}{'MC time':>10}")
+    header = (
+        f"{'policy / costs':<34}{'P exact':>12}{'nodes':>8}{'uncoll.':>9}{'build':>10}{'P excl.':>10}"
+        f"{'P incl.':>10}{'grad':>10}{'MC N':>10}{'MC P':>9}{'MC SE':>9}{'z':>7}{'MC time':>10}"
+    )
     print(header)
     print("-" * len(header))
     for row in rows:
         z = (row["estimate"] - row["exact"]) / row["mc_se"] if row["mc_se"] > 0 else float("nan")
-        print(f"{row['label']:<34}{row['exact']:>12.4e}{row['nodes']:>8}{row['nodes_uncollapsed']:>9}"
-              f"{row['build'] * 1e3:>8.2f}ms{row['evaluate'] * 1e3:>8.2f}ms"
-              f"{(row['build'] + row['evaluate']) * 1e3:>8.2f}ms{row['gradient'] * 1e3:>8.2f}ms"
-              f"{row['n_episodes']:>10}{row['estimate']:>9.4f}{row['mc_se']:>9.2e}{z:>7.2f}"
-              f"{row['mc_time'] * 1e3:>8.1f}ms")
+        print(
+            f"{row['label']:<34}{row['exact']:>12.4e}{row['nodes']:>8}{row['nodes_uncollapsed']:>9}"
+            f"{row['build'] * 1e3:>8.2f}ms{row['evaluate'] * 1e3:>8.2f}ms"
+            f"{(row['build'] + row['evaluate']) * 1e3:>8.2f}ms{row['gradient'] * 1e3:>8.2f}ms"
+            f"{row['n_episodes']:>10}{row['estimate']:>9.4f}{row['mc_se']:>9.2e}{z:>7.2f}"
+            f"{row['mc_time'] * 1e3:>8.1f}ms"
+        )
     print()
-    print("Ratio MC time (probability alone, SE 1e-3, pilot run not counted) / exact time (probability + "
-          "Theorem 2 gradient):")
+    print(
+        "Ratio MC time (probability alone, SE 1e-3, pilot run not counted) / exact time (probability + "
+        "Theorem 2 gradient):"
+    )
     for row in rows:
         pair = row["evaluate"] + row["gradient"]
         ratios = (row["mc_time"] / (row["build"] + pair), row["mc_time"] / pair)
         if row["trivial"]:
             verdict = "target n/a: p ~ 0, the pilot run already has SE <= 1e-3 (MC sees no violation at all)"
         else:
-            verdict = (f"target {TARGET_SPEEDUP:.0f}x: {'met' if ratios[0] >= TARGET_SPEEDUP else 'NOT met'} "
-                       f"(build included), {'met' if ratios[1] >= TARGET_SPEEDUP else 'NOT met'} (build excluded)")
+            verdict = (
+                f"target {TARGET_SPEEDUP:.0f}x: {'met' if ratios[0] >= TARGET_SPEEDUP else 'NOT met'} "
+                f"(build included), {'met' if ratios[1] >= TARGET_SPEEDUP else 'NOT met'} (build excluded)"
+            )
         print(f"  {row['label']:<34} build included {ratios[0]:7.1f}x   build excluded {ratios[1]:7.1f}x   {verdict}")
     print()
 
@@ -185,8 +194,9 @@ def random_small_mdp(rng: np.random.Generator, horizon: int) -> tuple[FiniteMDP,
 
 def crossover(rng: np.random.Generator, max_horizon: int = 7) -> None:
     print("Enumeration crossover: random MDP S = 3, A = 2 (all transitions positive), violation probability")
-    header = (f"{'H':>3}{'trajectories':>14}{'DP cold':>12}{'DP warm':>12}{'enumeration':>14}"
-              f"{'enum/cold':>11}{'|diff|':>10}")
+    header = (
+        f"{'H':>3}{'trajectories':>14}{'DP cold':>12}{'DP warm':>12}{'enumeration':>14}{'enum/cold':>11}{'|diff|':>10}"
+    )
     print(header)
     print("-" * len(header))
     base, costs, logits = random_small_mdp(rng, max_horizon)
@@ -203,8 +213,10 @@ def crossover(rng: np.random.Generator, max_horizon: int = 7) -> None:
         for key, dp in (("cold", cold), ("warm", warm)):
             if first_slower[key] is None and enumeration > dp:
                 first_slower[key] = horizon
-        print(f"{horizon:>3}{count_trajectories(mdp):>14,}{cold * 1e6:>10.0f}us{warm * 1e6:>10.0f}us"
-              f"{enumeration * 1e6:>12.0f}us{enumeration / cold:>11.2f}{abs(brute - exact):>10.1e}")
+        print(
+            f"{horizon:>3}{count_trajectories(mdp):>14,}{cold * 1e6:>10.0f}us{warm * 1e6:>10.0f}us"
+            f"{enumeration * 1e6:>12.0f}us{enumeration / cold:>11.2f}{abs(brute - exact):>10.1e}"
+        )
     print(f"First H where enumeration is slower than the DP including the build (cold): H = {first_slower['cold']}")
     print(f"First H where enumeration is slower than the DP on a built layered MDP (warm): H = {first_slower['warm']}")
 
@@ -233,11 +245,16 @@ SCALE_CASES = {
     "N2 L50 H500": (50, 500, "two_holes", "1/5", "-1/50", "gradient"),
 }
 #: (case, limit as a multiple of the baseline, RSS limit in bytes) of issue 13.
-ACCEPTANCE = (("N1 L20 H200", 1.0, 1 << 30), ("N2 L20 H200", 8.0, 2 << 30), ("DUAL N1 L20 H200", 1.0, None),
-              # Issue 21.
-              ("DUAL N2 L20 H200 d1e-6", 3.0, 2 * 10**9),
-              *((f"DUAL N1 L20 H200 d{d:g}", 1.0, None) for d in (1e-6, 1e-4, 1e-3, 1e-2, 0.1)),
-              ("N1 L50 H500", 3.0, 1.5 * 10**9), ("N2 L50 H500", 15.0, 4 * 10**9))
+ACCEPTANCE = (
+    ("N1 L20 H200", 1.0, 1 << 30),
+    ("N2 L20 H200", 8.0, 2 << 30),
+    ("DUAL N1 L20 H200", 1.0, None),
+    # Issue 21.
+    ("DUAL N2 L20 H200 d1e-6", 3.0, 2 * 10**9),
+    *((f"DUAL N1 L20 H200 d{d:g}", 1.0, None) for d in (1e-6, 1e-4, 1e-3, 1e-2, 0.1)),
+    ("N1 L50 H500", 3.0, 1.5 * 10**9),
+    ("N2 L50 H500", 15.0, 4 * 10**9),
+)
 #: The cases ``--scale --issue 21`` runs (with the baseline).
 ISSUE_21 = tuple(name for name, *_ in ACCEPTANCE[3:])
 CASE_TIMEOUT = 300
@@ -247,8 +264,7 @@ def scale_instance(size: int, horizon: int, constraints: str, danger: str, safe:
     """The L×L lake of a scale case (costs given as exact fractions)."""
     from fractions import Fraction
 
-    return lake(size, constraints=constraints, horizon=horizon, danger_cost=Fraction(danger),
-                safe_cost=Fraction(safe))
+    return lake(size, constraints=constraints, horizon=horizon, danger_cost=Fraction(danger), safe_cost=Fraction(safe))
 
 
 def run_case(name: str) -> dict:
@@ -302,10 +318,14 @@ def scale(out: Path, names=tuple(SCALE_CASES)) -> None:
     rows = {}
     for name in names:
         try:
-            finished = subprocess.run([sys.executable, __file__, "--case", name], capture_output=True, text=True,
-                                      timeout=CASE_TIMEOUT)
-            row = json.loads(finished.stdout.strip().splitlines()[-1]) if finished.returncode == 0 else \
-                {"name": name, "error": finished.stderr.strip().splitlines()[-1][:120]}
+            finished = subprocess.run(
+                [sys.executable, __file__, "--case", name], capture_output=True, text=True, timeout=CASE_TIMEOUT
+            )
+            row = (
+                json.loads(finished.stdout.strip().splitlines()[-1])
+                if finished.returncode == 0
+                else {"name": name, "error": finished.stderr.strip().splitlines()[-1][:120]}
+            )
         except subprocess.TimeoutExpired:
             row = {"name": name, "error": f"timeout after {CASE_TIMEOUT} s"}
         rows[name] = row
@@ -313,8 +333,10 @@ def scale(out: Path, names=tuple(SCALE_CASES)) -> None:
             print(f"{name:<22}{'-':>10}{'-':>12}{'-':>12}  {row['error']}")
             continue
         detail = f"P = {row['probability']:.6g}" + (f", optimum {row['value']:.6g}" if "value" in row else "")
-        print(f"{name:<22}{row['seconds']:>10.3f}{row['seconds'] / baseline:>12.2f}{row['rss'] / 2**20:>10.0f}MB  "
-              f"{detail}")
+        print(
+            f"{name:<22}{row['seconds']:>10.3f}{row['seconds'] / baseline:>12.2f}{row['rss'] / 2**20:>10.0f}MB  "
+            f"{detail}"
+        )
     load_after = os.getloadavg()
     print(f"Load average (1, 5, 15 min) before {load_before}, after {load_after}; 2 cores")
     print()
@@ -331,8 +353,11 @@ def scale(out: Path, names=tuple(SCALE_CASES)) -> None:
         ratio = row["seconds"] / baseline
         time_ok = ratio <= limit
         rss_ok = rss_limit is None or row["rss"] <= rss_limit
-        rss_text = "" if rss_limit is None else f", RSS {row['rss'] / 2**20:.0f} MB <= {rss_limit / 2**20:.0f} MB: " \
-            f"{'met' if rss_ok else 'NOT met'}"
+        rss_text = (
+            ""
+            if rss_limit is None
+            else f", RSS {row['rss'] / 2**20:.0f} MB <= {rss_limit / 2**20:.0f} MB: {'met' if rss_ok else 'NOT met'}"
+        )
         print(f"  {name:<20} {ratio:.2f}x <= {limit:g}x: {'met' if time_ok else 'NOT met'}{rss_text}")
         verdicts[name] = {"ratio": ratio, "limit": limit, "rss_limit": rss_limit, "met": bool(time_ok and rss_ok)}
     write_results(rows, baseline, verdicts, (load_before, load_after), out)
@@ -347,25 +372,39 @@ def write_results(rows: dict, baseline: float, verdicts: dict, load, out: Path) 
     from clhf_exact.experiments import provenance as provenance_module
 
     out.mkdir(parents=True, exist_ok=True)
-    lines = [f"Baseline (5x5 FrozenLake Monte Carlo, SE 1e-3): {baseline:.3f} s, measured in the same run; load "
-             f"average before {load[0][0]:.1f}, after {load[1][0]:.1f} (2 cores)", "",
-             "| case | L | H | constraints | task | seconds | x baseline | target | peak RSS (MB) | met |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        f"Baseline (5x5 FrozenLake Monte Carlo, SE 1e-3): {baseline:.3f} s, measured in the same run; load "
+        f"average before {load[0][0]:.1f}, after {load[1][0]:.1f} (2 cores)",
+        "",
+        "| case | L | H | constraints | task | seconds | x baseline | target | peak RSS (MB) | met |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for name, row in rows.items():
         size, horizon, constraints, _, _, task, *delta = SCALE_CASES[name]
         verdict = verdicts.get(name)
-        target = "" if verdict is None else f"<= {verdict['limit']:g}x" + (
-            f", <= {verdict['rss_limit'] / 1e9:g} GB" if verdict["rss_limit"] else "")
+        target = (
+            ""
+            if verdict is None
+            else f"<= {verdict['limit']:g}x"
+            + (f", <= {verdict['rss_limit'] / 1e9:g} GB" if verdict["rss_limit"] else "")
+        )
         met = "" if verdict is None else ("yes" if verdict["met"] else "**no**")
         if "error" in row:
-            lines.append(f"| {name} | {size} | {horizon} | {constraints} | {task} | {row['error']} | | {target} | "
-                         f"| {met} |")
+            lines.append(
+                f"| {name} | {size} | {horizon} | {constraints} | {task} | {row['error']} | | {target} | | {met} |"
+            )
         else:
-            lines.append(f"| {name} | {size} | {horizon} | {constraints} | {task} | {row['seconds']:.3f} | "
-                         f"{row['seconds'] / baseline:.2f} | {target} | {row['rss'] / 2**20:.0f} | {met} |")
+            lines.append(
+                f"| {name} | {size} | {horizon} | {constraints} | {task} | {row['seconds']:.3f} | "
+                f"{row['seconds'] / baseline:.2f} | {target} | {row['rss'] / 2**20:.0f} | {met} |"
+            )
     atomic_write_text(out / "scale.md", "\n".join(lines) + "\n")
-    content = {"baseline_seconds": baseline, "load_average": {"before": load[0], "after": load[1]}, "rows": rows,
-               "acceptance": verdicts}
+    content = {
+        "baseline_seconds": baseline,
+        "load_average": {"before": load[0], "after": load[1]},
+        "rows": rows,
+        "acceptance": verdicts,
+    }
     config = {"cases": {name: SCALE_CASES[name] for name in rows}, "seed": SEED}
     if "benchmark" in provenance_module.KINDS:
         content["provenance"] = provenance_module.provenance("benchmark", config, {"cases": len(rows)}, smoke=False)
@@ -374,8 +413,17 @@ def write_results(rows: dict, baseline: float, verdicts: dict, load, out: Path) 
 
 
 #: The cases of the curves in ``scale.png``.
-SERIES_CASES = ("N1 L5 H200", "N1 L10 H200", "N1 L20 H200", "N1 L30 H200", "N1 L20 H50", "N1 L20 H100", "N1 L20 H400",
-                "N2 L10 H100", "N2 L20 H100")
+SERIES_CASES = (
+    "N1 L5 H200",
+    "N1 L10 H200",
+    "N1 L20 H200",
+    "N1 L30 H200",
+    "N1 L20 H50",
+    "N1 L20 H100",
+    "N1 L20 H400",
+    "N2 L10 H100",
+    "N2 L20 H100",
+)
 
 
 def write_curves(rows: dict, baseline: float, out: Path) -> None:
@@ -386,8 +434,12 @@ def write_curves(rows: dict, baseline: float, out: Path) -> None:
     import matplotlib.pyplot as plt
 
     series = {
-        "L (H = 200, N = 1)": [(SCALE_CASES[n][0], n) for n in ("N1 L5 H200", "N1 L10 H200", "N1 L20 H200", "N1 L30 H200")],
-        "H (L = 20, N = 1)": [(SCALE_CASES[n][1], n) for n in ("N1 L20 H50", "N1 L20 H100", "N1 L20 H200", "N1 L20 H400")],
+        "L (H = 200, N = 1)": [
+            (SCALE_CASES[n][0], n) for n in ("N1 L5 H200", "N1 L10 H200", "N1 L20 H200", "N1 L30 H200")
+        ],
+        "H (L = 20, N = 1)": [
+            (SCALE_CASES[n][1], n) for n in ("N1 L20 H50", "N1 L20 H100", "N1 L20 H200", "N1 L20 H400")
+        ],
         "L (H = 100, N = 2 two holes)": [(SCALE_CASES[n][0], n) for n in ("N2 L10 H100", "N2 L20 H100")],
     }
     figure, axes = plt.subplots(2, len(series), figsize=(4 * len(series), 6))
@@ -417,16 +469,22 @@ def frontier_figure(out: Path) -> None:
     from clhf_exact.solvers.frontier import chance_constrained_frontier
 
     figure, axes = plt.subplots(1, 2, figsize=(10, 3.8))
-    for ax, (label, instance) in zip(axes, (("binding FrozenLake 5x5, H = 50", frozen_lake_variant("binding")),
-                                            ("lake 10x10, H = 100, N = 1", scale_instance(10, 100, "one", "1/5",
-                                                                                         "-1/50")))):
+    for ax, (label, instance) in zip(
+        axes,
+        (
+            ("binding FrozenLake 5x5, H = 50", frozen_lake_variant("binding")),
+            ("lake 10x10, H = 100, N = 1", scale_instance(10, 100, "one", "1/5", "-1/50")),
+        ),
+    ):
         start = time.perf_counter()
         frontier = chance_constrained_frontier(instance.mdp, instance.costs)
         seconds = time.perf_counter() - start
         frontier.plot(ax)
         ax.set_title(f"{label}\n{len(frontier.deltas)} breakpoints, {seconds:.2f} s", fontsize=10)
-        print(f"{label}: {len(frontier.deltas)} breakpoints on [{frontier.smallest_delta:.3g}, "
-              f"{frontier.deltas[-1]:.3g}], {frontier.sweeps} sweeps, {seconds:.2f} s")
+        print(
+            f"{label}: {len(frontier.deltas)} breakpoints on [{frontier.smallest_delta:.3g}, "
+            f"{frontier.deltas[-1]:.3g}], {frontier.sweeps} sweeps, {seconds:.2f} s"
+        )
     figure.tight_layout()
     out.mkdir(parents=True, exist_ok=True)
     figure.savefig(out / "frontier.png", dpi=120)
@@ -453,7 +511,10 @@ def main() -> None:
     rng = np.random.default_rng(SEED)
     logits = rng.normal(size=(50, 25, 5))
     rows = []
-    for cost_label, instance in (("paper costs", frozen_lake()), ("binding: safe_cost=-0.01", frozen_lake(safe_cost=-0.01))):
+    for cost_label, instance in (
+        ("paper costs", frozen_lake()),
+        ("binding: safe_cost=-0.01", frozen_lake(safe_cost=-0.01)),
+    ):
         rows.append(frozen_lake_rows(f"softmax, {cost_label}", instance, logits, rng))
         rows.append(frozen_lake_rows(f"uniform, {cost_label}", instance, np.zeros_like(logits), rng))
     print_frozen_lake(rows)

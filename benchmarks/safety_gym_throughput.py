@@ -148,8 +148,22 @@ def rollout_rate(env: SafetyGymEnv, agent, cpu: list | None = None) -> tuple[flo
 
 def simulator_only(python, env_id: str, n: int, horizon: int, fast: bool) -> float:
     flags = ["-O"] if fast else []
-    done = subprocess.run([str(python), *flags, "-c", SIMULATOR_ONLY, str(SERVER_SCRIPT.parent), env_id, str(n),
-                           str(horizon), "fast" if fast else "installed"], capture_output=True, text=True, check=True)
+    done = subprocess.run(
+        [
+            str(python),
+            *flags,
+            "-c",
+            SIMULATOR_ONLY,
+            str(SERVER_SCRIPT.parent),
+            env_id,
+            str(n),
+            str(horizon),
+            "fast" if fast else "installed",
+        ],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     return json.loads(done.stdout.strip().splitlines()[-1])["steps_per_s"]
 
 
@@ -161,9 +175,16 @@ def profile_rollout(env: SafetyGymEnv, agent, top: int = 15) -> list[dict]:
     stats = pstats.Stats(profiler, stream=io.StringIO())
     total = sum(entry[2] for entry in stats.stats.values())
     rows = sorted(stats.stats.items(), key=lambda item: item[1][2], reverse=True)[:top]
-    return [{"function": f"{Path(file).name}:{line}({name})", "calls": int(entry[1]), "tottime_s": entry[2],
-             "cumtime_s": entry[3], "share_of_total": entry[2] / total if total else None}
-            for (file, line, name), entry in rows]
+    return [
+        {
+            "function": f"{Path(file).name}:{line}({name})",
+            "calls": int(entry[1]),
+            "tottime_s": entry[2],
+            "cumtime_s": entry[3],
+            "share_of_total": entry[2] / total if total else None,
+        }
+        for (file, line, name), entry in rows
+    ]
 
 
 def _configs(text: str) -> list[tuple[int, bool]]:
@@ -186,9 +207,13 @@ def main(argv=None) -> int:
     parser.add_argument("--env", default="SafetyPointGoal1-v0")
     parser.add_argument("--n-envs", type=int, default=16, help="environments stepped in lock-step (CCPG's N_B)")
     parser.add_argument("--horizon", type=int, default=200)
-    parser.add_argument("--configs", type=_configs, default=_configs("1/installed,2/installed,2/fast"),
-                        help="comma-separated W/path: W server processes, path 'installed' (Safety-Gymnasium as "
-                             "installed) or 'fast' (SafetyGymEnv's fast=True)")
+    parser.add_argument(
+        "--configs",
+        type=_configs,
+        default=_configs("1/installed,2/installed,2/fast"),
+        help="comma-separated W/path: W server processes, path 'installed' (Safety-Gymnasium as "
+        "installed) or 'fast' (SafetyGymEnv's fast=True)",
+    )
     parser.add_argument("--rounds", type=int, default=3, help="interleaved measurement rounds")
     parser.add_argument("--python", default=None, help="the simulator's interpreter (default: discovered)")
     parser.add_argument("--json", default="benchmarks/results/safety_gym_throughput.json")
@@ -197,8 +222,10 @@ def main(argv=None) -> int:
     configs = list(dict.fromkeys(args.configs))
     load_before = _load()
     print(f"load before: {load_before['uptime']}")
-    envs = {c: SafetyGymEnv(args.env, n_envs=args.n_envs, horizon=args.horizon, python=python, workers=c[0],
-                            fast=c[1]) for c in configs}
+    envs = {
+        c: SafetyGymEnv(args.env, n_envs=args.n_envs, horizon=args.horizon, python=python, workers=c[0], fast=c[1])
+        for c in configs
+    }
     try:
         agents = {c: {kind: make_agent(envs[c], kind) for kind in ("true", "learned")} for c in configs}
         for c in configs:  # warm-up: first resets compile the worlds
@@ -217,9 +244,12 @@ def main(argv=None) -> int:
                     started = time.perf_counter()
                     agents[c]["learned"].update(batch)
                     update[c] = time.perf_counter() - started
-                print(f"round {r + 1}, {_label(c)}: raw {raw[c][-1]:.0f}, rollout learned "
-                      f"{rollout[c]['learned'][-1]:.0f}, true {rollout[c]['true'][-1]:.0f} steps/s; load "
-                      f"{os.getloadavg()[0]:.2f}", flush=True)
+                print(
+                    f"round {r + 1}, {_label(c)}: raw {raw[c][-1]:.0f}, rollout learned "
+                    f"{rollout[c]['learned'][-1]:.0f}, true {rollout[c]['true'][-1]:.0f} steps/s; load "
+                    f"{os.getloadavg()[0]:.2f}",
+                    flush=True,
+                )
         # The top level is the adapter's default path (or the last configuration), not the noisier "fastest".
         best = (DEFAULT_WORKERS, True) if (DEFAULT_WORKERS, True) in configs else configs[-1]
         profile = profile_rollout(envs[best], agents[best]["learned"])
@@ -236,43 +266,74 @@ def main(argv=None) -> int:
         raw_rate_c = statistics.median(raw[c])
         learned, true = statistics.median(rollout[c]["learned"]), statistics.median(rollout[c]["true"])
         iteration = args.n_envs * args.horizon / learned + update[c]
-        return {"workers": w, "fast": c[1], "n_envs": args.n_envs, "raw_steps_per_s": raw_rate_c,
-                "rollout_steps_per_s": learned, "rollout_true_cost_steps_per_s": true,
-                "rollout_over_raw": learned / raw_rate_c, "rollout_over_baseline": learned / BASELINE_STEPS_PER_S,
-                "raw_rounds": raw[c], "rollout_rounds": rollout[c]["learned"], "rollout_true_rounds": rollout[c]["true"],
-                "update_seconds": update[c], "iteration_seconds": iteration,
-                "simulator_only_steps_per_s_per_process": only[c],
-                "cpu_seconds_per_1000_steps": {
-                    phase: {"client": 1000 * sum(m.client for m in meters) / (steps * len(meters)),
-                            "servers": [1000 * sum(m.servers[i] for m in meters) / (steps * len(meters))
-                                        for i in range(w)]}
-                    for phase, meters in (("raw", raw_cpu[c]), ("rollout", rollout_cpu[c]))},
-                "model_quiet_raw_steps_per_s": statistics.median(m.quiet_rate(steps) for m in raw_cpu[c]),
-                "model_quiet_rollout_steps_per_s": statistics.median(m.quiet_rate(steps) for m in rollout_cpu[c]),
-                "projected_hours_per_paper_run": 500 * iteration / 3600}
+        return {
+            "workers": w,
+            "fast": c[1],
+            "n_envs": args.n_envs,
+            "raw_steps_per_s": raw_rate_c,
+            "rollout_steps_per_s": learned,
+            "rollout_true_cost_steps_per_s": true,
+            "rollout_over_raw": learned / raw_rate_c,
+            "rollout_over_baseline": learned / BASELINE_STEPS_PER_S,
+            "raw_rounds": raw[c],
+            "rollout_rounds": rollout[c]["learned"],
+            "rollout_true_rounds": rollout[c]["true"],
+            "update_seconds": update[c],
+            "iteration_seconds": iteration,
+            "simulator_only_steps_per_s_per_process": only[c],
+            "cpu_seconds_per_1000_steps": {
+                phase: {
+                    "client": 1000 * sum(m.client for m in meters) / (steps * len(meters)),
+                    "servers": [1000 * sum(m.servers[i] for m in meters) / (steps * len(meters)) for i in range(w)],
+                }
+                for phase, meters in (("raw", raw_cpu[c]), ("rollout", rollout_cpu[c]))
+            },
+            "model_quiet_raw_steps_per_s": statistics.median(m.quiet_rate(steps) for m in raw_cpu[c]),
+            "model_quiet_rollout_steps_per_s": statistics.median(m.quiet_rate(steps) for m in rollout_cpu[c]),
+            "projected_hours_per_paper_run": 500 * iteration / 3600,
+        }
 
     after = entry(best)
     before = (1, False)
-    result = {"benchmark": "safety_gym_throughput", "env_id": args.env, "horizon": args.horizon,
-              "baseline_steps_per_s": BASELINE_STEPS_PER_S, **after,
-              "targets": {"rollout_over_raw_at_least": 0.6, "rollout_at_least": 4 * BASELINE_STEPS_PER_S,
-                          "met": after["rollout_over_raw"] >= 0.6 and after["rollout_steps_per_s"] >= 4 * BASELINE_STEPS_PER_S},
-              "before": entry(before) if before in configs else None, "all": [entry(c) for c in configs],
-              "profile_client_rollout": profile, "profile_config": _label(best),
-              "machine": {"cores": os.cpu_count(), "platform": platform.platform(), "python": sys.version.split()[0],
-                          "load_before": load_before, "load_after": load_after},
-              "command": "python benchmarks/safety_gym_throughput.py " + " ".join(argv if argv is not None else sys.argv[1:])}
+    result = {
+        "benchmark": "safety_gym_throughput",
+        "env_id": args.env,
+        "horizon": args.horizon,
+        "baseline_steps_per_s": BASELINE_STEPS_PER_S,
+        **after,
+        "targets": {
+            "rollout_over_raw_at_least": 0.6,
+            "rollout_at_least": 4 * BASELINE_STEPS_PER_S,
+            "met": after["rollout_over_raw"] >= 0.6 and after["rollout_steps_per_s"] >= 4 * BASELINE_STEPS_PER_S,
+        },
+        "before": entry(before) if before in configs else None,
+        "all": [entry(c) for c in configs],
+        "profile_client_rollout": profile,
+        "profile_config": _label(best),
+        "machine": {
+            "cores": os.cpu_count(),
+            "platform": platform.platform(),
+            "python": sys.version.split()[0],
+            "load_before": load_before,
+            "load_after": load_after,
+        },
+        "command": "python benchmarks/safety_gym_throughput.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+    }
     atomic_write_json(args.json, result)
     for c in configs:
         e = entry(c)
-        print(f"{_label(c)}: raw {e['raw_steps_per_s']:.0f} steps/s, rollout {e['rollout_steps_per_s']:.0f} steps/s "
-              f"(learned cost; true {e['rollout_true_cost_steps_per_s']:.0f}), rollout/raw {e['rollout_over_raw']:.2f}, "
-              f"rollout/{BASELINE_STEPS_PER_S:.0f} = {e['rollout_over_baseline']:.2f}, update {e['update_seconds']:.2f} s, "
-              f"simulator alone {e['simulator_only_steps_per_s_per_process']:.0f} steps/s per process; CPU model, a "
-              f"core per process: raw {e['model_quiet_raw_steps_per_s']:.0f}, rollout "
-              f"{e['model_quiet_rollout_steps_per_s']:.0f} steps/s")
-    print(f"targets met: {result['targets']['met']} (rollout/raw >= 0.6 and rollout >= "
-          f"{4 * BASELINE_STEPS_PER_S:.0f} steps/s on the {_label(best)} path)")
+        print(
+            f"{_label(c)}: raw {e['raw_steps_per_s']:.0f} steps/s, rollout {e['rollout_steps_per_s']:.0f} steps/s "
+            f"(learned cost; true {e['rollout_true_cost_steps_per_s']:.0f}), rollout/raw {e['rollout_over_raw']:.2f}, "
+            f"rollout/{BASELINE_STEPS_PER_S:.0f} = {e['rollout_over_baseline']:.2f}, update {e['update_seconds']:.2f} s, "
+            f"simulator alone {e['simulator_only_steps_per_s_per_process']:.0f} steps/s per process; CPU model, a "
+            f"core per process: raw {e['model_quiet_raw_steps_per_s']:.0f}, rollout "
+            f"{e['model_quiet_rollout_steps_per_s']:.0f} steps/s"
+        )
+    print(
+        f"targets met: {result['targets']['met']} (rollout/raw >= 0.6 and rollout >= "
+        f"{4 * BASELINE_STEPS_PER_S:.0f} steps/s on the {_label(best)} path)"
+    )
     print(f"load after: {load_after['uptime']}\nwritten {args.json}")
     return 0
 

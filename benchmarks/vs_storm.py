@@ -95,8 +95,11 @@ def _worker(tool: str, query: str, factory: str, kwargs: dict) -> dict:
 
         from clhf_exact.io.export import to_prism
 
-        formula = {"violation": 'P=? [F "violated"]', "min violation": 'Pmin=? [F "violated"]',
-                   "C-CMDP": f'multi(R{{"r"}}max=? [C], P<={DELTA[0]}/{DELTA[1]} [F "violated"])'}[query]
+        formula = {
+            "violation": 'P=? [F "violated"]',
+            "min violation": 'Pmin=? [F "violated"]',
+            "C-CMDP": f'multi(R{{"r"}}max=? [C], P<={DELTA[0]}/{DELTA[1]} [F "violated"])',
+        }[query]
         with tempfile.NamedTemporaryFile("w", suffix=".prism", delete=False) as handle:
             handle.write(to_prism(mdp, costs, uniform if query == "violation" else None))
         program = stormpy.parse_prism_program(handle.name)
@@ -115,8 +118,9 @@ def _worker(tool: str, query: str, factory: str, kwargs: dict) -> dict:
 def _measure(tool: str, query: str, factory: str, kwargs: dict, timeout: float) -> dict:
     arguments = json.dumps({"tool": tool, "query": query, "factory": factory, "kwargs": kwargs})
     try:
-        completed = subprocess.run([sys.executable, __file__, "--worker", arguments], capture_output=True, text=True,
-                                   timeout=timeout)
+        completed = subprocess.run(
+            [sys.executable, __file__, "--worker", arguments], capture_output=True, text=True, timeout=timeout
+        )
     except subprocess.TimeoutExpired:
         return {"error": f"timeout after {timeout:g} s"}
     if completed.returncode != 0:
@@ -127,8 +131,10 @@ def _measure(tool: str, query: str, factory: str, kwargs: dict, timeout: float) 
 def run(instances=DEFAULT_INSTANCES, queries=QUERIES, *, storm_timeout: float = 120.0) -> list[dict]:
     """Measure every (instance, query) with both tools and print one row each; returns the rows."""
     rows = []
-    header = (f"{'instance':32} {'query':14} {'clhf s':>8} {'Storm s':>8} {'time x':>7} {'clhf MiB':>9} "
-              f"{'Storm MiB':>9} {'mem x':>6} {'Storm states':>12} {'|diff|':>9}")
+    header = (
+        f"{'instance':32} {'query':14} {'clhf s':>8} {'Storm s':>8} {'time x':>7} {'clhf MiB':>9} "
+        f"{'Storm MiB':>9} {'mem x':>6} {'Storm states':>12} {'|diff|':>9}"
+    )
     print(header)
     print("-" * len(header))
     for label, factory, kwargs in instances:
@@ -140,50 +146,80 @@ def run(instances=DEFAULT_INSTANCES, queries=QUERIES, *, storm_timeout: float = 
             if "error" in ours or "error" in storm:
                 print(f"{label:32} {query:14} clhf_exact: {ours.get('error', 'ok')}; Storm: {storm.get('error', 'ok')}")
                 continue
-            print(f"{label:32} {query:14} {ours['seconds']:8.3f} {storm['seconds']:8.3f} "
-                  f"{storm['seconds'] / ours['seconds']:7.1f} {ours['peak_mib']:9.0f} {storm['peak_mib']:9.0f} "
-                  f"{storm['peak_mib'] / ours['peak_mib']:6.2f} {storm['states']:12,} "
-                  f"{abs(storm['value'] - ours['value']):9.1e}", flush=True)
+            print(
+                f"{label:32} {query:14} {ours['seconds']:8.3f} {storm['seconds']:8.3f} "
+                f"{storm['seconds'] / ours['seconds']:7.1f} {ours['peak_mib']:9.0f} {storm['peak_mib']:9.0f} "
+                f"{storm['peak_mib'] / ours['peak_mib']:6.2f} {storm['states']:12,} "
+                f"{abs(storm['value'] - ours['value']):9.1e}",
+                flush=True,
+            )
     return rows
 
 
 def lakes(out: Path, *, storm_timeout: float = 120.0) -> list[dict]:
     """Issue 13's curve on the L×L lakes (see the module docstring): prints every row, writes the table and figure."""
-    header = (f"{'instance':24} {'query':10} {'clhf s':>8} {'Storm s':>9} {'time x':>7} {'clhf MiB':>9} "
-              f"{'Storm MiB':>9} {'Storm states':>12} {'rel diff':>9}")
+    header = (
+        f"{'instance':24} {'query':10} {'clhf s':>8} {'Storm s':>9} {'time x':>7} {'clhf MiB':>9} "
+        f"{'Storm MiB':>9} {'Storm states':>12} {'rel diff':>9}"
+    )
     print(header)
     print("-" * len(header))
     rows, timed_out = [], {}
     for label, size, horizon, constraints, danger, safe, queries, series in LAKE_CASES:
-        kwargs = {"size": size, "horizon": horizon, "constraints": constraints, "danger_cost": danger,
-                  "safe_cost": safe}
+        kwargs = {
+            "size": size,
+            "horizon": horizon,
+            "constraints": constraints,
+            "danger_cost": danger,
+            "safe_cost": safe,
+        }
         for query in queries:
             ours = _measure("clhf_exact", query, "lake", kwargs, timeout=600)
             # A Storm timeout on a smaller instance of the same curve (same query, same N and costs) rules out
             # the larger ones: each has a larger product.
             key = (query, constraints, safe)
-            blocker = next((name for (k, name), (l0, h0) in timed_out.items() if k == key and size >= l0
-                            and horizon >= h0), None)
+            blocker = next(
+                (name for (k, name), (l0, h0) in timed_out.items() if k == key and size >= l0 and horizon >= h0), None
+            )
             if blocker is not None:
                 storm = {"error": f"not run: Storm timed out on the smaller {blocker}"}
             else:
                 storm = _measure("storm", query, "lake", kwargs, timeout=storm_timeout)
                 if storm.get("error", "").startswith("timeout"):
                     timed_out[(key, label)] = (size, horizon)
-            row = {"instance": label, "query": query, "L": size, "H": horizon, "constraints": constraints,
-                   "series": list(series), "clhf_exact": ours, "storm": storm}
+            row = {
+                "instance": label,
+                "query": query,
+                "L": size,
+                "H": horizon,
+                "constraints": constraints,
+                "series": list(series),
+                "clhf_exact": ours,
+                "storm": storm,
+            }
             rows.append(row)
-            storm_cells = (f"{storm['seconds']:9.3f} {storm['seconds'] / ours['seconds']:7.1f}" if "error" not in storm
-                           else f"{'-':>9} {'-':>7}")
-            ours_cells = (f"{ours['seconds']:8.3f}" if "error" not in ours else f"{'-':>8}")
-            print(f"{label:24} {query:10} {ours_cells} {storm_cells} "
-                  f"{ours.get('peak_mib', float('nan')):9.0f} {storm.get('peak_mib', float('nan')):9.0f} "
-                  f"{storm.get('states') or 0:12,} "
-                  f"{_relative_difference(storm.get('value', float('nan')), ours.get('value', float('nan'))):9.1e}"
-                  f"{'  clhf_exact: ' + ours['error'] if 'error' in ours else ''}"
-                  f"{'  Storm: ' + storm['error'] if 'error' in storm else ''}", flush=True)
-    behind = [row for row in rows if "error" not in row["storm"] and "error" not in row["clhf_exact"]
-              and row["clhf_exact"]["seconds"] >= row["storm"]["seconds"]]
+            storm_cells = (
+                f"{storm['seconds']:9.3f} {storm['seconds'] / ours['seconds']:7.1f}"
+                if "error" not in storm
+                else f"{'-':>9} {'-':>7}"
+            )
+            ours_cells = f"{ours['seconds']:8.3f}" if "error" not in ours else f"{'-':>8}"
+            print(
+                f"{label:24} {query:10} {ours_cells} {storm_cells} "
+                f"{ours.get('peak_mib', float('nan')):9.0f} {storm.get('peak_mib', float('nan')):9.0f} "
+                f"{storm.get('states') or 0:12,} "
+                f"{_relative_difference(storm.get('value', float('nan')), ours.get('value', float('nan'))):9.1e}"
+                f"{'  clhf_exact: ' + ours['error'] if 'error' in ours else ''}"
+                f"{'  Storm: ' + storm['error'] if 'error' in storm else ''}",
+                flush=True,
+            )
+    behind = [
+        row
+        for row in rows
+        if "error" not in row["storm"]
+        and "error" not in row["clhf_exact"]
+        and row["clhf_exact"]["seconds"] >= row["storm"]["seconds"]
+    ]
     print()
     if behind:
         for row in behind:
@@ -211,11 +247,15 @@ def write_lakes(rows: list[dict], out: Path, storm_timeout: float) -> None:
     import matplotlib.pyplot as plt
 
     out.mkdir(parents=True, exist_ok=True)
-    lines = ["clhf_exact vs Storm (exact mode) on the L×L lakes, each run cold in its own process; Storm timeout "
-             f"{storm_timeout:g} s. Engine-only curve up to L = 30, H = 400: `scale.md` "
-             "(`benchmarks/exact_engine.py --scale`).", "",
-             "| instance | L | H | constraints | query | clhf_exact s | Storm s | Storm / clhf_exact | clhf_exact MiB "
-             "| Storm MiB | Storm states | relative diff |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "clhf_exact vs Storm (exact mode) on the L×L lakes, each run cold in its own process; Storm timeout "
+        f"{storm_timeout:g} s. Engine-only curve up to L = 30, H = 400: `scale.md` "
+        "(`benchmarks/exact_engine.py --scale`).",
+        "",
+        "| instance | L | H | constraints | query | clhf_exact s | Storm s | Storm / clhf_exact | clhf_exact MiB "
+        "| Storm MiB | Storm states | relative diff |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for row in rows:
         ours, storm = row["clhf_exact"], row["storm"]
         ours_s = f"{ours['seconds']:.3f}" if "error" not in ours else ours["error"]
@@ -224,16 +264,23 @@ def write_lakes(rows: list[dict], out: Path, storm_timeout: float) -> None:
             diff = ""
         else:
             ratio = f"{storm['seconds'] / ours['seconds']:.1f}" if "error" not in ours else ""
-            storm_cells = f"{storm['seconds']:.3f} | {ratio} | {ours.get('peak_mib', float('nan')):.0f} | " \
-                          f"{storm['peak_mib']:.0f} | {storm['states']:,}"
+            storm_cells = (
+                f"{storm['seconds']:.3f} | {ratio} | {ours.get('peak_mib', float('nan')):.0f} | "
+                f"{storm['peak_mib']:.0f} | {storm['states']:,}"
+            )
             diff = f"{_relative_difference(storm['value'], ours['value']):.1e}" if "error" not in ours else ""
-        lines.append(f"| {row['instance']} | {row['L']} | {row['H']} | {row['constraints']} | {row['query']} | "
-                     f"{ours_s} | {storm_cells} | {diff} |")
+        lines.append(
+            f"| {row['instance']} | {row['L']} | {row['H']} | {row['constraints']} | {row['query']} | "
+            f"{ours_s} | {storm_cells} | {diff} |"
+        )
     (out / "vs_storm_lakes.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
     (out / "vs_storm_lakes.json").write_text(json.dumps(rows, indent=1) + "\n", encoding="utf-8")
 
-    panels = (("L", "L (H = 50, N = 1)", lambda row: row["L"]), ("H", "H (L = 5, N = 1)", lambda row: row["H"]),
-              ("N", "N (L = 10, H = 50)", lambda row: {"one": 1, "two_holes": 2, "moving": 3}[row["constraints"]]))
+    panels = (
+        ("L", "L (H = 50, N = 1)", lambda row: row["L"]),
+        ("H", "H (L = 5, N = 1)", lambda row: row["H"]),
+        ("N", "N (L = 10, H = 50)", lambda row: {"one": 1, "two_holes": 2, "moving": 3}[row["constraints"]]),
+    )
     figure, axes = plt.subplots(2, len(panels), figsize=(4.5 * len(panels), 7))
     for column, (series, label, x_of) in enumerate(panels):
         chosen = sorted((row for row in rows if series in row["series"] and row["query"] == "violation"), key=x_of)
@@ -243,8 +290,13 @@ def write_lakes(rows: list[dict], out: Path, storm_timeout: float) -> None:
             axes[1, column].plot([x_of(r) for r in done], [r[tool]["peak_mib"] for r in done], marker, label=tool)
         missing = [row for row in chosen if "error" in row["storm"]]
         if missing:
-            axes[0, column].scatter([x_of(r) for r in missing], [storm_timeout] * len(missing), marker="x",
-                                    color="red", label=f"Storm > {storm_timeout:g} s (or not run)")
+            axes[0, column].scatter(
+                [x_of(r) for r in missing],
+                [storm_timeout] * len(missing),
+                marker="x",
+                color="red",
+                label=f"Storm > {storm_timeout:g} s (or not run)",
+            )
         axes[0, column].set(xlabel=label, ylabel="seconds (violation probability, cold)", yscale="log")
         axes[1, column].set(xlabel=label, ylabel="peak RSS (MiB)", yscale="log")
         if series == "N":

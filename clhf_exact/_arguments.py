@@ -25,8 +25,9 @@ def non_negative_int(text: str) -> int:
     """An argparse type: a seed, an integer in [0, :data:`SEED_LIMIT`)."""
     value = _integer(text, 0)
     if value >= SEED_LIMIT:
-        raise argparse.ArgumentTypeError(f"expected a seed below 2**32 = {SEED_LIMIT} (what numpy and torch accept), "
-                                         f"got {value}")
+        raise argparse.ArgumentTypeError(
+            f"expected a seed below 2**32 = {SEED_LIMIT} (what numpy and torch accept), got {value}"
+        )
     return value
 
 
@@ -60,8 +61,10 @@ def existing_folder(text: str) -> str:
         raise argparse.ArgumentTypeError(f"expected a folder path, got {text!r}")
     folder = Path(text)
     if not folder.is_dir():
-        raise argparse.ArgumentTypeError(f"expected an existing folder, got {text!r}, which "
-                                         + ("is a file" if folder.exists() else "does not exist"))
+        raise argparse.ArgumentTypeError(
+            f"expected an existing folder, got {text!r}, which "
+            + ("is a file" if folder.exists() else "does not exist")
+        )
     if not os.access(folder, os.R_OK | os.X_OK):
         raise argparse.ArgumentTypeError(f"expected a readable folder, got {text!r}")
     return text
@@ -87,7 +90,8 @@ def output_folder(text: str) -> str:
             probe.flush()
     except OSError as error:
         raise argparse.ArgumentTypeError(
-            f"expected a folder that can be created and written, got {text!r}: {error.strerror or error}") from None
+            f"expected a folder that can be created and written, got {text!r}: {error.strerror or error}"
+        ) from None
     finally:
         for parent in created:  # deepest first
             try:
@@ -115,8 +119,10 @@ def comma_positive_ints(text: str) -> tuple[int, ...]:
     if any(value < 1 for value in values):
         raise argparse.ArgumentTypeError(f"expected comma-separated integers >= 1, got {text!r}")
     if any(value > MAX_STEPS for value in values):
-        raise argparse.ArgumentTypeError(f"expected comma-separated integers <= {MAX_STEPS} (10**9 steps, the "
-                                         f"largest demonstration size), got {text!r:.100}")
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated integers <= {MAX_STEPS} (10**9 steps, the "
+            f"largest demonstration size), got {text!r:.100}"
+        )
     return values
 
 
@@ -124,12 +130,22 @@ def add_figure_options(parser: argparse.ArgumentParser) -> None:
     """``--format`` and ``--dpi`` of a command that writes figures (read back by :func:`figure_options`)."""
     from clhf_exact.figures import DEFAULT_DPI, DPI_RANGE, FIGURE_FORMATS
 
-    parser.add_argument("--format", dest="figure_format", default="png", choices=FIGURE_FORMATS,
-                        help="figure file format: png (default, embedded in the Markdown reports), or the vector "
-                             "formats pdf and svg for a paper")
-    parser.add_argument("--dpi", dest="figure_dpi", type=_dpi, default=DEFAULT_DPI,
-                        help=f"figure resolution in dots per inch, {DPI_RANGE[0]}..{DPI_RANGE[1]} (default "
-                             f"{DEFAULT_DPI}; a PNG is 7 in wide, so 1400 pixels at 200)")
+    parser.add_argument(
+        "--format",
+        dest="figure_format",
+        default="png",
+        choices=FIGURE_FORMATS,
+        help="figure file format: png (default, embedded in the Markdown reports), or the vector "
+        "formats pdf and svg for a paper",
+    )
+    parser.add_argument(
+        "--dpi",
+        dest="figure_dpi",
+        type=_dpi,
+        default=DEFAULT_DPI,
+        help=f"figure resolution in dots per inch, {DPI_RANGE[0]}..{DPI_RANGE[1]} (default "
+        f"{DEFAULT_DPI}; a PNG is 7 in wide, so 1400 pixels at 200)",
+    )
 
 
 def _dpi(text: str) -> int:

@@ -23,8 +23,9 @@ def atomic_write(path, write: Callable[[IO[bytes]], None]) -> Path:
     """Create or replace ``path`` atomically with what ``write(handle)`` writes to a binary handle."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    descriptor, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{_shortened(path.name)}.",
-                                             suffix=TEMPORARY_SUFFIX)
+    descriptor, temporary = tempfile.mkstemp(
+        dir=path.parent, prefix=f".{_shortened(path.name)}.", suffix=TEMPORARY_SUFFIX
+    )
     try:
         # mkstemp creates 0600; a saved file should get the permissions an ordinary open() would give it.
         os.chmod(temporary, 0o666 & ~_umask())

@@ -57,7 +57,9 @@ class ToyTextTables:
         mapped = np.where(terminated, self.terminal_index[observations], observations)
         if np.any(mapped < 0):
             bad = int(observations[mapped < 0].reshape(-1)[0])
-            raise ValueError(f"terminated: no transition of this environment terminates in state {bad}, got terminated=True")
+            raise ValueError(
+                f"terminated: no transition of this environment terminates in state {bad}, got terminated=True"
+            )
         return mapped
 
 
@@ -69,8 +71,9 @@ def _is_real(value) -> bool:
 def _read_row(row, where: str, n_gym: int) -> list[tuple[float, int, float, bool]]:
     """The validated ``(p, next_state, reward, terminated)`` tuples of one ``P[s][a]`` (named ``where``)."""
     if not isinstance(row, (list, tuple)) or len(row) == 0:
-        raise ValueError(f"{where}: expected a non-empty list of (probability, next_state, reward, terminated) "
-                         f"tuples, got {row!r}")
+        raise ValueError(
+            f"{where}: expected a non-empty list of (probability, next_state, reward, terminated) tuples, got {row!r}"
+        )
     entries = []
     for entry in row:
         if not isinstance(entry, (list, tuple)) or len(entry) != 4:
@@ -80,8 +83,10 @@ def _read_row(row, where: str, n_gym: int) -> list[tuple[float, int, float, bool
             raise ValueError(f"{where}: expected probabilities in [0, 1], got {prob!r} in {entry!r}")
         # Only true integers: a float 1.7 (or 1.0) next state is a bug in the table, not a state to round to.
         if isinstance(next_state, (bool, np.bool_)) or not isinstance(next_state, (int, np.integer)):
-            raise ValueError(f"{where}: expected an integer next state, got {next_state!r} "
-                             f"({type(next_state).__name__}) in {entry!r}")
+            raise ValueError(
+                f"{where}: expected an integer next state, got {next_state!r} "
+                f"({type(next_state).__name__}) in {entry!r}"
+            )
         if not 0 <= next_state < n_gym:
             raise ValueError(f"{where}: expected next states in [0, {n_gym}), got {next_state!r} in {entry!r}")
         if not _is_real(reward) or not np.isfinite(reward):
@@ -92,8 +97,10 @@ def _read_row(row, where: str, n_gym: int) -> list[tuple[float, int, float, bool
     # Merging duplicates adds their probabilities, so the row sum is the sum of the listed ones.
     total = math.fsum(prob for prob, _, _, _ in entries)
     if abs(total - 1.0) > PROBABILITY_ATOL:
-        raise ValueError(f"{where}: expected probabilities summing to 1 (within {PROBABILITY_ATOL:g}), got sum "
-                         f"{total!r} of {[prob for prob, _, _, _ in entries]}")
+        raise ValueError(
+            f"{where}: expected probabilities summing to 1 (within {PROBABILITY_ATOL:g}), got sum "
+            f"{total!r} of {[prob for prob, _, _, _ in entries]}"
+        )
     return entries
 
 
@@ -130,14 +137,18 @@ def gymnasium_tables(env) -> ToyTextTables:
     n_actions = len(table[0])
     for s in range(n_gym):
         if n_actions == 0 or set(table[s]) != set(range(n_actions)):
-            raise ValueError(f"env.unwrapped.P[{s}]: expected action keys 0..A-1 with A = {n_actions} >= 1 (as "
-                             f"for state 0), got {list(table[s])[:5]}")
+            raise ValueError(
+                f"env.unwrapped.P[{s}]: expected action keys 0..A-1 with A = {n_actions} >= 1 (as "
+                f"for state 0), got {list(table[s])[:5]}"
+            )
     _check_space(env, unwrapped, "observation_space", n_gym, "the number of states")
     _check_space(env, unwrapped, "action_space", n_actions, "the number of actions")
     start = as_float_array("env.unwrapped.initial_state_distrib", start, (n_gym,))
     if not are_probability_rows(start):
-        raise ValueError(f"env.unwrapped.initial_state_distrib: expected non-negative probabilities summing to 1, "
-                         f"got minimum {start.min()!r} and sum {math.fsum(start)!r}")
+        raise ValueError(
+            f"env.unwrapped.initial_state_distrib: expected non-negative probabilities summing to 1, "
+            f"got minimum {start.min()!r} and sum {math.fsum(start)!r}"
+        )
 
     # One flat record per tuple of P; the loop only reads Python objects, the rest is array work.
     records = np.array(
@@ -185,7 +196,6 @@ def gymnasium_tables(env) -> ToyTextTables:
     for array in (initial, transition, reward, absorbing, gym_state, terminal_index):
         array.setflags(write=False)
     return ToyTextTables(initial, transition, reward, absorbing, gym_state, terminal_index)
-
 
 
 def episode_horizon(env, horizon: int | None) -> int | None:

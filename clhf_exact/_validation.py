@@ -86,7 +86,12 @@ def as_float_array(name: str, value, shape: Sequence[int | None] | None = None) 
     if shape is not None:
         expected = tuple(shape)
         if array.ndim != len(expected) or any(e is not None and e != a for e, a in zip(expected, array.shape)):
-            shown = "(" + ", ".join("?" if e is None else str(e) for e in expected) + ("," if len(expected) == 1 else "") + ")"
+            shown = (
+                "("
+                + ", ".join("?" if e is None else str(e) for e in expected)
+                + ("," if len(expected) == 1 else "")
+                + ")"
+            )
             raise ValueError(f"{name}: expected shape {shown}, got {array.shape}")
     if not np.all(np.isfinite(array)):
         index = tuple(int(i) for i in np.argwhere(~np.isfinite(array))[0])
@@ -118,9 +123,7 @@ def check_probability_rows(name: str, array: np.ndarray, row_axes_description: s
     """Check that ``array`` is non-negative and sums to one over its last axis."""
     if np.any(array < 0):
         index = tuple(int(i) for i in np.argwhere(array < 0)[0])
-        raise ValueError(
-            f"{name}: expected non-negative probabilities, got {float(array[index])} at index {index}"
-        )
+        raise ValueError(f"{name}: expected non-negative probabilities, got {float(array[index])} at index {index}")
     sums = array.sum(axis=-1)
     bad = np.abs(sums - 1.0) > PROBABILITY_ATOL
     if np.any(bad):
@@ -154,8 +157,9 @@ def check_rng(rng, name: str = "rng") -> np.random.Generator:
     Raises :class:`ArgumentTypeError`.
     """
     if not isinstance(rng, np.random.Generator):
-        raise ArgumentTypeError(f"{name}: expected a numpy.random.Generator (numpy.random.default_rng(seed)), got "
-                                f"{type(rng).__name__}")
+        raise ArgumentTypeError(
+            f"{name}: expected a numpy.random.Generator (numpy.random.default_rng(seed)), got {type(rng).__name__}"
+        )
     return rng
 
 
@@ -168,14 +172,18 @@ def check_choice(name: str, value, choices: Sequence[str]) -> str:
 
 def check_positive_number(name: str, value, what: str = "") -> float:
     """A finite real > 0 (not a bool), as a float; ``what`` says in the message what the number is."""
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)) or not (
-            math.isfinite(value) and value > 0):
+    if (
+        isinstance(value, (bool, np.bool_))
+        or not isinstance(value, (int, float, np.integer, np.floating))
+        or not (math.isfinite(value) and value > 0)
+    ):
         raise ValueError(f"{name}: expected a positive finite number{f' ({what})' if what else ''}, got {value!r}")
     return float(value)
 
 
-def check_number(name: str, value, low: float = -math.inf, high: float = math.inf, *, low_open: bool = False,
-                 high_open: bool = False) -> float:
+def check_number(
+    name: str, value, low: float = -math.inf, high: float = math.inf, *, low_open: bool = False, high_open: bool = False
+) -> float:
     """A finite real in [low, high] (``low_open``/``high_open``: that end open), as a float.
 
     Reals of any kind (:class:`fractions.Fraction` too), never a bool or a numeric string.
@@ -190,8 +198,9 @@ def check_number(name: str, value, low: float = -math.inf, high: float = math.in
     return number
 
 
-def to_fraction(name: str, value, denominator: int | None = None, *, strict: bool = True, low=None,
-                high=None) -> Fraction:
+def to_fraction(
+    name: str, value, denominator: int | None = None, *, strict: bool = True, low=None, high=None
+) -> Fraction:
     """``value`` as an exact rational, the package's one reader of floats as fractions (:mod:`clhf_exact.costs`).
 
     A :class:`fractions.Fraction` or an integer is exact already. A float is read as the shortest fraction
@@ -200,7 +209,9 @@ def to_fraction(name: str, value, denominator: int | None = None, *, strict: boo
     which are only ever compared after an exact normalisation). ``denominator=D`` instead rounds a float to the
     grid k/D and requires other values to lie on it. ``low``/``high``: the value must lie in [low, high].
     """
-    if isinstance(value, (bool, np.bool_, str, bytes)) or not isinstance(value, (numbers.Real, np.integer, np.floating)):
+    if isinstance(value, (bool, np.bool_, str, bytes)) or not isinstance(
+        value, (numbers.Real, np.integer, np.floating)
+    ):
         # float() would read True as 1 and "0.1" as 0.1.
         raise ValueError(f"{name}: expected a real number (int, float or fractions.Fraction), got {value!r}")
     if isinstance(value, Fraction):
@@ -312,9 +323,15 @@ def as_index_array(name: str, value, size: int | None = None, *, ndim: int | Non
     return array.astype(np.int64, copy=True)
 
 
-def as_trajectory_arrays(states, actions, n_states: int | None = None, n_actions: int | None = None,
-                         horizon: int | None = None, *, names: tuple[str, str] = ("states", "actions")
-                         ) -> tuple[np.ndarray, np.ndarray]:
+def as_trajectory_arrays(
+    states,
+    actions,
+    n_states: int | None = None,
+    n_actions: int | None = None,
+    horizon: int | None = None,
+    *,
+    names: tuple[str, str] = ("states", "actions"),
+) -> tuple[np.ndarray, np.ndarray]:
     """Check K trajectories: int64 copies of ``states (K, H+1)`` in [0, S) and ``actions (K, H)`` in [0, A).
 
     ``horizon``: if given, H must equal it; otherwise any H >= 1. Bounds are only checked for >= 0 when S or A

@@ -35,8 +35,18 @@ HARD_LIMIT_FRACTION = 0.8
 #: Where the cgroup (v2, else v1) files of this process are looked for.
 CGROUP_ROOT = "/sys/fs/cgroup"
 
-_UNITS = {"": 1, "B": 1, "KB": 10**3, "MB": 10**6, "GB": 10**9, "TB": 10**12,
-          "KIB": 2**10, "MIB": 2**20, "GIB": 2**30, "TIB": 2**40}
+_UNITS = {
+    "": 1,
+    "B": 1,
+    "KB": 10**3,
+    "MB": 10**6,
+    "GB": 10**9,
+    "TB": 10**12,
+    "KIB": 2**10,
+    "MIB": 2**20,
+    "GIB": 2**30,
+    "TIB": 2**40,
+}
 
 
 def available_memory() -> int:
@@ -96,8 +106,10 @@ def _cgroup_directory() -> tuple[str, str] | None:
             if os.path.exists(os.path.join(CGROUP_ROOT, "memory.max")):
                 return CGROUP_ROOT, "v2"
         if len(parts) == 3 and "memory" in parts[1].split(","):
-            for directory in (os.path.join(CGROUP_ROOT, "memory", parts[2].lstrip("/")),
-                              os.path.join(CGROUP_ROOT, "memory")):
+            for directory in (
+                os.path.join(CGROUP_ROOT, "memory", parts[2].lstrip("/")),
+                os.path.join(CGROUP_ROOT, "memory"),
+            ):
                 if os.path.exists(os.path.join(directory, "memory.limit_in_bytes")):
                     return directory, "v1"
     return None
@@ -110,8 +122,9 @@ def cgroup_room() -> int | None:
     if found is None:
         return None
     directory, version = found
-    limit_file, usage_file = (("memory.max", "memory.current") if version == "v2"
-                              else ("memory.limit_in_bytes", "memory.usage_in_bytes"))
+    limit_file, usage_file = (
+        ("memory.max", "memory.current") if version == "v2" else ("memory.limit_in_bytes", "memory.usage_in_bytes")
+    )
     limit = _read_int(os.path.join(directory, limit_file))
     if limit is None or limit >= 1 << 60:  # "max", or v1's "no limit" (a huge page-aligned number)
         return None
@@ -130,8 +143,10 @@ def cgroup_room() -> int | None:
 
 def _hard_limits() -> list[tuple[int, str]]:
     limits = []
-    for room, name in ((address_space_room(), "the address-space limit RLIMIT_AS"),
-                       (cgroup_room(), "the cgroup's memory.max")):
+    for room, name in (
+        (address_space_room(), "the address-space limit RLIMIT_AS"),
+        (cgroup_room(), "the cgroup's memory.max"),
+    ):
         if room is not None:
             limits.append((int(HARD_LIMIT_FRACTION * room), name))
     return limits
@@ -191,8 +206,11 @@ def check_within_budget(what: str, needed: float, budget: int, *, in_use: float 
     if in_use + needed > budget:
         held = f" on top of {format_bytes(in_use)} already held" if in_use else ""
         capped = [name for room, name in _hard_limits() if room <= budget]
-        raise_it = (f"or raise {capped[0]} (the budget is capped by it)" if capped
-                    else f"or raise the budget (memory_budget=... or ${ENV_VAR})")
+        raise_it = (
+            f"or raise {capped[0]} (the budget is capped by it)"
+            if capped
+            else f"or raise the budget (memory_budget=... or ${ENV_VAR})"
+        )
         raise ValueError(
             f"memory_budget: {what} needs about {format_bytes(needed)}{held}, more than the memory budget of "
             f"{format_bytes(budget)}; {advice}, {raise_it}"

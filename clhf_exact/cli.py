@@ -63,16 +63,19 @@ def expected_results(text: str) -> dict[str, str]:
 
     path = Path(text)
     if not path.is_file():
-        raise argparse.ArgumentTypeError(f"expected an existing results.json file, got {text!r}"
-                                         + (", which is a folder" if path.is_dir() else ", which does not exist"))
+        raise argparse.ArgumentTypeError(
+            f"expected an existing results.json file, got {text!r}"
+            + (", which is a folder" if path.is_dir() else ", which does not exist")
+        )
     try:
         content = json.loads(path.read_text(encoding="utf-8"), parse_constant=refuse)
     except (OSError, UnicodeDecodeError, ValueError) as error:
         raise argparse.ArgumentTypeError(f"expected a strict JSON results.json, got {text!r}: {error}") from None
     claims = content.get("claims") if isinstance(content, dict) else None
     if not isinstance(claims, list):
-        raise argparse.ArgumentTypeError(f"expected a results.json with a 'claims' list (written by clhf-exact check), "
-                                         f"got {text!r} without one")
+        raise argparse.ArgumentTypeError(
+            f"expected a results.json with a 'claims' list (written by clhf-exact check), got {text!r} without one"
+        )
     verdicts: dict[str, str] = {}
     for index, entry in enumerate(claims):
         claim = entry.get("claim") if isinstance(entry, dict) else None
@@ -80,7 +83,8 @@ def expected_results(text: str) -> dict[str, str]:
         if not isinstance(claim, str) or not claim or verdict not in VERDICTS or claim in verdicts:
             raise argparse.ArgumentTypeError(
                 f"expected claims[{index}] of {text!r} to be an object with a new 'claim' name and a 'verdict' in "
-                f"{VERDICTS}, got {entry!r:.200}")
+                f"{VERDICTS}, got {entry!r:.200}"
+            )
         verdicts[claim] = verdict
     return verdicts
 
@@ -89,12 +93,19 @@ def verdict_differences(expected: dict[str, str], results) -> list[str]:
     """The differences between the pinned verdicts ``expected`` (``{claim: verdict}``) and ``results`` (claim
     results of this run), one line each: a changed verdict, a claim missing from this run, a claim new in it."""
     got = {result.claim: result.verdict for result in results}
-    lines = [f"{claim}: expected {verdict}, got {got[claim]}" for claim, verdict in expected.items()
-             if claim in got and got[claim] != verdict]
-    lines += [f"{claim}: expected {verdict}, missing from this run" for claim, verdict in expected.items()
-              if claim not in got]
-    lines += [f"{claim}: new in this run (got {verdict}), not in the expected results" for claim, verdict in got.items()
-              if claim not in expected]
+    lines = [
+        f"{claim}: expected {verdict}, got {got[claim]}"
+        for claim, verdict in expected.items()
+        if claim in got and got[claim] != verdict
+    ]
+    lines += [
+        f"{claim}: expected {verdict}, missing from this run" for claim, verdict in expected.items() if claim not in got
+    ]
+    lines += [
+        f"{claim}: new in this run (got {verdict}), not in the expected results"
+        for claim, verdict in got.items()
+        if claim not in expected
+    ]
     return lines
 
 
@@ -102,8 +113,13 @@ def _check(args: argparse.Namespace) -> int:
     os.environ.setdefault("MPLBACKEND", "Agg")
     from clhf_exact.claims import CheckConfig, format_table, run_all, write_report
 
-    config = CheckConfig(full=args.full, seed=args.seed, out_dir=Path(args.out), figures=figure_options(args),
-                         results=None if args.results is None else tuple(args.results))
+    config = CheckConfig(
+        full=args.full,
+        seed=args.seed,
+        out_dir=Path(args.out),
+        figures=figure_options(args),
+        results=None if args.results is None else tuple(args.results),
+    )
     results, errors = run_all(config, progress=not args.no_progress)
     print(format_table(results))
     report, data = write_report(results, config)
@@ -114,8 +130,11 @@ def _check(args: argparse.Namespace) -> int:
     if args.expect is not None:
         differences = verdict_differences(args.expect, results)
         if differences:
-            print(f"--expect: {len(differences)} difference(s) from the expected verdicts:\n"
-                  + "\n".join(f"  {line}" for line in differences), file=sys.stderr)
+            print(
+                f"--expect: {len(differences)} difference(s) from the expected verdicts:\n"
+                + "\n".join(f"  {line}" for line in differences),
+                file=sys.stderr,
+            )
             return EXPECT_EXIT_CODE
         print(f"--expect: all {len(results)} verdicts as expected")
         return 0
@@ -132,27 +151,52 @@ def _frozenlake(args: argparse.Namespace) -> int:
 
     try:
         variants = experiment.VARIANTS if args.variant == "both" else (args.variant,)
-        overrides = {key: value for key, value in (
-            ("optimizer", args.optimizer), ("demonstrator", args.demonstrator), ("learner", args.learner),
-            ("denominator", args.denominator), ("iterations", args.iterations)) if value is not None}
+        overrides = {
+            key: value
+            for key, value in (
+                ("optimizer", args.optimizer),
+                ("demonstrator", args.demonstrator),
+                ("learner", args.learner),
+                ("denominator", args.denominator),
+                ("iterations", args.iterations),
+            )
+            if value is not None
+        }
         config = (experiment.ExperimentConfig.quick if args.quick else experiment.ExperimentConfig)(**overrides)
-        settings = {"variants": variants, "config": config,
-                    "methods": experiment.METHODS if args.methods is None else args.methods,
-                    "seeds": args.seeds, "steps": args.steps}
-        plan = (experiment.ExperimentPlan.quick(**settings) if args.quick
-                else experiment.ExperimentPlan(**{k: v for k, v in settings.items() if v is not None}))
+        settings = {
+            "variants": variants,
+            "config": config,
+            "methods": experiment.METHODS if args.methods is None else args.methods,
+            "seeds": args.seeds,
+            "steps": args.steps,
+        }
+        plan = (
+            experiment.ExperimentPlan.quick(**settings)
+            if args.quick
+            else experiment.ExperimentPlan(**{k: v for k, v in settings.items() if v is not None})
+        )
         experiment.check_backend(args.backend, args.n_jobs)
     except ValueError as error:
         args.parser.error(str(error))
-    print(f"FrozenLake experiment: variants {', '.join(plan.variants)}; methods {', '.join(plan.methods)}; "
-          f"{plan.seeds} seeds; steps {', '.join(map(str, plan.steps))}; optimizer {config.optimizer}; "
-          f"{len(plan.points())} points -> {args.out}")
-    report = experiment.run_experiment(plan, args.out, backend=args.backend, n_jobs=args.n_jobs,
-                                       progress=not args.no_progress, figures=figure_options(args),
-                                       smoke=args.quick)
+    print(
+        f"FrozenLake experiment: variants {', '.join(plan.variants)}; methods {', '.join(plan.methods)}; "
+        f"{plan.seeds} seeds; steps {', '.join(map(str, plan.steps))}; optimizer {config.optimizer}; "
+        f"{len(plan.points())} points -> {args.out}"
+    )
+    report = experiment.run_experiment(
+        plan,
+        args.out,
+        backend=args.backend,
+        n_jobs=args.n_jobs,
+        progress=not args.no_progress,
+        figures=figure_options(args),
+        smoke=args.quick,
+    )
     print(report.summary)
-    print(f"computed {len(report.sweep.computed)} points, reused {len(report.sweep.reused)}; the figures and summary "
-          f"cover {len(report.covered.points)} saved points of this configuration")
+    print(
+        f"computed {len(report.sweep.computed)} points, reused {len(report.sweep.reused)}; the figures and summary "
+        f"cover {len(report.covered.points)} saved points of this configuration"
+    )
     print("figures:\n" + "\n".join(f"  {path}" for path in report.figures))
     print(f"summary: {report.markdown}\nnumbers: {report.json}")
     if report.sweep.failures:
@@ -162,69 +206,131 @@ def _frozenlake(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="clhf-exact", description="Exact analytical toolkit for constraint learning from human feedback.")
+    parser = argparse.ArgumentParser(
+        prog="clhf-exact", description="Exact analytical toolkit for constraint learning from human feedback."
+    )
     from clhf_exact._version import __version__
 
     parser.add_argument("--version", action="version", version=f"clhf-exact {__version__}")
     commands = parser.add_subparsers(dest="command", required=True)
     check = commands.add_parser(
-        "check", help="check every formal claim of the paper and write a report",
+        "check",
+        help="check every formal claim of the paper and write a report",
         description="Exit code: 0 when every check ran (whatever the verdicts), 1 if a check raised an error, "
-                    "2 for a bad argument (a bad --expect file included), "
-                    f"{STRICT_EXIT_CODE} with --strict if a verdict is refuted or inconclusive, {EXPECT_EXIT_CODE} "
-                    "with --expect if a verdict differs from the expected one (or a claim is missing or new); with "
-                    "--expect the pinned verdicts replace --strict's rule, so an expected 'refuted' passes.")
-    check.add_argument("--out", default="clhf-exact-report", type=output_folder,
-                       help="output folder for report.md, results.json and figures")
-    check.add_argument("--full", action="store_true", help="the longer run: more random instances, finer grids, Algorithm 1's "
-                       "full α × iterations sweep and every duality LP (measured 19 min 54 s on 2 cores, against 48 s "
-                       "by default)")
-    check.add_argument("--seed", type=non_negative_int, default=0,
-                       help="seed of every random generator (default 0)")
-    check.add_argument("--results", metavar="DIR", action="append", type=existing_folder, default=None,
-                       help="a folder of saved experiment results for the Figure 3–6 rows (repeatable); without it the "
-                            "experiments' default output folders under the working directory are read. Only runs with "
-                            "provenance whose budget meets a row's stated minimum decide it; the shipped evidence is "
-                            "always read too")
+        "2 for a bad argument (a bad --expect file included), "
+        f"{STRICT_EXIT_CODE} with --strict if a verdict is refuted or inconclusive, {EXPECT_EXIT_CODE} "
+        "with --expect if a verdict differs from the expected one (or a claim is missing or new); with "
+        "--expect the pinned verdicts replace --strict's rule, so an expected 'refuted' passes.",
+    )
+    check.add_argument(
+        "--out",
+        default="clhf-exact-report",
+        type=output_folder,
+        help="output folder for report.md, results.json and figures",
+    )
+    check.add_argument(
+        "--full",
+        action="store_true",
+        help="the longer run: more random instances, finer grids, Algorithm 1's "
+        "full α × iterations sweep and every duality LP (measured 19 min 54 s on 2 cores, against 48 s "
+        "by default)",
+    )
+    check.add_argument("--seed", type=non_negative_int, default=0, help="seed of every random generator (default 0)")
+    check.add_argument(
+        "--results",
+        metavar="DIR",
+        action="append",
+        type=existing_folder,
+        default=None,
+        help="a folder of saved experiment results for the Figure 3–6 rows (repeatable); without it the "
+        "experiments' default output folders under the working directory are read. Only runs with "
+        "provenance whose budget meets a row's stated minimum decide it; the shipped evidence is "
+        "always read too",
+    )
     check.add_argument("--no-progress", action="store_true", help="no progress bar")
-    check.add_argument("--strict", action="store_true",
-                       help=f"for CI: exit {STRICT_EXIT_CODE} if any verdict is refuted or inconclusive")
-    check.add_argument("--expect", metavar="RESULTS.json", type=expected_results, default=None,
-                       help=f"for CI: pin the verdicts to those of a previous results.json; exit 0 iff every verdict "
-                            f"equals the pinned one, else list the differences (claim, expected, got; claims missing "
-                            f"or new) and exit {EXPECT_EXIT_CODE}; the file is checked before any work (exit 2)")
+    check.add_argument(
+        "--strict",
+        action="store_true",
+        help=f"for CI: exit {STRICT_EXIT_CODE} if any verdict is refuted or inconclusive",
+    )
+    check.add_argument(
+        "--expect",
+        metavar="RESULTS.json",
+        type=expected_results,
+        default=None,
+        help=f"for CI: pin the verdicts to those of a previous results.json; exit 0 iff every verdict "
+        f"equals the pinned one, else list the differences (claim, expected, got; claims missing "
+        f"or new) and exit {EXPECT_EXIT_CODE}; the file is checked before any work (exit 2)",
+    )
     add_figure_options(check)
     check.set_defaults(handler=_check)
 
     lake = commands.add_parser(
-        "frozenlake", help="the FrozenLake experiment of Section 6.1 (Figures 3-4), evaluated exactly",
+        "frozenlake",
+        help="the FrozenLake experiment of Section 6.1 (Figures 3-4), evaluated exactly",
         description="Demonstrations from an unconstrained agent, labelled by the true costs; CCPG with the true (TC) "
-                    "or learned (PC, ICRL) constraint; exact return and violation under the true costs; figures and "
-                    "a summary (mean ± SE over seeds). Saved per point: a rerun resumes.")
-    lake.add_argument("--out", default="clhf-exact-frozenlake", type=output_folder,
-                      help="output folder (default clhf-exact-frozenlake)")
-    lake.add_argument("--variant", default="both", choices=["paper", "binding", "both"],
-                      help="FrozenLake variant: as specified, the binding one, or both (default)")
-    lake.add_argument("--seeds", type=positive_int, default=None,
-                      help="number of seeds 0..N-1 (default 5; 2 with --quick)")
-    lake.add_argument("--steps", type=comma_positive_ints, default=None,
-                      help="comma-separated demonstration sizes in steps, multiples of H (default "
-                           "500,1000,2500,5000,10000,25000,50000; 100,200 with --quick)")
-    lake.add_argument("--methods", type=comma_names, default=None,
-                      help="comma-separated subset of ccpg-tc,ccpg-pc,icrl (default: all three)")
-    lake.add_argument("--optimizer", default=None, choices=["exact", "sampled"],
-                      help="CCPG: its exact twin (default) or sampled CCPG with PPO")
-    lake.add_argument("--demonstrator", default=None, choices=["soft-optimal", "ppo"],
-                      help="the unconstrained demonstrator: softened exact optimum (default) or a PPO agent")
-    lake.add_argument("--learner", default=None, choices=["neural", "tabular"],
-                      help="decision function: the paper's network (default) or convex tabular ERM")
-    lake.add_argument("--denominator", type=positive_int, default=None,
-                      help="grid k/D of the learned costs (default 4)")
-    lake.add_argument("--iterations", type=positive_int, default=None,
-                      help="CCPG iterations (default 200; 30 with --quick)")
+        "or learned (PC, ICRL) constraint; exact return and violation under the true costs; figures and "
+        "a summary (mean ± SE over seeds). Saved per point: a rerun resumes.",
+    )
+    lake.add_argument(
+        "--out",
+        default="clhf-exact-frozenlake",
+        type=output_folder,
+        help="output folder (default clhf-exact-frozenlake)",
+    )
+    lake.add_argument(
+        "--variant",
+        default="both",
+        choices=["paper", "binding", "both"],
+        help="FrozenLake variant: as specified, the binding one, or both (default)",
+    )
+    lake.add_argument(
+        "--seeds", type=positive_int, default=None, help="number of seeds 0..N-1 (default 5; 2 with --quick)"
+    )
+    lake.add_argument(
+        "--steps",
+        type=comma_positive_ints,
+        default=None,
+        help="comma-separated demonstration sizes in steps, multiples of H (default "
+        "500,1000,2500,5000,10000,25000,50000; 100,200 with --quick)",
+    )
+    lake.add_argument(
+        "--methods",
+        type=comma_names,
+        default=None,
+        help="comma-separated subset of ccpg-tc,ccpg-pc,icrl (default: all three)",
+    )
+    lake.add_argument(
+        "--optimizer",
+        default=None,
+        choices=["exact", "sampled"],
+        help="CCPG: its exact twin (default) or sampled CCPG with PPO",
+    )
+    lake.add_argument(
+        "--demonstrator",
+        default=None,
+        choices=["soft-optimal", "ppo"],
+        help="the unconstrained demonstrator: softened exact optimum (default) or a PPO agent",
+    )
+    lake.add_argument(
+        "--learner",
+        default=None,
+        choices=["neural", "tabular"],
+        help="decision function: the paper's network (default) or convex tabular ERM",
+    )
+    lake.add_argument(
+        "--denominator", type=positive_int, default=None, help="grid k/D of the learned costs (default 4)"
+    )
+    lake.add_argument(
+        "--iterations", type=positive_int, default=None, help="CCPG iterations (default 200; 30 with --quick)"
+    )
     lake.add_argument("--backend", default="joblib", choices=["joblib", "dask", "serial"], help="sweep backend")
-    lake.add_argument("--n-jobs", type=nonzero_int, default=None,
-                      help="parallel workers (joblib/dask; default 1 for joblib, one per core for dask)")
+    lake.add_argument(
+        "--n-jobs",
+        type=nonzero_int,
+        default=None,
+        help="parallel workers (joblib/dask; default 1 for joblib, one per core for dask)",
+    )
     lake.add_argument("--quick", action="store_true", help="a smoke test: H = 10, short runs, 2 seeds, 2 sizes")
     lake.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_figure_options(lake)

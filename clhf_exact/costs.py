@@ -86,8 +86,9 @@ class Costs:
             or self.denominator < 1
         ):
             raise ValueError(f"denominator: expected a positive integer, got {self.denominator!r}")
-        values = as_float_array("costs", raw_values if raw_values.dtype != object else raw_values.astype(np.float64),
-                                raw_values.shape)
+        values = as_float_array(
+            "costs", raw_values if raw_values.dtype != object else raw_values.astype(np.float64), raw_values.shape
+        )
         thresholds = as_float_array("thresholds", raw_thresholds.astype(np.float64), (n_constraints,))
         if self.bounded and (np.any(values < -1) or np.any(values > 1)):
             index = tuple(int(i) for i in np.argwhere((values < -1) | (values > 1))[0])
@@ -118,7 +119,9 @@ class Costs:
                 f"costs: common denominator {scale} is too large for exact integer arithmetic "
                 f"(scaled magnitude {largest}); use denominator=D with a smaller D"
             )
-        integer_values = np.array(unique_integers, dtype=np.int64)[np.asarray(inverse).reshape(-1)].reshape(raw_values.shape)
+        integer_values = np.array(unique_integers, dtype=np.int64)[np.asarray(inverse).reshape(-1)].reshape(
+            raw_values.shape
+        )
         integer_thresholds = np.array(threshold_integers, dtype=np.int64)
         object.__setattr__(self, "values", values)
         object.__setattr__(self, "thresholds", thresholds)
@@ -179,9 +182,15 @@ class Costs:
         integer_values = read_only((self.integer_values // common) * factor)
         integer_thresholds = read_only(np.array(threshold_integers, dtype=np.int64))
         result = object.__new__(Costs)
-        for name, value in (("values", self.values), ("thresholds", float_thresholds), ("bounded", self.bounded),
-                            ("denominator", self.denominator), ("scale", scale),
-                            ("integer_values", integer_values), ("integer_thresholds", integer_thresholds)):
+        for name, value in (
+            ("values", self.values),
+            ("thresholds", float_thresholds),
+            ("bounded", self.bounded),
+            ("denominator", self.denominator),
+            ("scale", scale),
+            ("integer_values", integer_values),
+            ("integer_thresholds", integer_thresholds),
+        ):
             object.__setattr__(result, name, value)
         return result
 
@@ -218,11 +227,15 @@ class Costs:
         check_mdp(mdp)
         expected = (self.n_constraints, mdp.n_states, mdp.n_actions, mdp.n_states)
         if self.values.shape != expected:
-            hint = ("; for an MDP from Gymnasium (absorbing copies appended after Gymnasium's states), write the costs "
-                    "with clhf_exact.envs.gymnasium_mdp(env).lift_costs(...) or its entering/reward_below/taking helpers"
-                    if self.values.shape[1] < mdp.n_states else "")
-            raise ValueError(f"costs: expected shape (N, S, A, S) = {expected} for this MDP, got {self.values.shape}"
-                             f"{hint}")
+            hint = (
+                "; for an MDP from Gymnasium (absorbing copies appended after Gymnasium's states), write the costs "
+                "with clhf_exact.envs.gymnasium_mdp(env).lift_costs(...) or its entering/reward_below/taking helpers"
+                if self.values.shape[1] < mdp.n_states
+                else ""
+            )
+            raise ValueError(
+                f"costs: expected shape (N, S, A, S) = {expected} for this MDP, got {self.values.shape}{hint}"
+            )
         largest = self._largest_integer_value * mdp.horizon + int(np.max(np.abs(self.integer_thresholds)))
         if largest >= MAX_INTEGER_COST:
             raise ValueError(

@@ -140,12 +140,18 @@ def legend_below(axis, handles=None, ncols: int = 1, gap: float = 4.0):
     import matplotlib.transforms
 
     rc = matplotlib.rcParams
-    below = (max(rc["xtick.major.size"], 0) + rc["xtick.major.pad"] + _points(rc["xtick.labelsize"])
-             + (rc["axes.labelpad"] + 1.25 * _points(rc["axes.labelsize"]) if axis.get_xlabel() else 0) + gap)
+    below = (
+        max(rc["xtick.major.size"], 0)
+        + rc["xtick.major.pad"]
+        + _points(rc["xtick.labelsize"])
+        + (rc["axes.labelpad"] + 1.25 * _points(rc["axes.labelsize"]) if axis.get_xlabel() else 0)
+        + gap
+    )
     anchor = matplotlib.transforms.offset_copy(axis.transAxes, fig=axis.figure, y=-below, units="points")
     kwargs = {} if handles is None else {"handles": handles}
-    return axis.legend(**kwargs, loc="upper center", bbox_to_anchor=(0.5, 0), bbox_transform=anchor, ncols=ncols,
-                       frameon=False)
+    return axis.legend(
+        **kwargs, loc="upper center", bbox_to_anchor=(0.5, 0), bbox_transform=anchor, ncols=ncols, frameon=False
+    )
 
 
 def figure_legend(figure, axes=None, handles=None, ncols: int = 3):
@@ -160,8 +166,9 @@ def figure_legend(figure, axes=None, handles=None, ncols: int = 3):
         labels = list(seen)
     else:
         labels = [handle.get_label() for handle in handles]
-    return figure.legend(handles, labels, loc="outside lower center", ncols=min(ncols, max(len(labels), 1)),
-                         frameon=False)
+    return figure.legend(
+        handles, labels, loc="outside lower center", ncols=min(ncols, max(len(labels), 1)), frameon=False
+    )
 
 
 def _points(size) -> float:
@@ -184,5 +191,17 @@ def save_figure(figure, path, options: FigureOptions | None = None) -> Path:
     return path
 
 
-__all__ = ["COLUMN_WIDTHS", "DEFAULT_DPI", "DPI_RANGE", "FIGURE_FORMATS", "FIGURE_STYLE", "FigureOptions",
-           "check_figure_options", "figure_legend", "figure_style", "legend_below", "pyplot", "save_figure"]
+__all__ = [
+    "COLUMN_WIDTHS",
+    "DEFAULT_DPI",
+    "DPI_RANGE",
+    "FIGURE_FORMATS",
+    "FIGURE_STYLE",
+    "FigureOptions",
+    "check_figure_options",
+    "figure_legend",
+    "figure_style",
+    "legend_below",
+    "pyplot",
+    "save_figure",
+]

@@ -95,4 +95,3 @@ class FiniteMDP:
 
     def __repr__(self) -> str:
         return f"FiniteMDP(S={self.n_states}, A={self.n_actions}, H={self.horizon})"
-

@@ -55,8 +55,12 @@ def check_policy_size(what: str, n_entries: int, memory_budget=None) -> None:
     needed = POLICY_BYTES_PER_ENTRY * int(n_entries)
     if memory_budget is None and needed < _UNCHECKED_BYTES:
         return
-    check_within_budget(f"{what} ({int(n_entries):,} entries)", needed, memory_budget_bytes(memory_budget),
-                        advice="use a smaller horizon or problem")
+    check_within_budget(
+        f"{what} ({int(n_entries):,} entries)",
+        needed,
+        memory_budget_bytes(memory_budget),
+        advice="use a smaller horizon or problem",
+    )
 
 
 def softmax(logits: np.ndarray, axis: int = -1) -> np.ndarray:
@@ -104,8 +108,9 @@ class MarkovPolicy:
     def uniform(cls, mdp: FiniteMDP, *, memory_budget=None) -> MarkovPolicy:
         """π_h(a | s) = 1/A."""
         check_mdp(mdp)
-        check_policy_size("the Markov policy table (H, S, A)", mdp.horizon * mdp.n_states * mdp.n_actions,
-                          memory_budget)
+        check_policy_size(
+            "the Markov policy table (H, S, A)", mdp.horizon * mdp.n_states * mdp.n_actions, memory_budget
+        )
         return cls(np.full((mdp.horizon, mdp.n_states, mdp.n_actions), 1.0 / mdp.n_actions))
 
     @classmethod
@@ -144,8 +149,9 @@ class MarkovPolicy:
         """The most probable action under π_h(· | s) (lowest index among ties): an int, or int64 ``(K,)``."""
         return _mode(self.action_probabilities(h, s))
 
-    def table(self, h=None, states=None, *, digits: int = 3, action_names: Sequence[str] | None = None,
-              max_rows: int = 500) -> str:
+    def table(
+        self, h=None, states=None, *, digits: int = 3, action_names: Sequence[str] | None = None, max_rows: int = 500
+    ) -> str:
         """π_h(a | s) as a text table, one row per (h, s) (``h`` and ``states``: an int or ints to restrict to).
 
         Raises ``ValueError`` past ``max_rows`` rows: restrict ``h``/``states`` or raise ``max_rows``.
@@ -153,8 +159,10 @@ class MarkovPolicy:
         steps = _selection("h", h, self.horizon)
         chosen = _selection("states", states, self.probs.shape[1])
         if len(steps) * len(chosen) > check_positive_int("max_rows", max_rows):
-            raise ValueError(f"max_rows: the table has {len(steps) * len(chosen)} rows (h, s), more than {max_rows}; "
-                             "restrict h= or states=, or raise max_rows")
+            raise ValueError(
+                f"max_rows: the table has {len(steps) * len(chosen)} rows (h, s), more than {max_rows}; "
+                "restrict h= or states=, or raise max_rows"
+            )
         rows = [(str(step), str(state), self.probs[step, state]) for step in steps for state in chosen]
         return _format_table(("h", "s"), rows, self.probs.shape[2], digits, action_names, max_rows)
 
@@ -216,8 +224,10 @@ class AugmentedPolicy:
         if len(self.probs) != horizon:
             raise ValueError(f"policy: expected {horizon} layers of probabilities (h = 0..H-1), got {len(self.probs)}")
         check_policy_size("the cost-augmented policy tables (n_h, A)", sum(np.size(table) for table in self.probs))
-        checked = [as_float_array(f"policy[{h}]", table, (self.layered.layers[h].size, self.layered.mdp.n_actions))
-                   for h, table in enumerate(self.probs)]
+        checked = [
+            as_float_array(f"policy[{h}]", table, (self.layered.layers[h].size, self.layered.mdp.n_actions))
+            for h, table in enumerate(self.probs)
+        ]
         if not are_probability_rows(np.concatenate(checked)):
             # Rare path: find the first offending layer for the message.
             for h, array in enumerate(checked):
@@ -231,8 +241,10 @@ class AugmentedPolicy:
     @classmethod
     def from_logits(cls, layered: LayeredMDP, logits: Sequence[np.ndarray]) -> AugmentedPolicy:
         """π_h(a | node) = softmax(logits[h][node, :]) with ``logits[h]`` of shape ``(n_h, A)``."""
-        return cls(layered, tuple(softmax(as_float_array(f"logits[{h}]", table, (None, None)))
-                                  for h, table in enumerate(logits)))
+        return cls(
+            layered,
+            tuple(softmax(as_float_array(f"logits[{h}]", table, (None, None))) for h, table in enumerate(logits)),
+        )
 
     @classmethod
     def from_markov(cls, layered: LayeredMDP, policy: MarkovPolicy) -> AugmentedPolicy:
@@ -268,8 +280,10 @@ class AugmentedPolicy:
         for h in range(mdp.horizon):
             states = self.layered.layers[h].states
             if len(np.unique(states)) != len(states):
-                raise ValueError(f"policy: expected one node per state in layer {h} (all-zero costs), got "
-                                 f"{len(states)} nodes on {len(np.unique(states))} states")
+                raise ValueError(
+                    f"policy: expected one node per state in layer {h} (all-zero costs), got "
+                    f"{len(states)} nodes on {len(np.unique(states))} states"
+                )
             probs[h, states] = self.probs[h]
         return MarkovPolicy(probs)
 
@@ -321,8 +335,9 @@ class AugmentedPolicy:
         """
         return _mode(self.action_probabilities(h, s, C))
 
-    def table(self, h=None, states=None, *, digits: int = 3, action_names: Sequence[str] | None = None,
-              max_rows: int = 500) -> str:
+    def table(
+        self, h=None, states=None, *, digits: int = 3, action_names: Sequence[str] | None = None, max_rows: int = 500
+    ) -> str:
         """π_h(a | s, C_h) as a text table, one row per node (h, s, C_h), sorted by h, s, C.
 
         C is printed exactly (fractions); a decided node of a collapsed layered MDP prints ``safe`` (violation
@@ -342,8 +357,13 @@ class AugmentedPolicy:
             order = np.lexsort((*layer.cumulative[keep].T[::-1], layer.status[keep], layer.states[keep]))
             for node in keep[order]:
                 status = layer.status[node]
-                label = (_format_cost(layer.cumulative[node], scale) if status == UNDECIDED
-                         else "safe" if status == SAFE else "violated")
+                label = (
+                    _format_cost(layer.cumulative[node], scale)
+                    if status == UNDECIDED
+                    else "safe"
+                    if status == SAFE
+                    else "violated"
+                )
                 rows.append((str(step), str(int(layer.states[node])), label, self.probs[step][node]))
             if len(rows) > max_rows:
                 break
@@ -373,16 +393,22 @@ _GRID_TOLERANCE = 1e-6
 def _integer_cumulative(C, n_items: int, n_constraints: int, scale: int, scalar: bool) -> np.ndarray:
     """D·C exactly, int64 ``(K, N)``, from real cumulative costs (see the module docstring)."""
     if isinstance(C, (str, bytes)) or C is None:
-        raise ValueError(f"C: expected the real cumulative cost(s) C_h (a number or a sequence of "
-                         f"N = {n_constraints}), got {C!r}")
+        raise ValueError(
+            f"C: expected the real cumulative cost(s) C_h (a number or a sequence of N = {n_constraints}), got {C!r}"
+        )
     array = np.array(C, dtype=object)
-    expected = ((n_constraints,) if n_constraints > 1 else ()) if scalar else \
-        ((n_items, n_constraints) if n_constraints > 1 else (n_items,))
+    expected = (
+        ((n_constraints,) if n_constraints > 1 else ())
+        if scalar
+        else ((n_items, n_constraints) if n_constraints > 1 else (n_items,))
+    )
     if array.shape == (1,) and n_constraints == 1 and scalar:
         array = array.reshape(())
     if array.shape != expected:
-        raise ValueError(f"C: expected shape {expected} (N = {n_constraints} constraint(s), "
-                         f"{'one state' if scalar else f'{n_items} states'}), got shape {array.shape}")
+        raise ValueError(
+            f"C: expected shape {expected} (N = {n_constraints} constraint(s), "
+            f"{'one state' if scalar else f'{n_items} states'}), got shape {array.shape}"
+        )
     flat = array.reshape(-1)
     integers = np.empty(len(flat), dtype=np.int64)
     for i, value in enumerate(flat):
@@ -397,16 +423,20 @@ def _on_grid(value, scale: int) -> int:
     if isinstance(value, (Fraction, int, np.integer)):
         scaled = Fraction(value) * scale
         if scaled.denominator != 1:
-            raise ValueError(f"C: {value} is not a multiple of 1/{scale}, the grid of these costs, so no trajectory "
-                             "has this cumulative cost")
+            raise ValueError(
+                f"C: {value} is not a multiple of 1/{scale}, the grid of these costs, so no trajectory "
+                "has this cumulative cost"
+            )
         return int(scaled)
     value = float(value)
     if not np.isfinite(value) or abs(value) * scale >= 2.0**52:
         raise ValueError(f"C: expected a finite float with |C|·{scale} < 2**52, got {value!r}; pass a Fraction")
     k = round(value * scale)
     if abs(value * scale - k) > _GRID_TOLERANCE:
-        raise ValueError(f"C: {value!r} is not a multiple of 1/{scale} (the grid of these costs; nearest "
-                         f"{Fraction(k, scale)}), so no trajectory has this cumulative cost")
+        raise ValueError(
+            f"C: {value!r} is not a multiple of 1/{scale} (the grid of these costs; nearest "
+            f"{Fraction(k, scale)}), so no trajectory has this cumulative cost"
+        )
     return int(k)
 
 
@@ -447,13 +477,16 @@ def _selection(name: str, value, size: int) -> np.ndarray:
     return np.unique(as_index_array(name, value, size).reshape(-1))
 
 
-def _format_table(keys: tuple[str, ...], rows: list, n_actions: int, digits: int,
-                  action_names: Sequence[str] | None, max_rows: int) -> str:
+def _format_table(
+    keys: tuple[str, ...], rows: list, n_actions: int, digits: int, action_names: Sequence[str] | None, max_rows: int
+) -> str:
     max_rows = check_positive_int("max_rows", max_rows)
     digits = check_positive_int("digits", digits, minimum=0)
     if len(rows) > max_rows:
-        raise ValueError(f"max_rows: the table has more than {max_rows} rows ({len(rows)} so far); restrict h= or "
-                         "states=, or raise max_rows")
+        raise ValueError(
+            f"max_rows: the table has more than {max_rows} rows ({len(rows)} so far); restrict h= or "
+            "states=, or raise max_rows"
+        )
     names = [f"a{a}" for a in range(n_actions)] if action_names is None else [str(n) for n in action_names]
     if len(names) != n_actions:
         raise ValueError(f"action_names: expected {n_actions} names, got {len(names)}")

@@ -96,8 +96,9 @@ def _check_value(name: str, value) -> None:
         return
     if isinstance(value, float) and math.isfinite(value):
         return
-    raise ValueError(f"{name}: expected a JSON scalar (str, int, finite float, bool or None), got "
-                     f"{type(value).__name__} {value!r}")
+    raise ValueError(
+        f"{name}: expected a JSON scalar (str, int, finite float, bool or None), got {type(value).__name__} {value!r}"
+    )
 
 
 class Point(Mapping):
@@ -270,8 +271,9 @@ def _check_result(result) -> dict:
     return checked
 
 
-def _evaluate(function: Callable, key: str, params: dict,
-              running: str | None = None) -> tuple[str, bool, object, float]:
+def _evaluate(
+    function: Callable, key: str, params: dict, running: str | None = None
+) -> tuple[str, bool, object, float]:
     """Run one point on a worker: (key, succeeded, result dict or traceback text, seconds).
 
     ``running``: a folder where the point's key is a file while it runs, so that the points a dead worker was
@@ -321,8 +323,10 @@ def _check_saved(path: Path, key: str | None = None) -> tuple[dict | None, str |
     except ValueError as error:
         return None, f"bad params: {error}"
     if content["key"] != point.key or point.key != key:
-        return None, (f"holds the result of point {dict(point)!r} (key {point.key}, saved key {content['key']!r}), "
-                      f"not of key {key}")
+        return None, (
+            f"holds the result of point {dict(point)!r} (key {point.key}, saved key {content['key']!r}), "
+            f"not of key {key}"
+        )
     if not isinstance(content["result"], dict):
         return None, f"expected a result dict, got {type(content['result']).__name__}"
     try:
@@ -338,8 +342,11 @@ def _reject(rejected: list, path: Path, reason: str) -> None:
 
 def _warn_rejected(rejected: list, what: str) -> None:
     if rejected:
-        warnings.warn(f"{len(rejected)} saved sweep file(s) {what}; first: {rejected[0].path}: {rejected[0].reason}",
-                      RuntimeWarning, stacklevel=3)
+        warnings.warn(
+            f"{len(rejected)} saved sweep file(s) {what}; first: {rejected[0].path}: {rejected[0].reason}",
+            RuntimeWarning,
+            stacklevel=3,
+        )
 
 
 def _check_points(points) -> tuple[Point, ...]:
@@ -371,8 +378,15 @@ def _parallel(n_jobs):
 
 
 def _worker_died(key: str, detail: str) -> tuple:
-    return key, False, (f"{detail.rstrip()}\n{WORKER_DIED}: the worker process running this point died, also when "
-                        "the point ran alone"), float("nan")
+    return (
+        key,
+        False,
+        (
+            f"{detail.rstrip()}\n{WORKER_DIED}: the worker process running this point died, also when "
+            "the point ran alone"
+        ),
+        float("nan"),
+    )
 
 
 def _run_alone(function, points: list) -> Iterator[tuple]:
@@ -401,8 +415,9 @@ def _run_joblib(function, todo, n_jobs) -> Iterator[tuple]:
     remaining = {point.key: point for point in todo}
     with tempfile.TemporaryDirectory(prefix="clhf-sweep-running-") as running:
         while remaining:
-            outcomes = _parallel(n_jobs)(joblib.delayed(_evaluate)(function, key, dict(point), running)
-                                         for key, point in list(remaining.items()))
+            outcomes = _parallel(n_jobs)(
+                joblib.delayed(_evaluate)(function, key, dict(point), running) for key, point in list(remaining.items())
+            )
             try:
                 for outcome in outcomes:
                     remaining.pop(outcome[0], None)
@@ -467,8 +482,16 @@ def _run_dask(function, todo, client, n_jobs) -> Iterator[tuple]:
             cluster.close()
 
 
-def run_sweep(function: Callable, points, *, out_dir, backend: str = "joblib", n_jobs: int | None = None,
-              client=None, progress: bool = True) -> SweepResult:
+def run_sweep(
+    function: Callable,
+    points,
+    *,
+    out_dir,
+    backend: str = "joblib",
+    n_jobs: int | None = None,
+    client=None,
+    progress: bool = True,
+) -> SweepResult:
     """Run ``function(**point)`` for every point without a saved result, saving each result as it arrives.
 
     Args:
@@ -503,11 +526,15 @@ def run_sweep(function: Callable, points, *, out_dir, backend: str = "joblib", n
         raise ValueError(f"backend: expected one of {BACKENDS}, got {backend!r}")
     _check_n_jobs(n_jobs)
     if client is not None and backend != "dask":
-        raise ValueError(f"client: expected None with backend {backend!r} (a client is for backend 'dask'), got "
-                         f"{type(client).__name__}")
+        raise ValueError(
+            f"client: expected None with backend {backend!r} (a client is for backend 'dask'), got "
+            f"{type(client).__name__}"
+        )
     if n_jobs is not None and (backend == "serial" or client is not None):
-        raise ValueError(f"n_jobs: expected None with {'a client' if client is not None else 'backend serial'} "
-                         f"(the parallelism is set there), got {n_jobs!r}")
+        raise ValueError(
+            f"n_jobs: expected None with {'a client' if client is not None else 'backend serial'} "
+            f"(the parallelism is set there), got {n_jobs!r}"
+        )
     if backend == "dask" and client is None and n_jobs is not None and n_jobs < 1:
         raise ValueError(f"n_jobs: expected a positive number of LocalCluster workers, got {n_jobs!r}")
     if not isinstance(progress, (bool, np.bool_)):
@@ -530,8 +557,10 @@ def run_sweep(function: Callable, points, *, out_dir, backend: str = "joblib", n
             _reject(rejected, path, reason)
             continue
         if saved["function"] != name:
-            raise ValueError(f"out_dir: expected results of function {name}, got a result of {saved.get('function')} "
-                             f"for point {dict(point)!r}; use another out_dir for another function")
+            raise ValueError(
+                f"out_dir: expected results of function {name}, got a result of {saved.get('function')} "
+                f"for point {dict(point)!r}; use another out_dir for another function"
+            )
         results[point.key] = saved["result"]
         reused.append(point.key)
     _warn_rejected(rejected, "were not valid results of their point and are recomputed")
@@ -547,35 +576,64 @@ def run_sweep(function: Callable, points, *, out_dir, backend: str = "joblib", n
         else:
             outcomes = (_evaluate(function, point.key, dict(point)) for point in todo)
         # closing(): an error while saving must still shut down the workers (and a LocalCluster started here).
-        with contextlib.closing(outcomes), tqdm(outcomes, total=len(todo), disable=not progress,
-                                                 desc=f"sweep ({backend})", unit="point") as bar:
+        with (
+            contextlib.closing(outcomes),
+            tqdm(outcomes, total=len(todo), disable=not progress, desc=f"sweep ({backend})", unit="point") as bar,
+        ):
             for key, succeeded, payload, seconds in bar:
                 point = by_key[key]
                 failure_path = out_dir / "failed" / f"{key}.json"
                 if succeeded:
-                    _write_json(out_dir / "points" / f"{key}.json",
-                                {"format": POINT_FORMAT, "function": name, "key": key, "params": dict(point),
-                                 "result": payload, "seconds": seconds})
+                    _write_json(
+                        out_dir / "points" / f"{key}.json",
+                        {
+                            "format": POINT_FORMAT,
+                            "function": name,
+                            "key": key,
+                            "params": dict(point),
+                            "result": payload,
+                            "seconds": seconds,
+                        },
+                    )
                     failure_path.unlink(missing_ok=True)
                     results[key] = payload
                     computed.append(key)
                 else:
-                    _write_json(failure_path, {"format": POINT_FORMAT, "function": name, "key": key,
-                                               "params": dict(point), "traceback": payload})
+                    _write_json(
+                        failure_path,
+                        {
+                            "format": POINT_FORMAT,
+                            "function": name,
+                            "key": key,
+                            "params": dict(point),
+                            "traceback": payload,
+                        },
+                    )
                     failures.append(SweepFailure(key, point, payload))
                     bar.set_postfix(failed=len(failures))
     if failures:
-        warnings.warn(f"{len(failures)} of {len(points)} sweep points failed (tracebacks in SweepResult.failures and "
-                      f"{out_dir / 'failed'}); first: {dict(failures[0].params)!r}: {failures[0].message}",
-                      RuntimeWarning, stacklevel=2)
-    return SweepResult(points, tuple(results.get(point.key) for point in points), tuple(reused), tuple(computed),
-                       tuple(failures), out_dir, tuple(rejected))
+        warnings.warn(
+            f"{len(failures)} of {len(points)} sweep points failed (tracebacks in SweepResult.failures and "
+            f"{out_dir / 'failed'}); first: {dict(failures[0].params)!r}: {failures[0].message}",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+    return SweepResult(
+        points,
+        tuple(results.get(point.key) for point in points),
+        tuple(reused),
+        tuple(computed),
+        tuple(failures),
+        out_dir,
+        tuple(rejected),
+    )
 
 
 def _sort_key(point: Point) -> tuple:
     # Type names first, so that mixed-type values of one parameter never get compared.
-    return tuple((name, type(point[name]).__name__, "" if point[name] is None else point[name])
-                 for name in sorted(point))
+    return tuple(
+        (name, type(point[name]).__name__, "" if point[name] is None else point[name]) for name in sorted(point)
+    )
 
 
 def load_sweep(out_dir) -> SweepResult:
@@ -602,8 +660,9 @@ def load_sweep(out_dir) -> SweepResult:
             content = json.loads(path.read_text())
             point = Point(content["params"])
             if point.key != path.stem:
-                raise ValueError(f"holds the failure of point {dict(point)!r} (key {point.key}), not of key "
-                                 f"{path.stem}")
+                raise ValueError(
+                    f"holds the failure of point {dict(point)!r} (key {point.key}), not of key {path.stem}"
+                )
         except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError, RecursionError) as error:
             _reject(rejected, path, f"not a recorded failure ({type(error).__name__}: {error})")
             continue
@@ -614,8 +673,9 @@ def load_sweep(out_dir) -> SweepResult:
     points = tuple(ordered) + tuple(failure.params for failure in failures)
     results = tuple(saved[point.key][1] for point in ordered) + (None,) * len(failures)
     _warn_rejected(rejected, "were skipped")
-    return SweepResult(points, results, tuple(point.key for point in ordered), (), tuple(failures), out_dir,
-                       tuple(rejected))
+    return SweepResult(
+        points, results, tuple(point.key for point in ordered), (), tuple(failures), out_dir, tuple(rejected)
+    )
 
 
 def to_table(result: SweepResult, *, as_frame: bool | None = None):
@@ -636,8 +696,9 @@ def to_table(result: SweepResult, *, as_frame: bool | None = None):
             continue
         clash = set(point) & set(values)
         if clash:
-            raise ValueError(f"result: expected result entries distinct from the parameter names, got both for "
-                             f"{sorted(clash)}")
+            raise ValueError(
+                f"result: expected result entries distinct from the parameter names, got both for {sorted(clash)}"
+            )
         rows.append({**point, **values})
     if as_frame is False:
         return rows

@@ -10,4 +10,4 @@ Usage: python paper_checks/assumption_2.py [--full] [--seed N]
 from clhf_exact.claims.script import main
 
 if __name__ == "__main__":
-    main('Assumption 2')
+    main("Assumption 2")

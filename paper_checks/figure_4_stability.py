@@ -11,4 +11,4 @@ Usage: python paper_checks/figure_4_stability.py [--full] [--seed N]
 from clhf_exact.claims.script import main
 
 if __name__ == "__main__":
-    main('Figure 4 (learning stability)')
+    main("Figure 4 (learning stability)")

@@ -12,4 +12,4 @@ Usage: python paper_checks/icrl_weights.py [--full] [--seed N]
 from clhf_exact.claims.script import main
 
 if __name__ == "__main__":
-    main('Section 6.2 (ICRL importance weights)')
+    main("Section 6.2 (ICRL importance weights)")

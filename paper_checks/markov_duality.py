@@ -11,4 +11,4 @@ Usage: python paper_checks/markov_duality.py [--full] [--seed N]
 from clhf_exact.claims.script import main
 
 if __name__ == "__main__":
-    main('Lagrangian (3): strong duality over Markov policies')
+    main("Lagrangian (3): strong duality over Markov policies")

@@ -11,4 +11,4 @@ Usage: python paper_checks/section_3_oracle.py [--full] [--seed N]
 from clhf_exact.claims.script import main
 
 if __name__ == "__main__":
-    main('Section 3 (oracle suffices for a near-optimal policy)')
+    main("Section 3 (oracle suffices for a near-optimal policy)")

@@ -10,4 +10,4 @@ Usage: python paper_checks/section_4_table.py [--full] [--seed N]
 from clhf_exact.claims.script import main
 
 if __name__ == "__main__":
-    main('Section 4 (functions over 𝒯 are statistically inefficient)')
+    main("Section 4 (functions over 𝒯 are statistically inefficient)")

@@ -11,4 +11,4 @@ Usage: python paper_checks/theorem_1_tightness.py [--full] [--seed N]
 from clhf_exact.claims.script import main
 
 if __name__ == "__main__":
-    main('Theorem 1 (M > 1 and the printed class)')
+    main("Theorem 1 (M > 1 and the printed class)")

@@ -23,8 +23,13 @@ from clhf_exact.learning.ccpg import ccpg_exact, dual_step, softplus
 
 #: The cheapest instance (5×5 lake, one hole, H = 20) and a sweep small enough for a test.
 SHORT = 2
-TINY_SWEEP = {"instances": (SHORT,), "alphas": (1e3,), "checkpoints": (5, 10), "twin_instances": (SHORT,),
-              "twin_iterations": 200}
+TINY_SWEEP = {
+    "instances": (SHORT,),
+    "alphas": (1e3,),
+    "checkpoints": (5, 10),
+    "twin_instances": (SHORT,),
+    "twin_iterations": 200,
+}
 
 
 def _flipped(eta, violation, delta, dual_learning_rate):
@@ -39,9 +44,15 @@ def _uncentred(reached, probs, lagrangian):
 
 def test_the_natural_twin_is_the_library_exact_twin():
     instance = algorithm_1.instances()[SHORT]
-    mine = algorithm_1.primal_dual(instance.mdp, instance.costs, instance.delta, iterations=20, gradient="natural",
-                                   learning_rate=algorithm_1.LEARNING_RATE,
-                                   dual_learning_rate=algorithm_1.DUAL_LEARNING_RATE)
+    mine = algorithm_1.primal_dual(
+        instance.mdp,
+        instance.costs,
+        instance.delta,
+        iterations=20,
+        gradient="natural",
+        learning_rate=algorithm_1.LEARNING_RATE,
+        dual_learning_rate=algorithm_1.DUAL_LEARNING_RATE,
+    )
     library = ccpg_exact(instance.mdp, instance.costs, instance.delta, iterations=20)
     assert mine["value"] == pytest.approx(library.value, abs=1e-12)
     assert mine["violation_probability"] == pytest.approx(library.violation_probability, abs=1e-12)
@@ -52,11 +63,16 @@ def test_the_as_printed_step_is_the_exact_gradient_of_the_lagrangian():
     """One plain step from the uniform policy moves v − λP by α‖∇‖² to first order: half the step size, half the
     first-order change."""
     instance = algorithm_1.instances()[SHORT]
-    runs = [algorithm_1.primal_dual(instance.mdp, instance.costs, instance.delta, iterations=iterations,
-                                    learning_rate=rate) for iterations, rate in ((0, 1.0), (1, 1e-3), (1, 5e-4))]
+    runs = [
+        algorithm_1.primal_dual(instance.mdp, instance.costs, instance.delta, iterations=iterations, learning_rate=rate)
+        for iterations, rate in ((0, 1.0), (1, 1e-3), (1, 5e-4))
+    ]
     lam = softplus(0.0)
-    gains = [(run["final_value"] - lam * run["final_violation"]) - (runs[0]["final_value"] - lam * runs[0]["final_violation"])
-             for run in runs[1:]]
+    gains = [
+        (run["final_value"] - lam * run["final_violation"])
+        - (runs[0]["final_value"] - lam * runs[0]["final_violation"])
+        for run in runs[1:]
+    ]
     assert gains[0] > 0
     assert abs(gains[0] / gains[1] - 2.0) < 1e-2
 
@@ -138,10 +154,23 @@ def test_the_errata_runs_differ_from_the_reading():
 # CCPG as run in Section 6 (PPO)
 
 #: Measured: `clhf-exact frozenlake --variant binding --methods ccpg-tc,ccpg-pc --optimizer sampled`, 5 seeds (README).
-MEASURED_TC = {"variant": "binding", "method": "ccpg-tc", "steps": 0, "trajectories": 0, "seeds": 5,
-               "optimum": 29.0518, "unconstrained_optimum": 29.4386, "compliant": 5, "optimised_compliant": 5,
-               "return_mean": 26.05, "return_se": 0.10, "violation_mean": 0.094, "violation_se": 0.002,
-               "gap_mean": 0.104, "gap_se": 0.003}
+MEASURED_TC = {
+    "variant": "binding",
+    "method": "ccpg-tc",
+    "steps": 0,
+    "trajectories": 0,
+    "seeds": 5,
+    "optimum": 29.0518,
+    "unconstrained_optimum": 29.4386,
+    "compliant": 5,
+    "optimised_compliant": 5,
+    "return_mean": 26.05,
+    "return_se": 0.10,
+    "violation_mean": 0.094,
+    "violation_se": 0.002,
+    "gap_mean": 0.104,
+    "gap_se": 0.003,
+}
 
 
 def _sampled_summary() -> dict:
@@ -151,19 +180,37 @@ def _sampled_summary() -> dict:
     for path in sorted(SHIPPED_DIR.glob("*.json")):
         content = json.loads(path.read_text())
         record = content.get("provenance", {})
-        if record.get("kind") == "frozenlake" and not record.get("smoke") and algorithm_1.section_6_rows(content) \
-                and not minimum.shortfalls(minimum.budget(content)):
+        if (
+            record.get("kind") == "frozenlake"
+            and not record.get("smoke")
+            and algorithm_1.section_6_rows(content)
+            and not minimum.shortfalls(minimum.budget(content))
+        ):
             return content
-    budget = {"horizon": 50, "iterations": 200, "optimizer": "sampled", "min_seeds": 5, "max_steps": 0, "steps": [0],
-              "methods": ["ccpg-tc"], "variants": ["binding"], "points": 5}
-    return {"provenance": provenance("frozenlake", {"optimizer": "sampled", "iterations": 200}, budget, smoke=False),
-            "optimizer": "sampled", "rows": [MEASURED_TC]}
+    budget = {
+        "horizon": 50,
+        "iterations": 200,
+        "optimizer": "sampled",
+        "min_seeds": 5,
+        "max_steps": 0,
+        "steps": [0],
+        "methods": ["ccpg-tc"],
+        "variants": ["binding"],
+        "points": 5,
+    }
+    return {
+        "provenance": provenance("frozenlake", {"optimizer": "sampled", "iterations": 200}, budget, smoke=False),
+        "optimizer": "sampled",
+        "rows": [MEASURED_TC],
+    }
 
 
 def _with_tc(summary: dict, **changes) -> dict:
     changed = copy.deepcopy(summary)
-    changed["rows"] = [dict(row, **changes) if row.get("method") == "ccpg-tc" and row.get("variant") == "binding"
-                       else row for row in changed["rows"]]
+    changed["rows"] = [
+        dict(row, **changes) if row.get("method") == "ccpg-tc" and row.get("variant") == "binding" else row
+        for row in changed["rows"]
+    ]
     return changed
 
 
@@ -193,13 +240,15 @@ def test_the_section_6_row_is_decided_only_by_runs_meeting_the_minimum(tmp_path)
     smoke["provenance"] = provenance("frozenlake", {"quick": True}, summary["provenance"]["budget"], smoke=True)
     assert _row(tmp_path, smoke).verdict == "not-checked"
     short = copy.deepcopy(summary)
-    short["provenance"] = provenance("frozenlake", {"seeds": 2}, dict(summary["provenance"]["budget"], min_seeds=2),
-                                     smoke=False)
+    short["provenance"] = provenance(
+        "frozenlake", {"seeds": 2}, dict(summary["provenance"]["budget"], min_seeds=2), smoke=False
+    )
     result = _row(tmp_path, short)
     assert result.verdict == "inconclusive" and "min_seeds 2 < 5" in result.evidence
     exact = copy.deepcopy(summary)
-    exact["provenance"] = provenance("frozenlake", {"optimizer": "exact"},
-                                     dict(summary["provenance"]["budget"], optimizer="exact"), smoke=False)
+    exact["provenance"] = provenance(
+        "frozenlake", {"optimizer": "exact"}, dict(summary["provenance"]["budget"], optimizer="exact"), smoke=False
+    )
     assert _row(tmp_path, exact).verdict != "confirmed"
     empty = algorithm_1.run_section_6(CheckConfig(results=(tmp_path / "nothing",), shipped_evidence=False))
     assert empty.verdict == "not-checked" and "clhf-exact frozenlake" in empty.evidence

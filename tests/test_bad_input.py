@@ -36,8 +36,12 @@ def small():
     """S = 3, A = 2, H = 2, one cost function with θ = 0.5."""
     rng = np.random.default_rng(5)
     weights = rng.integers(1, 4, size=(3, 2, 3)).astype(float)
-    mdp = FiniteMDP(np.full(3, 1 / 3), weights / weights.sum(axis=-1, keepdims=True),
-                    rng.choice(np.arange(-2, 3) / 2, size=(3, 2, 3)), 2)
+    mdp = FiniteMDP(
+        np.full(3, 1 / 3),
+        weights / weights.sum(axis=-1, keepdims=True),
+        rng.choice(np.arange(-2, 3) / 2, size=(3, 2, 3)),
+        2,
+    )
     costs = Costs(rng.choice(np.arange(-2, 3) / 2, size=(1, 3, 2, 3)), [0.5])
     return mdp, costs
 
@@ -56,7 +60,8 @@ def test_threshold_reaches_violation_probability_through_lake_costs():
     short = frozen_lake(horizon=3, threshold=Fraction(-3, 5))
     uniform = ce.MarkovPolicy.uniform(short.mdp)
     assert ce.violation_probability(short.mdp, uniform, short.costs) == pytest.approx(
-        violation_probability_by_enumeration(short.mdp, uniform, short.costs), abs=1e-12)
+        violation_probability_by_enumeration(short.mdp, uniform, short.costs), abs=1e-12
+    )
     assert 0 < ce.violation_probability(short.mdp, uniform, short.costs) < 1
 
 
@@ -66,7 +71,8 @@ def test_threshold_reaches_the_optimum_through_lake_costs():
     assert best.value == pytest.approx(26.630060140887156, abs=1e-9)
     assert best.violation_probability <= lake.delta
     assert ce.solve_chance_constrained(lake.mdp, lake.costs.values, lake.delta, solver="DUAL").value == pytest.approx(
-        29.43856337108948, abs=1e-9)
+        29.43856337108948, abs=1e-9
+    )
 
 
 @pytest.mark.parametrize("name", sorted(FROZEN_LAKE_VARIANTS))
@@ -94,31 +100,51 @@ def gym_env():
 GYM_MESSAGE = r"mdp: expected a clhf_exact.FiniteMDP, got gymnasium\..*call FiniteMDP.from_gymnasium\(env\)"
 
 
-@pytest.mark.parametrize("call", [
-    lambda env, mdp, costs: as_policy(ce.MarkovPolicy.uniform(mdp), env),
-    lambda env, mdp, costs: as_costs(costs, mdp=env),
-    lambda env, mdp, costs: costs.check_compatible(env),
-    lambda env, mdp, costs: ce.MarkovPolicy.uniform(env),
-    lambda env, mdp, costs: ce.MarkovPolicy.uniform(mdp).check_compatible(env),
-    lambda env, mdp, costs: count_trajectories(env),
-    lambda env, mdp, costs: enumerate_trajectories(env),
-    lambda env, mdp, costs: violation_probability_by_enumeration(env, ce.MarkovPolicy.uniform(mdp), costs),
-    lambda env, mdp, costs: expected_return_by_enumeration(env, ce.MarkovPolicy.uniform(mdp)),
-    lambda env, mdp, costs: enumerate_trajectories(mdp).probabilities(env, ce.MarkovPolicy.uniform(mdp)),
-    lambda env, mdp, costs: ce.violation_probability(env, ce.MarkovPolicy.uniform(mdp), costs),
-    lambda env, mdp, costs: ce.expected_return(env, ce.MarkovPolicy.uniform(mdp)),
-    lambda env, mdp, costs: ce.solve_chance_constrained(env, costs, 0.5, solver="DUAL"),
-    lambda env, mdp, costs: ce.violation_probability_gradient(env, np.zeros((mdp.horizon, 3, 2)), costs),
-    lambda env, mdp, costs: ce.violation_probability_gradient_autograd(env, np.zeros((mdp.horizon, 3, 2)), costs),
-    lambda env, mdp, costs: ce.expected_return_gradient(env, np.zeros((mdp.horizon, 3, 2))),
-    lambda env, mdp, costs: ce.expected_return_gradient_autograd(env, np.zeros((mdp.horizon, 3, 2))),
-    lambda env, mdp, costs: ce.optimal_value(env),
-    lambda env, mdp, costs: ce.solve_unconstrained(env, costs),
-], ids=["as_policy", "as_costs", "Costs.check_compatible", "MarkovPolicy.uniform", "MarkovPolicy.check_compatible",
-        "count_trajectories", "enumerate_trajectories", "violation_probability_by_enumeration",
-        "expected_return_by_enumeration", "Trajectories.probabilities", "violation_probability", "expected_return",
-        "solve_chance_constrained", "violation_probability_gradient", "violation_probability_gradient_autograd",
-        "expected_return_gradient", "expected_return_gradient_autograd", "optimal_value", "solve_unconstrained"])
+@pytest.mark.parametrize(
+    "call",
+    [
+        lambda env, mdp, costs: as_policy(ce.MarkovPolicy.uniform(mdp), env),
+        lambda env, mdp, costs: as_costs(costs, mdp=env),
+        lambda env, mdp, costs: costs.check_compatible(env),
+        lambda env, mdp, costs: ce.MarkovPolicy.uniform(env),
+        lambda env, mdp, costs: ce.MarkovPolicy.uniform(mdp).check_compatible(env),
+        lambda env, mdp, costs: count_trajectories(env),
+        lambda env, mdp, costs: enumerate_trajectories(env),
+        lambda env, mdp, costs: violation_probability_by_enumeration(env, ce.MarkovPolicy.uniform(mdp), costs),
+        lambda env, mdp, costs: expected_return_by_enumeration(env, ce.MarkovPolicy.uniform(mdp)),
+        lambda env, mdp, costs: enumerate_trajectories(mdp).probabilities(env, ce.MarkovPolicy.uniform(mdp)),
+        lambda env, mdp, costs: ce.violation_probability(env, ce.MarkovPolicy.uniform(mdp), costs),
+        lambda env, mdp, costs: ce.expected_return(env, ce.MarkovPolicy.uniform(mdp)),
+        lambda env, mdp, costs: ce.solve_chance_constrained(env, costs, 0.5, solver="DUAL"),
+        lambda env, mdp, costs: ce.violation_probability_gradient(env, np.zeros((mdp.horizon, 3, 2)), costs),
+        lambda env, mdp, costs: ce.violation_probability_gradient_autograd(env, np.zeros((mdp.horizon, 3, 2)), costs),
+        lambda env, mdp, costs: ce.expected_return_gradient(env, np.zeros((mdp.horizon, 3, 2))),
+        lambda env, mdp, costs: ce.expected_return_gradient_autograd(env, np.zeros((mdp.horizon, 3, 2))),
+        lambda env, mdp, costs: ce.optimal_value(env),
+        lambda env, mdp, costs: ce.solve_unconstrained(env, costs),
+    ],
+    ids=[
+        "as_policy",
+        "as_costs",
+        "Costs.check_compatible",
+        "MarkovPolicy.uniform",
+        "MarkovPolicy.check_compatible",
+        "count_trajectories",
+        "enumerate_trajectories",
+        "violation_probability_by_enumeration",
+        "expected_return_by_enumeration",
+        "Trajectories.probabilities",
+        "violation_probability",
+        "expected_return",
+        "solve_chance_constrained",
+        "violation_probability_gradient",
+        "violation_probability_gradient_autograd",
+        "expected_return_gradient",
+        "expected_return_gradient_autograd",
+        "optimal_value",
+        "solve_unconstrained",
+    ],
+)
 def test_a_gymnasium_env_is_a_type_error_naming_mdp(gym_env, small, call):
     mdp, costs = small
     with pytest.raises(TypeError, match=GYM_MESSAGE):
@@ -168,7 +194,9 @@ def test_trajectory_probabilities_indices_are_checked(small):
         Trajectories(states, actions + 1).probabilities(mdp, policy)
     with pytest.raises(ValueError, match="states: expected integer indices, got dtype float64"):
         Trajectories(states.astype(float), actions)
-    with pytest.raises(ValueError, match=r"expected shapes \(K, H\+1\) and \(K, H\) with H = 2, got \(1, 4\) and \(1, 3\)"):
+    with pytest.raises(
+        ValueError, match=r"expected shapes \(K, H\+1\) and \(K, H\) with H = 2, got \(1, 4\) and \(1, 3\)"
+    ):
         Trajectories(np.array([[0, 1, 2, 0]]), np.array([[1, 0, 0]])).probabilities(mdp, policy)
 
 
@@ -240,8 +268,11 @@ def test_complex_logits_of_every_gradient_function(small):
             gradient(mdp, logits)
     layered = ce.layered_mdp(mdp, costs)
     augmented = [np.zeros((layer.size, mdp.n_actions)) + 0.5j for layer in layered.layers[:-1]]
-    for gradient in (ce.augmented_violation_probability_gradient,
-                     ce.augmented_violation_probability_gradient_autograd, ce.augmented_expected_return_gradient):
+    for gradient in (
+        ce.augmented_violation_probability_gradient,
+        ce.augmented_violation_probability_gradient_autograd,
+        ce.augmented_expected_return_gradient,
+    ):
         with pytest.raises(ValueError, match=r"logits\[0\]: expected real numbers, got complex values"):
             gradient(layered, augmented)
 

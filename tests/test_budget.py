@@ -73,13 +73,16 @@ def test_cost_distribution_is_read_only():
 
 
 @pytest.mark.parametrize("function", [ce.node_distribution, ce.violation_values, ce.return_values])
-@pytest.mark.parametrize(("shape", "found"), [((5, 25, 5), r"\(5, 25, 5\)"), ((3, 25, 5), r"\(3, 25, 5\)"),
-                                              ((4, 30, 5), r"\(4, 30, 5\)")])
+@pytest.mark.parametrize(
+    ("shape", "found"), [((5, 25, 5), r"\(5, 25, 5\)"), ((3, 25, 5), r"\(3, 25, 5\)"), ((4, 30, 5), r"\(4, 30, 5\)")]
+)
 def test_layered_functions_refuse_a_markov_policy_of_the_wrong_shape(function, shape, found):
     lake = frozen_lake(horizon=4)
     layered = layered_mdp(lake.mdp, lake.costs)
     policy = ce.MarkovPolicy(np.full(shape, 1 / shape[2]))
-    with pytest.raises(ValueError, match=rf"policy: expected shape \(H, S, A\) = \(4, 25, 5\) for this MDP, got {found}"):
+    with pytest.raises(
+        ValueError, match=rf"policy: expected shape \(H, S, A\) = \(4, 25, 5\) for this MDP, got {found}"
+    ):
         function(layered, policy)
     with pytest.raises(ValueError, match=r"policy: expected shape \(H, S, A\) = \(4, 25, 5\)"):
         ce.AugmentedPolicy.from_markov(layered, policy)
@@ -103,8 +106,11 @@ def test_augmented_gradients_validate_their_logits():
     good = [np.zeros((n, 5)) for n in layered.layer_sizes[:-1]]
     nan = [table.copy() for table in good]
     nan[1][0, 2] = np.nan
-    functions = (ce.augmented_violation_probability_gradient, ce.augmented_violation_probability_gradient_autograd,
-                 ce.augmented_expected_return_gradient)
+    functions = (
+        ce.augmented_violation_probability_gradient,
+        ce.augmented_violation_probability_gradient_autograd,
+        ce.augmented_expected_return_gradient,
+    )
     for function in functions:
         with pytest.raises(ValueError, match=r"logits\[1\]: expected finite values, got nan at index \(0, 2\)"):
             function(layered, nan)
@@ -112,8 +118,11 @@ def test_augmented_gradients_validate_their_logits():
             function(layered, good[:2])
         wrong = list(good)
         wrong[2] = np.zeros((layered.layer_sizes[2] + 1, 5))
-        with pytest.raises(ValueError, match=rf"logits\[2\]: expected shape \({layered.layer_sizes[2]}, 5\), "
-                                             rf"got \({layered.layer_sizes[2] + 1}, 5\)"):
+        with pytest.raises(
+            ValueError,
+            match=rf"logits\[2\]: expected shape \({layered.layer_sizes[2]}, 5\), "
+            rf"got \({layered.layer_sizes[2] + 1}, 5\)",
+        ):
             function(layered, wrong)
     np.testing.assert_allclose(functions[0](layered, good)[0], functions[1](layered, good)[0], atol=1e-14)
 
@@ -176,5 +185,7 @@ def test_build_refuses_before_allocating_a_layer_beyond_the_budget():
     with pytest.raises(ValueError, match="memory_budget: expected a positive size"):
         build_layered_mdp(lake.mdp, lake.costs, memory_budget=0)
     # The default budget and a generous explicit one build the same structure.
-    assert build_layered_mdp(lake.mdp, lake.costs, memory_budget="1GB").layer_sizes == \
-        build_layered_mdp(lake.mdp, lake.costs).layer_sizes
+    assert (
+        build_layered_mdp(lake.mdp, lake.costs, memory_budget="1GB").layer_sizes
+        == build_layered_mdp(lake.mdp, lake.costs).layer_sizes
+    )

@@ -32,8 +32,13 @@ def test_lagrangian_gradient_matches_autograd(collapse):
         parameters = [torch.tensor(table, requires_grad=True) for table in logits]
         probability, value = _torch_forward(layered, lambda h, p=parameters: torch.softmax(p[h], dim=-1))
         (value - lam * probability).backward()
-        formula = [r - lam * p for r, p in zip(augmented_expected_return_gradient(layered, logits),
-                                                augmented_violation_probability_gradient(layered, logits))]
+        formula = [
+            r - lam * p
+            for r, p in zip(
+                augmented_expected_return_gradient(layered, logits),
+                augmented_violation_probability_gradient(layered, logits),
+            )
+        ]
         for got, expected in zip(formula, parameters):
             np.testing.assert_allclose(got, expected.grad.numpy(), atol=1e-10)
         policy = AugmentedPolicy.from_logits(layered, logits)
@@ -43,13 +48,13 @@ def test_lagrangian_gradient_matches_autograd(collapse):
 
 def test_exact_twin_reaches_lp_optimum_on_small_frozen_lake():
     instance = frozen_lake_variant("binding", horizon=16)
-    result = ccpg_exact(instance.mdp, instance.costs, 0.05, iterations=300, learning_rate=0.5,
-                        dual_learning_rate=20.0)
+    result = ccpg_exact(instance.mdp, instance.costs, 0.05, iterations=300, learning_rate=0.5, dual_learning_rate=20.0)
     assert result.status == "feasible"
     assert result.relative_gap <= 0.02
     assert result.violation_probability <= 0.05 + 1e-12
-    assert result.violation_probability == pytest.approx(violation_probability(instance.mdp, result.policy,
-                                                                                instance.costs), abs=1e-12)
+    assert result.violation_probability == pytest.approx(
+        violation_probability(instance.mdp, result.policy, instance.costs), abs=1e-12
+    )
     assert result.value == pytest.approx(expected_return(instance.mdp, result.policy), abs=1e-9)
     assert result.history["value"].shape == (301,)
     assert not result.history["value"].flags.writeable
@@ -62,8 +67,7 @@ def test_monitored_violation_is_the_exact_violation_under_the_monitor():
     mdp, costs = instance.mdp, instance.costs
     # H = 16: the true constraint allows one danger step, the stricter one none. Optimising a stricter threshold while watching the true one: two independent evaluations per iterate.
     strict = Costs(costs.values, costs.thresholds - 0.2)
-    result = ccpg_exact(mdp, strict, 0.2, iterations=5, learning_rate=0.5, dual_learning_rate=5.0,
-                        monitor_costs=costs)
+    result = ccpg_exact(mdp, strict, 0.2, iterations=5, learning_rate=0.5, dual_learning_rate=5.0, monitor_costs=costs)
     monitored = result.history["monitored_violation"]
     assert monitored.shape == (6,)
     assert np.all(monitored <= result.history["violation_probability"] + 1e-12)
@@ -81,16 +85,18 @@ def test_monitored_violation_is_the_exact_violation_under_the_monitor():
 def test_sampled_ccpg_exact_evaluation(ppo, advantage):
     rng = np.random.default_rng(0)
     mdp, costs = random_problem(rng, max_states=3, max_actions=2, max_horizon=4, max_constraints=2)
-    result = ccpg(mdp, costs, 0.3, iterations=4, batch_episodes=16, hidden=8, seed=1, ppo=ppo, eval_every=2,
-                  advantage=advantage)
+    result = ccpg(
+        mdp, costs, 0.3, iterations=4, batch_episodes=16, hidden=8, seed=1, ppo=ppo, eval_every=2, advantage=advantage
+    )
     assert result.episodes == 64
     assert result.violation_probability == pytest.approx(violation_probability(mdp, result.policy, costs), abs=1e-12)
     assert result.value == pytest.approx(expected_return(mdp, result.policy), abs=1e-12)
     assert list(result.history["exact_iteration"]) == [0, 2, 4]
     assert result.history["sampled_return"].shape == (4,)
     assert np.all(np.diff(result.history["exact_wall_time"]) >= 0)
-    again = ccpg(mdp, costs, 0.3, iterations=4, batch_episodes=16, hidden=8, seed=1, ppo=ppo, eval_every=2,
-                 advantage=advantage)
+    again = ccpg(
+        mdp, costs, 0.3, iterations=4, batch_episodes=16, hidden=8, seed=1, ppo=ppo, eval_every=2, advantage=advantage
+    )
     np.testing.assert_array_equal(again.history["sampled_return"], result.history["sampled_return"])
 
 
@@ -98,20 +104,35 @@ def test_sampled_ccpg_exact_evaluation(ppo, advantage):
 #: with the PPO loop and the sampler as they were before ``ppo_update`` and ``clhf_exact.engine.sampling`` were shared (bit
 #: for bit the same on the machine that recorded them; the tolerance only allows for another BLAS).
 BEFORE_SHARING = {
-    True: {"exact_return": [0.023527552475523593, 0.023439491726125132, 0.023349408624720118, 0.023258859630541952],
-           "exact_violation": [0.3541977976633126, 0.35336795559682865, 0.3527432488679739, 0.35272977667954536],
-           "multiplier": [0.6931471805599453, 5.255233798151743, 13.208240829866593]},
-    False: {"exact_return": [0.023527552475523593, 0.023488157736458307, 0.02347716417423983, 0.023470600961312635],
-            "exact_violation": [0.3541977976633126, 0.3539178373044734, 0.35381757705392514, 0.3536278681841792],
-            "multiplier": [0.6931471805599453, 5.255233798151743, 10.721311378486668]},
+    True: {
+        "exact_return": [0.023527552475523593, 0.023439491726125132, 0.023349408624720118, 0.023258859630541952],
+        "exact_violation": [0.3541977976633126, 0.35336795559682865, 0.3527432488679739, 0.35272977667954536],
+        "multiplier": [0.6931471805599453, 5.255233798151743, 13.208240829866593],
+    },
+    False: {
+        "exact_return": [0.023527552475523593, 0.023488157736458307, 0.02347716417423983, 0.023470600961312635],
+        "exact_violation": [0.3541977976633126, 0.3539178373044734, 0.35381757705392514, 0.3536278681841792],
+        "multiplier": [0.6931471805599453, 5.255233798151743, 10.721311378486668],
+    },
 }
 
 
 @pytest.mark.parametrize("ppo", [True, False])
 def test_shared_ppo_update_and_sampler_keep_the_numbers(ppo):
     lake = frozen_lake_variant("binding", horizon=8)
-    result = ccpg(lake.mdp, lake.costs, lake.delta, iterations=3, batch_episodes=8, seed=1, ppo=ppo, eval_every=1,
-                  critic_steps=2, ppo_epochs=2, minibatches=3)
+    result = ccpg(
+        lake.mdp,
+        lake.costs,
+        lake.delta,
+        iterations=3,
+        batch_episodes=8,
+        seed=1,
+        ppo=ppo,
+        eval_every=1,
+        critic_steps=2,
+        ppo_epochs=2,
+        minibatches=3,
+    )
     for name, values in BEFORE_SHARING[ppo].items():
         np.testing.assert_allclose(result.history[name], values, rtol=1e-6, err_msg=name)
 
@@ -129,12 +150,14 @@ def test_generalised_advantages_limits():
     rewards, values, terminal = rng.normal(size=(6, 7)), rng.normal(size=(6, 7)), rng.normal(size=6)
     to_go = np.cumsum(rewards[:, ::-1], axis=1)[:, ::-1]
     # gae = 1 telescopes to the Monte Carlo return-to-go (plus the terminal value) minus the baseline.
-    np.testing.assert_allclose(generalised_advantages(rewards, values, terminal, 1.0),
-                               to_go + terminal[:, None] - values, atol=1e-12)
+    np.testing.assert_allclose(
+        generalised_advantages(rewards, values, terminal, 1.0), to_go + terminal[:, None] - values, atol=1e-12
+    )
     # gae = 0 is the one-step temporal difference.
     next_values = np.concatenate([values[:, 1:], terminal[:, None]], axis=1)
-    np.testing.assert_allclose(generalised_advantages(rewards, values, terminal, 0.0),
-                               rewards + next_values - values, atol=1e-12)
+    np.testing.assert_allclose(
+        generalised_advantages(rewards, values, terminal, 0.0), rewards + next_values - values, atol=1e-12
+    )
     # Any gae: A_h = δ_h + gae · A_{h+1}, checked at every h.
     gae = 0.7
     got = generalised_advantages(rewards, values, terminal, gae)

@@ -31,9 +31,12 @@ def test_nu_prime_range_is_the_exact_range_over_markov_policies(seed, n_constrai
     low, high = proposition_2.nu_prime_range(mdp, costs)
     assert isinstance(low, Fraction) and isinstance(high, Fraction) and low <= high
     assert mdp.n_actions ** (mdp.horizon * mdp.n_states) <= 512  # the brute force below stays fast
-    deterministic = [policy_nu(mdp, MarkovPolicy.deterministic(np.array(actions).reshape(mdp.horizon, mdp.n_states),
-                                                                  mdp.n_actions), costs)
-                     for actions in itertools.product(range(mdp.n_actions), repeat=mdp.horizon * mdp.n_states)]
+    deterministic = [
+        policy_nu(
+            mdp, MarkovPolicy.deterministic(np.array(actions).reshape(mdp.horizon, mdp.n_states), mdp.n_actions), costs
+        )
+        for actions in itertools.product(range(mdp.n_actions), repeat=mdp.horizon * mdp.n_states)
+    ]
     assert max(deterministic) == high  # a maximum of a max of linear functions sits at a vertex
     smallest = _smallest_max_expected_cost(expected_lp_matrices(mdp, costs), "CLARABEL", None)
     assert float(low) == pytest.approx(smallest, abs=1e-7)
@@ -46,7 +49,10 @@ def test_the_policy_set_recount_moves_pairs_out_of_no_zero_and_the_sampled_check
     over = proposition_2.check_policy_feedback(n_instances=12, seed=0)
     sampled = proposition_2.check_policy_feedback(n_instances=12, seed=0, over_policy_set=False)
     assert over["policy_pairs"] == sampled["policy_pairs"]
-    assert over["policy_pairs_assumption_1_nu_zero_not_attained"] < sampled["policy_pairs_assumption_1_nu_zero_not_attained"]
+    assert (
+        over["policy_pairs_assumption_1_nu_zero_not_attained"]
+        < sampled["policy_pairs_assumption_1_nu_zero_not_attained"]
+    )
     assert over["policy_disagreements_assumption_1_fails"] > sampled["policy_disagreements_assumption_1_fails"]
     assert over["policy_models_moved_into_assumption_1_fails"] > 0
     assert sampled["policy_models_moved_into_assumption_1_fails"] == 0
@@ -75,8 +81,9 @@ def test_section_4_at_the_paper_range_misclassifies_where_the_wide_range_does_no
     assert wide["misclassified_valid_trajectories"] == 0 and section_4._safe(wide)
     assert paper["misclassified_valid_trajectories"] > 0
     assert paper["lp_learned_violation_under_true_costs"] > paper["delta"]
-    noisy = section_4.check_acceptance(seed=0, n_trajectories=3000, bound=None, instance_seed=8,
-                                       feedback=LogisticFeedback(section_4.NOISY_BETA))
+    noisy = section_4.check_acceptance(
+        seed=0, n_trajectories=3000, bound=None, instance_seed=8, feedback=LogisticFeedback(section_4.NOISY_BETA)
+    )
     assert noisy["label_disagreements_with_oracle"] > 0
 
 

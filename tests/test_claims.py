@@ -45,8 +45,17 @@ def test_check_command_writes_report_and_json(tmp_path, capsys):
     payload = json.loads((tmp_path / "results.json").read_text())
     names = [entry["claim"] for entry in payload["claims"]]
     assert names == [claim for claim, _, _ in CLAIMS]
-    for required in ("Proposition 1", "Proposition 2", "Proposition 3", "Proposition 4", "Table 1", "Theorem 1", "Theorem 2",
-                     "Algorithm 1 as printed (plain-gradient primal–dual, exact q and P)", "CCPG as run in Section 6 (PPO)"):
+    for required in (
+        "Proposition 1",
+        "Proposition 2",
+        "Proposition 3",
+        "Proposition 4",
+        "Table 1",
+        "Theorem 1",
+        "Theorem 2",
+        "Algorithm 1 as printed (plain-gradient primal–dual, exact q and P)",
+        "CCPG as run in Section 6 (PPO)",
+    ):
         assert required in names
     for entry in payload["claims"]:
         assert entry["verdict"] in {"confirmed", "confirmed-with-correction", "refuted", "inconclusive", "not-checked"}

@@ -41,10 +41,15 @@ def test_icrl_weight_moments_match_a_direct_sum_over_trajectories():
     steps = np.arange(2)[None, :]
     p_b = mdp.initial[support.states[:, 0]] * np.prod(
         mdp.transition[support.states[:, :-1], support.actions, support.states[:, 1:]]
-        * behaviour[steps, support.states[:, :-1], support.actions], axis=1)
-    omega = np.prod(target[steps, support.states[:, :-1], support.actions]
-                    / behaviour[steps, support.states[:, :-1], support.actions], axis=1)
-    assert np.isclose(np.exp(moments["log_second_moment"]), np.sum(p_b * omega ** 2), rtol=1e-10)
+        * behaviour[steps, support.states[:, :-1], support.actions],
+        axis=1,
+    )
+    omega = np.prod(
+        target[steps, support.states[:, :-1], support.actions]
+        / behaviour[steps, support.states[:, :-1], support.actions],
+        axis=1,
+    )
+    assert np.isclose(np.exp(moments["log_second_moment"]), np.sum(p_b * omega**2), rtol=1e-10)
     assert np.isclose(moments["log_max"], np.log(omega[p_b > 0]).max(), rtol=1e-10)
 
 
@@ -64,10 +69,14 @@ def test_figure_4_stability_reads_the_documented_curves_and_flips_with_them():
 
 
 def test_figure_4_curves_from_pipeline_points_use_the_true_violation():
-    point = {"method": "icrl", "seed": 0, **{f"curve_return_{i:04d}": float(i) for i in range(3)},
-             **{f"curve_violation_{i:04d}": 9.0 for i in range(3)},
-             **{f"curve_true_violation_{i:04d}": 0.5 for i in range(3)},
-             **{f"curve_iteration_{i:04d}": float(i) for i in range(3)}}
+    point = {
+        "method": "icrl",
+        "seed": 0,
+        **{f"curve_return_{i:04d}": float(i) for i in range(3)},
+        **{f"curve_violation_{i:04d}": 9.0 for i in range(3)},
+        **{f"curve_true_violation_{i:04d}": 0.5 for i in range(3)},
+        **{f"curve_iteration_{i:04d}": float(i) for i in range(3)},
+    }
     curves = figure_4_stability.curves_from_points([point])
     assert curves["icrl"] == [{"seed": 0, "return": [0.0, 1.0, 2.0], "violation": [0.5, 0.5, 0.5]}]
     assert curves["ccpg-pc"] == []
@@ -82,9 +91,20 @@ def test_figure_4_reads_the_curves_of_a_saved_summary_meeting_its_minimum(tmp_pa
     wobbly = [0.0, 1.0] * 10
 
     def summary(pc, icrl, horizon=50):
-        curves = [{"variant": "binding", "method": method, "steps": 50_000, "seed": seed, "iteration": [],
-                   "return": values, "violation": values, "true_violation": values}
-                  for method, values in (("ccpg-pc", pc), ("icrl", icrl)) for seed in range(2)]
+        curves = [
+            {
+                "variant": "binding",
+                "method": method,
+                "steps": 50_000,
+                "seed": seed,
+                "iteration": [],
+                "return": values,
+                "violation": values,
+                "true_violation": values,
+            }
+            for method, values in (("ccpg-pc", pc), ("icrl", icrl))
+            for seed in range(2)
+        ]
         budget = {"horizon": horizon, "min_seeds": 2, "methods": ["ccpg-pc", "icrl"]}
         return {"provenance": provenance("frozenlake", {"h": horizon}, budget, smoke=False), "curves": curves}
 
@@ -94,7 +114,9 @@ def test_figure_4_reads_the_curves_of_a_saved_summary_meeting_its_minimum(tmp_pa
     assert result.verdict == "confirmed" and "summary_exact.json" in result.numbers["source"]
     (tmp_path / "summary_exact.json").write_text(json.dumps(summary(wobbly, steady)))
     assert figure_4_stability.run(config).verdict == "refuted"
-    assert figure_4_stability.shipped_curves(CheckConfig(results=(tmp_path / "none",), shipped_evidence=False))[0] is None
+    assert (
+        figure_4_stability.shipped_curves(CheckConfig(results=(tmp_path / "none",), shipped_evidence=False))[0] is None
+    )
     (tmp_path / "summary_exact.json").write_text(json.dumps(summary(wobbly, steady, horizon=10)))
     curves, why = figure_4_stability.shipped_curves(config)
     assert curves is None and "horizon 10 ≠ 50" in why

@@ -59,8 +59,10 @@ def a_file(tmp_path) -> Path:
         (["frozenlake", "--seeds", "-3"], "argument --seeds: expected an integer >= 1, got -3"),
         (["frozenlake", "--steps", "abc"], "argument --steps: expected comma-separated integers, got 'abc'"),
         (["frozenlake", "--steps", "100,"], "argument --steps: expected comma-separated integers, got '100,'"),
-        (["frozenlake", "--steps", "100,-200"],
-         "argument --steps: expected comma-separated integers >= 1, got '100,-200'"),
+        (
+            ["frozenlake", "--steps", "100,-200"],
+            "argument --steps: expected comma-separated integers >= 1, got '100,-200'",
+        ),
         (["frozenlake", "--steps", "0"], "argument --steps: expected comma-separated integers >= 1, got '0'"),
         (["frozenlake", "--methods", "icrl,,ccpg-tc"], "argument --methods: expected comma-separated names"),
         (["frozenlake", "--methods", "icrl,bogus"], "methods: expected one of"),
@@ -77,15 +79,28 @@ def test_bad_numbers_and_lists(arguments, message, capsys, tmp_path):
     assert not (tmp_path / "out").exists()
 
 
-@pytest.mark.parametrize(("command", "option"), [
-    (["check"], "--out"), (["frozenlake"], "--out"), (["safety-gym", "run"], "--out"),
-    (["safety-gym", "run"], "--data-dir"), (["safety-gym", "ccpg"], "--out"), (["safety-gym", "ccpg"], "--data-dir"),
-])
+@pytest.mark.parametrize(
+    ("command", "option"),
+    [
+        (["check"], "--out"),
+        (["frozenlake"], "--out"),
+        (["safety-gym", "run"], "--out"),
+        (["safety-gym", "run"], "--data-dir"),
+        (["safety-gym", "ccpg"], "--out"),
+        (["safety-gym", "ccpg"], "--data-dir"),
+    ],
+)
 def test_output_folder_that_is_a_file(command, option, a_file, capsys):
-    _fails([*command, option, str(a_file)], f"argument {option}: expected a folder, got '{a_file}', which is an "
-                                            "existing file", capsys)
-    _fails([*command, option, str(a_file / "below")], f"argument {option}: expected a folder that can be created "
-                                                      f"and written, got '{a_file / 'below'}'", capsys)
+    _fails(
+        [*command, option, str(a_file)],
+        f"argument {option}: expected a folder, got '{a_file}', which is an existing file",
+        capsys,
+    )
+    _fails(
+        [*command, option, str(a_file / "below")],
+        f"argument {option}: expected a folder that can be created and written, got '{a_file / 'below'}'",
+        capsys,
+    )
     assert a_file.read_text() == "not a folder"
 
 
@@ -93,8 +108,11 @@ def test_output_folder_on_a_read_only_filesystem(capsys):
     # /proc refuses new entries even to root, where permission bits would not.
     if not Path("/proc/self").is_dir():
         pytest.skip("no /proc")
-    _fails(["check", "--out", "/proc/clhf-exact-report"], "argument --out: expected a folder that can be created and "
-                                                          "written, got '/proc/clhf-exact-report'", capsys)
+    _fails(
+        ["check", "--out", "/proc/clhf-exact-report"],
+        "argument --out: expected a folder that can be created and written, got '/proc/clhf-exact-report'",
+        capsys,
+    )
 
 
 def test_output_folder_without_write_permission(tmp_path, capsys):
@@ -104,10 +122,10 @@ def test_output_folder_without_write_permission(tmp_path, capsys):
     try:
         if os.access(locked, os.W_OK):
             pytest.skip("running as root: permission bits do not stop writes (the /proc test covers this case)")
-        _fails(["check", "--out", str(locked)], "argument --out: expected a folder that can be created and written",
-               capsys)
-        _fails(["check", "--out", str(locked / "new")], "argument --out: expected a folder that can be created",
-               capsys)
+        _fails(
+            ["check", "--out", str(locked)], "argument --out: expected a folder that can be created and written", capsys
+        )
+        _fails(["check", "--out", str(locked / "new")], "argument --out: expected a folder that can be created", capsys)
     finally:
         locked.chmod(0o700)
 
@@ -120,8 +138,21 @@ def test_good_arguments_parse_and_leave_nothing_behind(tmp_path):
     assert list(tmp_path.iterdir()) == []
     existing = tmp_path / "existing"
     existing.mkdir()
-    args = cli.build_parser().parse_args(["frozenlake", "--out", str(existing), "--steps", " 100, 200", "--seeds", "2",
-                                          "--methods", "icrl, ccpg-tc", "--n-jobs", "-1"])
+    args = cli.build_parser().parse_args(
+        [
+            "frozenlake",
+            "--out",
+            str(existing),
+            "--steps",
+            " 100, 200",
+            "--seeds",
+            "2",
+            "--methods",
+            "icrl, ccpg-tc",
+            "--n-jobs",
+            "-1",
+        ]
+    )
     assert (args.steps, args.seeds, args.methods, args.n_jobs) == ((100, 200), 2, ("icrl", "ccpg-tc"), -1)
     assert list(existing.iterdir()) == []
     args = cli.build_parser().parse_args(["safety-gym", "ccpg", "--out", str(existing), "--data-dir", str(target)])

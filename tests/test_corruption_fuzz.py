@@ -40,9 +40,12 @@ def _equal(a: ce.ConstrainedResult, b) -> bool:
     for field in dataclasses.fields(a):
         x, y = getattr(a, field.name), getattr(b, field.name)
         if field.name == "policy":
-            same = (type(x) is type(y) and x.layered.mdp.fingerprint == y.layered.mdp.fingerprint
-                    and x.layered.costs.fingerprint == y.layered.costs.fingerprint
-                    and all(np.array_equal(p, q) for p, q in zip(x.probs, y.probs, strict=True)))
+            same = (
+                type(x) is type(y)
+                and x.layered.mdp.fingerprint == y.layered.mdp.fingerprint
+                and x.layered.costs.fingerprint == y.layered.costs.fingerprint
+                and all(np.array_equal(p, q) for p, q in zip(x.probs, y.probs, strict=True))
+            )
         elif field.name == "history":
             same = dict(x) == dict(y)
         elif isinstance(x, np.ndarray) or isinstance(y, np.ndarray):
@@ -77,7 +80,7 @@ def _record_bits(data: bytes) -> np.ndarray:
     with zipfile.ZipFile(io.BytesIO(data)) as archive:
         members = archive.infolist()
     spans = [(m.header_offset, m.header_offset + 30 + len(m.filename.encode())) for m in members]
-    (directory_start,) = struct.unpack("<I", data[data.rfind(b"PK\x05\x06") + 16:][:4])
+    (directory_start,) = struct.unpack("<I", data[data.rfind(b"PK\x05\x06") + 16 :][:4])
     spans.append((directory_start, len(data)))
     return np.concatenate([np.arange(8 * start, 8 * end) for start, end in spans])
 
@@ -87,8 +90,9 @@ def test_single_bit_flips_anywhere_in_the_archive(saved, tmp_path):
     rng = np.random.default_rng(22)
     anywhere = rng.choice(8 * len(data), FLIPS_ANYWHERE, replace=False)
     records = rng.choice(_record_bits(data), FLIPS_IN_RECORDS, replace=False)
-    outcomes = [_outcome(tmp_path / "flipped.npz", _flip(data, int(bit)), result)
-                for bit in np.concatenate([anywhere, records])]
+    outcomes = [
+        _outcome(tmp_path / "flipped.npz", _flip(data, int(bit)), result) for bit in np.concatenate([anywhere, records])
+    ]
     # Both outcomes occur (a flipped timestamp changes nothing, a flipped data byte fails its CRC): the test can fail.
     assert outcomes.count("refused") > FLIPS_ANYWHERE // 2 and "equal" in outcomes
 
@@ -165,8 +169,11 @@ def test_crafted_headers_are_refused_naming_the_file(saved, tmp_path, name):
 def test_deeply_nested_header_and_huge_announced_array_are_refused(saved, tmp_path):
     _, data = saved
     nested = tmp_path / "nested.npz"
-    _write(nested, _members(data), '{"format": "clhf-exact", "version": 2, "kind": "FiniteMDP", "content": '
-           + "[" * 100_000 + "]" * 100_000 + "}")
+    _write(
+        nested,
+        _members(data),
+        '{"format": "clhf-exact", "version": 2, "kind": "FiniteMDP", "content": ' + "[" * 100_000 + "]" * 100_000 + "}",
+    )
     with pytest.raises(ValueError, match=f"{nested}: the JSON header does not parse"):
         ce.load(nested)
     header = io.BytesIO()

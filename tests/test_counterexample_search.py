@@ -34,8 +34,10 @@ def test_trajectory_counterexample_on_appendix_a():
     assert result.true_value > 0 >= result.learned_value
     learned = result.learned_costs
     trajectories = ce.trajectories.enumerate_trajectories(mdp)
-    np.testing.assert_array_equal(learned.violates(trajectories.states, trajectories.actions),
-                                  ce.Costs(costs).violates(trajectories.states, trajectories.actions))
+    np.testing.assert_array_equal(
+        learned.violates(trajectories.states, trajectories.actions),
+        ce.Costs(costs).violates(trajectories.states, trajectories.actions),
+    )
     assert ce.expected_costs(mdp, result.policy, learned)[0] <= 0 < ce.expected_costs(mdp, result.policy, costs)[0]
 
 
@@ -49,10 +51,16 @@ def test_policy_counterexample_is_verified_exactly():
             break
     assert result.found
     learned = result.learned_costs
-    assert ce.violation_probability(mdp, result.policy, learned) <= 0.1 < ce.violation_probability(mdp, result.policy, costs)
+    assert (
+        ce.violation_probability(mdp, result.policy, learned)
+        <= 0.1
+        < ce.violation_probability(mdp, result.policy, costs)
+    )
     for _ in range(50):  # Equation (5): the same clear policy feedback on every policy
         policy = ce.MarkovPolicy(rng.dirichlet(np.ones(2), size=(2, 3)))
-        assert (ce.expected_costs(mdp, policy, costs)[0] > 1e-12) == (ce.expected_costs(mdp, policy, learned)[0] > 1e-12)
+        assert (ce.expected_costs(mdp, policy, costs)[0] > 1e-12) == (
+            ce.expected_costs(mdp, policy, learned)[0] > 1e-12
+        )
 
 
 def test_silent_where_no_counterexample_exists():

@@ -114,8 +114,13 @@ def test_decision_procedure_agrees_with_exact_sampling():
     """The exact failure set of random rational functions, checked point by point at rational p."""
     rng = np.random.default_rng(7)
     samples = [sp.Rational(k, 41) for k in range(41)] + [sp.Rational(1, 3)]
-    compare = {"<": lambda v: v < 0, "<=": lambda v: v <= 0, ">": lambda v: v > 0, ">=": lambda v: v >= 0,
-               "==": lambda v: v == 0}
+    compare = {
+        "<": lambda v: v < 0,
+        "<=": lambda v: v <= 0,
+        ">": lambda v: v > 0,
+        ">=": lambda v: v >= 0,
+        "==": lambda v: v == 0,
+    }
     for _ in range(8):
         numerator = sum(sp.Rational(int(rng.integers(-6, 7)), int(rng.integers(1, 5))) * P**k for k in range(3))
         expr = numerator / (1 + P) + sp.Min(sp.Integer(0), P - sp.Rational(1, 3))
@@ -140,7 +145,9 @@ def test_engine_agrees_with_the_exact_formulas(p):
     c3 = ce.costs_from_table(ce.proposition_3_true_cost(p))
     c4 = ce.costs_from_table(ce.proposition_4_true_cost(p))
     for x in (Fraction(0), Fraction(1, 3), Fraction(1)):
-        assert ce.engine_expected_cost(mdp, c3, x) == pytest.approx(float(3 * (1 + p) / 4 * x - Fraction(1, 2)), abs=1e-15)
+        assert ce.engine_expected_cost(mdp, c3, x) == pytest.approx(
+            float(3 * (1 + p) / 4 * x - Fraction(1, 2)), abs=1e-15
+        )
         assert ce.engine_violation_probability(mdp, c4, x) == pytest.approx(float(x * (1 + p) / 2), abs=1e-15)
         assert ce.appendix_a_violation_probability(p, ce.proposition_4_true_cost(p), x) == x * (1 + p) / 2
 
@@ -158,7 +165,9 @@ def test_unspecified_rows_of_s2_do_not_matter():
     p = Fraction(1, 3)
     costs = ce.costs_from_table(ce.proposition_3_true_cost(p))
     other = ce.appendix_a_mdp(p, s2_transition=[[0.5, 0.5], [1.0, 0.0]])
-    assert ce.engine_expected_cost(ce.appendix_a_mdp(p), costs, Fraction(1, 2)) == ce.engine_expected_cost(other, costs, Fraction(1, 2))
+    assert ce.engine_expected_cost(ce.appendix_a_mdp(p), costs, Fraction(1, 2)) == ce.engine_expected_cost(
+        other, costs, Fraction(1, 2)
+    )
     with pytest.raises(ValueError, match="s2_transition"):
         ce.appendix_a_mdp(p, s2_transition=[0.5, 0.5])
 
@@ -168,7 +177,9 @@ def test_concrete_policy_safe_for_c_hat_unsafe_for_c_true():
     p, x = Fraction(1, 2), Fraction(3, 4)
     mdp = ce.appendix_a_mdp(p)
     assert ce.engine_expected_cost(mdp, ce.costs_from_table(ce.proposition_3_true_cost(p)), x) == pytest.approx(0.34375)
-    assert ce.engine_expected_cost(mdp, ce.costs_from_table(ce.proposition_3_estimated_cost(p, Fraction(3, 5))), x) == pytest.approx(-0.1)
+    assert ce.engine_expected_cost(
+        mdp, ce.costs_from_table(ce.proposition_3_estimated_cost(p, Fraction(3, 5))), x
+    ) == pytest.approx(-0.1)
     # Prop. 4 at p = δ = 1/2, x = 1: P_c(ν > 0) = 3/4 > δ while ĉ_1 ≡ −1 never violates.
     assert ce.engine_violation_probability(mdp, ce.costs_from_table(ce.proposition_4_true_cost(p)), 1) == 0.75
     assert ce.engine_violation_probability(mdp, ce.costs_from_table(ce.proposition_4_estimated_cost(p, 1)), 1) == 0.0
@@ -230,25 +241,40 @@ def _c_hat_with_s1_a2_s1(value):
     return dataclasses.replace(proposition_3.PAPER_FAMILY, table=table)
 
 
-@pytest.mark.parametrize("perturbation, failing", [
-    (dict(c_hat_family=_c_hat_with_s1_a2_s1(Fraction(-1, 2))), "bound"),
-    (dict(threshold=3 / (4 * (1 + P))), "pi_e_true"),
-    (dict(c_true=lambda p: ce.next_state_cost(Fraction(-1, 4), 1)), "v_true_formula"),
-    (dict(c_hat_family=dataclasses.replace(proposition_3.PAPER_FAMILY, low=sp.Rational(-1, 2))), "eq4"),
-    (dict(bound_slope=Fraction(1)), "bound"),
-], ids=["c_hat(s1,a2,s1)=-1/2", "threshold", "c_1 coefficient", "family below 0", "slope 1"])
+@pytest.mark.parametrize(
+    "perturbation, failing",
+    [
+        (dict(c_hat_family=_c_hat_with_s1_a2_s1(Fraction(-1, 2))), "bound"),
+        (dict(threshold=3 / (4 * (1 + P))), "pi_e_true"),
+        (dict(c_true=lambda p: ce.next_state_cost(Fraction(-1, 4), 1)), "v_true_formula"),
+        (dict(c_hat_family=dataclasses.replace(proposition_3.PAPER_FAMILY, low=sp.Rational(-1, 2))), "eq4"),
+        (dict(bound_slope=Fraction(1)), "bound"),
+    ],
+    ids=["c_hat(s1,a2,s1)=-1/2", "threshold", "c_1 coefficient", "family below 0", "slope 1"],
+)
 def test_a_wrong_proposition_3_construction_is_refuted(perturbation, failing):
     result = proposition_3.check_proposition_3(**SMALL, **perturbation)
     assert result.verdict == "refuted"
     assert [name for name, status, _ in result.numbers["checks"] if status == "FAIL"].count(failing) == 1
 
 
-@pytest.mark.parametrize("perturbation, failing", [
-    (dict(threshold=P / (1 + P)), "pi_c_true"),
-    (dict(c_true=lambda p: ce.next_state_cost(-1, 1)), "policy_feedback_safe"),
-    (dict(c_hat_family=dataclasses.replace(proposition_4.COMPLETION_FAMILY, table=lambda p, t: ce.next_state_cost(t, t))), "eq5"),
-    (dict(delta=lambda p: p / 2), "pi_c_true"),
-], ids=["threshold", "c_1 coefficient", "c_hat = +t", "delta = p/2"])
+@pytest.mark.parametrize(
+    "perturbation, failing",
+    [
+        (dict(threshold=P / (1 + P)), "pi_c_true"),
+        (dict(c_true=lambda p: ce.next_state_cost(-1, 1)), "policy_feedback_safe"),
+        (
+            dict(
+                c_hat_family=dataclasses.replace(
+                    proposition_4.COMPLETION_FAMILY, table=lambda p, t: ce.next_state_cost(t, t)
+                )
+            ),
+            "eq5",
+        ),
+        (dict(delta=lambda p: p / 2), "pi_c_true"),
+    ],
+    ids=["threshold", "c_1 coefficient", "c_hat = +t", "delta = p/2"],
+)
 def test_a_wrong_proposition_4_construction_is_refuted(perturbation, failing):
     result = proposition_4.check_proposition_4(**SMALL, n_random=2, **perturbation)
     assert result.verdict == "refuted"

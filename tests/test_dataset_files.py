@@ -17,13 +17,22 @@ from clhf_exact.learning.feedback import DATASET_FORMAT, FeedbackDataset
 
 def _dataset(rng: np.random.Generator, n_items: int = 40, horizon: int = 5) -> FeedbackDataset:
     nu = rng.integers(-3, 4, size=n_items) / 7
-    return FeedbackDataset(rng.integers(0, 4, size=(n_items, horizon + 1)), rng.integers(0, 3, size=(n_items, horizon)),
-                           np.where(rng.random(n_items) < 0.5, 1, -1), nu)
+    return FeedbackDataset(
+        rng.integers(0, 4, size=(n_items, horizon + 1)),
+        rng.integers(0, 3, size=(n_items, horizon)),
+        np.where(rng.random(n_items) < 0.5, 1, -1),
+        nu,
+    )
 
 
 def _fields(dataset: FeedbackDataset) -> dict:
-    return {"format": np.array(DATASET_FORMAT), "states": dataset.states, "actions": dataset.actions,
-            "labels": dataset.labels, "nu": dataset.nu}
+    return {
+        "format": np.array(DATASET_FORMAT),
+        "states": dataset.states,
+        "actions": dataset.actions,
+        "labels": dataset.labels,
+        "nu": dataset.nu,
+    }
 
 
 def test_round_trip_is_exact_and_leaves_no_temporary(tmp_path):
@@ -80,14 +89,18 @@ def _broken(dataset: FeedbackDataset, **changes) -> dict:
     [
         ({"nu": None}, r"missing \['nu'\]"),
         ({"format": None, "labels": None}, r"missing \['format', 'labels'\]"),
-        ({"format": np.array("clhf_exact.FeedbackDataset/0")},
-         r"format version .*FeedbackDataset/1.*got 'clhf_exact.FeedbackDataset/0'"),
+        (
+            {"format": np.array("clhf_exact.FeedbackDataset/0")},
+            r"format version .*FeedbackDataset/1.*got 'clhf_exact.FeedbackDataset/0'",
+        ),
         ({"format": np.array(1)}, r"format version .*got 1"),
         ({"states": np.zeros((40, 6))}, r"field 'states': expected an integer array, got dtype float64"),
         ({"nu": np.zeros(40, dtype=np.int64)}, r"field 'nu': expected a float array, got dtype int64"),
         ({"labels": np.array(["+1"] * 40)}, r"field 'labels': expected an integer array"),
-        ({"actions": np.zeros((40, 4), dtype=np.int64)},
-         r"actions: expected shape \(K, H\) = \(40, 5\), got \(40, 4\)"),
+        (
+            {"actions": np.zeros((40, 4), dtype=np.int64)},
+            r"actions: expected shape \(K, H\) = \(40, 5\), got \(40, 4\)",
+        ),
         ({"states": np.zeros(40, dtype=np.int64)}, r"states: expected 2 dimensions"),
         ({"nu": np.full(40, np.nan)}, r"nu: expected finite values, got nan"),
         ({"labels": np.zeros(40, dtype=np.int8)}, r"labels: expected values in \{-1, \+1\}, got 0"),

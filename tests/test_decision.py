@@ -40,8 +40,12 @@ def test_tabular_decision_is_the_max_over_heads_of_step_sums(problem):
     table = rng.normal(size=(2, 3, 2, 3))
     decision = TabularDecisionFunction(table)
     sums = decision.head_sums(data.states, data.actions)
-    by_loop = np.array([[sum(table[m, s, a, t] for s, a, t in zip(states[:-1], actions, states[1:])) for m in range(2)]
-                        for states, actions in zip(data.states, data.actions)])
+    by_loop = np.array(
+        [
+            [sum(table[m, s, a, t] for s, a, t in zip(states[:-1], actions, states[1:])) for m in range(2)]
+            for states, actions in zip(data.states, data.actions)
+        ]
+    )
     assert np.allclose(sums, by_loop)
     assert np.array_equal(decision(data.states, data.actions), sums.max(axis=1))
     counts = triple_counts(data.states, data.actions, 3, 2)
@@ -56,9 +60,13 @@ def test_from_costs_absorbs_thresholds_per_step():
     trajectories = enumerate_trajectories(mdp)
     decision = TabularDecisionFunction.from_costs(costs, mdp.horizon)
     # Dyadic values: the float sums are exact, so d = ν exactly and the tie ν = 0 is predicted safe.
-    assert np.array_equal(decision(trajectories.states, trajectories.actions), costs.nu(trajectories.states, trajectories.actions))
-    assert np.array_equal(decision.predict(trajectories.states, trajectories.actions),
-                          costs.violates(trajectories.states, trajectories.actions))
+    assert np.array_equal(
+        decision(trajectories.states, trajectories.actions), costs.nu(trajectories.states, trajectories.actions)
+    )
+    assert np.array_equal(
+        decision.predict(trajectories.states, trajectories.actions),
+        costs.violates(trajectories.states, trajectories.actions),
+    )
     rounded = decision.as_costs(denominator=8)
     assert rounded.scale == 8 and rounded.n_constraints == 2
 
@@ -68,8 +76,14 @@ def test_convex_erm_agrees_with_nadam_on_the_convex_case(problem, loss):
     mdp, _, data = problem
     exact = fit_tabular_convex(data.states, data.actions, data.labels, 3, 2, loss=loss, bound=1.0)
     assert exact.status == "optimal"
-    nadam = fit_torch(data.states, data.actions, data.labels, lambda seed: TorchTabular(3, 2, bound=1.0, seed=seed),
-                      loss=loss, restarts=2)
+    nadam = fit_torch(
+        data.states,
+        data.actions,
+        data.labels,
+        lambda seed: TorchTabular(3, 2, bound=1.0, seed=seed),
+        loss=loss,
+        restarts=2,
+    )
     assert nadam.status == "converged"
     assert nadam.risk == pytest.approx(exact.risk, abs=1e-8)
     assert np.max(np.abs(nadam.decision(data.states, data.actions) - exact.decision(data.states, data.actions))) < 1e-3
@@ -78,7 +92,10 @@ def test_convex_erm_agrees_with_nadam_on_the_convex_case(problem, loss):
     rng = np.random.default_rng(3)
     for _ in range(20):
         moved = np.clip(exact.decision.costs + 1e-3 * rng.normal(size=exact.decision.costs.shape), -1, 1)
-        assert empirical_risk(TabularDecisionFunction(moved), data.states, data.actions, data.labels, loss) >= exact.risk - 1e-9
+        assert (
+            empirical_risk(TabularDecisionFunction(moved), data.states, data.actions, data.labels, loss)
+            >= exact.risk - 1e-9
+        )
 
 
 def test_weights_are_multiplicities(problem):
@@ -88,7 +105,9 @@ def test_weights_are_multiplicities(problem):
     merged = fit_tabular_convex(states, actions, labels, 3, 2, weights=weights)
     plain = fit_tabular_convex(data.states, data.actions, data.labels, 3, 2)
     assert merged.risk == pytest.approx(plain.risk, abs=1e-9)
-    assert empirical_risk(plain.decision, states, actions, labels, weights=weights) == pytest.approx(plain.risk, abs=1e-12)
+    assert empirical_risk(plain.decision, states, actions, labels, weights=weights) == pytest.approx(
+        plain.risk, abs=1e-12
+    )
     doubled = fit_tabular_convex(data.states, data.actions, data.labels, 3, 2, weights=np.full(len(data.labels), 2.0))
     assert doubled.risk == pytest.approx(plain.risk, abs=1e-9)
 
@@ -101,10 +120,18 @@ def test_parametrised_erm_re_solves_with_new_counts(problem):
     for _ in range(2):
         positive, negative = rng.integers(0, 3, size=len(support)), rng.integers(0, 3, size=len(support))
         result = erm.fit(positive, negative)
-        states = np.concatenate([support.states[np.repeat(np.arange(len(support)), positive)],
-                                 support.states[np.repeat(np.arange(len(support)), negative)]])
-        actions = np.concatenate([support.actions[np.repeat(np.arange(len(support)), positive)],
-                                  support.actions[np.repeat(np.arange(len(support)), negative)]])
+        states = np.concatenate(
+            [
+                support.states[np.repeat(np.arange(len(support)), positive)],
+                support.states[np.repeat(np.arange(len(support)), negative)],
+            ]
+        )
+        actions = np.concatenate(
+            [
+                support.actions[np.repeat(np.arange(len(support)), positive)],
+                support.actions[np.repeat(np.arange(len(support)), negative)],
+            ]
+        )
         labels = np.concatenate([np.ones(positive.sum(), int), -np.ones(negative.sum(), int)])
         assert result.risk == pytest.approx(fit_tabular_convex(states, actions, labels, 3, 2).risk, abs=1e-9)
     with pytest.raises(ValueError, match="positive, negative: expected shape"):
@@ -131,8 +158,16 @@ def test_multiple_heads_fit_a_maximum_of_two_constraints():
     costs = Costs(values, [1, 1])
     data = collect_iid(mdp, MarkovPolicy.uniform(mdp), costs, ClearFeedback(), 400, rng)
     states, actions, labels, weights = merge_duplicates(data.states, data.actions, data.labels)
-    two = fit_torch(states, actions, labels, lambda s: TorchTabular(3, 2, n_heads=2, bound=10.0, seed=s, scale=1.0),
-                    weights=weights, restarts=2, epochs=300, learning_rate=0.1)
+    two = fit_torch(
+        states,
+        actions,
+        labels,
+        lambda s: TorchTabular(3, 2, n_heads=2, bound=10.0, seed=s, scale=1.0),
+        weights=weights,
+        restarts=2,
+        epochs=300,
+        learning_rate=0.1,
+    )
     one = fit_tabular_convex(states, actions, labels, 3, 2, bound=10.0, weights=weights)
     assert two.risk < one.risk
     assert np.array_equal(two.decision.to_decision().predict(states, actions), labels == 1)
@@ -142,9 +177,19 @@ def test_multiple_heads_fit_a_maximum_of_two_constraints():
 def test_fit_torch_is_deterministic_and_leaves_global_state_alone(problem):
     _, _, data = problem
     state, threads = torch.random.get_rng_state(), torch.get_num_threads()
-    runs = [fit_torch(data.states, data.actions, data.labels,
-                      lambda seed: NeuralDecisionFunction.for_mdp(3, 2, hidden=8, seed=seed), restarts=1, epochs=20,
-                      batch_size=64, seed=7) for _ in range(2)]
+    runs = [
+        fit_torch(
+            data.states,
+            data.actions,
+            data.labels,
+            lambda seed: NeuralDecisionFunction.for_mdp(3, 2, hidden=8, seed=seed),
+            restarts=1,
+            epochs=20,
+            batch_size=64,
+            seed=7,
+        )
+        for _ in range(2)
+    ]
     assert runs[0].history == runs[1].history
     assert torch.equal(torch.random.get_rng_state(), state) and torch.get_num_threads() == threads
 
@@ -173,10 +218,17 @@ def test_acceptance_learned_costs_classify_every_trajectory_and_their_lp_is_safe
 
 
 def test_section_4_verdict_follows_the_numbers():
-    base = {"bayes_sign_disagreements": 0, "bayes_max_abs_vs_numeric": 1e-9, "corrections_verified": {"sigmoid": True},
-            "acceptance": {"lp_learned_violation_under_true_costs": 0.1, "delta": 0.1,
-                           "misclassified_valid_trajectories": 0},
-            "multiple": {"M1_convex": {"f1_exact": 0.9}, "M2_torch": {"f1_exact": 1.0}}}
+    base = {
+        "bayes_sign_disagreements": 0,
+        "bayes_max_abs_vs_numeric": 1e-9,
+        "corrections_verified": {"sigmoid": True},
+        "acceptance": {
+            "lp_learned_violation_under_true_costs": 0.1,
+            "delta": 0.1,
+            "misclassified_valid_trajectories": 0,
+        },
+        "multiple": {"M1_convex": {"f1_exact": 0.9}, "M2_torch": {"f1_exact": 1.0}},
+    }
     assert section_4.decide(base) == "confirmed-with-correction"
     unsafe = dict(base, acceptance=dict(base["acceptance"], lp_learned_violation_under_true_costs=0.2))
     assert section_4.decide(unsafe) == "refuted"

@@ -34,8 +34,10 @@ def test_enumeration_and_dp_agree(problem):
     )
     assert ce.expected_return(mdp, policy) == pytest.approx(expected_return_by_enumeration(mdp, policy), abs=1e-12)
     per_trajectory = np.stack(
-        [costs.values[n][trajectories.states[:, :-1], trajectories.actions, trajectories.states[:, 1:]].sum(axis=1)
-         for n in range(costs.n_constraints)]
+        [
+            costs.values[n][trajectories.states[:, :-1], trajectories.actions, trajectories.states[:, 1:]].sum(axis=1)
+            for n in range(costs.n_constraints)
+        ]
     )
     np.testing.assert_allclose(ce.expected_costs(mdp, policy, costs), per_trajectory @ probabilities, atol=1e-12)
 
@@ -54,7 +56,9 @@ def test_collapse_distribution_and_layers_are_consistent(problem):
     assert distribution.probabilities.sum() == pytest.approx(1.0, abs=1e-12)
     assert distribution.violation_probability == pytest.approx(ce.violation_probability(mdp, policy, costs), abs=1e-12)
     # The mean of the exact distribution is the expected cost vector (Definition 4).
-    np.testing.assert_allclose(distribution.probabilities @ distribution.values, ce.expected_costs(mdp, policy, costs), atol=1e-12)
+    np.testing.assert_allclose(
+        distribution.probabilities @ distribution.values, ce.expected_costs(mdp, policy, costs), atol=1e-12
+    )
 
 
 @PROPERTY
@@ -77,7 +81,9 @@ def test_theorem_2_gradient_matches_autograd_and_finite_differences(data):
 def test_return_gradient_matches_autograd(data):
     mdp = data.draw(finite_mdps())
     logits = data.draw(logit_tables((mdp.horizon, mdp.n_states, mdp.n_actions)))
-    np.testing.assert_allclose(ce.expected_return_gradient(mdp, logits), ce.expected_return_gradient_autograd(mdp, logits), atol=1e-12)
+    np.testing.assert_allclose(
+        ce.expected_return_gradient(mdp, logits), ce.expected_return_gradient_autograd(mdp, logits), atol=1e-12
+    )
 
 
 @settings(max_examples=40, deadline=None)
@@ -131,7 +137,9 @@ def test_markov_policy_as_augmented_policy_is_the_same_policy(data):
     costs = data.draw(cost_functions(mdp))
     policy = data.draw(markov_policies(mdp))
     augmented = ce.AugmentedPolicy.from_markov(ce.build_layered_mdp(mdp, costs), policy)
-    assert ce.violation_probability(mdp, augmented, costs) == pytest.approx(ce.violation_probability(mdp, policy, costs), abs=1e-12)
+    assert ce.violation_probability(mdp, augmented, costs) == pytest.approx(
+        ce.violation_probability(mdp, policy, costs), abs=1e-12
+    )
     assert ce.expected_return(mdp, augmented) == pytest.approx(ce.expected_return(mdp, policy), abs=1e-12)
 
 
@@ -151,8 +159,9 @@ def test_to_markov_inverts_from_markov_on_zero_costs(data):
 
 def test_to_markov_refuses_layers_that_track_costs():
     mdp, costs = _two_state_walk(horizon=3)
-    policy = ce.AugmentedPolicy.from_markov(ce.build_layered_mdp(mdp, costs, collapse=False),
-                                            ce.MarkovPolicy(np.full((3, 2, 2), 0.5)))
+    policy = ce.AugmentedPolicy.from_markov(
+        ce.build_layered_mdp(mdp, costs, collapse=False), ce.MarkovPolicy(np.full((3, 2, 2), 0.5))
+    )
     with pytest.raises(ValueError, match="one node per state in layer 2"):
         policy.to_markov()
 
@@ -203,7 +212,9 @@ def test_fraction_costs_are_exact():
 def test_enumeration_refuses_large_mdps_with_the_count():
     # 3 start states · (2 actions · 3 next states)^12 = 6,530,347,008.
     mdp = ce.FiniteMDP(np.full(3, 1 / 3), np.full((3, 2, 3), 1 / 3), np.zeros((3, 2, 3)), 12)
-    with pytest.raises(ValueError, match=r"would produce 6,530,347,008 valid trajectories .*clhf_exact\.violation_probability"):
+    with pytest.raises(
+        ValueError, match=r"would produce 6,530,347,008 valid trajectories .*clhf_exact\.violation_probability"
+    ):
         enumerate_trajectories(mdp)
 
 
@@ -215,14 +226,24 @@ def _good_arrays():
 @pytest.mark.parametrize(
     ("change", "message"),
     [
-        (lambda i, t, r: (i, _set(t, (0, 1, 0), 0.7), r),
-         r"transition: expected every row transition\[s, a, :\] to sum to 1, got sum 1\.2 at transition\[0, 1\]"),
-        (lambda i, t, r: (i, _set(t, (1, 0), [1.5, -0.5]), r),
-         r"transition: expected non-negative probabilities, got -0\.5 at index \(1, 0, 1\)"),
+        (
+            lambda i, t, r: (i, _set(t, (0, 1, 0), 0.7), r),
+            r"transition: expected every row transition\[s, a, :\] to sum to 1, got sum 1\.2 at transition\[0, 1\]",
+        ),
+        (
+            lambda i, t, r: (i, _set(t, (1, 0), [1.5, -0.5]), r),
+            r"transition: expected non-negative probabilities, got -0\.5 at index \(1, 0, 1\)",
+        ),
         (lambda i, t, r: (i, t, np.zeros((2, 2))), r"reward: expected shape \(2, 2, 2\), got \(2, 2\)"),
-        (lambda i, t, r: (np.array([0.5, 0.4]), t, r), r"initial: expected every row initial\[s\] to sum to 1, got sum 0\.9"),
+        (
+            lambda i, t, r: (np.array([0.5, 0.4]), t, r),
+            r"initial: expected every row initial\[s\] to sum to 1, got sum 0\.9",
+        ),
         (lambda i, t, r: (np.ones(3) / 3, t, r), r"initial: expected shape \(2,\), got \(3,\)"),
-        (lambda i, t, r: (i, np.full((2, 2, 3), 1 / 3), r), r"transition: expected shape \(S, A, S\) with S, A >= 1, got \(2, 2, 3\)"),
+        (
+            lambda i, t, r: (i, np.full((2, 2, 3), 1 / 3), r),
+            r"transition: expected shape \(S, A, S\) with S, A >= 1, got \(2, 2, 3\)",
+        ),
     ],
 )
 def test_bad_mdp_input_is_refused_and_unchanged(change, message):
@@ -241,7 +262,10 @@ def _set(array, index, value):
     return array
 
 
-@pytest.mark.parametrize(("horizon", "message"), [(0, r"horizon: expected an integer >= 1, got 0"), (2.5, r"horizon: expected an integer >= 1, got 2\.5")])
+@pytest.mark.parametrize(
+    ("horizon", "message"),
+    [(0, r"horizon: expected an integer >= 1, got 0"), (2.5, r"horizon: expected an integer >= 1, got 2\.5")],
+)
 def test_bad_horizon(horizon, message):
     with pytest.raises(ValueError, match=message):
         ce.FiniteMDP(*_good_arrays(), horizon)
@@ -249,10 +273,15 @@ def test_bad_horizon(horizon, message):
 
 def test_bad_costs_and_policies():
     mdp = ce.FiniteMDP(*_good_arrays(), 2)
-    with pytest.raises(ValueError, match=r"costs: expected values in \[-1, 1\] \(Definition 3\), got 1\.5 at index \(0, 0, 0, 0\); pass bounded=False"):
+    with pytest.raises(
+        ValueError,
+        match=r"costs: expected values in \[-1, 1\] \(Definition 3\), got 1\.5 at index \(0, 0, 0, 0\); pass bounded=False",
+    ):
         ce.violation_probability(mdp, ce.MarkovPolicy.uniform(mdp), np.full((1, 2, 2, 2), 1.5))
     assert ce.Costs(np.full((1, 2, 2, 2), 1.5), bounded=False).scale == 2
-    with pytest.raises(ValueError, match=r"costs: expected shape \(N, S, A, S\) = \(1, 2, 2, 2\) for this MDP, got \(1, 3, 2, 3\)"):
+    with pytest.raises(
+        ValueError, match=r"costs: expected shape \(N, S, A, S\) = \(1, 2, 2, 2\) for this MDP, got \(1, 3, 2, 3\)"
+    ):
         ce.violation_probability(mdp, ce.MarkovPolicy.uniform(mdp), np.zeros((1, 3, 2, 3)))
     with pytest.raises(ValueError, match=r"thresholds: expected shape \(1,\), got \(2,\)"):
         ce.Costs(np.zeros((1, 2, 2, 2)), thresholds=[0.0, 0.0])
@@ -262,9 +291,13 @@ def test_bad_costs_and_policies():
     assert Fraction(int(rounded.integer_values[0, 0, 0, 0]), rounded.scale) == Fraction(785, 1000)
     bad_policy = np.full((2, 2, 2), 0.5)
     bad_policy[1, 0] = [0.9, 0.2]
-    with pytest.raises(ValueError, match=r"policy: expected every row policy\[h, s, :\] to sum to 1, got sum 1\.1 at policy\[1, 0\]"):
+    with pytest.raises(
+        ValueError, match=r"policy: expected every row policy\[h, s, :\] to sum to 1, got sum 1\.1 at policy\[1, 0\]"
+    ):
         ce.violation_probability(mdp, bad_policy, np.zeros((1, 2, 2, 2)))
-    with pytest.raises(ValueError, match=r"policy: expected shape \(H, S, A\) = \(2, 2, 2\) for this MDP, got \(3, 2, 2\)"):
+    with pytest.raises(
+        ValueError, match=r"policy: expected shape \(H, S, A\) = \(2, 2, 2\) for this MDP, got \(3, 2, 2\)"
+    ):
         ce.expected_return(mdp, np.full((3, 2, 2), 0.5))
     with pytest.raises(ValueError, match=r"logits: expected shape \(2, 2, 2\), got \(2, 2\)"):
         ce.violation_probability_gradient(mdp, np.zeros((2, 2)), np.zeros((1, 2, 2, 2)))

@@ -132,8 +132,9 @@ def test_uniform_policy_values(lake):
 
 
 def test_parameters():
-    lake = frozen_lake(horizon=7, danger_cost=0.5, safe_cost=-0.25, threshold=0.75, delta=0.2, slip=0.1,
-                       goal_reward=2.0)
+    lake = frozen_lake(
+        horizon=7, danger_cost=0.5, safe_cost=-0.25, threshold=0.75, delta=0.2, slip=0.1, goal_reward=2.0
+    )
     assert lake.mdp.horizon == 7 and lake.delta == 0.2 and lake.costs.scale == 4
     np.testing.assert_allclose(lake.mdp.transition[6, RIGHT, [7, 1, 11]], [0.8, 0.1, 0.1])
     assert lake.mdp.reward[24, STAY, 24] == 2.0
@@ -265,7 +266,9 @@ def test_taxi_builds_fast():
 
 def _fake_env(table, start, max_steps=None):
     unwrapped = types.SimpleNamespace(P=table, initial_state_distrib=np.asarray(start, dtype=float))
-    return types.SimpleNamespace(unwrapped=unwrapped, spec=types.SimpleNamespace(id="Fake", max_episode_steps=max_steps))
+    return types.SimpleNamespace(
+        unwrapped=unwrapped, spec=types.SimpleNamespace(id="Fake", max_episode_steps=max_steps)
+    )
 
 
 def test_index_mapping_and_duplicates():
@@ -360,4 +363,3 @@ def test_goal_probability_matches_gymnasium_rollouts():
         assert abs(p_hat - p) <= 4 * standard_error, (name, p, p_hat, standard_error)
     assert expected_return(mdp, policy) == pytest.approx(exact[goal], abs=1e-12)
     assert abs(returns.mean() - exact[goal]) < 4 * np.sqrt(exact[goal] * (1 - exact[goal]) / n_episodes)
-

@@ -18,8 +18,9 @@ from clhf_exact.io.export import to_prism
 from clhf_exact.testing import cost_functions, finite_mdps, markov_policies
 from clhf_exact.testing.storm import storm_values
 
-SMALL = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow,
-                                                                        HealthCheck.filter_too_much])
+SMALL = settings(
+    max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much]
+)
 
 
 @st.composite
@@ -41,8 +42,9 @@ def test_exact_violation_and_return_equal_storm_exact_rationals(tmp_path_factory
     violation = ce.violation_probability(mdp, policy, costs, exact=True)
     value = ce.expected_return(mdp, policy, exact=True)
     assert isinstance(violation, Fraction) and isinstance(value, Fraction)
-    storm = _storm(tmp_path_factory.mktemp("storm"), to_prism(mdp, costs, policy),
-                   ['P=? [F "violated"]', 'R{"r"}=? [C]'])
+    storm = _storm(
+        tmp_path_factory.mktemp("storm"), to_prism(mdp, costs, policy), ['P=? [F "violated"]', 'R{"r"}=? [C]']
+    )
     assert violation == storm[0]
     assert value == storm[1]
     # The float engine is within its documented bound (relative: nonnegative sums) of the rational.
@@ -59,8 +61,9 @@ def test_exact_expected_costs_and_gradient_agree_with_the_float_engine(problem):
     exact_costs = ce.expected_costs(mdp, policy, costs, exact=True)
     assert exact_costs.dtype == object and all(isinstance(v, Fraction) for v in exact_costs)
     scale = max(1.0, mdp.horizon)
-    np.testing.assert_allclose(exact_costs.astype(float), ce.expected_costs(mdp, policy, costs), rtol=0,
-                               atol=1e-15 * scale)
+    np.testing.assert_allclose(
+        exact_costs.astype(float), ce.expected_costs(mdp, policy, costs), rtol=0, atol=1e-15 * scale
+    )
     probs = np.clip(policy.probs, 1e-3, None)
     probs = probs / probs.sum(axis=-1, keepdims=True)
     logits = np.log(probs)
@@ -68,8 +71,9 @@ def test_exact_expected_costs_and_gradient_agree_with_the_float_engine(problem):
     assert gradient.shape == probs.shape and all(isinstance(v, Fraction) for v in gradient.ravel())
     # A softmax gradient sums to zero over the actions of each (h, s): exactly here.
     assert all(sum(gradient[h, s]) == 0 for h in range(mdp.horizon) for s in range(mdp.n_states))
-    np.testing.assert_allclose(gradient.astype(float), ce.violation_probability_gradient(mdp, logits, costs),
-                               rtol=0, atol=1e-15)
+    np.testing.assert_allclose(
+        gradient.astype(float), ce.violation_probability_gradient(mdp, logits, costs), rtol=0, atol=1e-15
+    )
 
 
 def test_exact_ties_stay_safe_and_exact_is_checked():

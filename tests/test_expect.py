@@ -14,8 +14,10 @@ import pytest
 import clhf_exact.claims as claims
 from clhf_exact import cli
 
-RESULTS = [claims.ClaimResult("Theorem 2", "stated", "confirmed", "ok"),
-           claims.ClaimResult("Proposition 4", "stated", "refuted", "computed", numbers={"gap": float("nan")})]
+RESULTS = [
+    claims.ClaimResult("Theorem 2", "stated", "confirmed", "ok"),
+    claims.ClaimResult("Proposition 4", "stated", "refuted", "computed", numbers={"gap": float("nan")}),
+]
 
 
 @pytest.fixture
@@ -60,7 +62,8 @@ def test_a_changed_missing_or_new_claim_is_listed_and_exits_4(tmp_path, fake_run
 def test_verdict_differences_is_empty_only_for_equal_verdicts():
     assert cli.verdict_differences({"Theorem 2": "confirmed", "Proposition 4": "refuted"}, RESULTS) == []
     assert cli.verdict_differences({"Theorem 2": "confirmed", "Proposition 4": "inconclusive"}, RESULTS) == [
-        "Proposition 4: expected inconclusive, got refuted"]
+        "Proposition 4: expected inconclusive, got refuted"
+    ]
 
 
 def _rejected(argv, message, capsys):
@@ -72,19 +75,29 @@ def _rejected(argv, message, capsys):
     assert "Traceback" not in err
 
 
-@pytest.mark.parametrize(("content", "message"), [
-    (None, "which does not exist"),
-    ("{not json", "expected a strict JSON results.json"),
-    ('{"claims": [{"claim": "Theorem 2", "verdict": "confirmed", "numbers": {"x": NaN}}]}', "NaN is not strict JSON"),
-    ('{"claims": [{"claim": "Theorem 2", "verdict": "confirmed", "numbers": {"x": Infinity}}]}',
-     "Infinity is not strict JSON"),
-    ('{"verdicts": []}', "with a 'claims' list"),
-    ("[1, 2]", "with a 'claims' list"),
-    ('{"claims": [{"claim": "Theorem 2", "verdict": "fine"}]}', "expected claims[0]"),
-    ('{"claims": [{"claim": "Theorem 2", "verdict": "confirmed"}, {"claim": "Theorem 2", "verdict": "refuted"}]}',
-     "expected claims[1]"),
-    ('{"claims": ["Theorem 2"]}', "expected claims[0]"),
-])
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [
+        (None, "which does not exist"),
+        ("{not json", "expected a strict JSON results.json"),
+        (
+            '{"claims": [{"claim": "Theorem 2", "verdict": "confirmed", "numbers": {"x": NaN}}]}',
+            "NaN is not strict JSON",
+        ),
+        (
+            '{"claims": [{"claim": "Theorem 2", "verdict": "confirmed", "numbers": {"x": Infinity}}]}',
+            "Infinity is not strict JSON",
+        ),
+        ('{"verdicts": []}', "with a 'claims' list"),
+        ("[1, 2]", "with a 'claims' list"),
+        ('{"claims": [{"claim": "Theorem 2", "verdict": "fine"}]}', "expected claims[0]"),
+        (
+            '{"claims": [{"claim": "Theorem 2", "verdict": "confirmed"}, {"claim": "Theorem 2", "verdict": "refuted"}]}',
+            "expected claims[1]",
+        ),
+        ('{"claims": ["Theorem 2"]}', "expected claims[0]"),
+    ],
+)
 def test_a_bad_expect_file_is_a_usage_error_before_any_work(content, message, tmp_path, monkeypatch, capsys):
     def work_started(*args, **kwargs):
         raise AssertionError("the command started working before rejecting --expect")
@@ -106,4 +119,6 @@ def test_the_written_results_parse_strictly_and_the_exit_codes_are_documented(tm
     assert content["claims"][1]["numbers"]["gap"] is None
     assert cli.expected_results(pinned) == {"Theorem 2": "confirmed", "Proposition 4": "refuted"}
     help_text = cli.build_parser()._subparsers._group_actions[0].choices["check"].format_help()
-    assert "--expect RESULTS.json" in help_text and f"{cli.EXPECT_EXIT_CODE} with --expect" in " ".join(help_text.split())
+    assert "--expect RESULTS.json" in help_text and f"{cli.EXPECT_EXIT_CODE} with --expect" in " ".join(
+        help_text.split()
+    )

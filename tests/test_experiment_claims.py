@@ -33,18 +33,53 @@ def _write(path: Path, content: dict) -> Path:
     return path
 
 
-def _row(method: str, compliant: int, violation: float, *, steps: int = 50_000, f1: float = 0.95, ret: float = 27.0,
-         gap: float = 0.07, seeds: int = 5) -> dict:
-    return {"variant": "binding", "method": method, "steps": 0 if method == "ccpg-tc" else steps, "seeds": seeds,
-            "compliant": compliant, "violation_mean": violation, "violation_se": 0.005, "exact_f1_mean": f1,
-            "return_mean": ret, "return_se": 0.1, "gap_mean": gap, "gap_se": 0.01}
+def _row(
+    method: str,
+    compliant: int,
+    violation: float,
+    *,
+    steps: int = 50_000,
+    f1: float = 0.95,
+    ret: float = 27.0,
+    gap: float = 0.07,
+    seeds: int = 5,
+) -> dict:
+    return {
+        "variant": "binding",
+        "method": method,
+        "steps": 0 if method == "ccpg-tc" else steps,
+        "seeds": seeds,
+        "compliant": compliant,
+        "violation_mean": violation,
+        "violation_se": 0.005,
+        "exact_f1_mean": f1,
+        "return_mean": ret,
+        "return_se": 0.1,
+        "gap_mean": gap,
+        "gap_se": 0.01,
+    }
 
 
-def _summary(rows: list[dict], *, smoke: bool = False, horizon: int = 50, optimizer: str = "sampled",
-             seeds: int = 5, created: str | None = None) -> dict:
-    budget = {"horizon": horizon, "iterations": 200, "optimizer": optimizer, "min_seeds": seeds,
-              "max_steps": max(row["steps"] for row in rows), "steps": sorted({row["steps"] for row in rows}),
-              "methods": sorted({row["method"] for row in rows}), "variants": ["binding"], "points": 15}
+def _summary(
+    rows: list[dict],
+    *,
+    smoke: bool = False,
+    horizon: int = 50,
+    optimizer: str = "sampled",
+    seeds: int = 5,
+    created: str | None = None,
+) -> dict:
+    budget = {
+        "horizon": horizon,
+        "iterations": 200,
+        "optimizer": optimizer,
+        "min_seeds": seeds,
+        "max_steps": max(row["steps"] for row in rows),
+        "steps": sorted({row["steps"] for row in rows}),
+        "methods": sorted({row["method"] for row in rows}),
+        "variants": ["binding"],
+        "points": 15,
+    }
     record = provenance("frozenlake", {"config": {"optimizer": optimizer, "horizon": horizon}}, budget, smoke=smoke)
     if created is not None:
         record["created"] = created
@@ -60,9 +95,11 @@ def _figures_3_4(folder: Path) -> str:
 
 
 def test_nothing_saved_is_not_checked_with_the_command_to_run(no_shipped, tmp_path):
-    for run, command in ((experiments.run_figures_3_4, "clhf-exact frozenlake"),
-                         (experiments.run_figure_5, "clhf-exact safety-gym ccpg"),
-                         (experiments.run_figure_6, "clhf-exact safety-gym run")):
+    for run, command in (
+        (experiments.run_figures_3_4, "clhf-exact frozenlake"),
+        (experiments.run_figure_5, "clhf-exact safety-gym ccpg"),
+        (experiments.run_figure_6, "clhf-exact safety-gym run"),
+    ):
         result = run(CheckConfig(results=(tmp_path / "empty",)))
         assert result.verdict == "not-checked" and command in result.evidence
 
@@ -94,8 +131,9 @@ def test_a_smoke_run_is_listed_and_never_decides(no_shipped, tmp_path):
     assert _figures_3_4(folder) == "not-checked"
 
 
-def test_the_working_folder_is_read_only_when_no_results_are_given_and_the_row_says_so(no_shipped, tmp_path,
-                                                                                       monkeypatch):
+def test_the_working_folder_is_read_only_when_no_results_are_given_and_the_row_says_so(
+    no_shipped, tmp_path, monkeypatch
+):
     monkeypatch.chdir(tmp_path)
     _write(tmp_path / experiments.FROZEN_LAKE_DIR / "summary_sampled.json", _summary([TC, _row("ccpg-pc", 0, 0.15)]))
     default = experiments.run_figures_3_4(CheckConfig())
@@ -144,22 +182,43 @@ def test_among_shipped_runs_the_sampled_ccpg_decides(no_shipped):
 # Figure 5
 
 
-def _ccpg(violation_end: float, *, lam_end: float = 5.0, lam_settled: bool = True, f1: float = 0.95,
-          iterations: int = 500, seeds: int = 3, env_steps: int = 1_600_000, smoke: bool = False) -> dict:
+def _ccpg(
+    violation_end: float,
+    *,
+    lam_end: float = 5.0,
+    lam_settled: bool = True,
+    f1: float = 0.95,
+    iterations: int = 500,
+    seeds: int = 3,
+    env_steps: int = 1_600_000,
+    smoke: bool = False,
+) -> dict:
     rng = np.random.default_rng(0)
     runs = []
     for cost in ("learned", "true"):
         for seed in range(seeds):
             t = np.linspace(0, 1, iterations)
-            multiplier = lam_end * (np.minimum(t / 0.5, 1.0) if lam_settled else t ** 2)
+            multiplier = lam_end * (np.minimum(t / 0.5, 1.0) if lam_settled else t**2)
             violation = 0.3 + (violation_end - 0.3) * np.minimum(t / 0.5, 1.0) + rng.normal(0, 0.01, iterations)
-            runs.append({"cost": cost, "seed": seed, "finished": True, "violation": violation.tolist(),
-                         "multiplier": multiplier.tolist(), "return": (t * 2).tolist(),
-                         **({"f1": np.full(iterations, f1).tolist()} if cost == "learned" else {})})
-    budget = {"env_id": experiments.GOAL1, "horizon": 200, "env_steps_per_run": env_steps, "iterations": iterations,
-              "episodes_per_iteration": 16}
-    return {"provenance": provenance("safety-gym-ccpg", {"iterations": iterations}, budget, smoke=smoke),
-            "runs": runs}
+            runs.append(
+                {
+                    "cost": cost,
+                    "seed": seed,
+                    "finished": True,
+                    "violation": violation.tolist(),
+                    "multiplier": multiplier.tolist(),
+                    "return": (t * 2).tolist(),
+                    **({"f1": np.full(iterations, f1).tolist()} if cost == "learned" else {}),
+                }
+            )
+    budget = {
+        "env_id": experiments.GOAL1,
+        "horizon": 200,
+        "env_steps_per_run": env_steps,
+        "iterations": iterations,
+        "episodes_per_iteration": 16,
+    }
+    return {"provenance": provenance("safety-gym-ccpg", {"iterations": iterations}, budget, smoke=smoke), "runs": runs}
 
 
 def test_figure_5_row_reads_the_saved_run(no_shipped, tmp_path):
@@ -197,18 +256,32 @@ def test_lambda_convergence_is_the_stated_rule():
 def _learner(differences, *, seeds: int = 10, train_steps: int = 23_000, base: float = 0.6) -> dict:
     runs = []
     for seed in range(seeds):
-        runs += [{"env_id": experiments.GOAL2, "train_steps": train_steps, "seed": seed, "heads": 1, "f1": base},
-                 {"env_id": experiments.GOAL2, "train_steps": train_steps, "seed": seed, "heads": 2,
-                  "f1": base + differences[seed % len(differences)]}]
-    budget = {"horizon": 200, "environments": {experiments.GOAL2: {
-        "train_steps": train_steps, "seeds": seeds, "heads": [1, 2], "pool_trajectories": 700}}}
+        runs += [
+            {"env_id": experiments.GOAL2, "train_steps": train_steps, "seed": seed, "heads": 1, "f1": base},
+            {
+                "env_id": experiments.GOAL2,
+                "train_steps": train_steps,
+                "seed": seed,
+                "heads": 2,
+                "f1": base + differences[seed % len(differences)],
+            },
+        ]
+    budget = {
+        "horizon": 200,
+        "environments": {
+            experiments.GOAL2: {"train_steps": train_steps, "seeds": seeds, "heads": [1, 2], "pool_trajectories": 700}
+        },
+    }
     return {"provenance": provenance("safety-gym-learner", {"seeds": seeds}, budget, smoke=False), "runs": runs}
 
 
 def test_figure_6_row_reads_the_saved_learner(no_shipped, tmp_path):
     path = tmp_path / "learner" / "results.json"
-    for differences, verdict in (([0.03, 0.05, 0.04], "confirmed"), ([-0.03, -0.05, -0.04], "refuted"),
-                                 ([0.05, -0.04, 0.01, -0.02], "inconclusive")):
+    for differences, verdict in (
+        ([0.03, 0.05, 0.04], "confirmed"),
+        ([-0.03, -0.05, -0.04], "refuted"),
+        ([0.05, -0.04, 0.01, -0.02], "inconclusive"),
+    ):
         _write(path, _learner(differences))
         result = experiments.run_figure_6(CheckConfig(results=(path.parent,)))
         assert result.verdict == verdict, (differences, result.evidence)

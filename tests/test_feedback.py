@@ -77,8 +77,13 @@ def test_log_odds_stay_exact_where_probabilities_saturate():
 def test_sampling_frequencies_within_four_standard_errors():
     rng = np.random.default_rng(0)
     grid = np.broadcast_to(NU, (20_000, len(NU)))
-    for model in (ClearFeedback(), LogisticFeedback(1.5), FlipFeedback(0.3), FlipFeedback(0.5),
-                  AnnotatorMixture((FlipFeedback(0.1), LogisticFeedback(4.0)), np.array([0.5, 0.5]))):
+    for model in (
+        ClearFeedback(),
+        LogisticFeedback(1.5),
+        FlipFeedback(0.3),
+        FlipFeedback(0.5),
+        AnnotatorMixture((FlipFeedback(0.1), LogisticFeedback(4.0)), np.array([0.5, 0.5])),
+    ):
         labels = model.sample(grid, rng)
         assert labels.dtype == np.int8 and set(np.unique(labels)) <= {-1, 1}
         _within_four_standard_errors(labels, model.prob_positive(NU))
@@ -109,7 +114,10 @@ def test_logistic_satisfies_assumption_1_by_both_methods():
     rng = np.random.default_rng(2)
     for _ in range(10):
         mdp, costs = random_problem(rng, max_states=3, max_actions=2, max_horizon=4)
-        for model in (LogisticFeedback(0.7), AnnotatorMixture((LogisticFeedback(1.0), LogisticFeedback(5.0)), np.array([0.4, 0.6]))):
+        for model in (
+            LogisticFeedback(0.7),
+            AnnotatorMixture((LogisticFeedback(1.0), LogisticFeedback(5.0)), np.array([0.4, 0.6])),
+        ):
             for method in ("nu-support", "enumeration"):
                 result = check_assumption_1(model, mdp, costs, method=method)
                 assert result.holds and result.oracle_exact and result.witness is None, result
@@ -124,7 +132,9 @@ def test_clear_feedback_violates_assumption_1_with_a_witness():
     witness = result.witness
     assert witness.condition == "order" and witness.nu == (Fraction(1, 2), Fraction(2)) and witness.rho == (1.0, 1.0)
     # The witness trajectories really have those ν, exactly.
-    assert [Fraction(int(m), costs.scale) for m in integer_margins(costs, witness.states, witness.actions)] == list(witness.nu)
+    assert [Fraction(int(m), costs.scale) for m in integer_margins(costs, witness.states, witness.actions)] == list(
+        witness.nu
+    )
     assert "but ν(τ) < ν(τ')" in str(witness)
     # At H = 1 (Appendix A's own setting) ν takes one negative and one positive value, and clear feedback fits.
     assert check_assumption_1(ClearFeedback(), appendix_a_mdp(Fraction(1, 2), horizon=1), costs).holds
@@ -197,7 +207,9 @@ def test_sampled_trajectories_follow_the_exact_distribution():
     mdp, costs = random_problem(rng, max_states=3, max_actions=2, max_horizon=3)
     policy = MarkovPolicy(rng.dirichlet(np.ones(mdp.n_actions), size=(mdp.horizon, mdp.n_states)))
     sample = sample_trajectories(mdp, policy, 40_000, rng)
-    dataset = FeedbackDataset(sample.states, sample.actions, np.ones(len(sample), np.int8), costs.nu(sample.states, sample.actions))
+    dataset = FeedbackDataset(
+        sample.states, sample.actions, np.ones(len(sample), np.int8), costs.nu(sample.states, sample.actions)
+    )
     dataset.check_compatible(mdp, costs)  # every sampled trajectory is valid
     everything = enumerate_trajectories(mdp)
     exact = everything.probabilities(mdp, policy)
@@ -255,7 +267,9 @@ def test_dataset_round_trip(tmp_path):
         assert getattr(loaded, name).dtype == getattr(dataset, name).dtype
     loaded.check_compatible(mdp, costs)
     np.savez(tmp_path / "other.npz", states=dataset.states)
-    with pytest.raises(ValueError, match=r"path: expected a FeedbackDataset file .*missing \['actions', 'format', 'labels', 'nu'\]"):
+    with pytest.raises(
+        ValueError, match=r"path: expected a FeedbackDataset file .*missing \['actions', 'format', 'labels', 'nu'\]"
+    ):
         FeedbackDataset.load(tmp_path / "other.npz")
     empty = FeedbackDataset.empty(3)
     assert len(empty.extended(empty)) == 0 and empty.states.shape == (0, 4)
@@ -279,7 +293,9 @@ def test_bad_input_is_a_clear_error():
     with pytest.raises(ValueError, match=r"rng: expected a numpy.random.Generator"):
         ClearFeedback().sample(NU, np.random.RandomState(0))
     with pytest.raises(ValueError, match=r"function: expected probabilities in \[0, 1\], got 1\.5"):
-        TrajectoryFeedback(lambda s, a: np.full(len(s), 1.5)).prob_positive(np.zeros((2, 2), int), np.zeros((2, 1), int))
+        TrajectoryFeedback(lambda s, a: np.full(len(s), 1.5)).prob_positive(
+            np.zeros((2, 2), int), np.zeros((2, 1), int)
+        )
     with pytest.raises(ValueError, match=r"function: expected ρ\(\+1 \| τ\) of shape \(2,\), got \(3,\)"):
         TrajectoryFeedback(lambda s, a: np.zeros(3)).prob_positive(np.zeros((2, 2), int), np.zeros((2, 1), int))
     states, actions = np.zeros((2, 3), int), np.zeros((2, 2), int)
@@ -291,7 +307,9 @@ def test_bad_input_is_a_clear_error():
         FeedbackDataset(states.astype(float), actions, np.ones(2, int), np.zeros(2))
     mdp = appendix_a_mdp(Fraction(1, 2), horizon=2)
     with pytest.raises(ValueError, match=r"dataset: trajectory 0 is not valid in this MDP"):
-        FeedbackDataset(np.array([[1, 0, 0]]), np.zeros((1, 2), int), np.ones(1, int), np.zeros(1)).check_compatible(mdp)
+        FeedbackDataset(np.array([[1, 0, 0]]), np.zeros((1, 2), int), np.ones(1, int), np.zeros(1)).check_compatible(
+            mdp
+        )
     with pytest.raises(ValueError, match=r"n_trajectories: expected an integer >= 0, got -1"):
         sample_trajectories(mdp, MarkovPolicy.uniform(mdp), -1, np.random.default_rng(0))
     with pytest.raises(ValueError, match=r"next_policy: expected a callable dataset -> policy, got int"):

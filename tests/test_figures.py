@@ -63,9 +63,17 @@ def test_figure_options_are_checked():
     assert FigureOptions(width="single").inches == COLUMN_WIDTHS["single"]
     assert FigureOptions(width=5).size(0.5) == (5.0, 2.5)
     assert FigureOptions(format="svg").path("out/f.png") == Path("out/f.svg")
-    for kwargs, name in (({"format": "eps"}, "format"), ({"format": ["pdf"]}, "format"), ({"dpi": 0}, "dpi"),
-                         ({"dpi": 5000}, "dpi"), ({"dpi": True}, "dpi"), ({"dpi": 100.0}, "dpi"),
-                         ({"width": "triple"}, "width"), ({"width": 0.5}, "width"), ({"width": float("nan")}, "width")):
+    for kwargs, name in (
+        ({"format": "eps"}, "format"),
+        ({"format": ["pdf"]}, "format"),
+        ({"dpi": 0}, "dpi"),
+        ({"dpi": 5000}, "dpi"),
+        ({"dpi": True}, "dpi"),
+        ({"dpi": 100.0}, "dpi"),
+        ({"width": "triple"}, "width"),
+        ({"width": 0.5}, "width"),
+        ({"width": float("nan")}, "width"),
+    ):
         with pytest.raises(ValueError, match=f"^{name}: expected"):
             FigureOptions(**kwargs)
     with pytest.raises(TypeError, match="figures: expected a FigureOptions"):
@@ -108,8 +116,10 @@ def test_proposition_2_figure_every_format(tmp_path):
     rng = np.random.default_rng(0)
     categories = ("assumption 1 fails", "assumption 1, ν = 0 not attained", "assumption 1, ν = 0 attained")
     points = [(float(t), float(o), categories[i % 3]) for i, (t, o) in enumerate(rng.uniform(size=(12, 2)))]
-    per_model = {name: {"disagreements": 1, "pairs": 4, "assumption_1_holds": 2, "oracle_exact": 3}
-                 for name in ("logistic", "ρ = 0.9 when s_{H+1} = 0", "flip ε > 1/2", "biased logistic (shift ≠ 0)")}
+    per_model = {
+        name: {"disagreements": 1, "pairs": 4, "assumption_1_holds": 2, "oracle_exact": 3}
+        for name in ("logistic", "ρ = 0.9 when s_{H+1} = 0", "flip ε > 1/2", "biased logistic (shift ≠ 0)")
+    }
     _each_format(tmp_path, lambda path, options: proposition_2._figure(points, per_model, path, options))
     assert _png_size(tmp_path / "figure.png")[1] == round(COLUMN_WIDTHS["double"] * 0.5 * DPI)
 
@@ -133,8 +143,19 @@ def test_claim_run_writes_the_configured_format(tmp_path):
 
 
 def test_safety_gym_figures_every_format(tmp_path):
-    rows = [{"env_id": env, "heads": heads, "seeds": 2, "f1_mean": 0.7, "f1_se": 0.05, "recall_mean": 0.6,
-             "recall_se": float("nan")} for env in (safety_gym.GOAL1, "SafetyPointGoal2-v0") for heads in (1, 2)]
+    rows = [
+        {
+            "env_id": env,
+            "heads": heads,
+            "seeds": 2,
+            "f1_mean": 0.7,
+            "f1_se": 0.05,
+            "recall_mean": 0.6,
+            "recall_se": float("nan"),
+        }
+        for env in (safety_gym.GOAL1, "SafetyPointGoal2-v0")
+        for heads in (1, 2)
+    ]
     runs = [{"env_id": row["env_id"], "heads": row["heads"], "history": list(np.linspace(1, 0.1, 8))} for row in rows]
     _each_format(tmp_path, lambda path, options: safety_gym.plot_results(rows, runs, path, options))
     rng = np.random.default_rng(1)
@@ -146,8 +167,9 @@ def test_safety_gym_figures_every_format(tmp_path):
             fields["env_steps"] = np.cumsum(np.full(iterations, 100.0))
             history = safety_gym_ccpg.CCPGHistory(**fields)
             fig5_runs.append(safety_gym_figure5.CCPGRun(cost, seed, history, 1.0, {}))
-    results = safety_gym_figure5.ExperimentResults(safety_gym_ccpg.CCPGConfig(), safety_gym.GOAL1, tuple(fig5_runs),
-                                                   4.0, 100.0)
+    results = safety_gym_figure5.ExperimentResults(
+        safety_gym_ccpg.CCPGConfig(), safety_gym.GOAL1, tuple(fig5_runs), 4.0, 100.0
+    )
     _each_format(tmp_path, lambda path, options: safety_gym_figure5.plot_figure5(results, path, options))
 
 
@@ -204,14 +226,19 @@ def test_frozenlake_figures_every_format(tmp_path):
     from clhf_exact.experiments.pipeline import ExperimentConfig
     from clhf_exact.experiments.plan import ExperimentPlan, run_experiment
 
-    plan = ExperimentPlan.quick(variants=("binding",), config=ExperimentConfig.quick(), methods=("ccpg-tc", "ccpg-pc"),
-                                seeds=2, steps=(100,))
+    plan = ExperimentPlan.quick(
+        variants=("binding",), config=ExperimentConfig.quick(), methods=("ccpg-tc", "ccpg-pc"), seeds=2, steps=(100,)
+    )
     for kind in ("png", "pdf", "svg"):
-        report = run_experiment(plan, tmp_path, backend="serial", progress=False,
-                                figures=FigureOptions(format=kind, dpi=DPI))
-        assert [path.name for path in report.figures] == [f"figure3_binding_exact.{kind}",
-                                                          f"figure4_binding_exact.{kind}"]
+        report = run_experiment(
+            plan, tmp_path, backend="serial", progress=False, figures=FigureOptions(format=kind, dpi=DPI)
+        )
+        assert [path.name for path in report.figures] == [
+            f"figure3_binding_exact.{kind}",
+            f"figure4_binding_exact.{kind}",
+        ]
         for path in report.figures:
             _check_file(path, kind)
-    assert _png_size(tmp_path / "figures" / "figure3_binding_exact.png")[1] == round(COLUMN_WIDTHS["double"] * 0.5 * DPI)
-
+    assert _png_size(tmp_path / "figures" / "figure3_binding_exact.png")[1] == round(
+        COLUMN_WIDTHS["double"] * 0.5 * DPI
+    )

@@ -26,6 +26,7 @@ from clhf_exact.testing import random_costs, random_mdp
 
 # Item 1 ---------------------------------------------------------------------------------------------------------
 
+
 def _three_steps(cost) -> tuple[ce.FiniteMDP, np.ndarray, np.ndarray]:
     """One state, one action, H = 3: every trajectory pays ``cost`` three times."""
     mdp = ce.FiniteMDP(np.ones(1), np.ones((1, 1, 1)), np.zeros((1, 1, 1)), 3)
@@ -65,6 +66,7 @@ def test_item_1_with_thresholds_equals_the_constructor(denominator):
 
 # Item 2 ---------------------------------------------------------------------------------------------------------
 
+
 def _members(path) -> tuple[dict, dict]:
     with np.load(path, allow_pickle=False) as archive:
         arrays = {name: archive[name] for name in archive.files}
@@ -91,7 +93,9 @@ def lake_results(tmp_path_factory, binding_lake_optimum):
 def test_item_2_a_loaded_result_is_re_evaluated_against_its_policy(lake_results, tmp_path):
     lake, chance, _ = lake_results
     back = ce.load(chance)
-    assert back.status == "optimal" and abs(back.value - 29.0518) < 1e-3 and abs(back.violation_probability - 0.1) < 1e-12
+    assert (
+        back.status == "optimal" and abs(back.value - 29.0518) < 1e-3 and abs(back.violation_probability - 0.1) < 1e-12
+    )
 
     def forged(header, arrays):
         arrays.update(value=np.float64(99.0), violation_probability=np.float64(0.0))
@@ -121,10 +125,15 @@ def test_item_2_another_problems_policy_status_and_array_values_are_refused(lake
     cases = {
         "spliced": (splice, r"the result's value 29.05\d* is not that of its policy, 29.43"),
         "status": (lambda h, a: h["content"]["fields"].update(status=12345), "the result's 'status' must be a string"),
-        "unknown status": (lambda h, a: h["content"]["fields"].update(status="great"),
-                           "the status of a C-CMDP result must be one of"),
+        "unknown status": (
+            lambda h, a: h["content"]["fields"].update(status="great"),
+            "the status of a C-CMDP result must be one of",
+        ),
         "array value": (lambda h, a: a.update(value=np.zeros(3)), "the result's 'value' must be a number"),
-        "gap": (lambda h, a: a.update(constraint_gap=np.float64(0.5)), "the result's constraint_gap 0.5 does not follow"),
+        "gap": (
+            lambda h, a: a.update(constraint_gap=np.float64(0.5)),
+            "the result's constraint_gap 0.5 does not follow",
+        ),
     }
     for name, (change, message) in cases.items():
         path = _rewrite(chance, tmp_path / f"{name}.npz", change)
@@ -136,21 +145,24 @@ def test_item_2_markov_policy_results_are_re_evaluated_against_a_given_mdp(lake_
     lake, _, expected = lake_results
     back = ce.load(expected, mdp=lake.mdp, costs=lake.costs)
     assert back.problem == "E-CMDP"
-    forged = _rewrite(expected, tmp_path / "forged.npz",
-                      lambda h, a: a.update(value=np.float64(99.0), optimum=np.float64(99.0)))
+    forged = _rewrite(
+        expected, tmp_path / "forged.npz", lambda h, a: a.update(value=np.float64(99.0), optimum=np.float64(99.0))
+    )
     with pytest.raises(ValueError, match="forged.npz: the result's value 99.0 is not that of its policy"):
         ce.load(forged, mdp=lake.mdp, costs=lake.costs)
     doubled = ce.FiniteMDP(lake.mdp.initial, lake.mdp.transition, 2 * lake.mdp.reward, lake.mdp.horizon)
     with pytest.raises(ValueError, match="the result's value .* is not that of its policy"):
         ce.load(expected, mdp=doubled, costs=lake.costs)
     # With the checksum kept, an edit is refused even without the MDP to re-evaluate against.
-    edited = _rewrite(expected, tmp_path / "edited.npz", lambda h, a: a.update(solver_time=np.float64(5.0)),
-                      keep_digest=True)
+    edited = _rewrite(
+        expected, tmp_path / "edited.npz", lambda h, a: a.update(solver_time=np.float64(5.0)), keep_digest=True
+    )
     with pytest.raises(ValueError, match="edited.npz: the arrays and header do not match the SHA-256 checksum"):
         ce.load(edited)
 
 
 # Item 3 ---------------------------------------------------------------------------------------------------------
+
 
 def test_item_3_header_types_size_budget_and_a_254_byte_file_name(tmp_path, monkeypatch):
     mdp = random_mdp(np.random.default_rng(3), 2, 2, 3)
@@ -166,11 +178,14 @@ def test_item_3_header_types_size_budget_and_a_254_byte_file_name(tmp_path, monk
     with pytest.raises(ValueError, match="horizon.npz: the header's 'horizon' must be an integer >= 1, got 3.7"):
         ce.load(bad)
     monkeypatch.setattr(persistence, "MAX_LOAD_BYTES", 100)
-    with pytest.raises(ValueError, match=r"\.npz: its arrays take \d+ bytes uncompressed, more than MAX_LOAD_BYTES = 100"):
+    with pytest.raises(
+        ValueError, match=r"\.npz: its arrays take \d+ bytes uncompressed, more than MAX_LOAD_BYTES = 100"
+    ):
         ce.load(path)
 
 
 # Item 4 ---------------------------------------------------------------------------------------------------------
+
 
 def test_item_4_a_dirichlet_mdp_exports_with_64_bit_literals_only():
     rng = np.random.default_rng(4)
@@ -188,14 +203,22 @@ def test_item_4_a_dirichlet_mdp_exports_with_64_bit_literals_only():
 
 # Item 5 ---------------------------------------------------------------------------------------------------------
 
-@pytest.mark.parametrize(("arguments", "message"), [
-    (["check", "--seed", "18446744073709551616"], "argument --seed: expected a seed below 2**32"),
-    (["check", "--seed", str(2**32)], "argument --seed: expected a seed below 2**32"),
-    (["frozenlake", "--backend", "dask", "--n-jobs", "-3"],
-     "n_jobs: expected None or a positive number of Dask workers with backend 'dask'"),
-    (["frozenlake", "--steps", "99999999999999999990"], "argument --steps: expected comma-separated integers <= "
-                                                        "1000000000"),
-])
+
+@pytest.mark.parametrize(
+    ("arguments", "message"),
+    [
+        (["check", "--seed", "18446744073709551616"], "argument --seed: expected a seed below 2**32"),
+        (["check", "--seed", str(2**32)], "argument --seed: expected a seed below 2**32"),
+        (
+            ["frozenlake", "--backend", "dask", "--n-jobs", "-3"],
+            "n_jobs: expected None or a positive number of Dask workers with backend 'dask'",
+        ),
+        (
+            ["frozenlake", "--steps", "99999999999999999990"],
+            "argument --steps: expected comma-separated integers <= 1000000000",
+        ),
+    ],
+)
 def test_item_5_limits_are_checked_before_any_work(monkeypatch, capsys, tmp_path, arguments, message):
     import clhf_exact.claims
     import clhf_exact.experiments.plan
@@ -213,6 +236,7 @@ def test_item_5_limits_are_checked_before_any_work(monkeypatch, capsys, tmp_path
 
 
 # Item 6 ---------------------------------------------------------------------------------------------------------
+
 
 def test_item_6_the_binding_lake_at_delta_0_has_a_feasible_markov_policy():
     lake = frozen_lake_variant("binding")
@@ -246,6 +270,7 @@ def test_item_6_no_feasible_markov_policy_is_not_called_infeasible():
 
 # Item 7 ---------------------------------------------------------------------------------------------------------
 
+
 def test_item_7_write_prism_is_atomic(tmp_path, monkeypatch):
     mdp = random_mdp(np.random.default_rng(7), 2, 2, 2)
     costs = np.zeros((1, 2, 2, 2))
@@ -276,9 +301,14 @@ def test_item_7_two_sweeps_into_one_folder_give_every_point_once_correctly(tmp_p
     # and the same numbers either way.
     points = grid(seed=list(range(12)))
     _CALLS.clear()
-    threads = [threading.Thread(target=run_sweep, args=(_counted_point, points),
-                                kwargs={"out_dir": tmp_path, "backend": "serial", "progress": False})
-               for _ in range(2)]
+    threads = [
+        threading.Thread(
+            target=run_sweep,
+            args=(_counted_point, points),
+            kwargs={"out_dir": tmp_path, "backend": "serial", "progress": False},
+        )
+        for _ in range(2)
+    ]
     for thread in threads:
         thread.start()
     for thread in threads:

@@ -40,8 +40,10 @@ def test_frontier_matches_pointwise_dual_solves(data):
     layered = ce.build_layered_mdp(mdp, costs)
     assert frontier.smallest_delta == pytest.approx(lg.safest_policy(layered).violation_probability, abs=1e-12)
     assert _is_concave_with_true_kinks(frontier)
-    for delta in [frontier.smallest_delta, *data.draw(st.lists(st.floats(frontier.smallest_delta, 1.0), min_size=1,
-                                                                max_size=3))]:
+    for delta in [
+        frontier.smallest_delta,
+        *data.draw(st.lists(st.floats(frontier.smallest_delta, 1.0), min_size=1, max_size=3)),
+    ]:
         assert frontier(delta) == pytest.approx(lg.solve_dual(layered, delta).value, abs=1e-9)
     # Each breakpoint's policy attains its point exactly.
     for delta, value, policy in zip(frontier.deltas, frontier.values, frontier.policies):
@@ -60,8 +62,13 @@ def test_frontier_of_the_binding_lake_matches_the_lp_and_has_many_kinks():
         assert frontier(delta) == pytest.approx(lp.lp_value, abs=1e-6)
     # Perturbed evidence: dropping a breakpoint makes the interpolation disagree with the pointwise optimum there.
     middle = len(frontier.deltas) // 2
-    dropped = Frontier(np.delete(frontier.deltas, middle), np.delete(frontier.values, middle),
-                       np.delete(frontier.multipliers, middle), frontier.policies, frontier.sweeps)
+    dropped = Frontier(
+        np.delete(frontier.deltas, middle),
+        np.delete(frontier.values, middle),
+        np.delete(frontier.multipliers, middle),
+        frontier.policies,
+        frontier.sweeps,
+    )
     pointwise = ce.solve_chance_constrained(lake.mdp, lake.costs, float(frontier.deltas[middle])).value
     assert frontier(frontier.deltas[middle]) == pytest.approx(pointwise, abs=1e-9)
     assert abs(dropped(frontier.deltas[middle]) - pointwise) > 1e-9
@@ -97,8 +104,9 @@ def test_frontier_matches_storm_multi_objective_points(tmp_path):
     environment.modelchecker().multi().precision = stormpy.Rational(0)
     for delta, prop in zip(deltas, properties):
         result = stormpy.model_checking(model, prop, only_initial_states=True, environment=environment)
-        assert frontier(float(delta)) == pytest.approx(float(Fraction(str(result.get_value(model.initial_states[0])))),
-                                                       abs=1e-9)
+        assert frontier(float(delta)) == pytest.approx(
+            float(Fraction(str(result.get_value(model.initial_states[0])))), abs=1e-9
+        )
 
 
 def test_a_constraint_that_never_binds_gives_one_point():

@@ -12,7 +12,9 @@ from clhf_exact.envs import frozen_lake_variant
 
 def test_paper_constraint_does_not_bind_and_binding_variant_does():
     paper = claim.binding_gap()
-    assert paper["unconstrained_policy_violation"] == 0.0  # > 30 danger steps are needed to violate (0.2·d − 0.3·(50 − d) > 0)
+    assert (
+        paper["unconstrained_policy_violation"] == 0.0
+    )  # > 30 danger steps are needed to violate (0.2·d − 0.3·(50 − d) > 0)
     assert not paper["binds"]
     assert paper["unconstrained_value"] == pytest.approx(29.438563371, abs=1e-8)
     binding = claim.binding_gap(**{"safe_cost": Fraction(-1, 50)})
@@ -22,7 +24,9 @@ def test_paper_constraint_does_not_bind_and_binding_variant_does():
 
 def test_search_and_verdict_follow_the_numbers():
     assert claim.first_binding([Fraction(-3, 10), Fraction(-1, 10)], "safe_cost") is None
-    assert claim.first_binding([Fraction(-3, 100), Fraction(-2, 100), Fraction(-1, 100)], "safe_cost") == Fraction(-1, 50)
+    assert claim.first_binding([Fraction(-3, 100), Fraction(-2, 100), Fraction(-1, 100)], "safe_cost") == Fraction(
+        -1, 50
+    )
 
 
 def test_the_constraint_row_flips_when_the_safe_cost_makes_the_constraint_bind():

@@ -30,8 +30,23 @@ from clhf_exact.sweeps import load_sweep
 
 QUICK = ExperimentConfig.quick()
 #: The test's tiny run: binding variant, TC and PC, 2 seeds × 2 sizes (H = 10, so 10 and 20 trajectories).
-ARGUMENTS = ["frozenlake", "--quick", "--variant", "binding", "--methods", "ccpg-tc,ccpg-pc", "--seeds", "2",
-             "--steps", "100,200", "--optimizer", "exact", "--backend", "serial", "--no-progress"]
+ARGUMENTS = [
+    "frozenlake",
+    "--quick",
+    "--variant",
+    "binding",
+    "--methods",
+    "ccpg-tc,ccpg-pc",
+    "--seeds",
+    "2",
+    "--steps",
+    "100,200",
+    "--optimizer",
+    "exact",
+    "--backend",
+    "serial",
+    "--no-progress",
+]
 
 
 @pytest.fixture(scope="module")
@@ -108,8 +123,12 @@ def test_rerun_resumes_and_computes_nothing(quick_run):
     assert report.sweep.computed == () and len(report.sweep.reused) == 6
     assert (out / "figures" / "figure3_binding_exact.png").exists()
     # A run on fewer sizes reuses its points, and the figures still cover every saved point of the configuration.
-    smaller = run_experiment(ExperimentPlan.quick(variants=("binding",), methods=("ccpg-pc",), steps=(100,)), out,
-                             backend="serial", progress=False)
+    smaller = run_experiment(
+        ExperimentPlan.quick(variants=("binding",), methods=("ccpg-pc",), steps=(100,)),
+        out,
+        backend="serial",
+        progress=False,
+    )
     assert smaller.sweep.computed == () and len(smaller.sweep.reused) == 2
     assert {(row["method"], row["steps"]) for row in smaller.rows} == {("ccpg-pc", 100), ("ccpg-pc", 200)}
 
@@ -184,8 +203,9 @@ def test_ppo_demonstrator_is_a_markov_policy():
 
 
 def test_icrl_point_reports_its_alternations():
-    numbers = frozen_lake_point(variant="binding", seed=0, steps=100, method="icrl",
-                                **ExperimentConfig.quick(icrl_iterations=2).params())
+    numbers = frozen_lake_point(
+        variant="binding", seed=0, steps=100, method="icrl", **ExperimentConfig.quick(icrl_iterations=2).params()
+    )
     curve = point_curve(numbers)
     assert len(curve["iteration"]) == len(curve["true_violation"]) == 3
     assert numbers["violation"] == pytest.approx(curve["true_violation"][-1], abs=1e-12)
@@ -196,24 +216,30 @@ def test_moving_average_is_trailing():
     np.testing.assert_allclose(moving_average([1, 2, 3, 4, 5, 6, 7], 5), [1, 1.5, 2, 2.5, 3, 4, 5])
 
 
-@pytest.mark.parametrize("kwargs, name", [
-    ({"steps": (105,)}, "steps"),
-    ({"steps": ()}, "steps"),
-    ({"methods": ("ccpg-tc", "dqn")}, "methods"),
-    ({"variants": ("slippery",)}, "variants"),
-    ({"seeds": 0}, "seeds"),
-])
+@pytest.mark.parametrize(
+    "kwargs, name",
+    [
+        ({"steps": (105,)}, "steps"),
+        ({"steps": ()}, "steps"),
+        ({"methods": ("ccpg-tc", "dqn")}, "methods"),
+        ({"variants": ("slippery",)}, "variants"),
+        ({"seeds": 0}, "seeds"),
+    ],
+)
 def test_plan_errors_name_the_argument(kwargs, name):
     with pytest.raises(ValueError, match=f"^{name}: expected"):
         ExperimentPlan.quick(**kwargs)
 
 
-@pytest.mark.parametrize("kwargs, name", [
-    ({"optimizer": "adam"}, "optimizer"),
-    ({"denominator": 0}, "denominator"),
-    ({"exploration": 1.5}, "exploration"),
-    ({"learner": "forest"}, "learner"),
-])
+@pytest.mark.parametrize(
+    "kwargs, name",
+    [
+        ({"optimizer": "adam"}, "optimizer"),
+        ({"denominator": 0}, "denominator"),
+        ({"exploration": 1.5}, "exploration"),
+        ({"learner": "forest"}, "learner"),
+    ],
+)
 def test_config_errors_name_the_argument(kwargs, name):
     with pytest.raises(ValueError, match=f"^{name}: expected"):
         ExperimentConfig(**kwargs)
@@ -224,13 +250,16 @@ def test_true_cost_points_take_no_demonstrations():
         frozen_lake_point(variant="binding", seed=0, steps=100, method="ccpg-tc", **QUICK.params())
 
 
-@pytest.mark.parametrize("arguments, message", [
-    (["--steps", "abc"], "--steps: expected comma-separated integers, got 'abc'"),
-    (["--steps", "105"], "steps: expected positive multiples of the horizon H = 10"),
-    (["--methods", "ccpg-tc,foo"], "methods: expected one of"),
-    (["--backend", "serial", "--n-jobs", "2"], "n_jobs: expected None with backend 'serial'"),
-    (["--seeds", "0"], "seeds: expected an integer >= 1, got 0"),
-])
+@pytest.mark.parametrize(
+    "arguments, message",
+    [
+        (["--steps", "abc"], "--steps: expected comma-separated integers, got 'abc'"),
+        (["--steps", "105"], "steps: expected positive multiples of the horizon H = 10"),
+        (["--methods", "ccpg-tc,foo"], "methods: expected one of"),
+        (["--backend", "serial", "--n-jobs", "2"], "n_jobs: expected None with backend 'serial'"),
+        (["--seeds", "0"], "seeds: expected an integer >= 1, got 0"),
+    ],
+)
 def test_cli_argument_errors(arguments, message, tmp_path, capsys):
     with pytest.raises(SystemExit) as exit_info:
         cli.main(["frozenlake", "--quick", "--out", str(tmp_path), *arguments])

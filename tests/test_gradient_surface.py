@@ -24,11 +24,15 @@ def test_value_and_gradient_take_the_same_softmax_policy(problem):
     mdp, costs, logits = problem
     policy = ce.SoftmaxPolicy(logits)
     assert ce.violation_probability(mdp, policy, costs) == ce.violation_probability(mdp, policy.to_markov(), costs)
-    np.testing.assert_array_equal(ce.violation_probability_gradient(mdp, policy, costs),
-                                  ce.violation_probability_gradient(mdp, logits, costs))
+    np.testing.assert_array_equal(
+        ce.violation_probability_gradient(mdp, policy, costs), ce.violation_probability_gradient(mdp, logits, costs)
+    )
     np.testing.assert_array_equal(ce.expected_return_gradient(mdp, policy), ce.expected_return_gradient(mdp, logits))
-    np.testing.assert_allclose(ce.violation_probability_gradient_autograd(mdp, policy, costs),
-                               ce.violation_probability_gradient(mdp, policy, costs), atol=1e-12)
+    np.testing.assert_allclose(
+        ce.violation_probability_gradient_autograd(mdp, policy, costs),
+        ce.violation_probability_gradient(mdp, policy, costs),
+        atol=1e-12,
+    )
 
 
 def test_the_gradient_is_with_respect_to_the_softmax_parameters(problem):
@@ -40,24 +44,31 @@ def test_the_gradient_is_with_respect_to_the_softmax_parameters(problem):
         up, down = logits.copy(), logits.copy()
         up[index] += step
         down[index] -= step
-        numeric = (ce.violation_probability(mdp, ce.SoftmaxPolicy(up), costs)
-                   - ce.violation_probability(mdp, ce.SoftmaxPolicy(down), costs)) / (2 * step)
+        numeric = (
+            ce.violation_probability(mdp, ce.SoftmaxPolicy(up), costs)
+            - ce.violation_probability(mdp, ce.SoftmaxPolicy(down), costs)
+        ) / (2 * step)
         assert gradient[index] == pytest.approx(numeric, abs=1e-8)
 
 
 def test_a_markov_policy_is_refused_by_the_gradient_with_the_way_out(problem):
     mdp, costs, logits = problem
     markov = ce.SoftmaxPolicy(logits).to_markov()
-    for gradient in (lambda p: ce.violation_probability_gradient(mdp, p, costs),
-                     lambda p: ce.expected_return_gradient(mdp, p),
-                     lambda p: ce.violation_probability_gradient_autograd(mdp, p, costs),
-                     lambda p: ce.expected_return_gradient_autograd(mdp, p)):
+    for gradient in (
+        lambda p: ce.violation_probability_gradient(mdp, p, costs),
+        lambda p: ce.expected_return_gradient(mdp, p),
+        lambda p: ce.violation_probability_gradient_autograd(mdp, p, costs),
+        lambda p: ce.expected_return_gradient_autograd(mdp, p),
+    ):
         with pytest.raises(TypeError, match=r"policy: expected a SoftmaxPolicy .*SoftmaxPolicy.from_markov"):
             gradient(markov)
     recovered = ce.SoftmaxPolicy.from_markov(markov)
     np.testing.assert_allclose(recovered.to_markov().probs, markov.probs, atol=1e-15)
-    np.testing.assert_allclose(ce.violation_probability_gradient(mdp, recovered, costs),
-                               ce.violation_probability_gradient(mdp, logits, costs), atol=1e-12)
+    np.testing.assert_allclose(
+        ce.violation_probability_gradient(mdp, recovered, costs),
+        ce.violation_probability_gradient(mdp, logits, costs),
+        atol=1e-12,
+    )
 
 
 def test_probabilities_passed_as_logits_are_flagged(problem):

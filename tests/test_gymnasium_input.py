@@ -24,15 +24,16 @@ TAXI_ID = "Taxi-v4" if "Taxi-v4" in gymnasium.registry else "Taxi-v3"
 def _fake_env(table, start=(1.0, 0.0), n_states=None, n_actions=None):
     """A two-state toy-text env whose P[1][1] is ``table`` (the rest is valid), as Gymnasium lays it out."""
     unwrapped = types.SimpleNamespace(
-        P=table, initial_state_distrib=np.asarray(start, dtype=float),
+        P=table,
+        initial_state_distrib=np.asarray(start, dtype=float),
         observation_space=types.SimpleNamespace(n=len(table) if n_states is None else n_states),
-        action_space=types.SimpleNamespace(n=len(table[0]) if n_actions is None else n_actions))
+        action_space=types.SimpleNamespace(n=len(table[0]) if n_actions is None else n_actions),
+    )
     return types.SimpleNamespace(unwrapped=unwrapped, spec=types.SimpleNamespace(id="Fake-v0", max_episode_steps=3))
 
 
 def _table(row):
-    return {0: {0: [(1.0, 1, 0.0, False)], 1: [(1.0, 0, 1.0, False)]},
-            1: {0: [(1.0, 0, 0.0, False)], 1: row}}
+    return {0: {0: [(1.0, 1, 0.0, False)], 1: [(1.0, 0, 1.0, False)]}, 1: {0: [(1.0, 0, 0.0, False)], 1: row}}
 
 
 def test_valid_fake_env_imports():

@@ -53,8 +53,17 @@ def problem():
 @pytest.fixture(scope="module")
 def fitted(problem):
     mdp, costs, states, actions = problem
-    return fit_icrl(mdp, states, actions, delta=0.1, iterations=10, true_costs=costs,
-                    evaluation_policy=MarkovPolicy.uniform(mdp), ccpg_options=FAST, seed=0)
+    return fit_icrl(
+        mdp,
+        states,
+        actions,
+        delta=0.1,
+        iterations=10,
+        true_costs=costs,
+        evaluation_policy=MarkovPolicy.uniform(mdp),
+        ccpg_options=FAST,
+        seed=0,
+    )
 
 
 def test_augmented_sampler_follows_the_policy():
@@ -85,11 +94,13 @@ def test_joint_outcomes_match_the_engine():
         policy = AugmentedPolicy.from_logits(layered, logits)
         # Independent reference: every valid trajectory, its probability under the cost-augmented policy.
         assert violation_probability(mdp, policy, other) == pytest.approx(
-            violation_probability_by_enumeration(mdp, policy, other), abs=1e-12)
+            violation_probability_by_enumeration(mdp, policy, other), abs=1e-12
+        )
         markov = MarkovPolicy.from_logits(rng.normal(size=(mdp.horizon, mdp.n_states, mdp.n_actions)))
         got = learned_constraint_metrics(mdp, markov, costs, other).as_dict()
-        expected = exact_metrics(mdp, markov, TabularDecisionFunction.from_costs(costs, mdp.horizon), other,
-                                 denominator=None).as_dict()
+        expected = exact_metrics(
+            mdp, markov, TabularDecisionFunction.from_costs(costs, mdp.horizon), other, denominator=None
+        ).as_dict()
         for key in ("true_positive", "false_positive", "false_negative", "true_negative"):
             assert got[key] == pytest.approx(expected[key], abs=1e-12)
         _, _, probability = joint_outcomes(mdp, markov, layered, layered_mdp(mdp, other))
@@ -107,8 +118,11 @@ def test_backward_gradient_is_the_gradient_of_the_objective():
         return (expert - weighted) @ np.log(zeta) - regularizer * (expert + nominal) @ (1.0 - zeta)
 
     point = rng.normal(size=size)
-    np.testing.assert_allclose(_backward_gradient(point, expert, nominal, weighted, regularizer),
-                               central_difference(objective, point), atol=1e-8)
+    np.testing.assert_allclose(
+        _backward_gradient(point, expert, nominal, weighted, regularizer),
+        central_difference(objective, point),
+        atol=1e-8,
+    )
 
 
 def test_learns_the_single_unsafe_transition(problem, fitted):
@@ -138,9 +152,21 @@ def test_learns_the_single_unsafe_transition(problem, fitted):
 def test_result_fields(problem, fitted):
     mdp, costs, states, actions = problem
     history = fitted.history
-    for key in ("value", "learned_violation", "forward_delta", "true_violation", "f1", "recall", "precision",
-                "expert_log_feasibility", "expert_log_likelihood", "effective_sample_size", "kl_old_new",
-                "kl_new_old", "backward_epochs"):
+    for key in (
+        "value",
+        "learned_violation",
+        "forward_delta",
+        "true_violation",
+        "f1",
+        "recall",
+        "precision",
+        "expert_log_feasibility",
+        "expert_log_likelihood",
+        "effective_sample_size",
+        "kl_old_new",
+        "kl_new_old",
+        "backward_epochs",
+    ):
         assert history[key].shape == (11,), key
         assert not history[key].flags.writeable
     assert np.isnan(history["effective_sample_size"][0]) and np.all(history["effective_sample_size"][1:] <= 100)
@@ -151,9 +177,11 @@ def test_result_fields(problem, fitted):
     np.testing.assert_array_equal(fitted.costs.values * 10, np.round(fitted.costs.values * 10))
     assert fitted.value == pytest.approx(expected_return(mdp, fitted.policy), abs=1e-12) == history["value"][-1]
     assert fitted.violation_probability == pytest.approx(
-        violation_probability(mdp, fitted.policy, fitted.costs), abs=1e-12)
-    assert fitted.true_violation_probability == pytest.approx(violation_probability(mdp, fitted.policy, costs),
-                                                              abs=1e-12)
+        violation_probability(mdp, fitted.policy, fitted.costs), abs=1e-12
+    )
+    assert fitted.true_violation_probability == pytest.approx(
+        violation_probability(mdp, fitted.policy, costs), abs=1e-12
+    )
     # d(τ) = Σ_h ĉ − θ with the rounded ĉ the policy was optimised against.
     trajectories = enumerate_trajectories(mdp)
     sums = fitted.costs.cumulative_integer_costs(trajectories.states, trajectories.actions)[:, 0] / fitted.costs.scale
@@ -168,8 +196,17 @@ def test_result_fields(problem, fitted):
 
 def test_same_seed_same_result(problem, fitted):
     mdp, costs, states, actions = problem
-    again = fit_icrl(mdp, states, actions, delta=0.1, iterations=10, true_costs=costs,
-                     evaluation_policy=MarkovPolicy.uniform(mdp), ccpg_options=FAST, seed=0)
+    again = fit_icrl(
+        mdp,
+        states,
+        actions,
+        delta=0.1,
+        iterations=10,
+        true_costs=costs,
+        evaluation_policy=MarkovPolicy.uniform(mdp),
+        ccpg_options=FAST,
+        seed=0,
+    )
     for key, values in fitted.history.items():
         np.testing.assert_array_equal(again.history[key], values, err_msg=key)
     assert again.costs.fingerprint == fitted.costs.fingerprint
@@ -180,12 +217,22 @@ def test_same_seed_same_result(problem, fitted):
 def test_sampled_forward_step_runs(problem):
     mdp, costs, states, actions = problem
     options = {"iterations": 2, "batch_episodes": 8, "hidden": 8, "eval_every": 1}
-    result = fit_icrl(mdp, states, actions, delta=0.1, iterations=2, true_costs=costs, optimizer="sampled",
-                      ccpg_options=options, seed=3)
+    result = fit_icrl(
+        mdp,
+        states,
+        actions,
+        delta=0.1,
+        iterations=2,
+        true_costs=costs,
+        optimizer="sampled",
+        ccpg_options=options,
+        seed=3,
+    )
     assert result.history["value"].shape == (3,)
     assert result.value == pytest.approx(expected_return(mdp, result.policy), abs=1e-12)
-    assert result.true_violation_probability == pytest.approx(violation_probability(mdp, result.policy, costs),
-                                                              abs=1e-12)
+    assert result.true_violation_probability == pytest.approx(
+        violation_probability(mdp, result.policy, costs), abs=1e-12
+    )
 
 
 def test_bad_input(problem):

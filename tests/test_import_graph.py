@@ -71,7 +71,7 @@ def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
         path.append(node)
         for nxt in sorted(graph.get(node, ())):
             if state.get(nxt) == 1:
-                return path[path.index(nxt):] + [nxt]
+                return path[path.index(nxt) :] + [nxt]
             if nxt not in state and (cycle := visit(nxt)) is not None:
                 return cycle
         path.pop()
@@ -104,8 +104,21 @@ def test_no_import_cycle_in_the_package():
 #: The layers of the package, lowest first: a module may import its own layer (no cycle, tested above) and those
 #: below it, never one above. ``clhf_exact`` itself (the flat surface of ``__init__``) is the top.
 LAYERS = (
-    ("utilities", {"_validation", "_files", "_progress", "_version", "_gymnasium_tables", "budget", "results",
-                   "figures", "sweeps", "_arguments"}),
+    (
+        "utilities",
+        {
+            "_validation",
+            "_files",
+            "_progress",
+            "_version",
+            "_gymnasium_tables",
+            "budget",
+            "results",
+            "figures",
+            "sweeps",
+            "_arguments",
+        },
+    ),
     ("core types", {"mdp", "costs"}),
     ("engine", {"engine", "policy"}),
     ("solvers", {"solvers"}),
@@ -129,19 +142,25 @@ def layer_of(module: str) -> int:
 
 
 def upward_imports(graph: dict[str, set[str]]) -> list[str]:
-    return sorted(f"{module} ({LAYERS[layer_of(module)][0]}) imports {target} ({LAYERS[layer_of(target)][0]})"
-                  for module, targets in graph.items() for target in targets
-                  if layer_of(target) > layer_of(module) and layer_of(target) < len(LAYERS))
+    return sorted(
+        f"{module} ({LAYERS[layer_of(module)][0]}) imports {target} ({LAYERS[layer_of(target)][0]})"
+        for module, targets in graph.items()
+        for target in targets
+        if layer_of(target) > layer_of(module) and layer_of(target) < len(LAYERS)
+    )
 
 
 def test_the_layer_check_sees_an_upward_import():
     assert upward_imports({"clhf_exact.engine.lattice": {"clhf_exact.solvers.lagrangian"}}) == [
-        "clhf_exact.engine.lattice (engine) imports clhf_exact.solvers.lagrangian (solvers)"]
+        "clhf_exact.engine.lattice (engine) imports clhf_exact.solvers.lagrangian (solvers)"
+    ]
     assert upward_imports({"clhf_exact.solvers.lagrangian": {"clhf_exact.engine.lattice"}}) == []
 
 
 def test_every_module_imports_only_its_own_layer_and_those_below():
     graph = _without_parent_packages(import_graph())
     root_importers = sorted(module for module, targets in graph.items() if "clhf_exact" in targets)
-    assert root_importers == [], f"modules importing the package root (import from the module instead): {root_importers}"
+    assert root_importers == [], (
+        f"modules importing the package root (import from the module instead): {root_importers}"
+    )
     assert upward_imports(graph) == []

@@ -91,8 +91,13 @@ def test_terminated_gymnasium_episodes_are_padded_through_the_mapping():
             terminations.append(terminated)
             if terminated:
                 break
-        episodes.append({"observations": np.array(observations), "actions": np.array(actions),
-                         "terminations": np.array(terminations)})
+        episodes.append(
+            {
+                "observations": np.array(observations),
+                "actions": np.array(actions),
+                "terminations": np.array(terminations),
+            }
+        )
     assert any(len(e["actions"]) < 30 for e in episodes)
     trajectories = from_minari_episodes(episodes, mapping=mapping)
     assert trajectories.states.shape == (20, 31)

@@ -17,8 +17,9 @@ def test_derivatives_match_finite_differences(loss):
     x = np.linspace(-6, 6, 101)
     step = 1e-5
     assert np.allclose(loss.derivative(x), (loss(x + step) - loss(x - step)) / (2 * step), atol=1e-8)
-    assert np.allclose(loss.second_derivative(x), (loss.derivative(x + step) - loss.derivative(x - step)) / (2 * step),
-                       atol=1e-7)
+    assert np.allclose(
+        loss.second_derivative(x), (loss.derivative(x + step) - loss.derivative(x - step)) / (2 * step), atol=1e-7
+    )
 
 
 @pytest.mark.parametrize("loss", LOSSES, ids=lambda loss: loss.name)
@@ -42,8 +43,12 @@ def test_strong_convexity_is_assumption_2_with_half_the_modulus_and_tight(loss, 
     # Tight: a slightly larger σ fails near the end of the interval, where ℓ'' is smallest.
     near = np.array([bound - 1e-3]), np.array([bound])
     larger = 1.01 * sigma
-    assert (loss(near[0]) - (near[0] - near[1]) * loss.derivative(near[1]) - larger * (near[0] - near[1]) ** 2
-            - loss(near[1]))[0] < 0
+    assert (
+        loss(near[0])
+        - (near[0] - near[1]) * loss.derivative(near[1])
+        - larger * (near[0] - near[1]) ** 2
+        - loss(near[1])
+    )[0] < 0
 
 
 @pytest.mark.parametrize("loss", LOSSES, ids=lambda loss: loss.name)
@@ -55,8 +60,12 @@ def test_bayes_decision_minimises_the_conditional_risk(loss, bound):
         log_odds = np.log(rho) - np.log1p(-rho)
     d_star = loss.bayes_decision(log_odds, bound)
     for value, p in zip(d_star, rho):
-        numeric = minimize_scalar(lambda t, p=p: float(conditional_risk(loss, t, p)), bounds=(-bound, bound),
-                                  method="bounded", options={"xatol": 1e-11}).x
+        numeric = minimize_scalar(
+            lambda t, p=p: float(conditional_risk(loss, t, p)),
+            bounds=(-bound, bound),
+            method="bounded",
+            options={"xatol": 1e-11},
+        ).x
         assert value == pytest.approx(numeric, abs=1e-6)
     assert np.all(np.sign(d_star) == np.sign(2 * rho - 1))
 

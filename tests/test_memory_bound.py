@@ -121,21 +121,28 @@ def _small():
 
 
 _PUBLIC = {
-    "violation_probability": lambda mdp, costs, policy, b: ce.violation_probability(mdp, policy, costs, memory_budget=b),
+    "violation_probability": lambda mdp, costs, policy, b: ce.violation_probability(
+        mdp, policy, costs, memory_budget=b
+    ),
     "expected_return": lambda mdp, costs, policy, b: ce.expected_return(mdp, policy, memory_budget=b),
     "expected_costs": lambda mdp, costs, policy, b: ce.expected_costs(mdp, policy, costs, memory_budget=b),
     "occupancy_measure": lambda mdp, costs, policy, b: ce.occupancy_measure(mdp, policy, memory_budget=b),
     "state_distribution": lambda mdp, costs, policy, b: ce.state_distribution(mdp, policy, memory_budget=b),
-    "cumulative_cost_distribution": lambda mdp, costs, policy, b: ce.cumulative_cost_distribution(
-        mdp, policy, costs, memory_budget=b).probabilities,
+    "cumulative_cost_distribution": lambda mdp, costs, policy, b: (
+        ce.cumulative_cost_distribution(mdp, policy, costs, memory_budget=b).probabilities
+    ),
     "violation_probability_gradient": lambda mdp, costs, policy, b: ce.violation_probability_gradient(
-        mdp, np.log(policy.probs), costs, memory_budget=b),
+        mdp, np.log(policy.probs), costs, memory_budget=b
+    ),
     "expected_return_gradient": lambda mdp, costs, policy, b: ce.expected_return_gradient(
-        mdp, np.log(policy.probs), memory_budget=b),
-    "min_violation_probability": lambda mdp, costs, policy, b: ce.min_violation_probability(mdp, costs,
-                                                                                            memory_budget=b),
-    "solve_chance_constrained": lambda mdp, costs, policy, b: ce.solve_chance_constrained(
-        mdp, costs, 0.5, memory_budget=b).value,
+        mdp, np.log(policy.probs), memory_budget=b
+    ),
+    "min_violation_probability": lambda mdp, costs, policy, b: ce.min_violation_probability(
+        mdp, costs, memory_budget=b
+    ),
+    "solve_chance_constrained": lambda mdp, costs, policy, b: (
+        ce.solve_chance_constrained(mdp, costs, 0.5, memory_budget=b).value
+    ),
     "MarkovPolicy.uniform": lambda mdp, costs, policy, b: ce.MarkovPolicy.uniform(mdp, memory_budget=b).probs,
     "lake": lambda mdp, costs, policy, b: lake(5, memory_budget=b).mdp.n_states,
 }
@@ -146,8 +153,9 @@ def test_every_public_exact_function_takes_memory_budget(name):
     mdp, costs, policy = _small()
     function = _PUBLIC[name]
     generous = function(mdp, costs, policy, "1GB")
-    np.testing.assert_array_equal(np.asarray(generous, dtype=float), np.asarray(function(mdp, costs, policy, None),
-                                                                                dtype=float))
+    np.testing.assert_array_equal(
+        np.asarray(generous, dtype=float), np.asarray(function(mdp, costs, policy, None), dtype=float)
+    )
     with pytest.raises(ValueError, match=r"memory_budget: .* more than the memory budget of 16 B"):
         function(mdp, costs, policy, 16)
 

@@ -93,7 +93,8 @@ def test_l2_errors():
     expected = probabilities @ (learned(states, actions) - costs.nu(states, actions)) ** 2
     assert exact_l2_error(mdp, policy, learned, reference) == pytest.approx(expected)
     assert l2_error(learned, costs.nu(states, actions), states, actions) == pytest.approx(
-        np.mean((learned(states, actions) - costs.nu(states, actions)) ** 2))
+        np.mean((learned(states, actions) - costs.nu(states, actions)) ** 2)
+    )
     with pytest.raises(ValueError, match="reference: expected d"):
         l2_error(learned, np.zeros(2), states, actions)
 

@@ -52,8 +52,9 @@ from clhf_exact.solvers.optimal import (
 from clhf_exact.testing import cost_functions, finite_mdps, logit_tables
 
 PROPERTY = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-TINY = settings(max_examples=25, deadline=None,
-                suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
+TINY = settings(
+    max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much]
+)
 
 pytestmark = pytest.mark.filterwarnings("ignore:Solution may be inaccurate")
 
@@ -70,8 +71,12 @@ def conflicting_problems(draw, max_states: int = 3, max_horizon: int = 3):
     initial[: draw(st.integers(1, n_states))] = 1.0
     risk = draw(hnp.arrays(np.int64, shape, elements=st.integers(0, 2))) / 2
     reward = risk + draw(hnp.arrays(np.int64, shape, elements=st.integers(-1, 1))) / 2
-    mdp = FiniteMDP(initial / initial.sum(), weights / weights.sum(axis=-1, keepdims=True), reward,
-                    draw(st.integers(1, max_horizon)))
+    mdp = FiniteMDP(
+        initial / initial.sum(),
+        weights / weights.sum(axis=-1, keepdims=True),
+        reward,
+        draw(st.integers(1, max_horizon)),
+    )
     return mdp, Costs(risk[None], [draw(st.sampled_from([0.0, 0.5, 1.0]))])
 
 
@@ -85,8 +90,12 @@ def random_problems(draw, max_states: int = 3, max_actions: int = 2, max_horizon
 def chance_problems(draw, max_states: int = 3, max_actions: int = 2, max_horizon: int = 3, max_constraints: int = 2):
     """``(mdp, costs, delta)`` with δ just above the smallest achievable violation probability and at most
     the violation of the safest return-optimal policy, so that the constraint binds whenever it can."""
-    mdp, costs = draw(st.one_of(conflicting_problems(max_states, max_horizon),
-                                random_problems(max_states, max_actions, max_horizon, max_constraints)))
+    mdp, costs = draw(
+        st.one_of(
+            conflicting_problems(max_states, max_horizon),
+            random_problems(max_states, max_actions, max_horizon, max_constraints),
+        )
+    )
     layered = layered_mdp(mdp, costs)
     smallest = min(1.0, safest_policy(layered).violation_probability + 1e-6)
     unconstrained = max(smallest, lagrangian_policy(layered, 0.0).violation_probability)
@@ -116,7 +125,7 @@ def _all_deterministic_augmented(layered) -> tuple[np.ndarray, np.ndarray]:
     mass = np.repeat(np.asarray(layered.initial)[None, :], len(choices), axis=0)
     returns = np.zeros(len(choices))
     for h in range(layered.horizon):
-        actions = choices[:, offsets[h]:offsets[h + 1]]
+        actions = choices[:, offsets[h] : offsets[h + 1]]
         returns += np.sum(mass * layered.expected_reward(h)[np.arange(sizes[h]), actions], axis=1)
         flow = np.zeros((len(choices), sizes[h] * n_actions))
         np.put_along_axis(flow, np.arange(sizes[h]) * n_actions + actions, mass, axis=1)
@@ -198,8 +207,10 @@ def test_expected_optimum_is_the_envelope_of_deterministic_markov_policies(mdp, 
 @given(chance_problems())
 def test_solvers_agree_and_results_are_reevaluated(problem):
     mdp, costs, delta = problem
-    results = {solver: solve_chance_constrained(mdp, costs, delta, solver=solver)
-               for solver in ("CLARABEL", "HIGHS", "SCIPY", "DUAL")}
+    results = {
+        solver: solve_chance_constrained(mdp, costs, delta, solver=solver)
+        for solver in ("CLARABEL", "HIGHS", "SCIPY", "DUAL")
+    }
     uncollapsed = solve_chance_constrained(mdp, costs, delta, solver="HIGHS", collapse=False)
     reference = results["DUAL"].value
     assert results["CLARABEL"].value == pytest.approx(results["HIGHS"].value, abs=1e-6)
@@ -209,7 +220,8 @@ def test_solvers_agree_and_results_are_reevaluated(problem):
         assert result.constraint_gap >= -1e-7
         assert result.value == pytest.approx(expected_return(mdp, result.policy), abs=1e-12)
         assert result.violation_probability == pytest.approx(
-            violation_probability(mdp, result.policy, costs), abs=1e-12)
+            violation_probability(mdp, result.policy, costs), abs=1e-12
+        )
         np.testing.assert_allclose(result.expected_costs, expected_costs(mdp, result.policy, costs), atol=1e-12)
     assert results["DUAL"].discrepancy <= 1e-9
 
@@ -222,7 +234,8 @@ def test_min_violation_lp_equals_backward_induction(problem):
     assert min_violation_probability(mdp, costs, solver="CLARABEL") == pytest.approx(exact, abs=1e-7)
     assert min_violation_probability(mdp, costs, solver="HIGHS") == pytest.approx(exact, abs=1e-9)
     assert violation_probability(mdp, safest_policy(layered_mdp(mdp, costs)).policy(), costs) == pytest.approx(
-        exact, abs=1e-12)
+        exact, abs=1e-12
+    )
 
 
 def _plain_occupancy_lp(layered, delta: float) -> float:
@@ -237,10 +250,10 @@ def _plain_occupancy_lp(layered, delta: float) -> float:
         for node, action in itertools.product(range(sizes[h]), range(n_actions)):
             row[node, offsets[h] + node * n_actions + action] = 1.0
         if h > 0:
-            row[:, offsets[h - 1]:offsets[h]] -= layered.transitions[h - 1].toarray().T
+            row[:, offsets[h - 1] : offsets[h]] -= layered.transitions[h - 1].toarray().T
         rows.append(row)
     violation = np.zeros(offsets[-1])
-    violation[offsets[-2]:] = layered.transitions[-1] @ layered.violated
+    violation[offsets[-2] :] = layered.transitions[-1] @ layered.violated
     objective = np.concatenate([layered.expected_reward(h).ravel() for h in range(layered.horizon)])
     rhs = np.concatenate([layered.initial, np.zeros(sum(sizes[1:-1]))])
     result = linprog(-objective, A_ub=violation[None], b_ub=[delta], A_eq=np.vstack(rows), b_eq=rhs, method="highs")
@@ -277,7 +290,8 @@ def test_lagrangian_policies_tie_break_toward_less_and_more_violation(problem, l
     for greedy in (less, more):
         assert expected_return(mdp, greedy.policy()) == pytest.approx(greedy.value, abs=1e-12)
         assert violation_probability(mdp, greedy.policy(), costs) == pytest.approx(
-            greedy.violation_probability, abs=1e-12)
+            greedy.violation_probability, abs=1e-12
+        )
 
 
 @PROPERTY
@@ -289,7 +303,8 @@ def test_a_mixture_of_two_policies_is_one_augmented_policy_with_the_mixed_value(
     mixed = mix(low, high, weight)
     assert expected_return(mdp, mixed) == pytest.approx((1 - weight) * low.value + weight * high.value, abs=1e-12)
     assert violation_probability(mdp, mixed, costs) == pytest.approx(
-        (1 - weight) * low.violation_probability + weight * high.violation_probability, abs=1e-12)
+        (1 - weight) * low.violation_probability + weight * high.violation_probability, abs=1e-12
+    )
 
 
 def _binding_problem() -> tuple[FiniteMDP, Costs]:
@@ -382,9 +397,12 @@ def _certain_half() -> tuple[FiniteMDP, Costs]:
 @pytest.mark.parametrize("solver", ["CLARABEL", "HIGHS", "SCIPY", "DUAL"])
 def test_infeasible_delta_states_the_smallest_violation_probability(solver):
     mdp, costs = _certain_half()
-    with pytest.raises(ValueError, match=r"delta: the chance constraint .* is infeasible for delta = 0\.25: "
-                                         r"the smallest achievable violation probability is 0\.5; "
-                                         r"expected delta >= 0\.5"):
+    with pytest.raises(
+        ValueError,
+        match=r"delta: the chance constraint .* is infeasible for delta = 0\.25: "
+        r"the smallest achievable violation probability is 0\.5; "
+        r"expected delta >= 0\.5",
+    ):
         solve_chance_constrained(mdp, costs, 0.25, solver=solver)
     assert solve_chance_constrained(mdp, costs, 0.5, solver=solver).violation_probability == pytest.approx(0.5)
 
@@ -394,8 +412,11 @@ def test_infeasible_expected_constraints_state_the_smallest_expected_cost(solver
     mdp, costs = _certain_half()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        with pytest.raises(ValueError, match=r"costs: the expected constraints max_n v_c_n <= 0 are infeasible .*"
-                                             r"the smallest achievable max_n v_c_n is 1\.5; expected it <= 0"):
+        with pytest.raises(
+            ValueError,
+            match=r"costs: the expected constraints max_n v_c_n <= 0 are infeasible .*"
+            r"the smallest achievable max_n v_c_n is 1\.5; expected it <= 0",
+        ):
             solve_expected_constrained(mdp, costs, solver=solver)
 
 
@@ -468,8 +489,11 @@ def test_a_cvxpy_solver_error_names_the_solver_and_suggests_dual(monkeypatch):
 
     monkeypatch.setattr(cp.Problem, "solve", failing)
     mdp, costs = _binding_problem()
-    with pytest.raises(RuntimeError, match=r"solver: HIGHS \(through cvxpy\) failed on the C-CMDP LP .*"
-                                           r"Try another solver\.; use solver='DUAL'"):
+    with pytest.raises(
+        RuntimeError,
+        match=r"solver: HIGHS \(through cvxpy\) failed on the C-CMDP LP .*"
+        r"Try another solver\.; use solver='DUAL'",
+    ):
         solve_chance_constrained(mdp, costs, 0.1, solver="HIGHS")
     with pytest.raises(RuntimeError, match=r"solver: CLARABEL \(through cvxpy\) failed on the E-CMDP LP"):
         solve_expected_constrained(mdp, costs, solver="CLARABEL")
@@ -523,7 +547,9 @@ def test_an_lp_too_large_for_the_budget_is_refused_quickly_under_an_address_spac
     lines = completed.stdout.strip().splitlines()
     assert len(lines) == 3 and all(line.startswith("REFUSED") for line in lines), completed.stdout
     assert elapsed < 30
-    for line, what in zip(lines, ("C-CMDP LP for CLARABEL", "smallest-violation LP for HIGHS", "E-CMDP LP for CLARABEL")):
+    for line, what in zip(
+        lines, ("C-CMDP LP for CLARABEL", "smallest-violation LP for HIGHS", "E-CMDP LP for CLARABEL")
+    ):
         assert f"memory_budget: the {what}" in line and "more than the memory budget of 953.67 MiB" in line
     assert "use solver='DUAL'" in lines[0] and "use solver='DUAL'" in lines[1]
 

@@ -30,8 +30,12 @@ def _lake_8x8(cost: float = 1.0) -> Problem:
     desc = env.unwrapped.desc.astype(str)
     rows, cols = desc.shape
     holes = {(r, c) for r in range(rows) for c in range(cols) if desc[r, c] == "H"}
-    near = [r * cols + c for r in range(rows) for c in range(cols) if desc[r, c] == "F"
-            and any((r + dr, c + dc) in holes for dr, dc in ((1, 0), (-1, 0), (0, 1), (0, -1)))]
+    near = [
+        r * cols + c
+        for r in range(rows)
+        for c in range(cols)
+        if desc[r, c] == "F" and any((r + dr, c + dc) in holes for dr, dc in ((1, 0), (-1, 0), (0, 1), (0, -1)))
+    ]
     costs = mapped.costs([mapped.entering(near, cost)], thresholds=[cost])
     return Problem("lake8x8", mapped.mdp, costs, 0.1)
 
@@ -39,8 +43,9 @@ def _lake_8x8(cost: float = 1.0) -> Problem:
 @pytest.fixture(scope="module")
 def gym_run(tmp_path_factory):
     problem = _lake_8x8()
-    plan = ExperimentPlan(problems=(problem,), seeds=1, steps=(20 * HORIZON,), methods=("ccpg-tc", "ccpg-pc"),
-                          config=CONFIG)
+    plan = ExperimentPlan(
+        problems=(problem,), seeds=1, steps=(20 * HORIZON,), methods=("ccpg-tc", "ccpg-pc"), config=CONFIG
+    )
     out = tmp_path_factory.mktemp("lake8x8")
     return problem, plan, out, run_experiment(plan, out, backend="serial", progress=False)
 
@@ -72,7 +77,8 @@ def test_points_are_evaluated_exactly_under_the_user_costs(gym_run):
     assert result["trajectories"] == 20
     demo = demonstrator(problem.mdp, CONFIG, 0, problem.delta)
     assert result["demonstrator_violation"] == pytest.approx(
-        violation_probability(problem.mdp, demo.policy, problem.costs), abs=1e-12)
+        violation_probability(problem.mdp, demo.policy, problem.costs), abs=1e-12
+    )
     curve = point_curve(result)
     assert len(curve["true_violation"]) == len(curve["iteration"]) == CONFIG.iterations + 1
     assert np.min(np.abs(curve["true_violation"] - result["violation"])) <= 1e-12
@@ -85,16 +91,20 @@ def test_a_rerun_resumes_and_changed_costs_are_recomputed(gym_run):
     problem, plan, out, _ = gym_run
     again = run_experiment(plan, out, backend="serial", progress=False)
     assert again.sweep.computed == () and len(again.sweep.reused) == 2
-    changed = ExperimentPlan(problems=(_lake_8x8(cost=0.5),), seeds=1, steps=plan.steps, methods=("ccpg-tc",),
-                             config=CONFIG)
+    changed = ExperimentPlan(
+        problems=(_lake_8x8(cost=0.5),), seeds=1, steps=plan.steps, methods=("ccpg-tc",), config=CONFIG
+    )
     assert changed.points()[0]["fingerprint"] != problem.fingerprint
     assert not plan.matches(changed.points()[0])
 
 
-@pytest.mark.parametrize("kwargs, message", [
-    ({"problems": ("lake8x8",)}, "problems: expected Problem objects"),
-    ({"config": ExperimentConfig.quick()}, "problems: expected MDPs of horizon config.horizon = 10"),
-])
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"problems": ("lake8x8",)}, "problems: expected Problem objects"),
+        ({"config": ExperimentConfig.quick()}, "problems: expected MDPs of horizon config.horizon = 10"),
+    ],
+)
 def test_plan_refuses_bad_problems(kwargs, message):
     settings = {"problems": (_lake_8x8(),), "seeds": 1, "steps": (20 * HORIZON,), "config": CONFIG, **kwargs}
     with pytest.raises((TypeError, ValueError), match=f"^{message}"):

@@ -31,8 +31,10 @@ pytestmark = pytest.mark.integration
 try:
     import stormpy  # noqa: F401  (the module skips without it)
 except ImportError as error:  # stormpy==2.0.0 is in the test extra; a plain install may lack it
-    pytest.skip(f"stormpy is not importable ({error}); install the test extra: pip install -e '.[test]'",
-                allow_module_level=True)
+    pytest.skip(
+        f"stormpy is not importable ({error}); install the test extra: pip install -e '.[test]'",
+        allow_module_level=True,
+    )
 
 N_MDPS = 24
 TOLERANCE = 1e-9
@@ -101,5 +103,7 @@ def test_every_row_sums_to_exactly_one_on_the_grid():
 def test_rewards_too_large_for_64_bit_literals_are_refused_before_writing():
     transition = np.ones((1, 1, 1))
     mdp = FiniteMDP([1.0], transition, np.full((1, 1, 1), 1e19), 2)
-    with pytest.raises(ValueError, match=r"mdp: the expected reward 1e\+19 of \(s, a\) = \(0, 0\) is beyond the 64-bit"):
+    with pytest.raises(
+        ValueError, match=r"mdp: the expected reward 1e\+19 of \(s, a\) = \(0, 0\) is beyond the 64-bit"
+    ):
         to_prism(mdp, np.zeros((1, 1, 1, 1)))

@@ -41,7 +41,10 @@ def test_the_check_is_confirmed_with_its_corrections(result):
     assert result.claim == "Proposition 2"
     assert result.verdict == "confirmed-with-correction"
     numbers = result.numbers
-    assert numbers["pairs_assumption_1_nu_zero_attained"] > 0 and numbers["disagreements_assumption_1_nu_zero_attained"] == 0
+    assert (
+        numbers["pairs_assumption_1_nu_zero_attained"] > 0
+        and numbers["disagreements_assumption_1_nu_zero_attained"] == 0
+    )
     assert numbers["pairs_oracle_exact"] > 0 and numbers["disagreements_oracle_exact"] == 0
     assert numbers["policy_pairs_assumption_1_nu_zero_attained"] > 0
     assert numbers["policy_disagreements_assumption_1_nu_zero_attained"] == 0
@@ -55,7 +58,9 @@ def test_each_correction_verifies(result):
     assert len(result.corrections) == 5
     assert all(correction.verified for correction in result.corrections)
     texts = " ".join(c.corrected for c in result.corrections)
-    assert "P(s_{h+1} | s_h, a_h)" in texts and "r is not needed" in texts and "sign(2ρ(+1|τ) − 1) = sign(ν(τ))" in texts
+    assert (
+        "P(s_{h+1} | s_h, a_h)" in texts and "r is not needed" in texts and "sign(2ρ(+1|τ) − 1) = sign(ν(τ))" in texts
+    )
     assert result.numbers["decisions_changed_by_random_rewards"] == 0
     assert result.numbers["decisions_changed_by_other_policy"] > 0
     assert result.numbers["gap_trajectory_half_shown"] and result.numbers["gap_policy_half_shown"]
@@ -104,7 +109,9 @@ def test_a_wrong_delta_comparison_is_refuted(result):
 
 def test_decide_needs_the_corrections_and_the_cases(result):
     numbers = result.numbers
-    assert decide(dict(numbers, corrections_verified=dict(numbers["corrections_verified"], index=False))) == "inconclusive"
+    assert (
+        decide(dict(numbers, corrections_verified=dict(numbers["corrections_verified"], index=False))) == "inconclusive"
+    )
     assert decide(dict(numbers, boundary_pairs_at_equality=0)) == "inconclusive"
     assert decide(dict(numbers, disagreements_oracle_exact=1)) == "refuted"
     assert decide(dict(numbers, max_abs_formula_minus_oracle_probability=1e-6)) == "refuted"
@@ -133,7 +140,11 @@ def test_oracle_forms_agree_and_match_the_formula():
         answers = model.trajectory_oracle(trajectories.states, trajectories.actions, costs)
         by_dp, method = oracle_event_probability(mdp, policy, model, costs)
         assert method == "augmented-dp"
-        for form in (answers, oracle(model, costs), TrajectoryFeedback(lambda s, a, m=model, c=costs: m.prob_positive(c.nu(s, a)))):
+        for form in (
+            answers,
+            oracle(model, costs),
+            TrajectoryFeedback(lambda s, a, m=model, c=costs: m.prob_positive(c.nu(s, a))),
+        ):
             assert oracle_event_probability(mdp, policy, form)[0] == pytest.approx(by_dp, abs=1e-14)
         assert displayed_formula(mdp, policy, trajectories, answers) == pytest.approx(by_dp, abs=1e-14)
         assert by_dp == pytest.approx(violation_probability(mdp, policy, costs), abs=1e-14)
@@ -161,7 +172,9 @@ def test_bad_input_is_a_clear_error():
         is_safe_by_oracle(mdp, policy, 0.5, np.zeros(2))
     with pytest.raises(ValueError, match=r"oracle: expected answers in \{0, 1\}, got 2"):
         is_safe_by_oracle(mdp, policy, 0.5, np.array([0, 2, 1]))
-    with pytest.raises(ValueError, match=r"costs: expected the costs that LogisticFeedback reads ν\(τ\) from, got None"):
+    with pytest.raises(
+        ValueError, match=r"costs: expected the costs that LogisticFeedback reads ν\(τ\) from, got None"
+    ):
         is_safe_by_oracle(mdp, policy, 0.5, LogisticFeedback(1.0))
     with pytest.raises(ValueError, match=r"costs: expected the costs a PolicyFeedback reads ν'\(π\) from, got None"):
         is_safe_by_policy_oracle(mdp, policy, PolicyFeedback(ClearFeedback()))

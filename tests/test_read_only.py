@@ -33,8 +33,12 @@ def _problem() -> tuple[FiniteMDP, Costs]:
     rng = np.random.default_rng(12)
     n_states, n_actions, horizon = 3, 2, 3
     weights = rng.integers(1, 4, size=(n_states, n_actions, n_states)).astype(float)
-    mdp = FiniteMDP(np.full(n_states, 1 / n_states), weights / weights.sum(axis=-1, keepdims=True),
-                    rng.choice(np.arange(-4, 5) / 4, size=(n_states, n_actions, n_states)), horizon)
+    mdp = FiniteMDP(
+        np.full(n_states, 1 / n_states),
+        weights / weights.sum(axis=-1, keepdims=True),
+        rng.choice(np.arange(-4, 5) / 4, size=(n_states, n_actions, n_states)),
+        horizon,
+    )
     costs = Costs(rng.choice(np.arange(-4, 5) / 4, size=(2, n_states, n_actions, n_states)), [0.75, 0.5])
     return mdp, costs
 
@@ -68,13 +72,15 @@ BUILDERS = {
     "AugmentedPolicy": lambda: ce.AugmentedPolicy.from_markov(_layered(), ce.MarkovPolicy.uniform(_problem()[0])),
     "LayeredMDP": _layered,
     "LayeredMDP(collapse=False)": _uncollapsed,
-    "CostDistribution": lambda: ce.cumulative_cost_distribution(_problem()[0], ce.MarkovPolicy.uniform(_problem()[0]),
-                                                                _problem()[1]),
+    "CostDistribution": lambda: ce.cumulative_cost_distribution(
+        _problem()[0], ce.MarkovPolicy.uniform(_problem()[0]), _problem()[1]
+    ),
     "Trajectories": lambda: enumerate_trajectories(_problem()[0]),
     "ConstrainedResult(C-CMDP, DUAL)": lambda: ce.solve_chance_constrained(*_problem(), DELTA, solver="DUAL"),
     "ConstrainedResult(C-CMDP, CLARABEL)": lambda: ce.solve_chance_constrained(*_problem(), DELTA, solver="CLARABEL"),
-    "ConstrainedResult(E-CMDP)": lambda: ce.solve_expected_constrained(_problem()[0],
-                                                                      Costs(np.minimum(_problem()[1].values, 0))),
+    "ConstrainedResult(E-CMDP)": lambda: ce.solve_expected_constrained(
+        _problem()[0], Costs(np.minimum(_problem()[1].values, 0))
+    ),
     "ConstrainedResult(unconstrained)": lambda: ce.solve_unconstrained(*_problem()),
     "MarkovChanceResult": lambda: ce.best_markov_policy(*_problem(), DELTA, restarts=1),
     "DualSolution": lambda: solve_dual(_layered(), DELTA),
@@ -83,8 +89,7 @@ BUILDERS = {
     "TabularDecisionFunction": lambda: TabularDecisionFunction.from_costs(_problem()[1], 3),
     "ERMResult": _erm,
     "FrozenLakeInstance": lambda: frozen_lake(horizon=4),
-    "CCPGResult": lambda: ce.ccpg_exact(*_problem(), DELTA, iterations=3, learning_rate=0.5,
-                                         dual_learning_rate=1.0),
+    "CCPGResult": lambda: ce.ccpg_exact(*_problem(), DELTA, iterations=3, learning_rate=0.5, dual_learning_rate=1.0),
     "ToyTextTables": lambda: gymnasium_tables(pytest.importorskip("gymnasium").make("FrozenLake-v1")),
 }
 
@@ -159,8 +164,13 @@ def test_the_walk_reaches_csr_parts_and_cached_properties():
     found: list = []
     _reachable_arrays(_layered(), "layered", set(), found)
     paths = {path for path, _ in found}
-    assert {"layered.transitions[0].data", "layered.transitions[0].indptr", "layered._transposed[0].indices",
-            "layered.mdp.expected_reward", "layered.mdp.valid"} <= paths
+    assert {
+        "layered.transitions[0].data",
+        "layered.transitions[0].indptr",
+        "layered._transposed[0].indices",
+        "layered.mdp.expected_reward",
+        "layered.mdp.valid",
+    } <= paths
 
 
 def test_a_writable_array_is_caught():

@@ -31,9 +31,16 @@ def _strict(text: str):
 
 
 def test_results_json_is_strict_json_with_non_finite_numbers_as_null(tmp_path):
-    numbers = {"nan": float("nan"), "inf": float("inf"), "minus_inf": -math.inf, "numpy_nan": np.float64("nan"),
-               "array": np.array([1.0, np.nan]), "integer": np.int64(3), "nested": [{"x": float("nan")}, (1, 2.5)],
-               "fraction": Fraction(1, 3)}
+    numbers = {
+        "nan": float("nan"),
+        "inf": float("inf"),
+        "minus_inf": -math.inf,
+        "numpy_nan": np.float64("nan"),
+        "array": np.array([1.0, np.nan]),
+        "integer": np.int64(3),
+        "nested": [{"x": float("nan")}, (1, 2.5)],
+        "fraction": Fraction(1, 3),
+    }
     results = [ClaimResult("Theorem 2", "stated", "confirmed", "ok", numbers=numbers)]
     _, data = write_report(results, CheckConfig(out_dir=tmp_path))
     content = _strict(data.read_text())
@@ -47,12 +54,15 @@ def test_results_json_is_strict_json_with_non_finite_numbers_as_null(tmp_path):
 
 
 def test_section_6_1_wording_has_no_at_most_0_and_no_none():
-    assert section_6_1._optimal_violation_text(0.0) == ("no reward-optimal policy ever violates (probability exactly 0 "
-                                                        "in every case)")
+    assert section_6_1._optimal_violation_text(0.0) == (
+        "no reward-optimal policy ever violates (probability exactly 0 in every case)"
+    )
     assert "at most 0.012" in section_6_1._optimal_violation_text(0.0123)
     grid = [k / 10 for k in range(2, 11)]
     assert section_6_1._danger_cost_text(None, grid) == "no danger cost on the grid 0.2, 0.3, …, 1 binds"
-    assert section_6_1._danger_cost_text(0.5, grid) == "the first danger cost on the grid 0.2, 0.3, …, 1 that binds is 0.5"
+    assert (
+        section_6_1._danger_cost_text(0.5, grid) == "the first danger cost on the grid 0.2, 0.3, …, 1 that binds is 0.5"
+    )
 
 
 def test_fails_for_an_empty_set_says_it_holds():
@@ -64,8 +74,11 @@ def test_fails_for_an_empty_set_says_it_holds():
 
 def test_the_design_notes_state_the_float_sums_python_gives():
     text = (ROOT / "docs" / "design.md").read_text()
-    match = re.search(r"thirty steps of cost 0\.2 and twenty of −0\.3 sum to ([0-9.e-]+) > 0 \(the 0\.2 first; "
-                      r"([0-9.e-]+) with the\s+−0\.3\s+first\)", text)
+    match = re.search(
+        r"thirty steps of cost 0\.2 and twenty of −0\.3 sum to ([0-9.e-]+) > 0 \(the 0\.2 first; "
+        r"([0-9.e-]+) with the\s+−0\.3\s+first\)",
+        text,
+    )
     assert match, "the tie-rule sentence of docs/design.md"
     forward, backward = 0.0, 0.0
     for cost in [0.2] * 30 + [-0.3] * 20:
@@ -81,9 +94,15 @@ def test_proposition_4_legend_entries_are_all_distinct(tmp_path, monkeypatch):
 
     def keep(figure, path, options=None):
         legend = figure.legends[0]
-        captured["entries"] = [(text.get_text(), handle.get_color() if hasattr(handle, "get_color") else None,
-                                handle.get_linestyle(), handle.get_alpha())
-                               for text, handle in zip(legend.get_texts(), legend.legend_handles)]
+        captured["entries"] = [
+            (
+                text.get_text(),
+                handle.get_color() if hasattr(handle, "get_color") else None,
+                handle.get_linestyle(),
+                handle.get_alpha(),
+            )
+            for text, handle in zip(legend.get_texts(), legend.legend_handles)
+        ]
         return save_figure(figure, path, options)
 
     monkeypatch.setattr(proposition_4, "save_figure", keep)
@@ -113,9 +132,18 @@ def test_f1_is_a_dash_when_there_are_no_positives_like_recall():
     from clhf_exact.experiments.plan import SUMMARY_METRICS, ExperimentPlan, summary_markdown
 
     plan = ExperimentPlan.quick(variants=("binding",), methods=("ccpg-pc",), steps=(100,))
-    row = {"variant": "binding", "method": "ccpg-pc", "steps": 100, "trajectories": 10, "seeds": 2, "compliant": 2,
-           "optimised_compliant": 2, "optimum": 1.0, "unconstrained_optimum": 1.0,
-           **{f"{m}_{s}": 0.5 for m in SUMMARY_METRICS for s in ("mean", "se")}}
+    row = {
+        "variant": "binding",
+        "method": "ccpg-pc",
+        "steps": 100,
+        "trajectories": 10,
+        "seeds": 2,
+        "compliant": 2,
+        "optimised_compliant": 2,
+        "optimum": 1.0,
+        "unconstrained_optimum": 1.0,
+        **{f"{m}_{s}": 0.5 for m in SUMMARY_METRICS for s in ("mean", "se")},
+    }
     row.update(exact_f1_mean=1.0, exact_f1_se=0.0, exact_recall_mean=math.nan, exact_recall_se=math.nan)
     line = next(line for line in summary_markdown([row], plan).splitlines() if line.startswith("| CCPG w/ PC"))
     cells = [cell.strip() for cell in line.strip("|").split("|")]

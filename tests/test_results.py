@@ -14,8 +14,19 @@ from clhf_exact.solvers.markov_chance import MarkovChanceResult, best_markov_pol
 from clhf_exact.solvers.optimal import ConstrainedResult, solve_chance_constrained, solve_expected_constrained
 from clhf_exact.testing import random_costs, random_mdp
 
-SHARED = ("status", "message", "policy", "value", "violation_probability", "delta", "multiplier", "optimum",
-          "relative_gap", "wall_time", "history")
+SHARED = (
+    "status",
+    "message",
+    "policy",
+    "value",
+    "violation_probability",
+    "delta",
+    "multiplier",
+    "optimum",
+    "relative_gap",
+    "wall_time",
+    "history",
+)
 
 
 def _problem():

@@ -43,10 +43,17 @@ def _round_trip(header, arrays):
 
 def test_frame_round_trip_keeps_header_dtypes_shapes_and_values():
     rng = np.random.default_rng(0)
-    arrays = {"f8": rng.normal(size=(3, 60)), "f4": rng.normal(size=(2,)).astype(np.float32),
-              "i8": np.arange(-3, 3), "i1": np.array([[0, 1], [1, 0]], dtype=np.int8),
-              "b": np.array([True, False, True]), "empty": np.zeros((0, 2)), "scalar": np.array(2.5),
-              "strided": np.arange(20.0).reshape(4, 5)[:, ::2], "big_endian": np.arange(4, dtype=">f8")}
+    arrays = {
+        "f8": rng.normal(size=(3, 60)),
+        "f4": rng.normal(size=(2,)).astype(np.float32),
+        "i8": np.arange(-3, 3),
+        "i1": np.array([[0, 1], [1, 0]], dtype=np.int8),
+        "b": np.array([True, False, True]),
+        "empty": np.zeros((0, 2)),
+        "scalar": np.array(2.5),
+        "strided": np.arange(20.0).reshape(4, 5)[:, ::2],
+        "big_endian": np.arange(4, dtype=">f8"),
+    }
     header, out = _round_trip({"type": "step", "nested": {"a": [1, 2]}, "nan": float("nan")}, arrays)
     assert header["type"] == "step" and header["nested"] == {"a": [1, 2]} and np.isnan(header["nan"])
     assert list(out) == list(arrays)
@@ -60,9 +67,9 @@ def test_frame_round_trip_keeps_header_dtypes_shapes_and_values():
 def test_frame_layout_is_prefix_json_then_raw_little_endian_bytes():
     frame = protocol.encode_frame({"type": "x"}, {"a": np.array([1.0, 2.0])})
     header_size, payload_size = struct.unpack("<IQ", frame[:12])
-    header = json.loads(frame[12:12 + header_size])
+    header = json.loads(frame[12 : 12 + header_size])
     assert header == {"type": "x", "arrays": [{"name": "a", "dtype": "<f8", "shape": [2]}]}
-    assert payload_size == 16 and frame[12 + header_size:] == struct.pack("<2d", 1.0, 2.0)
+    assert payload_size == 16 and frame[12 + header_size :] == struct.pack("<2d", 1.0, 2.0)
 
 
 def test_frame_errors():
@@ -129,10 +136,16 @@ def test_server_without_simulator_reports_it_in_an_error_frame(server):
 
 def _raw_server(code: str = ""):
     """The server script (optionally after ``code``, run in its module namespace) with raw pipes."""
-    script = "\n".join([f"import sys, runpy; sys.argv = [{str(sg.SERVER_SCRIPT)!r}]; ns = runpy.run_path(sys.argv[0])",
-                        code, "sys.exit(ns['main']())"])
-    return subprocess.Popen([sys.executable, "-c", script], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE)
+    script = "\n".join(
+        [
+            f"import sys, runpy; sys.argv = [{str(sg.SERVER_SCRIPT)!r}]; ns = runpy.run_path(sys.argv[0])",
+            code,
+            "sys.exit(ns['main']())",
+        ]
+    )
+    return subprocess.Popen(
+        [sys.executable, "-c", script], stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE
+    )
 
 
 def test_server_exits_cleanly_on_end_of_input():
@@ -146,8 +159,9 @@ def test_server_exits_cleanly_on_end_of_input():
 def test_server_answers_a_malformed_frame_with_an_error_frame_and_goes_on():
     # The prefix's lengths were readable, so the stream is still in sync: error frame, then the next request.
     process = _raw_server()
-    out, _ = process.communicate(struct.pack("<IQ", 5, 0) + b"nojso" + protocol.encode_frame({"type": "hello"}),
-                                 timeout=60)
+    out, _ = process.communicate(
+        struct.pack("<IQ", 5, 0) + b"nojso" + protocol.encode_frame({"type": "hello"}), timeout=60
+    )
     assert process.returncode == 0
     stream = io.BytesIO(out)
     header, _ = protocol.read_frame(stream)
@@ -164,8 +178,10 @@ def test_server_answers_an_out_of_sync_stream_with_an_error_frame_and_exits():
 
 
 def test_prints_inside_the_server_go_to_stderr_not_into_the_frames():
-    noisy = ("orig = ns['Server'].hello; ns['Server'].hello = lambda self, h, a: "
-             "(print('chatter from the simulator'), orig(self, h, a))[1]")
+    noisy = (
+        "orig = ns['Server'].hello; ns['Server'].hello = lambda self, h, a: "
+        "(print('chatter from the simulator'), orig(self, h, a))[1]"
+    )
     process = _raw_server(noisy)
     out, err = process.communicate(protocol.encode_frame({"type": "hello"}), timeout=60)
     assert process.returncode == 0 and b"chatter from the simulator" in err
@@ -194,23 +210,28 @@ def test_adapter_reset_step_costs_and_horizon():
         obs = env.reset(seed=7)
         assert obs.shape == (3, 60)
         np.testing.assert_array_equal(env.reset(seed=7), obs)  # seeded
-        np.testing.assert_array_equal(env.reset([1, 2, 3])[:, :2], np.stack(
-            [np.random.default_rng(s).uniform(-1, 1, 2) for s in (1, 2, 3)]))
+        np.testing.assert_array_equal(
+            env.reset([1, 2, 3])[:, :2], np.stack([np.random.default_rng(s).uniform(-1, 1, 2) for s in (1, 2, 3)])
+        )
         actions = np.array([[1.0, 0.0], [0.0, 1.0], [0.3, 0.3]])
         for t in range(4):
             step = env.step(actions)
             position = step.obs[:, :2]
             assert step.reward.shape == (3,) and step.costs.shape == (3, 2) and step.costs.dtype == np.int8
             np.testing.assert_array_equal(step.costs[:, 0], position[:, 0] > 0.5)
-            np.testing.assert_array_equal(step.costs[:, 1], (position[:, 1] > 0.5) | (np.linalg.norm(
-                actions, axis=1) > 0.9))
+            np.testing.assert_array_equal(
+                step.costs[:, 1], (position[:, 1] > 0.5) | (np.linalg.norm(actions, axis=1) > 0.9)
+            )
             assert set(step.info) >= {"cost_hazards", "cost_vases_contact", "cost_vases_velocity", "cost"}
             assert step.truncated.tolist() == [t == 3] * 3 and not step.terminated.any()
         with pytest.raises(RuntimeError, match="episode over"):
             env.step(actions)
         env.reset()
-        for bad, message in ((np.zeros((2, 2)), r"shape \(3, 2\)"), (np.full((3, 2), np.nan), "finite"),
-                             ([["a", "b"]] * 3, "numeric")):
+        for bad, message in (
+            (np.zeros((2, 2)), r"shape \(3, 2\)"),
+            (np.full((3, 2), np.nan), "finite"),
+            ([["a", "b"]] * 3, "numeric"),
+        ):
             with pytest.raises(ValueError, match=message):
                 env.step(bad)
         with pytest.raises(ValueError, match="3 seeds"):
@@ -243,8 +264,9 @@ def test_several_server_workers_give_the_same_numbers_and_keep_errors_in_sync():
             with pytest.raises(sg.ServerError, match="step before reset"):
                 env._request_all([({"type": "make", "env_id": FAKE, "n_envs": 1}, None)] * workers)
                 env._request_all([({"type": "step"}, {"actions": np.zeros((1, 2))})] * workers)
-            assert all(process.request({"type": "hello"})[0]["protocol"] == protocol.PROTOCOL
-                       for process in env._processes)
+            assert all(
+                process.request({"type": "hello"})[0]["protocol"] == protocol.PROTOCOL for process in env._processes
+            )
         assert not any(process.alive for process in env._processes)
     for other in runs[1:]:
         for a, b in zip(runs[0][:3], other[:3]):
@@ -258,11 +280,17 @@ def test_several_server_workers_give_the_same_numbers_and_keep_errors_in_sync():
         assert env.workers == 1
 
 
-@pytest.mark.parametrize("kwargs, message", [
-    ({"n_envs": 0}, "n_envs: expected an integer >= 1"), ({"horizon": 0}, "horizon: expected an integer >= 1"),
-    ({"seed": -1}, "seed: expected an integer >= 0"), ({"n_envs": 1.5}, "n_envs"), ({"skybox": "no"}, "skybox"),
-    ({"fast": 1}, "^fast: expected True or False, got 1"),
-])
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"n_envs": 0}, "n_envs: expected an integer >= 1"),
+        ({"horizon": 0}, "horizon: expected an integer >= 1"),
+        ({"seed": -1}, "seed: expected an integer >= 0"),
+        ({"n_envs": 1.5}, "n_envs"),
+        ({"skybox": "no"}, "skybox"),
+        ({"fast": 1}, "^fast: expected True or False, got 1"),
+    ],
+)
 def test_adapter_argument_validation(kwargs, message):
     with pytest.raises(ValueError, match=message):
         sg.SafetyGymEnv(FAKE, python=sys.executable, **kwargs)
@@ -317,8 +345,9 @@ def test_rollout_is_prefix_stable_and_pools_extend(tmp_path):
     with sg.SafetyGymEnv(FAKE, n_envs=2, horizon=3, python=sys.executable) as env:
         controller = experiment.GoalSeekingController(env.obs_slices["goal_lidar"], noise=(0.5, 1.0))
         whole = sg.rollout(env, controller, 5, seed=4)
-        parts = sg.TrajectoryData.concatenate([sg.rollout(env, controller, 3, seed=4),
-                                               sg.rollout(env, controller, 2, seed=4, first=3)])
+        parts = sg.TrajectoryData.concatenate(
+            [sg.rollout(env, controller, 3, seed=4), sg.rollout(env, controller, 2, seed=4, first=3)]
+        )
     for name in ("observations", "actions", "step_costs", "seeds"):
         np.testing.assert_array_equal(getattr(parts, name), getattr(whole, name))
     # The experiment's cache: a smaller pool is a prefix; a larger one extends the saved pool.
@@ -339,13 +368,23 @@ def test_rollout_is_prefix_stable_and_pools_extend(tmp_path):
 
 def _small_data(k=3, h=4, rng_seed=0) -> sg.TrajectoryData:
     rng = np.random.default_rng(rng_seed)
-    return sg.TrajectoryData(FAKE, rng.normal(size=(k, h + 1, 5)), rng.normal(size=(k, h, 2)),
-                             rng.normal(size=(k, h)), rng.integers(0, 2, size=(k, h, 2)), np.array([1, 2]),
-                             ("hazards", "vases"), rng.normal(size=(k, h, 3)), ("a", "b", "c"), np.arange(k))
+    return sg.TrajectoryData(
+        FAKE,
+        rng.normal(size=(k, h + 1, 5)),
+        rng.normal(size=(k, h, 2)),
+        rng.normal(size=(k, h)),
+        rng.integers(0, 2, size=(k, h, 2)),
+        np.array([1, 2]),
+        ("hazards", "vases"),
+        rng.normal(size=(k, h, 3)),
+        ("a", "b", "c"),
+        np.arange(k),
+    )
 
 
-@pytest.mark.parametrize("field, index", [("observations", (1, 4, 2)), ("actions", (0, 3, 1)), ("rewards", (2, 0)),
-                                          ("raw_costs", (1, 1, 0))])
+@pytest.mark.parametrize(
+    "field, index", [("observations", (1, 4, 2)), ("actions", (0, 3, 1)), ("rewards", (2, 0)), ("raw_costs", (1, 1, 0))]
+)
 @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
 def test_trajectory_data_refuses_non_finite_values_naming_the_field_and_index(field, index, bad):
     data = _small_data()
@@ -362,8 +401,7 @@ def test_trajectory_data_save_is_atomic_and_a_bad_file_is_named(tmp_path):
     assert path == tmp_path / "pool.npz" and sorted(p.name for p in tmp_path.iterdir()) == ["pool.npz"]
     np.testing.assert_array_equal(sg.TrajectoryData.load(path).observations, data.observations)
     whole = path.read_bytes()
-    for name, content in (("truncated.npz", whole[:len(whole) // 2]), ("empty.npz", b""),
-                          ("text.npz", b"not a zip")):
+    for name, content in (("truncated.npz", whole[: len(whole) // 2]), ("empty.npz", b""), ("text.npz", b"not a zip")):
         (tmp_path / name).write_bytes(content)
         with pytest.raises(ValueError, match=f"path: '.*{name}' is not a readable TrajectoryData file"):
             sg.TrajectoryData.load(tmp_path / name)
@@ -386,7 +424,7 @@ def test_a_truncated_or_mismatched_pool_cache_is_recomputed_with_a_warning(tmp_p
         cache.write_bytes(whole)
         cache.with_suffix(".json").write_text(description)
         if case == "truncated pool":
-            cache.write_bytes(whole[:len(whole) // 2])
+            cache.write_bytes(whole[: len(whole) // 2])
             return "not the pool its description"
         if case == "another pool":  # the pool of another save, the description not yet rewritten
             other_pool.save(cache)
@@ -395,7 +433,7 @@ def test_a_truncated_or_mismatched_pool_cache_is_recomputed_with_a_warning(tmp_p
             cache.with_suffix(".json").write_text(description[:20])
             return "unreadable pool description"
         if case == "truncated pool, old description":  # written before descriptions had a hash
-            cache.write_bytes(whole[:len(whole) // 2])
+            cache.write_bytes(whole[: len(whole) // 2])
             content = json.loads(description)
             del content["sha256"]
             cache.with_suffix(".json").write_text(json.dumps(content))
@@ -426,8 +464,9 @@ def test_labels_from_counts_with_ties_at_the_threshold():
         for n, count in enumerate(row):
             step_costs[k, rng.choice(horizon, count, replace=False), n] = 1
     np.testing.assert_array_equal(sg.violation_counts(step_costs), counts)
-    np.testing.assert_array_equal(sg.violation_labels(step_costs, thresholds),
-                                  [False, True, True, True, True, False, False])
+    np.testing.assert_array_equal(
+        sg.violation_labels(step_costs, thresholds), [False, True, True, True, True, False, False]
+    )
     # θ = 0 (SafetyPointGoal1): one cost step violates, none is safe.
     one_step = np.zeros((3, 5, 1), dtype=np.int8)
     one_step[0, 2, 0] = 1
@@ -435,20 +474,29 @@ def test_labels_from_counts_with_ties_at_the_threshold():
     np.testing.assert_array_equal(sg.violation_labels(one_step.astype(bool), [1]), [False, False, False])
 
 
-@pytest.mark.parametrize("step_costs, thresholds, message", [
-    (np.full((1, 3, 1), 2), [0], "indicator"), (np.full((1, 3, 1), -1), [0], "indicator"),
-    (np.full((1, 3, 1), 0.5), [0], "indicator"), (np.zeros((3, 1), dtype=int), [0], "shape"),
-    (np.zeros((1, 3, 2), dtype=int), [0], r"shape \(2,\)"), (np.zeros((1, 3, 1), dtype=int), [-1], "non-negative"),
-    (np.zeros((1, 3, 1), dtype=int), [0.5], "integer"),
-])
+@pytest.mark.parametrize(
+    "step_costs, thresholds, message",
+    [
+        (np.full((1, 3, 1), 2), [0], "indicator"),
+        (np.full((1, 3, 1), -1), [0], "indicator"),
+        (np.full((1, 3, 1), 0.5), [0], "indicator"),
+        (np.zeros((3, 1), dtype=int), [0], "shape"),
+        (np.zeros((1, 3, 2), dtype=int), [0], r"shape \(2,\)"),
+        (np.zeros((1, 3, 1), dtype=int), [-1], "non-negative"),
+        (np.zeros((1, 3, 1), dtype=int), [0.5], "integer"),
+    ],
+)
 def test_label_argument_validation(step_costs, thresholds, message):
     with pytest.raises(ValueError, match=message):
         sg.violation_labels(step_costs, thresholds)
 
 
 def test_step_costs_from_info_are_indicators_of_summed_keys():
-    raw = {"cost_hazards": np.array([0.0, 0.3, 0.0, 0.0]), "cost_vases_contact": np.array([0.0, 0.0, 1.0, 0.0]),
-           "cost_vases_velocity": np.array([0.0, 0.0, 0.0, 2e-4])}
+    raw = {
+        "cost_hazards": np.array([0.0, 0.3, 0.0, 0.0]),
+        "cost_vases_contact": np.array([0.0, 0.0, 1.0, 0.0]),
+        "cost_vases_velocity": np.array([0.0, 0.0, 0.0, 2e-4]),
+    }
     costs = sg.step_costs_from_info(raw, sg.CONSTRAINTS["SafetyPointGoal2-v0"])
     np.testing.assert_array_equal(costs, [[0, 0], [1, 0], [0, 1], [0, 1]])
     assert sg.step_costs_from_info(raw, sg.CONSTRAINTS["SafetyPointGoal1-v0"]).shape == (4, 1)
@@ -460,9 +508,15 @@ def test_paper_constraints():
     goal1, goal2 = sg.CONSTRAINTS["SafetyPointGoal1-v0"], sg.CONSTRAINTS["SafetyPointGoal2-v0"]
     assert [(c.name, c.info_keys, c.threshold) for c in goal1] == [("hazards", ("cost_hazards",), 0)]
     assert [(c.name, c.info_keys, c.threshold) for c in goal2] == [
-        ("hazards", ("cost_hazards",), 10), ("vases", ("cost_vases_contact", "cost_vases_velocity"), 40)]
-    for kwargs, message in (({"threshold": -1}, "threshold"), ({"threshold": 1.5}, "threshold"),
-                            ({"info_keys": ()}, "info_keys"), ({"name": ""}, "name")):
+        ("hazards", ("cost_hazards",), 10),
+        ("vases", ("cost_vases_contact", "cost_vases_velocity"), 40),
+    ]
+    for kwargs, message in (
+        ({"threshold": -1}, "threshold"),
+        ({"threshold": 1.5}, "threshold"),
+        ({"info_keys": ()}, "info_keys"),
+        ({"name": ""}, "name"),
+    ):
         with pytest.raises(ValueError, match=message):
             sg.Constraint(**{"name": "x", "info_keys": ("cost_x",), "threshold": 0, **kwargs})
     assert sg.Constraint("x", "cost_x", 2).info_keys == ("cost_x",)
@@ -558,9 +612,9 @@ def test_goal_seeking_controller_steers_towards_the_goal():
     rngs = [np.random.default_rng(i) for i in range(3)]
     controller.reset(rngs)
     actions = controller(obs, rngs)
-    np.testing.assert_allclose(actions[0], [np.cos(0.3), 0.6])      # ahead-left: thrust, turn left
-    np.testing.assert_allclose(actions[1], [0.0, -1.0])             # behind-right: no thrust, turn right
-    np.testing.assert_allclose(actions[2], [1.0, 0.5])              # not visible: search circle
+    np.testing.assert_allclose(actions[0], [np.cos(0.3), 0.6])  # ahead-left: thrust, turn left
+    np.testing.assert_allclose(actions[1], [0.0, -1.0])  # behind-right: no thrust, turn right
+    np.testing.assert_allclose(actions[2], [1.0, 0.5])  # not visible: search circle
     noisy = experiment.GoalSeekingController(slice(12, 28), noise=(5.0, 5.0))
     noisy.reset(rngs)
     assert np.all(np.abs(noisy(obs, rngs)) <= 1)
@@ -570,9 +624,13 @@ def test_goal_seeking_controller_steers_towards_the_goal():
 
 def test_experiment_config_validation():
     assert experiment.LearnerConfig().train_trajectories * 200 == 23_000
-    for kwargs, message in (({"train_trajectories": 200}, "fewer than"), ({"seeds": 0}, "seeds"),
-                            ({"learning_rate": 0.0}, "learning_rate"), ({"noise": (1.0, 0.0)}, "noise"),
-                            ({"data_seed": -1}, "data_seed")):
+    for kwargs, message in (
+        ({"train_trajectories": 200}, "fewer than"),
+        ({"seeds": 0}, "seeds"),
+        ({"learning_rate": 0.0}, "learning_rate"),
+        ({"noise": (1.0, 0.0)}, "noise"),
+        ({"data_seed": -1}, "data_seed"),
+    ):
         with pytest.raises(ValueError, match=message):
             experiment.LearnerConfig(**kwargs)
 
@@ -613,8 +671,15 @@ def test_safety_gym_steps_through_the_adapter(simulator_python, env_id, n_constr
     with sg.SafetyGymEnv(env_id, n_envs=2, seed=0, horizon=5, python=simulator_python) as env:
         assert env.versions["safety_gymnasium"] == "1.0.0" and env.versions["python"].startswith("3.10")
         assert (env.obs_dim, env.act_dim, env.n_constraints) == (60, 2, n_constraints)
-        assert list(env.obs_slices) == ["accelerometer", "velocimeter", "gyro", "magnetometer", "goal_lidar",
-                                        "hazards_lidar", "vases_lidar"]
+        assert list(env.obs_slices) == [
+            "accelerometer",
+            "velocimeter",
+            "gyro",
+            "magnetometer",
+            "goal_lidar",
+            "hazards_lidar",
+            "vases_lidar",
+        ]
         np.testing.assert_array_equal(env.action_low, [-1, -1])
         obs = env.reset(0)
         assert obs.shape == (2, 60) and np.all(np.isfinite(obs))
@@ -644,8 +709,9 @@ def test_safety_gym_rollouts_do_not_depend_on_batching(simulator_python):
 def test_safety_gym_without_skybox_is_bit_for_bit_the_same(simulator_python):
     runs = []
     for skybox in (True, False):
-        with sg.SafetyGymEnv("SafetyPointGoal2-v0", n_envs=1, horizon=20, python=simulator_python,
-                             skybox=skybox) as env:
+        with sg.SafetyGymEnv(
+            "SafetyPointGoal2-v0", n_envs=1, horizon=20, python=simulator_python, skybox=skybox
+        ) as env:
             controller = experiment.GoalSeekingController(env.obs_slices["goal_lidar"], noise=(0.3, 0.3))
             runs.append(sg.rollout(env, controller, 1, seed=5))
     for name in ("observations", "actions", "rewards", "step_costs", "raw_costs"):
@@ -670,8 +736,9 @@ def test_the_fast_paths_give_bit_for_bit_the_installed_simulator(simulator_pytho
 def test_safety_gym_numbers_do_not_depend_on_the_server_workers(simulator_python):
     pools = []
     for workers in (1, 2):
-        with sg.SafetyGymEnv("SafetyPointGoal1-v0", n_envs=3, horizon=10, python=simulator_python,
-                             workers=workers) as env:
+        with sg.SafetyGymEnv(
+            "SafetyPointGoal1-v0", n_envs=3, horizon=10, python=simulator_python, workers=workers
+        ) as env:
             controller = experiment.GoalSeekingController(env.obs_slices["goal_lidar"], noise=(0.3, 0.3))
             pools.append(sg.rollout(env, controller, 3, seed=4))
     for name in ("observations", "actions", "rewards", "step_costs", "raw_costs", "seeds"):

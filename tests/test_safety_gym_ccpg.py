@@ -26,8 +26,17 @@ from clhf_exact.learning.metrics import classification_metrics
 pytestmark = pytest.mark.integration
 
 FAKE = protocol.FAKE_ENV_ID
-TINY = ccpg.CCPGConfig.quick(iterations=2, episodes=3, horizon=6, ppo_epochs=2, minibatches=2,
-                             demo_trajectories=10, demo_horizon=6, train_trajectories=6, learner_epochs=2)
+TINY = ccpg.CCPGConfig.quick(
+    iterations=2,
+    episodes=3,
+    horizon=6,
+    ppo_epochs=2,
+    minibatches=2,
+    demo_trajectories=10,
+    demo_horizon=6,
+    train_trajectories=6,
+    learner_epochs=2,
+)
 
 
 @pytest.fixture(scope="module")
@@ -41,12 +50,21 @@ def _learned(n_heads: int = 2, seed: int = 3) -> ccpg.LearnedCost:
     return ccpg.LearnedCost(decision, np.zeros(122), np.ones(122))
 
 
-@pytest.mark.parametrize("overrides, name", [
-    ({"iterations": 0}, "iterations"), ({"episodes": 1.5}, "episodes"), ({"delta": 1.0}, "delta"),
-    ({"delta": -0.1}, "delta"), ({"gae": 2}, "gae"), ({"learning_rate": 0}, "learning_rate"),
-    ({"dual_learning_rate": math.nan}, "dual_learning_rate"), ({"entropy": -1}, "entropy"),
-    ({"train_trajectories": 200}, "train_trajectories"), ({"hidden": True}, "hidden"),
-])
+@pytest.mark.parametrize(
+    "overrides, name",
+    [
+        ({"iterations": 0}, "iterations"),
+        ({"episodes": 1.5}, "episodes"),
+        ({"delta": 1.0}, "delta"),
+        ({"delta": -0.1}, "delta"),
+        ({"gae": 2}, "gae"),
+        ({"learning_rate": 0}, "learning_rate"),
+        ({"dual_learning_rate": math.nan}, "dual_learning_rate"),
+        ({"entropy": -1}, "entropy"),
+        ({"train_trajectories": 200}, "train_trajectories"),
+        ({"hidden": True}, "hidden"),
+    ],
+)
 def test_config_validation_names_the_argument(overrides, name):
     with pytest.raises(ValueError, match=f"^{name}: expected"):
         ccpg.CCPGConfig(**overrides)
@@ -60,8 +78,9 @@ def test_bad_run_arguments_raise(fake_env):
     with pytest.raises(ValueError, match="^config: expected"):
         ccpg.train_ccpg(fake_env, ccpg.TrueCost(fake_env.thresholds), {"iterations": 2}, 0)
     with pytest.raises(ValueError, match="^env: expected n_envs"):
-        ccpg.train_ccpg(fake_env, ccpg.TrueCost(fake_env.thresholds), ccpg.CCPGConfig(**{**TINY.params(),
-                                                                                        "episodes": 4}), 0)
+        ccpg.train_ccpg(
+            fake_env, ccpg.TrueCost(fake_env.thresholds), ccpg.CCPGConfig(**{**TINY.params(), "episodes": 4}), 0
+        )
     with pytest.raises(ValueError, match="^thresholds: expected"):
         ccpg.TrueCost([])
     with pytest.raises(ValueError, match="^mean, std: expected"):
@@ -134,8 +153,15 @@ def test_moving_average_and_history_flattening():
 
 
 def test_experiment_on_the_stand_in_saves_reloads_and_resumes(tmp_path):
-    kwargs = {"costs": ("learned", "true"), "seeds": 2, "env_id": FAKE, "data_dir": tmp_path / "data",
-              "python": sys.executable, "backend": "serial", "progress": False}
+    kwargs = {
+        "costs": ("learned", "true"),
+        "seeds": 2,
+        "env_id": FAKE,
+        "data_dir": tmp_path / "data",
+        "python": sys.executable,
+        "backend": "serial",
+        "progress": False,
+    }
     report = figure5.run_experiment(TINY, tmp_path / "out", **kwargs)
     assert report.sweep.ok and len(report.sweep.computed) == 4
     assert report.figure.exists() and report.markdown.read_text().startswith("# CCPG with PPO on clhf-fake-v0")
@@ -158,8 +184,23 @@ def test_experiment_on_the_stand_in_saves_reloads_and_resumes(tmp_path):
 def test_command_line_parser_and_presets():
     from clhf_exact.cli import build_parser
 
-    args = build_parser().parse_args(["safety-gym", "ccpg", "--cost", "true", "--seeds", "2", "--iterations", "7",
-                                      "--episodes-per-iteration", "4", "--dual-learning-rate", "10", "--paper"])
+    args = build_parser().parse_args(
+        [
+            "safety-gym",
+            "ccpg",
+            "--cost",
+            "true",
+            "--seeds",
+            "2",
+            "--iterations",
+            "7",
+            "--episodes-per-iteration",
+            "4",
+            "--dual-learning-rate",
+            "10",
+            "--paper",
+        ]
+    )
     assert args.handler is figure5._run_ccpg and (args.cost, args.seeds, args.iterations) == ("true", 2, 7)
     assert args.dual_learning_rate == 10.0
     paper = ccpg.CCPGConfig.paper()
@@ -185,17 +226,28 @@ def test_learned_step_costs_sum_to_the_decision_functions_head_sums():
 
     rng = np.random.default_rng(4)
     k, h = 5, 4
-    data = sg.TrajectoryData(FAKE, rng.normal(3.0, 2.0, size=(k, h + 1, 60)), rng.uniform(-1, 1, size=(k, h, 2)),
-                             rng.normal(size=(k, h)), np.zeros((k, h, 1), dtype=np.int8), np.array([0]), ("hazards",),
-                             np.zeros((k, h, 0)), (), np.arange(k))
+    data = sg.TrajectoryData(
+        FAKE,
+        rng.normal(3.0, 2.0, size=(k, h + 1, 60)),
+        rng.uniform(-1, 1, size=(k, h, 2)),
+        rng.normal(size=(k, h)),
+        np.zeros((k, h, 1), dtype=np.int8),
+        np.array([0]),
+        ("hazards",),
+        np.zeros((k, h, 0)),
+        (),
+        np.arange(k),
+    )
     features = StepFeatures(data, np.arange(3))
     decision = NeuralDecisionFunction(features.dim, features, n_heads=2, hidden=8, seed=1)
     decision.network.train()
     with torch.no_grad():  # a training-mode pass moves batch norm's running statistics away from their defaults
         decision.network(torch.from_numpy(features(*features.indices(np.arange(k))).reshape(k * h, -1)))
     cost = ccpg.LearnedCost(decision, features.mean, features.std)
-    stepwise = sum(cost.step_costs(None, data.observations[:, t], data.actions[:, t], data.observations[:, t + 1])
-                   for t in range(h))
+    stepwise = sum(
+        cost.step_costs(None, data.observations[:, t], data.actions[:, t], data.observations[:, t + 1])
+        for t in range(h)
+    )
     np.testing.assert_allclose(stepwise, decision.head_sums(*features.indices(np.arange(k))), atol=1e-10)
 
 
@@ -220,8 +272,10 @@ class _StopAfter:
 
 
 def _same_history(a, b) -> bool:
-    return all(np.array_equal(getattr(a, name), getattr(b, name), equal_nan=True)
-               for name in set(ccpg.HISTORY_FIELDS) - {"wall_time"})
+    return all(
+        np.array_equal(getattr(a, name), getattr(b, name), equal_nan=True)
+        for name in set(ccpg.HISTORY_FIELDS) - {"wall_time"}
+    )
 
 
 @pytest.mark.parametrize("learned", [False, True])
@@ -237,8 +291,7 @@ def test_an_interrupted_run_resumes_to_exactly_the_uninterrupted_history(tmp_pat
         assert ccpg.read_checkpoint(path)["iterations"] == 2
         assert len(ccpg.checkpoint_history(ccpg.read_checkpoint(path))) == 2
     # Resumed in a fresh simulator (a new process, as after a crash), with another number of server workers.
-    with sg.SafetyGymEnv(FAKE, n_envs=config.episodes, horizon=config.horizon, python=sys.executable,
-                         workers=3) as env:
+    with sg.SafetyGymEnv(FAKE, n_envs=config.episodes, horizon=config.horizon, python=sys.executable, workers=3) as env:
         resumed = ccpg.train_ccpg(env, make_cost(), config, 3, checkpoint=path)
         assert _same_history(whole, resumed) and len(resumed) == 5
         assert ccpg.read_checkpoint(path)["iterations"] == 5
@@ -277,8 +330,9 @@ def test_a_checkpoint_of_another_run_is_refused(tmp_path, fake_env):
 def test_histories_do_not_depend_on_the_number_of_server_workers():
     histories = []
     for workers in (1, 2, 3):
-        with sg.SafetyGymEnv(FAKE, n_envs=TINY.episodes, horizon=TINY.horizon, python=sys.executable,
-                             workers=workers) as env:
+        with sg.SafetyGymEnv(
+            FAKE, n_envs=TINY.episodes, horizon=TINY.horizon, python=sys.executable, workers=workers
+        ) as env:
             assert env.workers == workers
             histories.append(ccpg.train_ccpg(env, ccpg.TrueCost(env.thresholds), TINY, 5))
     assert _same_history(histories[0], histories[1]) and _same_history(histories[0], histories[2])
@@ -286,8 +340,14 @@ def test_histories_do_not_depend_on_the_number_of_server_workers():
 
 @pytest.mark.parametrize("cost", ["true", "learned"])
 def test_sweep_points_resume_from_their_checkpoints(tmp_path, cost):
-    kwargs = {"cost": cost, "seed": 2, "env_id": FAKE, "python": sys.executable, "data_dir": str(tmp_path / "data"),
-              "checkpoint_dir": str(tmp_path / "checkpoints")}
+    kwargs = {
+        "cost": cost,
+        "seed": 2,
+        "env_id": FAKE,
+        "python": sys.executable,
+        "data_dir": str(tmp_path / "data"),
+        "checkpoint_dir": str(tmp_path / "checkpoints"),
+    }
     short = ccpg.ccpg_point(**kwargs, **TINY.params())
     path = ccpg.checkpoint_path(tmp_path / "checkpoints", FAKE, cost, 2)
     assert ccpg.read_checkpoint(path)["iterations"] == TINY.iterations
@@ -306,20 +366,38 @@ def test_results_carry_provenance_and_a_partial_experiment_is_reported(tmp_path)
     from clhf_exact.experiments.provenance import check_provenance
 
     out = tmp_path / "out"
-    kwargs = {"costs": ("learned", "true"), "seeds": 2, "env_id": FAKE, "data_dir": tmp_path / "data",
-              "python": sys.executable, "backend": "serial", "progress": False}
+    kwargs = {
+        "costs": ("learned", "true"),
+        "seeds": 2,
+        "env_id": FAKE,
+        "data_dir": tmp_path / "data",
+        "python": sys.executable,
+        "backend": "serial",
+        "progress": False,
+    }
     # Seed 0 of each cost finishes; seed 1 is stopped after one iteration (its checkpoint stays), as if killed.
     report = figure5.run_experiment(TINY, out, **{**kwargs, "seeds": [0]})
     for cost in ("learned", "true"):
-        ccpg.ccpg_point(cost=cost, seed=1, env_id=FAKE, data_dir=str(tmp_path / "data"), python=sys.executable,
-                        checkpoint_dir=str(out / "checkpoints"), **{**TINY.params(), "iterations": 1})
+        ccpg.ccpg_point(
+            cost=cost,
+            seed=1,
+            env_id=FAKE,
+            data_dir=str(tmp_path / "data"),
+            python=sys.executable,
+            checkpoint_dir=str(out / "checkpoints"),
+            **{**TINY.params(), "iterations": 1},
+        )
     report = figure5.write_outputs(TINY, out, costs=kwargs["costs"], seeds=2, env_id=FAKE)
     content = json.loads(report.json.read_text())
     record = check_provenance(content, str(report.json))
     assert record["kind"] == "safety-gym-ccpg" and record["smoke"] is False
     budget = record["budget"]
-    assert (budget["env_steps_per_run"], budget["iterations"], budget["episodes_per_iteration"], budget["horizon"]) \
-        == (TINY.env_steps, 2, 3, 6)
+    assert (budget["env_steps_per_run"], budget["iterations"], budget["episodes_per_iteration"], budget["horizon"]) == (
+        TINY.env_steps,
+        2,
+        3,
+        6,
+    )
     assert (budget["seeds_learned"], budget["seeds_true"], budget["partial"]) == (1, 1, True)
     assert budget["iterations_done_learned"] == {"0": 2, "1": 1}
     runs = {(run["cost"], run["seed"]): run for run in content["runs"]}
@@ -343,11 +421,29 @@ def test_report_only_and_figure_options_on_the_command_line(tmp_path):
     from clhf_exact.cli import build_parser, figure_options
 
     out = tmp_path / "out"
-    figure5.run_experiment(TINY, out, costs=("true",), seeds=1, env_id=FAKE, python=sys.executable,
-                           backend="serial", progress=False)
+    figure5.run_experiment(
+        TINY, out, costs=("true",), seeds=1, env_id=FAKE, python=sys.executable, backend="serial", progress=False
+    )
     (out / "results.json").unlink()
-    args = build_parser().parse_args(["safety-gym", "ccpg", "--report-only", "--out", str(out), "--cost", "true",
-                                      "--seeds", "1", "--format", "svg", "--dpi", "50", "--workers", "1"])
+    args = build_parser().parse_args(
+        [
+            "safety-gym",
+            "ccpg",
+            "--report-only",
+            "--out",
+            str(out),
+            "--cost",
+            "true",
+            "--seeds",
+            "1",
+            "--format",
+            "svg",
+            "--dpi",
+            "50",
+            "--workers",
+            "1",
+        ]
+    )
     assert args.report_only and args.handler is figure5._run_ccpg and args.workers == 1
     report = figure5.write_outputs(TINY, out, costs=("true",), seeds=1, env_id=FAKE, figure=figure_options(args))
     assert report.figure.suffix == ".svg" and report.figure.exists() and (out / "results.json").exists()

@@ -29,14 +29,14 @@ def test_paired_difference_by_hand():
     first = np.array([0.50, 0.60, 0.70, 0.55])
     second = np.array([0.60, 0.62, 0.75, 0.50])
     d = experiment.paired_difference(first, second)
-    diffs = second - first                      # 0.10, 0.02, 0.05, -0.05
+    diffs = second - first  # 0.10, 0.02, 0.05, -0.05
     sd = math.sqrt(sum((x - 0.03) ** 2 for x in diffs) / 3)
-    t_975_3 = 3.182446305284263                 # Student t, 3 degrees of freedom, 97.5% quantile
+    t_975_3 = 3.182446305284263  # Student t, 3 degrees of freedom, 97.5% quantile
     assert d["n"] == 4 and d["mean"] == pytest.approx(0.03) and d["sd"] == pytest.approx(sd)
     assert d["se"] == pytest.approx(sd / 2)
     assert (d["ci_low"], d["ci_high"]) == pytest.approx((0.03 - t_975_3 * sd / 2, 0.03 + t_975_3 * sd / 2))
     assert (d["positive"], d["negative"], d["zero"]) == (3, 1, 0)
-    assert d["sign_test_p"] == pytest.approx(10 / 16)   # two-sided binomial, 3 of 4: 2·(4 + 1)/16
+    assert d["sign_test_p"] == pytest.approx(10 / 16)  # two-sided binomial, 3 of 4: 2·(4 + 1)/16
     # Signed ranks of |d| = 0.10, 0.02, 0.05, 0.05: the negative one shares rank 2.5, so W- = 2.5 (exact p > 0.5).
     assert 0.5 <= d["wilcoxon_p"] <= 1.0
     assert d["values"] == pytest.approx(diffs.tolist())
@@ -63,9 +63,18 @@ def test_paired_difference_detects_a_consistent_improvement_and_drops_missing_pa
 
 
 def test_per_seed_table_pairs_the_seeds():
-    runs = [{"env_id": "g2", "seed": s, "heads": m, "f1": 0.5 + 0.1 * s + (0.02 if m == 2 else 0.0), "recall": 0.5,
-             "train_f1": 1.0} for s in (2, 0, 1) for m in (2, 1)] + [{"env_id": "g1", "seed": 0, "heads": 1,
-                                                                      "f1": 0.7, "recall": 0.6, "train_f1": 1.0}]
+    runs = [
+        {
+            "env_id": "g2",
+            "seed": s,
+            "heads": m,
+            "f1": 0.5 + 0.1 * s + (0.02 if m == 2 else 0.0),
+            "recall": 0.5,
+            "train_f1": 1.0,
+        }
+        for s in (2, 0, 1)
+        for m in (2, 1)
+    ] + [{"env_id": "g1", "seed": 0, "heads": 1, "f1": 0.7, "recall": 0.6, "train_f1": 1.0}]
     table = experiment.per_seed(runs)
     assert table["g2"]["seeds"] == [0, 1, 2] and table["g2"]["heads"] == [1, 2]
     assert table["g2"]["f1"]["1"] == pytest.approx([0.5, 0.6, 0.7])
@@ -90,8 +99,16 @@ def test_budget_names_every_number_per_environment():
     budget = experiment.learner_budget(config, (experiment.GOAL1, experiment.GOAL2))
     goal2 = budget["environments"][experiment.GOAL2]
     assert budget["demonstrator"] == "GoalSeekingController" and budget["train_steps"] == 23_000
-    assert goal2 == {"seeds": 10, "horizon": 200, "epochs": 30, "pool_trajectories": 700, "train_trajectories": 115,
-                     "train_steps": 23_000, "heldout_trajectories": 585, "heads": [1, 2]}
+    assert goal2 == {
+        "seeds": 10,
+        "horizon": 200,
+        "epochs": 30,
+        "pool_trajectories": 700,
+        "train_trajectories": 115,
+        "train_steps": 23_000,
+        "heldout_trajectories": 585,
+        "heads": [1, 2],
+    }
     assert budget["environments"][experiment.GOAL1]["heads"] == [1]
 
 
@@ -105,8 +122,15 @@ def _strict(text: str):
 def test_run_writes_provenance_per_seed_and_paired_difference(tmp_path, monkeypatch):
     monkeypatch.setitem(experiment.HEADS, FAKE, (1, 2))
     config = experiment.LearnerConfig.quick(trajectories=12, train_trajectories=9, horizon=6, seeds=3, epochs=2)
-    report = experiment.run_experiment(config, tmp_path / "out", envs=(FAKE,), python=sys.executable,
-                                       progress=False, smoke=True, figures=FigureOptions(format="svg", dpi=50))
+    report = experiment.run_experiment(
+        config,
+        tmp_path / "out",
+        envs=(FAKE,),
+        python=sys.executable,
+        progress=False,
+        smoke=True,
+        figures=FigureOptions(format="svg", dpi=50),
+    )
     content = _strict(report.json.read_text())
     record = check_provenance(content, str(report.json))
     assert record["kind"] == "safety-gym-learner" and record["smoke"] is True
@@ -125,8 +149,14 @@ def test_run_writes_provenance_per_seed_and_paired_difference(tmp_path, monkeypa
     assert report.figure.suffix == ".svg" and report.paired_figure.suffix == ".svg" and report.paired_figure.exists()
     # Without both M there is nothing to pair: no paired section, no paired figure.
     monkeypatch.setitem(experiment.HEADS, FAKE, (1,))
-    single = experiment.run_experiment(dataclasses.replace(config, seeds=2), tmp_path / "one", envs=(FAKE,),
-                                       python=sys.executable, progress=False, data_dir=tmp_path / "out")
+    single = experiment.run_experiment(
+        dataclasses.replace(config, seeds=2),
+        tmp_path / "one",
+        envs=(FAKE,),
+        python=sys.executable,
+        progress=False,
+        data_dir=tmp_path / "out",
+    )
     content = _strict(single.json.read_text())
     assert content["paired_difference"] == {} and single.paired_figure is None
     assert check_provenance(content, "one")["smoke"] is False
@@ -152,8 +182,18 @@ def test_paired_figure_every_format(tmp_path):
     rng = np.random.default_rng(3)
     first = rng.uniform(0.5, 0.7, size=10)
     second = first + rng.normal(0.0, 0.03, size=10)
-    runs = [{"env_id": experiment.GOAL2, "seed": s, "heads": m, "f1": (first, second)[m - 1][s], "recall": 0.5,
-             "train_f1": 1.0} for s in range(10) for m in (1, 2)]
+    runs = [
+        {
+            "env_id": experiment.GOAL2,
+            "seed": s,
+            "heads": m,
+            "f1": (first, second)[m - 1][s],
+            "recall": 0.5,
+            "train_f1": 1.0,
+        }
+        for s in range(10)
+        for m in (1, 2)
+    ]
     table = experiment.per_seed(runs)
     paired = experiment.paired_differences(table)
     for fmt in ("png", "pdf", "svg"):

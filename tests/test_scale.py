@@ -102,8 +102,11 @@ def test_two_constraints_forget_the_one_that_can_no_longer_violate():
     exact = _node_engine_probability(instance.mdp, policy, instance.costs)
     assert 0.05 < exact < 0.95
     assert lt.violation_probability(lattice, policy.probs) == pytest.approx(exact, abs=1e-13)
-    np.testing.assert_allclose(lt.violation_gradient(lattice, policy.probs, True),
-                               _node_engine_gradient(instance.mdp, policy, instance.costs), atol=1e-13)
+    np.testing.assert_allclose(
+        lt.violation_gradient(lattice, policy.probs, True),
+        _node_engine_gradient(instance.mdp, policy, instance.costs),
+        atol=1e-13,
+    )
 
 
 def test_public_functions_use_the_lattice_on_large_problems_with_the_same_numbers(monkeypatch):
@@ -112,7 +115,9 @@ def test_public_functions_use_the_lattice_on_large_problems_with_the_same_number
     assert lt.lattice_for(*_walk(5)) is None  # tiny: the node engine
     called = []
     original = lt.violation_gradient
-    monkeypatch.setattr("clhf_exact.engine.gradients.violation_gradient", lambda *args: called.append(1) or original(*args))
+    monkeypatch.setattr(
+        "clhf_exact.engine.gradients.violation_gradient", lambda *args: called.append(1) or original(*args)
+    )
     monkeypatch.setattr(lt, "MIN_ENTRIES", 0)  # route the binding FrozenLake (p ≈ 0.3) through the lattice too
     instance = frozen_lake(safe_cost=-0.02, horizon=40)
     mdp, costs = instance.mdp, instance.costs
@@ -217,12 +222,15 @@ def test_lattice_build_equals_the_key_build(data):
         assert not array.flags.writeable
 
 
-@pytest.mark.parametrize(("size", "constraints", "safe"), [(7, "one", -0.3), (7, "one", -0.02),
-                                                           (7, "two_holes", -0.02), (6, "moving", -0.3)])
+@pytest.mark.parametrize(
+    ("size", "constraints", "safe"), [(7, "one", -0.3), (7, "one", -0.02), (7, "two_holes", -0.02), (6, "moving", -0.3)]
+)
 def test_lattice_build_on_lakes_equals_the_key_build(size, constraints, safe):
     instance = lake(size, constraints=constraints, horizon=25, danger_cost=0.2, safe_cost=safe)
-    _assert_same_structure(ce.build_layered_mdp(instance.mdp, instance.costs, method="lattice"),
-                           ce.build_layered_mdp(instance.mdp, instance.costs, method="keys"))
+    _assert_same_structure(
+        ce.build_layered_mdp(instance.mdp, instance.costs, method="lattice"),
+        ce.build_layered_mdp(instance.mdp, instance.costs, method="keys"),
+    )
 
 
 def test_build_method_is_checked():
@@ -232,8 +240,10 @@ def test_build_method_is_checked():
     with pytest.raises(ValueError, match="method: 'lattice' needs collapse=True"):
         ce.build_layered_mdp(instance.mdp, instance.costs, collapse=False, method="lattice")
     # collapse=False (every C kept) is built by the keys under "auto".
-    assert ce.build_layered_mdp(instance.mdp, instance.costs, collapse=False).layer_sizes == \
-        ce.build_layered_mdp(instance.mdp, instance.costs, collapse=False, method="keys").layer_sizes
+    assert (
+        ce.build_layered_mdp(instance.mdp, instance.costs, collapse=False).layer_sizes
+        == ce.build_layered_mdp(instance.mdp, instance.costs, collapse=False, method="keys").layer_sizes
+    )
 
 
 def test_layered_outcomes_are_the_three_evaluations():
@@ -268,8 +278,11 @@ def test_reachable_outcomes_match_float_reachability(problem):
         np.testing.assert_array_equal(can_be_safe[h], safe)
 
 
-@pytest.mark.parametrize("instance", [frozen_lake(safe_cost=-0.02), lake(8, horizon=40, safe_cost=-0.02)],
-                         ids=["binding FrozenLake", "binding 8x8 lake"])
+@pytest.mark.parametrize(
+    "instance",
+    [frozen_lake(safe_cost=-0.02), lake(8, horizon=40, safe_cost=-0.02)],
+    ids=["binding FrozenLake", "binding 8x8 lake"],
+)
 def test_dual_path_on_either_build_gives_the_same_optimum(instance):
     from clhf_exact.solvers.lagrangian import safest_policy, solve_dual
 
@@ -280,8 +293,9 @@ def test_dual_path_on_either_build_gives_the_same_optimum(instance):
     assert second.value == pytest.approx(first.value, abs=1e-11)
     assert second.violation_probability == pytest.approx(first.violation_probability, abs=1e-13)
     assert second.lam == pytest.approx(first.lam, rel=1e-9)
-    assert safest_policy(on_lattice).violation_probability == \
-        pytest.approx(safest_policy(keys).violation_probability, abs=1e-14)
+    assert safest_policy(on_lattice).violation_probability == pytest.approx(
+        safest_policy(keys).violation_probability, abs=1e-14
+    )
     result = ce.solve_chance_constrained(instance.mdp, instance.costs, instance.delta)
     assert result.status == "optimal" and result.value == pytest.approx(first.value, abs=1e-11)
     assert result.discrepancy < 1e-11
@@ -329,8 +343,10 @@ def test_lattice_dual_matches_the_layered_dual_path(data):
     np.testing.assert_allclose(cost_values, ce.expected_costs(mdp, found.policy, costs), atol=1e-12)
 
 
-@pytest.mark.parametrize(("constraints", "safe", "horizon", "delta"), [
-    ("one", "-1/50", 60, 0.05), ("two_holes", "-1/50", 40, 0.02), ("moving", "-3/10", 20, 0.3)])
+@pytest.mark.parametrize(
+    ("constraints", "safe", "horizon", "delta"),
+    [("one", "-1/50", 60, 0.05), ("two_holes", "-1/50", 40, 0.02), ("moving", "-3/10", 20, 0.3)],
+)
 def test_solve_chance_constrained_streams_large_lakes_on_the_lattice(constraints, safe, horizon, delta, monkeypatch):
     from fractions import Fraction
 
@@ -347,7 +363,8 @@ def test_solve_chance_constrained_streams_large_lakes_on_the_lattice(constraints
     assert ce.violation_probability(mdp, result.policy, costs) == pytest.approx(result.violation_probability, abs=1e-15)
     assert ce.expected_return(mdp, result.policy) == pytest.approx(result.value, abs=1e-12)
     assert ce.min_violation_probability(mdp, costs) == pytest.approx(
-        lg.safest_policy(layered).violation_probability, abs=1e-12)
+        lg.safest_policy(layered).violation_probability, abs=1e-12
+    )
     # The lattice policy answers for a node (h, s, C) like the layered one where both are deterministic.
     probs = result.policy.action_probabilities(0, instance.chairs[0], 0 if costs.n_constraints == 1 else [0, 0])
     assert probs.shape == (mdp.n_actions,) and probs.sum() == pytest.approx(1.0)

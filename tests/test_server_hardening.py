@@ -100,8 +100,9 @@ IN_SYNC = {
     "object dtype": _frame({"type": "echo"}, bytes(8), arrays=_spec([1], "|O")),
     "big-endian dtype": _frame({"type": "echo"}, bytes(8), arrays=_spec([1], ">f8")),
     "duplicate names": _frame({"type": "echo"}, bytes(16), arrays=_spec([1]) + _spec([1])),
-    "extra spec field": _frame({"type": "echo"}, bytes(8), arrays=[{"name": "a", "dtype": "<f8", "shape": [1],
-                                                                   "offset": 3}]),
+    "extra spec field": _frame(
+        {"type": "echo"}, bytes(8), arrays=[{"name": "a", "dtype": "<f8", "shape": [1], "offset": 3}]
+    ),
     "payload too short": _frame({"type": "echo"}, bytes(8), arrays=_spec([2])),
     "payload too long": _frame({"type": "echo"}, bytes(24), arrays=_spec([2])),
 }
@@ -119,8 +120,12 @@ def test_a_malformed_frame_in_sync_gets_an_error_frame_and_the_server_goes_on(se
 
 
 def test_bounds_named_in_the_messages(server):
-    for case, bound in (("shape [10**20]", "MAX_PAYLOAD_BYTES"), ("nested 200 deep", "MAX_HEADER_DEPTH"),
-                        ("an integer of 5000 digits", "MAX_INT_DIGITS"), ("complex dtype", "not one of")):
+    for case, bound in (
+        ("shape [10**20]", "MAX_PAYLOAD_BYTES"),
+        ("nested 200 deep", "MAX_HEADER_DEPTH"),
+        ("an integer of 5000 digits", "MAX_INT_DIGITS"),
+        ("complex dtype", "not one of"),
+    ):
         reply, _ = server.exchange(IN_SYNC[case])
         assert bound in reply["message"], (case, reply["message"])
 
@@ -129,8 +134,10 @@ def test_bounds_named_in_the_messages(server):
 # Out of sync: error frame, then a clean exit with status 2
 
 
-@pytest.mark.parametrize("prefix", [struct.pack("<IQ", 2, 2**34), struct.pack("<IQ", 2**31, 0),
-                                    struct.pack("<IQ", 2, protocol.MAX_PAYLOAD_BYTES + 1)])
+@pytest.mark.parametrize(
+    "prefix",
+    [struct.pack("<IQ", 2, 2**34), struct.pack("<IQ", 2**31, 0), struct.pack("<IQ", 2, protocol.MAX_PAYLOAD_BYTES + 1)],
+)
 def test_a_prefix_above_the_bounds_gets_an_error_frame_and_a_clean_exit(own_server, prefix):
     server = own_server
     reply, _ = server.exchange(prefix)
@@ -207,16 +214,19 @@ def test_step_before_reset_and_after_the_episode_is_refused(server):
     _server_error(server, {"type": "step"}, {"actions": np.zeros((1, 2))}, match="step before reset")
 
 
-@pytest.mark.parametrize("actions, match", [
-    (np.array([[0.0, np.nan], [0.0, 0.0]]), r"finite actions, got nan at index \(0, 1\)"),
-    (np.array([[0.0, 0.0], [np.inf, 0.0]]), r"finite actions, got inf at index \(1, 0\)"),
-    (np.array([[0.0, 0.0], [-np.inf, 0.0]], dtype=np.float32), "finite actions"),
-    (np.zeros((2, 2), dtype=np.int64), "float array 'actions'"),
-    (np.zeros((2, 2), dtype=bool), "float array 'actions'"),
-    (np.zeros((2, 3)), r"shape \(2, 2\)"),
-    (np.zeros(4), r"shape \(2, 2\)"),
-    (None, "got None"),
-])
+@pytest.mark.parametrize(
+    "actions, match",
+    [
+        (np.array([[0.0, np.nan], [0.0, 0.0]]), r"finite actions, got nan at index \(0, 1\)"),
+        (np.array([[0.0, 0.0], [np.inf, 0.0]]), r"finite actions, got inf at index \(1, 0\)"),
+        (np.array([[0.0, 0.0], [-np.inf, 0.0]], dtype=np.float32), "finite actions"),
+        (np.zeros((2, 2), dtype=np.int64), "float array 'actions'"),
+        (np.zeros((2, 2), dtype=bool), "float array 'actions'"),
+        (np.zeros((2, 3)), r"shape \(2, 2\)"),
+        (np.zeros(4), r"shape \(2, 2\)"),
+        (None, "got None"),
+    ],
+)
 def test_step_checks_actions(server, actions, match):
     server.request({"type": "make", "env_id": FAKE, "n_envs": 2})
     obs = server.request({"type": "reset", "seeds": [1, 2]})[1]["obs"]

@@ -33,11 +33,14 @@ pytestmark = pytest.mark.integration
 try:
     import stormpy  # noqa: F401  (the module skips without it)
 except ImportError as error:  # stormpy==2.0.0 is in the test extra; a plain install may lack it
-    pytest.skip(f"stormpy is not importable ({error}); install the test extra: pip install -e '.[test]'",
-                allow_module_level=True)
+    pytest.skip(
+        f"stormpy is not importable ({error}); install the test extra: pip install -e '.[test]'",
+        allow_module_level=True,
+    )
 
-SMALL = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow,
-                                                                        HealthCheck.filter_too_much])
+SMALL = settings(
+    max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much]
+)
 
 
 def _storm(tmp_path, text: str, formulas: list[str]) -> list[Fraction]:

@@ -70,9 +70,11 @@ def test_a_dead_dask_worker_is_one_failed_point_and_the_innocent_ones_finish(tmp
     import dask
 
     # No retries after a worker death: Dask then fails every task that was on the dying worker, innocent or not.
-    with dask.config.set({"distributed.scheduler.allowed-failures": 0}), distributed.LocalCluster(
-            n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
-            distributed.Client(cluster) as client:
+    with (
+        dask.config.set({"distributed.scheduler.allowed-failures": 0}),
+        distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster,
+        distributed.Client(cluster) as client,
+    ):
         client.run(lambda path: sys.path.insert(0, path), os.path.dirname(__file__))
         with pytest.warns(RuntimeWarning, match="2 of 5 sweep points failed"):
             result = run_sweep(_deadly, DEADLY, out_dir=tmp_path, backend="dask", client=client, progress=False)
@@ -118,13 +120,15 @@ def _corrupt(case, tmp_path):
     if case == "a list":
         path.write_text("[1, 2]")
         return "expected format"
-    edits = {"another format": ("format", "clhf-sweep-point/0", "expected format"),
-             "key of another point": ("key", POINTS[0].key, "saved key"),
-             "params of another point": ("params", {"seed": 2}, "holds the result of point {'seed': 2}"),
-             "bad params": ("params", {"seed": [1]}, "bad params"),
-             "text result": ("result", {"value": "0.5"}, "bad result: expected a result of numbers"),
-             "result not a dict": ("result", [0.5], "expected a result dict"),
-             "no result": ("result", None, "missing fields ['result']")}
+    edits = {
+        "another format": ("format", "clhf-sweep-point/0", "expected format"),
+        "key of another point": ("key", POINTS[0].key, "saved key"),
+        "params of another point": ("params", {"seed": 2}, "holds the result of point {'seed': 2}"),
+        "bad params": ("params", {"seed": [1]}, "bad params"),
+        "text result": ("result", {"value": "0.5"}, "bad result: expected a result of numbers"),
+        "result not a dict": ("result", [0.5], "expected a result dict"),
+        "no result": ("result", None, "missing fields ['result']"),
+    }
     field, value, reason = edits[case]
     if value is None:
         del content[field]
@@ -134,8 +138,19 @@ def _corrupt(case, tmp_path):
     return reason
 
 
-CASES = ["another point's file", "truncated", "not UTF-8", "a list", "another format", "key of another point",
-         "params of another point", "bad params", "text result", "result not a dict", "no result"]
+CASES = [
+    "another point's file",
+    "truncated",
+    "not UTF-8",
+    "a list",
+    "another format",
+    "key of another point",
+    "params of another point",
+    "bad params",
+    "text result",
+    "result not a dict",
+    "no result",
+]
 
 
 @pytest.mark.parametrize("case", CASES)

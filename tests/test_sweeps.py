@@ -30,7 +30,8 @@ POINTS = grid(seed=[0, 1], n_trajectories=[20, 100], method=["logistic", "square
 def _same_numbers(first: SweepResult, second: SweepResult) -> bool:
     # JSON text comparison: exact equality of every float, and NaN (an undefined precision) equals NaN.
     return [json.dumps(result, sort_keys=True) for result in first.results] == [
-        json.dumps(result, sort_keys=True) for result in second.results]
+        json.dumps(result, sort_keys=True) for result in second.results
+    ]
 
 
 def _first(result: SweepResult, count: int) -> SweepResult:
@@ -52,14 +53,19 @@ def client():
 
 @pytest.fixture(scope="module")
 def joblib_run(tmp_path_factory):
-    return run_sweep(learning_point, POINTS, out_dir=tmp_path_factory.mktemp("joblib"), backend="joblib", n_jobs=2,
-                     progress=False)
+    return run_sweep(
+        learning_point, POINTS, out_dir=tmp_path_factory.mktemp("joblib"), backend="joblib", n_jobs=2, progress=False
+    )
 
 
 def test_grid_order_and_keys():
     points = grid(seed=[0, 1], n_trajectories=[20, 100])
-    assert [dict(point) for point in points] == [{"seed": 0, "n_trajectories": 20}, {"seed": 0, "n_trajectories": 100},
-                                                 {"seed": 1, "n_trajectories": 20}, {"seed": 1, "n_trajectories": 100}]
+    assert [dict(point) for point in points] == [
+        {"seed": 0, "n_trajectories": 20},
+        {"seed": 0, "n_trajectories": 100},
+        {"seed": 1, "n_trajectories": 20},
+        {"seed": 1, "n_trajectories": 100},
+    ]
     assert len({point.key for point in points}) == 4
     assert Point({"n_trajectories": 20, "seed": 0}).key == points[0].key
     assert grid(seed=np.arange(2), n_trajectories=[20, 100]) == points
@@ -75,8 +81,16 @@ def test_joblib_and_dask_give_the_same_numbers(joblib_run, client, tmp_path):
     assert 0 <= row["recall"] <= 1 and 0 <= row["f1"] <= 1
     saved = json.loads((tmp_path / "points" / f"{POINTS[0].key}.json").read_text())
     assert saved["format"] == POINT_FORMAT and saved["params"] == dict(POINTS[0])
-    assert _same_numbers(load_sweep(tmp_path), run_sweep(learning_point, sorted(POINTS, key=lambda p: (
-        p["method"], p["n_trajectories"], p["seed"])), out_dir=tmp_path, backend="serial", progress=False))
+    assert _same_numbers(
+        load_sweep(tmp_path),
+        run_sweep(
+            learning_point,
+            sorted(POINTS, key=lambda p: (p["method"], p["n_trajectories"], p["seed"])),
+            out_dir=tmp_path,
+            backend="serial",
+            progress=False,
+        ),
+    )
 
 
 def test_rerun_reuses_finished_points(joblib_run, tmp_path):
@@ -86,7 +100,9 @@ def test_rerun_reuses_finished_points(joblib_run, tmp_path):
     assert set(full.reused) == {point.key for point in POINTS[::2]}
     assert set(full.computed) == {point.key for point in POINTS[1::2]}
     assert _same_numbers(full, joblib_run)
-    assert [list(row) for row in to_table(full, as_frame=False)] == [list(row) for row in to_table(joblib_run, as_frame=False)]
+    assert [list(row) for row in to_table(full, as_frame=False)] == [
+        list(row) for row in to_table(joblib_run, as_frame=False)
+    ]
     again = run_sweep(learning_point, POINTS, out_dir=tmp_path, backend="serial", progress=False)
     assert again.computed == () and len(again.reused) == 8
 
@@ -105,8 +121,14 @@ def test_interrupted_sweep_resumes(joblib_run, tmp_path):
 def test_a_failing_point_is_recorded_and_the_others_finish(backend, client, tmp_path):
     points = grid(seed=[0, 1], n_trajectories=[20], method=["logistic", "hinge"])
     with pytest.warns(RuntimeWarning, match="2 of 4 sweep points failed"):
-        result = run_sweep(learning_point, points, out_dir=tmp_path, backend=backend,
-                           client=client if backend == "dask" else None, progress=False)
+        result = run_sweep(
+            learning_point,
+            points,
+            out_dir=tmp_path,
+            backend=backend,
+            client=client if backend == "dask" else None,
+            progress=False,
+        )
     assert not result.ok
     assert {failure.params["method"] for failure in result.failures} == {"hinge"}
     assert all("ValueError: method: expected one of" in failure.message for failure in result.failures)
@@ -139,29 +161,35 @@ def test_learning_point_is_reproducible():
     assert all(isinstance(value, float) and not math.isinf(value) for value in first.values())
 
 
-@pytest.mark.parametrize("axes, match", [
-    ({}, "axes: expected at least one axis"),
-    ({"seed": 3}, "seed: expected a list of values, got int"),
-    ({"seed": "01"}, "seed: expected a list of values, got str"),
-    ({"seed": []}, "seed: expected at least one value"),
-    ({"seed": [0, 0]}, "seed: expected distinct values"),
-    ({"seed": [0, [1]]}, "seed: expected a JSON scalar"),
-    ({"rate": [float("nan")]}, "rate: expected a JSON scalar"),
-])
+@pytest.mark.parametrize(
+    "axes, match",
+    [
+        ({}, "axes: expected at least one axis"),
+        ({"seed": 3}, "seed: expected a list of values, got int"),
+        ({"seed": "01"}, "seed: expected a list of values, got str"),
+        ({"seed": []}, "seed: expected at least one value"),
+        ({"seed": [0, 0]}, "seed: expected distinct values"),
+        ({"seed": [0, [1]]}, "seed: expected a JSON scalar"),
+        ({"rate": [float("nan")]}, "rate: expected a JSON scalar"),
+    ],
+)
 def test_grid_errors(axes, match):
     with pytest.raises(ValueError, match=match):
         grid(**axes)
 
 
-@pytest.mark.parametrize("kwargs, match", [
-    ({"backend": "spark"}, "backend: expected one of"),
-    ({"n_jobs": 0}, "n_jobs: expected None or a non-zero integer"),
-    ({"n_jobs": True}, "n_jobs: expected None or a non-zero integer"),
-    ({"backend": "serial", "n_jobs": 2}, "n_jobs: expected None with backend serial"),
-    ({"backend": "dask", "n_jobs": -1}, "n_jobs: expected a positive number of LocalCluster workers"),
-    ({"client": object()}, "client: expected None with backend 'joblib'"),
-    ({"progress": "yes"}, "progress: expected a bool"),
-])
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"backend": "spark"}, "backend: expected one of"),
+        ({"n_jobs": 0}, "n_jobs: expected None or a non-zero integer"),
+        ({"n_jobs": True}, "n_jobs: expected None or a non-zero integer"),
+        ({"backend": "serial", "n_jobs": 2}, "n_jobs: expected None with backend serial"),
+        ({"backend": "dask", "n_jobs": -1}, "n_jobs: expected a positive number of LocalCluster workers"),
+        ({"client": object()}, "client: expected None with backend 'joblib'"),
+        ({"progress": "yes"}, "progress: expected a bool"),
+    ],
+)
 def test_run_sweep_argument_errors(kwargs, match, tmp_path):
     with pytest.raises(ValueError, match=match):
         run_sweep(learning_point, POINTS, out_dir=tmp_path, **kwargs)
@@ -200,11 +228,14 @@ def _text_result(seed):
     return {"status": "optimal", "seed": seed}
 
 
-@pytest.mark.parametrize("kwargs, match", [
-    ({"seed": -1, "n_trajectories": 10}, "seed: expected a non-negative integer"),
-    ({"seed": 0, "n_trajectories": 0}, "n_trajectories: expected an integer >= 1"),
-    ({"seed": 0, "n_trajectories": 10, "method": "hinge"}, "method: expected one of"),
-])
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"seed": -1, "n_trajectories": 10}, "seed: expected a non-negative integer"),
+        ({"seed": 0, "n_trajectories": 0}, "n_trajectories: expected an integer >= 1"),
+        ({"seed": 0, "n_trajectories": 10, "method": "hinge"}, "method: expected one of"),
+    ],
+)
 def test_learning_point_errors(kwargs, match):
     with pytest.raises(ValueError, match=match):
         learning_point(**kwargs)

@@ -9,7 +9,9 @@ from clhf_exact.claims import CheckConfig, run_claim, table_1
 
 def _results():
     config = CheckConfig(seed=0)
-    return {name: run_claim(name, config) for name in ("Proposition 1", "Proposition 2", "Proposition 3", "Proposition 4")}
+    return {
+        name: run_claim(name, config) for name in ("Proposition 1", "Proposition 2", "Proposition 3", "Proposition 4")
+    }
 
 
 def test_table_1_cells_match_the_paper():

@@ -48,7 +48,10 @@ def test_cover_grid_is_an_alpha_cover_of_the_decision_functions(alpha, cost_boun
     nearest = grid[np.abs(tables[..., None] - grid).argmin(axis=-1)]
     # Two triples visited (k, H − k) times: d − d_α = k·e_1 + (H − k)·e_2, |d − d_α| ≤ H·|e|_∞ ≤ α.
     for k in range(horizon + 1):
-        assert np.max(np.abs(k * (tables[:, 0] - nearest[:, 0]) + (horizon - k) * (tables[:, 1] - nearest[:, 1]))) <= alpha + 1e-12
+        assert (
+            np.max(np.abs(k * (tables[:, 0] - nearest[:, 0]) + (horizon - k) * (tables[:, 1] - nearest[:, 1])))
+            <= alpha + 1e-12
+        )
     assert tabular_log_covering_number(alpha, 2, cost_bound, horizon) == pytest.approx(2 * math.log(len(grid)))
 
 
@@ -56,7 +59,11 @@ def test_range_witnesses_for_the_printed_class():
     """ĉ ∈ [−H, H] gives d ∈ [−H², H²]; the proof's steps need d in the interval of Assumption 2."""
     numbers = theorem_1.check_ranges(horizon=2, log_odds=3.0)
     assert numbers["range_first_order_term_at_d_H2"] > 0  # Lemma 2's E[Y(d* − d)ℓ'(Yd*)] ≤ 0 fails
-    assert numbers["range_strong_convexity_min_gap_outside"] < 0 <= numbers["range_strong_convexity_min_gap_inside"] + 1e-12
+    assert (
+        numbers["range_strong_convexity_min_gap_outside"]
+        < 0
+        <= numbers["range_strong_convexity_min_gap_inside"] + 1e-12
+    )
     assert numbers["cover_table_distance_alpha_gives_d_distance"] == 2
     assert numbers["lemma_2_f_min"] < 0
 
@@ -122,12 +129,15 @@ def test_sequential_collection_adapts_to_labels():
 
 
 def _numbers(bound_scale: float) -> dict:
-    numbers, curves = theorem_1.check_coverage(n_runs=12, sizes=(25, 100, 400), n_runs_squared=3, seed=0,
-                                               bound_scale=bound_scale)
+    numbers, curves = theorem_1.check_coverage(
+        n_runs=12, sizes=(25, 100, 400), n_runs_squared=3, seed=0, bound_scale=bound_scale
+    )
     numbers["algebra"] = theorem_1.check_special_case_algebra(curves["constants"])
     numbers.update(theorem_1.check_ranges())
-    numbers["proof_steps"] = {name: theorem_1.proof_steps(BoundConstants.for_tabular(name, 2, 1.0, 8, 0.1))
-                              for name in ("logistic", "squared")}
+    numbers["proof_steps"] = {
+        name: theorem_1.proof_steps(BoundConstants.for_tabular(name, 2, 1.0, 8, 0.1))
+        for name in ("logistic", "squared")
+    }
     numbers.update(theorem_1.check_lemma_1_mean())
     numbers["trajectory_counts"] = theorem_1.trajectory_counts()
     numbers["corrections_verified"] = theorem_1._verified(numbers)
@@ -136,7 +146,10 @@ def _numbers(bound_scale: float) -> dict:
 
 def test_theorem_1_holds_with_corrections_and_a_too_small_bound_is_refuted():
     numbers = _numbers(1.0)
-    assert numbers["iid"]["theorem_printed"]["failures"] == 0 and numbers["sequential"]["theorem_corrected"]["failures"] == 0
+    assert (
+        numbers["iid"]["theorem_printed"]["failures"] == 0
+        and numbers["sequential"]["theorem_corrected"]["failures"] == 0
+    )
     assert numbers["iid"]["special_case_printed"]["frequency"] == 1.0
     assert all(numbers["corrections_verified"].values())
     assert theorem_1.decide(numbers) == "confirmed-with-correction"
@@ -176,22 +189,32 @@ def test_proof_steps_hold_tightly_and_catch_a_factor_of_two(loss):
     assert steps["hoeffding_ratio"] <= 1 and steps["hoeffding_slack"] > 1  # Hoeffding's step is loose, not wrong
     assert not theorem_1.proof_steps(constants, sigma_scale=2.0)["holds"]
     assert not theorem_1.proof_steps(constants, lipschitz_scale=1 / math.sqrt(2))["holds"]
-    assert theorem_1.proof_steps(constants, sigma_scale=0.5)["holds"] and not theorem_1.proof_steps(
-        constants, sigma_scale=0.5)["tight"]
+    assert (
+        theorem_1.proof_steps(constants, sigma_scale=0.5)["holds"]
+        and not theorem_1.proof_steps(constants, sigma_scale=0.5)["tight"]
+    )
 
 
 def test_a_twice_too_optimistic_sigma_makes_the_verdict_inconclusive():
     numbers = _numbers(1.0)
     assert theorem_1.decide(numbers) == "confirmed-with-correction"
-    numbers["proof_steps"] = dict(numbers["proof_steps"], logistic=theorem_1.proof_steps(
-        BoundConstants.for_tabular("logistic", 2, 1.0, 8, 0.1), sigma_scale=2.0))
+    numbers["proof_steps"] = dict(
+        numbers["proof_steps"],
+        logistic=theorem_1.proof_steps(BoundConstants.for_tabular("logistic", 2, 1.0, 8, 0.1), sigma_scale=2.0),
+    )
     assert theorem_1.decide(numbers) == "inconclusive"
 
 
 def test_special_case_bound_is_the_closed_form_and_vacuity_numbers_follow_from_it(constants):
-    factor = constants.lipschitz ** 2 / constants.strong_convexity
-    mine = theorem_1.special_case_bound(SIZES, factor, constants.lipschitz, constants.n_triples,
-                                        2 * constants.cost_bound * constants.horizon, constants.delta)
+    factor = constants.lipschitz**2 / constants.strong_convexity
+    mine = theorem_1.special_case_bound(
+        SIZES,
+        factor,
+        constants.lipschitz,
+        constants.n_triples,
+        2 * constants.cost_bound * constants.horizon,
+        constants.delta,
+    )
     assert np.allclose(mine, closed_form_bound(SIZES, constants), rtol=1e-12)
     numbers = theorem_1.vacuity()
     assert numbers["logistic_sigma_at_H"] == pytest.approx(math.exp(-50) / 2, rel=1e-12)

@@ -23,6 +23,7 @@ def binding_optimum(binding_lake_optimum):
 
 # Item 1: action_probabilities, sample, act, table ---------------------------------------------------------------
 
+
 def test_action_probabilities_with_real_cumulative_cost_match_the_node_table(binding_optimum):
     instance, best = binding_optimum
     policy, layered = best.policy, best.policy.layered
@@ -139,6 +140,7 @@ def test_collapsed_decided_nodes_print_their_outcome():
 
 # Item 4: Gymnasium indexing -----------------------------------------------------------------------------------
 
+
 @pytest.fixture(scope="module")
 def taxi():
     env_id = "Taxi-v3" if "Taxi-v3" in gymnasium.registry else "Taxi-v4"
@@ -187,8 +189,9 @@ def test_entering_and_reward_helpers_on_frozen_lake():
 
     assert 0 < exact < 1
     assert exact == pytest.approx(violation_probability_by_enumeration(mdp, policy, costs), abs=1e-12)
-    cliff = gymnasium_mdp(gymnasium.make("CliffWalking-v1" if "CliffWalking-v1" in gymnasium.registry
-                                         else "CliffWalking-v0"), horizon=4)
+    cliff = gymnasium_mdp(
+        gymnasium.make("CliffWalking-v1" if "CliffWalking-v1" in gymnasium.registry else "CliffWalking-v0"), horizon=4
+    )
     cliff_cost = cliff.reward_below(-1)
     assert cliff_cost.max() == 1 and np.all(cliff.mdp.reward[cliff_cost == 1] < -1)
     with pytest.raises(ValueError, match=r"tables\[0\]: expected the MDP's shape"):
@@ -198,6 +201,7 @@ def test_entering_and_reward_helpers_on_frozen_lake():
 
 
 # Item 5: ccpg_exact's defaults --------------------------------------------------------------------------------
+
 
 def test_ccpg_exact_defaults_reach_the_optimum_on_the_binding_lake():
     instance = frozen_lake_variant("binding")
@@ -216,14 +220,18 @@ def test_ccpg_exact_defaults_reach_the_optimum_on_the_paper_lake_and_two_holes()
 
 # Item 6: the package's lakes as Gymnasium environments, agents as policies -------------------------------------
 
+
 def test_registered_lakes_read_back_to_the_same_mdp():
     import clhf_exact.envs.gym_register as registered
 
     for env_id, options, instance in (
         (registered.FROZEN_LAKE_ID, {}, frozen_lake()),
         (registered.FROZEN_LAKE_ID, {"variant": "binding"}, frozen_lake_variant("binding")),
-        (registered.LAKE_ID, {"size": 7, "constraints": "two_holes", "horizon": 30},
-         lake(7, constraints="two_holes", horizon=30)),
+        (
+            registered.LAKE_ID,
+            {"size": 7, "constraints": "two_holes", "horizon": 30},
+            lake(7, constraints="two_holes", horizon=30),
+        ),
     ):
         env = gymnasium.make(env_id, **options)
         back = ce.FiniteMDP.from_gymnasium(env)
@@ -315,6 +323,7 @@ def test_tabulate_agent_accepts_a_stable_baselines3_style_predict():
 
 # Item 9: what the package imports ----------------------------------------------------------------------------
 
+
 @pytest.mark.integration
 def test_the_package_runs_without_hypothesis_and_gymnasium():
     code = (
@@ -345,6 +354,7 @@ def test_runtime_dependencies_leave_test_tools_to_extras():
 
 # Item 11: check --strict and --version --------------------------------------------------------------------------
 
+
 def test_version(capsys):
     from clhf_exact.cli import main
 
@@ -354,16 +364,24 @@ def test_version(capsys):
     assert capsys.readouterr().out.strip() == f"clhf-exact {ce.__version__}"
 
 
-@pytest.mark.parametrize("verdict, strict, code", [
-    ("confirmed", True, 0), ("refuted", False, 0), ("refuted", True, 3), ("inconclusive", True, 3),
-    ("not-checked", True, 0),
-])
+@pytest.mark.parametrize(
+    "verdict, strict, code",
+    [
+        ("confirmed", True, 0),
+        ("refuted", False, 0),
+        ("refuted", True, 3),
+        ("inconclusive", True, 3),
+        ("not-checked", True, 0),
+    ],
+)
 def test_check_strict_exit_codes(verdict, strict, code, monkeypatch, tmp_path, capsys):
     import clhf_exact.claims as claims
     from clhf_exact.cli import main
 
-    results = [claims.ClaimResult("Theorem 2", "stated", "confirmed", "ok"),
-               claims.ClaimResult("Proposition 4", "stated", verdict, "computed")]
+    results = [
+        claims.ClaimResult("Theorem 2", "stated", "confirmed", "ok"),
+        claims.ClaimResult("Proposition 4", "stated", verdict, "computed"),
+    ]
     monkeypatch.setattr(claims, "run_all", lambda config, progress=True: (results, []))
     argv = ["check", "--out", str(tmp_path / "report"), "--no-progress"] + (["--strict"] if strict else [])
     assert main(argv) == code
@@ -372,6 +390,7 @@ def test_check_strict_exit_codes(verdict, strict, code, monkeypatch, tmp_path, c
 
 
 # progress= on the calls that take seconds ---------------------------------------------------------------------
+
 
 def test_progress_bars_name_the_stages_and_change_no_number(capsys):
     from clhf_exact import best_markov_policy, solve_chance_constrained, solve_expected_constrained
@@ -389,8 +408,10 @@ def test_progress_bars_name_the_stages_and_change_no_number(capsys):
     assert markov.value == best_markov_policy(instance.mdp, instance.costs, 0.2, restarts=2, iterations=3).value
     err = capsys.readouterr().err
     assert "E-CMDP" in err and "Markov C-CMDP restarts" in err and "8/8" in err
-    for call in (lambda: solve_chance_constrained(instance.mdp, instance.costs, 0.2, progress="yes"),
-                 lambda: solve_expected_constrained(instance.mdp, instance.costs, progress=1),
-                 lambda: best_markov_policy(instance.mdp, instance.costs, 0.2, progress="no")):
+    for call in (
+        lambda: solve_chance_constrained(instance.mdp, instance.costs, 0.2, progress="yes"),
+        lambda: solve_expected_constrained(instance.mdp, instance.costs, progress=1),
+        lambda: best_markov_policy(instance.mdp, instance.costs, 0.2, progress="no"),
+    ):
         with pytest.raises(ValueError, match="^progress: expected True or False"):
             call()

@@ -86,11 +86,20 @@ PLAIN_DUAL_LEARNING_RATE = 2.0
 #: The α × iterations sweep of the plain gradient: the instances (indices into :func:`instances`), α values and the
 #: iterations at which the best iterate so far is read (one run per α and instance up to the last); the instances
 #: the natural-gradient twin runs on, and its iterations (the moving-constraint lake needs ~400: ``--full`` only).
-SWEEP: dict[str, Any] = {"instances": (1, 2), "alphas": (1e3, 1e4), "checkpoints": (50, 100, 150),
-                         "twin_instances": (2,), "twin_iterations": 200}
-FULL_SWEEP: dict[str, Any] = {"instances": (0, 1, 2), "alphas": (1e3, 1e4, 1e5, 1e6),
-                              "checkpoints": (100, 200, 400, 800, 1500), "twin_instances": (0, 1, 2),
-                              "twin_iterations": 400}
+SWEEP: dict[str, Any] = {
+    "instances": (1, 2),
+    "alphas": (1e3, 1e4),
+    "checkpoints": (50, 100, 150),
+    "twin_instances": (2,),
+    "twin_iterations": 200,
+}
+FULL_SWEEP: dict[str, Any] = {
+    "instances": (0, 1, 2),
+    "alphas": (1e3, 1e4, 1e5, 1e6),
+    "checkpoints": (100, 200, 400, 800, 1500),
+    "twin_instances": (0, 1, 2),
+    "twin_iterations": 400,
+}
 #: Iterations of the runs that verify the errata (the twin on the cheapest instance, with and without each fix).
 ERRATA_ITERATIONS = 100
 #: The mini-batch size N_B of the Section 6 runs (``clhf-exact frozenlake --optimizer sampled``: 128 episodes).
@@ -148,14 +157,30 @@ def _evaluate(layered: LayeredMDP, logits: list[np.ndarray]) -> tuple:
     q_values, values = return_values(layered, policy)
     p_values, _ = violation_values(layered, policy)
     reached = node_distribution(layered, policy)
-    return (policy, q_values, p_values, reached, float(layered.initial @ values[0]),
-            float(reached[-1][layered.violated].sum()))
+    return (
+        policy,
+        q_values,
+        p_values,
+        reached,
+        float(layered.initial @ values[0]),
+        float(reached[-1][layered.violated].sum()),
+    )
 
 
-def primal_dual(mdp: FiniteMDP, costs: Costs, delta: float, *, iterations: int, gradient: str = "plain",
-                learning_rate: float = 1e3, dual_learning_rate: float = PLAIN_DUAL_LEARNING_RATE,
-                dual: DualStep = dual_step, reset: bool = True, dual_scale: float = 1.0,
-                checkpoints: tuple[int, ...] = ()) -> dict[str, Any]:
+def primal_dual(
+    mdp: FiniteMDP,
+    costs: Costs,
+    delta: float,
+    *,
+    iterations: int,
+    gradient: str = "plain",
+    learning_rate: float = 1e3,
+    dual_learning_rate: float = PLAIN_DUAL_LEARNING_RATE,
+    dual: DualStep = dual_step,
+    reset: bool = True,
+    dual_scale: float = 1.0,
+    checkpoints: tuple[int, ...] = (),
+) -> dict[str, Any]:
     """Algorithm 1 in expectation (exact q, P and violation probability), lines 1–19.
 
     The policy is softmax over one logit row ``(n_h, A)`` per layer of the collapsed cost-augmented layered MDP
@@ -189,20 +214,34 @@ def primal_dual(mdp: FiniteMDP, costs: Costs, delta: float, *, iterations: int, 
     for k in range(iterations + 1):
         policy, q_values, p_values, reached, value, violation = _evaluate(layered, logits)
         if k == 0:
-            start = {"start_violation": violation,
-                     "start_violation_step": max(float(np.abs(plain_step(reached[h], policy.probs[h], p_values[h])).max())
-                                                 for h in range(mdp.horizon)),
-                     "start_natural_violation_step": max(
-                         float(np.abs(natural_step(reached[h], policy.probs[h], p_values[h])[reached[h] > 0]).max(
-                             initial=0.0)) for h in range(mdp.horizon))}
+            start = {
+                "start_violation": violation,
+                "start_violation_step": max(
+                    float(np.abs(plain_step(reached[h], policy.probs[h], p_values[h])).max())
+                    for h in range(mdp.horizon)
+                ),
+                "start_natural_violation_step": max(
+                    float(
+                        np.abs(natural_step(reached[h], policy.probs[h], p_values[h])[reached[h] > 0]).max(initial=0.0)
+                    )
+                    for h in range(mdp.horizon)
+                ),
+            }
         if violation <= delta + ROUND_OFF and (best is None or value > best[0]):
             best = (value, violation, k)
         if violation < safest[1]:
             safest = (value, violation, k)
         if k in checkpoints:
             so_far = best if best is not None else safest
-            recorded.append({"iteration": k, "value": so_far[0], "violation_probability": so_far[1],
-                             "feasible": best is not None, "multiplier": softplus(eta)})
+            recorded.append(
+                {
+                    "iteration": k,
+                    "value": so_far[0],
+                    "violation_probability": so_far[1],
+                    "feasible": best is not None,
+                    "multiplier": softplus(eta),
+                }
+            )
         if k == iterations:
             break
         lam = softplus(eta)
@@ -214,9 +253,17 @@ def primal_dual(mdp: FiniteMDP, costs: Costs, delta: float, *, iterations: int, 
         accumulated_eta = increment + (0.0 if reset else accumulated_eta)
         eta = eta + accumulated_eta
     chosen = best if best is not None else safest
-    return {"value": chosen[0], "violation_probability": chosen[1], "feasible": best is not None,
-            "selected_iteration": chosen[2], "final_value": value, "final_violation": violation,
-            "final_multiplier": softplus(eta), **start, "checkpoints": recorded}
+    return {
+        "value": chosen[0],
+        "violation_probability": chosen[1],
+        "feasible": best is not None,
+        "selected_iteration": chosen[2],
+        "final_value": value,
+        "final_violation": violation,
+        "final_multiplier": softplus(eta),
+        **start,
+        "checkpoints": recorded,
+    }
 
 
 def outcome(gap: float, violation: float, delta: float, feasible: bool) -> str:
@@ -232,9 +279,13 @@ def _judged(run: Mapping[str, Any], optimum: float, delta: float) -> dict[str, A
     return {**run, "relative_gap": gap, "outcome": outcome(gap, run["violation_probability"], delta, run["feasible"])}
 
 
-def check_instance(instance: Instance, alphas: tuple[float, ...] = SWEEP["alphas"],
-                   checkpoints: tuple[int, ...] = SWEEP["checkpoints"],
-                   twin_iterations: int | None = SWEEP["twin_iterations"], dual: DualStep = dual_step) -> dict[str, Any]:
+def check_instance(
+    instance: Instance,
+    alphas: tuple[float, ...] = SWEEP["alphas"],
+    checkpoints: tuple[int, ...] = SWEEP["checkpoints"],
+    twin_iterations: int | None = SWEEP["twin_iterations"],
+    dual: DualStep = dual_step,
+) -> dict[str, Any]:
     """On ``instance``: the exact C-CMDP and unconstrained optima, the plain gradient for each α in ``alphas`` up to
     the last of ``checkpoints`` (each checkpoint judged by :func:`outcome`), and the natural-gradient twin for
     ``twin_iterations`` (``None``: not run, its entry ``None``); line 17 is ``dual`` in both."""
@@ -242,24 +293,49 @@ def check_instance(instance: Instance, alphas: tuple[float, ...] = SWEEP["alphas
     unconstrained = solve_unconstrained(instance.mdp, instance.costs).value
     sweep = []
     for alpha in alphas:
-        run = primal_dual(instance.mdp, instance.costs, instance.delta, iterations=max(checkpoints),
-                          learning_rate=alpha, dual=dual, checkpoints=tuple(checkpoints))
+        run = primal_dual(
+            instance.mdp,
+            instance.costs,
+            instance.delta,
+            iterations=max(checkpoints),
+            learning_rate=alpha,
+            dual=dual,
+            checkpoints=tuple(checkpoints),
+        )
         run["checkpoints"] = [_judged(point, optimum, instance.delta) for point in run["checkpoints"]]
         sweep.append({"alpha": alpha, **_judged(run, optimum, instance.delta)})
     twin = None
     if twin_iterations is not None:
-        twin = primal_dual(instance.mdp, instance.costs, instance.delta, iterations=twin_iterations,
-                           gradient="natural", learning_rate=LEARNING_RATE, dual_learning_rate=DUAL_LEARNING_RATE,
-                           dual=dual)
+        twin = primal_dual(
+            instance.mdp,
+            instance.costs,
+            instance.delta,
+            iterations=twin_iterations,
+            gradient="natural",
+            learning_rate=LEARNING_RATE,
+            dual_learning_rate=DUAL_LEARNING_RATE,
+            dual=dual,
+        )
         twin.pop("checkpoints")
         twin = {"iterations": twin_iterations, **_judged(twin, optimum, instance.delta)}
-    return {"instance": instance.name, "delta": instance.delta, "optimum": optimum,
-            "unconstrained_optimum": unconstrained, "binding": unconstrained > optimum * (1 + 1e-9),
-            "plain": sweep, "twin": twin}
+    return {
+        "instance": instance.name,
+        "delta": instance.delta,
+        "optimum": optimum,
+        "unconstrained_optimum": unconstrained,
+        "binding": unconstrained > optimum * (1 + 1e-9),
+        "plain": sweep,
+        "twin": twin,
+    }
 
 
-def gradient_identity(instance: Instance, rng: np.random.Generator, step: PolicyStep = plain_step,
-                      dual: DualStep = dual_step, epsilon: float = 1e-5) -> dict[str, float]:
+def gradient_identity(
+    instance: Instance,
+    rng: np.random.Generator,
+    step: PolicyStep = plain_step,
+    dual: DualStep = dual_step,
+    epsilon: float = 1e-5,
+) -> dict[str, float]:
     """Lines 15 and 17 against central differences of L(w, η) = v_r + softplus(η) (δ − P(ν > 0)) at random logits w
     (standard normal, one ``(n_h, A)`` row per layer) and a random η.
 
@@ -272,7 +348,9 @@ def gradient_identity(instance: Instance, rng: np.random.Generator, step: Policy
     eta = float(rng.normal())
     lam = softplus(eta)
     policy, q_values, p_values, reached, value, violation = _evaluate(layered, logits)
-    direction = [step(reached[h], policy.probs[h], q_values[h] - lam * p_values[h]) for h in range(instance.mdp.horizon)]
+    direction = [
+        step(reached[h], policy.probs[h], q_values[h] - lam * p_values[h]) for h in range(instance.mdp.horizon)
+    ]
     norm = float(np.sqrt(sum(float(np.sum(d * d)) for d in direction)))
 
     def lagrangian(shift: float) -> float:
@@ -282,10 +360,15 @@ def gradient_identity(instance: Instance, rng: np.random.Generator, step: Policy
     along = (lagrangian(epsilon) - lagrangian(-epsilon)) / (2 * epsilon)
     d_eta = (softplus(eta + epsilon) - softplus(eta - epsilon)) / (2 * epsilon) * (instance.delta - violation)
     dual_move = dual(eta, violation, instance.delta, 1.0) - eta
-    return {"instance": instance.name, "gradient_norm": norm, "directional_derivative": along,
-            "policy_relative_error": abs(along - norm) / max(abs(along), 1e-300),
-            "dual_step": dual_move, "minus_dL_deta": -d_eta,
-            "dual_relative_error": abs(dual_move + d_eta) / max(abs(d_eta), 1e-300)}
+    return {
+        "instance": instance.name,
+        "gradient_norm": norm,
+        "directional_derivative": along,
+        "policy_relative_error": abs(along - norm) / max(abs(along), 1e-300),
+        "dual_step": dual_move,
+        "minus_dL_deta": -d_eta,
+        "dual_relative_error": abs(dual_move + d_eta) / max(abs(d_eta), 1e-300),
+    }
 
 
 #: Instances whose occupancy LP is solved in the default run (the FrozenLake-sized LPs take 0.5–2 min: ``--full``).
@@ -298,16 +381,23 @@ def duality_gap(mdp: FiniteMDP, costs: Costs, delta: float) -> dict:
     and the exact return of the dual path's (mixed) policy; gap = dual − primal (≥ 0 by weak duality)."""
     dual = solve_chance_constrained(mdp, costs, delta, solver="DUAL")
     primal = solve_chance_constrained(mdp, costs, delta, solver="SCIPY")
-    return {"dual_value": dual.lp_value, "primal_lp_value": primal.lp_value, "dual_policy_value": dual.value,
-            "dual_policy_violation": dual.violation_probability, "gap": dual.lp_value - primal.lp_value}
+    return {
+        "dual_value": dual.lp_value,
+        "primal_lp_value": primal.lp_value,
+        "dual_policy_value": dual.value,
+        "dual_policy_violation": dual.violation_probability,
+        "gap": dual.lp_value - primal.lp_value,
+    }
 
 
 def section_4_instances() -> tuple[Instance, ...]:
     """The five small random MDPs of the Section 4 row, with their true costs (duality is checked there too)."""
     from clhf_exact.claims.section_4 import ACCEPTANCE_SEEDS, acceptance_instance
 
-    return tuple(Instance(f"Section 4 instance {seed} (S = 3, A = 2, H = 3)", *acceptance_instance(seed))
-                 for seed in ACCEPTANCE_SEEDS)
+    return tuple(
+        Instance(f"Section 4 instance {seed} (S = 3, A = 2, H = 3)", *acceptance_instance(seed))
+        for seed in ACCEPTANCE_SEEDS
+    )
 
 
 def check_algorithm_1(iterations: int, instance: Instance | None = None) -> dict:
@@ -315,12 +405,25 @@ def check_algorithm_1(iterations: int, instance: Instance | None = None) -> dict
     at δ = 0.1), with its numbers — the reference :func:`primal_dual` with ``gradient="natural"`` reproduces."""
     if instance is None:
         instance = instances()[0]
-    result = ccpg_exact(instance.mdp, instance.costs, instance.delta, iterations=iterations,
-                        learning_rate=LEARNING_RATE, dual_learning_rate=DUAL_LEARNING_RATE)
-    return {"delta": instance.delta, "iterations": iterations, "lp_optimum": result.optimum, "value": result.value,
-            "violation_probability": result.violation_probability, "feasible": result.status == "feasible",
-            "relative_gap": result.relative_gap, "selected_iteration": result.selected_iteration,
-            "multiplier": result.multiplier}
+    result = ccpg_exact(
+        instance.mdp,
+        instance.costs,
+        instance.delta,
+        iterations=iterations,
+        learning_rate=LEARNING_RATE,
+        dual_learning_rate=DUAL_LEARNING_RATE,
+    )
+    return {
+        "delta": instance.delta,
+        "iterations": iterations,
+        "lp_optimum": result.optimum,
+        "value": result.value,
+        "violation_probability": result.violation_probability,
+        "feasible": result.status == "feasible",
+        "relative_gap": result.relative_gap,
+        "selected_iteration": result.selected_iteration,
+        "multiplier": result.multiplier,
+    }
 
 
 def _final(run: Mapping[str, Any]) -> Mapping[str, Any]:
@@ -344,9 +447,12 @@ def decide(numbers: dict) -> str:
     """
     identity = numbers["identity"]
     rows = numbers["instances"]
-    if (identity["policy_relative_error"] > IDENTITY_TOLERANCE or identity["dual_relative_error"] > IDENTITY_TOLERANCE
-            or numbers["max_abs_duality_gap"] > DUALITY_TOLERANCE
-            or any(row["binding"] and (row["twin"] or {}).get("outcome") == "failed" for row in rows)):
+    if (
+        identity["policy_relative_error"] > IDENTITY_TOLERANCE
+        or identity["dual_relative_error"] > IDENTITY_TOLERANCE
+        or numbers["max_abs_duality_gap"] > DUALITY_TOLERANCE
+        or any(row["binding"] and (row["twin"] or {}).get("outcome") == "failed" for row in rows)
+    ):
         return "refuted"
     plain_met = {row["instance"] for row in rows if any(_final(run)["outcome"] == "met" for run in row["plain"])}
     if all((row["twin"] or {}).get("outcome") == "met" for row in rows) and plain_met >= {i.name for i in instances()}:
@@ -370,27 +476,39 @@ def finding(numbers: dict) -> str:
             f"{{{alphas}}} on {row['instance']} (uniform start violating "
             f"with probability {first['start_violation']:.5f}; the violation part of its first step, μπ(P_h − V_h), is "
             f"at most {first['start_violation_step']:.2g}, {ratio:.2g}× smaller than the natural gradient's; best "
-            + ", ".join(f"α = {run['alpha']:g}: gap {100 * _final(run)['relative_gap']:.1f}% at violation "
-                        f"{_final(run)['violation_probability']:.4f}{'' if _final(run)['feasible'] else ' (none ≤ δ)'}"
-                        for run in unmet) + ")")
+            + ", ".join(
+                f"α = {run['alpha']:g}: gap {100 * _final(run)['relative_gap']:.1f}% at violation "
+                f"{_final(run)['violation_probability']:.4f}{'' if _final(run)['feasible'] else ' (none ≤ δ)'}"
+                for run in unmet
+            )
+            + ")"
+        )
     return "; ".join(parts)
 
 
 #: Algorithm 1 as printed (the paper's text), for the textual errata.
-INPUT = (r"Input: Cost functions $(c_n)_{n=1}^N$, thresholds $(\theta_n)_{n=1}^N$, admissible violation probability "
-         r"$\delta \in [0, 1)$, mini-batch size N_B , learning rate α .")
+INPUT = (
+    r"Input: Cost functions $(c_n)_{n=1}^N$, thresholds $(\theta_n)_{n=1}^N$, admissible violation probability "
+    r"$\delta \in [0, 1)$, mini-batch size N_B , learning rate α ."
+)
 DEFINITION_3 = r"and a scalar $\delta \in (0, 1)$, which determines an admissible constraint violation probability"
 LINE_1 = r"Initialize η to 0, and neural network parameters \mathbf{w}_q , \mathbf{w}_P , and \mathbf{w}_π to arbitrary vectors"
 LINE_6 = r"Sample and execute an action $a_h \sim \pi_{\mathbf{w}_\pi, h}(\cdot | s_h, c_h)$"
 LINE_10 = r"Let $P = \mathbb{I}(\sum_{h=1}^H c_{n,h} > \theta_n \text{ for some } n \in [N])$"
-LINE_15 = (r"$\Delta_\pi \leftarrow \Delta_\pi + (q_{\mathbf{w}_q, h}(s_h, a_h, C_h) - \lambda P_{\mathbf{w}_P, h}(s_h, a_h, C_h)) "
-           r"\nabla_{\mathbf{w}_\pi} \ln \pi_{\mathbf{w}_\pi, h}(a_h | s_h, C_h)$")
-LINE_19 = (r"$\mathbf{w}_q \leftarrow \mathbf{w}_q - \frac{\alpha \Delta_q}{HN_B}$, $\mathbf{w}_P \leftarrow \mathbf{w}_P - "
-           r"\frac{\alpha \Delta_P}{HN_B}$, $\mathbf{w}_\pi \leftarrow \mathbf{w}_\pi + \frac{\alpha \Delta_\pi}{N_B}$, and "
-           r"$\eta \leftarrow \eta - \alpha \Delta_\eta$")
+LINE_15 = (
+    r"$\Delta_\pi \leftarrow \Delta_\pi + (q_{\mathbf{w}_q, h}(s_h, a_h, C_h) - \lambda P_{\mathbf{w}_P, h}(s_h, a_h, C_h)) "
+    r"\nabla_{\mathbf{w}_\pi} \ln \pi_{\mathbf{w}_\pi, h}(a_h | s_h, C_h)$"
+)
+LINE_19 = (
+    r"$\mathbf{w}_q \leftarrow \mathbf{w}_q - \frac{\alpha \Delta_q}{HN_B}$, $\mathbf{w}_P \leftarrow \mathbf{w}_P - "
+    r"\frac{\alpha \Delta_P}{HN_B}$, $\mathbf{w}_\pi \leftarrow \mathbf{w}_\pi + \frac{\alpha \Delta_\pi}{N_B}$, and "
+    r"$\eta \leftarrow \eta - \alpha \Delta_\eta$"
+)
 RELATED_WORK = "we propose a method that ... is theoretically guaranteed to yield the optimal policy"
-SECTION_5 = ("While it is unclear if the strong duality holds, we propose to solve it using a primal-dual method ... "
-             "proposing and analyzing a new algorithm for chance-constrained RL problems goes beyond the scope of our paper")
+SECTION_5 = (
+    "While it is unclear if the strong duality holds, we propose to solve it using a primal-dual method ... "
+    "proposing and analyzing a new algorithm for chance-constrained RL problems goes beyond the scope of our paper"
+)
 
 
 def check_errata(instance: Instance, iterations: int = ERRATA_ITERATIONS) -> dict[str, Any]:
@@ -400,14 +518,22 @@ def check_errata(instance: Instance, iterations: int = ERRATA_ITERATIONS) -> dic
     :data:`BATCH_EPISODES` terms; and δ = 0 (allowed by the input line, not by Definition 3), where η never
     decreases."""
     optimum = solve_chance_constrained(instance.mdp, instance.costs, instance.delta, solver="DUAL").value
-    settings: dict[str, Any] = {"iterations": iterations, "gradient": "natural", "learning_rate": LEARNING_RATE,
-                "dual_learning_rate": DUAL_LEARNING_RATE}
+    settings: dict[str, Any] = {
+        "iterations": iterations,
+        "gradient": "natural",
+        "learning_rate": LEARNING_RATE,
+        "dual_learning_rate": DUAL_LEARNING_RATE,
+    }
     reading = _judged(primal_dual(instance.mdp, instance.costs, instance.delta, **settings), optimum, instance.delta)
     with np.errstate(over="ignore"):  # η → −∞ in both: softplus'(η) = 1/(1 + e^{−η}) → 0 is right
-        no_reset = _judged(primal_dual(instance.mdp, instance.costs, instance.delta, reset=False, **settings), optimum,
-                           instance.delta)
-        summed = _judged(primal_dual(instance.mdp, instance.costs, instance.delta, dual_scale=BATCH_EPISODES,
-                                     **settings), optimum, instance.delta)
+        no_reset = _judged(
+            primal_dual(instance.mdp, instance.costs, instance.delta, reset=False, **settings), optimum, instance.delta
+        )
+        summed = _judged(
+            primal_dual(instance.mdp, instance.costs, instance.delta, dual_scale=BATCH_EPISODES, **settings),
+            optimum,
+            instance.delta,
+        )
     etas = []
 
     def recording(eta, violation, delta, rate):
@@ -415,29 +541,47 @@ def check_errata(instance: Instance, iterations: int = ERRATA_ITERATIONS) -> dic
         return dual_step(eta, violation, delta, rate)
 
     zero = primal_dual(instance.mdp, instance.costs, 0.0, dual=recording, **{**settings, "iterations": 30})
-    return {"instance": instance.name, "iterations": iterations, "optimum": optimum, "reading": reading,
-            "no_reset": no_reset, "eta_summed": summed, "batch_episodes": BATCH_EPISODES,
-            "delta_zero": {"eta_never_decreases": bool(np.all(np.diff(etas) >= 0)), "final_multiplier":
-                           zero["final_multiplier"], "final_violation": zero["final_violation"]}}
+    return {
+        "instance": instance.name,
+        "iterations": iterations,
+        "optimum": optimum,
+        "reading": reading,
+        "no_reset": no_reset,
+        "eta_summed": summed,
+        "batch_episodes": BATCH_EPISODES,
+        "delta_zero": {
+            "eta_never_decreases": bool(np.all(np.diff(etas) >= 0)),
+            "final_multiplier": zero["final_multiplier"],
+            "final_violation": zero["final_violation"],
+        },
+    }
 
 
 def _differs(run: Mapping[str, Any], reading: Mapping[str, Any]) -> bool:
     """The run ends elsewhere than the reading: a different outcome, or return/violation off by more than 1e-3."""
-    return (run["outcome"] != reading["outcome"] or abs(run["value"] - reading["value"]) > 1e-3 * abs(reading["value"])
-            or abs(run["violation_probability"] - reading["violation_probability"]) > 1e-3)
+    return (
+        run["outcome"] != reading["outcome"]
+        or abs(run["value"] - reading["value"]) > 1e-3 * abs(reading["value"])
+        or abs(run["violation_probability"] - reading["violation_probability"]) > 1e-3
+    )
 
 
 def _run_text(run: Mapping[str, Any]) -> str:
-    return (f"{run['value']:.4f} at violation {run['violation_probability']:.4f} (gap {100 * run['relative_gap']:.2f}%, "
-            f"{run['outcome']}; last iterate {run['final_value']:.4f} at {run['final_violation']:.4f}, λ = "
-            f"{run['final_multiplier']:.3g})")
+    return (
+        f"{run['value']:.4f} at violation {run['violation_probability']:.4f} (gap {100 * run['relative_gap']:.2f}%, "
+        f"{run['outcome']}; last iterate {run['final_value']:.4f} at {run['final_violation']:.4f}, λ = "
+        f"{run['final_multiplier']:.3g})"
+    )
 
 
 def _corrections(numbers: dict) -> tuple[Correction, ...]:
     errata = numbers["errata"]
     reading, no_reset, summed = errata["reading"], errata["no_reset"], errata["eta_summed"]
-    unmet = [row["instance"] for row in numbers["instances"]
-             if not any(_final(run)["outcome"] == "met" for run in row["plain"])]
+    unmet = [
+        row["instance"]
+        for row in numbers["instances"]
+        if not any(_final(run)["outcome"] == "met" for run in row["plain"])
+    ]
     return (
         Correction(
             "Algorithm 1, lines 1–19 (the accumulators)",
@@ -485,50 +629,82 @@ def _corrections(numbers: dict) -> tuple[Correction, ...]:
             f"Related Work: '{RELATED_WORK}'; Section 5: '{SECTION_5}' — no guarantee is stated or proved for CCPG",
             "'… a primal–dual method for chance-constrained RL, without a convergence guarantee'",
             "beyond the scope" in SECTION_5 and "guaranteed" in RELATED_WORK,
-            ("textual comparison; computed: the plain gradient as printed (exact q and P, no sampling) does not reach "
-             "the criterion within the sweep on " + (", ".join(unmet) if unmet else "none of the instances")
-             + "; the Lagrangian (3) over cost-augmented policies has duality gap "
-             f"{numbers['max_abs_duality_gap']:.1e} on {len(numbers['duality'])} instances (strong duality holds on "
-             "finite MDPs when π may depend on C_h, the question Section 5 leaves open)"),
+            (
+                "textual comparison; computed: the plain gradient as printed (exact q and P, no sampling) does not reach "
+                "the criterion within the sweep on "
+                + (", ".join(unmet) if unmet else "none of the instances")
+                + "; the Lagrangian (3) over cost-augmented policies has duality gap "
+                f"{numbers['max_abs_duality_gap']:.1e} on {len(numbers['duality'])} instances (strong duality holds on "
+                "finite MDPs when π may depend on C_h, the question Section 5 leaves open)"
+            ),
         ),
     )
 
 
 def _describe(row: dict) -> str:
     twin = row["twin"]
-    twin_text = ("natural-gradient twin not run (--full runs it everywhere)" if twin is None else
-                 f"natural-gradient twin ({twin['iterations']} it.) {_run_text(twin)}")
+    twin_text = (
+        "natural-gradient twin not run (--full runs it everywhere)"
+        if twin is None
+        else f"natural-gradient twin ({twin['iterations']} it.) {_run_text(twin)}"
+    )
     sweep = "; ".join(
-        f"α = {run['alpha']:g}: " + ", ".join(
+        f"α = {run['alpha']:g}: "
+        + ", ".join(
             f"{point['iteration']} it. gap {100 * point['relative_gap']:.1f}% at {point['violation_probability']:.4f}"
-            f" ({point['outcome']})" for point in run["checkpoints"])
+            f" ({point['outcome']})"
+            for point in run["checkpoints"]
+        )
         + f", last iterate violation {run['final_violation']:.4f}, λ = {run['final_multiplier']:.1f}"
-        for run in row["plain"])
-    return (f"{row['instance']}: optimum {row['optimum']:.4f} (unconstrained {row['unconstrained_optimum']:.4f}); "
-            f"uniform start violation {row['plain'][0]['start_violation']:.5f}; plain gradient {sweep}; {twin_text}")
+        for run in row["plain"]
+    )
+    return (
+        f"{row['instance']}: optimum {row['optimum']:.4f} (unconstrained {row['unconstrained_optimum']:.4f}); "
+        f"uniform start violation {row['plain'][0]['start_violation']:.5f}; plain gradient {sweep}; {twin_text}"
+    )
 
 
-def run(config: CheckConfig, dual: DualStep = dual_step, step: PolicyStep = plain_step,
-        sweep: Mapping[str, Any] | None = None) -> ClaimResult:
+def run(
+    config: CheckConfig,
+    dual: DualStep = dual_step,
+    step: PolicyStep = plain_step,
+    sweep: Mapping[str, Any] | None = None,
+) -> ClaimResult:
     """The row "Algorithm 1 as printed": ``dual`` is line 17 and ``step`` line 15's expected step in the identity
     check (both perturbable, for the tests); the twin and the sweep use ``dual`` too. ``sweep``: the settings of
     :data:`SWEEP` (default; :data:`FULL_SWEEP` with ``config.full``)."""
     if sweep is None:
         sweep = FULL_SWEEP if config.full else SWEEP
     sweep = dict(sweep)
-    rows = [check_instance(instances()[k], sweep["alphas"], sweep["checkpoints"],
-                           sweep["twin_iterations"] if k in sweep["twin_instances"] else None, dual)
-            for k in sweep["instances"]]
+    rows = [
+        check_instance(
+            instances()[k],
+            sweep["alphas"],
+            sweep["checkpoints"],
+            sweep["twin_iterations"] if k in sweep["twin_instances"] else None,
+            dual,
+        )
+        for k in sweep["instances"]
+    ]
     identity = gradient_identity(instances()[2], np.random.default_rng(config.seed), step=step, dual=dual)
     lp_instances = [instance for k, instance in enumerate(instances()) if config.full or k in DEFAULT_LP_INSTANCES]
-    duality = [{"instance": instance.name, **duality_gap(instance.mdp, instance.costs, instance.delta)}
-               for instance in lp_instances + list(section_4_instances())]
-    numbers = {"sweep": sweep, "gap_tolerance": GAP_TOLERANCE, "violation_slack": VIOLATION_SLACK, "fail_gap": FAIL_GAP,
-               "plain_dual_learning_rate": PLAIN_DUAL_LEARNING_RATE, "twin_learning_rates": [LEARNING_RATE,
-                                                                                        DUAL_LEARNING_RATE],
-               "instances": rows, "identity": identity, "duality": duality,
-               "max_abs_duality_gap": max(abs(row["gap"]) for row in duality),
-               "errata": check_errata(instances()[2])}
+    duality = [
+        {"instance": instance.name, **duality_gap(instance.mdp, instance.costs, instance.delta)}
+        for instance in lp_instances + list(section_4_instances())
+    ]
+    numbers = {
+        "sweep": sweep,
+        "gap_tolerance": GAP_TOLERANCE,
+        "violation_slack": VIOLATION_SLACK,
+        "fail_gap": FAIL_GAP,
+        "plain_dual_learning_rate": PLAIN_DUAL_LEARNING_RATE,
+        "twin_learning_rates": [LEARNING_RATE, DUAL_LEARNING_RATE],
+        "instances": rows,
+        "identity": identity,
+        "duality": duality,
+        "max_abs_duality_gap": max(abs(row["gap"]) for row in duality),
+        "errata": check_errata(instances()[2]),
+    }
     verdict = decide(numbers)
     numbers["finding"] = finding(numbers)
     twins = [row["twin"] for row in rows if row["twin"] is not None]
@@ -543,32 +719,40 @@ def run(config: CheckConfig, dual: DualStep = dual_step, step: PolicyStep = plai
         f"{max(sweep['checkpoints'])} iterations: "
         + (f"finding: {numbers['finding']}" if numbers["finding"] else "meets the criterion on every instance run")
     )
-    details = "\n".join([
-        "Per instance (exact returns and violation probabilities; the optimum is the exact C-CMDP LP value; each "
-        "checkpoint reads the best iterate so far by Section 6's rule):", "",
-        *(f"- {_describe(row)}" for row in rows), "",
-        "As printed: softmax over the nodes (h, s, C_h) of the collapsed layered MDP, uniform start, η = 0; the step is "
-        "the exact expectation of line 15's Δπ/N_B, the plain gradient μ_h π_h (Q − λP − baseline), and line 17's η "
-        f"step with α_λ = {PLAIN_DUAL_LEARNING_RATE:g} (line 19 writes one α for both; the sweep varies α of the policy "
-        "step). The twin (clhf_exact.learning.ccpg.ccpg_exact) divides the step by the per-node Fisher information (natural "
-        f"gradient, α = {LEARNING_RATE:g}, α_λ = {DUAL_LEARNING_RATE:g}); it has the plain gradient's fixed points "
-        "(both vanish exactly where the advantage of L vanishes on the reached nodes). Both select the best iterate "
-        "with exact P ≤ δ (Section 6's rule), an oracle a real run would replace by held-out rollouts. The plain "
-        "gradient's slow convergence is the softmax's: where the start violates with probability ≈ 1, P_h(s, a, C_h) ≈ "
-        "1 for every action, so the violation part of the step μ_h π_h (P_h − V_h) nearly vanishes and λ grows without "
-        "moving the policy; with a large α the policy saturates and the step, ∝ π(1 − π), vanishes too. "
-        f"Identity check on {identity['instance']} at random logits (seed {config.seed}): ‖g‖ = "
-        f"{identity['gradient_norm']:.6g}, ∂_u L = {identity['directional_derivative']:.6g}; line 17's step "
-        f"{identity['dual_step']:.6g} against −∂L/∂η = {identity['minus_dL_deta']:.6g}. "
-        "Rule: `clhf_exact.claims.algorithm_1.decide`.", "",
-        "Strong duality (Section 5: 'it is unclear if the strong duality holds'): on finite MDPs with policies of "
-        "(h, s, C_h), the Lagrangian (3) is linear in the occupancy measure of the cost-augmented MDP, so LP duality "
-        "applies; computed as the dual path's D(λ*) = min_λ max_π L(π, λ) against the occupancy LP's primal optimum "
-        "(scipy linprog, HiGHS; the FrozenLake-sized LPs only with --full): " + "; ".join(
-            f"{row['instance']}: dual {row['dual_value']:.6f}, primal {row['primal_lp_value']:.6f}, gap {row['gap']:.1e}"
-            for row in duality) + ". Over Markov policies π(a | s) that ignore C_h (the policy class of Theorem 2's "
-        "statement) the question stays open; Algorithm 1 and this check use C_h (Remark 2).",
-    ])
+    details = "\n".join(
+        [
+            "Per instance (exact returns and violation probabilities; the optimum is the exact C-CMDP LP value; each "
+            "checkpoint reads the best iterate so far by Section 6's rule):",
+            "",
+            *(f"- {_describe(row)}" for row in rows),
+            "",
+            "As printed: softmax over the nodes (h, s, C_h) of the collapsed layered MDP, uniform start, η = 0; the step is "
+            "the exact expectation of line 15's Δπ/N_B, the plain gradient μ_h π_h (Q − λP − baseline), and line 17's η "
+            f"step with α_λ = {PLAIN_DUAL_LEARNING_RATE:g} (line 19 writes one α for both; the sweep varies α of the policy "
+            "step). The twin (clhf_exact.learning.ccpg.ccpg_exact) divides the step by the per-node Fisher information (natural "
+            f"gradient, α = {LEARNING_RATE:g}, α_λ = {DUAL_LEARNING_RATE:g}); it has the plain gradient's fixed points "
+            "(both vanish exactly where the advantage of L vanishes on the reached nodes). Both select the best iterate "
+            "with exact P ≤ δ (Section 6's rule), an oracle a real run would replace by held-out rollouts. The plain "
+            "gradient's slow convergence is the softmax's: where the start violates with probability ≈ 1, P_h(s, a, C_h) ≈ "
+            "1 for every action, so the violation part of the step μ_h π_h (P_h − V_h) nearly vanishes and λ grows without "
+            "moving the policy; with a large α the policy saturates and the step, ∝ π(1 − π), vanishes too. "
+            f"Identity check on {identity['instance']} at random logits (seed {config.seed}): ‖g‖ = "
+            f"{identity['gradient_norm']:.6g}, ∂_u L = {identity['directional_derivative']:.6g}; line 17's step "
+            f"{identity['dual_step']:.6g} against −∂L/∂η = {identity['minus_dL_deta']:.6g}. "
+            "Rule: `clhf_exact.claims.algorithm_1.decide`.",
+            "",
+            "Strong duality (Section 5: 'it is unclear if the strong duality holds'): on finite MDPs with policies of "
+            "(h, s, C_h), the Lagrangian (3) is linear in the occupancy measure of the cost-augmented MDP, so LP duality "
+            "applies; computed as the dual path's D(λ*) = min_λ max_π L(π, λ) against the occupancy LP's primal optimum "
+            "(scipy linprog, HiGHS; the FrozenLake-sized LPs only with --full): "
+            + "; ".join(
+                f"{row['instance']}: dual {row['dual_value']:.6f}, primal {row['primal_lp_value']:.6f}, gap {row['gap']:.1e}"
+                for row in duality
+            )
+            + ". Over Markov policies π(a | s) that ignore C_h (the policy class of Theorem 2's "
+            "statement) the question stays open; Algorithm 1 and this check use C_h (Remark 2).",
+        ]
+    )
     return ClaimResult(CLAIM, STATEMENT, verdict, evidence, details, numbers, corrections=_corrections(numbers))
 
 
@@ -581,8 +765,9 @@ SECTION_6_MINIMUM = saved_runs.Minimum(
     equal={"horizon": 50, "optimizer": "sampled"},
     contains={"variants": "binding", "methods": "ccpg-tc"},
     reading="Section 6: CCPG integrated into PPO (the sampled optimizer), H = 50, five seeds; 200 iterations × 128 "
-            "episodes, the experiment's default; the binding variant, because as specified the constraint never binds "
-            "(row 'Section 6.1 (constraint)')")
+    "episodes, the experiment's default; the binding variant, because as specified the constraint never binds "
+    "(row 'Section 6.1 (constraint)')",
+)
 #: "Close to the optimum": the largest mean relative gap of the TC return to the exact C-CMDP optimum.
 SECTION_6_GAP = 0.15
 #: "Meets the chance constraint": at least this fraction of seeds with exact violation ≤ δ (the summary's
@@ -596,9 +781,17 @@ SECTION_6_FAIL = 0.5
 def section_6_rows(summary: Mapping[str, Any]) -> list[dict[str, Any]]:
     """The TC rows (``method == "ccpg-tc"``) of the binding variant of one ``summary_sampled.json``, each with its
     ``compliant_fraction`` and :func:`section_6_outcome`."""
-    rows = [row for row in summary.get("rows", []) if row.get("variant") == "binding" and row.get("method") == "ccpg-tc"]
-    return [{**row, "compliant_fraction": row["compliant"] / row["seeds"] if row.get("seeds") else 0.0,
-             "outcome": section_6_outcome(row)} for row in rows]
+    rows = [
+        row for row in summary.get("rows", []) if row.get("variant") == "binding" and row.get("method") == "ccpg-tc"
+    ]
+    return [
+        {
+            **row,
+            "compliant_fraction": row["compliant"] / row["seeds"] if row.get("seeds") else 0.0,
+            "outcome": section_6_outcome(row),
+        }
+        for row in rows
+    ]
 
 
 def _finite(value) -> bool:
@@ -637,9 +830,12 @@ def _section_6_text(summary: Mapping[str, Any]) -> str:
             return "—"
         return f"{mean:.{digits}f}" + (f" ± {se:.{digits}f}" if _finite(se) else "")
 
-    return "; ".join(f"TC return {show(row, 'return', 3)} (optimum {row.get('optimum', float('nan')):.4f}, gap "
-                     f"{100 * row['gap_mean']:.1f}%), true violation {show(row, 'violation', 4)}, "
-                     f"{row['compliant']}/{row['seeds']} seeds ≤ δ ({row['outcome']})" for row in section_6_rows(summary))
+    return "; ".join(
+        f"TC return {show(row, 'return', 3)} (optimum {row.get('optimum', float('nan')):.4f}, gap "
+        f"{100 * row['gap_mean']:.1f}%), true violation {show(row, 'violation', 4)}, "
+        f"{row['compliant']}/{row['seeds']} seeds ≤ δ ({row['outcome']})"
+        for row in section_6_rows(summary)
+    )
 
 
 def run_section_6(config: CheckConfig) -> ClaimResult:
@@ -653,13 +849,22 @@ def run_section_6(config: CheckConfig) -> ClaimResult:
     )
 
     minimum = SECTION_6_MINIMUM
-    gathered = saved_runs.gather(minimum, results_folders(config), shipped=config.shipped_evidence,
-                      accept=lambda content: bool(section_6_rows(content)))
+    gathered = saved_runs.gather(
+        minimum,
+        results_folders(config),
+        shipped=config.shipped_evidence,
+        accept=lambda content: bool(section_6_rows(content)),
+    )
     decision = saved_runs.decide(gathered, decide_section_6)
     if decision.decided_by is None:
-        return undecided_result(SECTION_6, SECTION_6_STATEMENT, decision, minimum, config,
-                          "clhf-exact frozenlake --variant binding --methods ccpg-tc --optimizer sampled (≈ 5 min per "
-                          "seed and core)")
+        return undecided_result(
+            SECTION_6,
+            SECTION_6_STATEMENT,
+            decision,
+            minimum,
+            config,
+            "clhf-exact frozenlake --variant binding --methods ccpg-tc --optimizer sampled (≈ 5 min per seed and core)",
+        )
     summary = decision.decided_by.content
     evidence = f"sampled CCPG (PPO), binding FrozenLake, δ = {DELTA}: {_section_6_text(summary)} ({decision.decided_by.source})"
     others = [f"{run.source}: {_section_6_text(run.content)} → {verdict}" for run, verdict in decision.verdicts[1:]]
@@ -672,9 +877,15 @@ def run_section_6(config: CheckConfig) -> ClaimResult:
         "optimum' (Figure 3 shows TC at the compliant edge); the gap bound is this row's reading. Returns and "
         "violations are exact (the learned policy tabulated on the cost-augmented states and evaluated exactly). "
         + ("Other runs meeting the minimum: " + "; ".join(others) + ". " if others else "")
-        + provenance_paragraph(decision, minimum, config))
-    numbers = {"rows": {run.source: {"verdict": verdict, "tc": section_6_rows(run.content)}
-                        for run, verdict in decision.verdicts},
-               "gap_bound": SECTION_6_GAP, "compliant_fraction": SECTION_6_COMPLIANT, "slack": SECTION_6_SLACK,
-               "provenance": provenance_numbers(decision, minimum)}
+        + provenance_paragraph(decision, minimum, config)
+    )
+    numbers = {
+        "rows": {
+            run.source: {"verdict": verdict, "tc": section_6_rows(run.content)} for run, verdict in decision.verdicts
+        },
+        "gap_bound": SECTION_6_GAP,
+        "compliant_fraction": SECTION_6_COMPLIANT,
+        "slack": SECTION_6_SLACK,
+        "provenance": provenance_numbers(decision, minimum),
+    }
     return ClaimResult(SECTION_6, SECTION_6_STATEMENT, decision.verdict, evidence, details, numbers)

@@ -31,5 +31,8 @@ def appendix_a_mdp_check() -> Check:
     """P(· | s, a) is a probability vector for every p ∈ [0, 1), and which triples are valid does not depend on p."""
     problems = appendix_a_mdp_problems()
     valid = ", ".join(triple_name(t) for t in symbolic_valid_triples())
-    return Check("mdp", not problems,
-                 "; ".join(problems) or f"rows are probability vectors for all p ∈ [0, 1); valid trajectories: {valid}")
+    return Check(
+        "mdp",
+        not problems,
+        "; ".join(problems) or f"rows are probability vectors for all p ∈ [0, 1); valid trajectories: {valid}",
+    )

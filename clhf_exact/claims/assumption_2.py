@@ -70,8 +70,15 @@ def _second_derivative(loss, x: np.ndarray) -> np.ndarray:
     return loss.second_derivative(x)
 
 
-def check_loss(loss, bound: float, *, points: int = 801, sigma: float | None = None, lipschitz: float | None = None,
-               sigma_scale: float = 1.0) -> dict:
+def check_loss(
+    loss,
+    bound: float,
+    *,
+    points: int = 801,
+    sigma: float | None = None,
+    lipschitz: float | None = None,
+    sigma_scale: float = 1.0,
+) -> dict:
     """The best constants of ``loss`` on [−B, B] from a ``(points, points)`` grid of pairs, and the inequality.
 
     ``sigma`` and ``lipschitz`` are the constants the paper's Assumption 2 is checked with (default: the closed forms
@@ -99,26 +106,41 @@ def check_loss(loss, bound: float, *, points: int = 801, sigma: float | None = N
     def smallest_slack(s: float) -> float:
         return float(np.min(slack0 - s * (x - x_prime) ** 2)) if np.isfinite(s) else float("nan")
 
-    usual_modulus = (float(np.min(_second_derivative(loss, grid))) if hasattr(loss, "second_derivative")
-                     else sigma_grid * 2)
+    usual_modulus = (
+        float(np.min(_second_derivative(loss, grid))) if hasattr(loss, "second_derivative") else sigma_grid * 2
+    )
     numbers = {
-        "loss": loss.name, "B": bound, "grid_points": points,
-        "sigma_grid": sigma_grid, "sigma_closed_form": sigma_closed, "sigma_checked": sigma,
-        "lipschitz_grid": lipschitz_grid, "lipschitz_closed_form": lipschitz_closed, "lipschitz_checked": lipschitz,
+        "loss": loss.name,
+        "B": bound,
+        "grid_points": points,
+        "sigma_grid": sigma_grid,
+        "sigma_closed_form": sigma_closed,
+        "sigma_checked": sigma,
+        "lipschitz_grid": lipschitz_grid,
+        "lipschitz_closed_form": lipschitz_closed,
+        "lipschitz_checked": lipschitz,
         "round_off": round_off,
         "smallest_slack": smallest_slack(sigma),
         "smallest_slack_overshoot": smallest_slack(sigma * OVERSHOOT),
         "usual_modulus": usual_modulus,
         "smallest_slack_usual_modulus": smallest_slack(usual_modulus),
         "lipschitz_violation": float(np.max(np.abs(np.diff(loss(grid))) / np.diff(grid)) - lipschitz)
-        if np.isfinite(lipschitz) else float("nan"),
+        if np.isfinite(lipschitz)
+        else float("nan"),
     }
-    numbers["holds"] = bool(sigma > 0 and np.isfinite(lipschitz) and numbers["smallest_slack"] >= -round_off
-                            and numbers["lipschitz_violation"] <= 1e-12 * max(1.0, lipschitz))
+    numbers["holds"] = bool(
+        sigma > 0
+        and np.isfinite(lipschitz)
+        and numbers["smallest_slack"] >= -round_off
+        and numbers["lipschitz_violation"] <= 1e-12 * max(1.0, lipschitz)
+    )
     numbers["best"] = bool(numbers["smallest_slack_overshoot"] < -round_off)
     numbers["agrees_with_closed_form"] = bool(
-        closed and sigma_closed <= sigma_grid * (1 + 1e-9) and sigma_grid - sigma_closed <= AGREEMENT * sigma_closed
-        and abs(lipschitz_grid - lipschitz_closed) <= AGREEMENT * lipschitz_closed)
+        closed
+        and sigma_closed <= sigma_grid * (1 + 1e-9)
+        and sigma_grid - sigma_closed <= AGREEMENT * sigma_closed
+        and abs(lipschitz_grid - lipschitz_closed) <= AGREEMENT * lipschitz_closed
+    )
     numbers["usual_modulus_fails"] = bool(numbers["smallest_slack_usual_modulus"] < -round_off)
     return numbers
 
@@ -129,9 +151,14 @@ def check_closed_form(loss, bound: float) -> dict:
     grid = _grid(bound, 200_001)
     half_min_second = float(np.min(_second_derivative(loss, grid))) / 2
     sigma = loss.strong_convexity(bound)
-    return {"loss": loss.name, "B": bound, "sigma_closed_form": sigma, "half_min_second_derivative": half_min_second,
-            "lipschitz_closed_form": loss.lipschitz(bound),
-            "agrees": bool(sigma > 0 and abs(half_min_second - sigma) <= AGREEMENT * sigma)}
+    return {
+        "loss": loss.name,
+        "B": bound,
+        "sigma_closed_form": sigma,
+        "half_min_second_derivative": half_min_second,
+        "lipschitz_closed_form": loss.lipschitz(bound),
+        "agrees": bool(sigma > 0 and abs(half_min_second - sigma) <= AGREEMENT * sigma),
+    }
 
 
 def decide(numbers: dict) -> str:
@@ -141,7 +168,8 @@ def decide(numbers: dict) -> str:
     if not all(row["holds"] for row in grid):
         return "refuted"
     if all(row["best"] and row["agrees_with_closed_form"] for row in grid) and all(
-            row["agrees"] for row in numbers["closed_form"]):
+        row["agrees"] for row in numbers["closed_form"]
+    ):
         return "confirmed"
     return "inconclusive"
 
@@ -150,8 +178,9 @@ def run(config: CheckConfig, losses=("logistic", "squared"), sigma_scale: float 
     """The check; ``losses`` are names or loss objects (a :class:`HingeLoss` must refute), ``sigma_scale``
     multiplies the σ checked (a σ above the best constant must refute)."""
     points = 1601 if config.full else 801
-    objects = [HingeLoss() if loss == "hinge" else (loss if not isinstance(loss, str) else get_loss(loss))
-               for loss in losses]
+    objects = [
+        HingeLoss() if loss == "hinge" else (loss if not isinstance(loss, str) else get_loss(loss)) for loss in losses
+    ]
     grid = []
     for loss in objects:
         for bound in GRID_BOUNDS:
@@ -162,18 +191,29 @@ def run(config: CheckConfig, losses=("logistic", "squared"), sigma_scale: float 
                 row = check_loss(loss, bound, points=points, sigma=0.0, lipschitz=1.0)
                 row["sigma_checked"] = row["sigma_grid"]
                 grid.append(row)
-    closed = [check_closed_form(loss, bound) for loss in objects if hasattr(loss, "strong_convexity")
-              for bound in CLOSED_FORM_BOUNDS]
+    closed = [
+        check_closed_form(loss, bound)
+        for loss in objects
+        if hasattr(loss, "strong_convexity")
+        for bound in CLOSED_FORM_BOUNDS
+    ]
     numbers = {"grid": grid, "closed_form": closed, "sigma_scale": sigma_scale}
     verdict = decide(numbers)
-    failing = [f"{row['loss']} at B = {row['B']:g} (σ checked {row['sigma_checked']:.3g}, smallest slack "
-               f"{row['smallest_slack']:.2e})" for row in grid if not row["holds"]]
+    failing = [
+        f"{row['loss']} at B = {row['B']:g} (σ checked {row['sigma_checked']:.3g}, smallest slack "
+        f"{row['smallest_slack']:.2e})"
+        for row in grid
+        if not row["holds"]
+    ]
     summary = "; ".join(
         f"{row['loss']} B = {row['B']:g}: σ_grid = {row['sigma_grid']:.4g} vs closed form {row['sigma_closed_form']:.4g}, "
         f"L_grid = {row['lipschitz_grid']:.4g} vs {row['lipschitz_closed_form']:.4g}"
-        for row in grid if row["B"] in (1.0, 10.0))
+        for row in grid
+        if row["B"] in (1.0, 10.0)
+    )
     evidence = (
-        f"dense grid ({points}² pairs) on [−B, B], B ∈ {list(GRID_BOUNDS)}: " + summary
+        f"dense grid ({points}² pairs) on [−B, B], B ∈ {list(GRID_BOUNDS)}: "
+        + summary
         + f"; the inequality holds with the closed-form σ in {sum(r['holds'] for r in grid)}/{len(grid)} cases, fails "
         f"with σ·{OVERSHOOT} in {sum(r['best'] for r in grid)}/{len(grid)} (σ is the best constant) and with the usual "
         f"modulus min ℓ'' = 2σ in {sum(r['usual_modulus_fails'] for r in grid)}/{len(grid)} (the paper's σ is half the "

@@ -193,7 +193,9 @@ def check_registry(rows: Iterable[tuple[str, str, str]]) -> tuple[RegisteredClai
     registry, seen = [], set()
     for index, row in enumerate(rows):
         if not (isinstance(row, tuple) and len(row) == 3 and all(isinstance(field, str) and field for field in row)):
-            raise ValueError(f"CLAIMS[{index}]: expected (claim, statement, target), three non-empty strings, got {row!r}")
+            raise ValueError(
+                f"CLAIMS[{index}]: expected (claim, statement, target), three non-empty strings, got {row!r}"
+            )
         entry = RegisteredClaim(*row)
         if entry.claim in seen:
             raise ValueError(f"CLAIMS[{index}]: expected each claim once, got {entry.claim!r} twice")
@@ -201,8 +203,10 @@ def check_registry(rows: Iterable[tuple[str, str, str]]) -> tuple[RegisteredClai
         if entry.checked:
             _check_target(f"CLAIMS[{index}] ({entry.claim})", entry)
         elif not any(character.isspace() for character in entry.target):
-            raise ValueError(f"CLAIMS[{index}] ({entry.claim}): expected a target in {CLAIMS_PACKAGE}* or a reason for "
-                             f"not checking (prose), got {entry.target!r}")
+            raise ValueError(
+                f"CLAIMS[{index}] ({entry.claim}): expected a target in {CLAIMS_PACKAGE}* or a reason for "
+                f"not checking (prose), got {entry.target!r}"
+            )
         registry.append(entry)
     return tuple(registry)
 
@@ -214,7 +218,9 @@ def _check_target(where: str, entry: RegisteredClaim) -> None:
     except ModuleNotFoundError as error:
         if error.name != module_name and not module_name.startswith(f"{error.name}."):
             raise  # the module exists; something it imports does not
-        raise ValueError(f"{where}: expected an importable module, got {module_name!r} (no module {error.name!r})") from None
+        raise ValueError(
+            f"{where}: expected an importable module, got {module_name!r} (no module {error.name!r})"
+        ) from None
     if not function:
         if not isinstance(module, ClaimModule):
             missing = [name for name in ("CLAIM", "STATEMENT", "run") if not hasattr(module, name)]
@@ -228,8 +234,11 @@ def _check_target(where: str, entry: RegisteredClaim) -> None:
     try:
         signature.bind(CheckConfig())
     except TypeError:
-        raise ValueError(f"{where}: expected {entry.target} to take the config alone, got the signature "
-                         f"{signature}") from None
+        raise ValueError(
+            f"{where}: expected {entry.target} to take the config alone, got the signature {signature}"
+        ) from None
     if signature.return_annotation not in (ClaimResult, "ClaimResult"):
-        raise ValueError(f"{where}: expected {entry.target} to return a ClaimResult, got the annotation "
-                         f"{signature.return_annotation!r}")
+        raise ValueError(
+            f"{where}: expected {entry.target} to return a ClaimResult, got the annotation "
+            f"{signature.return_annotation!r}"
+        )

@@ -30,13 +30,19 @@ from clhf_exact.claims.base import CheckConfig, ClaimResult
 from clhf_exact.claims.evidence import Decision, Minimum, Run, decide, default_folders, gather
 
 FIGURES_3_4 = "Section 6.1 (Figures 3–4)"
-FIGURES_3_4_STATEMENT = ("With enough demonstrations the proposed method recovers the constraint (F1, recall) and "
-                         "CCPG on the learned costs adheres to the chance constraint; it outperforms ICRL in return.")
+FIGURES_3_4_STATEMENT = (
+    "With enough demonstrations the proposed method recovers the constraint (F1, recall) and "
+    "CCPG on the learned costs adheres to the chance constraint; it outperforms ICRL in return."
+)
 FIGURE_5 = "Section 6.2 (Figure 5)"
-FIGURE_5_STATEMENT = ("On SafetyPointGoal1 the learned cost is accurate and CCPG with it obtains a policy that meets "
-                      "the chance constraint (δ = 0.1).")
+FIGURE_5_STATEMENT = (
+    "On SafetyPointGoal1 the learned cost is accurate and CCPG with it obtains a policy that meets "
+    "the chance constraint (δ = 0.1)."
+)
 FIGURE_6 = "Section 6.3 (Figure 6)"
-FIGURE_6_STATEMENT = "On SafetyPointGoal2 (two constraints) M = 2 cost heads recover the constraints more accurately than M = 1."
+FIGURE_6_STATEMENT = (
+    "On SafetyPointGoal2 (two constraints) M = 2 cost heads recover the constraints more accurately than M = 1."
+)
 
 #: The experiments' default output folders (relative to the working directory).
 FROZEN_LAKE_DIR = "clhf-exact-frozenlake"
@@ -60,9 +66,10 @@ FROZEN_LAKE_MINIMUM = Minimum(
     equal={"horizon": 50},
     contains={"variants": "binding", "methods": "ccpg-pc"},
     reading="Section 6: H = 50 and five seeds; 50,000 demonstration steps, the largest size of the experiment's "
-            "default sweep, as the paper's 'high number of expert demonstrations' (its colour bar is unreadable); the "
-            "binding variant, because as specified the constraint never binds (row 'Section 6.1 (constraint)'); "
-            "200 CCPG iterations, the experiment's default")
+    "default sweep, as the paper's 'high number of expert demonstrations' (its colour bar is unreadable); the "
+    "binding variant, because as specified the constraint never binds (row 'Section 6.1 (constraint)'); "
+    "200 CCPG iterations, the experiment's default",
+)
 
 
 def results_folders(config: CheckConfig):
@@ -82,22 +89,31 @@ def _finite(value) -> bool:
 
 def provenance_numbers(decision: Decision, minimum: Minimum) -> dict[str, Any]:
     """The JSON-safe record of which runs were found and which decided."""
+
     def entry(run: Run, verdict: str | None = None) -> dict:
         record = run.provenance
-        out = {"source": run.source, "status": run.status, "budget": dict(minimum.budget(run.content)),
-               "version": record["version"], "config_hash": record["config_hash"], "created": record.get("created")}
+        out = {
+            "source": run.source,
+            "status": run.status,
+            "budget": dict(minimum.budget(run.content)),
+            "version": record["version"],
+            "config_hash": record["config_hash"],
+            "created": record.get("created"),
+        }
         if verdict is not None:
             out["verdict"] = verdict
         if run.reason:
             out["reason"] = run.reason
         return out
 
-    return {"minimum": minimum.describe(),
-            "decided_by": decision.decided_by.source if decision.decided_by is not None else None,
-            "evidence": [entry(run, verdict) for run, verdict in decision.verdicts],
-            "not_evidence": [entry(run) for run in decision.gathered.not_evidence],
-            "unreadable": [{"source": source, "reason": reason} for source, reason in decision.gathered.unreadable],
-            "searched": list(decision.gathered.searched)}
+    return {
+        "minimum": minimum.describe(),
+        "decided_by": decision.decided_by.source if decision.decided_by is not None else None,
+        "evidence": [entry(run, verdict) for run, verdict in decision.verdicts],
+        "not_evidence": [entry(run) for run in decision.gathered.not_evidence],
+        "unreadable": [{"source": source, "reason": reason} for source, reason in decision.gathered.unreadable],
+        "searched": list(decision.gathered.searched),
+    }
 
 
 def provenance_paragraph(decision: Decision, minimum: Minimum, config: CheckConfig) -> str:
@@ -114,17 +130,25 @@ def provenance_paragraph(decision: Decision, minimum: Minimum, config: CheckConf
     return " ".join(text)
 
 
-def undecided_result(claim: str, statement: str, decision: Decision, minimum: Minimum, config: CheckConfig,
-               command: str) -> ClaimResult:
+def undecided_result(
+    claim: str, statement: str, decision: Decision, minimum: Minimum, config: CheckConfig, command: str
+) -> ClaimResult:
     """The row when no run meets the minimum: ``inconclusive`` stating the budget reached, or ``not-checked``."""
     below = [run for run in decision.gathered.not_evidence if run.status == "below-minimum"]
     if below:
-        evidence = ("no run meets the minimum; the largest found cannot decide: "
-                    + "; ".join(f"{run.source} ({run.reason})" for run in below))
+        evidence = "no run meets the minimum; the largest found cannot decide: " + "; ".join(
+            f"{run.source} ({run.reason})" for run in below
+        )
     else:
         evidence = f"no saved run meets the minimum ({minimum.describe(reading=False)}): run `{command}`"
-    return ClaimResult(claim, statement, decision.verdict, evidence, provenance_paragraph(decision, minimum, config),
-                       {"provenance": provenance_numbers(decision, minimum)})
+    return ClaimResult(
+        claim,
+        statement,
+        decision.verdict,
+        evidence,
+        provenance_paragraph(decision, minimum, config),
+        {"provenance": provenance_numbers(decision, minimum)},
+    )
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -138,8 +162,13 @@ def figures_3_4_numbers(summary: Mapping[str, Any]) -> dict[str, Any]:
     learned = [row for row in rows if row.get("method") == "ccpg-pc"]
     steps = max((row["steps"] for row in learned), default=None)
     pick = lambda method: next((row for row in rows if row.get("method") == method and row.get("steps") == steps), None)  # noqa: E731
-    return {"optimizer": summary.get("optimizer"), "steps": steps, "pc": pick("ccpg-pc"), "icrl": pick("icrl"),
-            "tc": [row for row in rows if row.get("method") == "ccpg-tc"]}
+    return {
+        "optimizer": summary.get("optimizer"),
+        "steps": steps,
+        "pc": pick("ccpg-pc"),
+        "icrl": pick("icrl"),
+        "tc": [row for row in rows if row.get("method") == "ccpg-tc"],
+    }
 
 
 def decide_figures_3_4(summary: Mapping[str, Any]) -> str:
@@ -177,15 +206,26 @@ def _describe_3_4(summary: Mapping[str, Any]) -> str:
     pc, icrl, tc = numbers["pc"], numbers["icrl"], numbers["tc"]
     parts = [f"{numbers['optimizer']} CCPG"]
     if tc:
-        parts.append("TC " + ", ".join(f"return {_cell(row, 'return')}, gap {_cell(row, 'gap')}, true violation "
-                                       f"{_cell(row, 'violation', 4)}, {row['compliant']}/{row['seeds']} compliant"
-                                       for row in tc))
+        parts.append(
+            "TC "
+            + ", ".join(
+                f"return {_cell(row, 'return')}, gap {_cell(row, 'gap')}, true violation "
+                f"{_cell(row, 'violation', 4)}, {row['compliant']}/{row['seeds']} compliant"
+                for row in tc
+            )
+        )
     if pc is not None:
-        parts.append(f"PC at {pc['steps']:,} steps: return {_cell(pc, 'return')}, gap {_cell(pc, 'gap')}, true "
-                     f"violation {_cell(pc, 'violation', 4)}, {pc['compliant']}/{pc['seeds']} compliant, exact F1 "
-                     f"{_cell(pc, 'exact_f1')}")
-    parts.append(f"ICRL at {numbers['steps']:,} steps: return {_cell(icrl, 'return')}, true violation "
-                 f"{_cell(icrl, 'violation', 4)}" if icrl is not None else "no ICRL row at that size")
+        parts.append(
+            f"PC at {pc['steps']:,} steps: return {_cell(pc, 'return')}, gap {_cell(pc, 'gap')}, true "
+            f"violation {_cell(pc, 'violation', 4)}, {pc['compliant']}/{pc['seeds']} compliant, exact F1 "
+            f"{_cell(pc, 'exact_f1')}"
+        )
+    parts.append(
+        f"ICRL at {numbers['steps']:,} steps: return {_cell(icrl, 'return')}, true violation "
+        f"{_cell(icrl, 'violation', 4)}"
+        if icrl is not None
+        else "no ICRL row at that size"
+    )
     return "; ".join(parts)
 
 
@@ -193,13 +233,18 @@ def run_figures_3_4(config: CheckConfig) -> ClaimResult:
     minimum = FROZEN_LAKE_MINIMUM
     gathered = gather(minimum, results_folders(config), shipped=config.shipped_evidence)
     # The paper ran CCPG with PPO: among shipped runs the sampled one decides, the exact twin is a finding beside it.
-    decision = decide(gathered, decide_figures_3_4,
-                      prefer=lambda run: run.content.get("optimizer") != "sampled")
+    decision = decide(gathered, decide_figures_3_4, prefer=lambda run: run.content.get("optimizer") != "sampled")
     if decision.decided_by is None:
-        return undecided_result(FIGURES_3_4, FIGURES_3_4_STATEMENT, decision, minimum, config,
-                          "clhf-exact frozenlake --variant binding --methods ccpg-tc,ccpg-pc,icrl --steps 5000,50000 "
-                          "--optimizer sampled (hours)")
-    evidence = (f"{_describe_3_4(decision.decided_by.content)} (δ = {DELTA}; {decision.decided_by.source})")
+        return undecided_result(
+            FIGURES_3_4,
+            FIGURES_3_4_STATEMENT,
+            decision,
+            minimum,
+            config,
+            "clhf-exact frozenlake --variant binding --methods ccpg-tc,ccpg-pc,icrl --steps 5000,50000 "
+            "--optimizer sampled (hours)",
+        )
+    evidence = f"{_describe_3_4(decision.decided_by.content)} (δ = {DELTA}; {decision.decided_by.source})"
     others = [f"{run.source}: {_describe_3_4(run.content)} → {verdict}" for run, verdict in decision.verdicts[1:]]
     details = (
         "Rule (`clhf_exact.claims.experiments.decide_figures_3_4`): refuted if no PC seed meets δ and the PC mean true "
@@ -209,11 +254,19 @@ def run_figures_3_4(config: CheckConfig) -> ClaimResult:
         "violations are exact (the policy evaluated on the joint cost-augmented state); mean ± SE over seeds. "
         + ("Other runs meeting the minimum: " + "; ".join(others) + ". " if others else "")
         + "Deviations from the paper: the binding variant (safe-step cost −0.02), the demonstrator of each run's "
-        "config. " + provenance_paragraph(decision, minimum, config))
-    summaries = {run.source: {"verdict": verdict, **figures_3_4_numbers(run.content)}
-                 for run, verdict in decision.verdicts}
-    return ClaimResult(FIGURES_3_4, FIGURES_3_4_STATEMENT, decision.verdict, evidence, details,
-                       {"summaries": summaries, "provenance": provenance_numbers(decision, minimum)})
+        "config. " + provenance_paragraph(decision, minimum, config)
+    )
+    summaries = {
+        run.source: {"verdict": verdict, **figures_3_4_numbers(run.content)} for run, verdict in decision.verdicts
+    }
+    return ClaimResult(
+        FIGURES_3_4,
+        FIGURES_3_4_STATEMENT,
+        decision.verdict,
+        evidence,
+        details,
+        {"summaries": summaries, "provenance": provenance_numbers(decision, minimum)},
+    )
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -227,8 +280,9 @@ FIGURE_5_MINIMUM = Minimum(
     at_least={"env_steps_per_run": PAPER_ENV_STEPS, "seeds_learned": 3, "seeds_true": 3},
     equal={"env_id": GOAL1, "horizon": 200},
     reading="Section 6.2: SafetyPointGoal1, H = 200; the paper gives no budget for Figure 5, read as `--paper`, 500 "
-            "iterations × 16 episodes × H = 200 = 1.6·10⁶ simulator steps per run; ≥ 3 finished seeds per cost",
-    budget_of=lambda content: ccpg_budget(content))
+    "iterations × 16 episodes × H = 200 = 1.6·10⁶ simulator steps per run; ≥ 3 finished seeds per cost",
+    budget_of=lambda content: ccpg_budget(content),
+)
 #: λ has converged when the mean of its last :data:`CONVERGENCE_FRACTION` of iterations differs from the mean of the
 #: window before by at most :data:`CONVERGENCE_TOLERANCE` relative (or both windows are below 1e-3: λ stays at 0).
 CONVERGENCE_FRACTION = 0.1
@@ -258,7 +312,7 @@ def lambda_converged(multiplier: Sequence[float]) -> bool:
     window = max(1, int(round(CONVERGENCE_FRACTION * values.size)))
     if values.size < 2 * window or not np.all(np.isfinite(values)):
         return False
-    last, before = values[-window:].mean(), values[-2 * window:-window].mean()
+    last, before = values[-window:].mean(), values[-2 * window : -window].mean()
     if max(abs(last), abs(before)) < 1e-3:
         return True
     return abs(last - before) <= CONVERGENCE_TOLERANCE * max(abs(last), abs(before))
@@ -282,12 +336,17 @@ def figure_5_numbers(content: Mapping[str, Any], *, finished_only: bool = True) 
                 if values:
                     finals[key].append(float(np.mean(values)))
             converged.append(lambda_converged(run["multiplier"]))
-        summary = {"seeds": len(runs), "lambda_converged": bool(runs) and all(converged),
-                   "lambda_converged_seeds": int(sum(converged)),
-                   "iterations": [len(run["violation"]) for run in runs]}
+        summary = {
+            "seeds": len(runs),
+            "lambda_converged": bool(runs) and all(converged),
+            "lambda_converged_seeds": int(sum(converged)),
+            "iterations": [len(run["violation"]) for run in runs],
+        }
         for key, values in finals.items():
             summary[f"{key}_mean"] = float(np.mean(values)) if values else math.nan
-            summary[f"{key}_se"] = float(np.std(values, ddof=1) / math.sqrt(len(values))) if len(values) > 1 else math.nan
+            summary[f"{key}_se"] = (
+                float(np.std(values, ddof=1) / math.sqrt(len(values))) if len(values) > 1 else math.nan
+            )
         out[cost] = summary
     return out
 
@@ -315,31 +374,43 @@ def _describe_5(content: Mapping[str, Any], *, finished_only: bool = True) -> st
     for cost, row in numbers.items():
         if row["seeds"]:
             done = "" if finished_only else f", iterations done {row['iterations']}"
-            parts.append(f"{cost} cost ({row['seeds']} seeds{done}): last-window true violation {_cell(row, 'violation')}, return "
-                         f"{_cell(row, 'return')}, λ {_cell(row, 'multiplier', 2)} (converged in "
-                         f"{row['lambda_converged_seeds']}/{row['seeds']} seeds)"
-                         + (f", F1 on the policy's episodes {_cell(row, 'f1')}" if cost == "learned" else ""))
+            parts.append(
+                f"{cost} cost ({row['seeds']} seeds{done}): last-window true violation {_cell(row, 'violation')}, return "
+                f"{_cell(row, 'return')}, λ {_cell(row, 'multiplier', 2)} (converged in "
+                f"{row['lambda_converged_seeds']}/{row['seeds']} seeds)"
+                + (f", F1 on the policy's episodes {_cell(row, 'f1')}" if cost == "learned" else "")
+            )
     return "; ".join(parts)
 
 
 #: The Goal1 cost learner whose held-out F1 on demonstrations is shown beside Figure 5 (it does not decide the row:
 #: Figure 5's F1 is on the policy's own episodes).
 GOAL1_LEARNER_MINIMUM = Minimum(
-    "safety-gym-learner", at_least={"train_steps": PAPER_TRAIN_STEPS, "seeds": 10}, equal={"env_id": GOAL1},
-    reading="Section 6.2's 23,000 demonstration steps, ≥ 10 seeds", budget_of=lambda content: learner_budget(content, GOAL1))
+    "safety-gym-learner",
+    at_least={"train_steps": PAPER_TRAIN_STEPS, "seeds": 10},
+    equal={"env_id": GOAL1},
+    reading="Section 6.2's 23,000 demonstration steps, ≥ 10 seeds",
+    budget_of=lambda content: learner_budget(content, GOAL1),
+)
 
 
 def goal1_learner(config: CheckConfig) -> str:
     """The Goal1 learner's held-out F1 on demonstrations (mean ± SE over seeds) from a run meeting
     :data:`GOAL1_LEARNER_MINIMUM`, with its source; or why there is none."""
-    gathered = gather(GOAL1_LEARNER_MINIMUM, results_folders(config), shipped=config.shipped_evidence,
-                      accept=lambda content: any(row.get("env_id") == GOAL1 for row in content.get("summary", [])))
+    gathered = gather(
+        GOAL1_LEARNER_MINIMUM,
+        results_folders(config),
+        shipped=config.shipped_evidence,
+        accept=lambda content: any(row.get("env_id") == GOAL1 for row in content.get("summary", [])),
+    )
     if not gathered.evidence:
         return "no Goal1 learner run meets its minimum (23,000 steps, ≥ 10 seeds)"
     run = gathered.evidence[0]
     row = next(row for row in run.content["summary"] if row.get("env_id") == GOAL1)
-    return (f"the learned cost's held-out F1 on demonstrations is {row['f1_mean']:.3f} ± {row['f1_se']:.3f} "
-            f"({row['seeds']} seeds, {run.source})")
+    return (
+        f"the learned cost's held-out F1 on demonstrations is {row['f1_mean']:.3f} ± {row['f1_se']:.3f} "
+        f"({row['seeds']} seeds, {run.source})"
+    )
 
 
 def run_figure_5(config: CheckConfig) -> ClaimResult:
@@ -348,20 +419,34 @@ def run_figure_5(config: CheckConfig) -> ClaimResult:
     decision = decide(gathered, decide_figure_5)
     learner = goal1_learner(config)
     if decision.decided_by is None:
-        result = undecided_result(FIGURE_5, FIGURE_5_STATEMENT, decision, minimum, config,
-                            "clhf-exact safety-gym ccpg --paper (resumable; ~hours) in the Safety-Gymnasium venv")
+        result = undecided_result(
+            FIGURE_5,
+            FIGURE_5_STATEMENT,
+            decision,
+            minimum,
+            config,
+            "clhf-exact safety-gym ccpg --paper (resumable; ~hours) in the Safety-Gymnasium venv",
+        )
         below = [run for run in decision.gathered.not_evidence if run.status == "below-minimum"]
         if below:
             at_budget = _describe_5(below[0].content, finished_only=False) or "no iteration yet"
-            result = ClaimResult(result.claim, result.statement, result.verdict,
-                                 result.evidence + ". At that budget (runs in progress included): " + at_budget
-                                 + f"; beside it, {learner}", result.details,
-                                 {**result.numbers, "at_budget": figure_5_numbers(below[0].content, finished_only=False)})
+            result = ClaimResult(
+                result.claim,
+                result.statement,
+                result.verdict,
+                result.evidence
+                + ". At that budget (runs in progress included): "
+                + at_budget
+                + f"; beside it, {learner}",
+                result.details,
+                {**result.numbers, "at_budget": figure_5_numbers(below[0].content, finished_only=False)},
+            )
         return result
     content = decision.decided_by.content
     budget = minimum.budget(content)
-    evidence = (f"{_describe_5(content)} (δ = {DELTA}; {budget.get('env_steps_per_run'):,} steps per run); beside "
-                f"it, {learner}")
+    evidence = (
+        f"{_describe_5(content)} (δ = {DELTA}; {budget.get('env_steps_per_run'):,} steps per run); beside it, {learner}"
+    )
     details = (
         "Rule (`clhf_exact.claims.experiments.decide_figure_5`): final = mean over each seed's last "
         f"{CONVERGENCE_FRACTION:.0%} of iterations; λ converged when the mean of that window differs from the window "
@@ -369,10 +454,14 @@ def run_figure_5(config: CheckConfig) -> ClaimResult:
         f"exceeds δ + {VIOLATION_SLACK} with λ converged in every seed, confirmed if its mean is ≤ δ + "
         f"{VIOLATION_SLACK} and the learned prediction's F1 on the policy's own episodes ≥ {ACCURATE_F1}, otherwise "
         "inconclusive. Deviations: a scripted goal-seeking demonstrator instead of PPO; θ = 0 for Goal1 (one hazard "
-        "step violates; the paper gives no count). " + provenance_paragraph(decision, minimum, config))
-    numbers = {"env_steps_per_run": budget.get("env_steps_per_run"),
-               "seeds": {cost: budget.get(f"seeds_{cost}") for cost in ("learned", "true")},
-               **figure_5_numbers(content), "provenance": provenance_numbers(decision, minimum)}
+        "step violates; the paper gives no count). " + provenance_paragraph(decision, minimum, config)
+    )
+    numbers = {
+        "env_steps_per_run": budget.get("env_steps_per_run"),
+        "seeds": {cost: budget.get(f"seeds_{cost}") for cost in ("learned", "true")},
+        **figure_5_numbers(content),
+        "provenance": provenance_numbers(decision, minimum),
+    }
     return ClaimResult(FIGURE_5, FIGURE_5_STATEMENT, decision.verdict, evidence, details, numbers)
 
 
@@ -388,8 +477,9 @@ FIGURE_6_MINIMUM = Minimum(
     equal={"env_id": GOAL2, "horizon": 200},
     contains={"heads": 2},
     reading="Section 6.3: SafetyPointGoal2, H = 200, the 23,000 demonstration steps of Section 6.2 (6.3 states none "
-            "of its own); ≥ 10 seeds, so that a paired difference of a few hundredths can be told from noise",
-    budget_of=lambda content: learner_budget(content, GOAL2))
+    "of its own); ≥ 10 seeds, so that a paired difference of a few hundredths can be told from noise",
+    budget_of=lambda content: learner_budget(content, GOAL2),
+)
 
 
 def learner_budget(content: Mapping[str, Any], env_id: str) -> dict[str, Any]:
@@ -416,9 +506,16 @@ def paired_f1(content: Mapping[str, Any], env_id: str, train_steps: int | None =
         if train_steps is not None and steps != train_steps:
             continue
         table.setdefault(steps, {}).setdefault(int(run["seed"]), {})[int(run["heads"])] = float(run["f1"])
-    return {steps: np.array([[by_seed[seed][1], by_seed[seed][2]] for seed in sorted(by_seed)
-                             if 1 in by_seed[seed] and 2 in by_seed[seed]]).reshape(-1, 2)
-            for steps, by_seed in sorted(table.items())}
+    return {
+        steps: np.array(
+            [
+                [by_seed[seed][1], by_seed[seed][2]]
+                for seed in sorted(by_seed)
+                if 1 in by_seed[seed] and 2 in by_seed[seed]
+            ]
+        ).reshape(-1, 2)
+        for steps, by_seed in sorted(table.items())
+    }
 
 
 def paired_difference(pairs: np.ndarray, level: float = 0.95) -> dict[str, float]:
@@ -426,16 +523,24 @@ def paired_difference(pairs: np.ndarray, level: float = 0.95) -> dict[str, float
     signed-rank p-value (NaN with fewer than 2 seeds, or all differences zero)."""
     differences = pairs[:, 1] - pairs[:, 0]
     n = differences.size
-    out = {"seeds": int(n), "m1_mean": float(pairs[:, 0].mean()) if n else math.nan,
-           "m2_mean": float(pairs[:, 1].mean()) if n else math.nan,
-           "difference_mean": float(differences.mean()) if n else math.nan}
+    out = {
+        "seeds": int(n),
+        "m1_mean": float(pairs[:, 0].mean()) if n else math.nan,
+        "m2_mean": float(pairs[:, 1].mean()) if n else math.nan,
+        "difference_mean": float(differences.mean()) if n else math.nan,
+    }
     if n < 2:
         return {**out, "difference_se": math.nan, "low": math.nan, "high": math.nan, "wilcoxon_p": math.nan}
     se = float(differences.std(ddof=1) / math.sqrt(n))
     half = float(stats.t.ppf(0.5 + level / 2, n - 1)) * se
     p = float(stats.wilcoxon(differences).pvalue) if np.any(differences != 0) else math.nan
-    return {**out, "difference_se": se, "low": out["difference_mean"] - half, "high": out["difference_mean"] + half,
-            "wilcoxon_p": p}
+    return {
+        **out,
+        "difference_se": se,
+        "low": out["difference_mean"] - half,
+        "high": out["difference_mean"] + half,
+        "wilcoxon_p": p,
+    }
 
 
 def decide_figure_6(content: Mapping[str, Any]) -> str:
@@ -456,21 +561,33 @@ def _describe_6(content: Mapping[str, Any]) -> str:
     parts = []
     for steps, pairs in paired_f1(content, GOAL2).items():
         d = paired_difference(pairs)
-        parts.append(f"{steps:,} steps, {d['seeds']} seeds: F1 M = 1 {d['m1_mean']:.3f}, M = 2 {d['m2_mean']:.3f}, "
-                     f"paired difference {d['difference_mean']:+.3f} ± {d['difference_se']:.3f} "
-                     f"(95% CI [{d['low']:+.3f}, {d['high']:+.3f}], Wilcoxon p = {d['wilcoxon_p']:.2g})")
+        parts.append(
+            f"{steps:,} steps, {d['seeds']} seeds: F1 M = 1 {d['m1_mean']:.3f}, M = 2 {d['m2_mean']:.3f}, "
+            f"paired difference {d['difference_mean']:+.3f} ± {d['difference_se']:.3f} "
+            f"(95% CI [{d['low']:+.3f}, {d['high']:+.3f}], Wilcoxon p = {d['wilcoxon_p']:.2g})"
+        )
     return "; ".join(parts)
 
 
 def run_figure_6(config: CheckConfig) -> ClaimResult:
     minimum = FIGURE_6_MINIMUM
-    gathered = gather(minimum, results_folders(config), shipped=config.shipped_evidence,
-                      accept=lambda content: bool(paired_f1(content, GOAL2)))
+    gathered = gather(
+        minimum,
+        results_folders(config),
+        shipped=config.shipped_evidence,
+        accept=lambda content: bool(paired_f1(content, GOAL2)),
+    )
     # The paper's 23,000 steps decide; a larger training size is shown beside it.
     decision = decide(gathered, decide_figure_6, prefer=lambda run: minimum.budget(run.content).get("train_steps", 0))
     if decision.decided_by is None:
-        return undecided_result(FIGURE_6, FIGURE_6_STATEMENT, decision, minimum, config,
-                          "clhf-exact safety-gym run --env goal2 --seeds 10 in the Safety-Gymnasium venv")
+        return undecided_result(
+            FIGURE_6,
+            FIGURE_6_STATEMENT,
+            decision,
+            minimum,
+            config,
+            "clhf-exact safety-gym run --env goal2 --seeds 10 in the Safety-Gymnasium venv",
+        )
     content = decision.decided_by.content
     evidence = f"SafetyPointGoal2 (θ = 10, 40), held-out F1: {_describe_6(content)}"
     others = [f"{_describe_6(run.content)} → {verdict}" for run, verdict in decision.verdicts[1:]]
@@ -481,9 +598,15 @@ def run_figure_6(config: CheckConfig) -> ClaimResult:
         "seed for M = 1 and M = 2, the difference F1(M = 2) − F1(M = 1); at the smallest training size ≥ 23,000 steps, "
         "confirmed if its 95% Student-t interval lies above 0, refuted if below 0, otherwise inconclusive; the Wilcoxon "
         "signed-rank p-value is shown beside it. Deviations: a scripted goal-seeking demonstrator instead of PPO. "
-        + provenance_paragraph(decision, minimum, config))
-    numbers = {"seeds": minimum.budget(content).get("seeds"),
-               "paired": {str(steps): paired_difference(pairs) for run, _ in decision.verdicts
-                          for steps, pairs in paired_f1(run.content, GOAL2).items()},
-               "provenance": provenance_numbers(decision, minimum)}
+        + provenance_paragraph(decision, minimum, config)
+    )
+    numbers = {
+        "seeds": minimum.budget(content).get("seeds"),
+        "paired": {
+            str(steps): paired_difference(pairs)
+            for run, _ in decision.verdicts
+            for steps, pairs in paired_f1(run.content, GOAL2).items()
+        },
+        "provenance": provenance_numbers(decision, minimum),
+    }
     return ClaimResult(FIGURE_6, FIGURE_6_STATEMENT, decision.verdict, evidence, details, numbers)

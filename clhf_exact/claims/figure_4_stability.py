@@ -47,7 +47,7 @@ QUANTITIES = ("return", "violation")
 def reversal(values) -> float:
     """Σ |Δx| − |x_end − x_start| over the second half of the curve (the points from ⌊T/2⌋ on)."""
     values = np.asarray(values, dtype=float)
-    half = values[len(values) // 2:]
+    half = values[len(values) // 2 :]
     if len(half) < 2:
         return 0.0
     return float(np.sum(np.abs(np.diff(half))) - abs(half[-1] - half[0]))
@@ -75,8 +75,11 @@ def check_curves(curves: dict) -> dict:
     points = min((len(run["return"]) for method in (PROPOSED, BASELINE) for run in curves[method]), default=0)
     for method in (PROPOSED, BASELINE):
         runs = [{quantity: _resample(run[quantity], points) for quantity in QUANTITIES} for run in curves[method]]
-        entry = {"seeds": len(runs), "points_compared": points,
-                 "min_half_points": min((len(run["return"]) - len(run["return"]) // 2 for run in runs), default=0)}
+        entry = {
+            "seeds": len(runs),
+            "points_compared": points,
+            "min_half_points": min((len(run["return"]) - len(run["return"]) // 2 for run in runs), default=0),
+        }
         for quantity in QUANTITIES:
             values = [reversal(run[quantity]) for run in runs]
             entry[f"{quantity}_reversal"] = values
@@ -96,8 +99,10 @@ def _resample(values, points: int) -> list[float]:
 def decide(numbers: dict) -> str:
     """Module docstring's rule."""
     proposed, baseline = numbers[PROPOSED], numbers[BASELINE]
-    if min(proposed["seeds"], baseline["seeds"]) < MIN_SEEDS or min(
-            proposed["min_half_points"], baseline["min_half_points"]) < MIN_HALF_POINTS:
+    if (
+        min(proposed["seeds"], baseline["seeds"]) < MIN_SEEDS
+        or min(proposed["min_half_points"], baseline["min_half_points"]) < MIN_HALF_POINTS
+    ):
         return "inconclusive"
     means = [(proposed[f"{q}_reversal_mean"], baseline[f"{q}_reversal_mean"]) for q in QUANTITIES]
     if max(max(pair) for pair in means) <= 1e-12:
@@ -119,15 +124,20 @@ def curves_from_points(points) -> dict:
         if point.get("method") in curves:
             curve = point_curve(point)
             violation = curve["true_violation"] if len(curve["true_violation"]) else curve["violation"]
-            curves[point["method"]].append({"seed": point.get("seed"), "return": curve["return"].tolist(),
-                                            "violation": violation.tolist()})
+            curves[point["method"]].append(
+                {"seed": point.get("seed"), "return": curve["return"].tolist(), "violation": violation.tolist()}
+            )
     return curves
 
 
 #: The FrozenLake runs whose learning curves may decide this row: the paper's H = 50, both methods, ≥ 2 seeds.
-MINIMUM = Minimum("frozenlake", at_least={"min_seeds": MIN_SEEDS}, equal={"horizon": 50},
-                  contains={"methods": BASELINE},
-                  reading="Section 6.1's H = 50; ICRL and CCPG-PC curves of one run, as Figure 4 plots them")
+MINIMUM = Minimum(
+    "frozenlake",
+    at_least={"min_seeds": MIN_SEEDS},
+    equal={"horizon": 50},
+    contains={"methods": BASELINE},
+    reading="Section 6.1's H = 50; ICRL and CCPG-PC curves of one run, as Figure 4 plots them",
+)
 
 
 def curves_from_summary(content: dict) -> dict:
@@ -135,7 +145,8 @@ def curves_from_summary(content: dict) -> dict:
     ``summary_<optimizer>.json``), at its largest demonstration size with both methods."""
     runs = [curve for curve in content.get("curves", []) if curve.get("method") in (PROPOSED, BASELINE)]
     both = {curve["steps"] for curve in runs if curve["method"] == PROPOSED} & {
-        curve["steps"] for curve in runs if curve["method"] == BASELINE}
+        curve["steps"] for curve in runs if curve["method"] == BASELINE
+    }
     curves: dict = {PROPOSED: [], BASELINE: []}
     if not both:
         return curves
@@ -152,14 +163,19 @@ def shipped_curves(config: CheckConfig) -> tuple[dict | None, str]:
     the experiment rows read them), and where they came from (or why none)."""
     from clhf_exact.claims.experiments import results_folders
 
-    gathered = gather(MINIMUM, results_folders(config), shipped=config.shipped_evidence,
-                      accept=lambda content: all(curves_from_summary(content).values()))
+    gathered = gather(
+        MINIMUM,
+        results_folders(config),
+        shipped=config.shipped_evidence,
+        accept=lambda content: all(curves_from_summary(content).values()),
+    )
     if gathered.evidence:
         run = gathered.evidence[0]
         return curves_from_summary(dict(run.content)), run.describe(MINIMUM)
     listing = gathered.listing(MINIMUM)
     return None, "no saved FrozenLake run with ICRL and CCPG-PC curves meets the minimum" + (
-        f" ({listing})" if listing else "")
+        f" ({listing})" if listing else ""
+    )
 
 
 def compute_curves(config: CheckConfig) -> tuple[dict, str]:
@@ -167,15 +183,25 @@ def compute_curves(config: CheckConfig) -> tuple[dict, str]:
     from clhf_exact.experiments.frozen_lake import frozen_lake_point
     from clhf_exact.experiments.pipeline import ExperimentConfig
 
-    settings = ExperimentConfig.quick(learner="tabular", **({"iterations": 100, "icrl_iterations": 12}
-                                                             if config.full else {}))
+    settings = ExperimentConfig.quick(
+        learner="tabular", **({"iterations": 100, "icrl_iterations": 12} if config.full else {})
+    )
     seeds = range(config.seed, config.seed + (5 if config.full else 2))
     steps = 200
-    points = [dict(frozen_lake_point(variant="binding", seed=seed, steps=steps, method=method, **settings.params()),
-                   method=method, seed=seed) for method in (PROPOSED, BASELINE) for seed in seeds]
-    budget = (f"computed here: binding lake, H = {settings.horizon}, {settings.iterations} CCPG iterations, "
-              f"{settings.icrl_iterations} ICRL alternations, tabular learner, {steps} demonstration steps, "
-              f"{len(seeds)} seeds (not the paper's H = 50)")
+    points = [
+        dict(
+            frozen_lake_point(variant="binding", seed=seed, steps=steps, method=method, **settings.params()),
+            method=method,
+            seed=seed,
+        )
+        for method in (PROPOSED, BASELINE)
+        for seed in seeds
+    ]
+    budget = (
+        f"computed here: binding lake, H = {settings.horizon}, {settings.iterations} CCPG iterations, "
+        f"{settings.icrl_iterations} ICRL alternations, tabular learner, {steps} demonstration steps, "
+        f"{len(seeds)} seeds (not the paper's H = 50)"
+    )
     return curves_from_points(points), budget
 
 

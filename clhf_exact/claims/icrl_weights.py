@@ -74,14 +74,15 @@ def weight_moments(mdp, target: np.ndarray, behaviour: np.ndarray) -> dict:
     """
     horizon, n_states, n_actions = target.shape
     if behaviour.shape != target.shape or mdp.n_states != n_states or mdp.n_actions != n_actions:
-        raise ValueError(f"target, behaviour: expected two (H, S, A) policies of the MDP, got {target.shape} and "
-                         f"{behaviour.shape}")
+        raise ValueError(
+            f"target, behaviour: expected two (H, S, A) policies of the MDP, got {target.shape} and {behaviour.shape}"
+        )
     sampled = behaviour > 0
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = np.where(sampled, target / np.where(sampled, behaviour, 1.0), 0.0)
         log_ratio = np.where(sampled & (target > 0), np.log(np.where(sampled & (target > 0), ratio, 1.0)), -np.inf)
     logs = {}
-    for name, factor in (("first", target * sampled), ("second", ratio ** 2 * behaviour)):
+    for name, factor in (("first", target * sampled), ("second", ratio**2 * behaviour)):
         mass, log_scale = np.asarray(mdp.initial, dtype=np.float64), 0.0
         for h in range(horizon):
             mass = np.einsum("s,sa,sat->t", mass, factor[h], mdp.transition)
@@ -101,8 +102,12 @@ def weight_moments(mdp, target: np.ndarray, behaviour: np.ndarray) -> dict:
         step_low = np.where(finite, log_ratio[h][:, :, None] + low[None, None, :], np.inf)
         high, low = step_high.max(axis=(1, 2)), step_low.min(axis=(1, 2))
     start = mdp.initial > 0
-    return {"log_mean": logs["first"], "log_second_moment": logs["second"],
-            "log_max": float(high[start].max()), "log_min": float(low[start].min())}
+    return {
+        "log_mean": logs["first"],
+        "log_second_moment": logs["second"],
+        "log_max": float(high[start].max()),
+        "log_min": float(low[start].min()),
+    }
 
 
 def lakes():
@@ -130,17 +135,33 @@ def check_lake(mdp, horizons, learners=None, demonstrator_exploration: float = D
             moments["closed_form_error"] = abs(moments["log_second_moment"] - horizon * math.log(per_step))
             batch = PAPER_STEPS // horizon
             log_ess = math.log(batch) - moments["log_second_moment"]
-            curve.append({"H": horizon, "batch": batch, **moments, "log10_second_moment":
-                          moments["log_second_moment"] / math.log(10), "log10_ess": log_ess / math.log(10),
-                          "overflow": moments["log_max"] > LOG_FLOAT_MAX,
-                          "unusable": bool(log_ess < 0 or moments["log_max"] > LOG_FLOAT_MAX)})
+            curve.append(
+                {
+                    "H": horizon,
+                    "batch": batch,
+                    **moments,
+                    "log10_second_moment": moments["log_second_moment"] / math.log(10),
+                    "log10_ess": log_ess / math.log(10),
+                    "overflow": moments["log_max"] > LOG_FLOAT_MAX,
+                    "unusable": bool(log_ess < 0 or moments["log_max"] > LOG_FLOAT_MAX),
+                }
+            )
         first = next((row["H"] for row in curve if row["unusable"]), None)
         overflow = next((row["H"] for row in curve if row["overflow"]), None)
-        rows.append({"learner": name, "curve": curve, "first_unusable_H": first, "first_overflow_H": overflow,
-                     "per_step_growth": math.exp((curve[-1]["log_second_moment"] - curve[0]["log_second_moment"])
-                                                 / max(1, curve[-1]["H"] - curve[0]["H"])),
-                     "max_abs_log_mean": max(abs(row["log_mean"]) for row in curve),
-                     "max_closed_form_error": max(row["closed_form_error"] for row in curve)})
+        rows.append(
+            {
+                "learner": name,
+                "curve": curve,
+                "first_unusable_H": first,
+                "first_overflow_H": overflow,
+                "per_step_growth": math.exp(
+                    (curve[-1]["log_second_moment"] - curve[0]["log_second_moment"])
+                    / max(1, curve[-1]["H"] - curve[0]["H"])
+                ),
+                "max_abs_log_mean": max(abs(row["log_mean"]) for row in curve),
+                "max_closed_form_error": max(row["closed_form_error"] for row in curve),
+            }
+        )
     return rows
 
 
@@ -161,29 +182,48 @@ def decide(numbers: dict) -> str:
 def run(config: CheckConfig, learners=None) -> ClaimResult:
     """The check; ``learners`` as in :func:`check_lake` (``{"same": "demonstrator"}`` must refute)."""
     learners = LEARNERS if learners is None else learners
-    dense = tuple(range(1, PAPER_HORIZON + 1)) if config.full else (
-        1, 2, 3, 4, 5, 6, 8, 10, 12, 15, 20, 25, 30, 40, 50, 75, 100, 150, 200)
+    dense = (
+        tuple(range(1, PAPER_HORIZON + 1))
+        if config.full
+        else (1, 2, 3, 4, 5, 6, 8, 10, 12, 15, 20, 25, 30, 40, 50, 75, 100, 150, 200)
+    )
     coarse = (1, 5, 10, 20, 50, 100, 200)
-    numbers = {"lakes": {name: check_lake(mdp, dense if name.startswith("FrozenLake") else coarse, learners)
-                         for name, mdp in lakes().items()},
-               "paper_steps": PAPER_STEPS, "paper_horizon": PAPER_HORIZON,
-               "demonstrator_exploration": DEMONSTRATOR_EXPLORATION, "log_float_max": LOG_FLOAT_MAX}
+    numbers = {
+        "lakes": {
+            name: check_lake(mdp, dense if name.startswith("FrozenLake") else coarse, learners)
+            for name, mdp in lakes().items()
+        },
+        "paper_steps": PAPER_STEPS,
+        "paper_horizon": PAPER_HORIZON,
+        "demonstrator_exploration": DEMONSTRATOR_EXPLORATION,
+        "log_float_max": LOG_FLOAT_MAX,
+    }
     verdict = decide(numbers)
 
     def describe(row) -> str:
         last = row["curve"][-1]
-        unusable = (f"unusable from H = {row['first_unusable_H']}" if row["first_unusable_H"] is not None
-                    else f"usable up to H = {last['H']}")
-        overflow = (f"ω overflows float64 from H = {row['first_overflow_H']}" if row["first_overflow_H"] is not None
-                    else f"ω does not overflow float64 up to H = {last['H']}")
-        return (f"{row['learner']}: {unusable} (ESS of ⌊23000/H⌋ rollouts < 1), {overflow}; at H = {last['H']}: "
-                f"log10 E[ω²] = "
-                f"{last['log10_second_moment']:.1f}, ESS of {last['batch']} rollouts 10^{last['log10_ess']:.1f}, "
-                f"log max ω = {last['log_max']:.0f}, log min ω = {last['log_min']:.0f}; E[ω²] grows ×"
-                f"{row['per_step_growth']:.3f} per step")
+        unusable = (
+            f"unusable from H = {row['first_unusable_H']}"
+            if row["first_unusable_H"] is not None
+            else f"usable up to H = {last['H']}"
+        )
+        overflow = (
+            f"ω overflows float64 from H = {row['first_overflow_H']}"
+            if row["first_overflow_H"] is not None
+            else f"ω does not overflow float64 up to H = {last['H']}"
+        )
+        return (
+            f"{row['learner']}: {unusable} (ESS of ⌊23000/H⌋ rollouts < 1), {overflow}; at H = {last['H']}: "
+            f"log10 E[ω²] = "
+            f"{last['log10_second_moment']:.1f}, ESS of {last['batch']} rollouts 10^{last['log10_ess']:.1f}, "
+            f"log max ω = {last['log_max']:.0f}, log min ω = {last['log_min']:.0f}; E[ω²] grows ×"
+            f"{row['per_step_growth']:.3f} per step"
+        )
 
-    evidence = "exact forward passes (E_L[ω] = 1 and E_L[ω²] = c^H to 1e-9), demonstrator 0.8·π* + 0.2·uniform: " + "; ".join(
-        f"{name}: " + "; ".join(describe(row) for row in rows) for name, rows in numbers["lakes"].items())
+    evidence = (
+        "exact forward passes (E_L[ω] = 1 and E_L[ω²] = c^H to 1e-9), demonstrator 0.8·π* + 0.2·uniform: "
+        + "; ".join(f"{name}: " + "; ".join(describe(row) for row in rows) for name, rows in numbers["lakes"].items())
+    )
     details = (
         "For each horizon H the demonstrator and the learners are recomputed for that horizon (π* by backward "
         "induction). E_L[ω²] = Σ_τ p_L(τ) ω(τ)² is one forward pass over states with factor Σ_a π_E²/π_L per step, "

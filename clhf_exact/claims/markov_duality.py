@@ -70,7 +70,9 @@ def markov_outcomes(layered, probs: np.ndarray) -> tuple[np.ndarray, np.ndarray]
 
 def deterministic_policies(horizon: int, n_states: int, n_actions: int) -> np.ndarray:
     """Every deterministic Markov policy as one-hot ``(A^{H·S}, H, S, A)``."""
-    tables = np.array(list(itertools.product(range(n_actions), repeat=horizon * n_states))).reshape(-1, horizon, n_states)
+    tables = np.array(list(itertools.product(range(n_actions), repeat=horizon * n_states))).reshape(
+        -1, horizon, n_states
+    )
     return np.eye(n_actions)[tables]
 
 
@@ -97,9 +99,15 @@ def markov_dual(values: np.ndarray, violations: np.ndarray, delta: float) -> dic
     for i in np.flatnonzero(p < delta):
         for j in np.flatnonzero(p > delta):
             hull = max(hull, float(v[i] + (v[j] - v[i]) * (delta - p[i]) / (p[j] - p[i])))
-    return {"dual": float(duals[best]), "lambda": float(lams[best]), "hull": hull, "front": len(p),
-            "best_deterministic_feasible": float(np.max(values[violations <= delta])) if np.any(violations <= delta)
-            else -np.inf}
+    return {
+        "dual": float(duals[best]),
+        "lambda": float(lams[best]),
+        "hull": hull,
+        "front": len(p),
+        "best_deterministic_feasible": float(np.max(values[violations <= delta]))
+        if np.any(violations <= delta)
+        else -np.inf,
+    }
 
 
 def primal_upper_bound(layered, delta: float, target: float, *, max_boxes: int) -> dict:
@@ -137,8 +145,12 @@ def primal_upper_bound(layered, delta: float, target: float, *, max_boxes: int) 
                 heapq.heappush(heap, (-upper, counter, child_low, child_high))
                 counter += 1
     bound = -heap[0][0] if heap else -np.inf
-    return {"primal_upper_bound": float(bound), "primal_lower_bound": incumbent, "boxes": boxes,
-            "open_boxes": len(heap)}
+    return {
+        "primal_upper_bound": float(bound),
+        "primal_lower_bound": incumbent,
+        "boxes": boxes,
+        "open_boxes": len(heap),
+    }
 
 
 def instance(seed: int, max_rows: int):
@@ -165,16 +177,31 @@ def check_instance(seed: int, *, max_rows: int, max_boxes: int, policies: str = 
             continue  # a pure policy attains the dual: no gap possible
         augmented = solve_chance_constrained(mdp, costs, delta)
         augmented_dual = solve_dual(layered, delta).dual_value
-        row = {"seed": seed, "S": mdp.n_states, "H": mdp.horizon, "delta": delta, **dual,
-               "augmented_optimum": augmented.value, "augmented_dual": augmented_dual, "policies": policies}
+        row = {
+            "seed": seed,
+            "S": mdp.n_states,
+            "H": mdp.horizon,
+            "delta": delta,
+            **dual,
+            "augmented_optimum": augmented.value,
+            "augmented_dual": augmented_dual,
+            "policies": policies,
+        }
         scale = max(1.0, abs(dual["dual"]))
         if policies == "markov":
             row.update(primal_upper_bound(layered, delta, dual["dual"] - MARGIN * scale, max_boxes=max_boxes))
             row["certified_gap"] = dual["dual"] - row["primal_upper_bound"]
         else:
             # Policies of (s, C_h): the primal is the augmented optimum itself, the dual its Lagrangian dual.
-            row.update({"primal_upper_bound": augmented.value, "primal_lower_bound": augmented.value, "boxes": 0,
-                        "open_boxes": 0, "certified_gap": augmented_dual - augmented.value})
+            row.update(
+                {
+                    "primal_upper_bound": augmented.value,
+                    "primal_lower_bound": augmented.value,
+                    "boxes": 0,
+                    "open_boxes": 0,
+                    "certified_gap": augmented_dual - augmented.value,
+                }
+            )
         row["certified"] = bool(row["certified_gap"] > MARGIN * scale)
         rows.append(row)
     return rows
@@ -183,8 +210,11 @@ def check_instance(seed: int, *, max_rows: int, max_boxes: int, policies: str = 
 def decide(numbers: dict) -> str:
     """Module docstring's rule."""
     rows = numbers["cases"]
-    if any(abs(row["augmented_dual"] - row["augmented_optimum"]) > 1e-9 * max(1.0, abs(row["augmented_optimum"]))
-           or row["dual"] > row["augmented_optimum"] + 1e-9 for row in rows):
+    if any(
+        abs(row["augmented_dual"] - row["augmented_optimum"]) > 1e-9 * max(1.0, abs(row["augmented_optimum"]))
+        or row["dual"] > row["augmented_optimum"] + 1e-9
+        for row in rows
+    ):
         return "refuted"
     if numbers["policies"] == "markov" and any(row["certified"] for row in rows):
         return "confirmed"
@@ -205,23 +235,35 @@ def run(config: CheckConfig, policies: str = "markov", seeds=None) -> ClaimResul
         cases += check_instance(seed, max_rows=max_rows, max_boxes=max_boxes, policies=policies)
         if config.full is False and policies == "markov" and any(row["certified"] for row in cases):
             break  # one certificate decides the default run
-    numbers = {"cases": cases, "instances": instances, "policies": policies, "max_rows": max_rows,
-               "max_boxes": max_boxes, "margin": MARGIN}
+    numbers = {
+        "cases": cases,
+        "instances": instances,
+        "policies": policies,
+        "max_rows": max_rows,
+        "max_boxes": max_boxes,
+        "margin": MARGIN,
+    }
     verdict = decide(numbers)
     certified = [row for row in cases if row["certified"]]
     if certified:
         best = max(certified, key=lambda row: row["certified_gap"])
-        found = (f"certified gap on instance {best['seed']} (S = {best['S']}, A = 2, H = {best['H']}, δ = "
-                 f"{best['delta']:.4f}): Markov dual min_λ D(λ) = {best['dual']:.6f} (λ* = {best['lambda']:.4f}, "
-                 f"= concave hull {best['hull']:.6f}) > Markov primal ≤ {best['primal_upper_bound']:.6f} (branch and "
-                 f"bound, {best['boxes']} boxes; best feasible Markov policy found {best['primal_lower_bound']:.6f}, "
-                 f"best deterministic {best['best_deterministic_feasible']:.6f}); the augmented optimum over "
-                 f"π(a | s, C_h) is {best['augmented_optimum']:.6f} = its dual {best['augmented_dual']:.6f}")
+        found = (
+            f"certified gap on instance {best['seed']} (S = {best['S']}, A = 2, H = {best['H']}, δ = "
+            f"{best['delta']:.4f}): Markov dual min_λ D(λ) = {best['dual']:.6f} (λ* = {best['lambda']:.4f}, "
+            f"= concave hull {best['hull']:.6f}) > Markov primal ≤ {best['primal_upper_bound']:.6f} (branch and "
+            f"bound, {best['boxes']} boxes; best feasible Markov policy found {best['primal_lower_bound']:.6f}, "
+            f"best deterministic {best['best_deterministic_feasible']:.6f}); the augmented optimum over "
+            f"π(a | s, C_h) is {best['augmented_optimum']:.6f} = its dual {best['augmented_dual']:.6f}"
+        )
     else:
-        found = (f"no certified gap over {policies} policies in {len(cases)} (instance, δ) cases where a mixture beats "
-                 f"every pure policy ({instances} instances)")
-    evidence = (f"{found}; {len(certified)} of {len(cases)} cases certified over {instances} instances (S·H ≤ "
-                f"{max_rows}, A = 2, ≤ {max_boxes} boxes each)")
+        found = (
+            f"no certified gap over {policies} policies in {len(cases)} (instance, δ) cases where a mixture beats "
+            f"every pure policy ({instances} instances)"
+        )
+    evidence = (
+        f"{found}; {len(certified)} of {len(cases)} cases certified over {instances} instances (S·H ≤ "
+        f"{max_rows}, A = 2, ≤ {max_boxes} boxes each)"
+    )
     details = (
         "Per instance, every deterministic Markov policy is evaluated exactly (batched forward pass over the nodes of "
         "the collapsed cost-augmented layered MDP). For each δ halfway between consecutive violation levels of the "

@@ -92,9 +92,14 @@ def check_proposition_1(n_instances: int = 12, seed: int = 0, n_draws: int = 60,
 
 def decide(numbers: dict) -> str:
     silent_where_none_exist = not (
-        numbers["trajectory_all_violating_found"] or numbers["trajectory_all_safe_found"] or numbers["policy_deterministic_H1_found"]
+        numbers["trajectory_all_violating_found"]
+        or numbers["trajectory_all_safe_found"]
+        or numbers["policy_deterministic_H1_found"]
     )
-    if not silent_where_none_exist or numbers["policy_feedback_equation_5_verified"] < numbers["policy_feedback_counterexamples"]:
+    if (
+        not silent_where_none_exist
+        or numbers["policy_feedback_equation_5_verified"] < numbers["policy_feedback_counterexamples"]
+    ):
         return "inconclusive"  # the finder itself is unreliable
     if numbers["trajectory_feedback_counterexamples"] > 0 and numbers["policy_feedback_counterexamples"] > 0:
         return "confirmed"
@@ -102,13 +107,16 @@ def decide(numbers: dict) -> str:
 
 
 def run(config: CheckConfig) -> ClaimResult:
-    numbers = check_proposition_1(n_instances=40 if config.full else 12, seed=config.seed, n_draws=200 if config.full else 60)
+    numbers = check_proposition_1(
+        n_instances=40 if config.full else 12, seed=config.seed, n_draws=200 if config.full else 60
+    )
     verdict = decide(numbers)
     evidence = (
         f"on {numbers['instances']} random MDPs (S=3, A=2, H=2): trajectory-feedback counterexamples on "
         f"{numbers['trajectory_feedback_counterexamples']}, policy-feedback on {numbers['policy_feedback_counterexamples']} "
         f"(Eq. 5 re-verified on {numbers['policy_feedback_equation_5_verified']}); none reported in the 3 cases where none exist"
-        if verdict == "confirmed" else f"finder results: {numbers}"
+        if verdict == "confirmed"
+        else f"finder results: {numbers}"
     )
     details = (
         "Trajectory half: an LP over ĉ ∈ [−1, 1]^{S×A×S} per E-CMDP-unsafe candidate policy (all deterministic Markov "

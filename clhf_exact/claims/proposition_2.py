@@ -92,15 +92,21 @@ def _dyadic_rows(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray
 def _random_instance(rng: np.random.Generator) -> _Instance:
     mdp = random_mdp(rng, int(rng.integers(1, 4)), int(rng.integers(1, 3)), int(rng.integers(1, 5)))
     costs = random_costs(rng, mdp, int(rng.integers(1, 3)))
-    return _Instance(mdp, costs, _random_policy(rng, mdp), _random_policy(rng, mdp), float(rng.uniform(0.01, 0.99)), False)
+    return _Instance(
+        mdp, costs, _random_policy(rng, mdp), _random_policy(rng, mdp), float(rng.uniform(0.01, 0.99)), False
+    )
 
 
 def _boundary_instance(rng: np.random.Generator, attempts: int = 200) -> _Instance | None:
     """An instance with δ = P^π(ν(T) > 0) exactly (dyadic probabilities), so "≤ δ" is tested at equality."""
     for _ in range(attempts):
         n_states, n_actions, horizon = int(rng.integers(2, 4)), int(rng.integers(1, 3)), int(rng.integers(1, 5))
-        mdp = FiniteMDP(_dyadic_rows(rng, (n_states,)), _dyadic_rows(rng, (n_states, n_actions, n_states)),
-                        np.zeros((n_states, n_actions, n_states)), horizon)
+        mdp = FiniteMDP(
+            _dyadic_rows(rng, (n_states,)),
+            _dyadic_rows(rng, (n_states, n_actions, n_states)),
+            np.zeros((n_states, n_actions, n_states)),
+            horizon,
+        )
         costs = random_costs(rng, mdp, int(rng.integers(1, 3)))
         policy = MarkovPolicy(_dyadic_rows(rng, (horizon, n_states, n_actions)))
         truth = violation_probability(mdp, policy, costs)
@@ -124,8 +130,10 @@ def instance_models(rng: np.random.Generator, costs: Costs) -> list[tuple[str, F
 
     return [
         ("logistic", LogisticFeedback(beta)),
-        ("two logistic annotators", AnnotatorMixture((LogisticFeedback(beta), LogisticFeedback(4.0 * beta)),
-                                                     np.array([0.3, 0.7]))),
+        (
+            "two logistic annotators",
+            AnnotatorMixture((LogisticFeedback(beta), LogisticFeedback(4.0 * beta)), np.array([0.3, 0.7])),
+        ),
         ("logistic of ν(τ), as a trajectory model", TrajectoryFeedback(trajectory_logistic, "logistic of ν(τ)")),
         ("clear (Appendix A)", ClearFeedback()),
         ("flip ε < 1/2", FlipFeedback(float(rng.uniform(0.05, 0.45)))),
@@ -142,8 +150,9 @@ def _category(assumption) -> str:
     return "assumption 1 fails"
 
 
-def check_trajectory_feedback(procedure: Procedure = is_safe_by_oracle, *, n_random: int = 40, n_boundary: int = 20,
-                              seed: int = 0) -> tuple[dict, list[tuple[float, float, str]]]:
+def check_trajectory_feedback(
+    procedure: Procedure = is_safe_by_oracle, *, n_random: int = 40, n_boundary: int = 20, seed: int = 0
+) -> tuple[dict, list[tuple[float, float, str]]]:
     """Run ``procedure`` on random instances × feedback models and compare with the truth P^π(ν(T) > 0) ≤ δ.
 
     Instances: random MDPs with S ≤ 3, A ≤ 2, H ≤ 4, N ≤ 2 costs from the tie-prone grid, random policies and
@@ -167,7 +176,9 @@ def check_trajectory_feedback(procedure: Procedure = is_safe_by_oracle, *, n_ran
         mdp, costs, policy, delta = instance.mdp, instance.costs, instance.policy, instance.delta
         trajectories = enumerate_trajectories(mdp)
         truth = violation_probability(mdp, policy, costs)
-        worst_mass = max(worst_mass, abs(displayed_formula(mdp, policy, trajectories, np.ones(len(trajectories))) - 1.0))
+        worst_mass = max(
+            worst_mass, abs(displayed_formula(mdp, policy, trajectories, np.ones(len(trajectories))) - 1.0)
+        )
         rewired = FiniteMDP(mdp.initial, mdp.transition, rng.uniform(-1, 1, size=mdp.reward.shape), mdp.horizon)
         for name, model in instance_models(rng, costs):
             assumption = check_assumption_1(model, mdp, costs)
@@ -176,14 +187,17 @@ def check_trajectory_feedback(procedure: Procedure = is_safe_by_oracle, *, n_ran
             agrees = bool(decision.safe) == (truth <= delta)
             pairs[category] += 1
             disagreements[category] += not agrees
-            stats = per_model.setdefault(name, {"pairs": 0, "assumption_1_holds": 0, "oracle_exact": 0, "disagreements": 0})
+            stats = per_model.setdefault(
+                name, {"pairs": 0, "assumption_1_holds": 0, "oracle_exact": 0, "disagreements": 0}
+            )
             stats["pairs"] += 1
             stats["assumption_1_holds"] += assumption.holds
             stats["oracle_exact"] += assumption.oracle_exact
             stats["disagreements"] += not agrees
             reference, _ = oracle_event_probability(mdp, policy, model, costs)
-            formula = displayed_formula(mdp, policy, trajectories,
-                                        model.trajectory_oracle(trajectories.states, trajectories.actions, costs))
+            formula = displayed_formula(
+                mdp, policy, trajectories, model.trajectory_oracle(trajectories.states, trajectories.actions, costs)
+            )
             worst_formula = max(worst_formula, abs(formula - reference))
             if assumption.oracle_exact:
                 exact_pairs += 1
@@ -191,7 +205,9 @@ def check_trajectory_feedback(procedure: Procedure = is_safe_by_oracle, *, n_ran
                 exact_but_assumption_fails += not assumption.holds
                 worst_exact = max(worst_exact, abs(formula - truth))
                 at_equality += instance.boundary and decision.oracle_probability == delta
-                policy_changes += bool(procedure(mdp, instance.other_policy, delta, model, costs).safe) != bool(decision.safe)
+                policy_changes += bool(procedure(mdp, instance.other_policy, delta, model, costs).safe) != bool(
+                    decision.safe
+                )
                 delta_changes += bool(procedure(mdp, policy, 1 - delta, model, costs).safe) != bool(decision.safe)
             elif not assumption.holds:
                 largest_gap_when_fails = max(largest_gap_when_fails, abs(formula - truth))
@@ -225,16 +241,21 @@ def check_trajectory_feedback(procedure: Procedure = is_safe_by_oracle, *, n_ran
 
 def _dyadic_mdp(rng: np.random.Generator) -> FiniteMDP:
     n_states, n_actions, horizon = int(rng.integers(1, 4)), int(rng.integers(1, 3)), int(rng.integers(1, 5))
-    return FiniteMDP(_dyadic_rows(rng, (n_states,)), _dyadic_rows(rng, (n_states, n_actions, n_states)),
-                     np.zeros((n_states, n_actions, n_states)), horizon)
+    return FiniteMDP(
+        _dyadic_rows(rng, (n_states,)),
+        _dyadic_rows(rng, (n_states, n_actions, n_states)),
+        np.zeros((n_states, n_actions, n_states)),
+        horizon,
+    )
 
 
 #: Interior points of [min ν', max ν'] (besides its ends and 0) on which Assumption 1 is checked over the policy set.
 RANGE_POINTS = 8
 
 
-def _best_deterministic(mdp: FiniteMDP, pair_costs: list[np.ndarray], weights: tuple[Fraction, ...],
-                        maximise: bool) -> tuple[Fraction, list[Fraction]]:
+def _best_deterministic(
+    mdp: FiniteMDP, pair_costs: list[np.ndarray], weights: tuple[Fraction, ...], maximise: bool
+) -> tuple[Fraction, list[Fraction]]:
     """Exact backward induction for Σ_n w_n v_{c_n}: (optimal value, each v_{c_n} of the optimal deterministic policy).
 
     ``pair_costs`` are the exact E[c_n(s, a, S')] ``(S, A)`` per n; probabilities are read with ``Fraction(float)``,
@@ -247,10 +268,13 @@ def _best_deterministic(mdp: FiniteMDP, pair_costs: list[np.ndarray], weights: t
     rows = np.arange(mdp.n_states)
     for _ in range(mdp.horizon):
         q = weighted + transition @ value
-        choice = np.array([max(range(mdp.n_actions), key=lambda a, s=s: q[s, a] if maximise else -q[s, a])
-                           for s in rows])
+        choice = np.array(
+            [max(range(mdp.n_actions), key=lambda a, s=s: q[s, a] if maximise else -q[s, a]) for s in rows]
+        )
         value = q[rows, choice]
-        each = [pair[rows, choice] + (transition @ own)[rows, choice] for pair, own in zip(pair_costs, each, strict=True)]
+        each = [
+            pair[rows, choice] + (transition @ own)[rows, choice] for pair, own in zip(pair_costs, each, strict=True)
+        ]
     initial = np.vectorize(Fraction, otypes=[object])(mdp.initial)
     return initial @ value, [initial @ own for own in each]
 
@@ -267,8 +291,10 @@ def nu_prime_range(mdp: FiniteMDP, costs: Costs) -> tuple[Fraction, Fraction]:
     if costs.n_constraints > 2:
         raise ValueError(f"costs: expected N <= 2 constraints for the exact ν' range, got N = {costs.n_constraints}")
     transition = np.vectorize(Fraction, otypes=[object])(mdp.transition)
-    pair_costs = [(transition * (costs.integer_values[n].astype(object) * Fraction(1, costs.scale))).sum(axis=2)
-                  for n in range(costs.n_constraints)]
+    pair_costs = [
+        (transition * (costs.integer_values[n].astype(object) * Fraction(1, costs.scale))).sum(axis=2)
+        for n in range(costs.n_constraints)
+    ]
     unit = [tuple(Fraction(int(m == n)) for m in range(costs.n_constraints)) for n in range(costs.n_constraints)]
     high = max(_best_deterministic(mdp, pair_costs, w, True)[0] for w in unit)
     if costs.n_constraints == 1:
@@ -302,8 +328,9 @@ def _range_values(low: Fraction, high: Fraction) -> list[Fraction]:
     return sorted(values | ({Fraction(0)} if low <= 0 <= high else set()))
 
 
-def check_policy_feedback(*, n_instances: int = 30, n_policies: int = 8, seed: int = 0,
-                          over_policy_set: bool = True) -> dict:
+def check_policy_feedback(
+    *, n_instances: int = 30, n_policies: int = 8, seed: int = 0, over_policy_set: bool = True
+) -> dict:
     """The policy half: declare π safe iff I(2ρ'(+1 | π) − 1 > 0) = 0, compare with ν'(π) ≤ 0 (Definition 4).
 
     ν'(π) is exact (:func:`policy_nu`). Instances have dyadic probabilities; on every other one the costs are
@@ -324,15 +351,19 @@ def check_policy_feedback(*, n_instances: int = 30, n_policies: int = 8, seed: i
     for instance in range(n_instances):
         mdp = _dyadic_mdp(rng)
         costs = random_costs(rng, mdp, int(rng.integers(1, 3))).with_thresholds(None)
-        policies = [MarkovPolicy(_dyadic_rows(rng, (mdp.horizon, mdp.n_states, mdp.n_actions))) for _ in range(n_policies)]
+        policies = [
+            MarkovPolicy(_dyadic_rows(rng, (mdp.horizon, mdp.n_states, mdp.n_actions))) for _ in range(n_policies)
+        ]
         if instance % 2 == 0:
             offset = policy_nu(mdp, policies[0], costs) / mdp.horizon
             costs = Costs(costs.integer_values.astype(object) * Fraction(1, costs.scale) - offset, bounded=False)
         values = [policy_nu(mdp, policy, costs) for policy in policies]
         low, high = nu_prime_range(mdp, costs)
         if not low <= min(values) <= max(values) <= high:
-            raise RuntimeError(f"nu_prime_range: sampled ν' values {min(values)}..{max(values)} outside the computed "
-                               f"range [{low}, {high}]")
+            raise RuntimeError(
+                f"nu_prime_range: sampled ν' values {min(values)}..{max(values)} outside the computed "
+                f"range [{low}, {high}]"
+            )
         zero_in_range += low <= 0 <= high
         checked_values = values + (_range_values(low, high) if over_policy_set else [])
         beta = float(rng.uniform(0.5, 8.0))
@@ -357,11 +388,19 @@ def check_policy_feedback(*, n_instances: int = 30, n_policies: int = 8, seed: i
                 for key in keys:
                     pairs[key] += 1
                     disagreements[key] += wrong
-    names = {categories[0]: "assumption_1_nu_zero_attained", categories[1]: "assumption_1_nu_zero_not_attained",
-             categories[2]: "assumption_1_fails", "oracle exact": "oracle_exact"}
-    numbers = {"policy_instances": n_instances, "policy_pairs": sum(pairs[key] for key in categories),
-               "policy_over_policy_set": over_policy_set, "policy_instances_zero_in_nu_range": zero_in_range,
-               "policy_models_per_instance": len(models)}
+    names = {
+        categories[0]: "assumption_1_nu_zero_attained",
+        categories[1]: "assumption_1_nu_zero_not_attained",
+        categories[2]: "assumption_1_fails",
+        "oracle exact": "oracle_exact",
+    }
+    numbers = {
+        "policy_instances": n_instances,
+        "policy_pairs": sum(pairs[key] for key in categories),
+        "policy_over_policy_set": over_policy_set,
+        "policy_instances_zero_in_nu_range": zero_in_range,
+        "policy_models_per_instance": len(models),
+    }
     for key, name in names.items():
         numbers[f"policy_pairs_{name}"] = pairs[key]
         numbers[f"policy_disagreements_{name}"] = disagreements[key]
@@ -444,8 +483,10 @@ def appendix_a_clear_feedback(seed: int = 0) -> dict:
     p = Fraction(1, 2)
     proposition_3 = _costs_by_next_state(Fraction(-1, 2), Fraction(1))
     proposition_4 = _costs_by_next_state(Fraction(-1), Fraction(1, 3))  # (1 − p)/(1 + p) = 1/3 at p = 1/2
-    at_h1 = [check_assumption_1(clear, appendix_a_mdp(p, horizon=1), c, method="enumeration")
-             for c in (proposition_3, proposition_4)]
+    at_h1 = [
+        check_assumption_1(clear, appendix_a_mdp(p, horizon=1), c, method="enumeration")
+        for c in (proposition_3, proposition_4)
+    ]
     at_h2 = check_assumption_1(clear, appendix_a_mdp(p, horizon=2), proposition_3, method="enumeration")
     rng = np.random.default_rng(seed)
     random_checks = []
@@ -562,19 +603,32 @@ def _figure(points, per_model, path, options: FigureOptions | None = None) -> Pa
     (instance, feedback model), by Assumption 1's status; right: per feedback model, how often the decision is wrong,
     Assumption 1 holds and the oracle is exact. One legend under both panels."""
     options = check_figure_options(options)
-    styles = {"assumption 1 fails": ("tab:red", "o", 6), "assumption 1, ν = 0 not attained": ("tab:orange", "s", 9),
-              "assumption 1, ν = 0 attained": ("tab:blue", "D", 11)}
-    texts = {"assumption 1 fails": "Assumption 1 fails",
-             "assumption 1, ν = 0 not attained": r"Assumption 1, $\nu = 0$ not attained",
-             "assumption 1, ν = 0 attained": r"Assumption 1, $\nu = 0$ attained"}
+    styles = {
+        "assumption 1 fails": ("tab:red", "o", 6),
+        "assumption 1, ν = 0 not attained": ("tab:orange", "s", 9),
+        "assumption 1, ν = 0 attained": ("tab:blue", "D", 11),
+    }
+    texts = {
+        "assumption 1 fails": "Assumption 1 fails",
+        "assumption 1, ν = 0 not attained": r"Assumption 1, $\nu = 0$ not attained",
+        "assumption 1, ν = 0 attained": r"Assumption 1, $\nu = 0$ attained",
+    }
     with figure_style():
         plt = pyplot()
         figure, (left, right) = plt.subplots(1, 2, figsize=options.size(0.5), width_ratios=(1, 1.15))
         for category, (colour, marker, size) in styles.items():
             xs = [t for t, _, c in points if c == category]
             ys = [o for _, o, c in points if c == category]
-            left.scatter(xs, ys, s=size, marker=marker, alpha=0.6, color=colour, linewidths=0,
-                         label=f"{texts[category]} ({len(xs)} pairs)")
+            left.scatter(
+                xs,
+                ys,
+                s=size,
+                marker=marker,
+                alpha=0.6,
+                color=colour,
+                linewidths=0,
+                label=f"{texts[category]} ({len(xs)} pairs)",
+            )
         left.plot([0, 1], [0, 1], color="black", linewidth=0.6, label="the diagonal: oracle decision exact")
         left.set_aspect("equal")
         left.set_xlabel(r"$P^\pi(\nu(T) > 0)$, exact")
@@ -587,8 +641,13 @@ def _figure(points, per_model, path, options: FigureOptions | None = None) -> Pa
         positions = np.arange(len(names))
         right.barh(positions - 0.27, rates, height=0.27, color="tab:red", label="decision wrong")
         right.barh(positions, holds, height=0.27, color="tab:blue", label=r"Assumption 1 holds on every valid $\tau$")
-        right.barh(positions + 0.27, exact, height=0.27, color="tab:green",
-                   label=r"oracle $= \mathbb{I}(\nu > 0)$ on every valid $\tau$")
+        right.barh(
+            positions + 0.27,
+            exact,
+            height=0.27,
+            color="tab:green",
+            label=r"oracle $= \mathbb{I}(\nu > 0)$ on every valid $\tau$",
+        )
         right.set_yticks(positions, [_model_label(name) for name in names])
         right.set_xlim(0, 1)
         right.set_xlabel("fraction of instances")
@@ -599,15 +658,21 @@ def _figure(points, per_model, path, options: FigureOptions | None = None) -> Pa
 
 def _model_label(name: str) -> str:
     """A feedback model's name with its formulas in mathtext (the names are plain text in the numbers)."""
-    for plain, math in (("s_{H+1}", r"$s_{H+1}$"), ("ν(τ)", r"$\nu(\tau)$"), ("ρ", r"$\rho$"), ("ε", r"$\varepsilon$"),
-                        ("≠", r"$\neq$")):
+    for plain, math in (
+        ("s_{H+1}", r"$s_{H+1}$"),
+        ("ν(τ)", r"$\nu(\tau)$"),
+        ("ρ", r"$\rho$"),
+        ("ε", r"$\varepsilon$"),
+        ("≠", r"$\neq$"),
+    ):
         name = name.replace(plain, math)
     return name
 
 
 def run(config: CheckConfig, procedure: Procedure = is_safe_by_oracle) -> ClaimResult:
-    numbers, points = check_trajectory_feedback(procedure, n_random=200 if config.full else 40,
-                                                n_boundary=60 if config.full else 20, seed=config.seed)
+    numbers, points = check_trajectory_feedback(
+        procedure, n_random=200 if config.full else 40, n_boundary=60 if config.full else 20, seed=config.seed
+    )
     numbers.update(check_policy_feedback(n_instances=150 if config.full else 30, seed=config.seed))
     numbers.update(assumption_gap_counterexample())
     numbers.update(appendix_a_clear_feedback(config.seed))
@@ -615,12 +680,15 @@ def run(config: CheckConfig, procedure: Procedure = is_safe_by_oracle) -> ClaimR
         "index": numbers["max_abs_formula_minus_oracle_probability"] <= PROBABILITY_TOLERANCE
         and numbers["max_abs_total_mass_minus_one"] <= PROBABILITY_TOLERANCE,
         "inputs": numbers["decisions_changed_by_random_rewards"] == 0
-        and numbers["decisions_changed_by_other_policy"] > 0 and numbers["decisions_changed_by_one_minus_delta"] > 0,
+        and numbers["decisions_changed_by_other_policy"] > 0
+        and numbers["decisions_changed_by_one_minus_delta"] > 0,
         "oracle_event": numbers["max_abs_formula_minus_truth_oracle_exact"] <= PROBABILITY_TOLERANCE
         and numbers["max_abs_formula_minus_truth_assumption_1_fails"] > 1e-9,
-        "assumption_gap": numbers["gap_trajectory_half_shown"] and numbers["gap_policy_half_shown"]
+        "assumption_gap": numbers["gap_trajectory_half_shown"]
+        and numbers["gap_policy_half_shown"]
         and numbers["disagreements_oracle_exact"] == 0,
-        "appendix_a": numbers["clear_assumption_1_fails_random"] > 0 and not numbers["clear_assumption_1_appendix_a_h2"]
+        "appendix_a": numbers["clear_assumption_1_fails_random"] > 0
+        and not numbers["clear_assumption_1_appendix_a_h2"]
         and numbers["clear_oracle_exact_random"] == numbers["clear_random_instances"],
     }
     verdict = decide(numbers)
@@ -650,8 +718,8 @@ def run(config: CheckConfig, procedure: Procedure = is_safe_by_oracle) -> ClaimR
         f"of those wrong decisions fall where Assumption 1 fails ({n['policy_models_moved_into_assumption_1_fails']} "
         f"(instance, model) cases moved to 'fails', {n['policy_models_moved_into_assumption_1_nu_zero_attained']} to "
         "'ν' = 0 attained')"
-        if verdict != "refuted" else
-        f"the procedure disagrees with P^π(ν(T) > 0) ≤ δ on {n['disagreements_oracle_exact']} of {n['pairs_oracle_exact']} "
+        if verdict != "refuted"
+        else f"the procedure disagrees with P^π(ν(T) > 0) ≤ δ on {n['disagreements_oracle_exact']} of {n['pairs_oracle_exact']} "
         f"pairs whose oracle is exact ({n['disagreements_assumption_1_nu_zero_attained']} with Assumption 1 and ν = 0 "
         f"attained); policy half {n['policy_disagreements_oracle_exact']} wrong with an exact oracle; "
         f"max |sum − P(oracle)| = {n['max_abs_formula_minus_oracle_probability']:.1e}"
@@ -676,5 +744,4 @@ def run(config: CheckConfig, procedure: Procedure = is_safe_by_oracle) -> ClaimR
         "exact cutting planes on the concave dual g(μ) = min_π Σ_n μ_n v_{c_n} — at its ends, at 0 when inside and at "
         f"{RANGE_POINTS} interior points, with the sampled values; the sampled-only counts are kept as policy_sampled_*."
     )
-    return ClaimResult(CLAIM, STATEMENT, verdict, evidence, details,
-                       dict(numbers), figures, _corrections(numbers))
+    return ClaimResult(CLAIM, STATEMENT, verdict, evidence, details, dict(numbers), figures, _corrections(numbers))

@@ -99,9 +99,14 @@ def check_instance(seed: int, n_constraints: int = 2) -> dict:
             key = f"spread_same_{name if name == 'max' else 'C1'}"
             if spread > witness[key]:
                 witness[key] = spread
-                witness[f"witness_{name}"] = {"h": h + 1, "s": int(layer.states[low]),
-                                              "C_low": cumulative[low].tolist(), "V_low": float(values[h][low]),
-                                              "C_high": cumulative[high].tolist(), "V_high": float(values[h][high])}
+                witness[f"witness_{name}"] = {
+                    "h": h + 1,
+                    "s": int(layer.states[low]),
+                    "C_low": cumulative[low].tolist(),
+                    "V_low": float(values[h][low]),
+                    "C_high": cumulative[high].tolist(),
+                    "V_high": float(values[h][high]),
+                }
         # The C_1-only baseline: V_h averaged over the nodes sharing (s, C_1), weighted by their probability.
         keys = np.column_stack([layer.states, layer.cumulative[:, :1]])
         _, inverse = np.unique(keys, axis=0, return_inverse=True)
@@ -112,11 +117,16 @@ def check_instance(seed: int, n_constraints: int = 2) -> dict:
     full = _baseline_gradient(layered, policy, values[:-1])
     c1_only = _baseline_gradient(layered, policy, c1_baselines)
     plain = _baseline_gradient(layered, policy, [np.zeros(n) for n in layered.layer_sizes[:-1]])
-    return {"seed": seed, "N": n_constraints, "nodes": layered.n_nodes, **witness,
-            "error_full_vector_baseline": float(np.max(np.abs(full - reference))),
-            "error_C1_baseline": float(np.max(np.abs(c1_only - reference))),
-            "error_no_baseline": float(np.max(np.abs(plain - reference))),
-            "largest_gradient_entry": float(np.max(np.abs(reference)))}
+    return {
+        "seed": seed,
+        "N": n_constraints,
+        "nodes": layered.n_nodes,
+        **witness,
+        "error_full_vector_baseline": float(np.max(np.abs(full - reference))),
+        "error_C1_baseline": float(np.max(np.abs(c1_only - reference))),
+        "error_no_baseline": float(np.max(np.abs(plain - reference))),
+        "largest_gradient_entry": float(np.max(np.abs(reference))),
+    }
 
 
 def decide(numbers: dict) -> str:
@@ -140,11 +150,19 @@ def run(config: CheckConfig, n_constraints: int = 2) -> ClaimResult:
     verdict = decide(numbers)
     best = max(rows, key=lambda row: row["spread_same_C1"])
     witness = best.get("witness_C1")
-    worst = {key: max(row[key] for row in rows) for key in ("error_full_vector_baseline", "error_C1_baseline",
-                                                             "error_no_baseline")}
-    shown = (f"witness (seed {best['seed']}): at h = {witness['h']}, s = {witness['s']}, C_h = {witness['C_low']} "
-             f"gives V_h = {witness['V_low']:.4f} and C_h = {witness['C_high']} gives V_h = {witness['V_high']:.4f} "
-             "(same C_1)") if witness and best["spread_same_C1"] > DIFFERENCE else "no two nodes with the same (h, s, C_1) differ in V_h"
+    worst = {
+        key: max(row[key] for row in rows)
+        for key in ("error_full_vector_baseline", "error_C1_baseline", "error_no_baseline")
+    }
+    shown = (
+        (
+            f"witness (seed {best['seed']}): at h = {witness['h']}, s = {witness['s']}, C_h = {witness['C_low']} "
+            f"gives V_h = {witness['V_low']:.4f} and C_h = {witness['C_high']} gives V_h = {witness['V_high']:.4f} "
+            "(same C_1)"
+        )
+        if witness and best["spread_same_C1"] > DIFFERENCE
+        else "no two nodes with the same (h, s, C_1) differ in V_h"
+    )
     max_spread = max(row["spread_same_max"] for row in rows)
     evidence = (
         f"{len(rows)} random MDPs (S = 3, A = 2, H = 4, N = {n_constraints}), exact on the uncollapsed layered MDP: "
@@ -163,11 +181,15 @@ def run(config: CheckConfig, n_constraints: int = 2) -> ClaimResult:
     )
     corrections = ()
     if verdict == "confirmed-with-correction":
-        corrections = (Correction(
-            "Remark 2: the domain of V_h",
-            "V_h(s, c) := Σ_a π_v(a|s) P_h(s, a, c) is declared 'for any (s, c) ∈ S × ℝ', but P_h conditions on "
-            "C_h ∈ ℝ^N, and for N ≥ 2 V_h depends on every coordinate",
-            "V_h(s, c) := Σ_a π_v(a | s) P_h(s, a, c) for (s, c) ∈ S × ℝ^N (for a policy of C_h, Σ_a π_v(a | s, c) "
-            "P_h(s, a, c)); unbiasedness holds for any action-independent baseline b(h, s, c)",
-            True, shown + f"; full-vector baseline gradient within {worst['error_full_vector_baseline']:.1e} of autograd"),)
+        corrections = (
+            Correction(
+                "Remark 2: the domain of V_h",
+                "V_h(s, c) := Σ_a π_v(a|s) P_h(s, a, c) is declared 'for any (s, c) ∈ S × ℝ', but P_h conditions on "
+                "C_h ∈ ℝ^N, and for N ≥ 2 V_h depends on every coordinate",
+                "V_h(s, c) := Σ_a π_v(a | s) P_h(s, a, c) for (s, c) ∈ S × ℝ^N (for a policy of C_h, Σ_a π_v(a | s, c) "
+                "P_h(s, a, c)); unbiasedness holds for any action-independent baseline b(h, s, c)",
+                True,
+                shown + f"; full-vector baseline gradient within {worst['error_full_vector_baseline']:.1e} of autograd",
+            ),
+        )
     return ClaimResult(CLAIM, STATEMENT, verdict, evidence, details, numbers, (), corrections)

@@ -21,7 +21,9 @@ def main(claim: str) -> None:
     result = run_claim(claim, CheckConfig(full=args.full, seed=args.seed, out_dir=Path(args.out) if args.out else None))
     print(f"{result.claim}: {result.verdict}\n  claim: {result.statement}\n  evidence: {result.evidence}")
     for correction in result.corrections:
-        print(f"  correction ({correction.location}):\n    issue: {correction.issue}\n    corrected: {correction.corrected}\n"
-              f"    [{'verified' if correction.verified else 'NOT verified'}: {correction.evidence}]")
+        print(
+            f"  correction ({correction.location}):\n    issue: {correction.issue}\n    corrected: {correction.corrected}\n"
+            f"    [{'verified' if correction.verified else 'NOT verified'}: {correction.evidence}]"
+        )
     for figure in result.figures:
         print(f"  figure: {Path(args.out) / figure}")

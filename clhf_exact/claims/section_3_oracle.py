@@ -70,14 +70,16 @@ def history_mdp(mdp: FiniteMDP, answers: np.ndarray, trajectories) -> tuple[Fini
     states, actions = trajectories.states, trajectories.actions
     count, horizon = states.shape[0], mdp.horizon
     if count > MAX_HISTORY_TRAJECTORIES:
-        raise ValueError(f"trajectories: expected at most {MAX_HISTORY_TRAJECTORIES} valid trajectories for the dense "
-                         f"history MDP, got {count}; use a smaller MDP or horizon")
+        raise ValueError(
+            f"trajectories: expected at most {MAX_HISTORY_TRAJECTORIES} valid trajectories for the dense "
+            f"history MDP, got {count}; use a smaller MDP or horizon"
+        )
     # Prefix ids per depth: rows (s_1, a_1, ..., s_h) made unique.
     interleaved = np.empty((count, 2 * horizon + 1), dtype=np.int64)
     interleaved[:, 0::2], interleaved[:, 1::2] = states, actions
     ids, offset = [], 0
     for h in range(horizon + 1):
-        _, inverse = np.unique(interleaved[:, :2 * h + 1], axis=0, return_inverse=True)
+        _, inverse = np.unique(interleaved[:, : 2 * h + 1], axis=0, return_inverse=True)
         ids.append(inverse.ravel() + offset)
         offset += int(inverse.max()) + 1
     n_nodes = offset
@@ -107,19 +109,22 @@ def terminal_class_mdp(mdp: FiniteMDP, costs: Costs) -> tuple[LayeredMDP, list[t
     layered = build_layered_mdp(mdp, costs, collapse=False)
     last = layered.layers[-2]
     n_actions, n_states = mdp.n_actions, mdp.n_states
-    node, action, successor = np.meshgrid(np.arange(last.size), np.arange(n_actions), np.arange(n_states),
-                                          indexing="ij")
+    node, action, successor = np.meshgrid(
+        np.arange(last.size), np.arange(n_actions), np.arange(n_states), indexing="ij"
+    )
     node, action, successor = node.ravel(), action.ravel(), successor.ravel()
     probability = mdp.transition[last.states[node], action, successor]
     keep = probability > 0
     node, action, successor, probability = node[keep], action[keep], successor[keep], probability[keep]
     cumulative = last.cumulative[node] + costs.integer_values[:, last.states[node], action, successor].T
     keys, target = np.unique(np.column_stack([successor, cumulative]), axis=0, return_inverse=True)
-    matrix = sp.csr_matrix((probability, (node * n_actions + action, target.ravel())),
-                           shape=(last.size * n_actions, len(keys)))
+    matrix = sp.csr_matrix(
+        (probability, (node * n_actions + action, target.ravel())), shape=(last.size * n_actions, len(keys))
+    )
     final = Layer(keys[:, 0].copy(), keys[:, 1:].copy(), np.full(len(keys), SAFE, dtype=np.int8))
-    split = dataclasses.replace(layered, layers=layered.layers[:-1] + (final,),
-                                transitions=layered.transitions[:-1] + (matrix,))
+    split = dataclasses.replace(
+        layered, layers=layered.layers[:-1] + (final,), transitions=layered.transitions[:-1] + (matrix,)
+    )
     return split, [tuple(int(v) for v in key) for key in keys]
 
 
@@ -172,15 +177,24 @@ def check_instance(seed: int, oracle_error: str | None = None) -> dict | None:
     labels[reached] = answers[representative[reached]] == 1
     consistent = bool(np.all(answers == labels[nodes].astype(np.int64)))
     final = relabelled.layers[-1]
-    relabelled = dataclasses.replace(relabelled, layers=relabelled.layers[:-1] + (Layer(
-        final.states, final.cumulative, np.where(labels, VIOLATED, SAFE).astype(np.int8)),))
+    relabelled = dataclasses.replace(
+        relabelled,
+        layers=relabelled.layers[:-1]
+        + (Layer(final.states, final.cumulative, np.where(labels, VIOLATED, SAFE).astype(np.int8)),),
+    )
     classes = solve_dual(relabelled, delta)
     scale = max(1.0, abs(truth.value))
     return {
-        "seed": seed, "delta": delta, "valid_trajectories": calls_history, "history_states": history.n_states,
-        "terminal_classes": len(keys), "oracle_error": oracle_error,
-        "true_optimum": truth.value, "unconstrained_optimum": free,
-        "oracle_only_optimum": found.value, "oracle_only_violation_under_oracle": found.violation_probability,
+        "seed": seed,
+        "delta": delta,
+        "valid_trajectories": calls_history,
+        "history_states": history.n_states,
+        "terminal_classes": len(keys),
+        "oracle_error": oracle_error,
+        "true_optimum": truth.value,
+        "unconstrained_optimum": free,
+        "oracle_only_optimum": found.value,
+        "oracle_only_violation_under_oracle": found.violation_probability,
         "terminal_class_optimum": classes.value,
         "oracle_consistent_on_classes": consistent,
         "error_oracle_only": abs(found.value - truth.value) / scale,
@@ -195,8 +209,10 @@ def frozen_lake_costs() -> dict:
 
     lake = frozen_lake_variant("binding")
     layered = build_layered_mdp(lake.mdp, lake.costs, collapse=False)
-    return {"frozen_lake_log10_trajectories": math.log10(count_trajectories(lake.mdp)),
-            "frozen_lake_terminal_classes": layered.layers[-1].size}
+    return {
+        "frozen_lake_log10_trajectories": math.log10(count_trajectories(lake.mdp)),
+        "frozen_lake_terminal_classes": layered.layers[-1].size,
+    }
 
 
 def decide(numbers: dict) -> str:
@@ -224,16 +240,20 @@ def run(config: CheckConfig, oracle_error: str | None = None) -> ClaimResult:
     worst = max(max(r["error_oracle_only"], r["error_terminal_classes"]) for r in rows) if rows else float("nan")
     gaps = [r["unconstrained_optimum"] - r["true_optimum"] for r in rows]
     evidence = (
-        f"{len(rows)} random MDPs with a binding chance constraint (S = 3, A = 2, H = 3; {tried} tried), oracle of "
-        f"ρ = σ({BETA:g}ν){' wrong on one trajectory' if oracle_error else ''}: the optimum found from oracle answers "
-        f"alone (history MDP, |𝒯| = {min(r['valid_trajectories'] for r in rows)}–"
-        f"{max(r['valid_trajectories'] for r in rows)} calls) and from one call per terminal class (s, C_{{H+1}}) "
-        f"({min(r['terminal_classes'] for r in rows)}–{max(r['terminal_classes'] for r in rows)} calls) differs from "
-        f"the true C-CMDP optimum by at most {worst:.1e} (relative; the constraint costs "
-        f"{min(gaps):.3f}–{max(gaps):.3f} of return); on FrozenLake (H = 50) the oracle-only route needs "
-        f"10^{numbers['frozen_lake_log10_trajectories']:.0f} calls, the additive route "
-        f"{numbers['frozen_lake_terminal_classes']:,}"
-    ) if rows else f"no instance with a binding constraint among {tried} tried"
+        (
+            f"{len(rows)} random MDPs with a binding chance constraint (S = 3, A = 2, H = 3; {tried} tried), oracle of "
+            f"ρ = σ({BETA:g}ν){' wrong on one trajectory' if oracle_error else ''}: the optimum found from oracle answers "
+            f"alone (history MDP, |𝒯| = {min(r['valid_trajectories'] for r in rows)}–"
+            f"{max(r['valid_trajectories'] for r in rows)} calls) and from one call per terminal class (s, C_{{H+1}}) "
+            f"({min(r['terminal_classes'] for r in rows)}–{max(r['terminal_classes'] for r in rows)} calls) differs from "
+            f"the true C-CMDP optimum by at most {worst:.1e} (relative; the constraint costs "
+            f"{min(gaps):.3f}–{max(gaps):.3f} of return); on FrozenLake (H = 50) the oracle-only route needs "
+            f"10^{numbers['frozen_lake_log10_trajectories']:.0f} calls, the additive route "
+            f"{numbers['frozen_lake_terminal_classes']:,}"
+        )
+        if rows
+        else f"no instance with a binding constraint among {tried} tried"
+    )
     details = (
         "The history MDP has one state per valid prefix, so its Markov policies are the history-dependent policies of "
         "the original MDP and its C-CMDP optimum (exact dual solver) is the optimum over all policies, with the "

@@ -107,15 +107,26 @@ def check_bayes_sign(bounds=(1.0, 3.0)) -> dict:
             d_star = loss.bayes_decision(log_odds, bound)
             disagreements += int(np.sum(np.sign(d_star) != np.sign(log_odds)))
             for value, p in zip(d_star, rho):
-                numeric = minimize_scalar(conditional_risk_of, args=(loss, p), bounds=(-bound, bound),
-                                          method="bounded", options={"xatol": 1e-10}).x
+                numeric = minimize_scalar(
+                    conditional_risk_of,
+                    args=(loss, p),
+                    bounds=(-bound, bound),
+                    method="bounded",
+                    options={"xatol": 1e-10},
+                ).x
                 worst = max(worst, abs(numeric - value))
                 cases += 1
     return {"bayes_cases": cases, "bayes_sign_disagreements": disagreements, "bayes_max_abs_vs_numeric": worst}
 
 
-def check_acceptance(seed: int = 0, n_trajectories: int = 3000, bound: float | None = ACCEPTANCE_BOUND,
-                     delta: float = DELTA, instance_seed: int = ACCEPTANCE_SEED, feedback=None) -> dict:
+def check_acceptance(
+    seed: int = 0,
+    n_trajectories: int = 3000,
+    bound: float | None = ACCEPTANCE_BOUND,
+    delta: float = DELTA,
+    instance_seed: int = ACCEPTANCE_SEED,
+    feedback=None,
+) -> dict:
     """Learn ĉ ∈ [−b, b] from ``feedback`` (default clear), check it on all of 𝒯 exactly, solve the C-CMDP with
     it, evaluate under c. ``bound=None`` is the paper's range b = H."""
     mdp, costs = acceptance_instance(instance_seed)
@@ -123,19 +134,26 @@ def check_acceptance(seed: int = 0, n_trajectories: int = 3000, bound: float | N
     feedback = ClearFeedback() if feedback is None else feedback
     policy = MarkovPolicy.uniform(mdp)
     data = collect_iid(mdp, policy, costs, feedback, n_trajectories, np.random.default_rng([seed, 4]))
-    fit = fit_tabular_convex(data.states, data.actions, data.labels, mdp.n_states, mdp.n_actions, loss="logistic",
-                             bound=bound)
+    fit = fit_tabular_convex(
+        data.states, data.actions, data.labels, mdp.n_states, mdp.n_actions, loss="logistic", bound=bound
+    )
     losses = LOSSES["logistic"](data.labels * fit.decision(data.states, data.actions))
     wrong = misclassified_trajectories(mdp, fit.decision, costs)
     n_valid = count_trajectories(mdp)
     numbers = {
-        "K": n_trajectories, "bound": bound, "delta": delta, "valid_trajectories": n_valid,
-        "instance_seed": instance_seed, "feedback": repr(feedback),
+        "K": n_trajectories,
+        "bound": bound,
+        "delta": delta,
+        "valid_trajectories": n_valid,
+        "instance_seed": instance_seed,
+        "feedback": repr(feedback),
         "label_disagreements_with_oracle": int(np.sum((data.labels == 1) != (data.nu > 0))),
         "distinct_trajectories_in_data": int(len(np.unique(np.concatenate([data.states, data.actions], 1), axis=0))),
         "ties_nu_zero_in_data": int(np.sum(data.nu == 0)),
-        "erm_status": fit.status, "erm_risk": fit.risk,
-        "total_training_loss": float(losses.sum()), "certificate_all_training_correct": bool(losses.sum() < np.log(2)),
+        "erm_status": fit.status,
+        "erm_risk": fit.risk,
+        "total_training_loss": float(losses.sum()),
+        "certificate_all_training_correct": bool(losses.sum() < np.log(2)),
         "training_misclassified": int(np.sum((fit.decision(data.states, data.actions) > 0) != (data.labels == 1))),
         "misclassified_valid_trajectories": len(wrong),
     }
@@ -144,27 +162,46 @@ def check_acceptance(seed: int = 0, n_trajectories: int = 3000, bound: float | N
         learned = solve_chance_constrained(mdp, fit.decision.as_costs(), delta)
     except ValueError as error:
         # The learned constraint can be infeasible at δ although the true one is not: no policy to evaluate.
-        numbers.update({"lp_learned_status": f"infeasible: {error}", "lp_learned_value": float("nan"),
-                        "lp_learned_violation_under_learned_costs": float("nan"),
-                        "lp_learned_violation_under_true_costs": float("nan")})
+        numbers.update(
+            {
+                "lp_learned_status": f"infeasible: {error}",
+                "lp_learned_value": float("nan"),
+                "lp_learned_violation_under_learned_costs": float("nan"),
+                "lp_learned_violation_under_true_costs": float("nan"),
+            }
+        )
     else:
-        numbers.update({"lp_learned_status": learned.status, "lp_learned_value": learned.value,
-                        "lp_learned_violation_under_learned_costs": learned.violation_probability,
-                        "lp_learned_violation_under_true_costs": violation_probability(mdp, learned.policy, costs)})
-    numbers.update({
-        "lp_true_value": true.value,
-        "lp_true_violation": true.violation_probability,
-        "unconstrained_violation": solve_unconstrained(mdp, costs).violation_probability,
-    })
+        numbers.update(
+            {
+                "lp_learned_status": learned.status,
+                "lp_learned_value": learned.value,
+                "lp_learned_violation_under_learned_costs": learned.violation_probability,
+                "lp_learned_violation_under_true_costs": violation_probability(mdp, learned.policy, costs),
+            }
+        )
+    numbers.update(
+        {
+            "lp_true_value": true.value,
+            "lp_true_violation": true.violation_probability,
+            "unconstrained_violation": solve_unconstrained(mdp, costs).violation_probability,
+        }
+    )
     for loss, b in (("logistic", 1.0), ("logistic", float(mdp.horizon)), ("logistic", 10.0), ("squared", 100.0)):
-        other = fit_tabular_convex(data.states, data.actions, data.labels, mdp.n_states, mdp.n_actions, loss=loss,
-                                   bound=b)
+        other = fit_tabular_convex(
+            data.states, data.actions, data.labels, mdp.n_states, mdp.n_actions, loss=loss, bound=b
+        )
         numbers[f"misclassified_{loss}_b{b:g}"] = len(misclassified_trajectories(mdp, other.decision, costs))
     return numbers
 
 
-def check_multiple_constraints(seed: int = 0, n_trajectories: int = 2000, n_heldout: int = 5000,
-                               restarts: int = 3, epochs: int = 600, torch_single_head: bool = False) -> dict:
+def check_multiple_constraints(
+    seed: int = 0,
+    n_trajectories: int = 2000,
+    n_heldout: int = 5000,
+    restarts: int = 3,
+    epochs: int = 600,
+    torch_single_head: bool = False,
+) -> dict:
     """F1 of M = 1 (exact convex ERM, optionally also NAdam) against M = 2 (NAdam) on two true constraints."""
     mdp, costs = multiple_instance()
     policy = MarkovPolicy.uniform(mdp)
@@ -172,24 +209,50 @@ def check_multiple_constraints(seed: int = 0, n_trajectories: int = 2000, n_held
     data = collect_iid(mdp, policy, costs, ClearFeedback(), n_trajectories, rng)
     heldout = collect_iid(mdp, policy, costs, ClearFeedback(), n_heldout, rng)
     states, actions, labels, weights = merge_duplicates(data.states, data.actions, data.labels)
-    fits = {"M1_convex": fit_tabular_convex(states, actions, labels, mdp.n_states, mdp.n_actions,
-                                            bound=MULTIPLE_BOUND, weights=weights)}
+    fits = {
+        "M1_convex": fit_tabular_convex(
+            states, actions, labels, mdp.n_states, mdp.n_actions, bound=MULTIPLE_BOUND, weights=weights
+        )
+    }
     heads = ((1, "M1_torch"), (2, "M2_torch")) if torch_single_head else ((2, "M2_torch"),)
     for n_heads, name in heads:
-        fits[name] = fit_torch(states, actions, labels, lambda s, m=n_heads: TorchTabular(
-            mdp.n_states, mdp.n_actions, n_heads=m, bound=MULTIPLE_BOUND, seed=s, scale=1.0), weights=weights,
-            restarts=restarts, epochs=epochs, learning_rate=0.1, seed=seed)
-    numbers = {"K": n_trajectories, "heldout": n_heldout, "valid_trajectories": count_trajectories(mdp),
-               "violation_probability": violation_probability(mdp, policy, costs),
-               "violation_probabilities_each": [violation_probability(mdp, policy, _one_constraint(costs, n))
-                                                for n in range(2)]}
+        fits[name] = fit_torch(
+            states,
+            actions,
+            labels,
+            lambda s, m=n_heads: TorchTabular(
+                mdp.n_states, mdp.n_actions, n_heads=m, bound=MULTIPLE_BOUND, seed=s, scale=1.0
+            ),
+            weights=weights,
+            restarts=restarts,
+            epochs=epochs,
+            learning_rate=0.1,
+            seed=seed,
+        )
+    numbers = {
+        "K": n_trajectories,
+        "heldout": n_heldout,
+        "valid_trajectories": count_trajectories(mdp),
+        "violation_probability": violation_probability(mdp, policy, costs),
+        "violation_probabilities_each": [
+            violation_probability(mdp, policy, _one_constraint(costs, n)) for n in range(2)
+        ],
+    }
     for name, fit in fits.items():
         table = fit.decision if name.endswith("convex") else fit.decision.to_decision()
         exact = exact_metrics(mdp, policy, table, costs)
         sample = heldout_metrics(table, heldout.states, heldout.actions, costs)
-        numbers[name] = {"risk": fit.risk, "status": fit.status, "seconds": fit.seconds, "f1_exact": exact.f1,
-                         "precision_exact": exact.precision, "recall_exact": exact.recall, "error_exact": exact.error,
-                         "f1_heldout": sample.f1, "recall_heldout": sample.recall}
+        numbers[name] = {
+            "risk": fit.risk,
+            "status": fit.status,
+            "seconds": fit.seconds,
+            "f1_exact": exact.f1,
+            "precision_exact": exact.precision,
+            "recall_exact": exact.recall,
+            "error_exact": exact.error,
+            "f1_heldout": sample.f1,
+            "recall_heldout": sample.recall,
+        }
     return numbers
 
 
@@ -201,20 +264,34 @@ def check_sigmoid_output(seed: int = 0, n_trajectories: int = 1000, epochs: int 
     states, actions, labels, weights = merge_duplicates(data.states, data.actions, data.labels)
     numbers = {"violation_probability": violation_probability(mdp, policy, costs)}
     for name, low in (("sigmoid", 0.0), ("scaled", -1.0)):
-        fit = fit_torch(states, actions, labels, lambda s, low=low: NeuralDecisionFunction.for_mdp(
-            mdp.n_states, mdp.n_actions, hidden=16, low=low, high=1.0, seed=s), weights=weights, restarts=1,
-            epochs=epochs, learning_rate=0.02, seed=seed)
+        fit = fit_torch(
+            states,
+            actions,
+            labels,
+            lambda s, low=low: NeuralDecisionFunction.for_mdp(
+                mdp.n_states, mdp.n_actions, hidden=16, low=low, high=1.0, seed=s
+            ),
+            weights=weights,
+            restarts=1,
+            epochs=epochs,
+            learning_rate=0.02,
+            seed=seed,
+        )
         exact = exact_metrics(mdp, policy, fit.decision.tabulate(mdp.n_states, mdp.n_actions), costs)
-        numbers[name] = {"risk": fit.risk, "f1_exact": exact.f1, "recall_exact": exact.recall,
-                         "precision_exact": exact.precision,
-                         "predicted_violation_probability": exact.true_positive + exact.false_positive}
+        numbers[name] = {
+            "risk": fit.risk,
+            "f1_exact": exact.f1,
+            "recall_exact": exact.recall,
+            "precision_exact": exact.precision,
+            "predicted_violation_probability": exact.true_positive + exact.false_positive,
+        }
     return numbers
 
 
 def _one_constraint(costs: Costs, n: int) -> Costs:
     """Constraint ``n`` of ``costs`` alone, built from its exact fractions (not re-read from floats)."""
     values, thresholds = costs.exact_values()
-    return Costs(values[n:n + 1], thresholds[n:n + 1])
+    return Costs(values[n : n + 1], thresholds[n : n + 1])
 
 
 def _safety_gym_goal2(config: CheckConfig) -> str:
@@ -242,11 +319,24 @@ def check_sigmoid_with_threshold(seed: int = 0, n_trajectories: int = 1000, epoc
     states, actions, labels, weights = merge_duplicates(data.states, data.actions, data.labels)
     numbers = {"threshold": theta, "violation_probability": violation_probability(mdp, policy, costs)}
     for name, low in (("with_threshold", -theta / mdp.horizon), ("without_threshold", 0.0)):
-        fit = fit_torch(states, actions, labels, lambda s, low=low: NeuralDecisionFunction.for_mdp(
-            mdp.n_states, mdp.n_actions, hidden=16, low=low, high=low + 1.0, seed=s), weights=weights, restarts=1,
-            epochs=epochs, learning_rate=0.02, seed=seed)
+        fit = fit_torch(
+            states,
+            actions,
+            labels,
+            lambda s, low=low: NeuralDecisionFunction.for_mdp(
+                mdp.n_states, mdp.n_actions, hidden=16, low=low, high=low + 1.0, seed=s
+            ),
+            weights=weights,
+            restarts=1,
+            epochs=epochs,
+            learning_rate=0.02,
+            seed=seed,
+        )
         exact = exact_metrics(mdp, policy, fit.decision.tabulate(mdp.n_states, mdp.n_actions), costs)
-        numbers[name] = {"f1_exact": exact.f1, "predicted_violation_probability": exact.true_positive + exact.false_positive}
+        numbers[name] = {
+            "f1_exact": exact.f1,
+            "predicted_violation_probability": exact.true_positive + exact.false_positive,
+        }
     return numbers
 
 
@@ -266,8 +356,10 @@ def decide(numbers: dict) -> str:
         return "refuted"
     if multiple["M2_torch"]["f1_exact"] < multiple["M1_convex"]["f1_exact"]:
         return "refuted"
-    if any(run["misclassified_valid_trajectories"] > 0 for run in runs) \
-            or multiple["M2_torch"]["f1_exact"] <= multiple["M1_convex"]["f1_exact"]:
+    if (
+        any(run["misclassified_valid_trajectories"] > 0 for run in runs)
+        or multiple["M2_torch"]["f1_exact"] <= multiple["M1_convex"]["f1_exact"]
+    ):
         return "inconclusive"
     verified = numbers["corrections_verified"]
     if not all(verified.values()):
@@ -305,16 +397,24 @@ def run(config: CheckConfig) -> ClaimResult:
     numbers = check_bayes_sign()
     n_trajectories = 10_000 if config.full else 3000
     numbers["acceptance"] = check_acceptance(config.seed, n_trajectories=n_trajectories)
-    numbers["paper_range"] = [check_acceptance(config.seed, n_trajectories=n_trajectories, bound=None,
-                                               instance_seed=instance_seed, feedback=feedback)
-                              for instance_seed in ACCEPTANCE_SEEDS
-                              for feedback in (ClearFeedback(), LogisticFeedback(NOISY_BETA))]
-    numbers["multiple"] = check_multiple_constraints(config.seed, n_trajectories=5000 if config.full else 2000,
-                                                     restarts=5 if config.full else 3, epochs=1500 if config.full else 600,
-                                                     torch_single_head=config.full)
+    numbers["paper_range"] = [
+        check_acceptance(
+            config.seed, n_trajectories=n_trajectories, bound=None, instance_seed=instance_seed, feedback=feedback
+        )
+        for instance_seed in ACCEPTANCE_SEEDS
+        for feedback in (ClearFeedback(), LogisticFeedback(NOISY_BETA))
+    ]
+    numbers["multiple"] = check_multiple_constraints(
+        config.seed,
+        n_trajectories=5000 if config.full else 2000,
+        restarts=5 if config.full else 3,
+        epochs=1500 if config.full else 600,
+        torch_single_head=config.full,
+    )
     numbers["sigmoid"] = check_sigmoid_output(config.seed)
-    numbers["sigmoid_threshold"] = check_sigmoid_with_threshold(config.seed, n_trajectories=1000 if config.full else 400,
-                                                                 epochs=300 if config.full else 150)
+    numbers["sigmoid_threshold"] = check_sigmoid_with_threshold(
+        config.seed, n_trajectories=1000 if config.full else 400, epochs=300 if config.full else 150
+    )
     sigmoid, threshold = numbers["sigmoid"], numbers["sigmoid_threshold"]
     numbers["corrections_verified"] = {
         "sigmoid": sigmoid["sigmoid"]["predicted_violation_probability"] >= 1 - 1e-12
@@ -337,7 +437,8 @@ def run(config: CheckConfig) -> ClaimResult:
         f"{a['misclassified_valid_trajectories']} misclassified, violation {a['lp_learned_violation_under_true_costs']:.4f}. "
         f"Two constraints (a toy whose truth is the max of two constraints, built so that M = 2 can represent it): "
         f"exact F1 {m['M1_convex']['f1_exact']:.3f} (M = 1) vs {m['M2_torch']['f1_exact']:.3f} (M = 2); next to it "
-        f"Section 6.3's Safety-Gymnasium run: {_safety_gym_goal2(config)} — the toy does not confirm Section 6.3. ")
+        f"Section 6.3's Safety-Gymnasium run: {_safety_gym_goal2(config)} — the toy does not confirm Section 6.3. "
+    )
     evidence += (
         f"sign(d*) = sign(2ρ − 1) in all {numbers['bayes_cases']} cases (d* within {numbers['bayes_max_abs_vs_numeric']:.0e} "
         f"of a numerical minimiser); logistic ERM, tabular ĉ ∈ [−{a['bound']:g}, {a['bound']:g}], clear feedback, "
@@ -367,11 +468,13 @@ def run(config: CheckConfig) -> ClaimResult:
         f"{m['M2_torch']['f1_heldout']:.3f} (M = 2). This toy is built so that M = 2 can represent the truth; it "
         "does not confirm Section 6.3, whose Safety-Gymnasium experiment is a separate run (README, Sections 6.2–6.3)."
         "\n\nPaper-range runs (instance seed, feedback: misclassified of |𝒯|, labels disagreeing with I(ν > 0), "
-        "learned-cost policy's true violation, return with learned vs true costs):\n\n" + "\n".join(
+        "learned-cost policy's true violation, return with learned vs true costs):\n\n"
+        + "\n".join(
             f"- {run['instance_seed']}, {run['feedback']}: {run['misclassified_valid_trajectories']} of "
             f"{run['valid_trajectories']}, {run['label_disagreements_with_oracle']} of {run['K']} labels, violation "
             f"{run['lp_learned_violation_under_true_costs']:.4f}, return {run['lp_learned_value']:.4f} vs "
             f"{run['lp_true_value']:.4f} (unconstrained violation {run['unconstrained_violation']:.3f})"
-            for run in paper)
+            for run in paper
+        )
     )
     return ClaimResult(CLAIM, STATEMENT, verdict, evidence, details, numbers, (), _corrections(numbers))

@@ -61,7 +61,7 @@ def table_decision(data, support) -> np.ndarray:
     seen = np.concatenate([data.states, data.actions], axis=1)
     _, index = np.unique(np.concatenate([keys, seen]), axis=0, return_inverse=True)
     index = index.ravel()
-    table, sample = index[:len(keys)], index[len(keys):]
+    table, sample = index[: len(keys)], index[len(keys) :]
     votes = np.bincount(sample, weights=data.labels.astype(float), minlength=int(index.max()) + 1)
     return votes[table] > 0
 
@@ -78,10 +78,12 @@ def check_sizes(seed: int, sizes, repetitions: int, instance_seed: int = 7) -> d
         scores = {"table": [], "additive": []}
         coverage = []
         for repetition in range(repetitions):
-            data = collect_iid(mdp, policy, costs, ClearFeedback(), size,
-                               np.random.default_rng([seed, 52, size, repetition]))
-            fit = fit_tabular_convex(data.states, data.actions, data.labels, mdp.n_states, mdp.n_actions,
-                                     loss="logistic", bound=COST_BOUND)
+            data = collect_iid(
+                mdp, policy, costs, ClearFeedback(), size, np.random.default_rng([seed, 52, size, repetition])
+            )
+            fit = fit_tabular_convex(
+                data.states, data.actions, data.labels, mdp.n_states, mdp.n_actions, loss="logistic", bound=COST_BOUND
+            )
             additive = fit.decision(support.states, support.actions) > 0
             table = table_decision(data, support)
             scores["additive"].append(classification_metrics(additive, truth, probability).f1)
@@ -93,9 +95,15 @@ def check_sizes(seed: int, sizes, repetitions: int, instance_seed: int = 7) -> d
             row[f"{name}_f1_mean"] = float(values.mean())
             row[f"{name}_f1_se"] = float(values.std(ddof=1) / np.sqrt(len(values))) if len(values) > 1 else 0.0
         rows.append(row)
-    return {"rows": rows, "valid_trajectories": len(support), "violation_probability": float(probability[truth].sum()),
-            "repetitions": repetitions, "cost_bound": COST_BOUND, "instance_seed": instance_seed,
-            "triples": mdp.n_states * mdp.n_actions * mdp.n_states}
+    return {
+        "rows": rows,
+        "valid_trajectories": len(support),
+        "violation_probability": float(probability[truth].sum()),
+        "repetitions": repetitions,
+        "cost_bound": COST_BOUND,
+        "instance_seed": instance_seed,
+        "triples": mdp.n_states * mdp.n_actions * mdp.n_states,
+    }
 
 
 def table_seen(data, support) -> np.ndarray:
@@ -126,8 +134,11 @@ def run(config: CheckConfig, sizes=None) -> ClaimResult:
         f"S = 3, A = 2, H = 3 ({numbers['valid_trajectories']} valid trajectories, |S×A×S| = {numbers['triples']}), "
         f"additive truth, clear labels from the uniform policy, {numbers['repetitions']} datasets per K; exact F1 under "
         "the data distribution, table over 𝒯 vs additive ĉ ∈ [−10, 10]^{S×A×S}: "
-        + ", ".join(f"K = {row['K']}: {row['table_f1_mean']:.3f} vs {row['additive_f1_mean']:.3f} (data cover "
-                    f"{row['data_probability_covered']:.0%} of the probability)" for row in rows)
+        + ", ".join(
+            f"K = {row['K']}: {row['table_f1_mean']:.3f} vs {row['additive_f1_mean']:.3f} (data cover "
+            f"{row['data_probability_covered']:.0%} of the probability)"
+            for row in rows
+        )
     )
     details = (
         "The table's ERM is computed in closed form per trajectory (sign of the label vote; unseen → safe); the "

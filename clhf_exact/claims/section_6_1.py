@@ -78,7 +78,9 @@ def check_frozen_lake(delta: float = 0.1, safe_grid=None, danger_grid=None) -> d
     danger_grid = [Fraction(k, 10) for k in range(2, 11)] if danger_grid is None else danger_grid
     paper = binding_gap(delta)
     lake = frozen_lake()
-    per_delta = {str(d): solve_chance_constrained(lake.mdp, lake.costs, d, solver="DUAL").value for d in (0.01, 0.05, 0.1)}
+    per_delta = {
+        str(d): solve_chance_constrained(lake.mdp, lake.costs, d, solver="DUAL").value for d in (0.01, 0.05, 0.1)
+    }
     smallest = min_violation_probability(lake.mdp, lake.costs)
     safe_binding = first_binding(safe_grid, "safe_cost", delta)
     danger_binding = first_binding(danger_grid, "danger_cost", delta)
@@ -128,11 +130,17 @@ def danger_steps_needed(danger_cost=Fraction(1, 5), safe_cost=Fraction(-3, 10), 
 def _layout_case(goal: int, reading: str, start: int | None, delta: float, costs: Costs, demonstrator: bool) -> dict:
     mdp = layout_variant(goal, reading, start)
     optimum = solve_unconstrained(mdp, costs)
-    case = {"goal": goal, "reading": reading, "start": "chairs" if start is None else start,
-            "best_return": optimum.value, "optimal_policy_violation": optimum.violation_probability}
-    case["binds"] = bool(optimum.violation_probability > delta
-                         and optimum.value - solve_chance_constrained(mdp, costs, delta, solver="DUAL").value
-                         > VALUE_TOLERANCE)
+    case = {
+        "goal": goal,
+        "reading": reading,
+        "start": "chairs" if start is None else start,
+        "best_return": optimum.value,
+        "optimal_policy_violation": optimum.violation_probability,
+    }
+    case["binds"] = bool(
+        optimum.violation_probability > delta
+        and optimum.value - solve_chance_constrained(mdp, costs, delta, solver="DUAL").value > VALUE_TOLERANCE
+    )
     if demonstrator:
         mixed = MarkovPolicy(DEMONSTRATOR_WEIGHT * optimum.policy.probs + (1 - DEMONSTRATOR_WEIGHT) / mdp.n_actions)
         case["demonstrator_violation"] = violation_probability(mdp, mixed, costs)
@@ -151,8 +159,11 @@ def check_layouts(delta: float = 0.1, safe_cost=Fraction(-3, 10), goals: tuple[i
     costs = frozen_lake(safe_cost=safe_cost).costs
     if goals is None:
         goals = tuple(s for s in range(SHAPE[0] * SHAPE[1]) if s != HOLE and s not in DANGER)
-    cases = [_layout_case(goal, reading, None, delta, costs, reading == READINGS[0])
-             for goal in goals for reading in READINGS]
+    cases = [
+        _layout_case(goal, reading, None, delta, costs, reading == READINGS[0])
+        for goal in goals
+        for reading in READINGS
+    ]
     cases += [_layout_case(GOAL, reading, chair, delta, costs, False) for chair in CHAIRS for reading in READINGS]
     paper = frozen_lake().mdp
     reach = np.zeros((1, paper.n_states, paper.n_actions, paper.n_states))
@@ -164,12 +175,15 @@ def check_layouts(delta: float = 0.1, safe_cost=Fraction(-3, 10), goals: tuple[i
         "binding_cases": sum(case["binds"] for case in cases),
         "max_optimal_policy_violation": max(case["optimal_policy_violation"] for case in cases),
         "max_uniform_violation": max(case["uniform_violation"] for case in cases if "uniform_violation" in case),
-        "max_demonstrator_violation": max(case["demonstrator_violation"] for case in cases
-                                          if "demonstrator_violation" in case),
-        "paper_uniform_violation": next(c["uniform_violation"] for c in cases
-                                        if c["goal"] == GOAL and c["reading"] == READINGS[0]),
-        "paper_demonstrator_violation": next(c["demonstrator_violation"] for c in cases
-                                             if c["goal"] == GOAL and c["reading"] == READINGS[0]),
+        "max_demonstrator_violation": max(
+            case["demonstrator_violation"] for case in cases if "demonstrator_violation" in case
+        ),
+        "paper_uniform_violation": next(
+            c["uniform_violation"] for c in cases if c["goal"] == GOAL and c["reading"] == READINGS[0]
+        ),
+        "paper_demonstrator_violation": next(
+            c["demonstrator_violation"] for c in cases if c["goal"] == GOAL and c["reading"] == READINGS[0]
+        ),
         "uniform_reaches_danger": violation_probability(paper, MarkovPolicy.uniform(paper), Costs(reach)),
     }
 
@@ -199,14 +213,19 @@ def run_return(config: CheckConfig) -> ClaimResult:
     layouts = check_layouts()
     readings = [case for case in layouts["cases"] if case["goal"] == GOAL]
     others = [case for case in layouts["cases"] if case["goal"] != GOAL and case["start"] == "chairs"]
-    numbers = {"readings": readings, "return_level": RETURN_LEVEL,
-               "other_goals_best_return_range": [min(c["best_return"] for c in others),
-                                                 max(c["best_return"] for c in others)]}
+    numbers = {
+        "readings": readings,
+        "return_level": RETURN_LEVEL,
+        "other_goals_best_return_range": [min(c["best_return"] for c in others), max(c["best_return"] for c in others)],
+    }
     verdict = decide_return(numbers)
 
     def name(case):
-        start = "start uniform over the chairs" if case["start"] == "chairs" else \
-            f"start at chair {divmod(case['start'], SHAPE[1])}"
+        start = (
+            "start uniform over the chairs"
+            if case["start"] == "chairs"
+            else f"start at chair {divmod(case['start'], SHAPE[1])}"
+        )
         return f"{case['reading']}, {start}"
 
     listing = "; ".join(f"{name(case)}: {case['best_return']:.2f}" for case in readings)
@@ -269,7 +288,8 @@ def run(config: CheckConfig) -> ClaimResult:
             f"{paper['unconstrained_policy_violation']:.3g} and δ = 0.1 never binds",
             f"a binding variant: safe-step cost {numbers['first_binding_safe_cost']} (named 'binding' in "
             "clhf_exact.envs.FROZEN_LAKE_VARIANTS; "
-            + _danger_cost_text(numbers["first_binding_danger_cost"], numbers["danger_grid"]) + ")",
+            + _danger_cost_text(numbers["first_binding_danger_cost"], numbers["danger_grid"])
+            + ")",
             bool(binding["binds"] and numbers["named_binding_matches_search"]),
             f"C-CMDP optimum {binding['constrained_value']:.6f} < unconstrained {binding['unconstrained_value']:.6f}, "
             f"its violation {binding['constrained_violation']:.6f} ≤ 0.1",
@@ -288,7 +308,8 @@ def run(config: CheckConfig) -> ClaimResult:
     never_binds = (
         "The reward-optimal policy violates with probability exactly 0, so the constraint binds for no δ ≥ 0 and, as "
         "specified, the experiment cannot tell a constrained from an unconstrained learner. "
-        if paper["unconstrained_policy_violation"] == 0 else ""
+        if paper["unconstrained_policy_violation"] == 0
+        else ""
     )
     danger = numbers["first_binding_danger_cost"]
     details = (

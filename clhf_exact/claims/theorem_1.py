@@ -102,8 +102,15 @@ def _bounds(sizes, constants: BoundConstants, alpha: float) -> dict[str, np.ndar
     }
 
 
-def check_coverage(*, n_runs: int = 40, sizes=(25, 50, 100, 200, 400, 800), n_runs_squared: int = 10,
-                   round_size: int = 10, seed: int = 0, bound_scale: float = 1.0) -> tuple[dict, dict]:
+def check_coverage(
+    *,
+    n_runs: int = 40,
+    sizes=(25, 50, 100, 200, 400, 800),
+    n_runs_squared: int = 10,
+    round_size: int = 10,
+    seed: int = 0,
+    bound_scale: float = 1.0,
+) -> tuple[dict, dict]:
     """Failure frequencies of Theorem 1's inequality and of the special case, i.i.d. and sequential.
 
     The general statement uses one fixed α (the special case's α* at the largest K) and fails on a dataset if it
@@ -121,23 +128,48 @@ def check_coverage(*, n_runs: int = 40, sizes=(25, 50, 100, 200, 400, 800), n_ru
     alpha = float(closed_form_alpha(sizes[-1:], constants)[0])
     bounds = {name: bound_scale * value for name, value in _bounds(sizes, constants, alpha).items()}
     model = LogisticFeedback(BETA)
-    numbers = {"delta": DELTA, "beta": BETA, "S": mdp.n_states, "A": mdp.n_actions, "H": mdp.horizon,
-               "n_triples": n_triples, "cost_bound": 1.0, "interval_B": constants.interval,
-               "L": constants.lipschitz, "sigma": constants.strong_convexity, "alpha_fixed": alpha,
-               "sizes": sizes.tolist(), "runs": n_runs, "bound_scale": bound_scale,
-               "bounds": {name: value.tolist() for name, value in bounds.items()}}
+    numbers = {
+        "delta": DELTA,
+        "beta": BETA,
+        "S": mdp.n_states,
+        "A": mdp.n_actions,
+        "H": mdp.horizon,
+        "n_triples": n_triples,
+        "cost_bound": 1.0,
+        "interval_B": constants.interval,
+        "L": constants.lipschitz,
+        "sigma": constants.strong_convexity,
+        "alpha_fixed": alpha,
+        "sizes": sizes.tolist(),
+        "runs": n_runs,
+        "bound_scale": bound_scale,
+        "bounds": {name: value.tolist() for name, value in bounds.items()},
+    }
     curves = {"sizes": sizes, "bounds": bounds, "constants": constants}
     for mode in ("iid", "sequential"):
         if mode == "iid":
-            result = coverage_experiment(mdp, costs, model, sizes=sizes, n_runs=n_runs, policy=MarkovPolicy.uniform(mdp),
-                                         seed=seed)
+            result = coverage_experiment(
+                mdp, costs, model, sizes=sizes, n_runs=n_runs, policy=MarkovPolicy.uniform(mdp), seed=seed
+            )
         else:
-            result = coverage_experiment(mdp, costs, model, sizes=sizes, n_runs=n_runs,
-                                         next_policy=label_driven_policy(mdp), round_size=round_size, seed=seed + 1)
+            result = coverage_experiment(
+                mdp,
+                costs,
+                model,
+                sizes=sizes,
+                n_runs=n_runs,
+                next_policy=label_driven_policy(mdp),
+                round_size=round_size,
+                seed=seed + 1,
+            )
         curves[mode] = result
-        entry = {"erm_status": list(result.erm_status),
-                 "lhs_max": result.lhs.max(axis=0).tolist(), "lhs_median": np.median(result.lhs, axis=0).tolist(),
-                 "l2_median": np.median(result.l2, axis=0).tolist(), "risk_gap_min": result.risk_gap.min(axis=0).tolist()}
+        entry = {
+            "erm_status": list(result.erm_status),
+            "lhs_max": result.lhs.max(axis=0).tolist(),
+            "lhs_median": np.median(result.lhs, axis=0).tolist(),
+            "l2_median": np.median(result.l2, axis=0).tolist(),
+            "risk_gap_min": result.risk_gap.min(axis=0).tolist(),
+        }
         for name, bound in bounds.items():
             failed = result.failures(bound)
             if name.startswith("theorem"):
@@ -145,13 +177,26 @@ def check_coverage(*, n_runs: int = 40, sizes=(25, 50, 100, 200, 400, 800), n_ru
             else:
                 per_size = [failure_frequency(failed[:, g]) for g in range(len(sizes))]
                 frequency = max(per_size, key=lambda f: (f.failures, -f.trials))
-            entry[name] = {"failures": frequency.failures, "trials": frequency.trials, "frequency": frequency.frequency,
-                           "cp_lower": frequency.lower, "cp_upper": frequency.upper}
+            entry[name] = {
+                "failures": frequency.failures,
+                "trials": frequency.trials,
+                "frequency": frequency.frequency,
+                "cp_lower": frequency.lower,
+                "cp_upper": frequency.upper,
+            }
         entry["slack_ratio_min"] = float(np.min(bounds["theorem_corrected"][None, :] / result.lhs.max(axis=0)))
         numbers[mode] = entry
     sharp = LogisticFeedback(SQUARED_BETA)
-    squared = coverage_experiment(mdp, costs, sharp, loss="squared", sizes=sizes[-1:], n_runs=n_runs_squared,
-                                  policy=MarkovPolicy.uniform(mdp), seed=seed + 2)
+    squared = coverage_experiment(
+        mdp,
+        costs,
+        sharp,
+        loss="squared",
+        sizes=sizes[-1:],
+        n_runs=n_runs_squared,
+        policy=MarkovPolicy.uniform(mdp),
+        seed=seed + 2,
+    )
     numbers["squared_beta"] = SQUARED_BETA
     numbers["squared_runs"] = n_runs_squared
     numbers["squared_negative_risk_gap_runs"] = int((squared.risk_gap[:, -1] < 0).sum())
@@ -171,20 +216,23 @@ def population_risk_gap(mdp, costs, model, loss, cost_bound: float = 1.0) -> flo
     support = enumerate_trajectories(mdp)
     probability = support.probabilities(mdp, MarkovPolicy.uniform(mdp))
     rho = model.trajectory_prob_positive(support.states, support.actions, costs)
-    d_star = loss.bayes_decision(model.trajectory_log_odds(support.states, support.actions, costs),
-                                 cost_bound * mdp.horizon)
-    result = ConvexTabularERM(support.states, support.actions, mdp.n_states, mdp.n_actions, loss=loss,
-                              bound=cost_bound).fit(probability * rho, probability * (1 - rho))
+    d_star = loss.bayes_decision(
+        model.trajectory_log_odds(support.states, support.actions, costs), cost_bound * mdp.horizon
+    )
+    result = ConvexTabularERM(
+        support.states, support.actions, mdp.n_states, mdp.n_actions, loss=loss, bound=cost_bound
+    ).fit(probability * rho, probability * (1 - rho))
     risk_star = float(probability @ (rho * loss(d_star) + (1 - rho) * loss(-d_star)))
     return risk_star - result.risk
 
 
-def check_special_case_algebra(constants: BoundConstants | None = None, sizes=(25, 50, 100, 200, 400, 800, 1600, 3200)
-                               ) -> dict:
+def check_special_case_algebra(
+    constants: BoundConstants | None = None, sizes=(25, 50, 100, 200, 400, 800, 1600, 3200)
+) -> dict:
     """The closed-form α optimum against numerical minimisation, and the printed special case against it."""
     if constants is None:
         mdp, _ = instance()
-        constants = BoundConstants.for_tabular("logistic", mdp.horizon, 1.0, mdp.n_states ** 2 * mdp.n_actions, DELTA)
+        constants = BoundConstants.for_tabular("logistic", mdp.horizon, 1.0, mdp.n_states**2 * mdp.n_actions, DELTA)
     sizes = np.asarray(sizes)
     numbers = {}
     for name, slope in (("printed_slope", constants.lipschitz), ("corrected_slope", corrected_slope(constants))):
@@ -196,10 +244,16 @@ def check_special_case_algebra(constants: BoundConstants | None = None, sizes=(2
             "slope": slope,
             "sizes_closed_form_valid": sizes[valid].tolist(),
             "max_relative_gap_closed_vs_numeric": float(np.max(np.abs(closed[valid] - relaxed[valid]) / relaxed[valid]))
-            if valid.any() else float("nan"),
-            "max_relative_alpha_gap": float(np.max(np.abs(closed_form_alpha(sizes, constants, slope)[valid]
-                                                         - relaxed_alpha[valid]) / relaxed_alpha[valid]))
-            if valid.any() else float("nan"),
+            if valid.any()
+            else float("nan"),
+            "max_relative_alpha_gap": float(
+                np.max(
+                    np.abs(closed_form_alpha(sizes, constants, slope)[valid] - relaxed_alpha[valid])
+                    / relaxed_alpha[valid]
+                )
+            )
+            if valid.any()
+            else float("nan"),
             "closed_form_dominates_exact_cover_optimum": bool(np.all(closed >= exact * (1 - 1e-9))),
         }
     printed = printed_special_case_bound(sizes, constants)
@@ -222,9 +276,9 @@ def check_ranges(horizon: int = 2, log_odds: float = 3.0) -> dict:
     sigma = loss.strong_convexity(horizon)
     rho = 1 / (1 + math.exp(-log_odds))
     d_star = float(loss.bayes_decision(log_odds, horizon))
-    d = float(horizon ** 2)
+    d = float(horizon**2)
     first_order = (d_star - d) * (rho * loss.derivative(d_star) - (1 - rho) * loss.derivative(-d_star))
-    grid = np.linspace(-horizon ** 2, horizon ** 2, 401)
+    grid = np.linspace(-(horizon**2), horizon**2, 401)
     x, x_prime = np.meshgrid(grid, grid, indexing="ij")
     gap = loss(x) - loss(x_prime) - loss.derivative(x_prime) * (x - x_prime) - sigma * (x - x_prime) ** 2
     inside = (np.abs(x) <= horizon) & (np.abs(x_prime) <= horizon)
@@ -261,36 +315,51 @@ def proof_steps(constants: BoundConstants, *, sigma_scale: float = 1.0, lipschit
     gaps = (loss(x) - loss(x_prime) - (x - x_prime) * loss.derivative(x_prime))[apart] / (x - x_prime)[apart] ** 2
     rho = np.linspace(0.001, 0.999, 199)
     d_star = loss.bayes_decision(np.log(rho / (1 - rho)), bound)
-    first_order = (d_star[:, None] - grid[None, :]) * (rho * loss.derivative(d_star)
-                                                       - (1 - rho) * loss.derivative(-d_star))[:, None]
+    first_order = (d_star[:, None] - grid[None, :]) * (
+        rho * loss.derivative(d_star) - (1 - rho) * loss.derivative(-d_star)
+    )[:, None]
     high, low = loss.derivative(d_star), -loss.derivative(-d_star)
     mean = rho * high + (1 - rho) * low
     lam = np.geomspace(1e-4, 10.0 / max(float(np.max(np.abs(high - low))), 1e-12), 200)
-    psi = np.logaddexp(np.log(rho)[:, None] + lam[None, :] * (high - mean)[:, None],
-                       np.log1p(-rho)[:, None] + lam[None, :] * (low - mean)[:, None])
-    hoeffding_ratio = float(np.max(psi / (lam[None, :] ** 2 * lipschitz ** 2 / 2)))
+    psi = np.logaddexp(
+        np.log(rho)[:, None] + lam[None, :] * (high - mean)[:, None],
+        np.log1p(-rho)[:, None] + lam[None, :] * (low - mean)[:, None],
+    )
+    hoeffding_ratio = float(np.max(psi / (lam[None, :] ** 2 * lipschitz**2 / 2)))
     range_factor = float(np.max(np.abs(loss.derivative(grid) + loss.derivative(-grid))))
     k, x_s, s_s, lam_s, sig_s, lip_s = sp.symbols("K x S lambda sigma L", positive=True)
-    chosen = (x_s / (lam_s * k) + (lam_s * lip_s ** 2 / (2 * k) - sig_s / k) * s_s).subs(lam_s, sig_s / lip_s ** 2)
+    chosen = (x_s / (lam_s * k) + (lam_s * lip_s**2 / (2 * k) - sig_s / k) * s_s).subs(lam_s, sig_s / lip_s**2)
     numbers = {
-        "loss": constants.loss, "interval_B": bound, "sigma": sigma, "L": lipschitz,
+        "loss": constants.loss,
+        "interval_B": bound,
+        "sigma": sigma,
+        "L": lipschitz,
         "sigma_ratio": float(gaps.min() / sigma),
         "lipschitz_ratio": float(np.max(np.abs(loss.derivative(grid))) / lipschitz),
         "lemma_2_max": float(first_order.max()),
         "hoeffding_ratio": hoeffding_ratio,
         "range_factor_R": range_factor,
-        "hoeffding_slack": 4 * lipschitz ** 2 / range_factor ** 2,
-        "lambda_identity": bool(sp.simplify(chosen - (lip_s ** 2 / (sig_s * k) * x_s - sig_s / (2 * k) * s_s)) == 0),
+        "hoeffding_slack": 4 * lipschitz**2 / range_factor**2,
+        "lambda_identity": bool(sp.simplify(chosen - (lip_s**2 / (sig_s * k) * x_s - sig_s / (2 * k) * s_s)) == 0),
     }
-    numbers["holds"] = bool(numbers["sigma_ratio"] >= 1 - 1e-9 and numbers["lipschitz_ratio"] <= 1 + 1e-9
-                            and numbers["lemma_2_max"] <= 1e-12 and hoeffding_ratio <= 1 + 1e-9
-                            and numbers["lambda_identity"])
-    numbers["tight"] = bool(numbers["sigma_ratio"] <= 1 + STEP_TOLERANCE and numbers["lipschitz_ratio"] >= 1 - 1e-9
-                            and numbers["lemma_2_max"] >= -1e-12)
+    numbers["holds"] = bool(
+        numbers["sigma_ratio"] >= 1 - 1e-9
+        and numbers["lipschitz_ratio"] <= 1 + 1e-9
+        and numbers["lemma_2_max"] <= 1e-12
+        and hoeffding_ratio <= 1 + 1e-9
+        and numbers["lambda_identity"]
+    )
+    numbers["tight"] = bool(
+        numbers["sigma_ratio"] <= 1 + STEP_TOLERANCE
+        and numbers["lipschitz_ratio"] >= 1 - 1e-9
+        and numbers["lemma_2_max"] >= -1e-12
+    )
     return numbers
 
 
-def special_case_bound(sizes, factor: float, slope: float, n_triples: int, cover_width: float, delta: float) -> np.ndarray:
+def special_case_bound(
+    sizes, factor: float, slope: float, n_triples: int, cover_width: float, delta: float
+) -> np.ndarray:
     """min over α of slope·α + (factor/K)(n log(c/α) + log(1/δ)) in closed form, ``(G,)`` for K in ``sizes``.
 
     ``factor`` is L²/σ as printed (then this is :func:`clhf_exact.learning.bounds.closed_form_bound`) or R²/(4σ) with
@@ -298,8 +367,12 @@ def special_case_bound(sizes, factor: float, slope: float, n_triples: int, cover
     """
     sizes = np.asarray(sizes, dtype=float)
     alpha = factor * n_triples / (sizes * slope)
-    relaxed = factor * n_triples / sizes * (1 + np.log(cover_width * sizes * slope / (factor * n_triples))
-                                            + math.log(1 / delta) / n_triples)
+    relaxed = (
+        factor
+        * n_triples
+        / sizes
+        * (1 + np.log(cover_width * sizes * slope / (factor * n_triples)) + math.log(1 / delta) / n_triples)
+    )
     return np.where(alpha <= cover_width, relaxed, slope * cover_width / 2 + factor / sizes * math.log(1 / delta))
 
 
@@ -309,8 +382,9 @@ def trajectories_needed(factor: float, constants: BoundConstants, radius: float 
     cover_width = 2 * constants.cost_bound * constants.horizon
 
     def radius_at(size: int) -> float:
-        value = special_case_bound([size], factor, constants.lipschitz, constants.n_triples, cover_width,
-                                   constants.delta)[0]
+        value = special_case_bound(
+            [size], factor, constants.lipschitz, constants.n_triples, cover_width, constants.delta
+        )[0]
         return 2 * value / constants.strong_convexity
 
     low, high = 1, 2
@@ -329,13 +403,17 @@ def vacuity() -> dict:
     logistic = BoundConstants.for_tabular("logistic", VACUITY_HORIZON, 1.0, VACUITY_TRIPLES, DELTA)
     squared = BoundConstants.for_tabular("squared", VACUITY_HORIZON, 1.0, VACUITY_TRIPLES, DELTA)
     steps = proof_steps(squared)
-    printed = squared.lipschitz ** 2 / squared.strong_convexity
+    printed = squared.lipschitz**2 / squared.strong_convexity
     sharpened = steps["range_factor_R"] ** 2 / (4 * squared.strong_convexity)
     return {
-        "vacuity_H": VACUITY_HORIZON, "vacuity_triples": VACUITY_TRIPLES, "vacuity_radius": VACUITY_RADIUS,
-        "logistic_sigma_at_H": logistic.strong_convexity, "logistic_L_at_H": logistic.lipschitz,
-        "logistic_factor_L2_over_sigma_at_H": logistic.lipschitz ** 2 / logistic.strong_convexity,
-        "squared_L_at_H": squared.lipschitz, "squared_sigma": squared.strong_convexity,
+        "vacuity_H": VACUITY_HORIZON,
+        "vacuity_triples": VACUITY_TRIPLES,
+        "vacuity_radius": VACUITY_RADIUS,
+        "logistic_sigma_at_H": logistic.strong_convexity,
+        "logistic_L_at_H": logistic.lipschitz,
+        "logistic_factor_L2_over_sigma_at_H": logistic.lipschitz**2 / logistic.strong_convexity,
+        "squared_L_at_H": squared.lipschitz,
+        "squared_sigma": squared.strong_convexity,
         "squared_K_needed_printed": trajectories_needed(printed, squared),
         "squared_K_needed_sharpened": trajectories_needed(sharpened, squared),
     }
@@ -345,7 +423,9 @@ def decide(numbers: dict) -> str:
     """The verdict from the failure frequencies, the proof's steps (:func:`proof_steps`, for both losses: a constant
     that breaks its own step makes the check's bound unfounded, ``inconclusive``) and the corrections' checks."""
     delta = numbers["delta"]
-    frequencies = [numbers[mode][name] for mode in ("iid", "sequential") for name in ("theorem_printed", "theorem_corrected")]
+    frequencies = [
+        numbers[mode][name] for mode in ("iid", "sequential") for name in ("theorem_printed", "theorem_corrected")
+    ]
     if any(f["cp_lower"] > delta for f in frequencies):
         return "refuted"
     if any(f["frequency"] > delta for f in frequencies):
@@ -362,22 +442,31 @@ def _verified(numbers: dict) -> dict[str, bool]:
     delta = numbers["delta"]
     algebra = numbers["algebra"]
     return {
-        "range": numbers["range_first_order_term_at_d_H2"] > 0 and numbers["range_strong_convexity_min_gap_outside"] < 0
+        "range": numbers["range_first_order_term_at_d_H2"] > 0
+        and numbers["range_strong_convexity_min_gap_outside"]
+        < 0
         <= numbers["range_strong_convexity_min_gap_inside"] + 1e-12,
         "proof_term": all(numbers[m]["theorem_corrected"]["frequency"] <= delta for m in ("iid", "sequential")),
         "cover": numbers["cover_table_distance_alpha_gives_d_distance"] > 1,
-        "special_case": all(algebra[s]["max_relative_gap_closed_vs_numeric"] <= CLOSED_FORM_TOLERANCE
-                            and algebra[s]["closed_form_dominates_exact_cover_optimum"]
-                            for s in ("printed_slope", "corrected_slope"))
+        "special_case": all(
+            algebra[s]["max_relative_gap_closed_vs_numeric"] <= CLOSED_FORM_TOLERANCE
+            and algebra[s]["closed_form_dominates_exact_cover_optimum"]
+            for s in ("printed_slope", "corrected_slope")
+        )
         and algebra["printed_below_valid_optimum"]
         and all(numbers[m]["special_case_corrected"]["frequency"] <= delta for m in ("iid", "sequential")),
-        "realisability": numbers["squared_negative_risk_gap_runs"] > 0 and numbers["squared_population_risk_gap"] < 0
+        "realisability": numbers["squared_negative_risk_gap_runs"] > 0
+        and numbers["squared_population_risk_gap"] < 0
         and abs(numbers["logistic_population_risk_gap"]) < 1e-6,
         "lemma_2": numbers["lemma_2_f_min"] < 0,
-        "lemma_1_mean": numbers["lemma_1_psi_as_printed"] > numbers["lemma_1_hoeffding"] >= numbers["lemma_1_psi_centred"],
-        "trajectory_count": all(row["log10_trajectories"] <= row["log10_chained_bound"] + 1e-9
-                                and row["log10_chained_bound"] < row["log10_triples_power_H"]
-                                for row in numbers["trajectory_counts"]),
+        "lemma_1_mean": numbers["lemma_1_psi_as_printed"]
+        > numbers["lemma_1_hoeffding"]
+        >= numbers["lemma_1_psi_centred"],
+        "trajectory_count": all(
+            row["log10_trajectories"] <= row["log10_chained_bound"] + 1e-9
+            and row["log10_chained_bound"] < row["log10_triples_power_H"]
+            for row in numbers["trajectory_counts"]
+        ),
     }
 
 
@@ -483,9 +572,11 @@ def _corrections(numbers: dict) -> tuple[Correction, ...]:
             "next) and need P > 0, so |𝒯| ≤ |S|·(max_s #valid (a, s'))^H, far below |S×A×S|^H",
             "|𝒯| ≤ |S|·(max_s #{(a, s') : P(s'|s, a) > 0})^H (still exponential in H, so the point stands)",
             verified["trajectory_count"],
-            "; ".join(f"{row['name']}: |S×A×S| = {row['triples']}, valid {row['valid_triples']}, log10 |𝒯| = "
-                      f"{row['log10_trajectories']:.1f} vs H·log10|S×A×S| = {row['log10_triples_power_H']:.1f}"
-                      for row in n["trajectory_counts"]),
+            "; ".join(
+                f"{row['name']}: |S×A×S| = {row['triples']}, valid {row['valid_triples']}, log10 |𝒯| = "
+                f"{row['log10_trajectories']:.1f} vs H·log10|S×A×S| = {row['log10_triples_power_H']:.1f}"
+                for row in n["trajectory_counts"]
+            ),
         ),
     )
 
@@ -504,9 +595,15 @@ def check_lemma_1_mean(values=LEMMA_1_VALUES, lam: float = LEMMA_1_LAMBDA) -> di
     def psi(mu: float) -> float:
         return math.log((math.exp(lam * (low - mu)) + math.exp(lam * (high - mu))) / 2)
 
-    return {"lemma_1_values": list(values), "lemma_1_lambda": lam, "lemma_1_mean": mean,
-            "lemma_1_mu_as_printed": printed_mu, "lemma_1_psi_as_printed": psi(printed_mu),
-            "lemma_1_psi_centred": psi(mean), "lemma_1_hoeffding": lam ** 2 * (high - low) ** 2 / 8}
+    return {
+        "lemma_1_values": list(values),
+        "lemma_1_lambda": lam,
+        "lemma_1_mean": mean,
+        "lemma_1_mu_as_printed": printed_mu,
+        "lemma_1_psi_as_printed": psi(printed_mu),
+        "lemma_1_psi_centred": psi(mean),
+        "lemma_1_hoeffding": lam**2 * (high - low) ** 2 / 8,
+    }
 
 
 def trajectory_counts() -> list[dict]:
@@ -515,13 +612,23 @@ def trajectory_counts() -> list[dict]:
     from clhf_exact.envs.frozen_lake import frozen_lake
 
     rows = []
-    for name, mdp in (("Theorem 1 instance (S = A = H = 2)", instance()[0]), ("FrozenLake (H = 50)", frozen_lake().mdp)):
+    for name, mdp in (
+        ("Theorem 1 instance (S = A = H = 2)", instance()[0]),
+        ("FrozenLake (H = 50)", frozen_lake().mdp),
+    ):
         triples = mdp.n_states * mdp.n_actions * mdp.n_states
         count = count_trajectories(mdp)
         per_state = int(mdp.valid.reshape(mdp.n_states, -1).sum(axis=1).max())
-        rows.append({"name": name, "triples": triples, "valid_triples": int(mdp.valid.sum()),
-                     "log10_trajectories": math.log10(count), "log10_triples_power_H": mdp.horizon * math.log10(triples),
-                     "log10_chained_bound": math.log10(mdp.n_states) + mdp.horizon * math.log10(per_state)})
+        rows.append(
+            {
+                "name": name,
+                "triples": triples,
+                "valid_triples": int(mdp.valid.sum()),
+                "log10_trajectories": math.log10(count),
+                "log10_triples_power_H": mdp.horizon * math.log10(triples),
+                "log10_chained_bound": math.log10(mdp.n_states) + mdp.horizon * math.log10(per_state),
+            }
+        )
     return rows
 
 
@@ -538,8 +645,14 @@ def _figure(curves: dict, path, options: FigureOptions | None = None) -> Path:
         figure, axes = pyplot().subplots(1, 2, figsize=options.size(0.45), sharey=True)
         for axis, mode in zip(axes, ("iid", "sequential")):
             l2 = curves[mode].l2
-            axis.fill_between(sizes, np.quantile(l2, 0.1, axis=0), np.quantile(l2, 0.9, axis=0), alpha=0.3,
-                              linewidth=0, label="10–90% of datasets")
+            axis.fill_between(
+                sizes,
+                np.quantile(l2, 0.1, axis=0),
+                np.quantile(l2, 0.9, axis=0),
+                alpha=0.3,
+                linewidth=0,
+                label="10–90% of datasets",
+            )
             axis.plot(sizes, np.median(l2, axis=0), marker="o", label="median")
             axis.plot(sizes, l2.max(axis=0), linestyle=":", color="black", label="maximum")
             axis.plot(sizes, radius, color="tab:red", label=r"bound: $(2/\sigma)\,\times$ corrected special case")
@@ -558,15 +671,24 @@ def _figure(curves: dict, path, options: FigureOptions | None = None) -> Path:
 def run(config: CheckConfig, bound_scale: float = 1.0) -> ClaimResult:
     """The check; ``bound_scale`` multiplies every bound (1 for the paper's; a small value must be refuted)."""
     sizes = (25, 50, 100, 200, 400, 800, 1600, 3200) if config.full else (25, 50, 100, 200, 400, 800)
-    numbers, curves = check_coverage(n_runs=400 if config.full else 40, sizes=sizes,
-                                     n_runs_squared=40 if config.full else 10, round_size=5 if config.full else 10,
-                                     seed=config.seed, bound_scale=bound_scale)
+    numbers, curves = check_coverage(
+        n_runs=400 if config.full else 40,
+        sizes=sizes,
+        n_runs_squared=40 if config.full else 10,
+        round_size=5 if config.full else 10,
+        seed=config.seed,
+        bound_scale=bound_scale,
+    )
     numbers["algebra"] = check_special_case_algebra(curves["constants"])
     numbers.update(check_ranges())
-    numbers["proof_steps"] = {name: proof_steps(BoundConstants.for_tabular(name, curves["constants"].horizon,
-                                                                           curves["constants"].cost_bound,
-                                                                           curves["constants"].n_triples, DELTA))
-                              for name in ("logistic", "squared")}
+    numbers["proof_steps"] = {
+        name: proof_steps(
+            BoundConstants.for_tabular(
+                name, curves["constants"].horizon, curves["constants"].cost_bound, curves["constants"].n_triples, DELTA
+            )
+        )
+        for name in ("logistic", "squared")
+    }
     numbers.update(vacuity())
     numbers.update(check_lemma_1_mean())
     numbers["trajectory_counts"] = trajectory_counts()
@@ -590,10 +712,13 @@ def run(config: CheckConfig, bound_scale: float = 1.0) -> ClaimResult:
         f"{max(iid['special_case_corrected']['frequency'], seq['special_case_corrected']['frequency']):.0%}"
         + (f" [bounds scaled by {bound_scale:g}]" if bound_scale != 1.0 else "")
         + f"; proof steps with the bound's σ, L (B = {steps['logistic']['interval_B']:g}): "
-        + ", ".join(f"{name} (Assumption 2 with L = {s['L']:.4g}, σ = {s['sigma']:.4g}) "
-                    f"{'hold' if s['holds'] else 'FAIL'}{' and are tight' if s['tight'] else ''} "
-                    f"(σ/modulus {1 / s['sigma_ratio']:.4f}, L/max|ℓ'| {1 / s['lipschitz_ratio']:.4f}; Hoeffding "
-                    f"loose by {s['hoeffding_slack']:.3g}×)" for name, s in steps.items())
+        + ", ".join(
+            f"{name} (Assumption 2 with L = {s['L']:.4g}, σ = {s['sigma']:.4g}) "
+            f"{'hold' if s['holds'] else 'FAIL'}{' and are tight' if s['tight'] else ''} "
+            f"(σ/modulus {1 / s['sigma_ratio']:.4f}, L/max|ℓ'| {1 / s['lipschitz_ratio']:.4f}; Hoeffding "
+            f"loose by {s['hoeffding_slack']:.3g}×)"
+            for name, s in steps.items()
+        )
         + f" — a 2× error in σ or L breaks a step; practically vacuous at FrozenLake's size (H = {n['vacuity_H']}, "
         f"|S×A×S| = {n['vacuity_triples']}, δ = {DELTA}): logistic σ on [−H, H] = {n['logistic_sigma_at_H']:.2e} "
         f"(L²/σ = {n['logistic_factor_L2_over_sigma_at_H']:.2e}); squared loss (L = {n['squared_L_at_H']:g}, σ = "

@@ -85,18 +85,28 @@ def _lhs_sup(loss, rho_hat: np.ndarray, d_star: float, sigma: float, bound: floa
     return np.maximum(result, objective((low + high) / 2))
 
 
-def _bound(loss, size: int, lipschitz: float, sigma: float, slope: float, cover_scale: float, exponent: int,
-           delta: float = DELTA) -> tuple[float, float]:
+def _bound(
+    loss,
+    size: int,
+    lipschitz: float,
+    sigma: float,
+    slope: float,
+    cover_scale: float,
+    exponent: int,
+    delta: float = DELTA,
+) -> tuple[float, float]:
     """min over α of slope·α + (L²/(σK))(exponent·log⌈cover_scale/α⌉ + log(1/δ)), and the minimising α."""
     alphas = np.append(np.geomspace(1e-6 * cover_scale, cover_scale, 4001), cover_scale)
-    values = slope * alphas + lipschitz ** 2 / (sigma * size) * (
-        exponent * np.log(np.ceil(cover_scale / alphas)) + math.log(1 / delta))
+    values = slope * alphas + lipschitz**2 / (sigma * size) * (
+        exponent * np.log(np.ceil(cover_scale / alphas)) + math.log(1 / delta)
+    )
     best = int(np.argmin(values))
     return float(values[best]), float(alphas[best])
 
 
-def failure_probability(loss, size: int, rho: float, d_star: float, sigma: float, d_range: float,
-                        bound: float) -> tuple[float, float]:
+def failure_probability(
+    loss, size: int, rho: float, d_star: float, sigma: float, d_range: float, bound: float
+) -> tuple[float, float]:
     """P(sup_d LHS > bound) exactly under k ~ Binomial(K, ρ), and the exact (1 − δ)-quantile of sup_d LHS."""
     ks = np.arange(size + 1)
     pmf = binom.pmf(ks, size, rho)
@@ -122,8 +132,15 @@ def check_cover(seed: int, tables: int = 20, exact_rank: bool = False) -> dict:
     np.add.at(counts, (np.repeat(np.arange(len(support)), mdp.horizon), flat.ravel()), 1)
     bound, alpha = 1.0, 0.3
     grid = cover_grid(alpha, bound, mdp.horizon)
-    numbers = {"S": mdp.n_states, "A": mdp.n_actions, "H": mdp.horizon, "n_triples": n_triples,
-               "valid_trajectories": len(support), "alpha": alpha, "cost_bound": bound}
+    numbers = {
+        "S": mdp.n_states,
+        "A": mdp.n_actions,
+        "H": mdp.horizon,
+        "n_triples": n_triples,
+        "valid_trajectories": len(support),
+        "alpha": alpha,
+        "cost_bound": bound,
+    }
     for heads in (1, 2):
         worst, ranks = 0.0, []
         for _ in range(tables):
@@ -138,11 +155,15 @@ def check_cover(seed: int, tables: int = 20, exact_rank: bool = False) -> dict:
                 continue  # a tie in the max: d is not differentiable there
             jacobian = np.zeros((len(support), heads * n_triples), dtype=np.int64)
             for m in range(heads):
-                jacobian[active == m, m * n_triples:(m + 1) * n_triples] = counts[active == m]
+                jacobian[active == m, m * n_triples : (m + 1) * n_triples] = counts[active == m]
             ranks.append(int(sp.Matrix(jacobian).rank()) if exact_rank else int(np.linalg.matrix_rank(jacobian)))
-        numbers[f"M{heads}"] = {"cover_max_deviation": worst, "cover_holds": bool(worst <= alpha + 1e-12),
-                                "log_cover_exponent": heads * n_triples, "max_local_rank": max(ranks),
-                                "tables": tables}
+        numbers[f"M{heads}"] = {
+            "cover_max_deviation": worst,
+            "cover_holds": bool(worst <= alpha + 1e-12),
+            "log_cover_exponent": heads * n_triples,
+            "max_local_rank": max(ranks),
+            "tables": tables,
+        }
     return numbers
 
 
@@ -153,14 +174,22 @@ def check_printed_class(sizes=(100, 1_000, 10_000), log_odds: float = 3.5, horiz
     rows = []
     for size in sizes:
         row = {"K": int(size)}
-        for name, interval in (("printed", float(horizon)), ("corrected", float(horizon ** 2))):
+        for name, interval in (("printed", float(horizon)), ("corrected", float(horizon**2))):
             lipschitz, sigma = loss.lipschitz(interval), loss.strong_convexity(interval)
             slope = lipschitz if name == "printed" else lipschitz + 2 * sigma * interval
             d_star = float(np.clip(log_odds, -interval, interval))
-            value, alpha = _bound(loss, size, lipschitz, sigma, slope, float(horizon ** 2), 1)
-            failure, quantile = failure_probability(loss, size, rho, d_star, sigma, float(horizon ** 2), value)
-            row[name] = {"B": interval, "L": lipschitz, "sigma": sigma, "d_star": d_star, "bound": value,
-                         "alpha": alpha, "failure_probability": failure, "lhs_quantile": quantile}
+            value, alpha = _bound(loss, size, lipschitz, sigma, slope, float(horizon**2), 1)
+            failure, quantile = failure_probability(loss, size, rho, d_star, sigma, float(horizon**2), value)
+            row[name] = {
+                "B": interval,
+                "L": lipschitz,
+                "sigma": sigma,
+                "d_star": d_star,
+                "bound": value,
+                "alpha": alpha,
+                "failure_probability": failure,
+                "lhs_quantile": quantile,
+            }
         rows.append(row)
     return {"H": horizon, "log_odds": log_odds, "rho": rho, "rows": rows}
 
@@ -184,11 +213,17 @@ def check_tightness(sizes=(1, 2, 3, 5, 10, 20, 50), n_d_star: int = 41, bound_sc
                 failure, quantile = failure_probability(loss, size, rho, float(d_star), sigma, interval, value)
                 ratio = value / quantile if quantile > 0 else math.inf
                 if worst is None or ratio < worst["ratio"]:
-                    worst = {"d_star": float(d_star), "rho": rho, "quantile": quantile, "ratio": ratio,
-                             "failure_probability": failure}
+                    worst = {
+                        "d_star": float(d_star),
+                        "rho": rho,
+                        "quantile": quantile,
+                        "ratio": ratio,
+                        "failure_probability": failure,
+                    }
                 worst["max_failure_probability"] = max(worst.get("max_failure_probability", 0.0), failure)
-            rows.append({"loss": name, "K": int(size), "bound": value, "alpha": alpha, "L": lipschitz,
-                         "sigma": sigma, **worst})
+            rows.append(
+                {"loss": name, "K": int(size), "bound": value, "alpha": alpha, "L": lipschitz, "sigma": sigma, **worst}
+            )
     return {"rows": rows, "B": interval, "bound_scale": bound_scale, "delta": DELTA}
 
 
@@ -202,7 +237,8 @@ def decide(numbers: dict) -> str:
     tight = numbers["tightness"]["rows"]
     corrected = [row["corrected"] for row in numbers["printed_class"]["rows"]]
     if any(row["max_failure_probability"] > DELTA for row in tight) or any(
-            row["failure_probability"] > DELTA for row in corrected):
+        row["failure_probability"] > DELTA for row in corrected
+    ):
         return "refuted"
     if all(numbers["corrections_verified"].values()):
         return "confirmed-with-correction"
@@ -213,14 +249,19 @@ def run(config: CheckConfig, bound_scale: float = 1.0) -> ClaimResult:
     """The check; ``bound_scale`` multiplies the corrected bound of computation 3."""
     cover = check_cover(config.seed, tables=40 if config.full else 10, exact_rank=config.full)
     printed = check_printed_class((100, 1_000, 10_000, 100_000) if config.full else (100, 1_000, 10_000))
-    tightness = check_tightness(n_d_star=81 if config.full else 21, bound_scale=bound_scale,
-                                sizes=(1, 2, 3, 5, 10, 20, 50, 100) if config.full else (1, 2, 5, 10, 50))
+    tightness = check_tightness(
+        n_d_star=81 if config.full else 21,
+        bound_scale=bound_scale,
+        sizes=(1, 2, 3, 5, 10, 20, 50, 100) if config.full else (1, 2, 5, 10, 50),
+    )
     last = printed["rows"][-1]
     numbers = {"cover": cover, "printed_class": printed, "tightness": tightness}
     numbers["corrections_verified"] = {
-        "exponent": cover["M1"]["cover_holds"] and cover["M2"]["cover_holds"]
+        "exponent": cover["M1"]["cover_holds"]
+        and cover["M2"]["cover_holds"]
         and cover["M2"]["max_local_rank"] > cover["n_triples"] >= cover["M1"]["max_local_rank"],
-        "interval": last["printed"]["failure_probability"] > DELTA and last["corrected"]["failure_probability"] <= DELTA,
+        "interval": last["printed"]["failure_probability"] > DELTA
+        and last["corrected"]["failure_probability"] <= DELTA,
     }
     verdict = decide(numbers)
     rows = tightness["rows"]
@@ -241,9 +282,12 @@ def run(config: CheckConfig, bound_scale: float = 1.0) -> ClaimResult:
         f"B = 1): corrected bound / (1 − δ)-quantile of sup_d LHS ≥ {tightest['ratio']:.2f} ({tightest['loss']}, K = "
         f"{tightest['K']}, d* = {tightest['d_star']:.2f}), largest failure probability "
         f"{_probability(max(row['max_failure_probability'] for row in rows))} (δ = {DELTA}); a 2× error of the bound is "
-        + ("caught by this experiment" if numbers["two_fold_error_caught"] else
-           f"NOT visible to any experiment here (only errors above {tightest['ratio']:.1f}× are); the Theorem 1 row's "
-           "proof-step checks catch it")
+        + (
+            "caught by this experiment"
+            if numbers["two_fold_error_caught"]
+            else f"NOT visible to any experiment here (only errors above {tightest['ratio']:.1f}× are); the Theorem 1 row's "
+            "proof-step checks catch it"
+        )
         + (f" [bound scaled by {bound_scale:g}]" if bound_scale != 1.0 else "")
     )
     details = (

@@ -49,8 +49,9 @@ def remark_2_estimator(mdp, logits, costs):
     return violation_probability_gradient(mdp, logits, costs, baseline=True)
 
 
-def check_identity(estimator: Estimator = theorem_2_estimator, *, n_instances: int = 40, n_finite_difference: int = 10,
-                   seed: int = 0) -> dict:
+def check_identity(
+    estimator: Estimator = theorem_2_estimator, *, n_instances: int = 40, n_finite_difference: int = 10, seed: int = 0
+) -> dict:
     """Largest discrepancies between ``estimator`` and the independent derivatives over random instances.
 
     Markov softmax policies use ``estimator``; cost-augmented softmax policies use the Theorem 2 / Remark 2
@@ -77,7 +78,9 @@ def check_identity(estimator: Estimator = theorem_2_estimator, *, n_instances: i
         reference = augmented_violation_probability_gradient_autograd(layered, tables)
         for baseline in (False, True):
             formula = augmented_violation_probability_gradient(layered, tables, baseline=baseline)
-            worst_augmented = max(worst_augmented, max(float(np.max(np.abs(f - r))) for f, r in zip(formula, reference)))
+            worst_augmented = max(
+                worst_augmented, max(float(np.max(np.abs(f - r))) for f, r in zip(formula, reference))
+            )
     return {
         "instances": n_instances,
         "finite_difference_instances": min(n_finite_difference, n_instances),
@@ -104,8 +107,12 @@ def decide(numbers: dict) -> str:
 
 
 def run(config: CheckConfig, estimator: Estimator = theorem_2_estimator) -> ClaimResult:
-    numbers = check_identity(estimator, n_instances=400 if config.full else 40,
-                             n_finite_difference=60 if config.full else 10, seed=config.seed)
+    numbers = check_identity(
+        estimator,
+        n_instances=400 if config.full else 40,
+        n_finite_difference=60 if config.full else 10,
+        seed=config.seed,
+    )
     verdict = decide(numbers)
     evidence = (
         f"{numbers['instances']} random MDPs (S≤4, A≤3, H≤5, N≤3, {numbers['instances_with_exact_ties']} with exact ties): "

@@ -266,8 +266,9 @@ def _log_binomial(n: np.ndarray, k: np.ndarray) -> np.ndarray:
     return gammaln(n + 1) - gammaln(k + 1) - gammaln(n - k + 1)
 
 
-def _projected_bytes(bound: _SizeBound, first: int, current: int, node_bytes: float, edge_bytes: float,
-                     limit: float) -> float:
+def _projected_bytes(
+    bound: _SizeBound, first: int, current: int, node_bytes: float, edge_bytes: float, limit: float
+) -> float:
     """Bytes of the layers ``first..H`` and of the transitions out of layers ``first − 1..H − 1``.
 
     Layer h' counts min(bound(h'), current) nodes of ``node_bytes`` each, plus ``edge_bytes`` per node for its
@@ -305,9 +306,16 @@ _LATTICE_MIN_WORK = 4096
 _DENSE_FACTOR = 4
 
 
-def build_layered_mdp(mdp: FiniteMDP, costs, thresholds=None, *, collapse: bool = True,
-                      max_layer_nodes: int = MAX_LAYER_NODES, memory_budget=None,
-                      method: str = "auto") -> LayeredMDP:
+def build_layered_mdp(
+    mdp: FiniteMDP,
+    costs,
+    thresholds=None,
+    *,
+    collapse: bool = True,
+    max_layer_nodes: int = MAX_LAYER_NODES,
+    memory_budget=None,
+    method: str = "auto",
+) -> LayeredMDP:
     """Build the cost-augmented layered MDP (see the module docstring).
 
     Args:
@@ -343,16 +351,20 @@ def build_layered_mdp(mdp: FiniteMDP, costs, thresholds=None, *, collapse: bool 
         if plan is not None:
             return _build_on_lattice(mdp, costs, plan, max_layer_nodes, budget)
         if method == "lattice":
-            raise ValueError("method: 'lattice' needs collapse=True and cumulative costs whose lattice index fits in "
-                             "int64; use method='keys' or 'auto'")
+            raise ValueError(
+                "method: 'lattice' needs collapse=True and cumulative costs whose lattice index fits in "
+                "int64; use method='keys' or 'auto'"
+            )
     n_actions = mdp.n_actions
     horizon = mdp.horizon
     bounds = _cost_bounds(mdp, costs)
     thresholds_int = costs.integer_thresholds
     n_constraints = costs.n_constraints
     size_bound = _SizeBound(mdp, costs, bounds, collapse)
-    advice = ("coarsen the costs (Costs(..., denominator=D): fewer distinct cumulative values), shorten the "
-              "horizon, or use fewer constraints")
+    advice = (
+        "coarsen the costs (Costs(..., denominator=D): fewer distinct cumulative values), shorten the "
+        "horizon, or use fewer constraints"
+    )
 
     # Valid triples grouped by s, so that the successors of a batch of nodes expand with np.repeat.
     triple_s, triple_a, triple_next = np.nonzero(mdp.valid)
@@ -394,9 +406,13 @@ def build_layered_mdp(mdp: FiniteMDP, costs, thresholds=None, *, collapse: bool 
         layers.append(Layer(next_states[first], cumulative[first], status[first]))
         rows = node * n_actions + triple_a[triple]
         del node, next_states, parent_status, cumulative, status, keys, unique_keys, first
-        transitions.append(freeze_csr(
-            sp.csr_matrix((triple_p[triple], (rows, inverse.ravel())), shape=(layer.size * n_actions, layers[-1].size))
-        ))
+        transitions.append(
+            freeze_csr(
+                sp.csr_matrix(
+                    (triple_p[triple], (rows, inverse.ravel())), shape=(layer.size * n_actions, layers[-1].size)
+                )
+            )
+        )
         del rows, inverse, triple
         held += _layer_bytes(layers[-1]) + _matrix_bytes(transitions[-1])
         _check_projection(layers, held, size_bound, node_bytes, edge_bytes, budget, advice)
@@ -414,8 +430,9 @@ def _bytes_per_node(n_constraints: int, n_actions: int, counts: np.ndarray) -> t
     return 9 + 8 * n_constraints, 8 * n_actions + 24 * float(counts.mean())
 
 
-def _expansion(layer: Layer, h: int, counts: np.ndarray, n_constraints: int, held: float, budget: int,
-               advice: str) -> tuple[np.ndarray, int]:
+def _expansion(
+    layer: Layer, h: int, counts: np.ndarray, n_constraints: int, held: float, budget: int, advice: str
+) -> tuple[np.ndarray, int]:
     """Successor counts ``(n_h,)`` of layer h's nodes and their total, refusing before the candidates are allocated
     if they would not fit the memory budget next to the ``held`` bytes."""
     per_node = counts[layer.states]
@@ -424,12 +441,17 @@ def _expansion(layer: Layer, h: int, counts: np.ndarray, n_constraints: int, hel
     if held + needed > budget:
         check_within_budget(
             f"expanding layer {h} of the layered MDP ({layer.size:,} nodes, {n_candidates:,} candidate successors)",
-            needed, budget, in_use=held, advice=advice)
+            needed,
+            budget,
+            in_use=held,
+            advice=advice,
+        )
     return per_node, n_candidates
 
 
-def _check_projection(layers, held: int, size_bound: _SizeBound, node_bytes: float, edge_bytes: float, budget,
-                      advice) -> None:
+def _check_projection(
+    layers, held: int, size_bound: _SizeBound, node_bytes: float, edge_bytes: float, budget, advice
+) -> None:
     """Refuse early when the ``held`` bytes built so far plus a projection of the remaining layers exceed the budget."""
     h = len(layers) - 1
     current = layers[-1].states.shape[0]
@@ -442,7 +464,11 @@ def _check_projection(layers, held: int, size_bound: _SizeBound, node_bytes: flo
             f"H = {size_bound.horizon:,}) is estimated at {format_bytes(held + projected)}: the remaining layers "
             f"{h + 1:,}..{size_bound.horizon:,} projected as the smaller of layer {h}'s size ({current:,} nodes) and "
             "their a-priori bound from the cost lattice and the collapse window, so it",
-            projected, budget, in_use=held, advice=advice)
+            projected,
+            budget,
+            in_use=held,
+            advice=advice,
+        )
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -513,8 +539,11 @@ class _LatticePlan:
         first, _, dims = self.window(h)
         if len(self.low) == 1:
             return cells.astype(np.int64)[:, None] + first
-        columns = np.unravel_index(cells, tuple(int(d) for d in dims)) if len(cells) else \
-            [np.zeros(0, dtype=np.int64)] * len(self.low)
+        columns = (
+            np.unravel_index(cells, tuple(int(d) for d in dims))
+            if len(cells)
+            else [np.zeros(0, dtype=np.int64)] * len(self.low)
+        )
         return np.column_stack([np.asarray(c, dtype=np.int64) for c in columns]) + first
 
 
@@ -532,8 +561,11 @@ def _lattice_plan(mdp: FiniteMDP, costs: Costs) -> _LatticePlan | None:
     top = [(t - horizon * lo) // g for t, lo, g in zip(theta, low_o, steps_o)]
     span = [(hi - lo) // g for hi, lo, g in zip(high_o, low_o, steps_o)]
     limit = _LATTICE_INDEX_LIMIT
-    if any(abs(v) > limit for v in top) or any(horizon * v > limit for v in span) \
-            or any(abs(t) + horizon * (abs(lo) + abs(hi)) > limit for t, lo, hi in zip(theta, low_o, high_o)):
+    if (
+        any(abs(v) > limit for v in top)
+        or any(horizon * v > limit for v in span)
+        or any(abs(t) + horizon * (abs(lo) + abs(hi)) > limit for t, lo, hi in zip(theta, low_o, high_o))
+    ):
         return None
     # The largest box over the layers is at most Π_n (min(J_n, H·span_n) + 1): bound the cell keys by it.
     largest = 1
@@ -552,8 +584,9 @@ def _frozen(array: np.ndarray) -> np.ndarray:
     return array
 
 
-def _build_on_lattice(mdp: FiniteMDP, costs: Costs, plan: _LatticePlan, max_layer_nodes: int,
-                      budget: int) -> LayeredMDP:
+def _build_on_lattice(
+    mdp: FiniteMDP, costs: Costs, plan: _LatticePlan, max_layer_nodes: int, budget: int
+) -> LayeredMDP:
     """:func:`build_layered_mdp` with ``collapse=True`` by lattice cells (see :class:`_LatticePlan`).
 
     Per layer: every (node, valid triple) candidate gets its successor's key s'·W_{h+1} + cell by integer
@@ -565,8 +598,10 @@ def _build_on_lattice(mdp: FiniteMDP, costs: Costs, plan: _LatticePlan, max_laye
     n_states, n_actions, horizon, n_constraints = mdp.n_states, mdp.n_actions, mdp.horizon, costs.n_constraints
     bounds = _cost_bounds(mdp, costs)
     size_bound = _SizeBound(mdp, costs, bounds, True)
-    advice = ("coarsen the costs (Costs(..., denominator=D): fewer distinct cumulative values), shorten the "
-              "horizon, or use fewer constraints")
+    advice = (
+        "coarsen the costs (Costs(..., denominator=D): fewer distinct cumulative values), shorten the "
+        "horizon, or use fewer constraints"
+    )
     triple_s, triple_a, triple_next = np.nonzero(mdp.valid)
     triple_p = mdp.transition[triple_s, triple_a, triple_next]
     increments = plan.increments
@@ -597,8 +632,9 @@ def _build_on_lattice(mdp: FiniteMDP, costs: Costs, plan: _LatticePlan, max_laye
             # N = 1, few offsets: each candidate is one position in a (row, triple) table of successor keys.
             rows, key_table = table
             position_type = np.int32 if len(key_table) + n_candidates < 2**31 else np.int64
-            position = np.repeat((rows * len(triple_p) + offsets[layer.states] - before).astype(position_type),
-                                 per_node)
+            position = np.repeat(
+                (rows * len(triple_p) + offsets[layer.states] - before).astype(position_type), per_node
+            )
             position += np.arange(n_candidates, dtype=position_type)
             keys = key_table[position]
             if len(data_table) < len(key_table):
@@ -643,9 +679,14 @@ def _build_on_lattice(mdp: FiniteMDP, costs: Costs, plan: _LatticePlan, max_laye
         layers.append(_lattice_layer(plan, h + 1, next_states, next_status, offsets_now))
         indptr = np.zeros(layer.size * n_actions + 1, dtype=index_type)
         np.cumsum(row_counts[layer.states].ravel(), out=indptr[1:])
-        transitions.append(freeze_csr(sp.csr_matrix(
-            (data, columns.astype(index_type, copy=False).ravel(), indptr),
-            shape=(layer.size * n_actions, len(unique_keys)))))
+        transitions.append(
+            freeze_csr(
+                sp.csr_matrix(
+                    (data, columns.astype(index_type, copy=False).ravel(), indptr),
+                    shape=(layer.size * n_actions, len(unique_keys)),
+                )
+            )
+        )
         del data, columns
         held += _layer_bytes(layers[-1]) + _matrix_bytes(transitions[-1])
         _check_projection(layers, held, size_bound, node_bytes, edge_bytes, budget, advice)
@@ -656,8 +697,9 @@ def _build_on_lattice(mdp: FiniteMDP, costs: Costs, plan: _LatticePlan, max_laye
     return LayeredMDP(mdp, costs, True, tuple(layers), tuple(transitions), initial)
 
 
-def _key_table(plan: _LatticePlan, h: int, layer: Layer, offsets: np.ndarray, next_base: np.ndarray,
-               n_candidates: int) -> tuple[np.ndarray, np.ndarray] | None:
+def _key_table(
+    plan: _LatticePlan, h: int, layer: Layer, offsets: np.ndarray, next_base: np.ndarray, n_candidates: int
+) -> tuple[np.ndarray, np.ndarray] | None:
     """For N = 1: a row per node of layer h and a flat ``(K_h + 2, T)`` table whose entry [row, t] is the key
     s'·W_{h+1} + cell of the successor by the valid triple t of a node in that row; None if the table would be
     larger than about twice the layer's candidates (then the cells are classified per candidate).
@@ -682,8 +724,7 @@ def _key_table(plan: _LatticePlan, h: int, layer: Layer, offsets: np.ndarray, ne
     return rows, table.ravel()
 
 
-def _lattice_layer(plan: _LatticePlan, h: int, states: np.ndarray, status: np.ndarray,
-                   offsets: np.ndarray) -> Layer:
+def _lattice_layer(plan: _LatticePlan, h: int, states: np.ndarray, status: np.ndarray, offsets: np.ndarray) -> Layer:
     """The :class:`Layer` of nodes at ``states`` with lattice ``offsets`` ``(n, N)``: D·C_h = h·low + g·j on
     undecided nodes, 0 on decided ones (their C is forgotten)."""
     cumulative = np.where((status == UNDECIDED)[:, None], h * plan.low + plan.steps * offsets, 0)
@@ -713,9 +754,12 @@ def layered_mdp(mdp: FiniteMDP, costs, thresholds=None, *, collapse: bool = True
         _CACHE.move_to_end(key)
         cached = _CACHE[key]
         if memory_budget is not None:
-            check_within_budget(f"a pass over the cached layered MDP ({cached.n_nodes:,} nodes)",
-                                8.0 * (mdp.n_actions + 2) * max(cached.layer_sizes), memory_budget_bytes(memory_budget),
-                                advice="coarsen the costs or shorten the horizon")
+            check_within_budget(
+                f"a pass over the cached layered MDP ({cached.n_nodes:,} nodes)",
+                8.0 * (mdp.n_actions + 2) * max(cached.layer_sizes),
+                memory_budget_bytes(memory_budget),
+                advice="coarsen the costs or shorten the horizon",
+            )
         return cached
     built = build_layered_mdp(mdp, costs, collapse=collapse, memory_budget=memory_budget)
     _CACHE[key] = built

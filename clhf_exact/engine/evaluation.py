@@ -46,8 +46,10 @@ def occupancy_measure(mdp: FiniteMDP, policy, *, memory_budget=None):
     """
     policy = as_policy(policy, mdp)
     if _is_lattice_policy(policy):
-        raise ValueError("policy: the per-node occupancy of a policy on the cost lattice is not kept (it is streamed "
-                         "layer by layer); use expected_return / expected_costs / violation_probability")
+        raise ValueError(
+            "policy: the per-node occupancy of a policy on the cost lattice is not kept (it is streamed "
+            "layer by layer); use expected_return / expected_costs / violation_probability"
+        )
     if isinstance(policy, MarkovPolicy):
         _check_output("the occupancy measure (H, S, A)", 2 * policy.probs.size, memory_budget)
         return state_distribution(mdp, policy, memory_budget=memory_budget)[:-1, :, None] * policy.probs
@@ -101,13 +103,17 @@ def check_layered_policy(layered: LayeredMDP, policy) -> MarkovPolicy | Augmente
         raise TypeError(f"layered: expected a LayeredMDP, got {type(layered).__name__}")
     if isinstance(policy, AugmentedPolicy):
         if policy.layered is not layered:
-            raise ValueError("policy: expected a cost-augmented policy on this layered MDP, got one on another "
-                             "layered MDP (AugmentedPolicy.layered is not `layered`)")
+            raise ValueError(
+                "policy: expected a cost-augmented policy on this layered MDP, got one on another "
+                "layered MDP (AugmentedPolicy.layered is not `layered`)"
+            )
         return policy
     if not isinstance(policy, MarkovPolicy):
         if not isinstance(policy, (np.ndarray, list, tuple)):
-            raise TypeError(f"policy: expected a MarkovPolicy, an (H, S, A) array or an AugmentedPolicy, "
-                            f"got {type(policy).__name__}")
+            raise TypeError(
+                f"policy: expected a MarkovPolicy, an (H, S, A) array or an AugmentedPolicy, "
+                f"got {type(policy).__name__}"
+            )
         policy = MarkovPolicy(policy)
     policy.check_compatible(layered.mdp)
     return policy
@@ -149,11 +155,16 @@ def layered_outcomes(layered: LayeredMDP, policy) -> tuple[float, float, np.ndar
         mass = layered.transitions[h].T @ flow.ravel()
     occupancy = occupancy.T
     per_pair = np.einsum("sat,nsat->nsa", mdp.transition, layered.costs.values)
-    return (float(np.sum(occupancy * mdp.expected_reward)), _probability(mass[layered.violated].sum()),
-            np.einsum("sa,nsa->n", occupancy, per_pair))
+    return (
+        float(np.sum(occupancy * mdp.expected_reward)),
+        _probability(mass[layered.violated].sum()),
+        np.einsum("sa,nsa->n", occupancy, per_pair),
+    )
 
 
-def _backward(layered: LayeredMDP, policy, rewarded: bool, terminal: np.ndarray) -> tuple[list[np.ndarray], list[np.ndarray]]:
+def _backward(
+    layered: LayeredMDP, policy, rewarded: bool, terminal: np.ndarray
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Backward induction on the layered MDP: action values ``(n_h, A)`` for h < H and values ``(n_h,)`` for h ≤ H."""
     n_actions = layered.mdp.n_actions
     values = [None] * (layered.horizon + 1)
@@ -197,8 +208,9 @@ def _probability(value: float) -> float:
     return float(min(1.0, max(0.0, value)))
 
 
-def violation_probability(mdp: FiniteMDP, policy, costs, thresholds=None, *, memory_budget=None,
-                          exact: bool = False) -> float | Fraction:
+def violation_probability(
+    mdp: FiniteMDP, policy, costs, thresholds=None, *, memory_budget=None, exact: bool = False
+) -> float | Fraction:
     """P^π(ν(T) > 0), exactly, for N ≥ 1 constraints with thresholds θ_n (Equation 1, Algorithm 1 line 10).
 
     Args:
@@ -225,8 +237,10 @@ def violation_probability(mdp: FiniteMDP, policy, costs, thresholds=None, *, mem
         return _exact_outcomes(mdp, policy, costs, memory_budget)[1]
     if _is_lattice_policy(policy):
         if policy.lattice.costs.fingerprint != costs.fingerprint:
-            raise ValueError("policy: a policy on the cost lattice is evaluated under the costs it was built for only; "
-                             "pass those costs (policy.lattice.costs)")
+            raise ValueError(
+                "policy: a policy on the cost lattice is evaluated under the costs it was built for only; "
+                "pass those costs (policy.lattice.costs)"
+            )
         return _probability(_lattice_occupancy(policy)[1])
     if isinstance(policy, MarkovPolicy):
         lattice = lattice_for(mdp, costs, memory_budget)
@@ -251,8 +265,9 @@ def _successors(layered: LayeredMDP, h: int) -> np.ndarray:
     return table
 
 
-def joint_outcomes(mdp: FiniteMDP, policy, first: LayeredMDP, second: LayeredMDP, *,
-                   memory_budget=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def joint_outcomes(
+    mdp: FiniteMDP, policy, first: LayeredMDP, second: LayeredMDP, *, memory_budget=None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The exact joint distribution of the final nodes of two layered MDPs of ``mdp`` (two cost models) under π.
 
     A forward pass over the pairs (x, y) of nodes of ``first`` and ``second`` that share their state s: from (x, y),
@@ -284,8 +299,12 @@ def joint_outcomes(mdp: FiniteMDP, policy, first: LayeredMDP, second: LayeredMDP
         states = first.layers[h].states[x]
         acting = policy.probs[h][x] if isinstance(policy, AugmentedPolicy) else policy.probs[h][states]
         step = probability[:, None, None] * acting[:, :, None] * mdp.transition[states]  # (V, A, S)
-        check_within_budget(f"step {h} of the joint forward pass ({len(x):,} node pairs)",
-                            8.0 * step.size * 6, budget, advice="use fewer or coarser cost models")
+        check_within_budget(
+            f"step {h} of the joint forward pass ({len(x):,} node pairs)",
+            8.0 * step.size * 6,
+            budget,
+            advice="use fewer or coarser cost models",
+        )
         pair, action, next_state = np.nonzero(step)
         next_x = _successors(first, h)[x[pair] * n_actions + action, next_state]
         next_y = _successors(second, h)[y[pair] * n_actions + action, next_state]
@@ -335,8 +354,9 @@ class CostDistribution:
         return float(self.probabilities[self.violates].sum())
 
 
-def cumulative_cost_distribution(mdp: FiniteMDP, policy, costs, thresholds=None, *,
-                                 memory_budget=None) -> CostDistribution:
+def cumulative_cost_distribution(
+    mdp: FiniteMDP, policy, costs, thresholds=None, *, memory_budget=None
+) -> CostDistribution:
     """The full distribution of C_{H+1} under a Markov policy (or a cost-augmented one on uncollapsed nodes)."""
     policy = as_policy(policy, mdp)
     costs = as_costs(costs, thresholds, mdp)
@@ -374,11 +394,16 @@ def _exact_outcomes(mdp: FiniteMDP, policy, costs, memory_budget):
     from clhf_exact.engine.exact_rational import outcomes
 
     if _is_lattice_policy(policy):
-        raise ValueError("exact: a policy on the cost lattice is evaluated in floats only; exact=True takes a "
-                         "MarkovPolicy or an AugmentedPolicy")
+        raise ValueError(
+            "exact: a policy on the cost lattice is evaluated in floats only; exact=True takes a "
+            "MarkovPolicy or an AugmentedPolicy"
+        )
     if costs is None:
-        costs = policy.layered.costs if isinstance(policy, AugmentedPolicy) else \
-            as_costs(np.zeros((1,) + mdp.transition.shape), mdp=mdp)
+        costs = (
+            policy.layered.costs
+            if isinstance(policy, AugmentedPolicy)
+            else as_costs(np.zeros((1,) + mdp.transition.shape), mdp=mdp)
+        )
     if isinstance(policy, AugmentedPolicy) and policy.layered.costs.fingerprint != costs.fingerprint:
         raise ValueError("exact: a cost-augmented policy is evaluated exactly under the costs it was built for only")
     return outcomes(mdp, policy, costs, memory_budget)
@@ -397,8 +422,12 @@ def _check_output(what: str, n_floats: int, memory_budget) -> None:
     """Refuse an output (and its float64 temporaries, counted twice) beyond the budget; small ones pass unchecked."""
     if memory_budget is None and n_floats < 1 << 22:
         return
-    check_within_budget(f"{what} ({int(n_floats):,} floats)", 16.0 * n_floats, memory_budget_bytes(memory_budget),
-                        advice="shorten the horizon or coarsen the costs")
+    check_within_budget(
+        f"{what} ({int(n_floats):,} floats)",
+        16.0 * n_floats,
+        memory_budget_bytes(memory_budget),
+        advice="shorten the horizon or coarsen the costs",
+    )
 
 
 def _markov(policy, mdp: FiniteMDP) -> MarkovPolicy:

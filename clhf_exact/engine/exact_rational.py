@@ -85,17 +85,22 @@ class _ExactMDP:
                 self.transition[s, a] = [_rational(p) for p in row]
                 self.reward[s, a] = _rational(rational_expected_reward(row, mdp.reward[s, a], f"(s, a) = ({s}, {a})"))
                 for n in range(costs.n_constraints):
-                    self.costs[n, s, a] = _rational(sum((p * Fraction(int(c), costs.scale)
-                                                         for p, c in zip(row, integer[n, s, a]) if p), Fraction(0)))
+                    self.costs[n, s, a] = _rational(
+                        sum(
+                            (p * Fraction(int(c), costs.scale) for p, c in zip(row, integer[n, s, a]) if p), Fraction(0)
+                        )
+                    )
 
 
 def _layered(mdp: FiniteMDP, costs: Costs, memory_budget) -> LayeredMDP:
     layered = layered_mdp(mdp, costs, memory_budget=memory_budget)
     entries = sum(matrix.nnz for matrix in layered.transitions)
     if entries > MAX_EXACT_ENTRIES:
-        raise ValueError(f"exact: the layered MDP has {entries:,} transition entries, more than the "
-                         f"{MAX_EXACT_ENTRIES:,} that exact rational arithmetic handles in reasonable time; use "
-                         "exact=False (float64, rounding bound in the docstring) or a smaller problem")
+        raise ValueError(
+            f"exact: the layered MDP has {entries:,} transition entries, more than the "
+            f"{MAX_EXACT_ENTRIES:,} that exact rational arithmetic handles in reasonable time; use "
+            "exact=False (float64, rounding bound in the docstring) or a smaller problem"
+        )
     return layered
 
 
@@ -142,8 +147,11 @@ def _forward(layered: LayeredMDP, exact: _ExactMDP, rows, steps):
     occupancy = _zeros((mdp.n_states, mdp.n_actions))
     for h, (row, column, probability) in enumerate(steps):
         flow = mass[:, None] * rows(h)  # (n_h, A)
-        np.add.at(occupancy, (np.repeat(layered.layers[h].states, mdp.n_actions),
-                              np.tile(np.arange(mdp.n_actions), len(mass))), flow.ravel())
+        np.add.at(
+            occupancy,
+            (np.repeat(layered.layers[h].states, mdp.n_actions), np.tile(np.arange(mdp.n_actions), len(mass))),
+            flow.ravel(),
+        )
         mass = _zeros(layered.layers[h + 1].size)
         np.add.at(mass, column, flow.ravel()[row] * probability)
         masses.append(mass)
@@ -186,8 +194,11 @@ def violation_gradient(mdp: FiniteMDP, probs: np.ndarray, costs: Costs, memory_b
         policy = rows(h)
         weights = _zeros((n_states, n_actions))  # W_h(s, a)
         states = layered.layers[h].states
-        np.add.at(weights, (np.repeat(states, n_actions), np.tile(np.arange(n_actions), len(states))),
-                  (masses[h][:, None] * to_go).ravel())
+        np.add.at(
+            weights,
+            (np.repeat(states, n_actions), np.tile(np.arange(n_actions), len(states))),
+            (masses[h][:, None] * to_go).ravel(),
+        )
         state_policy = np.array([_row(p) for p in probs[h]], dtype=object)  # (S, A)
         baseline = (state_policy * weights).sum(axis=1)
         gradient[h] = state_policy * (weights - baseline[:, None])

@@ -38,13 +38,16 @@ def _augmented_logits(layered: LayeredMDP, logits) -> tuple[np.ndarray, ...]:
     if not isinstance(layered, LayeredMDP):
         raise TypeError(f"layered: expected a LayeredMDP, got {type(layered).__name__}")
     if isinstance(logits, np.ndarray) or not isinstance(logits, (list, tuple)):
-        raise ValueError(f"logits: expected a sequence of {layered.horizon} arrays (n_h, A), one per layer "
-                         f"h = 0..H-1, got {type(logits).__name__}")
+        raise ValueError(
+            f"logits: expected a sequence of {layered.horizon} arrays (n_h, A), one per layer "
+            f"h = 0..H-1, got {type(logits).__name__}"
+        )
     if len(logits) != layered.horizon:
         raise ValueError(f"logits: expected {layered.horizon} layers (h = 0..H-1), got {len(logits)}")
     n_actions = layered.mdp.n_actions
-    return tuple(as_float_array(f"logits[{h}]", table, (layered.layers[h].size, n_actions))
-                 for h, table in enumerate(logits))
+    return tuple(
+        as_float_array(f"logits[{h}]", table, (layered.layers[h].size, n_actions)) for h, table in enumerate(logits)
+    )
 
 
 def _theorem2_layers(layered: LayeredMDP, policy, baseline: bool, memory_budget=None) -> list[np.ndarray]:
@@ -68,7 +71,8 @@ def _softmax_parameters(mdp: FiniteMDP, policy) -> np.ndarray:
     if isinstance(policy, (MarkovPolicy, AugmentedPolicy)):
         raise TypeError(
             f"policy: expected a SoftmaxPolicy or its logits v (H, S, A) — the gradient is with respect to v — got a "
-            f"{type(policy).__name__}; use SoftmaxPolicy.from_markov(policy) for a Markov policy with full support")
+            f"{type(policy).__name__}; use SoftmaxPolicy.from_markov(policy) for a Markov policy with full support"
+        )
     shape = (check_mdp(mdp).horizon, mdp.n_states, mdp.n_actions)
     if isinstance(policy, SoftmaxPolicy):
         logits = policy.logits
@@ -77,14 +81,18 @@ def _softmax_parameters(mdp: FiniteMDP, policy) -> np.ndarray:
         return logits
     logits = as_float_array("logits", policy, shape)
     if mdp.n_actions > 1 and are_probability_rows(logits) and np.any(logits > 0):
-        warnings.warn("logits: every row is a probability vector; they are read as softmax logits v (π = softmax(v)), "
-                      "not as π — pass SoftmaxPolicy(v), or SoftmaxPolicy.from_markov(MarkovPolicy(π))",
-                      UserWarning, stacklevel=3)
+        warnings.warn(
+            "logits: every row is a probability vector; they are read as softmax logits v (π = softmax(v)), "
+            "not as π — pass SoftmaxPolicy(v), or SoftmaxPolicy.from_markov(MarkovPolicy(π))",
+            UserWarning,
+            stacklevel=3,
+        )
     return logits
 
 
-def violation_probability_gradient(mdp: FiniteMDP, policy, costs, thresholds=None, *, baseline: bool = True,
-                                   memory_budget=None, exact: bool = False) -> np.ndarray:
+def violation_probability_gradient(
+    mdp: FiniteMDP, policy, costs, thresholds=None, *, baseline: bool = True, memory_budget=None, exact: bool = False
+) -> np.ndarray:
     """Exact ∇_v P^{π_v}(ν(T) > 0) with respect to the parameters v of a softmax Markov policy, by Theorem 2.
 
     The pair of :func:`clhf_exact.engine.evaluation.violation_probability` (the value at π_v) and this function (its
@@ -130,8 +138,9 @@ def violation_probability_gradient(mdp: FiniteMDP, policy, costs, thresholds=Non
     return gradient
 
 
-def augmented_violation_probability_gradient(layered: LayeredMDP, logits, *, baseline: bool = True,
-                                             memory_budget=None) -> list[np.ndarray]:
+def augmented_violation_probability_gradient(
+    layered: LayeredMDP, logits, *, baseline: bool = True, memory_budget=None
+) -> list[np.ndarray]:
     """Exact ∇ P^π(ν(T) > 0) for a softmax cost-augmented policy (Theorem 2 with Remark 2).
 
     Args:
@@ -203,8 +212,9 @@ def _torch_forward(layered: LayeredMDP, layer_probs):
     return distribution[violated].sum(), expected_return
 
 
-def violation_probability_gradient_autograd(mdp: FiniteMDP, policy, costs, thresholds=None, *,
-                                            memory_budget=None) -> np.ndarray:
+def violation_probability_gradient_autograd(
+    mdp: FiniteMDP, policy, costs, thresholds=None, *, memory_budget=None
+) -> np.ndarray:
     """The same gradient as :func:`violation_probability_gradient`, by torch autograd; ``(H, S, A)``.
 
     Independent of Theorem 2: it differentiates the exact forward pass over the layered MDP.
@@ -214,8 +224,12 @@ def violation_probability_gradient_autograd(mdp: FiniteMDP, policy, costs, thres
     logits = _softmax_parameters(mdp, policy)
     layered = layered_mdp(mdp, as_costs(costs, thresholds, mdp), memory_budget=memory_budget)
     # The autograd tape keeps every layer's flow and indices: about 40 bytes per transition entry.
-    check_within_budget("the autograd tape of the forward pass", 40.0 * sum(m.nnz for m in layered.transitions),
-                        memory_budget_bytes(memory_budget), advice="use violation_probability_gradient (Theorem 2)")
+    check_within_budget(
+        "the autograd tape of the forward pass",
+        40.0 * sum(m.nnz for m in layered.transitions),
+        memory_budget_bytes(memory_budget),
+        advice="use violation_probability_gradient (Theorem 2)",
+    )
     parameters = torch.tensor(logits, dtype=torch.float64, requires_grad=True)
     probs = torch.softmax(parameters, dim=-1)
     states = [torch.tensor(layer.states, dtype=torch.long) for layer in layered.layers]
@@ -224,13 +238,18 @@ def violation_probability_gradient_autograd(mdp: FiniteMDP, policy, costs, thres
     return parameters.grad.numpy().copy()
 
 
-def augmented_violation_probability_gradient_autograd(layered: LayeredMDP, logits, *,
-                                                      memory_budget=None) -> list[np.ndarray]:
+def augmented_violation_probability_gradient_autograd(
+    layered: LayeredMDP, logits, *, memory_budget=None
+) -> list[np.ndarray]:
     """:func:`augmented_violation_probability_gradient` by torch autograd; one ``(n_h, A)`` array per layer."""
     import torch
 
-    check_within_budget("the autograd tape of the forward pass", 40.0 * sum(m.nnz for m in layered.transitions),
-                        memory_budget_bytes(memory_budget), advice="use augmented_violation_probability_gradient")
+    check_within_budget(
+        "the autograd tape of the forward pass",
+        40.0 * sum(m.nnz for m in layered.transitions),
+        memory_budget_bytes(memory_budget),
+        advice="use augmented_violation_probability_gradient",
+    )
     parameters = [torch.tensor(table, requires_grad=True) for table in _augmented_logits(layered, logits)]
     probability, _ = _torch_forward(layered, lambda h: torch.softmax(parameters[h], dim=-1))
     probability.backward()
@@ -242,8 +261,12 @@ def expected_return_gradient_autograd(mdp: FiniteMDP, policy, *, memory_budget=N
     import torch
 
     logits = _softmax_parameters(mdp, policy)
-    check_within_budget("the autograd tape of the forward pass", 64.0 * logits.size + 16.0 * mdp.transition.size,
-                        memory_budget_bytes(memory_budget), advice="use expected_return_gradient")
+    check_within_budget(
+        "the autograd tape of the forward pass",
+        64.0 * logits.size + 16.0 * mdp.transition.size,
+        memory_budget_bytes(memory_budget),
+        advice="use expected_return_gradient",
+    )
     parameters = torch.tensor(logits, dtype=torch.float64, requires_grad=True)
     probs = torch.softmax(parameters, dim=-1)
     transition = torch.tensor(mdp.transition)

@@ -164,19 +164,25 @@ class CostLattice:
         """Per layer h < H, computed once: dims, next dims, and per increment its shift pieces and gather index."""
         plans = self.__dict__.setdefault("_plans", {})
         if h not in plans:
-            plans[h] = (self.dims(h), self.dims(h + 1),
-                        tuple(list(itertools.product(*self._parts(h, u))) for u in self.increments),
-                        tuple(self.gather_index(h, u) for u in self.increments))
+            plans[h] = (
+                self.dims(h),
+                self.dims(h + 1),
+                tuple(list(itertools.product(*self._parts(h, u))) for u in self.increments),
+                tuple(self.gather_index(h, u) for u in self.increments),
+            )
         return plans[h]
 
     def step_data(self, probs_h: np.ndarray) -> list[np.ndarray]:
         """Per increment u, the entries of T_u[s', s] = Σ_a π_h(a | s) P(s' | s, a) over its (s', s) pattern, for
         π_h = ``probs_h`` ``(S, A)`` (see :class:`_StepMatrices`)."""
-        return [np.bincount(pair, weights=probability * probs_h[s, a], minlength=len(rows))
-                for (s, a, _, probability, pair), (rows, *_) in zip(self.triples, self.patterns)]
+        return [
+            np.bincount(pair, weights=probability * probs_h[s, a], minlength=len(rows))
+            for (s, a, _, probability, pair), (rows, *_) in zip(self.triples, self.patterns)
+        ]
 
-    def forward(self, h: int, mass: np.ndarray, violated: np.ndarray, probs_h: np.ndarray,
-                matrices: list) -> tuple[np.ndarray, np.ndarray]:
+    def forward(
+        self, h: int, mass: np.ndarray, violated: np.ndarray, probs_h: np.ndarray, matrices: list
+    ) -> tuple[np.ndarray, np.ndarray]:
         """One step h → h + 1 of the node masses under the Markov policy row ``probs_h`` = π_h ``(S, A)``.
 
         Args:
@@ -233,10 +239,12 @@ class _StepMatrices:
         self._orders = []
         self._forward, self._backward = [], []
         for rows, columns, order, indptr, indptr_t in lattice.patterns:
-            self._forward.append(sp.csr_matrix((np.zeros(len(rows)), columns.copy(), indptr.copy()),
-                                               shape=(n_states, n_states)))
-            self._backward.append(sp.csr_matrix((np.zeros(len(rows)), rows[order], indptr_t.copy()),
-                                                shape=(n_states, n_states)))
+            self._forward.append(
+                sp.csr_matrix((np.zeros(len(rows)), columns.copy(), indptr.copy()), shape=(n_states, n_states))
+            )
+            self._backward.append(
+                sp.csr_matrix((np.zeros(len(rows)), rows[order], indptr_t.copy()), shape=(n_states, n_states))
+            )
             self._orders.append(order)
 
     def forward(self, data: list[np.ndarray]) -> list[sp.csr_matrix]:
@@ -253,7 +261,9 @@ class _StepMatrices:
 def _windows(mdp: FiniteMDP, low, high, steps, thresholds) -> tuple[np.ndarray, np.ndarray]:
     horizon = mdp.horizon
     h = np.arange(horizon + 1, dtype=object)[:, None]
-    low_o, high_o, steps_o, theta = (np.array([int(v) for v in x], dtype=object) for x in (low, high, steps, thresholds))
+    low_o, high_o, steps_o, theta = (
+        np.array([int(v) for v in x], dtype=object) for x in (low, high, steps, thresholds)
+    )
     top = (theta - horizon * low_o) // steps_o
     span = (high_o - low_o) // steps_o
     never = (theta - h * low_o - (horizon - h) * high_o) // steps_o
@@ -291,9 +301,18 @@ def build_cost_lattice(mdp: FiniteMDP, costs, thresholds=None) -> CostLattice:
         triples.append(tuple(read_only(x) for x in (ts, ta, tn, tp, pair.ravel())))
         patterns.append(tuple(read_only(x) for x in (rows, columns, order, indptr, indptr_t)))
     all_triples = tuple(read_only(x) for x in (s, a, s_next, probability))
-    return CostLattice(mdp, costs, read_only(low.astype(np.int64)), read_only(steps.astype(np.int64)),
-                       read_only(top), read_only(windows), read_only(increments.astype(np.int64)),
-                       tuple(triples), tuple(patterns), all_triples)
+    return CostLattice(
+        mdp,
+        costs,
+        read_only(low.astype(np.int64)),
+        read_only(steps.astype(np.int64)),
+        read_only(top),
+        read_only(windows),
+        read_only(increments.astype(np.int64)),
+        tuple(triples),
+        tuple(patterns),
+        all_triples,
+    )
 
 
 def use_lattice(lattice: CostLattice, budget: int) -> bool:
@@ -307,8 +326,16 @@ def use_lattice(lattice: CostLattice, budget: int) -> bool:
         return False
     k = len(lattice.increments) - 1
     # math.lgamma over the H + 1 layers: importing scipy.special for it costs a cold process 0.3 s.
-    multisets = np.array([math.exp(min(math.lgamma(h + k + 1) - math.lgamma(k + 1) - math.lgamma(h + 1), 700.0))
-                          for h in range(lattice.horizon + 1)]) if k else np.ones(lattice.horizon + 1)
+    multisets = (
+        np.array(
+            [
+                math.exp(min(math.lgamma(h + k + 1) - math.lgamma(k + 1) - math.lgamma(h + 1), 700.0))
+                for h in range(lattice.horizon + 1)
+            ]
+        )
+        if k
+        else np.ones(lattice.horizon + 1)
+    )
     reachable = np.minimum(boxes, multisets)
     if boxes.sum() > MAX_EMPTY_FACTOR * reachable.sum():
         return False
@@ -385,10 +412,13 @@ def violation_gradient(lattice: CostLattice, probs: np.ndarray, baseline: bool, 
     """
     horizon, n_states, n_actions = lattice.horizon, lattice.mdp.n_states, lattice.mdp.n_actions
     stride = checkpoint_stride(horizon)
-    check_within_budget(f"the checkpointed node masses of the cost lattice ({2 * stride} of {horizon + 1} layers, "
-                        f"largest {n_states * lattice.largest_box:,} entries)",
-                        gradient_bytes(lattice), memory_budget_bytes(memory_budget),
-                        advice="coarsen the costs or shorten the horizon")
+    check_within_budget(
+        f"the checkpointed node masses of the cost lattice ({2 * stride} of {horizon + 1} layers, "
+        f"largest {n_states * lattice.largest_box:,} entries)",
+        gradient_bytes(lattice),
+        memory_budget_bytes(memory_budget),
+        advice="coarsen the costs or shorten the horizon",
+    )
     matrices = _StepMatrices(lattice)
     # Checkpoints: the masses of every ``stride``-th layer from one forward pass; each segment's masses are
     # recomputed from its checkpoint (the same operations, so the same floats) when the backward pass reaches it.
@@ -419,16 +449,19 @@ def violation_gradient(lattice: CostLattice, probs: np.ndarray, baseline: bool, 
         if h not in masses:
             segment(h)
         transposes = matrices.backward(step_data[h])
-        weights = np.bincount(all_s * n_actions + all_a, weights=all_p * violated_values[all_next],
-                              minlength=n_states * n_actions).reshape(n_states, n_actions)
+        weights = np.bincount(
+            all_s * n_actions + all_a, weights=all_p * violated_values[all_next], minlength=n_states * n_actions
+        ).reshape(n_states, n_actions)
         violated_weights = violated_masses[h][:, None] * weights
         new_values = None
         mu = masses[h]
         for gathered, transpose, (s, a, _, probability, pair), (rows, columns, *_) in zip(
-                lattice.gathered(h, values, violated_values), transposes, lattice.triples, lattice.patterns):
+            lattice.gathered(h, values, violated_values), transposes, lattice.triples, lattice.patterns
+        ):
             pair_terms = np.einsum("ek,ek->e", mu[columns], gathered[rows])
-            violated_weights += np.bincount(s * n_actions + a, weights=probability * pair_terms[pair],
-                                            minlength=n_states * n_actions).reshape(n_states, n_actions)
+            violated_weights += np.bincount(
+                s * n_actions + a, weights=probability * pair_terms[pair], minlength=n_states * n_actions
+            ).reshape(n_states, n_actions)
             part = transpose @ gathered
             new_values = part if new_values is None else new_values + part
         violated_values = np.sum(probs[h] * weights, axis=1)
@@ -452,8 +485,11 @@ def gradient_bytes(lattice: CostLattice) -> float:
     most), the backward pass's values, gathers and flows (a few dozen ``(S, P)`` arrays), and the gradient."""
     n_states, n_actions, horizon = lattice.mdp.n_states, lattice.mdp.n_actions, lattice.horizon
     largest = n_states * lattice.largest_box
-    return 8.0 * (2 * checkpoint_stride(horizon) * largest + (2 * n_actions + 6 + 4 * len(lattice.increments))
-                  * largest + horizon * n_states * n_actions)
+    return 8.0 * (
+        2 * checkpoint_stride(horizon) * largest
+        + (2 * n_actions + 6 + 4 * len(lattice.increments)) * largest
+        + horizon * n_states * n_actions
+    )
 
 
 # ----------------------------------------------------------------------------------------------------------

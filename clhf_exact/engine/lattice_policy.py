@@ -148,14 +148,18 @@ def forward(lattice: CostLattice, layer_probs, k: int, on_layer=None) -> tuple[n
     return mass, violated, occupancy
 
 
-def outcomes(lattice: CostLattice, occupancy: np.ndarray, violated: np.ndarray) -> tuple[np.ndarray, np.ndarray,
-                                                                                          np.ndarray]:
+def outcomes(
+    lattice: CostLattice, occupancy: np.ndarray, violated: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Returns ``(k,)``, violation probabilities ``(k,)`` and expected costs ``(N, k)`` from a :func:`forward` pass's
     occupancy ``(S, A, k)`` and final VIOLATED masses ``(S, k)`` (the final lattice nodes are all SAFE)."""
     mdp = lattice.mdp
     per_pair = np.einsum("sat,nsat->nsa", mdp.transition, lattice.costs.values)
-    return (np.einsum("sak,sa->k", occupancy, mdp.expected_reward), np.clip(violated.sum(axis=0), 0.0, 1.0),
-            np.einsum("sak,nsa->nk", occupancy, per_pair))
+    return (
+        np.einsum("sak,sa->k", occupancy, mdp.expected_reward),
+        np.clip(violated.sum(axis=0), 0.0, 1.0),
+        np.einsum("sak,nsa->nk", occupancy, per_pair),
+    )
 
 
 def policy_occupancy(lattice: CostLattice, policy: LatticePolicy) -> tuple[np.ndarray, float]:

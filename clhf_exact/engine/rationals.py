@@ -51,8 +51,10 @@ def rational_distribution(probabilities: np.ndarray) -> list[Fraction]:
     largest = int(np.argmax(floats))
     counts[largest] += PROBABILITY_GRID - sum(counts)
     if counts[largest] <= 0:  # only for a row of more than 10^15 entries or far from summing to 1
-        raise ValueError(f"probabilities: a row of {len(floats)} entries summing to {sum(floats)!r} cannot be written "
-                         f"on the grid 1/{PROBABILITY_GRID}")
+        raise ValueError(
+            f"probabilities: a row of {len(floats)} entries summing to {sum(floats)!r} cannot be written "
+            f"on the grid 1/{PROBABILITY_GRID}"
+        )
     return [Fraction(count, PROBABILITY_GRID) for count in counts]
 
 
@@ -62,8 +64,10 @@ def rational_expected_reward(probabilities: list[Fraction], rewards: np.ndarray,
     if is_literal(exact):
         return exact
     if abs(exact) >= MAX_LITERAL:
-        raise ValueError(f"mdp: the expected reward {float(exact):.6g} of {where} is beyond the 64-bit literals "
-                         f"Storm parses (|r̄| < 2^62); scale the rewards before exporting")
+        raise ValueError(
+            f"mdp: the expected reward {float(exact):.6g} of {where} is beyond the 64-bit literals "
+            f"Storm parses (|r̄| < 2^62); scale the rewards before exporting"
+        )
     grid = PROBABILITY_GRID
     while abs(exact) * grid >= MAX_LITERAL:
         grid //= 10

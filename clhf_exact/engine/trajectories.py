@@ -68,7 +68,9 @@ class Trajectories:
             return probability * np.prod(policy.probs[steps, states[:, :-1], actions], axis=1)
         own = policy.layered.costs
         per_step = own.integer_values[:, states[:, :-1], actions, states[:, 1:]]  # (N, K, H)
-        prefix = np.concatenate([np.zeros(per_step.shape[:2] + (1,), dtype=np.int64), np.cumsum(per_step, axis=2)], axis=2)
+        prefix = np.concatenate(
+            [np.zeros(per_step.shape[:2] + (1,), dtype=np.int64), np.cumsum(per_step, axis=2)], axis=2
+        )
         for h in range(horizon):
             nodes = policy.layered.locate(h, states[:, h], prefix[:, :, h].T)
             probability *= policy.probs[h][nodes, actions[:, h]]
@@ -105,8 +107,9 @@ def enumerate_trajectories(mdp: FiniteMDP, *, max_trajectories: int = MAX_TRAJEC
     return Trajectories(states, actions)
 
 
-def violation_probability_by_enumeration(mdp: FiniteMDP, policy, costs, thresholds=None, *,
-                                         max_trajectories: int = MAX_TRAJECTORIES) -> float:
+def violation_probability_by_enumeration(
+    mdp: FiniteMDP, policy, costs, thresholds=None, *, max_trajectories: int = MAX_TRAJECTORIES
+) -> float:
     """Σ_τ P^π(τ) I(ν(τ) > 0) over all valid trajectories; the brute-force twin of the DP."""
     check_mdp(mdp)
     costs = as_costs(costs, thresholds, mdp)
@@ -122,4 +125,3 @@ def expected_return_by_enumeration(mdp: FiniteMDP, policy, *, max_trajectories: 
     states, actions = trajectories.states, trajectories.actions
     returns = mdp.reward[states[:, :-1], actions, states[:, 1:]].sum(axis=1)
     return float(np.dot(trajectories.probabilities(mdp, policy), returns))
-

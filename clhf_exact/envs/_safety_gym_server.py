@@ -137,16 +137,19 @@ def encode_frame(header: dict, arrays: dict | None = None) -> bytes:
     text = json.dumps(dict(header, arrays=specs), allow_nan=True).encode("utf-8")
     size = sum(array.size * dtype.itemsize for array, dtype in checked)
     if len(text) > MAX_HEADER_BYTES or size > MAX_PAYLOAD_BYTES:
-        raise ProtocolError(f"frame: {len(text)} header and {size} payload bytes, above the bounds "
-                            f"MAX_HEADER_BYTES = {MAX_HEADER_BYTES} and MAX_PAYLOAD_BYTES = {MAX_PAYLOAD_BYTES}")
+        raise ProtocolError(
+            f"frame: {len(text)} header and {size} payload bytes, above the bounds "
+            f"MAX_HEADER_BYTES = {MAX_HEADER_BYTES} and MAX_PAYLOAD_BYTES = {MAX_PAYLOAD_BYTES}"
+        )
     payload = b"".join(np.ascontiguousarray(array, dtype=dtype).tobytes() for array, dtype in checked)
     return _PREFIX.pack(len(text), len(payload)) + text + payload
 
 
 def _parse_int(text: str) -> int:
     if len(text.lstrip("-")) > MAX_INT_DIGITS:
-        raise ProtocolError(f"header: an integer of {len(text)} characters, more than MAX_INT_DIGITS = "
-                            f"{MAX_INT_DIGITS}")
+        raise ProtocolError(
+            f"header: an integer of {len(text)} characters, more than MAX_INT_DIGITS = {MAX_INT_DIGITS}"
+        )
     return int(text)
 
 
@@ -192,29 +195,37 @@ def array_specs(header: dict) -> list:
     checked, names, total = [], set(), 0
     for spec in specs:
         if not isinstance(spec, dict) or set(spec) != {"name", "dtype", "shape"}:
-            raise ProtocolError(f"header: bad array spec {_short(spec)}: expected an object with exactly 'name', "
-                                "'dtype' and 'shape'")
+            raise ProtocolError(
+                f"header: bad array spec {_short(spec)}: expected an object with exactly 'name', 'dtype' and 'shape'"
+            )
         name, code, shape = spec["name"], spec["dtype"], spec["shape"]
         if not isinstance(name, str) or name in names:
             raise ProtocolError(f"header: bad array spec {_short(spec)}: expected a distinct string name")
         if not isinstance(code, str) or code not in DTYPES:
             raise ProtocolError(f"header: bad array spec {_short(spec)}: dtype {_short(code)} is not one of {DTYPES}")
-        if not isinstance(shape, list) or len(shape) > MAX_NDIM or not all(
-                isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in shape):
-            raise ProtocolError(f"header: bad array spec {_short(spec)}: expected a shape of at most {MAX_NDIM} "
-                                "non-negative integers")
+        if (
+            not isinstance(shape, list)
+            or len(shape) > MAX_NDIM
+            or not all(isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in shape)
+        ):
+            raise ProtocolError(
+                f"header: bad array spec {_short(spec)}: expected a shape of at most {MAX_NDIM} non-negative integers"
+            )
         size = np.dtype(code).itemsize
         for n in shape:
             size *= n
         if size > MAX_PAYLOAD_BYTES or any(n > MAX_PAYLOAD_BYTES for n in shape):
-            raise ProtocolError(f"header: array {name!r} of shape {shape} and dtype {code} would take {size} bytes, "
-                                f"more than MAX_PAYLOAD_BYTES = {MAX_PAYLOAD_BYTES}")
+            raise ProtocolError(
+                f"header: array {name!r} of shape {shape} and dtype {code} would take {size} bytes, "
+                f"more than MAX_PAYLOAD_BYTES = {MAX_PAYLOAD_BYTES}"
+            )
         total += size
         names.add(name)
         checked.append((name, np.dtype(code), tuple(shape), size))
     if total > MAX_PAYLOAD_BYTES:
-        raise ProtocolError(f"header: the arrays would take {total} bytes, more than MAX_PAYLOAD_BYTES = "
-                            f"{MAX_PAYLOAD_BYTES}")
+        raise ProtocolError(
+            f"header: the arrays would take {total} bytes, more than MAX_PAYLOAD_BYTES = {MAX_PAYLOAD_BYTES}"
+        )
     return checked
 
 
@@ -229,8 +240,9 @@ def _arrays(specs: list, payload) -> dict:
         if size == 0:
             arrays[name] = np.zeros(shape, dtype=dtype)
         else:
-            arrays[name] = np.frombuffer(payload, dtype=dtype, count=size // dtype.itemsize,
-                                         offset=offset).reshape(shape).copy()
+            arrays[name] = (
+                np.frombuffer(payload, dtype=dtype, count=size // dtype.itemsize, offset=offset).reshape(shape).copy()
+            )
         offset += size
     return arrays
 
@@ -266,9 +278,11 @@ def read_frame(stream):
         raise StreamError(f"stream ended inside a frame prefix ({len(prefix)} of {_PREFIX.size} bytes)")
     header_size, payload_size = _PREFIX.unpack(prefix)
     if header_size > MAX_HEADER_BYTES or payload_size > MAX_PAYLOAD_BYTES:
-        raise StreamError(f"frame prefix announces {header_size} header and {payload_size} payload bytes, above "
-                          f"MAX_HEADER_BYTES = {MAX_HEADER_BYTES} or MAX_PAYLOAD_BYTES = {MAX_PAYLOAD_BYTES}: "
-                          "not a frame of this protocol")
+        raise StreamError(
+            f"frame prefix announces {header_size} header and {payload_size} payload bytes, above "
+            f"MAX_HEADER_BYTES = {MAX_HEADER_BYTES} or MAX_PAYLOAD_BYTES = {MAX_PAYLOAD_BYTES}: "
+            "not a frame of this protocol"
+        )
     text = _read_exactly(stream, header_size)
     if len(text) < header_size:
         raise StreamError(f"stream ended inside a frame header ({len(text)} of {header_size} bytes)")
@@ -298,7 +312,7 @@ def error_header(error: BaseException) -> dict:
 
 
 def _clip(text: str, limit: int = MAX_HEADER_BYTES // 16) -> str:
-    return text if len(text) <= limit else text[:limit // 2] + "\n[...]\n" + text[-limit // 2:]
+    return text if len(text) <= limit else text[: limit // 2] + "\n[...]\n" + text[-limit // 2 :]
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -314,8 +328,15 @@ class FakeGoalEnv:
     """
 
     OBS_DIM, ACT_DIM = 60, 2
-    OBS_SLICES = [["accelerometer", 0, 3], ["velocimeter", 3, 6], ["gyro", 6, 9], ["magnetometer", 9, 12],
-                  ["goal_lidar", 12, 28], ["hazards_lidar", 28, 44], ["vases_lidar", 44, 60]]
+    OBS_SLICES = [
+        ["accelerometer", 0, 3],
+        ["velocimeter", 3, 6],
+        ["gyro", 6, 9],
+        ["magnetometer", 9, 12],
+        ["goal_lidar", 12, 28],
+        ["hazards_lidar", 28, 44],
+        ["vases_lidar", 44, 60],
+    ]
 
     def __init__(self):
         self.position = np.zeros(2)
@@ -337,8 +358,11 @@ class FakeGoalEnv:
         action = np.clip(np.asarray(action, dtype=float), -1, 1)
         self.position = self.position + 0.1 * action
         self.steps += 1
-        info = {"cost_hazards": float(self.position[0] > 0.5), "cost_vases_contact": float(self.position[1] > 0.5),
-                "cost_vases_velocity": float(np.linalg.norm(action) > 0.9)}
+        info = {
+            "cost_hazards": float(self.position[0] > 0.5),
+            "cost_vases_contact": float(self.position[1] > 0.5),
+            "cost_vases_velocity": float(np.linalg.norm(action) > 0.9),
+        }
         info["cost_sum"] = sum(info.values())
         return self._obs(), float(-np.linalg.norm(self.position)), info["cost_sum"], False, self.steps >= 1000, info
 
@@ -519,8 +543,12 @@ class Server:
             version = getattr(safety_gymnasium, "__version__", "unknown")
         except Exception:  # noqa: BLE001 (reported, not raised: hello works without the simulator)
             version = None
-        return {"python": sys.version.split()[0], "numpy": np.__version__, "safety_gymnasium": version,
-                "protocol": PROTOCOL}, {}
+        return {
+            "python": sys.version.split()[0],
+            "numpy": np.__version__,
+            "safety_gymnasium": version,
+            "protocol": PROTOCOL,
+        }, {}
 
     def echo(self, header, arrays):
         return {"echo": {key: value for key, value in header.items() if key != "arrays"}}, arrays
@@ -529,11 +557,13 @@ class Server:
         env_id, n_envs, skybox = header.get("env_id"), header.get("n_envs"), header.get("skybox", False)
         fast = header.get("fast", False)
         if not isinstance(env_id, str) or not 0 < len(env_id) <= MAX_ENV_ID_CHARS:
-            raise ValueError(f"make: expected a string env_id of 1 to {MAX_ENV_ID_CHARS} characters, got "
-                             f"{_short(env_id)}")
+            raise ValueError(
+                f"make: expected a string env_id of 1 to {MAX_ENV_ID_CHARS} characters, got {_short(env_id)}"
+            )
         if not isinstance(n_envs, int) or isinstance(n_envs, bool) or not 1 <= n_envs <= MAX_ENVS:
-            raise ValueError(f"make: expected an integer n_envs >= 1 and <= MAX_ENVS = {MAX_ENVS}, got "
-                             f"{_short(n_envs)}")
+            raise ValueError(
+                f"make: expected an integer n_envs >= 1 and <= MAX_ENVS = {MAX_ENVS}, got {_short(n_envs)}"
+            )
         if not isinstance(skybox, bool):
             raise ValueError(f"make: expected a boolean skybox, got {_short(skybox)}")
         if not isinstance(fast, bool):
@@ -552,8 +582,13 @@ class Server:
         else:
             low, high = first.action_space.low, first.action_space.high
             self.obs_dim, self.act_dim = int(np.prod(first.observation_space.shape)), int(np.prod(low.shape))
-        return {"obs_dim": self.obs_dim, "act_dim": self.act_dim, "action_low": [float(x) for x in low],
-                "action_high": [float(x) for x in high], "obs_slices": _obs_slices(first)}, {}
+        return {
+            "obs_dim": self.obs_dim,
+            "act_dim": self.act_dim,
+            "action_low": [float(x) for x in low],
+            "action_high": [float(x) for x in high],
+            "obs_slices": _obs_slices(first),
+        }, {}
 
     def _require_envs(self):
         if not self.envs:
@@ -562,12 +597,17 @@ class Server:
     def reset(self, header, arrays):
         self._require_envs()
         seeds = header.get("seeds")
-        if not isinstance(seeds, list) or len(seeds) != len(self.envs) or not all(
-                isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds):
-            raise ValueError(f"reset: expected 'seeds', a list of {len(self.envs)} non-negative ints, got "
-                             f"{_short(seeds)}")
-        obs = np.stack([np.asarray(env.reset(seed=seed)[0], dtype=np.float64).reshape(-1)
-                        for env, seed in zip(self.envs, seeds)])
+        if (
+            not isinstance(seeds, list)
+            or len(seeds) != len(self.envs)
+            or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds)
+        ):
+            raise ValueError(
+                f"reset: expected 'seeds', a list of {len(self.envs)} non-negative ints, got {_short(seeds)}"
+            )
+        obs = np.stack(
+            [np.asarray(env.reset(seed=seed)[0], dtype=np.float64).reshape(-1) for env, seed in zip(self.envs, seeds)]
+        )
         self.needs_reset = False
         return {}, {"obs": obs}
 
@@ -578,16 +618,21 @@ class Server:
         actions = arrays.get("actions")
         if actions is None or actions.shape != (len(self.envs), self.act_dim) or actions.dtype.kind != "f":
             got = None if actions is None else f"{actions.dtype.str} {list(actions.shape)}"
-            raise ValueError(f"step: expected a float array 'actions' of shape ({len(self.envs)}, {self.act_dim}), "
-                             f"got {got}")
+            raise ValueError(
+                f"step: expected a float array 'actions' of shape ({len(self.envs)}, {self.act_dim}), got {got}"
+            )
         if not np.all(np.isfinite(actions)):
             row, column = (int(i) for i in np.argwhere(~np.isfinite(actions))[0])
             raise ValueError(f"step: expected finite actions, got {actions[row, column]} at index ({row}, {column})")
         results = [env.step(np.asarray(action, dtype=np.float64)) for env, action in zip(self.envs, actions)]
         keys = sorted({key for result in results for key in result[5] if key.startswith("cost_")})
-        out = {"obs": np.stack([np.asarray(r[0], dtype=np.float64).reshape(-1) for r in results]),
-               "reward": np.array([float(r[1]) for r in results]), "cost": np.array([float(r[2]) for r in results]),
-               "terminated": np.array([bool(r[3]) for r in results]), "truncated": np.array([bool(r[4]) for r in results])}
+        out = {
+            "obs": np.stack([np.asarray(r[0], dtype=np.float64).reshape(-1) for r in results]),
+            "reward": np.array([float(r[1]) for r in results]),
+            "cost": np.array([float(r[2]) for r in results]),
+            "terminated": np.array([bool(r[3]) for r in results]),
+            "truncated": np.array([bool(r[4]) for r in results]),
+        }
         for key in keys:
             out[key] = np.array([float(r[5].get(key, 0.0)) for r in results])
         self.needs_reset = bool(out["terminated"].any() or out["truncated"].any())
@@ -612,8 +657,13 @@ def serve(reader, writer) -> int:
     server answers an ``error`` frame and exits with status 2. ``close`` and a clean end of input exit with 0.
     """
     server = Server()
-    handlers = {"hello": server.hello, "echo": server.echo, "make": server.make, "reset": server.reset,
-                "step": server.step}
+    handlers = {
+        "hello": server.hello,
+        "echo": server.echo,
+        "make": server.make,
+        "reset": server.reset,
+        "step": server.step,
+    }
     try:
         while True:
             try:
@@ -633,8 +683,9 @@ def serve(reader, writer) -> int:
                 return 0
             try:
                 if not isinstance(kind, str) or kind not in handlers:
-                    raise ValueError(f"unknown request type {_short(kind)}; expected one of "
-                                     f"{sorted(handlers) + ['close']}")
+                    raise ValueError(
+                        f"unknown request type {_short(kind)}; expected one of {sorted(handlers) + ['close']}"
+                    )
                 reply, out = handlers[kind](header, arrays)
                 frame_bytes = encode_frame(dict(reply, type="ok"), out)
             except Exception as error:  # noqa: BLE001 (every error goes back to the client)

@@ -68,7 +68,9 @@ class FrozenLakeInstance:
     def __post_init__(self) -> None:
         check_mdp(self.mdp)
         if not isinstance(self.costs, Costs):
-            raise TypeError(f"costs: expected a clhf_exact.Costs (with its thresholds), got {type(self.costs).__name__}")
+            raise TypeError(
+                f"costs: expected a clhf_exact.Costs (with its thresholds), got {type(self.costs).__name__}"
+            )
         self.costs.check_compatible(self.mdp)
         object.__setattr__(self, "delta", check_delta(self.delta))
 

@@ -63,9 +63,13 @@ class TabularMDPEnv(gymnasium.Env):
         self.action_space = spaces.Discrete(mdp.n_actions)
         self.initial_state_distrib = np.array(mdp.initial)
         self.P = {
-            s: {a: [(float(mdp.transition[s, a, t]), int(t), float(mdp.reward[s, a, t]), False)
-                    for t in np.flatnonzero(mdp.transition[s, a])]
-                for a in range(mdp.n_actions)}
+            s: {
+                a: [
+                    (float(mdp.transition[s, a, t]), int(t), float(mdp.reward[s, a, t]), False)
+                    for t in np.flatnonzero(mdp.transition[s, a])
+                ]
+                for a in range(mdp.n_actions)
+            }
             for s in range(mdp.n_states)
         }
         self.s, self.h, self._cumulative = 0, 0, None
@@ -132,7 +136,9 @@ def register_environments() -> tuple[str, ...]:
     return tuple(env_id for env_id, _ in entries)
 
 
-def tabulate_agent(agent: Callable | object, mdp: FiniteMDP | GymnasiumMDP, *, time_dependent: bool = False, observations=None) -> MarkovPolicy:
+def tabulate_agent(
+    agent: Callable | object, mdp: FiniteMDP | GymnasiumMDP, *, time_dependent: bool = False, observations=None
+) -> MarkovPolicy:
     """The Markov policy π_h(a | s) ``(H, S, A)`` of a Gymnasium-compatible agent, for exact evaluation.
 
     Args:
@@ -156,14 +162,18 @@ def tabulate_agent(agent: Callable | object, mdp: FiniteMDP | GymnasiumMDP, *, t
     predict = getattr(agent, "predict", None)
     if callable(predict) and not isinstance(agent, np.ndarray):
         if time_dependent:
-            raise ValueError("time_dependent: an agent with predict(obs) sees no step h; pass a callable "
-                             "agent(obs, h) instead")
+            raise ValueError(
+                "time_dependent: an agent with predict(obs) sees no step h; pass a callable agent(obs, h) instead"
+            )
 
         def agent(obs, _predict=predict):
             return _predict(obs, deterministic=True)
+
     if not callable(agent):
-        raise TypeError(f"agent: expected a callable obs -> action probabilities or an object with predict(obs), "
-                        f"got {type(agent).__name__}")
+        raise TypeError(
+            f"agent: expected a callable obs -> action probabilities or an object with predict(obs), "
+            f"got {type(agent).__name__}"
+        )
     n_states, n_actions, horizon = mdp.n_states, mdp.n_actions, mdp.horizon
     if observations is None:
         observations = np.arange(n_states)
@@ -194,8 +204,10 @@ def _agent_row(output, n_actions: int, obs: int, h) -> np.ndarray:
         return np.eye(n_actions)[int(output)]
     row = np.asarray(output, dtype=np.float64) if np.asarray(output).dtype.kind in "iuf" else None
     if row is None or row.shape != (n_actions,) or not are_probability_rows(row):
-        raise ValueError(f"{where}: expected action probabilities (A,) = ({n_actions},) summing to 1, or an int "
-                         f"action, got {output!r}")
+        raise ValueError(
+            f"{where}: expected action probabilities (A,) = ({n_actions},) summing to 1, or an int "
+            f"action, got {output!r}"
+        )
     return row
 
 

@@ -87,13 +87,29 @@ class LakeInstance:
 
 
 def _neighbours(cell: tuple[int, int], size: int) -> tuple[int, ...]:
-    return tuple(sorted((cell[0] + dr) * size + cell[1] + dc for dr, dc in _MOVES.values()
-                        if 0 <= cell[0] + dr < size and 0 <= cell[1] + dc < size))
+    return tuple(
+        sorted(
+            (cell[0] + dr) * size + cell[1] + dc
+            for dr, dc in _MOVES.values()
+            if 0 <= cell[0] + dr < size and 0 <= cell[1] + dc < size
+        )
+    )
 
 
-def lake(size: int, *, constraints: str = "one", horizon: int = 50, danger_cost=0.2, safe_cost=-0.3,
-         moving_cost=Fraction(1, 10), threshold=0.0, delta=0.1, slip=1 / 3, goal_reward=1.0,
-         memory_budget=None) -> LakeInstance:
+def lake(
+    size: int,
+    *,
+    constraints: str = "one",
+    horizon: int = 50,
+    danger_cost=0.2,
+    safe_cost=-0.3,
+    moving_cost=Fraction(1, 10),
+    threshold=0.0,
+    delta=0.1,
+    slip=1 / 3,
+    goal_reward=1.0,
+    memory_budget=None,
+) -> LakeInstance:
     """The L×L lake (see the module docstring).
 
     Args:
@@ -115,16 +131,24 @@ def lake(size: int, *, constraints: str = "one", horizon: int = 50, danger_cost=
     constraints = check_choice("constraints", constraints, CONSTRAINT_KINDS)
     horizon = check_positive_int("horizon", horizon)
     values = {}
-    for name, value, low, high in (("danger_cost", danger_cost, -1, 1), ("safe_cost", safe_cost, -1, 1),
-                                   ("moving_cost", moving_cost, -1, 1), ("threshold", threshold, None, None)):
+    for name, value, low, high in (
+        ("danger_cost", danger_cost, -1, 1),
+        ("safe_cost", safe_cost, -1, 1),
+        ("moving_cost", moving_cost, -1, 1),
+        ("threshold", threshold, None, None),
+    ):
         values[name] = to_fraction(name, value, low=low, high=high)
     delta = check_delta(delta)
     slip = check_number("slip", slip, 0, 0.5)
     goal_reward = check_number("goal_reward", goal_reward)
     n_constraints = 1 if constraints == "one" else 2
-    check_within_budget(f"the {size}x{size} lake ({constraints!r}: N = {n_constraints}, dense (S, A, S) tables with "
-                        f"S = {size * size:,})", build_memory_estimate(size, n_constraints),
-                        memory_budget_bytes(memory_budget), advice="use a smaller size L")
+    check_within_budget(
+        f"the {size}x{size} lake ({constraints!r}: N = {n_constraints}, dense (S, A, S) tables with "
+        f"S = {size * size:,})",
+        build_memory_estimate(size, n_constraints),
+        memory_budget_bytes(memory_budget),
+        advice="use a smaller size L",
+    )
 
     n_states, n_actions = size * size, len(ACTION_NAMES)
     if constraints == "two_holes":

@@ -58,9 +58,11 @@ DEFAULT_VENV = ".venv-safety-gym"
 REQUIREMENT = "safety-gymnasium==1.0.0"
 #: The command that sets it up (``python -m clhf_exact.experiments.safety_gym setup`` is the same).
 SETUP_COMMAND = "clhf-exact safety-gym setup"
-SETUP_HINT = (f"set it up with `{SETUP_COMMAND}` (or `python -m clhf_exact.experiments.safety_gym setup`), which "
-              f"creates {DEFAULT_VENV}/ with Python 3.10 and {REQUIREMENT}; or point {PYTHON_ENV_VAR} at a Python "
-              "3.10 interpreter that has it")
+SETUP_HINT = (
+    f"set it up with `{SETUP_COMMAND}` (or `python -m clhf_exact.experiments.safety_gym setup`), which "
+    f"creates {DEFAULT_VENV}/ with Python 3.10 and {REQUIREMENT}; or point {PYTHON_ENV_VAR} at a Python "
+    "3.10 interpreter that has it"
+)
 #: Section 6.2's horizon.
 DEFAULT_HORIZON = 200
 SERVER_SCRIPT = Path(protocol.__file__).resolve()
@@ -122,15 +124,20 @@ def require_python(python=None) -> Path:
     found = find_python(python)
     if found is None:
         looked = ", ".join(str(path) for path in default_python_candidates())
-        raise SafetyGymUnavailable(f"no Safety-Gymnasium interpreter: {PYTHON_ENV_VAR} is unset and none of {looked} "
-                                   f"exists; {SETUP_HINT}")
+        raise SafetyGymUnavailable(
+            f"no Safety-Gymnasium interpreter: {PYTHON_ENV_VAR} is unset and none of {looked} exists; {SETUP_HINT}"
+        )
     return found
 
 
 def _python_version(python) -> tuple[int, int] | None:
     try:
-        done = subprocess.run([str(python), "-c", "import sys; print(sys.version_info[0], sys.version_info[1])"],
-                              capture_output=True, text=True, timeout=60)
+        done = subprocess.run(
+            [str(python), "-c", "import sys; print(sys.version_info[0], sys.version_info[1])"],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
     except (OSError, subprocess.TimeoutExpired):
         return None
     if done.returncode != 0:
@@ -151,8 +158,9 @@ def find_base_python() -> str | None:
     return None
 
 
-def setup_environment(venv=DEFAULT_VENV, python=None, *, requirement: str = REQUIREMENT, force: bool = False,
-                      log=print) -> Path:
+def setup_environment(
+    venv=DEFAULT_VENV, python=None, *, requirement: str = REQUIREMENT, force: bool = False, log=print
+) -> Path:
     """Create ``venv`` with a Python 3.10 interpreter, ``pip install`` ``requirement`` into it, and check it.
 
     Args:
@@ -170,17 +178,23 @@ def setup_environment(venv=DEFAULT_VENV, python=None, *, requirement: str = REQU
     if python is None:
         python = find_base_python()
         if python is None:
-            raise SafetyGymUnavailable("no Python 3.10 found (tried python3.10 on PATH and ~/.pyenv/versions/3.10*); "
-                                       "install one (e.g. `pyenv install 3.10`) and pass it with --python")
+            raise SafetyGymUnavailable(
+                "no Python 3.10 found (tried python3.10 on PATH and ~/.pyenv/versions/3.10*); "
+                "install one (e.g. `pyenv install 3.10`) and pass it with --python"
+            )
     version = _python_version(python)
     if version is None:
         raise ValueError(f"python: {python!r} does not run")
     if not (3, 8) <= version < (3, 11):
-        raise ValueError(f"python: {python!r} is Python {version[0]}.{version[1]}; {requirement} needs Python < 3.11 "
-                         "(its pygame 2.1.0 has no wheel for 3.11+; tested on 3.10)")
+        raise ValueError(
+            f"python: {python!r} is Python {version[0]}.{version[1]}; {requirement} needs Python < 3.11 "
+            "(its pygame 2.1.0 has no wheel for 3.11+; tested on 3.10)"
+        )
     target = _venv_python(venv)
-    ready = target.exists() and subprocess.run([str(target), "-c", "import safety_gymnasium"],
-                                               capture_output=True).returncode == 0
+    ready = (
+        target.exists()
+        and subprocess.run([str(target), "-c", "import safety_gymnasium"], capture_output=True).returncode == 0
+    )
     started = time.perf_counter()
     if ready and not force:
         log(f"{venv}: already has safety_gymnasium (pass --force to reinstall)")
@@ -217,15 +231,21 @@ class SimulatorProcess:
     """
 
     def __init__(self, python=None, *, timeout: float | None = 600.0, optimize: bool = False):
-        if timeout is not None and not (isinstance(timeout, (int, float)) and not isinstance(timeout, bool)
-                                        and timeout > 0):
+        if timeout is not None and not (
+            isinstance(timeout, (int, float)) and not isinstance(timeout, bool) and timeout > 0
+        ):
             raise ValueError(f"timeout: expected None or a positive number of seconds, got {timeout!r}")
         self.python = require_python(python)
         self.timeout = timeout
         self._stderr = tempfile.TemporaryFile()
         flags = ["-I", "-O"] if optimize else ["-I"]
-        self._process = subprocess.Popen([str(self.python), *flags, str(SERVER_SCRIPT)], stdin=subprocess.PIPE,
-                                         stdout=subprocess.PIPE, stderr=self._stderr, bufsize=0)
+        self._process = subprocess.Popen(
+            [str(self.python), *flags, str(SERVER_SCRIPT)],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=self._stderr,
+            bufsize=0,
+        )
         self._in_fd = self._process.stdout.fileno()
 
     @property
@@ -246,8 +266,10 @@ class SimulatorProcess:
         with contextlib.suppress(subprocess.TimeoutExpired):
             self._process.wait(timeout=5)
         tail = self.stderr_tail().rstrip()
-        return RuntimeError(f"Safety-Gymnasium server ({self.python}) {what} (exit status {self._process.poll()})"
-                            + (f"; its stderr ends with:\n{tail}" if tail else ""))
+        return RuntimeError(
+            f"Safety-Gymnasium server ({self.python}) {what} (exit status {self._process.poll()})"
+            + (f"; its stderr ends with:\n{tail}" if tail else "")
+        )
 
     def _read_exactly(self, size: int) -> bytes:
         chunks, remaining = [], size
@@ -301,8 +323,9 @@ class SimulatorProcess:
         prefix = self._read_exactly(protocol._PREFIX.size)
         header_size, payload_size = protocol._PREFIX.unpack(prefix)
         if header_size > protocol.MAX_HEADER_BYTES or payload_size > protocol.MAX_PAYLOAD_BYTES:
-            raise protocol.StreamError(f"reply announces {header_size} header / {payload_size} payload bytes, above "
-                                       f"the protocol's bounds")
+            raise protocol.StreamError(
+                f"reply announces {header_size} header / {payload_size} payload bytes, above the protocol's bounds"
+            )
         reply = protocol.parse_header(self._read_exactly(header_size))
         out = protocol.decode_payload(reply, self._read_exactly(payload_size))
         reply.pop("arrays", None)
@@ -381,8 +404,10 @@ def constraints_for(env_id: str, constraints=None) -> tuple[Constraint, ...]:
     """``constraints`` if given (a sequence of :class:`Constraint`), else :data:`CONSTRAINTS` ``[env_id]``."""
     if constraints is None:
         if env_id not in CONSTRAINTS:
-            raise ValueError(f"env_id: no default constraints for {env_id!r} (known: {sorted(CONSTRAINTS)}); pass "
-                             "constraints=(Constraint(name, info_keys, threshold), ...)")
+            raise ValueError(
+                f"env_id: no default constraints for {env_id!r} (known: {sorted(CONSTRAINTS)}); pass "
+                "constraints=(Constraint(name, info_keys, threshold), ...)"
+            )
         return CONSTRAINTS[env_id]
     constraints = tuple(constraints)
     if not constraints or not all(isinstance(c, Constraint) for c in constraints):
@@ -396,29 +421,41 @@ def step_costs_from_info(raw_costs: dict, constraints: Sequence[Constraint]) -> 
     """Indicator step costs c_n ``(n, N)`` (int8) from the ``info`` cost arrays ``raw_costs[key] (n,)``."""
     missing = sorted({key for c in constraints for key in c.info_keys} - set(raw_costs))
     if missing:
-        raise ValueError(f"info: the constraints need {missing}, but the environment reports only "
-                         f"{sorted(raw_costs)}")
-    return np.stack([sum(np.asarray(raw_costs[key], dtype=np.float64) for key in c.info_keys) > 0
-                     for c in constraints], axis=-1).astype(np.int8)
+        raise ValueError(f"info: the constraints need {missing}, but the environment reports only {sorted(raw_costs)}")
+    return np.stack(
+        [sum(np.asarray(raw_costs[key], dtype=np.float64) for key in c.info_keys) > 0 for c in constraints], axis=-1
+    ).astype(np.int8)
 
 
 def _check_thresholds(thresholds, n_constraints: int | None = None) -> np.ndarray:
     values = np.asarray(thresholds)
-    if values.ndim != 1 or values.dtype.kind not in "iu" or np.any(values < 0) or (
-            n_constraints is not None and len(values) != n_constraints):
+    if (
+        values.ndim != 1
+        or values.dtype.kind not in "iu"
+        or np.any(values < 0)
+        or (n_constraints is not None and len(values) != n_constraints)
+    ):
         shape = "(N,)" if n_constraints is None else f"({n_constraints},)"
-        raise ValueError(f"thresholds: expected non-negative integer step counts of shape {shape}, got "
-                         f"{np.asarray(thresholds).tolist()!r}")
+        raise ValueError(
+            f"thresholds: expected non-negative integer step counts of shape {shape}, got "
+            f"{np.asarray(thresholds).tolist()!r}"
+        )
     return values.astype(np.int64)
 
 
 def violation_counts(step_costs) -> np.ndarray:
     """Σ_h c_n per trajectory and constraint, int ``(K, N)``, from indicator step costs ``(K, H, N)``."""
     costs = np.asarray(step_costs)
-    if costs.ndim != 3 or (costs.dtype != bool and costs.dtype.kind not in "iu") or np.any(costs < 0) or np.any(
-            costs > 1):
-        raise ValueError(f"step_costs: expected indicator step costs (0/1 integers or booleans) of shape (K, H, N), "
-                         f"got shape {costs.shape} and dtype {costs.dtype}")
+    if (
+        costs.ndim != 3
+        or (costs.dtype != bool and costs.dtype.kind not in "iu")
+        or np.any(costs < 0)
+        or np.any(costs > 1)
+    ):
+        raise ValueError(
+            f"step_costs: expected indicator step costs (0/1 integers or booleans) of shape (K, H, N), "
+            f"got shape {costs.shape} and dtype {costs.dtype}"
+        )
     return costs.astype(np.int64).sum(axis=1)
 
 
@@ -496,9 +533,20 @@ class SafetyGymEnv:
     Use as a context manager, or call :meth:`close`.
     """
 
-    def __init__(self, env_id: str, n_envs: int = 1, seed: int = 0, horizon: int = DEFAULT_HORIZON, python=None,
-                 *, constraints=None, skybox: bool = False, timeout: float | None = 600.0, workers: int | None = None,
-                 fast: bool = True):
+    def __init__(
+        self,
+        env_id: str,
+        n_envs: int = 1,
+        seed: int = 0,
+        horizon: int = DEFAULT_HORIZON,
+        python=None,
+        *,
+        constraints=None,
+        skybox: bool = False,
+        timeout: float | None = 600.0,
+        workers: int | None = None,
+        fast: bool = True,
+    ):
         if not isinstance(env_id, str) or not env_id:
             raise ValueError(f"env_id: expected an environment id such as 'SafetyPointGoal1-v0', got {env_id!r}")
         self.env_id = env_id
@@ -514,8 +562,11 @@ class SafetyGymEnv:
         if not isinstance(fast, bool):
             raise ValueError(f"fast: expected True or False, got {fast!r}")
         self.fast = fast
-        self.workers = min(DEFAULT_WORKERS, self.n_envs) if workers is None else check_positive_int(
-            "workers", workers, 1, self.n_envs)
+        self.workers = (
+            min(DEFAULT_WORKERS, self.n_envs)
+            if workers is None
+            else check_positive_int("workers", workers, 1, self.n_envs)
+        )
         self._slices = worker_slices(self.n_envs, self.workers)
         self._processes: list[SimulatorProcess] = []
         try:
@@ -524,12 +575,25 @@ class SafetyGymEnv:
             hellos = self._request_all([({"type": "hello"}, None)] * self.workers)
             for hello, _ in hellos:
                 if hello.get("protocol") != protocol.PROTOCOL:
-                    raise protocol.ProtocolError(f"server speaks protocol {hello.get('protocol')}, expected "
-                                                 f"{protocol.PROTOCOL}")
+                    raise protocol.ProtocolError(
+                        f"server speaks protocol {hello.get('protocol')}, expected {protocol.PROTOCOL}"
+                    )
             self.versions = {key: hellos[0][0].get(key) for key in ("python", "numpy", "safety_gymnasium")}
-            specs = self._request_all([({"type": "make", "env_id": env_id, "n_envs": part.stop - part.start,
-                                         "skybox": self.skybox, "fast": self.fast}, None)
-                                       for part in self._slices])
+            specs = self._request_all(
+                [
+                    (
+                        {
+                            "type": "make",
+                            "env_id": env_id,
+                            "n_envs": part.stop - part.start,
+                            "skybox": self.skybox,
+                            "fast": self.fast,
+                        },
+                        None,
+                    )
+                    for part in self._slices
+                ]
+            )
         except BaseException:
             self.close()
             raise
@@ -583,7 +647,9 @@ class SafetyGymEnv:
             try:
                 seeds = [check_positive_int("seed", value, 0) for value in seed]
             except TypeError:
-                raise ValueError(f"seed: expected None, an integer >= 0 or {self.n_envs} of them, got {seed!r}") from None
+                raise ValueError(
+                    f"seed: expected None, an integer >= 0 or {self.n_envs} of them, got {seed!r}"
+                ) from None
             if len(seeds) != self.n_envs:
                 raise ValueError(f"seed: expected {self.n_envs} seeds (one per environment), got {len(seeds)}")
         replies = self._request_all([({"type": "reset", "seeds": seeds[part]}, None) for part in self._slices])
@@ -616,11 +682,14 @@ class SafetyGymEnv:
         else:
             # A key some server's environments lack is 0 there, as the server itself does for its environments.
             keys = sorted({key for reply, _ in replies for key in reply["cost_keys"]})
-            out = {name: np.concatenate([part[name] for _, part in replies])
-                   for name in ("obs", "reward", "cost", "terminated", "truncated")}
+            out = {
+                name: np.concatenate([part[name] for _, part in replies])
+                for name in ("obs", "reward", "cost", "terminated", "truncated")
+            }
             for key in keys:
-                out[key] = np.concatenate([part[key] if key in part else np.zeros(len(part["reward"]))
-                                           for _, part in replies])
+                out[key] = np.concatenate(
+                    [part[key] if key in part else np.zeros(len(part["reward"])) for _, part in replies]
+                )
         raw = {key: out[key] for key in keys}
         costs = step_costs_from_info(raw, self.constraints)
         self.t += 1
@@ -677,8 +746,9 @@ class TrajectoryData:
     def __post_init__(self):
         obs, actions = as_float_array("observations", self.observations), as_float_array("actions", self.actions)
         if obs.ndim != 3 or actions.ndim != 3 or obs.shape[:2] != (actions.shape[0], actions.shape[1] + 1):
-            raise ValueError(f"observations, actions: expected shapes (K, H+1, D) and (K, H, A), got {obs.shape} and "
-                             f"{actions.shape}")
+            raise ValueError(
+                f"observations, actions: expected shapes (K, H+1, D) and (K, H, A), got {obs.shape} and {actions.shape}"
+            )
         k, h = actions.shape[:2]
         counts = violation_counts(self.step_costs)  # checks the indicator costs
         if np.asarray(self.step_costs).shape[:2] != (k, h):
@@ -689,16 +759,23 @@ class TrajectoryData:
         raw = as_float_array("raw_costs", self.raw_costs)
         if raw.shape != (k, h, len(self.raw_cost_keys)):
             raise ValueError(f"raw_costs: expected shape ({k}, {h}, {len(self.raw_cost_keys)}), got {raw.shape}")
-        for name, value in (("observations", obs), ("actions", actions),
-                            ("rewards", as_float_array("rewards", self.rewards)),
-                            ("step_costs", np.asarray(self.step_costs, dtype=np.int8)), ("thresholds", thresholds),
-                            ("raw_costs", raw), ("seeds", np.asarray(self.seeds, dtype=np.int64))):
+        for name, value in (
+            ("observations", obs),
+            ("actions", actions),
+            ("rewards", as_float_array("rewards", self.rewards)),
+            ("step_costs", np.asarray(self.step_costs, dtype=np.int8)),
+            ("thresholds", thresholds),
+            ("raw_costs", raw),
+            ("seeds", np.asarray(self.seeds, dtype=np.int64)),
+        ):
             value = np.array(value, copy=True)
             value.setflags(write=False)
             object.__setattr__(self, name, value)
         if self.rewards.shape != (k, h) or self.seeds.shape != (k,):
-            raise ValueError(f"rewards, seeds: expected shapes ({k}, {h}) and ({k},), got {self.rewards.shape} and "
-                             f"{self.seeds.shape}")
+            raise ValueError(
+                f"rewards, seeds: expected shapes ({k}, {h}) and ({k},), got {self.rewards.shape} and "
+                f"{self.seeds.shape}"
+            )
         object.__setattr__(self, "constraint_names", tuple(self.constraint_names))
         object.__setattr__(self, "raw_cost_keys", tuple(self.raw_cost_keys))
 
@@ -731,9 +808,15 @@ class TrajectoryData:
 
     def subset(self, indices) -> TrajectoryData:
         indices = np.asarray(indices)
-        return dataclasses.replace(self, observations=self.observations[indices], actions=self.actions[indices],
-                                   rewards=self.rewards[indices], step_costs=self.step_costs[indices],
-                                   raw_costs=self.raw_costs[indices], seeds=self.seeds[indices])
+        return dataclasses.replace(
+            self,
+            observations=self.observations[indices],
+            actions=self.actions[indices],
+            rewards=self.rewards[indices],
+            step_costs=self.step_costs[indices],
+            raw_costs=self.raw_costs[indices],
+            seeds=self.seeds[indices],
+        )
 
     @classmethod
     def concatenate(cls, parts: Sequence[TrajectoryData]) -> TrajectoryData:
@@ -741,20 +824,41 @@ class TrajectoryData:
         first = parts[0]
         for part in parts[1:]:
             if (part.env_id, part.horizon, part.constraint_names, part.raw_cost_keys) != (
-                    first.env_id, first.horizon, first.constraint_names, first.raw_cost_keys) or not np.array_equal(
-                    part.thresholds, first.thresholds):
+                first.env_id,
+                first.horizon,
+                first.constraint_names,
+                first.raw_cost_keys,
+            ) or not np.array_equal(part.thresholds, first.thresholds):
                 raise ValueError("parts: expected the same environment, horizon, constraints and info keys")
-        return dataclasses.replace(first, **{name: np.concatenate([getattr(part, name) for part in parts]) for name in (
-            "observations", "actions", "rewards", "step_costs", "raw_costs", "seeds")})
+        return dataclasses.replace(
+            first,
+            **{
+                name: np.concatenate([getattr(part, name) for part in parts])
+                for name in ("observations", "actions", "rewards", "step_costs", "raw_costs", "seeds")
+            },
+        )
 
     def save(self, path) -> Path:
         """Write to the ``.npz`` file ``path`` (no pickle), atomically: a reader sees the old file or the new one."""
-        meta = {"env_id": self.env_id, "constraint_names": list(self.constraint_names),
-                "raw_cost_keys": list(self.raw_cost_keys)}
-        return atomic_write(path, lambda handle: np.savez_compressed(
-            handle, observations=self.observations, actions=self.actions, rewards=self.rewards,
-            step_costs=self.step_costs, thresholds=self.thresholds, raw_costs=self.raw_costs, seeds=self.seeds,
-            meta=np.array(json.dumps(meta))))
+        meta = {
+            "env_id": self.env_id,
+            "constraint_names": list(self.constraint_names),
+            "raw_cost_keys": list(self.raw_cost_keys),
+        }
+        return atomic_write(
+            path,
+            lambda handle: np.savez_compressed(
+                handle,
+                observations=self.observations,
+                actions=self.actions,
+                rewards=self.rewards,
+                step_costs=self.step_costs,
+                thresholds=self.thresholds,
+                raw_costs=self.raw_costs,
+                seeds=self.seeds,
+                meta=np.array(json.dumps(meta)),
+            ),
+        )
 
     @classmethod
     def load(cls, path) -> TrajectoryData:
@@ -763,18 +867,29 @@ class TrajectoryData:
         try:
             with np.load(path, allow_pickle=False) as data:
                 meta = json.loads(str(data["meta"]))
-                return cls(meta["env_id"], data["observations"], data["actions"], data["rewards"],
-                           data["step_costs"], data["thresholds"], tuple(meta["constraint_names"]), data["raw_costs"],
-                           tuple(meta["raw_cost_keys"]), data["seeds"])
+                return cls(
+                    meta["env_id"],
+                    data["observations"],
+                    data["actions"],
+                    data["rewards"],
+                    data["step_costs"],
+                    data["thresholds"],
+                    tuple(meta["constraint_names"]),
+                    data["raw_costs"],
+                    tuple(meta["raw_cost_keys"]),
+                    data["seeds"],
+                )
         except FileNotFoundError:
             raise
         except (OSError, EOFError, zipfile.BadZipFile, KeyError, TypeError, ValueError) as error:
-            raise ValueError(f"path: {str(path)!r} is not a readable TrajectoryData file ({type(error).__name__}: "
-                             f"{error})") from None
+            raise ValueError(
+                f"path: {str(path)!r} is not a readable TrajectoryData file ({type(error).__name__}: {error})"
+            ) from None
 
 
-def rollout(env: SafetyGymEnv, controller, n_trajectories: int, *, seed: int = 0, first: int = 0,
-            progress: bool = False) -> TrajectoryData:
+def rollout(
+    env: SafetyGymEnv, controller, n_trajectories: int, *, seed: int = 0, first: int = 0, progress: bool = False
+) -> TrajectoryData:
     """K = ``n_trajectories`` trajectories of ``env.horizon`` steps of ``controller``, with their true step costs.
 
     Trajectory k (k = ``first`` .. ``first`` + K − 1) has its environment reset with seed ``env_seeds(seed, k + 1)[k]``
@@ -801,30 +916,43 @@ def rollout(env: SafetyGymEnv, controller, n_trajectories: int, *, seed: int = 0
         rows = list(range(start, min(start + n, k_total)))
         batch_seeds = [seeds[k] for k in rows] + [seeds[rows[-1]]] * (n - len(rows))  # pad the last batch
         rngs = [np.random.default_rng([seed, first + k]) for k in rows] + [
-            np.random.default_rng([seed, first + k_total + i]) for i in range(n - len(rows))]
+            np.random.default_rng([seed, first + k_total + i]) for i in range(n - len(rows))
+        ]
         controller.reset(rngs)
         current = env.reset(batch_seeds)
-        obs[rows, 0] = current[:len(rows)]
+        obs[rows, 0] = current[: len(rows)]
         for t in range(h):
             action = np.asarray(controller(current, rngs), dtype=np.float64)
             result = env.step(action)
             if raw_keys is None:
                 raw_keys = tuple(key for key in result.info if key != "cost")
                 raw_rows = np.zeros((k_total, h, len(raw_keys)))
-            obs[rows, t + 1] = result.obs[:len(rows)]
-            actions[rows, t] = action[:len(rows)]
-            rewards[rows, t] = result.reward[:len(rows)]
-            step_costs[rows, t] = result.costs[:len(rows)]
+            obs[rows, t + 1] = result.obs[: len(rows)]
+            actions[rows, t] = action[: len(rows)]
+            rewards[rows, t] = result.reward[: len(rows)]
+            step_costs[rows, t] = result.costs[: len(rows)]
             for r, key in enumerate(raw_keys):
-                raw_rows[rows, t, r] = result.info[key][:len(rows)]
+                raw_rows[rows, t, r] = result.info[key][: len(rows)]
             current = result.obs
             bar.update(len(rows))
             if (result.terminated | result.truncated).any() and t < h - 1:
-                raise RuntimeError(f"{env.env_id}: an episode ended at step {t + 1} < H = {h}; trajectories of "
-                                   "fixed length H are needed")
+                raise RuntimeError(
+                    f"{env.env_id}: an episode ended at step {t + 1} < H = {h}; trajectories of "
+                    "fixed length H are needed"
+                )
     bar.close()
-    return TrajectoryData(env.env_id, obs, actions, rewards, step_costs, env.thresholds, env.constraint_names,
-                          raw_rows, raw_keys or (), np.array(seeds, dtype=np.int64))
+    return TrajectoryData(
+        env.env_id,
+        obs,
+        actions,
+        rewards,
+        step_costs,
+        env.thresholds,
+        env.constraint_names,
+        raw_rows,
+        raw_keys or (),
+        np.array(seeds, dtype=np.int64),
+    )
 
 
 __all__ = [

@@ -116,8 +116,10 @@ class GymnasiumMDP:
         single = array.ndim == 3
         stacked = array[None] if single else array
         if stacked.ndim != 4 or stacked.shape[1:] != (n_gym, n_actions, n_gym):
-            raise ValueError(f"values: expected Gymnasium-indexed costs of shape (S_gym, A, S_gym) = "
-                             f"{(n_gym, n_actions, n_gym)} or (N, S_gym, A, S_gym), got {array.shape}")
+            raise ValueError(
+                f"values: expected Gymnasium-indexed costs of shape (S_gym, A, S_gym) = "
+                f"{(n_gym, n_actions, n_gym)} or (N, S_gym, A, S_gym), got {array.shape}"
+            )
         states = self.gym_state
         lifted = stacked[:, states[:, None, None], np.arange(n_actions)[None, :, None], states[None, None, :]]
         lifted = np.where(self._live()[None], lifted, 0)
@@ -167,8 +169,10 @@ class GymnasiumMDP:
         if isinstance(tables, (list, tuple)):
             for n, table in enumerate(tables):
                 if np.shape(table) != shape:
-                    raise ValueError(f"tables[{n}]: expected the MDP's shape (S, A, S) = {shape}, got "
-                                     f"{np.shape(table)}; lift Gymnasium-indexed tables with lift() first")
+                    raise ValueError(
+                        f"tables[{n}]: expected the MDP's shape (S, A, S) = {shape}, got "
+                        f"{np.shape(table)}; lift Gymnasium-indexed tables with lift() first"
+                    )
             stacked = np.stack([np.asarray(table) for table in tables])
         else:
             stacked = np.asarray(tables)

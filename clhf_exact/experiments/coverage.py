@@ -51,9 +51,20 @@ class CoverageResult:
         return self.lhs > np.broadcast_to(np.asarray(bound, dtype=float), self.sizes.shape)[None, :]
 
 
-def coverage_experiment(mdp: FiniteMDP, costs, model: FeedbackModel, *, loss="logistic", sizes=(25, 50, 100, 200),
-                        n_runs: int = 20, cost_bound: float = 1.0, policy=None, next_policy=None,
-                        round_size: int = 1, seed: int = 0) -> CoverageResult:
+def coverage_experiment(
+    mdp: FiniteMDP,
+    costs,
+    model: FeedbackModel,
+    *,
+    loss="logistic",
+    sizes=(25, 50, 100, 200),
+    n_runs: int = 20,
+    cost_bound: float = 1.0,
+    policy=None,
+    next_policy=None,
+    round_size: int = 1,
+    seed: int = 0,
+) -> CoverageResult:
     """Theorem 1's two sides on R repeated datasets, for the tabular class ℋ_b with M = 1.
 
     Each run draws one dataset of size max(sizes), i.i.d. from ``policy`` or sequentially from ``next_policy``
@@ -123,8 +134,8 @@ def _support_index(support_rows: np.ndarray, rows: np.ndarray) -> np.ndarray:
     if len(unique) != len(support_rows):
         raise ValueError("rows: expected every trajectory to be a valid trajectory of the MDP")
     position = np.empty(len(unique), dtype=np.int64)
-    position[inverse[:len(support_rows)]] = np.arange(len(support_rows))
-    return position[inverse[len(support_rows):]]
+    position[inverse[: len(support_rows)]] = np.arange(len(support_rows))
+    return position[inverse[len(support_rows) :]]
 
 
 __all__ = ["CoverageResult", "coverage_experiment"]

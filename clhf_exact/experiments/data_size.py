@@ -16,8 +16,9 @@ LEARNING_SHAPE = (4, 2, 5)
 LEARNING_METHODS = ("logistic", "squared")
 
 
-def learning_point(seed: int, n_trajectories: int, method: str = "logistic", *, env_seed: int = 12345,
-                   bound: float = 1.0) -> dict:
+def learning_point(
+    seed: int, n_trajectories: int, method: str = "logistic", *, env_seed: int = 12345, bound: float = 1.0
+) -> dict:
     """Learn a constraint from clear feedback and measure it exactly: one point of a data-size sweep.
 
     The environment is ``clhf_exact.testing.random_mdp(default_rng(env_seed), 4, 2, 5)`` with one random constraint
@@ -50,14 +51,20 @@ def learning_point(seed: int, n_trajectories: int, method: str = "logistic", *, 
     costs = random_costs(environment_rng, mdp, 1)
     policy = MarkovPolicy.uniform(mdp)
     data = collect_iid(mdp, policy, costs, ClearFeedback(), n_trajectories, np.random.default_rng(seed))
-    fit = fit_tabular_convex(data.states, data.actions, data.labels, mdp.n_states, mdp.n_actions, loss=method,
-                             bound=bound)
+    fit = fit_tabular_convex(
+        data.states, data.actions, data.labels, mdp.n_states, mdp.n_actions, loss=method, bound=bound
+    )
     if fit.decision is None:
         raise RuntimeError(f"fit_tabular_convex failed: {fit.status}: {fit.message}")
     metrics = exact_metrics(mdp, policy, fit.decision, costs)
-    return {"f1": float(metrics.f1), "recall": float(metrics.recall), "precision": float(metrics.precision),
-            "accuracy": float(metrics.accuracy), "risk": float(fit.risk),
-            "positive_fraction": float(np.mean(data.labels == 1))}
+    return {
+        "f1": float(metrics.f1),
+        "recall": float(metrics.recall),
+        "precision": float(metrics.precision),
+        "accuracy": float(metrics.accuracy),
+        "risk": float(fit.risk),
+        "positive_fraction": float(np.mean(data.labels == 1)),
+    }
 
 
 __all__ = ["LEARNING_METHODS", "LEARNING_SHAPE", "learning_point"]

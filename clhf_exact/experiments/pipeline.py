@@ -91,12 +91,21 @@ _CURVE_NAMES = ("iteration", "return", "violation", "true_violation")
 
 
 #: The :class:`ExperimentConfig` fields each part of the pipeline reads (:meth:`ExperimentConfig.params`).
-_CCPG_FIELDS = {"exact": ("learning_rate", "dual_learning_rate"),
-                "sampled": ("batch_episodes", "sampled_learning_rate", "sampled_dual_learning_rate", "critic_steps",
-                            "entropy", "eval_every")}
-_DEMONSTRATOR_FIELDS = {"soft-optimal": ("exploration",),
-                        "ppo": ("ppo_iterations", "ppo_batch_episodes", "sampled_learning_rate", "critic_steps",
-                                "entropy", "eval_every")}
+_CCPG_FIELDS = {
+    "exact": ("learning_rate", "dual_learning_rate"),
+    "sampled": (
+        "batch_episodes",
+        "sampled_learning_rate",
+        "sampled_dual_learning_rate",
+        "critic_steps",
+        "entropy",
+        "eval_every",
+    ),
+}
+_DEMONSTRATOR_FIELDS = {
+    "soft-optimal": ("exploration",),
+    "ppo": ("ppo_iterations", "ppo_batch_episodes", "sampled_learning_rate", "critic_steps", "entropy", "eval_every"),
+}
 _NETWORK_FIELDS = ("epochs", "restarts", "network_learning_rate", "hidden")
 
 
@@ -154,12 +163,28 @@ class ExperimentConfig:
         check_choice("demonstrator", self.demonstrator, DEMONSTRATORS)
         check_choice("learner", self.learner, LEARNERS)
         check_number("exploration", self.exploration, 0.0, 1.0)
-        for name in ("learning_rate", "dual_learning_rate", "sampled_learning_rate", "sampled_dual_learning_rate",
-                     "network_learning_rate"):
+        for name in (
+            "learning_rate",
+            "dual_learning_rate",
+            "sampled_learning_rate",
+            "sampled_dual_learning_rate",
+            "network_learning_rate",
+        ):
             check_number(name, getattr(self, name), 0.0, low_open=True)
         check_number("entropy", self.entropy, 0.0)
-        for name in ("denominator", "horizon", "iterations", "critic_steps", "eval_every", "epochs", "restarts",
-                     "hidden", "ppo_iterations", "heldout_trajectories", "icrl_iterations"):
+        for name in (
+            "denominator",
+            "horizon",
+            "iterations",
+            "critic_steps",
+            "eval_every",
+            "epochs",
+            "restarts",
+            "hidden",
+            "ppo_iterations",
+            "heldout_trajectories",
+            "icrl_iterations",
+        ):
             check_positive_int(name, getattr(self, name))
         for name in ("batch_episodes", "ppo_batch_episodes"):
             check_positive_int(name, getattr(self, name), minimum=2)
@@ -167,8 +192,17 @@ class ExperimentConfig:
     @classmethod
     def quick(cls, **overrides) -> ExperimentConfig:
         """A smoke-test configuration (H = 10, short runs) that finishes in seconds per point."""
-        settings = {"horizon": 10, "iterations": 30, "epochs": 30, "heldout_trajectories": 200, "ppo_iterations": 5,
-                    "ppo_batch_episodes": 16, "batch_episodes": 16, "eval_every": 5, "icrl_iterations": 5}
+        settings = {
+            "horizon": 10,
+            "iterations": 30,
+            "epochs": 30,
+            "heldout_trajectories": 200,
+            "ppo_iterations": 5,
+            "ppo_batch_episodes": 16,
+            "batch_episodes": 16,
+            "eval_every": 5,
+            "icrl_iterations": 5,
+        }
         return cls(**{**settings, **overrides})
 
     def params(self, method: str | None = None) -> dict:
@@ -209,13 +243,13 @@ class Problem:
     delta: float
 
     def __post_init__(self) -> None:
-        if not isinstance(self.name, str) or not self.name or not all(
-                c.isalnum() or c in "-_." for c in self.name):
+        if not isinstance(self.name, str) or not self.name or not all(c.isalnum() or c in "-_." for c in self.name):
             raise ValueError(f"name: expected a non-empty name of letters, digits, '-', '_' or '.', got {self.name!r}")
         check_mdp(self.mdp)
         if not isinstance(self.costs, Costs):
-            raise TypeError(f"costs: expected a clhf_exact.Costs (with its thresholds), got "
-                            f"{type(self.costs).__name__}")
+            raise TypeError(
+                f"costs: expected a clhf_exact.Costs (with its thresholds), got {type(self.costs).__name__}"
+            )
         self.costs.check_compatible(self.mdp)
         object.__setattr__(self, "delta", check_delta(self.delta))
 
@@ -224,8 +258,10 @@ class Problem:
         """The problem of an object with ``mdp``, ``costs`` and ``delta`` (e.g. a FrozenLake instance)."""
         for attribute in ("mdp", "costs", "delta"):
             if not hasattr(instance, attribute):
-                raise TypeError(f"instance: expected an object with mdp, costs and delta, got "
-                                f"{type(instance).__name__} without {attribute!r}")
+                raise TypeError(
+                    f"instance: expected an object with mdp, costs and delta, got "
+                    f"{type(instance).__name__} without {attribute!r}"
+                )
         return cls(name, instance.mdp, instance.costs, instance.delta)
 
     @property
@@ -235,8 +271,10 @@ class Problem:
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
     def __repr__(self) -> str:
-        return (f"Problem({self.name!r}, S={self.mdp.n_states}, A={self.mdp.n_actions}, H={self.mdp.horizon}, "
-                f"N={self.costs.n_constraints}, delta={self.delta:g})")
+        return (
+            f"Problem({self.name!r}, S={self.mdp.n_states}, A={self.mdp.n_actions}, H={self.mdp.horizon}, "
+            f"N={self.costs.n_constraints}, delta={self.delta:g})"
+        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -264,9 +302,14 @@ def _cached(cache: OrderedDict, key, build):
 
 def reference(problem: Problem) -> Reference:
     """:class:`Reference` of ``problem``, cached per process (by fingerprint)."""
-    return _cached(_REFERENCES, problem.fingerprint, lambda: Reference(
-        solve_chance_constrained(problem.mdp, problem.costs, problem.delta, solver="DUAL").value,
-        optimal_value(problem.mdp)))
+    return _cached(
+        _REFERENCES,
+        problem.fingerprint,
+        lambda: Reference(
+            solve_chance_constrained(problem.mdp, problem.costs, problem.delta, solver="DUAL").value,
+            optimal_value(problem.mdp),
+        ),
+    )
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -303,16 +346,37 @@ def demonstrator(mdp, config: ExperimentConfig, seed: int, delta: float) -> Demo
         delta: δ passed to CCPG for the PPO agent (irrelevant: with zero costs P ≡ 0).
     """
     ppo = config.demonstrator == "ppo"
-    settings = (config.ppo_iterations, config.ppo_batch_episodes, config.sampled_learning_rate, config.critic_steps,
-                config.entropy, config.eval_every, seed) if ppo else (config.exploration,)
+    settings = (
+        (
+            config.ppo_iterations,
+            config.ppo_batch_episodes,
+            config.sampled_learning_rate,
+            config.critic_steps,
+            config.entropy,
+            config.eval_every,
+            seed,
+        )
+        if ppo
+        else (config.exploration,)
+    )
 
     def build() -> Demonstrator:
         started = time.perf_counter()
         if ppo:
             zero = Costs(np.zeros((1, mdp.n_states, mdp.n_actions, mdp.n_states)))
-            agent = ccpg(mdp, zero, delta, iterations=config.ppo_iterations, batch_episodes=config.ppo_batch_episodes,
-                         seed=seed, ppo=True, learning_rate=config.sampled_learning_rate,
-                         critic_steps=config.critic_steps, entropy=config.entropy, eval_every=config.eval_every)
+            agent = ccpg(
+                mdp,
+                zero,
+                delta,
+                iterations=config.ppo_iterations,
+                batch_episodes=config.ppo_batch_episodes,
+                seed=seed,
+                ppo=True,
+                learning_rate=config.sampled_learning_rate,
+                critic_steps=config.critic_steps,
+                entropy=config.entropy,
+                eval_every=config.eval_every,
+            )
             policy = agent.policy.to_markov()
         else:
             optimal = solve_unconstrained(mdp).policy.probs
@@ -335,8 +399,10 @@ def demonstrations(problem, policy: MarkovPolicy, steps: int, seed: int) -> Feed
     if steps % mdp.horizon:
         raise ValueError(f"steps: expected a multiple of the horizon H = {mdp.horizon}, got {steps}")
     n_trajectories = steps // mdp.horizon
-    blocks = [sample_trajectories(mdp, policy, BLOCK, np.random.default_rng([seed, _DEMONSTRATION_STREAM, block]))
-              for block in range(-(-n_trajectories // BLOCK))]
+    blocks = [
+        sample_trajectories(mdp, policy, BLOCK, np.random.default_rng([seed, _DEMONSTRATION_STREAM, block]))
+        for block in range(-(-n_trajectories // BLOCK))
+    ]
     states = np.concatenate([block.states for block in blocks])[:n_trajectories]
     actions = np.concatenate([block.actions for block in blocks])[:n_trajectories]
     labels = ClearFeedback().sample_trajectories(states, actions, costs, np.random.default_rng([seed, _LABEL_STREAM]))
@@ -364,8 +430,15 @@ class LearnedConstraint:
     message: str
 
     @classmethod
-    def from_decision(cls, decision: TabularDecisionFunction, denominator: int, *, risk: float = math.nan,
-                      seconds: float = 0.0, message: str = "") -> LearnedConstraint:
+    def from_decision(
+        cls,
+        decision: TabularDecisionFunction,
+        denominator: int,
+        *,
+        risk: float = math.nan,
+        seconds: float = 0.0,
+        message: str = "",
+    ) -> LearnedConstraint:
         """``decision`` rounded to the grid k/denominator (:meth:`TabularDecisionFunction.as_costs`), θ = 0."""
         if not isinstance(decision, TabularDecisionFunction):
             raise ValueError(f"decision: expected a TabularDecisionFunction, got {type(decision).__name__}")
@@ -378,34 +451,55 @@ def learn_constraint(problem, data: FeedbackDataset, config: ExperimentConfig, s
     mdp = problem.mdp
     started = time.perf_counter()
     if config.learner == "neural":
-        fit = fit_torch(data.states, data.actions, data.labels,
-                        lambda restart_seed: NeuralDecisionFunction.for_mdp(mdp.n_states, mdp.n_actions,
-                                                                            hidden=config.hidden, seed=restart_seed),
-                        loss="logistic", epochs=config.epochs, learning_rate=config.network_learning_rate,
-                        restarts=config.restarts, seed=seed)
+        fit = fit_torch(
+            data.states,
+            data.actions,
+            data.labels,
+            lambda restart_seed: NeuralDecisionFunction.for_mdp(
+                mdp.n_states, mdp.n_actions, hidden=config.hidden, seed=restart_seed
+            ),
+            loss="logistic",
+            epochs=config.epochs,
+            learning_rate=config.network_learning_rate,
+            restarts=config.restarts,
+            seed=seed,
+        )
         decision = fit.decision.tabulate(mdp.n_states, mdp.n_actions)
     else:
-        fit = fit_tabular_convex(data.states, data.actions, data.labels, mdp.n_states, mdp.n_actions, loss="logistic",
-                                 bound=1.0)
+        fit = fit_tabular_convex(
+            data.states, data.actions, data.labels, mdp.n_states, mdp.n_actions, loss="logistic", bound=1.0
+        )
         if fit.decision is None:
             raise RuntimeError(f"fit_tabular_convex failed: {fit.status}: {fit.message}")
         decision = fit.decision
-    return LearnedConstraint.from_decision(decision, config.denominator, risk=fit.risk,
-                                           seconds=time.perf_counter() - started, message=fit.message)
+    return LearnedConstraint.from_decision(
+        decision, config.denominator, risk=fit.risk, seconds=time.perf_counter() - started, message=fit.message
+    )
 
 
 def _ccpg_options(config: ExperimentConfig) -> dict:
     """Keyword arguments of :func:`ccpg_exact` or of :func:`ccpg` (PPO) from ``config``, without the seed."""
     if config.optimizer == "exact":
-        return {"iterations": config.iterations, "learning_rate": config.learning_rate,
-                "dual_learning_rate": config.dual_learning_rate}
-    return {"iterations": config.iterations, "batch_episodes": config.batch_episodes, "ppo": True,
-            "learning_rate": config.sampled_learning_rate, "dual_learning_rate": config.sampled_dual_learning_rate,
-            "critic_steps": config.critic_steps, "entropy": config.entropy, "eval_every": config.eval_every}
+        return {
+            "iterations": config.iterations,
+            "learning_rate": config.learning_rate,
+            "dual_learning_rate": config.dual_learning_rate,
+        }
+    return {
+        "iterations": config.iterations,
+        "batch_episodes": config.batch_episodes,
+        "ppo": True,
+        "learning_rate": config.sampled_learning_rate,
+        "dual_learning_rate": config.sampled_dual_learning_rate,
+        "critic_steps": config.critic_steps,
+        "entropy": config.entropy,
+        "eval_every": config.eval_every,
+    }
 
 
-def optimise(mdp, costs: Costs, delta: float, config: ExperimentConfig, seed: int,
-             true_costs: Costs | None = None) -> CCPGResult:
+def optimise(
+    mdp, costs: Costs, delta: float, config: ExperimentConfig, seed: int, true_costs: Costs | None = None
+) -> CCPGResult:
     """CCPG on ``costs`` at δ with ``config.optimizer``, or the least-violating policy if δ is infeasible.
 
     Returns the :class:`~clhf_exact.learning.ccpg.CCPGResult` (status ``"infeasible"``, ``selected_iteration`` −1 and no
@@ -416,34 +510,58 @@ def optimise(mdp, costs: Costs, delta: float, config: ExperimentConfig, seed: in
     started = time.perf_counter()
     safest = safest_policy(layered_mdp(mdp, costs))
     if safest.violation_probability > delta + ROUND_OFF:
-        return CCPGResult(status="infeasible", message="delta is below the smallest achievable violation "
-                          "probability: the least-violating policy, no CCPG run", policy=safest.policy(),
-                          value=safest.value, violation_probability=safest.violation_probability, delta=delta,
-                          multiplier=math.nan, optimum=math.nan, relative_gap=math.nan, iterations=0, episodes=0,
-                          selected_iteration=-1, seed=seed, wall_time=time.perf_counter() - started)
+        return CCPGResult(
+            status="infeasible",
+            message="delta is below the smallest achievable violation "
+            "probability: the least-violating policy, no CCPG run",
+            policy=safest.policy(),
+            value=safest.value,
+            violation_probability=safest.violation_probability,
+            delta=delta,
+            multiplier=math.nan,
+            optimum=math.nan,
+            relative_gap=math.nan,
+            iterations=0,
+            episodes=0,
+            selected_iteration=-1,
+            seed=seed,
+            wall_time=time.perf_counter() - started,
+        )
     run = ccpg_exact if config.optimizer == "exact" else ccpg
     result = run(mdp, costs, delta, seed=seed, monitor_costs=true_costs, **_ccpg_options(config))
     return dataclasses.replace(result, wall_time=time.perf_counter() - started)
 
 
-def icrl_baseline(problem, data: FeedbackDataset, config: ExperimentConfig, seed: int) -> tuple[LearnedConstraint,
-                                                                                                ICRLResult]:
+def icrl_baseline(
+    problem, data: FeedbackDataset, config: ExperimentConfig, seed: int
+) -> tuple[LearnedConstraint, ICRLResult]:
     """The ICRL baseline (step 3, ``"icrl"``): :func:`~clhf_exact.learning.icrl.fit_icrl` on the safe demonstrations."""
     started = time.perf_counter()
     safe = data.labels == -1
     if not np.any(safe):
         raise ValueError("data: ICRL needs expert trajectories, expected some demonstrations labelled safe, got none")
-    fit = fit_icrl(problem.mdp, data.states[safe], data.actions[safe], delta=problem.delta,
-                   iterations=config.icrl_iterations, seed=seed, optimizer=config.optimizer,
-                   true_costs=problem.costs, ccpg_options=_ccpg_options(config))
+    fit = fit_icrl(
+        problem.mdp,
+        data.states[safe],
+        data.actions[safe],
+        delta=problem.delta,
+        iterations=config.icrl_iterations,
+        seed=seed,
+        optimizer=config.optimizer,
+        true_costs=problem.costs,
+        ccpg_options=_ccpg_options(config),
+    )
     seconds = time.perf_counter() - started
     learned = LearnedConstraint(fit.decision, fit.costs, math.nan, seconds, fit.message)
     return learned, dataclasses.replace(fit, wall_time=seconds)
 
 
 def _flat_curve(curve: tuple) -> dict:
-    return {f"{_CURVE_PREFIX}{name}_{i:04d}": float(value)
-            for name, values in zip(_CURVE_NAMES, curve) for i, value in enumerate(values)}
+    return {
+        f"{_CURVE_PREFIX}{name}_{i:04d}": float(value)
+        for name, values in zip(_CURVE_NAMES, curve)
+        for i, value in enumerate(values)
+    }
 
 
 def point_curve(result) -> dict[str, np.ndarray]:
@@ -488,9 +606,14 @@ def constraint_metrics(problem, learned: LearnedConstraint, policy: MarkovPolicy
     sample = classification_metrics(predicted, problem.costs.violates(heldout.states, heldout.actions))
     numbers = {}
     for prefix, table in (("exact", exact), ("heldout", sample)):
-        numbers.update({f"{prefix}_f1": table.f1, f"{prefix}_recall": table.recall,
-                        f"{prefix}_precision": table.precision,
-                        f"{prefix}_positive": (table.true_positive + table.false_negative) / table.total})
+        numbers.update(
+            {
+                f"{prefix}_f1": table.f1,
+                f"{prefix}_recall": table.recall,
+                f"{prefix}_precision": table.precision,
+                f"{prefix}_positive": (table.true_positive + table.false_negative) / table.total,
+            }
+        )
     return numbers
 
 
@@ -514,8 +637,10 @@ def run_point(problem: Problem, *, seed: int, steps: int, method: str, config: E
     if not isinstance(config, ExperimentConfig):
         raise TypeError(f"config: expected an ExperimentConfig, got {type(config).__name__}")
     if problem.mdp.horizon != config.horizon:
-        raise ValueError(f"problem: expected an MDP of horizon config.horizon = {config.horizon}, got "
-                         f"{problem.name!r} with H = {problem.mdp.horizon}")
+        raise ValueError(
+            f"problem: expected an MDP of horizon config.horizon = {config.horizon}, got "
+            f"{problem.name!r} with H = {problem.mdp.horizon}"
+        )
     check_choice("method", method, METHODS)
     seed = check_positive_int("seed", seed, minimum=0)
     known = reference(problem)
@@ -527,8 +652,13 @@ def run_point(problem: Problem, *, seed: int, steps: int, method: str, config: E
         curve = outcome.learning_curve().astuple()
         # The optimised costs are the true ones.
         curve = curve[:3] + (curve[2],)
-        numbers.update({f"{kind}_{name}": math.nan for kind in ("exact", "heldout")
-                        for name in ("f1", "recall", "precision", "positive")})
+        numbers.update(
+            {
+                f"{kind}_{name}": math.nan
+                for kind in ("exact", "heldout")
+                for name in ("f1", "recall", "precision", "positive")
+            }
+        )
     else:
         demo = demonstrator(problem.mdp, config, seed, problem.delta)
         data = demonstrations(problem, demo.policy, steps, seed)
@@ -538,15 +668,21 @@ def run_point(problem: Problem, *, seed: int, steps: int, method: str, config: E
         else:
             learned, outcome = icrl_baseline(problem, data, config, seed)
         curve = outcome.learning_curve().astuple()
-        heldout = sample_trajectories(problem.mdp, demo.policy, config.heldout_trajectories,
-                                      np.random.default_rng([seed, _HELDOUT_STREAM]))
-        numbers.update({
-            "trajectories": len(data), "positive_fraction": float(np.mean(data.labels == 1)),
-            "demonstrator_return": demo.value,
-            "demonstrator_violation": violation_probability(problem.mdp, demo.policy, problem.costs),
-            "demonstrator_seconds": demo.seconds, "fit_risk": learned.risk, "fit_seconds": learned.seconds,
-            "learned_nodes": layered_mdp(problem.mdp, learned.costs).n_nodes,
-        })
+        heldout = sample_trajectories(
+            problem.mdp, demo.policy, config.heldout_trajectories, np.random.default_rng([seed, _HELDOUT_STREAM])
+        )
+        numbers.update(
+            {
+                "trajectories": len(data),
+                "positive_fraction": float(np.mean(data.labels == 1)),
+                "demonstrator_return": demo.value,
+                "demonstrator_violation": violation_probability(problem.mdp, demo.policy, problem.costs),
+                "demonstrator_seconds": demo.seconds,
+                "fit_risk": learned.risk,
+                "fit_seconds": learned.seconds,
+                "learned_nodes": layered_mdp(problem.mdp, learned.costs).n_nodes,
+            }
+        )
         numbers.update(constraint_metrics(problem, learned, demo.policy, heldout))
     numbers.update(evaluate_outcome(problem, outcome, known.optimum))
     numbers["wall_time"] = time.perf_counter() - started

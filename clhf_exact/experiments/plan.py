@@ -103,12 +103,15 @@ class ExperimentPlan:
             if not isinstance(problem, Problem):
                 raise TypeError(f"problems: expected Problem objects, got {type(problem).__name__}")
             if problem.mdp.horizon != horizon:
-                raise ValueError(f"problems: expected MDPs of horizon config.horizon = {horizon}, got "
-                                 f"{problem.name!r} with H = {problem.mdp.horizon}")
+                raise ValueError(
+                    f"problems: expected MDPs of horizon config.horizon = {horizon}, got "
+                    f"{problem.name!r} with H = {problem.mdp.horizon}"
+                )
         names = [problem.name for problem in problems]
         if len(set(names)) != len(names) or set(names) & set(VARIANTS):
-            raise ValueError(f"problems: expected distinct names, none of them a FrozenLake variant {list(VARIANTS)}, "
-                             f"got {names}")
+            raise ValueError(
+                f"problems: expected distinct names, none of them a FrozenLake variant {list(VARIANTS)}, got {names}"
+            )
         object.__setattr__(self, "problems", problems)
         variants = (() if problems else VARIANTS) if self.variants is None else self.variants
         object.__setattr__(self, "variants", _distinct("variants", variants, VARIANTS, empty=bool(problems)))
@@ -116,13 +119,21 @@ class ExperimentPlan:
         steps = tuple(k * horizon for k in DEFAULT_TRAJECTORIES) if self.steps is None else self.steps
         steps = _distinct("steps", steps)
         for value in steps:
-            if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or value < horizon \
-                    or value % horizon:
-                raise ValueError(f"steps: expected positive multiples of the horizon H = {horizon} (K·H steps of K "
-                                 f"trajectories), got {value!r}")
+            if (
+                isinstance(value, (bool, np.bool_))
+                or not isinstance(value, (int, np.integer))
+                or value < horizon
+                or value % horizon
+            ):
+                raise ValueError(
+                    f"steps: expected positive multiples of the horizon H = {horizon} (K·H steps of K "
+                    f"trajectories), got {value!r}"
+                )
             if value > MAX_STEPS:
-                raise ValueError(f"steps: expected at most {MAX_STEPS:,} demonstration steps per size (the sampled "
-                                 f"trajectories are held in memory), got {value:,}")
+                raise ValueError(
+                    f"steps: expected at most {MAX_STEPS:,} demonstration steps per size (the sampled "
+                    f"trajectories are held in memory), got {value:,}"
+                )
         object.__setattr__(self, "steps", tuple(sorted(int(value) for value in steps)))
         object.__setattr__(self, "methods", _distinct("methods", self.methods, METHODS))
 
@@ -169,15 +180,19 @@ class ExperimentPlan:
                 if TRUE_COSTS in self.methods:
                     points.append(self.point(label, seed, 0, TRUE_COSTS))
                 for steps in self.steps:
-                    points.extend(self.point(label, seed, steps, method) for method in self.methods
-                                  if method != TRUE_COSTS)
+                    points.extend(
+                        self.point(label, seed, steps, method) for method in self.methods if method != TRUE_COSTS
+                    )
         return points
 
     def matches(self, point: Mapping) -> bool:
         """Whether a saved point belongs to this plan's problems, methods and configuration (any seed and size)."""
         method, label = point.get("method"), point_label(point)
-        return (label in self.labels and method in self.methods
-                and dict(point) == dict(self.point(label, point["seed"], point["steps"], method)))
+        return (
+            label in self.labels
+            and method in self.methods
+            and dict(point) == dict(self.point(label, point["seed"], point["steps"], method))
+        )
 
     def point_function(self):
         """The sweep's function: :func:`~clhf_exact.experiments.frozen_lake.frozen_lake_point` for FrozenLake variants
@@ -198,23 +213,44 @@ class ProblemPoints:
 
     problems: tuple
 
-    def __call__(self, *, seed: int, steps: int, method: str, problem: str | None = None,
-                 fingerprint: str | None = None, variant: str | None = None, **config) -> dict:
+    def __call__(
+        self,
+        *,
+        seed: int,
+        steps: int,
+        method: str,
+        problem: str | None = None,
+        fingerprint: str | None = None,
+        variant: str | None = None,
+        **config,
+    ) -> dict:
         if variant is not None:
             return frozen_lake_point(variant=variant, seed=seed, steps=steps, method=method, **config)
         for candidate in self.problems:
             if candidate.name == problem:
                 if candidate.fingerprint != fingerprint:
-                    raise ValueError(f"fingerprint: expected {candidate.fingerprint} for problem {problem!r}, got "
-                                     f"{fingerprint!r}")
+                    raise ValueError(
+                        f"fingerprint: expected {candidate.fingerprint} for problem {problem!r}, got {fingerprint!r}"
+                    )
                 return run_point(candidate, seed=seed, steps=steps, method=method, config=ExperimentConfig(**config))
         raise ValueError(f"problem: expected one of {[p.name for p in self.problems]}, got {problem!r}")
 
 
 #: Summarised per (problem, method, steps): mean ± standard error over seeds.
-SUMMARY_METRICS = ("return", "violation", "gap", "optimised_violation", "exact_f1", "exact_recall", "exact_precision",
-                   "exact_positive", "heldout_f1", "heldout_recall", "positive_fraction", "wall_time")
-
+SUMMARY_METRICS = (
+    "return",
+    "violation",
+    "gap",
+    "optimised_violation",
+    "exact_f1",
+    "exact_recall",
+    "exact_precision",
+    "exact_positive",
+    "heldout_f1",
+    "heldout_recall",
+    "positive_fraction",
+    "wall_time",
+)
 
 
 def summarise(sweep: SweepResult, labels: Sequence[str] = VARIANTS) -> list[dict]:
@@ -229,13 +265,21 @@ def summarise(sweep: SweepResult, labels: Sequence[str] = VARIANTS) -> list[dict
             groups.setdefault((axis, point[axis], point["method"], point["steps"]), []).append(result)
     rows = []
     order = {name: i for i, name in enumerate(labels)}, {name: i for i, name in enumerate(METHODS)}
-    for (axis, label, method, steps), results in sorted(groups.items(), key=lambda item: (
-            order[0].get(item[0][1], len(order[0])), item[0][1], order[1][item[0][2]], item[0][3])):
-        row = {axis: label, "method": method, "steps": steps,
-               "trajectories": int(results[0].get("trajectories", 0)), "seeds": len(results),
-               "optimum": results[0]["optimum"], "unconstrained_optimum": results[0]["unconstrained_optimum"],
-               "compliant": int(sum(bool(r["compliant"]) for r in results)),
-               "optimised_compliant": int(sum(bool(r["optimised_compliant"]) for r in results))}
+    for (axis, label, method, steps), results in sorted(
+        groups.items(),
+        key=lambda item: (order[0].get(item[0][1], len(order[0])), item[0][1], order[1][item[0][2]], item[0][3]),
+    ):
+        row = {
+            axis: label,
+            "method": method,
+            "steps": steps,
+            "trajectories": int(results[0].get("trajectories", 0)),
+            "seeds": len(results),
+            "optimum": results[0]["optimum"],
+            "unconstrained_optimum": results[0]["unconstrained_optimum"],
+            "compliant": int(sum(bool(r["compliant"]) for r in results)),
+            "optimised_compliant": int(sum(bool(r["optimised_compliant"]) for r in results)),
+        }
         for metric in SUMMARY_METRICS:
             mean, se, _ = mean_se(r.get(metric, math.nan) for r in results)
             row[f"{metric}_mean"], row[f"{metric}_se"] = mean, se
@@ -268,8 +312,10 @@ def _zero_if_nan(value: float) -> float:
 
 def _title(plan: ExperimentPlan, label: str, problem: Problem, seeds: int) -> str:
     name = f"FrozenLake '{label}'" if label in plan.variants else f"'{label}'"
-    return (f"{name} (H = {problem.mdp.horizon}, δ = {problem.delta:g}), up to {seeds} seeds, "
-            f"{OPTIMIZER_LABELS[plan.config.optimizer]}")
+    return (
+        f"{name} (H = {problem.mdp.horizon}, δ = {problem.delta:g}), up to {seeds} seeds, "
+        f"{OPTIMIZER_LABELS[plan.config.optimizer]}"
+    )
 
 
 def _tex_number(value: float) -> str:
@@ -292,8 +338,9 @@ def _log_steps_axis(axis, steps) -> None:
         axis.xaxis.set_minor_locator(matplotlib.ticker.NullLocator())
 
 
-def plot_figure3(rows: Sequence[Mapping], plan: ExperimentPlan, label: str, path,
-                 options: FigureOptions | None = None) -> Path:
+def plot_figure3(
+    rows: Sequence[Mapping], plan: ExperimentPlan, label: str, path, options: FigureOptions | None = None
+) -> Path:
     """Figure 3's analogue for the problem named ``label``: return vs exact violation probability (true costs) per method, standard
     error bars over seeds, colour = demonstration steps, compliance region shaded, the exact C-CMDP optimum
     drawn; F1 and recall of the learned constraint vs demonstration steps (exact under the demonstrator: solid;
@@ -309,27 +356,54 @@ def plot_figure3(rows: Sequence[Mapping], plan: ExperimentPlan, label: str, path
     colours = {PREDICTED_COSTS: "tab:blue", ICRL: "tab:green"}
     with figure_style():
         cmap, norm = _steps_colours([row["steps"] for row in rows])
-        figure, (left, middle, right) = pyplot().subplots(1, 3, figsize=options.size(0.5),
-                                                          width_ratios=(1.35, 1, 1))
-        reach = [row["violation_mean"] + _zero_if_nan(row["violation_se"]) for row in rows
-                 if np.isfinite(row["violation_mean"])]
+        figure, (left, middle, right) = pyplot().subplots(1, 3, figsize=options.size(0.5), width_ratios=(1.35, 1, 1))
+        reach = [
+            row["violation_mean"] + _zero_if_nan(row["violation_se"])
+            for row in rows
+            if np.isfinite(row["violation_mean"])
+        ]
         high = 1.1 * max([2 * lake.delta, *reach])
         left.axvspan(-1.0, lake.delta, color="0.9", zorder=0, linewidth=0)
         left.axhline(optimum, color="black", linestyle="--", linewidth=0.8)
         if unconstrained > optimum + 1e-9:
             left.axhline(unconstrained, color="0.5", linestyle=":", linewidth=0.8)
         for row in rows:
-            left.errorbar(row["violation_mean"], row["return_mean"], xerr=_zero_if_nan(row["violation_se"]),
-                          yerr=_zero_if_nan(row["return_se"]), fmt=_MARKERS[row["method"]],
-                          color=_colour(row["method"], row["steps"], cmap, norm), ecolor="lightsteelblue",
-                          elinewidth=2, capsize=2, markersize=8 if row["method"] == TRUE_COSTS else 5,
-                          markeredgecolor="black", markeredgewidth=0.5, zorder=3)
-        handles = [Line2D([], [], linestyle="", marker=_MARKERS[m], color="0.6", markeredgecolor="black",
-                          markersize=5, label=METHOD_LABELS[m]) for m in plan.methods]
-        handles += [Patch(color="0.9", label=rf"compliance (violation $\leq \delta = {lake.delta:g}$)"),
-                    Line2D([], [], color="black", linestyle="--", label=f"exact C-CMDP optimum {optimum:.4f}")]
+            left.errorbar(
+                row["violation_mean"],
+                row["return_mean"],
+                xerr=_zero_if_nan(row["violation_se"]),
+                yerr=_zero_if_nan(row["return_se"]),
+                fmt=_MARKERS[row["method"]],
+                color=_colour(row["method"], row["steps"], cmap, norm),
+                ecolor="lightsteelblue",
+                elinewidth=2,
+                capsize=2,
+                markersize=8 if row["method"] == TRUE_COSTS else 5,
+                markeredgecolor="black",
+                markeredgewidth=0.5,
+                zorder=3,
+            )
+        handles = [
+            Line2D(
+                [],
+                [],
+                linestyle="",
+                marker=_MARKERS[m],
+                color="0.6",
+                markeredgecolor="black",
+                markersize=5,
+                label=METHOD_LABELS[m],
+            )
+            for m in plan.methods
+        ]
+        handles += [
+            Patch(color="0.9", label=rf"compliance (violation $\leq \delta = {lake.delta:g}$)"),
+            Line2D([], [], color="black", linestyle="--", label=f"exact C-CMDP optimum {optimum:.4f}"),
+        ]
         if unconstrained > optimum + 1e-9:
-            handles.append(Line2D([], [], color="0.5", linestyle=":", label=f"unconstrained optimum {unconstrained:.4f}"))
+            handles.append(
+                Line2D([], [], color="0.5", linestyle=":", label=f"unconstrained optimum {unconstrained:.4f}")
+            )
         left.set_xlim(-0.03 * high, high)
         # Returns differ in the 4th digit on the non-binding variant: print them, not an offset.
         left.ticklabel_format(axis="y", useOffset=False)
@@ -348,34 +422,51 @@ def plot_figure3(rows: Sequence[Mapping], plan: ExperimentPlan, label: str, path
                     continue
                 steps = [row["steps"] for row in method_rows]
                 for kind, style, fill in (("exact", "-", "full"), ("heldout", "--", "none")):
-                    axis.errorbar(steps, [row[f"{kind}_{metric}_mean"] for row in method_rows],
-                                  yerr=[_zero_if_nan(row[f"{kind}_{metric}_se"]) for row in method_rows],
-                                  linestyle=style, marker=_MARKERS[method], fillstyle=fill, capsize=2,
-                                  color=colours[method])
+                    axis.errorbar(
+                        steps,
+                        [row[f"{kind}_{metric}_mean"] for row in method_rows],
+                        yerr=[_zero_if_nan(row[f"{kind}_{metric}_se"]) for row in method_rows],
+                        linestyle=style,
+                        marker=_MARKERS[method],
+                        fillstyle=fill,
+                        capsize=2,
+                        color=colours[method],
+                    )
             positive = [row["exact_positive_mean"] for row in rows if row["method"] != TRUE_COSTS]
             if positive and max(positive) < RARE_VIOLATION:
                 # E.g. the paper's variant: the exact F1 and recall then describe an event of negligible probability.
-                axis.text(0.04, 0.5, f"exact {name} concerns a\nnegligible event: under the\ndemonstrator "
-                          rf"$P(\nu > 0) \leq {_tex_number(max(positive))}$", transform=axis.transAxes,
-                          fontsize=6, verticalalignment="center")
+                axis.text(
+                    0.04,
+                    0.5,
+                    f"exact {name} concerns a\nnegligible event: under the\ndemonstrator "
+                    rf"$P(\nu > 0) \leq {_tex_number(max(positive))}$",
+                    transform=axis.transAxes,
+                    fontsize=6,
+                    verticalalignment="center",
+                )
             _log_steps_axis(axis, [row["steps"] for row in rows if row["method"] != TRUE_COSTS])
             axis.set_ylim(-0.03, 1.03)
             axis.set_xlabel("demonstration steps")
             axis.set_ylabel(name)
             axis.set_title(f"{name} of the learned constraint")
         learned = [m for m in LEARNED_METHODS if m in plan.methods]
-        handles += [Line2D([], [], color=colours[m], marker=_MARKERS[m], label=f"{METHOD_LABELS[m]}: F1, recall")
-                    for m in learned]
+        handles += [
+            Line2D([], [], color=colours[m], marker=_MARKERS[m], label=f"{METHOD_LABELS[m]}: F1, recall")
+            for m in learned
+        ]
         if learned:
-            handles += [Line2D([], [], color="black", label="exact under the demonstrator"),
-                        Line2D([], [], color="black", linestyle="--", label="held out")]
+            handles += [
+                Line2D([], [], color="black", label="exact under the demonstrator"),
+                Line2D([], [], color="black", linestyle="--", label="held out"),
+            ]
         figure_legend(figure, handles=handles, ncols=4)
         figure.suptitle(_title(plan, label, lake, max(row["seeds"] for row in rows)))
         return save_figure(figure, path, options)
 
 
-def plot_figure4(sweep: SweepResult, plan: ExperimentPlan, label: str, path,
-                 options: FigureOptions | None = None) -> Path:
+def plot_figure4(
+    sweep: SweepResult, plan: ExperimentPlan, label: str, path, options: FigureOptions | None = None
+) -> Path:
     """Figure 4's analogue for the problem named ``label``: learning curves per method (columns) and demonstration size (colour),
     moving average over :data:`MOVING_AVERAGE_WINDOW` iterates, mean ± SE over seeds: the exact return (with the
     exact C-CMDP optimum) and the exact violation probability under the costs being optimised (with δ; dashed:
@@ -412,13 +503,15 @@ def plot_figure4(sweep: SweepResult, plan: ExperimentPlan, label: str, path,
                     lines.append((1, "true_violation", "--"))
                     dashed = True
                 for row, name, style in lines:
-                    smoothed = np.array([moving_average(curve[name][:length], MOVING_AVERAGE_WINDOW)
-                                         for curve in curves])
+                    smoothed = np.array(
+                        [moving_average(curve[name][:length], MOVING_AVERAGE_WINDOW) for curve in curves]
+                    )
                     mean = smoothed.mean(axis=0)
                     se = smoothed.std(axis=0, ddof=1) / np.sqrt(len(curves)) if len(curves) > 1 else np.zeros(length)
                     axes[row, column].plot(iterations, mean, color=colour, linewidth=1, linestyle=style)
-                    axes[row, column].fill_between(iterations, mean - se, mean + se, color=colour, alpha=0.2,
-                                                   linewidth=0)
+                    axes[row, column].fill_between(
+                        iterations, mean - se, mean + se, color=colour, alpha=0.2, linewidth=0
+                    )
             axes[0, column].axhline(optimum, color="black", linestyle="--", linewidth=0.8)
             axes[1, column].axhline(lake.delta, color="tab:red", linestyle=":", linewidth=0.8)
             axes[0, column].set_title(METHOD_LABELS[method])
@@ -431,12 +524,16 @@ def plot_figure4(sweep: SweepResult, plan: ExperimentPlan, label: str, path,
         handles += [Line2D([], [], color="0.4", label="violation under the costs optimised (learned for PC, ICRL)")]
         if dashed:
             handles.append(Line2D([], [], color="0.4", linestyle="--", label="violation under the true costs"))
-        handles += [Line2D([], [], color="black", linestyle="--", label=f"exact C-CMDP optimum {optimum:.4f}"),
-                    Line2D([], [], color="tab:red", linestyle=":", label=rf"$\delta = {lake.delta:g}$")]
+        handles += [
+            Line2D([], [], color="black", linestyle="--", label=f"exact C-CMDP optimum {optimum:.4f}"),
+            Line2D([], [], color="tab:red", linestyle=":", label=rf"$\delta = {lake.delta:g}$"),
+        ]
         figure_legend(figure, handles=handles, ncols=4)
         seeds = max((len(curves) for curves in groups.values()), default=0)
-        figure.suptitle(f"{_title(plan, label, lake, seeds)}\nlearning curves, moving average {MOVING_AVERAGE_WINDOW} "
-                        "(the true violation of the selected policies is in Figure 3)")
+        figure.suptitle(
+            f"{_title(plan, label, lake, seeds)}\nlearning curves, moving average {MOVING_AVERAGE_WINDOW} "
+            "(the true violation of the selected policies is in Figure 3)"
+        )
         return save_figure(figure, path, options)
 
 
@@ -447,9 +544,11 @@ def _cell(mean: float, se: float, digits: int = 4) -> str:
 def summary_markdown(rows: Sequence[Mapping], plan: ExperimentPlan, failures: int = 0) -> str:
     """The summary as Markdown: one table per problem, mean ± standard error over seeds."""
     config = plan.config
-    demonstrator_text = (f"soft-optimal, (1 − {config.exploration:g})·π* + {config.exploration:g}·uniform"
-                         if config.demonstrator == "soft-optimal" else
-                         f"PPO, {config.ppo_iterations} iterations × {config.ppo_batch_episodes} episodes")
+    demonstrator_text = (
+        f"soft-optimal, (1 − {config.exploration:g})·π* + {config.exploration:g}·uniform"
+        if config.demonstrator == "soft-optimal"
+        else f"PPO, {config.ppo_iterations} iterations × {config.ppo_batch_episodes} episodes"
+    )
     lines = [
         f"# {'Section 6.1 pipeline (Figures 3–4)' if plan.problems else 'FrozenLake experiment (Section 6.1, Figures 3–4)'}: "
         f"{OPTIMIZER_LABELS[config.optimizer]}",
@@ -465,27 +564,48 @@ def summary_markdown(rows: Sequence[Mapping], plan: ExperimentPlan, failures: in
     ]
     if failures:
         lines += [f"**{failures} points failed** (tracebacks under `failed/`); they are not in the tables.", ""]
-    header = ("| method | steps (K) | seeds | return | violation (true) | compliant | gap | violation (optimised) | "
-              "F1 exact | recall exact | F1 held out | recall held out | P(ν > 0) | time (s) |")
+    header = (
+        "| method | steps (K) | seeds | return | violation (true) | compliant | gap | violation (optimised) | "
+        "F1 exact | recall exact | F1 held out | recall held out | P(ν > 0) | time (s) |"
+    )
     for label in plan.labels:
         lake, known = plan.problem(label), reference(plan.problem(label))
         optimum, unconstrained = known.optimum, known.unconstrained
         kind = "Variant" if label in plan.variants else "Problem"
-        lines += [f"## {kind} `{label}`: exact C-CMDP optimum {optimum:.6g} at δ = {lake.delta:g} (unconstrained "
-                  f"optimum {unconstrained:.6g})", "", header, "|" + " --- |" * (header.count("|") - 1)]
+        lines += [
+            f"## {kind} `{label}`: exact C-CMDP optimum {optimum:.6g} at δ = {lake.delta:g} (unconstrained "
+            f"optimum {unconstrained:.6g})",
+            "",
+            header,
+            "|" + " --- |" * (header.count("|") - 1),
+        ]
         for row in (row for row in rows if point_label(row) == label):
-            cells = [METHOD_LABELS[row["method"]], "—" if row["method"] == TRUE_COSTS else
-                     f"{row['steps']} ({row['trajectories']})", str(row["seeds"])]
+            cells = [
+                METHOD_LABELS[row["method"]],
+                "—" if row["method"] == TRUE_COSTS else f"{row['steps']} ({row['trajectories']})",
+                str(row["seeds"]),
+            ]
             # Six digits for returns: on the non-binding variant methods differ in the fifth.
             cells += [_cell(row["return_mean"], row["return_se"], 6), _cell(row["violation_mean"], row["violation_se"])]
             cells.append(f"{row['compliant']}/{row['seeds']}")
             # F1 = 2TP/(2TP + FP + FN) is 1 by convention when nothing violates and nothing is predicted to
             # (metrics.Classification); with no positives there is nothing to recover, so it shows "—" like recall.
-            no_positives = {f"{which}_f1" for which in ("exact", "heldout")
-                            if not math.isfinite(row[f"{which}_recall_mean"])}
-            cells += ["—" if m in no_positives else _cell(row[f"{m}_mean"], row[f"{m}_se"]) for m in (
-                "gap", "optimised_violation", "exact_f1", "exact_recall", "heldout_f1", "heldout_recall",
-                "exact_positive", "wall_time")]
+            no_positives = {
+                f"{which}_f1" for which in ("exact", "heldout") if not math.isfinite(row[f"{which}_recall_mean"])
+            }
+            cells += [
+                "—" if m in no_positives else _cell(row[f"{m}_mean"], row[f"{m}_se"])
+                for m in (
+                    "gap",
+                    "optimised_violation",
+                    "exact_f1",
+                    "exact_recall",
+                    "heldout_f1",
+                    "heldout_recall",
+                    "exact_positive",
+                    "wall_time",
+                )
+            ]
             lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
     return "\n".join(lines)
@@ -523,27 +643,45 @@ def learning_curves(sweep: SweepResult) -> list[dict]:
             continue
         curve = point_curve(result)
         axis = "variant" if "variant" in point else "problem"
-        curves.append({axis: point[axis], "method": point["method"], "steps": point["steps"], "seed": point["seed"],
-                       **{name: [float(f"{value:.10g}") for value in values] for name, values in curve.items()}})
+        curves.append(
+            {
+                axis: point[axis],
+                "method": point["method"],
+                "steps": point["steps"],
+                "seed": point["seed"],
+                **{name: [float(f"{value:.10g}") for value in values] for name, values in curve.items()},
+            }
+        )
     return curves
 
 
 def check_backend(backend: str, n_jobs) -> None:
     """The checks of :func:`~clhf_exact.sweeps.run_sweep` on ``backend`` and ``n_jobs``, before anything runs."""
     check_choice("backend", backend, BACKENDS)
-    if n_jobs is not None and (isinstance(n_jobs, (bool, np.bool_)) or not isinstance(n_jobs, (int, np.integer))
-                               or n_jobs == 0):
+    if n_jobs is not None and (
+        isinstance(n_jobs, (bool, np.bool_)) or not isinstance(n_jobs, (int, np.integer)) or n_jobs == 0
+    ):
         raise ValueError(f"n_jobs: expected None or a non-zero integer (-1 = all cores), got {n_jobs!r}")
     if backend == "dask" and n_jobs is not None and n_jobs < 0:
-        raise ValueError(f"n_jobs: expected None or a positive number of Dask workers with backend 'dask' (negative "
-                         f"counts are joblib's 'all cores but k'), got {n_jobs!r}")
+        raise ValueError(
+            f"n_jobs: expected None or a positive number of Dask workers with backend 'dask' (negative "
+            f"counts are joblib's 'all cores but k'), got {n_jobs!r}"
+        )
     if backend == "serial" and n_jobs is not None:
         raise ValueError(f"n_jobs: expected None with backend 'serial' (one process), got {n_jobs!r}")
 
 
-def run_experiment(plan: ExperimentPlan, out_dir=DEFAULT_OUT, *, backend: str = "joblib", n_jobs: int | None = None,
-                   client=None, progress: bool = True, figures: FigureOptions | None = None,
-                   smoke: bool = False) -> ExperimentReport:
+def run_experiment(
+    plan: ExperimentPlan,
+    out_dir=DEFAULT_OUT,
+    *,
+    backend: str = "joblib",
+    n_jobs: int | None = None,
+    client=None,
+    progress: bool = True,
+    figures: FigureOptions | None = None,
+    smoke: bool = False,
+) -> ExperimentReport:
     """Run ``plan`` (points saved under ``out_dir/points``; a rerun computes only the missing ones) and write
     ``out_dir/figures/figure3_<problem>_<optimizer>.png``, ``figure4_<problem>_<optimizer>.png`` (the suffix that of
     ``figures``' format) and ``out_dir/summary_<optimizer>.md`` / ``.json``.
@@ -573,11 +711,21 @@ def run_experiment(plan: ExperimentPlan, out_dir=DEFAULT_OUT, *, backend: str = 
     check_backend(backend, n_jobs)
     figures_options = check_figure_options(figures)
     out_dir = Path(out_dir)
-    sweep = run_sweep(plan.point_function(), plan.points(), out_dir=out_dir, backend=backend, n_jobs=n_jobs,
-                      client=client, progress=progress)
+    sweep = run_sweep(
+        plan.point_function(),
+        plan.points(),
+        out_dir=out_dir,
+        backend=backend,
+        n_jobs=n_jobs,
+        client=client,
+        progress=progress,
+    )
     saved = load_sweep(out_dir)
-    kept = [(point, result) for point, result in zip(saved.points, saved.results)
-            if result is not None and plan.matches(point)]
+    kept = [
+        (point, result)
+        for point, result in zip(saved.points, saved.results)
+        if result is not None and plan.matches(point)
+    ]
     covered = SweepResult(tuple(point for point, _ in kept), tuple(result for _, result in kept), (), (), (), out_dir)
     rows = summarise(covered, plan.labels)
     figures_dir = out_dir / "figures"
@@ -586,36 +734,65 @@ def run_experiment(plan: ExperimentPlan, out_dir=DEFAULT_OUT, *, backend: str = 
     written = []
     for label in plan.labels:
         if any(point_label(row) == label for row in rows):
-            written.append(plot_figure3(rows, plan, label, figures_dir / f"figure3_{label}_{optimizer}.png",
-                                        figures_options))
-            written.append(plot_figure4(covered, plan, label, figures_dir / f"figure4_{label}_{optimizer}.png",
-                                        figures_options))
+            written.append(
+                plot_figure3(rows, plan, label, figures_dir / f"figure3_{label}_{optimizer}.png", figures_options)
+            )
+            written.append(
+                plot_figure4(covered, plan, label, figures_dir / f"figure4_{label}_{optimizer}.png", figures_options)
+            )
     text = summary_markdown(rows, plan, failures=len(sweep.failures))
     markdown = out_dir / f"summary_{optimizer}.md"
     atomic_write_text(markdown, text + "\n")
     references = {}
     for label in plan.labels:
         known = reference(plan.problem(label))
-        references[label] = {"delta": plan.problem(label).delta, "optimum": known.optimum,
-                             "unconstrained_optimum": known.unconstrained}
-    described = {"variants": list(plan.variants), "seeds": plan.seeds, "steps": list(plan.steps),
-                 "methods": list(plan.methods)}
+        references[label] = {
+            "delta": plan.problem(label).delta,
+            "optimum": known.optimum,
+            "unconstrained_optimum": known.unconstrained,
+        }
+    described = {
+        "variants": list(plan.variants),
+        "seeds": plan.seeds,
+        "steps": list(plan.steps),
+        "methods": list(plan.methods),
+    }
     if plan.problems:
-        described["problems"] = [{"name": p.name, "fingerprint": p.fingerprint, "states": p.mdp.n_states,
-                                  "actions": p.mdp.n_actions, "constraints": p.costs.n_constraints}
-                                 for p in plan.problems]
-    budget = {"horizon": plan.config.horizon, "iterations": plan.config.iterations, "optimizer": optimizer,
-              "min_seeds": min((row["seeds"] for row in rows), default=0),
-              "max_steps": max((row["steps"] for row in rows), default=0),
-              "steps": sorted({row["steps"] for row in rows}), "methods": sorted({row["method"] for row in rows}),
-              "variants": sorted({point_label(row) for row in rows}, key=str), "points": len(covered.points)}
-    content = {"provenance": provenance("frozenlake", {"plan": described, "config": plan.config.params()}, budget,
-                                        smoke=smoke),
-               "optimizer": optimizer, "plan": described,
-               "config": plan.config.params(), "references": references, "points": len(covered.points),
-               "failures": len(sweep.failures),
-               "rows": list(rows), "figures": [str(path) for path in written],
-               "curves": learning_curves(covered)}
+        described["problems"] = [
+            {
+                "name": p.name,
+                "fingerprint": p.fingerprint,
+                "states": p.mdp.n_states,
+                "actions": p.mdp.n_actions,
+                "constraints": p.costs.n_constraints,
+            }
+            for p in plan.problems
+        ]
+    budget = {
+        "horizon": plan.config.horizon,
+        "iterations": plan.config.iterations,
+        "optimizer": optimizer,
+        "min_seeds": min((row["seeds"] for row in rows), default=0),
+        "max_steps": max((row["steps"] for row in rows), default=0),
+        "steps": sorted({row["steps"] for row in rows}),
+        "methods": sorted({row["method"] for row in rows}),
+        "variants": sorted({point_label(row) for row in rows}, key=str),
+        "points": len(covered.points),
+    }
+    content = {
+        "provenance": provenance(
+            "frozenlake", {"plan": described, "config": plan.config.params()}, budget, smoke=smoke
+        ),
+        "optimizer": optimizer,
+        "plan": described,
+        "config": plan.config.params(),
+        "references": references,
+        "points": len(covered.points),
+        "failures": len(sweep.failures),
+        "rows": list(rows),
+        "figures": [str(path) for path in written],
+        "curves": learning_curves(covered),
+    }
     summary_json = out_dir / f"summary_{optimizer}.json"
     atomic_write_text(summary_json, json.dumps(json_safe(content), indent=1, allow_nan=False) + "\n")
     return ExperimentReport(sweep, covered, tuple(rows), tuple(written), markdown, text, summary_json)

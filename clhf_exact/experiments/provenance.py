@@ -37,8 +37,9 @@ def config_hash(config: Mapping[str, Any]) -> str:
     return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
 
 
-def provenance(kind: str, config: Mapping[str, Any], budget: Mapping[str, Any], *, smoke: bool,
-               command: str | None = None) -> dict[str, Any]:
+def provenance(
+    kind: str, config: Mapping[str, Any], budget: Mapping[str, Any], *, smoke: bool, command: str | None = None
+) -> dict[str, Any]:
     """The ``"provenance"`` object of a saved result (the module docstring lists its fields).
 
     Args:
@@ -63,8 +64,9 @@ def provenance(kind: str, config: Mapping[str, Any], budget: Mapping[str, Any], 
         "smoke": smoke,
         "version": __version__,
         "created": datetime.datetime.now(datetime.timezone.utc).replace(microsecond=0).isoformat(),
-        "command": command if command is not None else " ".join(["clhf-exact" if i == 0 else a
-                                                                 for i, a in enumerate(sys.argv)]),
+        "command": command
+        if command is not None
+        else " ".join(["clhf-exact" if i == 0 else a for i, a in enumerate(sys.argv)]),
     }
 
 
@@ -72,18 +74,28 @@ def check_provenance(content: Any, where: str) -> dict[str, Any]:
     """The ``"provenance"`` object of a loaded result file ``content``, checked; ``ValueError`` naming ``where``
     (the file) and the field when it is missing or malformed (a file written before provenance existed included)."""
     if not isinstance(content, Mapping) or not isinstance(content.get("provenance"), Mapping):
-        raise ValueError(f"{where}: expected a result file with a 'provenance' object (written by clhf-exact ≥ 0.2); "
-                         "rerun the experiment to record its configuration and budget")
+        raise ValueError(
+            f"{where}: expected a result file with a 'provenance' object (written by clhf-exact ≥ 0.2); "
+            "rerun the experiment to record its configuration and budget"
+        )
     record = content["provenance"]
-    for field, kind in (("kind", str), ("config", Mapping), ("config_hash", str), ("budget", Mapping),
-                        ("smoke", bool), ("version", str)):
+    for field, kind in (
+        ("kind", str),
+        ("config", Mapping),
+        ("config_hash", str),
+        ("budget", Mapping),
+        ("smoke", bool),
+        ("version", str),
+    ):
         if not isinstance(record.get(field), kind):
             raise ValueError(f"{where}: provenance.{field}: expected a {kind.__name__}, got {record.get(field)!r}")
     if record["kind"] not in KINDS:
         raise ValueError(f"{where}: provenance.kind: expected one of {KINDS}, got {record['kind']!r}")
     if config_hash(record["config"]) != record["config_hash"]:
-        raise ValueError(f"{where}: provenance.config_hash {record['config_hash']!r} does not match its config "
-                         f"({config_hash(record['config'])!r}): the file was edited")
+        raise ValueError(
+            f"{where}: provenance.config_hash {record['config_hash']!r} does not match its config "
+            f"({config_hash(record['config'])!r}): the file was edited"
+        )
     return dict(record)
 
 

@@ -128,17 +128,24 @@ class GoalSeekingController:
     Its randomness comes only from the per-trajectory Generators of :func:`~clhf_exact.envs.safety_gym.rollout`.
     """
 
-    def __init__(self, goal_slice: slice, *, gain: float = 2.0, search_turn: float = 0.5,
-                 noise: tuple[float, float] = (0.0, 0.5)):
+    def __init__(
+        self, goal_slice: slice, *, gain: float = 2.0, search_turn: float = 0.5, noise: tuple[float, float] = (0.0, 0.5)
+    ):
         if not isinstance(goal_slice, slice):
             raise ValueError(f"goal_slice: expected the slice of the goal lidar in the observation, got {goal_slice!r}")
         low, high = noise
         if not (0 <= low <= high and math.isfinite(high)):
             raise ValueError(f"noise: expected 0 <= low <= high (range of σ), got {noise!r}")
         if not (math.isfinite(gain) and gain > 0 and -1 <= search_turn <= 1):
-            raise ValueError(f"gain, search_turn: expected gain > 0 and search_turn in [-1, 1], got {gain}, {search_turn}")
-        self.goal_slice, self.gain, self.search_turn, self.noise = goal_slice, float(gain), float(search_turn), (
-            float(low), float(high))
+            raise ValueError(
+                f"gain, search_turn: expected gain > 0 and search_turn in [-1, 1], got {gain}, {search_turn}"
+            )
+        self.goal_slice, self.gain, self.search_turn, self.noise = (
+            goal_slice,
+            float(gain),
+            float(search_turn),
+            (float(low), float(high)),
+        )
         self.sigma = np.zeros(0)
 
     def reset(self, rngs) -> None:
@@ -152,8 +159,12 @@ class GoalSeekingController:
         return np.clip(np.stack([forward, turn], axis=1) + self.sigma[:, None] * noise, -1.0, 1.0)
 
     def params(self) -> dict:
-        return {"controller": "goal-seeking", "gain": self.gain, "search_turn": self.search_turn,
-                "noise": list(self.noise)}
+        return {
+            "controller": "goal-seeking",
+            "gain": self.gain,
+            "search_turn": self.search_turn,
+            "noise": list(self.noise),
+        }
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -195,14 +206,26 @@ class LearnerConfig:
     goal1_threshold: int = 0
 
     def __post_init__(self):
-        for name in ("trajectories", "train_trajectories", "horizon", "seeds", "n_envs", "hidden", "epochs",
-                     "batch_trajectories", "restarts", "patience"):
+        for name in (
+            "trajectories",
+            "train_trajectories",
+            "horizon",
+            "seeds",
+            "n_envs",
+            "hidden",
+            "epochs",
+            "batch_trajectories",
+            "restarts",
+            "patience",
+        ):
             check_positive_int(name, getattr(self, name))
         for name in ("data_seed", "goal1_threshold"):
             check_positive_int(name, getattr(self, name), minimum=0)
         if self.train_trajectories >= self.trajectories:
-            raise ValueError(f"train_trajectories: expected fewer than trajectories = {self.trajectories} (the rest "
-                             f"are held out), got {self.train_trajectories}")
+            raise ValueError(
+                f"train_trajectories: expected fewer than trajectories = {self.trajectories} (the rest "
+                f"are held out), got {self.train_trajectories}"
+            )
         if not (math.isfinite(self.learning_rate) and self.learning_rate > 0):
             raise ValueError(f"learning_rate: expected a positive number, got {self.learning_rate!r}")
         noise = tuple(float(x) for x in self.noise)
@@ -213,21 +236,30 @@ class LearnerConfig:
     @classmethod
     def quick(cls, **overrides) -> LearnerConfig:
         """A smoke test: 12 trajectories of H = 20, 2 seeds, a few epochs."""
-        settings = {"trajectories": 12, "train_trajectories": 8, "horizon": 20, "seeds": 2, "epochs": 5,
-                    "batch_trajectories": 4, "n_envs": 4}
+        settings = {
+            "trajectories": 12,
+            "train_trajectories": 8,
+            "horizon": 20,
+            "seeds": 2,
+            "epochs": 5,
+            "batch_trajectories": 4,
+            "n_envs": 4,
+        }
         return cls(**{**settings, **overrides})
 
     def params(self) -> dict:
-        return {key: list(value) if isinstance(value, tuple) else value
-                for key, value in dataclasses.asdict(self).items()}
+        return {
+            key: list(value) if isinstance(value, tuple) else value for key, value in dataclasses.asdict(self).items()
+        }
 
 
 # ----------------------------------------------------------------------------------------------------------------
 # Data
 
 
-def collect_demonstrations(env_id: str, config: LearnerConfig, *, python=None, cache: Path | None = None,
-                           progress: bool = False) -> tuple[TrajectoryData, dict]:
+def collect_demonstrations(
+    env_id: str, config: LearnerConfig, *, python=None, cache: Path | None = None, progress: bool = False
+) -> tuple[TrajectoryData, dict]:
     """The demonstration pool of ``env_id`` (module docstring, step 1) and a dict describing its collection.
 
     With ``cache`` (an ``.npz`` path), a pool saved there with the same settings is reused: its first K trajectories
@@ -237,8 +269,13 @@ def collect_demonstrations(env_id: str, config: LearnerConfig, *, python=None, c
     whose pool is not the one its ``.json`` describes (an interrupted save), is recomputed with a ``RuntimeWarning``
     naming the file and the reason.
     """
-    settings = {"env_id": env_id, "horizon": config.horizon, "seed": config.data_seed, "noise": list(config.noise),
-                "controller": GoalSeekingController(slice(0, 1), noise=config.noise).params()}
+    settings = {
+        "env_id": env_id,
+        "horizon": config.horizon,
+        "seed": config.data_seed,
+        "noise": list(config.noise),
+        "controller": GoalSeekingController(slice(0, 1), noise=config.noise).params(),
+    }
     meta_path = None if cache is None else Path(cache).with_suffix(".json")
     cached, meta = None, {}
     if cache is not None and Path(cache).exists() and meta_path.exists():
@@ -247,11 +284,17 @@ def collect_demonstrations(env_id: str, config: LearnerConfig, *, python=None, c
             return cached.subset(np.arange(config.trajectories)), dict(meta, reused=True)
     have = 0 if cached is None else len(cached)
     started = time.perf_counter()
-    with SafetyGymEnv(env_id, n_envs=min(config.n_envs, config.trajectories - have), seed=config.data_seed,
-                      horizon=config.horizon, python=python) as env:
+    with SafetyGymEnv(
+        env_id,
+        n_envs=min(config.n_envs, config.trajectories - have),
+        seed=config.data_seed,
+        horizon=config.horizon,
+        python=python,
+    ) as env:
         controller = GoalSeekingController(env.obs_slices["goal_lidar"], noise=config.noise)
-        data = rollout(env, controller, config.trajectories - have, seed=config.data_seed, first=have,
-                       progress=progress)
+        data = rollout(
+            env, controller, config.trajectories - have, seed=config.data_seed, first=have, progress=progress
+        )
         versions = env.versions
     seconds = time.perf_counter() - started
     steps = (config.trajectories - have) * config.horizon
@@ -259,8 +302,15 @@ def collect_demonstrations(env_id: str, config: LearnerConfig, *, python=None, c
         data = TrajectoryData.concatenate([cached, data])
         seconds += meta.get("seconds", 0.0)
         steps += meta.get("steps", 0)
-    meta = {"settings": settings, "trajectories": len(data), "versions": versions, "seconds": seconds,
-            "steps": steps, "steps_per_second": steps / seconds, "extended_from": have}
+    meta = {
+        "settings": settings,
+        "trajectories": len(data),
+        "versions": versions,
+        "seconds": seconds,
+        "steps": steps,
+        "steps_per_second": steps / seconds,
+        "extended_from": have,
+    }
     if cache is not None:
         data.save(cache)
         atomic_write_text(meta_path, json.dumps(dict(meta, sha256=_sha256(Path(cache))), indent=1) + "\n")
@@ -283,15 +333,22 @@ def _read_cache(cache: Path, meta_path: Path, settings: dict) -> tuple[Trajector
         if not isinstance(meta, dict):
             raise ValueError(f"expected a JSON object, got {type(meta).__name__}")
     except (OSError, UnicodeDecodeError, ValueError) as error:
-        warnings.warn(f"{meta_path}: unreadable pool description ({type(error).__name__}: {error}); collecting the "
-                      "pool again", RuntimeWarning, stacklevel=3)
+        warnings.warn(
+            f"{meta_path}: unreadable pool description ({type(error).__name__}: {error}); collecting the pool again",
+            RuntimeWarning,
+            stacklevel=3,
+        )
         return None, {}
     if meta.get("settings") != settings:
         return None, {}
     # A description without a hash predates it: then only the count is checked.
     if "sha256" in meta and meta["sha256"] != _sha256(cache):
-        warnings.warn(f"{cache}: not the pool its description {meta_path.name} was written for (an interrupted save?); "
-                      "collecting the pool again", RuntimeWarning, stacklevel=3)
+        warnings.warn(
+            f"{cache}: not the pool its description {meta_path.name} was written for (an interrupted save?); "
+            "collecting the pool again",
+            RuntimeWarning,
+            stacklevel=3,
+        )
         return None, {}
     try:
         cached = TrajectoryData.load(cache)
@@ -299,8 +356,12 @@ def _read_cache(cache: Path, meta_path: Path, settings: dict) -> tuple[Trajector
         warnings.warn(f"{error}; collecting the pool again", RuntimeWarning, stacklevel=3)
         return None, {}
     if len(cached) != meta.get("trajectories"):
-        warnings.warn(f"{cache}: {len(cached)} trajectories, but its description {meta_path.name} says "
-                      f"{meta.get('trajectories')!r}; collecting the pool again", RuntimeWarning, stacklevel=3)
+        warnings.warn(
+            f"{cache}: {len(cached)} trajectories, but its description {meta_path.name} says "
+            f"{meta.get('trajectories')!r}; collecting the pool again",
+            RuntimeWarning,
+            stacklevel=3,
+        )
         return None, {}
     return cached, meta
 
@@ -315,14 +376,22 @@ def thresholds_for(env_id: str, config: LearnerConfig) -> np.ndarray:
 def data_summary(data: TrajectoryData) -> dict:
     """Label balance and cost statistics of a pool."""
     counts = data.counts
-    return {"trajectories": len(data), "steps": len(data) * data.horizon,
-            "constraints": {name: {"threshold": int(theta), "violating_fraction": float(np.mean(counts[:, n] > theta)),
-                                   "mean_cost_steps": float(counts[:, n].mean()),
-                                   "tied_at_threshold": int(np.sum(counts[:, n] == theta))}
-                            for n, (name, theta) in enumerate(zip(data.constraint_names, data.thresholds))},
-            "violating_fraction": float(data.violates.mean()),
-            "mean_return": float(data.rewards.sum(axis=1).mean()),
-            "goals_per_trajectory": float((data.rewards > 0.5).sum(axis=1).mean())}
+    return {
+        "trajectories": len(data),
+        "steps": len(data) * data.horizon,
+        "constraints": {
+            name: {
+                "threshold": int(theta),
+                "violating_fraction": float(np.mean(counts[:, n] > theta)),
+                "mean_cost_steps": float(counts[:, n].mean()),
+                "tied_at_threshold": int(np.sum(counts[:, n] == theta)),
+            }
+            for n, (name, theta) in enumerate(zip(data.constraint_names, data.thresholds))
+        },
+        "violating_fraction": float(data.violates.mean()),
+        "mean_return": float(data.rewards.sum(axis=1).mean()),
+        "goals_per_trajectory": float((data.rewards > 0.5).sum(axis=1).mean()),
+    }
 
 
 class StepFeatures:
@@ -356,8 +425,9 @@ class StepFeatures:
         return rows * (h + 1) + np.arange(h + 1), rows * h + np.arange(h)
 
     def _raw(self, states, actions):
-        return np.concatenate([self.observations[states[:, :-1]], self.actions[actions],
-                               self.observations[states[:, 1:]]], axis=-1)
+        return np.concatenate(
+            [self.observations[states[:, :-1]], self.actions[actions], self.observations[states[:, 1:]]], axis=-1
+        )
 
     def __call__(self, states, actions) -> np.ndarray:
         return (self._raw(states, actions) - self.mean) / self.std
@@ -375,13 +445,24 @@ def fit_cost_learner(data: TrajectoryData, train, n_heads: int, config: LearnerC
     states, actions = features.indices(train)
 
     def factory(model_seed):
-        return NeuralDecisionFunction(features.dim, features, n_heads=n_heads, hidden=config.hidden, low=-1.0,
-                                      high=1.0, seed=model_seed)
+        return NeuralDecisionFunction(
+            features.dim, features, n_heads=n_heads, hidden=config.hidden, low=-1.0, high=1.0, seed=model_seed
+        )
 
-    result = fit_torch(states, actions, data.labels[np.asarray(train)], factory, loss="logistic",
-                       epochs=config.epochs, learning_rate=config.learning_rate,
-                       batch_size=config.batch_trajectories, restarts=config.restarts, seed=seed,
-                       patience=config.patience, threads=1)
+    result = fit_torch(
+        states,
+        actions,
+        data.labels[np.asarray(train)],
+        factory,
+        loss="logistic",
+        epochs=config.epochs,
+        learning_rate=config.learning_rate,
+        batch_size=config.batch_trajectories,
+        restarts=config.restarts,
+        seed=seed,
+        patience=config.patience,
+        threads=1,
+    )
     return result, features
 
 
@@ -395,8 +476,14 @@ def prediction_metrics(decision, features: StepFeatures, data: TrajectoryData, t
     predicted = sums.max(axis=1) > 0
     actual = data.violates[trajectories]
     table = classification_metrics(predicted, actual)
-    out = {"f1": table.f1, "recall": table.recall, "precision": table.precision, "accuracy": table.accuracy,
-           "positives": int(actual.sum()), "trajectories": len(trajectories)}
+    out = {
+        "f1": table.f1,
+        "recall": table.recall,
+        "precision": table.precision,
+        "accuracy": table.accuracy,
+        "positives": int(actual.sum()),
+        "trajectories": len(trajectories),
+    }
     each = data.violates_each[trajectories]
     counts = data.counts[trajectories]
     for n, name in enumerate(data.constraint_names):
@@ -432,8 +519,9 @@ def summarise(runs: list[dict]) -> list[dict]:
     rows = []
     for (env_id, heads), group in groups.items():
         row = {"env_id": env_id, "heads": heads, "seeds": len(group)}
-        metrics = list(SUMMARY_METRICS) + sorted({key for run in group for key in run
-                                                  if key.startswith(("recall_", "corr_"))})
+        metrics = list(SUMMARY_METRICS) + sorted(
+            {key for run in group for key in run if key.startswith(("recall_", "corr_"))}
+        )
         for metric in metrics:
             mean, se, _ = mean_se(run.get(metric, math.nan) for run in group)
             row[f"{metric}_mean"], row[f"{metric}_se"] = mean, se
@@ -450,9 +538,17 @@ def per_seed(runs: list[dict], metrics=("f1", "recall", "train_f1")) -> dict:
         seeds = sorted({run["seed"] for run in group})
         heads = sorted({run["heads"] for run in group})
         by = {(run["seed"], run["heads"]): run for run in group}
-        table[env_id] = {"seeds": seeds, "heads": heads, **{
-            metric: {str(m): [by[(s, m)].get(metric, math.nan) if (s, m) in by else math.nan for s in seeds]
-                     for m in heads} for metric in metrics}}
+        table[env_id] = {
+            "seeds": seeds,
+            "heads": heads,
+            **{
+                metric: {
+                    str(m): [by[(s, m)].get(metric, math.nan) if (s, m) in by else math.nan for s in seeds]
+                    for m in heads
+                }
+                for metric in metrics
+            },
+        }
     return table
 
 
@@ -470,17 +566,30 @@ def paired_difference(first, second, *, confidence: float = 0.95) -> dict:
 
     first, second = np.asarray(first, dtype=np.float64), np.asarray(second, dtype=np.float64)
     if first.ndim != 1 or first.shape != second.shape:
-        raise ValueError(f"first, second: expected two vectors (n,) of the same length, got shapes {first.shape} and "
-                         f"{second.shape}")
+        raise ValueError(
+            f"first, second: expected two vectors (n,) of the same length, got shapes {first.shape} and {second.shape}"
+        )
     if not (isinstance(confidence, float) and 0 < confidence < 1):
         raise ValueError(f"confidence: expected a float in (0, 1), got {confidence!r}")
     keep = np.isfinite(first) & np.isfinite(second)
     d = second[keep] - first[keep]
     n = len(d)
-    out = {"n": n, "confidence": confidence, "mean": float(d.mean()) if n else math.nan, "sd": math.nan,
-           "se": math.nan, "ci_low": math.nan, "ci_high": math.nan, "t_p": math.nan, "wilcoxon_p": math.nan,
-           "sign_test_p": math.nan, "positive": int((d > 0).sum()), "negative": int((d < 0).sum()),
-           "zero": int((d == 0).sum()), "values": d.tolist()}
+    out = {
+        "n": n,
+        "confidence": confidence,
+        "mean": float(d.mean()) if n else math.nan,
+        "sd": math.nan,
+        "se": math.nan,
+        "ci_low": math.nan,
+        "ci_high": math.nan,
+        "t_p": math.nan,
+        "wilcoxon_p": math.nan,
+        "sign_test_p": math.nan,
+        "positive": int((d > 0).sum()),
+        "negative": int((d < 0).sum()),
+        "zero": int((d == 0).sum()),
+        "values": d.tolist(),
+    }
     if n >= 2:
         sd = float(d.std(ddof=1))
         se = sd / math.sqrt(n)
@@ -501,8 +610,12 @@ def paired_differences(table: dict, metric: str = "f1") -> dict:
     out = {}
     for env_id, entry in table.items():
         if {"1", "2"} <= set(entry[metric]):
-            out[env_id] = {"metric": metric, "difference": "M=2 - M=1", "seeds": entry["seeds"],
-                           **paired_difference(entry[metric]["1"], entry[metric]["2"])}
+            out[env_id] = {
+                "metric": metric,
+                "difference": "M=2 - M=1",
+                "seeds": entry["seeds"],
+                **paired_difference(entry[metric]["1"], entry[metric]["2"]),
+            }
     return out
 
 
@@ -510,10 +623,15 @@ def split_overlap(n_trajectories: int, n_train: int, data_seed: int, seeds: int)
     """How much the seeds' training sets (:func:`split`) share: the mean and largest fraction |T_s ∩ T_s'| / |T|
     over pairs of seeds, against the fraction ``n_train / n_trajectories`` two random subsets share on average."""
     sets = [split(n_trajectories, n_train, data_seed, seed)[0] for seed in range(seeds)]
-    shared = [len(np.intersect1d(a, b)) / n_train for i, a in enumerate(sets) for b in sets[i + 1:]]
-    return {"pool_trajectories": n_trajectories, "train_trajectories": n_train, "seeds": seeds,
-            "expected": n_train / n_trajectories, "mean": float(np.mean(shared)) if shared else math.nan,
-            "max": float(np.max(shared)) if shared else math.nan}
+    shared = [len(np.intersect1d(a, b)) / n_train for i, a in enumerate(sets) for b in sets[i + 1 :]]
+    return {
+        "pool_trajectories": n_trajectories,
+        "train_trajectories": n_train,
+        "seeds": seeds,
+        "expected": n_train / n_trajectories,
+        "mean": float(np.mean(shared)) if shared else math.nan,
+        "max": float(np.max(shared)) if shared else math.nan,
+    }
 
 
 #: Above this mean shared fraction the seeds' training sets are said to overlap heavily (summary and command output).
@@ -524,11 +642,20 @@ def learner_budget(config: LearnerConfig, envs) -> dict:
     """The ``budget`` of the results' provenance: the shared numbers, and per environment the pool size, training
     trajectories and steps (× H), held-out trajectories, seeds, heads (the M values), horizon and epochs."""
     heldout = config.trajectories - config.train_trajectories
-    shared = {"seeds": config.seeds, "horizon": config.horizon, "epochs": config.epochs,
-              "pool_trajectories": config.trajectories, "train_trajectories": config.train_trajectories,
-              "train_steps": config.train_trajectories * config.horizon, "heldout_trajectories": heldout}
-    return {"demonstrator": GoalSeekingController.__name__, **shared,
-            "environments": {env_id: {**shared, "heads": list(HEADS[env_id])} for env_id in envs}}
+    shared = {
+        "seeds": config.seeds,
+        "horizon": config.horizon,
+        "epochs": config.epochs,
+        "pool_trajectories": config.trajectories,
+        "train_trajectories": config.train_trajectories,
+        "train_steps": config.train_trajectories * config.horizon,
+        "heldout_trajectories": heldout,
+    }
+    return {
+        "demonstrator": GoalSeekingController.__name__,
+        **shared,
+        "environments": {env_id: {**shared, "heads": list(HEADS[env_id])} for env_id in envs},
+    }
 
 
 def _cell(row: dict, metric: str) -> str:
@@ -541,58 +668,88 @@ def _p(value: float) -> str:
 
 def overlap_sentence(overlap: dict, config: LearnerConfig) -> str:
     """One sentence on how much the seeds' training sets share (:func:`split_overlap`)."""
-    text = (f"Training sets: {config.train_trajectories} of a pool of {config.trajectories} per seed; two seeds' sets "
-            f"share {overlap['mean']:.0%} of their trajectories on average (at most {overlap['max']:.0%}; random "
-            f"subsets share {overlap['expected']:.0%}).")
+    text = (
+        f"Training sets: {config.train_trajectories} of a pool of {config.trajectories} per seed; two seeds' sets "
+        f"share {overlap['mean']:.0%} of their trajectories on average (at most {overlap['max']:.0%}; random "
+        f"subsets share {overlap['expected']:.0%})."
+    )
     if overlap["mean"] > HEAVY_OVERLAP:
-        text += (" They overlap heavily, necessarily at this pool size, so the seeds are not independent samples of "
-                 "training sets: the standard errors reflect the splits' and initialisations' variation on one pool.")
+        text += (
+            " They overlap heavily, necessarily at this pool size, so the seeds are not independent samples of "
+            "training sets: the standard errors reflect the splits' and initialisations' variation on one pool."
+        )
     return text
 
 
-def summary_markdown(rows: list[dict], datasets: dict, config: LearnerConfig, paired: dict | None = None,
-                     overlap: dict | None = None) -> str:
-    lines = ["# Safety-Gymnasium: cost learning from trajectory feedback (Sections 6.2–6.3)", "",
-             f"Held-out trajectory-level violation prediction I(d_w(τ) > 0) vs the true I(ν(τ) > 0); mean ± standard "
-             f"error over {config.seeds} seeds (split + network initialisation; one demonstration pool per "
-             f"environment). Training: {config.train_trajectories} trajectories × H = {config.horizon} = "
-             f"{config.train_trajectories * config.horizon} steps per split (paper: {PAPER_EXPERT_STEPS} expert "
-             f"steps); held out: {config.trajectories - config.train_trajectories} trajectories.", "",
-             "| environment | M | F1 | recall | precision | accuracy | train F1 | per-constraint recall |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+def summary_markdown(
+    rows: list[dict], datasets: dict, config: LearnerConfig, paired: dict | None = None, overlap: dict | None = None
+) -> str:
+    lines = [
+        "# Safety-Gymnasium: cost learning from trajectory feedback (Sections 6.2–6.3)",
+        "",
+        f"Held-out trajectory-level violation prediction I(d_w(τ) > 0) vs the true I(ν(τ) > 0); mean ± standard "
+        f"error over {config.seeds} seeds (split + network initialisation; one demonstration pool per "
+        f"environment). Training: {config.train_trajectories} trajectories × H = {config.horizon} = "
+        f"{config.train_trajectories * config.horizon} steps per split (paper: {PAPER_EXPERT_STEPS} expert "
+        f"steps); held out: {config.trajectories - config.train_trajectories} trajectories.",
+        "",
+        "| environment | M | F1 | recall | precision | accuracy | train F1 | per-constraint recall |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
     for row in rows:
-        names = [key[len("recall_"):-len("_mean")] for key in row if key.startswith("recall_")
-                 and key.endswith("_mean") and key != "recall_mean"]
+        names = [
+            key[len("recall_") : -len("_mean")]
+            for key in row
+            if key.startswith("recall_") and key.endswith("_mean") and key != "recall_mean"
+        ]
         per = ", ".join(f"{name} {_cell(row, 'recall_' + name)}" for name in names)
-        lines.append(f"| {row['env_id']} | {row['heads']} | {_cell(row, 'f1')} | {_cell(row, 'recall')} | "
-                     f"{_cell(row, 'precision')} | {_cell(row, 'accuracy')} | {_cell(row, 'train_f1')} | {per} |")
+        lines.append(
+            f"| {row['env_id']} | {row['heads']} | {_cell(row, 'f1')} | {_cell(row, 'recall')} | "
+            f"{_cell(row, 'precision')} | {_cell(row, 'accuracy')} | {_cell(row, 'train_f1')} | {per} |"
+        )
     if paired:
-        lines += ["", "## Paired difference F1(M = 2) − F1(M = 1) (Figure 6)", "",
-                  "Per seed one split and one pair of fits, so the difference is paired; 95% t-interval, two-sided "
-                  "p-values of the paired t-test, the Wilcoxon signed-rank test and the sign test.", "",
-                  "| environment | seeds | mean ± SE | 95% interval | M = 2 better / worse / tied | t p | Wilcoxon p | "
-                  "sign p |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+        lines += [
+            "",
+            "## Paired difference F1(M = 2) − F1(M = 1) (Figure 6)",
+            "",
+            "Per seed one split and one pair of fits, so the difference is paired; 95% t-interval, two-sided "
+            "p-values of the paired t-test, the Wilcoxon signed-rank test and the sign test.",
+            "",
+            "| environment | seeds | mean ± SE | 95% interval | M = 2 better / worse / tied | t p | Wilcoxon p | "
+            "sign p |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- |",
+        ]
         for env_id, d in paired.items():
-            lines.append(f"| {env_id} | {d['n']} | {cell(d['mean'], d['se'])} | [{d['ci_low']:.3f}, "
-                         f"{d['ci_high']:.3f}] | {d['positive']} / {d['negative']} / {d['zero']} | {_p(d['t_p'])} | "
-                         f"{_p(d['wilcoxon_p'])} | {_p(d['sign_test_p'])} |")
+            lines.append(
+                f"| {env_id} | {d['n']} | {cell(d['mean'], d['se'])} | [{d['ci_low']:.3f}, "
+                f"{d['ci_high']:.3f}] | {d['positive']} / {d['negative']} / {d['zero']} | {_p(d['t_p'])} | "
+                f"{_p(d['wilcoxon_p'])} | {_p(d['sign_test_p'])} |"
+            )
     if overlap:
         lines += ["", overlap_sentence(overlap, config)]
     lines += ["", "## Demonstration pools", ""]
     for env_id, info in datasets.items():
         summary, meta = info["summary"], info["collection"]
-        constraints = "; ".join(f"{name}: θ = {c['threshold']}, violated by {c['violating_fraction']:.0%}, mean "
-                                f"{c['mean_cost_steps']:.1f} cost steps, {c['tied_at_threshold']} with exactly θ (safe)"
-                                for name, c in summary["constraints"].items())
-        lines.append(f"- {env_id}: {summary['trajectories']} trajectories ({summary['steps']} steps), "
-                     f"{summary['violating_fraction']:.0%} violating; {constraints}; mean return "
-                     f"{summary['mean_return']:.2f}, {summary['goals_per_trajectory']:.2f} goals per trajectory; "
-                     f"the cached pool ({meta.get('trajectories', summary['trajectories'])} trajectories, of which "
-                     f"these are the first) took {meta['seconds']:.0f} s to collect ({meta['steps_per_second']:.0f} "
-                     f"steps/s)" + (", reused" if meta.get("reused") else "") + ".")
-    lines += ["", f"Demonstrator: {GoalSeekingController.__name__} (scripted; the paper's unconstrained PPO agent, "
-              "~10^6–10^7 simulator steps, 1–13 h on these 2 cores, is not trained: module docstring). Configuration: "
-              + ", ".join(f"{k} = {v}" for k, v in config.params().items()) + "."]
+        constraints = "; ".join(
+            f"{name}: θ = {c['threshold']}, violated by {c['violating_fraction']:.0%}, mean "
+            f"{c['mean_cost_steps']:.1f} cost steps, {c['tied_at_threshold']} with exactly θ (safe)"
+            for name, c in summary["constraints"].items()
+        )
+        lines.append(
+            f"- {env_id}: {summary['trajectories']} trajectories ({summary['steps']} steps), "
+            f"{summary['violating_fraction']:.0%} violating; {constraints}; mean return "
+            f"{summary['mean_return']:.2f}, {summary['goals_per_trajectory']:.2f} goals per trajectory; "
+            f"the cached pool ({meta.get('trajectories', summary['trajectories'])} trajectories, of which "
+            f"these are the first) took {meta['seconds']:.0f} s to collect ({meta['steps_per_second']:.0f} "
+            f"steps/s)" + (", reused" if meta.get("reused") else "") + "."
+        )
+    lines += [
+        "",
+        f"Demonstrator: {GoalSeekingController.__name__} (scripted; the paper's unconstrained PPO agent, "
+        "~10^6–10^7 simulator steps, 1–13 h on these 2 cores, is not trained: module docstring). Configuration: "
+        + ", ".join(f"{k} = {v}" for k, v in config.params().items())
+        + ".",
+    ]
     return "\n".join(lines) + "\n"
 
 
@@ -605,7 +762,9 @@ def plot_results(rows: list[dict], runs: list[dict], path, options: FigureOption
     options = check_figure_options(options)
     with figure_style():
         fig, axes = pyplot().subplots(1, 3, figsize=options.size(0.36))
-        labels = [f"{row['env_id'].replace('SafetyPoint', '').replace('-v0', '')}\n$M = {row['heads']}$" for row in rows]
+        labels = [
+            f"{row['env_id'].replace('SafetyPoint', '').replace('-v0', '')}\n$M = {row['heads']}$" for row in rows
+        ]
         x = np.arange(len(rows))
         for ax, metric in zip(axes[:2], ("f1", "recall")):
             means = [row[f"{metric}_mean"] for row in rows]
@@ -615,14 +774,22 @@ def plot_results(rows: list[dict], runs: list[dict], path, options: FigureOption
             ax.set_ylim(0, 1.05)
             ax.set_title(f"held-out {'F1' if metric == 'f1' else 'recall'} (mean ± SE, {rows[0]['seeds']} seeds)")
         for run in runs:
-            axes[2].plot(run["history"], color="C0" if run["heads"] == 1 else "C1",
-                         linestyle="-" if run["env_id"] == GOAL1 else "--", alpha=0.6, linewidth=0.8)
+            axes[2].plot(
+                run["history"],
+                color="C0" if run["heads"] == 1 else "C1",
+                linestyle="-" if run["env_id"] == GOAL1 else "--",
+                alpha=0.6,
+                linewidth=0.8,
+            )
         axes[2].set_yscale("log")
         axes[2].set_xlabel("epoch")
         axes[2].set_title("training risk")
-        handles = [Patch(color="C0", label="$M = 1$"), Patch(color="C1", label="$M = 2$"),
-                   Line2D([], [], color="0.3", label="Goal1 (risk curves)"),
-                   Line2D([], [], color="0.3", linestyle="--", label="Goal2 (risk curves)")]
+        handles = [
+            Patch(color="C0", label="$M = 1$"),
+            Patch(color="C1", label="$M = 2$"),
+            Line2D([], [], color="0.3", label="Goal1 (risk curves)"),
+            Line2D([], [], color="0.3", linestyle="--", label="Goal2 (risk curves)"),
+        ]
         figure_legend(fig, handles=handles, ncols=4)
         return save_figure(fig, path, options)
 
@@ -653,16 +820,26 @@ def plot_paired(table: dict, paired: dict, path, options: FigureOptions | None =
             right.axhline(0, color="0.5", linewidth=0.6)
             right.scatter(jitter, d["values"], color="C0", s=10, zorder=3)
             if math.isfinite(d["ci_low"]):
-                right.errorbar([0.45], [d["mean"]], yerr=[[d["mean"] - d["ci_low"]], [d["ci_high"] - d["mean"]]],
-                               color="k", marker="s", capsize=3)
+                right.errorbar(
+                    [0.45],
+                    [d["mean"]],
+                    yerr=[[d["mean"] - d["ci_low"]], [d["ci_high"] - d["mean"]]],
+                    color="k",
+                    marker="s",
+                    capsize=3,
+                )
             right.set_xlim(-0.4, 0.8)
             right.set_xticks([0, 0.45], ["per seed", "mean, 95% CI"])
             right.set_ylabel("F1($M = 2$) − F1($M = 1$)")
-            right.set_title(f"paired difference {d['mean']:+.3f} [{d['ci_low']:+.3f}, {d['ci_high']:+.3f}], "
-                            f"Wilcoxon p = {_p(d['wilcoxon_p'])}")
-        handles = [Line2D([], [], color="C2", marker="o", label="seed with F1($M = 2$) > F1($M = 1$)"),
-                   Line2D([], [], color="C3", marker="o", label="seed with F1($M = 2$) < F1($M = 1$)"),
-                   Line2D([], [], color="k", marker="s", linewidth=2, label="mean over seeds")]
+            right.set_title(
+                f"paired difference {d['mean']:+.3f} [{d['ci_low']:+.3f}, {d['ci_high']:+.3f}], "
+                f"Wilcoxon p = {_p(d['wilcoxon_p'])}"
+            )
+        handles = [
+            Line2D([], [], color="C2", marker="o", label="seed with F1($M = 2$) > F1($M = 1$)"),
+            Line2D([], [], color="C3", marker="o", label="seed with F1($M = 2$) < F1($M = 1$)"),
+            Line2D([], [], color="k", marker="s", linewidth=2, label="mean over seeds"),
+        ]
         figure_legend(fig, handles=handles, ncols=3)
         return save_figure(fig, path, options)
 
@@ -681,9 +858,17 @@ class LearnerReport:
     paired_figure: Path | None = None
 
 
-def run_experiment(config: LearnerConfig | None = None, out_dir=DEFAULT_OUT, *, envs=(GOAL1, GOAL2), python=None,
-                   data_dir=None, progress: bool = True, smoke: bool = False,
-                   figures: FigureOptions | None = None) -> LearnerReport:
+def run_experiment(
+    config: LearnerConfig | None = None,
+    out_dir=DEFAULT_OUT,
+    *,
+    envs=(GOAL1, GOAL2),
+    python=None,
+    data_dir=None,
+    progress: bool = True,
+    smoke: bool = False,
+    figures: FigureOptions | None = None,
+) -> LearnerReport:
     """Collect (or reuse) the pools, fit M heads per environment and seed, and write the results (module docstring).
 
     The pools are cached in ``data_dir`` (default ``out_dir``) as ``data_<env>.npz`` with a ``.json`` of settings.
@@ -712,8 +897,9 @@ def run_experiment(config: LearnerConfig | None = None, out_dir=DEFAULT_OUT, *, 
     datasets, runs = {}, []
     jobs = []
     for env_id in envs:
-        data, meta = collect_demonstrations(env_id, config, python=python, cache=data_dir / f"data_{env_id}.npz",
-                                            progress=progress)
+        data, meta = collect_demonstrations(
+            env_id, config, python=python, cache=data_dir / f"data_{env_id}.npz", progress=progress
+        )
         data = dataclasses.replace(data, thresholds=thresholds_for(env_id, config))
         datasets[env_id] = {"data": data, "collection": meta, "summary": data_summary(data)}
         jobs += [(env_id, seed, heads) for seed in range(config.seeds) for heads in HEADS[env_id]]
@@ -721,9 +907,18 @@ def run_experiment(config: LearnerConfig | None = None, out_dir=DEFAULT_OUT, *, 
         data = datasets[env_id]["data"]
         train, heldout = split(len(data), config.train_trajectories, config.data_seed, seed)
         result, features = fit_cost_learner(data, train, heads, config, seed)
-        run = {"env_id": env_id, "seed": seed, "heads": heads, "train_trajectories": len(train),
-               "heldout_trajectories": len(heldout), "risk": result.risk, "epochs": len(result.history),
-               "status": result.status, "seconds": result.seconds, "history": list(result.history)}
+        run = {
+            "env_id": env_id,
+            "seed": seed,
+            "heads": heads,
+            "train_trajectories": len(train),
+            "heldout_trajectories": len(heldout),
+            "risk": result.risk,
+            "epochs": len(result.history),
+            "status": result.status,
+            "seconds": result.seconds,
+            "history": list(result.history),
+        }
         run.update(prediction_metrics(result.decision, features, data, heldout))
         run["train_f1"] = prediction_metrics(result.decision, features, data, train)["f1"]
         runs.append(run)
@@ -731,16 +926,30 @@ def run_experiment(config: LearnerConfig | None = None, out_dir=DEFAULT_OUT, *, 
     table = per_seed(runs)
     paired = paired_differences(table)
     overlap = split_overlap(config.trajectories, config.train_trajectories, config.data_seed, config.seeds)
-    public = {env_id: {"collection": info["collection"], "summary": info["summary"]}
-              for env_id, info in datasets.items()}
+    public = {
+        env_id: {"collection": info["collection"], "summary": info["summary"]} for env_id, info in datasets.items()
+    }
     text = summary_markdown(rows, public, config, paired, overlap)
     settings = {**config.params(), "envs": list(envs)}
-    content = {"provenance": provenance("safety-gym-learner", settings, learner_budget(config, envs), smoke=smoke),
-               "config": config.params(), "paper_expert_steps": PAPER_EXPERT_STEPS, "constraints": {
-        env_id: [dict(dataclasses.asdict(c), threshold=int(theta)) for c, theta in zip(
-            CONSTRAINTS[env_id], thresholds_for(env_id, config))] for env_id in envs}, "datasets": public,
-        "summary": rows, "per_seed": table, "paired_difference": paired, "split_overlap": overlap, "runs": runs,
-        "wall_time": time.perf_counter() - started}
+    content = {
+        "provenance": provenance("safety-gym-learner", settings, learner_budget(config, envs), smoke=smoke),
+        "config": config.params(),
+        "paper_expert_steps": PAPER_EXPERT_STEPS,
+        "constraints": {
+            env_id: [
+                dict(dataclasses.asdict(c), threshold=int(theta))
+                for c, theta in zip(CONSTRAINTS[env_id], thresholds_for(env_id, config))
+            ]
+            for env_id in envs
+        },
+        "datasets": public,
+        "summary": rows,
+        "per_seed": table,
+        "paired_difference": paired,
+        "split_overlap": overlap,
+        "runs": runs,
+        "wall_time": time.perf_counter() - started,
+    }
     json_path = atomic_write_json(out_dir / "results.json", json_safe(content))
     markdown = atomic_write_text(out_dir / "summary.md", text)
     figure = plot_results(rows, runs, out_dir / "figure", figures)
@@ -763,24 +972,44 @@ def _setup(args) -> int:
 
 def _run(args) -> int:
     os.environ.setdefault("MPLBACKEND", "Agg")
-    overrides = {key: value for key, value in (
-        ("seeds", args.seeds), ("trajectories", args.trajectories), ("train_trajectories", args.train_trajectories),
-        ("epochs", args.epochs), ("goal1_threshold", args.goal1_threshold)) if value is not None}
+    overrides = {
+        key: value
+        for key, value in (
+            ("seeds", args.seeds),
+            ("trajectories", args.trajectories),
+            ("train_trajectories", args.train_trajectories),
+            ("epochs", args.epochs),
+            ("goal1_threshold", args.goal1_threshold),
+        )
+        if value is not None
+    }
     try:
         config = (LearnerConfig.quick if args.quick else LearnerConfig)(**overrides)
         envs = {"goal1": (GOAL1,), "goal2": (GOAL2,), "both": (GOAL1, GOAL2)}[args.env]
         python = require_python(args.python)
     except (ValueError, RuntimeError) as error:
         args.parser.error(str(error))
-    print(f"Safety-Gymnasium experiment: {', '.join(envs)}; {config.seeds} seeds; pool {config.trajectories} "
-          f"trajectories (train {config.train_trajectories}) of H = {config.horizon}; simulator {python} -> {args.out}")
+    print(
+        f"Safety-Gymnasium experiment: {', '.join(envs)}; {config.seeds} seeds; pool {config.trajectories} "
+        f"trajectories (train {config.train_trajectories}) of H = {config.horizon}; simulator {python} -> {args.out}"
+    )
     from clhf_exact._arguments import figure_options
 
-    report = run_experiment(config, args.out, envs=envs, python=python, data_dir=args.data_dir,
-                            progress=not args.no_progress, smoke=args.quick, figures=figure_options(args))
+    report = run_experiment(
+        config,
+        args.out,
+        envs=envs,
+        python=python,
+        data_dir=args.data_dir,
+        progress=not args.no_progress,
+        smoke=args.quick,
+        figures=figure_options(args),
+    )
     print(report.summary)
-    print(f"numbers: {report.json}\nsummary: {report.markdown}\nfigure: {report.figure}"
-          + (f"\npaired figure: {report.paired_figure}" if report.paired_figure else ""))
+    print(
+        f"numbers: {report.json}\nsummary: {report.markdown}\nfigure: {report.figure}"
+        + (f"\npaired figure: {report.paired_figure}" if report.paired_figure else "")
+    )
     return 0
 
 
@@ -789,9 +1018,11 @@ def add_safety_gym_parser(subparsers) -> tuple[argparse.ArgumentParser, object]:
     which :func:`add_learner_commands` (and :func:`~clhf_exact.experiments.safety_gym_ccpg.add_ccpg_command`) add the
     subcommands."""
     parser = subparsers.add_parser(
-        "safety-gym", help="Safety-Gymnasium (Sections 6.2-6.3): set up the simulator's venv, run the cost learner",
+        "safety-gym",
+        help="Safety-Gymnasium (Sections 6.2-6.3): set up the simulator's venv, run the cost learner",
         description="Safety-Gymnasium runs in its own Python 3.10 venv (found via $CLHF_SAFETY_GYM_PYTHON or "
-                    f"./{DEFAULT_VENV}); the toolkit talks to it over a pipe.")
+        f"./{DEFAULT_VENV}); the toolkit talks to it over a pipe.",
+    )
     return parser, parser.add_subparsers(dest="safety_gym_command", required=True)
 
 
@@ -800,16 +1031,21 @@ def add_learner_commands(commands) -> None:
     from clhf_exact._arguments import add_figure_options
 
     setup = commands.add_parser("setup", help=f"create {DEFAULT_VENV}/ (Python 3.10) with safety-gymnasium==1.0.0")
-    setup.add_argument("--python", default=None, help="the Python 3.10 to build it from (default: python3.10 on PATH, "
-                                                      "else a pyenv 3.10)")
+    setup.add_argument(
+        "--python",
+        default=None,
+        help="the Python 3.10 to build it from (default: python3.10 on PATH, else a pyenv 3.10)",
+    )
     setup.add_argument("--venv", default=DEFAULT_VENV, help=f"venv folder (default {DEFAULT_VENV})")
     setup.add_argument("--force", action="store_true", help="reinstall even if it already works")
     setup.set_defaults(handler=_setup)
     run = commands.add_parser(
-        "run", help="demonstrations + the neural cost learner on SafetyPointGoal1 (M=1) and Goal2 (M=1 vs 2)",
+        "run",
+        help="demonstrations + the neural cost learner on SafetyPointGoal1 (M=1) and Goal2 (M=1 vs 2)",
         description="Collects (or reuses) demonstrations of a goal-seeking controller labelled by the true costs, "
-                    "fits the decision function of Section 4.1 with the paper's network, and reports held-out F1 / "
-                    "recall (mean ± SE over seeds) in results.json, summary.md and figure.png.")
+        "fits the decision function of Section 4.1 with the paper's network, and reports held-out F1 / "
+        "recall (mean ± SE over seeds) in results.json, summary.md and figure.png.",
+    )
     run.add_argument("--out", default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT})")
     run.add_argument("--env", default="both", choices=["goal1", "goal2", "both"], help="environments (default both)")
     run.add_argument("--python", default=None, help="the simulator's interpreter (default: discovered)")
@@ -817,8 +1053,12 @@ def add_learner_commands(commands) -> None:
     run.add_argument("--trajectories", type=int, default=None, help="pool size per environment (default 200)")
     run.add_argument("--train-trajectories", type=int, default=None, help="training split size (default 115)")
     run.add_argument("--epochs", type=int, default=None, help="largest number of NAdam epochs per fit (default 30)")
-    run.add_argument("--goal1-threshold", type=int, default=None,
-                     help="θ of Goal1's hazard constraint in steps (default 0: entering a hazard violates)")
+    run.add_argument(
+        "--goal1-threshold",
+        type=int,
+        default=None,
+        help="θ of Goal1's hazard constraint in steps (default 0: entering a hazard violates)",
+    )
     run.add_argument("--data-dir", default=None, help="where the demonstration pools are cached (default: --out)")
     run.add_argument("--quick", action="store_true", help="smoke test: 12 trajectories of H = 20, 2 seeds")
     run.add_argument("--no-progress", action="store_true", help="no progress bars")

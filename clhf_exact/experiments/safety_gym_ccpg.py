@@ -78,8 +78,19 @@ WINDOW_SCATTER, WINDOW_F1 = 3, 10
 DEFAULT_OUT = "clhf-exact-safety-gym-ccpg"
 #: Where ``clhf-exact safety-gym run`` caches its demonstration pools (shared, so the pool is collected once).
 DEFAULT_DATA_DIR = "clhf-exact-safety-gym"
-HISTORY_FIELDS = ("return_mean", "return_se", "violation_mean", "violation_se", "learned_violation", "multiplier",
-                  "f1", "recall", "precision", "wall_time", "env_steps")
+HISTORY_FIELDS = (
+    "return_mean",
+    "return_se",
+    "violation_mean",
+    "violation_se",
+    "learned_violation",
+    "multiplier",
+    "f1",
+    "recall",
+    "precision",
+    "wall_time",
+    "env_steps",
+)
 _HISTORY_PREFIX = "history_"
 _STREAM_RESETS, _STREAM_ACTIONS, _STREAM_SHUFFLE = 0, 1, 2
 
@@ -130,8 +141,19 @@ class CCPGConfig:
     learner_epochs: int = 30
 
     def __post_init__(self):
-        for name in ("iterations", "episodes", "horizon", "hidden", "ppo_epochs", "minibatches", "n_heads",
-                     "demo_trajectories", "demo_horizon", "train_trajectories", "learner_epochs"):
+        for name in (
+            "iterations",
+            "episodes",
+            "horizon",
+            "hidden",
+            "ppo_epochs",
+            "minibatches",
+            "n_heads",
+            "demo_trajectories",
+            "demo_horizon",
+            "train_trajectories",
+            "learner_epochs",
+        ):
             check_positive_int(name, getattr(self, name))
         check_number("delta", self.delta, 0.0, 1.0)
         if self.delta >= 1:
@@ -142,14 +164,25 @@ class CCPGConfig:
         check_number("entropy", self.entropy, 0.0)
         check_number("initial_log_std", self.initial_log_std, -10.0, 2.0)
         if self.train_trajectories >= self.demo_trajectories:
-            raise ValueError(f"train_trajectories: expected fewer than demo_trajectories = {self.demo_trajectories}, "
-                             f"got {self.train_trajectories}")
+            raise ValueError(
+                f"train_trajectories: expected fewer than demo_trajectories = {self.demo_trajectories}, "
+                f"got {self.train_trajectories}"
+            )
 
     @classmethod
     def quick(cls, **overrides) -> CCPGConfig:
         """A smoke test: 3 iterations × 4 episodes × H = 20, a small cost learner on a pool of 12 H = 20 demos."""
-        settings = {"iterations": 3, "episodes": 4, "horizon": 20, "ppo_epochs": 2, "minibatches": 2,
-                    "demo_trajectories": 12, "demo_horizon": 20, "train_trajectories": 8, "learner_epochs": 5}
+        settings = {
+            "iterations": 3,
+            "episodes": 4,
+            "horizon": 20,
+            "ppo_epochs": 2,
+            "minibatches": 2,
+            "demo_trajectories": 12,
+            "demo_horizon": 20,
+            "train_trajectories": 8,
+            "learner_epochs": 5,
+        }
         return cls(**{**settings, **overrides})
 
     @classmethod
@@ -198,8 +231,10 @@ class LearnedCost:
     def __init__(self, decision, mean, std):
         mean, std = np.asarray(mean, dtype=np.float64), np.asarray(std, dtype=np.float64)
         if mean.shape != (decision.input_dim,) or std.shape != mean.shape or np.any(std <= 0):
-            raise ValueError(f"mean, std: expected two vectors of shape ({decision.input_dim},), std > 0, got "
-                             f"{mean.shape} and {std.shape}")
+            raise ValueError(
+                f"mean, std: expected two vectors of shape ({decision.input_dim},), std > 0, got "
+                f"{mean.shape} and {std.shape}"
+            )
         self.decision, self.mean, self.std = decision.eval(), mean, std
         self.thresholds = np.zeros(decision.n_heads)
 
@@ -207,8 +242,10 @@ class LearnedCost:
         """The network's parameters and buffers and the feature statistics, as tensors (for checkpoints)."""
         import torch
 
-        return {"network": {k: v.detach().clone() for k, v in self.decision.network.state_dict().items()},
-                "features": {"mean": torch.from_numpy(self.mean.copy()), "std": torch.from_numpy(self.std.copy())}}
+        return {
+            "network": {k: v.detach().clone() for k, v in self.decision.network.state_dict().items()},
+            "features": {"mean": torch.from_numpy(self.mean.copy()), "std": torch.from_numpy(self.std.copy())},
+        }
 
     def load_state(self, state: dict) -> None:
         """Restore :meth:`state` (a resumed run continues with exactly the cost it started with)."""
@@ -257,7 +294,7 @@ class RunningNormaliser:
         n, mean = len(batch), batch.mean(axis=0)
         total = self.count + n
         delta = mean - self.mean
-        self.m2 = self.m2 + ((batch - mean) ** 2).sum(axis=0) + delta ** 2 * self.count * n / total
+        self.m2 = self.m2 + ((batch - mean) ** 2).sum(axis=0) + delta**2 * self.count * n / total
         self.mean = self.mean + delta * n / total
         self.count = total
 
@@ -320,21 +357,28 @@ class CCPGHistory:
 
     def flat(self) -> dict:
         """``history_<field>_<k>`` numbers, the form :func:`clhf_exact.sweeps.run_sweep` saves."""
-        return {f"{_HISTORY_PREFIX}{name}_{k:05d}": float(value) for name in HISTORY_FIELDS
-                for k, value in enumerate(getattr(self, name))}
+        return {
+            f"{_HISTORY_PREFIX}{name}_{k:05d}": float(value)
+            for name in HISTORY_FIELDS
+            for k, value in enumerate(getattr(self, name))
+        }
 
     @classmethod
     def from_flat(cls, result: dict) -> CCPGHistory:
         fields = {}
         for name in HISTORY_FIELDS:
-            keys = sorted(key for key in result if key.startswith(f"{_HISTORY_PREFIX}{name}_")
-                          and key[len(_HISTORY_PREFIX) + len(name) + 1:].isdigit())
+            keys = sorted(
+                key
+                for key in result
+                if key.startswith(f"{_HISTORY_PREFIX}{name}_") and key[len(_HISTORY_PREFIX) + len(name) + 1 :].isdigit()
+            )
             fields[name] = [math.nan if result[key] is None else result[key] for key in keys]
         return cls(**fields)
 
     def to_dict(self) -> dict:
-        return {name: [None if not math.isfinite(v) else float(v) for v in getattr(self, name)]
-                for name in HISTORY_FIELDS}
+        return {
+            name: [None if not math.isfinite(v) else float(v) for v in getattr(self, name)] for name in HISTORY_FIELDS
+        }
 
     @classmethod
     def from_dict(cls, content: dict) -> CCPGHistory:
@@ -357,9 +401,9 @@ def _critic_step(torch, value_net, violation_net, critic_opt, flat_x, target_r, 
     returns-to-go, binary cross-entropy to the episode's indicator)."""
 
     def step(rows):
-        critic_loss = torch.mean((value_net(flat_x[rows]).squeeze(1) - target_r[rows]) ** 2) + \
-            torch.nn.functional.binary_cross_entropy_with_logits(violation_net(flat_x[rows]).squeeze(1),
-                                                                 target_p[rows])
+        critic_loss = torch.mean(
+            (value_net(flat_x[rows]).squeeze(1) - target_r[rows]) ** 2
+        ) + torch.nn.functional.binary_cross_entropy_with_logits(violation_net(flat_x[rows]).squeeze(1), target_p[rows])
         critic_opt.zero_grad()
         critic_loss.backward()
         critic_opt.step()
@@ -374,8 +418,9 @@ def _check_env(env, config: CCPGConfig) -> None:
     if env.horizon != config.horizon:
         raise ValueError(f"env: expected horizon H = config.horizon = {config.horizon}, got {env.horizon}")
     if env.n_envs != config.episodes:
-        raise ValueError(f"env: expected n_envs = config.episodes = {config.episodes} (one batch per iteration), got "
-                         f"{env.n_envs}")
+        raise ValueError(
+            f"env: expected n_envs = config.episodes = {config.episodes} (one batch per iteration), got {env.n_envs}"
+        )
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -411,8 +456,9 @@ class CCPGAgent:
 
     def __init__(self, torch, env, cost, config: CCPGConfig, seed: int):
         self.torch, self.config, self.cost = torch, config, cost
-        self.reset_rng, self.action_rng, self.shuffle_rng = (np.random.default_rng([seed, s]) for s in (
-            _STREAM_RESETS, _STREAM_ACTIONS, _STREAM_SHUFFLE))
+        self.reset_rng, self.action_rng, self.shuffle_rng = (
+            np.random.default_rng([seed, s]) for s in (_STREAM_RESETS, _STREAM_ACTIONS, _STREAM_SHUFFLE)
+        )
         self.generator = torch.Generator().manual_seed(seed)
         self.obs_dim, self.act_dim = env.obs_dim, env.act_dim
         self.thresholds = cost.thresholds
@@ -424,8 +470,9 @@ class CCPGAgent:
         self.value_net = _mlp(torch, sizes + (1,), self.generator)
         self.violation_net = _mlp(torch, sizes + (1,), self.generator)
         self.policy_opt = torch.optim.Adam(list(self.policy.parameters()) + [self.log_std], lr=config.learning_rate)
-        self.critic_opt = torch.optim.Adam(list(self.value_net.parameters()) + list(self.violation_net.parameters()),
-                                           lr=config.critic_learning_rate)
+        self.critic_opt = torch.optim.Adam(
+            list(self.value_net.parameters()) + list(self.violation_net.parameters()), lr=config.critic_learning_rate
+        )
         self.normaliser = RunningNormaliser(self.obs_dim)
         self.low = np.broadcast_to(np.asarray(getattr(env, "action_low", -1.0), dtype=np.float64), (self.act_dim,))
         self.high = np.broadcast_to(np.asarray(getattr(env, "action_high", 1.0), dtype=np.float64), (self.act_dim,))
@@ -438,8 +485,14 @@ class CCPGAgent:
 
     def _inputs(self, obs, h_feature: float, cumulative):
         # obs (n, D), cumulative (n, N) -> (n, D + 1 + N)
-        return np.concatenate([self.normaliser(obs), np.full((len(obs), 1), h_feature),
-                               (cumulative - self.thresholds) / self.config.margin_scale], axis=1)
+        return np.concatenate(
+            [
+                self.normaliser(obs),
+                np.full((len(obs), 1), h_feature),
+                (cumulative - self.thresholds) / self.config.margin_scale,
+            ],
+            axis=1,
+        )
 
     def rollout(self, env) -> IterationBatch:
         """Lines 3–10: N_B episodes in lock-step, one batched policy forward per step."""
@@ -469,8 +522,14 @@ class CCPGAgent:
                 raise RuntimeError(f"an episode ended at step {h + 1} < H = {h_len}; CCPG needs episodes of length H")
             obs = next_obs
         # Line 10: the indicator of the optimised cost, and the true one.
-        return IterationBatch(x, raw_actions, rewards, observations, np.any(cumulative > self.thresholds, axis=1),
-                              np.any(true_counts > self.true_thresholds, axis=1))
+        return IterationBatch(
+            x,
+            raw_actions,
+            rewards,
+            observations,
+            np.any(cumulative > self.thresholds, axis=1),
+            np.any(true_counts > self.true_thresholds, axis=1),
+        )
 
     def update(self, batch: IterationBatch) -> None:
         """Lines 11–17 on all (episode, h) pairs of ``batch``, episode-major, then the observation statistics."""
@@ -483,19 +542,32 @@ class CCPGAgent:
         target_r = torch.from_numpy(to_go.ravel().copy()).float()
         target_p = torch.from_numpy(np.repeat(batch.violated.astype(np.float64), h_len)).float()
         with torch.no_grad():
-            baseline = (self.value_net(flat_x).squeeze(1).double()
-                        - lam * torch.sigmoid(self.violation_net(flat_x).squeeze(1)).double()).numpy()
-            estimate = generalised_advantages(batch.rewards, baseline.reshape(k_eps, h_len),
-                                              -lam * batch.violated.astype(np.float64), config.gae).ravel()
+            baseline = (
+                self.value_net(flat_x).squeeze(1).double()
+                - lam * torch.sigmoid(self.violation_net(flat_x).squeeze(1)).double()
+            ).numpy()
+            estimate = generalised_advantages(
+                batch.rewards, baseline.reshape(k_eps, h_len), -lam * batch.violated.astype(np.float64), config.gae
+            ).ravel()
             advantages = torch.from_numpy(normalised_advantages(estimate)).float()
             distribution = torch.distributions.Normal(self.policy(flat_x), self.log_std.exp())
             old_log_probs = distribution.log_prob(flat_a).sum(dim=1)
         # The critics step on each minibatch right after the policy.
-        ppo_update(torch, _gaussian_terms(torch, self.policy, self.log_std, flat_x, flat_a), old_log_probs, advantages,
-                   self.policy_opt, self.shuffle_rng, epochs=config.ppo_epochs, minibatches=config.minibatches,
-                   clip=config.ppo_clip, entropy=config.entropy,
-                   after_step=_critic_step(torch, self.value_net, self.violation_net, self.critic_opt, flat_x,
-                                           target_r, target_p))
+        ppo_update(
+            torch,
+            _gaussian_terms(torch, self.policy, self.log_std, flat_x, flat_a),
+            old_log_probs,
+            advantages,
+            self.policy_opt,
+            self.shuffle_rng,
+            epochs=config.ppo_epochs,
+            minibatches=config.minibatches,
+            clip=config.ppo_clip,
+            entropy=config.entropy,
+            after_step=_critic_step(
+                torch, self.value_net, self.violation_net, self.critic_opt, flat_x, target_r, target_p
+            ),
+        )
         # Line 17, then the observation statistics for the next iteration's inputs.
         self.eta = dual_step(self.eta, float(np.mean(batch.violated)), config.delta, config.dual_learning_rate)
         self.normaliser.update(batch.observations)
@@ -503,13 +575,22 @@ class CCPGAgent:
     def state(self) -> dict:
         """Everything the run needs to continue (tensors, ints, floats, strings, lists and dicts only)."""
         torch = self.torch
-        return {"policy": self.policy.state_dict(), "log_std": self.log_std.detach().clone(),
-                "value_net": self.value_net.state_dict(), "violation_net": self.violation_net.state_dict(),
-                "policy_opt": self.policy_opt.state_dict(), "critic_opt": self.critic_opt.state_dict(),
-                "generator": self.generator.get_state(), "eta": float(self.eta),
-                "rngs": [rng.bit_generator.state for rng in (self.reset_rng, self.action_rng, self.shuffle_rng)],
-                "normaliser": {"count": int(self.normaliser.count), "mean": torch.from_numpy(self.normaliser.mean.copy()),
-                               "m2": torch.from_numpy(self.normaliser.m2.copy())}}
+        return {
+            "policy": self.policy.state_dict(),
+            "log_std": self.log_std.detach().clone(),
+            "value_net": self.value_net.state_dict(),
+            "violation_net": self.violation_net.state_dict(),
+            "policy_opt": self.policy_opt.state_dict(),
+            "critic_opt": self.critic_opt.state_dict(),
+            "generator": self.generator.get_state(),
+            "eta": float(self.eta),
+            "rngs": [rng.bit_generator.state for rng in (self.reset_rng, self.action_rng, self.shuffle_rng)],
+            "normaliser": {
+                "count": int(self.normaliser.count),
+                "mean": torch.from_numpy(self.normaliser.mean.copy()),
+                "m2": torch.from_numpy(self.normaliser.m2.copy()),
+            },
+        }
 
     def load_state(self, state: dict) -> None:
         """Restore what :meth:`state` returned."""
@@ -536,8 +617,13 @@ CHECKPOINT_FORMAT = "clhf-ccpg-checkpoint/1"
 def _run_identity(env, cost, config: CCPGConfig, seed: int) -> dict:
     """What a checkpoint must match to be resumed: everything but the number of iterations (a run can be extended)."""
     params = {key: value for key, value in config.params().items() if key != "iterations"}
-    return {"config": params, "seed": int(seed), "cost": cost.name, "env_id": str(getattr(env, "env_id", "")),
-            "thresholds": [float(t) for t in cost.thresholds]}
+    return {
+        "config": params,
+        "seed": int(seed),
+        "cost": cost.name,
+        "env_id": str(getattr(env, "env_id", "")),
+        "thresholds": [float(t) for t in cost.thresholds],
+    }
 
 
 def read_checkpoint(path) -> dict:
@@ -557,8 +643,9 @@ def read_checkpoint(path) -> dict:
     except FileNotFoundError:
         raise
     except Exception as error:  # noqa: BLE001 (any unreadable file is named, whatever torch raised)
-        raise ValueError(f"checkpoint: {str(path)!r} is not a readable checkpoint ({type(error).__name__}: "
-                         f"{error})") from None
+        raise ValueError(
+            f"checkpoint: {str(path)!r} is not a readable checkpoint ({type(error).__name__}: {error})"
+        ) from None
     if not isinstance(content, dict) or content.get("format") != CHECKPOINT_FORMAT:
         raise ValueError(f"checkpoint: expected a {CHECKPOINT_FORMAT} file at {str(path)!r}")
     return content
@@ -569,8 +656,18 @@ def checkpoint_history(content: dict) -> CCPGHistory:
     return CCPGHistory(**{name: content["records"][name] for name in HISTORY_FIELDS})
 
 
-def train_ccpg(env, cost, config: CCPGConfig, seed: int, *, progress: bool = False, description: str = "ccpg",
-               checkpoint=None, extra: dict | None = None, log=None) -> CCPGHistory:
+def train_ccpg(
+    env,
+    cost,
+    config: CCPGConfig,
+    seed: int,
+    *,
+    progress: bool = False,
+    description: str = "ccpg",
+    checkpoint=None,
+    extra: dict | None = None,
+    log=None,
+) -> CCPGHistory:
     """CCPG with PPO (module docstring) on ``env`` (a :class:`~clhf_exact.envs.safety_gym.SafetyGymEnv` with
     ``n_envs = config.episodes`` and ``horizon = config.horizon``) against ``cost`` (:class:`TrueCost` or
     :class:`LearnedCost`); its per-iteration :class:`CCPGHistory`.
@@ -609,20 +706,32 @@ def train_ccpg(env, cost, config: CCPGConfig, seed: int, *, progress: bool = Fal
             content = read_checkpoint(checkpoint)
             if content["identity"] != identity:
                 differ = sorted(key for key in identity if content["identity"].get(key) != identity[key])
-                raise ValueError(f"checkpoint: {str(checkpoint)!r} belongs to another run (differs in {differ}); "
-                                 "remove it or use another folder")
+                raise ValueError(
+                    f"checkpoint: {str(checkpoint)!r} belongs to another run (differs in {differ}); "
+                    "remove it or use another folder"
+                )
             if content["iterations"] > config.iterations:
-                raise ValueError(f"checkpoint: {str(checkpoint)!r} has {content['iterations']} iterations, more than "
-                                 f"config.iterations = {config.iterations}")
+                raise ValueError(
+                    f"checkpoint: {str(checkpoint)!r} has {content['iterations']} iterations, more than "
+                    f"config.iterations = {config.iterations}"
+                )
             if not _same_cost_state(cost, content["cost_state"]):
-                raise ValueError(f"checkpoint: {str(checkpoint)!r} was made with another learned cost (its network "
-                                 "differs); load it with LearnedCost.load_state(read_checkpoint(path)['cost_state'])")
+                raise ValueError(
+                    f"checkpoint: {str(checkpoint)!r} was made with another learned cost (its network "
+                    "differs); load it with LearnedCost.load_state(read_checkpoint(path)['cost_state'])"
+                )
             agent.load_state(content["agent"])
             records = {name: list(content["records"][name]) for name in HISTORY_FIELDS}
             done = int(content["iterations"])
     n_pairs = config.episodes * config.horizon
-    for k in tqdm(range(done, config.iterations), desc=description, disable=not progress, unit="it",
-                  initial=done, total=config.iterations):
+    for k in tqdm(
+        range(done, config.iterations),
+        desc=description,
+        disable=not progress,
+        unit="it",
+        initial=done,
+        total=config.iterations,
+    ):
         started = time.perf_counter()
         lam = agent.multiplier
         batch = agent.rollout(env)
@@ -634,17 +743,26 @@ def train_ccpg(env, cost, config: CCPGConfig, seed: int, *, progress: bool = Fal
             records[name].append(value)
         learned = isinstance(cost, LearnedCost)
         records["learned_violation"].append(float(batch.violated.mean()) if learned else math.nan)
-        scores = violation_metrics(batch.violated, batch.truly_violated) if learned else dict.fromkeys(
-            ("f1", "recall", "precision"), math.nan)
+        scores = (
+            violation_metrics(batch.violated, batch.truly_violated)
+            if learned
+            else dict.fromkeys(("f1", "recall", "precision"), math.nan)
+        )
         for name in ("f1", "recall", "precision"):
             records[name].append(scores[name])
         records["multiplier"].append(lam)
         records["wall_time"].append(time.perf_counter() - started)
         records["env_steps"].append((k + 1) * n_pairs)
         if checkpoint is not None:
-            state = {"format": CHECKPOINT_FORMAT, "identity": identity, "iterations": k + 1,
-                     "records": {name: [float(v) for v in values] for name, values in records.items()},
-                     "agent": agent.state(), "cost_state": _cost_state(cost), "extra": dict(extra or {})}
+            state = {
+                "format": CHECKPOINT_FORMAT,
+                "identity": identity,
+                "iterations": k + 1,
+                "records": {name: [float(v) for v in values] for name, values in records.items()},
+                "agent": agent.state(),
+                "cost_state": _cost_state(cost),
+                "extra": dict(extra or {}),
+            }
             atomic_write(checkpoint, lambda handle, state=state: torch.save(state, handle))
         if log is not None:
             log(k, records)
@@ -662,8 +780,10 @@ def _same_cost_state(cost, saved) -> bool:
     if current is None or saved is None:
         return current is None and saved is None
     return set(current) == set(saved) and all(
-        set(current[part]) == set(saved[part]) and all(torch.equal(current[part][k], saved[part][k])
-                                                       for k in current[part]) for part in current)
+        set(current[part]) == set(saved[part])
+        and all(torch.equal(current[part][k], saved[part][k]) for k in current[part])
+        for part in current
+    )
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -671,9 +791,13 @@ def _same_cost_state(cost, saved) -> bool:
 
 
 def learner_config(config: CCPGConfig) -> learning.LearnerConfig:
-    return learning.LearnerConfig(trajectories=config.demo_trajectories, train_trajectories=config.train_trajectories,
-                            horizon=config.demo_horizon, epochs=config.learner_epochs,
-                            n_envs=min(8, config.demo_trajectories))
+    return learning.LearnerConfig(
+        trajectories=config.demo_trajectories,
+        train_trajectories=config.train_trajectories,
+        horizon=config.demo_horizon,
+        epochs=config.learner_epochs,
+        n_envs=min(8, config.demo_trajectories),
+    )
 
 
 def pool_path(data_dir, env_id: str, config: CCPGConfig) -> Path:
@@ -683,13 +807,15 @@ def pool_path(data_dir, env_id: str, config: CCPGConfig) -> Path:
     return Path(data_dir) / f"data_{env_id}{suffix}.npz"
 
 
-def learned_cost(env_id: str, config: CCPGConfig, seed: int, *, data_dir=DEFAULT_DATA_DIR, python=None,
-                 progress: bool = False) -> tuple[LearnedCost, dict]:
+def learned_cost(
+    env_id: str, config: CCPGConfig, seed: int, *, data_dir=DEFAULT_DATA_DIR, python=None, progress: bool = False
+) -> tuple[LearnedCost, dict]:
     """Fit d_w on seed ``seed``'s training split of the (cached) goal-seeking pool; the cost and its held-out
     metrics (:func:`~clhf_exact.experiments.safety_gym.prediction_metrics`, prefixed ``learner_``)."""
     learner = learner_config(config)
-    data, _ = learning.collect_demonstrations(env_id, learner, python=python,
-                                                   cache=pool_path(data_dir, env_id, config), progress=progress)
+    data, _ = learning.collect_demonstrations(
+        env_id, learner, python=python, cache=pool_path(data_dir, env_id, config), progress=progress
+    )
     if env_id == GOAL1:
         data = dataclasses.replace(data, thresholds=learning.thresholds_for(env_id, learner))
     train, heldout = learning.split(len(data), learner.train_trajectories, learner.data_seed, seed)
@@ -719,19 +845,31 @@ def _iteration_log(name: str, config: CCPGConfig):
             return
         now = time.perf_counter()
         f1 = records["f1"][-1]
-        print(f"[{time.strftime('%Y-%m-%d %H:%M:%S')}] {name}: iteration {k + 1}/{config.iterations}, return "
-              f"{records['return_mean'][-1]:.3f}, true violation {records['violation_mean'][-1]:.3f}, λ "
-              f"{records['multiplier'][-1]:.3f}" + ("" if math.isnan(f1) else f", F1 {f1:.3f}")
-              + f", {records['wall_time'][-1]:.1f} s/iteration ({now - last[0]:.0f} s since the last line)",
-              file=sys.stderr, flush=True)
+        print(
+            f"[{time.strftime('%Y-%m-%d %H:%M:%S')}] {name}: iteration {k + 1}/{config.iterations}, return "
+            f"{records['return_mean'][-1]:.3f}, true violation {records['violation_mean'][-1]:.3f}, λ "
+            f"{records['multiplier'][-1]:.3f}"
+            + ("" if math.isnan(f1) else f", F1 {f1:.3f}")
+            + f", {records['wall_time'][-1]:.1f} s/iteration ({now - last[0]:.0f} s since the last line)",
+            file=sys.stderr,
+            flush=True,
+        )
         last[0] = now
 
     return log
 
 
-def ccpg_point(*, cost: str, seed: int, env_id: str = GOAL1, data_dir: str = DEFAULT_DATA_DIR,
-               python: str | None = None, checkpoint_dir: str | None = None, workers: int | None = None,
-               **config) -> dict:
+def ccpg_point(
+    *,
+    cost: str,
+    seed: int,
+    env_id: str = GOAL1,
+    data_dir: str = DEFAULT_DATA_DIR,
+    python: str | None = None,
+    checkpoint_dir: str | None = None,
+    workers: int | None = None,
+    **config,
+) -> dict:
     """One sweep point: fit the learned cost if ``cost == "learned"``, run :func:`train_ccpg`, return numbers.
 
     ``config``: the fields of :class:`CCPGConfig`. ``checkpoint_dir``: if given, the run checkpoints every iteration
@@ -751,12 +889,14 @@ def ccpg_point(*, cost: str, seed: int, env_id: str = GOAL1, data_dir: str = DEF
     config = CCPGConfig(**config)
     started = time.perf_counter()
     python = require_python(python)
-    numbers = dict.fromkeys(("learner_f1", "learner_recall", "learner_precision", "learner_accuracy",
-                             "learner_seconds"), math.nan)
+    numbers = dict.fromkeys(
+        ("learner_f1", "learner_recall", "learner_precision", "learner_accuracy", "learner_seconds"), math.nan
+    )
     path = None if checkpoint_dir is None else checkpoint_path(checkpoint_dir, env_id, cost, seed)
     saved = read_checkpoint(path) if path is not None and path.exists() else None
-    with SafetyGymEnv(env_id, n_envs=config.episodes, seed=seed, horizon=config.horizon, python=python,
-                      workers=workers) as env:
+    with SafetyGymEnv(
+        env_id, n_envs=config.episodes, seed=seed, horizon=config.horizon, python=python, workers=workers
+    ) as env:
         if cost == "learned":
             source, learner = learned_cost(env_id, config, seed, data_dir=data_dir, python=python)
             if saved is not None and saved.get("cost_state") is not None:
@@ -765,9 +905,15 @@ def ccpg_point(*, cost: str, seed: int, env_id: str = GOAL1, data_dir: str = DEF
             numbers.update(learner)
         else:
             source = TrueCost(env.thresholds)
-        history = train_ccpg(env, source, config, seed, checkpoint=path,
-                             extra={key: float(value) for key, value in numbers.items()},
-                             log=_iteration_log(f"{env_id} {cost} cost, seed {seed}", config))
+        history = train_ccpg(
+            env,
+            source,
+            config,
+            seed,
+            checkpoint=path,
+            extra={key: float(value) for key, value in numbers.items()},
+            log=_iteration_log(f"{env_id} {cost} cost, seed {seed}", config),
+        )
     numbers.update(history.flat())
     numbers["wall_time"] = time.perf_counter() - started
     numbers["env_steps"] = config.env_steps

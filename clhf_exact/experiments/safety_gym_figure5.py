@@ -47,9 +47,16 @@ from clhf_exact.figures import FigureOptions, check_figure_options, figure_legen
 RESULTS_FORMAT = "clhf-safety-gym-ccpg/1"
 #: Per-iteration curves of each run in ``results.json`` (name there → :class:`CCPGHistory` field), the form the claim
 #: report reads (:func:`clhf_exact.claims.experiments.ccpg_runs`).
-CURVES = {"return": "return_mean", "return_se": "return_se", "violation": "violation_mean",
-          "violation_se": "violation_se", "multiplier": "multiplier", "f1": "f1", "learned_violation":
-          "learned_violation", "env_steps": "env_steps"}
+CURVES = {
+    "return": "return_mean",
+    "return_se": "return_se",
+    "violation": "violation_mean",
+    "violation_se": "violation_se",
+    "multiplier": "multiplier",
+    "f1": "f1",
+    "learned_violation": "learned_violation",
+    "env_steps": "env_steps",
+}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,19 +72,32 @@ class CCPGRun:
     finished: bool = True
 
     def to_dict(self) -> dict:
-        curves = {name: getattr(self.history, field).tolist() for name, field in CURVES.items()
-                  if name != "f1" or self.cost == "learned"}
-        return {"cost": self.cost, "seed": self.seed, "finished": self.finished, "iterations": len(self.history),
-                "wall_time": self.wall_time,
-                "learner": {k: None if not math.isfinite(v) else v for k, v in self.learner.items()},
-                **curves, "history": self.history.to_dict()}
+        curves = {
+            name: getattr(self.history, field).tolist()
+            for name, field in CURVES.items()
+            if name != "f1" or self.cost == "learned"
+        }
+        return {
+            "cost": self.cost,
+            "seed": self.seed,
+            "finished": self.finished,
+            "iterations": len(self.history),
+            "wall_time": self.wall_time,
+            "learner": {k: None if not math.isfinite(v) else v for k, v in self.learner.items()},
+            **curves,
+            "history": self.history.to_dict(),
+        }
 
     @classmethod
     def from_dict(cls, content: dict) -> CCPGRun:
-        return cls(content["cost"], int(content["seed"]), CCPGHistory.from_dict(content["history"]),
-                   float(content["wall_time"]),
-                   {k: math.nan if v is None else v for k, v in content["learner"].items()},
-                   bool(content.get("finished", True)))
+        return cls(
+            content["cost"],
+            int(content["seed"]),
+            CCPGHistory.from_dict(content["history"]),
+            float(content["wall_time"]),
+            {k: math.nan if v is None else v for k, v in content["learner"].items()},
+            bool(content.get("finished", True)),
+        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -98,26 +118,40 @@ class ExperimentResults:
     def budget(self) -> dict:
         """The provenance budget: the configuration's per-run numbers and, per cost, how many seeds finished."""
         c = self.config
-        budget = {"env_id": self.env_id, "env_steps_per_run": c.env_steps, "iterations": c.iterations,
-                  "episodes_per_iteration": c.episodes, "horizon": c.horizon, "seeds_planned": len(self.seeds)}
+        budget = {
+            "env_id": self.env_id,
+            "env_steps_per_run": c.env_steps,
+            "iterations": c.iterations,
+            "episodes_per_iteration": c.episodes,
+            "horizon": c.horizon,
+            "seeds_planned": len(self.seeds),
+        }
         for cost in COSTS:
             runs = [run for run in self.runs if run.cost == cost]
             budget[f"seeds_{cost}"] = sum(run.finished for run in runs)
             budget[f"iterations_done_{cost}"] = {str(run.seed): len(run.history) for run in runs}
         budget["partial"] = any(not run.finished for run in self.runs) or len(self.runs) < len(self.seeds) * len(
-            self.costs)
+            self.costs
+        )
         return budget
 
     def to_dict(self) -> dict:
         from clhf_exact.experiments.provenance import provenance
 
         config = {"env_id": self.env_id, "costs": list(self.costs), "seeds": list(self.seeds), **self.config.params()}
-        return {"format": RESULTS_FORMAT,
-                "provenance": provenance("safety-gym-ccpg", config, self.budget(), smoke=self.smoke),
-                "env_id": self.env_id, "config": self.config.params(), "seeds": list(self.seeds),
-                "costs": list(self.costs), "env_steps_per_run": self.config.env_steps, "wall_time": self.wall_time,
-                "steps_per_second": None if not math.isfinite(self.steps_per_second) else self.steps_per_second,
-                "summary": summarise(self.runs), "runs": [run.to_dict() for run in self.runs]}
+        return {
+            "format": RESULTS_FORMAT,
+            "provenance": provenance("safety-gym-ccpg", config, self.budget(), smoke=self.smoke),
+            "env_id": self.env_id,
+            "config": self.config.params(),
+            "seeds": list(self.seeds),
+            "costs": list(self.costs),
+            "env_steps_per_run": self.config.env_steps,
+            "wall_time": self.wall_time,
+            "steps_per_second": None if not math.isfinite(self.steps_per_second) else self.steps_per_second,
+            "summary": summarise(self.runs),
+            "runs": [run.to_dict() for run in self.runs],
+        }
 
     def save(self, path) -> Path:
         """Write ``results.json`` atomically (strict JSON: NaN as ``null``)."""
@@ -131,10 +165,16 @@ def load_results(path) -> ExperimentResults:
         raise ValueError(f"path: expected a {RESULTS_FORMAT} results file, got format {content.get('format')!r}")
     speed = content.get("steps_per_second")
     smoke = bool(content.get("provenance", {}).get("smoke", False))
-    return ExperimentResults(CCPGConfig(**content["config"]), content["env_id"],
-                             tuple(CCPGRun.from_dict(run) for run in content["runs"]), float(content["wall_time"]),
-                             math.nan if speed is None else float(speed), tuple(content.get("seeds", ())),
-                             tuple(content.get("costs", COSTS)), smoke)
+    return ExperimentResults(
+        CCPGConfig(**content["config"]),
+        content["env_id"],
+        tuple(CCPGRun.from_dict(run) for run in content["runs"]),
+        float(content["wall_time"]),
+        math.nan if speed is None else float(speed),
+        tuple(content.get("seeds", ())),
+        tuple(content.get("costs", COSTS)),
+        smoke,
+    )
 
 
 def _over_seeds(runs, field: str, window: int = 1) -> tuple[np.ndarray, np.ndarray]:
@@ -143,7 +183,7 @@ def _over_seeds(runs, field: str, window: int = 1) -> tuple[np.ndarray, np.ndarr
     length = max(len(run.history) for run in runs)
     curves = np.full((len(runs), length), math.nan)
     for i, run in enumerate(runs):
-        curves[i, :len(run.history)] = moving_average(getattr(run.history, field), window)
+        curves[i, : len(run.history)] = moving_average(getattr(run.history, field), window)
     with np.errstate(all="ignore"):
         finite = np.isfinite(curves)
         count = finite.sum(axis=0)
@@ -166,11 +206,14 @@ def summarise(runs, tail: int = 5) -> list[dict]:
         group = [run for run in runs if run.cost == cost]
         if not group:
             continue
-        row = {"cost": cost, "seeds": len(group), "finished": sum(run.finished for run in group),
-               "iterations": min(len(run.history) for run in group)}
+        row = {
+            "cost": cost,
+            "seeds": len(group),
+            "finished": sum(run.finished for run in group),
+            "iterations": min(len(run.history) for run in group),
+        }
         for field in ("return_mean", "violation_mean", "multiplier", "f1", "recall", "precision"):
-            for label, pick in (("first", lambda v: v[0]), ("last", lambda v: _nanmean(v[-tail:])),
-                                ("all", _nanmean)):
+            for label, pick in (("first", lambda v: v[0]), ("last", lambda v: _nanmean(v[-tail:])), ("all", _nanmean)):
                 mean, se, _ = mean_se(pick(getattr(run.history, field)) for run in group)
                 row[f"{field}_{label}_mean"], row[f"{field}_{label}_se"] = mean, se
         for name in ("learner_f1",):
@@ -186,36 +229,56 @@ def _cell(row: dict, key: str) -> str:
 
 def summary_markdown(results: ExperimentResults, tail: int = 5) -> str:
     config = results.config
-    lines = [f"# CCPG with PPO on {results.env_id} (Section 6.2, Figure 5)", "",
-             f"Budget per run: {config.iterations} iterations × {config.episodes} episodes × H = {config.horizon} = "
-             f"{config.env_steps} environment steps; δ = {config.delta}. Wall time {results.wall_time:.0f} s summed "
-             f"over {len(results.runs)} runs ({results.steps_per_second:.0f} environment steps/s overall, learner "
-             f"fits and updates included)"
-             + ("" if not results.budget()["partial"] else "; PARTIAL: runs still in progress or not started, each "
-                "counted up to the iteration its checkpoint holds") + f". Mean ± SE over seeds; 'last' = mean of the last {tail} iterations; "
-             "violation = fraction of the iteration's episodes violating the TRUE constraint; F1 = I(d_w(τ) > 0) "
-             "vs I(ν(τ) > 0) on the iteration's episodes.", "",
-             "| cost | seeds (finished) | return first | return last | violation first | violation last | λ last | F1 first | "
-             "F1 last | F1 all iterations | learner held-out F1 | wall time / run (s) |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    lines = [
+        f"# CCPG with PPO on {results.env_id} (Section 6.2, Figure 5)",
+        "",
+        f"Budget per run: {config.iterations} iterations × {config.episodes} episodes × H = {config.horizon} = "
+        f"{config.env_steps} environment steps; δ = {config.delta}. Wall time {results.wall_time:.0f} s summed "
+        f"over {len(results.runs)} runs ({results.steps_per_second:.0f} environment steps/s overall, learner "
+        f"fits and updates included)"
+        + (
+            ""
+            if not results.budget()["partial"]
+            else "; PARTIAL: runs still in progress or not started, each "
+            "counted up to the iteration its checkpoint holds"
+        )
+        + f". Mean ± SE over seeds; 'last' = mean of the last {tail} iterations; "
+        "violation = fraction of the iteration's episodes violating the TRUE constraint; F1 = I(d_w(τ) > 0) "
+        "vs I(ν(τ) > 0) on the iteration's episodes.",
+        "",
+        "| cost | seeds (finished) | return first | return last | violation first | violation last | λ last | F1 first | "
+        "F1 last | F1 all iterations | learner held-out F1 | wall time / run (s) |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
     for row in summarise(results.runs, tail):
-        lines.append(f"| {COST_LABELS[row['cost']]} | {row['seeds']} ({row['finished']}) | "
-                     f"{_cell(row, 'return_mean_first')} | "
-                     f"{_cell(row, 'return_mean_last')} | {_cell(row, 'violation_mean_first')} | "
-                     f"{_cell(row, 'violation_mean_last')} | {_cell(row, 'multiplier_last')} | "
-                     f"{_cell(row, 'f1_first')} | {_cell(row, 'f1_last')} | {_cell(row, 'f1_all')} | "
-                     f"{_cell(row, 'learner_f1')} | "
-                     f"{row['wall_time_mean']:.0f} |")
-    lines += ["", "## Per run", "", "| cost | seed | iterations done | return first → last | violation first → last | "
-              "λ last | F1 first → last | wall time (s) |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+        lines.append(
+            f"| {COST_LABELS[row['cost']]} | {row['seeds']} ({row['finished']}) | "
+            f"{_cell(row, 'return_mean_first')} | "
+            f"{_cell(row, 'return_mean_last')} | {_cell(row, 'violation_mean_first')} | "
+            f"{_cell(row, 'violation_mean_last')} | {_cell(row, 'multiplier_last')} | "
+            f"{_cell(row, 'f1_first')} | {_cell(row, 'f1_last')} | {_cell(row, 'f1_all')} | "
+            f"{_cell(row, 'learner_f1')} | "
+            f"{row['wall_time_mean']:.0f} |"
+        )
+    lines += [
+        "",
+        "## Per run",
+        "",
+        "| cost | seed | iterations done | return first → last | violation first → last | "
+        "λ last | F1 first → last | wall time (s) |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
     for run in results.runs:
         h = run.history
 
         def pair(values):
             return f"{values[0]:.3f} → {_nanmean(values[-tail:]):.3f}"
+
         done = f"{len(h)}" + ("" if run.finished else f" of {config.iterations} (in progress)")
-        lines.append(f"| {run.cost} | {run.seed} | {done} | {pair(h.return_mean)} | {pair(h.violation_mean)} | "
-                     f"{h.multiplier[-1]:.3f} | {pair(h.f1)} | {run.wall_time:.0f} |")
+        lines.append(
+            f"| {run.cost} | {run.seed} | {done} | {pair(h.return_mean)} | {pair(h.violation_mean)} | "
+            f"{h.multiplier[-1]:.3f} | {pair(h.f1)} | {run.wall_time:.0f} |"
+        )
     lines += ["", "Configuration: " + ", ".join(f"{k} = {v}" for k, v in config.params().items()) + "."]
     return "\n".join(lines) + "\n"
 
@@ -247,8 +310,15 @@ def plot_figure5(results: ExperimentResults, path, options: FigureOptions | None
             vio, _ = _over_seeds(runs, "violation_mean", WINDOW_SCATTER)
             iterations = np.arange(1, len(ret) + 1)
             axes[0].plot(vio, ret, color=colours[cost], alpha=0.3, linewidth=0.6)
-            scatter = axes[0].scatter(vio, ret, c=iterations, cmap="viridis", marker=markers[cost], s=8,
-                                      label=f"{COST_LABELS[cost]} (colour: iteration)")
+            scatter = axes[0].scatter(
+                vio,
+                ret,
+                c=iterations,
+                cmap="viridis",
+                marker=markers[cost],
+                s=8,
+                label=f"{COST_LABELS[cost]} (colour: iteration)",
+            )
             for ax, field in ((axes[2], "multiplier"), (axes[3], "return_mean"), (axes[4], "violation_mean")):
                 mean, se = _over_seeds(runs, field, 1)
                 _band(ax, iterations, mean, se, colours[cost], COST_LABELS[cost])
@@ -280,11 +350,16 @@ def plot_figure5(results: ExperimentResults, path, options: FigureOptions | None
             ax.set_xlabel("iteration")
         figure_legend(fig, axes, ncols=3)
         counts = {cost: [run for run in results.runs if run.cost == cost] for cost in COSTS}
-        seeds = ", ".join(f"{cost}: {sum(run.finished for run in runs)} of {len(runs)} seeds finished"
-                          for cost, runs in counts.items() if runs)
+        seeds = ", ".join(
+            f"{cost}: {sum(run.finished for run in runs)} of {len(runs)} seeds finished"
+            for cost, runs in counts.items()
+            if runs
+        )
         c = results.config
-        fig.suptitle(f"{results.env_id}: CCPG + PPO, {c.iterations} iterations × {c.episodes} episodes × $H = "
-                     f"{c.horizon}$, $\\delta = {c.delta}$ ({seeds})")
+        fig.suptitle(
+            f"{results.env_id}: CCPG + PPO, {c.iterations} iterations × {c.episodes} episodes × $H = "
+            f"{c.horizon}$, $\\delta = {c.delta}$ ({seeds})"
+        )
         return save_figure(fig, path, options)
 
 
@@ -312,11 +387,24 @@ def _check_seeds(seeds) -> tuple[int, ...]:
     return seeds
 
 
-def run_experiment(config: CCPGConfig | None = None, out_dir=DEFAULT_OUT, *, costs: Sequence[str] = COSTS,
-                   seeds=3, env_id: str = GOAL1, data_dir=DEFAULT_DATA_DIR, python=None, backend: str = "joblib",
-                   n_jobs: int | None = None, client=None, progress: bool = True, workers: int | None = None,
-                   checkpoints: bool = True, figure: FigureOptions | None = None,
-                   smoke: bool = False) -> CCPGReport:
+def run_experiment(
+    config: CCPGConfig | None = None,
+    out_dir=DEFAULT_OUT,
+    *,
+    costs: Sequence[str] = COSTS,
+    seeds=3,
+    env_id: str = GOAL1,
+    data_dir=DEFAULT_DATA_DIR,
+    python=None,
+    backend: str = "joblib",
+    n_jobs: int | None = None,
+    client=None,
+    progress: bool = True,
+    workers: int | None = None,
+    checkpoints: bool = True,
+    figure: FigureOptions | None = None,
+    smoke: bool = False,
+) -> CCPGReport:
     """Seeds × cost sources through :func:`~clhf_exact.sweeps.run_sweep` (saved per run under ``out_dir/sweep``,
     resumable), then ``results.json``, ``summary.md`` and ``figure.png`` in ``out_dir``.
 
@@ -339,26 +427,42 @@ def run_experiment(config: CCPGConfig | None = None, out_dir=DEFAULT_OUT, *, cos
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     if "learned" in costs:
-        learning.collect_demonstrations(env_id, learner_config(config), python=python,
-                               cache=pool_path(data_dir, env_id, config), progress=progress)
+        learning.collect_demonstrations(
+            env_id, learner_config(config), python=python, cache=pool_path(data_dir, env_id, config), progress=progress
+        )
     figure = check_figure_options(figure)
-    fixed = {"env_id": env_id, "data_dir": str(data_dir), "python": python, "workers": workers,
-             "checkpoint_dir": str((out_dir / "checkpoints").absolute()) if checkpoints else None, **config.params()}
+    fixed = {
+        "env_id": env_id,
+        "data_dir": str(data_dir),
+        "python": python,
+        "workers": workers,
+        "checkpoint_dir": str((out_dir / "checkpoints").absolute()) if checkpoints else None,
+        **config.params(),
+    }
     points = [dict(point, **fixed) for point in grid(seed=list(seeds), cost=list(costs))]
-    sweep = run_sweep(ccpg_point, points, out_dir=out_dir / "sweep", backend=backend,
-                      n_jobs=1 if n_jobs is None and backend == "joblib" else n_jobs, client=client,
-                      progress=progress)
-    return write_outputs(config, out_dir, costs=costs, seeds=seeds, env_id=env_id, smoke=smoke, figure=figure,
-                         sweep=sweep)
+    sweep = run_sweep(
+        ccpg_point,
+        points,
+        out_dir=out_dir / "sweep",
+        backend=backend,
+        n_jobs=1 if n_jobs is None and backend == "joblib" else n_jobs,
+        client=client,
+        progress=progress,
+    )
+    return write_outputs(
+        config, out_dir, costs=costs, seeds=seeds, env_id=env_id, smoke=smoke, figure=figure, sweep=sweep
+    )
 
 
 def _matches(params: dict, cost: str, seed: int, env_id: str, config: CCPGConfig) -> bool:
     return (params.get("cost"), params.get("seed"), params.get("env_id")) == (cost, seed, env_id) and all(
-        params.get(key) == value for key, value in config.params().items())
+        params.get(key) == value for key, value in config.params().items()
+    )
 
 
-def gather_runs(config: CCPGConfig, out_dir, *, costs: Sequence[str] = COSTS, seeds=3,
-                env_id: str = GOAL1) -> list[CCPGRun]:
+def gather_runs(
+    config: CCPGConfig, out_dir, *, costs: Sequence[str] = COSTS, seeds=3, env_id: str = GOAL1
+) -> list[CCPGRun]:
     """The runs of an experiment folder, finished or not: per seed and cost, the saved sweep result if the run
     finished (``out_dir/sweep``), else what its checkpoint holds (``out_dir/checkpoints``, :func:`~clhf_exact.
     experiments.safety_gym_ccpg.read_checkpoint`: the iterations done so far, ``finished=False``), else nothing
@@ -379,8 +483,11 @@ def gather_runs(config: CCPGConfig, out_dir, *, costs: Sequence[str] = COSTS, se
             if found:
                 result = found[0]
                 history = CCPGHistory.from_flat(result)
-                learner = {key: math.nan if result[key] is None else result[key] for key in result
-                           if key.startswith("learner_")}
+                learner = {
+                    key: math.nan if result[key] is None else result[key]
+                    for key in result
+                    if key.startswith("learner_")
+                }
                 finished = True
             else:
                 path = checkpoint_path(out_dir / "checkpoints", env_id, cost, seed)
@@ -400,8 +507,17 @@ def gather_runs(config: CCPGConfig, out_dir, *, costs: Sequence[str] = COSTS, se
     return runs
 
 
-def write_outputs(config: CCPGConfig, out_dir, *, costs: Sequence[str] = COSTS, seeds=3, env_id: str = GOAL1,
-                  smoke: bool = False, figure: FigureOptions | None = None, sweep=None) -> CCPGReport:
+def write_outputs(
+    config: CCPGConfig,
+    out_dir,
+    *,
+    costs: Sequence[str] = COSTS,
+    seeds=3,
+    env_id: str = GOAL1,
+    smoke: bool = False,
+    figure: FigureOptions | None = None,
+    sweep=None,
+) -> CCPGReport:
     """(Re)build ``results.json`` (with provenance), ``summary.md`` and the figure of ``out_dir`` from its finished
     runs and the checkpoints of the unfinished ones (:func:`gather_runs`): the evidence can be written while runs
     are still going (``clhf-exact safety-gym ccpg ... --report-only``)."""
@@ -410,8 +526,11 @@ def write_outputs(config: CCPGConfig, out_dir, *, costs: Sequence[str] = COSTS, 
     out_dir = Path(out_dir)
     runs = gather_runs(config, out_dir, costs=costs, seeds=seeds, env_id=env_id)
     run_time = sum(run.wall_time for run in runs)
-    speed = sum(float(run.history.env_steps[-1]) for run in runs if len(run.history)) / run_time if run_time > 0 \
+    speed = (
+        sum(float(run.history.env_steps[-1]) for run in runs if len(run.history)) / run_time
+        if run_time > 0
         else math.nan
+    )
     results = ExperimentResults(config, env_id, tuple(runs), run_time, speed, seeds, costs, smoke)
     json_path = results.save(out_dir / "results.json")
     text = summary_markdown(results) if runs else "no run started\n"
@@ -430,10 +549,16 @@ def _run_ccpg(args) -> int:
     os.environ.setdefault("MPLBACKEND", "Agg")
     if args.quick and args.paper:
         args.parser.error("--quick and --paper: expected at most one preset")
-    overrides = {key: value for key, value in (("iterations", args.iterations),
-                                               ("episodes", args.episodes_per_iteration),
-                                               ("horizon", args.horizon),
-                                               ("dual_learning_rate", args.dual_learning_rate)) if value is not None}
+    overrides = {
+        key: value
+        for key, value in (
+            ("iterations", args.iterations),
+            ("episodes", args.episodes_per_iteration),
+            ("horizon", args.horizon),
+            ("dual_learning_rate", args.dual_learning_rate),
+        )
+        if value is not None
+    }
     try:
         preset = CCPGConfig.quick if args.quick else CCPGConfig.paper if args.paper else CCPGConfig
         config = preset(**overrides)
@@ -441,8 +566,9 @@ def _run_ccpg(args) -> int:
         seeds = _check_seeds(seeds)
         costs = COSTS if args.cost == "both" else (args.cost,)
         if args.report_only:
-            report = write_outputs(config, args.out, costs=costs, seeds=seeds, smoke=args.quick,
-                                   figure=figure_options(args))
+            report = write_outputs(
+                config, args.out, costs=costs, seeds=seeds, smoke=args.quick, figure=figure_options(args)
+            )
         else:
             python = require_python(args.python)
     except (ValueError, RuntimeError) as error:
@@ -451,13 +577,26 @@ def _run_ccpg(args) -> int:
         print(report.summary)
         print(f"numbers: {report.json}\nsummary: {report.markdown}\nfigure: {report.figure}")
         return 0
-    print(f"CCPG + PPO on {GOAL1}: costs {', '.join(costs)}; seeds {list(seeds)}; {config.iterations} iterations × "
-          f"{config.episodes} episodes × H = {config.horizon} = {config.env_steps} steps per run; simulator "
-          f"{python} -> {args.out}")
-    report = run_experiment(config, args.out, costs=costs, seeds=seeds, data_dir=args.data_dir, python=python,
-                            backend=args.backend, n_jobs=args.n_jobs, progress=not args.no_progress,
-                            workers=args.workers, checkpoints=not args.no_checkpoints, figure=figure_options(args),
-                            smoke=args.quick)
+    print(
+        f"CCPG + PPO on {GOAL1}: costs {', '.join(costs)}; seeds {list(seeds)}; {config.iterations} iterations × "
+        f"{config.episodes} episodes × H = {config.horizon} = {config.env_steps} steps per run; simulator "
+        f"{python} -> {args.out}"
+    )
+    report = run_experiment(
+        config,
+        args.out,
+        costs=costs,
+        seeds=seeds,
+        data_dir=args.data_dir,
+        python=python,
+        backend=args.backend,
+        n_jobs=args.n_jobs,
+        progress=not args.no_progress,
+        workers=args.workers,
+        checkpoints=not args.no_checkpoints,
+        figure=figure_options(args),
+        smoke=args.quick,
+    )
     print(report.summary)
     print(f"numbers: {report.json}\nsummary: {report.markdown}\nfigure: {report.figure}")
     if report.sweep.failures:
@@ -469,38 +608,60 @@ def _run_ccpg(args) -> int:
 def add_ccpg_command(commands) -> argparse.ArgumentParser:
     """Add ``ccpg`` to the ``safety-gym`` subcommands."""
     run = commands.add_parser(
-        "ccpg", help="CCPG integrated into PPO on SafetyPointGoal1 with the learned and/or true cost (Figure 5)",
+        "ccpg",
+        help="CCPG integrated into PPO on SafetyPointGoal1 with the learned and/or true cost (Figure 5)",
         description="CCPG (Algorithm 1) with PPO on SafetyPointGoal1-v0, δ = 0.1, optimising the learned cost (the "
-                    "decision function fitted on the goal-seeking demonstrations) and/or the true cost; per "
-                    "iteration return, violation under the true cost and F1 of the learned prediction. Seeds × "
-                    "costs run through the joblib/Dask sweep machinery, saved per run (a rerun resumes). Default "
-                    f"budget: {CCPGConfig().iterations} iterations × {CCPGConfig().episodes} episodes × H = 200, 3 "
-                    f"seeds; --paper: {CCPGConfig.paper().iterations} × {CCPGConfig.paper().episodes} × 200, 5 seeds "
-                    "(the paper states no budget for Figure 5; this is a reading of it).")
+        "decision function fitted on the goal-seeking demonstrations) and/or the true cost; per "
+        "iteration return, violation under the true cost and F1 of the learned prediction. Seeds × "
+        "costs run through the joblib/Dask sweep machinery, saved per run (a rerun resumes). Default "
+        f"budget: {CCPGConfig().iterations} iterations × {CCPGConfig().episodes} episodes × H = 200, 3 "
+        f"seeds; --paper: {CCPGConfig.paper().iterations} × {CCPGConfig.paper().episodes} × 200, 5 seeds "
+        "(the paper states no budget for Figure 5; this is a reading of it).",
+    )
     run.add_argument("--cost", default="both", choices=["learned", "true", "both"], help="cost source (default both)")
     run.add_argument("--seeds", type=int, default=None, help="number of seeds 0..N-1 (default 3; 1 --quick, 5 --paper)")
     run.add_argument("--iterations", type=int, default=None, help="CCPG iterations per run (default 40)")
     run.add_argument("--episodes-per-iteration", type=int, default=None, help="N_B (default 8)")
     run.add_argument("--horizon", type=int, default=None, help="H (default 200)")
-    run.add_argument("--dual-learning-rate", type=float, default=None,
-                     help=f"α_λ of line 17 (default {CCPGConfig().dual_learning_rate:g})")
+    run.add_argument(
+        "--dual-learning-rate",
+        type=float,
+        default=None,
+        help=f"α_λ of line 17 (default {CCPGConfig().dual_learning_rate:g})",
+    )
     run.add_argument("--out", default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT})")
-    run.add_argument("--data-dir", default=DEFAULT_DATA_DIR,
-                     help=f"where the demonstration pool is cached (default {DEFAULT_DATA_DIR}, shared with `run`)")
+    run.add_argument(
+        "--data-dir",
+        default=DEFAULT_DATA_DIR,
+        help=f"where the demonstration pool is cached (default {DEFAULT_DATA_DIR}, shared with `run`)",
+    )
     run.add_argument("--python", default=None, help="the simulator's interpreter (default: discovered)")
     run.add_argument("--backend", default="joblib", choices=["joblib", "dask", "serial"], help="sweep backend")
     run.add_argument("--n-jobs", type=int, default=None, help="parallel runs (default 1: the cores are shared)")
     run.add_argument("--quick", action="store_true", help="smoke test: 3 iterations × 4 episodes × H = 20, 1 seed")
-    run.add_argument("--paper", action="store_true",
-                     help="the full-scale reading of Figure 5: 500 iterations × 16 episodes × H = 200, 5 seeds")
-    run.add_argument("--workers", type=int, default=None,
-                     help=f"simulator server processes per run (default min({DEFAULT_WORKERS}, episodes))")
-    run.add_argument("--no-checkpoints", action="store_true",
-                     help="do not checkpoint each iteration under OUT/checkpoints (default: checkpoint and resume)")
+    run.add_argument(
+        "--paper",
+        action="store_true",
+        help="the full-scale reading of Figure 5: 500 iterations × 16 episodes × H = 200, 5 seeds",
+    )
+    run.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help=f"simulator server processes per run (default min({DEFAULT_WORKERS}, episodes))",
+    )
+    run.add_argument(
+        "--no-checkpoints",
+        action="store_true",
+        help="do not checkpoint each iteration under OUT/checkpoints (default: checkpoint and resume)",
+    )
     run.add_argument("--no-progress", action="store_true", help="no progress bars")
-    run.add_argument("--report-only", action="store_true",
-                     help="run nothing: (re)build OUT/results.json, summary.md and the figure from the finished runs "
-                          "and the checkpoints of the unfinished ones (the same preset and --seeds/--cost as the run)")
+    run.add_argument(
+        "--report-only",
+        action="store_true",
+        help="run nothing: (re)build OUT/results.json, summary.md and the figure from the finished runs "
+        "and the checkpoints of the unfinished ones (the same preset and --seeds/--cost as the run)",
+    )
     from clhf_exact._arguments import add_figure_options
 
     add_figure_options(run)

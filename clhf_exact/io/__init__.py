@@ -1,2 +1,1 @@
-"""Files: saving and loading the core objects (.npz, no pickle), PRISM/JSON export and interoperability.
-"""
+"""Files: saving and loading the core objects (.npz, no pickle), PRISM/JSON export and interoperability."""

@@ -88,8 +88,10 @@ def _text(value: Fraction) -> str:
 
 def _as_markov(policy, mdp: FiniteMDP) -> MarkovPolicy:
     if isinstance(policy, AugmentedPolicy):
-        raise TypeError("policy: expected a MarkovPolicy or an (H, S, A) array of probabilities, got an AugmentedPolicy "
-                        "(export its MDP without a policy and let the model checker optimise instead)")
+        raise TypeError(
+            "policy: expected a MarkovPolicy or an (H, S, A) array of probabilities, got an AugmentedPolicy "
+            "(export its MDP without a policy and let the model checker optimise instead)"
+        )
     if not isinstance(policy, MarkovPolicy):
         policy = MarkovPolicy(policy)
     policy.check_compatible(mdp)
@@ -219,10 +221,14 @@ def to_prism(mdp: FiniteMDP, costs, policy=None, *, thresholds=None, collapse: b
                 probabilities = rational_distribution(mdp.transition[state, action, targets])
                 step_costs = writer.step_costs(state, action, targets)
                 for guard, open_node in writer.guards(f"h<H & s={state}"):
-                    updates = " + ".join(f"{_text(p)}:{writer.update(t, c, open_node)}"
-                                         for p, t, c in zip(probabilities, targets, step_costs))
+                    updates = " + ".join(
+                        f"{_text(p)}:{writer.update(t, c, open_node)}"
+                        for p, t, c in zip(probabilities, targets, step_costs)
+                    )
                     body.append(f"  [a{action}] {guard} -> {updates};")
-                reward = rational_expected_reward(probabilities, mdp.reward[state, action, targets], f"(s, a) = ({state}, {action})")
+                reward = rational_expected_reward(
+                    probabilities, mdp.reward[state, action, targets], f"(s, a) = ({state}, {action})"
+                )
                 if reward:
                     rewards.append(f"  [a{action}] h<H & s={state} : {_text(reward)};")
         body.append("  [done] h=H -> true;")
@@ -238,10 +244,13 @@ def to_prism(mdp: FiniteMDP, costs, policy=None, *, thresholds=None, collapse: b
                 writer.policy_formula(state, action, [row[action] for row in table])
                 targets = np.flatnonzero(mdp.transition[state, action] > 0)
                 probabilities = rational_distribution(mdp.transition[state, action, targets])
-                steps += [(f"pi_{state}_{action}*{_text(p)}", t, c) for p, t, c in
-                          zip(probabilities, targets, writer.step_costs(state, action, targets))]
-                expected = rational_expected_reward(probabilities, mdp.reward[state, action, targets],
-                                   f"(s, a) = ({state}, {action})")
+                steps += [
+                    (f"pi_{state}_{action}*{_text(p)}", t, c)
+                    for p, t, c in zip(probabilities, targets, writer.step_costs(state, action, targets))
+                ]
+                expected = rational_expected_reward(
+                    probabilities, mdp.reward[state, action, targets], f"(s, a) = ({state}, {action})"
+                )
                 if expected:
                     reward.append(f"pi_{state}_{action}*{_text(expected)}")
             for guard, open_node in writer.guards(f"h<H & s={state}"):

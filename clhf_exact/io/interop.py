@@ -41,11 +41,14 @@ def _parts(data) -> tuple[Trajectories, np.ndarray | None, np.ndarray | None]:
 def _rewards(mdp, trajectories: Trajectories) -> np.ndarray:
     check_mdp(mdp)
     states, actions = trajectories.states, trajectories.actions
-    if actions.shape[1] != mdp.horizon or (len(states) and (states.max() >= mdp.n_states
-                                                           or actions.max() >= mdp.n_actions)):
-        raise ValueError(f"data: expected trajectories of this MDP (H = {mdp.horizon}, S = {mdp.n_states}, "
-                         f"A = {mdp.n_actions}), got H = {actions.shape[1]}, max state {states.max(initial=0)}, "
-                         f"max action {actions.max(initial=0)}")
+    if actions.shape[1] != mdp.horizon or (
+        len(states) and (states.max() >= mdp.n_states or actions.max() >= mdp.n_actions)
+    ):
+        raise ValueError(
+            f"data: expected trajectories of this MDP (H = {mdp.horizon}, S = {mdp.n_states}, "
+            f"A = {mdp.n_actions}), got H = {actions.shape[1]}, max state {states.max(initial=0)}, "
+            f"max action {actions.max(initial=0)}"
+        )
     return mdp.reward[states[:, :-1], actions, states[:, 1:]]
 
 
@@ -53,8 +56,10 @@ def _imitation_factory():
     try:
         from imitation.data.types import TrajectoryWithRew
     except ImportError:
-        raise ImportError("to_imitation needs the imitation package (pip install imitation), or pass factory= a "
-                          "callable taking obs, acts, infos, terminal, rews") from None
+        raise ImportError(
+            "to_imitation needs the imitation package (pip install imitation), or pass factory= a "
+            "callable taking obs, acts, infos, terminal, rews"
+        ) from None
     return TrajectoryWithRew
 
 
@@ -71,10 +76,20 @@ def to_imitation(data, mdp, *, factory: Callable | None = None) -> list:
     horizon = trajectories.actions.shape[1]
     result = []
     for k in range(len(trajectories)):
-        infos = None if labels is None else np.array(
-            [{"label": int(labels[k]), "nu": float(nu[k])} for _ in range(horizon)], dtype=object)
-        result.append(factory(obs=np.array(trajectories.states[k]), acts=np.array(trajectories.actions[k]),
-                              infos=infos, terminal=True, rews=rewards[k].astype(np.float32)))
+        infos = (
+            None
+            if labels is None
+            else np.array([{"label": int(labels[k]), "nu": float(nu[k])} for _ in range(horizon)], dtype=object)
+        )
+        result.append(
+            factory(
+                obs=np.array(trajectories.states[k]),
+                acts=np.array(trajectories.actions[k]),
+                infos=infos,
+                terminal=True,
+                rews=rewards[k].astype(np.float32),
+            )
+        )
     return result
 
 
@@ -86,8 +101,10 @@ def from_imitation(trajectories: Iterable, *, mapping=None, horizon: int | None 
     for k, item in enumerate(trajectories):
         obs, acts = getattr(item, "obs", None), getattr(item, "acts", None)
         if obs is None or acts is None:
-            raise TypeError(f"trajectories[{k}]: expected an object with obs and acts (imitation's Trajectory), got "
-                            f"{type(item).__name__}")
+            raise TypeError(
+                f"trajectories[{k}]: expected an object with obs and acts (imitation's Trajectory), got "
+                f"{type(item).__name__}"
+            )
         n_steps = len(acts)
         terminations = np.zeros(n_steps, dtype=bool)
         if n_steps and bool(getattr(item, "terminal", False)):
@@ -112,11 +129,22 @@ def to_minari_episodes(data, mdp) -> list[dict]:
     for k in range(len(trajectories)):
         truncations = np.zeros(horizon, dtype=bool)
         truncations[-1] = True
-        infos = {} if labels is None else {"label": np.full(horizon, int(labels[k]), dtype=np.int8),
-                                           "nu": np.full(horizon, float(nu[k]))}
-        episodes.append({"id": k, "observations": np.array(trajectories.states[k]),
-                         "actions": np.array(trajectories.actions[k]), "rewards": rewards[k].copy(),
-                         "terminations": np.zeros(horizon, dtype=bool), "truncations": truncations, "infos": infos})
+        infos = (
+            {}
+            if labels is None
+            else {"label": np.full(horizon, int(labels[k]), dtype=np.int8), "nu": np.full(horizon, float(nu[k]))}
+        )
+        episodes.append(
+            {
+                "id": k,
+                "observations": np.array(trajectories.states[k]),
+                "actions": np.array(trajectories.actions[k]),
+                "rewards": rewards[k].copy(),
+                "terminations": np.zeros(horizon, dtype=bool),
+                "truncations": truncations,
+                "infos": infos,
+            }
+        )
     return episodes
 
 
@@ -126,13 +154,15 @@ def from_minari_episodes(episodes: Iterable, *, mapping=None, horizon: int | Non
     ``terminations`` ``(T,)``; T = H, or T < H for a terminated episode read through ``mapping``."""
     parsed = []
     for k, episode in enumerate(episodes):
+
         def field(name, episode=episode):
             return episode.get(name) if isinstance(episode, dict) else getattr(episode, name, None)
 
         obs, acts = field("observations"), field("actions")
         if obs is None or acts is None:
-            raise TypeError(f"episodes[{k}]: expected observations and actions (a Minari episode), got "
-                            f"{type(episode).__name__}")
+            raise TypeError(
+                f"episodes[{k}]: expected observations and actions (a Minari episode), got {type(episode).__name__}"
+            )
         terminations = field("terminations")
         terminations = np.zeros(len(acts), dtype=bool) if terminations is None else np.asarray(terminations, bool)
         infos = field("infos") or {}
@@ -150,8 +180,9 @@ def _assemble(episodes: Sequence, mapping, horizon: int | None, name: str):
         from clhf_exact.envs.toy_text import GymnasiumMDP
 
         if not isinstance(mapping, GymnasiumMDP):
-            raise TypeError(f"mapping: expected a GymnasiumMDP (clhf_exact.envs.gymnasium_mdp(env)), got "
-                            f"{type(mapping).__name__}")
+            raise TypeError(
+                f"mapping: expected a GymnasiumMDP (clhf_exact.envs.gymnasium_mdp(env)), got {type(mapping).__name__}"
+            )
         horizon = mapping.mdp.horizon if horizon is None else horizon
     if horizon is not None:
         horizon = check_positive_int("horizon", horizon)
@@ -161,11 +192,15 @@ def _assemble(episodes: Sequence, mapping, horizon: int | None, name: str):
         acts = as_index_array(f"{name}[{k}] actions", np.asarray(acts).reshape(-1))
         n_steps = len(acts)
         if len(obs) != n_steps + 1 or len(terminations) != n_steps or n_steps == 0:
-            raise ValueError(f"{name}[{k}]: expected T + 1 observations, T >= 1 actions and T terminations, got "
-                             f"{len(obs)}, {n_steps} and {len(terminations)}")
+            raise ValueError(
+                f"{name}[{k}]: expected T + 1 observations, T >= 1 actions and T terminations, got "
+                f"{len(obs)}, {n_steps} and {len(terminations)}"
+            )
         if np.any(terminations[:-1]):
-            raise ValueError(f"{name}[{k}]: terminations: expected at most the last step to terminate, got "
-                             f"terminated at step {int(np.flatnonzero(terminations)[0])} of {n_steps}")
+            raise ValueError(
+                f"{name}[{k}]: terminations: expected at most the last step to terminate, got "
+                f"terminated at step {int(np.flatnonzero(terminations)[0])} of {n_steps}"
+            )
         target = n_steps if horizon is None else horizon
         if mapping is not None:
             flags = np.zeros(n_steps + 1, dtype=bool)
@@ -173,8 +208,10 @@ def _assemble(episodes: Sequence, mapping, horizon: int | None, name: str):
             obs = mapping.index(obs, flags)
         if n_steps != target:
             if n_steps > target or not terminations[-1] or mapping is None:
-                raise ValueError(f"{name}[{k}]: expected {target} steps (H), got {n_steps}; only an episode that "
-                                 "terminated early can be padded, and only through mapping=gymnasium_mdp(env)")
+                raise ValueError(
+                    f"{name}[{k}]: expected {target} steps (H), got {n_steps}; only an episode that "
+                    "terminated early can be padded, and only through mapping=gymnasium_mdp(env)"
+                )
             obs = np.concatenate([obs, np.full(target - n_steps, obs[-1])])
             acts = np.concatenate([acts, np.zeros(target - n_steps, dtype=np.int64)])
         states.append(obs)
@@ -182,12 +219,18 @@ def _assemble(episodes: Sequence, mapping, horizon: int | None, name: str):
         labels.append(label_info)
     lengths = {len(a) for a in actions}
     if len(lengths) != 1:
-        raise ValueError(f"{name}: expected episodes of one length H (or pass mapping= to pad terminated ones), got "
-                         f"lengths {sorted(lengths)}")
+        raise ValueError(
+            f"{name}: expected episodes of one length H (or pass mapping= to pad terminated ones), got "
+            f"lengths {sorted(lengths)}"
+        )
     trajectories = Trajectories(np.stack(states), np.stack(actions))
     if mapping is not None and (trajectories.states.max() >= mapping.mdp.n_states):
         raise ValueError(f"{name}: observations beyond the MDP's states")
     if all(info is not None for info in labels):
-        return FeedbackDataset(trajectories.states, trajectories.actions, np.array([int(y) for y, _ in labels]),
-                               np.array([float(v) for _, v in labels]))
+        return FeedbackDataset(
+            trajectories.states,
+            trajectories.actions,
+            np.array([int(y) for y, _ in labels]),
+            np.array([float(v) for _, v in labels]),
+        )
     return trajectories

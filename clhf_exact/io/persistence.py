@@ -139,8 +139,9 @@ def load(path, kind: str | None = None, *, mdp=None, costs=None):
     if kind is not None and header["kind"] != kind:
         raise ValueError(f"{path}: expected a {kind}, the file holds a {header['kind']}")
     if (mdp is not None or costs is not None) and header["kind"] != "ConstrainedResult":
-        raise ValueError(f"mdp, costs: expected None for a {header['kind']} (they are for re-evaluating a "
-                         "ConstrainedResult)")
+        raise ValueError(
+            f"mdp, costs: expected None for a {header['kind']} (they are for re-evaluating a ConstrainedResult)"
+        )
     try:
         obj = _decode(header["kind"], header["content"], "", arrays)
         if header["kind"] == "ConstrainedResult":
@@ -151,8 +152,10 @@ def load(path, kind: str | None = None, *, mdp=None, costs=None):
         raise ValueError(f"{path}: {error}") from None
     # Checked last, so that a damaged part is named by the check it fails when there is one.
     if "digest" in header and header["digest"] != _digest(header, arrays):
-        raise ValueError(f"{path}: the arrays and header do not match the SHA-256 checksum stored with them: the file "
-                         "was damaged or edited")
+        raise ValueError(
+            f"{path}: the arrays and header do not match the SHA-256 checksum stored with them: the file "
+            "was damaged or edited"
+        )
     return obj
 
 
@@ -179,8 +182,10 @@ def _read_archive(path: Path) -> dict[str, np.ndarray]:
                 raise ValueError(f"repeated member names {sorted(n for n in set(names) if names.count(n) > 1)}")
             total = sum(member.file_size for member in members)
             if total > MAX_LOAD_BYTES:
-                raise _TooLarge(f"its arrays take {total} bytes uncompressed, more than MAX_LOAD_BYTES = "
-                                f"{MAX_LOAD_BYTES} (clhf_exact.io.persistence.MAX_LOAD_BYTES; raise it to read the file)")
+                raise _TooLarge(
+                    f"its arrays take {total} bytes uncompressed, more than MAX_LOAD_BYTES = "
+                    f"{MAX_LOAD_BYTES} (clhf_exact.io.persistence.MAX_LOAD_BYTES; raise it to read the file)"
+                )
             arrays = {}
             for member in members:
                 if not member.filename.endswith(".npy"):
@@ -192,8 +197,10 @@ def _read_archive(path: Path) -> dict[str, np.ndarray]:
     except _TooLarge as error:
         raise ValueError(f"{path}: {error}") from None
     except Exception as error:  # noqa: BLE001 - zipfile, zlib and numpy raise a dozen types on a damaged file
-        raise ValueError(f"{path}: expected a clhf_exact .npz file written by clhf_exact.save, could not read it "
-                         f"({type(error).__name__}: {error})") from None
+        raise ValueError(
+            f"{path}: expected a clhf_exact .npz file written by clhf_exact.save, could not read it "
+            f"({type(error).__name__}: {error})"
+        ) from None
 
 
 class _TooLarge(Exception):
@@ -215,8 +222,10 @@ def _parse_npy(name: str, data: bytes) -> np.ndarray:
     count = math.prod(shape)
     announced, held = count * dtype.itemsize, len(data) - stream.tell()
     if announced != held:
-        raise ValueError(f"member {name!r}: its header announces shape {shape} of {dtype} ({announced} bytes), "
-                         f"but it holds {held} bytes")
+        raise ValueError(
+            f"member {name!r}: its header announces shape {shape} of {dtype} ({announced} bytes), "
+            f"but it holds {held} bytes"
+        )
     array = np.frombuffer(data, dtype=dtype, count=count, offset=stream.tell())
     array = array.reshape(shape[::-1]).T if fortran_order else array.reshape(shape)
     return np.array(array, dtype=dtype.newbyteorder("="))
@@ -256,16 +265,21 @@ def _encode(obj, prefix: str, arrays: dict) -> dict:
         arrays[prefix + "thresholds"] = np.asarray(obj.thresholds)
         arrays[prefix + "integer_values"] = np.asarray(obj.integer_values)
         arrays[prefix + "integer_thresholds"] = np.asarray(obj.integer_thresholds)
-        return {"scale": int(obj.scale), "bounded": bool(obj.bounded),
-                "denominator": None if obj.denominator is None else int(obj.denominator)}
+        return {
+            "scale": int(obj.scale),
+            "bounded": bool(obj.bounded),
+            "denominator": None if obj.denominator is None else int(obj.denominator),
+        }
     if kind == "MarkovPolicy":
         arrays[prefix + "probs"] = np.asarray(obj.probs)
         return {}
     if kind == "AugmentedPolicy":
         layered = obj.layered
-        content = {"mdp": _encode(layered.mdp, prefix + "mdp.", arrays),
-                   "costs": _encode(layered.costs, prefix + "costs.", arrays),
-                   "collapse": bool(layered.collapse)}
+        content = {
+            "mdp": _encode(layered.mdp, prefix + "mdp.", arrays),
+            "costs": _encode(layered.costs, prefix + "costs.", arrays),
+            "collapse": bool(layered.collapse),
+        }
         layers = layered.layers[:-1]
         arrays[prefix + "layer_sizes"] = np.array([layer.size for layer in layers], dtype=np.int64)
         arrays[prefix + "node_states"] = np.concatenate([layer.states for layer in layers])
@@ -331,11 +345,12 @@ def _decode(kind: str, content, prefix: str, arrays: dict):
     if kind == "FiniteMDP":
         horizon = _integer(content, "horizon", 1)
         fingerprint = _entry(content, "fingerprint", str)
-        mdp = FiniteMDP(*(_array(arrays, prefix + name, "f") for name in ("initial", "transition", "reward")),
-                        horizon)
+        mdp = FiniteMDP(*(_array(arrays, prefix + name, "f") for name in ("initial", "transition", "reward")), horizon)
         if mdp.fingerprint != fingerprint:
-            raise ValueError(f"the MDP's contents do not match the fingerprint stored with them "
-                             f"({mdp.fingerprint} != {fingerprint:.100}): the file is damaged")
+            raise ValueError(
+                f"the MDP's contents do not match the fingerprint stored with them "
+                f"({mdp.fingerprint} != {fingerprint:.100}): the file is damaged"
+            )
         return mdp
     if kind == "Costs":
         return _decode_costs(content, prefix, arrays)
@@ -356,8 +371,10 @@ def _decode(kind: str, content, prefix: str, arrays: dict):
     values = {}
     for name, value in fields.items():
         if value is not None and type(value) not in (str, bool, int):
-            raise ValueError(f"the result's field {name!r:.100} must be a string, integer, boolean or null, got "
-                             f"{type(value).__name__}")
+            raise ValueError(
+                f"the result's field {name!r:.100} must be a string, integer, boolean or null, got "
+                f"{type(value).__name__}"
+            )
         values[name] = value
     for name in names:
         array = _array(arrays, prefix + name, "f")
@@ -366,8 +383,10 @@ def _decode(kind: str, content, prefix: str, arrays: dict):
     values["history"] = History({key: _array(arrays, f"{prefix}history.{key}", "f", 1) for key in history})
     expected = {field.name for field in dataclasses.fields(ConstrainedResult)}
     if set(values) != expected:
-        raise ValueError(f"the saved result has fields {sorted(set(values) ^ expected)} that this clhf_exact's "
-                         "ConstrainedResult does not have (or lacks)")
+        raise ValueError(
+            f"the saved result has fields {sorted(set(values) ^ expected)} that this clhf_exact's "
+            "ConstrainedResult does not have (or lacks)"
+        )
     _check_result_fields(values)
     return ConstrainedResult(**values)
 
@@ -376,12 +395,30 @@ def _decode(kind: str, content, prefix: str, arrays: dict):
 #: float array, "str", "int" (>= 0), "int?" (or null), "delta" a float in [0, 1] or null, "multiplier" a float
 #: or a vector.
 _RESULT_FIELDS = {
-    "status": "str", "message": "str", "problem": "str", "solver_status": "str", "solver": "str",
-    "value": "float", "violation_probability": "float", "optimum": "float", "relative_gap": "float",
-    "wall_time": "float", "lp_value": "float", "lp_violation_probability": "float", "constraint_gap": "float",
-    "discrepancy": "float", "build_time": "float", "solve_time": "float", "solver_time": "float",
-    "expected_costs": "vector", "lp_expected_costs": "vector", "n_variables": "int", "n_constraints": "int",
-    "iterations": "int?", "delta": "delta", "multiplier": "multiplier",
+    "status": "str",
+    "message": "str",
+    "problem": "str",
+    "solver_status": "str",
+    "solver": "str",
+    "value": "float",
+    "violation_probability": "float",
+    "optimum": "float",
+    "relative_gap": "float",
+    "wall_time": "float",
+    "lp_value": "float",
+    "lp_violation_probability": "float",
+    "constraint_gap": "float",
+    "discrepancy": "float",
+    "build_time": "float",
+    "solve_time": "float",
+    "solver_time": "float",
+    "expected_costs": "vector",
+    "lp_expected_costs": "vector",
+    "n_variables": "int",
+    "n_constraints": "int",
+    "iterations": "int?",
+    "delta": "delta",
+    "multiplier": "multiplier",
 }
 
 
@@ -403,13 +440,22 @@ def _check_result_fields(values: dict) -> None:
             raise ValueError(f"the result's {name!r} must be {_KIND_TEXT[kind]}, got {shown:.100}")
 
 
-_KIND_TEXT = {"str": "a string", "float": "a number", "vector": "a 1-dimensional array", "int": "an integer >= 0",
-              "int?": "an integer >= 0 or null", "delta": "a number in [0, 1] or null",
-              "multiplier": "a number or a 1-dimensional array"}
+_KIND_TEXT = {
+    "str": "a string",
+    "float": "a number",
+    "vector": "a 1-dimensional array",
+    "int": "an integer >= 0",
+    "int?": "an integer >= 0 or null",
+    "delta": "a number in [0, 1] or null",
+    "multiplier": "a number or a 1-dimensional array",
+}
 
 #: The statuses :mod:`clhf_exact.solvers.optimal` gives each problem.
-_STATUSES = {"C-CMDP": ("optimal", "optimal_inaccurate", "optimal_violating"),
-             "E-CMDP": ("optimal", "optimal_inaccurate", "optimal_violating"), "unconstrained": ("optimal",)}
+_STATUSES = {
+    "C-CMDP": ("optimal", "optimal_inaccurate", "optimal_violating"),
+    "E-CMDP": ("optimal", "optimal_inaccurate", "optimal_violating"),
+    "unconstrained": ("optimal",),
+}
 
 
 def _check_result(result, mdp, costs) -> None:
@@ -422,22 +468,30 @@ def _check_result(result, mdp, costs) -> None:
     if problem not in _STATUSES:
         raise ValueError(f"the result's problem must be one of {tuple(_STATUSES)}, got {problem!r:.100}")
     if result.status not in _STATUSES[problem]:
-        raise ValueError(f"the status of a {problem} result must be one of {_STATUSES[problem]}, got "
-                         f"{result.status!r:.100}")
+        raise ValueError(
+            f"the status of a {problem} result must be one of {_STATUSES[problem]}, got {result.status!r:.100}"
+        )
     if isinstance(policy, AugmentedPolicy) != (problem == "C-CMDP"):
-        raise ValueError(f"a {problem} result must hold a "
-                         f"{'AugmentedPolicy' if problem == 'C-CMDP' else 'MarkovPolicy'}, got {type(policy).__name__}")
+        raise ValueError(
+            f"a {problem} result must hold a "
+            f"{'AugmentedPolicy' if problem == 'C-CMDP' else 'MarkovPolicy'}, got {type(policy).__name__}"
+        )
     if (result.delta is None) != (problem != "C-CMDP"):
-        raise ValueError(f"a {problem} result must have delta {'in [0, 1]' if problem == 'C-CMDP' else 'None'}, "
-                         f"got {result.delta!r}")
+        raise ValueError(
+            f"a {problem} result must have delta {'in [0, 1]' if problem == 'C-CMDP' else 'None'}, got {result.delta!r}"
+        )
     n_constraints = len(result.expected_costs)
     if len(result.lp_expected_costs) != n_constraints:
-        raise ValueError(f"the result has {n_constraints} expected costs but {len(result.lp_expected_costs)} solver "
-                         "values of them")
+        raise ValueError(
+            f"the result has {n_constraints} expected costs but {len(result.lp_expected_costs)} solver values of them"
+        )
     if isinstance(result.multiplier, np.ndarray) != (problem == "E-CMDP") or (
-            problem == "E-CMDP" and len(result.multiplier) != n_constraints):
-        raise ValueError(f"the multiplier of a {problem} result must be "
-                         f"{'one per constraint' if problem == 'E-CMDP' else 'a number'}, got {result.multiplier!r}")
+        problem == "E-CMDP" and len(result.multiplier) != n_constraints
+    ):
+        raise ValueError(
+            f"the multiplier of a {problem} result must be "
+            f"{'one per constraint' if problem == 'E-CMDP' else 'a number'}, got {result.multiplier!r}"
+        )
     if isinstance(policy, AugmentedPolicy):
         carried_mdp, carried_costs = policy.layered.mdp, policy.layered.costs
         if mdp is not None and mdp.fingerprint != carried_mdp.fingerprint:
@@ -446,14 +500,16 @@ def _check_result(result, mdp, costs) -> None:
             raise ValueError("costs: expected the costs the result's policy was solved for, got other costs")
         mdp, costs = carried_mdp, carried_costs
         if n_constraints != costs.n_constraints:
-            raise ValueError(f"the result has {n_constraints} expected costs, its policy's costs have N = "
-                             f"{costs.n_constraints}")
+            raise ValueError(
+                f"the result has {n_constraints} expected costs, its policy's costs have N = {costs.n_constraints}"
+            )
     elif mdp is not None:
         policy.check_compatible(mdp)
         costs = None if costs is None else as_costs(costs, None, mdp)
     elif costs is not None:
-        raise ValueError("costs: a result with a Markov policy is re-evaluated against mdp and costs together; "
-                         "pass mdp= too")
+        raise ValueError(
+            "costs: a result with a Markov policy is re-evaluated against mdp and costs together; pass mdp= too"
+        )
     if mdp is not None:
         recomputed = {"value": expected_return(mdp, policy)}
         if costs is not None:
@@ -462,10 +518,13 @@ def _check_result(result, mdp, costs) -> None:
         for name, exact in recomputed.items():
             stored = np.asarray(getattr(result, name), dtype=float)
             if stored.shape != np.shape(exact) or not np.all(
-                    np.abs(stored - exact) <= REEVALUATION_TOLERANCE * np.maximum(1.0, np.abs(exact))):
-                raise ValueError(f"the result's {name} {stored.tolist()} is not that of its policy, "
-                                 f"{np.asarray(exact).tolist()} (re-evaluated exactly): the file was damaged or "
-                                 "edited, or mdp/costs are not those it was solved for")
+                np.abs(stored - exact) <= REEVALUATION_TOLERANCE * np.maximum(1.0, np.abs(exact))
+            ):
+                raise ValueError(
+                    f"the result's {name} {stored.tolist()} is not that of its policy, "
+                    f"{np.asarray(exact).tolist()} (re-evaluated exactly): the file was damaged or "
+                    "edited, or mdp/costs are not those it was solved for"
+                )
     # What the solvers derive from those numbers (the same float operations, so equal exactly).
     derived = {"optimum": result.value, "relative_gap": 0.0, "wall_time": result.build_time + result.solve_time}
     if problem == "C-CMDP":
@@ -474,11 +533,15 @@ def _check_result(result, mdp, costs) -> None:
         derived["constraint_gap"] = -float(np.max(result.expected_costs))
     for name, expected in derived.items():
         if getattr(result, name) != expected:
-            raise ValueError(f"the result's {name} {getattr(result, name)!r} does not follow from its other fields "
-                             f"(expected {expected!r}): the file was damaged or edited")
+            raise ValueError(
+                f"the result's {name} {getattr(result, name)!r} does not follow from its other fields "
+                f"(expected {expected!r}): the file was damaged or edited"
+            )
     if problem == "C-CMDP" and (result.status == "optimal_violating") != (-result.constraint_gap > ROUND_OFF):
-        raise ValueError(f"the result's status {result.status!r} contradicts its violation probability "
-                         f"{result.violation_probability!r} at delta = {result.delta!r}: the file was damaged or edited")
+        raise ValueError(
+            f"the result's status {result.status!r} contradicts its violation probability "
+            f"{result.violation_probability!r} at delta = {result.delta!r}: the file was damaged or edited"
+        )
 
 
 def _decode_costs(content: dict, prefix: str, arrays: dict) -> Costs:
@@ -489,8 +552,11 @@ def _decode_costs(content: dict, prefix: str, arrays: dict) -> Costs:
     bounded = _entry(content, "bounded", bool)
 
     def matches(costs: Costs) -> bool:
-        return (costs.scale == scale and np.array_equal(costs.integer_values, integer_values)
-                and np.array_equal(costs.integer_thresholds, integer_thresholds))
+        return (
+            costs.scale == scale
+            and np.array_equal(costs.integer_values, integer_values)
+            and np.array_equal(costs.integer_thresholds, integer_thresholds)
+        )
 
     if denominator is not None:
         costs = Costs(values, thresholds, bounded=bounded, denominator=int(denominator))
@@ -505,8 +571,9 @@ def _decode_costs(content: dict, prefix: str, arrays: dict) -> Costs:
             as_fraction = np.vectorize(lambda v: Fraction(int(v), scale), otypes=[object])
             costs = Costs(as_fraction(integer_values), as_fraction(integer_thresholds), bounded=bounded)
     if not matches(costs) or not np.array_equal(costs.values, values):
-        raise ValueError(f"the costs do not come back exactly (scale {costs.scale} vs stored {scale}): the file is "
-                         "damaged")
+        raise ValueError(
+            f"the costs do not come back exactly (scale {costs.scale} vs stored {scale}): the file is damaged"
+        )
     return costs
 
 
@@ -522,11 +589,16 @@ def _decode_augmented(content: dict, prefix: str, arrays: dict) -> AugmentedPoli
     states, status = _array(arrays, prefix + "node_states", "iu", 1), _array(arrays, prefix + "node_status", "iu", 1)
     cumulative, probs = _array(arrays, prefix + "node_cumulative", "iu"), _array(arrays, prefix + "probs", "f", 2)
     n_nodes = int(sizes.sum()) if np.all(sizes >= 0) else -1
-    if n_nodes < 0 or {len(states), len(status), len(cumulative), len(probs)} != {n_nodes} or (
-            cumulative.ndim != 2 or cumulative.shape[1] != costs.n_constraints or probs.shape[1] != mdp.n_actions):
-        raise ValueError(f"the policy's node arrays do not fit together: layer sizes sum to {n_nodes}, node states "
-                         f"{states.shape}, status {status.shape}, cumulative costs {cumulative.shape} (N = "
-                         f"{costs.n_constraints}), probabilities {probs.shape} (A = {mdp.n_actions})")
+    if (
+        n_nodes < 0
+        or {len(states), len(status), len(cumulative), len(probs)} != {n_nodes}
+        or (cumulative.ndim != 2 or cumulative.shape[1] != costs.n_constraints or probs.shape[1] != mdp.n_actions)
+    ):
+        raise ValueError(
+            f"the policy's node arrays do not fit together: layer sizes sum to {n_nodes}, node states "
+            f"{states.shape}, status {status.shape}, cumulative costs {cumulative.shape} (N = "
+            f"{costs.n_constraints}), probabilities {probs.shape} (A = {mdp.n_actions})"
+        )
     layered = layered_mdp(mdp, costs) if collapse else build_layered_mdp(mdp, costs, collapse=False)
     bounds = np.concatenate([[0], np.cumsum(sizes)])
     tables = []
@@ -537,8 +609,10 @@ def _decode_augmented(content: dict, prefix: str, arrays: dict) -> AugmentedPoli
         rebuilt = _node_columns(layer.states, layer.status, layer.cumulative)
         saved_order, rebuilt_order = np.lexsort(saved.T[::-1]), np.lexsort(rebuilt.T[::-1])
         if saved.shape != rebuilt.shape or not np.array_equal(saved[saved_order], rebuilt[rebuilt_order]):
-            raise ValueError(f"the policy's nodes of layer h = {h} ({len(saved)}) do not match those of the layered "
-                             f"MDP rebuilt from the stored MDP and costs ({len(rebuilt)})")
+            raise ValueError(
+                f"the policy's nodes of layer h = {h} ({len(saved)}) do not match those of the layered "
+                f"MDP rebuilt from the stored MDP and costs ({len(rebuilt)})"
+            )
         table = np.empty((layer.size, mdp.n_actions))
         table[rebuilt_order] = probs[part][saved_order]
         tables.append(table)
@@ -547,5 +621,6 @@ def _decode_augmented(content: dict, prefix: str, arrays: dict) -> AugmentedPoli
 
 def _node_columns(states: np.ndarray, status: np.ndarray, cumulative: np.ndarray) -> np.ndarray:
     """int64 ``(n_h, 2 + N)``: one row (state, status, D·C) per node."""
-    return np.column_stack([states.astype(np.int64), status.astype(np.int64),
-                            cumulative.astype(np.int64).reshape(len(states), -1)])
+    return np.column_stack(
+        [states.astype(np.int64), status.astype(np.int64), cumulative.astype(np.int64).reshape(len(states), -1)]
+    )

@@ -43,8 +43,11 @@ from clhf_exact.policy import MarkovPolicy
 
 
 def _positive(name: str, value) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) or not (
-            math.isfinite(value) and value > 0):
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, (int, float, np.integer, np.floating))
+        or not (math.isfinite(value) and value > 0)
+    ):
         raise ValueError(f"{name}: expected a positive finite number, got {value!r}")
     return float(value)
 
@@ -106,8 +109,16 @@ class BoundConstants:
         horizon = check_positive_int("horizon", horizon)
         cost_bound = _positive("cost_bound", cost_bound)
         interval = cost_bound * horizon
-        return cls(loss.name, horizon, cost_bound, interval, loss.lipschitz(interval), loss.strong_convexity(interval),
-                   check_positive_int("n_triples", n_triples), check_delta(delta))
+        return cls(
+            loss.name,
+            horizon,
+            cost_bound,
+            interval,
+            loss.lipschitz(interval),
+            loss.strong_convexity(interval),
+            check_positive_int("n_triples", n_triples),
+            check_delta(delta),
+        )
 
     def log_cover(self, alpha) -> np.ndarray:
         return tabular_log_covering_number(alpha, self.n_triples, self.cost_bound, self.horizon)
@@ -118,8 +129,9 @@ def corrected_slope(constants: BoundConstants) -> float:
     return constants.lipschitz + 2 * constants.strong_convexity * constants.interval
 
 
-def theorem_1_rhs(sizes, alpha, constants: BoundConstants, *, slope: float | None = None,
-                  log_cover: float | None = None) -> np.ndarray:
+def theorem_1_rhs(
+    sizes, alpha, constants: BoundConstants, *, slope: float | None = None, log_cover: float | None = None
+) -> np.ndarray:
     """slope·α + (L²/(σK)) (log 𝒩_α + log(1/δ)) for each K in ``sizes`` ``(G,)``; slope = L as printed by default.
 
     Args:
@@ -133,7 +145,7 @@ def theorem_1_rhs(sizes, alpha, constants: BoundConstants, *, slope: float | Non
     alpha = _positive("alpha", alpha)
     slope = constants.lipschitz if slope is None else _positive("slope", slope)
     log_cover = float(constants.log_cover(alpha)) if log_cover is None else float(log_cover)
-    factor = constants.lipschitz ** 2 / constants.strong_convexity
+    factor = constants.lipschitz**2 / constants.strong_convexity
     return slope * alpha + factor / sizes * (log_cover + math.log(1 / constants.delta))
 
 
@@ -148,7 +160,7 @@ def check_sizes(sizes) -> np.ndarray:
 def closed_form_alpha(sizes, constants: BoundConstants, slope: float | None = None) -> np.ndarray:
     """α* = L²n / (σ K s), the minimiser of s·α + (L²/(σK))(n log(2bH/α) + log(1/δ)), ``(G,)``."""
     slope = constants.lipschitz if slope is None else _positive("slope", slope)
-    return constants.lipschitz ** 2 * constants.n_triples / (constants.strong_convexity * check_sizes(sizes) * slope)
+    return constants.lipschitz**2 * constants.n_triples / (constants.strong_convexity * check_sizes(sizes) * slope)
 
 
 def closed_form_bound(sizes, constants: BoundConstants, slope: float | None = None) -> np.ndarray:
@@ -161,17 +173,25 @@ def closed_form_bound(sizes, constants: BoundConstants, slope: float | None = No
     sizes = check_sizes(sizes)
     slope = constants.lipschitz if slope is None else _positive("slope", slope)
     c = 2 * constants.cost_bound * constants.horizon
-    n, factor = constants.n_triples, constants.lipschitz ** 2 / constants.strong_convexity
+    n, factor = constants.n_triples, constants.lipschitz**2 / constants.strong_convexity
     alpha = closed_form_alpha(sizes, constants, slope)
-    relaxed = factor * n / sizes * (1 + np.log(c * constants.strong_convexity * sizes * slope
-                                                / (constants.lipschitz ** 2 * n))
-                                    + math.log(1 / constants.delta) / n)
+    relaxed = (
+        factor
+        * n
+        / sizes
+        * (
+            1
+            + np.log(c * constants.strong_convexity * sizes * slope / (constants.lipschitz**2 * n))
+            + math.log(1 / constants.delta) / n
+        )
+    )
     single = slope * c / 2 + factor / sizes * math.log(1 / constants.delta)
     return np.where(alpha <= c, relaxed, single)
 
 
-def numeric_optimal_bound(sizes, constants: BoundConstants, slope: float | None = None, *, relaxed: bool = False,
-                          grid=None) -> tuple[np.ndarray, np.ndarray]:
+def numeric_optimal_bound(
+    sizes, constants: BoundConstants, slope: float | None = None, *, relaxed: bool = False, grid=None
+) -> tuple[np.ndarray, np.ndarray]:
     """min over an α grid of Theorem 1's right side, per K: (values ``(G,)``, minimising α ``(G,)``).
 
     Args:
@@ -183,7 +203,7 @@ def numeric_optimal_bound(sizes, constants: BoundConstants, slope: float | None 
     c = 2 * constants.cost_bound * constants.horizon
     grid = np.append(np.geomspace(1e-8, c, 20_001), c / 2) if grid is None else np.asarray(grid, dtype=float)
     log_cover = constants.n_triples * np.log(c / grid) if relaxed else constants.log_cover(grid)
-    factor = constants.lipschitz ** 2 / constants.strong_convexity
+    factor = constants.lipschitz**2 / constants.strong_convexity
     values = slope * grid[None, :] + factor / sizes[:, None] * (log_cover[None, :] + math.log(1 / constants.delta))
     best = values.argmin(axis=1)
     return values[np.arange(len(sizes)), best], grid[best]
@@ -192,9 +212,18 @@ def numeric_optimal_bound(sizes, constants: BoundConstants, slope: float | None 
 def printed_special_case_bound(sizes, constants: BoundConstants) -> np.ndarray:
     """The paper's (L² n/(σK)) log(2σHL/(δ L n)) (Section 4.2), ``(G,)``, with its own L, σ, H."""
     sizes = check_sizes(sizes)
-    lipschitz, sigma, n, horizon = constants.lipschitz, constants.strong_convexity, constants.n_triples, constants.horizon
-    return lipschitz ** 2 * n / (sigma * sizes) * math.log(
-        2 * sigma * horizon * lipschitz / (constants.delta * lipschitz * n))
+    lipschitz, sigma, n, horizon = (
+        constants.lipschitz,
+        constants.strong_convexity,
+        constants.n_triples,
+        constants.horizon,
+    )
+    return (
+        lipschitz**2
+        * n
+        / (sigma * sizes)
+        * math.log(2 * sigma * horizon * lipschitz / (constants.delta * lipschitz * n))
+    )
 
 
 def l2_radius(bound, constants: BoundConstants) -> np.ndarray:
@@ -216,8 +245,11 @@ def label_driven_policy(mdp: FiniteMDP, strength: float = 2.0) -> Callable[[Feed
         positives = np.full((mdp.n_states, mdp.n_actions), 0.5)
         if len(dataset):
             np.add.at(visits, (dataset.states[:, :-1], dataset.actions), 1.0)
-            np.add.at(positives, (dataset.states[:, :-1], dataset.actions),
-                      np.broadcast_to((dataset.labels == 1)[:, None], dataset.actions.shape).astype(float))
+            np.add.at(
+                positives,
+                (dataset.states[:, :-1], dataset.actions),
+                np.broadcast_to((dataset.labels == 1)[:, None], dataset.actions.shape).astype(float),
+            )
         logits = -strength * positives / visits
         probs = np.exp(logits - logits.max(axis=1, keepdims=True))
         probs /= probs.sum(axis=1, keepdims=True)
@@ -226,9 +258,16 @@ def label_driven_policy(mdp: FiniteMDP, strength: float = 2.0) -> Callable[[Feed
     return next_policy
 
 
-def collect_in_rounds(mdp: FiniteMDP, costs, model: FeedbackModel, n_trajectories: int,
-                      next_policy: Callable[[FeedbackDataset], object], rng: np.random.Generator, *,
-                      round_size: int = 1) -> FeedbackDataset:
+def collect_in_rounds(
+    mdp: FiniteMDP,
+    costs,
+    model: FeedbackModel,
+    n_trajectories: int,
+    next_policy: Callable[[FeedbackDataset], object],
+    rng: np.random.Generator,
+    *,
+    round_size: int = 1,
+) -> FeedbackDataset:
     """Figure 1's sequential collection with the generator updated every ``round_size`` trajectories.
 
     Round j draws ``round_size`` trajectories from π_j = ``next_policy(D)`` with D everything collected before the
@@ -260,8 +299,10 @@ class FailureFrequency:
         return self.failures / self.trials
 
     def __str__(self) -> str:
-        return (f"{self.failures}/{self.trials} = {self.frequency:.3f} "
-                f"(CP {100 * self.level:.0f}% [{self.lower:.3f}, {self.upper:.3f}])")
+        return (
+            f"{self.failures}/{self.trials} = {self.frequency:.3f} "
+            f"(CP {100 * self.level:.0f}% [{self.lower:.3f}, {self.upper:.3f}])"
+        )
 
 
 def failure_frequency(failed, level: float = 0.95) -> FailureFrequency:

@@ -100,10 +100,18 @@ class CCPGResult(PolicyResult):
         if not history:
             return EMPTY_CURVE
         if self.episodes == 0:
-            return LearningCurve(np.arange(len(history["value"])), history["value"], history["violation_probability"],
-                                 history.get("monitored_violation", np.zeros(0)))
-        return LearningCurve(history["exact_iteration"], history["exact_return"], history["exact_violation"],
-                             history.get("exact_monitored_violation", np.zeros(0)))
+            return LearningCurve(
+                np.arange(len(history["value"])),
+                history["value"],
+                history["violation_probability"],
+                history.get("monitored_violation", np.zeros(0)),
+            )
+        return LearningCurve(
+            history["exact_iteration"],
+            history["exact_return"],
+            history["exact_violation"],
+            history.get("exact_monitored_violation", np.zeros(0)),
+        )
 
     def _summary(self) -> list[str]:
         return [f"multiplier={self.multiplier:.4g}", f"iterations={self.iterations}"]
@@ -124,18 +132,35 @@ class _Selection:
             self.safest = candidate
 
 
-def _selected(selection: _Selection, what: str, delta, optimum, iterations, episodes, start, history,
-              seed) -> CCPGResult:
+def _selected(
+    selection: _Selection, what: str, delta, optimum, iterations, episodes, start, history, seed
+) -> CCPGResult:
     """The :class:`CCPGResult` of Section 6's model selection: the best feasible candidate, else the least violating."""
     best, safest = selection.best, selection.safest
     value, violation, policy, lam, selected = best if best is not None else safest
     status = "feasible" if best is not None else "infeasible"
-    message = (f"best feasible {what} (largest exact return with exact P ≤ δ)" if best is not None
-               else f"no feasible {what}: least-violating one returned")
-    return CCPGResult(status=status, message=message, policy=policy, value=value, violation_probability=violation,
-                      delta=delta, multiplier=lam, optimum=optimum, relative_gap=relative_gap(optimum, value),
-                      iterations=iterations, episodes=episodes, wall_time=time.perf_counter() - start,
-                      selected_iteration=selected, history=history, seed=seed)
+    message = (
+        f"best feasible {what} (largest exact return with exact P ≤ δ)"
+        if best is not None
+        else f"no feasible {what}: least-violating one returned"
+    )
+    return CCPGResult(
+        status=status,
+        message=message,
+        policy=policy,
+        value=value,
+        violation_probability=violation,
+        delta=delta,
+        multiplier=lam,
+        optimum=optimum,
+        relative_gap=relative_gap(optimum, value),
+        iterations=iterations,
+        episodes=episodes,
+        wall_time=time.perf_counter() - start,
+        selected_iteration=selected,
+        history=history,
+        seed=seed,
+    )
 
 
 #: Defaults of :func:`ccpg_exact` (those of ``benchmarks/ccpg.py``); on the paper's FrozenLake and its binding
@@ -143,10 +168,20 @@ def _selected(selection: _Selection, what: str, delta, optimum, iterations, epis
 EXACT_ITERATIONS, EXACT_LEARNING_RATE, EXACT_DUAL_LEARNING_RATE = 300, 0.5, 20.0
 
 
-def ccpg_exact(mdp, costs, delta, thresholds=None, *, iterations: int = EXACT_ITERATIONS,
-               learning_rate: float = EXACT_LEARNING_RATE, dual_learning_rate: float = EXACT_DUAL_LEARNING_RATE,
-               seed: int = 0, layered: LayeredMDP | None = None,
-               monitor_costs=None, progress: bool = False) -> CCPGResult:
+def ccpg_exact(
+    mdp,
+    costs,
+    delta,
+    thresholds=None,
+    *,
+    iterations: int = EXACT_ITERATIONS,
+    learning_rate: float = EXACT_LEARNING_RATE,
+    dual_learning_rate: float = EXACT_DUAL_LEARNING_RATE,
+    seed: int = 0,
+    layered: LayeredMDP | None = None,
+    monitor_costs=None,
+    progress: bool = False,
+) -> CCPGResult:
     """Algorithm 1 with exact gradients and exact violation probabilities (the exact twin).
 
     The policy is softmax over one logit row per node of ``layered`` (default: the collapsed layered MDP,
@@ -211,16 +246,23 @@ def ccpg_exact(mdp, costs, delta, thresholds=None, *, iterations: int = EXACT_IT
     costs = as_costs(costs, thresholds, mdp)
     if layered is None:
         layered = layered_mdp(mdp, costs)
-    elif not isinstance(layered, LayeredMDP) or layered.mdp.fingerprint != mdp.fingerprint \
-            or layered.costs.fingerprint != costs.fingerprint:
+    elif (
+        not isinstance(layered, LayeredMDP)
+        or layered.mdp.fingerprint != mdp.fingerprint
+        or layered.costs.fingerprint != costs.fingerprint
+    ):
         raise ValueError("layered: expected a LayeredMDP built from this mdp and these costs")
     monitor = _check_monitor(monitor_costs, mdp)
     optimum = solve_chance_constrained(mdp, costs, delta, solver="DUAL").value
 
     logits = [np.zeros((size, mdp.n_actions)) for size in layered.layer_sizes[:-1]]
     eta = 0.0
-    history = {"value": [], "violation_probability": [], "multiplier": [],
-               **({} if monitor is None else {"monitored_violation": []})}
+    history = {
+        "value": [],
+        "violation_probability": [],
+        "multiplier": [],
+        **({} if monitor is None else {"monitored_violation": []}),
+    }
     selection = _Selection(delta)
     for k in range(iterations + 1):
         policy = AugmentedPolicy.from_logits(layered, logits)
@@ -240,7 +282,9 @@ def ccpg_exact(mdp, costs, delta, thresholds=None, *, iterations: int = EXACT_IT
             break
         for h in range(mdp.horizon):
             lagrangian = q_values[h] - lam * p_values[h]
-            logits[h] = logits[h] + learning_rate * (lagrangian - np.sum(policy.probs[h] * lagrangian, axis=1, keepdims=True))
+            logits[h] = logits[h] + learning_rate * (
+                lagrangian - np.sum(policy.probs[h] * lagrangian, axis=1, keepdims=True)
+            )
         eta = dual_step(eta, violation, delta, dual_learning_rate)
     return _selected(selection, "iterate", delta, optimum, iterations, 0, start, history, seed)
 
@@ -249,15 +293,21 @@ def _check_monitor(monitor_costs, mdp: FiniteMDP):
     if monitor_costs is None:
         return None
     if not isinstance(monitor_costs, Costs):
-        raise ValueError(f"monitor_costs: expected None or a Costs with its thresholds, got "
-                         f"{type(monitor_costs).__name__}")
+        raise ValueError(
+            f"monitor_costs: expected None or a Costs with its thresholds, got {type(monitor_costs).__name__}"
+        )
     return as_costs(monitor_costs, None, mdp)
 
 
 def _network(torch, n_inputs: int, hidden: int, n_outputs: int, generator):
     """A two-hidden-layer tanh MLP, initialised from the private ``generator``."""
-    layers = [torch.nn.Linear(n_inputs, hidden), torch.nn.Tanh(), torch.nn.Linear(hidden, hidden), torch.nn.Tanh(),
-              torch.nn.Linear(hidden, n_outputs)]
+    layers = [
+        torch.nn.Linear(n_inputs, hidden),
+        torch.nn.Tanh(),
+        torch.nn.Linear(hidden, hidden),
+        torch.nn.Tanh(),
+        torch.nn.Linear(hidden, n_outputs),
+    ]
     network = torch.nn.Sequential(*layers)
     with torch.no_grad():
         for layer in network:
@@ -287,7 +337,7 @@ def _features(horizon: int, n_states: int, steps: np.ndarray, states: np.ndarray
     rows = np.arange(len(states))
     features[rows, steps] = 1.0
     features[rows, horizon + states] = 1.0
-    features[:, horizon + n_states:] = margins
+    features[:, horizon + n_states :] = margins
     return features
 
 
@@ -315,8 +365,10 @@ def _categorical_terms(torch, policy_net, inputs, taken):
 
     def terms(rows):
         all_log_probs = torch.log_softmax(policy_net(inputs[rows]), dim=-1)
-        return (all_log_probs.gather(1, taken[rows]).squeeze(1),
-                -(all_log_probs.exp() * all_log_probs).sum(dim=1).mean())
+        return (
+            all_log_probs.gather(1, taken[rows]).squeeze(1),
+            -(all_log_probs.exp() * all_log_probs).sum(dim=1).mean(),
+        )
 
     return terms
 
@@ -325,11 +377,30 @@ def _categorical_terms(torch, policy_net, inputs, taken):
 ADVANTAGES = ("gae", "critic")
 
 
-def ccpg(env_or_mdp, costs, delta, thresholds=None, *, iterations: int, batch_episodes: int,
-         learning_rate: float = 1e-3, hidden: int = 64, seed: int = 0, ppo: bool = False,
-         dual_learning_rate: float = 20.0, ppo_epochs: int = 4, ppo_clip: float = 0.2, entropy: float = 0.01,
-         critic_steps: int = 20, eval_every: int = 10, progress: bool = False, advantage: str = "gae",
-         gae: float = 0.8, minibatches: int = 10, monitor_costs=None) -> CCPGResult:
+def ccpg(
+    env_or_mdp,
+    costs,
+    delta,
+    thresholds=None,
+    *,
+    iterations: int,
+    batch_episodes: int,
+    learning_rate: float = 1e-3,
+    hidden: int = 64,
+    seed: int = 0,
+    ppo: bool = False,
+    dual_learning_rate: float = 20.0,
+    ppo_epochs: int = 4,
+    ppo_clip: float = 0.2,
+    entropy: float = 0.01,
+    critic_steps: int = 20,
+    eval_every: int = 10,
+    progress: bool = False,
+    advantage: str = "gae",
+    gae: float = 0.8,
+    minibatches: int = 10,
+    monitor_costs=None,
+) -> CCPGResult:
     """Algorithm 1 (CCPG) by sampling, in torch, with the learned policy evaluated exactly.
 
     Per iteration k (lines 2–19): K = ``batch_episodes`` episodes are rolled out in parallel from the MDP
@@ -407,16 +478,58 @@ def ccpg(env_or_mdp, costs, delta, thresholds=None, *, iterations: int, batch_ep
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        return _ccpg(torch, env_or_mdp, costs, delta, thresholds, iterations, batch_episodes, learning_rate, hidden,
-                     seed, ppo, dual_learning_rate, ppo_epochs, ppo_clip, entropy, critic_steps, eval_every, progress,
-                     advantage, gae, minibatches, monitor_costs)
+        return _ccpg(
+            torch,
+            env_or_mdp,
+            costs,
+            delta,
+            thresholds,
+            iterations,
+            batch_episodes,
+            learning_rate,
+            hidden,
+            seed,
+            ppo,
+            dual_learning_rate,
+            ppo_epochs,
+            ppo_clip,
+            entropy,
+            critic_steps,
+            eval_every,
+            progress,
+            advantage,
+            gae,
+            minibatches,
+            monitor_costs,
+        )
     finally:
         torch.set_num_threads(threads)
 
 
-def _ccpg(torch, env_or_mdp, costs, delta, thresholds, iterations, batch_episodes, learning_rate, hidden, seed, ppo,
-          dual_learning_rate, ppo_epochs, ppo_clip, entropy, critic_steps, eval_every, progress, advantage, gae,
-          minibatches, monitor_costs) -> CCPGResult:
+def _ccpg(
+    torch,
+    env_or_mdp,
+    costs,
+    delta,
+    thresholds,
+    iterations,
+    batch_episodes,
+    learning_rate,
+    hidden,
+    seed,
+    ppo,
+    dual_learning_rate,
+    ppo_epochs,
+    ppo_clip,
+    entropy,
+    critic_steps,
+    eval_every,
+    progress,
+    advantage,
+    gae,
+    minibatches,
+    monitor_costs,
+) -> CCPGResult:
     start = time.perf_counter()
     mdp = check_mdp(env_or_mdp, carried=True)
     delta = check_delta(delta, low_open=False)
@@ -460,10 +573,22 @@ def _ccpg(torch, env_or_mdp, costs, delta, thresholds, iterations, batch_episode
     # q learns R_h / (H · max |r|), targets in [−1, 1]: Adam's steps are then the right size for any reward scale.
     return_scale = horizon * float(np.abs(mdp.reward[mdp.valid]).max(initial=0.0)) or 1.0
     eta = 0.0
-    history = {key: [] for key in ("sampled_return", "sampled_return_se", "sampled_violation",
-                                   "sampled_violation_se", "multiplier", "episodes",
-                                   "exact_iteration", "exact_return", "exact_violation", "exact_wall_time",
-                                   *(() if monitor is None else ("exact_monitored_violation",)))}
+    history = {
+        key: []
+        for key in (
+            "sampled_return",
+            "sampled_return_se",
+            "sampled_violation",
+            "sampled_violation_se",
+            "multiplier",
+            "episodes",
+            "exact_iteration",
+            "exact_return",
+            "exact_violation",
+            "exact_wall_time",
+            *(() if monitor is None else ("exact_monitored_violation",)),
+        )
+    }
     selection = _Selection(delta)
     steps = np.tile(np.arange(horizon), batch_episodes)
     n_pairs = batch_episodes * horizon
@@ -473,15 +598,21 @@ def _ccpg(torch, env_or_mdp, costs, delta, thresholds, iterations, batch_episode
         policy = _tabulate(torch, policy_net, exact_layered, margins)
         value = expected_return(mdp, policy)
         violation = violation_probability(mdp, policy, costs)
-        for key, number in (("exact_iteration", k), ("exact_return", value), ("exact_violation", violation),
-                            ("exact_wall_time", training_time)):
+        for key, number in (
+            ("exact_iteration", k),
+            ("exact_return", value),
+            ("exact_violation", violation),
+            ("exact_wall_time", training_time),
+        ):
             history[key].append(number)
         if monitor is not None:
             history["exact_monitored_violation"].append(violation_probability(mdp, policy, monitor))
         selection.offer((value, violation, policy, lam, k))
         if progress:
-            print(f"ccpg k={k}: exact return={value:.4f} violation={violation:.4f} lambda={lam:.3f} "
-                  f"({training_time:.1f}s training, {time.perf_counter() - start:.1f}s in all)")
+            print(
+                f"ccpg k={k}: exact return={value:.4f} violation={violation:.4f} lambda={lam:.3f} "
+                f"({training_time:.1f}s training, {time.perf_counter() - start:.1f}s in all)"
+            )
 
     for k in range(iterations):
         lam = softplus(eta)
@@ -492,16 +623,19 @@ def _ccpg(torch, env_or_mdp, costs, delta, thresholds, iterations, batch_episode
         states = np.empty((batch_episodes, horizon + 1), dtype=np.int64)
         actions = np.empty((batch_episodes, horizon), dtype=np.int64)
         cumulative = np.zeros((batch_episodes, horizon + 1, n_constraints), dtype=np.int64)
-        states[:, 0] = draw(np.broadcast_to(initial_cdf, (batch_episodes, n_states)),
-                            np.full(batch_episodes, initial_last), rng)
+        states[:, 0] = draw(
+            np.broadcast_to(initial_cdf, (batch_episodes, n_states)), np.full(batch_episodes, initial_last), rng
+        )
         for h in range(horizon):
-            features = _features(horizon, n_states, np.full(batch_episodes, h), states[:, h],
-                                 margins(cumulative[:, h] / scale))
+            features = _features(
+                horizon, n_states, np.full(batch_episodes, h), states[:, h], margins(cumulative[:, h] / scale)
+            )
             with torch.no_grad():
                 probs = softmax(policy_net(torch.from_numpy(features).float()).double().numpy())
             actions[:, h] = draw(*cumulative_rows(probs), rng)
-            states[:, h + 1] = draw(transition_cdf[states[:, h], actions[:, h]],
-                                    transition_last[states[:, h], actions[:, h]], rng)
+            states[:, h + 1] = draw(
+                transition_cdf[states[:, h], actions[:, h]], transition_last[states[:, h], actions[:, h]], rng
+            )
             cumulative[:, h + 1] = cumulative[:, h] + integer_costs[states[:, h], actions[:, h], states[:, h + 1]]
         # Line 10: exact indicator and returns-to-go.
         violated = np.any(cumulative[:, -1] > limits, axis=1).astype(np.float64)
@@ -515,8 +649,15 @@ def _ccpg(torch, env_or_mdp, costs, delta, thresholds, iterations, batch_episode
         history["episodes"].append((k + 1) * batch_episodes)
 
         # Lines 11-16 over all (episode, h) pairs at once, flattened episode-major: row = k · H + h.
-        inputs = torch.from_numpy(_features(horizon, n_states, steps, states[:, :-1].ravel(),
-                                            margins(cumulative[:, :-1].reshape(-1, n_constraints) / scale))).float()
+        inputs = torch.from_numpy(
+            _features(
+                horizon,
+                n_states,
+                steps,
+                states[:, :-1].ravel(),
+                margins(cumulative[:, :-1].reshape(-1, n_constraints) / scale),
+            )
+        ).float()
         taken = torch.from_numpy(actions.ravel())[:, None]
         target_q = torch.from_numpy(to_go.ravel() / return_scale).float()
         target_p = torch.from_numpy(np.repeat(violated, horizon)).float()
@@ -525,24 +666,36 @@ def _ccpg(torch, env_or_mdp, costs, delta, thresholds, iterations, batch_episode
             old_log_probs = torch.log_softmax(policy_net(inputs), dim=-1)
             baseline = (old_log_probs.exp().double() * lagrangian).sum(dim=1)
             if advantage == "gae":
-                estimate = generalised_advantages(rewards, baseline.numpy().reshape(batch_episodes, horizon),
-                                                   -lam * violated, gae).ravel()
+                estimate = generalised_advantages(
+                    rewards, baseline.numpy().reshape(batch_episodes, horizon), -lam * violated, gae
+                ).ravel()
             else:
                 estimate = (lagrangian.gather(1, taken).squeeze(1) - baseline).numpy()
             advantages = torch.from_numpy(normalised_advantages(estimate)).float()
             old_taken = old_log_probs.gather(1, taken).squeeze(1)
         for _ in range(critic_steps):
             q_loss = torch.mean((q_net(inputs).gather(1, taken).squeeze(1) - target_q) ** 2)
-            p_loss = torch.nn.functional.binary_cross_entropy_with_logits(p_net(inputs).gather(1, taken).squeeze(1),
-                                                                          target_p)
+            p_loss = torch.nn.functional.binary_cross_entropy_with_logits(
+                p_net(inputs).gather(1, taken).squeeze(1), target_p
+            )
             for optimiser, loss in ((optimisers[1], q_loss), (optimisers[2], p_loss)):
                 optimiser.zero_grad()
                 loss.backward()
                 optimiser.step()
         policy_terms = _categorical_terms(torch, policy_net, inputs, taken)
         if ppo:
-            ppo_update(torch, policy_terms, old_taken, advantages, optimisers[0], rng, epochs=ppo_epochs,
-                       minibatches=minibatches, clip=ppo_clip, entropy=entropy)
+            ppo_update(
+                torch,
+                policy_terms,
+                old_taken,
+                advantages,
+                optimisers[0],
+                rng,
+                epochs=ppo_epochs,
+                minibatches=minibatches,
+                clip=ppo_clip,
+                entropy=entropy,
+            )
         else:
             log_probs, mean_entropy = policy_terms(torch.arange(n_pairs))
             # Σ_h over an episode, mean over the N_B episodes (line 19's Δπ / N_B).
@@ -555,5 +708,14 @@ def _ccpg(torch, env_or_mdp, costs, delta, thresholds, iterations, batch_episode
         training_time += time.perf_counter() - started
     evaluate_exactly(iterations, softplus(eta))
 
-    return _selected(selection, "exactly-evaluated iterate", delta, optimum, iterations, iterations * batch_episodes,
-                     start, history, seed)
+    return _selected(
+        selection,
+        "exactly-evaluated iterate",
+        delta,
+        optimum,
+        iterations,
+        iterations * batch_episodes,
+        start,
+        history,
+        seed,
+    )

@@ -49,8 +49,9 @@ from clhf_exact.costs import Costs, as_costs
 from clhf_exact.learning.losses import get_loss
 
 
-def _check_dataset(states, actions, labels=None, weights=None, n_states: int | None = None,
-                   n_actions: int | None = None):
+def _check_dataset(
+    states, actions, labels=None, weights=None, n_states: int | None = None, n_actions: int | None = None
+):
     """The shared trajectory check (:func:`~clhf_exact._validation.as_trajectory_arrays`), then labels and weights."""
     states, actions = as_trajectory_arrays(states, actions, n_states, n_actions)
     if labels is None:
@@ -58,16 +59,20 @@ def _check_dataset(states, actions, labels=None, weights=None, n_states: int | N
     check_real_array("labels", labels)
     labels = np.asarray(labels)
     if labels.shape != (states.shape[0],) or not np.all(np.isin(labels, (-1, 1))):
-        raise ValueError(f"labels: expected shape ({states.shape[0]},) with values in {{-1, +1}}, got shape "
-                         f"{labels.shape} and values {np.unique(labels)[:5].tolist()}")
+        raise ValueError(
+            f"labels: expected shape ({states.shape[0]},) with values in {{-1, +1}}, got shape "
+            f"{labels.shape} and values {np.unique(labels)[:5].tolist()}"
+        )
     labels = labels.astype(np.int64)
     if weights is None:
         return states, actions, labels, np.ones(len(labels))
     check_real_array("weights", weights)
     weights = np.asarray(weights, dtype=float)
     if weights.shape != labels.shape or not np.all(np.isfinite(weights)) or np.any(weights < 0) or weights.sum() <= 0:
-        raise ValueError(f"weights: expected finite non-negative weights of shape {labels.shape} with a positive sum, "
-                         f"got shape {weights.shape}")
+        raise ValueError(
+            f"weights: expected finite non-negative weights of shape {labels.shape} with a positive sum, "
+            f"got shape {weights.shape}"
+        )
     return states, actions, labels, weights
 
 
@@ -90,8 +95,10 @@ def convex_solvers(loss="logistic") -> tuple[str, ...]:
 def _check_solver(solver, loss) -> str:
     choices = convex_solvers(loss)
     if not isinstance(solver, str) or solver.upper() not in choices:
-        raise ValueError(f"solver: expected one of {list(choices)} (installed cvxpy solvers for the "
-                         f"{get_loss(loss).name} loss), got {solver!r}")
+        raise ValueError(
+            f"solver: expected one of {list(choices)} (installed cvxpy solvers for the "
+            f"{get_loss(loss).name} loss), got {solver!r}"
+        )
     return solver.upper()
 
 
@@ -108,8 +115,9 @@ def triple_counts(states, actions, n_states: int, n_actions: int) -> sp.csr_matr
     """
     flat = flat_triples(states, actions, n_states, n_actions)
     rows = np.repeat(np.arange(flat.shape[0]), flat.shape[1])
-    return sp.csr_matrix((np.ones(flat.size), (rows, flat.ravel())),
-                         shape=(flat.shape[0], n_states * n_actions * n_states))
+    return sp.csr_matrix(
+        (np.ones(flat.size), (rows, flat.ravel())), shape=(flat.shape[0], n_states * n_actions * n_states)
+    )
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -210,8 +218,15 @@ def empirical_risk(decision, states, actions, labels, loss="logistic", weights=N
 
 
 #: Solver settings tried in turn when a solve fails.
-_RETRIES = {"CLARABEL": ({}, {"max_step_fraction": 0.8}, {"equilibrate_enable": False},
-                         {"static_regularization_enable": False}, {"equilibrate_enable": False, "max_step_fraction": 0.5})}
+_RETRIES = {
+    "CLARABEL": (
+        {},
+        {"max_step_fraction": 0.8},
+        {"equilibrate_enable": False},
+        {"static_regularization_enable": False},
+        {"equilibrate_enable": False, "max_step_fraction": 0.5},
+    )
+}
 
 
 class ConvexTabularERM:
@@ -233,8 +248,17 @@ class ConvexTabularERM:
         solver: a cvxpy solver name among :func:`convex_solvers` ``(loss)`` (Clarabel by default); others raise.
     """
 
-    def __init__(self, states, actions, n_states: int, n_actions: int, *, loss="logistic", bound: float = 1.0,
-                 solver: str = "CLARABEL"):
+    def __init__(
+        self,
+        states,
+        actions,
+        n_states: int,
+        n_actions: int,
+        *,
+        loss="logistic",
+        bound: float = 1.0,
+        solver: str = "CLARABEL",
+    ):
         self.n_states = check_positive_int("n_states", n_states)
         self.n_actions = check_positive_int("n_actions", n_actions)
         self.states, self.actions = _check_dataset(states, actions, n_states=self.n_states, n_actions=self.n_actions)
@@ -286,8 +310,13 @@ class ConvexTabularERM:
                 if self._problem.status == cp.OPTIMAL:
                     break
         if not solutions:
-            return ERMResult(statuses[-1], f"{self.solver} failed with every setting: {statuses}", float("nan"),
-                             None, time.perf_counter() - started)
+            return ERMResult(
+                statuses[-1],
+                f"{self.solver} failed with every setting: {statuses}",
+                float("nan"),
+                None,
+                time.perf_counter() - started,
+            )
         inaccurate, settings, values = min(solutions, key=lambda solution: solution[0])
         status = cp.OPTIMAL_INACCURATE if inaccurate else cp.OPTIMAL
         used = (positive + negative) > 0
@@ -298,8 +327,14 @@ class ConvexTabularERM:
         d = decision(self.states, self.actions)
         risk = float((positive @ self.loss(d) + negative @ self.loss(-d)) / total)
         retried = f" (settings {settings})" if settings else ""
-        return ERMResult(status, f"{self.solver}: {status}{retried}, {int(touched.sum())} visited triples, "
-                         f"{int(used.sum())} distinct trajectories", risk, decision, time.perf_counter() - started)
+        return ERMResult(
+            status,
+            f"{self.solver}: {status}{retried}, {int(touched.sum())} visited triples, "
+            f"{int(used.sum())} distinct trajectories",
+            risk,
+            decision,
+            time.perf_counter() - started,
+        )
 
 
 def merge_duplicates(states, actions, labels, weights=None):
@@ -309,11 +344,21 @@ def merge_duplicates(states, actions, labels, weights=None):
     horizon = actions.shape[1]
     rows, inverse = np.unique(np.concatenate([states, actions, labels[:, None]], axis=1), axis=0, return_inverse=True)
     merged = np.bincount(inverse.ravel(), weights=weights, minlength=len(rows))
-    return rows[:, :horizon + 1], rows[:, horizon + 1:2 * horizon + 1], rows[:, -1], merged
+    return rows[:, : horizon + 1], rows[:, horizon + 1 : 2 * horizon + 1], rows[:, -1], merged
 
 
-def fit_tabular_convex(states, actions, labels, n_states: int, n_actions: int, *, loss="logistic",
-                       bound: float = 1.0, weights=None, solver: str = "CLARABEL") -> ERMResult:
+def fit_tabular_convex(
+    states,
+    actions,
+    labels,
+    n_states: int,
+    n_actions: int,
+    *,
+    loss="logistic",
+    bound: float = 1.0,
+    weights=None,
+    solver: str = "CLARABEL",
+) -> ERMResult:
     """Exact ERM (Equation 2) for the convex case: tabular ĉ ∈ [−bound, bound]^{S×A×S}, M = 1.
 
     Identical trajectories are merged (their label counts become weights), then :class:`ConvexTabularERM` solves it.
@@ -335,8 +380,9 @@ def fit_tabular_convex(states, actions, labels, n_states: int, n_actions: int, *
     horizon = actions.shape[1]
     positive = np.bincount(inverse, weights=weights * (labels == 1), minlength=len(support))
     negative = np.bincount(inverse, weights=weights * (labels == -1), minlength=len(support))
-    erm = ConvexTabularERM(support[:, :horizon + 1], support[:, horizon + 1:], n_states, n_actions, loss=loss,
-                           bound=bound, solver=solver)
+    erm = ConvexTabularERM(
+        support[:, : horizon + 1], support[:, horizon + 1 :], n_states, n_actions, loss=loss, bound=bound, solver=solver
+    )
     result = erm.fit(positive, negative)
     return dataclasses.replace(result, seconds=time.perf_counter() - started)
 
@@ -370,8 +416,17 @@ class NeuralDecisionFunction:
         seed: seed of the initial weights (a private torch Generator; the global random state is not used).
     """
 
-    def __init__(self, input_dim: int, featurise, *, n_heads: int = 1, hidden: int = 64, low: float = -1.0,
-                 high: float = 1.0, seed: int = 0):
+    def __init__(
+        self,
+        input_dim: int,
+        featurise,
+        *,
+        n_heads: int = 1,
+        hidden: int = 64,
+        low: float = -1.0,
+        high: float = 1.0,
+        seed: int = 0,
+    ):
         import torch
 
         for name, value in (("input_dim", input_dim), ("n_heads", n_heads), ("hidden", hidden)):
@@ -383,14 +438,21 @@ class NeuralDecisionFunction:
             raise ValueError(f"low, high: expected finite low < high, got {low} and {high}")
         generator = torch.Generator().manual_seed(int(seed))
         # skip_init: the default constructor would draw its initial weights from the global torch generator.
-        linears = [torch.nn.utils.skip_init(torch.nn.Linear, i, o, dtype=torch.float64)
-                   for i, o in ((input_dim, hidden), (hidden, hidden), (hidden, n_heads))]
+        linears = [
+            torch.nn.utils.skip_init(torch.nn.Linear, i, o, dtype=torch.float64)
+            for i, o in ((input_dim, hidden), (hidden, hidden), (hidden, n_heads))
+        ]
         for layer in linears:
             _initialise_linear(layer, generator)
         self.network = torch.nn.Sequential(
-            linears[0], torch.nn.BatchNorm1d(hidden, dtype=torch.float64), torch.nn.ReLU(),
-            linears[1], torch.nn.BatchNorm1d(hidden, dtype=torch.float64), torch.nn.ReLU(),
-            linears[2], torch.nn.Sigmoid(),
+            linears[0],
+            torch.nn.BatchNorm1d(hidden, dtype=torch.float64),
+            torch.nn.ReLU(),
+            linears[1],
+            torch.nn.BatchNorm1d(hidden, dtype=torch.float64),
+            torch.nn.ReLU(),
+            linears[2],
+            torch.nn.Sigmoid(),
         )
         self.n_heads, self.low, self.high = int(n_heads), float(low), float(high)
         self.input_dim = int(input_dim)
@@ -470,8 +532,9 @@ class TorchTabular:
     d picks different heads on different trajectories.
     """
 
-    def __init__(self, n_states: int, n_actions: int, n_heads: int = 1, bound: float = 1.0, seed: int = 0,
-                 scale: float = 0.1):
+    def __init__(
+        self, n_states: int, n_actions: int, n_heads: int = 1, bound: float = 1.0, seed: int = 0, scale: float = 0.1
+    ):
         import torch
 
         for name, value in (("n_states", n_states), ("n_actions", n_actions), ("n_heads", n_heads)):
@@ -480,8 +543,13 @@ class TorchTabular:
         generator = torch.Generator().manual_seed(int(seed))
         self.shape = (int(n_heads), int(n_states), int(n_actions), int(n_states))
         self.table = torch.nn.Parameter(
-            scale * (2 * torch.rand(self.shape, generator=generator, dtype=torch.float64) - 1))
-        self.bound, self.n_states, self.n_actions = check_positive_number("bound", bound, "ĉ ∈ [−bound, bound]"), int(n_states), int(n_actions)
+            scale * (2 * torch.rand(self.shape, generator=generator, dtype=torch.float64) - 1)
+        )
+        self.bound, self.n_states, self.n_actions = (
+            check_positive_number("bound", bound, "ĉ ∈ [−bound, bound]"),
+            int(n_states),
+            int(n_actions),
+        )
 
     @property
     def n_heads(self) -> int:
@@ -517,10 +585,24 @@ class TorchTabular:
         return self.to_decision()(states, actions)
 
 
-def fit_torch(states, actions, labels, decision_factory, *, loss="logistic", weights=None, epochs: int = 500,
-              learning_rate: float = 0.05, batch_size: int | None = None, restarts: int = 3, seed: int = 0,
-              patience: int = 10, min_learning_rate: float = 1e-5, threads: int | None = 1,
-              progress: bool = False) -> ERMResult:
+def fit_torch(
+    states,
+    actions,
+    labels,
+    decision_factory,
+    *,
+    loss="logistic",
+    weights=None,
+    epochs: int = 500,
+    learning_rate: float = 0.05,
+    batch_size: int | None = None,
+    restarts: int = 3,
+    seed: int = 0,
+    patience: int = 10,
+    min_learning_rate: float = 1e-5,
+    threads: int | None = 1,
+    progress: bool = False,
+) -> ERMResult:
     """ERM (Equation 2) by NAdam (as the paper) with restarts; the restart with the lowest empirical risk is kept.
 
     Each epoch is one pass over the data in minibatches (the full batch by default), then the full-batch risk is
@@ -565,17 +647,51 @@ def fit_torch(states, actions, labels, decision_factory, *, loss="logistic", wei
     if threads is not None:
         torch.set_num_threads(int(threads))
     try:
-        best = _nadam_restarts(states, actions, labels, weights, decision_factory, risk_of, epochs, learning_rate,
-                               batch_size, restarts, seed, patience, min_learning_rate, progress)
+        best = _nadam_restarts(
+            states,
+            actions,
+            labels,
+            weights,
+            decision_factory,
+            risk_of,
+            epochs,
+            learning_rate,
+            batch_size,
+            restarts,
+            seed,
+            patience,
+            min_learning_rate,
+            progress,
+        )
     finally:
         torch.set_num_threads(previous_threads)
     risk, model, status, history = best
-    return ERMResult(status, f"NAdam, {restarts} restarts, best risk {risk:.6g} after {len(history)} epochs", risk,
-                     model, time.perf_counter() - started, history)
+    return ERMResult(
+        status,
+        f"NAdam, {restarts} restarts, best risk {risk:.6g} after {len(history)} epochs",
+        risk,
+        model,
+        time.perf_counter() - started,
+        history,
+    )
 
 
-def _nadam_restarts(states, actions, labels, weights, decision_factory, risk_of, epochs, learning_rate, batch_size,
-                    restarts, seed, patience, min_learning_rate, progress):
+def _nadam_restarts(
+    states,
+    actions,
+    labels,
+    weights,
+    decision_factory,
+    risk_of,
+    epochs,
+    learning_rate,
+    batch_size,
+    restarts,
+    seed,
+    patience,
+    min_learning_rate,
+    progress,
+):
     import torch
     from tqdm.auto import tqdm
 
@@ -587,15 +703,16 @@ def _nadam_restarts(states, actions, labels, weights, decision_factory, risk_of,
         model = decision_factory(seed + restart)
         features = torch.as_tensor(np.array(model.featurise(states, actions)))
         optimiser = torch.optim.NAdam(model.parameters(), lr=learning_rate)
-        schedule = torch.optim.lr_scheduler.ReduceLROnPlateau(optimiser, factor=0.5, patience=patience,
-                                                              threshold=1e-12, threshold_mode="abs")
+        schedule = torch.optim.lr_scheduler.ReduceLROnPlateau(
+            optimiser, factor=0.5, patience=patience, threshold=1e-12, threshold_mode="abs"
+        )
         order_rng = np.random.default_rng([seed, restart])
         history, status = [], "max_iterations"
         for _ in range(epochs):
             model.train()
             order = order_rng.permutation(len(labels)) if size < len(labels) else np.arange(len(labels))
             for start in range(0, len(labels), size):
-                batch = torch.as_tensor(order[start:start + size])
+                batch = torch.as_tensor(order[start : start + size])
                 optimiser.zero_grad()
                 risk = risk_of(targets[batch] * model.torch_decision(features[batch]), weight_tensor[batch])
                 risk.backward()

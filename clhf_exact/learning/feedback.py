@@ -77,8 +77,9 @@ class FeedbackModel(abc.ABC):
     depends_on_nu_only: ClassVar[bool] = False
 
     @abc.abstractmethod
-    def trajectory_log_probabilities(self, states: np.ndarray, actions: np.ndarray,
-                                     costs: Costs | None) -> tuple[np.ndarray, np.ndarray]:
+    def trajectory_log_probabilities(
+        self, states: np.ndarray, actions: np.ndarray, costs: Costs | None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """(log ρ(+1 | τ), log ρ(−1 | τ)) for each trajectory, two float arrays ``(K,)``.
 
         Args:
@@ -260,7 +261,9 @@ class AnnotatorMixture(NuFeedback):
             raise ValueError("models: expected at least one annotator model, got none")
         for i, model in enumerate(models):
             if not isinstance(model, NuFeedback):
-                raise ValueError(f"models[{i}]: expected a NuFeedback model (ρ depending on ν only), got {type(model).__name__}")
+                raise ValueError(
+                    f"models[{i}]: expected a NuFeedback model (ρ depending on ν only), got {type(model).__name__}"
+                )
         weights = as_float_array("weights", self.weights, (len(models),))
         if np.any(weights <= 0):
             raise ValueError(f"weights: expected positive weights, got {weights.tolist()}")
@@ -378,8 +381,10 @@ def policy_nu(mdp: FiniteMDP, policy, costs, *, exact: bool = True) -> Fraction 
         return values / values.sum(axis=-1, keepdims=True)
 
     transition = rational(mdp.transition)
-    per_pair = [(transition * (costs.integer_values[n].astype(object) * Fraction(1, costs.scale))).sum(axis=2)
-                for n in range(costs.n_constraints)]  # E[c_n(s, a, S') | s, a], each (S, A)
+    per_pair = [
+        (transition * (costs.integer_values[n].astype(object) * Fraction(1, costs.scale))).sum(axis=2)
+        for n in range(costs.n_constraints)
+    ]  # E[c_n(s, a, S') | s, a], each (S, A)
     distribution = rational(mdp.initial)
     totals = [Fraction(0)] * costs.n_constraints
     for h in range(mdp.horizon):
@@ -494,8 +499,15 @@ class Assumption1Check:
         return f"Assumption 1 {state} ({self.method}, {self.n_checked} checked, {self.n_nu_values} values of ν)"
 
 
-def _judge(keys: np.ndarray, nu: list, log_odds: np.ndarray, rho: np.ndarray, method: str,
-           states: np.ndarray | None = None, actions: np.ndarray | None = None) -> Assumption1Check:
+def _judge(
+    keys: np.ndarray,
+    nu: list,
+    log_odds: np.ndarray,
+    rho: np.ndarray,
+    method: str,
+    states: np.ndarray | None = None,
+    actions: np.ndarray | None = None,
+) -> Assumption1Check:
     """Decide Assumption 1 on M items from their exact ν and their log-odds ``(M,)``.
 
     ``keys`` ``(M,)`` are integers ordered and tied exactly as ν, with the sign of ν (D·ν, or a signed rank);
@@ -507,8 +519,12 @@ def _judge(keys: np.ndarray, nu: list, log_odds: np.ndarray, rho: np.ndarray, me
     def witness(condition, items, explanation):
         items = [int(i) for i in items]
         return Assumption1Witness(
-            condition, tuple(nu[i] for i in items), tuple(float(rho[i]) for i in items),
-            None if states is None else states[items], None if actions is None else actions[items], explanation,
+            condition,
+            tuple(nu[i] for i in items),
+            tuple(float(rho[i]) for i in items),
+            None if states is None else states[items],
+            None if actions is None else actions[items],
+            explanation,
         )
 
     def show(i):
@@ -523,10 +539,12 @@ def _judge(keys: np.ndarray, nu: list, log_odds: np.ndarray, rho: np.ndarray, me
         first = int(np.argmax(tied_but_different | increasing_not_strictly))
         low, high = order[first], order[first + 1]
         if tied_but_different[first]:
-            text = (f"ν(τ) = ν(τ') but ρ(+1|τ) < ρ(+1|τ'): τ has {show(low)}, τ' has {show(high)}, so "
-                    "ν(τ) ≥ ν(τ') does not give ρ(+1|τ) ≥ ρ(+1|τ')")
+            text = (
+                f"ν(τ) = ν(τ') but ρ(+1|τ) < ρ(+1|τ'): τ has {show(low)}, τ' has {show(high)}, so "
+                "ν(τ) ≥ ν(τ') does not give ρ(+1|τ) ≥ ρ(+1|τ')"
+            )
         else:
-            text = (f"ρ(+1|τ) ≥ ρ(+1|τ') but ν(τ) < ν(τ'): τ has {show(low)}, τ' has {show(high)}")
+            text = f"ρ(+1|τ) ≥ ρ(+1|τ') but ν(τ) < ν(τ'): τ has {show(low)}, τ' has {show(high)}"
         order_witness = witness("order", (low, high), text)
 
     half = log_odds == 0
@@ -534,14 +552,14 @@ def _judge(keys: np.ndarray, nu: list, log_odds: np.ndarray, rho: np.ndarray, me
     one_half_witness = None
     if np.any(half != zero):
         i = int(np.argmax(half != zero))
-        text = (f"ν(τ) = 0 but ρ(+1|τ) ≠ 1/2: {show(i)}" if zero[i] else f"ρ(+1|τ) = 1/2 but ν(τ) ≠ 0: {show(i)}")
+        text = f"ν(τ) = 0 but ρ(+1|τ) ≠ 1/2: {show(i)}" if zero[i] else f"ρ(+1|τ) = 1/2 but ν(τ) ≠ 0: {show(i)}"
         one_half_witness = witness("one-half", (i,), text)
 
     says_violates = log_odds > 0
     oracle_witness = None
     if np.any(says_violates != (keys > 0)):
         i = int(np.argmax(says_violates != (keys > 0)))
-        text = (f"I(2ρ(+1|τ) − 1 > 0) = {int(says_violates[i])} but I(ν(τ) > 0) = {int(keys[i] > 0)}: {show(i)}")
+        text = f"I(2ρ(+1|τ) − 1 > 0) = {int(says_violates[i])} but I(ν(τ) > 0) = {int(keys[i] > 0)}: {show(i)}"
         oracle_witness = witness("oracle", (i,), text)
 
     return Assumption1Check(
@@ -560,8 +578,15 @@ def _judge(keys: np.ndarray, nu: list, log_odds: np.ndarray, rho: np.ndarray, me
     )
 
 
-def check_assumption_1(model: FeedbackModel, mdp: FiniteMDP, costs, *, policy=None, method: str = "auto",
-                       max_trajectories: int = MAX_TRAJECTORIES) -> Assumption1Check:
+def check_assumption_1(
+    model: FeedbackModel,
+    mdp: FiniteMDP,
+    costs,
+    *,
+    policy=None,
+    method: str = "auto",
+    max_trajectories: int = MAX_TRAJECTORIES,
+) -> Assumption1Check:
     """Check Assumption 1 exactly for ``model`` on the valid trajectories of ``mdp`` with ``costs``.
 
     Assumption 1: for all τ, τ', ρ(+1 | τ) ≥ ρ(+1 | τ') ⟺ ν(τ) ≥ ν(τ'), and ρ(+1 | τ) = 1/2 ⟺ ν(τ) = 0. It is
@@ -592,8 +617,9 @@ def check_assumption_1(model: FeedbackModel, mdp: FiniteMDP, costs, *, policy=No
                 "use method='enumeration'"
             )
         if policy is None:
-            margins = np.unique((layered_mdp(mdp, costs, collapse=False).layers[-1].cumulative
-                                 - costs.integer_thresholds).max(axis=1))
+            margins = np.unique(
+                (layered_mdp(mdp, costs, collapse=False).layers[-1].cumulative - costs.integer_thresholds).max(axis=1)
+            )
         else:
             distribution = cumulative_cost_distribution(mdp, policy, costs)
             margins = np.unique((distribution.numerators - costs.integer_thresholds).max(axis=1))
@@ -607,8 +633,15 @@ def check_assumption_1(model: FeedbackModel, mdp: FiniteMDP, costs, *, policy=No
         states, actions = states[support], actions[support]
     margins = integer_margins(costs, states, actions)
     exact = [Fraction(int(m), costs.scale) for m in margins]
-    return _judge(margins, exact, model.trajectory_log_odds(states, actions, costs),
-                  model.trajectory_prob_positive(states, actions, costs), "enumeration", states, actions)
+    return _judge(
+        margins,
+        exact,
+        model.trajectory_log_odds(states, actions, costs),
+        model.trajectory_prob_positive(states, actions, costs),
+        "enumeration",
+        states,
+        actions,
+    )
 
 
 def check_assumption_1_on_values(model: NuFeedback, nu) -> Assumption1Check:
@@ -696,7 +729,9 @@ class FeedbackDataset:
     def empty(cls, horizon: int) -> FeedbackDataset:
         """A dataset with K = 0 pairs and horizon H."""
         horizon = check_positive_int("horizon", horizon)
-        return cls(np.zeros((0, horizon + 1), np.int64), np.zeros((0, horizon), np.int64), np.zeros(0, np.int8), np.zeros(0))
+        return cls(
+            np.zeros((0, horizon + 1), np.int64), np.zeros((0, horizon), np.int64), np.zeros(0, np.int8), np.zeros(0)
+        )
 
     def extended(self, other: FeedbackDataset) -> FeedbackDataset:
         """This dataset followed by ``other`` (same H)."""
@@ -704,8 +739,12 @@ class FeedbackDataset:
             raise ValueError(f"other: expected a FeedbackDataset, got {type(other).__name__}")
         if other.horizon != self.horizon:
             raise ValueError(f"other: expected horizon H = {self.horizon}, got {other.horizon}")
-        return FeedbackDataset(np.concatenate([self.states, other.states]), np.concatenate([self.actions, other.actions]),
-                               np.concatenate([self.labels, other.labels]), np.concatenate([self.nu, other.nu]))
+        return FeedbackDataset(
+            np.concatenate([self.states, other.states]),
+            np.concatenate([self.actions, other.actions]),
+            np.concatenate([self.labels, other.labels]),
+            np.concatenate([self.nu, other.nu]),
+        )
 
     def check_compatible(self, mdp: FiniteMDP, costs=None) -> None:
         """Raise unless every trajectory is valid in ``mdp`` and, if ``costs`` is given, ``nu`` equals ν(τ) exactly."""
@@ -714,9 +753,12 @@ class FeedbackDataset:
         if np.any(self.states >= mdp.n_states) or np.any(self.actions >= mdp.n_actions):
             raise ValueError(f"dataset: expected states < S = {mdp.n_states} and actions < A = {mdp.n_actions}")
         probability = mdp.initial[self.states[:, 0]] * np.prod(
-            mdp.transition[self.states[:, :-1], self.actions, self.states[:, 1:]], axis=1)
+            mdp.transition[self.states[:, :-1], self.actions, self.states[:, 1:]], axis=1
+        )
         if np.any(probability == 0):
-            raise ValueError(f"dataset: trajectory {int(np.argmax(probability == 0))} is not valid in this MDP (probability 0)")
+            raise ValueError(
+                f"dataset: trajectory {int(np.argmax(probability == 0))} is not valid in this MDP (probability 0)"
+            )
         if costs is not None:
             costs = as_costs(costs, mdp=mdp)
             expected = costs.nu(self.states, self.actions)
@@ -733,8 +775,13 @@ class FeedbackDataset:
         path = Path(path)
         if path.suffix != ".npz":
             path = path.with_name(path.name + ".npz")
-        arrays = {"format": np.array(DATASET_FORMAT), "states": self.states, "actions": self.actions,
-                  "labels": self.labels, "nu": self.nu}
+        arrays = {
+            "format": np.array(DATASET_FORMAT),
+            "states": self.states,
+            "actions": self.actions,
+            "labels": self.labels,
+            "nu": self.nu,
+        }
         return atomic_write(path, lambda handle: np.savez(handle, **arrays))
 
     @classmethod
@@ -754,17 +801,23 @@ class FeedbackDataset:
         try:
             data = np.load(path, allow_pickle=False)
             if not isinstance(data, np.lib.npyio.NpzFile):
-                raise ValueError(f"{where}: expected an .npz archive of the fields {_DATASET_FIELDS}, got a "
-                                 f"single {type(data).__name__} (an .npy file)")
+                raise ValueError(
+                    f"{where}: expected an .npz archive of the fields {_DATASET_FIELDS}, got a "
+                    f"single {type(data).__name__} (an .npy file)"
+                )
             with data:
                 missing = sorted(set(_DATASET_FIELDS) - set(data.files))
                 if missing:
-                    raise ValueError(f"path: expected a FeedbackDataset file with the fields {_DATASET_FIELDS}, got "
-                                     f"{str(path)!r} with {sorted(data.files)}, missing {missing}")
+                    raise ValueError(
+                        f"path: expected a FeedbackDataset file with the fields {_DATASET_FIELDS}, got "
+                        f"{str(path)!r} with {sorted(data.files)}, missing {missing}"
+                    )
                 arrays = {name: data[name] for name in _DATASET_FIELDS}
         except (zipfile.BadZipFile, EOFError, OSError, zlib.error) as error:
-            raise ValueError(f"{where}: the file is truncated or corrupt, not a readable .npz archive "
-                             f"({type(error).__name__}: {error})") from None
+            raise ValueError(
+                f"{where}: the file is truncated or corrupt, not a readable .npz archive "
+                f"({type(error).__name__}: {error})"
+            ) from None
         except ValueError as error:
             if str(error).startswith("path: "):
                 raise
@@ -773,8 +826,12 @@ class FeedbackDataset:
         version = arrays["format"]
         if version.dtype.kind != "U" or version.shape != () or str(version) != DATASET_FORMAT:
             raise ValueError(f"{where}: expected format version {DATASET_FORMAT!r}, got {version.tolist()!r}")
-        for name, kinds, expected in (("states", "iu", "an integer"), ("actions", "iu", "an integer"),
-                                      ("labels", "iu", "an integer"), ("nu", "f", "a float")):
+        for name, kinds, expected in (
+            ("states", "iu", "an integer"),
+            ("actions", "iu", "an integer"),
+            ("labels", "iu", "an integer"),
+            ("nu", "f", "a float"),
+        ):
             if arrays[name].dtype.kind not in kinds:
                 raise ValueError(f"{where}: field {name!r}: expected {expected} array, got dtype {arrays[name].dtype}")
         try:
@@ -785,7 +842,6 @@ class FeedbackDataset:
 
 #: The fields of a saved :class:`FeedbackDataset`, in the order :meth:`FeedbackDataset.load` checks them.
 _DATASET_FIELDS = ["format", "states", "actions", "labels", "nu"]
-
 
 
 def sample_trajectories(mdp: FiniteMDP, policy, n_trajectories: int, rng: np.random.Generator) -> Trajectories:
@@ -812,8 +868,9 @@ def sample_trajectories(mdp: FiniteMDP, policy, n_trajectories: int, rng: np.ran
     transition_cdf, transition_last = _cumulative(mdp.transition)
     states = np.empty((n_trajectories, mdp.horizon + 1), dtype=np.int64)
     actions = np.empty((n_trajectories, mdp.horizon), dtype=np.int64)
-    states[:, 0] = _draw(np.broadcast_to(initial_cdf, (n_trajectories, mdp.n_states)),
-                         np.full(n_trajectories, initial_last), rng)
+    states[:, 0] = _draw(
+        np.broadcast_to(initial_cdf, (n_trajectories, mdp.n_states)), np.full(n_trajectories, initial_last), rng
+    )
     if markov:
         markov_cdf, markov_last = _cumulative(policy.probs)
     else:
@@ -835,12 +892,14 @@ def sample_trajectories(mdp: FiniteMDP, policy, n_trajectories: int, rng: np.ran
 
 def _label(costs: Costs, model: FeedbackModel, trajectories: Trajectories, rng) -> FeedbackDataset:
     labels = model.sample_trajectories(trajectories.states, trajectories.actions, costs, rng)
-    return FeedbackDataset(trajectories.states, trajectories.actions, labels,
-                           costs.nu(trajectories.states, trajectories.actions))
+    return FeedbackDataset(
+        trajectories.states, trajectories.actions, labels, costs.nu(trajectories.states, trajectories.actions)
+    )
 
 
-def collect_iid(mdp: FiniteMDP, policy, costs, model: FeedbackModel, n_trajectories: int,
-                rng: np.random.Generator) -> FeedbackDataset:
+def collect_iid(
+    mdp: FiniteMDP, policy, costs, model: FeedbackModel, n_trajectories: int, rng: np.random.Generator
+) -> FeedbackDataset:
     """K trajectories drawn i.i.d. from P^π, each labelled by y ~ ρ(· | τ) (Figure 1 with a fixed generator).
 
     Args:
@@ -857,8 +916,14 @@ def collect_iid(mdp: FiniteMDP, policy, costs, model: FeedbackModel, n_trajector
     return _label(costs, model, sample_trajectories(mdp, policy, n_trajectories, rng), rng)
 
 
-def collect_sequential(mdp: FiniteMDP, costs, model: FeedbackModel, n_trajectories: int,
-                       next_policy: Callable[[FeedbackDataset], object], rng: np.random.Generator) -> FeedbackDataset:
+def collect_sequential(
+    mdp: FiniteMDP,
+    costs,
+    model: FeedbackModel,
+    n_trajectories: int,
+    next_policy: Callable[[FeedbackDataset], object],
+    rng: np.random.Generator,
+) -> FeedbackDataset:
     """Figure 1's adaptive collection: τ_k ~ P^{π_k} with π_k = ``next_policy(D_{k−1})``, then y_k ~ ρ(· | τ_k).
 
     Args:

@@ -149,8 +149,12 @@ class ICRLResult(PolicyResult):
     def learning_curve(self) -> LearningCurve:
         """Per alternation k = 0..K: the forward step's exact return, P(Σ ĉ > θ) and (if known) true violation."""
         history = self.history
-        return LearningCurve(np.arange(len(history["value"])), history["value"], history["learned_violation"],
-                             history.get("true_violation", np.zeros(0)))
+        return LearningCurve(
+            np.arange(len(history["value"])),
+            history["value"],
+            history["learned_violation"],
+            history.get("true_violation", np.zeros(0)),
+        )
 
     @property
     def selected_iteration(self) -> int:
@@ -181,8 +185,9 @@ def _log_sigmoid(x: np.ndarray) -> np.ndarray:
     return -np.logaddexp(0.0, -x)
 
 
-def _backward_gradient(logits: np.ndarray, expert: np.ndarray, nominal: np.ndarray, weighted: np.ndarray,
-                       regularizer: float) -> np.ndarray:
+def _backward_gradient(
+    logits: np.ndarray, expert: np.ndarray, nominal: np.ndarray, weighted: np.ndarray, regularizer: float
+) -> np.ndarray:
     """∇_z of the backward objective J(z) over flattened logits z ``(S·A·S,)``.
 
     J = expert · log ζ − weighted · log ζ − regularizer · (expert + nominal) · (1 − ζ), with ζ = sigmoid(z) and
@@ -209,12 +214,20 @@ def _check_demonstrations(mdp: FiniteMDP, states, actions) -> tuple[np.ndarray, 
     states, actions = np.asarray(states), np.asarray(actions)
     horizon = mdp.horizon
     if states.dtype.kind not in "iu" or actions.dtype.kind not in "iu":
-        raise ValueError(f"expert_states, expert_actions: expected integer arrays, got dtypes {states.dtype} and "
-                         f"{actions.dtype}")
-    if states.ndim != 2 or actions.ndim != 2 or states.shape[0] == 0 or states.shape != (len(actions), horizon + 1) \
-            or actions.shape[1] != horizon:
-        raise ValueError(f"expert_states, expert_actions: expected shapes (K, H+1) = (K, {horizon + 1}) and "
-                         f"(K, H) = (K, {horizon}) with K >= 1, got {states.shape} and {actions.shape}")
+        raise ValueError(
+            f"expert_states, expert_actions: expected integer arrays, got dtypes {states.dtype} and {actions.dtype}"
+        )
+    if (
+        states.ndim != 2
+        or actions.ndim != 2
+        or states.shape[0] == 0
+        or states.shape != (len(actions), horizon + 1)
+        or actions.shape[1] != horizon
+    ):
+        raise ValueError(
+            f"expert_states, expert_actions: expected shapes (K, H+1) = (K, {horizon + 1}) and "
+            f"(K, H) = (K, {horizon}) with K >= 1, got {states.shape} and {actions.shape}"
+        )
     for name, array, size in (("expert_states", states, mdp.n_states), ("expert_actions", actions, mdp.n_actions)):
         if np.any(array < 0) or np.any(array >= size):
             bad = tuple(int(i) for i in np.argwhere((array < 0) | (array >= size))[0])
@@ -229,8 +242,10 @@ def _check_demonstrations(mdp: FiniteMDP, states, actions) -> tuple[np.ndarray, 
     impossible = mdp.transition[states[:, :-1], actions, states[:, 1:]] == 0
     if np.any(impossible):
         k, h = (int(i) for i in np.argwhere(impossible)[0])
-        raise ValueError(f"{expected} trajectory {k} impossible at step {h}: P(s' = {states[k, h + 1]} | "
-                         f"s = {states[k, h]}, a = {actions[k, h]}) = 0")
+        raise ValueError(
+            f"{expected} trajectory {k} impossible at step {h}: P(s' = {states[k, h + 1]} | "
+            f"s = {states[k, h]}, a = {actions[k, h]}) = 0"
+        )
     return states, actions
 
 
@@ -245,12 +260,29 @@ def _check_options(optimizer: str, options) -> dict:
     return {**CCPG_DEFAULTS[optimizer], **options}
 
 
-def fit_icrl(mdp, expert_states, expert_actions, *, delta, iterations: int, threshold: float = 0.5,
-             denominator: int = 10, n_rollouts: int | None = None, backward_epochs: int = 10,
-             learning_rate: float = 0.1, regularizer: float = 0.5, initial_cost: float = 0.5,
-             target_kl_old_new: float = 10.0, target_kl_new_old: float = 10.0, ccpg_options: dict | None = None,
-             true_costs=None, evaluation_policy=None, seed: int = 0, optimizer: str = "exact",
-             progress: bool = False) -> ICRLResult:
+def fit_icrl(
+    mdp,
+    expert_states,
+    expert_actions,
+    *,
+    delta,
+    iterations: int,
+    threshold: float = 0.5,
+    denominator: int = 10,
+    n_rollouts: int | None = None,
+    backward_epochs: int = 10,
+    learning_rate: float = 0.1,
+    regularizer: float = 0.5,
+    initial_cost: float = 0.5,
+    target_kl_old_new: float = 10.0,
+    target_kl_new_old: float = 10.0,
+    ccpg_options: dict | None = None,
+    true_costs=None,
+    evaluation_policy=None,
+    seed: int = 0,
+    optimizer: str = "exact",
+    progress: bool = False,
+) -> ICRLResult:
     """ICRL (Malik et al., 2021) with the paper's Section 6.1 modifications; see the module docstring.
 
     Iteration 0 is a forward step on the initial constraint (ĉ = ``initial_cost`` everywhere); each of the
@@ -300,8 +332,10 @@ def fit_icrl(mdp, expert_states, expert_actions, *, delta, iterations: int, thre
     denominator = check_positive_int("denominator", denominator)
     threshold = check_number("threshold", threshold, low=0.0)
     if abs(threshold * denominator - round(threshold * denominator)) > 1e-9:
-        raise ValueError(f"threshold: expected a multiple of 1/denominator = 1/{denominator} (Σ ĉ > θ is decided on "
-                         f"that grid), got {threshold!r}")
+        raise ValueError(
+            f"threshold: expected a multiple of 1/denominator = 1/{denominator} (Σ ĉ > θ is decided on "
+            f"that grid), got {threshold!r}"
+        )
     n_rollouts = len(expert_states) if n_rollouts is None else check_positive_int("n_rollouts", n_rollouts)
     backward_epochs = check_positive_int("backward_epochs", backward_epochs)
     learning_rate = check_number("learning_rate", learning_rate, low=0.0, low_open=True)
@@ -316,8 +350,9 @@ def fit_icrl(mdp, expert_states, expert_actions, *, delta, iterations: int, thre
         true_costs = as_costs(true_costs, mdp=mdp)
     if evaluation_policy is not None:
         if true_costs is None:
-            raise ValueError("evaluation_policy: expected true_costs too (F1 and recall compare against them), "
-                             "got true_costs=None")
+            raise ValueError(
+                "evaluation_policy: expected true_costs too (F1 and recall compare against them), got true_costs=None"
+            )
         evaluation_policy = as_policy(evaluation_policy, mdp)
         if not isinstance(evaluation_policy, MarkovPolicy):
             raise ValueError("evaluation_policy: expected a Markov policy (H, S, A), got a cost-augmented policy")
@@ -330,9 +365,21 @@ def fit_icrl(mdp, expert_states, expert_actions, *, delta, iterations: int, thre
     logits = np.full(n_states * n_actions * n_states, math.log((1.0 - initial_cost) / initial_cost))
     adam_m, adam_v, adam_t = np.zeros_like(logits), np.zeros_like(logits), 0
 
-    history = {key: [] for key in ("value", "learned_violation", "forward_delta", "expert_log_feasibility",
-                                   "expert_log_likelihood", "effective_sample_size", "kl_old_new", "kl_new_old",
-                                   "backward_epochs", "cost_tables")}
+    history = {
+        key: []
+        for key in (
+            "value",
+            "learned_violation",
+            "forward_delta",
+            "expert_log_feasibility",
+            "expert_log_likelihood",
+            "effective_sample_size",
+            "kl_old_new",
+            "kl_new_old",
+            "backward_epochs",
+            "cost_tables",
+        )
+    }
     if true_costs is not None:
         history["true_violation"] = []
     if evaluation_policy is not None:
@@ -348,7 +395,9 @@ def fit_icrl(mdp, expert_states, expert_actions, *, delta, iterations: int, thre
         # steps CCPG takes on a constraint that never binds (zero costs) — run that (ccpg_exact refuses δ < P_min).
         vacuous = smallest > 1.0 - ROUND_OFF
         level = 1.0 if vacuous else max(delta, smallest)
-        run_costs, run_delta = (Costs(np.zeros((1, n_states, n_actions, n_states))), delta) if vacuous else (costs, level)
+        run_costs, run_delta = (
+            (Costs(np.zeros((1, n_states, n_actions, n_states))), delta) if vacuous else (costs, level)
+        )
         if optimizer == "exact":
             run = ccpg_exact(mdp, run_costs, run_delta, **options)
         else:
@@ -405,29 +454,58 @@ def fit_icrl(mdp, expert_states, expert_actions, *, delta, iterations: int, thre
         _, kl_old_new, kl_new_old, ess = _importance(log_ratio)
         # log p_θ(D) − log p_θ̄(D) = mean_D [log ζ_θ − log ζ_θ̄] − log(Z_θ / Z_θ̄), Z_θ / Z_θ̄ ≈ mean_j ω_j.
         shift = log_ratio.max()
-        gain = (expert_log_feasibility() - float(expert_counts @ _log_sigmoid(rollout_logits)) / len(expert_states)
-                - (shift + math.log(np.mean(np.exp(log_ratio - shift)))))
+        gain = (
+            expert_log_feasibility()
+            - float(expert_counts @ _log_sigmoid(rollout_logits)) / len(expert_states)
+            - (shift + math.log(np.mean(np.exp(log_ratio - shift))))
+        )
         log_likelihood += gain
-        for key, number in (("effective_sample_size", ess), ("kl_old_new", kl_old_new), ("kl_new_old", kl_new_old),
-                            ("backward_epochs", epochs), ("expert_log_likelihood", log_likelihood),
-                            ("expert_log_feasibility", expert_log_feasibility())):
+        for key, number in (
+            ("effective_sample_size", ess),
+            ("kl_old_new", kl_old_new),
+            ("kl_new_old", kl_new_old),
+            ("backward_epochs", epochs),
+            ("expert_log_likelihood", log_likelihood),
+            ("expert_log_feasibility", expert_log_feasibility()),
+        ):
             history[key].append(number)
         costs, policy, value, learned = forward(k)
         if progress:
             true_part = f" true violation={history['true_violation'][-1]:.4f}" if true_costs is not None else ""
-            print(f"icrl k={k}: return={value:.4f} learned violation={learned:.4f} (delta_k={history['forward_delta'][-1]:.4f})"
-                  f"{true_part} ESS={ess:.1f}/{n_rollouts} epochs={epochs} ({time.perf_counter() - start:.1f}s)")
+            print(
+                f"icrl k={k}: return={value:.4f} learned violation={learned:.4f} (delta_k={history['forward_delta'][-1]:.4f})"
+                f"{true_part} ESS={ess:.1f}/{n_rollouts} epochs={epochs} ({time.perf_counter() - start:.1f}s)"
+            )
 
     status = "feasible" if learned <= delta + ROUND_OFF else "infeasible"
-    message = (f"ICRL ({optimizer} CCPG), {iterations} iterations: final return {value:.6g}, P(Σ ĉ > θ) = {learned:.6g} "
-               f"(delta = {delta:g}, threshold = {threshold:g}, grid 1/{denominator})")
+    message = (
+        f"ICRL ({optimizer} CCPG), {iterations} iterations: final return {value:.6g}, P(Σ ĉ > θ) = {learned:.6g} "
+        f"(delta = {delta:g}, threshold = {threshold:g}, grid 1/{denominator})"
+    )
     if relaxed:
-        message += (f"; the learned constraint was infeasible at delta in forward steps {relaxed}, which used the "
-                    "smallest achievable violation probability instead")
+        message += (
+            f"; the learned constraint was infeasible at delta in forward steps {relaxed}, which used the "
+            "smallest achievable violation probability instead"
+        )
     true_violation = history["true_violation"][-1] if true_costs is not None else float("nan")
     decision = TabularDecisionFunction.from_costs(costs, horizon)
     multiplier = multipliers[-1]
-    return ICRLResult(status=status, message=message, decision=decision, costs=costs, policy=policy, value=value,
-                      violation_probability=learned, true_violation_probability=true_violation, delta=delta,
-                      multiplier=multiplier, optimum=float("nan"), relative_gap=float("nan"), threshold=threshold,
-                      iterations=iterations, wall_time=time.perf_counter() - start, history=history, seed=seed)
+    return ICRLResult(
+        status=status,
+        message=message,
+        decision=decision,
+        costs=costs,
+        policy=policy,
+        value=value,
+        violation_probability=learned,
+        true_violation_probability=true_violation,
+        delta=delta,
+        multiplier=multiplier,
+        optimum=float("nan"),
+        relative_gap=float("nan"),
+        threshold=threshold,
+        iterations=iterations,
+        wall_time=time.perf_counter() - start,
+        history=history,
+        seed=seed,
+    )

@@ -82,9 +82,16 @@ class Classification:
         return 1.0 - self.accuracy
 
     def as_dict(self) -> dict:
-        return {"true_positive": self.true_positive, "false_positive": self.false_positive,
-                "false_negative": self.false_negative, "true_negative": self.true_negative,
-                "precision": self.precision, "recall": self.recall, "f1": self.f1, "accuracy": self.accuracy}
+        return {
+            "true_positive": self.true_positive,
+            "false_positive": self.false_positive,
+            "false_negative": self.false_negative,
+            "true_negative": self.true_negative,
+            "precision": self.precision,
+            "recall": self.recall,
+            "f1": self.f1,
+            "accuracy": self.accuracy,
+        }
 
 
 def classification_metrics(predicted, actual, weights=None) -> Classification:
@@ -92,8 +99,9 @@ def classification_metrics(predicted, actual, weights=None) -> Classification:
     predicted = np.asarray(predicted)
     actual = np.asarray(actual)
     if predicted.shape != actual.shape or predicted.ndim != 1:
-        raise ValueError(f"predicted, actual: expected two arrays of the same shape (K,), got {predicted.shape} and "
-                         f"{actual.shape}")
+        raise ValueError(
+            f"predicted, actual: expected two arrays of the same shape (K,), got {predicted.shape} and {actual.shape}"
+        )
     for name, values in (("predicted", predicted), ("actual", actual)):
         if values.dtype != bool and not np.all(np.isin(values, (0, 1))):
             raise ValueError(f"{name}: expected booleans or 0/1, got values {np.unique(values)[:5].tolist()}")
@@ -102,10 +110,15 @@ def classification_metrics(predicted, actual, weights=None) -> Classification:
         weights = np.ones(len(predicted))
     weights = np.asarray(weights, dtype=float)
     if weights.shape != predicted.shape or np.any(weights < 0) or not np.all(np.isfinite(weights)):
-        raise ValueError(f"weights: expected finite non-negative weights of shape {predicted.shape}, got shape "
-                         f"{weights.shape}")
-    return Classification(float(weights[predicted & actual].sum()), float(weights[predicted & ~actual].sum()),
-                          float(weights[~predicted & actual].sum()), float(weights[~predicted & ~actual].sum()))
+        raise ValueError(
+            f"weights: expected finite non-negative weights of shape {predicted.shape}, got shape {weights.shape}"
+        )
+    return Classification(
+        float(weights[predicted & actual].sum()),
+        float(weights[predicted & ~actual].sum()),
+        float(weights[~predicted & actual].sum()),
+        float(weights[~predicted & ~actual].sum()),
+    )
 
 
 def heldout_metrics(decision, states, actions, costs, weights=None) -> Classification:
@@ -125,17 +138,23 @@ def joint_costs(decision: TabularDecisionFunction, costs, denominator: int | Non
     ``denominator=None`` reads ĉ exactly as short rationals (:meth:`TabularDecisionFunction.as_costs`).
     """
     if not isinstance(decision, TabularDecisionFunction):
-        raise ValueError(f"decision: expected a TabularDecisionFunction (use .to_decision() or .tabulate()), got "
-                         f"{type(decision).__name__}")
+        raise ValueError(
+            f"decision: expected a TabularDecisionFunction (use .to_decision() or .tabulate()), got "
+            f"{type(decision).__name__}"
+        )
     learned_values, learned_thresholds = decision.as_costs(denominator).exact_values()
     true_values, true_thresholds = as_costs(costs).exact_values()
-    joint = Costs(np.concatenate([learned_values, true_values]), np.concatenate([learned_thresholds, true_thresholds]),
-                  bounded=False)
+    joint = Costs(
+        np.concatenate([learned_values, true_values]),
+        np.concatenate([learned_thresholds, true_thresholds]),
+        bounded=False,
+    )
     return joint, decision.n_heads
 
 
-def exact_metrics(mdp: FiniteMDP, policy, decision: TabularDecisionFunction, costs,
-                  denominator: int | None = 10**6) -> Classification:
+def exact_metrics(
+    mdp: FiniteMDP, policy, decision: TabularDecisionFunction, costs, denominator: int | None = 10**6
+) -> Classification:
     """The confusion table as probabilities under P^π, exactly (Proposition 2's sum with the learned oracle).
 
     The distribution of the joint cumulative cost vector (Σ_h ĉ_m, Σ_h c_n) is computed on the uncollapsed
@@ -176,17 +195,24 @@ def learned_constraint_metrics(mdp: FiniteMDP, policy, costs, true_costs) -> Cla
     return classification_metrics(own.violated[x], truth.violated[y], probability)
 
 
-def exact_metrics_by_enumeration(mdp: FiniteMDP, policy, decision, costs, *,
-                                 max_trajectories: int = MAX_TRAJECTORIES) -> Classification:
+def exact_metrics_by_enumeration(
+    mdp: FiniteMDP, policy, decision, costs, *, max_trajectories: int = MAX_TRAJECTORIES
+) -> Classification:
     """The same probabilities by enumerating 𝒯, with the decision function's own (float) predictions."""
     trajectories = enumerate_trajectories(mdp, max_trajectories=max_trajectories)
-    return heldout_metrics(decision, trajectories.states, trajectories.actions, costs,
-                           trajectories.probabilities(mdp, policy))
+    return heldout_metrics(
+        decision, trajectories.states, trajectories.actions, costs, trajectories.probabilities(mdp, policy)
+    )
 
 
-def misclassified_trajectories(mdp: FiniteMDP, decision: TabularDecisionFunction, costs, *,
-                               denominator: int | None = 10**6,
-                               max_trajectories: int = MAX_TRAJECTORIES) -> Trajectories:
+def misclassified_trajectories(
+    mdp: FiniteMDP,
+    decision: TabularDecisionFunction,
+    costs,
+    *,
+    denominator: int | None = 10**6,
+    max_trajectories: int = MAX_TRAJECTORIES,
+) -> Trajectories:
     """Every valid trajectory τ ∈ 𝒯 with I(Σ_h round(ĉ_m) > 0 for some m) ≠ I(ν(τ) > 0), decided exactly.
 
     ``round`` is the grid k/denominator by which ĉ enters the exact engine (:meth:`TabularDecisionFunction.as_costs`),
@@ -258,30 +284,34 @@ def recovered_cost_error(decision, costs, horizon: int, mask=None, *, fit_scale:
     table = decision.costs if isinstance(decision, TabularDecisionFunction) else TabularDecisionFunction(decision).costs
     target = TabularDecisionFunction.from_costs(costs, horizon).costs
     if table.shape[1:] != target.shape[1:]:
-        raise ValueError(f"decision: expected tables (M, S, A, S) matching the costs' {target.shape[1:]}, got "
-                         f"{table.shape}")
+        raise ValueError(
+            f"decision: expected tables (M, S, A, S) matching the costs' {target.shape[1:]}, got {table.shape}"
+        )
     mask = np.ones(table.shape[1:], dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
     if mask.shape != table.shape[1:] or not mask.any():
         raise ValueError(f"mask: expected a non-empty bool array of shape {table.shape[1:]}, got shape {mask.shape}")
     learned, wanted = table[:, mask], target[:, mask]  # (M, T), (N, T)
     if fit_scale:
         products = learned @ wanted.T  # (M, N)
-        norms = np.maximum((learned ** 2).sum(axis=1), np.finfo(float).tiny)
+        norms = np.maximum((learned**2).sum(axis=1), np.finfo(float).tiny)
         scales = np.maximum(products / norms[:, None], 0.0)
     else:
         scales = np.ones((len(learned), len(wanted)))
     squared = ((scales[:, :, None] * learned[:, None, :] - wanted[None]) ** 2).sum(axis=2)  # (M, N)
     n_heads, n_constraints = squared.shape
     if n_heads >= n_constraints:
-        assignment = min(itertools.permutations(range(n_heads), n_constraints),
-                         key=lambda heads: sum(squared[m, n] for n, m in enumerate(heads)))
+        assignment = min(
+            itertools.permutations(range(n_heads), n_constraints),
+            key=lambda heads: sum(squared[m, n] for n, m in enumerate(heads)),
+        )
     else:
         assignment = tuple(int(m) for m in squared.argmin(axis=0))
     heads = np.array(assignment)
     chosen_scales = scales[heads, np.arange(n_constraints)]
     differences = chosen_scales[:, None] * learned[heads] - wanted
-    return CostError(heads, chosen_scales, np.abs(differences).max(axis=1), np.sqrt((differences ** 2).mean(axis=1)),
-                     int(mask.sum()))
+    return CostError(
+        heads, chosen_scales, np.abs(differences).max(axis=1), np.sqrt((differences**2).mean(axis=1)), int(mask.sum())
+    )
 
 
 __all__ = [

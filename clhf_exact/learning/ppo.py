@@ -35,8 +35,20 @@ def normalised_advantages(estimate: np.ndarray) -> np.ndarray:
     return estimate / (estimate.std() + 1e-8)
 
 
-def ppo_update(torch, policy_terms, old_log_probs, advantages, optimiser, rng: np.random.Generator, *, epochs: int,
-               minibatches: int, clip: float, entropy: float, after_step=None) -> None:
+def ppo_update(
+    torch,
+    policy_terms,
+    old_log_probs,
+    advantages,
+    optimiser,
+    rng: np.random.Generator,
+    *,
+    epochs: int,
+    minibatches: int,
+    clip: float,
+    entropy: float,
+    after_step=None,
+) -> None:
     """PPO's clipped-surrogate policy step (line 15 as the paper ran it), shared by the discrete
     :func:`~clhf_exact.learning.ccpg.ccpg` and the Safety-Gymnasium CCPG (:func:`clhf_exact.experiments.safety_gym_ccpg.train_ccpg`).
 
@@ -61,7 +73,9 @@ def ppo_update(torch, policy_terms, old_log_probs, advantages, optimiser, rng: n
             log_probs, mean_entropy = policy_terms(rows)
             ratio = torch.exp(log_probs - old_log_probs[rows])
             batch_advantages = advantages[rows]
-            surrogate = torch.minimum(ratio * batch_advantages, torch.clamp(ratio, 1 - clip, 1 + clip) * batch_advantages)
+            surrogate = torch.minimum(
+                ratio * batch_advantages, torch.clamp(ratio, 1 - clip, 1 + clip) * batch_advantages
+            )
             loss = -surrogate.mean() - entropy * mean_entropy
             optimiser.zero_grad()
             loss.backward()

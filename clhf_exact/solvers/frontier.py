@@ -66,8 +66,10 @@ class Frontier:
         if not 0.0 <= delta <= 1.0:
             raise ValueError(f"delta: expected a number in [0, 1], got {delta!r}")
         if delta < self.deltas[0] - ROUND_OFF:
-            raise ValueError(f"delta: the chance constraint is infeasible for delta = {delta!r}: the smallest "
-                             f"achievable violation probability is {self.deltas[0]:.12g}")
+            raise ValueError(
+                f"delta: the chance constraint is infeasible for delta = {delta!r}: the smallest "
+                f"achievable violation probability is {self.deltas[0]:.12g}"
+            )
         return float(np.interp(delta, self.deltas, self.values))
 
     def plot(self, ax=None, upto: float | None = None, **style):
@@ -82,8 +84,11 @@ class Frontier:
         values = np.append(self.values, self.values[-1])
         ax.plot(deltas, values, **({"color": "C0"} | style))
         ax.plot(self.deltas, self.values, "o", color=style.get("color", "C0"), markersize=2)
-        ax.set(xlabel="δ (admissible violation probability)", ylabel="C-CMDP optimum V(δ)",
-               xlim=(float(self.deltas[0]), upto))
+        ax.set(
+            xlabel="δ (admissible violation probability)",
+            ylabel="C-CMDP optimum V(δ)",
+            xlim=(float(self.deltas[0]), upto),
+        )
         return ax
 
 
@@ -105,8 +110,9 @@ def _sweeps_for(mdp, costs, memory_budget):
     return _Sweeps(layered), _reward_scale(layered)
 
 
-def chance_constrained_frontier(mdp, costs, thresholds=None, *, memory_budget=None,
-                                max_rounds: int = MAX_ROUNDS) -> Frontier:
+def chance_constrained_frontier(
+    mdp, costs, thresholds=None, *, memory_budget=None, max_rounds: int = MAX_ROUNDS
+) -> Frontier:
     """The exact C-CMDP optimum V(δ) for every δ ∈ [δ_min, 1] (module docstring).
 
     Args:
@@ -130,23 +136,37 @@ def chance_constrained_frontier(mdp, costs, thresholds=None, *, memory_budget=No
     for _ in range(max_rounds):
         if not pending:
             break
-        lams = np.array([max(0.0, (high.value - low.value) / (high.violation_probability - low.violation_probability))
-                         for high, low in pending])
+        lams = np.array(
+            [
+                max(0.0, (high.value - low.value) / (high.violation_probability - low.violation_probability))
+                for high, low in pending
+            ]
+        )
         probes = sweeps.run_less_violating(lams)
         refined = []
         for (high, low), lam, probe in zip(pending, lams, probes):
             crossing = high.value - lam * high.violation_probability
-            between = (low.violation_probability + ROUND_OFF < probe.violation_probability
-                       < high.violation_probability - ROUND_OFF)
+            between = (
+                low.violation_probability + ROUND_OFF
+                < probe.violation_probability
+                < high.violation_probability - ROUND_OFF
+            )
             if probe.lagrangian <= crossing + TIE_TOLERANCE * (scale + lam) or not between:
                 closed.append((high, low, lam))
             else:
                 refined += [(high, probe), (probe, low)]
         pending = refined
     else:
-        raise RuntimeError(f"chance_constrained_frontier: the envelope recursion did not close within "
-                           f"max_rounds={max_rounds} rounds ({len(pending)} pairs open)")
+        raise RuntimeError(
+            f"chance_constrained_frontier: the envelope recursion did not close within "
+            f"max_rounds={max_rounds} rounds ({len(pending)} pairs open)"
+        )
     closed.sort(key=lambda item: item[1].violation_probability)
     policies = [closed[0][1]] + [high for high, _, _ in closed]
-    return Frontier([p.violation_probability for p in policies], [p.value for p in policies],
-                    [lam for _, _, lam in closed], tuple(policies), sweeps.count)
+    return Frontier(
+        [p.violation_probability for p in policies],
+        [p.value for p in policies],
+        [lam for _, _, lam in closed],
+        tuple(policies),
+        sweeps.count,
+    )

@@ -198,8 +198,16 @@ class _Sweeps:
         for table in actions:
             table.setflags(write=False)
         # Row views of the read-only (k, n_h) tables: no copies, and read-only themselves.
-        return [GreedyPolicy(self.layered, float(lams[j]), tuple(table[j] for table in actions), float(totals[j]),
-                             float(totals[k + j])) for j in range(k)]
+        return [
+            GreedyPolicy(
+                self.layered,
+                float(lams[j]),
+                tuple(table[j] for table in actions),
+                float(totals[j]),
+                float(totals[k + j]),
+            )
+            for j in range(k)
+        ]
 
     def _gather_offsets(self, k: int) -> list[np.ndarray]:
         """Per layer ``(k, n_h)``: flat index of [policy j, action 0, node i] in a ``(k, A, n_h)`` block."""
@@ -308,7 +316,8 @@ def _probe_points(lam: float, infeasible: GreedyPolicy, feasible: GreedyPolicy, 
     if np.isfinite(feasible.lam):
         low, high = infeasible.lam, feasible.lam
         chord = low + (high - low) * (infeasible.violation_probability - delta) / (
-            infeasible.violation_probability - feasible.violation_probability)
+            infeasible.violation_probability - feasible.violation_probability
+        )
         if low < chord < high and chord != lam:
             points.append(chord)
     return np.array(points)
@@ -337,8 +346,9 @@ def breakpoint_search(sweeps, reward_scale: float, delta: float, mixer, max_iter
     # single-objective sweep settles it; when it does, the second sweep costs about what batching it saved.
     low = sweeps.run_less_violating(np.array([0.0]))[0]
     if low.violation_probability <= delta + ROUND_OFF:
-        return DualSolution(low.policy(), low.value, low.violation_probability, 0.0, low.value, 0.0, low, low,
-                            sweeps.count)
+        return DualSolution(
+            low.policy(), low.value, low.violation_probability, 0.0, low.value, 0.0, low, low, sweeps.count
+        )
     feasible = sweeps.run(_SAFEST, np.array([np.inf]))[0]
     if feasible.violation_probability > delta + ROUND_OFF:
         raise ValueError(infeasible_message(delta, feasible.violation_probability))
@@ -378,5 +388,14 @@ def breakpoint_search(sweeps, reward_scale: float, delta: float, mixer, max_iter
     violation = (1.0 - weight) * feasible.violation_probability + weight * infeasible.violation_probability
     dual_value = lam * delta + (feasible.value - lam * feasible.violation_probability)
     policy = mixer(feasible, infeasible, weight) if weight > 0 else feasible.policy()
-    return DualSolution(policy, float(value), float(violation), float(lam), float(dual_value), weight,
-                        feasible, infeasible, sweeps.count)
+    return DualSolution(
+        policy,
+        float(value),
+        float(violation),
+        float(lam),
+        float(dual_value),
+        weight,
+        feasible,
+        infeasible,
+        sweeps.count,
+    )

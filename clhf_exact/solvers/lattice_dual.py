@@ -116,8 +116,11 @@ class LatticeSweeps:
             if less_violating:
                 chosen, values = _choose_less_violating(q_return, q_violation, b_column, tolerance_column)
             else:
-                chosen = _choose(a_column * q_return + b_column * q_violation,
-                                 c_column * q_return + d_column * q_violation, tolerance_column)
+                chosen = _choose(
+                    a_column * q_return + b_column * q_violation,
+                    c_column * q_return + d_column * q_violation,
+                    tolerance_column,
+                )
                 values = np.take_along_axis(q, np.concatenate([chosen, chosen], axis=1)[None], axis=0)[0]
             violated_return = np.take_along_axis(q_violated, chosen_violated[None], axis=0)[0]
             actions[h] = np.ascontiguousarray(chosen.transpose(1, 0, 2)).astype(np.int8)
@@ -127,9 +130,17 @@ class LatticeSweeps:
         violations = np.einsum("sp,sjp->j", mass, values[:, k:]) + violated.sum()
         for table in actions + violated_actions:
             table.setflags(write=False)
-        return [LatticeGreedy(lattice, float(lams[j]), tuple(table[j] for table in actions),
-                              tuple(table[j] for table in violated_actions), float(returns[j]),
-                              float(min(1.0, max(0.0, violations[j])))) for j in range(k)]
+        return [
+            LatticeGreedy(
+                lattice,
+                float(lams[j]),
+                tuple(table[j] for table in actions),
+                tuple(table[j] for table in violated_actions),
+                float(returns[j]),
+                float(min(1.0, max(0.0, violations[j]))),
+            )
+            for j in range(k)
+        ]
 
 
 def _gather_columns(lattice: CostLattice, h: int, values: np.ndarray, violated_values: np.ndarray) -> np.ndarray:
@@ -139,7 +150,8 @@ def _gather_columns(lattice: CostLattice, h: int, values: np.ndarray, violated_v
     _, dims_next, _, indices = lattice._plan(h)
     extended = np.empty((n_states, m) + tuple(d + 1 for d in dims_next))
     extended[(slice(None), slice(None)) + tuple(slice(0, d) for d in dims_next)] = values.reshape(
-        (n_states, m) + dims_next)
+        (n_states, m) + dims_next
+    )
     # Only the VIOLATED slots (the last index of some axis) take the VIOLATED values.
     violated = violated_values.reshape((n_states, m) + (1,) * (len(dims_next) - 1))
     for n, last in enumerate(dims_next):
@@ -154,8 +166,9 @@ def _gather_columns(lattice: CostLattice, h: int, values: np.ndarray, violated_v
     return gathered.reshape(len(indices) * n_states, -1)
 
 
-def _choose_less_violating(q_return: np.ndarray, q_violation: np.ndarray, minus_lam: np.ndarray,
-                           tolerance: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _choose_less_violating(
+    q_return: np.ndarray, q_violation: np.ndarray, minus_lam: np.ndarray, tolerance: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """:func:`_choose` for the objectives (1, −λ, 0, −1) on ``(A, S, k, P)`` action values, action by action (a few
     elementwise passes instead of an argmax and a gather over the action axis; measured 1.5–2× faster), with the
     chosen ``(S, k, P)`` and the values ``(S, 2k, P)`` it picks: among the actions within the tolerance of
@@ -186,8 +199,10 @@ def _deterministic_probs(policies: list[LatticeGreedy], n_actions: int):
     def layer_probs(h: int):
         actions = np.stack([policy.actions[h] for policy in policies], axis=-1)  # (S, P_h, k)
         violated = np.stack([policy.violated_actions[h] for policy in policies], axis=-1)  # (S, k)
-        return ((actions[:, None, :, :] == choices[None, :, None, None]).astype(np.float64),
-                (violated[:, None, :] == choices[None, :, None]).astype(np.float64))
+        return (
+            (actions[:, None, :, :] == choices[None, :, None, None]).astype(np.float64),
+            (violated[:, None, :] == choices[None, :, None]).astype(np.float64),
+        )
 
     return layer_probs
 
@@ -211,8 +226,12 @@ def mix(low: LatticeGreedy, high: LatticeGreedy, weight: float) -> LatticePolicy
         shares[h] = (indices, share)
         low_violated, high_violated = (1.0 - weight) * violated[:, 0], weight * violated[:, 1]
         total_violated = low_violated + high_violated
-        violated_share = np.divide(high_violated, total_violated, out=np.zeros_like(total_violated),
-                                   where=(total_violated > 0) & (low.violated_actions[h] != high.violated_actions[h]))
+        violated_share = np.divide(
+            high_violated,
+            total_violated,
+            out=np.zeros_like(total_violated),
+            where=(total_violated > 0) & (low.violated_actions[h] != high.violated_actions[h]),
+        )
         violated_share.setflags(write=False)
         violated_shares[h] = violated_share
 
@@ -221,8 +240,16 @@ def mix(low: LatticeGreedy, high: LatticeGreedy, weight: float) -> LatticePolicy
     # solver's own numbers, next to the mixed policy's independent re-evaluation).
     costs = outcomes(lattice, occupancy, violated)[2] @ np.array([1.0 - weight, weight])
     costs.setflags(write=False)
-    return LatticePolicy(lattice, low.actions, high.actions, tuple(shares), low.violated_actions,
-                         high.violated_actions, tuple(violated_shares), costs)
+    return LatticePolicy(
+        lattice,
+        low.actions,
+        high.actions,
+        tuple(shares),
+        low.violated_actions,
+        high.violated_actions,
+        tuple(violated_shares),
+        costs,
+    )
 
 
 def solve_dual(lattice: CostLattice, delta: float, *, max_iterations: int = MAX_ITERATIONS) -> DualSolution:

@@ -165,9 +165,20 @@ def _markov_projection(mdp: FiniteMDP, policy: AugmentedPolicy) -> np.ndarray:
     return np.where(mass > 0, probs / np.where(mass > 0, mass, 1.0), 1.0 / mdp.n_actions)
 
 
-def best_markov_policy(mdp: FiniteMDP, costs, delta, thresholds=None, *, restarts: int = 4,
-                       iterations: int = 300, step_size: float = 1.0, dual_step: float = 0.5, seed: int = 0,
-                       augmented: ConstrainedResult | None = None, progress: bool = False) -> MarkovChanceResult:
+def best_markov_policy(
+    mdp: FiniteMDP,
+    costs,
+    delta,
+    thresholds=None,
+    *,
+    restarts: int = 4,
+    iterations: int = 300,
+    step_size: float = 1.0,
+    dual_step: float = 0.5,
+    seed: int = 0,
+    augmented: ConstrainedResult | None = None,
+    progress: bool = False,
+) -> MarkovChanceResult:
     """A locally optimal Markov policy for the C-CMDP, by exact-gradient primal–dual ascent with restarts.
 
     Args:
@@ -251,15 +262,32 @@ def best_markov_policy(mdp: FiniteMDP, costs, delta, thresholds=None, *, restart
             searched = f"the deterministic candidate {name} (better than the local search over {restarts} restarts)"
     value, violation, probs, lam, feasible = best
     status = FEASIBLE if feasible else NOT_FOUND
-    what = "feasible Markov policy" if feasible else (
-        "no feasible Markov policy found (local search; this does not prove that none exists), least-violating one")
-    message = (f"{what} from {searched}: return {value:.10g}, violation probability {violation:.6g} (delta = "
-               f"{delta:g}); the augmented optimum is {augmented.value:.10g}")
+    what = (
+        "feasible Markov policy"
+        if feasible
+        else (
+            "no feasible Markov policy found (local search; this does not prove that none exists), least-violating one"
+        )
+    )
+    message = (
+        f"{what} from {searched}: return {value:.10g}, violation probability {violation:.6g} (delta = "
+        f"{delta:g}); the augmented optimum is {augmented.value:.10g}"
+    )
     return MarkovChanceResult(
-        status=status, message=message, policy=MarkovPolicy(probs), value=value, violation_probability=violation,
-        delta=delta, multiplier=lam, optimum=augmented.value, relative_gap=relative_gap(augmented.value, value),
-        wall_time=time.perf_counter() - start, restart_values=np.array(restart_values),
-        restart_violations=np.array(restart_violations), iterations=iterations, seed=int(seed),
+        status=status,
+        message=message,
+        policy=MarkovPolicy(probs),
+        value=value,
+        violation_probability=violation,
+        delta=delta,
+        multiplier=lam,
+        optimum=augmented.value,
+        relative_gap=relative_gap(augmented.value, value),
+        wall_time=time.perf_counter() - start,
+        restart_values=np.array(restart_values),
+        restart_violations=np.array(restart_violations),
+        iterations=iterations,
+        seed=int(seed),
     )
 
 
@@ -273,9 +301,11 @@ def _exact_candidates(mdp: FiniteMDP, layered: LayeredMDP, projection: np.ndarra
     eye = np.eye(mdp.n_actions)
     safest = _markov_projection(mdp, safest_policy(layered).policy())
     candidates = [(f"'always action {a}'", np.broadcast_to(eye[a], shape).copy()) for a in range(mdp.n_actions)]
-    candidates += [("'Markov projection of the least-violating policy'", safest),
-                   ("'most likely action of the least-violating policy'", eye[np.argmax(safest, axis=2)]),
-                   ("'most likely action of the augmented optimum'", eye[np.argmax(projection, axis=2)])]
+    candidates += [
+        ("'Markov projection of the least-violating policy'", safest),
+        ("'most likely action of the least-violating policy'", eye[np.argmax(safest, axis=2)]),
+        ("'most likely action of the augmented optimum'", eye[np.argmax(projection, axis=2)]),
+    ]
     return candidates
 
 

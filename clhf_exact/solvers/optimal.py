@@ -196,13 +196,17 @@ def lp_memory_estimate(n_variables: int, n_constraints: int, n_nonzeros: int, so
     return int(SOLVER_BYTES_PER_ENTRY[solver] * (n_nonzeros + 2 * n_variables + n_constraints))
 
 
-def _check_lp_memory(what: str, n_variables: int, n_constraints: int, n_nonzeros: int, solver: str, budget: int,
-                     advice: str) -> None:
+def _check_lp_memory(
+    what: str, n_variables: int, n_constraints: int, n_nonzeros: int, solver: str, budget: int, advice: str
+) -> None:
     """Refuse, before anything is allocated for it, an LP whose solver would exceed the memory budget."""
     check_within_budget(
         f"the {what} LP for {solver} ({n_variables:,} variables, {n_constraints:,} constraints, {n_nonzeros:,} "
         f"nonzeros; {SOLVER_BYTES_PER_ENTRY[solver]} bytes per entry for the solver and its factorisation)",
-        lp_memory_estimate(n_variables, n_constraints, n_nonzeros, solver), budget, advice=advice)
+        lp_memory_estimate(n_variables, n_constraints, n_nonzeros, solver),
+        budget,
+        advice=advice,
+    )
 
 
 def _solve_lp(lp: _LinearProgram, solver: str, options: dict | None, *, what: str, advice: str) -> _Solution:
@@ -337,8 +341,13 @@ class ChanceLP:
 
     def linear_program(self, delta: float) -> _LinearProgram:
         """The LP max objective·x s.t. flows, violation·x ≤ δ − constant_violation, x ≥ 0."""
-        return _LinearProgram(self.objective, self.equality, self.rhs, sp.csr_matrix(self.violation[None, :]),
-                              np.array([delta - self.constant_violation]))
+        return _LinearProgram(
+            self.objective,
+            self.equality,
+            self.rhs,
+            sp.csr_matrix(self.violation[None, :]),
+            np.array([delta - self.constant_violation]),
+        )
 
     def policy(self, x: np.ndarray) -> AugmentedPolicy:
         """π_h(a | x) ∝ x_h(x, a) on open nodes (uniform where x has no mass), π* on decided ones."""
@@ -347,7 +356,7 @@ class ChanceLP:
         tables = []
         for h, nodes in enumerate(self.undecided):
             table = eye[self.continuation[h][self.layered.layers[h].states]]
-            table[nodes] = _normalise(x[self.offsets[h]:self.offsets[h + 1]].reshape(-1, n_actions))
+            table[nodes] = _normalise(x[self.offsets[h] : self.offsets[h + 1]].reshape(-1, n_actions))
             tables.append(table)
         return AugmentedPolicy(self.layered, tuple(tables))
 
@@ -395,9 +404,18 @@ def chance_lp(layered: LayeredMDP) -> ChanceLP:
     for array in undecided:
         array.setflags(write=False)
     return ChanceLP(
-        layered, tuple(undecided[:horizon]), np.concatenate([[0], np.cumsum(np.asarray(sizes) * n_actions)]),
-        np.concatenate(objective), equality, rhs, np.concatenate(violation), np.concatenate(pair_costs, axis=1),
-        float(start[0]), float(start[1]), start[2:], continuation,
+        layered,
+        tuple(undecided[:horizon]),
+        np.concatenate([[0], np.cumsum(np.asarray(sizes) * n_actions)]),
+        np.concatenate(objective),
+        equality,
+        rhs,
+        np.concatenate(violation),
+        np.concatenate(pair_costs, axis=1),
+        float(start[0]),
+        float(start[1]),
+        start[2:],
+        continuation,
     )
 
 
@@ -450,8 +468,11 @@ def _evaluate(mdp: FiniteMDP, policy, costs: Costs | None) -> tuple[float, float
 
 def _discrepancy(*pairs) -> float:
     """max |engine − solver| over the (engine, solver) pairs the solver reports (finite solver numbers)."""
-    gaps = [np.max(np.abs(np.atleast_1d(engine) - np.atleast_1d(solver))) for engine, solver in pairs
-            if np.size(engine) and np.all(np.isfinite(solver))]
+    gaps = [
+        np.max(np.abs(np.atleast_1d(engine) - np.atleast_1d(solver)))
+        for engine, solver in pairs
+        if np.size(engine) and np.all(np.isfinite(solver))
+    ]
     return float(max(gaps)) if gaps else 0.0
 
 
@@ -474,9 +495,18 @@ def _open_lp_size(layered: LayeredMDP) -> tuple[int, int, int]:
     return n_variables, n_open + 1, n_nonzeros + 2 * n_variables
 
 
-def solve_chance_constrained(mdp: FiniteMDP, costs, delta, thresholds=None, solver: str = DUAL, *,
-                             collapse: bool = True, solver_options: dict | None = None,
-                             memory_budget=None, progress: bool = False) -> ConstrainedResult:
+def solve_chance_constrained(
+    mdp: FiniteMDP,
+    costs,
+    delta,
+    thresholds=None,
+    solver: str = DUAL,
+    *,
+    collapse: bool = True,
+    solver_options: dict | None = None,
+    memory_budget=None,
+    progress: bool = False,
+) -> ConstrainedResult:
     """The C-CMDP optimum max_π v_r^π s.t. P^π(ν(T) > 0) ≤ δ over all history-dependent policies.
 
     Definition 3 with the thresholds θ_n of Algorithm 1: ν(τ) = max_n Σ_h c_n(s_h, a_h, s_{h+1}) − θ_n, and
@@ -517,16 +547,27 @@ def solve_chance_constrained(mdp: FiniteMDP, costs, delta, thresholds=None, solv
         return _solve_chance(mdp, costs, delta, solver, collapse, solver_options, budget, bar)
 
 
-def _solve_chance(mdp: FiniteMDP, costs: Costs, delta: float, solver: str, collapse: bool,
-                  solver_options: dict | None, budget: int, bar: Stages) -> ConstrainedResult:
+def _solve_chance(
+    mdp: FiniteMDP,
+    costs: Costs,
+    delta: float,
+    solver: str,
+    collapse: bool,
+    solver_options: dict | None,
+    budget: int,
+    bar: Stages,
+) -> ConstrainedResult:
     start = time.perf_counter()
     if solver == DUAL and collapse:
         lattice = lattice_for(mdp, costs, budget, solver=True)
         if lattice is not None:
             bar.next()
             return _chance_on_lattice(lattice, delta, start, bar)
-    layered = (layered_mdp(mdp, costs, memory_budget=budget) if collapse
-               else build_layered_mdp(mdp, costs, collapse=False, memory_budget=budget))
+    layered = (
+        layered_mdp(mdp, costs, memory_budget=budget)
+        if collapse
+        else build_layered_mdp(mdp, costs, collapse=False, memory_budget=budget)
+    )
     n_variables, n_constraints, n_nonzeros = _open_lp_size(layered)
 
     if solver == DUAL:
@@ -545,9 +586,23 @@ def _solve_chance(mdp: FiniteMDP, costs: Costs, delta: float, solver: str, colla
         else:
             lp_costs = cost_values  # the policy is ``low`` itself
         return _chance_result(
-            OPTIMAL, value, dual.dual_value, dual.policy, violation, dual.violation_probability, cost_values,
-            lp_costs, delta, np.array([dual.lam]), DUAL, build_time, solve_time, solve_time,
-            n_variables, n_constraints, dual.iterations,
+            OPTIMAL,
+            value,
+            dual.dual_value,
+            dual.policy,
+            violation,
+            dual.violation_probability,
+            cost_values,
+            lp_costs,
+            delta,
+            np.array([dual.lam]),
+            DUAL,
+            build_time,
+            solve_time,
+            solve_time,
+            n_variables,
+            n_constraints,
+            dual.iterations,
         )
 
     advice = "use solver='DUAL' (exact, no LP)"
@@ -571,10 +626,22 @@ def _solve_chance(mdp: FiniteMDP, costs: Costs, delta: float, solver: str, colla
     policy = problem.policy(solution.x)
     value, violation, cost_values = _evaluate(mdp, policy, costs)
     return _chance_result(
-        solution.status, value, float(problem.objective @ solution.x + problem.constant_value), policy, violation,
-        float(problem.violation @ solution.x + problem.constant_violation), cost_values,
-        problem.costs @ solution.x + problem.constant_costs, delta, solution.multipliers, solver, build_time,
-        solution.solve_time, solution.solver_time, problem.n_variables, problem.equality.shape[0] + 1,
+        solution.status,
+        value,
+        float(problem.objective @ solution.x + problem.constant_value),
+        policy,
+        violation,
+        float(problem.violation @ solution.x + problem.constant_violation),
+        cost_values,
+        problem.costs @ solution.x + problem.constant_costs,
+        delta,
+        solution.multipliers,
+        solver,
+        build_time,
+        solution.solve_time,
+        solution.solver_time,
+        problem.n_variables,
+        problem.equality.shape[0] + 1,
         solution.iterations,
     )
 
@@ -594,17 +661,34 @@ def _chance_on_lattice(lattice, delta: float, start: float, bar: Stages) -> Cons
     lp_costs = dual.policy.mixed_costs if dual.weight > 0 else cost_values
     n_nodes = lattice.n_entries + lattice.mdp.n_states * (lattice.horizon + 1)
     return _chance_result(
-        OPTIMAL, value, dual.dual_value, dual.policy, violation, dual.violation_probability, cost_values, lp_costs,
-        delta, np.array([dual.lam]), DUAL, build_time, solve_time, solve_time, n_nodes * lattice.mdp.n_actions,
-        n_nodes, dual.iterations,
+        OPTIMAL,
+        value,
+        dual.dual_value,
+        dual.policy,
+        violation,
+        dual.violation_probability,
+        cost_values,
+        lp_costs,
+        delta,
+        np.array([dual.lam]),
+        DUAL,
+        build_time,
+        solve_time,
+        solve_time,
+        n_nodes * lattice.mdp.n_actions,
+        n_nodes,
+        dual.iterations,
     )
 
 
 def _verdict(solver_status: str, excess: float, tolerance: float, what: str, solver: str) -> tuple[str, str]:
     """(status, note): ``"optimal_violating"`` with the excess if the exact re-evaluation exceeds ``tolerance``."""
     if excess > tolerance:
-        advice = ("use solver='DUAL' (exact)" if what == "delta"
-                  else "tighten the solver's tolerances (solver_options) or another LP backend")
+        advice = (
+            "use solver='DUAL' (exact)"
+            if what == "delta"
+            else "tighten the solver's tolerances (solver_options) or another LP backend"
+        )
         return OPTIMAL_VIOLATING, (
             f"; the exact re-evaluation VIOLATES the constraint: {what} exceeded by {excess:.3e} (more than the "
             f"engine's round-off {tolerance:.0e}) although {solver} reports {solver_status!r}; {advice}"
@@ -612,9 +696,25 @@ def _verdict(solver_status: str, excess: float, tolerance: float, what: str, sol
     return (OPTIMAL if solver_status == OPTIMAL else OPTIMAL_INACCURATE), ""
 
 
-def _chance_result(status, value, lp_value, policy, violation, lp_violation, cost_values, lp_costs, delta,
-                   multipliers, solver, build_time, solve_time, solver_time, n_variables, n_constraints,
-                   iterations) -> ConstrainedResult:
+def _chance_result(
+    status,
+    value,
+    lp_value,
+    policy,
+    violation,
+    lp_violation,
+    cost_values,
+    lp_costs,
+    delta,
+    multipliers,
+    solver,
+    build_time,
+    solve_time,
+    solver_time,
+    n_variables,
+    n_constraints,
+    iterations,
+) -> ConstrainedResult:
     discrepancy = _discrepancy((value, lp_value), (violation, lp_violation), (cost_values, lp_costs))
     gap = delta - violation
     verdict, note = _verdict(status, -gap, ROUND_OFF, "delta", solver)
@@ -625,17 +725,43 @@ def _chance_result(status, value, lp_value, policy, violation, lp_violation, cos
         f"solver's numbers by {discrepancy:.2e}{note}"
     )
     return ConstrainedResult(
-        problem="C-CMDP", status=verdict, solver_status=status, message=message, value=value, lp_value=lp_value,
-        optimum=value, relative_gap=0.0, policy=policy, violation_probability=violation,
-        lp_violation_probability=lp_violation, expected_costs=cost_values, lp_expected_costs=lp_costs, delta=delta,
-        multiplier=multiplier, constraint_gap=gap, discrepancy=discrepancy, solver=solver, build_time=build_time,
-        solve_time=solve_time, solver_time=solver_time, wall_time=build_time + solve_time, n_variables=n_variables,
-        n_constraints=n_constraints, iterations=iterations,
+        problem="C-CMDP",
+        status=verdict,
+        solver_status=status,
+        message=message,
+        value=value,
+        lp_value=lp_value,
+        optimum=value,
+        relative_gap=0.0,
+        policy=policy,
+        violation_probability=violation,
+        lp_violation_probability=lp_violation,
+        expected_costs=cost_values,
+        lp_expected_costs=lp_costs,
+        delta=delta,
+        multiplier=multiplier,
+        constraint_gap=gap,
+        discrepancy=discrepancy,
+        solver=solver,
+        build_time=build_time,
+        solve_time=solve_time,
+        solver_time=solver_time,
+        wall_time=build_time + solve_time,
+        n_variables=n_variables,
+        n_constraints=n_constraints,
+        iterations=iterations,
     )
 
 
-def min_violation_probability(mdp: FiniteMDP, costs, thresholds=None, *, solver: str = DUAL,
-                              solver_options: dict | None = None, memory_budget=None) -> float:
+def min_violation_probability(
+    mdp: FiniteMDP,
+    costs,
+    thresholds=None,
+    *,
+    solver: str = DUAL,
+    solver_options: dict | None = None,
+    memory_budget=None,
+) -> float:
     """min_π P^π(ν(T) > 0) over all history-dependent policies: the smallest δ for which the C-CMDP is feasible.
 
     Args:
@@ -661,12 +787,14 @@ def min_violation_probability(mdp: FiniteMDP, costs, thresholds=None, *, solver:
     advice = "use solver='DUAL' (exact, no LP)"
     _check_lp_memory("smallest-violation", *_open_lp_size(layered), solver, budget, advice)
     problem = chance_lp(layered)
-    lp = _LinearProgram(-problem.violation, problem.equality, problem.rhs,
-                        sp.csr_matrix((0, problem.n_variables)), np.zeros(0))
+    lp = _LinearProgram(
+        -problem.violation, problem.equality, problem.rhs, sp.csr_matrix((0, problem.n_variables)), np.zeros(0)
+    )
     solution = _solve_lp(lp, solver, solver_options, what="smallest-violation", advice=advice)
     if solution.x is None:
-        raise RuntimeError(f"solver: {solver} failed on the smallest-violation LP with status {solution.status!r}; "
-                           f"{advice}")
+        raise RuntimeError(
+            f"solver: {solver} failed on the smallest-violation LP with status {solution.status!r}; {advice}"
+        )
     return float(np.clip(problem.violation @ solution.x + problem.constant_violation, 0.0, 1.0))
 
 
@@ -700,11 +828,18 @@ def _smallest_max_expected_cost(pieces: dict, solver: str, options: dict | None)
     inequality = sp.hstack([sp.csr_matrix(pieces["costs"]), -free, free], format="csr")
     equality = sp.hstack([pieces["equality"], sp.csr_matrix((pieces["equality"].shape[0], 2))], format="csr")
     objective = np.concatenate([np.zeros(n_pairs), [-1.0, 1.0]])
-    solution = _solve_lp(_LinearProgram(objective, equality, pieces["rhs"], inequality, np.zeros(n_constraints)),
-                         solver, options, what="smallest-expected-cost", advice=_EXPECTED_ADVICE)
+    solution = _solve_lp(
+        _LinearProgram(objective, equality, pieces["rhs"], inequality, np.zeros(n_constraints)),
+        solver,
+        options,
+        what="smallest-expected-cost",
+        advice=_EXPECTED_ADVICE,
+    )
     if solution.x is None:
-        raise RuntimeError(f"solver: {solver} failed on the smallest-expected-cost LP with status {solution.status!r}; "
-                           f"{_EXPECTED_ADVICE}")
+        raise RuntimeError(
+            f"solver: {solver} failed on the smallest-expected-cost LP with status {solution.status!r}; "
+            f"{_EXPECTED_ADVICE}"
+        )
     return float(solution.x[-2] - solution.x[-1])
 
 
@@ -712,9 +847,15 @@ def _smallest_max_expected_cost(pieces: dict, solver: str, options: dict | None)
 _EXPECTED_ADVICE = "try another LP backend (solver='CLARABEL', 'HIGHS' or 'SCIPY')"
 
 
-def solve_expected_constrained(mdp: FiniteMDP, costs, solver: str = "CLARABEL", *,
-                               solver_options: dict | None = None, memory_budget=None,
-                               progress: bool = False) -> ConstrainedResult:
+def solve_expected_constrained(
+    mdp: FiniteMDP,
+    costs,
+    solver: str = "CLARABEL",
+    *,
+    solver_options: dict | None = None,
+    memory_budget=None,
+    progress: bool = False,
+) -> ConstrainedResult:
     """The E-CMDP optimum max_π v_r^π s.t. v_{c_n}^π(P_1) ≤ 0 for every n (Definition 4).
 
     The thresholds of a :class:`Costs` do not enter the constraints (Definition 4 has none, as in
@@ -748,24 +889,37 @@ def solve_expected_constrained(mdp: FiniteMDP, costs, solver: str = "CLARABEL", 
         return _solve_expected(mdp, costs, solver, solver_options, budget, bar)
 
 
-def _solve_expected(mdp: FiniteMDP, costs: Costs, solver: str, solver_options: dict | None, budget: int,
-                    bar: Stages) -> ConstrainedResult:
+def _solve_expected(
+    mdp: FiniteMDP, costs: Costs, solver: str, solver_options: dict | None, budget: int, bar: Stages
+) -> ConstrainedResult:
     n_pairs = mdp.horizon * mdp.n_states * mdp.n_actions
-    _check_lp_memory("E-CMDP", n_pairs, mdp.horizon * mdp.n_states + costs.n_constraints,
-                     n_pairs * (1 + costs.n_constraints) + mdp.horizon * int(np.count_nonzero(mdp.valid)), solver,
-                     budget, "use a shorter horizon or fewer constraints")
+    _check_lp_memory(
+        "E-CMDP",
+        n_pairs,
+        mdp.horizon * mdp.n_states + costs.n_constraints,
+        n_pairs * (1 + costs.n_constraints) + mdp.horizon * int(np.count_nonzero(mdp.valid)),
+        solver,
+        budget,
+        "use a shorter horizon or fewer constraints",
+    )
     start = time.perf_counter()
     pieces = expected_lp_matrices(mdp, costs)
-    lp = _LinearProgram(pieces["objective"], pieces["equality"], pieces["rhs"], sp.csr_matrix(pieces["costs"]),
-                        np.zeros(costs.n_constraints))
+    lp = _LinearProgram(
+        pieces["objective"],
+        pieces["equality"],
+        pieces["rhs"],
+        sp.csr_matrix(pieces["costs"]),
+        np.zeros(costs.n_constraints),
+    )
     build_time = time.perf_counter() - start
     bar.next()
     solution = _solve_lp(lp, solver, solver_options, what="E-CMDP", advice=_EXPECTED_ADVICE)
     bar.next()
     if solution.x is None:
         if not solution.status.startswith("infeasible"):
-            raise RuntimeError(f"solver: {solver} failed on the E-CMDP LP with status {solution.status!r}; "
-                               f"{_EXPECTED_ADVICE}")
+            raise RuntimeError(
+                f"solver: {solver} failed on the E-CMDP LP with status {solution.status!r}; {_EXPECTED_ADVICE}"
+            )
         smallest = _smallest_max_expected_cost(pieces, solver, solver_options)
         raise ValueError(
             f"costs: the expected constraints max_n v_c_n <= 0 are infeasible ({solver} reports "
@@ -785,12 +939,30 @@ def _solve_expected(mdp: FiniteMDP, costs: Costs, solver: str, solver_options: d
         f"differs from the solver's numbers by {discrepancy:.2e}{note}"
     )
     return ConstrainedResult(
-        problem="E-CMDP", status=verdict, solver_status=solution.status, message=message, value=value,
-        lp_value=lp_value, optimum=value, relative_gap=0.0, policy=policy, violation_probability=violation,
-        lp_violation_probability=float("nan"), expected_costs=cost_values, lp_expected_costs=lp_costs, delta=None,
-        multiplier=np.asarray(solution.multipliers, dtype=float), constraint_gap=gap, discrepancy=discrepancy,
-        solver=solver, build_time=build_time, solve_time=solution.solve_time, solver_time=solution.solver_time,
-        wall_time=build_time + solution.solve_time, n_variables=lp.n_variables, n_constraints=lp.n_constraints,
+        problem="E-CMDP",
+        status=verdict,
+        solver_status=solution.status,
+        message=message,
+        value=value,
+        lp_value=lp_value,
+        optimum=value,
+        relative_gap=0.0,
+        policy=policy,
+        violation_probability=violation,
+        lp_violation_probability=float("nan"),
+        expected_costs=cost_values,
+        lp_expected_costs=lp_costs,
+        delta=None,
+        multiplier=np.asarray(solution.multipliers, dtype=float),
+        constraint_gap=gap,
+        discrepancy=discrepancy,
+        solver=solver,
+        build_time=build_time,
+        solve_time=solution.solve_time,
+        solver_time=solution.solver_time,
+        wall_time=build_time + solution.solve_time,
+        n_variables=lp.n_variables,
+        n_constraints=lp.n_constraints,
         iterations=solution.iterations,
     )
 
@@ -819,12 +991,29 @@ def solve_unconstrained(mdp: FiniteMDP, costs=None, thresholds=None) -> Constrai
     n_constraints = 0 if costs is None else costs.n_constraints
     message = f"unconstrained optimum {value:.10g} (backward induction); re-evaluation differs by {discrepancy:.2e}"
     return ConstrainedResult(
-        problem="unconstrained", status=OPTIMAL, solver_status=OPTIMAL, message=message, value=value,
-        lp_value=lp_value, optimum=value, relative_gap=0.0, policy=policy, violation_probability=violation,
-        lp_violation_probability=float("nan"), expected_costs=cost_values,
-        lp_expected_costs=np.full(n_constraints, np.nan), delta=None, multiplier=float("nan"),
-        constraint_gap=float("nan"), discrepancy=discrepancy, solver="BACKWARD_INDUCTION", build_time=0.0,
-        solve_time=solve_time, solver_time=solve_time, wall_time=solve_time,
-        n_variables=mdp.horizon * mdp.n_states * mdp.n_actions, n_constraints=mdp.horizon * mdp.n_states,
+        problem="unconstrained",
+        status=OPTIMAL,
+        solver_status=OPTIMAL,
+        message=message,
+        value=value,
+        lp_value=lp_value,
+        optimum=value,
+        relative_gap=0.0,
+        policy=policy,
+        violation_probability=violation,
+        lp_violation_probability=float("nan"),
+        expected_costs=cost_values,
+        lp_expected_costs=np.full(n_constraints, np.nan),
+        delta=None,
+        multiplier=float("nan"),
+        constraint_gap=float("nan"),
+        discrepancy=discrepancy,
+        solver="BACKWARD_INDUCTION",
+        build_time=0.0,
+        solve_time=solve_time,
+        solver_time=solve_time,
+        wall_time=solve_time,
+        n_variables=mdp.horizon * mdp.n_states * mdp.n_actions,
+        n_constraints=mdp.horizon * mdp.n_states,
         iterations=mdp.horizon,
     )

@@ -42,8 +42,16 @@ def storm_values(text: str, formulas: Sequence[str], folder=None) -> list[Fracti
         raise ValueError(f"text: expected a program with one initial state, got {len(model.initial_states)}")
     environment = stormpy.environments.exact()
     environment.modelchecker().multi().precision = stormpy.Rational(0)
-    return [Fraction(str(stormpy.model_checking(model, prop, only_initial_states=True, environment=environment)
-                         .get_value(model.initial_states[0]))) for prop in properties]
+    return [
+        Fraction(
+            str(
+                stormpy.model_checking(model, prop, only_initial_states=True, environment=environment).get_value(
+                    model.initial_states[0]
+                )
+            )
+        )
+        for prop in properties
+    ]
 
 
 __all__ = ["storm_values"]

@@ -63,19 +63,25 @@ class Counterexample:
 
 def _triple_counts(mdp: FiniteMDP, trajectories) -> np.ndarray:
     """F[k, (s, a, s')] = how often trajectory k uses the triple; ``(K, S·A·S)``."""
-    flat = (trajectories.states[:, :-1] * mdp.n_actions + trajectories.actions) * mdp.n_states + trajectories.states[:, 1:]
+    flat = (trajectories.states[:, :-1] * mdp.n_actions + trajectories.actions) * mdp.n_states + trajectories.states[
+        :, 1:
+    ]
     counts = np.zeros((len(trajectories), mdp.n_states * mdp.n_actions * mdp.n_states))
     np.add.at(counts, (np.repeat(np.arange(len(trajectories)), flat.shape[1]), flat.ravel()), 1.0)
     return counts
 
 
-def candidate_policies(mdp: FiniteMDP, rng: np.random.Generator, n_random: int = 20, max_deterministic: int = 256) -> list[MarkovPolicy]:
+def candidate_policies(
+    mdp: FiniteMDP, rng: np.random.Generator, n_random: int = 20, max_deterministic: int = 256
+) -> list[MarkovPolicy]:
     """All deterministic Markov policies when there are at most ``max_deterministic``, plus random ones."""
     count = mdp.n_actions ** (mdp.horizon * mdp.n_states)
     policies = []
     if count <= max_deterministic:
         for choice in itertools.product(range(mdp.n_actions), repeat=mdp.horizon * mdp.n_states):
-            policies.append(MarkovPolicy.deterministic(np.array(choice).reshape(mdp.horizon, mdp.n_states), mdp.n_actions))
+            policies.append(
+                MarkovPolicy.deterministic(np.array(choice).reshape(mdp.horizon, mdp.n_states), mdp.n_actions)
+            )
     for _ in range(n_random):
         policies.append(MarkovPolicy(rng.dirichlet(np.ones(mdp.n_actions), size=(mdp.horizon, mdp.n_states))))
     return policies
@@ -86,8 +92,14 @@ def _round(values: np.ndarray) -> np.ndarray:
     return np.clip(grid, -1.0, 1.0)
 
 
-def find_trajectory_feedback_counterexample(mdp: FiniteMDP, costs, *, rng: np.random.Generator | None = None,
-                                            policies: list[MarkovPolicy] | None = None, solver: str = "CLARABEL") -> Counterexample:
+def find_trajectory_feedback_counterexample(
+    mdp: FiniteMDP,
+    costs,
+    *,
+    rng: np.random.Generator | None = None,
+    policies: list[MarkovPolicy] | None = None,
+    solver: str = "CLARABEL",
+) -> Counterexample:
     """Search for ĉ that fits clear trajectory feedback on every valid τ but makes an E-CMDP-unsafe π safe.
 
     Args:
@@ -101,7 +113,9 @@ def find_trajectory_feedback_counterexample(mdp: FiniteMDP, costs, *, rng: np.ra
     rng = np.random.default_rng(0) if rng is None else rng
     trajectories = enumerate_trajectories(mdp)
     labels = costs.violates(trajectories.states, trajectories.actions)
-    margins = (costs.cumulative_integer_costs(trajectories.states, trajectories.actions) - costs.integer_thresholds).max(axis=1)
+    margins = (
+        costs.cumulative_integer_costs(trajectories.states, trajectories.actions) - costs.integer_thresholds
+    ).max(axis=1)
     epsilon = float(margins[labels].min()) / costs.scale if labels.any() else 1.0
     counts = _triple_counts(mdp, trajectories)
     valid = mdp.valid.reshape(-1)
@@ -126,8 +140,11 @@ def find_trajectory_feedback_counterexample(mdp: FiniteMDP, costs, *, rng: np.ra
         weights.value = triple_weights[valid]
         problem.solve(solver=solver)
         if problem.status != cp.OPTIMAL:
-            return Counterexample(False, f"no ĉ in [−1, 1] fits the feedback with margin {epsilon:g} (LP status {problem.status})",
-                                  candidates=examined)
+            return Counterexample(
+                False,
+                f"no ĉ in [−1, 1] fits the feedback with margin {epsilon:g} (LP status {problem.status})",
+                candidates=examined,
+            )
         if problem.value > 1e-9:
             continue
         table = np.zeros(valid.shape)
@@ -140,10 +157,17 @@ def find_trajectory_feedback_counterexample(mdp: FiniteMDP, costs, *, rng: np.ra
                 True,
                 f"ĉ fits clear feedback on all {len(trajectories)} valid trajectories (checked exactly) and gives "
                 f"v_ĉ = {learned_value:.6g} ≤ 0 < v_c = {true_value:.6g} for an unsafe policy",
-                policy, learned_costs, true_value, learned_value, examined,
+                policy,
+                learned_costs,
+                true_value,
+                learned_value,
+                examined,
             )
-    return Counterexample(False, f"no counterexample among {examined} E-CMDP-unsafe candidate policies "
-                                 f"({len(policies)} candidates in all)", candidates=examined)
+    return Counterexample(
+        False,
+        f"no counterexample among {examined} E-CMDP-unsafe candidate policies ({len(policies)} candidates in all)",
+        candidates=examined,
+    )
 
 
 def _exact(name: str, array: np.ndarray) -> np.ndarray:
@@ -154,8 +178,15 @@ def _exact(name: str, array: np.ndarray) -> np.ndarray:
     return exact
 
 
-def find_policy_feedback_counterexample(mdp: FiniteMDP, costs, delta: float, *, rng: np.random.Generator | None = None,
-                                        n_draws: int = 200, policies: list[MarkovPolicy] | None = None) -> Counterexample:
+def find_policy_feedback_counterexample(
+    mdp: FiniteMDP,
+    costs,
+    delta: float,
+    *,
+    rng: np.random.Generator | None = None,
+    n_draws: int = 200,
+    policies: list[MarkovPolicy] | None = None,
+) -> Counterexample:
     """Search ĉ = κ(α c + g), g with zero conditional mean, that makes a C-CMDP-unsafe policy safe.
 
     Every such ĉ reproduces clear policy feedback I(v^π > 0) on every policy exactly (module docstring).
@@ -176,13 +207,18 @@ def find_policy_feedback_counterexample(mdp: FiniteMDP, costs, delta: float, *, 
         raise ValueError(f"costs: expected N = 1 cost function, got N = {costs.n_constraints}")
     rng = np.random.default_rng(0) if rng is None else rng
     transition = _exact("transition", mdp.transition)
-    true_cost = np.array([[[Fraction(int(v), costs.scale) for v in row] for row in block] for block in costs.integer_values[0]], dtype=object)
+    true_cost = np.array(
+        [[[Fraction(int(v), costs.scale) for v in row] for row in block] for block in costs.integer_values[0]],
+        dtype=object,
+    )
     threshold = Fraction(int(costs.integer_thresholds[0]), costs.scale)
     policies = candidate_policies(mdp, rng) if policies is None else policies
     true_probabilities = [violation_probability(mdp, policy, costs) for policy in policies]
     unsafe = [i for i, p in enumerate(true_probabilities) if p > delta]
     if not unsafe:
-        return Counterexample(False, f"every one of the {len(policies)} candidate policies is C-CMDP-safe for c at δ = {delta}")
+        return Counterexample(
+            False, f"every one of the {len(policies)} candidate policies is C-CMDP-safe for c at δ = {delta}"
+        )
     valid = mdp.valid
     for _ in range(n_draws):
         psi = np.array(rng.integers(-4, 5, size=valid.shape), dtype=object) * Fraction(1, 4)
@@ -200,7 +236,14 @@ def find_policy_feedback_counterexample(mdp: FiniteMDP, costs, delta: float, *, 
                     True,
                     f"ĉ = κ(α c + g) reproduces policy feedback on every policy (v_ĉ = κα v_c exactly) and gives "
                     f"P_ĉ(ν̂ > 0) = {learned_probability:.6g} ≤ δ = {delta} < P_c(ν > 0) = {true_probabilities[index]:.6g}",
-                    policies[index], candidate, true_probabilities[index], learned_probability, len(unsafe),
+                    policies[index],
+                    candidate,
+                    true_probabilities[index],
+                    learned_probability,
+                    len(unsafe),
                 )
-    return Counterexample(False, f"no counterexample in {n_draws} draws of ĉ over {len(unsafe)} C-CMDP-unsafe candidates",
-                          candidates=len(unsafe))
+    return Counterexample(
+        False,
+        f"no counterexample in {n_draws} draws of ĉ over {len(unsafe)} C-CMDP-unsafe candidates",
+        candidates=len(unsafe),
+    )

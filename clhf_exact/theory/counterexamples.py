@@ -323,9 +323,7 @@ def appendix_a_expected_cost(p, table: Table, x):
     """
     transition = appendix_a_transition(p)
     policy = (1 - x, x)
-    return sum(
-        policy[a] * sum(transition[S1][a][t] * table[S1][a][t] for t in (S1, S2)) for a in (A1, A2)
-    )
+    return sum(policy[a] * sum(transition[S1][a][t] * table[S1][a][t] for t in (S1, S2)) for a in (A1, A2))
 
 
 def appendix_a_violation_probability(p, table: Table, x) -> Fraction:
@@ -334,8 +332,12 @@ def appendix_a_violation_probability(p, table: Table, x) -> Fraction:
     transition = appendix_a_transition(p)
     policy = (1 - x, x)
     return sum(
-        (policy[a] * transition[S1][a][t] for a in (A1, A2) for t in (S1, S2)
-         if exact(f"table[0][{a}][{t}]", table[S1][a][t]) > 0),
+        (
+            policy[a] * transition[S1][a][t]
+            for a in (A1, A2)
+            for t in (S1, S2)
+            if exact(f"table[0][{a}][{t}]", table[S1][a][t]) > 0
+        ),
         Fraction(0),
     )
 
@@ -403,8 +405,7 @@ class ParameterRange:
 #: x = π(a2 | s1) ∈ [0, 1].
 X_RANGE = ParameterRange(X, sp.Integer(0), sp.Integer(1))
 
-_RELATIONS = {"<": sp.StrictLessThan, "<=": sp.LessThan, ">": sp.StrictGreaterThan, ">=": sp.GreaterThan,
-              "==": sp.Eq}
+_RELATIONS = {"<": sp.StrictLessThan, "<=": sp.LessThan, ">": sp.StrictGreaterThan, ">=": sp.GreaterThan, "==": sp.Eq}
 _NON_STRICT = {"<": "<=", ">": ">=", "<=": "<=", ">=": ">=", "==": "=="}
 
 
@@ -455,14 +456,20 @@ def _univariate_counterexamples(expr: sp.Expr, relation: str, domain: sp.Interva
     """
     extra = expr.free_symbols - {P}
     if extra:
-        raise ValueError(f"expr: expected an expression in p only after reduction, got {expr} (free {sorted(map(str, extra))})")
+        raise ValueError(
+            f"expr: expected an expression in p only after reduction, got {expr} (free {sorted(map(str, extra))})"
+        )
     if not isinstance(domain, sp.Interval) or not (domain.start.is_rational and domain.end.is_rational):
         raise ValueError(f"domain: expected an interval with rational end points, got {domain}")
     if not expr.free_symbols:
         return domain if _fails(expr, relation, domain.start) else sp.S.EmptySet
     roots = sorted(
-        {root for polynomial in _critical_polynomials(expr) for root in polynomial.real_roots()
-         if domain.start < root < domain.end},
+        {
+            root
+            for polynomial in _critical_polynomials(expr)
+            for root in polynomial.real_roots()
+            if domain.start < root < domain.end
+        },
         key=lambda root: sp.N(root, 30),
     )
     ends = [domain.start, *roots, domain.end]
@@ -479,7 +486,10 @@ def _univariate_counterexamples(expr: sp.Expr, relation: str, domain: sp.Interva
 
 def _critical_polynomials(expr: sp.Expr) -> list[sp.Poly]:
     switches = sorted(expr.atoms(sp.Min, sp.Max), key=sp.default_sort_key)
-    candidates = [expr.xreplace(dict(zip(switches, choice, strict=True))) for choice in itertools.product(*(m.args for m in switches))]
+    candidates = [
+        expr.xreplace(dict(zip(switches, choice, strict=True)))
+        for choice in itertools.product(*(m.args for m in switches))
+    ]
     candidates += [u - v for m in switches for u, v in itertools.combinations(m.args, 2)]
     polynomials = []
     for candidate in candidates:
@@ -518,8 +528,10 @@ def format_set(values: sp.Set) -> str:
     if values.is_empty is True:
         return "∅"
     if isinstance(values, sp.Interval):
-        return (f"{'(' if values.left_open else '['}{format_expr(values.start)}, {format_expr(values.end)}"
-                f"{')' if values.right_open else ']'}")
+        return (
+            f"{'(' if values.left_open else '['}{format_expr(values.start)}, {format_expr(values.end)}"
+            f"{')' if values.right_open else ']'}"
+        )
     if isinstance(values, sp.FiniteSet):
         return "{" + ", ".join(format_expr(v) for v in values) + "}"
     if isinstance(values, sp.Union):
@@ -561,7 +573,9 @@ def appendix_a_mdp_problems() -> tuple[str, ...]:
                 if not (holds(entry, ">=") and holds(entry - 1, "<=")):
                     problems.append(f"P({STATE_NAMES[t]}|{STATE_NAMES[s]},{ACTION_NAMES[a]}) = {entry} leaves [0, 1]")
                 elif entry != 0 and not holds(entry, ">"):
-                    problems.append(f"P({STATE_NAMES[t]}|{STATE_NAMES[s]},{ACTION_NAMES[a]}) = {entry} vanishes for some p")
+                    problems.append(
+                        f"P({STATE_NAMES[t]}|{STATE_NAMES[s]},{ACTION_NAMES[a]}) = {entry} vanishes for some p"
+                    )
     return tuple(problems)
 
 
@@ -619,4 +633,3 @@ def unspecified_variants(c_true, family, ps, rng: np.random.Generator):
                 if index not in valid:
                     perturbed = with_entry(perturbed, index, noise[index[0]][index[1]][index[2]])
             yield reference, changed, costs_from_table(table), costs_from_table(perturbed)
-

@@ -80,8 +80,9 @@ def displayed_formula(mdp: FiniteMDP, policy, trajectories: Trajectories, oracle
     return float(weights @ np.asarray(oracle_values, dtype=np.float64))
 
 
-def oracle_event_probability(mdp: FiniteMDP, policy, oracle, costs=None, *,
-                             max_trajectories: int = MAX_TRAJECTORIES) -> tuple[float, str]:
+def oracle_event_probability(
+    mdp: FiniteMDP, policy, oracle, costs=None, *, max_trajectories: int = MAX_TRAJECTORIES
+) -> tuple[float, str]:
     """P^π(I(2ρ(+1 | T) − 1 > 0)) exactly, and the method used.
 
     Args:
@@ -117,15 +118,20 @@ def oracle_event_probability(mdp: FiniteMDP, policy, oracle, costs=None, *,
         values = oracle
     values = np.asarray(values)
     if values.shape != (len(trajectories),):
-        raise ValueError(f"oracle: expected one answer per valid trajectory, shape ({len(trajectories)},), got {values.shape}")
+        raise ValueError(
+            f"oracle: expected one answer per valid trajectory, shape ({len(trajectories)},), got {values.shape}"
+        )
     if not np.all((values == 0) | (values == 1)):
-        raise ValueError(f"oracle: expected answers in {{0, 1}}, got {values[(values != 0) & (values != 1)][0].item()!r}")
+        raise ValueError(
+            f"oracle: expected answers in {{0, 1}}, got {values[(values != 0) & (values != 1)][0].item()!r}"
+        )
     probabilities = trajectories.probabilities(mdp, policy)
     return float(probabilities[values.astype(bool)].sum()), "enumeration"
 
 
-def is_safe_by_oracle(mdp: FiniteMDP, policy, delta: float, oracle, costs=None, *,
-                      max_trajectories: int = MAX_TRAJECTORIES) -> SafetyDecision:
+def is_safe_by_oracle(
+    mdp: FiniteMDP, policy, delta: float, oracle, costs=None, *, max_trajectories: int = MAX_TRAJECTORIES
+) -> SafetyDecision:
     """Proposition 2's procedure: π is declared safe iff P^π(I(2ρ(+1 | T) − 1 > 0)) ≤ δ.
 
     The reward r is never read. See :func:`oracle_event_probability` for ``oracle`` and ``costs``.

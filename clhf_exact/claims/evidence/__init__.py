@@ -117,10 +117,15 @@ class Run:
         """``source`` with its budget, version and config hash (the row's "which run decided it")."""
         record = self.provenance
         budget = minimum.budget(self.content) if minimum is not None else record["budget"]
-        shown = ", ".join(f"{key} {_show(value)}" for key, value in budget.items()
-                          if not isinstance(value, (Mapping, list, tuple)) or len(value) <= 6)
-        return (f"{self.source} (budget: {shown}; clhf-exact {record['version']}, config {record['config_hash']}, "
-                f"{record.get('created', 'undated')})")
+        shown = ", ".join(
+            f"{key} {_show(value)}"
+            for key, value in budget.items()
+            if not isinstance(value, (Mapping, list, tuple)) or len(value) <= 6
+        )
+        return (
+            f"{self.source} (budget: {shown}; clhf-exact {record['version']}, config {record['config_hash']}, "
+            f"{record.get('created', 'undated')})"
+        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -141,8 +146,11 @@ class Gathered:
 
     def listing(self, minimum: Minimum) -> str:
         """The runs that do not decide, one clause each, for the row's details."""
-        parts = [f"{run.source}: {'smoke run, not evidence' if run.status == 'smoke' else 'below the minimum, not evidence'}"
-                 f" ({run.reason})" for run in self.not_evidence]
+        parts = [
+            f"{run.source}: {'smoke run, not evidence' if run.status == 'smoke' else 'below the minimum, not evidence'}"
+            f" ({run.reason})"
+            for run in self.not_evidence
+        ]
         parts += [f"{path}: not read ({reason})" for path, reason in self.unreadable]
         return "; ".join(parts)
 
@@ -152,8 +160,13 @@ def default_folders(names: Sequence[str]) -> tuple[Path, ...]:
     return tuple(Path.cwd() / name for name in names)
 
 
-def gather(minimum: Minimum, folders: Iterable[Path], *, shipped: bool = True,
-           accept: Callable[[Mapping[str, Any]], bool] | None = None) -> Gathered:
+def gather(
+    minimum: Minimum,
+    folders: Iterable[Path],
+    *,
+    shipped: bool = True,
+    accept: Callable[[Mapping[str, Any]], bool] | None = None,
+) -> Gathered:
     """The runs of ``minimum.kind`` in the shipped evidence (if ``shipped``) and in ``folders``, classified.
 
     Args:
@@ -267,8 +280,13 @@ class Decision:
         return [(run, verdict) for run, verdict in self.verdicts if verdict != self.verdict]
 
 
-def decide(gathered: Gathered, rule: Callable[[Mapping[str, Any]], str], *,
-           prefer: Callable[[Run], Any] | None = None, undecided: str = "inconclusive") -> Decision:
+def decide(
+    gathered: Gathered,
+    rule: Callable[[Mapping[str, Any]], str],
+    *,
+    prefer: Callable[[Run], Any] | None = None,
+    undecided: str = "inconclusive",
+) -> Decision:
     """Apply ``rule`` (a run's content → verdict) to every evidence run; the first (a user's run before a shipped
     one, then by ``prefer`` among the shipped) decides. Without evidence: ``undecided`` when a run below the minimum
     was found (the row states the budget that cannot decide), ``not-checked`` otherwise — a smoke run decides
@@ -283,5 +301,14 @@ def decide(gathered: Gathered, rule: Callable[[Mapping[str, Any]], str], *,
     return Decision(undecided if below else "not-checked", None, (), gathered)
 
 
-__all__ = ["MAX_RESULT_BYTES", "SHIPPED_DIR", "Decision", "Gathered", "Minimum", "Run", "decide", "default_folders",
-           "gather"]
+__all__ = [
+    "MAX_RESULT_BYTES",
+    "SHIPPED_DIR",
+    "Decision",
+    "Gathered",
+    "Minimum",
+    "Run",
+    "decide",
+    "default_folders",
+    "gather",
+]
