@@ -22,6 +22,7 @@ import hashlib
 import math
 from fractions import Fraction
 from functools import cached_property
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -66,6 +67,11 @@ class Costs:
     thresholds: np.ndarray | None = None
     bounded: bool = True
     denominator: int | None = None
+
+    if TYPE_CHECKING:  # set in __post_init__, not constructor arguments (so not dataclass fields)
+        scale: int
+        integer_values: np.ndarray
+        integer_thresholds: np.ndarray
 
     def __post_init__(self) -> None:
         check_real_array("costs", self.values)
