@@ -177,3 +177,64 @@ def test_saves_are_atomic(tmp_path, monkeypatch):
         ce.save(path, ce.MarkovPolicy(np.full((1, 1, 2), 0.5)))
     assert path.read_bytes() == before
     assert [p.name for p in tmp_path.iterdir()] == ["policy.npz"]
+
+
+def _lattice_result(delta_fraction: float):
+    """A C-CMDP result solved on the cost lattice (a LatticePolicy): the 12×12 lake at H = 60, δ a fraction of the
+    unconstrained policy's violation (below 1: the constraint binds and the policy mixes two)."""
+    from fractions import Fraction
+
+    from clhf_exact.engine import lattice as lt
+    from clhf_exact.envs import lake
+
+    instance = lake(12, horizon=60, danger_cost=Fraction(1, 5), safe_cost=Fraction(-1, 50))
+    free = ce.solve_chance_constrained(instance.mdp, instance.costs, 1.0)
+    saved_threshold = lt.SOLVER_MIN_ENTRIES
+    lt.SOLVER_MIN_ENTRIES = lt.MIN_ENTRIES  # this lake is below the solvers' threshold for the lattice
+    try:
+        return instance, ce.solve_chance_constrained(
+            instance.mdp, instance.costs, free.violation_probability * delta_fraction
+        )
+    finally:
+        lt.SOLVER_MIN_ENTRIES = saved_threshold
+
+
+@pytest.mark.parametrize("delta_fraction", [0.5, 1.0])
+def test_a_result_on_the_cost_lattice_round_trips_and_is_re_evaluated(tmp_path, delta_fraction):
+    from clhf_exact.engine.lattice_policy import LatticePolicy
+
+    instance, result = _lattice_result(delta_fraction)
+    assert isinstance(result.policy, LatticePolicy) and (result.policy.high is not None) == (delta_fraction < 1)
+    back = ce.load(ce.save(tmp_path / "lattice.npz", result), mdp=instance.mdp, costs=instance.costs)
+    assert isinstance(back.policy, LatticePolicy)
+    assert back.value == result.value and back.violation_probability == result.violation_probability
+    for h in (0, 7, 59):
+        for a, b in zip(back.policy.layer_probs(h), result.policy.layer_probs(h)):
+            np.testing.assert_array_equal(a, b)
+    policy_back = ce.load(ce.save(tmp_path / "policy.npz", result.policy), kind="LatticePolicy")
+    assert ce.violation_probability(instance.mdp, policy_back, instance.costs) == result.violation_probability
+    assert not policy_back.low[3].flags.writeable and not policy_back.violated_low[3].flags.writeable
+
+
+def test_a_damaged_lattice_policy_is_refused(tmp_path):
+    _, result = _lattice_result(0.5)
+    path = ce.save(tmp_path / "policy.npz", result.policy)
+    cases = [
+        (
+            lambda header, arrays: arrays.update(low=np.full_like(arrays["low"], 9)),
+            r"low must be .* actions in \[0, 5\)",
+        ),
+        (lambda header, arrays: arrays.update(low=arrays["low"][:-1]), "low must be"),
+        (lambda header, arrays: arrays.update(share_values=arrays["share_values"] + 2), "must be probabilities"),
+        (
+            lambda header, arrays: arrays.update(share_indices=arrays["share_indices"][::-1].copy()),
+            "must be increasing",
+        ),
+        (lambda header, arrays: arrays.update(share_counts=arrays["share_counts"] + 1), "shares do not fit together"),
+    ]
+    for change, message in cases:
+        damaged = tmp_path / "damaged.npz"
+        damaged.write_bytes(path.read_bytes())
+        _rewrite(damaged, change)
+        with pytest.raises(ValueError, match=message):
+            ce.load(damaged)

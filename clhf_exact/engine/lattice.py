@@ -53,8 +53,9 @@ MAX_BOX = 1 << 22
 #: structure makes repeated evaluations faster, and the lattice's per-layer numpy overhead would dominate.
 MIN_ENTRIES = 50_000
 #: The C-CMDP solvers (the dual path, the smallest violation) move to the lattice only from this many entries: below
-#: it the layered MDP is cheap, and its result keeps an :class:`~clhf_exact.policy.AugmentedPolicy` (a table that
-#: :func:`clhf_exact.save` writes) rather than a :class:`~clhf_exact.engine.lattice_policy.LatticePolicy`.
+#: it the layered MDP is cheap, and its result keeps an :class:`~clhf_exact.policy.AugmentedPolicy` (one probability
+#: table per layer, what users and notebooks read) rather than a
+#: :class:`~clhf_exact.engine.lattice_policy.LatticePolicy` (both are saved by :func:`clhf_exact.save`).
 SOLVER_MIN_ENTRIES = 1_000_000
 
 

@@ -6,6 +6,8 @@
 - :class:`~clhf_exact.costs.Costs` (c ``(N, S, A, S)``, θ ``(N,)``),
 - :class:`~clhf_exact.policy.MarkovPolicy` (π ``(H, S, A)``),
 - :class:`~clhf_exact.policy.AugmentedPolicy` (π_h(a | s, C_h) with the MDP and costs of its layered MDP),
+- :class:`~clhf_exact.engine.lattice_policy.LatticePolicy` (the dual path's policy on the cost lattice, with its MDP and
+  costs; the lattice is rebuilt from them on load and every table checked against it),
 - :class:`~clhf_exact.solvers.optimal.ConstrainedResult` (what :func:`~clhf_exact.solvers.optimal.solve_chance_constrained` and
   :func:`~clhf_exact.solvers.optimal.solve_expected_constrained` return, policy included),
 
@@ -53,11 +55,11 @@ FORMAT = "clhf-exact"
 #: stores a ConstrainedResult with the fields of the :mod:`clhf_exact.results` family (``multiplier``, ``optimum``,
 #: ``relative_gap``, ``wall_time``, ``history``); version 1 files of the other kinds are unchanged and still read.
 FORMAT_VERSION = 2
-KINDS = ("FiniteMDP", "Costs", "MarkovPolicy", "AugmentedPolicy", "ConstrainedResult")
+KINDS = ("FiniteMDP", "Costs", "MarkovPolicy", "AugmentedPolicy", "LatticePolicy", "ConstrainedResult")
 
 
 def save(path, obj) -> Path:
-    """Write ``obj`` (a FiniteMDP, Costs, MarkovPolicy, AugmentedPolicy or ConstrainedResult) to ``path``.
+    """Write ``obj`` (a FiniteMDP, Costs, MarkovPolicy, AugmentedPolicy, LatticePolicy or ConstrainedResult) to ``path``.
 
     The file is an ``.npz`` archive (the name is used as given; ``.npz`` is the natural suffix), replaced atomically.
     Returns the path.
@@ -245,9 +247,10 @@ def _digest(header: dict, arrays: dict) -> str:
 
 
 def _kind(obj) -> str:
+    from clhf_exact.engine.lattice_policy import LatticePolicy
     from clhf_exact.solvers.optimal import ConstrainedResult
 
-    for cls in (FiniteMDP, Costs, MarkovPolicy, AugmentedPolicy, ConstrainedResult):
+    for cls in (FiniteMDP, Costs, MarkovPolicy, AugmentedPolicy, LatticePolicy, ConstrainedResult):
         if isinstance(obj, cls):
             return cls.__name__
     raise TypeError(f"obj: expected one of {KINDS}, got {type(obj).__module__}.{type(obj).__qualname__}")
@@ -287,6 +290,8 @@ def _encode(obj, prefix: str, arrays: dict) -> dict:
         arrays[prefix + "node_cumulative"] = np.concatenate([layer.cumulative for layer in layers])
         arrays[prefix + "probs"] = np.concatenate(obj.probs)
         return content
+    if kind == "LatticePolicy":
+        return _encode_lattice_policy(obj, prefix, arrays)
     content = {"fields": {}, "arrays": [], "policy_kind": _kind(obj.policy)}
     for field in dataclasses.fields(obj):
         value = getattr(obj, field.name)
@@ -358,14 +363,18 @@ def _decode(kind: str, content, prefix: str, arrays: dict):
         return MarkovPolicy(_array(arrays, prefix + "probs", "f", 3))
     if kind == "AugmentedPolicy":
         return _decode_augmented(content, prefix, arrays)
+    if kind == "LatticePolicy":
+        return _decode_lattice_policy(content, prefix, arrays)
     from clhf_exact.solvers.optimal import ConstrainedResult
 
     fields = _entry(content, "fields", dict)
     names = _entry(content, "arrays", list)
     history = _entry(content, "history", list)
     policy_kind = _entry(content, "policy_kind", str)
-    if policy_kind not in ("MarkovPolicy", "AugmentedPolicy"):
-        raise ValueError(f"the result's policy must be a MarkovPolicy or an AugmentedPolicy, got {policy_kind!r:.100}")
+    if policy_kind not in ("MarkovPolicy", "AugmentedPolicy", "LatticePolicy"):
+        raise ValueError(
+            f"the result's policy must be a MarkovPolicy, an AugmentedPolicy or a LatticePolicy, got {policy_kind!r:.100}"
+        )
     if not all(isinstance(name, str) for name in names + history):
         raise ValueError("the header's 'arrays' and 'history' must list names")
     values = {}
@@ -463,6 +472,7 @@ def _check_result(result, mdp, costs) -> None:
     from clhf_exact._validation import ROUND_OFF
     from clhf_exact.costs import as_costs
     from clhf_exact.engine.evaluation import expected_costs, expected_return, violation_probability
+    from clhf_exact.engine.lattice_policy import LatticePolicy
 
     problem, policy = result.problem, result.policy
     if problem not in _STATUSES:
@@ -471,10 +481,12 @@ def _check_result(result, mdp, costs) -> None:
         raise ValueError(
             f"the status of a {problem} result must be one of {_STATUSES[problem]}, got {result.status!r:.100}"
         )
-    if isinstance(policy, AugmentedPolicy) != (problem == "C-CMDP"):
+    augmented = isinstance(policy, AugmentedPolicy) or isinstance(policy, LatticePolicy)
+    if augmented != (problem == "C-CMDP"):
         raise ValueError(
             f"a {problem} result must hold a "
-            f"{'AugmentedPolicy' if problem == 'C-CMDP' else 'MarkovPolicy'}, got {type(policy).__name__}"
+            f"{'AugmentedPolicy or LatticePolicy' if problem == 'C-CMDP' else 'MarkovPolicy'}, got "
+            f"{type(policy).__name__}"
         )
     if (result.delta is None) != (problem != "C-CMDP"):
         raise ValueError(
@@ -492,8 +504,9 @@ def _check_result(result, mdp, costs) -> None:
             f"the multiplier of a {problem} result must be "
             f"{'one per constraint' if problem == 'E-CMDP' else 'a number'}, got {result.multiplier!r}"
         )
-    if isinstance(policy, AugmentedPolicy):
-        carried_mdp, carried_costs = policy.layered.mdp, policy.layered.costs
+    if augmented:
+        carrier = policy.layered if isinstance(policy, AugmentedPolicy) else policy.lattice
+        carried_mdp, carried_costs = carrier.mdp, carrier.costs
         if mdp is not None and mdp.fingerprint != carried_mdp.fingerprint:
             raise ValueError("mdp: expected the MDP the result's policy was solved for, got another MDP")
         if costs is not None and as_costs(costs, None, carried_mdp).fingerprint != carried_costs.fingerprint:
@@ -624,3 +637,113 @@ def _node_columns(states: np.ndarray, status: np.ndarray, cumulative: np.ndarray
     return np.column_stack(
         [states.astype(np.int64), status.astype(np.int64), cumulative.astype(np.int64).reshape(len(states), -1)]
     )
+
+
+def _encode_lattice_policy(policy, prefix: str, arrays: dict) -> dict:
+    """A :class:`~clhf_exact.engine.lattice_policy.LatticePolicy`: its MDP and costs (the lattice is rebuilt from
+    them), and its per-layer tables concatenated layer after layer."""
+    lattice = policy.lattice
+    content = {
+        "mdp": _encode(lattice.mdp, prefix + "mdp.", arrays),
+        "costs": _encode(lattice.costs, prefix + "costs.", arrays),
+        "mixed": policy.high is not None,
+        "mixed_costs": policy.mixed_costs is not None,
+    }
+    arrays[prefix + "low"] = np.concatenate([table.ravel() for table in policy.low])
+    arrays[prefix + "violated_low"] = np.stack(policy.violated_low)
+    if policy.high is not None:
+        arrays[prefix + "high"] = np.concatenate([table.ravel() for table in policy.high])
+        arrays[prefix + "violated_high"] = np.stack(policy.violated_high)
+        arrays[prefix + "violated_shares"] = np.stack(policy.violated_shares)
+        arrays[prefix + "share_counts"] = np.array([len(indices) for indices, _ in policy.shares], dtype=np.int64)
+        arrays[prefix + "share_indices"] = np.concatenate([indices for indices, _ in policy.shares]).astype(np.int64)
+        arrays[prefix + "share_values"] = np.concatenate([share for _, share in policy.shares]).astype(np.float64)
+    if policy.mixed_costs is not None:
+        arrays[prefix + "mixed_costs"] = np.asarray(policy.mixed_costs, dtype=np.float64)
+    return content
+
+
+def _decode_lattice_policy(content: dict, prefix: str, arrays: dict):
+    """Rebuild the lattice from the stored MDP and costs and check every table against it: shapes (S, P_h) per layer,
+    actions in [0, A), the mixing shares' node indices sorted and within the layer, probabilities in [0, 1]."""
+    from clhf_exact.engine.lattice import cost_lattice
+    from clhf_exact.engine.lattice_policy import LatticePolicy
+
+    mdp = _decode("FiniteMDP", content["mdp"], prefix + "mdp.", arrays)
+    costs = _decode("Costs", content["costs"], prefix + "costs.", arrays)
+    mixed, with_costs = _entry(content, "mixed", bool), _entry(content, "mixed_costs", bool)
+    lattice = cost_lattice(mdp, costs)
+    n_states, n_actions, horizon = mdp.n_states, mdp.n_actions, mdp.horizon
+    sizes = [n_states * lattice.box(h) for h in range(horizon)]
+    bounds = np.concatenate([[0], np.cumsum(sizes)])
+
+    def actions(name: str, shape: tuple) -> np.ndarray:
+        array = _array(arrays, prefix + name, "iu")
+        if array.shape != shape or (array.size and (array.min() < 0 or array.max() >= n_actions)):
+            raise ValueError(
+                f"the lattice policy's {name} must be {shape} actions in [0, {n_actions}), got {array.shape} "
+                f"in [{array.min() if array.size else '-'}, {array.max() if array.size else '-'}]"
+            )
+        array = array.astype(np.int8)
+        array.setflags(write=False)
+        return array
+
+    def per_layer(flat: np.ndarray) -> tuple:
+        tables = tuple(flat[bounds[h] : bounds[h + 1]].reshape(n_states, -1) for h in range(horizon))
+        for table in tables:
+            table.setflags(write=False)
+        return tables
+
+    def rows(array: np.ndarray) -> tuple:
+        out = tuple(np.array(row) for row in array)
+        for row in out:
+            row.setflags(write=False)
+        return out
+
+    low = per_layer(actions("low", (int(bounds[-1]),)))
+    violated_low = rows(actions("violated_low", (horizon, n_states)))
+    high = violated_high = shares = violated_shares = None
+    if mixed:
+        high = per_layer(actions("high", (int(bounds[-1]),)))
+        violated_high = rows(actions("violated_high", (horizon, n_states)))
+        probability = _array(arrays, prefix + "violated_shares", "f", 2)
+        if probability.shape != (horizon, n_states) or np.any(~((probability >= 0) & (probability <= 1))):
+            raise ValueError(f"the lattice policy's violated_shares must be ({horizon}, {n_states}) in [0, 1]")
+        violated_shares = rows(probability)
+        counts = _array(arrays, prefix + "share_counts", "iu", 1)
+        indices, values = (
+            _array(arrays, prefix + "share_indices", "iu", 1),
+            _array(arrays, prefix + "share_values", "f", 1),
+        )
+        if len(counts) != horizon or np.any(counts < 0) or {int(counts.sum())} != {len(indices), len(values)}:
+            raise ValueError(
+                f"the lattice policy's shares do not fit together: {len(counts)} layer counts (H = {horizon}) "
+                f"summing to {int(counts.sum())}, {len(indices)} node indices, {len(values)} probabilities"
+            )
+        starts = np.concatenate([[0], np.cumsum(counts)])
+        shares = []
+        for h in range(horizon):
+            part = slice(starts[h], starts[h + 1])
+            layer_indices, layer_values = indices[part].astype(np.int64), values[part].astype(np.float64)
+            if np.any(np.diff(layer_indices) <= 0) or (
+                len(layer_indices) and (layer_indices[0] < 0 or layer_indices[-1] >= sizes[h])
+            ):
+                raise ValueError(
+                    f"the lattice policy's share indices of layer h = {h} must be increasing in [0, {sizes[h]})"
+                )
+            if np.any(~((layer_values >= 0) & (layer_values <= 1))):
+                raise ValueError(f"the lattice policy's shares of layer h = {h} must be probabilities in [0, 1]")
+            for array in (layer_indices, layer_values):
+                array.setflags(write=False)
+            shares.append((layer_indices, layer_values))
+        shares = tuple(shares)
+    mixed_costs = None
+    if with_costs:
+        mixed_costs = _array(arrays, prefix + "mixed_costs", "f", 1)
+        if mixed_costs.shape != (costs.n_constraints,):
+            raise ValueError(
+                f"the lattice policy's mixed_costs must be ({costs.n_constraints},), got {mixed_costs.shape}"
+            )
+        mixed_costs = np.array(mixed_costs)
+        mixed_costs.setflags(write=False)
+    return LatticePolicy(lattice, low, high, shares, violated_low, violated_high, violated_shares, mixed_costs)
