@@ -386,3 +386,24 @@ def test_lattice_dual_binds_and_mixes_two_policies():
     assert lp.policy_outcomes(lattice, bound.policy)[1] == pytest.approx(delta, abs=1e-12)
     # Dropping the mixture (playing ``low`` alone) leaves the constraint slack: the shares carry the binding.
     assert lp.policy_outcomes(lattice, bound.low.policy())[1] < delta - 1e-6
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(1, 4), st.integers(1, 3), st.integers(1, 3), st.integers(0, 2**32 - 1))
+def test_the_fast_choices_equal_the_general_lexicographic_choice(n_actions, k, size, seed):
+    # Values on a coarse grid, so that exact ties (and ties within the tolerance) are common.
+    rng = np.random.default_rng(seed)
+    q_return = rng.integers(0, 4, size=(n_actions, 3, k, size)) / 4
+    q_violation = rng.integers(0, 4, size=(n_actions, 3, k, size)) / 4
+    tolerance = np.full((k, 1), 1e-11)
+    lams = rng.integers(0, 3, size=k).astype(float)
+    for fast, (a, b, c, d) in (
+        (lambda: ld._choose_less_violating(q_return, q_violation, -lams[:, None], tolerance), (1, -lams, 0, -1)),
+        (lambda: ld._choose_safest(q_return, q_violation, tolerance), (0, -1, 1, 0)),
+    ):
+        a, b, c, d = (np.broadcast_to(np.asarray(x, dtype=float), (k,))[:, None] for x in (a, b, c, d))
+        expected = ld._choose(a * q_return + b * q_violation, c * q_return + d * q_violation, tolerance)
+        chosen, values = fast()
+        np.testing.assert_array_equal(chosen, expected)
+        np.testing.assert_array_equal(values[:, :k], np.take_along_axis(q_return, expected[None], axis=0)[0])
+        np.testing.assert_array_equal(values[:, k:], np.take_along_axis(q_violation, expected[None], axis=0)[0])

@@ -121,6 +121,9 @@ def _reward_scale(layered: LayeredMDP) -> float:
 class _Sweeps:
     """Batched lexicographic backward inductions on one layered MDP, with the per-layer data they share."""
 
+    #: The breakpoint search probes the regula falsi point beside the crossing (:func:`_probe_points`).
+    chord_probes = True
+
     def __init__(self, layered: LayeredMDP):
         self.layered = layered
         self.count = 0
@@ -339,7 +342,8 @@ def solve_dual(layered: LayeredMDP, delta: float, *, max_iterations: int = MAX_I
 
 def breakpoint_search(sweeps, reward_scale: float, delta: float, mixer, max_iterations: int = MAX_ITERATIONS):
     """The breakpoint search of :func:`solve_dual` on any structure: ``sweeps`` has ``run(objectives, lams)``,
-    ``run_less_violating(lams)`` and ``count`` (:class:`_Sweeps`, or :class:`clhf_exact.solvers.lattice_dual.LatticeSweeps`
+    ``run_less_violating(lams)``, ``chord_probes`` (whether a sweep also probes :func:`_probe_points`' chord) and
+    ``count`` (:class:`_Sweeps`, or :class:`clhf_exact.solvers.lattice_dual.LatticeSweeps`
     on the dense cost lattice), its policies ``value``, ``violation_probability``, ``lam``, ``lagrangian`` and
     ``policy()``; ``mixer(low, high, weight)`` folds the two policies at λ* into one."""
     # The safest policy only matters if the constraint binds: when it does not (a common case at scale), one
@@ -365,7 +369,7 @@ def breakpoint_search(sweeps, reward_scale: float, delta: float, mixer, max_iter
             break
         lam = max(0.0, (infeasible.value - feasible.value) / spread)
         crossing = infeasible.value - lam * infeasible.violation_probability
-        points = _probe_points(lam, infeasible, feasible, delta)
+        points = _probe_points(lam, infeasible, feasible, delta) if sweeps.chord_probes else np.array([lam])
         results = sweeps.run_less_violating(points)
         if results[0].lagrangian <= crossing + TIE_TOLERANCE * (reward_scale + lam):
             # Both lines are optimal at λ and their violations straddle δ: λ = λ* (complementary slackness).

@@ -68,6 +68,11 @@ class LatticeGreedy:
 class LatticeSweeps:
     """Batched lexicographic backward inductions on the lattice (:meth:`clhf_exact.solvers.lagrangian._Sweeps.run`)."""
 
+    #: The breakpoint search probes the crossing λ alone: here a sweep's work is linear in its number of λ (measured:
+    #: two cost 2.3× one on the 20×20 lake), so the regula falsi point does not pay for itself as it does on the
+    #: layered MDP (20×20, H = 200, δ = 1e-6: 9 single sweeps in 2.0–2.6 s against 8 double ones in 3.1–3.4 s).
+    chord_probes = False
+
     def __init__(self, lattice: CostLattice):
         self.lattice = lattice
         self.count = 0
@@ -102,6 +107,8 @@ class LatticeSweeps:
         a_column, b_column, c_column, d_column, tolerance_column = (x[:, None] for x in (a, b, c, d, tolerance))
         # The breakpoint search's objective (1, −λ, 0, −1) has a cheaper exact form (:func:`_choose_less_violating`).
         less_violating = bool(np.all(a == 1) and np.all(c == 0) and np.all(d == -1))
+        # The safest policy's objective (0, −1, 1, 0) too (:func:`_choose_safest`).
+        safest = bool(np.all(a == 0) and np.all(b == -1) and np.all(c == 1) and np.all(d == 0))
         for h in range(horizon - 1, -1, -1):
             # VIOLATED nodes: violation 1 whatever the policy, so both objectives see only the return.
             q_violated = (self._full_backward @ violated_return).reshape(n_actions, n_states, k) + reward[:, :, None]
@@ -115,6 +122,8 @@ class LatticeSweeps:
             q_return += reward[:, :, None, None]
             if less_violating:
                 chosen, values = _choose_less_violating(q_return, q_violation, b_column, tolerance_column)
+            elif safest:
+                chosen, values = _choose_safest(q_return, q_violation, tolerance_column)
             else:
                 chosen = _choose(
                     a_column * q_return + b_column * q_violation,
@@ -180,6 +189,25 @@ def _choose_less_violating(
     best_return, best_violation = q_return[0].copy(), np.where(primary[0] >= threshold, q_violation[0], np.inf)
     for action in range(1, n_actions):
         better = (primary[action] >= threshold) & (q_violation[action] < best_violation)
+        chosen[better] = action
+        np.copyto(best_return, q_return[action], where=better)
+        np.copyto(best_violation, q_violation[action], where=better)
+    return chosen, np.concatenate([best_return, best_violation], axis=1)
+
+
+def _choose_safest(
+    q_return: np.ndarray, q_violation: np.ndarray, tolerance: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_choose` for the safest policy's objectives (0, −1, 1, 0) on ``(A, S, k, P)`` action values, action by
+    action as in :func:`_choose_less_violating`: among the actions within the tolerance of the least violation, the
+    first of largest return; the chosen ``(S, k, P)`` and the values ``(S, 2k, P)``."""
+    threshold = q_violation.min(axis=0) + tolerance
+    n_actions = q_return.shape[0]
+    chosen = np.zeros(threshold.shape, dtype=np.int8)
+    best_violation = q_violation[0].copy()
+    best_return = np.where(q_violation[0] <= threshold, q_return[0], -np.inf)
+    for action in range(1, n_actions):
+        better = (q_violation[action] <= threshold) & (q_return[action] > best_return)
         chosen[better] = action
         np.copyto(best_return, q_return[action], where=better)
         np.copyto(best_violation, q_violation[action], where=better)
