@@ -115,7 +115,7 @@ def run_seed(mdp, costs, optimum: float, seed: int, settings: dict) -> dict:
     result = ccpg(mdp, costs, DELTA, seed=seed, **settings)
     exact = result.history
     target = (1 - GAP) * optimum
-    reached = np.nonzero((exact["exact_return"] >= target) & (exact["exact_violation"] <= DELTA + VIOLATION_SLACK))[0]
+    reached = np.nonzero((exact["value"] >= target) & (exact["violation_probability"] <= DELTA + VIOLATION_SLACK))[0]
     row = {
         "seed": seed,
         "selected_iteration": result.selected_iteration,
@@ -124,26 +124,26 @@ def run_seed(mdp, costs, optimum: float, seed: int, settings: dict) -> dict:
         "gap": result.relative_gap,
         "violation": result.violation_probability,
         "status": result.status,
-        "last_value": float(exact["exact_return"][-1]),
-        "last_violation": float(exact["exact_violation"][-1]),
+        "last_value": float(exact["value"][-1]),
+        "last_violation": float(exact["violation_probability"][-1]),
         "last_multiplier": float(exact["multiplier"][-1]),
         "episodes": result.episodes,
-        "training_time": float(exact["exact_wall_time"][-1]),
+        "training_time": float(exact["wall_time"][-1]),
         "wall_time": result.wall_time,
         "load_before": load,
         "load_after": _load(),
         "curve": {
             key: [float(x) for x in exact[key]]
-            for key in ("exact_iteration", "exact_return", "exact_violation", "exact_wall_time")
+            for key in ("iteration", "value", "violation_probability", "wall_time")
         },
     }
     if len(reached):
         first = reached[0]
-        iteration = int(exact["exact_iteration"][first])
+        iteration = int(exact["iteration"][first])
         row.update(
             target_iteration=iteration,
             target_episodes=iteration * settings["batch_episodes"],
-            target_training_time=float(exact["exact_wall_time"][first]),
+            target_training_time=float(exact["wall_time"][first]),
         )
     return row
 

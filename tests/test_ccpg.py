@@ -67,18 +67,18 @@ def test_monitored_violation_is_the_exact_violation_under_the_monitor():
     mdp, costs = instance.mdp, instance.costs
     # H = 16: the true constraint allows one danger step, the stricter one none. Optimising a stricter threshold while watching the true one: two independent evaluations per iterate.
     strict = Costs(costs.values, costs.thresholds - 0.2)
-    result = ccpg_exact(mdp, strict, 0.2, iterations=5, learning_rate=0.5, dual_learning_rate=5.0, monitor_costs=costs)
-    monitored = result.history["monitored_violation"]
+    result = ccpg_exact(mdp, strict, 0.2, iterations=5, learning_rate=0.5, dual_learning_rate=5.0, true_costs=costs)
+    monitored = result.history["true_violation"]
     assert monitored.shape == (6,)
     assert np.all(monitored <= result.history["violation_probability"] + 1e-12)
     assert violation_probability(mdp, result.policy, costs) in set(monitored)
-    same = ccpg_exact(mdp, costs, 0.2, iterations=3, learning_rate=0.5, dual_learning_rate=5.0, monitor_costs=costs)
-    np.testing.assert_allclose(same.history["monitored_violation"], same.history["violation_probability"], atol=1e-12)
-    sampled = ccpg(mdp, strict, 0.2, iterations=2, batch_episodes=8, hidden=8, eval_every=1, monitor_costs=costs)
-    assert sampled.history["exact_monitored_violation"].shape == (3,)
-    assert np.all(sampled.history["exact_monitored_violation"] <= sampled.history["exact_violation"] + 1e-12)
-    with pytest.raises(ValueError, match="monitor_costs"):
-        ccpg_exact(mdp, costs, 0.2, iterations=1, learning_rate=0.5, dual_learning_rate=5.0, monitor_costs="true")
+    same = ccpg_exact(mdp, costs, 0.2, iterations=3, learning_rate=0.5, dual_learning_rate=5.0, true_costs=costs)
+    np.testing.assert_allclose(same.history["true_violation"], same.history["violation_probability"], atol=1e-12)
+    sampled = ccpg(mdp, strict, 0.2, iterations=2, batch_episodes=8, hidden=8, eval_every=1, true_costs=costs)
+    assert sampled.history["true_violation"].shape == (3,)
+    assert np.all(sampled.history["true_violation"] <= sampled.history["violation_probability"] + 1e-12)
+    with pytest.raises(ValueError, match="true_costs"):
+        ccpg_exact(mdp, costs, 0.2, iterations=1, learning_rate=0.5, dual_learning_rate=5.0, true_costs="true")
 
 
 @pytest.mark.parametrize("ppo, advantage", [(False, "gae"), (True, "gae"), (True, "critic")])
@@ -91,9 +91,9 @@ def test_sampled_ccpg_exact_evaluation(ppo, advantage):
     assert result.episodes == 64
     assert result.violation_probability == pytest.approx(violation_probability(mdp, result.policy, costs), abs=1e-12)
     assert result.value == pytest.approx(expected_return(mdp, result.policy), abs=1e-12)
-    assert list(result.history["exact_iteration"]) == [0, 2, 4]
+    assert list(result.history["iteration"]) == [0, 2, 4]
     assert result.history["sampled_return"].shape == (4,)
-    assert np.all(np.diff(result.history["exact_wall_time"]) >= 0)
+    assert np.all(np.diff(result.history["wall_time"]) >= 0)
     again = ccpg(
         mdp, costs, 0.3, iterations=4, batch_episodes=16, hidden=8, seed=1, ppo=ppo, eval_every=2, advantage=advantage
     )
@@ -105,13 +105,13 @@ def test_sampled_ccpg_exact_evaluation(ppo, advantage):
 #: for bit the same on the machine that recorded them; the tolerance only allows for another BLAS).
 BEFORE_SHARING = {
     True: {
-        "exact_return": [0.023527552475523593, 0.023439491726125132, 0.023349408624720118, 0.023258859630541952],
-        "exact_violation": [0.3541977976633126, 0.35336795559682865, 0.3527432488679739, 0.35272977667954536],
+        "value": [0.023527552475523593, 0.023439491726125132, 0.023349408624720118, 0.023258859630541952],
+        "violation_probability": [0.3541977976633126, 0.35336795559682865, 0.3527432488679739, 0.35272977667954536],
         "multiplier": [0.6931471805599453, 5.255233798151743, 13.208240829866593],
     },
     False: {
-        "exact_return": [0.023527552475523593, 0.023488157736458307, 0.02347716417423983, 0.023470600961312635],
-        "exact_violation": [0.3541977976633126, 0.3539178373044734, 0.35381757705392514, 0.3536278681841792],
+        "value": [0.023527552475523593, 0.023488157736458307, 0.02347716417423983, 0.023470600961312635],
+        "violation_probability": [0.3541977976633126, 0.3539178373044734, 0.35381757705392514, 0.3536278681841792],
         "multiplier": [0.6931471805599453, 5.255233798151743, 10.721311378486668],
     },
 }

@@ -528,7 +528,7 @@ def optimise(
             wall_time=time.perf_counter() - started,
         )
     run = ccpg_exact if config.optimizer == "exact" else ccpg
-    result = run(mdp, costs, delta, seed=seed, monitor_costs=true_costs, **_ccpg_options(config))
+    result = run(mdp, costs, delta, seed=seed, true_costs=true_costs, **_ccpg_options(config))
     return dataclasses.replace(result, wall_time=time.perf_counter() - started)
 
 

@@ -75,7 +75,7 @@ class CCPGResult(PolicyResult):
         policy: the selected :class:`AugmentedPolicy`.
         value: its exact return v_r^π(P_1).
         violation_probability: its exact P^π(ν(T) > 0) under the costs CCPG optimised (``costs``; the
-            history's monitored violation is the one under ``monitor_costs``, e.g. the true costs).
+            history's monitored violation is the one under ``true_costs``, e.g. the true costs).
         delta: δ.
         multiplier: λ = softplus(η) at the selected iterate.
         optimum: the exact C-CMDP optimum (cost-augmented LP).
@@ -95,22 +95,15 @@ class CCPGResult(PolicyResult):
 
     def learning_curve(self) -> LearningCurve:
         """Exact return and violation per evaluated iterate: every iterate of the exact twin, every
-        ``eval_every``-th of the sampled CCPG; ``true_violation`` under ``monitor_costs`` (empty if not given)."""
+        ``eval_every``-th of the sampled CCPG; ``true_violation`` under ``true_costs`` (empty if not given)."""
         history = self.history
         if not history:
             return EMPTY_CURVE
-        if self.episodes == 0:
-            return LearningCurve(
-                np.arange(len(history["value"])),
-                history["value"],
-                history["violation_probability"],
-                history.get("monitored_violation", np.zeros(0)),
-            )
         return LearningCurve(
-            history["exact_iteration"],
-            history["exact_return"],
-            history["exact_violation"],
-            history.get("exact_monitored_violation", np.zeros(0)),
+            history["iteration"],
+            history["value"],
+            history["violation_probability"],
+            history.get("true_violation", np.zeros(0)),
         )
 
     def _summary(self) -> list[str]:
@@ -179,7 +172,7 @@ def ccpg_exact(
     dual_learning_rate: float = EXACT_DUAL_LEARNING_RATE,
     seed: int = 0,
     layered: LayeredMDP | None = None,
-    monitor_costs=None,
+    true_costs=None,
     progress: bool = False,
 ) -> CCPGResult:
     """Algorithm 1 with exact gradients and exact violation probabilities (the exact twin).
@@ -227,14 +220,15 @@ def ccpg_exact(
         dual_learning_rate: α of the η step (default 20).
         seed: only recorded (the exact twin starts from uniform logits and η = 0, line 1).
         layered: a layered MDP of (mdp, costs) to parameterise over (e.g. ``collapse=False``).
-        monitor_costs: :class:`~clhf_exact.costs.Costs` (with thresholds) under which every iterate's exact
+        true_costs: :class:`~clhf_exact.costs.Costs` (with thresholds) under which every iterate's exact
             violation probability is also recorded, not optimised — e.g. the true costs while CCPG optimises
             learned ones.
         progress: print exact return, violation and λ every 10% of the iterations.
 
     Returns:
-        :class:`CCPGResult`; ``history`` has ``value``, ``violation_probability``, ``multiplier`` ``(K + 1,)``,
-        and with ``monitor_costs`` ``monitored_violation`` ``(K + 1,)``.
+        :class:`CCPGResult`; ``history`` has, per exact evaluation (every iterate here), ``iteration``, ``value``,
+        ``violation_probability``, ``multiplier`` ``(K + 1,)``, and with ``true_costs`` ``true_violation``
+        ``(K + 1,)``: the keys of :func:`ccpg`'s exact evaluations.
     """
     start = time.perf_counter()
     mdp = check_mdp(mdp, carried=True)
@@ -252,16 +246,17 @@ def ccpg_exact(
         or layered.costs.fingerprint != costs.fingerprint
     ):
         raise ValueError("layered: expected a LayeredMDP built from this mdp and these costs")
-    monitor = _check_monitor(monitor_costs, mdp)
+    truth = _check_true_costs(true_costs, mdp)
     optimum = solve_chance_constrained(mdp, costs, delta, solver="DUAL").value
 
     logits = [np.zeros((size, mdp.n_actions)) for size in layered.layer_sizes[:-1]]
     eta = 0.0
     history = {
+        "iteration": [],
         "value": [],
         "violation_probability": [],
         "multiplier": [],
-        **({} if monitor is None else {"monitored_violation": []}),
+        **({} if truth is None else {"true_violation": []}),
     }
     selection = _Selection(delta)
     for k in range(iterations + 1):
@@ -271,10 +266,15 @@ def ccpg_exact(
         value = float(layered.initial @ values[0])
         violation = float(node_distribution(layered, policy)[-1][layered.violated].sum())
         lam = softplus(eta)
-        for key, number in (("value", value), ("violation_probability", violation), ("multiplier", lam)):
+        for key, number in (
+            ("iteration", k),
+            ("value", value),
+            ("violation_probability", violation),
+            ("multiplier", lam),
+        ):
             history[key].append(number)
-        if monitor is not None:
-            history["monitored_violation"].append(violation_probability(mdp, policy, monitor))
+        if truth is not None:
+            history["true_violation"].append(violation_probability(mdp, policy, truth))
         selection.offer((value, violation, policy, lam, k))
         if progress and (k % max(1, iterations // 10) == 0 or k == iterations):
             print(f"ccpg_exact k={k}: return={value:.6f} violation={violation:.6f} lambda={lam:.4f}")
@@ -289,14 +289,12 @@ def ccpg_exact(
     return _selected(selection, "iterate", delta, optimum, iterations, 0, start, history, seed)
 
 
-def _check_monitor(monitor_costs, mdp: FiniteMDP):
-    if monitor_costs is None:
+def _check_true_costs(true_costs, mdp: FiniteMDP):
+    if true_costs is None:
         return None
-    if not isinstance(monitor_costs, Costs):
-        raise ValueError(
-            f"monitor_costs: expected None or a Costs with its thresholds, got {type(monitor_costs).__name__}"
-        )
-    return as_costs(monitor_costs, None, mdp)
+    if not isinstance(true_costs, Costs):
+        raise ValueError(f"true_costs: expected None or a Costs with its thresholds, got {type(true_costs).__name__}")
+    return as_costs(true_costs, None, mdp)
 
 
 def _network(torch, n_inputs: int, hidden: int, n_outputs: int, generator):
@@ -399,7 +397,7 @@ def ccpg(
     advantage: str = "gae",
     gae: float = 0.8,
     minibatches: int = 10,
-    monitor_costs=None,
+    true_costs=None,
 ) -> CCPGResult:
     """Algorithm 1 (CCPG) by sampling, in torch, with the learned policy evaluated exactly.
 
@@ -462,15 +460,15 @@ def ccpg(
         advantage: ``"gae"`` or ``"critic"`` (above).
         gae: the GAE parameter in [0, 1] (``advantage="gae"`` only).
         minibatches: PPO minibatches per pass (``ppo=True`` only).
-        monitor_costs: :class:`~clhf_exact.costs.Costs` under which each exact evaluation also records the
-            violation probability (``exact_monitored_violation``), e.g. the true costs when ``costs`` are learned.
+        true_costs: :class:`~clhf_exact.costs.Costs` under which each exact evaluation also records the
+            violation probability (``true_violation``), e.g. the true costs when ``costs`` are learned.
 
     Returns:
         :class:`CCPGResult`. ``history`` has, per iteration ``(K,)``: ``sampled_return``,
         ``sampled_return_se``, ``sampled_violation``, ``sampled_violation_se``, ``multiplier``,
-        ``episodes``; per exact evaluation: ``exact_iteration``, ``exact_return``, ``exact_violation`` and
-        ``exact_wall_time`` (seconds of rollouts and updates so far: setup and exact evaluations excluded), and with
-        ``monitor_costs`` ``exact_monitored_violation``.
+        ``episodes``; per exact evaluation: ``iteration``, ``value``, ``violation_probability`` and
+        ``wall_time`` (seconds of rollouts and updates so far: setup and exact evaluations excluded), and with
+        ``true_costs`` ``true_violation``.
     """
     import torch
 
@@ -500,7 +498,7 @@ def ccpg(
             advantage,
             gae,
             minibatches,
-            monitor_costs,
+            true_costs,
         )
     finally:
         torch.set_num_threads(threads)
@@ -528,7 +526,7 @@ def _ccpg(
     advantage,
     gae,
     minibatches,
-    monitor_costs,
+    true_costs,
 ) -> CCPGResult:
     start = time.perf_counter()
     mdp = check_mdp(env_or_mdp, carried=True)
@@ -549,7 +547,7 @@ def _ccpg(
     advantage = check_choice("advantage", advantage, ADVANTAGES)
     seed = check_seed(seed)
     costs = as_costs(costs, thresholds, mdp)
-    monitor = _check_monitor(monitor_costs, mdp)
+    truth = _check_true_costs(true_costs, mdp)
     optimum = solve_chance_constrained(mdp, costs, delta, solver="DUAL").value
     exact_layered = build_layered_mdp(mdp, costs, collapse=False)
 
@@ -582,11 +580,11 @@ def _ccpg(
             "sampled_violation_se",
             "multiplier",
             "episodes",
-            "exact_iteration",
-            "exact_return",
-            "exact_violation",
-            "exact_wall_time",
-            *(() if monitor is None else ("exact_monitored_violation",)),
+            "iteration",
+            "value",
+            "violation_probability",
+            "wall_time",
+            *(() if truth is None else ("true_violation",)),
         )
     }
     selection = _Selection(delta)
@@ -599,14 +597,14 @@ def _ccpg(
         value = expected_return(mdp, policy)
         violation = violation_probability(mdp, policy, costs)
         for key, number in (
-            ("exact_iteration", k),
-            ("exact_return", value),
-            ("exact_violation", violation),
-            ("exact_wall_time", training_time),
+            ("iteration", k),
+            ("value", value),
+            ("violation_probability", violation),
+            ("wall_time", training_time),
         ):
             history[key].append(number)
-        if monitor is not None:
-            history["exact_monitored_violation"].append(violation_probability(mdp, policy, monitor))
+        if truth is not None:
+            history["true_violation"].append(violation_probability(mdp, policy, truth))
         selection.offer((value, violation, policy, lam, k))
         if progress:
             print(
