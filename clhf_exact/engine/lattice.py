@@ -97,7 +97,11 @@ class CostLattice:
 
     def box(self, h: int) -> int:
         """P_h = Π_n (K_n(h) + 1)."""
-        return int(np.prod(self.dims(h)))
+        boxes = self.__dict__.get("_boxes")
+        if boxes is None:  # asked per layer in every sweep: computed once
+            boxes = tuple(math.prod(self.dims(t)) for t in range(self.horizon + 1))
+            self.__dict__["_boxes"] = boxes
+        return boxes[h]
 
     @property
     def largest_box(self) -> int:

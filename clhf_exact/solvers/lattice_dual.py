@@ -182,17 +182,26 @@ def _choose_less_violating(
     elementwise passes instead of an argmax and a gather over the action axis; measured 1.5–2× faster), with the
     chosen ``(S, k, P)`` and the values ``(S, 2k, P)`` it picks: among the actions within the tolerance of
     max R − λP, the first of least P."""
-    primary = q_return + minus_lam * q_violation
-    threshold = primary.max(axis=0) - tolerance
-    n_actions = q_return.shape[0]
+    n_actions, n_states, k, size = q_return.shape
+    primary = np.multiply(q_violation, minus_lam)
+    primary += q_return
+    threshold = primary.max(axis=0)
+    threshold -= tolerance
     chosen = np.zeros(threshold.shape, dtype=np.int8)
-    best_return, best_violation = q_return[0].copy(), np.where(primary[0] >= threshold, q_violation[0], np.inf)
+    # The values are written where they are returned: [R of the k policies, P of the k policies] on axis 1.
+    values = np.empty((n_states, 2 * k, size))
+    best_return, best_violation = values[:, :k], values[:, k:]
+    np.copyto(best_return, q_return[0])
+    np.copyto(best_violation, np.where(primary[0] >= threshold, q_violation[0], np.inf))
+    candidate, better = np.empty(threshold.shape, dtype=bool), np.empty(threshold.shape, dtype=bool)
     for action in range(1, n_actions):
-        better = (primary[action] >= threshold) & (q_violation[action] < best_violation)
-        chosen[better] = action
+        np.greater_equal(primary[action], threshold, out=candidate)
+        np.less(q_violation[action], best_violation, out=better)
+        better &= candidate
+        np.copyto(chosen, action, where=better)
         np.copyto(best_return, q_return[action], where=better)
         np.copyto(best_violation, q_violation[action], where=better)
-    return chosen, np.concatenate([best_return, best_violation], axis=1)
+    return chosen, values
 
 
 def _choose_safest(
