@@ -133,8 +133,7 @@ def run_seed(mdp, costs, optimum: float, seed: int, settings: dict) -> dict:
         "load_before": load,
         "load_after": _load(),
         "curve": {
-            key: [float(x) for x in exact[key]]
-            for key in ("iteration", "value", "violation_probability", "wall_time")
+            key: [float(x) for x in exact[key]] for key in ("iteration", "value", "violation_probability", "wall_time")
         },
     }
     if len(reached):
