@@ -1,4 +1,4 @@
-"""The two Algorithm 1 rows (issue 19 item 4).
+"""The two Algorithm 1 rows.
 
 "Algorithm 1 as printed": the identities (line 15 = ∇L, line 17 = −∂L/∂η), strong duality and the natural-gradient
 twin decide; a broken dual step or a step that is not ∇L refutes it, the plain gradient's slow convergence only

@@ -1,4 +1,4 @@
-"""No silent wrong answers in the core types (issue 12, items 1, 4, 5, 7): each case as the issue describes it now
+"""No silent wrong answers in the core types: each case as it was found
 gives the right number or a clear error naming the argument."""
 
 from __future__ import annotations

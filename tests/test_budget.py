@@ -1,4 +1,4 @@
-"""Issue 12 items 2, 6 and 8 for the layered structure: read-only caches, validated policies, the memory budget."""
+"""The layered structure: read-only caches, validated policies, the memory budget."""
 
 from __future__ import annotations
 
@@ -49,7 +49,7 @@ def test_every_array_of_a_layered_mdp_is_read_only():
 
 
 def test_writing_the_cached_transposed_cannot_change_another_equal_mdp():
-    """Issue 12 item 2: the cache is keyed by content, so a write would leak into an equal, different MDP."""
+    """The cache is keyed by content, so a write would leak into an equal, different MDP."""
     lake = frozen_lake(safe_cost=-0.01, horizon=20)
     policy = ce.MarkovPolicy.uniform(lake.mdp)
     before = ce.violation_probability(lake.mdp, policy, lake.costs)
@@ -127,7 +127,7 @@ def test_augmented_gradients_validate_their_logits():
     np.testing.assert_allclose(functions[0](layered, good)[0], functions[1](layered, good)[0], atol=1e-14)
 
 
-# Issue 12 item 8: each case refuses with a ValueError in seconds, in a process whose address space is capped above
+# Each case refuses with a ValueError in seconds, in a process whose address space is capped above
 # the imports but far below what the build would take; the budget passed is below that cap.
 _ADDRESS_LIMIT = 1536 * 2**20
 _BUDGET = "600MiB"

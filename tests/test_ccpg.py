@@ -179,7 +179,7 @@ def test_bad_input():
         ccpg_exact(mdp, costs, 0.1, iterations=1, learning_rate=1.0, dual_learning_rate=1.0, seed=1.5)
     with pytest.raises(ValueError, match="layered"):
         ccpg_exact(mdp, costs, 0.1, iterations=1, learning_rate=1.0, dual_learning_rate=1.0, layered="x")
-    # Issue 12 item 4: a non-MDP where an MDP is expected is the wrong kind of object, a TypeError.
+    # A non-MDP where an MDP is expected is the wrong kind of object, a TypeError.
     with pytest.raises(TypeError, match="mdp: expected a clhf_exact.FiniteMDP"):
         ccpg_exact("not an mdp", costs, 0.1, iterations=1, learning_rate=1.0, dual_learning_rate=1.0)
     with pytest.raises(ValueError, match="batch_episodes"):

@@ -1,4 +1,4 @@
-"""Each hardened verdict moves when its construction is perturbed (issue 14): not the result dictionary, the
+"""Each hardened verdict moves when its construction is perturbed: not the result dictionary, the
 computation that produces it."""
 
 from __future__ import annotations

@@ -1,4 +1,6 @@
-"""The rows of issue 19, item 5: each computes its claim, and perturbing its construction changes the verdict."""
+"""The claim rows beyond the headline results (ICRL weights, Figure 4 stability, Section 3, Section 4's table,
+Theorem 1 at M > 1, Remark 2, Assumption 2, Markov duality): each computes its claim, and perturbing its
+construction changes the verdict."""
 
 from __future__ import annotations
 

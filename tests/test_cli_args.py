@@ -1,4 +1,4 @@
-"""Issue 12 item 12: every bad command-line argument ends the command in seconds, before any work.
+"""Every bad command-line argument ends the command in seconds, before any work.
 
 ``check --seed -1`` used to run and end with 8 of 10 claims "inconclusive"; ``--out`` at a file or a read-only
 folder failed with a traceback after 35 s of work. Now each is argparse's usage error: exit code 2, a message

@@ -1,4 +1,4 @@
-"""Issue 22 item 3: a damaged or crafted file gives back the saved object or a ValueError naming the file.
+"""A damaged or crafted file gives back the saved object or a ValueError naming the file.
 
 Nothing else: not ``zlib.error``, ``tokenize.TokenError``, ``RuntimeError`` ("encrypted"), ``NotImplementedError``,
 ``OverflowError``, ``ZeroDivisionError``, ``RecursionError``, ``IndexError`` or a ``MemoryError`` from an array

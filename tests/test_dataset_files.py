@@ -1,4 +1,4 @@
-"""Issue 12 item 11: ``FeedbackDataset`` files are written atomically and a bad file is a clear ``ValueError``.
+"""``FeedbackDataset`` files are written atomically and a bad file is a clear ``ValueError``.
 
 A truncated ``.npz`` used to raise ``BadZipFile``/``EOFError`` from deep inside numpy; every way a file can be
 wrong must now name the file and say what is wrong with it.

@@ -1,4 +1,4 @@
-"""Issue 21 item 3: exact=True returns rationals equal to Storm's exact-mode values, and the floats are within their
+"""``exact=True`` returns rationals equal to Storm's exact-mode values, and the floats are within their
 documented rounding bound of them."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Issue 19 item 7: ``clhf-exact check --expect RESULTS.json`` pins the verdicts for CI.
+"""``clhf-exact check --expect RESULTS.json`` pins the verdicts for CI.
 
 It exits 0 iff every verdict equals the one in a previous ``results.json`` and otherwise lists the differences
 (claim, expected, got; claims missing or new) and exits 4; the file is checked when the arguments are parsed (exit 2,

@@ -1,4 +1,4 @@
-"""Figures a paper can use (issue 16, item 8): every figure function writes PNG at a given dpi and valid PDF and
+"""Figures a paper can use: every figure function writes PNG at a given dpi and valid PDF and
 SVG, in the one style, without missing glyphs; ``--format`` and ``--dpi`` reach the figure functions."""
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
-"""Issue 22: no silent wrong number from a file or an override; one test per numbered item, each reproducing the
-case of the issue and showing the fixed behaviour. The corruption fuzz of item 3 is tests/test_corruption_fuzz.py,
-the Storm runs of item 4 tests/test_prism_float_mdps.py.
+"""No silent wrong number from a file or an override; one test per case, each reproducing the case as it was found
+and showing the fixed behaviour. The corruption fuzz is tests/test_corruption_fuzz.py, the Storm runs of float
+MDPs tests/test_prism_float_mdps.py.
 """
 
 from __future__ import annotations

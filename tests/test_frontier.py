@@ -1,4 +1,4 @@
-"""Issue 21 item 4: the exact C-CMDP frontier V(δ), against pointwise DUAL and LP solves and Storm."""
+"""The exact C-CMDP frontier V(δ), against pointwise DUAL and LP solves and Storm."""
 
 from __future__ import annotations
 

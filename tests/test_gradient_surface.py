@@ -1,4 +1,4 @@
-"""Issue 16 item 2: the value and its gradient take the same policy object, and say what they differentiate in."""
+"""The value and its gradient take the same policy object, and say what they differentiate in."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Issue 12 item 4: ``FiniteMDP.from_gymnasium`` rejects malformed toy-text tables instead of repairing them.
+"""``FiniteMDP.from_gymnasium`` rejects malformed toy-text tables instead of repairing them.
 
 Each case is a tiny fake toy-text env shaped like Gymnasium's (``.unwrapped.P``, ``initial_state_distrib``,
 ``observation_space.n``, ``action_space.n``); the error must name ``env.unwrapped.P[s][a]`` and the bad value.

@@ -271,6 +271,6 @@ def test_bad_input(problem):
     for changes, message in cases:
         with pytest.raises(ValueError, match=message):
             fit(**changes)
-    # Issue 12 item 4: something that is not an MDP is the wrong kind of object, a TypeError naming mdp.
+    # Something that is not an MDP is the wrong kind of object, a TypeError naming mdp.
     with pytest.raises(TypeError, match="mdp: expected a clhf_exact.FiniteMDP"):
         fit(mdp="frozen lake")

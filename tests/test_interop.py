@@ -1,4 +1,4 @@
-"""Issue 16 item 7: trajectories and feedback datasets to and from imitation's TrajectoryWithRew and Minari-style
+"""Trajectories and feedback datasets to and from imitation's TrajectoryWithRew and Minari-style
 episodes, duck-typed (imitation and minari are not installed here: plain stand-ins with their field names)."""
 
 from __future__ import annotations

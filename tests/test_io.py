@@ -1,4 +1,4 @@
-"""Issue 16 item 3: save/load of MDPs, exact costs, policies and C-CMDP / E-CMDP results (npz + JSON, no pickle)."""
+"""Save/load of MDPs, exact costs, policies and C-CMDP / E-CMDP results (npz + JSON, no pickle)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Issue 21 item 2: the memory budget bounds the process — the default respects RLIMIT_AS and the cgroup, every
+"""The memory budget bounds the process — the default respects RLIMIT_AS and the cgroup, every
 public exact function takes ``memory_budget=``, and oversized lakes and policies refuse in seconds."""
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ import clhf_exact as ce
 rng = np.random.default_rng(0)
 """
 _CASES = {
-    # Issue 21: died of MemoryError after 34 s under RLIMIT_AS 3 GiB with the old default budget.
+    # Died of MemoryError after 34 s under RLIMIT_AS 3 GiB with the old default budget.
     "gradient S=4 H=200 N=2": """
         S, A, H = 4, 2, 200
         costs = ce.Costs(np.stack([rng.integers(-10, 11, size=(S, A, S)) / 97,
@@ -35,7 +35,7 @@ _CASES = {
         mdp = ce.FiniteMDP(np.full(S, 1 / S), np.full((S, A, S), 1 / S), np.zeros((S, A, S)), H)
         run = lambda: ce.violation_probability_gradient(mdp, np.zeros((H, S, A)), costs)
     """,
-    # Issue 21: died of MemoryError at once.
+    # Died of MemoryError at once.
     "envs.lake(100)": """
         run = lambda: ce.envs.lake(100)
     """,

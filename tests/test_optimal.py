@@ -442,7 +442,7 @@ def test_bad_solver_and_arguments_are_rejected():
 
 
 # --------------------------------------------------------------------------------------------------------
-# Safe defaults: DUAL, no "optimal" while violating, solver failures and memory named (issue 12 items 3, 8)
+# Safe defaults: DUAL, no "optimal" while violating, solver failures and memory named
 
 
 def test_the_default_solver_is_the_exact_dual_path():

@@ -1,4 +1,4 @@
-"""Issue 22 item 4: every float MDP exports to a PRISM file that Storm parses and that agrees with the engine.
+"""Every float MDP exports to a PRISM file that Storm parses and that agrees with the engine.
 
 Probabilities estimated from data or drawn with ``rng.dirichlet`` are not short rationals; their exact binary
 values have literals past 64 bits, which Storm refuses ("Overflow when parsing integer literal"). The export rule

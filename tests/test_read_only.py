@@ -1,4 +1,4 @@
-"""Everything reachable from a frozen or cached object is read-only (issue 12, item 2).
+"""Everything reachable from a frozen or cached object is read-only.
 
 Each test builds one public frozen type, forces its cached properties, walks its attributes recursively (dataclass
 fields, ``__dict__`` entries incl. lazily cached values, tuples, lists, dicts, scipy sparse matrices' ``data``,
@@ -159,7 +159,7 @@ def test_every_reachable_array_is_read_only(name):
 
 
 def test_the_walk_reaches_csr_parts_and_cached_properties():
-    # The walk itself must see what item 2 is about: the CSR parts of the (lazily) transposed layers and the cached
+    # The walk itself must see what the rule is about: the CSR parts of the (lazily) transposed layers and the cached
     # arrays of FiniteMDP; otherwise the test above could pass by looking at nothing.
     found: list = []
     _reachable_arrays(_layered(), "layered", set(), found)

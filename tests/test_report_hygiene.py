@@ -1,4 +1,4 @@
-"""Issue 19 item 6: the report's hygiene — strict JSON, wording without "at most 0", "None" or "∅", the design notes'
+"""The report's hygiene — strict JSON, wording without "at most 0", "None" or "∅", the design notes'
 float sum, Proposition 4's legend and SVG text."""
 
 from __future__ import annotations

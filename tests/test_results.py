@@ -1,4 +1,4 @@
-"""The one result family (issue 15): shared fields, keyword-only construction, read-only arrays, short repr."""
+"""The one result family: shared fields, keyword-only construction, read-only arrays, short repr."""
 
 import dataclasses
 import json

@@ -1,4 +1,4 @@
-"""Issue 13: the L×L lakes and the dense cost-lattice engine, against the node engine and enumeration."""
+"""The L×L lakes and the dense cost-lattice engine, against the node engine and enumeration."""
 
 from __future__ import annotations
 
@@ -303,7 +303,7 @@ def test_dual_path_on_either_build_gives_the_same_optimum(instance):
 
 @pytest.mark.slow
 def test_dual_and_smallest_violation_at_20x20():
-    """Issue 13's DUAL case: the 20×20, H = 200 lake (danger 1/5, safe −1/50) solves in seconds, and the smallest
+    """The DUAL scale case: the 20×20, H = 200 lake (danger 1/5, safe −1/50) solves in seconds, and the smallest
     violation probability (the λ → ∞ end) is below the optimum's."""
     from fractions import Fraction
 
@@ -314,7 +314,7 @@ def test_dual_and_smallest_violation_at_20x20():
     assert 0 <= smallest <= result.violation_probability <= instance.delta
 
 
-# Issue 21 item 1: the dual path, the smallest violation and cost-augmented policies streamed on the lattice.
+# The dual path, the smallest violation and cost-augmented policies streamed on the lattice.
 
 from clhf_exact.engine import lattice_policy as lp  # noqa: E402
 from clhf_exact.solvers import lagrangian as lg  # noqa: E402

@@ -1,4 +1,4 @@
-"""The simulator server under malformed input (issue 12 item 9): every bad frame or request gets an ``error`` frame,
+"""The simulator server under malformed input: every bad frame or request gets an ``error`` frame,
 the server keeps serving while the stream is in sync and exits cleanly (status 2, no traceback) where it is not, and
 nothing a prefix merely announces is allocated.
 

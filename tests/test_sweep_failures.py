@@ -1,4 +1,4 @@
-"""Sweeps that survive their points (issue 12 item 10): dead workers, ``SystemExit``, bad saved files, stale
+"""Sweeps that survive their points: dead workers, ``SystemExit``, bad saved files, stale
 temporaries. The worker-death tests start real worker processes (joblib's loky, a Dask ``LocalCluster``)."""
 
 from __future__ import annotations

@@ -23,7 +23,7 @@ pytestmark = pytest.mark.integration
 distributed = pytest.importorskip("distributed")
 pytest.importorskip("joblib")
 
-#: 2 seeds × 2 dataset sizes × 2 methods, the acceptance sweep of issue 6 item 6.
+#: 2 seeds × 2 dataset sizes × 2 methods: the smallest sweep with every axis.
 POINTS = grid(seed=[0, 1], n_trajectories=[20, 100], method=["logistic", "squared"])
 
 

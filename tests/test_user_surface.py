@@ -1,4 +1,4 @@
-"""Issue 16: reading a policy, Gymnasium both ways, ccpg_exact's defaults, dependencies, check --strict / --version."""
+"""Reading a policy, Gymnasium both ways, ccpg_exact's defaults, dependencies, check --strict / --version."""
 
 from __future__ import annotations
 

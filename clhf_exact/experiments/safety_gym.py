@@ -31,7 +31,7 @@ Pipeline, per environment (SafetyPointGoal1-v0 with M = 1; SafetyPointGoal2-v0 w
    true count; mean ± standard error over seeds, and per environment with M = 1 and 2 the paired difference of F1
    (mean, standard error, 95% t-interval, paired t-test, Wilcoxon signed-rank and sign-test p-values).
 
-**The PPO demonstrator, not trained here (issue 20, item 5).** Unconstrained PPO on SafetyPointGoal is usually
+**The PPO demonstrator, not trained here.** Unconstrained PPO on SafetyPointGoal is usually
 trained for 10^7 environment steps (Ray et al. 2019's Safety Gym benchmark; the SafePO and OmniSafe defaults). The
 scripted controller's mean return per H = 200 steps is 3.6 on Goal1 and 3.3 on Goal2 (pools of 400 and 600); our own
 PPO (CCPG with the true cost, :mod:`~clhf_exact.experiments.safety_gym_ccpg`, so penalised by λ) was at 1.7 after
