@@ -405,7 +405,7 @@ def demonstrations(problem, policy: MarkovPolicy, steps: int, seed: int) -> Feed
     ]
     states = np.concatenate([block.states for block in blocks])[:n_trajectories]
     actions = np.concatenate([block.actions for block in blocks])[:n_trajectories]
-    labels = ClearFeedback().sample_trajectories(states, actions, costs, np.random.default_rng([seed, _LABEL_STREAM]))
+    labels = ClearFeedback().sample_labels(states, actions, costs, np.random.default_rng([seed, _LABEL_STREAM]))
     return FeedbackDataset(states, actions, labels, costs.nu(states, actions))
 
 

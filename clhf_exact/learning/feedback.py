@@ -101,7 +101,7 @@ class FeedbackModel(abc.ABC):
         """The oracle of Proposition 2, I(2ρ(+1 | τ) − 1 > 0), bool ``(K,)``."""
         return self.trajectory_log_odds(states, actions, costs) > 0
 
-    def sample_trajectories(self, states, actions, costs: Costs | None, rng: np.random.Generator) -> np.ndarray:
+    def sample_labels(self, states, actions, costs: Costs | None, rng: np.random.Generator) -> np.ndarray:
         """Labels y ~ ρ(· | τ), int8 ``(K,)`` with values in {−1, +1}."""
         return _labels_from(self.trajectory_prob_positive(states, actions, costs), check_rng(rng))
 
@@ -891,7 +891,7 @@ def sample_trajectories(mdp: FiniteMDP, policy, n_trajectories: int, rng: np.ran
 
 
 def _label(costs: Costs, model: FeedbackModel, trajectories: Trajectories, rng) -> FeedbackDataset:
-    labels = model.sample_trajectories(trajectories.states, trajectories.actions, costs, rng)
+    labels = model.sample_labels(trajectories.states, trajectories.actions, costs, rng)
     return FeedbackDataset(
         trajectories.states, trajectories.actions, labels, costs.nu(trajectories.states, trajectories.actions)
     )
