@@ -407,3 +407,25 @@ def test_the_fast_choices_equal_the_general_lexicographic_choice(n_actions, k, s
         np.testing.assert_array_equal(chosen, expected)
         np.testing.assert_array_equal(values[:, :k], np.take_along_axis(q_return, expected[None], axis=0)[0])
         np.testing.assert_array_equal(values[:, k:], np.take_along_axis(q_violation, expected[None], axis=0)[0])
+
+
+def test_both_engines_share_one_cost_geometry_per_pair():
+    from fractions import Fraction
+
+    from clhf_exact.engine import augmented
+    from clhf_exact.engine.geometry import cost_geometry
+
+    instance = lake(8, horizon=30, danger_cost=Fraction(1, 5), safe_cost=Fraction(-1, 50))
+    mdp, costs = instance.mdp, instance.costs
+    geometry = cost_geometry(mdp, costs)
+    # Keyed by contents: an equal MDP built again finds the same geometry.
+    again = lake(8, horizon=30, danger_cost=Fraction(1, 5), safe_cost=Fraction(-1, 50))
+    assert cost_geometry(again.mdp, again.costs) is geometry
+    lattice = lt.build_cost_lattice(mdp, costs)
+    assert lattice.windows is geometry.windows and lattice.top is geometry.top
+    low, high = augmented._cost_bounds(mdp, costs)
+    assert low is geometry.low and high is geometry.high
+    np.testing.assert_array_equal(geometry.values, costs.integer_values[:, mdp.valid])
+    assert lt._entry_count(mdp, costs) == lattice.n_entries
+    for array in (geometry.values, geometry.low, geometry.windows, *geometry.triples):
+        assert not array.flags.writeable

@@ -34,6 +34,7 @@ import scipy.sparse as sp
 from clhf_exact.budget import check_within_budget, format_bytes
 from clhf_exact.budget import memory_budget as memory_budget_bytes
 from clhf_exact.costs import Costs, as_costs
+from clhf_exact.engine.geometry import cost_geometry
 from clhf_exact.mdp import FiniteMDP
 
 UNDECIDED = 0
@@ -172,9 +173,8 @@ class LayeredMDP:
 
 def _cost_bounds(mdp: FiniteMDP, costs: Costs) -> tuple[np.ndarray, np.ndarray]:
     """min_n and max_n of the integer costs over valid triples, each ``(N,)``."""
-    valid = mdp.valid
-    values = costs.integer_values[:, valid]
-    return values.min(axis=1), values.max(axis=1)
+    geometry = cost_geometry(mdp, costs)
+    return geometry.low, geometry.high
 
 
 def _status(cumulative, steps_left, bounds, thresholds, collapse) -> np.ndarray:
@@ -549,12 +549,8 @@ class _LatticePlan:
 
 def _lattice_plan(mdp: FiniteMDP, costs: Costs) -> _LatticePlan | None:
     """The :class:`_LatticePlan` of (mdp, costs), or None if its index arithmetic could leave int64."""
-    values = costs.integer_values[:, mdp.valid]
-    if values.shape[1] == 0:
-        return None
-    low, high = values.min(axis=1), values.max(axis=1)
-    steps = np.gcd.reduce(values - low[:, None], axis=1)
-    steps = np.where(steps > 0, steps, 1)
+    geometry = cost_geometry(mdp, costs)
+    values, low, high, steps = geometry.values, geometry.low, geometry.high, geometry.steps
     horizon, n_states = mdp.horizon, mdp.n_states
     # Python integers first: thresholds and horizons can be large, and nothing here may wrap around.
     low_o, high_o, steps_o, theta = ([int(v) for v in x] for x in (low, high, steps, costs.integer_thresholds))

@@ -42,6 +42,7 @@ from clhf_exact._validation import read_only
 from clhf_exact.budget import check_within_budget
 from clhf_exact.budget import memory_budget as memory_budget_bytes
 from clhf_exact.costs import Costs, as_costs
+from clhf_exact.engine.geometry import cost_geometry
 from clhf_exact.mdp import FiniteMDP
 
 #: Use the lattice only if its boxes are at most this many times the a-priori count of distinct cumulative
@@ -263,33 +264,13 @@ class _StepMatrices:
         return self._backward
 
 
-def _windows(mdp: FiniteMDP, low, high, steps, thresholds) -> tuple[np.ndarray, np.ndarray]:
-    horizon = mdp.horizon
-    h = np.arange(horizon + 1, dtype=object)[:, None]
-    low_o, high_o, steps_o, theta = (
-        np.array([int(v) for v in x], dtype=object) for x in (low, high, steps, thresholds)
-    )
-    top = (theta - horizon * low_o) // steps_o
-    span = (high_o - low_o) // steps_o
-    never = (theta - h * low_o - (horizon - h) * high_o) // steps_o
-    lo = np.maximum(0, never + 1)
-    hi = np.minimum(top[None, :], h * span[None, :])
-    windows = np.stack([lo, hi], axis=-1)
-    windows = np.maximum(np.minimum(windows, 2**62), -(2**62)).astype(np.int64)
-    return windows, np.array([int(v) for v in top], dtype=np.int64)
-
-
 def build_cost_lattice(mdp: FiniteMDP, costs, thresholds=None) -> CostLattice:
     """The :class:`CostLattice` of ``mdp`` and ``costs`` (thresholds θ ``(N,)`` overriding those of ``costs``)."""
     costs = as_costs(costs, thresholds, mdp)
     n_states = mdp.n_states
-    valid = mdp.valid
-    values = costs.integer_values[:, valid]  # (N, T)
-    low, high = values.min(axis=1), values.max(axis=1)
-    steps = np.gcd.reduce(values - low[:, None], axis=1)
-    steps = np.where(steps > 0, steps, 1)
-    windows, top = _windows(mdp, low, high, steps, costs.integer_thresholds)
-    s, a, s_next = np.nonzero(valid)
+    geometry = cost_geometry(mdp, costs)
+    values, low, steps, windows, top = geometry.values, geometry.low, geometry.steps, geometry.windows, geometry.top
+    s, a, s_next = geometry.triples
     increments_of_triples = ((values - low[:, None]) // steps[:, None]).T  # (T, N)
     increments, which = np.unique(increments_of_triples, axis=0, return_inverse=True)
     which = which.ravel()
@@ -365,22 +346,9 @@ def cost_lattice(mdp: FiniteMDP, costs, thresholds=None) -> CostLattice:
     return built
 
 
-_ENTRY_COUNTS: OrderedDict = OrderedDict()
-
-
 def _entry_count(mdp: FiniteMDP, costs: Costs) -> int:
     """Σ_h S·P_h from the windows alone (cheap, cached): decides small problems without building the lattice."""
-    key = (mdp.fingerprint, costs.fingerprint)
-    if key not in _ENTRY_COUNTS:
-        values = costs.integer_values[:, mdp.valid]
-        low, high = values.min(axis=1), values.max(axis=1)
-        steps = np.gcd.reduce(values - low[:, None], axis=1)
-        windows, _ = _windows(mdp, low, high, np.where(steps > 0, steps, 1), costs.integer_thresholds)
-        boxes = np.prod(np.maximum(0, windows[:, :, 1] - windows[:, :, 0] + 1).astype(np.float64) + 1, axis=1)
-        _ENTRY_COUNTS[key] = int(min(mdp.n_states * boxes.sum(), 2**62))
-        if len(_ENTRY_COUNTS) > 64:
-            _ENTRY_COUNTS.popitem(last=False)
-    return _ENTRY_COUNTS[key]
+    return cost_geometry(mdp, costs).entry_count
 
 
 def lattice_for(mdp: FiniteMDP, costs: Costs, memory_budget=None, *, solver: bool = False) -> CostLattice | None:

@@ -1,0 +1,115 @@
+"""The cost geometry of an (MDP, costs) pair: computed once, shared by both engines.
+
+The layered MDP of :mod:`clhf_exact.engine.augmented` and the dense lattice of :mod:`clhf_exact.engine.lattice` both
+start from the same numbers: the valid triples (s, a, s') (Section 2.1: P(s' | s, a) > 0), the exact integer costs
+D·c_n of each, their extremes and the step g_n (the gcd of the costs' differences) of the lattice h·low + g·Z on which
+the cumulative costs lie, and, per layer, the window of cumulative costs that can still go either way. At scale the
+gather of the integer costs of the valid triples alone reads every S·A·S·N entry, so it is done once per pair here,
+behind one cache keyed by the contents (:attr:`~clhf_exact.mdp.FiniteMDP.fingerprint`,
+:attr:`~clhf_exact.costs.Costs.fingerprint`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections import OrderedDict
+from functools import cached_property
+
+import numpy as np
+
+from clhf_exact._validation import read_only
+from clhf_exact.costs import Costs
+from clhf_exact.mdp import FiniteMDP
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class CostGeometry:
+    """The valid triples and the integer-cost lattice of (mdp, costs); every array read-only.
+
+    Attributes:
+        triples: ``(s, a, s')``, three int ``(T,)`` arrays of the valid triples in row-major order.
+        values: int64 ``(N, T)``, D·c_n of each valid triple (:attr:`Costs.integer_values` there).
+        low, high: int64 ``(N,)``, the smallest and largest of them per constraint.
+        steps: int64 ``(N,)``, the gcd of ``values − low`` per constraint (1 where all are equal).
+        thresholds: int64 ``(N,)``, D·θ_n; horizon: H; n_states: S.
+        windows: int64 ``(H + 1, N, 2)`` (computed on first use): per layer h and constraint, the offsets [lo, hi]
+            (in steps above h·low) of the cumulative costs that can still end either way; below lo the constraint
+            can no longer be violated, above hi it is certain to be.
+        top: int64 ``(N,)``: the largest offset at the end, (θ − H·low) // g.
+    """
+
+    triples: tuple[np.ndarray, np.ndarray, np.ndarray]
+    values: np.ndarray
+    low: np.ndarray
+    high: np.ndarray
+    steps: np.ndarray
+    thresholds: np.ndarray
+    horizon: int
+    n_states: int
+
+    @cached_property
+    def _windows_and_top(self) -> tuple[np.ndarray, np.ndarray]:
+        # Only the lattice reads these (H + 1 rows): the layered build of a huge horizon never asks for them.
+        layer_windows, top = windows(self.horizon, self.low, self.high, self.steps, self.thresholds)
+        return read_only(layer_windows), read_only(top)
+
+    @property
+    def windows(self) -> np.ndarray:
+        return self._windows_and_top[0]
+
+    @property
+    def top(self) -> np.ndarray:
+        return self._windows_and_top[1]
+
+    @cached_property
+    def entry_count(self) -> int:
+        """Σ_h S·P_h, the entries of the dense lattice (P_h = Π_n (K_n(h) + 2), a VIOLATED slot per axis)."""
+        widths = np.maximum(0, self.windows[:, :, 1] - self.windows[:, :, 0] + 1).astype(np.float64)
+        return int(min(self.n_states * np.prod(widths + 1, axis=1).sum(), 2**62))
+
+
+def windows(horizon: int, low, high, steps, thresholds) -> tuple[np.ndarray, np.ndarray]:
+    """The per-layer windows ``(H + 1, N, 2)`` and the top offsets ``(N,)`` of :class:`CostGeometry`, in Python
+    integers until the end (thresholds and horizons can be large, and nothing here may wrap around)."""
+    h = np.arange(horizon + 1, dtype=object)[:, None]
+    low_o, high_o, steps_o, theta = (
+        np.array([int(v) for v in x], dtype=object) for x in (low, high, steps, thresholds)
+    )
+    top = (theta - horizon * low_o) // steps_o
+    span = (high_o - low_o) // steps_o
+    never = (theta - h * low_o - (horizon - h) * high_o) // steps_o
+    lo = np.maximum(0, never + 1)
+    hi = np.minimum(top[None, :], h * span[None, :])
+    stacked = np.stack([lo, hi], axis=-1)
+    stacked = np.maximum(np.minimum(stacked, 2**62), -(2**62)).astype(np.int64)
+    return stacked, np.array([int(v) for v in top], dtype=np.int64)
+
+
+_CACHE: OrderedDict = OrderedDict()
+_CACHE_SIZE = 16
+
+
+def cost_geometry(mdp: FiniteMDP, costs: Costs) -> CostGeometry:
+    """The :class:`CostGeometry` of (mdp, costs), cached on their contents (the last few pairs)."""
+    key = (mdp.fingerprint, costs.fingerprint)
+    if key in _CACHE:
+        _CACHE.move_to_end(key)
+        return _CACHE[key]
+    valid = mdp.valid
+    triples = tuple(read_only(index) for index in np.nonzero(valid))
+    values = read_only(np.ascontiguousarray(costs.integer_values[:, valid]))
+    low, high = values.min(axis=1), values.max(axis=1)
+    steps = np.gcd.reduce(values - low[:, None], axis=1)
+    steps = np.where(steps > 0, steps, 1)
+    geometry = CostGeometry(
+        triples,
+        values,
+        *(read_only(np.asarray(x, dtype=np.int64)) for x in (low, high, steps)),
+        read_only(np.array(costs.integer_thresholds, dtype=np.int64)),
+        mdp.horizon,
+        mdp.n_states,
+    )
+    _CACHE[key] = geometry
+    if len(_CACHE) > _CACHE_SIZE:
+        _CACHE.popitem(last=False)
+    return geometry
