@@ -358,7 +358,7 @@ def plot_figure5(results: ExperimentResults, path, options: FigureOptions | None
         c = results.config
         fig.suptitle(
             f"{results.env_id}: CCPG + PPO, {c.iterations} iterations × {c.episodes} episodes × $H = "
-            f"{c.horizon}$, $\\delta = {c.delta}$ ({seeds})"
+            f"{c.horizon}$, $\\delta = {c.delta}$\n({seeds})"  # two lines: one is wider than the figure
         )
         return save_figure(fig, path, options)
 
