@@ -585,24 +585,8 @@ def _solve_chance(
             lp_costs = (1.0 - dual.weight) * low_costs + dual.weight * high_costs
         else:
             lp_costs = cost_values  # the policy is ``low`` itself
-        return _chance_result(
-            status=OPTIMAL,
-            value=value,
-            lp_value=dual.dual_value,
-            policy=dual.policy,
-            violation=violation,
-            lp_violation=dual.violation_probability,
-            cost_values=cost_values,
-            lp_costs=lp_costs,
-            delta=delta,
-            multipliers=np.array([dual.lam]),
-            solver=DUAL,
-            build_time=build_time,
-            solve_time=solve_time,
-            solver_time=solve_time,
-            n_variables=n_variables,
-            n_constraints=n_constraints,
-            iterations=dual.iterations,
+        return _dual_result(
+            dual, (value, violation, cost_values), lp_costs, delta, build_time, solve_time, n_variables, n_constraints
         )
 
     advice = "use solver='DUAL' (exact, no LP)"
@@ -660,6 +644,24 @@ def _chance_on_lattice(lattice, delta: float, start: float, bar: Stages) -> Cons
     value, violation, cost_values = policy_outcomes(lattice, dual.policy)
     lp_costs = dual.policy.mixed_costs if dual.weight > 0 else cost_values
     n_nodes = lattice.n_entries + lattice.mdp.n_states * (lattice.horizon + 1)
+    return _dual_result(
+        dual,
+        (value, violation, cost_values),
+        lp_costs,
+        delta,
+        build_time,
+        solve_time,
+        n_nodes * lattice.mdp.n_actions,
+        n_nodes,
+    )
+
+
+def _dual_result(
+    dual, outcomes, lp_costs, delta, build_time, solve_time, n_variables, n_constraints
+) -> ConstrainedResult:
+    """The result of the DUAL path (on the layered MDP or the lattice): ``outcomes`` is the exact re-evaluation
+    (return, violation, expected costs) of ``dual.policy``; the dual's own numbers stand where an LP's would."""
+    value, violation, cost_values = outcomes
     return _chance_result(
         status=OPTIMAL,
         value=value,
@@ -675,8 +677,8 @@ def _chance_on_lattice(lattice, delta: float, start: float, bar: Stages) -> Cons
         build_time=build_time,
         solve_time=solve_time,
         solver_time=solve_time,
-        n_variables=n_nodes * lattice.mdp.n_actions,
-        n_constraints=n_nodes,
+        n_variables=n_variables,
+        n_constraints=n_constraints,
         iterations=dual.iterations,
     )
 
