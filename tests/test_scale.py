@@ -429,3 +429,28 @@ def test_both_engines_share_one_cost_geometry_per_pair():
     assert lt._entry_count(mdp, costs) == lattice.n_entries
     for array in (geometry.values, geometry.low, geometry.windows, *geometry.triples):
         assert not array.flags.writeable
+
+
+def test_the_engine_can_be_chosen_and_gives_the_same_exact_numbers():
+    from fractions import Fraction
+
+    instance = lake(8, horizon=30, danger_cost=Fraction(1, 5), safe_cost=Fraction(-1, 50))
+    mdp, costs = instance.mdp, instance.costs
+    logits = np.random.default_rng(3).normal(size=(mdp.horizon, mdp.n_states, mdp.n_actions))
+    policy = ce.MarkovPolicy.from_logits(logits)
+    values = {engine: ce.violation_probability(mdp, policy, costs, engine=engine) for engine in lt.ENGINES}
+    assert values["lattice"] == pytest.approx(values["layered"], rel=1e-13, abs=1e-300)
+    assert values["auto"] in (values["lattice"], values["layered"])
+    gradients = {e: ce.violation_probability_gradient(mdp, logits, costs, engine=e) for e in ("lattice", "layered")}
+    # Round-off is relative to the gradient's scale (the Remark 2 form subtracts a baseline in every entry).
+    scale = np.abs(gradients["layered"]).max()
+    np.testing.assert_allclose(gradients["lattice"], gradients["layered"], rtol=0, atol=1e-12 * scale)
+    with pytest.raises(ValueError, match=r"^engine: expected one of \['auto', 'lattice', 'layered'\], got 'dense'"):
+        ce.violation_probability(mdp, policy, costs, engine="dense")
+    with pytest.raises(ValueError, match="^engine: expected one of"):
+        ce.violation_probability_gradient(mdp, logits, costs, engine=None)
+    with pytest.raises(ValueError, match="use engine='layered' or engine='auto'"):
+        ce.violation_probability(mdp, policy, costs, engine="lattice", memory_budget="1KB")
+    augmented = ce.solve_chance_constrained(mdp, costs, 0.5).policy
+    with pytest.raises(ValueError, match="^engine: expected 'auto' for a"):
+        ce.violation_probability(mdp, augmented, costs, engine="layered")

@@ -11,11 +11,12 @@ from fractions import Fraction
 
 import numpy as np
 
+from clhf_exact._validation import check_choice
 from clhf_exact.budget import check_within_budget
 from clhf_exact.budget import memory_budget as memory_budget_bytes
 from clhf_exact.costs import Costs, as_costs
 from clhf_exact.engine.augmented import LayeredMDP, layered_mdp
-from clhf_exact.engine.lattice import lattice_for
+from clhf_exact.engine.lattice import ENGINES, lattice_for_engine
 from clhf_exact.engine.lattice import violation_probability as lattice_violation_probability
 from clhf_exact.engine.lattice_policy import policy_occupancy
 from clhf_exact.mdp import FiniteMDP
@@ -209,7 +210,7 @@ def _probability(value: float) -> float:
 
 
 def violation_probability(
-    mdp: FiniteMDP, policy, costs, thresholds=None, *, memory_budget=None, exact: bool = False
+    mdp: FiniteMDP, policy, costs, thresholds=None, *, memory_budget=None, exact: bool = False, engine: str = "auto"
 ) -> float | Fraction:
     """P^π(ν(T) > 0), exactly, for N ≥ 1 constraints with thresholds θ_n (Equation 1, Algorithm 1 line 10).
 
@@ -227,12 +228,20 @@ def violation_probability(
             the PRISM export writes, so the result equals Storm's exact-mode value). The float result is within
             :data:`FLOAT_ERROR_BOUND` · (H + 1) of it: each of the H + 1 layers sums nonnegative probabilities (total
             ≤ 1) with relative rounding error ≤ a few ulp per product and sum.
-
-    A Markov policy on a large problem whose cumulative costs fill a small integer range is evaluated on the
-    dense cost lattice (:mod:`clhf_exact.engine.lattice`, same exact result), otherwise on the layered MDP.
+        engine: for a Markov policy, ``"auto"`` (default: the dense cost lattice,
+            :mod:`clhf_exact.engine.lattice`, on a large problem whose cumulative costs fill a small integer range,
+            otherwise the layered MDP), ``"lattice"`` or ``"layered"`` to choose (:data:`~clhf_exact.engine.lattice.ENGINES`;
+            the same exact number either way, up to float round-off). Other policies carry their own structure and
+            take ``"auto"`` only.
     """
+    engine = check_choice("engine", engine, ENGINES)
     policy = as_policy(policy, mdp)
     costs = as_costs(costs, thresholds, mdp)
+    if engine != "auto" and not isinstance(policy, MarkovPolicy):
+        raise ValueError(
+            f"engine: expected 'auto' for a {type(policy).__name__} (it is evaluated on the structure it was built "
+            f"on), got {engine!r}"
+        )
     if _check_exact(exact):
         return _exact_outcomes(mdp, policy, costs, memory_budget)[1]
     if _is_lattice_policy(policy):
@@ -243,7 +252,7 @@ def violation_probability(
             )
         return _probability(_lattice_occupancy(policy)[1])
     if isinstance(policy, MarkovPolicy):
-        lattice = lattice_for(mdp, costs, memory_budget)
+        lattice = lattice_for_engine(mdp, costs, memory_budget, engine)
         if lattice is not None:
             return _probability(lattice_violation_probability(lattice, policy.probs))
         layered = layered_mdp(mdp, costs, memory_budget=memory_budget)

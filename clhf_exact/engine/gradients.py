@@ -15,13 +15,13 @@ import warnings
 
 import numpy as np
 
-from clhf_exact._validation import are_probability_rows, as_float_array, check_mdp
+from clhf_exact._validation import are_probability_rows, as_float_array, check_choice, check_mdp
 from clhf_exact.budget import check_within_budget
 from clhf_exact.budget import memory_budget as memory_budget_bytes
 from clhf_exact.costs import as_costs
 from clhf_exact.engine.augmented import LayeredMDP, layered_mdp
 from clhf_exact.engine.evaluation import node_distribution, return_values, state_distribution, violation_values
-from clhf_exact.engine.lattice import lattice_for, violation_gradient
+from clhf_exact.engine.lattice import ENGINES, lattice_for_engine, violation_gradient
 from clhf_exact.mdp import FiniteMDP
 from clhf_exact.policy import AugmentedPolicy, MarkovPolicy, SoftmaxPolicy, softmax
 
@@ -91,7 +91,15 @@ def _softmax_parameters(mdp: FiniteMDP, policy) -> np.ndarray:
 
 
 def violation_probability_gradient(
-    mdp: FiniteMDP, policy, costs, thresholds=None, *, baseline: bool = True, memory_budget=None, exact: bool = False
+    mdp: FiniteMDP,
+    policy,
+    costs,
+    thresholds=None,
+    *,
+    baseline: bool = True,
+    memory_budget=None,
+    exact: bool = False,
+    engine: str = "auto",
 ) -> np.ndarray:
     """Exact ∇_v P^{π_v}(ν(T) > 0) with respect to the parameters v of a softmax Markov policy, by Theorem 2.
 
@@ -113,12 +121,14 @@ def violation_probability_gradient(
             :data:`clhf_exact.engine.evaluation.FLOAT_ERROR_BOUND` · 2(H + 1) relative to Σ|terms| (a forward and a
             backward pass of nonnegative sums, then one difference per entry).
 
+        engine: ``"auto"`` (default: large problems whose cumulative costs fill a small integer range run on the
+            dense cost lattice, :func:`clhf_exact.engine.lattice.violation_gradient`, the others on the layered MDP),
+            ``"lattice"`` or ``"layered"`` to choose; both are exact.
+
     Returns:
         ``(H, S, A)`` indexed ``[h, s, b]``: ∂P(ν(T) > 0) / ∂v[h, s, b].
-
-    Large problems whose cumulative costs fill a small integer range run on the dense cost lattice
-    (:func:`clhf_exact.engine.lattice.violation_gradient`), the others on the layered MDP; both are exact.
     """
+    engine = check_choice("engine", engine, ENGINES)
     logits = _softmax_parameters(mdp, policy)
     costs = as_costs(costs, thresholds, mdp)
     if not isinstance(exact, (bool, np.bool_)):
@@ -127,7 +137,7 @@ def violation_probability_gradient(
         from clhf_exact.engine.exact_rational import violation_gradient as exact_gradient
 
         return exact_gradient(mdp, softmax(logits), costs, memory_budget)
-    lattice = lattice_for(mdp, costs, memory_budget)
+    lattice = lattice_for_engine(mdp, costs, memory_budget, engine)
     if lattice is not None:
         return violation_gradient(lattice, softmax(logits), baseline, memory_budget)
     layered = layered_mdp(mdp, costs, memory_budget=memory_budget)

@@ -351,6 +351,38 @@ def _entry_count(mdp: FiniteMDP, costs: Costs) -> int:
     return cost_geometry(mdp, costs).entry_count
 
 
+#: The engines a user may ask for: ``"auto"`` (the lattice where it suits, :func:`lattice_for`), ``"lattice"`` (the
+#: dense cost lattice whenever it fits the budget) and ``"layered"`` (the layered MDP of nodes).
+ENGINES = ("auto", "lattice", "layered")
+
+
+def lattice_for_engine(mdp: FiniteMDP, costs: Costs, memory_budget, engine: str) -> CostLattice | None:
+    """The lattice to evaluate a Markov policy on under ``engine`` (:data:`ENGINES`), or ``None`` for the layered MDP.
+
+    ``"lattice"`` skips the size heuristics of :func:`lattice_for` (the threshold :data:`MIN_ENTRIES` and the
+    mostly-empty test) but not the limits: a box past :data:`MAX_BOX` or a pass past the memory budget is refused
+    with a ``ValueError`` that says so.
+    """
+    if engine == "layered":
+        return None
+    if engine == "auto":
+        return lattice_for(mdp, costs, memory_budget)
+    # The build holds per-increment blocks of the valid triples only; the passes' layer arrays are checked below.
+    lattice = cost_lattice(mdp, costs)
+    if lattice.largest_box > MAX_BOX:
+        raise ValueError(
+            f"engine: the dense cost lattice has a box of {lattice.largest_box:,} cost offsets per state, past "
+            f"MAX_BOX = {MAX_BOX:,}; use engine='layered' or engine='auto'"
+        )
+    check_within_budget(
+        f"a pass over the dense cost lattice (largest layer {mdp.n_states * lattice.largest_box:,} entries)",
+        gradient_bytes(lattice),
+        memory_budget_bytes(memory_budget),
+        advice="use engine='layered' or engine='auto'",
+    )
+    return lattice
+
+
 def lattice_for(mdp: FiniteMDP, costs: Costs, memory_budget=None, *, solver: bool = False) -> CostLattice | None:
     """The cached lattice of (mdp, costs) if it has at least :data:`MIN_ENTRIES` entries (:data:`SOLVER_MIN_ENTRIES`
     for the C-CMDP solvers, ``solver=True``) and :func:`use_lattice` accepts it, else ``None`` (use the node engine
