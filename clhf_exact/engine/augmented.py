@@ -366,10 +366,11 @@ def build_layered_mdp(
         "horizon, or use fewer constraints"
     )
 
-    # Valid triples grouped by s, so that the successors of a batch of nodes expand with np.repeat.
-    triple_s, triple_a, triple_next = np.nonzero(mdp.valid)
+    # Valid triples grouped by s (row-major), so that the successors of a batch of nodes expand with np.repeat.
+    geometry = cost_geometry(mdp, costs)
+    triple_s, triple_a, triple_next = geometry.triples
     triple_p = mdp.transition[triple_s, triple_a, triple_next]
-    triple_cost = costs.integer_values[:, triple_s, triple_a, triple_next].T
+    triple_cost = geometry.values.T
     counts = np.bincount(triple_s, minlength=mdp.n_states)
     offsets = np.concatenate([[0], np.cumsum(counts)[:-1]])
 
@@ -598,7 +599,7 @@ def _build_on_lattice(
         "coarsen the costs (Costs(..., denominator=D): fewer distinct cumulative values), shorten the "
         "horizon, or use fewer constraints"
     )
-    triple_s, triple_a, triple_next = np.nonzero(mdp.valid)
+    triple_s, triple_a, triple_next = cost_geometry(mdp, costs).triples
     triple_p = mdp.transition[triple_s, triple_a, triple_next]
     increments = plan.increments
     data_table = triple_p
