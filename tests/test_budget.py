@@ -2,14 +2,12 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
 import textwrap
-import time
 
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from _refusal import run_refusal
 
 import clhf_exact as ce
 from clhf_exact.engine.augmented import build_layered_mdp, layered_mdp
@@ -167,13 +165,8 @@ else:
 @pytest.mark.parametrize("case", sorted(_CASES))
 def test_hopeless_builds_refuse_within_seconds_under_an_address_space_limit(case):
     script = _SCRIPT.format(limit=_ADDRESS_LIMIT, case=textwrap.dedent(_CASES[case]), budget=_BUDGET)
-    start = time.perf_counter()
-    finished = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
-    elapsed = time.perf_counter() - start
-    assert finished.returncode == 0, finished.stderr[-2000:]
-    assert finished.stdout.startswith("REFUSED"), finished.stdout + finished.stderr[-2000:]
-    seconds, message = finished.stdout.split(" ", 2)[1:]
-    assert float(seconds) < 30 and elapsed < 60
+    seconds, message, elapsed = run_refusal(script)
+    assert seconds < 30 and elapsed < 60
     assert message.startswith("memory_budget: ")
     assert "600.00 MiB" in message and "estimate" in message and "memory_budget=..." in message
 

@@ -10,6 +10,7 @@ import time
 
 import numpy as np
 import pytest
+from _refusal import run_refusal
 
 import clhf_exact as ce
 from clhf_exact import budget
@@ -60,13 +61,8 @@ else:
 @pytest.mark.parametrize("case", sorted(_CASES))
 def test_default_budget_refuses_within_seconds_under_rlimit_as(case):
     script = _PRELUDE.format(limit=_ADDRESS_LIMIT) + textwrap.dedent(_CASES[case]) + _RUN
-    start = time.perf_counter()
-    finished = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
-    elapsed = time.perf_counter() - start
-    assert finished.returncode == 0, finished.stderr[-2000:]
-    assert finished.stdout.startswith("REFUSED"), finished.stdout + finished.stderr[-2000:]
-    seconds, message = finished.stdout.split(" ", 2)[1:]
-    assert float(seconds) < 10 and elapsed < 60
+    seconds, message, elapsed = run_refusal(script)
+    assert seconds < 10 and elapsed < 60
     assert message.startswith("memory_budget: ")
     # The default budget came from the address-space limit, and the message says that raising it is the fix.
     assert "RLIMIT_AS" in message
