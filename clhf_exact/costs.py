@@ -22,7 +22,6 @@ import hashlib
 import math
 from fractions import Fraction
 from functools import cached_property
-from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -41,8 +40,16 @@ from clhf_exact._validation import (
 MAX_INTEGER_COST = 2**62
 
 
+class _DerivedCosts:
+    # Declared on a plain base class so that neither dataclasses nor type checkers take them for constructor
+    # fields: Costs.__post_init__ sets them, and persistence saves only the fields.
+    scale: int
+    integer_values: np.ndarray
+    integer_thresholds: np.ndarray
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
-class Costs:
+class Costs(_DerivedCosts):
     """N cost functions c_n(s, a, s') with thresholds θ_n, kept exactly.
 
     Args:
@@ -67,11 +74,6 @@ class Costs:
     thresholds: np.ndarray | None = None
     bounded: bool = True
     denominator: int | None = None
-
-    if TYPE_CHECKING:  # set in __post_init__, not constructor arguments (so not dataclass fields)
-        scale: int
-        integer_values: np.ndarray
-        integer_thresholds: np.ndarray
 
     def __post_init__(self) -> None:
         check_real_array("costs", self.values)
