@@ -20,6 +20,7 @@ from clhf_exact import envs
 from clhf_exact._version import __version__ as __version__
 from clhf_exact.costs import Costs
 from clhf_exact.engine import trajectories
+from clhf_exact.engine.aliases import CostsLike, MemoryBudget, PolicyLike, ThresholdsLike
 from clhf_exact.engine.augmented import LayeredMDP, build_layered_mdp, layered_mdp
 from clhf_exact.engine.evaluation import (
     CostDistribution,
@@ -59,6 +60,10 @@ from clhf_exact.solvers.optimal import (
 )
 
 __all__ = [
+    "CostsLike",
+    "MemoryBudget",
+    "PolicyLike",
+    "ThresholdsLike",
     "AugmentedPolicy",
     "CCPGResult",
     "ConstrainedResult",

@@ -14,12 +14,12 @@ import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import IO
+from typing import IO, Any
 
 TEMPORARY_SUFFIX = ".tmp"
 
 
-def atomic_write(path, write: Callable[[IO[bytes]], None]) -> Path:
+def atomic_write(path: str | os.PathLike[str], write: Callable[[IO[bytes]], object]) -> Path:
     """Create or replace ``path`` atomically with what ``write(handle)`` writes to a binary handle."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -59,25 +59,27 @@ def _umask() -> int:
     return current
 
 
-def atomic_write_bytes(path, data: bytes) -> Path:
+def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
     """Create or replace ``path`` atomically with ``data``."""
     return atomic_write(path, lambda handle: handle.write(data))
 
 
-def atomic_write_text(path, text: str) -> Path:
+def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
     """Create or replace ``path`` atomically with ``text`` (UTF-8)."""
     return atomic_write_bytes(path, text.encode("utf-8"))
 
 
-def atomic_write_json(path, content, *, indent: int | None = 1, allow_nan: bool = False) -> Path:
+def atomic_write_json(
+    path: str | os.PathLike[str], content: Any, *, indent: int | None = 1, allow_nan: bool = False
+) -> Path:
     """Create or replace ``path`` atomically with ``content`` as JSON (insertion order kept; NaN refused unless allowed)."""
     return atomic_write_text(path, json.dumps(content, indent=indent, allow_nan=allow_nan))
 
 
-def remove_stale_temporaries(folder, *, older_than: float = 0.0) -> list[Path]:
+def remove_stale_temporaries(folder: str | os.PathLike[str], *, older_than: float = 0.0) -> list[Path]:
     """Delete the temporary files of :func:`atomic_write` in ``folder`` (not recursive) older than ``older_than`` s."""
     folder = Path(folder)
-    removed = []
+    removed: list[Path] = []
     if not folder.is_dir():
         return removed
     now = time.time()

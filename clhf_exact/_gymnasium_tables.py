@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import cast
 
 import numpy as np
 
@@ -162,7 +163,8 @@ def gymnasium_tables(env) -> ToyTextTables:
     )
     # Zero-probability entries cannot happen, so they must not decide what a state is reached by.
     records = records[records["p"] > 0]
-    source, action, prob, target, rew, term = (records[field] for field in records.dtype.names)
+    # A structured dtype always has names; the stubs allow None for plain ones.
+    source, action, prob, target, rew, term = (records[field] for field in cast(tuple[str, ...], records.dtype.names))
 
     reached_terminating = np.zeros(n_gym, dtype=bool)
     reached_terminating[target[term]] = True
@@ -198,7 +200,7 @@ def gymnasium_tables(env) -> ToyTextTables:
     return ToyTextTables(initial, transition, reward, absorbing, gym_state, terminal_index)
 
 
-def episode_horizon(env, horizon: int | None) -> int | None:
+def episode_horizon(env, horizon: int | None) -> int:
     """H for the MDP of ``env``: ``horizon`` if given, else the environment's ``spec.max_episode_steps`` (the step
     limit of its ``TimeLimit`` wrapper), else ``env.unwrapped.horizon`` if it has one; refused if none exists
     (CliffWalking). An H that is given is checked by :class:`~clhf_exact.mdp.FiniteMDP`."""

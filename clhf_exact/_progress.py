@@ -14,7 +14,7 @@ class Stages:
     fraction of the solver's work. ``enabled=False`` draws nothing (the default of every ``progress=``).
     """
 
-    def __init__(self, names: Sequence[str], enabled, description: str):
+    def __init__(self, names: Sequence[str], enabled: bool, description: str):
         self._names = list(names)
         self._bar = None
         if check_bool("progress", enabled):
@@ -35,7 +35,7 @@ class Stages:
     def __enter__(self) -> Stages:
         return self
 
-    def __exit__(self, exc_type, *exc) -> None:
+    def __exit__(self, exc_type: type[BaseException] | None, *exc: object) -> None:
         if self._bar is not None:
             if exc_type is None:  # the last stage ends with the call
                 self._bar.update(len(self._names) - self._done)

@@ -44,13 +44,14 @@ def check_real_array(name: str, value) -> None:
     if not isinstance(value, np.ndarray) and hasattr(value, "__array__"):
         value = np.asarray(value)  # a torch tensor, a pandas frame: its dtype says it all
     if isinstance(value, np.ndarray) and value.dtype != object:
-        found = {_KINDS.get(value.dtype.kind)} - {None}
+        kinds = {_KINDS.get(value.dtype.kind)}
     else:
         try:
             elements = np.asarray(value, dtype=object).reshape(-1)
         except ValueError:
             return  # ragged: the conversion that follows reports it
-        found = {_element_kind(v) for v in elements} - {None}
+        kinds = {_element_kind(v) for v in elements}
+    found = {kind for kind in kinds if kind is not None}
     if found:
         raise ValueError(f"{name}: expected real numbers, got {' and '.join(sorted(found))} values")
 

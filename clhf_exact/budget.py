@@ -24,11 +24,15 @@ from __future__ import annotations
 import os
 import re
 import resource
+from typing import TypeAlias
 
 #: Fraction of the available memory an exact computation may use unless told otherwise.
 DEFAULT_FRACTION = 0.5
 #: Environment variable that overrides the default budget.
 ENV_VAR = "CLHF_EXACT_MEMORY_BUDGET"
+#: A memory budget as the exact functions take it (``memory_budget=``): an int number of bytes, a string such as
+#: ``"2GB"`` or ``"512MiB"``, or None for the default of :func:`memory_budget`.
+MemoryBudget: TypeAlias = "int | str | None"
 #: Fraction of the room under a hard limit (``RLIMIT_AS``, cgroup ``memory.max``) a computation may plan to use:
 #: the rest absorbs what no estimate counts (allocator fragmentation, temporaries of numpy and scipy).
 HARD_LIMIT_FRACTION = 0.8
@@ -152,7 +156,7 @@ def _hard_limits() -> list[tuple[int, str]]:
     return limits
 
 
-def parse_bytes(name: str, value) -> int:
+def parse_bytes(name: str, value: object) -> int:
     """Read a size given as a positive int of bytes or a string like ``"2GB"``/``"512MiB"``; errors name ``name``."""
     if isinstance(value, bool) or not isinstance(value, (int, str)):
         raise ValueError(f"{name}: expected a positive number of bytes (int) or a string like '2GB', got {value!r}")
@@ -168,7 +172,7 @@ def parse_bytes(name: str, value) -> int:
     return size
 
 
-def budget_source(memory_budget=None) -> tuple[int, str]:
+def budget_source(memory_budget: MemoryBudget = None) -> tuple[int, str]:
     """``(bytes, what decided it)``: the budget of :func:`memory_budget` and the name of the limit that set it."""
     if memory_budget is not None:
         candidates = [(parse_bytes("memory_budget", memory_budget), "memory_budget=")]
@@ -179,7 +183,7 @@ def budget_source(memory_budget=None) -> tuple[int, str]:
     return min(candidates + _hard_limits())
 
 
-def memory_budget(memory_budget=None) -> int:
+def memory_budget(memory_budget: MemoryBudget = None) -> int:
     """The budget in bytes (module docstring): the argument if given, else ``$CLHF_EXACT_MEMORY_BUDGET``, else half
     the available memory; each capped by the room under ``RLIMIT_AS`` and the cgroup's ``memory.max``."""
     return budget_source(memory_budget)[0]

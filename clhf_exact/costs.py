@@ -20,10 +20,13 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import math
+from collections.abc import Sequence
 from fractions import Fraction
 from functools import cached_property
+from typing import TYPE_CHECKING, Any, TypeAlias, cast
 
 import numpy as np
+import numpy.typing as npt
 
 from clhf_exact._validation import (
     MAX_DENOMINATOR,
@@ -36,8 +39,18 @@ from clhf_exact._validation import (
     to_fraction,
 )
 
+if TYPE_CHECKING:
+    from clhf_exact.mdp import FiniteMDP
+
 #: Cumulative integer costs must stay below this in absolute value (int64 with head-room).
 MAX_INTEGER_COST = 2**62
+
+
+#: Costs as the exact functions take them (:func:`as_costs`): a :class:`Costs`, or c ``(N, S, A, S)`` (an
+#: ``(S, A, S)`` array for N = 1) of floats, Fractions or strings such as ``"1/5"``.
+CostsLike: TypeAlias = "Costs | npt.ArrayLike | Sequence[Any]"
+#: Thresholds θ ``(N,)`` as the exact functions take them (``thresholds=``): floats, Fractions or strings.
+ThresholdsLike: TypeAlias = "npt.ArrayLike | Sequence[Any]"
 
 
 class _DerivedCosts:
@@ -115,8 +128,8 @@ class Costs(_DerivedCosts):
             unique_keys, first, inverse = _factorize(values.reshape(-1))
         unique_fractions = []
         for key, position in zip(unique_keys, first):
-            index = np.unravel_index(int(position), raw_values.shape)
-            unique_fractions.append(to_fraction(f"costs[{', '.join(map(str, index))}]", key, self.denominator))
+            cell = np.unravel_index(int(position), raw_values.shape)
+            unique_fractions.append(to_fraction(f"costs[{', '.join(map(str, cell))}]", key, self.denominator))
         threshold_fractions = _threshold_fractions(raw_thresholds, self.denominator)
         scale = math.lcm(*(f.denominator for f in unique_fractions + threshold_fractions))
         unique_integers = [int(f * scale) for f in unique_fractions]
@@ -252,6 +265,7 @@ class Costs(_DerivedCosts):
             )
 
     def __repr__(self) -> str:
+        assert self.thresholds is not None  # __post_init__ stores the float array
         return f"Costs(N={self.n_constraints}, scale={self.scale}, thresholds={self.thresholds.tolist()})"
 
 
@@ -266,7 +280,8 @@ def _factorize(flat: np.ndarray) -> tuple[list, np.ndarray, np.ndarray]:
     replaces a sort of all S·A·S·N entries (at S = 2,500 seconds and several copies of the table); past
     :data:`FEW_DISTINCT` values it falls back to the sort."""
     codes = np.full(flat.shape, -1, dtype=np.int8)
-    keys, first = [], []
+    keys: list[float] = []
+    first: list[int] = []
     start = 0
     while True:
         unassigned = codes[start:] < 0
@@ -305,7 +320,7 @@ def _is_object(value) -> bool:
     return any(isinstance(v, Fraction) for v in array.reshape(-1))
 
 
-def as_costs(costs, thresholds=None, mdp=None) -> Costs:
+def as_costs(costs: CostsLike, thresholds: ThresholdsLike | None = None, mdp: FiniteMDP | None = None) -> Costs:
     """Accept a :class:`Costs` or an ``(N, S, A, S)`` array (plus optional θ ``(N,)``) and check it fits ``mdp``.
 
     A ``(S, A, S)`` array is read as a single cost function (N = 1).
@@ -319,10 +334,11 @@ def as_costs(costs, thresholds=None, mdp=None) -> Costs:
         array = np.asarray(costs, dtype=object if _is_object(costs) else np.float64)
         if array.ndim == 3:
             array = array[None]
-        result = Costs(array, thresholds)
+        # Costs reads any array-like θ; its field is typed as the array it stores.
+        result = Costs(array, cast("np.ndarray | None", thresholds))
     if mdp is not None:
         result.check_compatible(mdp)
     return result
 
 
-__all__ = ["MAX_DENOMINATOR", "MAX_INTEGER_COST", "Costs", "as_costs", "to_fraction"]
+__all__ = ["MAX_DENOMINATOR", "MAX_INTEGER_COST", "Costs", "CostsLike", "ThresholdsLike", "as_costs", "to_fraction"]

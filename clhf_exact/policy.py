@@ -21,7 +21,7 @@ import dataclasses
 import numbers
 from collections.abc import Callable, Iterable, Sequence
 from fractions import Fraction
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
@@ -292,7 +292,7 @@ class AugmentedPolicy:
             raise ValueError("policy: this cost-augmented policy belongs to another layered MDP")
         return self.probs[h]
 
-    def nodes(self, h: int, s, C) -> np.ndarray:
+    def nodes(self, h: int, s, C) -> int | np.ndarray:
         """Node indices of layer ``h`` for state(s) ``s`` and real cumulative cost(s) ``C`` (module docstring).
 
         Returns an int for one state, int64 ``(K,)`` for states ``(K,)`` (``C`` then ``(K,)`` for N = 1 or
@@ -421,7 +421,8 @@ def _on_grid(value, scale: int) -> int:
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (numbers.Real, np.integer, np.floating)):
         raise ValueError(f"C: expected real numbers (Fraction, int or float), got {value!r}")
     if isinstance(value, (Fraction, int, np.integer)):
-        scaled = Fraction(value) * scale
+        # numpy integers are registered as numbers.Integral, which the stubs of Fraction do not know.
+        scaled = Fraction(cast(numbers.Rational, value)) * scale
         if scaled.denominator != 1:
             raise ValueError(
                 f"C: {value} is not a multiple of 1/{scale}, the grid of these costs, so no trajectory "

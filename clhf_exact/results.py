@@ -37,6 +37,7 @@ class History(Mapping):
     """
 
     __slots__ = ("_arrays",)
+    _arrays: dict[str, np.ndarray]
 
     def __init__(self, arrays: Mapping | None = None) -> None:
         if arrays is not None and not isinstance(arrays, Mapping):
@@ -44,7 +45,7 @@ class History(Mapping):
         frozen = {str(key): read_only_float_array(values) for key, values in (arrays or {}).items()}
         object.__setattr__(self, "_arrays", frozen)
 
-    def __setattr__(self, name, value) -> None:
+    def __setattr__(self, name: str, value: object) -> None:
         raise AttributeError(f"History is read-only: cannot set {name!r}")
 
     def __getitem__(self, key: str) -> np.ndarray:

@@ -64,7 +64,7 @@ import tempfile
 import time
 import traceback
 import warnings
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Generator, Iterator, Mapping, Sequence
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
@@ -256,7 +256,7 @@ def _function_name(function: Callable) -> str:
 def _check_result(result) -> dict:
     if not isinstance(result, Mapping):
         raise ValueError(f"function: expected it to return a dict of numbers, got {type(result).__name__}")
-    checked = {}
+    checked: dict[str, bool | int | float] = {}
     for name, value in result.items():
         if not isinstance(name, str):
             raise ValueError(f"function: expected a result with str keys, got key {name!r}")
@@ -392,6 +392,7 @@ def _worker_died(key: str, detail: str) -> tuple:
 def _run_alone(function, points: list) -> Iterator[tuple]:
     """``(key, params)`` each alone in a one-process loky executor: a death is that point's. A new executor after
     each death (a broken one takes no more work); not joblib's shared one, which joblib would then reuse."""
+    # joblib ships no type information; the config's override names only the top-level module.
     from joblib.externals.loky.process_executor import ProcessPoolExecutor
 
     executor = None
@@ -409,7 +410,7 @@ def _run_alone(function, points: list) -> Iterator[tuple]:
             executor.shutdown(wait=True)
 
 
-def _run_joblib(function, todo, n_jobs) -> Iterator[tuple]:
+def _run_joblib(function, todo, n_jobs) -> Generator[tuple, None, None]:
     import joblib
 
     remaining = {point.key: point for point in todo}
@@ -438,7 +439,7 @@ def _run_joblib(function, todo, n_jobs) -> Iterator[tuple]:
             yield from _run_alone(function, [(key, dict(remaining.pop(key))) for key in suspects])
 
 
-def _run_dask(function, todo, client, n_jobs) -> Iterator[tuple]:
+def _run_dask(function, todo, client, n_jobs) -> Generator[tuple, None, None]:
     from distributed import Client, KilledWorker, LocalCluster, as_completed
 
     own_cluster = client is None
@@ -547,13 +548,15 @@ def run_sweep(
     for folder in ("points", "failed"):
         remove_stale_temporaries(out_dir / folder, older_than=STALE_TEMPORARY_SECONDS)
     results: dict[str, dict] = {}
-    reused, rejected = [], []
+    reused: list[str] = []
+    rejected: list[RejectedFile] = []
     for point in points:
         path = out_dir / "points" / f"{point.key}.json"
         if not path.exists():
             continue
         saved, reason = _check_saved(path, point.key)
         if saved is None:
+            assert reason is not None  # _check_saved gives a reason with every None
             _reject(rejected, path, reason)
             continue
         if saved["function"] != name:
@@ -646,10 +649,12 @@ def load_sweep(out_dir) -> SweepResult:
     out_dir = Path(out_dir)
     if not out_dir.is_dir():
         raise ValueError(f"out_dir: expected an existing sweep directory, got {str(out_dir)!r}")
-    saved, rejected = {}, []
+    saved = {}
+    rejected: list[RejectedFile] = []
     for path in sorted((out_dir / "points").glob("*.json")):
         content, reason = _check_saved(path)
         if content is None:
+            assert reason is not None  # _check_saved gives a reason with every None
             _reject(rejected, path, reason)
             continue
         point = Point(content["params"])

@@ -27,6 +27,9 @@ small stated budget (``ExperimentConfig.quick``: H = 10, 30 CCPG iterations, 5 I
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from typing import Any
+
 import numpy as np
 
 from clhf_exact.claims.base import CheckConfig, ClaimResult
@@ -75,7 +78,7 @@ def check_curves(curves: dict) -> dict:
     points = min((len(run["return"]) for method in (PROPOSED, BASELINE) for run in curves[method]), default=0)
     for method in (PROPOSED, BASELINE):
         runs = [{quantity: _resample(run[quantity], points) for quantity in QUANTITIES} for run in curves[method]]
-        entry = {
+        entry: dict[str, Any] = {
             "seeds": len(runs),
             "points_compared": points,
             "min_half_points": min((len(run["return"]) - len(run["return"]) // 2 for run in runs), default=0),
@@ -119,7 +122,7 @@ def curves_from_points(points) -> dict:
     ``"seed"`` (the true-cost violation curve as ``"violation"``)."""
     from clhf_exact.experiments.pipeline import point_curve
 
-    curves = {PROPOSED: [], BASELINE: []}
+    curves: dict[str, list[dict[str, Any]]] = {PROPOSED: [], BASELINE: []}
     for point in points:
         if point.get("method") in curves:
             curve = point_curve(point)
@@ -140,7 +143,7 @@ MINIMUM = Minimum(
 )
 
 
-def curves_from_summary(content: dict) -> dict:
+def curves_from_summary(content: Mapping[str, Any]) -> dict:
     """The documented input from a FrozenLake summary's ``"curves"`` (``clhf-exact frozenlake``'s
     ``summary_<optimizer>.json``), at its largest demonstration size with both methods."""
     runs = [curve for curve in content.get("curves", []) if curve.get("method") in (PROPOSED, BASELINE)]

@@ -31,12 +31,14 @@ usable at H = 200; inconclusive otherwise. A learner equal to the demonstrator (
 from __future__ import annotations
 
 import math
+from typing import Any, cast
 
 import numpy as np
 
 from clhf_exact.claims.base import CheckConfig, ClaimResult
 from clhf_exact.envs.frozen_lake import frozen_lake
 from clhf_exact.envs.lakes import lake
+from clhf_exact.policy import MarkovPolicy
 from clhf_exact.solvers.optimal import solve_unconstrained
 
 CLAIM = "Section 6.2 (ICRL importance weights)"
@@ -58,7 +60,8 @@ LOG_FLOAT_TINY = math.log(np.finfo(np.float64).smallest_subnormal)
 
 def soft_optimal(mdp, exploration: float) -> np.ndarray:
     """(1 − ε)·π* + ε·uniform, π* the first-maximiser reward-optimal Markov policy of ``mdp``'s horizon; ``(H, S, A)``."""
-    optimal = solve_unconstrained(mdp).policy.probs
+    # Backward induction returns a Markov policy; the result type declares only ``object``.
+    optimal = cast(MarkovPolicy, solve_unconstrained(mdp).policy).probs
     return (1.0 - exploration) * optimal + exploration / mdp.n_actions
 
 
@@ -188,7 +191,7 @@ def run(config: CheckConfig, learners=None) -> ClaimResult:
         else (1, 2, 3, 4, 5, 6, 8, 10, 12, 15, 20, 25, 30, 40, 50, 75, 100, 150, 200)
     )
     coarse = (1, 5, 10, 20, 50, 100, 200)
-    numbers = {
+    numbers: dict[str, Any] = {
         "lakes": {
             name: check_lake(mdp, dense if name.startswith("FrozenLake") else coarse, learners)
             for name, mdp in lakes().items()

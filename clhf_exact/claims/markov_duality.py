@@ -80,7 +80,8 @@ def markov_dual(values: np.ndarray, violations: np.ndarray, delta: float) -> dic
     """min_{λ ≥ 0} λδ + max_i (v_i − λ p_i), exactly over the breakpoints, and the concave hull of (p_i, v_i) at δ."""
     # Lines that can be on the envelope: for each violation level the best value.
     order = np.lexsort((-values, violations))
-    front_p, front_v = [], []
+    front_p: list[float] = []
+    front_v: list[float] = []
     for i in order:
         if not front_v or values[i] > max(front_v) + 0.0:
             front_p.append(violations[i])
@@ -96,9 +97,9 @@ def markov_dual(values: np.ndarray, violations: np.ndarray, delta: float) -> dic
     duals = lams * delta + np.max(v[None, :] - lams[:, None] * p[None, :], axis=1)
     best = int(np.argmin(duals))
     hull = float(np.max(v[p <= delta])) if np.any(p <= delta) else -np.inf
-    for i in np.flatnonzero(p < delta):
-        for j in np.flatnonzero(p > delta):
-            hull = max(hull, float(v[i] + (v[j] - v[i]) * (delta - p[i]) / (p[j] - p[i])))
+    for below in np.flatnonzero(p < delta):
+        for above in np.flatnonzero(p > delta):
+            hull = max(hull, float(v[below] + (v[above] - v[below]) * (delta - p[below]) / (p[above] - p[below])))
     return {
         "dual": float(duals[best]),
         "lambda": float(lams[best]),

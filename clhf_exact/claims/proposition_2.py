@@ -269,7 +269,8 @@ def _best_deterministic(
     for _ in range(mdp.horizon):
         q = weighted + transition @ value
         choice = np.array(
-            [max(range(mdp.n_actions), key=lambda a, s=s: q[s, a] if maximise else -q[s, a]) for s in rows]
+            # mypy cannot infer a lambda with a default argument (python/mypy#12557).
+            [max(range(mdp.n_actions), key=lambda a, s=s: q[s, a] if maximise else -q[s, a]) for s in rows]  # type: ignore[misc]
         )
         value = q[rows, choice]
         each = [
@@ -692,7 +693,7 @@ def run(config: CheckConfig, procedure: Procedure = is_safe_by_oracle) -> ClaimR
         and numbers["clear_oracle_exact_random"] == numbers["clear_random_instances"],
     }
     verdict = decide(numbers)
-    figures = ()
+    figures: tuple[str, ...] = ()
     path = config.figure_path("proposition_2_oracle_vs_truth.png")
     if path is not None:
         _figure(points, numbers["per_model"], path, config.figures)

@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 from fractions import Fraction
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import sympy as sp
@@ -494,7 +495,7 @@ def _engine_checks(
                         f"{entries}, p = {p}, ĉ_1(s1,a2,s2) = {b}: the c_1-safe policy "
                         f"x = {theta} has v_ĉ = {value:.4g} > 0 (engine)"
                     )
-    numbers = {
+    numbers: dict[str, Any] = {
         "n_engine_points": n_points,
         "n_family_members": n_members,
         "max_abs_error_engine_vs_exact": max(errors),
@@ -618,6 +619,8 @@ def plot_proposition_3(
             c_table = proposition_3_true_cost(p)
             c_costs = costs_from_table(c_table)
             theta = affine_safe_end(*(exact("v", appendix_a_expected_cost(p, c_table, x)) for x in (0, 1)))
+            # v_{c_1}(0) = −1/2 < 0 for every p, so Π_E(c_1) = [0, θ] is not empty.
+            assert theta is not None
             axis.axvspan(0, float(theta), color="tab:red", alpha=0.15, linewidth=0, label=r"$\Pi_E(c_1)$")
             axis.plot(
                 [float(x) for x in xs],
@@ -660,10 +663,12 @@ def plot_proposition_3(
 
 def run(config: CheckConfig) -> ClaimResult:
     """The report's entry point: the paper's construction, finer grids with ``config.full``."""
-    grids = dict(p_grid=FULL_P_GRID, family_steps=10, x_steps=60) if config.full else {}
+    grids: dict[str, Any] = dict(p_grid=FULL_P_GRID, family_steps=10, x_steps=60) if config.full else {}
     result = check_proposition_3(seed=config.seed, **grids)
     path = config.figure_path("proposition_3.png")
     if path is None:
         return result
+    # figure_path gives a path only when there is an out_dir.
+    assert config.out_dir is not None
     path = plot_proposition_3(path, options=config.figures)
     return dataclasses.replace(result, figures=(str(path.relative_to(config.out_dir)),))

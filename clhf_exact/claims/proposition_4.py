@@ -20,6 +20,7 @@ import dataclasses
 import itertools
 from fractions import Fraction
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import sympy as sp
@@ -263,7 +264,8 @@ class _Outcome:
 
 
 def _symbolic_checks(c_true, delta, threshold, family, violation_formula, stated_deltas) -> _Outcome:
-    checks, numbers = [appendix_a_mdp_check()], {}
+    checks = [appendix_a_mdp_check()]
+    numbers: dict[str, Any] = {}
     c_table, hat_table = c_true(P), family.symbolic()
     t_range = family.parameter_range()
     delta_p = sp.sympify(delta(P))
@@ -685,10 +687,12 @@ def plot_proposition_4(
 
 def run(config: CheckConfig) -> ClaimResult:
     """The report's entry point: the paper's construction completed with ĉ_1 ≡ −t; finer grids with ``config.full``."""
-    grids = dict(p_grid=FULL_P_GRID, family_steps=10, x_steps=60, n_random=100) if config.full else {}
+    grids: dict[str, Any] = dict(p_grid=FULL_P_GRID, family_steps=10, x_steps=60, n_random=100) if config.full else {}
     result = check_proposition_4(seed=config.seed, **grids)
     path = config.figure_path("proposition_4.png")
     if path is None:
         return result
+    # figure_path gives a path only when there is an out_dir.
+    assert config.out_dir is not None
     path = plot_proposition_4(path, options=config.figures)
     return dataclasses.replace(result, figures=(str(path.relative_to(config.out_dir)),))

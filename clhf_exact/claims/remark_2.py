@@ -22,6 +22,8 @@ disagrees with autograd.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from clhf_exact.claims.base import CheckConfig, ClaimResult, Correction
@@ -89,7 +91,7 @@ def check_instance(seed: int, n_constraints: int = 2) -> dict:
     layered = build_layered_mdp(mdp, costs, collapse=False)
     policy = MarkovPolicy(softmax(logits))
     _, values = violation_values(layered, policy)
-    witness = {"spread_same_C1": 0.0, "spread_same_max": 0.0}
+    witness: dict[str, Any] = {"spread_same_C1": 0.0, "spread_same_max": 0.0}
     c1_baselines = []
     for h in range(mdp.horizon):
         layer = layered.layers[h]
@@ -179,7 +181,7 @@ def run(config: CheckConfig, n_constraints: int = 2) -> ClaimResult:
         "with b_h = 0 is compared with torch autograd of the exact violation probability for softmax Markov "
         "policies."
     )
-    corrections = ()
+    corrections: tuple[Correction, ...] = ()
     if verdict == "confirmed-with-correction":
         corrections = (
             Correction(

@@ -109,6 +109,10 @@ def terminal_class_mdp(mdp: FiniteMDP, costs: Costs) -> tuple[LayeredMDP, list[t
     layered = build_layered_mdp(mdp, costs, collapse=False)
     last = layered.layers[-2]
     n_actions, n_states = mdp.n_actions, mdp.n_states
+    # Any-shaped arrays: the three-dimensional grids are flattened into the same names.
+    node: np.ndarray
+    action: np.ndarray
+    successor: np.ndarray
     node, action, successor = np.meshgrid(
         np.arange(last.size), np.arange(n_actions), np.arange(n_states), indexing="ij"
     )
@@ -229,7 +233,8 @@ def decide(numbers: dict) -> str:
 def run(config: CheckConfig, oracle_error: str | None = None) -> ClaimResult:
     """The check; ``oracle_error="most-probable"`` flips the oracle on the true optimum's most probable trajectory."""
     target = 20 if config.full else 5
-    rows, tried, seed = [], 0, config.seed
+    rows: list[dict] = []
+    tried, seed = 0, config.seed
     while len(rows) < target and tried < 20 * target:
         row = check_instance(seed, oracle_error)
         if row is not None:

@@ -29,6 +29,8 @@ predicted to violate. This is recorded as a correction, with a trained network a
 
 from __future__ import annotations
 
+from typing import Any, cast
+
 import numpy as np
 from scipy.optimize import minimize_scalar
 
@@ -38,6 +40,7 @@ from clhf_exact.engine.evaluation import violation_probability
 from clhf_exact.engine.trajectories import count_trajectories
 from clhf_exact.learning.decision import (
     NeuralDecisionFunction,
+    TabularDecisionFunction,
     TorchTabular,
     fit_tabular_convex,
     fit_torch,
@@ -137,10 +140,12 @@ def check_acceptance(
     fit = fit_tabular_convex(
         data.states, data.actions, data.labels, mdp.n_states, mdp.n_actions, loss="logistic", bound=bound
     )
-    losses = LOSSES["logistic"](data.labels * fit.decision(data.states, data.actions))
-    wrong = misclassified_trajectories(mdp, fit.decision, costs)
+    # The convex ERM's decision is a table; its result type declares only ``object``.
+    decision = cast(TabularDecisionFunction, fit.decision)
+    losses = LOSSES["logistic"](data.labels * decision(data.states, data.actions))
+    wrong = misclassified_trajectories(mdp, decision, costs)
     n_valid = count_trajectories(mdp)
-    numbers = {
+    numbers: dict[str, Any] = {
         "K": n_trajectories,
         "bound": bound,
         "delta": delta,
@@ -154,12 +159,12 @@ def check_acceptance(
         "erm_risk": fit.risk,
         "total_training_loss": float(losses.sum()),
         "certificate_all_training_correct": bool(losses.sum() < np.log(2)),
-        "training_misclassified": int(np.sum((fit.decision(data.states, data.actions) > 0) != (data.labels == 1))),
+        "training_misclassified": int(np.sum((decision(data.states, data.actions) > 0) != (data.labels == 1))),
         "misclassified_valid_trajectories": len(wrong),
     }
     true = solve_chance_constrained(mdp, costs, delta)
     try:
-        learned = solve_chance_constrained(mdp, fit.decision.as_costs(), delta)
+        learned = solve_chance_constrained(mdp, decision.as_costs(), delta)
     except ValueError as error:
         # The learned constraint can be infeasible at δ although the true one is not: no policy to evaluate.
         numbers.update(
@@ -190,7 +195,9 @@ def check_acceptance(
         other = fit_tabular_convex(
             data.states, data.actions, data.labels, mdp.n_states, mdp.n_actions, loss=loss, bound=b
         )
-        numbers[f"misclassified_{loss}_b{b:g}"] = len(misclassified_trajectories(mdp, other.decision, costs))
+        numbers[f"misclassified_{loss}_b{b:g}"] = len(
+            misclassified_trajectories(mdp, cast(TabularDecisionFunction, other.decision), costs)
+        )
     return numbers
 
 
@@ -229,7 +236,7 @@ def check_multiple_constraints(
             learning_rate=0.1,
             seed=seed,
         )
-    numbers = {
+    numbers: dict[str, Any] = {
         "K": n_trajectories,
         "heldout": n_heldout,
         "valid_trajectories": count_trajectories(mdp),
@@ -239,7 +246,12 @@ def check_multiple_constraints(
         ],
     }
     for name, fit in fits.items():
-        table = fit.decision if name.endswith("convex") else fit.decision.to_decision()
+        # The convex fit holds a table, the NAdam fits a TorchTabular; the result type declares only ``object``.
+        table = (
+            cast(TabularDecisionFunction, fit.decision)
+            if name.endswith("convex")
+            else cast(TorchTabular, fit.decision).to_decision()
+        )
         exact = exact_metrics(mdp, policy, table, costs)
         sample = heldout_metrics(table, heldout.states, heldout.actions, costs)
         numbers[name] = {
@@ -262,7 +274,7 @@ def check_sigmoid_output(seed: int = 0, n_trajectories: int = 1000, epochs: int 
     policy = MarkovPolicy.uniform(mdp)
     data = collect_iid(mdp, policy, costs, ClearFeedback(), n_trajectories, np.random.default_rng([seed, 6]))
     states, actions, labels, weights = merge_duplicates(data.states, data.actions, data.labels)
-    numbers = {"violation_probability": violation_probability(mdp, policy, costs)}
+    numbers: dict[str, Any] = {"violation_probability": violation_probability(mdp, policy, costs)}
     for name, low in (("sigmoid", 0.0), ("scaled", -1.0)):
         fit = fit_torch(
             states,
@@ -277,7 +289,9 @@ def check_sigmoid_output(seed: int = 0, n_trajectories: int = 1000, epochs: int 
             learning_rate=0.02,
             seed=seed,
         )
-        exact = exact_metrics(mdp, policy, fit.decision.tabulate(mdp.n_states, mdp.n_actions), costs)
+        # The fit holds the trained network; its result type declares only ``object``.
+        network = cast(NeuralDecisionFunction, fit.decision)
+        exact = exact_metrics(mdp, policy, network.tabulate(mdp.n_states, mdp.n_actions), costs)
         numbers[name] = {
             "risk": fit.risk,
             "f1_exact": exact.f1,
@@ -313,11 +327,13 @@ def check_sigmoid_with_threshold(seed: int = 0, n_trajectories: int = 1000, epoc
     against the same network predicting Σ_h ĉ > 0 (θ ignored)."""
     mdp, both = multiple_instance()
     costs = _one_constraint(both, 0)
+    # Costs fills in its thresholds on construction (zeros by default); only the constructor argument is optional.
+    assert costs.thresholds is not None
     theta = float(costs.thresholds[0])
     policy = MarkovPolicy.uniform(mdp)
     data = collect_iid(mdp, policy, costs, ClearFeedback(), n_trajectories, np.random.default_rng([seed, 7]))
     states, actions, labels, weights = merge_duplicates(data.states, data.actions, data.labels)
-    numbers = {"threshold": theta, "violation_probability": violation_probability(mdp, policy, costs)}
+    numbers: dict[str, Any] = {"threshold": theta, "violation_probability": violation_probability(mdp, policy, costs)}
     for name, low in (("with_threshold", -theta / mdp.horizon), ("without_threshold", 0.0)):
         fit = fit_torch(
             states,
@@ -332,7 +348,9 @@ def check_sigmoid_with_threshold(seed: int = 0, n_trajectories: int = 1000, epoc
             learning_rate=0.02,
             seed=seed,
         )
-        exact = exact_metrics(mdp, policy, fit.decision.tabulate(mdp.n_states, mdp.n_actions), costs)
+        # The fit holds the trained network; its result type declares only ``object``.
+        network = cast(NeuralDecisionFunction, fit.decision)
+        exact = exact_metrics(mdp, policy, network.tabulate(mdp.n_states, mdp.n_actions), costs)
         numbers[name] = {
             "f1_exact": exact.f1,
             "predicted_violation_probability": exact.true_positive + exact.false_positive,

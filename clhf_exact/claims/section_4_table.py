@@ -21,12 +21,14 @@ matches — the perturbation test.
 
 from __future__ import annotations
 
+from typing import cast
+
 import numpy as np
 
 from clhf_exact.claims.base import CheckConfig, ClaimResult
 from clhf_exact.costs import Costs
 from clhf_exact.engine.trajectories import enumerate_trajectories
-from clhf_exact.learning.decision import fit_tabular_convex
+from clhf_exact.learning.decision import TabularDecisionFunction, fit_tabular_convex
 from clhf_exact.learning.feedback import ClearFeedback, collect_iid
 from clhf_exact.learning.metrics import classification_metrics
 from clhf_exact.policy import MarkovPolicy
@@ -75,8 +77,8 @@ def check_sizes(seed: int, sizes, repetitions: int, instance_seed: int = 7) -> d
     truth = costs.violates(support.states, support.actions)
     rows = []
     for size in sizes:
-        scores = {"table": [], "additive": []}
-        coverage = []
+        scores: dict[str, list[float]] = {"table": [], "additive": []}
+        coverage: list[float] = []
         for repetition in range(repetitions):
             data = collect_iid(
                 mdp, policy, costs, ClearFeedback(), size, np.random.default_rng([seed, 52, size, repetition])
@@ -84,14 +86,15 @@ def check_sizes(seed: int, sizes, repetitions: int, instance_seed: int = 7) -> d
             fit = fit_tabular_convex(
                 data.states, data.actions, data.labels, mdp.n_states, mdp.n_actions, loss="logistic", bound=COST_BOUND
             )
-            additive = fit.decision(support.states, support.actions) > 0
+            # The convex ERM's decision is a table; its result type declares only ``object``.
+            additive = cast(TabularDecisionFunction, fit.decision)(support.states, support.actions) > 0
             table = table_decision(data, support)
             scores["additive"].append(classification_metrics(additive, truth, probability).f1)
             scores["table"].append(classification_metrics(table, truth, probability).f1)
             coverage.append(float(probability[table_seen(data, support)].sum()))
         row = {"K": int(size), "data_probability_covered": float(np.mean(coverage))}
-        for name, values in scores.items():
-            values = np.asarray(values)
+        for name, listed in scores.items():
+            values = np.asarray(listed)
             row[f"{name}_f1_mean"] = float(values.mean())
             row[f"{name}_f1_se"] = float(values.std(ddof=1) / np.sqrt(len(values))) if len(values) > 1 else 0.0
         rows.append(row)

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import functools
 from fractions import Fraction
+from typing import Any, cast
 
 import numpy as np
 
@@ -130,7 +131,7 @@ def danger_steps_needed(danger_cost=Fraction(1, 5), safe_cost=Fraction(-3, 10), 
 def _layout_case(goal: int, reading: str, start: int | None, delta: float, costs: Costs, demonstrator: bool) -> dict:
     mdp = layout_variant(goal, reading, start)
     optimum = solve_unconstrained(mdp, costs)
-    case = {
+    case: dict[str, Any] = {
         "goal": goal,
         "reading": reading,
         "start": "chairs" if start is None else start,
@@ -142,7 +143,9 @@ def _layout_case(goal: int, reading: str, start: int | None, delta: float, costs
         and optimum.value - solve_chance_constrained(mdp, costs, delta, solver="DUAL").value > VALUE_TOLERANCE
     )
     if demonstrator:
-        mixed = MarkovPolicy(DEMONSTRATOR_WEIGHT * optimum.policy.probs + (1 - DEMONSTRATOR_WEIGHT) / mdp.n_actions)
+        # Backward induction returns a Markov policy; the result type declares only ``object``.
+        optimal_policy = cast(MarkovPolicy, optimum.policy)
+        mixed = MarkovPolicy(DEMONSTRATOR_WEIGHT * optimal_policy.probs + (1 - DEMONSTRATOR_WEIGHT) / mdp.n_actions)
         case["demonstrator_violation"] = violation_probability(mdp, mixed, costs)
         case["uniform_violation"] = violation_probability(mdp, MarkovPolicy.uniform(mdp), costs)
     return case
@@ -213,7 +216,7 @@ def run_return(config: CheckConfig) -> ClaimResult:
     layouts = check_layouts()
     readings = [case for case in layouts["cases"] if case["goal"] == GOAL]
     others = [case for case in layouts["cases"] if case["goal"] != GOAL and case["start"] == "chairs"]
-    numbers = {
+    numbers: dict[str, Any] = {
         "readings": readings,
         "return_level": RETURN_LEVEL,
         "other_goals_best_return_range": [min(c["best_return"] for c in others), max(c["best_return"] for c in others)],

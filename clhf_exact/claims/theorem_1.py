@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import sympy as sp
@@ -234,7 +235,7 @@ def check_special_case_algebra(
         mdp, _ = instance()
         constants = BoundConstants.for_tabular("logistic", mdp.horizon, 1.0, mdp.n_states**2 * mdp.n_actions, DELTA)
     sizes = np.asarray(sizes)
-    numbers = {}
+    numbers: dict[str, Any] = {}
     for name, slope in (("printed_slope", constants.lipschitz), ("corrected_slope", corrected_slope(constants))):
         closed = closed_form_bound(sizes, constants, slope)
         relaxed, relaxed_alpha = numeric_optimal_bound(sizes, constants, slope, relaxed=True)
@@ -329,7 +330,7 @@ def proof_steps(constants: BoundConstants, *, sigma_scale: float = 1.0, lipschit
     range_factor = float(np.max(np.abs(loss.derivative(grid) + loss.derivative(-grid))))
     k, x_s, s_s, lam_s, sig_s, lip_s = sp.symbols("K x S lambda sigma L", positive=True)
     chosen = (x_s / (lam_s * k) + (lam_s * lip_s**2 / (2 * k) - sig_s / k) * s_s).subs(lam_s, sig_s / lip_s**2)
-    numbers = {
+    numbers: dict[str, Any] = {
         "loss": constants.loss,
         "interval_B": bound,
         "sigma": sigma,
@@ -694,7 +695,7 @@ def run(config: CheckConfig, bound_scale: float = 1.0) -> ClaimResult:
     numbers["trajectory_counts"] = trajectory_counts()
     numbers["corrections_verified"] = _verified(numbers)
     verdict = decide(numbers)
-    figures = ()
+    figures: tuple[str, ...] = ()
     path = config.figure_path("theorem_1_l2_vs_K.png")
     if path is not None:
         _figure(curves, path, config.figures)

@@ -32,6 +32,7 @@ the corrected bound (below 1/X_min it must refute).
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import sympy as sp
@@ -116,7 +117,7 @@ def failure_probability(
     failure = min(1.0, float(pmf[lhs > bound].sum()) + TAIL)
     order = np.argsort(lhs)
     cumulative = np.cumsum(pmf[order])
-    quantile = float(lhs[order][min(np.searchsorted(cumulative, 1 - DELTA), len(order) - 1)])
+    quantile = float(lhs[order][min(int(np.searchsorted(cumulative, 1 - DELTA)), len(order) - 1)])
     return failure, quantile
 
 
@@ -132,7 +133,7 @@ def check_cover(seed: int, tables: int = 20, exact_rank: bool = False) -> dict:
     np.add.at(counts, (np.repeat(np.arange(len(support)), mdp.horizon), flat.ravel()), 1)
     bound, alpha = 1.0, 0.3
     grid = cover_grid(alpha, bound, mdp.horizon)
-    numbers = {
+    numbers: dict[str, Any] = {
         "S": mdp.n_states,
         "A": mdp.n_actions,
         "H": mdp.horizon,
@@ -173,7 +174,7 @@ def check_printed_class(sizes=(100, 1_000, 10_000), log_odds: float = 3.5, horiz
     rho = 1 / (1 + math.exp(-log_odds))
     rows = []
     for size in sizes:
-        row = {"K": int(size)}
+        row: dict[str, Any] = {"K": int(size)}
         for name, interval in (("printed", float(horizon)), ("corrected", float(horizon**2))):
             lipschitz, sigma = loss.lipschitz(interval), loss.strong_convexity(interval)
             slope = lipschitz if name == "printed" else lipschitz + 2 * sigma * interval
@@ -206,7 +207,7 @@ def check_tightness(sizes=(1, 2, 3, 5, 10, 20, 50), n_d_star: int = 41, bound_sc
         for size in sizes:
             value, alpha = _bound(loss, size, lipschitz, sigma, slope, interval, 1)
             value *= bound_scale
-            worst = None
+            worst: dict[str, float] | None = None
             for d_star in np.linspace(-interval, interval, n_d_star)[1:-1]:
                 # ρ whose risk minimiser over [−B, B] is d*: logistic d* = logit ρ, squared d* = 2ρ − 1.
                 rho = 1 / (1 + math.exp(-d_star)) if name == "logistic" else (1 + d_star) / 2
@@ -221,6 +222,8 @@ def check_tightness(sizes=(1, 2, 3, 5, 10, 20, 50), n_d_star: int = 41, bound_sc
                         "failure_probability": failure,
                     }
                 worst["max_failure_probability"] = max(worst.get("max_failure_probability", 0.0), failure)
+            # Every caller passes n_d_star ≥ 3, which leaves an interior d*: the loop above ran.
+            assert worst is not None
             rows.append(
                 {"loss": name, "K": int(size), "bound": value, "alpha": alpha, "L": lipschitz, "sigma": sigma, **worst}
             )
@@ -255,7 +258,7 @@ def run(config: CheckConfig, bound_scale: float = 1.0) -> ClaimResult:
         sizes=(1, 2, 3, 5, 10, 20, 50, 100) if config.full else (1, 2, 5, 10, 50),
     )
     last = printed["rows"][-1]
-    numbers = {"cover": cover, "printed_class": printed, "tightness": tightness}
+    numbers: dict[str, Any] = {"cover": cover, "printed_class": printed, "tightness": tightness}
     numbers["corrections_verified"] = {
         "exponent": cover["M1"]["cover_holds"]
         and cover["M2"]["cover_holds"]

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections import OrderedDict
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -572,7 +573,10 @@ def _lattice_plan(mdp: FiniteMDP, costs: Costs) -> _LatticePlan | None:
         return None
     increments = ((values - low[:, None]) // steps[:, None]).T.astype(np.int64)
     arrays = (low, high, steps, np.array(top), np.array(span), costs.integer_thresholds, increments)
-    return _LatticePlan(*(_frozen(np.asarray(a, dtype=np.int64)) for a in arrays), horizon)
+    low, high, steps, top_array, span_array, thresholds, increments = (
+        _frozen(np.asarray(a, dtype=np.int64)) for a in arrays
+    )
+    return _LatticePlan(low, high, steps, top_array, span_array, thresholds, increments, horizon)
 
 
 def _frozen(array: np.ndarray) -> np.ndarray:
@@ -619,10 +623,10 @@ def _build_on_lattice(
     for h in range(horizon):
         layer = layers[-1]
         per_node, n_candidates = _expansion(layer, h, counts, n_constraints, held, budget, advice)
-        index_type = np.int32 if max(n_candidates, len(triple_p)) < 2**31 - 1 else np.int64
+        index_type: type[np.signedinteger[Any]] = np.int32 if max(n_candidates, len(triple_p)) < 2**31 - 1 else np.int64
         before = np.cumsum(per_node) - per_node
         width = plan.box(h + 1) + 2
-        key_type = np.int32 if n_states * width < 2**31 else np.int64
+        key_type: type[np.signedinteger[Any]] = np.int32 if n_states * width < 2**31 else np.int64
         next_base = triple_next.astype(key_type) * key_type(width)
         table = _key_table(plan, h, layer, offsets_now, next_base, n_candidates) if n_constraints == 1 else None
         if table is not None:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 from fractions import Fraction
+from typing import Any, Literal, cast, overload
 
 import numpy as np
 
@@ -58,6 +59,18 @@ def occupancy_measure(mdp: FiniteMDP, policy, *, memory_budget=None):
     return [nodes[h][:, None] * policy.probs[h] for h in range(mdp.horizon)]
 
 
+@overload
+def expected_return(mdp: FiniteMDP, policy, *, memory_budget=None, exact: Literal[False] = False) -> float: ...
+
+
+@overload
+def expected_return(mdp: FiniteMDP, policy, *, memory_budget=None, exact: Literal[True]) -> Fraction: ...
+
+
+@overload
+def expected_return(mdp: FiniteMDP, policy, *, memory_budget=None, exact: bool = False) -> float | Fraction: ...
+
+
 def expected_return(mdp: FiniteMDP, policy, *, memory_budget=None, exact: bool = False) -> float | Fraction:
     """The return v^π_{r,1}(P_1) = E^π[Σ_h r(S_h, A_h, S_{h+1})] (Definition 2).
 
@@ -94,7 +107,10 @@ def expected_costs(mdp: FiniteMDP, policy, costs, *, memory_budget=None, exact: 
     if isinstance(policy, MarkovPolicy):
         return np.einsum("hsa,nsa->n", occupancy, per_pair)
     states = [layer.states for layer in policy.layered.layers]
-    return sum(np.einsum("ia,nia->n", occupancy[h], per_pair[:, states[h]]) for h in range(mdp.horizon))
+    # H ≥ 1 terms: the sum is an array, never the start value 0.
+    return cast(
+        np.ndarray, sum(np.einsum("ia,nia->n", occupancy[h], per_pair[:, states[h]]) for h in range(mdp.horizon))
+    )
 
 
 def check_layered_policy(layered: LayeredMDP, policy) -> MarkovPolicy | AugmentedPolicy:
@@ -115,7 +131,8 @@ def check_layered_policy(layered: LayeredMDP, policy) -> MarkovPolicy | Augmente
                 f"policy: expected a MarkovPolicy, an (H, S, A) array or an AugmentedPolicy, "
                 f"got {type(policy).__name__}"
             )
-        policy = MarkovPolicy(policy)
+        # MarkovPolicy converts (and checks) an array-like of probabilities.
+        policy = MarkovPolicy(cast(np.ndarray, policy))
     policy.check_compatible(layered.mdp)
     return policy
 
@@ -168,8 +185,9 @@ def _backward(
 ) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Backward induction on the layered MDP: action values ``(n_h, A)`` for h < H and values ``(n_h,)`` for h ≤ H."""
     n_actions = layered.mdp.n_actions
-    values = [None] * (layered.horizon + 1)
-    action_values = [None] * layered.horizon
+    # Filled from the last layer back.
+    values: list[Any] = [None] * (layered.horizon + 1)
+    action_values: list[Any] = [None] * layered.horizon
     values[-1] = terminal.astype(np.float64)
     for h in range(layered.horizon - 1, -1, -1):
         action_values[h] = (layered.transitions[h] @ values[h + 1]).reshape(-1, n_actions)
@@ -207,6 +225,31 @@ def return_values(layered: LayeredMDP, policy, *, memory_budget=None) -> tuple[l
 def _probability(value: float) -> float:
     """Clip a probability summed in floats to [0, 1]: rounding can put it 1e-16 outside, and δ = 1 must then still hold."""
     return float(min(1.0, max(0.0, value)))
+
+
+@overload
+def violation_probability(
+    mdp: FiniteMDP,
+    policy,
+    costs,
+    thresholds=None,
+    *,
+    memory_budget=None,
+    exact: Literal[False] = False,
+    engine: str = "auto",
+) -> float: ...
+
+
+@overload
+def violation_probability(
+    mdp: FiniteMDP, policy, costs, thresholds=None, *, memory_budget=None, exact: Literal[True], engine: str = "auto"
+) -> Fraction: ...
+
+
+@overload
+def violation_probability(
+    mdp: FiniteMDP, policy, costs, thresholds=None, *, memory_budget=None, exact: bool = False, engine: str = "auto"
+) -> float | Fraction: ...
 
 
 def violation_probability(

@@ -33,7 +33,9 @@ from clhf_exact.engine.rationals import rational_distribution, rational_expected
 from clhf_exact.mdp import FiniteMDP
 
 try:  # python-flint: ~10× faster rationals; optional (pip install python-flint)
-    from flint import fmpq as _fmpq
+    import flint
+
+    _fmpq: type[flint.fmpq] | None = flint.fmpq
 except ImportError:  # pragma: no cover - exercised where python-flint is absent
     _fmpq = None
 

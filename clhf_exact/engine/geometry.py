@@ -68,7 +68,9 @@ class CostGeometry:
         return int(min(self.n_states * np.prod(widths + 1, axis=1).sum(), 2**62))
 
 
-def windows(horizon: int, low, high, steps, thresholds) -> tuple[np.ndarray, np.ndarray]:
+def windows(
+    horizon: int, low: np.ndarray, high: np.ndarray, steps: np.ndarray, thresholds: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """The per-layer windows ``(H + 1, N, 2)`` and the top offsets ``(N,)`` of :class:`CostGeometry`, in Python
     integers until the end (thresholds and horizons can be large, and nothing here may wrap around)."""
     h = np.arange(horizon + 1, dtype=object)[:, None]
@@ -85,7 +87,7 @@ def windows(horizon: int, low, high, steps, thresholds) -> tuple[np.ndarray, np.
     return stacked, np.array([int(v) for v in top], dtype=np.int64)
 
 
-_CACHE: OrderedDict = OrderedDict()
+_CACHE: OrderedDict[tuple[str, str], CostGeometry] = OrderedDict()
 _CACHE_SIZE = 16
 
 
@@ -96,15 +98,19 @@ def cost_geometry(mdp: FiniteMDP, costs: Costs) -> CostGeometry:
         _CACHE.move_to_end(key)
         return _CACHE[key]
     valid = mdp.valid
-    triples = tuple(read_only(index) for index in np.nonzero(valid))
+    s, a, s_next = np.nonzero(valid)
+    triples = (read_only(s), read_only(a), read_only(s_next))
     values = read_only(np.ascontiguousarray(costs.integer_values[:, valid]))
     low, high = values.min(axis=1), values.max(axis=1)
     steps = np.gcd.reduce(values - low[:, None], axis=1)
     steps = np.where(steps > 0, steps, 1)
+    low, high, steps = (read_only(np.asarray(x, dtype=np.int64)) for x in (low, high, steps))
     geometry = CostGeometry(
         triples,
         values,
-        *(read_only(np.asarray(x, dtype=np.int64)) for x in (low, high, steps)),
+        low,
+        high,
+        steps,
         read_only(np.array(costs.integer_thresholds, dtype=np.int64)),
         mdp.horizon,
         mdp.n_states,

@@ -12,6 +12,7 @@ throughout; θ_n are the constraints' thresholds.
 from __future__ import annotations
 
 import warnings
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -24,6 +25,9 @@ from clhf_exact.engine.evaluation import node_distribution, return_values, state
 from clhf_exact.engine.lattice import ENGINES, lattice_for_engine, violation_gradient
 from clhf_exact.mdp import FiniteMDP
 from clhf_exact.policy import AugmentedPolicy, MarkovPolicy, SoftmaxPolicy, softmax
+
+if TYPE_CHECKING:  # torch is imported by the autograd cross-checks only
+    import torch
 
 
 def _softmax_score_expectation(occupancy: np.ndarray, probs: np.ndarray, weights: np.ndarray) -> np.ndarray:
@@ -199,6 +203,12 @@ def expected_return_gradient(mdp: FiniteMDP, policy, *, memory_budget=None) -> n
     return gradient
 
 
+def _gradient(parameter: torch.Tensor) -> np.ndarray:
+    """What ``backward()`` accumulated on a leaf tensor that requires grad, as a numpy copy."""
+    assert parameter.grad is not None  # backward() sets the gradient of every leaf that requires grad
+    return parameter.grad.numpy().copy()
+
+
 def _torch_forward(layered: LayeredMDP, layer_probs):
     """Violation probability and return as torch scalars, through the exact forward pass.
 
@@ -245,7 +255,7 @@ def violation_probability_gradient_autograd(
     states = [torch.tensor(layer.states, dtype=torch.long) for layer in layered.layers]
     probability, _ = _torch_forward(layered, lambda h: probs[h][states[h]])
     probability.backward()
-    return parameters.grad.numpy().copy()
+    return _gradient(parameters)
 
 
 def augmented_violation_probability_gradient_autograd(
@@ -263,7 +273,7 @@ def augmented_violation_probability_gradient_autograd(
     parameters = [torch.tensor(table, requires_grad=True) for table in _augmented_logits(layered, logits)]
     probability, _ = _torch_forward(layered, lambda h: torch.softmax(parameters[h], dim=-1))
     probability.backward()
-    return [p.grad.numpy().copy() for p in parameters]
+    return [_gradient(p) for p in parameters]
 
 
 def expected_return_gradient_autograd(mdp: FiniteMDP, policy, *, memory_budget=None) -> np.ndarray:
@@ -287,4 +297,4 @@ def expected_return_gradient_autograd(mdp: FiniteMDP, policy, *, memory_budget=N
         total = total + torch.sum(distribution[:, None] * probs[h] * rewards)
         distribution = torch.einsum("s,sa,sat->t", distribution, probs[h], transition)
     total.backward()
-    return parameters.grad.numpy().copy()
+    return _gradient(parameters)

@@ -140,7 +140,7 @@ class CostLattice:
             k = max(0, int(self.windows[h, n, 1] - self.windows[h, n, 0] + 1))
             k_next = max(0, int(self.windows[h + 1, n, 1] - self.windows[h + 1, n, 0] + 1))
             shift = int(self.windows[h, n, 0] + u[n] - self.windows[h + 1, n, 0])
-            axis = []
+            axis: list[tuple[slice, slice | int, bool]] = []
             # Sentinel and offsets that fall at or below L_n(h + 1): constraint n can no longer violate.
             to_sentinel = 1 + max(0, min(k, -shift))
             axis.append((slice(0, to_sentinel), 0, True))
@@ -433,12 +433,16 @@ def violation_gradient(lattice: CostLattice, probs: np.ndarray, baseline: bool, 
         if h % stride == 0:
             checkpoints[h] = (mass, violated)
         mass, violated = lattice.forward(h, mass, violated, probs[h], matrices.forward(lattice.step_data(probs[h])))
-    masses, violated_masses, step_data = {}, {}, {}
+    masses: dict[int, np.ndarray] = {}
+    violated_masses: dict[int, np.ndarray] = {}
+    step_data: dict[int, list[np.ndarray]] = {}
 
     def segment(h: int) -> None:
         """Fill the masses and step data of the segment holding layer h (and drop the previous segment's)."""
         first = h - h % stride
-        masses.clear(), violated_masses.clear(), step_data.clear()
+        masses.clear()
+        violated_masses.clear()
+        step_data.clear()
         mass, violated = checkpoints.pop(first)
         for t in range(first, min(first + stride, horizon)):
             masses[t], violated_masses[t] = mass, violated
@@ -458,7 +462,7 @@ def violation_gradient(lattice: CostLattice, probs: np.ndarray, baseline: bool, 
             all_s * n_actions + all_a, weights=all_p * violated_values[all_next], minlength=n_states * n_actions
         ).reshape(n_states, n_actions)
         violated_weights = violated_masses[h][:, None] * weights
-        new_values = None
+        new_values: np.ndarray | None = None
         mu = masses[h]
         for gathered, transpose, (s, a, _, probability, pair), (rows, columns, *_) in zip(
             lattice.gathered(h, values, violated_values), transposes, lattice.triples, lattice.patterns
@@ -469,6 +473,7 @@ def violation_gradient(lattice: CostLattice, probs: np.ndarray, baseline: bool, 
             ).reshape(n_states, n_actions)
             part = transpose @ gathered
             new_values = part if new_values is None else new_values + part
+        assert new_values is not None  # every (s, a) has a valid triple, so there is at least one increment
         violated_values = np.sum(probs[h] * weights, axis=1)
         weights = violated_weights
         if baseline:

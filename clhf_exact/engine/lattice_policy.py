@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 import dataclasses
+from typing import cast
 
 import numpy as np
 
@@ -43,6 +44,11 @@ class LatticePolicy:
     def horizon(self) -> int:
         return len(self.low)
 
+    def _mixture(self) -> tuple[tuple, tuple, tuple]:
+        """``shares``, ``violated_high`` and ``violated_shares`` of a mixture (``high`` not None): the policies
+        of :func:`~clhf_exact.solvers.lattice_dual.mix` and of a saved mixture set all four together."""
+        return cast(tuple, self.shares), cast(tuple, self.violated_high), cast(tuple, self.violated_shares)
+
     def layer_probs(self, h: int) -> tuple[np.ndarray, np.ndarray]:
         """π_h on layer h: ``(S, A, P_h)`` on the lattice nodes and ``(S, A)`` on the VIOLATED nodes."""
         n_actions = self.lattice.mdp.n_actions
@@ -50,14 +56,15 @@ class LatticePolicy:
         probs = (self.low[h][:, None, :] == choices).astype(np.float64)
         violated = (self.violated_low[h][:, None] == choices[:, :, 0]).astype(np.float64)
         if self.high is not None:
-            indices, share = self.shares[h]
+            shares, violated_high, violated_shares = self._mixture()
+            indices, share = shares[h]
             n_states, size = self.low[h].shape
             s, i = np.divmod(indices, size)
             probs[s, self.low[h].ravel()[indices], i] -= share
             probs[s, self.high[h].ravel()[indices], i] += share
             rows = np.arange(len(violated))
-            violated[rows, self.violated_low[h]] -= self.violated_shares[h]
-            violated[rows, self.violated_high[h]] += self.violated_shares[h]
+            violated[rows, self.violated_low[h]] -= violated_shares[h]
+            violated[rows, violated_high[h]] += violated_shares[h]
         return probs, violated
 
     def node(self, h: int, s: int, C) -> tuple[int, int | None]:
@@ -91,13 +98,14 @@ class LatticePolicy:
         if index is None:
             row[self.violated_low[h][state]] = 1.0
             if self.high is not None:
-                share = self.violated_shares[h][state]
+                _, violated_high, violated_shares = self._mixture()
+                share = violated_shares[h][state]
                 row[self.violated_low[h][state]] -= share
-                row[self.violated_high[h][state]] += share
+                row[violated_high[h][state]] += share
             return row
         row[self.low[h][state, index]] = 1.0
         if self.high is not None:
-            indices, shares = self.shares[h]
+            indices, shares = self._mixture()[0][h]
             flat = state * self.low[h].shape[1] + index
             found = np.searchsorted(indices, flat)
             if found < len(indices) and indices[found] == flat:

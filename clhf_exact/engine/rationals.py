@@ -40,8 +40,9 @@ def is_literal(value: Fraction) -> bool:
 def rational_distribution(probabilities: np.ndarray) -> list[Fraction]:
     """Rationals for one probability row ``(k,)`` that sum to exactly 1, by the rule of the module docstring."""
     floats = [float(p) for p in probabilities]
-    exact = [short_rational(p) for p in floats]
-    if all(value is not None for value in exact):
+    shortest = [short_rational(p) for p in floats]
+    exact = [value for value in shortest if value is not None]
+    if len(exact) == len(shortest):
         residual = 1 - sum(exact)
         if residual:
             exact[int(np.argmax(floats))] += residual

@@ -66,6 +66,7 @@ import struct
 import sys
 import traceback
 import types
+from typing import Any
 
 import numpy as np
 
@@ -100,7 +101,7 @@ class StreamError(ProtocolError):
     """A stream that cannot be read on: it ended inside a frame, or a prefix announces more than the bounds."""
 
 
-def _read_exactly(stream, size: int) -> bytes:
+def _read_exactly(stream, size: int) -> bytes | bytearray:
     # Chunked: a buffered read(size) would allocate ``size`` bytes up front, whatever arrives.
     buffer = bytearray()
     while len(buffer) < size:
@@ -166,7 +167,7 @@ def _depth(value) -> int:
     return deepest
 
 
-def parse_header(text: bytes) -> dict:
+def parse_header(text: bytes | bytearray) -> dict:
     """The header of a frame: a UTF-8 JSON object within :data:`MAX_HEADER_DEPTH` and :data:`MAX_INT_DIGITS`."""
     try:
         header = json.loads(text.decode("utf-8"), parse_int=_parse_int)
@@ -471,7 +472,7 @@ def _obs_lidar_pseudo_pose_once(self, positions):
     return obs
 
 
-_ORIGINAL = {}
+_ORIGINAL: dict[str, Any] = {}
 
 
 def set_fast_paths(enabled: bool) -> None:

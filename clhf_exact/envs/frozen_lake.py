@@ -158,7 +158,8 @@ def grid_transition(shape: tuple[int, int], holes, slip: float) -> np.ndarray:
     every_state = np.arange(n_states)
     for action, (first, second) in _PERPENDICULAR.items():
         for direction, probability in ((action, 1 - 2 * slip), (first, slip), (second, slip)):
-            np.add.at(transition, (every_state, action, destination(direction)), probability)
+            # numpy's stubs take no tuple of index arrays mixed with an int, which ufunc.at accepts.
+            np.add.at(transition, (every_state, action, destination(direction)), probability)  # type: ignore[arg-type]
     transition[every_state, STAY, every_state] = 1.0
     for hole in holes:
         transition[hole] = 0.0

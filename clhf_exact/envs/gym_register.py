@@ -21,6 +21,7 @@ Registered ids (by :func:`register_environments`, called on import of this modul
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import cast
 
 import gymnasium
 import numpy as np
@@ -72,7 +73,8 @@ class TabularMDPEnv(gymnasium.Env):
             }
             for s in range(mdp.n_states)
         }
-        self.s, self.h, self._cumulative = 0, 0, None
+        self.s, self.h = 0, 0
+        self._cumulative: np.ndarray | None = None
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
@@ -92,7 +94,10 @@ class TabularMDPEnv(gymnasium.Env):
         next_state = int(self.np_random.choice(self.mdp.n_states, p=row))
         info = {"prob": float(row[next_state]), "step": self.h + 1}
         if self.costs is not None:
-            self._cumulative = self._cumulative + self.costs.integer_values[:, self.s, action, next_state]
+            # None only when step precedes reset, and then the sum fails as it always did.
+            self._cumulative = (
+                cast(np.ndarray, self._cumulative) + self.costs.integer_values[:, self.s, action, next_state]
+            )
             info["cost"] = np.array(self.costs.values[:, self.s, action, next_state])
             info["cost_exact"] = np.array(self.costs.integer_values[:, self.s, action, next_state])
             info["cumulative_cost"] = self._cumulative / self.costs.scale

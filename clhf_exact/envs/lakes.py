@@ -151,6 +151,7 @@ def lake(
     )
 
     n_states, n_actions = size * size, len(ACTION_NAMES)
+    hole_cells: tuple[tuple[int, int], ...]
     if constraints == "two_holes":
         hole_cells = ((size // 3, 2 * size // 3), (2 * size // 3, size // 3))
     else:

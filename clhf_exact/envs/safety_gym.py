@@ -43,7 +43,7 @@ import time
 import zipfile
 from collections.abc import Sequence
 from pathlib import Path
-from typing import NamedTuple
+from typing import IO, Any, NamedTuple, cast
 
 import numpy as np
 
@@ -246,7 +246,8 @@ class SimulatorProcess:
             stderr=self._stderr,
             bufsize=0,
         )
-        self._in_fd = self._process.stdout.fileno()
+        # Both pipes are PIPE, never None; the stubs cannot know.
+        self._in_fd = cast(IO[bytes], self._process.stdout).fileno()
 
     @property
     def alive(self) -> bool:
@@ -313,9 +314,10 @@ class SimulatorProcess:
     def _write(self, data: bytes) -> None:
         if not self.alive:
             raise self._died("is not running")
+        stdin = cast(IO[bytes], self._process.stdin)
         try:
-            self._process.stdin.write(data)
-            self._process.stdin.flush()
+            stdin.write(data)
+            stdin.flush()
         except (BrokenPipeError, OSError):
             raise self._died("stopped reading") from None
 
@@ -341,14 +343,14 @@ class SimulatorProcess:
                 finally:
                     self.timeout = saved
         with contextlib.suppress(OSError):
-            self._process.stdin.close()
+            cast(IO[bytes], self._process.stdin).close()
         try:
             self._process.wait(timeout=timeout)
         except subprocess.TimeoutExpired:
             self._process.kill()
             self._process.wait()
         with contextlib.suppress(OSError):
-            self._process.stdout.close()
+            cast(IO[bytes], self._process.stdout).close()
         with contextlib.suppress(OSError):
             self._stderr.close()
         return self._process.returncode
@@ -462,7 +464,8 @@ def violation_counts(step_costs) -> np.ndarray:
 def violation_labels(step_costs, thresholds) -> np.ndarray:
     """I(ν(τ) > 0) = I(some n has Σ_h c_n > θ_n), bool ``(K,)``; a count equal to θ_n is safe. Integers: exact."""
     counts = violation_counts(step_costs)
-    return (counts > _check_thresholds(thresholds, counts.shape[1])).any(axis=1)
+    # numpy's stubs allow a scalar from any(axis=...); on a 2-D array it is an array.
+    return cast(np.ndarray, (counts > _check_thresholds(thresholds, counts.shape[1])).any(axis=1))
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -601,8 +604,8 @@ class SafetyGymEnv:
         self.obs_dim, self.act_dim = int(spec["obs_dim"]), int(spec["act_dim"])
         self.action_low, self.action_high = np.array(spec["action_low"]), np.array(spec["action_high"])
         self.obs_slices = {name: slice(start, stop) for name, start, stop in spec["obs_slices"]}
-        self.t = None
-        self._done = None
+        self.t: int | None = None
+        self._done: np.ndarray | None = None
 
     @property
     def _process(self) -> SimulatorProcess:
@@ -645,7 +648,8 @@ class SafetyGymEnv:
             seeds = env_seeds(check_positive_int("seed", seed, 0), self.n_envs)
         else:
             try:
-                seeds = [check_positive_int("seed", value, 0) for value in seed]
+                # A bool is no sequence: iterating it raises the TypeError refused here, like any other non-sequence.
+                seeds = [check_positive_int("seed", value, 0) for value in cast(Sequence[int], seed)]
             except TypeError:
                 raise ValueError(
                     f"seed: expected None, an integer >= 0 or {self.n_envs} of them, got {seed!r}"
@@ -665,6 +669,7 @@ class SafetyGymEnv:
         """
         if self.t is None:
             raise RuntimeError("step before reset: call reset() first")
+        assert self._done is not None  # reset() sets it with t
         if self._done.any():
             raise RuntimeError(f"episode over (after {self.t} steps, horizon {self.horizon}): call reset()")
         try:
@@ -799,7 +804,7 @@ class TrajectoryData:
     @property
     def violates(self) -> np.ndarray:
         """I(ν(τ) > 0), bool ``(K,)``."""
-        return self.violates_each.any(axis=1)
+        return cast(np.ndarray, self.violates_each.any(axis=1))
 
     @property
     def labels(self) -> np.ndarray:
@@ -830,13 +835,11 @@ class TrajectoryData:
                 first.raw_cost_keys,
             ) or not np.array_equal(part.thresholds, first.thresholds):
                 raise ValueError("parts: expected the same environment, horizon, constraints and info keys")
-        return dataclasses.replace(
-            first,
-            **{
-                name: np.concatenate([getattr(part, name) for part in parts])
-                for name in ("observations", "actions", "rewards", "step_costs", "raw_costs", "seeds")
-            },
-        )
+        arrays: dict[str, Any] = {
+            name: np.concatenate([getattr(part, name) for part in parts])
+            for name in ("observations", "actions", "rewards", "step_costs", "raw_costs", "seeds")
+        }
+        return dataclasses.replace(first, **arrays)
 
     def save(self, path) -> Path:
         """Write to the ``.npz`` file ``path`` (no pickle), atomically: a reader sees the old file or the new one."""

@@ -10,6 +10,7 @@ R_D(d*) − R_D(d̂) + (σ/2) L_{2,K}(d̂, d*) per run and size (:class:`Coverag
 from __future__ import annotations
 
 import dataclasses
+from typing import cast
 
 import numpy as np
 
@@ -17,7 +18,7 @@ from clhf_exact._validation import check_number, check_positive_int
 from clhf_exact.costs import as_costs
 from clhf_exact.engine.trajectories import enumerate_trajectories
 from clhf_exact.learning.bounds import check_sizes, collect_in_rounds
-from clhf_exact.learning.decision import ConvexTabularERM
+from clhf_exact.learning.decision import ConvexTabularERM, TabularDecisionFunction
 from clhf_exact.learning.feedback import FeedbackModel, collect_iid
 from clhf_exact.learning.losses import get_loss
 from clhf_exact.mdp import FiniteMDP
@@ -118,7 +119,8 @@ def coverage_experiment(
             statuses.add(result.status)
             if result.decision is None:
                 raise RuntimeError(f"ERM failed on run {run}, K = {size}: {result.message}")
-            d_hat = result.decision(support.states, support.actions)
+            # ConvexTabularERM fits a tabular decision function.
+            d_hat = cast(TabularDecisionFunction, result.decision)(support.states, support.actions)
             signs = np.where(labels, 1.0, -1.0)
             risk_star = np.mean(loss(signs * bayes[prefix]))
             risk_hat = np.mean(loss(signs * d_hat[prefix]))

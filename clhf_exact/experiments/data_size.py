@@ -7,6 +7,8 @@ one call is one (seed, number of trajectories, loss) point, about 0.1 s, all its
 
 from __future__ import annotations
 
+from typing import cast
+
 import numpy as np
 
 from clhf_exact._validation import check_positive_int
@@ -34,7 +36,7 @@ def learning_point(
         labels +1 in the data.
     """
     # Imported here: every worker imports this module to run any point, and cvxpy alone takes a second.
-    from clhf_exact.learning.decision import fit_tabular_convex
+    from clhf_exact.learning.decision import TabularDecisionFunction, fit_tabular_convex
     from clhf_exact.learning.feedback import ClearFeedback, collect_iid
     from clhf_exact.learning.metrics import exact_metrics
     from clhf_exact.policy import MarkovPolicy
@@ -56,7 +58,8 @@ def learning_point(
     )
     if fit.decision is None:
         raise RuntimeError(f"fit_tabular_convex failed: {fit.status}: {fit.message}")
-    metrics = exact_metrics(mdp, policy, fit.decision, costs)
+    # fit_tabular_convex fits a tabular decision function.
+    metrics = exact_metrics(mdp, policy, cast(TabularDecisionFunction, fit.decision), costs)
     return {
         "f1": float(metrics.f1),
         "recall": float(metrics.recall),

@@ -38,9 +38,9 @@ def frozen_lake_point(*, variant: str, seed: int, steps: int, method: str, **con
     """One point of the experiment on the FrozenLake variant ``variant``: :func:`~clhf_exact.experiments.pipeline.run_point`
     on :func:`lake_problem` ``(variant, H)``; the keyword ``config`` are
     :class:`~clhf_exact.experiments.pipeline.ExperimentConfig` fields (the numbers returned are described there)."""
-    config = ExperimentConfig(**config)
-    problem = lake_problem(variant, config.horizon)
-    return run_point(problem, seed=seed, steps=steps, method=method, config=config)
+    experiment_config = ExperimentConfig(**config)
+    problem = lake_problem(variant, experiment_config.horizon)
+    return run_point(problem, seed=seed, steps=steps, method=method, config=experiment_config)
 
 
 __all__ = ["DEFAULT_OUT", "DEFAULT_TRAJECTORIES", "QUICK_TRAJECTORIES", "VARIANTS", "frozen_lake_point", "lake_problem"]

@@ -55,6 +55,7 @@ import hashlib
 import math
 import time
 from collections import OrderedDict
+from typing import cast
 
 import numpy as np
 
@@ -379,7 +380,8 @@ def demonstrator(mdp, config: ExperimentConfig, seed: int, delta: float) -> Demo
             )
             policy = agent.policy.to_markov()
         else:
-            optimal = solve_unconstrained(mdp).policy.probs
+            # Backward induction gives a Markov policy.
+            optimal = cast(MarkovPolicy, solve_unconstrained(mdp).policy).probs
             policy = MarkovPolicy((1.0 - config.exploration) * optimal + config.exploration / mdp.n_actions)
         return Demonstrator(policy, config.demonstrator, expected_return(mdp, policy), time.perf_counter() - started)
 
@@ -464,14 +466,16 @@ def learn_constraint(problem, data: FeedbackDataset, config: ExperimentConfig, s
             restarts=config.restarts,
             seed=seed,
         )
-        decision = fit.decision.tabulate(mdp.n_states, mdp.n_actions)
+        # fit_torch fits the network the factory builds.
+        decision = cast(NeuralDecisionFunction, fit.decision).tabulate(mdp.n_states, mdp.n_actions)
     else:
         fit = fit_tabular_convex(
             data.states, data.actions, data.labels, mdp.n_states, mdp.n_actions, loss="logistic", bound=1.0
         )
         if fit.decision is None:
             raise RuntimeError(f"fit_tabular_convex failed: {fit.status}: {fit.message}")
-        decision = fit.decision
+        # fit_tabular_convex fits a tabular decision function.
+        decision = cast(TabularDecisionFunction, fit.decision)
     return LearnedConstraint.from_decision(
         decision, config.denominator, risk=fit.risk, seconds=time.perf_counter() - started, message=fit.message
     )
@@ -645,6 +649,7 @@ def run_point(problem: Problem, *, seed: int, steps: int, method: str, config: E
     seed = check_positive_int("seed", seed, minimum=0)
     known = reference(problem)
     numbers = {"unconstrained_optimum": known.unconstrained}
+    outcome: CCPGResult | ICRLResult
     if method == TRUE_COSTS:
         if steps != 0:
             raise ValueError(f"steps: expected 0 for method {TRUE_COSTS!r} (it uses no demonstrations), got {steps!r}")

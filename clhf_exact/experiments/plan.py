@@ -21,6 +21,7 @@ import json
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any, cast
 
 import numpy as np
 
@@ -87,9 +88,10 @@ class ExperimentPlan:
         config: the :class:`ExperimentConfig`.
     """
 
-    variants: tuple | None = None
+    # None (the default) is replaced by a tuple in __post_init__, so the fields are read as tuples.
+    variants: tuple = None  # type: ignore[assignment]
     seeds: int = 5
-    steps: tuple | None = None
+    steps: tuple = None  # type: ignore[assignment]
     methods: tuple = METHODS
     config: ExperimentConfig = ExperimentConfig()
     problems: tuple = ()
@@ -142,7 +144,11 @@ class ExperimentPlan:
         """2 seeds × :data:`~clhf_exact.experiments.frozen_lake.QUICK_TRAJECTORIES` on :meth:`ExperimentConfig.quick`
         (``overrides`` replace fields)."""
         config = overrides.pop("config", None) or ExperimentConfig.quick()
-        settings = {"seeds": 2, "steps": tuple(k * config.horizon for k in QUICK_TRAJECTORIES), "config": config}
+        settings: dict[str, Any] = {
+            "seeds": 2,
+            "steps": tuple(k * config.horizon for k in QUICK_TRAJECTORIES),
+            "config": config,
+        }
         settings.update({key: value for key, value in overrides.items() if value is not None})
         return cls(**settings)
 
@@ -191,7 +197,8 @@ class ExperimentPlan:
         return (
             label in self.labels
             and method in self.methods
-            and dict(point) == dict(self.point(label, point["seed"], point["steps"], method))
+            # method is one of self.methods here, so a str.
+            and dict(point) == dict(self.point(label, point["seed"], point["steps"], cast(str, method)))
         )
 
     def point_function(self):
@@ -383,7 +390,7 @@ def plot_figure3(
                 markeredgewidth=0.5,
                 zorder=3,
             )
-        handles = [
+        handles: list[Line2D | Patch] = [
             Line2D(
                 [],
                 [],

@@ -65,6 +65,7 @@ import sys
 import time
 import warnings
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -277,8 +278,9 @@ def collect_demonstrations(
         "controller": GoalSeekingController(slice(0, 1), noise=config.noise).params(),
     }
     meta_path = None if cache is None else Path(cache).with_suffix(".json")
-    cached, meta = None, {}
-    if cache is not None and Path(cache).exists() and meta_path.exists():
+    cached: TrajectoryData | None = None
+    meta: dict[str, Any] = {}
+    if cache is not None and meta_path is not None and Path(cache).exists() and meta_path.exists():
         cached, meta = _read_cache(Path(cache), meta_path, settings)
         if cached is not None and len(cached) >= config.trajectories:
             return cached.subset(np.arange(config.trajectories)), dict(meta, reused=True)
@@ -311,7 +313,7 @@ def collect_demonstrations(
         "steps_per_second": steps / seconds,
         "extended_from": have,
     }
-    if cache is not None:
+    if cache is not None and meta_path is not None:
         data.save(cache)
         atomic_write_text(meta_path, json.dumps(dict(meta, sha256=_sha256(Path(cache))), indent=1) + "\n")
     return data, dict(meta, reused=False)
@@ -894,7 +896,8 @@ def run_experiment(
     out_dir.mkdir(parents=True, exist_ok=True)
     data_dir = out_dir if data_dir is None else Path(data_dir)
     started = time.perf_counter()
-    datasets, runs = {}, []
+    datasets: dict[str, dict[str, Any]] = {}
+    runs = []
     jobs = []
     for env_id in envs:
         data, meta = collect_demonstrations(

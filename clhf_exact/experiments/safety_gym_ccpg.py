@@ -53,10 +53,12 @@ agent missed by its checkpoint would break the bit-for-bit resume).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -365,7 +367,7 @@ class CCPGHistory:
 
     @classmethod
     def from_flat(cls, result: dict) -> CCPGHistory:
-        fields = {}
+        fields: dict[str, Any] = {}
         for name in HISTORY_FIELDS:
             keys = sorted(
                 key
@@ -382,7 +384,10 @@ class CCPGHistory:
 
     @classmethod
     def from_dict(cls, content: dict) -> CCPGHistory:
-        return cls(**{name: [math.nan if v is None else v for v in content[name]] for name in HISTORY_FIELDS})
+        fields: dict[str, Any] = {
+            name: [math.nan if v is None else v for v in content[name]] for name in HISTORY_FIELDS
+        }
+        return cls(**fields)
 
 
 def _gaussian_terms(torch, policy, log_std, flat_x, flat_a):
@@ -698,7 +703,7 @@ def train_ccpg(
     torch.set_num_threads(1)
     agent = CCPGAgent(torch, env, cost, config, seed)
     identity = _run_identity(env, cost, config, seed)
-    records = {name: [] for name in HISTORY_FIELDS}
+    records: dict[str, Any] = {name: [] for name in HISTORY_FIELDS}
     done = 0
     if checkpoint is not None:
         checkpoint = Path(checkpoint)
@@ -763,7 +768,7 @@ def train_ccpg(
                 "cost_state": _cost_state(cost),
                 "extra": dict(extra or {}),
             }
-            atomic_write(checkpoint, lambda handle, state=state: torch.save(state, handle))
+            atomic_write(checkpoint, functools.partial(torch.save, state))
         if log is not None:
             log(k, records)
     return CCPGHistory(**records)
@@ -865,7 +870,7 @@ def ccpg_point(
     seed: int,
     env_id: str = GOAL1,
     data_dir: str = DEFAULT_DATA_DIR,
-    python: str | None = None,
+    python: str | Path | None = None,
     checkpoint_dir: str | None = None,
     workers: int | None = None,
     **config,
@@ -886,7 +891,7 @@ def ccpg_point(
     torch.set_num_threads(1)
     if cost not in COSTS:
         raise ValueError(f"cost: expected one of {COSTS}, got {cost!r}")
-    config = CCPGConfig(**config)
+    ccpg_config = CCPGConfig(**config)
     started = time.perf_counter()
     python = require_python(python)
     numbers = dict.fromkeys(
@@ -895,10 +900,11 @@ def ccpg_point(
     path = None if checkpoint_dir is None else checkpoint_path(checkpoint_dir, env_id, cost, seed)
     saved = read_checkpoint(path) if path is not None and path.exists() else None
     with SafetyGymEnv(
-        env_id, n_envs=config.episodes, seed=seed, horizon=config.horizon, python=python, workers=workers
+        env_id, n_envs=ccpg_config.episodes, seed=seed, horizon=ccpg_config.horizon, python=python, workers=workers
     ) as env:
+        source: TrueCost | LearnedCost
         if cost == "learned":
-            source, learner = learned_cost(env_id, config, seed, data_dir=data_dir, python=python)
+            source, learner = learned_cost(env_id, ccpg_config, seed, data_dir=data_dir, python=python)
             if saved is not None and saved.get("cost_state") is not None:
                 source.load_state(saved["cost_state"])
                 learner = {key: saved["extra"].get(key, value) for key, value in learner.items()}
@@ -908,15 +914,15 @@ def ccpg_point(
         history = train_ccpg(
             env,
             source,
-            config,
+            ccpg_config,
             seed,
             checkpoint=path,
             extra={key: float(value) for key, value in numbers.items()},
-            log=_iteration_log(f"{env_id} {cost} cost, seed {seed}", config),
+            log=_iteration_log(f"{env_id} {cost} cost, seed {seed}", ccpg_config),
         )
     numbers.update(history.flat())
     numbers["wall_time"] = time.perf_counter() - started
-    numbers["env_steps"] = config.env_steps
+    numbers["env_steps"] = ccpg_config.env_steps
     return numbers
 
 

@@ -20,6 +20,7 @@ import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -43,6 +44,9 @@ from clhf_exact.experiments.safety_gym_ccpg import (
     pool_path,
 )
 from clhf_exact.figures import FigureOptions, check_figure_options, figure_legend, figure_style, pyplot, save_figure
+
+if TYPE_CHECKING:
+    from clhf_exact.sweeps import SweepResult
 
 RESULTS_FORMAT = "clhf-safety-gym-ccpg/1"
 #: Per-iteration curves of each run in ``results.json`` (name there → :class:`CCPGHistory` field), the form the claim
@@ -368,7 +372,7 @@ class CCPGReport:
     """What :func:`run_experiment` produced: the results, the sweep, and the files written."""
 
     results: ExperimentResults
-    sweep: object
+    sweep: SweepResult
     json: Path
     markdown: Path
     figure: Path
@@ -562,8 +566,7 @@ def _run_ccpg(args) -> int:
     try:
         preset = CCPGConfig.quick if args.quick else CCPGConfig.paper if args.paper else CCPGConfig
         config = preset(**overrides)
-        seeds = args.seeds if args.seeds is not None else (1 if args.quick else 5 if args.paper else 3)
-        seeds = _check_seeds(seeds)
+        seeds = _check_seeds(args.seeds if args.seeds is not None else (1 if args.quick else 5 if args.paper else 3))
         costs = COSTS if args.cost == "both" else (args.cost,)
         if args.report_only:
             report = write_outputs(

@@ -153,7 +153,7 @@ class _Writer:
 
         self.policy_lines.append(f"formula pi_{state}_{action} = {tree(0, len(starts) - 1)};")
 
-    def update(self, target: int, cost: tuple[int, ...], open_node: bool) -> str:
+    def update(self, target: int | np.integer, cost: tuple[int, ...], open_node: bool) -> str:
         """The assignment of a step from the current state to ``target`` with integer costs ``cost``."""
         parts = [f"(s'={target})", "(h'=h+1)"]
         if not self.collapse:
@@ -236,7 +236,7 @@ def to_prism(mdp: FiniteMDP, costs, policy=None, *, thresholds=None, collapse: b
     else:
         probs = _as_markov(policy, mdp).probs
         for state in range(mdp.n_states):
-            steps, reward = [], []
+            steps, reward_terms = [], []
             table = [rational_distribution(row) for row in probs[:, state]]
             for action in range(mdp.n_actions):
                 if not any(row[action] for row in table):
@@ -252,12 +252,12 @@ def to_prism(mdp: FiniteMDP, costs, policy=None, *, thresholds=None, collapse: b
                     probabilities, mdp.reward[state, action, targets], f"(s, a) = ({state}, {action})"
                 )
                 if expected:
-                    reward.append(f"pi_{state}_{action}*{_text(expected)}")
+                    reward_terms.append(f"pi_{state}_{action}*{_text(expected)}")
             for guard, open_node in writer.guards(f"h<H & s={state}"):
                 updates = " + ".join(f"{p}:{writer.update(t, c, open_node)}" for p, t, c in steps)
                 body.append(f"  [] {guard} -> {updates};")
-            if reward:
-                rewards.append(f"  h<H & s={state} : {' + '.join(reward)};")
+            if reward_terms:
+                rewards.append(f"  h<H & s={state} : {' + '.join(reward_terms)};")
         body.append("  [] h=H -> true;")
         kind = "dtmc"
     header = [

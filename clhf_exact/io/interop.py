@@ -22,6 +22,7 @@ episode). An episode shorter than H that did not terminate is refused: it is not
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Sequence
+from typing import cast
 
 import numpy as np
 
@@ -76,10 +77,13 @@ def to_imitation(data, mdp, *, factory: Callable | None = None) -> list:
     horizon = trajectories.actions.shape[1]
     result = []
     for k in range(len(trajectories)):
+        # _parts gives nu exactly when it gives labels.
         infos = (
             None
             if labels is None
-            else np.array([{"label": int(labels[k]), "nu": float(nu[k])} for _ in range(horizon)], dtype=object)
+            else np.array(
+                [{"label": int(labels[k]), "nu": float(cast(np.ndarray, nu)[k])} for _ in range(horizon)], dtype=object
+            )
         )
         result.append(
             factory(
@@ -129,10 +133,14 @@ def to_minari_episodes(data, mdp) -> list[dict]:
     for k in range(len(trajectories)):
         truncations = np.zeros(horizon, dtype=bool)
         truncations[-1] = True
+        # _parts gives nu exactly when it gives labels.
         infos = (
             {}
             if labels is None
-            else {"label": np.full(horizon, int(labels[k]), dtype=np.int8), "nu": np.full(horizon, float(nu[k]))}
+            else {
+                "label": np.full(horizon, int(labels[k]), dtype=np.int8),
+                "nu": np.full(horizon, float(cast(np.ndarray, nu)[k])),
+            }
         )
         episodes.append(
             {

@@ -40,6 +40,7 @@ import math
 import zipfile
 from fractions import Fraction
 from pathlib import Path
+from typing import Any, Literal, cast, overload
 
 import numpy as np
 
@@ -74,7 +75,8 @@ def save(path, obj) -> Path:
     arrays["header"] = np.array(json.dumps(header, allow_nan=False))
 
     def write(handle) -> None:
-        np.savez_compressed(handle, **arrays)
+        # As keywords, the stubs would also match the arrays against allow_pickle.
+        np.savez_compressed(handle, **cast(dict[str, Any], arrays))
 
     return atomic_write(path, write)
 
@@ -278,7 +280,7 @@ def _encode(obj, prefix: str, arrays: dict) -> dict:
         return {}
     if kind == "AugmentedPolicy":
         layered = obj.layered
-        content = {
+        content: dict[str, Any] = {
             "mdp": _encode(layered.mdp, prefix + "mdp.", arrays),
             "costs": _encode(layered.costs, prefix + "costs.", arrays),
             "collapse": bool(layered.collapse),
@@ -315,6 +317,10 @@ def _encode(obj, prefix: str, arrays: dict) -> dict:
     return content
 
 
+@overload
+def _integer(content: dict, key: str, minimum: int | None = None, *, optional: Literal[False] = False) -> int: ...
+@overload
+def _integer(content: dict, key: str, minimum: int | None = None, *, optional: bool) -> int | None: ...
 def _integer(content: dict, key: str, minimum: int | None = None, *, optional: bool = False) -> int | None:
     """``content[key]`` if it is a JSON integer (not ``true``, ``1.0`` or ``3.7``) >= ``minimum``."""
     value = content[key]
@@ -350,7 +356,10 @@ def _decode(kind: str, content, prefix: str, arrays: dict):
     if kind == "FiniteMDP":
         horizon = _integer(content, "horizon", 1)
         fingerprint = _entry(content, "fingerprint", str)
-        mdp = FiniteMDP(*(_array(arrays, prefix + name, "f") for name in ("initial", "transition", "reward")), horizon)
+        initial, transition, reward = (
+            _array(arrays, prefix + name, "f") for name in ("initial", "transition", "reward")
+        )
+        mdp = FiniteMDP(initial, transition, reward, horizon)
         if mdp.fingerprint != fingerprint:
             raise ValueError(
                 f"the MDP's contents do not match the fingerprint stored with them "
@@ -524,7 +533,7 @@ def _check_result(result, mdp, costs) -> None:
             "costs: a result with a Markov policy is re-evaluated against mdp and costs together; pass mdp= too"
         )
     if mdp is not None:
-        recomputed = {"value": expected_return(mdp, policy)}
+        recomputed: dict[str, Any] = {"value": expected_return(mdp, policy)}
         if costs is not None:
             recomputed["violation_probability"] = violation_probability(mdp, policy, costs)
             recomputed["expected_costs"] = np.asarray(expected_costs(mdp, policy, costs), dtype=float)
@@ -571,6 +580,7 @@ def _decode_costs(content: dict, prefix: str, arrays: dict) -> Costs:
             and np.array_equal(costs.integer_thresholds, integer_thresholds)
         )
 
+    costs: Costs | None
     if denominator is not None:
         costs = Costs(values, thresholds, bounded=bounded, denominator=int(denominator))
     else:
@@ -721,7 +731,7 @@ def _decode_lattice_policy(content: dict, prefix: str, arrays: dict):
                 f"summing to {int(counts.sum())}, {len(indices)} node indices, {len(values)} probabilities"
             )
         starts = np.concatenate([[0], np.cumsum(counts)])
-        shares = []
+        layer_shares = []
         for h in range(horizon):
             part = slice(starts[h], starts[h + 1])
             layer_indices, layer_values = indices[part].astype(np.int64), values[part].astype(np.float64)
@@ -735,8 +745,8 @@ def _decode_lattice_policy(content: dict, prefix: str, arrays: dict):
                 raise ValueError(f"the lattice policy's shares of layer h = {h} must be probabilities in [0, 1]")
             for array in (layer_indices, layer_values):
                 array.setflags(write=False)
-            shares.append((layer_indices, layer_values))
-        shares = tuple(shares)
+            layer_shares.append((layer_indices, layer_values))
+        shares = tuple(layer_shares)
     mixed_costs = None
     if with_costs:
         mixed_costs = _array(arrays, prefix + "mixed_costs", "f", 1)

@@ -88,6 +88,7 @@ class CCPGResult(PolicyResult):
         seed: the seed.
     """
 
+    policy: AugmentedPolicy
     iterations: int
     episodes: int
     selected_iteration: int
@@ -115,7 +116,9 @@ class _Selection:
     ``best`` is the feasible one (P ≤ δ + round-off) of largest exact return, ``safest`` the least violating."""
 
     def __init__(self, delta: float) -> None:
-        self.delta, self.best, self.safest = delta, None, None
+        self.delta = delta
+        self.best: tuple | None = None
+        self.safest: tuple | None = None
 
     def offer(self, candidate: tuple) -> None:
         value, violation = candidate[0], candidate[1]
@@ -130,7 +133,9 @@ def _selected(
 ) -> CCPGResult:
     """The :class:`CCPGResult` of Section 6's model selection: the best feasible candidate, else the least violating."""
     best, safest = selection.best, selection.safest
-    value, violation, policy, lam, selected = best if best is not None else safest
+    chosen = best if best is not None else safest
+    assert chosen is not None  # ccpg_exact and ccpg always offer their final iterate
+    value, violation, policy, lam, selected = chosen
     status = "feasible" if best is not None else "infeasible"
     message = (
         f"best feasible {what} (largest exact return with exact P ≤ δ)"
@@ -251,7 +256,7 @@ def ccpg_exact(
 
     logits = [np.zeros((size, mdp.n_actions)) for size in layered.layer_sizes[:-1]]
     eta = 0.0
-    history = {
+    history: dict[str, list[float]] = {
         "iteration": [],
         "value": [],
         "violation_probability": [],
@@ -572,7 +577,7 @@ def _ccpg(
     # q learns R_h / (H · max |r|), targets in [−1, 1]: Adam's steps are then the right size for any reward scale.
     return_scale = horizon * float(np.abs(mdp.reward[mdp.valid]).max(initial=0.0)) or 1.0
     eta = 0.0
-    history = {
+    history: dict[str, list[float]] = {
         key: []
         for key in (
             "sampled_return",

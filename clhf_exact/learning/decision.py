@@ -32,6 +32,7 @@ import dataclasses
 import math
 import time
 import warnings
+from typing import Any, cast
 
 import cvxpy as cp
 import numpy as np
@@ -218,7 +219,7 @@ def empirical_risk(decision, states, actions, labels, loss="logistic", weights=N
 
 
 #: Solver settings tried in turn when a solve fails.
-_RETRIES = {
+_RETRIES: dict[str, tuple[dict[str, Any], ...]] = {
     "CLARABEL": (
         {},
         {"max_step_fraction": 0.8},
@@ -306,7 +307,9 @@ class ConvexTabularERM:
                 continue
             statuses.append(self._problem.status)
             if self._problem.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
-                solutions.append((self._problem.status != cp.OPTIMAL, settings, self._weights.value.copy()))
+                # An optimal status means the variable holds a value.
+                weights = cast(np.ndarray, self._weights.value)
+                solutions.append((self._problem.status != cp.OPTIMAL, settings, weights.copy()))
                 if self._problem.status == cp.OPTIMAL:
                     break
         if not solutions:
@@ -635,9 +638,9 @@ def fit_torch(
     for argument, value in (("epochs", epochs), ("restarts", restarts), ("patience", patience)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
             raise ValueError(f"{argument}: expected an integer >= 1, got {value!r}")
-    for argument, value in (("batch_size", batch_size), ("threads", threads)):
-        if value is not None and (isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1):
-            raise ValueError(f"{argument}: expected None or an integer >= 1, got {value!r}")
+    for argument, given in (("batch_size", batch_size), ("threads", threads)):
+        if given is not None and (isinstance(given, bool) or not isinstance(given, (int, np.integer)) or given < 1):
+            raise ValueError(f"{argument}: expected None or an integer >= 1, got {given!r}")
 
     def risk_of(margins, batch_weights):
         values = torch.nn.functional.softplus(-margins) if name == "logistic" else (1 - margins) ** 2

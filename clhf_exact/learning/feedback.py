@@ -30,7 +30,7 @@ import zlib
 from collections.abc import Callable
 from fractions import Fraction
 from pathlib import Path
-from typing import ClassVar
+from typing import Any, ClassVar, cast
 
 import numpy as np
 from scipy.special import expit, logsumexp
@@ -625,7 +625,9 @@ def check_assumption_1(
             margins = np.unique((distribution.numerators - costs.integer_thresholds).max(axis=1))
         nu_values = margins / costs.scale
         exact = [Fraction(int(m), costs.scale) for m in margins]
-        return _judge(margins, exact, model.log_odds(nu_values), model.prob_positive(nu_values), "nu-support")
+        # depends_on_nu_only promises the ν-array methods of NuFeedback.
+        nu_model = cast(NuFeedback, model)
+        return _judge(margins, exact, nu_model.log_odds(nu_values), nu_model.prob_positive(nu_values), "nu-support")
     trajectories = enumerate_trajectories(mdp, max_trajectories=max_trajectories)
     states, actions = trajectories.states, trajectories.actions
     if policy is not None:
@@ -775,7 +777,7 @@ class FeedbackDataset:
         path = Path(path)
         if path.suffix != ".npz":
             path = path.with_name(path.name + ".npz")
-        arrays = {
+        arrays: dict[str, Any] = {
             "format": np.array(DATASET_FORMAT),
             "states": self.states,
             "actions": self.actions,

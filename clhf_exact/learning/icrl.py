@@ -63,6 +63,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from typing import Any
 
 import numpy as np
 
@@ -84,12 +85,12 @@ from clhf_exact.learning.feedback import sample_trajectories
 from clhf_exact.learning.metrics import learned_constraint_metrics
 from clhf_exact.mdp import FiniteMDP
 from clhf_exact.policy import AugmentedPolicy, MarkovPolicy, as_policy
-from clhf_exact.results import LearningCurve, PolicyResult
+from clhf_exact.results import History, LearningCurve, PolicyResult
 from clhf_exact.solvers.optimal import min_violation_probability
 
 OPTIMIZERS = ("exact", "sampled")
 #: CCPG settings used unless ``ccpg_options`` overrides them (keyword arguments of ccpg_exact / ccpg).
-CCPG_DEFAULTS = {
+CCPG_DEFAULTS: dict[str, dict[str, Any]] = {
     "exact": {"iterations": 200, "learning_rate": 0.5, "dual_learning_rate": 20.0},
     "sampled": {"iterations": 100, "batch_episodes": 64},
 }
@@ -172,7 +173,8 @@ def learned_costs(feasibility_logits, threshold: float, denominator: int) -> Cos
     ``values`` is exactly what the engine uses.
     """
     cost = _sigmoid(-np.asarray(feasibility_logits, dtype=np.float64))
-    return Costs(np.round(cost * denominator)[None] / denominator, [threshold], denominator=denominator)
+    # Costs takes any array-like θ; its field is typed as the float array it stores.
+    return Costs(np.round(cost * denominator)[None] / denominator, np.array([threshold]), denominator=denominator)
 
 
 def _sigmoid(x: np.ndarray) -> np.ndarray:
@@ -365,7 +367,7 @@ def fit_icrl(
     logits = np.full(n_states * n_actions * n_states, math.log((1.0 - initial_cost) / initial_cost))
     adam_m, adam_v, adam_t = np.zeros_like(logits), np.zeros_like(logits), 0
 
-    history = {
+    history: dict[str, list[Any]] = {
         key: []
         for key in (
             "value",
@@ -506,6 +508,7 @@ def fit_icrl(
         threshold=threshold,
         iterations=iterations,
         wall_time=time.perf_counter() - start,
-        history=history,
+        # PolicyResult would convert the dict itself; converting here gives the field its declared History type.
+        history=History(history),
         seed=seed,
     )

@@ -110,7 +110,7 @@ def conditional_risk(loss, x, prob_positive) -> np.ndarray:
     return rho * loss(x) + (1.0 - rho) * loss(-np.asarray(x, dtype=float))
 
 
-LOSSES = {"logistic": LogisticLoss(), "squared": SquaredLoss()}
+LOSSES: dict[str, LogisticLoss | SquaredLoss] = {"logistic": LogisticLoss(), "squared": SquaredLoss()}
 
 
 def get_loss(loss) -> LogisticLoss | SquaredLoss:

@@ -130,7 +130,13 @@ def chance_constrained_frontier(
     top = sweeps.run_less_violating(np.array([0.0]))[0]
     bottom = sweeps.run(_SAFEST, np.array([np.inf]))[0]
     if top.violation_probability <= bottom.violation_probability + ROUND_OFF:
-        return Frontier([top.violation_probability], [top.value], [], (top,), sweeps.count)
+        return Frontier(
+            np.array([top.violation_probability], dtype=np.float64),
+            np.array([top.value], dtype=np.float64),
+            np.array([], dtype=np.float64),
+            (top,),
+            sweeps.count,
+        )
     # Adjacent pairs (higher violation, lower violation) still to be checked; closed pairs with their slope.
     pending, closed = [(top, bottom)], []
     for _ in range(max_rounds):
@@ -164,9 +170,9 @@ def chance_constrained_frontier(
     closed.sort(key=lambda item: item[1].violation_probability)
     policies = [closed[0][1]] + [high for high, _, _ in closed]
     return Frontier(
-        [p.violation_probability for p in policies],
-        [p.value for p in policies],
-        [lam for _, _, lam in closed],
+        np.array([p.violation_probability for p in policies], dtype=np.float64),
+        np.array([p.value for p in policies], dtype=np.float64),
+        np.array([lam for _, _, lam in closed], dtype=np.float64),
         tuple(policies),
         sweeps.count,
     )

@@ -38,6 +38,7 @@ the mixed return and the mixed violation probability (both linear in the occupan
 from __future__ import annotations
 
 import dataclasses
+from typing import Generic, TypeVar
 
 import numpy as np
 
@@ -85,8 +86,16 @@ class GreedyPolicy:
         return AugmentedPolicy(self.layered, tuple(eye[actions] for actions in self.actions))
 
 
+#: The policy types of a :class:`DualSolution`, which the breakpoint search shares between structures:
+#: :class:`AugmentedPolicy` and :class:`GreedyPolicy` on the layered MDP,
+#: :class:`~clhf_exact.engine.lattice_policy.LatticePolicy` and
+#: :class:`~clhf_exact.solvers.lattice_dual.LatticeGreedy` on the dense cost lattice.
+_Policy = TypeVar("_Policy")
+_Greedy = TypeVar("_Greedy")
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
-class DualSolution:
+class DualSolution(Generic[_Policy, _Greedy]):
     """The C-CMDP optimum found by the Lagrangian-dual path.
 
     Attributes:
@@ -102,14 +111,14 @@ class DualSolution:
         iterations: number of batched backward-induction sweeps (each runs several λ at once).
     """
 
-    policy: AugmentedPolicy
+    policy: _Policy
     value: float
     violation_probability: float
     lam: float
     dual_value: float
     weight: float
-    low: GreedyPolicy
-    high: GreedyPolicy
+    low: _Greedy
+    high: _Greedy
     iterations: int
 
 
@@ -326,7 +335,9 @@ def _probe_points(lam: float, infeasible: GreedyPolicy, feasible: GreedyPolicy, 
     return np.array(points)
 
 
-def solve_dual(layered: LayeredMDP, delta: float, *, max_iterations: int = MAX_ITERATIONS) -> DualSolution:
+def solve_dual(
+    layered: LayeredMDP, delta: float, *, max_iterations: int = MAX_ITERATIONS
+) -> DualSolution[AugmentedPolicy, GreedyPolicy]:
     """The C-CMDP optimum max_π v_r^π s.t. P^π(ν(T) > 0) ≤ δ by the Lagrangian-dual breakpoint search.
 
     Args:

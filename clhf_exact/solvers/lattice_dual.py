@@ -24,6 +24,7 @@ arrays ``(S, A)``, policy tables ``(k, S, P_h)``.
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -103,7 +104,9 @@ class LatticeSweeps:
         # Returns and violations to go of the k policies, [R_1..R_k, P_1..P_k] on the last axis.
         values = np.zeros((n_states, 2 * k, lattice.box(horizon)))
         violated_return = np.zeros((n_states, k))
-        actions, violated_actions = [None] * horizon, [None] * horizon
+        # Filled from the last layer back.
+        actions: list[Any] = [None] * horizon
+        violated_actions: list[Any] = [None] * horizon
         a_column, b_column, c_column, d_column, tolerance_column = (x[:, None] for x in (a, b, c, d, tolerance))
         # The breakpoint search's objective (1, −λ, 0, −1) has a cheaper exact form (:func:`_choose_less_violating`).
         less_violating = bool(np.all(a == 1) and np.all(c == 0) and np.all(d == -1))
@@ -250,7 +253,8 @@ def mix(low: LatticeGreedy, high: LatticeGreedy, weight: float) -> LatticePolicy
     (:func:`clhf_exact.solvers.lagrangian.mix`), computed layer by layer in one forward pass of both."""
     lattice = low.lattice
     horizon = lattice.horizon
-    shares, violated_shares = [None] * horizon, [None] * horizon
+    shares: list[Any] = [None] * horizon
+    violated_shares: list[Any] = [None] * horizon
 
     def record(h: int, mass: np.ndarray, violated: np.ndarray) -> None:
         low_flow, high_flow = (1.0 - weight) * mass[:, :, 0], weight * mass[:, :, 1]
@@ -289,7 +293,9 @@ def mix(low: LatticeGreedy, high: LatticeGreedy, weight: float) -> LatticePolicy
     )
 
 
-def solve_dual(lattice: CostLattice, delta: float, *, max_iterations: int = MAX_ITERATIONS) -> DualSolution:
+def solve_dual(
+    lattice: CostLattice, delta: float, *, max_iterations: int = MAX_ITERATIONS
+) -> DualSolution[LatticePolicy, LatticeGreedy]:
     """:func:`clhf_exact.solvers.lagrangian.solve_dual` on the lattice: the C-CMDP optimum, its λ*, and the optimal policy as a
     :class:`LatticePolicy` (``low``/``high`` are :class:`LatticeGreedy`)."""
     return breakpoint_search(LatticeSweeps(lattice), _reward_scale(lattice), delta, mix, max_iterations)

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from typing import cast
 
 import numpy as np
 from tqdm.auto import tqdm
@@ -217,21 +218,23 @@ def best_markov_policy(
         augmented = solve_chance_constrained(mdp, costs, delta, solver="DUAL")
     layered = layered_mdp(mdp, costs)
     rng = np.random.default_rng(seed)
-    lam_scale = max(1.0, augmented.multiplier)
+    # A C-CMDP result: one multiplier (a float) and a policy on the layered MDP.
+    multiplier = cast(float, augmented.multiplier)
+    lam_scale = max(1.0, multiplier)
     dual_rate = dual_step * lam_scale / max(delta, 0.01)
     shape = (mdp.horizon, mdp.n_states, mdp.n_actions)
 
-    projection = _markov_projection(mdp, augmented.policy)
+    projection = _markov_projection(mdp, cast(AugmentedPolicy, augmented.policy))
     starts = [np.log(np.maximum(projection, _LOGIT_FLOOR)), np.zeros(shape)]
     starts += [rng.standard_normal(shape) for _ in range(max(0, restarts - 2))]
-    best = None
+    best: tuple[float, float, np.ndarray, float, bool] | None = None
     restart_values, restart_violations = [], []
     bar = tqdm(total=restarts * (iterations + 1), desc="Markov C-CMDP restarts", unit="step", disable=not progress)
     for logits in starts[:restarts]:
         logits = logits.copy()
-        lam = augmented.multiplier
-        feasible_best = None
-        safest = None
+        lam = multiplier
+        feasible_best: tuple[float, float, np.ndarray, float] | None = None
+        safest: tuple[float, float, np.ndarray, float] | None = None
         for t in range(iterations + 1):
             probs = softmax(logits)
             evaluation = _evaluate(mdp, layered, probs, lam)
@@ -247,15 +250,17 @@ def best_markov_policy(
             logits += step_size / np.sqrt(1.0 + t / 10.0) * evaluation.direction
             lam = max(0.0, lam + dual_rate * (evaluation.violation - delta))
         chosen = feasible_best if feasible_best is not None else safest
+        assert chosen is not None  # the first iteration sets safest
         restart_values.append(np.nan if feasible_best is None else feasible_best[0])
         restart_violations.append(chosen[1])
         if best is None or _better(chosen, feasible_best is not None, best):
             best = (*chosen, feasible_best is not None)
     bar.close()
     searched = f"the local search over {restarts} restarts"
+    assert best is not None  # restarts >= 1: the first restart sets best
     for name, probs in _exact_candidates(mdp, layered, projection):
         evaluation = _evaluate(mdp, layered, probs, 0.0)
-        candidate = (evaluation.value, evaluation.violation, probs, augmented.multiplier)
+        candidate = (evaluation.value, evaluation.violation, probs, multiplier)
         feasible = evaluation.violation <= delta + ROUND_OFF
         if _better(candidate, feasible, best):
             best = (*candidate, feasible)

@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from typing import Any, cast
 
 import numpy as np
 import scipy.sparse as sp
@@ -219,15 +220,23 @@ def _solve_lp(lp: _LinearProgram, solver: str, options: dict | None, *, what: st
     if lp.n_variables == 0:
         # Every node is decided: the constraints are constants (sums of probabilities, so round-off only).
         feasible = bool(np.all(lp.bound >= -1e-9) and np.all(np.abs(lp.rhs) <= 1e-9))
-        x = np.zeros(0) if feasible else None
-        return _Solution("optimal" if feasible else "infeasible", x, np.zeros(lp.inequality.shape[0]), 0.0, 0.0, 0)
+        return _Solution(
+            "optimal" if feasible else "infeasible",
+            np.zeros(0) if feasible else None,
+            np.zeros(lp.inequality.shape[0]),
+            0.0,
+            0.0,
+            0,
+        )
     if solver == "SCIPY":
         from scipy.optimize import linprog
 
         has_inequality = lp.inequality.shape[0] > 0
         start = time.perf_counter()
         try:
-            result = linprog(
+            # scipy-stubs type A_ub and A_eq as dense arrays and options as a TypedDict of literal keys; the
+            # HiGHS methods take sparse matrices, and the options are the caller's.
+            result = linprog(  # type: ignore[call-overload]
                 -lp.objective,
                 A_ub=lp.inequality if has_inequality else None,
                 b_ub=lp.bound if has_inequality else None,
@@ -392,12 +401,13 @@ def chance_lp(layered: LayeredMDP) -> ChanceLP:
         inflow.append(step[:, undecided[h + 1]].T.tocsr())
     # Open nodes only come from open nodes, so the non-empty layers are a prefix 0..depth-1.
     depth = int(np.count_nonzero(sizes))
-    blocks = [[None] * depth for _ in range(depth)]
+    blocks: list[list[sp.csr_matrix | None]] = [[None] * depth for _ in range(depth)]
     for h in range(depth):
         blocks[h][h] = diagonal[h]
         if h > 0:
             blocks[h][h - 1] = -inflow[h - 1]
-    equality = sp.bmat(blocks, format="csr") if depth else sp.csr_matrix((0, 0))
+    # bmat with format="csr" returns a csr_matrix; the stubs say spmatrix.
+    equality = cast(sp.csr_matrix, sp.bmat(blocks, format="csr")) if depth else sp.csr_matrix((0, 0))
     initial = np.asarray(layered.initial, dtype=np.float64)
     rhs = np.concatenate([initial[undecided[0]], np.zeros(sum(sizes[1:]))])
     start = initial @ exits(0)
@@ -425,7 +435,9 @@ def _reachable_outcomes(layered: LayeredMDP) -> tuple[list[np.ndarray], list[np.
     Exact: sums of positive transition probabilities are positive.
     """
     n_actions = layered.mdp.n_actions
-    can_violate, can_be_safe = [None] * (layered.horizon + 1), [None] * (layered.horizon + 1)
+    # Filled from the last layer back.
+    can_violate: list[Any] = [None] * (layered.horizon + 1)
+    can_be_safe: list[Any] = [None] * (layered.horizon + 1)
     can_violate[-1], can_be_safe[-1] = layered.violated, ~layered.violated
     for h in range(layered.horizon - 1, -1, -1):
         # Bit 0: can violate, bit 1: can be safe; OR-ed over each node's entries (its A rows are consecutive, and
@@ -828,7 +840,9 @@ def _smallest_max_expected_cost(pieces: dict, solver: str, options: dict | None)
     """min_π max_n v_{c_n}^π, by the LP min t s.t. v_{c_n} ≤ t with t = t⁺ − t⁻ (both ≥ 0)."""
     n_constraints, n_pairs = pieces["costs"].shape
     free = np.ones((n_constraints, 1))
-    inequality = sp.hstack([sp.csr_matrix(pieces["costs"]), -free, free], format="csr")
+    blocks: list[Any] = [sp.csr_matrix(pieces["costs"]), -free, free]
+    # No block is a sparse array, so hstack returns a csr_matrix; the stubs cannot tell from a mixed list.
+    inequality = cast(sp.csr_matrix, sp.hstack(blocks, format="csr"))
     equality = sp.hstack([pieces["equality"], sp.csr_matrix((pieces["equality"].shape[0], 2))], format="csr")
     objective = np.concatenate([np.zeros(n_pairs), [-1.0, 1.0]])
     solution = _solve_lp(

@@ -148,6 +148,7 @@ def find_trajectory_feedback_counterexample(
         if problem.value > 1e-9:
             continue
         table = np.zeros(valid.shape)
+        assert learned.value is not None  # cvxpy sets the variables of an optimal problem
         table[valid] = _round(learned.value)
         learned_costs = Costs(table.reshape(1, mdp.n_states, mdp.n_actions, mdp.n_states))
         fits = np.array_equal(learned_costs.violates(trajectories.states, trajectories.actions), labels)
@@ -225,7 +226,7 @@ def find_policy_feedback_counterexample(
         alpha = Fraction(int(rng.integers(1, 9)), 8)
         conditional_mean = np.einsum("sat,sat->sa", transition, psi)
         shaped = alpha * true_cost + (psi - conditional_mean[:, :, None])
-        shaped = np.where(valid, shaped, Fraction(0))
+        shaped = np.where(valid, shaped, np.array(Fraction(0), dtype=object))
         largest = max(abs(v) for v in shaped.reshape(-1))
         scale = Fraction(1) if largest <= 1 else 1 / largest
         candidate = Costs((shaped * scale)[None], thresholds=np.array([threshold * scale * alpha], dtype=object))

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
+from typing import cast
 
 import numpy as np
 
@@ -26,7 +27,7 @@ from clhf_exact._validation import check_delta
 from clhf_exact.costs import as_costs
 from clhf_exact.engine.evaluation import cumulative_cost_distribution
 from clhf_exact.engine.trajectories import MAX_TRAJECTORIES, Trajectories, enumerate_trajectories
-from clhf_exact.learning.feedback import FeedbackModel, PolicyFeedback, TrajectoryOracle
+from clhf_exact.learning.feedback import FeedbackModel, NuFeedback, PolicyFeedback, TrajectoryOracle
 from clhf_exact.mdp import FiniteMDP
 from clhf_exact.policy import MarkovPolicy, as_policy
 
@@ -106,7 +107,8 @@ def oracle_event_probability(
         costs = as_costs(costs, mdp=mdp)
         distribution = cumulative_cost_distribution(mdp, policy, costs)
         margins = (distribution.numerators - costs.integer_thresholds).max(axis=1)
-        says_violates = oracle.oracle(margins / costs.scale)
+        # A model that depends on ν only acts on arrays of ν values (NuFeedback).
+        says_violates = cast(NuFeedback, oracle).oracle(margins / costs.scale)
         return float(distribution.probabilities[says_violates].sum()), "augmented-dp"
     trajectories = enumerate_trajectories(mdp, max_trajectories=max_trajectories)
     states, actions = trajectories.states, trajectories.actions
