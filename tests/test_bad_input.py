@@ -46,7 +46,7 @@ def small():
     return mdp, costs
 
 
-# Item 1: the threshold trap.
+# The threshold trap.
 
 
 def test_threshold_reaches_violation_probability_through_lake_costs():
@@ -88,7 +88,7 @@ def test_frozen_lake_instance_refuses_a_plain_array():
         FrozenLakeInstance(lake.mdp, lake.costs.values, lake.delta)
 
 
-# Item 4 (second half): a Gymnasium environment where a FiniteMDP is expected.
+# A Gymnasium environment where a FiniteMDP is expected.
 
 
 @pytest.fixture(scope="module")
@@ -151,7 +151,7 @@ def test_a_gymnasium_env_is_a_type_error_naming_mdp(gym_env, small, call):
         call(gym_env, mdp, costs)
 
 
-# Item 5: indices and dtypes.
+# Indices and dtypes.
 
 
 def _trajectory():
@@ -331,7 +331,7 @@ def test_exact_values_must_be_real_numbers(value):
         Costs(np.zeros((1, 1, 1, 1)), denominator=True)
 
 
-# Item 7: an unknown ERM solver.
+# An unknown ERM solver.
 
 
 def test_unknown_erm_solver_raises_naming_the_choices():

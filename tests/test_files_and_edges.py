@@ -24,7 +24,7 @@ from clhf_exact.io.export import to_prism, write_prism
 from clhf_exact.sweeps import grid, load_sweep, run_sweep
 from clhf_exact.testing import random_costs, random_mdp
 
-# Item 1 ---------------------------------------------------------------------------------------------------------
+# thresholds= keeps Fractions exact ------------------------------------------------------------------------------
 
 
 def _three_steps(cost) -> tuple[ce.FiniteMDP, np.ndarray, np.ndarray]:
@@ -33,7 +33,7 @@ def _three_steps(cost) -> tuple[ce.FiniteMDP, np.ndarray, np.ndarray]:
     return mdp, np.ones((3, 1, 1)), np.array([[[[cost]]]], dtype=object)
 
 
-def test_item_1_thresholds_override_keeps_fractions_exact():
+def test_thresholds_override_keeps_fractions_exact():
     # 3 · 333333333333333334/10^18 = 1.000000000000000002 > θ = 1: every trajectory violates. Through floats the
     # cost read 1/3 and the sum tied θ (violation 0).
     mdp, policy, cost = _three_steps(Fraction(333333333333333334, 10**18))
@@ -49,7 +49,7 @@ def test_item_1_thresholds_override_keeps_fractions_exact():
 
 
 @pytest.mark.parametrize("denominator", [None, 8])
-def test_item_1_with_thresholds_equals_the_constructor(denominator):
+def test_with_thresholds_equals_the_constructor(denominator):
     rng = np.random.default_rng(1)
     values = rng.integers(-4, 5, size=(2, 3, 2, 3)) / 8
     costs = ce.Costs(values, [0.25, 0.5], denominator=denominator)
@@ -64,7 +64,7 @@ def test_item_1_with_thresholds_equals_the_constructor(denominator):
             costs.with_thresholds([Fraction(1, 3), 0])
 
 
-# Item 2 ---------------------------------------------------------------------------------------------------------
+# load re-evaluates what it reads --------------------------------------------------------------------------------
 
 
 def _members(path) -> tuple[dict, dict]:
@@ -90,7 +90,7 @@ def lake_results(tmp_path_factory, binding_lake_optimum):
     return lake, ce.save(folder / "chance.npz", chance), ce.save(folder / "expected.npz", expected)
 
 
-def test_item_2_a_loaded_result_is_re_evaluated_against_its_policy(lake_results, tmp_path):
+def test_a_loaded_result_is_re_evaluated_against_its_policy(lake_results, tmp_path):
     lake, chance, _ = lake_results
     back = ce.load(chance)
     assert (
@@ -110,7 +110,7 @@ def test_item_2_a_loaded_result_is_re_evaluated_against_its_policy(lake_results,
         ce.load(ce.save(tmp_path / "re-saved.npz", wrong))
 
 
-def test_item_2_another_problems_policy_status_and_array_values_are_refused(lake_results, tmp_path):
+def test_another_problems_policy_status_and_array_values_are_refused(lake_results, tmp_path):
     lake, chance, _ = lake_results
     paper = frozen_lake_variant("paper")
     other = ce.save(tmp_path / "other.npz", ce.solve_chance_constrained(paper.mdp, paper.costs, 0.3))
@@ -141,7 +141,7 @@ def test_item_2_another_problems_policy_status_and_array_values_are_refused(lake
             ce.load(path)
 
 
-def test_item_2_markov_policy_results_are_re_evaluated_against_a_given_mdp(lake_results, tmp_path):
+def test_markov_policy_results_are_re_evaluated_against_a_given_mdp(lake_results, tmp_path):
     lake, _, expected = lake_results
     back = ce.load(expected, mdp=lake.mdp, costs=lake.costs)
     assert back.problem == "E-CMDP"
@@ -161,10 +161,10 @@ def test_item_2_markov_policy_results_are_re_evaluated_against_a_given_mdp(lake_
         ce.load(edited)
 
 
-# Item 3 ---------------------------------------------------------------------------------------------------------
+# file headers and sizes -----------------------------------------------------------------------------------------
 
 
-def test_item_3_header_types_size_budget_and_a_254_byte_file_name(tmp_path, monkeypatch):
+def test_header_types_size_budget_and_a_254_byte_file_name(tmp_path, monkeypatch):
     mdp = random_mdp(np.random.default_rng(3), 2, 2, 3)
     name = "m" * 250 + ".npz"
     assert len(name.encode()) == 254
@@ -184,10 +184,10 @@ def test_item_3_header_types_size_budget_and_a_254_byte_file_name(tmp_path, monk
         ce.load(path)
 
 
-# Item 4 ---------------------------------------------------------------------------------------------------------
+# PRISM export of float MDPs -------------------------------------------------------------------------------------
 
 
-def test_item_4_a_dirichlet_mdp_exports_with_64_bit_literals_only():
+def test_a_dirichlet_mdp_exports_with_64_bit_literals_only():
     rng = np.random.default_rng(4)
     transition = rng.dirichlet(np.ones(4), size=(4, 2))
     mdp = ce.FiniteMDP(rng.dirichlet(np.ones(4)), transition, rng.exponential(1.0, size=(4, 2, 4)), 3)
@@ -201,7 +201,7 @@ def test_item_4_a_dirichlet_mdp_exports_with_64_bit_literals_only():
     assert exact.denominator >= MAX_LITERAL
 
 
-# Item 5 ---------------------------------------------------------------------------------------------------------
+# CLI limits checked before any work -----------------------------------------------------------------------------
 
 
 @pytest.mark.parametrize(
@@ -219,7 +219,7 @@ def test_item_4_a_dirichlet_mdp_exports_with_64_bit_literals_only():
         ),
     ],
 )
-def test_item_5_limits_are_checked_before_any_work(monkeypatch, capsys, tmp_path, arguments, message):
+def test_limits_are_checked_before_any_work(monkeypatch, capsys, tmp_path, arguments, message):
     import clhf_exact.claims
     import clhf_exact.experiments.plan
 
@@ -235,10 +235,10 @@ def test_item_5_limits_are_checked_before_any_work(monkeypatch, capsys, tmp_path
     assert cli.non_negative_int(str(2**32 - 1)) == 2**32 - 1 and cli.comma_positive_ints("1000000000") == (10**9,)
 
 
-# Item 6 ---------------------------------------------------------------------------------------------------------
+# feasibility at delta = 0 ---------------------------------------------------------------------------------------
 
 
-def test_item_6_the_binding_lake_at_delta_0_has_a_feasible_markov_policy():
+def test_the_binding_lake_at_delta_0_has_a_feasible_markov_policy():
     lake = frozen_lake_variant("binding")
     result = ce.best_markov_policy(lake.mdp, lake.costs, 0.0, restarts=1, iterations=3)
     # The local search alone finds nothing feasible (its restart has no feasible return); the exact candidates do.
@@ -248,7 +248,7 @@ def test_item_6_the_binding_lake_at_delta_0_has_a_feasible_markov_policy():
     assert "deterministic candidate" in result.message
 
 
-def test_item_6_no_feasible_markov_policy_is_not_called_infeasible():
+def test_no_feasible_markov_policy_is_not_called_infeasible():
     # Which of two actions at s1 is safe depends on the path taken to s1 (C = (1, 0) or (0, 1)): a history-dependent
     # policy has violation 0, every Markov policy 1/2.
     n_states, end = 5, 4
@@ -268,10 +268,10 @@ def test_item_6_no_feasible_markov_policy_is_not_called_infeasible():
     assert "no feasible Markov policy found (local search" in result.message and "infeasible" not in result.message
 
 
-# Item 7 ---------------------------------------------------------------------------------------------------------
+# atomic writes and shared folders -------------------------------------------------------------------------------
 
 
-def test_item_7_write_prism_is_atomic(tmp_path, monkeypatch):
+def test_write_prism_is_atomic(tmp_path, monkeypatch):
     mdp = random_mdp(np.random.default_rng(7), 2, 2, 2)
     costs = np.zeros((1, 2, 2, 2))
     path = write_prism(tmp_path / "model.prism", mdp, costs)
@@ -296,7 +296,7 @@ def _counted_point(*, seed: int) -> dict:
     return {"square": float(seed * seed), "draw": float(np.random.default_rng(seed).random())}
 
 
-def test_item_7_two_sweeps_into_one_folder_give_every_point_once_correctly(tmp_path):
+def test_two_sweeps_into_one_folder_give_every_point_once_correctly(tmp_path):
     # Not locked (documented in clhf_exact.sweeps): points may be computed twice, but every saved result is whole
     # and the same numbers either way.
     points = grid(seed=list(range(12)))

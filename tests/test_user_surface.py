@@ -21,7 +21,7 @@ def binding_optimum(binding_lake_optimum):
     return binding_lake_optimum
 
 
-# Item 1: action_probabilities, sample, act, table ---------------------------------------------------------------
+# action_probabilities, sample, act, table -----------------------------------------------------------------------
 
 
 def test_action_probabilities_with_real_cumulative_cost_match_the_node_table(binding_optimum):
@@ -138,7 +138,7 @@ def test_collapsed_decided_nodes_print_their_outcome():
     assert "safe" in best.policy.table(h=instance.mdp.horizon - 1, max_rows=1000)
 
 
-# Item 4: Gymnasium indexing -----------------------------------------------------------------------------------
+# Gymnasium indexing -------------------------------------------------------------------------------------------
 
 
 @pytest.fixture(scope="module")
@@ -200,7 +200,7 @@ def test_entering_and_reward_helpers_on_frozen_lake():
         gym_lake.lift(np.zeros((3, 4, 3)))
 
 
-# Item 5: ccpg_exact's defaults --------------------------------------------------------------------------------
+# ccpg_exact's defaults ----------------------------------------------------------------------------------------
 
 
 def test_ccpg_exact_defaults_reach_the_optimum_on_the_binding_lake():
@@ -218,7 +218,7 @@ def test_ccpg_exact_defaults_reach_the_optimum_on_the_paper_lake_and_two_holes()
         assert result.status == "feasible" and result.relative_gap < 2e-4
 
 
-# Item 6: the package's lakes as Gymnasium environments, agents as policies -------------------------------------
+# The package's lakes as Gymnasium environments, agents as policies ---------------------------------------------
 
 
 def test_registered_lakes_read_back_to_the_same_mdp():
@@ -321,7 +321,7 @@ def test_tabulate_agent_accepts_a_stable_baselines3_style_predict():
         tabulate_agent(42, instance.mdp)
 
 
-# Item 9: what the package imports ----------------------------------------------------------------------------
+# What the package imports ------------------------------------------------------------------------------------
 
 
 @pytest.mark.integration
@@ -352,7 +352,7 @@ def test_runtime_dependencies_leave_test_tools_to_extras():
     assert {"gymnasium", "hypothesis"} <= {d.split(">")[0].split("[")[0] for d in extras["test"]}
 
 
-# Item 11: check --strict and --version --------------------------------------------------------------------------
+# check --strict and --version -----------------------------------------------------------------------------------
 
 
 def test_version(capsys):
