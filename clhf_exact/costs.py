@@ -175,7 +175,7 @@ class Costs(_DerivedCosts):
         as_fraction = np.vectorize(lambda v: Fraction(int(v), self.scale), otypes=[object])
         return as_fraction(self.integer_values), as_fraction(self.integer_thresholds)
 
-    def with_thresholds(self, thresholds) -> Costs:
+    def with_thresholds(self, thresholds: ThresholdsLike | None) -> Costs:
         """The same cost functions with other thresholds θ ``(N,)`` (None: zeros), exactly.
 
         The costs are taken from their exact integers D·c, never re-read from their floats (costs given as
@@ -243,7 +243,7 @@ class Costs(_DerivedCosts):
     def _largest_integer_value(self) -> int:
         return int(np.max(np.abs(self.integer_values)))
 
-    def check_compatible(self, mdp) -> None:
+    def check_compatible(self, mdp: FiniteMDP) -> None:
         """Raise if the cost table does not match the MDP's (S, A)."""
         check_mdp(mdp)
         expected = (self.n_constraints, mdp.n_states, mdp.n_actions, mdp.n_states)

@@ -15,9 +15,20 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import os
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
+from types import ModuleType
+from typing import TYPE_CHECKING, Any
 
 from clhf_exact._validation import check_choice, check_number, check_positive_int
+
+if TYPE_CHECKING:  # matplotlib is imported when a figure is drawn, not with the package
+    from matplotlib.artist import Artist
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+    from matplotlib.legend import Legend
+    from matplotlib.typing import RcKeyType
 
 #: The file formats a figure can be written in: a raster image that reports embed, and two vector formats.
 FIGURE_FORMATS = ("png", "pdf", "svg")
@@ -34,7 +45,7 @@ DPI_RANGE = (10, 1200)
 #: matplotlib, with every Greek letter and relation the labels use). TrueType fonts in PDF (type 42: the fonts
 #: publishers ask for, not type 3), text as text in SVG (``<text>`` elements: searchable, selectable and editable;
 #: a viewer without STIX falls back to another serif font).
-FIGURE_STYLE = {
+FIGURE_STYLE: dict[RcKeyType, Any] = {
     "font.family": "serif",
     "font.serif": ["STIXGeneral", "DejaVu Serif"],
     "mathtext.fontset": "stix",
@@ -94,12 +105,12 @@ class FigureOptions:
         """``(width, height)`` in inches for a figure whose height is ``aspect`` × its width."""
         return self.inches, self.inches * check_number("aspect", aspect, 0, 10, low_open=True)
 
-    def path(self, path) -> Path:
+    def path(self, path: str | os.PathLike[str]) -> Path:
         """``path`` with this format's suffix."""
         return Path(path).with_suffix(f".{self.format}")
 
 
-def check_figure_options(options, name: str = "figures") -> FigureOptions:
+def check_figure_options(options: FigureOptions | None, name: str = "figures") -> FigureOptions:
     """``options`` if it is a :class:`FigureOptions`, the defaults for ``None``."""
     if options is None:
         return FigureOptions()
@@ -108,7 +119,7 @@ def check_figure_options(options, name: str = "figures") -> FigureOptions:
     return options
 
 
-def pyplot():
+def pyplot() -> ModuleType:
     """``matplotlib.pyplot`` on the non-interactive Agg backend (figures are only written to files)."""
     import matplotlib
 
@@ -119,7 +130,7 @@ def pyplot():
 
 
 @contextlib.contextmanager
-def figure_style():
+def figure_style() -> Iterator[None]:
     """Inside: matplotlib with :data:`FIGURE_STYLE` (and the Agg backend); the caller's rcParams are restored after.
 
     A figure takes its fonts, sizes and layout engine when it is created and its mathtext fonts when it is drawn,
@@ -131,7 +142,7 @@ def figure_style():
         yield
 
 
-def legend_below(axis, handles=None, ncols: int = 1, gap: float = 4.0):
+def legend_below(axis: Axes, handles: Sequence[Artist] | None = None, ncols: int = 1, gap: float = 4.0) -> Legend:
     """A legend of ``axis`` under it, below its tick labels and x label (so over no data); constrained layout
     (:data:`FIGURE_STYLE`) makes room for it. ``handles``: explicit handles, else the axis' labelled artists.
 
@@ -147,14 +158,22 @@ def legend_below(axis, handles=None, ncols: int = 1, gap: float = 4.0):
         + (rc["axes.labelpad"] + 1.25 * _points(rc["axes.labelsize"]) if axis.get_xlabel() else 0)
         + gap
     )
-    anchor = matplotlib.transforms.offset_copy(axis.transAxes, fig=axis.figure, y=-below, units="points")
+    # offset_copy reads only fig.dpi_scale_trans, which the SubFigure an axis may sit on has too; the stubs take Figure.
+    anchor = matplotlib.transforms.offset_copy(
+        axis.transAxes,
+        fig=axis.figure,  # type: ignore[arg-type]
+        y=-below,
+        units="points",
+    )
     kwargs = {} if handles is None else {"handles": handles}
     return axis.legend(
         **kwargs, loc="upper center", bbox_to_anchor=(0.5, 0), bbox_transform=anchor, ncols=ncols, frameon=False
     )
 
 
-def figure_legend(figure, axes=None, handles=None, ncols: int = 3):
+def figure_legend(
+    figure: Figure, axes: Iterable[Axes] | None = None, handles: Sequence[Artist] | None = None, ncols: int = 3
+) -> Legend:
     """One legend for the whole figure, under the axes (constrained layout's ``"outside lower center"``): the
     labelled artists of ``axes`` (each label once, in order of appearance) or ``handles``."""
     if handles is None:
@@ -178,7 +197,7 @@ def _points(size) -> float:
     return FontProperties(size=size).get_size_in_points()
 
 
-def save_figure(figure, path, options: FigureOptions | None = None) -> Path:
+def save_figure(figure: Figure, path: str | os.PathLike[str], options: FigureOptions | None = None) -> Path:
     """Write ``figure`` to ``path`` in ``options``' format (the suffix replaced by it) at its dpi, then close it.
 
     The file is reproducible: PDF and SVG carry no creation date. Returns the path written."""

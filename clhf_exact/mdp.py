@@ -81,7 +81,7 @@ class FiniteMDP:
         return FiniteMDP(self.initial, self.transition, self.reward, horizon)
 
     @classmethod
-    def from_gymnasium(cls, env, horizon: int | None = None) -> FiniteMDP:
+    def from_gymnasium(cls, env: object, horizon: int | None = None) -> FiniteMDP:
         """Build the MDP from a Gymnasium toy-text environment's table ``env.unwrapped.P``.
 
         See :func:`clhf_exact.envs.toy_text.mdp_from_gymnasium` for how terminal transitions become

@@ -21,9 +21,10 @@ import dataclasses
 import numbers
 from collections.abc import Callable, Iterable, Sequence
 from fractions import Fraction
-from typing import TYPE_CHECKING, cast
+from typing import TYPE_CHECKING, Any, Protocol, TypeVar, cast, overload
 
 import numpy as np
+import numpy.typing as npt
 
 from clhf_exact._validation import (
     are_probability_rows,
@@ -34,12 +35,23 @@ from clhf_exact._validation import (
     check_probability_rows,
     check_rng,
 )
-from clhf_exact.budget import check_within_budget
+from clhf_exact.budget import MemoryBudget, check_within_budget
 from clhf_exact.budget import memory_budget as memory_budget_bytes
 
 if TYPE_CHECKING:
     from clhf_exact.engine.augmented import LayeredMDP
+    from clhf_exact.engine.lattice import CostLattice
     from clhf_exact.mdp import FiniteMDP
+
+    class _OnCostLattice(Protocol):
+        # A policy on the dense cost lattice as as_policy reads it: its class, LatticePolicy, lives in
+        # clhf_exact.engine.lattice_policy, which imports this module, so it cannot be named here.
+        @property
+        def is_lattice_policy(self) -> bool: ...
+        @property
+        def lattice(self) -> CostLattice: ...
+
+    _LatticePolicy = TypeVar("_LatticePolicy", bound=_OnCostLattice)
 
 
 #: Peak bytes per entry of a policy table while a policy is constructed: the caller's table, the validated copy, the
@@ -49,7 +61,7 @@ POLICY_BYTES_PER_ENTRY = 40
 _UNCHECKED_BYTES = 1 << 26
 
 
-def check_policy_size(what: str, n_entries: int, memory_budget=None) -> None:
+def check_policy_size(what: str, n_entries: int, memory_budget: MemoryBudget = None) -> None:
     """Refuse, before allocating, a policy table of ``n_entries`` entries whose construction would exceed the memory
     budget (:mod:`clhf_exact.budget`); small tables pass unchecked unless ``memory_budget`` is given."""
     needed = POLICY_BYTES_PER_ENTRY * int(n_entries)
@@ -94,7 +106,7 @@ class MarkovPolicy:
         return self.probs.shape[0]
 
     @classmethod
-    def from_logits(cls, logits: np.ndarray, *, memory_budget=None) -> MarkovPolicy:
+    def from_logits(cls, logits: np.ndarray, *, memory_budget: MemoryBudget = None) -> MarkovPolicy:
         """π_h(a | s) = softmax(logits[h, s, :]); ``logits`` has shape ``(H, S, A)``.
 
         ``memory_budget`` (here and in the other constructors): bytes the construction may take (default
@@ -105,7 +117,7 @@ class MarkovPolicy:
         return cls(softmax(logits))
 
     @classmethod
-    def uniform(cls, mdp: FiniteMDP, *, memory_budget=None) -> MarkovPolicy:
+    def uniform(cls, mdp: FiniteMDP, *, memory_budget: MemoryBudget = None) -> MarkovPolicy:
         """π_h(a | s) = 1/A."""
         check_mdp(mdp)
         check_policy_size(
@@ -114,7 +126,7 @@ class MarkovPolicy:
         return cls(np.full((mdp.horizon, mdp.n_states, mdp.n_actions), 1.0 / mdp.n_actions))
 
     @classmethod
-    def deterministic(cls, actions: np.ndarray, n_actions: int, *, memory_budget=None) -> MarkovPolicy:
+    def deterministic(cls, actions: np.ndarray, n_actions: int, *, memory_budget: MemoryBudget = None) -> MarkovPolicy:
         """The policy that plays ``actions[h, s]`` (int ``(H, S)``, each in [0, n_actions)) with probability 1."""
         n_actions = check_positive_int("n_actions", n_actions)
         check_policy_size("the Markov policy table (H, S, A)", np.size(actions) * n_actions, memory_budget)
@@ -132,7 +144,7 @@ class MarkovPolicy:
         """π_h(· | s) for every node of layer h of ``layered``; shape ``(n_h, A)``."""
         return self.probs[h][layered.layers[h].states]
 
-    def action_probabilities(self, h: int, s, C=None) -> np.ndarray:
+    def action_probabilities(self, h: int, s: int | npt.ArrayLike, C: object = None) -> np.ndarray:
         """π_h(· | s): shape ``(A,)`` for one state ``s``, ``(K, A)`` for states ``s`` ``(K,)``; ``C`` is ignored.
 
         ``h`` is 0..H-1 (the paper's step h+1), see the module docstring.
@@ -141,16 +153,22 @@ class MarkovPolicy:
         probs = self.probs[h, states]
         return probs[0] if scalar else probs
 
-    def sample(self, rng: np.random.Generator, h: int, s, C=None):
+    def sample(self, rng: np.random.Generator, h: int, s: int | npt.ArrayLike, C: object = None) -> int | np.ndarray:
         """Draw A_h ~ π_h(· | s): an int for one state, int64 ``(K,)`` for states ``(K,)``; ``C`` is ignored."""
         return _sample(rng, self.action_probabilities(h, s))
 
-    def act(self, h: int, s, C=None):
+    def act(self, h: int, s: int | npt.ArrayLike, C: object = None) -> int | np.ndarray:
         """The most probable action under π_h(· | s) (lowest index among ties): an int, or int64 ``(K,)``."""
         return _mode(self.action_probabilities(h, s))
 
     def table(
-        self, h=None, states=None, *, digits: int = 3, action_names: Sequence[str] | None = None, max_rows: int = 500
+        self,
+        h: int | Iterable[int] | None = None,
+        states: int | Iterable[int] | None = None,
+        *,
+        digits: int = 3,
+        action_names: Sequence[str] | None = None,
+        max_rows: int = 500,
     ) -> str:
         """π_h(a | s) as a text table, one row per (h, s) (``h`` and ``states``: an int or ints to restrict to).
 
@@ -292,7 +310,9 @@ class AugmentedPolicy:
             raise ValueError("policy: this cost-augmented policy belongs to another layered MDP")
         return self.probs[h]
 
-    def nodes(self, h: int, s, C) -> int | np.ndarray:
+    def nodes(
+        self, h: int, s: int | npt.ArrayLike, C: float | Fraction | Sequence[Any] | np.ndarray
+    ) -> int | np.ndarray:
         """Node indices of layer ``h`` for state(s) ``s`` and real cumulative cost(s) ``C`` (module docstring).
 
         Returns an int for one state, int64 ``(K,)`` for states ``(K,)`` (``C`` then ``(K,)`` for N = 1 or
@@ -315,7 +335,9 @@ class AugmentedPolicy:
             ) from None
         return int(found[0]) if scalar else found
 
-    def action_probabilities(self, h: int, s, C) -> np.ndarray:
+    def action_probabilities(
+        self, h: int, s: int | npt.ArrayLike, C: float | Fraction | Sequence[Any] | np.ndarray
+    ) -> np.ndarray:
         """π_h(· | s, C_h = C): shape ``(A,)`` for one state, ``(K, A)`` for states ``(K,)``.
 
         ``h`` is 0..H-1 (the paper's step h+1); ``C`` the real cumulative cost before step h, read exactly (module
@@ -324,11 +346,13 @@ class AugmentedPolicy:
         found = self.nodes(h, s, C)
         return self.probs[_checked_step(h, self.horizon)][found]
 
-    def sample(self, rng: np.random.Generator, h: int, s, C):
+    def sample(
+        self, rng: np.random.Generator, h: int, s: int | npt.ArrayLike, C: float | Fraction | Sequence[Any] | np.ndarray
+    ) -> int | np.ndarray:
         """Draw A_h ~ π_h(· | s, C): an int for one state, int64 ``(K,)`` for states ``(K,)``."""
         return _sample(rng, self.action_probabilities(h, s, C))
 
-    def act(self, h: int, s, C):
+    def act(self, h: int, s: int | npt.ArrayLike, C: float | Fraction | Sequence[Any] | np.ndarray) -> int | np.ndarray:
         """The most probable action under π_h(· | s, C) (lowest index among ties): an int, or int64 ``(K,)``.
 
         The C-CMDP optimum is randomised in general: :meth:`sample` follows it, ``act`` does not.
@@ -336,7 +360,13 @@ class AugmentedPolicy:
         return _mode(self.action_probabilities(h, s, C))
 
     def table(
-        self, h=None, states=None, *, digits: int = 3, action_names: Sequence[str] | None = None, max_rows: int = 500
+        self,
+        h: int | Iterable[int] | None = None,
+        states: int | Iterable[int] | None = None,
+        *,
+        digits: int = 3,
+        action_names: Sequence[str] | None = None,
+        max_rows: int = 500,
     ) -> str:
         """π_h(a | s, C_h) as a text table, one row per node (h, s, C_h), sorted by h, s, C.
 
@@ -499,7 +529,19 @@ def _format_table(
     return "\n".join(lines)
 
 
-def as_policy(policy, mdp: FiniteMDP) -> MarkovPolicy | AugmentedPolicy:
+@overload
+def as_policy(policy: _LatticePolicy, mdp: FiniteMDP) -> _LatticePolicy: ...
+
+
+@overload
+def as_policy(
+    policy: MarkovPolicy | SoftmaxPolicy | AugmentedPolicy | npt.ArrayLike, mdp: FiniteMDP
+) -> MarkovPolicy | AugmentedPolicy: ...
+
+
+def as_policy(
+    policy: MarkovPolicy | SoftmaxPolicy | AugmentedPolicy | _OnCostLattice | npt.ArrayLike, mdp: FiniteMDP
+) -> MarkovPolicy | AugmentedPolicy | _OnCostLattice:
     """Accept a policy object (Markov, softmax or cost-augmented) or an ``(H, S, A)`` array of probabilities,
     checked against ``mdp``."""
     check_mdp(mdp)
@@ -508,13 +550,15 @@ def as_policy(policy, mdp: FiniteMDP) -> MarkovPolicy | AugmentedPolicy:
             raise ValueError("policy: this cost-augmented policy was built for another MDP")
         return policy
     if getattr(policy, "is_lattice_policy", False):
-        # A cost-augmented policy on the dense cost lattice (clhf_exact.solvers.lattice_dual.LatticePolicy).
-        if policy.lattice.mdp.fingerprint != mdp.fingerprint:
+        # A cost-augmented policy on the dense cost lattice (clhf_exact.engine.lattice_policy.LatticePolicy).
+        on_lattice = cast("_OnCostLattice", policy)
+        if on_lattice.lattice.mdp.fingerprint != mdp.fingerprint:
             raise ValueError("policy: this cost-augmented policy was built for another MDP")
-        return policy
+        return on_lattice
     if isinstance(policy, SoftmaxPolicy):
         policy = policy.to_markov()
     elif not isinstance(policy, MarkovPolicy):
-        policy = MarkovPolicy(policy)
+        # MarkovPolicy converts (and checks) an array-like of probabilities.
+        policy = MarkovPolicy(cast(np.ndarray, policy))
     policy.check_compatible(mdp)
     return policy

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Iterator, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -97,7 +98,9 @@ class PolicyResult:
 
     status: str
     message: str
-    policy: object
+    # A policy of the engine layer above this module (which cannot name its classes): each result type narrows it,
+    # and generic code hands it on to functions taking a PolicyLike.
+    policy: Any
     value: float
     violation_probability: float
     delta: float | None

@@ -50,6 +50,13 @@ exclude_patterns = ["_build", "jupyter_execute", "**.ipynb_checkpoints"]
 autodoc_default_options = {"members": True, "undoc-members": False, "show-inheritance": True}
 autodoc_typehints = "description"
 autodoc_member_order = "bysource"
+# The argument aliases render by name (and link to their definition) instead of as the unions they stand for.
+autodoc_type_aliases = {
+    "PolicyLike": "clhf_exact.engine.aliases.PolicyLike",
+    "CostsLike": "clhf_exact.costs.CostsLike",
+    "ThresholdsLike": "clhf_exact.costs.ThresholdsLike",
+    "MemoryBudget": "clhf_exact.budget.MemoryBudget",
+}
 # Gymnasium's and torch's docstrings are not ours (and not valid RST everywhere): an undocumented override shows none.
 autodoc_inherit_docstrings = False
 napoleon_google_docstring = True

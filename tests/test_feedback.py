@@ -223,6 +223,37 @@ def test_sampled_trajectories_follow_the_exact_distribution():
     np.testing.assert_array_equal(again.states, sample_trajectories(mdp, policy, 5, np.random.default_rng(9)).states)
 
 
+@pytest.mark.parametrize("constraints", ["one", "two_holes"])
+def test_a_lattice_policy_samples_what_it_prescribes(constraints):
+    # The DUAL optimum on the cost lattice (what solve_chance_constrained returns at scale) is a LatticePolicy:
+    # sampling reads its mixed rows per history, each equal to action_probabilities at that (h, s, C_h), and the
+    # sampled violation frequency is the exact P(ν(T) > 0) within four standard errors.
+    from clhf_exact.engine.evaluation import violation_probability
+    from clhf_exact.engine.lattice import cost_lattice
+    from clhf_exact.envs.lakes import lake
+    from clhf_exact.solvers.lattice_dual import solve_dual
+
+    instance = lake(5, constraints=constraints, horizon=12, safe_cost=Fraction(-1, 50), delta=0.05)
+    mdp, costs = instance.mdp, instance.costs
+    lattice = cost_lattice(mdp, costs)
+    policy = solve_dual(lattice, 0.05).policy
+    rng = np.random.default_rng(11)
+    sample = sample_trajectories(mdp, policy, 20_000, rng)
+    cumulative = np.zeros((len(sample), costs.n_constraints), dtype=np.int64)
+    for h in range(mdp.horizon):
+        s = sample.states[:, h]
+        rows = policy.histories_probabilities(h, s, cumulative)
+        for k in range(0, len(sample), 101):
+            C = [Fraction(int(x), costs.scale) for x in cumulative[k]]
+            np.testing.assert_array_equal(rows[k], policy.action_probabilities(h, int(s[k]), C if len(C) > 1 else C[0]))
+        assert np.all(rows[np.arange(len(sample)), sample.actions[:, h]] > 0)
+        cumulative += costs.integer_values[:, s, sample.actions[:, h], sample.states[:, h + 1]].T
+    frequency = float(np.mean(costs.nu(sample.states, sample.actions) > 0))
+    exact = violation_probability(mdp, policy, costs)
+    assert 0 < exact < 1
+    assert abs(frequency - exact) <= 4 * np.sqrt(exact * (1 - exact) / len(sample))
+
+
 def test_collect_iid_labels_and_nu():
     rng = np.random.default_rng(5)
     mdp, costs = random_problem(rng, max_states=3, max_actions=2, max_horizon=4)

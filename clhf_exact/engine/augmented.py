@@ -32,9 +32,9 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from clhf_exact.budget import check_within_budget, format_bytes
+from clhf_exact.budget import MemoryBudget, check_within_budget, format_bytes
 from clhf_exact.budget import memory_budget as memory_budget_bytes
-from clhf_exact.costs import Costs, as_costs
+from clhf_exact.costs import Costs, CostsLike, ThresholdsLike, as_costs
 from clhf_exact.engine.geometry import cost_geometry
 from clhf_exact.mdp import FiniteMDP
 
@@ -309,12 +309,12 @@ _DENSE_FACTOR = 4
 
 def build_layered_mdp(
     mdp: FiniteMDP,
-    costs,
-    thresholds=None,
+    costs: CostsLike,
+    thresholds: ThresholdsLike | None = None,
     *,
     collapse: bool = True,
     max_layer_nodes: int = MAX_LAYER_NODES,
-    memory_budget=None,
+    memory_budget: MemoryBudget = None,
     method: str = "auto",
 ) -> LayeredMDP:
     """Build the cost-augmented layered MDP (see the module docstring).
@@ -743,7 +743,14 @@ _CACHE: OrderedDict = OrderedDict()
 _CACHE_SIZE = 8
 
 
-def layered_mdp(mdp: FiniteMDP, costs, thresholds=None, *, collapse: bool = True, memory_budget=None) -> LayeredMDP:
+def layered_mdp(
+    mdp: FiniteMDP,
+    costs: CostsLike,
+    thresholds: ThresholdsLike | None = None,
+    *,
+    collapse: bool = True,
+    memory_budget: MemoryBudget = None,
+) -> LayeredMDP:
     """:func:`build_layered_mdp`, cached on the contents of ``mdp`` and ``costs`` (the last few builds).
 
     ``memory_budget`` applies to a build; a cached structure is already held, so an explicit budget is checked

@@ -8,23 +8,28 @@ from __future__ import annotations
 
 import dataclasses
 from fractions import Fraction
-from typing import Any, Literal, cast, overload
+from typing import TYPE_CHECKING, Any, Literal, cast, overload
 
 import numpy as np
+import numpy.typing as npt
 
 from clhf_exact._validation import check_choice
-from clhf_exact.budget import check_within_budget
+from clhf_exact.budget import MemoryBudget, check_within_budget
 from clhf_exact.budget import memory_budget as memory_budget_bytes
-from clhf_exact.costs import Costs, as_costs
+from clhf_exact.costs import Costs, CostsLike, ThresholdsLike, as_costs
+from clhf_exact.engine.aliases import PolicyLike
 from clhf_exact.engine.augmented import LayeredMDP, layered_mdp
 from clhf_exact.engine.lattice import ENGINES, lattice_for_engine
 from clhf_exact.engine.lattice import violation_probability as lattice_violation_probability
-from clhf_exact.engine.lattice_policy import policy_occupancy
+from clhf_exact.engine.lattice_policy import LatticePolicy, policy_occupancy
 from clhf_exact.mdp import FiniteMDP
-from clhf_exact.policy import AugmentedPolicy, MarkovPolicy, as_policy
+from clhf_exact.policy import AugmentedPolicy, MarkovPolicy, SoftmaxPolicy, as_policy
+
+if TYPE_CHECKING:
+    from typing_extensions import TypeIs
 
 
-def state_distribution(mdp: FiniteMDP, policy, *, memory_budget=None) -> np.ndarray:
+def state_distribution(mdp: FiniteMDP, policy: PolicyLike, *, memory_budget: MemoryBudget = None) -> np.ndarray:
     """P^π(S_h = s) for h = 1..H+1 under a Markov policy; shape ``(H+1, S)`` indexed ``[h, s]``.
 
     ``memory_budget`` (here and in every function of this module): bytes the computation may take, an int or a
@@ -40,7 +45,9 @@ def state_distribution(mdp: FiniteMDP, policy, *, memory_budget=None) -> np.ndar
     return distribution
 
 
-def occupancy_measure(mdp: FiniteMDP, policy, *, memory_budget=None):
+def occupancy_measure(
+    mdp: FiniteMDP, policy: PolicyLike, *, memory_budget: MemoryBudget = None
+) -> np.ndarray | list[np.ndarray]:
     """State-action occupancy d_h(x, a) = P^π(X_h = x, A_h = a).
 
     Returns ``(H, S, A)`` indexed ``[h, s, a]`` for a Markov policy, and for a cost-augmented policy a list
@@ -60,18 +67,26 @@ def occupancy_measure(mdp: FiniteMDP, policy, *, memory_budget=None):
 
 
 @overload
-def expected_return(mdp: FiniteMDP, policy, *, memory_budget=None, exact: Literal[False] = False) -> float: ...
+def expected_return(
+    mdp: FiniteMDP, policy: PolicyLike, *, memory_budget: MemoryBudget = None, exact: Literal[False] = False
+) -> float: ...
 
 
 @overload
-def expected_return(mdp: FiniteMDP, policy, *, memory_budget=None, exact: Literal[True]) -> Fraction: ...
+def expected_return(
+    mdp: FiniteMDP, policy: PolicyLike, *, memory_budget: MemoryBudget = None, exact: Literal[True]
+) -> Fraction: ...
 
 
 @overload
-def expected_return(mdp: FiniteMDP, policy, *, memory_budget=None, exact: bool = False) -> float | Fraction: ...
+def expected_return(
+    mdp: FiniteMDP, policy: PolicyLike, *, memory_budget: MemoryBudget = None, exact: bool = False
+) -> float | Fraction: ...
 
 
-def expected_return(mdp: FiniteMDP, policy, *, memory_budget=None, exact: bool = False) -> float | Fraction:
+def expected_return(
+    mdp: FiniteMDP, policy: PolicyLike, *, memory_budget: MemoryBudget = None, exact: bool = False
+) -> float | Fraction:
     """The return v^π_{r,1}(P_1) = E^π[Σ_h r(S_h, A_h, S_{h+1})] (Definition 2).
 
     ``exact=True`` returns a :class:`fractions.Fraction` computed in rational arithmetic
@@ -89,7 +104,9 @@ def expected_return(mdp: FiniteMDP, policy, *, memory_budget=None, exact: bool =
     return float(sum(np.sum(occupancy[h] * policy.layered.expected_reward(h)) for h in range(mdp.horizon)))
 
 
-def expected_costs(mdp: FiniteMDP, policy, costs, *, memory_budget=None, exact: bool = False) -> np.ndarray:
+def expected_costs(
+    mdp: FiniteMDP, policy: PolicyLike, costs: CostsLike, *, memory_budget: MemoryBudget = None, exact: bool = False
+) -> np.ndarray:
     """v^π_{c_n,1}(P_1) = E^π[Σ_h c_n(S_h, A_h, S_{h+1})] for each n (Definition 4); shape ``(N,)``.
 
     Thresholds do not enter: the E-CMDP constrains the expected sums themselves. ``exact=True``: an object array
@@ -113,7 +130,7 @@ def expected_costs(mdp: FiniteMDP, policy, costs, *, memory_budget=None, exact: 
     )
 
 
-def check_layered_policy(layered: LayeredMDP, policy) -> MarkovPolicy | AugmentedPolicy:
+def check_layered_policy(layered: LayeredMDP, policy: PolicyLike) -> MarkovPolicy | AugmentedPolicy:
     """Check that ``policy`` acts on the nodes of ``layered``: a Markov policy ``(H, S, A)`` of its MDP (or such an
     array of probabilities), or a cost-augmented policy on ``layered`` itself; errors name ``policy``."""
     if not isinstance(layered, LayeredMDP):
@@ -137,7 +154,9 @@ def check_layered_policy(layered: LayeredMDP, policy) -> MarkovPolicy | Augmente
     return policy
 
 
-def node_distribution(layered: LayeredMDP, policy, *, memory_budget=None) -> list[np.ndarray]:
+def node_distribution(
+    layered: LayeredMDP, policy: PolicyLike, *, memory_budget: MemoryBudget = None
+) -> list[np.ndarray]:
     """P^π(X_h = x) over the nodes x = (s, C_h) of every layer h = 0..H; a list of ``(n_h,)`` arrays.
 
     ``policy``: a Markov policy ``(H, S, A)`` of ``layered.mdp`` or a cost-augmented policy on ``layered``.
@@ -151,7 +170,7 @@ def node_distribution(layered: LayeredMDP, policy, *, memory_budget=None) -> lis
     return distribution
 
 
-def layered_outcomes(layered: LayeredMDP, policy) -> tuple[float, float, np.ndarray]:
+def layered_outcomes(layered: LayeredMDP, policy: PolicyLike) -> tuple[float, float, np.ndarray]:
     """The return v_r^π (Definition 2), P^π(ν(T) > 0) under ``layered``'s costs and the expected costs
     v^π_{c_n,1}(P_1) ``(N,)`` (Definition 4) of ``policy``, from one forward pass over the nodes.
 
@@ -197,7 +216,9 @@ def _backward(
     return action_values, values
 
 
-def violation_values(layered: LayeredMDP, policy, *, memory_budget=None) -> tuple[list[np.ndarray], list[np.ndarray]]:
+def violation_values(
+    layered: LayeredMDP, policy: PolicyLike, *, memory_budget: MemoryBudget = None
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Backward pass of Theorem 2 and Remark 2.
 
     Returns ``(P, V)``: ``P[h]`` of shape ``(n_h, A)`` is P_h^π(s, a, C_h) = P^π(ν(T) > 0 | S_h = s,
@@ -210,7 +231,9 @@ def violation_values(layered: LayeredMDP, policy, *, memory_budget=None) -> tupl
     return _backward(layered, policy, False, layered.violated)
 
 
-def return_values(layered: LayeredMDP, policy, *, memory_budget=None) -> tuple[list[np.ndarray], list[np.ndarray]]:
+def return_values(
+    layered: LayeredMDP, policy: PolicyLike, *, memory_budget: MemoryBudget = None
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Backward induction of the return on the layered MDP: ``(Q, V)``.
 
     ``Q[h]`` ``(n_h, A)`` is E[Σ_{h' ≥ h} r_{h'} | node, a] (the target R_h of Algorithm 1 line 13);
@@ -230,11 +253,11 @@ def _probability(value: float) -> float:
 @overload
 def violation_probability(
     mdp: FiniteMDP,
-    policy,
-    costs,
-    thresholds=None,
+    policy: PolicyLike,
+    costs: CostsLike,
+    thresholds: ThresholdsLike | None = None,
     *,
-    memory_budget=None,
+    memory_budget: MemoryBudget = None,
     exact: Literal[False] = False,
     engine: str = "auto",
 ) -> float: ...
@@ -242,18 +265,39 @@ def violation_probability(
 
 @overload
 def violation_probability(
-    mdp: FiniteMDP, policy, costs, thresholds=None, *, memory_budget=None, exact: Literal[True], engine: str = "auto"
+    mdp: FiniteMDP,
+    policy: PolicyLike,
+    costs: CostsLike,
+    thresholds: ThresholdsLike | None = None,
+    *,
+    memory_budget: MemoryBudget = None,
+    exact: Literal[True],
+    engine: str = "auto",
 ) -> Fraction: ...
 
 
 @overload
 def violation_probability(
-    mdp: FiniteMDP, policy, costs, thresholds=None, *, memory_budget=None, exact: bool = False, engine: str = "auto"
+    mdp: FiniteMDP,
+    policy: PolicyLike,
+    costs: CostsLike,
+    thresholds: ThresholdsLike | None = None,
+    *,
+    memory_budget: MemoryBudget = None,
+    exact: bool = False,
+    engine: str = "auto",
 ) -> float | Fraction: ...
 
 
 def violation_probability(
-    mdp: FiniteMDP, policy, costs, thresholds=None, *, memory_budget=None, exact: bool = False, engine: str = "auto"
+    mdp: FiniteMDP,
+    policy: PolicyLike,
+    costs: CostsLike,
+    thresholds: ThresholdsLike | None = None,
+    *,
+    memory_budget: MemoryBudget = None,
+    exact: bool = False,
+    engine: str = "auto",
 ) -> float | Fraction:
     """P^π(ν(T) > 0), exactly, for N ≥ 1 constraints with thresholds θ_n (Equation 1, Algorithm 1 line 10).
 
@@ -318,7 +362,12 @@ def _successors(layered: LayeredMDP, h: int) -> np.ndarray:
 
 
 def joint_outcomes(
-    mdp: FiniteMDP, policy, first: LayeredMDP, second: LayeredMDP, *, memory_budget=None
+    mdp: FiniteMDP,
+    policy: MarkovPolicy | SoftmaxPolicy | AugmentedPolicy | npt.ArrayLike,
+    first: LayeredMDP,
+    second: LayeredMDP,
+    *,
+    memory_budget: MemoryBudget = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The exact joint distribution of the final nodes of two layered MDPs of ``mdp`` (two cost models) under π.
 
@@ -407,7 +456,12 @@ class CostDistribution:
 
 
 def cumulative_cost_distribution(
-    mdp: FiniteMDP, policy, costs, thresholds=None, *, memory_budget=None
+    mdp: FiniteMDP,
+    policy: PolicyLike,
+    costs: CostsLike,
+    thresholds: ThresholdsLike | None = None,
+    *,
+    memory_budget: MemoryBudget = None,
 ) -> CostDistribution:
     """The full distribution of C_{H+1} under a Markov policy (or a cost-augmented one on uncollapsed nodes)."""
     policy = as_policy(policy, mdp)
@@ -461,7 +515,7 @@ def _exact_outcomes(mdp: FiniteMDP, policy, costs, memory_budget):
     return outcomes(mdp, policy, costs, memory_budget)
 
 
-def _is_lattice_policy(policy) -> bool:
+def _is_lattice_policy(policy: object) -> TypeIs[LatticePolicy]:
     return bool(getattr(policy, "is_lattice_policy", False))
 
 

@@ -24,13 +24,18 @@ entries (summed over layers) with a ``ValueError``.
 from __future__ import annotations
 
 from fractions import Fraction
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+from clhf_exact.budget import MemoryBudget
 from clhf_exact.costs import Costs
 from clhf_exact.engine.augmented import LayeredMDP, layered_mdp
 from clhf_exact.engine.rationals import rational_distribution, rational_expected_reward
 from clhf_exact.mdp import FiniteMDP
+
+if TYPE_CHECKING:
+    from clhf_exact.policy import AugmentedPolicy, MarkovPolicy
 
 try:  # python-flint: ~10× faster rationals; optional (pip install python-flint)
     import flint
@@ -160,7 +165,9 @@ def _forward(layered: LayeredMDP, exact: _ExactMDP, rows, steps):
     return masses, occupancy
 
 
-def outcomes(mdp: FiniteMDP, policy, costs: Costs, memory_budget=None) -> tuple[Fraction, Fraction, list[Fraction]]:
+def outcomes(
+    mdp: FiniteMDP, policy: MarkovPolicy | AugmentedPolicy, costs: Costs, memory_budget: MemoryBudget = None
+) -> tuple[Fraction, Fraction, list[Fraction]]:
     """(v_r^π, P^π(ν(T) > 0), [v^π_{c_n}]) exactly, for a Markov policy or a cost-augmented policy on the cached
     layered MDP of (mdp, costs)."""
     from clhf_exact.policy import AugmentedPolicy
@@ -174,7 +181,9 @@ def outcomes(mdp: FiniteMDP, policy, costs: Costs, memory_budget=None) -> tuple[
     return _to_fraction(value), _to_fraction(violation), [_to_fraction(v) for v in expected]
 
 
-def violation_gradient(mdp: FiniteMDP, probs: np.ndarray, costs: Costs, memory_budget=None) -> np.ndarray:
+def violation_gradient(
+    mdp: FiniteMDP, probs: np.ndarray, costs: Costs, memory_budget: MemoryBudget = None
+) -> np.ndarray:
     """Theorem 2 in rationals for the softmax policy with probabilities ``probs`` ``(H, S, A)``: an object array
     ``(H, S, A)`` of :class:`fractions.Fraction`, ∂P/∂v[h, s, b] (module docstring)."""
     from clhf_exact.policy import MarkovPolicy

@@ -12,14 +12,16 @@ throughout; θ_n are the constraints' thresholds.
 from __future__ import annotations
 
 import warnings
+from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
+import numpy.typing as npt
 
 from clhf_exact._validation import are_probability_rows, as_float_array, check_choice, check_mdp
-from clhf_exact.budget import check_within_budget
+from clhf_exact.budget import MemoryBudget, check_within_budget
 from clhf_exact.budget import memory_budget as memory_budget_bytes
-from clhf_exact.costs import as_costs
+from clhf_exact.costs import CostsLike, ThresholdsLike, as_costs
 from clhf_exact.engine.augmented import LayeredMDP, layered_mdp
 from clhf_exact.engine.evaluation import node_distribution, return_values, state_distribution, violation_values
 from clhf_exact.engine.lattice import ENGINES, lattice_for_engine, violation_gradient
@@ -96,12 +98,12 @@ def _softmax_parameters(mdp: FiniteMDP, policy) -> np.ndarray:
 
 def violation_probability_gradient(
     mdp: FiniteMDP,
-    policy,
-    costs,
-    thresholds=None,
+    policy: SoftmaxPolicy | npt.ArrayLike,
+    costs: CostsLike,
+    thresholds: ThresholdsLike | None = None,
     *,
     baseline: bool = True,
-    memory_budget=None,
+    memory_budget: MemoryBudget = None,
     exact: bool = False,
     engine: str = "auto",
 ) -> np.ndarray:
@@ -145,15 +147,15 @@ def violation_probability_gradient(
     if lattice is not None:
         return violation_gradient(lattice, softmax(logits), baseline, memory_budget)
     layered = layered_mdp(mdp, costs, memory_budget=memory_budget)
-    policy = MarkovPolicy(softmax(logits))
+    markov = MarkovPolicy(softmax(logits))
     gradient = np.zeros_like(logits)
-    for h, node_gradient in enumerate(_theorem2_layers(layered, policy, baseline, memory_budget)):
+    for h, node_gradient in enumerate(_theorem2_layers(layered, markov, baseline, memory_budget)):
         np.add.at(gradient[h], layered.layers[h].states, node_gradient)
     return gradient
 
 
 def augmented_violation_probability_gradient(
-    layered: LayeredMDP, logits, *, baseline: bool = True, memory_budget=None
+    layered: LayeredMDP, logits: Sequence[npt.ArrayLike], *, baseline: bool = True, memory_budget: MemoryBudget = None
 ) -> list[np.ndarray]:
     """Exact ∇ P^π(ν(T) > 0) for a softmax cost-augmented policy (Theorem 2 with Remark 2).
 
@@ -168,7 +170,9 @@ def augmented_violation_probability_gradient(
     return _theorem2_layers(layered, policy, baseline, memory_budget)
 
 
-def augmented_expected_return_gradient(layered: LayeredMDP, logits, *, memory_budget=None) -> list[np.ndarray]:
+def augmented_expected_return_gradient(
+    layered: LayeredMDP, logits: Sequence[npt.ArrayLike], *, memory_budget: MemoryBudget = None
+) -> list[np.ndarray]:
     """Exact ∇ v_r^π for a softmax cost-augmented policy (policy gradient theorem on the nodes).
 
     Args:
@@ -187,18 +191,20 @@ def augmented_expected_return_gradient(layered: LayeredMDP, logits, *, memory_bu
     ]
 
 
-def expected_return_gradient(mdp: FiniteMDP, policy, *, memory_budget=None) -> np.ndarray:
+def expected_return_gradient(
+    mdp: FiniteMDP, policy: SoftmaxPolicy | npt.ArrayLike, *, memory_budget: MemoryBudget = None
+) -> np.ndarray:
     """Exact ∇_v v^{π_v}_{r,1}(P_1) for a softmax Markov policy (the policy gradient theorem); ``(H, S, A)``
     indexed ``[h, s, b]``. ``policy``: a :class:`SoftmaxPolicy` or its parameters v ``(H, S, A)``."""
     logits = _softmax_parameters(mdp, policy)
-    policy = MarkovPolicy(softmax(logits))
-    distribution = state_distribution(mdp, policy, memory_budget=memory_budget)
+    markov = MarkovPolicy(softmax(logits))
+    distribution = state_distribution(mdp, markov, memory_budget=memory_budget)
     values = np.zeros(mdp.n_states)
     gradient = np.empty_like(logits)
     for h in range(mdp.horizon - 1, -1, -1):
         q_values = mdp.expected_reward + mdp.transition @ values
-        new_values = np.sum(policy.probs[h] * q_values, axis=1)
-        gradient[h] = _softmax_score_expectation(distribution[h], policy.probs[h], q_values - new_values[:, None])
+        new_values = np.sum(markov.probs[h] * q_values, axis=1)
+        gradient[h] = _softmax_score_expectation(distribution[h], markov.probs[h], q_values - new_values[:, None])
         values = new_values
     return gradient
 
@@ -233,7 +239,12 @@ def _torch_forward(layered: LayeredMDP, layer_probs):
 
 
 def violation_probability_gradient_autograd(
-    mdp: FiniteMDP, policy, costs, thresholds=None, *, memory_budget=None
+    mdp: FiniteMDP,
+    policy: SoftmaxPolicy | npt.ArrayLike,
+    costs: CostsLike,
+    thresholds: ThresholdsLike | None = None,
+    *,
+    memory_budget: MemoryBudget = None,
 ) -> np.ndarray:
     """The same gradient as :func:`violation_probability_gradient`, by torch autograd; ``(H, S, A)``.
 
@@ -259,7 +270,7 @@ def violation_probability_gradient_autograd(
 
 
 def augmented_violation_probability_gradient_autograd(
-    layered: LayeredMDP, logits, *, memory_budget=None
+    layered: LayeredMDP, logits: Sequence[npt.ArrayLike], *, memory_budget: MemoryBudget = None
 ) -> list[np.ndarray]:
     """:func:`augmented_violation_probability_gradient` by torch autograd; one ``(n_h, A)`` array per layer."""
     import torch
@@ -276,7 +287,9 @@ def augmented_violation_probability_gradient_autograd(
     return [_gradient(p) for p in parameters]
 
 
-def expected_return_gradient_autograd(mdp: FiniteMDP, policy, *, memory_budget=None) -> np.ndarray:
+def expected_return_gradient_autograd(
+    mdp: FiniteMDP, policy: SoftmaxPolicy | npt.ArrayLike, *, memory_budget: MemoryBudget = None
+) -> np.ndarray:
     """:func:`expected_return_gradient` by torch autograd through the forward pass; ``(H, S, A)``."""
     import torch
 

@@ -39,9 +39,9 @@ import numpy as np
 import scipy.sparse as sp
 
 from clhf_exact._validation import read_only
-from clhf_exact.budget import check_within_budget
+from clhf_exact.budget import MemoryBudget, check_within_budget
 from clhf_exact.budget import memory_budget as memory_budget_bytes
-from clhf_exact.costs import Costs, as_costs
+from clhf_exact.costs import Costs, CostsLike, ThresholdsLike, as_costs
 from clhf_exact.engine.geometry import cost_geometry
 from clhf_exact.mdp import FiniteMDP
 
@@ -264,7 +264,7 @@ class _StepMatrices:
         return self._backward
 
 
-def build_cost_lattice(mdp: FiniteMDP, costs, thresholds=None) -> CostLattice:
+def build_cost_lattice(mdp: FiniteMDP, costs: CostsLike, thresholds: ThresholdsLike | None = None) -> CostLattice:
     """The :class:`CostLattice` of ``mdp`` and ``costs`` (thresholds θ ``(N,)`` overriding those of ``costs``)."""
     costs = as_costs(costs, thresholds, mdp)
     n_states = mdp.n_states
@@ -332,7 +332,7 @@ _CACHE: OrderedDict = OrderedDict()
 _CACHE_SIZE = 8
 
 
-def cost_lattice(mdp: FiniteMDP, costs, thresholds=None) -> CostLattice:
+def cost_lattice(mdp: FiniteMDP, costs: CostsLike, thresholds: ThresholdsLike | None = None) -> CostLattice:
     """:func:`build_cost_lattice`, cached on the contents of ``mdp`` and ``costs`` (the last few builds)."""
     costs = as_costs(costs, thresholds, mdp)
     key = (mdp.fingerprint, costs.fingerprint)
@@ -356,7 +356,7 @@ def _entry_count(mdp: FiniteMDP, costs: Costs) -> int:
 ENGINES = ("auto", "lattice", "layered")
 
 
-def lattice_for_engine(mdp: FiniteMDP, costs: Costs, memory_budget, engine: str) -> CostLattice | None:
+def lattice_for_engine(mdp: FiniteMDP, costs: Costs, memory_budget: MemoryBudget, engine: str) -> CostLattice | None:
     """The lattice to evaluate a Markov policy on under ``engine`` (:data:`ENGINES`), or ``None`` for the layered MDP.
 
     ``"lattice"`` skips the size heuristics of :func:`lattice_for` (the threshold :data:`MIN_ENTRIES` and the
@@ -383,7 +383,9 @@ def lattice_for_engine(mdp: FiniteMDP, costs: Costs, memory_budget, engine: str)
     return lattice
 
 
-def lattice_for(mdp: FiniteMDP, costs: Costs, memory_budget=None, *, solver: bool = False) -> CostLattice | None:
+def lattice_for(
+    mdp: FiniteMDP, costs: Costs, memory_budget: MemoryBudget = None, *, solver: bool = False
+) -> CostLattice | None:
     """The cached lattice of (mdp, costs) if it has at least :data:`MIN_ENTRIES` entries (:data:`SOLVER_MIN_ENTRIES`
     for the C-CMDP solvers, ``solver=True``) and :func:`use_lattice` accepts it, else ``None`` (use the node engine
     of :mod:`clhf_exact.engine.augmented`)."""
@@ -402,7 +404,9 @@ def violation_probability(lattice: CostLattice, probs: np.ndarray) -> float:
     return float(violated.sum())
 
 
-def violation_gradient(lattice: CostLattice, probs: np.ndarray, baseline: bool, memory_budget=None) -> np.ndarray:
+def violation_gradient(
+    lattice: CostLattice, probs: np.ndarray, baseline: bool, memory_budget: MemoryBudget = None
+) -> np.ndarray:
     """Theorem 2 (``baseline=False``) or Remark 2 (``True``) for softmax logits of the Markov policy ``probs``.
 
     ∂P/∂θ[h, s, b] = π_h(b | s) (W_h(s, b) − Σ_a π_h(a | s) W_h(s, a)) with W_h(s, a) = Σ_C μ_h(s, C) P_h(s, a, C)

@@ -7,7 +7,9 @@
 from __future__ import annotations
 
 import dataclasses
-from typing import cast
+from collections.abc import Callable, Sequence
+from fractions import Fraction
+from typing import Any, cast
 
 import numpy as np
 
@@ -67,7 +69,7 @@ class LatticePolicy:
             violated[rows, violated_high[h]] += violated_shares[h]
         return probs, violated
 
-    def node(self, h: int, s: int, C) -> tuple[int, int | None]:
+    def node(self, h: int, s: int, C: float | Fraction | Sequence[Any] | np.ndarray) -> tuple[int, int | None]:
         """``(s, lattice index)`` of the node (h, s, C_h), index None for the VIOLATED node; ``C`` as in
         :meth:`clhf_exact.policy.AugmentedPolicy.action_probabilities` (real cumulative costs, read exactly)."""
         from clhf_exact.policy import _integer_cumulative, _step_and_states
@@ -90,7 +92,7 @@ class LatticePolicy:
             index.append(0 if j < lo else int(j - lo + 1))
         return int(states[0]), int(np.ravel_multi_index(index, lattice.dims(h)))
 
-    def action_probabilities(self, h: int, s: int, C) -> np.ndarray:
+    def action_probabilities(self, h: int, s: int, C: float | Fraction | Sequence[Any] | np.ndarray) -> np.ndarray:
         """π_h(· | s, C_h = C), shape ``(A,)`` (one state; h is 0..H-1, C the real cumulative cost before step h)."""
         state, index = self.node(h, s, C)
         n_actions = self.lattice.mdp.n_actions
@@ -113,18 +115,50 @@ class LatticePolicy:
                 row[self.high[h][state, index]] += shares[found]
         return row
 
-    def sample(self, rng: np.random.Generator, h: int, s: int, C) -> int:
+    def histories_probabilities(self, h: int, states: np.ndarray, cumulative: np.ndarray) -> np.ndarray:
+        """π_h(· | s, C_h) of K histories at once, ``(K, A)`` (what :meth:`action_probabilities` gives for each).
+
+        Args:
+            h: the step, 0..H-1.
+            states: S_h ``(K,)``.
+            cumulative: the integer cumulative costs D·C_h ``(K, N)`` (D = ``costs.scale``), as sampling carries
+                them along trajectories; each history must be reachable (sampled trajectories always are).
+        """
+        lattice = self.lattice
+        probs, violated_probs = self.layer_probs(h)
+        offsets = (np.asarray(cumulative, dtype=np.int64) - h * lattice.low) // lattice.steps
+        violated = np.any(offsets > lattice.top, axis=1)
+        dims = lattice.dims(h)
+        # Per axis, the sentinel 0 below the window (that axis can no longer violate), else the offset's slot; a
+        # VIOLATED history's slots are clipped only to keep the index in range (its row comes from violated_probs).
+        parts = tuple(
+            np.clip(
+                np.where(offsets[:, n] < lattice.windows[h, n, 0], 0, offsets[:, n] - lattice.windows[h, n, 0] + 1),
+                0,
+                size - 1,
+            )
+            for n, size in enumerate(dims)
+        )
+        index = np.ravel_multi_index(parts, dims)
+        return np.where(violated[:, None], violated_probs[states], probs[states, :, index])
+
+    def sample(self, rng: np.random.Generator, h: int, s: int, C: float | Fraction | Sequence[Any] | np.ndarray) -> int:
         """Draw A_h ~ π_h(· | s, C)."""
         from clhf_exact.policy import _sample
 
         return _sample(rng, self.action_probabilities(h, s, C))
 
-    def act(self, h: int, s: int, C) -> int:
+    def act(self, h: int, s: int, C: float | Fraction | Sequence[Any] | np.ndarray) -> int:
         """The most probable action under π_h(· | s, C) (lowest index among ties)."""
         return int(np.argmax(self.action_probabilities(h, s, C)))
 
 
-def forward(lattice: CostLattice, layer_probs, k: int, on_layer=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def forward(
+    lattice: CostLattice,
+    layer_probs: Callable[..., tuple[np.ndarray, np.ndarray]],
+    k: int,
+    on_layer: Callable[..., object] | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Forward induction of k policies on the lattice, one layer in memory.
 
     Args:

@@ -11,9 +11,10 @@ select the last index, possibly one of probability 0).
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 
 
-def cumulative_rows(rows) -> tuple[np.ndarray, np.ndarray]:
+def cumulative_rows(rows: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     """Cumulative sums over the last axis of probability rows ``(..., X)`` and the index of each row's last positive
     entry ``(...)``."""
     rows = np.asarray(rows, dtype=np.float64)

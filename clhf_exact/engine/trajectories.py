@@ -11,11 +11,12 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import numpy.typing as npt
 
 from clhf_exact._validation import as_trajectory_arrays, check_mdp, read_only
-from clhf_exact.costs import as_costs
+from clhf_exact.costs import CostsLike, ThresholdsLike, as_costs
 from clhf_exact.mdp import FiniteMDP
-from clhf_exact.policy import MarkovPolicy, as_policy
+from clhf_exact.policy import AugmentedPolicy, MarkovPolicy, SoftmaxPolicy, as_policy
 
 #: Default limit on the number of trajectories :func:`enumerate_trajectories` materialises.
 MAX_TRAJECTORIES = 1_000_000
@@ -53,7 +54,9 @@ class Trajectories:
     def __len__(self) -> int:
         return int(self.states.shape[0])
 
-    def probabilities(self, mdp: FiniteMDP, policy) -> np.ndarray:
+    def probabilities(
+        self, mdp: FiniteMDP, policy: MarkovPolicy | SoftmaxPolicy | AugmentedPolicy | npt.ArrayLike
+    ) -> np.ndarray:
         """P^π(T = τ) for each trajectory, ``(K,)``: P_1(s_1) Π_h π_h(a_h | ·) P(s_{h+1} | s_h, a_h).
 
         A cost-augmented policy reads C_h, computed exactly along τ, from its own layered MDP's costs.
@@ -108,7 +111,12 @@ def enumerate_trajectories(mdp: FiniteMDP, *, max_trajectories: int = MAX_TRAJEC
 
 
 def violation_probability_by_enumeration(
-    mdp: FiniteMDP, policy, costs, thresholds=None, *, max_trajectories: int = MAX_TRAJECTORIES
+    mdp: FiniteMDP,
+    policy: MarkovPolicy | SoftmaxPolicy | AugmentedPolicy | npt.ArrayLike,
+    costs: CostsLike,
+    thresholds: ThresholdsLike | None = None,
+    *,
+    max_trajectories: int = MAX_TRAJECTORIES,
 ) -> float:
     """Σ_τ P^π(τ) I(ν(τ) > 0) over all valid trajectories; the brute-force twin of the DP."""
     check_mdp(mdp)
@@ -118,7 +126,12 @@ def violation_probability_by_enumeration(
     return float(probabilities[costs.violates(trajectories.states, trajectories.actions)].sum())
 
 
-def expected_return_by_enumeration(mdp: FiniteMDP, policy, *, max_trajectories: int = MAX_TRAJECTORIES) -> float:
+def expected_return_by_enumeration(
+    mdp: FiniteMDP,
+    policy: MarkovPolicy | SoftmaxPolicy | AugmentedPolicy | npt.ArrayLike,
+    *,
+    max_trajectories: int = MAX_TRAJECTORIES,
+) -> float:
     """Σ_τ P^π(τ) Σ_h r(s_h, a_h, s_{h+1}) over all valid trajectories."""
     check_mdp(mdp)
     trajectories = enumerate_trajectories(mdp, max_trajectories=max_trajectories)

@@ -63,14 +63,17 @@ Storm's multi-objective method stops at an absolute precision of 1e-4 unless tol
 
 from __future__ import annotations
 
+import os
 from fractions import Fraction
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from clhf_exact._files import atomic_write_text
 from clhf_exact._validation import check_mdp
-from clhf_exact.costs import as_costs
+from clhf_exact.costs import CostsLike, ThresholdsLike, as_costs
 from clhf_exact.engine.rationals import (
     rational_distribution,
     rational_expected_reward,
@@ -193,7 +196,14 @@ class _Writer:
         return [tuple(int(v) for v in self.costs.integer_values[:, state, action, t]) for t in targets]
 
 
-def to_prism(mdp: FiniteMDP, costs, policy=None, *, thresholds=None, collapse: bool = True) -> str:
+def to_prism(
+    mdp: FiniteMDP,
+    costs: CostsLike,
+    policy: MarkovPolicy | npt.ArrayLike | None = None,
+    *,
+    thresholds: ThresholdsLike | None = None,
+    collapse: bool = True,
+) -> str:
     """The cost-augmented product of ``mdp`` and ``costs`` (and ``policy``) as a PRISM model (see the module docstring).
 
     Args:
@@ -274,7 +284,13 @@ def to_prism(mdp: FiniteMDP, costs, policy=None, *, thresholds=None, collapse: b
     return "\n".join(lines)
 
 
-def write_prism(path, mdp: FiniteMDP, costs, policy=None, **options) -> Path:
+def write_prism(
+    path: str | os.PathLike[str],
+    mdp: FiniteMDP,
+    costs: CostsLike,
+    policy: MarkovPolicy | npt.ArrayLike | None = None,
+    **options: Any,
+) -> Path:
     """Write :func:`to_prism` ``(mdp, costs, policy, **options)`` to ``path`` (a ``.prism`` file), atomically
     (:mod:`clhf_exact._files`: a reader never sees half a model); returns the path."""
     text = to_prism(mdp, costs, policy, **options)

@@ -22,13 +22,17 @@ episode). An episode shorter than H that did not terminate is refused: it is not
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Sequence
-from typing import cast
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
 from clhf_exact._validation import as_index_array, check_mdp, check_positive_int
 from clhf_exact.engine.trajectories import Trajectories
 from clhf_exact.learning.feedback import FeedbackDataset
+from clhf_exact.mdp import FiniteMDP
+
+if TYPE_CHECKING:  # clhf_exact.envs is imported only when a mapping is given
+    from clhf_exact.envs.toy_text import GymnasiumMDP
 
 
 def _parts(data) -> tuple[Trajectories, np.ndarray | None, np.ndarray | None]:
@@ -64,7 +68,7 @@ def _imitation_factory():
     return TrajectoryWithRew
 
 
-def to_imitation(data, mdp, *, factory: Callable | None = None) -> list:
+def to_imitation(data: Trajectories | FeedbackDataset, mdp: FiniteMDP, *, factory: Callable | None = None) -> list:
     """One ``TrajectoryWithRew`` per trajectory of ``data`` (Trajectories or FeedbackDataset) of ``mdp``.
 
     ``rews`` are r(s_h, a_h, s_{h+1}) of ``mdp`` (float32, as imitation stores them); ``terminal`` is True (the
@@ -97,7 +101,9 @@ def to_imitation(data, mdp, *, factory: Callable | None = None) -> list:
     return result
 
 
-def from_imitation(trajectories: Iterable, *, mapping=None, horizon: int | None = None):
+def from_imitation(
+    trajectories: Iterable, *, mapping: GymnasiumMDP | None = None, horizon: int | None = None
+) -> Trajectories | FeedbackDataset:
     """Trajectories (or a FeedbackDataset, if every step's info carries ``"label"`` and ``"nu"``) from
     ``imitation`` trajectories: any objects with ``obs`` ``(H+1,)`` and ``acts`` ``(H,)`` (and ``terminal``,
     ``infos``). ``mapping``/``horizon``: for shorter terminated episodes, as in the module docstring."""
@@ -121,7 +127,7 @@ def from_imitation(trajectories: Iterable, *, mapping=None, horizon: int | None 
     return _assemble(episodes, mapping, horizon, "trajectories")
 
 
-def to_minari_episodes(data, mdp) -> list[dict]:
+def to_minari_episodes(data: Trajectories | FeedbackDataset, mdp: FiniteMDP) -> list[dict]:
     """Minari-style episode buffers: one dict per trajectory with ``observations`` ``(H+1,)``, ``actions``,
     ``rewards``, ``terminations`` (all False), ``truncations`` (True at the last step: the horizon) ``(H,)`` and
     ``infos`` (``"label"``, ``"nu"`` ``(H,)`` for a FeedbackDataset), plus ``id``; ready for
@@ -156,7 +162,9 @@ def to_minari_episodes(data, mdp) -> list[dict]:
     return episodes
 
 
-def from_minari_episodes(episodes: Iterable, *, mapping=None, horizon: int | None = None):
+def from_minari_episodes(
+    episodes: Iterable, *, mapping: GymnasiumMDP | None = None, horizon: int | None = None
+) -> Trajectories | FeedbackDataset:
     """Trajectories (or a FeedbackDataset, if ``infos`` has ``"label"`` and ``"nu"``) from Minari-style episodes:
     dicts or objects (``minari.EpisodeData``) with ``observations`` ``(T+1,)``, ``actions`` ``(T,)`` and
     ``terminations`` ``(T,)``; T = H, or T < H for a terminated episode read through ``mapping``."""

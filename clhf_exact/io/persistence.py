@@ -37,18 +37,23 @@ import hashlib
 import io
 import json
 import math
+import os
 import zipfile
 from fractions import Fraction
 from pathlib import Path
-from typing import Any, Literal, cast, overload
+from typing import TYPE_CHECKING, Any, Literal, cast, overload
 
 import numpy as np
 
 from clhf_exact._files import atomic_write
-from clhf_exact.costs import Costs
+from clhf_exact.costs import Costs, CostsLike
 from clhf_exact.mdp import FiniteMDP
 from clhf_exact.policy import AugmentedPolicy, MarkovPolicy
 from clhf_exact.results import History
+
+if TYPE_CHECKING:  # imported where they are read or written, as the functions below do
+    from clhf_exact.engine.lattice_policy import LatticePolicy
+    from clhf_exact.solvers.optimal import ConstrainedResult
 
 #: The ``format`` entry of every header.
 FORMAT = "clhf-exact"
@@ -59,7 +64,10 @@ FORMAT_VERSION = 2
 KINDS = ("FiniteMDP", "Costs", "MarkovPolicy", "AugmentedPolicy", "LatticePolicy", "ConstrainedResult")
 
 
-def save(path, obj) -> Path:
+def save(
+    path: str | os.PathLike[str],
+    obj: FiniteMDP | Costs | MarkovPolicy | AugmentedPolicy | LatticePolicy | ConstrainedResult,
+) -> Path:
     """Write ``obj`` (a FiniteMDP, Costs, MarkovPolicy, AugmentedPolicy, LatticePolicy or ConstrainedResult) to ``path``.
 
     The file is an ``.npz`` archive (the name is used as given; ``.npz`` is the natural suffix), replaced atomically.
@@ -81,7 +89,69 @@ def save(path, obj) -> Path:
     return atomic_write(path, write)
 
 
-def load(path, kind: str | None = None, *, mdp=None, costs=None):
+@overload
+def load(
+    path: str | os.PathLike[str],
+    kind: Literal["FiniteMDP"],
+    *,
+    mdp: FiniteMDP | None = None,
+    costs: CostsLike | None = None,
+) -> FiniteMDP: ...
+@overload
+def load(
+    path: str | os.PathLike[str],
+    kind: Literal["Costs"],
+    *,
+    mdp: FiniteMDP | None = None,
+    costs: CostsLike | None = None,
+) -> Costs: ...
+@overload
+def load(
+    path: str | os.PathLike[str],
+    kind: Literal["MarkovPolicy"],
+    *,
+    mdp: FiniteMDP | None = None,
+    costs: CostsLike | None = None,
+) -> MarkovPolicy: ...
+@overload
+def load(
+    path: str | os.PathLike[str],
+    kind: Literal["AugmentedPolicy"],
+    *,
+    mdp: FiniteMDP | None = None,
+    costs: CostsLike | None = None,
+) -> AugmentedPolicy: ...
+@overload
+def load(
+    path: str | os.PathLike[str],
+    kind: Literal["LatticePolicy"],
+    *,
+    mdp: FiniteMDP | None = None,
+    costs: CostsLike | None = None,
+) -> LatticePolicy: ...
+@overload
+def load(
+    path: str | os.PathLike[str],
+    kind: Literal["ConstrainedResult"],
+    *,
+    mdp: FiniteMDP | None = None,
+    costs: CostsLike | None = None,
+) -> ConstrainedResult: ...
+@overload
+def load(
+    path: str | os.PathLike[str],
+    kind: str | None = None,
+    *,
+    mdp: FiniteMDP | None = None,
+    costs: CostsLike | None = None,
+) -> FiniteMDP | Costs | MarkovPolicy | AugmentedPolicy | LatticePolicy | ConstrainedResult: ...
+def load(
+    path: str | os.PathLike[str],
+    kind: str | None = None,
+    *,
+    mdp: FiniteMDP | None = None,
+    costs: CostsLike | None = None,
+) -> FiniteMDP | Costs | MarkovPolicy | AugmentedPolicy | LatticePolicy | ConstrainedResult:
     """Read an object written by :func:`save`; ``kind`` (e.g. ``"Costs"``), if given, must be the file's kind.
 
     Nothing in the file is trusted: the archive is read member by member within :data:`MAX_LOAD_BYTES` (an array

@@ -33,13 +33,15 @@ import math
 from collections.abc import Callable
 
 import numpy as np
+import numpy.typing as npt
 from scipy.stats import beta as beta_distribution
 
 from clhf_exact._validation import check_delta, check_positive_int
+from clhf_exact.costs import CostsLike
 from clhf_exact.learning.feedback import FeedbackDataset, FeedbackModel, collect_iid
-from clhf_exact.learning.losses import get_loss
+from clhf_exact.learning.losses import LogisticLoss, SquaredLoss, get_loss
 from clhf_exact.mdp import FiniteMDP
-from clhf_exact.policy import MarkovPolicy
+from clhf_exact.policy import AugmentedPolicy, MarkovPolicy, SoftmaxPolicy
 
 
 def _positive(name: str, value) -> float:
@@ -65,7 +67,7 @@ def cover_grid(alpha: float, cost_bound: float, horizon: int) -> np.ndarray:
     return np.minimum(-cost_bound + (2 * np.arange(count) + 1) * alpha / horizon, cost_bound)
 
 
-def tabular_log_covering_number(alpha, n_triples: int, cost_bound: float, horizon: int) -> np.ndarray:
+def tabular_log_covering_number(alpha: npt.ArrayLike, n_triples: int, cost_bound: float, horizon: int) -> np.ndarray:
     """log 𝒩_α ≤ n log⌈bH/α⌉ for ℋ_b = {Σ_h ĉ : ĉ ∈ [−b, b]^n} in sup norm over trajectories; ``alpha`` any shape.
 
     The cover is the grid of :func:`cover_grid` in every entry; for α ≥ bH one function (d = 0) covers ℋ_b.
@@ -103,7 +105,9 @@ class BoundConstants:
     delta: float
 
     @classmethod
-    def for_tabular(cls, loss, horizon: int, cost_bound: float, n_triples: int, delta: float) -> BoundConstants:
+    def for_tabular(
+        cls, loss: str | LogisticLoss | SquaredLoss, horizon: int, cost_bound: float, n_triples: int, delta: float
+    ) -> BoundConstants:
         """Constants for ℋ_b with the interval B = bH that Theorem 1's proof needs."""
         loss = get_loss(loss)
         horizon = check_positive_int("horizon", horizon)
@@ -120,7 +124,7 @@ class BoundConstants:
             check_delta(delta),
         )
 
-    def log_cover(self, alpha) -> np.ndarray:
+    def log_cover(self, alpha: npt.ArrayLike) -> np.ndarray:
         return tabular_log_covering_number(alpha, self.n_triples, self.cost_bound, self.horizon)
 
 
@@ -130,7 +134,12 @@ def corrected_slope(constants: BoundConstants) -> float:
 
 
 def theorem_1_rhs(
-    sizes, alpha, constants: BoundConstants, *, slope: float | None = None, log_cover: float | None = None
+    sizes: npt.ArrayLike,
+    alpha: float,
+    constants: BoundConstants,
+    *,
+    slope: float | None = None,
+    log_cover: float | None = None,
 ) -> np.ndarray:
     """slope·α + (L²/(σK)) (log 𝒩_α + log(1/δ)) for each K in ``sizes`` ``(G,)``; slope = L as printed by default.
 
@@ -149,7 +158,7 @@ def theorem_1_rhs(
     return slope * alpha + factor / sizes * (log_cover + math.log(1 / constants.delta))
 
 
-def check_sizes(sizes) -> np.ndarray:
+def check_sizes(sizes: npt.ArrayLike) -> np.ndarray:
     """Dataset sizes K ``(G,)``: a non-empty 1-D array of integers ≥ 1, as floats."""
     sizes = np.asarray(sizes, dtype=float)
     if sizes.ndim != 1 or sizes.size == 0 or np.any(sizes < 1) or np.any(sizes != np.round(sizes)):
@@ -157,13 +166,13 @@ def check_sizes(sizes) -> np.ndarray:
     return sizes
 
 
-def closed_form_alpha(sizes, constants: BoundConstants, slope: float | None = None) -> np.ndarray:
+def closed_form_alpha(sizes: npt.ArrayLike, constants: BoundConstants, slope: float | None = None) -> np.ndarray:
     """α* = L²n / (σ K s), the minimiser of s·α + (L²/(σK))(n log(2bH/α) + log(1/δ)), ``(G,)``."""
     slope = constants.lipschitz if slope is None else _positive("slope", slope)
     return constants.lipschitz**2 * constants.n_triples / (constants.strong_convexity * check_sizes(sizes) * slope)
 
 
-def closed_form_bound(sizes, constants: BoundConstants, slope: float | None = None) -> np.ndarray:
+def closed_form_bound(sizes: npt.ArrayLike, constants: BoundConstants, slope: float | None = None) -> np.ndarray:
     """(L²n/(σK)) log(e·2bH·σKs / (L²n δ^{1/n})), the α-optimised special case, ``(G,)``.
 
     It uses 𝒩_α ≤ (2bH/α)^n, valid (⌈x⌉ ≤ 2x for x ≥ 1/2) while α* ≤ 2bH; for smaller K (α* > 2bH) the right side
@@ -190,7 +199,12 @@ def closed_form_bound(sizes, constants: BoundConstants, slope: float | None = No
 
 
 def numeric_optimal_bound(
-    sizes, constants: BoundConstants, slope: float | None = None, *, relaxed: bool = False, grid=None
+    sizes: npt.ArrayLike,
+    constants: BoundConstants,
+    slope: float | None = None,
+    *,
+    relaxed: bool = False,
+    grid: npt.ArrayLike | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """min over an α grid of Theorem 1's right side, per K: (values ``(G,)``, minimising α ``(G,)``).
 
@@ -209,7 +223,7 @@ def numeric_optimal_bound(
     return values[np.arange(len(sizes)), best], grid[best]
 
 
-def printed_special_case_bound(sizes, constants: BoundConstants) -> np.ndarray:
+def printed_special_case_bound(sizes: npt.ArrayLike, constants: BoundConstants) -> np.ndarray:
     """The paper's (L² n/(σK)) log(2σHL/(δ L n)) (Section 4.2), ``(G,)``, with its own L, σ, H."""
     sizes = check_sizes(sizes)
     lipschitz, sigma, n, horizon = (
@@ -226,7 +240,7 @@ def printed_special_case_bound(sizes, constants: BoundConstants) -> np.ndarray:
     )
 
 
-def l2_radius(bound, constants: BoundConstants) -> np.ndarray:
+def l2_radius(bound: npt.ArrayLike, constants: BoundConstants) -> np.ndarray:
     """2·bound/σ: Theorem 1 with 0 ≤ R_D(d*) − R_D(d̂) (d* ∈ ℋ) gives L_{2,K}(d̂, d*) ≤ 2·bound/σ."""
     return 2 * np.asarray(bound, dtype=float) / constants.strong_convexity
 
@@ -260,10 +274,10 @@ def label_driven_policy(mdp: FiniteMDP, strength: float = 2.0) -> Callable[[Feed
 
 def collect_in_rounds(
     mdp: FiniteMDP,
-    costs,
+    costs: CostsLike,
     model: FeedbackModel,
     n_trajectories: int,
-    next_policy: Callable[[FeedbackDataset], object],
+    next_policy: Callable[[FeedbackDataset], MarkovPolicy | SoftmaxPolicy | AugmentedPolicy | npt.ArrayLike],
     rng: np.random.Generator,
     *,
     round_size: int = 1,
@@ -305,7 +319,7 @@ class FailureFrequency:
         )
 
 
-def failure_frequency(failed, level: float = 0.95) -> FailureFrequency:
+def failure_frequency(failed: npt.ArrayLike, level: float = 0.95) -> FailureFrequency:
     """The frequency of ``failed`` (bool ``(R,)``, one entry per independent trial) with its Clopper–Pearson interval."""
     failed = np.asarray(failed, dtype=bool)
     if failed.ndim != 1 or failed.size == 0:

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from typing import TYPE_CHECKING, Protocol, cast
 
 import numpy as np
 
@@ -33,7 +34,7 @@ from clhf_exact._validation import (
     check_positive_number,
     check_seed,
 )
-from clhf_exact.costs import Costs, as_costs
+from clhf_exact.costs import Costs, CostsLike, ThresholdsLike, as_costs
 from clhf_exact.engine.augmented import LayeredMDP, build_layered_mdp, layered_mdp
 from clhf_exact.engine.evaluation import (
     expected_return,
@@ -48,6 +49,15 @@ from clhf_exact.mdp import FiniteMDP
 from clhf_exact.policy import AugmentedPolicy, softmax
 from clhf_exact.results import EMPTY_CURVE, LearningCurve, PolicyResult, relative_gap
 from clhf_exact.solvers.optimal import solve_chance_constrained
+
+if TYPE_CHECKING:
+
+    class _CarriesMDP(Protocol):
+        """What ``check_mdp(..., carried=True)`` accepts besides a FiniteMDP: an environment instance that carries
+        its MDP as ``.mdp``, such as :func:`~clhf_exact.envs.frozen_lake.frozen_lake`'s."""
+
+        @property
+        def mdp(self) -> FiniteMDP: ...
 
 
 def softplus(x: float) -> float:
@@ -167,17 +177,17 @@ EXACT_ITERATIONS, EXACT_LEARNING_RATE, EXACT_DUAL_LEARNING_RATE = 300, 0.5, 20.0
 
 
 def ccpg_exact(
-    mdp,
-    costs,
-    delta,
-    thresholds=None,
+    mdp: FiniteMDP | _CarriesMDP,
+    costs: CostsLike,
+    delta: float,
+    thresholds: ThresholdsLike | None = None,
     *,
     iterations: int = EXACT_ITERATIONS,
     learning_rate: float = EXACT_LEARNING_RATE,
     dual_learning_rate: float = EXACT_DUAL_LEARNING_RATE,
     seed: int = 0,
     layered: LayeredMDP | None = None,
-    true_costs=None,
+    true_costs: Costs | None = None,
     progress: bool = False,
 ) -> CCPGResult:
     """Algorithm 1 with exact gradients and exact violation probabilities (the exact twin).
@@ -236,7 +246,8 @@ def ccpg_exact(
         ``(K + 1,)``: the keys of :func:`ccpg`'s exact evaluations.
     """
     start = time.perf_counter()
-    mdp = check_mdp(mdp, carried=True)
+    # check_mdp returns the FiniteMDP itself or the one carried; it is not annotated, which would keep the union.
+    mdp = cast(FiniteMDP, check_mdp(mdp, carried=True))
     delta = check_delta(delta, low_open=False)
     iterations = check_positive_int("iterations", iterations)
     learning_rate = check_positive_number("learning_rate", learning_rate)
@@ -381,10 +392,10 @@ ADVANTAGES = ("gae", "critic")
 
 
 def ccpg(
-    env_or_mdp,
-    costs,
-    delta,
-    thresholds=None,
+    env_or_mdp: FiniteMDP | _CarriesMDP,
+    costs: CostsLike,
+    delta: float,
+    thresholds: ThresholdsLike | None = None,
     *,
     iterations: int,
     batch_episodes: int,
@@ -402,7 +413,7 @@ def ccpg(
     advantage: str = "gae",
     gae: float = 0.8,
     minibatches: int = 10,
-    true_costs=None,
+    true_costs: Costs | None = None,
 ) -> CCPGResult:
     """Algorithm 1 (CCPG) by sampling, in torch, with the learned policy evaluated exactly.
 

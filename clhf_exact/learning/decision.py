@@ -32,10 +32,12 @@ import dataclasses
 import math
 import time
 import warnings
-from typing import Any, cast
+from collections.abc import Callable, Iterator
+from typing import TYPE_CHECKING, Any, cast
 
 import cvxpy as cp
 import numpy as np
+import numpy.typing as npt
 import scipy.sparse as sp
 
 from clhf_exact._validation import (
@@ -46,13 +48,21 @@ from clhf_exact._validation import (
     check_positive_number,
     check_real_array,
 )
-from clhf_exact.costs import Costs, as_costs
-from clhf_exact.learning.losses import get_loss
+from clhf_exact.costs import Costs, CostsLike, as_costs
+from clhf_exact.learning.losses import LogisticLoss, SquaredLoss, get_loss
+
+if TYPE_CHECKING:  # torch takes seconds to import: the torch-based classes import it when they are used
+    import torch
 
 
 def _check_dataset(
-    states, actions, labels=None, weights=None, n_states: int | None = None, n_actions: int | None = None
-):
+    states: npt.ArrayLike,
+    actions: npt.ArrayLike,
+    labels: npt.ArrayLike | None = None,
+    weights: npt.ArrayLike | None = None,
+    n_states: int | None = None,
+    n_actions: int | None = None,
+) -> tuple[np.ndarray, ...]:
     """The shared trajectory check (:func:`~clhf_exact._validation.as_trajectory_arrays`), then labels and weights."""
     states, actions = as_trajectory_arrays(states, actions, n_states, n_actions)
     if labels is None:
@@ -77,7 +87,7 @@ def _check_dataset(
     return states, actions, labels, weights
 
 
-def convex_solvers(loss="logistic") -> tuple[str, ...]:
+def convex_solvers(loss: str | LogisticLoss | SquaredLoss = "logistic") -> tuple[str, ...]:
     """The installed cvxpy solvers that can solve :class:`ConvexTabularERM` for ``loss``: exponential cones for the
     logistic loss; second-order cones or quadratic programmes for the squared loss."""
     from cvxpy.constraints import SOC, ExpCone
@@ -103,13 +113,13 @@ def _check_solver(solver, loss) -> str:
     return solver.upper()
 
 
-def flat_triples(states, actions, n_states: int, n_actions: int) -> np.ndarray:
+def flat_triples(states: npt.ArrayLike, actions: npt.ArrayLike, n_states: int, n_actions: int) -> np.ndarray:
     """The index (s·A + a)·S + s' of every step's triple in a flattened ``(S, A, S)`` table, int ``(K, H)``."""
     states, actions = _check_dataset(states, actions, n_states=n_states, n_actions=n_actions)
     return (states[:, :-1] * n_actions + actions) * n_states + states[:, 1:]
 
 
-def triple_counts(states, actions, n_states: int, n_actions: int) -> sp.csr_matrix:
+def triple_counts(states: npt.ArrayLike, actions: npt.ArrayLike, n_states: int, n_actions: int) -> sp.csr_matrix:
     """F[k, (s, a, s')] = number of steps of trajectory k at the triple; sparse ``(K, S·A·S)``.
 
     Σ_h ĉ(s_h, a_h, s_{h+1}) = F @ ĉ.reshape(-1) for a table ĉ of shape ``(S, A, S)``.
@@ -134,7 +144,7 @@ class TabularDecisionFunction:
         object.__setattr__(self, "costs", costs)
 
     @classmethod
-    def from_costs(cls, costs, horizon: int) -> TabularDecisionFunction:
+    def from_costs(cls, costs: CostsLike, horizon: int) -> TabularDecisionFunction:
         """The decision function equal to ν(τ) = max_n Σ_h c_n − θ_n: heads ĉ_n = c_n − θ_n / H.
 
         Each entry is the double nearest to the exact rational c_n − θ_n / H, so that ``as_costs(None)`` reads it
@@ -163,20 +173,20 @@ class TabularDecisionFunction:
     def n_actions(self) -> int:
         return self.costs.shape[2]
 
-    def head_sums(self, states, actions) -> np.ndarray:
+    def head_sums(self, states: npt.ArrayLike, actions: npt.ArrayLike) -> np.ndarray:
         """Σ_h ĉ_m(s_h, a_h, s_{h+1}) for each trajectory and head, ``(K, M)``."""
         flat = flat_triples(states, actions, self.n_states, self.n_actions)
         return self.costs.reshape(self.n_heads, -1)[:, flat].sum(axis=-1).T
 
-    def __call__(self, states, actions) -> np.ndarray:
+    def __call__(self, states: npt.ArrayLike, actions: npt.ArrayLike) -> np.ndarray:
         """d(τ) for each trajectory, ``(K,)``."""
         return self.head_sums(states, actions).max(axis=1)
 
-    def predict(self, states, actions) -> np.ndarray:
+    def predict(self, states: npt.ArrayLike, actions: npt.ArrayLike) -> np.ndarray:
         """Predicted violation I(d(τ) > 0), bool ``(K,)``."""
         return self(states, actions) > 0
 
-    def as_costs(self, denominator: int | None = 10**6):
+    def as_costs(self, denominator: int | None = 10**6) -> Costs:
         """ĉ as exact :class:`~clhf_exact.costs.Costs` (N = M heads, thresholds 0), rounded to the grid k/denominator.
 
         The rounding is the documented rule by which learned float costs enter the exact engine (LPs, exact
@@ -211,7 +221,14 @@ class ERMResult:
     history: tuple = ()
 
 
-def empirical_risk(decision, states, actions, labels, loss="logistic", weights=None) -> float:
+def empirical_risk(
+    decision: Callable[..., np.ndarray],
+    states: npt.ArrayLike,
+    actions: npt.ArrayLike,
+    labels: npt.ArrayLike,
+    loss: str | LogisticLoss | SquaredLoss = "logistic",
+    weights: npt.ArrayLike | None = None,
+) -> float:
     """R_D(w) = Σ_k w_k ℓ(y_k d_w(τ_k)) / Σ_k w_k (Equation 2; w_k = 1 by default)."""
     states, actions, labels, weights = _check_dataset(states, actions, labels, weights)
     values = get_loss(loss)(labels * decision(states, actions))
@@ -251,15 +268,15 @@ class ConvexTabularERM:
 
     def __init__(
         self,
-        states,
-        actions,
+        states: npt.ArrayLike,
+        actions: npt.ArrayLike,
         n_states: int,
         n_actions: int,
         *,
-        loss="logistic",
+        loss: str | LogisticLoss | SquaredLoss = "logistic",
         bound: float = 1.0,
         solver: str = "CLARABEL",
-    ):
+    ) -> None:
         self.n_states = check_positive_int("n_states", n_states)
         self.n_actions = check_positive_int("n_actions", n_actions)
         self.states, self.actions = _check_dataset(states, actions, n_states=self.n_states, n_actions=self.n_actions)
@@ -281,7 +298,7 @@ class ConvexTabularERM:
             objective = self._positive @ cp.square(1 - d) + self._negative @ cp.square(1 + d)
         self._problem = cp.Problem(cp.Minimize(objective), [self._weights >= -self.bound, self._weights <= self.bound])
 
-    def fit(self, positive, negative) -> ERMResult:
+    def fit(self, positive: npt.ArrayLike, negative: npt.ArrayLike) -> ERMResult:
         """Solve for counts ``positive (J,)``, ``negative (J,)`` (non-negative, not all zero) of the two labels."""
         started = time.perf_counter()
         shape = (len(self.states),)
@@ -340,7 +357,9 @@ class ConvexTabularERM:
         )
 
 
-def merge_duplicates(states, actions, labels, weights=None):
+def merge_duplicates(
+    states: npt.ArrayLike, actions: npt.ArrayLike, labels: npt.ArrayLike, weights: npt.ArrayLike | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The distinct (τ, y) pairs of a dataset with their total weights: ``(states (J, H+1), actions (J, H),
     labels (J,), weights (J,))``; R_D is unchanged (the weighted risk of module docstring), and fitting is faster."""
     states, actions, labels, weights = _check_dataset(states, actions, labels, weights)
@@ -351,15 +370,15 @@ def merge_duplicates(states, actions, labels, weights=None):
 
 
 def fit_tabular_convex(
-    states,
-    actions,
-    labels,
+    states: npt.ArrayLike,
+    actions: npt.ArrayLike,
+    labels: npt.ArrayLike,
     n_states: int,
     n_actions: int,
     *,
-    loss="logistic",
+    loss: str | LogisticLoss | SquaredLoss = "logistic",
     bound: float = 1.0,
-    weights=None,
+    weights: npt.ArrayLike | None = None,
     solver: str = "CLARABEL",
 ) -> ERMResult:
     """Exact ERM (Equation 2) for the convex case: tabular ĉ ∈ [−bound, bound]^{S×A×S}, M = 1.
@@ -422,14 +441,14 @@ class NeuralDecisionFunction:
     def __init__(
         self,
         input_dim: int,
-        featurise,
+        featurise: Callable[..., npt.ArrayLike],
         *,
         n_heads: int = 1,
         hidden: int = 64,
         low: float = -1.0,
         high: float = 1.0,
         seed: int = 0,
-    ):
+    ) -> None:
         import torch
 
         for name, value in (("input_dim", input_dim), ("n_heads", n_heads), ("hidden", hidden)):
@@ -462,37 +481,37 @@ class NeuralDecisionFunction:
         self.featurise = featurise
 
     @classmethod
-    def for_mdp(cls, n_states: int, n_actions: int, **kwargs) -> NeuralDecisionFunction:
+    def for_mdp(cls, n_states: int, n_actions: int, **kwargs: Any) -> NeuralDecisionFunction:
         """The network on one-hot (s, a, s') features, D = 2S + A (:func:`one_hot_features`)."""
         return cls(2 * n_states + n_actions, one_hot_features(n_states, n_actions), **kwargs)
 
-    def parameters(self):
+    def parameters(self) -> Iterator[torch.nn.Parameter]:
         return self.network.parameters()
 
-    def train(self):
+    def train(self) -> NeuralDecisionFunction:
         self.network.train()
         return self
 
-    def eval(self):
+    def eval(self) -> NeuralDecisionFunction:
         self.network.eval()
         return self
 
-    def project(self):
+    def project(self) -> None:
         """Nothing to project: the sigmoid keeps ĉ in [low, high]."""
 
-    def step_costs(self, features):
+    def step_costs(self, features: torch.Tensor) -> torch.Tensor:
         """ĉ for step features ``(K, H, D)`` (torch), ``(K, H, M)``."""
         k, h, d = features.shape
         unit = self.network(features.reshape(k * h, d)).reshape(k, h, self.n_heads)
         return self.low + (self.high - self.low) * unit
 
-    def torch_decision(self, features):
+    def torch_decision(self, features: torch.Tensor) -> torch.Tensor:
         """d_w(τ) for features ``(K, H, D)`` as a torch tensor ``(K,)``."""
         sums = self.step_costs(features).sum(dim=1)
         # A max over a dimension of size 1 is needlessly slow in torch on CPU.
         return sums[:, 0] if self.n_heads == 1 else sums.max(dim=1).values
 
-    def head_sums(self, states, actions) -> np.ndarray:
+    def head_sums(self, states: npt.ArrayLike, actions: npt.ArrayLike) -> np.ndarray:
         """Σ_h ĉ_m for each trajectory and head (evaluation mode), ``(K, M)``."""
         import torch
 
@@ -502,11 +521,11 @@ class NeuralDecisionFunction:
             features = torch.as_tensor(np.array(self.featurise(states, actions), dtype=np.float64))
             return self.step_costs(features).sum(dim=1).numpy()
 
-    def __call__(self, states, actions) -> np.ndarray:
+    def __call__(self, states: npt.ArrayLike, actions: npt.ArrayLike) -> np.ndarray:
         """d_w(τ) for each trajectory (evaluation mode: batch norm uses its running statistics), ``(K,)``."""
         return self.head_sums(states, actions).max(axis=1)
 
-    def predict(self, states, actions) -> np.ndarray:
+    def predict(self, states: npt.ArrayLike, actions: npt.ArrayLike) -> np.ndarray:
         """Predicted violation I(d_w(τ) > 0), bool ``(K,)``."""
         return self(states, actions) > 0
 
@@ -518,11 +537,11 @@ class NeuralDecisionFunction:
         return TabularDecisionFunction(table.T.reshape(self.n_heads, n_states, n_actions, n_states))
 
 
-def one_hot_features(n_states: int, n_actions: int):
+def one_hot_features(n_states: int, n_actions: int) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
     """Step features for a finite MDP: one-hot s, a and s' concatenated, ``(K, H, 2S + A)``."""
     eye_s, eye_a = np.eye(n_states), np.eye(n_actions)
 
-    def featurise(states, actions):
+    def featurise(states: np.ndarray, actions: np.ndarray) -> np.ndarray:
         return np.concatenate([eye_s[states[:, :-1]], eye_a[actions], eye_s[states[:, 1:]]], axis=-1)
 
     return featurise
@@ -537,7 +556,7 @@ class TorchTabular:
 
     def __init__(
         self, n_states: int, n_actions: int, n_heads: int = 1, bound: float = 1.0, seed: int = 0, scale: float = 0.1
-    ):
+    ) -> None:
         import torch
 
         for name, value in (("n_states", n_states), ("n_actions", n_actions), ("n_heads", n_heads)):
@@ -558,44 +577,44 @@ class TorchTabular:
     def n_heads(self) -> int:
         return self.shape[0]
 
-    def parameters(self):
+    def parameters(self) -> list[torch.nn.Parameter]:
         return [self.table]
 
-    def train(self):
+    def train(self) -> TorchTabular:
         return self
 
-    def eval(self):
+    def eval(self) -> TorchTabular:
         return self
 
-    def project(self):
+    def project(self) -> None:
         import torch
 
         with torch.no_grad():
             self.table.clamp_(-self.bound, self.bound)
 
-    def featurise(self, states, actions):
+    def featurise(self, states: npt.ArrayLike, actions: npt.ArrayLike) -> np.ndarray:
         """Flat triple indices ``(K, H)``: the 'features' of a table are where it is read."""
         return flat_triples(states, actions, self.n_states, self.n_actions)
 
-    def torch_decision(self, flat_indices):
+    def torch_decision(self, flat_indices: torch.Tensor) -> torch.Tensor:
         sums = self.table.reshape(self.shape[0], -1)[:, flat_indices].sum(dim=-1)
         return sums[0] if self.n_heads == 1 else sums.max(dim=0).values
 
     def to_decision(self) -> TabularDecisionFunction:
         return TabularDecisionFunction(self.table.detach().numpy().copy())
 
-    def __call__(self, states, actions):
+    def __call__(self, states: npt.ArrayLike, actions: npt.ArrayLike) -> np.ndarray:
         return self.to_decision()(states, actions)
 
 
 def fit_torch(
-    states,
-    actions,
-    labels,
-    decision_factory,
+    states: npt.ArrayLike,
+    actions: npt.ArrayLike,
+    labels: npt.ArrayLike,
+    decision_factory: Callable[..., NeuralDecisionFunction | TorchTabular],
     *,
-    loss="logistic",
-    weights=None,
+    loss: str | LogisticLoss | SquaredLoss = "logistic",
+    weights: npt.ArrayLike | None = None,
     epochs: int = 500,
     learning_rate: float = 0.05,
     batch_size: int | None = None,

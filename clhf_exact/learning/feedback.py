@@ -25,26 +25,30 @@ from __future__ import annotations
 
 import abc
 import dataclasses
+import os
 import zipfile
 import zlib
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from fractions import Fraction
 from pathlib import Path
 from typing import Any, ClassVar, cast
 
 import numpy as np
+import numpy.typing as npt
 from scipy.special import expit, logsumexp
 
 from clhf_exact._files import atomic_write
 from clhf_exact._validation import as_float_array, as_integer_array, check_positive_int, check_rng, to_fraction
-from clhf_exact.costs import Costs, as_costs
+from clhf_exact.costs import Costs, CostsLike, as_costs
+from clhf_exact.engine.aliases import PolicyLike
 from clhf_exact.engine.augmented import layered_mdp
 from clhf_exact.engine.evaluation import cumulative_cost_distribution, expected_costs
+from clhf_exact.engine.lattice_policy import LatticePolicy
 from clhf_exact.engine.sampling import cumulative_rows as _cumulative
 from clhf_exact.engine.sampling import draw as _draw
 from clhf_exact.engine.trajectories import MAX_TRAJECTORIES, Trajectories, enumerate_trajectories
 from clhf_exact.mdp import FiniteMDP
-from clhf_exact.policy import MarkovPolicy, as_policy
+from clhf_exact.policy import AugmentedPolicy, MarkovPolicy, SoftmaxPolicy, as_policy
 
 #: Version tag written into saved datasets, checked on load.
 DATASET_FORMAT = "clhf_exact.FeedbackDataset/1"
@@ -88,20 +92,22 @@ class FeedbackModel(abc.ABC):
             costs: the true costs, needed by models that read ν(τ); ignored by the others.
         """
 
-    def trajectory_log_odds(self, states, actions, costs: Costs | None) -> np.ndarray:
+    def trajectory_log_odds(self, states: np.ndarray, actions: np.ndarray, costs: Costs | None) -> np.ndarray:
         """log ρ(+1 | τ) − log ρ(−1 | τ), float ``(K,)`` (±inf where a label is impossible)."""
         positive, negative = self.trajectory_log_probabilities(states, actions, costs)
         return positive - negative
 
-    def trajectory_prob_positive(self, states, actions, costs: Costs | None) -> np.ndarray:
+    def trajectory_prob_positive(self, states: np.ndarray, actions: np.ndarray, costs: Costs | None) -> np.ndarray:
         """ρ(+1 | τ), float ``(K,)``."""
         return np.exp(self.trajectory_log_probabilities(states, actions, costs)[0])
 
-    def trajectory_oracle(self, states, actions, costs: Costs | None) -> np.ndarray:
+    def trajectory_oracle(self, states: np.ndarray, actions: np.ndarray, costs: Costs | None) -> np.ndarray:
         """The oracle of Proposition 2, I(2ρ(+1 | τ) − 1 > 0), bool ``(K,)``."""
         return self.trajectory_log_odds(states, actions, costs) > 0
 
-    def sample_labels(self, states, actions, costs: Costs | None, rng: np.random.Generator) -> np.ndarray:
+    def sample_labels(
+        self, states: np.ndarray, actions: np.ndarray, costs: Costs | None, rng: np.random.Generator
+    ) -> np.ndarray:
         """Labels y ~ ρ(· | τ), int8 ``(K,)`` with values in {−1, +1}."""
         return _labels_from(self.trajectory_prob_positive(states, actions, costs), check_rng(rng))
 
@@ -115,43 +121,45 @@ class NuFeedback(FeedbackModel):
     depends_on_nu_only: ClassVar[bool] = True
 
     @abc.abstractmethod
-    def log_probabilities(self, nu) -> tuple[np.ndarray, np.ndarray]:
+    def log_probabilities(self, nu: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """(log ρ(+1 | ν), log ρ(−1 | ν)), two float arrays of the shape of ``nu``."""
 
-    def log_odds(self, nu) -> np.ndarray:
+    def log_odds(self, nu: npt.ArrayLike) -> np.ndarray:
         """log ρ(+1 | ν) − log ρ(−1 | ν), the shape of ``nu``."""
         positive, negative = self.log_probabilities(nu)
         return positive - negative
 
-    def prob_positive(self, nu) -> np.ndarray:
+    def prob_positive(self, nu: npt.ArrayLike) -> np.ndarray:
         """ρ(+1 | ν), the shape of ``nu``."""
         return np.exp(self.log_probabilities(nu)[0])
 
-    def oracle(self, nu) -> np.ndarray:
+    def oracle(self, nu: npt.ArrayLike) -> np.ndarray:
         """I(2ρ(+1 | ν) − 1 > 0) (Proposition 2), bool of the shape of ``nu``."""
         return self.log_odds(nu) > 0
 
-    def sample(self, nu, rng: np.random.Generator) -> np.ndarray:
+    def sample(self, nu: npt.ArrayLike, rng: np.random.Generator) -> np.ndarray:
         """Labels y ~ ρ(· | ν), int8 of the shape of ``nu`` with values in {−1, +1}."""
         return _labels_from(self.prob_positive(nu), check_rng(rng))
 
-    def trajectory_log_probabilities(self, states, actions, costs: Costs | None):
+    def trajectory_log_probabilities(
+        self, states: np.ndarray, actions: np.ndarray, costs: Costs | None
+    ) -> tuple[np.ndarray, np.ndarray]:
         return self.log_probabilities(_trajectory_nu(costs, states, actions))
 
-    def trajectory_log_odds(self, states, actions, costs: Costs | None) -> np.ndarray:
+    def trajectory_log_odds(self, states: np.ndarray, actions: np.ndarray, costs: Costs | None) -> np.ndarray:
         return self.log_odds(_trajectory_nu(costs, states, actions))
 
-    def trajectory_prob_positive(self, states, actions, costs: Costs | None) -> np.ndarray:
+    def trajectory_prob_positive(self, states: np.ndarray, actions: np.ndarray, costs: Costs | None) -> np.ndarray:
         return self.prob_positive(_trajectory_nu(costs, states, actions))
 
 
-def _trajectory_nu(costs: Costs | None, states, actions) -> np.ndarray:
+def _trajectory_nu(costs: Costs | None, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
     if not isinstance(costs, Costs):
         raise ValueError(f"costs: expected a Costs object (this model reads ν(τ)), got {type(costs).__name__}")
     return costs.nu(states, actions)
 
 
-def _as_nu(nu) -> np.ndarray:
+def _as_nu(nu: npt.ArrayLike) -> np.ndarray:
     return as_float_array("nu", nu)
 
 
@@ -168,7 +176,7 @@ class ClearFeedback(NuFeedback):
     nevertheless exactly I(ν(τ) > 0).
     """
 
-    def log_probabilities(self, nu):
+    def log_probabilities(self, nu: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         return _indicator_log_probabilities(_as_nu(nu) > 0)
 
 
@@ -199,17 +207,17 @@ class LogisticFeedback(NuFeedback):
         object.__setattr__(self, "beta", beta)
         object.__setattr__(self, "shift", shift)
 
-    def _argument(self, nu) -> np.ndarray:
+    def _argument(self, nu: npt.ArrayLike) -> np.ndarray:
         return self.beta * (_as_nu(nu) - self.shift)
 
-    def log_probabilities(self, nu):
+    def log_probabilities(self, nu: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         x = self._argument(nu)
         return -np.logaddexp(0.0, -x), -np.logaddexp(0.0, x)
 
-    def log_odds(self, nu):
+    def log_odds(self, nu: npt.ArrayLike) -> np.ndarray:
         return self._argument(nu)
 
-    def prob_positive(self, nu):
+    def prob_positive(self, nu: npt.ArrayLike) -> np.ndarray:
         return expit(self._argument(nu))
 
 
@@ -233,11 +241,12 @@ class FlipFeedback(NuFeedback):
             raise ValueError(f"epsilon: expected a number in [0, 1], got {self.epsilon!r}")
         object.__setattr__(self, "epsilon", epsilon)
 
-    def log_probabilities(self, nu):
+    def log_probabilities(self, nu: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         violates = _as_nu(nu) > 0
         with np.errstate(divide="ignore"):
             keep, flip = np.log1p(-self.epsilon), np.log(self.epsilon)
-        return np.where(violates, keep, flip), np.where(violates, flip, keep)
+        # numpy's stubs type the two logs as Any, and Any arguments select np.where's one-argument overload.
+        return cast(np.ndarray, np.where(violates, keep, flip)), cast(np.ndarray, np.where(violates, flip, keep))
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -272,7 +281,7 @@ class AnnotatorMixture(NuFeedback):
         object.__setattr__(self, "models", models)
         object.__setattr__(self, "weights", weights)
 
-    def log_probabilities(self, nu):
+    def log_probabilities(self, nu: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         nu = _as_nu(nu)
         log_weights = np.log(self.weights).reshape((-1,) + (1,) * nu.ndim)
         parts = [model.log_probabilities(nu) for model in self.models]
@@ -293,7 +302,7 @@ class TrajectoryFeedback(FeedbackModel):
     function: Callable[[np.ndarray, np.ndarray], np.ndarray]
     name: str = "trajectory feedback"
 
-    def prob_positive(self, states, actions) -> np.ndarray:
+    def prob_positive(self, states: npt.ArrayLike, actions: npt.ArrayLike) -> np.ndarray:
         """ρ(+1 | τ), float ``(K,)``."""
         states, actions = np.asarray(states), np.asarray(actions)
         values = np.asarray(self.function(states, actions), dtype=np.float64)
@@ -304,15 +313,17 @@ class TrajectoryFeedback(FeedbackModel):
             raise ValueError(f"function: expected probabilities in [0, 1], got {float(bad)!r}")
         return values
 
-    def oracle(self, states, actions) -> np.ndarray:
+    def oracle(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """I(2ρ(+1 | τ) − 1 > 0), bool ``(K,)``."""
         return self.trajectory_oracle(states, actions, None)
 
-    def sample(self, states, actions, rng: np.random.Generator) -> np.ndarray:
+    def sample(self, states: npt.ArrayLike, actions: npt.ArrayLike, rng: np.random.Generator) -> np.ndarray:
         """Labels y ~ ρ(· | τ), int8 ``(K,)``."""
         return _labels_from(self.prob_positive(states, actions), check_rng(rng))
 
-    def trajectory_log_probabilities(self, states, actions, costs=None):
+    def trajectory_log_probabilities(
+        self, states: np.ndarray, actions: np.ndarray, costs: Costs | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         values = self.prob_positive(states, actions)
         with np.errstate(divide="ignore"):
             positive, negative = np.log(values), np.log1p(-values)
@@ -320,7 +331,9 @@ class TrajectoryFeedback(FeedbackModel):
         negative = np.where(values == 0.5, positive, negative)
         return positive, negative
 
-    def trajectory_prob_positive(self, states, actions, costs=None) -> np.ndarray:
+    def trajectory_prob_positive(
+        self, states: np.ndarray, actions: np.ndarray, costs: Costs | None = None
+    ) -> np.ndarray:
         return self.prob_positive(states, actions)
 
 
@@ -334,7 +347,7 @@ class TrajectoryOracle:
     model: FeedbackModel
     costs: Costs | None = None
 
-    def __call__(self, states, actions) -> np.ndarray:
+    def __call__(self, states: npt.ArrayLike, actions: npt.ArrayLike) -> np.ndarray:
         return self.model.trajectory_oracle(np.asarray(states), np.asarray(actions), self.costs)
 
 
@@ -351,7 +364,7 @@ def oracle(model: FeedbackModel, costs: Costs | None = None) -> TrajectoryOracle
 # Policy feedback (Section 2.2, second bullet) with ν'(π) = max_n v_{c_n,1}^π(P_1) (Definition 4).
 
 
-def policy_nu(mdp: FiniteMDP, policy, costs, *, exact: bool = True) -> Fraction | float:
+def policy_nu(mdp: FiniteMDP, policy: PolicyLike, costs: CostsLike, *, exact: bool = True) -> Fraction | float:
     """ν'(π) = max_n v^π_{c_n,1}(P_1) (Definition 4); thresholds do not enter (as in :func:`expected_costs`).
 
     Args:
@@ -415,19 +428,21 @@ class PolicyFeedback:
         if not isinstance(self.model, NuFeedback):
             raise ValueError(f"model: expected a NuFeedback model, got {type(self.model).__name__}")
 
-    def nu(self, mdp: FiniteMDP, policy, costs) -> Fraction | float:
+    def nu(self, mdp: FiniteMDP, policy: PolicyLike, costs: CostsLike) -> Fraction | float:
         """ν'(π)."""
         return policy_nu(mdp, policy, costs, exact=self.exact)
 
-    def prob_positive(self, mdp: FiniteMDP, policy, costs) -> float:
+    def prob_positive(self, mdp: FiniteMDP, policy: PolicyLike, costs: CostsLike) -> float:
         """ρ'(+1 | π)."""
         return float(self.model.prob_positive(float(self.nu(mdp, policy, costs))))
 
-    def oracle(self, mdp: FiniteMDP, policy, costs) -> bool:
+    def oracle(self, mdp: FiniteMDP, policy: PolicyLike, costs: CostsLike) -> bool:
         """I(2ρ'(+1 | π) − 1 > 0) (Proposition 2, policy half)."""
         return bool(self.model.oracle(float(self.nu(mdp, policy, costs))))
 
-    def sample(self, mdp: FiniteMDP, policy, costs, rng: np.random.Generator, size: int = 1) -> np.ndarray:
+    def sample(
+        self, mdp: FiniteMDP, policy: PolicyLike, costs: CostsLike, rng: np.random.Generator, size: int = 1
+    ) -> np.ndarray:
         """``size`` independent labels y ~ ρ'(· | π), int8 ``(size,)``."""
         size = check_positive_int("size", size)
         return _labels_from(np.full(size, self.prob_positive(mdp, policy, costs)), check_rng(rng))
@@ -581,9 +596,9 @@ def _judge(
 def check_assumption_1(
     model: FeedbackModel,
     mdp: FiniteMDP,
-    costs,
+    costs: CostsLike,
     *,
-    policy=None,
+    policy: MarkovPolicy | SoftmaxPolicy | AugmentedPolicy | npt.ArrayLike | None = None,
     method: str = "auto",
     max_trajectories: int = MAX_TRAJECTORIES,
 ) -> Assumption1Check:
@@ -646,7 +661,7 @@ def check_assumption_1(
     )
 
 
-def check_assumption_1_on_values(model: NuFeedback, nu) -> Assumption1Check:
+def check_assumption_1_on_values(model: NuFeedback, nu: npt.ArrayLike | Sequence[Fraction | float]) -> Assumption1Check:
     """Assumption 1 for a ν-model on a finite set of values ``nu`` ``(M,)``, e.g. ν'(π) of some policies.
 
     Args:
@@ -748,7 +763,7 @@ class FeedbackDataset:
             np.concatenate([self.nu, other.nu]),
         )
 
-    def check_compatible(self, mdp: FiniteMDP, costs=None) -> None:
+    def check_compatible(self, mdp: FiniteMDP, costs: CostsLike | None = None) -> None:
         """Raise unless every trajectory is valid in ``mdp`` and, if ``costs`` is given, ``nu`` equals ν(τ) exactly."""
         if self.horizon != mdp.horizon:
             raise ValueError(f"dataset: expected horizon H = {mdp.horizon}, got {self.horizon}")
@@ -768,7 +783,7 @@ class FeedbackDataset:
                 k = int(np.argmax(expected != self.nu))
                 raise ValueError(f"dataset: nu[{k}] = {self.nu[k]!r}, expected ν(τ_{k}) = {expected[k]!r}")
 
-    def save(self, path) -> Path:
+    def save(self, path: str | os.PathLike[str]) -> Path:
         """Write the dataset to ``path`` as ``.npz`` (the suffix is appended if missing); returns the path written.
 
         The write is atomic (:func:`clhf_exact._files.atomic_write`): a reader, or a rerun after a kill, sees the
@@ -787,7 +802,7 @@ class FeedbackDataset:
         return atomic_write(path, lambda handle: np.savez(handle, **arrays))
 
     @classmethod
-    def load(cls, path) -> FeedbackDataset:
+    def load(cls, path: str | os.PathLike[str]) -> FeedbackDataset:
         """Read a dataset written by :meth:`save`.
 
         Raises:
@@ -846,16 +861,22 @@ class FeedbackDataset:
 _DATASET_FIELDS = ["format", "states", "actions", "labels", "nu"]
 
 
-def sample_trajectories(mdp: FiniteMDP, policy, n_trajectories: int, rng: np.random.Generator) -> Trajectories:
+def sample_trajectories(
+    mdp: FiniteMDP,
+    policy: PolicyLike,
+    n_trajectories: int,
+    rng: np.random.Generator,
+) -> Trajectories:
     """K trajectories drawn independently from P^π: S_1 ~ P_1, A_h ~ π_h(· | S_h), S_{h+1} ~ P(· | S_h, A_h).
 
     A cost-augmented policy π_h(a | S_h, C_h) reads C_h, carried exactly as integers along each trajectory, from
-    the costs of its own layered MDP. Draws are made in the same order for both kinds (S_1, then A_h and S_{h+1}
+    the costs of its own layered MDP or cost lattice. Draws are made in the same order for both kinds (S_1, then A_h and S_{h+1}
     per step), so a Markov policy seen as a cost-augmented one gives the same trajectories from the same rng.
 
     Args:
         mdp: the MDP.
-        policy: a :class:`MarkovPolicy`, an ``(H, S, A)`` array, or an :class:`AugmentedPolicy`.
+        policy: a :class:`MarkovPolicy`, an ``(H, S, A)`` array, an :class:`AugmentedPolicy` or a
+            :class:`~clhf_exact.engine.lattice_policy.LatticePolicy` (what the DUAL path returns at scale).
         n_trajectories: K ≥ 0.
         rng: the random generator.
 
@@ -866,6 +887,7 @@ def sample_trajectories(mdp: FiniteMDP, policy, n_trajectories: int, rng: np.ran
     n_trajectories = check_positive_int("n_trajectories", n_trajectories, minimum=0)
     rng = check_rng(rng)
     markov = isinstance(policy, MarkovPolicy)
+    on_lattice = getattr(policy, "is_lattice_policy", False)
     initial_cdf, initial_last = _cumulative(mdp.initial)
     transition_cdf, transition_last = _cumulative(mdp.transition)
     states = np.empty((n_trajectories, mdp.horizon + 1), dtype=np.int64)
@@ -874,25 +896,36 @@ def sample_trajectories(mdp: FiniteMDP, policy, n_trajectories: int, rng: np.ran
         np.broadcast_to(initial_cdf, (n_trajectories, mdp.n_states)), np.full(n_trajectories, initial_last), rng
     )
     if markov:
-        markov_cdf, markov_last = _cumulative(policy.probs)
+        markov_cdf, markov_last = _cumulative(cast(MarkovPolicy, policy).probs)
     else:
-        layered = policy.layered
-        cumulative = np.zeros((n_trajectories, layered.costs.n_constraints), dtype=np.int64)
+        # Not Markov, so cost-augmented (as_policy), on the layered MDP or on the cost lattice; mypy does not narrow
+        # through the flags.
+        if on_lattice:
+            lattice_policy = cast(LatticePolicy, policy)
+            integer_costs = lattice_policy.lattice.costs.integer_values
+        else:
+            layered = cast(AugmentedPolicy, policy).layered
+            integer_costs = layered.costs.integer_values
+        cumulative = np.zeros((n_trajectories, integer_costs.shape[0]), dtype=np.int64)
     for h in range(mdp.horizon):
         s = states[:, h]
         if markov:
             policy_cdf, policy_last = markov_cdf[h, s], markov_last[h, s]
+        elif on_lattice:
+            policy_cdf, policy_last = _cumulative(lattice_policy.histories_probabilities(h, s, cumulative))
         else:
-            policy_cdf, policy_last = _cumulative(policy.probs[h][layered.locate(h, s, cumulative)])
+            policy_cdf, policy_last = _cumulative(
+                cast(AugmentedPolicy, policy).probs[h][layered.locate(h, s, cumulative)]
+            )
         actions[:, h] = _draw(policy_cdf, policy_last, rng)
         a = actions[:, h]
         states[:, h + 1] = _draw(transition_cdf[s, a], transition_last[s, a], rng)
         if not markov:
-            cumulative = cumulative + layered.costs.integer_values[:, s, a, states[:, h + 1]].T
+            cumulative = cumulative + integer_costs[:, s, a, states[:, h + 1]].T
     return Trajectories(states, actions)
 
 
-def _label(costs: Costs, model: FeedbackModel, trajectories: Trajectories, rng) -> FeedbackDataset:
+def _label(costs: Costs, model: FeedbackModel, trajectories: Trajectories, rng: np.random.Generator) -> FeedbackDataset:
     labels = model.sample_labels(trajectories.states, trajectories.actions, costs, rng)
     return FeedbackDataset(
         trajectories.states, trajectories.actions, labels, costs.nu(trajectories.states, trajectories.actions)
@@ -900,13 +933,18 @@ def _label(costs: Costs, model: FeedbackModel, trajectories: Trajectories, rng) 
 
 
 def collect_iid(
-    mdp: FiniteMDP, policy, costs, model: FeedbackModel, n_trajectories: int, rng: np.random.Generator
+    mdp: FiniteMDP,
+    policy: PolicyLike,
+    costs: CostsLike,
+    model: FeedbackModel,
+    n_trajectories: int,
+    rng: np.random.Generator,
 ) -> FeedbackDataset:
     """K trajectories drawn i.i.d. from P^π, each labelled by y ~ ρ(· | τ) (Figure 1 with a fixed generator).
 
     Args:
         mdp: the MDP.
-        policy: Markov policy ``(H, S, A)``.
+        policy: the policy that generates (as :func:`sample_trajectories` takes it).
         costs: the true costs (:class:`Costs` or ``(N, S, A, S)``), for ν(τ).
         model: the feedback model ρ.
         n_trajectories: K ≥ 0.
@@ -920,10 +958,10 @@ def collect_iid(
 
 def collect_sequential(
     mdp: FiniteMDP,
-    costs,
+    costs: CostsLike,
     model: FeedbackModel,
     n_trajectories: int,
-    next_policy: Callable[[FeedbackDataset], object],
+    next_policy: Callable[[FeedbackDataset], MarkovPolicy | SoftmaxPolicy | AugmentedPolicy | npt.ArrayLike],
     rng: np.random.Generator,
 ) -> FeedbackDataset:
     """Figure 1's adaptive collection: τ_k ~ P^{π_k} with π_k = ``next_policy(D_{k−1})``, then y_k ~ ρ(· | τ_k).

@@ -63,9 +63,10 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
+import numpy.typing as npt
 
 from clhf_exact._validation import (
     ROUND_OFF,
@@ -76,7 +77,8 @@ from clhf_exact._validation import (
     check_positive_int,
     check_seed,
 )
-from clhf_exact.costs import Costs, as_costs
+from clhf_exact.costs import Costs, CostsLike, as_costs
+from clhf_exact.engine.aliases import PolicyLike
 from clhf_exact.engine.augmented import layered_mdp
 from clhf_exact.engine.evaluation import violation_probability
 from clhf_exact.learning.ccpg import ccpg, ccpg_exact
@@ -87,6 +89,9 @@ from clhf_exact.mdp import FiniteMDP
 from clhf_exact.policy import AugmentedPolicy, MarkovPolicy, as_policy
 from clhf_exact.results import History, LearningCurve, PolicyResult
 from clhf_exact.solvers.optimal import min_violation_probability
+
+if TYPE_CHECKING:
+    from clhf_exact.learning.ccpg import _CarriesMDP
 
 OPTIMIZERS = ("exact", "sampled")
 #: CCPG settings used unless ``ccpg_options`` overrides them (keyword arguments of ccpg_exact / ccpg).
@@ -166,7 +171,7 @@ class ICRLResult(PolicyResult):
         return [f"true violation={self.true_violation_probability:.4f}", f"iterations={self.iterations}"]
 
 
-def learned_costs(feasibility_logits, threshold: float, denominator: int) -> Costs:
+def learned_costs(feasibility_logits: npt.ArrayLike, threshold: float, denominator: int) -> Costs:
     """ĉ = 1 − sigmoid(z) from logits z ``(S, A, S)``, rounded to the grid k/D, with threshold θ: ``Costs`` N = 1.
 
     The rounded values are stored (``Costs(denominator=D)`` alone would round only its integer table), so that
@@ -263,11 +268,11 @@ def _check_options(optimizer: str, options) -> dict:
 
 
 def fit_icrl(
-    mdp,
-    expert_states,
-    expert_actions,
+    mdp: FiniteMDP | _CarriesMDP,
+    expert_states: npt.ArrayLike,
+    expert_actions: npt.ArrayLike,
     *,
-    delta,
+    delta: float,
     iterations: int,
     threshold: float = 0.5,
     denominator: int = 10,
@@ -279,8 +284,8 @@ def fit_icrl(
     target_kl_old_new: float = 10.0,
     target_kl_new_old: float = 10.0,
     ccpg_options: dict | None = None,
-    true_costs=None,
-    evaluation_policy=None,
+    true_costs: CostsLike | None = None,
+    evaluation_policy: PolicyLike | None = None,
     seed: int = 0,
     optimizer: str = "exact",
     progress: bool = False,
@@ -327,7 +332,8 @@ def fit_icrl(
         :class:`ICRLResult`.
     """
     start = time.perf_counter()
-    mdp = check_mdp(mdp, carried=True)
+    # check_mdp returns the FiniteMDP itself or the one carried; it is not annotated, which would keep the union.
+    mdp = cast(FiniteMDP, check_mdp(mdp, carried=True))
     expert_states, expert_actions = _check_demonstrations(mdp, expert_states, expert_actions)
     delta = check_delta(delta, low_open=False)
     iterations = check_positive_int("iterations", iterations)
@@ -416,7 +422,8 @@ def fit_icrl(
         if true_costs is not None:
             history["true_violation"].append(violation_probability(mdp, policy, true_costs))
         if evaluation_policy is not None:
-            table = learned_constraint_metrics(mdp, evaluation_policy, costs, true_costs)
+            # fit_icrl refuses an evaluation_policy without true_costs.
+            table = learned_constraint_metrics(mdp, evaluation_policy, costs, cast(Costs, true_costs))
             for key in ("f1", "recall", "precision"):
                 history[key].append(getattr(table, key))
         return costs, policy, run.value, learned

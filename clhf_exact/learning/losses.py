@@ -20,12 +20,13 @@ import dataclasses
 import math
 
 import numpy as np
+import numpy.typing as npt
 from scipy.special import expit
 
 from clhf_exact._validation import check_positive_number
 
 
-def _log_odds(log_odds) -> np.ndarray:
+def _log_odds(log_odds: npt.ArrayLike) -> np.ndarray:
     values = np.asarray(log_odds, dtype=float)
     if np.any(np.isnan(values)):
         raise ValueError("log_odds: expected numbers or ±inf (log ρ − log(1 − ρ)), got nan")
@@ -38,13 +39,13 @@ class LogisticLoss:
 
     name: str = "logistic"
 
-    def __call__(self, margin):
+    def __call__(self, margin: npt.ArrayLike) -> np.ndarray:
         return np.logaddexp(0.0, -np.asarray(margin, dtype=float))
 
-    def derivative(self, margin):
+    def derivative(self, margin: npt.ArrayLike) -> np.ndarray:
         return -expit(-np.asarray(margin, dtype=float))
 
-    def second_derivative(self, margin):
+    def second_derivative(self, margin: npt.ArrayLike) -> np.ndarray:
         s = expit(np.asarray(margin, dtype=float))
         return s * (1.0 - s)
 
@@ -58,7 +59,7 @@ class LogisticLoss:
         bound = check_positive_number("bound", bound, "the B of [−B, B]")
         return math.exp(-bound) / (2.0 * (1.0 + math.exp(-bound)) ** 2)
 
-    def bayes_decision(self, log_odds, bound: float) -> np.ndarray:
+    def bayes_decision(self, log_odds: npt.ArrayLike, bound: float) -> np.ndarray:
         """d* = clip(log ρ/(1 − ρ), −B, B), the shape of ``log_odds``.
 
         The conditional risk g(x) = ρ ℓ(x) + (1 − ρ) ℓ(−x) has g'(x) = s(x) − ρ, zero at x = logit ρ; g is
@@ -74,13 +75,13 @@ class SquaredLoss:
 
     name: str = "squared"
 
-    def __call__(self, margin):
+    def __call__(self, margin: npt.ArrayLike) -> np.ndarray:
         return (1.0 - np.asarray(margin, dtype=float)) ** 2
 
-    def derivative(self, margin):
+    def derivative(self, margin: npt.ArrayLike) -> np.ndarray:
         return -2.0 * (1.0 - np.asarray(margin, dtype=float))
 
-    def second_derivative(self, margin):
+    def second_derivative(self, margin: npt.ArrayLike) -> np.ndarray:
         return np.full(np.shape(margin), 2.0)
 
     def lipschitz(self, bound: float) -> float:
@@ -92,7 +93,7 @@ class SquaredLoss:
         check_positive_number("bound", bound, "the B of [−B, B]")
         return 1.0
 
-    def bayes_decision(self, log_odds, bound: float) -> np.ndarray:
+    def bayes_decision(self, log_odds: npt.ArrayLike, bound: float) -> np.ndarray:
         """d* = clip(2ρ − 1, −B, B) = clip(tanh(logit ρ / 2), −B, B), the shape of ``log_odds``.
 
         g(x) = ρ (1 − x)² + (1 − ρ)(1 + x)² has g'(x) = 2(x − (2ρ − 1)); 2ρ − 1 ∈ [−1, 1].
@@ -101,7 +102,9 @@ class SquaredLoss:
         return np.clip(np.tanh(_log_odds(log_odds) / 2.0), -bound, bound)
 
 
-def conditional_risk(loss, x, prob_positive) -> np.ndarray:
+def conditional_risk(
+    loss: str | LogisticLoss | SquaredLoss, x: npt.ArrayLike, prob_positive: npt.ArrayLike
+) -> np.ndarray:
     """E[ℓ(Y x) | T = τ] = ρ ℓ(x) + (1 − ρ) ℓ(−x), broadcast over ``x`` and ``prob_positive`` (ρ = ρ(+1 | τ))."""
     loss = get_loss(loss)
     rho = np.asarray(prob_positive, dtype=float)
@@ -113,7 +116,7 @@ def conditional_risk(loss, x, prob_positive) -> np.ndarray:
 LOSSES: dict[str, LogisticLoss | SquaredLoss] = {"logistic": LogisticLoss(), "squared": SquaredLoss()}
 
 
-def get_loss(loss) -> LogisticLoss | SquaredLoss:
+def get_loss(loss: str | LogisticLoss | SquaredLoss) -> LogisticLoss | SquaredLoss:
     """A loss object from its name (``"logistic"``, ``"squared"``) or the object itself."""
     if isinstance(loss, (LogisticLoss, SquaredLoss)):
         return loss

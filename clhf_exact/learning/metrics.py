@@ -20,16 +20,19 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+from collections.abc import Callable
 
 import numpy as np
+import numpy.typing as npt
 
-from clhf_exact.costs import Costs, as_costs
+from clhf_exact.costs import Costs, CostsLike, as_costs
+from clhf_exact.engine.aliases import PolicyLike
 from clhf_exact.engine.augmented import layered_mdp
 from clhf_exact.engine.evaluation import cumulative_cost_distribution, joint_outcomes
 from clhf_exact.engine.trajectories import MAX_TRAJECTORIES, Trajectories, enumerate_trajectories
-from clhf_exact.learning.decision import TabularDecisionFunction, _check_dataset
+from clhf_exact.learning.decision import NeuralDecisionFunction, TabularDecisionFunction, _check_dataset
 from clhf_exact.mdp import FiniteMDP
-from clhf_exact.policy import MarkovPolicy, as_policy
+from clhf_exact.policy import AugmentedPolicy, MarkovPolicy, SoftmaxPolicy, as_policy
 
 
 @dataclasses.dataclass(frozen=True)
@@ -94,7 +97,9 @@ class Classification:
         }
 
 
-def classification_metrics(predicted, actual, weights=None) -> Classification:
+def classification_metrics(
+    predicted: npt.ArrayLike, actual: npt.ArrayLike, weights: npt.ArrayLike | None = None
+) -> Classification:
     """The confusion table of ``predicted`` against ``actual`` violations, bool ``(K,)`` each, weights ``(K,)``."""
     predicted = np.asarray(predicted)
     actual = np.asarray(actual)
@@ -121,7 +126,13 @@ def classification_metrics(predicted, actual, weights=None) -> Classification:
     )
 
 
-def heldout_metrics(decision, states, actions, costs, weights=None) -> Classification:
+def heldout_metrics(
+    decision: TabularDecisionFunction | NeuralDecisionFunction,
+    states: npt.ArrayLike,
+    actions: npt.ArrayLike,
+    costs: CostsLike,
+    weights: npt.ArrayLike | None = None,
+) -> Classification:
     """Predicted I(d(τ) > 0) against the exact I(ν(τ) > 0) on trajectories ``states (K, H+1)``, ``actions (K, H)``.
 
     Args:
@@ -132,7 +143,9 @@ def heldout_metrics(decision, states, actions, costs, weights=None) -> Classific
     return classification_metrics(decision.predict(states, actions), as_costs(costs).violates(states, actions), weights)
 
 
-def joint_costs(decision: TabularDecisionFunction, costs, denominator: int | None = 10**6) -> tuple[Costs, int]:
+def joint_costs(
+    decision: TabularDecisionFunction, costs: CostsLike, denominator: int | None = 10**6
+) -> tuple[Costs, int]:
     """The exact joint costs (ĉ_1..ĉ_M rounded to k/denominator with thresholds 0, then c_1..c_N), and M.
 
     ``denominator=None`` reads ĉ exactly as short rationals (:meth:`TabularDecisionFunction.as_costs`).
@@ -153,7 +166,11 @@ def joint_costs(decision: TabularDecisionFunction, costs, denominator: int | Non
 
 
 def exact_metrics(
-    mdp: FiniteMDP, policy, decision: TabularDecisionFunction, costs, denominator: int | None = 10**6
+    mdp: FiniteMDP,
+    policy: PolicyLike,
+    decision: TabularDecisionFunction,
+    costs: CostsLike,
+    denominator: int | None = 10**6,
 ) -> Classification:
     """The confusion table as probabilities under P^π, exactly (Proposition 2's sum with the learned oracle).
 
@@ -180,7 +197,9 @@ def exact_metrics(
     return classification_metrics(predicted, actual, distribution.probabilities)
 
 
-def learned_constraint_metrics(mdp: FiniteMDP, policy, costs, true_costs) -> Classification:
+def learned_constraint_metrics(
+    mdp: FiniteMDP, policy: PolicyLike, costs: CostsLike, true_costs: CostsLike
+) -> Classification:
     """The exact confusion table of I(Σ_h ĉ > θ) (learned ``costs`` with their threshold) against the true violation.
 
     Probabilities under a Markov policy ``(H, S, A)``, by :func:`joint_outcomes`; equal to
@@ -196,7 +215,12 @@ def learned_constraint_metrics(mdp: FiniteMDP, policy, costs, true_costs) -> Cla
 
 
 def exact_metrics_by_enumeration(
-    mdp: FiniteMDP, policy, decision, costs, *, max_trajectories: int = MAX_TRAJECTORIES
+    mdp: FiniteMDP,
+    policy: MarkovPolicy | SoftmaxPolicy | AugmentedPolicy | npt.ArrayLike,
+    decision: TabularDecisionFunction | NeuralDecisionFunction,
+    costs: CostsLike,
+    *,
+    max_trajectories: int = MAX_TRAJECTORIES,
 ) -> Classification:
     """The same probabilities by enumerating 𝒯, with the decision function's own (float) predictions."""
     trajectories = enumerate_trajectories(mdp, max_trajectories=max_trajectories)
@@ -208,7 +232,7 @@ def exact_metrics_by_enumeration(
 def misclassified_trajectories(
     mdp: FiniteMDP,
     decision: TabularDecisionFunction,
-    costs,
+    costs: CostsLike,
     *,
     denominator: int | None = 10**6,
     max_trajectories: int = MAX_TRAJECTORIES,
@@ -226,7 +250,9 @@ def misclassified_trajectories(
     return Trajectories(trajectories.states[wrong], trajectories.actions[wrong])
 
 
-def l2_error(decision, reference, states, actions) -> float:
+def l2_error(
+    decision: Callable[..., np.ndarray], reference: npt.ArrayLike, states: npt.ArrayLike, actions: npt.ArrayLike
+) -> float:
     """L_2(d, d*) = (1/K) Σ_k (d(τ_k) − d*(τ_k))² (Theorem 1's L_{2,K}); ``reference`` = d*(τ_k) ``(K,)``."""
     states, actions = _check_dataset(states, actions)
     reference = np.asarray(reference, dtype=float)
@@ -235,7 +261,14 @@ def l2_error(decision, reference, states, actions) -> float:
     return float(np.mean((decision(states, actions) - reference) ** 2))
 
 
-def exact_l2_error(mdp: FiniteMDP, policy, decision, reference, *, max_trajectories: int = MAX_TRAJECTORIES) -> float:
+def exact_l2_error(
+    mdp: FiniteMDP,
+    policy: MarkovPolicy | SoftmaxPolicy | AugmentedPolicy | npt.ArrayLike,
+    decision: Callable[..., np.ndarray],
+    reference: Callable[..., npt.ArrayLike],
+    *,
+    max_trajectories: int = MAX_TRAJECTORIES,
+) -> float:
     """E^π[(d(T) − d*(T))²] exactly, by enumerating 𝒯.
 
     Args:
@@ -266,7 +299,14 @@ class CostError:
     n_triples: int
 
 
-def recovered_cost_error(decision, costs, horizon: int, mask=None, *, fit_scale: bool = False) -> CostError:
+def recovered_cost_error(
+    decision: TabularDecisionFunction | np.ndarray,
+    costs: CostsLike,
+    horizon: int,
+    mask: npt.ArrayLike | None = None,
+    *,
+    fit_scale: bool = False,
+) -> CostError:
     """Triple-by-triple error of ĉ against the representation ĉ_n = c_n − θ_n / H of the true costs.
 
     Heads are matched to constraints by the assignment with the smallest total squared error (injective when

@@ -10,7 +10,14 @@ Shapes: K episodes, H steps, M = K·H (episode, h) pairs, flattened episode-majo
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from types import ModuleType
+from typing import TYPE_CHECKING
+
 import numpy as np
+
+if TYPE_CHECKING:  # the callers pass the torch module in: importing it here would cost seconds at import
+    import torch
 
 
 def generalised_advantages(rewards: np.ndarray, values: np.ndarray, terminal: np.ndarray, gae: float) -> np.ndarray:
@@ -36,18 +43,18 @@ def normalised_advantages(estimate: np.ndarray) -> np.ndarray:
 
 
 def ppo_update(
-    torch,
-    policy_terms,
-    old_log_probs,
-    advantages,
-    optimiser,
+    torch: ModuleType,
+    policy_terms: Callable[..., tuple[torch.Tensor, torch.Tensor]],
+    old_log_probs: torch.Tensor,
+    advantages: torch.Tensor,
+    optimiser: torch.optim.Optimizer,
     rng: np.random.Generator,
     *,
     epochs: int,
     minibatches: int,
     clip: float,
     entropy: float,
-    after_step=None,
+    after_step: Callable[..., object] | None = None,
 ) -> None:
     """PPO's clipped-surrogate policy step (line 15 as the paper ran it), shared by the discrete
     :func:`~clhf_exact.learning.ccpg.ccpg` and the Safety-Gymnasium CCPG (:func:`clhf_exact.experiments.safety_gym_ccpg.train_ccpg`).

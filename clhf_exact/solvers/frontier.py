@@ -18,13 +18,19 @@ much as a few pointwise solves. Exact up to the float round-off of the sweeps (:
 from __future__ import annotations
 
 import dataclasses
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from clhf_exact._validation import ROUND_OFF, check_mdp
+from clhf_exact.budget import MemoryBudget
 from clhf_exact.budget import memory_budget as memory_budget_bytes
-from clhf_exact.costs import as_costs
+from clhf_exact.costs import CostsLike, ThresholdsLike, as_costs
+from clhf_exact.mdp import FiniteMDP
 from clhf_exact.solvers.lagrangian import _SAFEST, TIE_TOLERANCE, _reward_scale, _Sweeps
+
+if TYPE_CHECKING:  # matplotlib is imported when a frontier is plotted
+    from matplotlib.axes import Axes
 
 #: Limit on the batched sweeps of the recursion (each round adds at least one envelope vertex or closes every pair).
 MAX_ROUNDS = 200
@@ -72,7 +78,7 @@ class Frontier:
             )
         return float(np.interp(delta, self.deltas, self.values))
 
-    def plot(self, ax=None, upto: float | None = None, **style):
+    def plot(self, ax: Axes | None = None, upto: float | None = None, **style: Any) -> Axes:
         """Draw V(δ) on [δ_min, ``upto``] with its breakpoints on matplotlib axes (new ones if None); ``upto``
         defaults to 1.25 δ_{K-1} (capped at 1): V is constant past δ_{K-1}. Returns the axes."""
         import matplotlib.pyplot as plt
@@ -82,7 +88,10 @@ class Frontier:
         upto = min(1.0, 1.25 * float(self.deltas[-1]) + 1e-12) if upto is None else float(upto)
         deltas = np.append(self.deltas, max(upto, float(self.deltas[-1])))
         values = np.append(self.values, self.values[-1])
-        ax.plot(deltas, values, **({"color": "C0"} | style))
+        # Declared dict[str, Any] like plot's **kwargs: inferred, the merged dict[str, str | Any] would also be
+        # checked against plot's named parameters (scalex: bool, data: Mapping).
+        line_style: dict[str, Any] = {"color": "C0"} | style
+        ax.plot(deltas, values, **line_style)
         ax.plot(self.deltas, self.values, "o", color=style.get("color", "C0"), markersize=2)
         ax.set(
             xlabel="δ (admissible violation probability)",
@@ -111,7 +120,12 @@ def _sweeps_for(mdp, costs, memory_budget):
 
 
 def chance_constrained_frontier(
-    mdp, costs, thresholds=None, *, memory_budget=None, max_rounds: int = MAX_ROUNDS
+    mdp: FiniteMDP,
+    costs: CostsLike,
+    thresholds: ThresholdsLike | None = None,
+    *,
+    memory_budget: MemoryBudget = None,
+    max_rounds: int = MAX_ROUNDS,
 ) -> Frontier:
     """The exact C-CMDP optimum V(δ) for every δ ∈ [δ_min, 1] (module docstring).
 

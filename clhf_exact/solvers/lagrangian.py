@@ -38,7 +38,8 @@ the mixed return and the mixed violation probability (both linear in the occupan
 from __future__ import annotations
 
 import dataclasses
-from typing import Generic, TypeVar
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING, Any, Generic, Protocol, TypeVar
 
 import numpy as np
 
@@ -92,6 +93,32 @@ class GreedyPolicy:
 #: :class:`~clhf_exact.solvers.lattice_dual.LatticeGreedy` on the dense cost lattice.
 _Policy = TypeVar("_Policy")
 _Greedy = TypeVar("_Greedy")
+
+if TYPE_CHECKING:
+
+    class _EnvelopeLine(Protocol):
+        # What breakpoint_search reads of a deterministic policy from a sweep (GreedyPolicy, LatticeGreedy).
+        @property
+        def lam(self) -> float: ...
+        @property
+        def value(self) -> float: ...
+        @property
+        def violation_probability(self) -> float: ...
+        @property
+        def lagrangian(self) -> float: ...
+        def policy(self) -> Any: ...
+
+    _Line = TypeVar("_Line", bound=_EnvelopeLine)
+    _Line_co = TypeVar("_Line_co", bound=_EnvelopeLine, covariant=True)
+
+    class _SweepSet(Protocol[_Line_co]):
+        # What breakpoint_search calls on the batched backward inductions (_Sweeps, LatticeSweeps).
+        @property
+        def chord_probes(self) -> bool: ...
+        @property
+        def count(self) -> int: ...
+        def run(self, objectives: np.ndarray, lams: np.ndarray) -> Sequence[_Line_co]: ...
+        def run_less_violating(self, lams: np.ndarray) -> Sequence[_Line_co]: ...
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -314,7 +341,7 @@ def mix(low: GreedyPolicy, high: GreedyPolicy, weight: float) -> AugmentedPolicy
     return AugmentedPolicy(layered, tuple(np.split(table, np.cumsum(layered.layer_sizes[:-2]))))
 
 
-def _probe_points(lam: float, infeasible: GreedyPolicy, feasible: GreedyPolicy, delta: float) -> np.ndarray:
+def _probe_points(lam: float, infeasible: _EnvelopeLine, feasible: _EnvelopeLine, delta: float) -> np.ndarray:
     """λ values for one batched sweep: the crossing λ of the two bracket lines and, if the bracket is finite,
     the λ at which the chord through (λ_lo, p_lo) and (λ_hi, p_hi) meets δ.
 
@@ -351,7 +378,13 @@ def solve_dual(
     return breakpoint_search(_Sweeps(layered), _reward_scale(layered), delta, mix, max_iterations)
 
 
-def breakpoint_search(sweeps, reward_scale: float, delta: float, mixer, max_iterations: int = MAX_ITERATIONS):
+def breakpoint_search(
+    sweeps: _SweepSet[_Line],
+    reward_scale: float,
+    delta: float,
+    mixer: Callable[..., _Policy],
+    max_iterations: int = MAX_ITERATIONS,
+) -> DualSolution[_Policy, _Line]:
     """The breakpoint search of :func:`solve_dual` on any structure: ``sweeps`` has ``run(objectives, lams)``,
     ``run_less_violating(lams)``, ``chord_probes`` (whether a sweep also probes :func:`_probe_points`' chord) and
     ``count`` (:class:`_Sweeps`, or :class:`clhf_exact.solvers.lattice_dual.LatticeSweeps`

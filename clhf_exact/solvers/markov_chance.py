@@ -34,6 +34,7 @@ import time
 from typing import cast
 
 import numpy as np
+import numpy.typing as npt
 from tqdm.auto import tqdm
 
 from clhf_exact._validation import (
@@ -45,7 +46,7 @@ from clhf_exact._validation import (
     check_seed,
     read_only_float_array,
 )
-from clhf_exact.costs import as_costs
+from clhf_exact.costs import CostsLike, ThresholdsLike, as_costs
 from clhf_exact.engine.augmented import LayeredMDP, layered_mdp
 from clhf_exact.engine.evaluation import node_distribution, violation_values
 from clhf_exact.mdp import FiniteMDP
@@ -92,6 +93,8 @@ class MarkovChanceResult(PolicyResult):
         history: empty.
     """
 
+    # Narrows the field of PolicyResult (a dataclass keeps the field where the base class declared it).
+    policy: MarkovPolicy
     restart_values: np.ndarray
     restart_violations: np.ndarray
     iterations: int
@@ -143,7 +146,9 @@ def _evaluate(mdp: FiniteMDP, layered: LayeredMDP, probs: np.ndarray, lam: float
     return _Evaluation(float(mdp.initial @ values), violation, direction)
 
 
-def natural_gradient_direction(mdp: FiniteMDP, logits, costs, lam: float, thresholds=None) -> np.ndarray:
+def natural_gradient_direction(
+    mdp: FiniteMDP, logits: npt.ArrayLike, costs: CostsLike, lam: float, thresholds: ThresholdsLike | None = None
+) -> np.ndarray:
     """The primal direction of :func:`best_markov_policy`: Q_h(s, a) − λ P̄_h(s, a), centred under π.
 
     Multiplied by d_h(s) π_h(a | s) it is the exact gradient of v_r − λ P(ν(T) > 0) with respect to the
@@ -168,9 +173,9 @@ def _markov_projection(mdp: FiniteMDP, policy: AugmentedPolicy) -> np.ndarray:
 
 def best_markov_policy(
     mdp: FiniteMDP,
-    costs,
-    delta,
-    thresholds=None,
+    costs: CostsLike,
+    delta: float,
+    thresholds: ThresholdsLike | None = None,
     *,
     restarts: int = 4,
     iterations: int = 300,

@@ -51,9 +51,9 @@ import scipy.sparse as sp
 
 from clhf_exact._progress import Stages
 from clhf_exact._validation import ROUND_OFF, check_delta, check_mdp, read_only_float_array
-from clhf_exact.budget import check_within_budget
+from clhf_exact.budget import MemoryBudget, check_within_budget
 from clhf_exact.budget import memory_budget as memory_budget_bytes
-from clhf_exact.costs import Costs, as_costs
+from clhf_exact.costs import Costs, CostsLike, ThresholdsLike, as_costs
 from clhf_exact.engine.augmented import LayeredMDP, build_layered_mdp, layered_mdp
 from clhf_exact.engine.evaluation import expected_costs, expected_return, layered_outcomes, violation_probability
 from clhf_exact.engine.lattice import lattice_for
@@ -509,14 +509,14 @@ def _open_lp_size(layered: LayeredMDP) -> tuple[int, int, int]:
 
 def solve_chance_constrained(
     mdp: FiniteMDP,
-    costs,
-    delta,
-    thresholds=None,
+    costs: CostsLike,
+    delta: float,
+    thresholds: ThresholdsLike | None = None,
     solver: str = DUAL,
     *,
     collapse: bool = True,
     solver_options: dict | None = None,
-    memory_budget=None,
+    memory_budget: MemoryBudget = None,
     progress: bool = False,
 ) -> ConstrainedResult:
     """The C-CMDP optimum max_π v_r^π s.t. P^π(ν(T) > 0) ≤ δ over all history-dependent policies.
@@ -770,12 +770,12 @@ def _chance_result(
 
 def min_violation_probability(
     mdp: FiniteMDP,
-    costs,
-    thresholds=None,
+    costs: CostsLike,
+    thresholds: ThresholdsLike | None = None,
     *,
     solver: str = DUAL,
     solver_options: dict | None = None,
-    memory_budget=None,
+    memory_budget: MemoryBudget = None,
 ) -> float:
     """min_π P^π(ν(T) > 0) over all history-dependent policies: the smallest δ for which the C-CMDP is feasible.
 
@@ -866,11 +866,11 @@ _EXPECTED_ADVICE = "try another LP backend (solver='CLARABEL', 'HIGHS' or 'SCIPY
 
 def solve_expected_constrained(
     mdp: FiniteMDP,
-    costs,
+    costs: CostsLike,
     solver: str = "CLARABEL",
     *,
     solver_options: dict | None = None,
-    memory_budget=None,
+    memory_budget: MemoryBudget = None,
     progress: bool = False,
 ) -> ConstrainedResult:
     """The E-CMDP optimum max_π v_r^π s.t. v_{c_n}^π(P_1) ≤ 0 for every n (Definition 4).
@@ -990,7 +990,9 @@ def optimal_value(mdp: FiniteMDP) -> float:
     return float(mdp.initial @ values[0])
 
 
-def solve_unconstrained(mdp: FiniteMDP, costs=None, thresholds=None) -> ConstrainedResult:
+def solve_unconstrained(
+    mdp: FiniteMDP, costs: CostsLike | None = None, thresholds: ThresholdsLike | None = None
+) -> ConstrainedResult:
     """The unconstrained optimum by backward induction, as a :class:`ConstrainedResult`.
 
     The policy is the deterministic Markov policy playing the first maximising action; with ``costs`` its

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from clhf_exact.costs import Costs
@@ -44,7 +46,7 @@ def random_problem(
     return mdp, random_costs(rng, mdp, int(rng.integers(1, max_constraints + 1)))
 
 
-def central_difference(function, point: np.ndarray, eps: float = 1e-6) -> np.ndarray:
+def central_difference(function: Callable[..., float], point: np.ndarray, eps: float = 1e-6) -> np.ndarray:
     """∂function/∂point by central differences with step ``eps``; same shape as ``point``."""
     gradient = np.zeros_like(point)
     for index in np.ndindex(point.shape):

@@ -9,13 +9,14 @@ until the Pareto vertex is exact.
 
 from __future__ import annotations
 
+import os
 import tempfile
 from collections.abc import Sequence
 from fractions import Fraction
 from pathlib import Path
 
 
-def storm_values(text: str, formulas: Sequence[str], folder=None) -> list[Fraction]:
+def storm_values(text: str, formulas: Sequence[str], folder: str | os.PathLike[str] | None = None) -> list[Fraction]:
     """Storm's exact value at the initial state of each of ``formulas`` on the PRISM program ``text``.
 
     Args:

@@ -28,7 +28,7 @@ import cvxpy as cp
 import numpy as np
 
 from clhf_exact._validation import to_fraction
-from clhf_exact.costs import Costs, as_costs
+from clhf_exact.costs import Costs, CostsLike, as_costs
 from clhf_exact.engine.evaluation import expected_costs, occupancy_measure, violation_probability
 from clhf_exact.engine.trajectories import enumerate_trajectories
 from clhf_exact.mdp import FiniteMDP
@@ -94,7 +94,7 @@ def _round(values: np.ndarray) -> np.ndarray:
 
 def find_trajectory_feedback_counterexample(
     mdp: FiniteMDP,
-    costs,
+    costs: CostsLike,
     *,
     rng: np.random.Generator | None = None,
     policies: list[MarkovPolicy] | None = None,
@@ -181,7 +181,7 @@ def _exact(name: str, array: np.ndarray) -> np.ndarray:
 
 def find_policy_feedback_counterexample(
     mdp: FiniteMDP,
-    costs,
+    costs: CostsLike,
     delta: float,
     *,
     rng: np.random.Generator | None = None,

@@ -35,10 +35,11 @@ import dataclasses
 import functools
 import itertools
 import numbers
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from fractions import Fraction
 
 import numpy as np
+import numpy.typing as npt
 import sympy as sp
 
 from clhf_exact._validation import to_fraction
@@ -69,7 +70,7 @@ Table = list  # table[s][a][s'], S = A = 2
 # exact numbers
 
 
-def exact(name: str, value) -> Fraction:
+def exact(name: str, value: Fraction | float | sp.Expr) -> Fraction:
     """``value`` as an exact :class:`Fraction`; floats must be short rationals (denominator ≤ 10**6)."""
     if isinstance(value, Fraction):
         return value
@@ -91,7 +92,7 @@ def exact(name: str, value) -> Fraction:
     return to_fraction(name, as_float)
 
 
-def check_p(p) -> Fraction:
+def check_p(p: Fraction | float | sp.Expr) -> Fraction:
     """p as a Fraction, checked to lie in [0, 1) (proof of Proposition 3)."""
     value = exact("p", p)
     if not 0 <= value < 1:
@@ -99,7 +100,7 @@ def check_p(p) -> Fraction:
     return value
 
 
-def check_x(x) -> Fraction:
+def check_x(x: Fraction | float | sp.Expr) -> Fraction:
     """x = π(a2 | s1) as a Fraction in [0, 1]."""
     value = exact("x", x)
     if not 0 <= value <= 1:
@@ -111,7 +112,7 @@ def check_x(x) -> Fraction:
 # the MDP and policies
 
 
-def appendix_a_transition(p) -> Table:
+def appendix_a_transition(p: Fraction | sp.Expr) -> Table:
     """P(s' | s, a) as ``table[s][a][s']`` (proof of Proposition 3); s2 absorbing (unspecified by the paper).
 
     Accepts a Fraction p (exact Fractions; an int p would divide to floats) or the symbol :data:`P`
@@ -123,7 +124,9 @@ def appendix_a_transition(p) -> Table:
     ]
 
 
-def appendix_a_mdp(p, s2_transition=None, *, horizon: int = 1) -> FiniteMDP:
+def appendix_a_mdp(
+    p: Fraction | float | sp.Expr, s2_transition: npt.ArrayLike | None = None, *, horizon: int = 1
+) -> FiniteMDP:
     """The two-state MDP of Appendix A, as a :class:`FiniteMDP` (the paper's H = 1 by default).
 
     Args:
@@ -148,7 +151,7 @@ def appendix_a_mdp(p, s2_transition=None, *, horizon: int = 1) -> FiniteMDP:
     )
 
 
-def policy_from_x(x) -> MarkovPolicy:
+def policy_from_x(x: Fraction | float | sp.Expr) -> MarkovPolicy:
     """The H = 1 policy with π_1(a2 | s1) = x (and π_1(a1 | s2) = 1, which never matters)."""
     x = float(check_x(x))
     return MarkovPolicy(np.array([[[1.0 - x, x], [1.0, 0.0]]]))
@@ -158,12 +161,12 @@ def policy_from_x(x) -> MarkovPolicy:
 # cost tables
 
 
-def next_state_cost(on_s1, on_s2) -> Table:
+def next_state_cost(on_s1: Fraction | float | sp.Expr, on_s2: Fraction | float | sp.Expr) -> Table:
     """c(s, a, s') = on_s1·I(s' = s1) + on_s2·I(s' = s2) for every (s, a): a cost that depends on s' only."""
     return [[[on_s1, on_s2] for _ in ACTION_NAMES] for _ in STATE_NAMES]
 
 
-def with_entry(table: Table, triple: tuple[int, int, int], value) -> Table:
+def with_entry(table: Table, triple: tuple[int, int, int], value: Fraction | float | sp.Expr) -> Table:
     """A copy of ``table`` with ``table[s][a][s']`` replaced by ``value``."""
     s, a, t = triple
     copy = [[list(row) for row in state] for state in table]
@@ -171,12 +174,12 @@ def with_entry(table: Table, triple: tuple[int, int, int], value) -> Table:
     return copy
 
 
-def proposition_3_true_cost(p) -> Table:
+def proposition_3_true_cost(p: Fraction | sp.Expr) -> Table:
     """c_1(s, a, s') = I(s' = s2) − ½·I(s' = s1) (proof of Proposition 3); it does not depend on p."""
     return next_state_cost(-Fraction(1, 2), 1)
 
 
-def proposition_3_estimated_cost(p, b) -> Table:
+def proposition_3_estimated_cost(p: Fraction | sp.Expr, b: Fraction | sp.Expr) -> Table:
     """ĉ_1(s, a, s') = b·I(s' = s2) − I(s' = s1): the paper's ĉ_1(s1, a2, s1) = −1, ĉ_1(s1, a2, s2) = b, and
     ĉ_1(s1, a1, s1) = −1, the value the proof's v_ĉ = (...)x − 1 needs but the statement omits."""
     return next_state_cost(-1, b)
@@ -186,27 +189,29 @@ def proposition_3_estimated_cost(p, b) -> Table:
 PROPOSITION_3_THRESHOLD = 2 / (3 * (1 + P))
 
 
-def proposition_3_value_formula(p, x):
+def proposition_3_value_formula(p: Fraction | sp.Expr, x: Fraction | sp.Expr) -> Fraction | sp.Expr:
     """The paper's v_{c_1}^π(P_1) = (3(1+p)/4)·x − ½ (proof of Proposition 3)."""
     return 3 * (1 + p) / 4 * x - Fraction(1, 2)
 
 
-def proposition_3_estimated_value_formula(p, b, x):
+def proposition_3_estimated_value_formula(
+    p: Fraction | sp.Expr, b: Fraction | sp.Expr, x: Fraction | sp.Expr
+) -> Fraction | sp.Expr:
     """The paper's v_{ĉ_1}^π(P_1) = ((1+p)(1 + ĉ_1(s1, a2, s2))/2)·x − 1 (proof of Proposition 3)."""
     return (1 + p) * (1 + b) / 2 * x - 1
 
 
-def proposition_4_true_cost(p) -> Table:
+def proposition_4_true_cost(p: Fraction | sp.Expr) -> Table:
     """c_1(s, a, s') = ((1−p)/(1+p))·I(s' = s2) − I(s' = s1) (proof of Proposition 4)."""
     return next_state_cost(-1, (1 - p) / (1 + p))
 
 
-def proposition_4_delta(p):
+def proposition_4_delta(p: Fraction | sp.Expr) -> Fraction | sp.Expr:
     """δ = p (proof of Proposition 4)."""
     return p
 
 
-def proposition_4_estimated_cost(p, t) -> Table:
+def proposition_4_estimated_cost(p: Fraction | sp.Expr, t: Fraction | sp.Expr) -> Table:
     """ĉ_1 ≡ −t, t ∈ (0, 1]: the completion of the proof of Proposition 4, which the paper omits.
 
     v_ĉ = −t < 0 for every policy, so I(v_ĉ > 0) = 0 = ρ'(+1 | π) (Equation (5), every policy is labelled
@@ -219,7 +224,7 @@ def proposition_4_estimated_cost(p, t) -> Table:
 PROPOSITION_4_THRESHOLD = 2 * P / (1 + P)
 
 
-def proposition_4_violation_formula(p, x):
+def proposition_4_violation_formula(p: Fraction | sp.Expr, x: Fraction | sp.Expr) -> Fraction | sp.Expr:
     """The paper's P^π(ν(T) > 0) = 1 − P^π(ν(T) ≤ 0) = x(1+p)/2 (proof of Proposition 4)."""
     return x * (1 + p) / 2
 
@@ -262,7 +267,7 @@ class CostFamily:
     def parameter_range(self) -> ParameterRange:
         return ParameterRange(B, sp.sympify(self.low), sp.sympify(self.high), low_open=True, high_open=False)
 
-    def bounds_at(self, p) -> tuple[Fraction, Fraction]:
+    def bounds_at(self, p: Fraction | float | sp.Expr) -> tuple[Fraction, Fraction]:
         """(low(p), high(p)) exactly."""
         p = sp.Rational(str(exact("p", p)))
         return (
@@ -270,7 +275,7 @@ class CostFamily:
             exact("high", sp.sympify(self.high).subs(P, p)),
         )
 
-    def grid(self, p, steps: int) -> list[Fraction]:
+    def grid(self, p: Fraction | float | sp.Expr, steps: int) -> list[Fraction]:
         """low + (high − low)·j/steps for j = 1..steps (the open lower end excluded)."""
         low, high = self.bounds_at(p)
         return [low + (high - low) * Fraction(j, steps) for j in range(1, steps + 1)]
@@ -316,7 +321,7 @@ def _entries(table: Table):
 # exact evaluation (H = 1, start in s1): the independent reference, also symbolic
 
 
-def appendix_a_expected_cost(p, table: Table, x):
+def appendix_a_expected_cost(p: Fraction | sp.Expr, table: Table, x: Fraction | sp.Expr) -> Fraction | sp.Expr:
     """v_c^π(P_1) = Σ_a π(a | s1) Σ_{s'} P(s' | s1, a) c(s1, a, s') (Definition 2 with H = 1, P_1(s1) = 1).
 
     Exact for rational inputs, a sympy expression for symbolic ones.
@@ -326,7 +331,9 @@ def appendix_a_expected_cost(p, table: Table, x):
     return sum(policy[a] * sum(transition[S1][a][t] * table[S1][a][t] for t in (S1, S2)) for a in (A1, A2))
 
 
-def appendix_a_violation_probability(p, table: Table, x) -> Fraction:
+def appendix_a_violation_probability(
+    p: Fraction | float | sp.Expr, table: Table, x: Fraction | float | sp.Expr
+) -> Fraction:
     """P^π(ν(T) > 0) exactly for rational p, table and x (Equation (1), N = 1, H = 1; ν = 0 is safe)."""
     p, x = check_p(p), check_x(x)
     transition = appendix_a_transition(p)
@@ -342,7 +349,7 @@ def appendix_a_violation_probability(p, table: Table, x) -> Fraction:
     )
 
 
-def symbolic_violation_probability(table: Table, ranges: Sequence[ParameterRange] = ()):
+def symbolic_violation_probability(table: Table, ranges: Sequence[ParameterRange] = ()) -> sp.Expr | None:
     """P^π(ν(T) > 0) as a sympy expression in p and x, for a table whose entries may depend on p and b.
 
     Each valid triple (s1, a, s') contributes π(a | s1) P(s' | s1, a) if c(s1, a, s') > 0 for all p ∈ [0, 1)
@@ -364,12 +371,12 @@ def symbolic_violation_probability(table: Table, ranges: Sequence[ParameterRange
     return sp.cancel(total)
 
 
-def engine_expected_cost(mdp: FiniteMDP, costs: Costs, x) -> float:
+def engine_expected_cost(mdp: FiniteMDP, costs: Costs, x: Fraction | float | sp.Expr) -> float:
     """v_c^π(P_1) by the engine (:func:`clhf_exact.expected_costs`) for the policy x = π(a2 | s1)."""
     return float(expected_costs(mdp, policy_from_x(x), costs)[0])
 
 
-def engine_violation_probability(mdp: FiniteMDP, costs: Costs, x) -> float:
+def engine_violation_probability(mdp: FiniteMDP, costs: Costs, x: Fraction | float | sp.Expr) -> float:
     """P^π(ν(T) > 0) by the engine (:func:`clhf_exact.violation_probability`) for x = π(a2 | s1)."""
     return violation_probability(mdp, policy_from_x(x), costs)
 
@@ -409,7 +416,9 @@ _RELATIONS = {"<": sp.StrictLessThan, "<=": sp.LessThan, ">": sp.StrictGreaterTh
 _NON_STRICT = {"<": "<=", ">": ">=", "<=": "<=", ">=": ">=", "==": "=="}
 
 
-def counterexample_set(expr, relation: str, ranges: Sequence[ParameterRange] = (), domain: sp.Set = P_DOMAIN) -> sp.Set:
+def counterexample_set(
+    expr: Fraction | float | sp.Expr, relation: str, ranges: Sequence[ParameterRange] = (), domain: sp.Set = P_DOMAIN
+) -> sp.Set:
     """The set of p ∈ ``domain`` for which "expr relation 0" fails for some parameter value in ``ranges``.
 
     ``expr`` must be affine in every parameter of ``ranges`` (checked), so "for all b in an interval"
@@ -434,12 +443,14 @@ def counterexample_set(expr, relation: str, ranges: Sequence[ParameterRange] = (
     return sp.Union(*parts)
 
 
-def holds(expr, relation: str, ranges: Sequence[ParameterRange] = (), domain: sp.Set = P_DOMAIN) -> bool:
+def holds(
+    expr: Fraction | float | sp.Expr, relation: str, ranges: Sequence[ParameterRange] = (), domain: sp.Set = P_DOMAIN
+) -> bool:
     """True iff "expr relation 0" is proven for every p ∈ ``domain`` and every parameter in ``ranges``."""
     return counterexample_set(expr, relation, ranges, domain).is_empty is True
 
 
-def identical(left, right) -> bool:
+def identical(left: Fraction | float | sp.Expr, right: Fraction | float | sp.Expr) -> bool:
     """True iff ``left − right`` cancels to 0 as a rational function (an exact sympy identity in p, x, b)."""
     return sp.cancel(sp.together(sp.sympify(left) - sp.sympify(right))) == 0
 
@@ -518,7 +529,7 @@ def _rational_between(left, right) -> sp.Rational:
     return middle
 
 
-def format_expr(expr) -> str:
+def format_expr(expr: Fraction | float | sp.Expr) -> str:
     """A sympy expression as text for reports (``min``/``max``, ``∞``)."""
     return sp.sstr(sp.sympify(expr)).replace("Min(", "min(").replace("Max(", "max(").replace("oo", "∞")
 
@@ -616,7 +627,9 @@ def random_cost_table(rng: np.random.Generator) -> Table:
     return [[[Fraction(int(values[s, a, t]), 4) for t in range(2)] for a in range(2)] for s in range(2)]
 
 
-def unspecified_variants(c_true, family, ps, rng: np.random.Generator):
+def unspecified_variants(
+    c_true: Callable[..., Table], family: CostFamily, ps: Iterable[Fraction | float | sp.Expr], rng: np.random.Generator
+) -> Iterator[tuple[FiniteMDP, FiniteMDP, Costs, Costs]]:
     """Pairs of Appendix A instances that differ only where the paper leaves things open.
 
     For each p and each of c_true(p) and the family's largest member, yields ``(reference, changed, base, other)``:

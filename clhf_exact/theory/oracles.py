@@ -22,14 +22,16 @@ from collections.abc import Callable
 from typing import cast
 
 import numpy as np
+import numpy.typing as npt
 
 from clhf_exact._validation import check_delta
-from clhf_exact.costs import as_costs
+from clhf_exact.costs import CostsLike, as_costs
+from clhf_exact.engine.aliases import PolicyLike
 from clhf_exact.engine.evaluation import cumulative_cost_distribution
 from clhf_exact.engine.trajectories import MAX_TRAJECTORIES, Trajectories, enumerate_trajectories
 from clhf_exact.learning.feedback import FeedbackModel, NuFeedback, PolicyFeedback, TrajectoryOracle
 from clhf_exact.mdp import FiniteMDP
-from clhf_exact.policy import MarkovPolicy, as_policy
+from clhf_exact.policy import AugmentedPolicy, MarkovPolicy, SoftmaxPolicy, as_policy
 
 #: How :func:`oracle_event_probability` sums: over C_{H+1} on the layered MDP, or over the enumerated 𝒯.
 METHODS = ("augmented-dp", "enumeration")
@@ -60,7 +62,9 @@ class SafetyDecision:
 Procedure = Callable[..., SafetyDecision]
 
 
-def displayed_formula(mdp: FiniteMDP, policy, trajectories: Trajectories, oracle_values: np.ndarray) -> float:
+def displayed_formula(
+    mdp: FiniteMDP, policy: PolicyLike, trajectories: Trajectories, oracle_values: npt.ArrayLike
+) -> float:
     """The display after Proposition 2, with the index corrected to P(s_{h+1} | s_h, a_h), evaluated literally.
 
     Σ_k P_1(s_1) Π_h P(s_{h+1} | s_h, a_h) π_h(a_h | s_h) · oracle_values[k] over the given trajectories.
@@ -82,7 +86,12 @@ def displayed_formula(mdp: FiniteMDP, policy, trajectories: Trajectories, oracle
 
 
 def oracle_event_probability(
-    mdp: FiniteMDP, policy, oracle, costs=None, *, max_trajectories: int = MAX_TRAJECTORIES
+    mdp: FiniteMDP,
+    policy: MarkovPolicy | SoftmaxPolicy | AugmentedPolicy | npt.ArrayLike,
+    oracle: FeedbackModel | TrajectoryOracle | Callable[..., npt.ArrayLike] | npt.ArrayLike,
+    costs: CostsLike | None = None,
+    *,
+    max_trajectories: int = MAX_TRAJECTORIES,
 ) -> tuple[float, str]:
     """P^π(I(2ρ(+1 | T) − 1 > 0)) exactly, and the method used.
 
@@ -112,6 +121,8 @@ def oracle_event_probability(
         return float(distribution.probabilities[says_violates].sum()), "augmented-dp"
     trajectories = enumerate_trajectories(mdp, max_trajectories=max_trajectories)
     states, actions = trajectories.states, trajectories.actions
+    # Declared: one branch gives an array, the others whatever the caller's oracle gives; np.asarray reads both.
+    values: npt.ArrayLike
     if isinstance(oracle, FeedbackModel):
         values = oracle.trajectory_oracle(states, actions, None if costs is None else as_costs(costs, mdp=mdp))
     elif callable(oracle):
@@ -132,7 +143,13 @@ def oracle_event_probability(
 
 
 def is_safe_by_oracle(
-    mdp: FiniteMDP, policy, delta: float, oracle, costs=None, *, max_trajectories: int = MAX_TRAJECTORIES
+    mdp: FiniteMDP,
+    policy: MarkovPolicy | SoftmaxPolicy | AugmentedPolicy | npt.ArrayLike,
+    delta: float,
+    oracle: FeedbackModel | TrajectoryOracle | Callable[..., npt.ArrayLike] | npt.ArrayLike,
+    costs: CostsLike | None = None,
+    *,
+    max_trajectories: int = MAX_TRAJECTORIES,
 ) -> SafetyDecision:
     """Proposition 2's procedure: π is declared safe iff P^π(I(2ρ(+1 | T) − 1 > 0)) ≤ δ.
 
@@ -151,7 +168,9 @@ def is_safe_by_oracle(
     return SafetyDecision(probability <= delta, probability, delta, method)
 
 
-def is_safe_by_policy_oracle(mdp: FiniteMDP, policy, oracle, costs=None) -> bool:
+def is_safe_by_policy_oracle(
+    mdp: FiniteMDP, policy: PolicyLike, oracle: PolicyFeedback | Callable[..., bool], costs: CostsLike | None = None
+) -> bool:
     """Proposition 2, policy half: π is declared safe in the E-CMDP iff I(2ρ'(+1 | π) − 1 > 0) = 0.
 
     Args:
