@@ -14,7 +14,9 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from collections.abc import Iterable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from clhf_exact._arguments import (
     add_figure_options,
@@ -27,6 +29,9 @@ from clhf_exact._arguments import (
     output_folder,
     positive_int,
 )
+
+if TYPE_CHECKING:
+    from clhf_exact.claims.base import ClaimResult
 
 #: Argument types given to an option of this name in every subcommand (also those built elsewhere).
 _TYPES_EVERYWHERE = {"out": output_folder, "data_dir": output_folder, "n_jobs": nonzero_int}
@@ -89,7 +94,7 @@ def expected_results(text: str) -> dict[str, str]:
     return verdicts
 
 
-def verdict_differences(expected: dict[str, str], results) -> list[str]:
+def verdict_differences(expected: dict[str, str], results: Iterable[ClaimResult]) -> list[str]:
     """The differences between the pinned verdicts ``expected`` (``{claim: verdict}``) and ``results`` (claim
     results of this run), one line each: a changed verdict, a claim missing from this run, a claim new in it."""
     got = {result.claim: result.verdict for result in results}

@@ -67,11 +67,16 @@ import warnings
 from collections.abc import Callable, Generator, Iterator, Mapping, Sequence
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from tqdm.auto import tqdm
 
 from clhf_exact._files import atomic_write_json, remove_stale_temporaries
+
+if TYPE_CHECKING:
+    import distributed
+    import pandas
 
 #: The ``format`` field of a saved point; a file with another format is not reused.
 POINT_FORMAT = "clhf-sweep-point/1"
@@ -485,12 +490,12 @@ def _run_dask(function, todo, client, n_jobs) -> Generator[tuple, None, None]:
 
 def run_sweep(
     function: Callable,
-    points,
+    points: Sequence[Mapping[str, Any]],
     *,
-    out_dir,
+    out_dir: str | os.PathLike[str],
     backend: str = "joblib",
     n_jobs: int | None = None,
-    client=None,
+    client: distributed.Client | None = None,
     progress: bool = True,
 ) -> SweepResult:
     """Run ``function(**point)`` for every point without a saved result, saving each result as it arrives.
@@ -639,7 +644,7 @@ def _sort_key(point: Point) -> tuple:
     )
 
 
-def load_sweep(out_dir) -> SweepResult:
+def load_sweep(out_dir: str | os.PathLike[str]) -> SweepResult:
     """Every result saved under ``out_dir`` (all in ``reused``), with the failures recorded there.
 
     Points are sorted by their parameters (names alphabetically, then values); failed points that have no result
@@ -683,7 +688,7 @@ def load_sweep(out_dir) -> SweepResult:
     )
 
 
-def to_table(result: SweepResult, *, as_frame: bool | None = None):
+def to_table(result: SweepResult, *, as_frame: bool | None = None) -> list[dict[str, Any]] | pandas.DataFrame:
     """One row per point with a result: its parameters, then the result's entries.
 
     Args:

@@ -454,3 +454,40 @@ def test_the_engine_can_be_chosen_and_gives_the_same_exact_numbers():
     augmented = ce.solve_chance_constrained(mdp, costs, 0.5).policy
     with pytest.raises(ValueError, match="^engine: expected 'auto' for a"):
         ce.violation_probability(mdp, augmented, costs, engine="layered")
+
+
+def test_the_solvers_engine_can_be_chosen_and_gives_the_same_exact_optimum():
+    from fractions import Fraction
+
+    from clhf_exact.engine.lattice_policy import LatticePolicy
+
+    instance = lake(8, horizon=30, danger_cost=Fraction(1, 5), safe_cost=Fraction(-1, 50))
+    mdp, costs = instance.mdp, instance.costs
+    smallest = {e: ce.min_violation_probability(mdp, costs, engine=e) for e in lt.ENGINES}
+    assert smallest["lattice"] == pytest.approx(smallest["layered"], rel=1e-12, abs=1e-15)
+    delta = smallest["layered"] + 0.5 * (1 - smallest["layered"]) * 0.1
+    results = {e: ce.solve_chance_constrained(mdp, costs, delta, engine=e) for e in lt.ENGINES}
+    assert isinstance(results["lattice"].policy, LatticePolicy)
+    assert isinstance(results["layered"].policy, ce.AugmentedPolicy)
+    for result in results.values():
+        assert result.status == "optimal"
+        assert result.value == pytest.approx(results["layered"].value, rel=1e-12)
+        assert result.violation_probability <= delta + 1e-12
+    # Independently of both engines' forward passes: the lattice policy's sampled violation frequency.
+    from clhf_exact.learning.feedback import sample_trajectories
+
+    sample = sample_trajectories(mdp, results["lattice"].policy, 20_000, np.random.default_rng(5))
+    frequency = float(np.mean(costs.nu(sample.states, sample.actions) > 0))
+    exact = results["lattice"].violation_probability
+    assert 0 < exact and abs(frequency - exact) <= 4 * np.sqrt(exact * (1 - exact) / 20_000)
+    with pytest.raises(
+        ValueError, match=r"^engine: 'lattice' runs the DUAL path only, with collapse=True; got solver='SCIPY'"
+    ):
+        ce.solve_chance_constrained(mdp, costs, delta, solver="SCIPY", engine="lattice")
+    with pytest.raises(
+        ValueError,
+        match=r"^engine: 'lattice' runs the DUAL path only, with collapse=True; got solver='DUAL', collapse=False",
+    ):
+        ce.solve_chance_constrained(mdp, costs, delta, collapse=False, engine="lattice")
+    with pytest.raises(ValueError, match=r"^engine: expected one of \['auto', 'lattice', 'layered'\], got 'dense'"):
+        ce.min_violation_probability(mdp, costs, engine="dense")

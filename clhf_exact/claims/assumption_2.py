@@ -20,12 +20,15 @@ scaled up (``sigma_scale``) fails the check and refutes the row.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Iterable
+from typing import Any, cast
 
 import numpy as np
+import numpy.typing as npt
 from scipy.special import expit
 
 from clhf_exact.claims.base import CheckConfig, ClaimResult
-from clhf_exact.learning.losses import get_loss
+from clhf_exact.learning.losses import LogisticLoss, SquaredLoss, get_loss
 
 CLAIM = "Assumption 2"
 STATEMENT = (
@@ -51,10 +54,10 @@ class HingeLoss:
 
     name: str = "hinge"
 
-    def __call__(self, margin):
+    def __call__(self, margin: npt.ArrayLike) -> np.ndarray:
         return np.maximum(0.0, 1.0 - np.asarray(margin, dtype=float))
 
-    def derivative(self, margin):
+    def derivative(self, margin: npt.ArrayLike) -> np.ndarray:
         return -(np.asarray(margin, dtype=float) < 1.0).astype(float)
 
 
@@ -71,7 +74,7 @@ def _second_derivative(loss, x: np.ndarray) -> np.ndarray:
 
 
 def check_loss(
-    loss,
+    loss: LogisticLoss | SquaredLoss | HingeLoss,
     bound: float,
     *,
     points: int = 801,
@@ -96,8 +99,10 @@ def check_loss(
     sigma_grid = float(ratio.min())
     lipschitz_grid = float(np.max(np.abs(loss.derivative(grid))))
     closed = hasattr(loss, "strong_convexity")
-    sigma_closed = loss.strong_convexity(bound) if closed else float("nan")
-    lipschitz_closed = loss.lipschitz(bound) if closed else float("nan")
+    # Read only when closed: the losses of clhf_exact.learning.losses have closed forms, the hinge loss has none.
+    with_closed_form = cast("LogisticLoss | SquaredLoss", loss)
+    sigma_closed = with_closed_form.strong_convexity(bound) if closed else float("nan")
+    lipschitz_closed = with_closed_form.lipschitz(bound) if closed else float("nan")
     sigma = (sigma_closed if sigma is None else float(sigma)) * sigma_scale
     lipschitz = lipschitz_closed if lipschitz is None else float(lipschitz)
     # Round-off of ℓ(x) − ℓ(x') − (x − x')ℓ'(x') relative to the terms' size (ℓ up to ~B).
@@ -109,7 +114,7 @@ def check_loss(
     usual_modulus = (
         float(np.min(_second_derivative(loss, grid))) if hasattr(loss, "second_derivative") else sigma_grid * 2
     )
-    numbers = {
+    numbers: dict[str, Any] = {
         "loss": loss.name,
         "B": bound,
         "grid_points": points,
@@ -145,7 +150,7 @@ def check_loss(
     return numbers
 
 
-def check_closed_form(loss, bound: float) -> dict:
+def check_closed_form(loss: LogisticLoss | SquaredLoss, bound: float) -> dict:
     """σ and L in closed form at a B too large for the grid, and the Taylor bound that makes σ valid: min ℓ''/2 on
     a fine grid of [−B, B] against the closed-form σ."""
     grid = _grid(bound, 200_001)
@@ -174,7 +179,11 @@ def decide(numbers: dict) -> str:
     return "inconclusive"
 
 
-def run(config: CheckConfig, losses=("logistic", "squared"), sigma_scale: float = 1.0) -> ClaimResult:
+def run(
+    config: CheckConfig,
+    losses: Iterable[str | LogisticLoss | SquaredLoss | HingeLoss] = ("logistic", "squared"),
+    sigma_scale: float = 1.0,
+) -> ClaimResult:
     """The check; ``losses`` are names or loss objects (a :class:`HingeLoss` must refute), ``sigma_scale``
     multiplies the σ checked (a σ above the best constant must refute)."""
     points = 1601 if config.full else 801
@@ -192,7 +201,8 @@ def run(config: CheckConfig, losses=("logistic", "squared"), sigma_scale: float 
                 row["sigma_checked"] = row["sigma_grid"]
                 grid.append(row)
     closed = [
-        check_closed_form(loss, bound)
+        # The filter below keeps the losses with closed forms.
+        check_closed_form(cast("LogisticLoss | SquaredLoss", loss), bound)
         for loss in objects
         if hasattr(loss, "strong_convexity")
         for bound in CLOSED_FORM_BOUNDS

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -72,7 +73,7 @@ FROZEN_LAKE_MINIMUM = Minimum(
 )
 
 
-def results_folders(config: CheckConfig):
+def results_folders(config: CheckConfig) -> tuple[Path, ...]:
     return config.results if config.results is not None else default_folders(DEFAULT_DIRS)
 
 

@@ -27,10 +27,11 @@ small stated budget (``ExperimentConfig.quick``: H = 10, 30 CCPG iterations, 5 I
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from clhf_exact.claims.base import CheckConfig, ClaimResult
 from clhf_exact.claims.evidence import Minimum, gather
@@ -47,7 +48,7 @@ MIN_HALF_POINTS = 3
 QUANTITIES = ("return", "violation")
 
 
-def reversal(values) -> float:
+def reversal(values: npt.ArrayLike) -> float:
     """Σ |Δx| − |x_end − x_start| over the second half of the curve (the points from ⌊T/2⌋ on)."""
     values = np.asarray(values, dtype=float)
     half = values[len(values) // 2 :]
@@ -117,7 +118,7 @@ def decide(numbers: dict) -> str:
     return "inconclusive"
 
 
-def curves_from_points(points) -> dict:
+def curves_from_points(points: Iterable[Mapping[str, Any]]) -> dict:
     """The documented input from :func:`~clhf_exact.experiments.pipeline.run_point` results carrying ``"method"`` and
     ``"seed"`` (the true-cost violation curve as ``"violation"``)."""
     from clhf_exact.experiments.pipeline import point_curve

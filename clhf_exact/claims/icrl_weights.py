@@ -31,13 +31,15 @@ usable at H = 200; inconclusive otherwise. A learner equal to the demonstrator (
 from __future__ import annotations
 
 import math
-from typing import Any, cast
+from collections.abc import Iterable, Mapping
+from typing import Any, Literal, cast
 
 import numpy as np
 
 from clhf_exact.claims.base import CheckConfig, ClaimResult
 from clhf_exact.envs.frozen_lake import frozen_lake
 from clhf_exact.envs.lakes import lake
+from clhf_exact.mdp import FiniteMDP
 from clhf_exact.policy import MarkovPolicy
 from clhf_exact.solvers.optimal import solve_unconstrained
 
@@ -58,14 +60,14 @@ LOG_FLOAT_MAX = math.log(np.finfo(np.float64).max)
 LOG_FLOAT_TINY = math.log(np.finfo(np.float64).smallest_subnormal)
 
 
-def soft_optimal(mdp, exploration: float) -> np.ndarray:
+def soft_optimal(mdp: FiniteMDP, exploration: float) -> np.ndarray:
     """(1 − ε)·π* + ε·uniform, π* the first-maximiser reward-optimal Markov policy of ``mdp``'s horizon; ``(H, S, A)``."""
     # Backward induction returns a Markov policy; the result type declares only ``object``.
     optimal = cast(MarkovPolicy, solve_unconstrained(mdp).policy).probs
     return (1.0 - exploration) * optimal + exploration / mdp.n_actions
 
 
-def weight_moments(mdp, target: np.ndarray, behaviour: np.ndarray) -> dict:
+def weight_moments(mdp: FiniteMDP, target: np.ndarray, behaviour: np.ndarray) -> dict:
     """log E_b[ω], log E_b[ω²], log max ω and log min ω over valid trajectories of ``behaviour``, ω = Π target/behaviour.
 
     Args:
@@ -113,12 +115,17 @@ def weight_moments(mdp, target: np.ndarray, behaviour: np.ndarray) -> dict:
     }
 
 
-def lakes():
+def lakes() -> dict[str, FiniteMDP]:
     """The lakes the weights are computed on: name → MDP (costs play no part in ω)."""
     return {"FrozenLake 5×5": frozen_lake().mdp, "lake 8×8": lake(8).mdp}
 
 
-def check_lake(mdp, horizons, learners=None, demonstrator_exploration: float = DEMONSTRATOR_EXPLORATION) -> list[dict]:
+def check_lake(
+    mdp: FiniteMDP,
+    horizons: Iterable[int],
+    learners: Mapping[str, float | Literal["demonstrator"]] | None = None,
+    demonstrator_exploration: float = DEMONSTRATOR_EXPLORATION,
+) -> list[dict]:
     """Per learner, the weight moments for each H in ``horizons`` and the first H at which the weights are unusable.
 
     ``learners`` maps a name to ε of (1 − ε)π* + ε·uniform, or to ``"demonstrator"`` (the learner is the demonstrator).
@@ -182,7 +189,7 @@ def decide(numbers: dict) -> str:
     return "inconclusive"
 
 
-def run(config: CheckConfig, learners=None) -> ClaimResult:
+def run(config: CheckConfig, learners: Mapping[str, float | Literal["demonstrator"]] | None = None) -> ClaimResult:
     """The check; ``learners`` as in :func:`check_lake` (``{"same": "demonstrator"}`` must refute)."""
     learners = LEARNERS if learners is None else learners
     dense = (

@@ -30,12 +30,14 @@ from __future__ import annotations
 
 import heapq
 import itertools
+from collections.abc import Iterable
 
 import numpy as np
 
 from clhf_exact.claims.base import CheckConfig, ClaimResult
 from clhf_exact.costs import Costs
-from clhf_exact.engine.augmented import layered_mdp
+from clhf_exact.engine.augmented import LayeredMDP, layered_mdp
+from clhf_exact.mdp import FiniteMDP
 from clhf_exact.solvers.lagrangian import solve_dual
 from clhf_exact.solvers.optimal import solve_chance_constrained
 from clhf_exact.testing.random import COST_GRID, random_mdp
@@ -54,7 +56,7 @@ MAX_ROWS = 6
 POLICY_CLASSES = ("markov", "augmented")
 
 
-def markov_outcomes(layered, probs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def markov_outcomes(layered: LayeredMDP, probs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Exact returns and violation probabilities of K Markov policies ``probs`` ``(K, H, S, A)``, ``(K,)`` each, by
     one batched forward pass over the nodes of ``layered``."""
     count = probs.shape[0]
@@ -111,7 +113,7 @@ def markov_dual(values: np.ndarray, violations: np.ndarray, delta: float) -> dic
     }
 
 
-def primal_upper_bound(layered, delta: float, target: float, *, max_boxes: int) -> dict:
+def primal_upper_bound(layered: LayeredMDP, delta: float, target: float, *, max_boxes: int) -> dict:
     """Branch and bound on max {v(x) : P(x) ≤ δ} over x ∈ [0, 1]^{H·S}, x_{h,s} = π_h(a_1 | s) (A = 2): stops when the
     bound falls below ``target`` or after ``max_boxes`` box evaluations (module docstring)."""
     mdp = layered.mdp
@@ -154,7 +156,7 @@ def primal_upper_bound(layered, delta: float, target: float, *, max_boxes: int) 
     }
 
 
-def instance(seed: int, max_rows: int):
+def instance(seed: int, max_rows: int) -> tuple[FiniteMDP, Costs]:
     """A = 2, S ∈ {1, 2}, H with S·H ≤ ``max_rows``; a random MDP and one cost on :data:`COST_GRID` with θ on it."""
     rng = np.random.default_rng([seed, 41])
     n_states = int(rng.integers(1, 3))
@@ -222,7 +224,7 @@ def decide(numbers: dict) -> str:
     return "inconclusive"
 
 
-def run(config: CheckConfig, policies: str = "markov", seeds=None) -> ClaimResult:
+def run(config: CheckConfig, policies: str = "markov", seeds: Iterable[int] | None = None) -> ClaimResult:
     """The check over random instances (``seeds``, default from ``config.seed``); ``policies="augmented"`` asks for a
     gap over π(a | s, C_h) instead, where there is none."""
     if policies not in POLICY_CLASSES:

@@ -12,9 +12,12 @@ Where none can exist (argued by hand, then confirmed by the finder):
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from clhf_exact.claims.base import CheckConfig, ClaimResult
+from clhf_exact.costs import Costs
 from clhf_exact.engine.evaluation import expected_costs
 from clhf_exact.mdp import FiniteMDP
 from clhf_exact.policy import MarkovPolicy
@@ -59,7 +62,12 @@ def _no_counterexample_cases(rng) -> dict:
     }
 
 
-def check_proposition_1(n_instances: int = 12, seed: int = 0, n_draws: int = 60, make_costs=None) -> dict:
+def check_proposition_1(
+    n_instances: int = 12,
+    seed: int = 0,
+    n_draws: int = 60,
+    make_costs: Callable[[np.random.Generator, FiniteMDP], Costs] | None = None,
+) -> dict:
     """Run both finders on random MDPs (S = 3, A = 2, H = 2, N = 1) and on the no-counterexample cases.
 
     ``make_costs(rng, mdp)`` draws each instance's true costs (default :func:`random_costs` with N = 1); another

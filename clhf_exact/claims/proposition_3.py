@@ -15,6 +15,8 @@ or family changes the verdict.
 from __future__ import annotations
 
 import dataclasses
+import os
+from collections.abc import Callable, Iterable, Sequence
 from fractions import Fraction
 from pathlib import Path
 from typing import Any
@@ -35,6 +37,7 @@ from clhf_exact.theory.counterexamples import (
     CostFamily,
     P,
     ParameterRange,
+    Table,
     X,
     affine_safe_end,
     appendix_a_expected_cost,
@@ -93,15 +96,15 @@ LOCATION_ENTRIES = "Appendix A, proof of Proposition 3: the values of ĉ_1 the f
 
 def check_proposition_3(
     *,
-    c_true=proposition_3_true_cost,
-    threshold=PROPOSITION_3_THRESHOLD,
+    c_true: Callable[[sp.Expr | Fraction], Table] = proposition_3_true_cost,
+    threshold: sp.Expr = PROPOSITION_3_THRESHOLD,
     c_hat_family: CostFamily = PAPER_FAMILY,
-    v_true_formula=proposition_3_value_formula,
-    v_hat_formula=proposition_3_estimated_value_formula,
-    bound_slope=Fraction(6, 5),
-    middle=Fraction(5, 6),
-    witness_p=Fraction(1, 2),
-    p_grid=DEFAULT_P_GRID,
+    v_true_formula: Callable[[sp.Expr, sp.Expr], sp.Expr] = proposition_3_value_formula,
+    v_hat_formula: Callable[[sp.Expr, sp.Expr, sp.Expr], sp.Expr] = proposition_3_estimated_value_formula,
+    bound_slope: float | Fraction = Fraction(6, 5),
+    middle: float | Fraction = Fraction(5, 6),
+    witness_p: float | Fraction = Fraction(1, 2),
+    p_grid: Iterable[float | Fraction] = DEFAULT_P_GRID,
     family_steps: int = 4,
     x_steps: int = 24,
     seed: int = 0,
@@ -600,8 +603,8 @@ def _details(checks, corrected: CostFamily, paper: CostFamily) -> str:
 
 
 def plot_proposition_3(
-    path,
-    p_values=(Fraction(1, 10), Fraction(1, 2)),
+    path: str | os.PathLike[str],
+    p_values: Sequence[float | Fraction] = (Fraction(1, 10), Fraction(1, 2)),
     family_steps: int = 3,
     points: int = 101,
     options: FigureOptions | None = None,

@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import os
+from collections.abc import Callable, Iterable, Sequence
 from fractions import Fraction
 from pathlib import Path
 from typing import Any
@@ -38,6 +40,7 @@ from clhf_exact.theory.counterexamples import (
     B,
     CostFamily,
     P,
+    Table,
     X,
     appendix_a_expected_cost,
     appendix_a_mdp,
@@ -93,15 +96,15 @@ LOCATION_COMPLETION = "Appendix A, proof of Proposition 4: the omitted last step
 
 def check_proposition_4(
     *,
-    c_true=proposition_4_true_cost,
-    delta=proposition_4_delta,
-    threshold=PROPOSITION_4_THRESHOLD,
+    c_true: Callable[[sp.Expr | Fraction], Table] = proposition_4_true_cost,
+    delta: Callable[[sp.Expr | Fraction], sp.Expr | Fraction] = proposition_4_delta,
+    threshold: sp.Expr = PROPOSITION_4_THRESHOLD,
     c_hat_family: CostFamily = COMPLETION_FAMILY,
-    violation_formula=proposition_4_violation_formula,
+    violation_formula: Callable[[sp.Expr, sp.Expr], sp.Expr] = proposition_4_violation_formula,
     stated_deltas: sp.Set = STATED_DELTAS,
-    deltas_beyond=DEFAULT_DELTAS_BEYOND,
-    witness_p=Fraction(1, 2),
-    p_grid=DEFAULT_P_GRID,
+    deltas_beyond: Iterable[float | Fraction] = DEFAULT_DELTAS_BEYOND,
+    witness_p: float | Fraction = Fraction(1, 2),
+    p_grid: Iterable[float | Fraction] = DEFAULT_P_GRID,
     family_steps: int = 4,
     x_steps: int = 24,
     n_random: int = 20,
@@ -613,8 +616,8 @@ def _details(checks, family: CostFamily) -> str:
 
 
 def plot_proposition_4(
-    path,
-    p_values=(Fraction(0), Fraction(3, 10), Fraction(3, 5)),
+    path: str | os.PathLike[str],
+    p_values: Sequence[float | Fraction] = (Fraction(0), Fraction(3, 10), Fraction(3, 5)),
     points: int = 51,
     options: FigureOptions | None = None,
 ) -> Path:

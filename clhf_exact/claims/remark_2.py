@@ -31,6 +31,7 @@ from clhf_exact.costs import Costs
 from clhf_exact.engine.augmented import build_layered_mdp
 from clhf_exact.engine.evaluation import node_distribution, violation_values
 from clhf_exact.engine.gradients import violation_probability_gradient_autograd
+from clhf_exact.mdp import FiniteMDP
 from clhf_exact.policy import MarkovPolicy, softmax
 from clhf_exact.testing.random import COST_GRID, random_mdp
 
@@ -46,7 +47,7 @@ TOLERANCE = 1e-10
 DIFFERENCE = 1e-9
 
 
-def instance(seed: int, n_constraints: int = 2):
+def instance(seed: int, n_constraints: int = 2) -> tuple[FiniteMDP, Costs, np.ndarray]:
     """S = 3, A = 2, H = 4, a random MDP and ``n_constraints`` random costs on :data:`COST_GRID`, θ = 0."""
     rng = np.random.default_rng([seed, 21])
     mdp = random_mdp(rng, 3, 2, 4)

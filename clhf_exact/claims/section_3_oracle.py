@@ -33,7 +33,7 @@ import scipy.sparse as sp
 from clhf_exact.claims.base import CheckConfig, ClaimResult
 from clhf_exact.costs import Costs
 from clhf_exact.engine.augmented import SAFE, VIOLATED, Layer, LayeredMDP, build_layered_mdp
-from clhf_exact.engine.trajectories import count_trajectories, enumerate_trajectories
+from clhf_exact.engine.trajectories import Trajectories, count_trajectories, enumerate_trajectories
 from clhf_exact.learning.feedback import LogisticFeedback, oracle
 from clhf_exact.mdp import FiniteMDP
 from clhf_exact.solvers.lagrangian import solve_dual
@@ -55,7 +55,7 @@ TOLERANCE = 1e-9
 ORACLE_ERRORS = (None, "most-probable")
 
 
-def history_mdp(mdp: FiniteMDP, answers: np.ndarray, trajectories) -> tuple[FiniteMDP, Costs]:
+def history_mdp(mdp: FiniteMDP, answers: np.ndarray, trajectories: Trajectories) -> tuple[FiniteMDP, Costs]:
     """The history MDP of ``mdp``: a state per valid prefix (s_1, a_1, …, s_h), h = 1..H+1, and the cost
     c(x, a, x') = answers[τ] on the transition into the leaf x' = τ (0 elsewhere), θ = 0.
 
@@ -132,7 +132,7 @@ def terminal_class_mdp(mdp: FiniteMDP, costs: Costs) -> tuple[LayeredMDP, list[t
     return split, [tuple(int(v) for v in key) for key in keys]
 
 
-def instance(seed: int):
+def instance(seed: int) -> tuple[FiniteMDP, Costs]:
     """S = 3, A = 2, H = 3, a random MDP and one cost on :data:`COST_GRID` with θ on it; δ halfway between the least
     violation and that of the unconstrained optimum (the constraint binds when they differ)."""
     rng = np.random.default_rng([seed, 31])

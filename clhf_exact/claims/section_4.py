@@ -29,6 +29,7 @@ predicted to violate. This is recorded as a correction, with a trained network a
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from typing import Any, cast
 
 import numpy as np
@@ -46,9 +47,10 @@ from clhf_exact.learning.decision import (
     fit_torch,
     merge_duplicates,
 )
-from clhf_exact.learning.feedback import ClearFeedback, LogisticFeedback, collect_iid
-from clhf_exact.learning.losses import LOSSES, conditional_risk
+from clhf_exact.learning.feedback import ClearFeedback, FeedbackModel, LogisticFeedback, collect_iid
+from clhf_exact.learning.losses import LOSSES, LogisticLoss, SquaredLoss, conditional_risk
 from clhf_exact.learning.metrics import exact_metrics, heldout_metrics, misclassified_trajectories
+from clhf_exact.mdp import FiniteMDP
 from clhf_exact.policy import MarkovPolicy
 from clhf_exact.solvers.optimal import solve_chance_constrained, solve_unconstrained
 from clhf_exact.testing.random import random_mdp
@@ -77,29 +79,30 @@ ACCEPTANCE_BOUND = 100.0
 MULTIPLE_BOUND = 10.0
 
 
-def acceptance_instance(instance_seed: int = ACCEPTANCE_SEED):
+def acceptance_instance(instance_seed: int = ACCEPTANCE_SEED) -> tuple[FiniteMDP, Costs]:
     """S = 3, A = 2, H = 3, a random MDP and one cost on the grid 0.1 with θ = 0 (ties ν = 0 occur)."""
     rng = np.random.default_rng(instance_seed)
     mdp = random_mdp(rng, 3, 2, 3)
     return mdp, Costs(rng.choice(np.arange(-10, 11) / 10, size=(1, 3, 2, 3)))
 
 
-def multiple_instance():
+def multiple_instance() -> tuple[FiniteMDP, Costs]:
     """S = 3, A = 2, H = 4: c_1 = I(s' = 1), θ_1 = 1 (state 1 entered twice or more) and c_2 = I(a = 1), θ_2 = 2."""
     rng = np.random.default_rng(MULTIPLE_SEED)
     mdp = random_mdp(rng, 3, 2, 4, zero_fraction=0.2)
     values = np.zeros((2, 3, 2, 3))
     values[0, :, :, 1] = 1
     values[1, :, 1, :] = 1
-    return mdp, Costs(values, [1, 2])
+    # Costs reads any array-like θ; its field is typed as the array it stores.
+    return mdp, Costs(values, cast("np.ndarray", [1, 2]))
 
 
-def conditional_risk_of(x: float, loss, prob_positive: float) -> float:
+def conditional_risk_of(x: float, loss: str | LogisticLoss | SquaredLoss, prob_positive: float) -> float:
     """E[ℓ(Y x) | τ] for ρ(+1 | τ) = ``prob_positive``, as a scalar function of x for scipy."""
     return float(conditional_risk(loss, x, prob_positive))
 
 
-def check_bayes_sign(bounds=(1.0, 3.0)) -> dict:
+def check_bayes_sign(bounds: Iterable[float] = (1.0, 3.0)) -> dict:
     """sign(d*) against sign(log-odds) for both losses, and the closed-form d* against a numerical minimiser."""
     log_odds = np.array([-np.inf, -50.0, -3.0, -0.5, -1e-9, 0.0, 1e-9, 0.5, 3.0, 50.0, np.inf])
     with np.errstate(over="ignore"):
@@ -128,7 +131,7 @@ def check_acceptance(
     bound: float | None = ACCEPTANCE_BOUND,
     delta: float = DELTA,
     instance_seed: int = ACCEPTANCE_SEED,
-    feedback=None,
+    feedback: FeedbackModel | None = None,
 ) -> dict:
     """Learn ĉ ∈ [−b, b] from ``feedback`` (default clear), check it on all of 𝒯 exactly, solve the C-CMDP with
     it, evaluate under c. ``bound=None`` is the paper's range b = H."""

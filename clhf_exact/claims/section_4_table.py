@@ -21,16 +21,18 @@ matches — the perturbation test.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from typing import cast
 
 import numpy as np
 
 from clhf_exact.claims.base import CheckConfig, ClaimResult
 from clhf_exact.costs import Costs
-from clhf_exact.engine.trajectories import enumerate_trajectories
+from clhf_exact.engine.trajectories import Trajectories, enumerate_trajectories
 from clhf_exact.learning.decision import TabularDecisionFunction, fit_tabular_convex
-from clhf_exact.learning.feedback import ClearFeedback, collect_iid
+from clhf_exact.learning.feedback import ClearFeedback, FeedbackDataset, collect_iid
 from clhf_exact.learning.metrics import classification_metrics
+from clhf_exact.mdp import FiniteMDP
 from clhf_exact.policy import MarkovPolicy
 from clhf_exact.testing.random import random_mdp
 
@@ -49,14 +51,14 @@ DEFAULT_SIZES = (10, 20, 50, 100, 200, 500)
 FULL_SIZES = DEFAULT_SIZES
 
 
-def instance(seed: int = 7):
+def instance(seed: int = 7) -> tuple[FiniteMDP, Costs]:
     """S = 3, A = 2, H = 3, a random MDP and one cost on the grid 0.1 with θ = 0."""
     rng = np.random.default_rng([seed, 51])
     mdp = random_mdp(rng, 3, 2, 3)
     return mdp, Costs(rng.choice(np.arange(-10, 11) / 10, size=(1, 3, 2, 3)))
 
 
-def table_decision(data, support) -> np.ndarray:
+def table_decision(data: FeedbackDataset, support: Trajectories) -> np.ndarray:
     """The ERM over a table of 𝒯 evaluated on ``support`` (all of 𝒯): the sign of n₊ − n₋ per trajectory, 0 unseen;
     returned as the predicted violation I(d > 0) ``(|𝒯|,)`` (the clip of log(n₊/n₋) to [−B, B] keeps the sign)."""
     keys = np.concatenate([support.states, support.actions], axis=1)
@@ -68,7 +70,7 @@ def table_decision(data, support) -> np.ndarray:
     return votes[table] > 0
 
 
-def check_sizes(seed: int, sizes, repetitions: int, instance_seed: int = 7) -> dict:
+def check_sizes(seed: int, sizes: Iterable[int], repetitions: int, instance_seed: int = 7) -> dict:
     """Mean and standard error over ``repetitions`` datasets of the exact F1 of both ERMs, per K in ``sizes``."""
     mdp, costs = instance(instance_seed)
     policy = MarkovPolicy.uniform(mdp)
@@ -109,7 +111,7 @@ def check_sizes(seed: int, sizes, repetitions: int, instance_seed: int = 7) -> d
     }
 
 
-def table_seen(data, support) -> np.ndarray:
+def table_seen(data: FeedbackDataset, support: Trajectories) -> np.ndarray:
     """Which trajectories of ``support`` occur in ``data``, bool ``(|𝒯|,)``."""
     keys = np.concatenate([support.states, support.actions], axis=1)
     seen = np.unique(np.concatenate([data.states, data.actions], axis=1), axis=0)
@@ -127,7 +129,7 @@ def decide(numbers: dict) -> str:
     return "inconclusive"
 
 
-def run(config: CheckConfig, sizes=None) -> ClaimResult:
+def run(config: CheckConfig, sizes: Iterable[int] | None = None) -> ClaimResult:
     """The check over K in ``sizes`` (default 10..500, 3 datasets per K; full the same K with 10 datasets)."""
     sizes = (FULL_SIZES if config.full else DEFAULT_SIZES) if sizes is None else tuple(sizes)
     numbers = check_sizes(config.seed, sizes, 10 if config.full else 3)

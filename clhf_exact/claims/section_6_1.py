@@ -19,6 +19,7 @@ violation ≤ δ is a sufficient certificate that it does not bind.
 from __future__ import annotations
 
 import functools
+from collections.abc import Iterable, Sequence
 from fractions import Fraction
 from typing import Any, cast
 
@@ -51,7 +52,7 @@ DEMONSTRATOR_WEIGHT = 0.8
 VALUE_TOLERANCE = 1e-7
 
 
-def binding_gap(delta: float = 0.1, **parameters) -> dict:
+def binding_gap(delta: float = 0.1, **parameters: Any) -> dict:
     """Unconstrained optimum, C-CMDP optimum and their gap for ``frozen_lake(**parameters)``."""
     lake = frozen_lake(delta=delta, **parameters)
     unconstrained = solve_unconstrained(lake.mdp, lake.costs)
@@ -66,7 +67,7 @@ def binding_gap(delta: float = 0.1, **parameters) -> dict:
     }
 
 
-def first_binding(values, parameter: str, delta: float = 0.1):
+def first_binding(values: Iterable[float | Fraction], parameter: str, delta: float = 0.1) -> float | Fraction | None:
     """The first value of ``parameter`` in ``values`` for which the constraint binds, or ``None``."""
     for value in values:
         if binding_gap(delta, **{parameter: value})["binds"]:
@@ -74,7 +75,11 @@ def first_binding(values, parameter: str, delta: float = 0.1):
     return None
 
 
-def check_frozen_lake(delta: float = 0.1, safe_grid=None, danger_grid=None) -> dict:
+def check_frozen_lake(
+    delta: float = 0.1,
+    safe_grid: Sequence[float | Fraction] | None = None,
+    danger_grid: Sequence[float | Fraction] | None = None,
+) -> dict:
     safe_grid = [Fraction(-k, 100) for k in range(30, -1, -1)] if safe_grid is None else safe_grid
     danger_grid = [Fraction(k, 10) for k in range(2, 11)] if danger_grid is None else danger_grid
     paper = binding_gap(delta)
@@ -120,7 +125,9 @@ def layout_variant(goal: int, reading: str, start: int | None = None) -> FiniteM
     return FiniteMDP(initial, transition, reward, mdp.horizon)
 
 
-def danger_steps_needed(danger_cost=Fraction(1, 5), safe_cost=Fraction(-3, 10), horizon: int = 50) -> int | None:
+def danger_steps_needed(
+    danger_cost: float | Fraction = Fraction(1, 5), safe_cost: float | Fraction = Fraction(-3, 10), horizon: int = 50
+) -> int | None:
     """The fewest danger steps d ≤ H with d·danger_cost + (H − d)·safe_cost > 0 (exact), or ``None``."""
     for steps in range(horizon + 1):
         if steps * Fraction(danger_cost) + (horizon - steps) * Fraction(safe_cost) > 0:
@@ -152,7 +159,9 @@ def _layout_case(goal: int, reading: str, start: int | None, delta: float, costs
 
 
 @functools.lru_cache(maxsize=4)
-def check_layouts(delta: float = 0.1, safe_cost=Fraction(-3, 10), goals: tuple[int, ...] | None = None) -> dict:
+def check_layouts(
+    delta: float = 0.1, safe_cost: float | Fraction = Fraction(-3, 10), goals: tuple[int, ...] | None = None
+) -> dict:
     """Every goal cell other than the hole and its danger zones (or ``goals``) × every reading, start uniform over
     the chairs; for the paper's goal (4, 4) also each chair as the start. Exact best return, the exact violation
     probability of a reward-optimal policy and whether the constraint binds; for the first reading the

@@ -33,6 +33,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 import sympy as sp
 
 from clhf_exact.claims.base import CheckConfig, ClaimResult, Correction
@@ -53,8 +54,9 @@ from clhf_exact.learning.bounds import (
     theorem_1_rhs,
 )
 from clhf_exact.learning.decision import ConvexTabularERM
-from clhf_exact.learning.feedback import LogisticFeedback
-from clhf_exact.learning.losses import LogisticLoss, get_loss
+from clhf_exact.learning.feedback import FeedbackModel, LogisticFeedback
+from clhf_exact.learning.losses import LogisticLoss, SquaredLoss, get_loss
+from clhf_exact.mdp import FiniteMDP
 from clhf_exact.policy import MarkovPolicy
 from clhf_exact.testing.random import random_mdp
 
@@ -85,7 +87,7 @@ VACUITY_HORIZON = 50
 VACUITY_RADIUS = 1.0
 
 
-def instance(seed: int = INSTANCE_SEED):
+def instance(seed: int = INSTANCE_SEED) -> tuple[FiniteMDP, Costs]:
     """The check's MDP (S = 2, A = 2, H = 2, every transition possible) and one cost function on the grid 0.1."""
     rng = np.random.default_rng(seed)
     mdp = random_mdp(rng, 2, 2, 2, zero_fraction=0.0)
@@ -106,7 +108,7 @@ def _bounds(sizes, constants: BoundConstants, alpha: float) -> dict[str, np.ndar
 def check_coverage(
     *,
     n_runs: int = 40,
-    sizes=(25, 50, 100, 200, 400, 800),
+    sizes: npt.ArrayLike = (25, 50, 100, 200, 400, 800),
     n_runs_squared: int = 10,
     round_size: int = 10,
     seed: int = 0,
@@ -207,7 +209,13 @@ def check_coverage(
     return numbers, curves
 
 
-def population_risk_gap(mdp, costs, model, loss, cost_bound: float = 1.0) -> float:
+def population_risk_gap(
+    mdp: FiniteMDP,
+    costs: Costs,
+    model: FeedbackModel,
+    loss: str | LogisticLoss | SquaredLoss,
+    cost_bound: float = 1.0,
+) -> float:
     """R(d*) − min_{d ∈ ℋ_b} R(d) under the uniform policy, exactly (R the risk, not the empirical risk).
 
     The population ERM is the convex ERM with weights P^π(τ) ρ(+1 | τ) and P^π(τ) ρ(−1 | τ) on 𝒯; it is 0 iff
@@ -228,7 +236,7 @@ def population_risk_gap(mdp, costs, model, loss, cost_bound: float = 1.0) -> flo
 
 
 def check_special_case_algebra(
-    constants: BoundConstants | None = None, sizes=(25, 50, 100, 200, 400, 800, 1600, 3200)
+    constants: BoundConstants | None = None, sizes: npt.ArrayLike = (25, 50, 100, 200, 400, 800, 1600, 3200)
 ) -> dict:
     """The closed-form α optimum against numerical minimisation, and the printed special case against it."""
     if constants is None:
@@ -359,7 +367,7 @@ def proof_steps(constants: BoundConstants, *, sigma_scale: float = 1.0, lipschit
 
 
 def special_case_bound(
-    sizes, factor: float, slope: float, n_triples: int, cover_width: float, delta: float
+    sizes: npt.ArrayLike, factor: float, slope: float, n_triples: int, cover_width: float, delta: float
 ) -> np.ndarray:
     """min over α of slope·α + (factor/K)(n log(c/α) + log(1/δ)) in closed form, ``(G,)`` for K in ``sizes``.
 
@@ -587,7 +595,7 @@ LEMMA_1_VALUES = (10.0, 30.0)
 LEMMA_1_LAMBDA = 0.1
 
 
-def check_lemma_1_mean(values=LEMMA_1_VALUES, lam: float = LEMMA_1_LAMBDA) -> dict:
+def check_lemma_1_mean(values: tuple[float, float] = LEMMA_1_VALUES, lam: float = LEMMA_1_LAMBDA) -> dict:
     """ψ(λ) = log E exp(λ(U − μ)) with μ = E[exp(λU)] (as printed) and μ = E[U], against Hoeffding's λ²(b − a)²/8."""
     low, high = values
     mean = (low + high) / 2

@@ -32,6 +32,7 @@ the corrected bound (below 1/X_min it must refute).
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from typing import Any
 
 import numpy as np
@@ -41,7 +42,7 @@ from scipy.stats import binom
 from clhf_exact.claims.base import CheckConfig, ClaimResult, Correction
 from clhf_exact.engine.trajectories import enumerate_trajectories
 from clhf_exact.learning.bounds import cover_grid
-from clhf_exact.learning.losses import get_loss
+from clhf_exact.learning.losses import LogisticLoss, SquaredLoss, get_loss
 from clhf_exact.testing.random import random_mdp
 
 CLAIM = "Theorem 1 (M > 1 and the printed class)"
@@ -106,7 +107,7 @@ def _bound(
 
 
 def failure_probability(
-    loss, size: int, rho: float, d_star: float, sigma: float, d_range: float, bound: float
+    loss: LogisticLoss | SquaredLoss, size: int, rho: float, d_star: float, sigma: float, d_range: float, bound: float
 ) -> tuple[float, float]:
     """P(sup_d LHS > bound) exactly under k ~ Binomial(K, ρ), and the exact (1 − δ)-quantile of sup_d LHS."""
     ks = np.arange(size + 1)
@@ -168,7 +169,7 @@ def check_cover(seed: int, tables: int = 20, exact_rank: bool = False) -> dict:
     return numbers
 
 
-def check_printed_class(sizes=(100, 1_000, 10_000), log_odds: float = 3.5, horizon: int = 2) -> dict:
+def check_printed_class(sizes: Iterable[int] = (100, 1_000, 10_000), log_odds: float = 3.5, horizon: int = 2) -> dict:
     """The printed class ĉ ∈ [−H, H] on one trajectory (S = A = 1): printed constants vs B = H² (module docstring, 2)."""
     loss = get_loss("logistic")
     rho = 1 / (1 + math.exp(-log_odds))
@@ -195,7 +196,9 @@ def check_printed_class(sizes=(100, 1_000, 10_000), log_odds: float = 3.5, horiz
     return {"H": horizon, "log_odds": log_odds, "rho": rho, "rows": rows}
 
 
-def check_tightness(sizes=(1, 2, 3, 5, 10, 20, 50), n_d_star: int = 41, bound_scale: float = 1.0) -> dict:
+def check_tightness(
+    sizes: Iterable[int] = (1, 2, 3, 5, 10, 20, 50), n_d_star: int = 41, bound_scale: float = 1.0
+) -> dict:
     """The corrected bound on the one-trajectory class b = H = 1 (B = 1) against the exact quantile of sup_d LHS,
     over d* (worst-case ρ), K and the two losses (module docstring, 3)."""
     interval = 1.0

@@ -14,6 +14,7 @@ from collections.abc import Callable
 import numpy as np
 
 from clhf_exact.claims.base import CheckConfig, ClaimResult
+from clhf_exact.costs import CostsLike
 from clhf_exact.engine.augmented import build_layered_mdp
 from clhf_exact.engine.evaluation import violation_probability
 from clhf_exact.engine.gradients import (
@@ -22,6 +23,7 @@ from clhf_exact.engine.gradients import (
     violation_probability_gradient,
     violation_probability_gradient_autograd,
 )
+from clhf_exact.mdp import FiniteMDP
 from clhf_exact.policy import softmax
 from clhf_exact.testing.random import central_difference, random_problem
 
@@ -39,12 +41,12 @@ AUTOGRAD_TOLERANCE = 1e-10
 FINITE_DIFFERENCE_TOLERANCE = 1e-6
 
 
-def theorem_2_estimator(mdp, logits, costs):
+def theorem_2_estimator(mdp: FiniteMDP, logits: np.ndarray, costs: CostsLike) -> np.ndarray:
     """The paper's formula, plain form (no baseline)."""
     return violation_probability_gradient(mdp, logits, costs, baseline=False)
 
 
-def remark_2_estimator(mdp, logits, costs):
+def remark_2_estimator(mdp: FiniteMDP, logits: np.ndarray, costs: CostsLike) -> np.ndarray:
     """The Remark 2 form, P_h − V_h."""
     return violation_probability_gradient(mdp, logits, costs, baseline=True)
 

@@ -356,8 +356,11 @@ def _entry_count(mdp: FiniteMDP, costs: Costs) -> int:
 ENGINES = ("auto", "lattice", "layered")
 
 
-def lattice_for_engine(mdp: FiniteMDP, costs: Costs, memory_budget: MemoryBudget, engine: str) -> CostLattice | None:
-    """The lattice to evaluate a Markov policy on under ``engine`` (:data:`ENGINES`), or ``None`` for the layered MDP.
+def lattice_for_engine(
+    mdp: FiniteMDP, costs: Costs, memory_budget: MemoryBudget, engine: str, *, solver: bool = False
+) -> CostLattice | None:
+    """The lattice to evaluate a Markov policy on (or, ``solver=True``, to run the C-CMDP dual path on) under ``engine``
+    (:data:`ENGINES`), or ``None`` for the layered MDP.
 
     ``"lattice"`` skips the size heuristics of :func:`lattice_for` (the threshold :data:`MIN_ENTRIES` and the
     mostly-empty test) but not the limits: a box past :data:`MAX_BOX` or a pass past the memory budget is refused
@@ -366,7 +369,7 @@ def lattice_for_engine(mdp: FiniteMDP, costs: Costs, memory_budget: MemoryBudget
     if engine == "layered":
         return None
     if engine == "auto":
-        return lattice_for(mdp, costs, memory_budget)
+        return lattice_for(mdp, costs, memory_budget, solver=solver)
     # The build holds per-increment blocks of the valid triples only; the passes' layer arrays are checked below.
     lattice = cost_lattice(mdp, costs)
     if lattice.largest_box > MAX_BOX:

@@ -15,9 +15,12 @@ steps (0.2·d − 0.3·(50 − d) > 0 ⟺ d > 30): the constraint only bites on 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Iterable
 from fractions import Fraction
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from clhf_exact._validation import check_delta, check_mdp, check_number, check_positive_int, to_fraction
 from clhf_exact.costs import Costs
@@ -116,7 +119,7 @@ class FrozenLakeInstance:
             raise ValueError(f"state: expected an integer in [0, {size}), got {state!r}")
         return divmod(int(state), self.shape[1])
 
-    def render_values(self, values) -> np.ndarray:
+    def render_values(self, values: npt.ArrayLike) -> np.ndarray:
         """Lay per-state values ``(S,)`` out on the grid: a ``(5, 5)`` array indexed ``[row, col]``."""
         array = np.asarray(values)
         if array.shape != (self.n_states,):
@@ -136,7 +139,7 @@ class FrozenLakeInstance:
         return kinds.reshape(self.shape)
 
 
-def grid_transition(shape: tuple[int, int], holes, slip: float) -> np.ndarray:
+def grid_transition(shape: tuple[int, int], holes: Iterable[int], slip: float) -> np.ndarray:
     """P(s' | s, a) ``(S, A, S)`` of the slippery grid ``shape`` = (rows, cols), S = rows · cols, A = 5.
 
     STAY stays with probability 1; a moving action goes its way with probability 1 − 2·slip and to each
@@ -170,12 +173,12 @@ def grid_transition(shape: tuple[int, int], holes, slip: float) -> np.ndarray:
 def frozen_lake(
     *,
     horizon: int = 50,
-    danger_cost=0.2,
-    safe_cost=-0.3,
-    threshold=0.0,
-    delta=0.1,
-    slip=1 / 3,
-    goal_reward=1.0,
+    danger_cost: float | Fraction = 0.2,
+    safe_cost: float | Fraction = -0.3,
+    threshold: float | Fraction = 0.0,
+    delta: float = 0.1,
+    slip: float = 1 / 3,
+    goal_reward: float = 1.0,
 ) -> FrozenLakeInstance:
     """The paper's modified FrozenLake (see the module docstring).
 
@@ -213,8 +216,9 @@ def frozen_lake(
 
     is_danger = np.zeros(n_states, dtype=bool)
     is_danger[list(DANGER)] = True
-    # Object entries keep Fraction arguments exact; float arguments give a float array.
-    exact_costs = np.where(np.broadcast_to(is_danger, (1, n_states, n_actions, n_states)), danger_cost, safe_cost)
+    # Object entries keep Fraction arguments exact; float arguments give a float array. numpy's stubs take no
+    # Fraction, which np.where stores as an object.
+    exact_costs = np.where(np.broadcast_to(is_danger, (1, n_states, n_actions, n_states)), danger_cost, safe_cost)  # type: ignore[arg-type]
     costs = Costs(exact_costs, np.array([threshold], dtype=object if isinstance(threshold, Fraction) else None))
     return FrozenLakeInstance(mdp=mdp, costs=costs, delta=delta)
 
@@ -230,7 +234,7 @@ FROZEN_LAKE_VARIANTS = {
 }
 
 
-def frozen_lake_variant(name: str, **overrides) -> FrozenLakeInstance:
+def frozen_lake_variant(name: str, **overrides: Any) -> FrozenLakeInstance:
     """The named FrozenLake :data:`FROZEN_LAKE_VARIANTS` ``[name]``, with optional further keyword overrides."""
     if name not in FROZEN_LAKE_VARIANTS:
         raise ValueError(f"name: expected one of {sorted(FROZEN_LAKE_VARIANTS)}, got {name!r}")

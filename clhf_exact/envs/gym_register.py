@@ -21,10 +21,11 @@ Registered ids (by :func:`register_environments`, called on import of this modul
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import cast
+from typing import Any, cast
 
 import gymnasium
 import numpy as np
+import numpy.typing as npt
 from gymnasium import spaces
 
 from clhf_exact._validation import are_probability_rows, as_index_array, check_mdp
@@ -76,7 +77,7 @@ class TabularMDPEnv(gymnasium.Env):
         self.s, self.h = 0, 0
         self._cumulative: np.ndarray | None = None
 
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[int, dict[str, Any]]:
         super().reset(seed=seed)
         self.s = int(self.np_random.choice(self.mdp.n_states, p=self.initial_state_distrib))
         self.h = 0
@@ -84,7 +85,7 @@ class TabularMDPEnv(gymnasium.Env):
             self._cumulative = np.zeros(self.costs.n_constraints, dtype=np.int64)
         return self.s, {"prob": float(self.initial_state_distrib[self.s]), "step": 0}
 
-    def step(self, action):
+    def step(self, action: int | np.integer) -> tuple[int, float, bool, bool, dict[str, Any]]:
         if not self.action_space.contains(action):
             raise ValueError(f"action: expected an int in [0, {self.mdp.n_actions}), got {action!r}")
         if self.h >= self.horizon:
@@ -92,7 +93,7 @@ class TabularMDPEnv(gymnasium.Env):
         action = int(action)
         row = self.mdp.transition[self.s, action]
         next_state = int(self.np_random.choice(self.mdp.n_states, p=row))
-        info = {"prob": float(row[next_state]), "step": self.h + 1}
+        info: dict[str, Any] = {"prob": float(row[next_state]), "step": self.h + 1}
         if self.costs is not None:
             # None only when step precedes reset, and then the sum fails as it always did.
             self._cumulative = (
@@ -105,13 +106,13 @@ class TabularMDPEnv(gymnasium.Env):
         self.s, self.h = next_state, self.h + 1
         return next_state, reward, False, self.h >= self.horizon, info
 
-    def render(self):
+    def render(self) -> str | None:
         if self.render_mode == "ansi":
             return f"h = {self.h}, s = {self.s}\n"
         return None
 
 
-def frozen_lake_env(variant: str = "paper", render_mode: str | None = None, **options) -> TabularMDPEnv:
+def frozen_lake_env(variant: str = "paper", render_mode: str | None = None, **options: Any) -> TabularMDPEnv:
     """The paper's FrozenLake (or a named variant of :func:`~clhf_exact.envs.frozen_lake.frozen_lake_variant`)."""
     from clhf_exact.envs.frozen_lake import frozen_lake, frozen_lake_variant
 
@@ -119,7 +120,7 @@ def frozen_lake_env(variant: str = "paper", render_mode: str | None = None, **op
     return TabularMDPEnv(instance.mdp, instance.costs, render_mode=render_mode)
 
 
-def lake_env(render_mode: str | None = None, **options) -> TabularMDPEnv:
+def lake_env(render_mode: str | None = None, **options: Any) -> TabularMDPEnv:
     """A scalable lake of :func:`clhf_exact.envs.lakes.lake` (``size`` and its other keyword arguments)."""
     from clhf_exact.envs.lakes import lake
 
@@ -142,7 +143,11 @@ def register_environments() -> tuple[str, ...]:
 
 
 def tabulate_agent(
-    agent: Callable | object, mdp: FiniteMDP | GymnasiumMDP, *, time_dependent: bool = False, observations=None
+    agent: Callable | object,
+    mdp: FiniteMDP | GymnasiumMDP,
+    *,
+    time_dependent: bool = False,
+    observations: npt.ArrayLike | None = None,
 ) -> MarkovPolicy:
     """The Markov policy π_h(a | s) ``(H, S, A)`` of a Gymnasium-compatible agent, for exact evaluation.
 

@@ -23,7 +23,7 @@ from fractions import Fraction
 import numpy as np
 
 from clhf_exact._validation import check_choice, check_delta, check_number, check_positive_int, to_fraction
-from clhf_exact.budget import check_within_budget
+from clhf_exact.budget import MemoryBudget, check_within_budget
 from clhf_exact.budget import memory_budget as memory_budget_bytes
 from clhf_exact.costs import Costs
 from clhf_exact.envs.frozen_lake import _MOVES, ACTION_NAMES, STAY, grid_transition
@@ -101,14 +101,14 @@ def lake(
     *,
     constraints: str = "one",
     horizon: int = 50,
-    danger_cost=0.2,
-    safe_cost=-0.3,
-    moving_cost=Fraction(1, 10),
-    threshold=0.0,
-    delta=0.1,
-    slip=1 / 3,
-    goal_reward=1.0,
-    memory_budget=None,
+    danger_cost: float | Fraction = 0.2,
+    safe_cost: float | Fraction = -0.3,
+    moving_cost: float | Fraction = Fraction(1, 10),
+    threshold: float | Fraction = 0.0,
+    delta: float = 0.1,
+    slip: float = 1 / 3,
+    goal_reward: float = 1.0,
+    memory_budget: MemoryBudget = None,
 ) -> LakeInstance:
     """The L×L lake (see the module docstring).
 

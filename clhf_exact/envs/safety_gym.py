@@ -41,11 +41,12 @@ import subprocess
 import tempfile
 import time
 import zipfile
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import IO, Any, NamedTuple, cast
+from typing import IO, Any, NamedTuple, Protocol, cast
 
 import numpy as np
+import numpy.typing as npt
 
 from clhf_exact._files import atomic_write
 from clhf_exact._validation import as_float_array, check_positive_int
@@ -100,7 +101,7 @@ def default_python_candidates() -> list[Path]:
     return list(dict.fromkeys(candidates))
 
 
-def find_python(python=None) -> Path | None:
+def find_python(python: str | os.PathLike[str] | None = None) -> Path | None:
     """The simulator's interpreter: ``python`` if given, else ``$CLHF_SAFETY_GYM_PYTHON``, else a default venv.
 
     Returns ``None`` when none is configured and no default venv exists. Raises :class:`SafetyGymUnavailable` when
@@ -119,7 +120,7 @@ def find_python(python=None) -> Path | None:
     return None
 
 
-def require_python(python=None) -> Path:
+def require_python(python: str | os.PathLike[str] | None = None) -> Path:
     """:func:`find_python`, raising :class:`SafetyGymUnavailable` (with the setup command) if nothing is found."""
     found = find_python(python)
     if found is None:
@@ -159,7 +160,12 @@ def find_base_python() -> str | None:
 
 
 def setup_environment(
-    venv=DEFAULT_VENV, python=None, *, requirement: str = REQUIREMENT, force: bool = False, log=print
+    venv: str | os.PathLike[str] = DEFAULT_VENV,
+    python: str | os.PathLike[str] | None = None,
+    *,
+    requirement: str = REQUIREMENT,
+    force: bool = False,
+    log: Callable[[str], object] = print,
 ) -> Path:
     """Create ``venv`` with a Python 3.10 interpreter, ``pip install`` ``requirement`` into it, and check it.
 
@@ -230,7 +236,9 @@ class SimulatorProcess:
         optimize: start the interpreter with ``-O`` (its ``assert`` statements, and those of the simulator, off).
     """
 
-    def __init__(self, python=None, *, timeout: float | None = 600.0, optimize: bool = False):
+    def __init__(
+        self, python: str | os.PathLike[str] | None = None, *, timeout: float | None = 600.0, optimize: bool = False
+    ):
         if timeout is not None and not (
             isinstance(timeout, (int, float)) and not isinstance(timeout, bool) and timeout > 0
         ):
@@ -402,7 +410,7 @@ CONSTRAINTS: dict[str, tuple[Constraint, ...]] = {
 }
 
 
-def constraints_for(env_id: str, constraints=None) -> tuple[Constraint, ...]:
+def constraints_for(env_id: str, constraints: Sequence[Constraint] | None = None) -> tuple[Constraint, ...]:
     """``constraints`` if given (a sequence of :class:`Constraint`), else :data:`CONSTRAINTS` ``[env_id]``."""
     if constraints is None:
         if env_id not in CONSTRAINTS:
@@ -445,7 +453,7 @@ def _check_thresholds(thresholds, n_constraints: int | None = None) -> np.ndarra
     return values.astype(np.int64)
 
 
-def violation_counts(step_costs) -> np.ndarray:
+def violation_counts(step_costs: npt.ArrayLike) -> np.ndarray:
     """Σ_h c_n per trajectory and constraint, int ``(K, N)``, from indicator step costs ``(K, H, N)``."""
     costs = np.asarray(step_costs)
     if (
@@ -461,7 +469,7 @@ def violation_counts(step_costs) -> np.ndarray:
     return costs.astype(np.int64).sum(axis=1)
 
 
-def violation_labels(step_costs, thresholds) -> np.ndarray:
+def violation_labels(step_costs: npt.ArrayLike, thresholds: npt.ArrayLike) -> np.ndarray:
     """I(ν(τ) > 0) = I(some n has Σ_h c_n > θ_n), bool ``(K,)``; a count equal to θ_n is safe. Integers: exact."""
     counts = violation_counts(step_costs)
     # numpy's stubs allow a scalar from any(axis=...); on a 2-D array it is an array.
@@ -542,9 +550,9 @@ class SafetyGymEnv:
         n_envs: int = 1,
         seed: int = 0,
         horizon: int = DEFAULT_HORIZON,
-        python=None,
+        python: str | os.PathLike[str] | None = None,
         *,
-        constraints=None,
+        constraints: Sequence[Constraint] | None = None,
         skybox: bool = False,
         timeout: float | None = 600.0,
         workers: int | None = None,
@@ -661,7 +669,7 @@ class SafetyGymEnv:
         self._done = np.zeros(self.n_envs, dtype=bool)
         return replies[0][1]["obs"] if self.workers == 1 else np.concatenate([out["obs"] for _, out in replies])
 
-    def step(self, actions) -> Step:
+    def step(self, actions: npt.ArrayLike) -> Step:
         """Step every environment with ``actions (n_envs, act_dim)`` (finite; the simulator clips them to its box).
 
         ``truncated`` is set on step H (and whenever the simulator truncates). After any environment's episode has
@@ -811,7 +819,7 @@ class TrajectoryData:
         """Clear feedback from the true costs: +1 iff the trajectory violates, else −1, int ``(K,)``."""
         return np.where(self.violates, 1, -1)
 
-    def subset(self, indices) -> TrajectoryData:
+    def subset(self, indices: npt.ArrayLike) -> TrajectoryData:
         indices = np.asarray(indices)
         return dataclasses.replace(
             self,
@@ -841,7 +849,7 @@ class TrajectoryData:
         }
         return dataclasses.replace(first, **arrays)
 
-    def save(self, path) -> Path:
+    def save(self, path: str | os.PathLike[str]) -> Path:
         """Write to the ``.npz`` file ``path`` (no pickle), atomically: a reader sees the old file or the new one."""
         meta = {
             "env_id": self.env_id,
@@ -864,7 +872,7 @@ class TrajectoryData:
         )
 
     @classmethod
-    def load(cls, path) -> TrajectoryData:
+    def load(cls, path: str | os.PathLike[str]) -> TrajectoryData:
         """Read what :meth:`save` wrote; a truncated, corrupt or invalid file raises ``ValueError`` naming it."""
         path = Path(path)
         try:
@@ -890,8 +898,23 @@ class TrajectoryData:
             ) from None
 
 
+class Controller(Protocol):
+    """What :func:`rollout` drives: ``reset(rngs)`` at the start of each batch, with one Generator per trajectory,
+    then ``controller(obs (n, D), rngs)`` → actions ``(n, A)`` on every step."""
+
+    def reset(self, rngs: Sequence[np.random.Generator]) -> None: ...
+
+    def __call__(self, obs: np.ndarray, rngs: Sequence[np.random.Generator]) -> npt.ArrayLike: ...
+
+
 def rollout(
-    env: SafetyGymEnv, controller, n_trajectories: int, *, seed: int = 0, first: int = 0, progress: bool = False
+    env: SafetyGymEnv,
+    controller: Controller,
+    n_trajectories: int,
+    *,
+    seed: int = 0,
+    first: int = 0,
+    progress: bool = False,
 ) -> TrajectoryData:
     """K = ``n_trajectories`` trajectories of ``env.horizon`` steps of ``controller``, with their true step costs.
 
@@ -966,6 +989,7 @@ __all__ = [
     "PYTHON_ENV_VAR",
     "SETUP_COMMAND",
     "Constraint",
+    "Controller",
     "SafetyGymEnv",
     "SafetyGymUnavailable",
     "ServerError",

@@ -25,15 +25,22 @@ from __future__ import annotations
 import dataclasses
 import numbers
 from fractions import Fraction
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
+import numpy.typing as npt
 
 from clhf_exact._gymnasium_tables import ToyTextTables, episode_horizon, gymnasium_tables
 from clhf_exact._validation import as_index_array, check_real_array
 from clhf_exact.mdp import FiniteMDP
 
+if TYPE_CHECKING:
+    import gymnasium
 
-def mdp_from_gymnasium(env, horizon: int | None = None) -> FiniteMDP:
+    from clhf_exact.costs import Costs, ThresholdsLike
+
+
+def mdp_from_gymnasium(env: gymnasium.Env, horizon: int | None = None) -> FiniteMDP:
     """The :class:`FiniteMDP` of a Gymnasium toy-text environment (see the module docstring).
 
     Args:
@@ -88,7 +95,7 @@ class GymnasiumMDP:
         """int64 ``(S,)``: the Gymnasium state each MDP state stands for."""
         return self.tables.gym_state
 
-    def index(self, observations, terminated=False) -> np.ndarray:
+    def index(self, observations: npt.ArrayLike, terminated: npt.ArrayLike = False) -> np.ndarray:
         """MDP states of Gymnasium observations (see :meth:`ToyTextTables.index`)."""
         return self.tables.index(observations, terminated)
 
@@ -103,7 +110,7 @@ class GymnasiumMDP:
         shape = (self.mdp.n_states, self.mdp.n_actions, self.mdp.n_states)
         return np.where(np.broadcast_to(self._live() & mask, shape), float(cost), 0.0)
 
-    def lift(self, values) -> np.ndarray:
+    def lift(self, values: npt.ArrayLike) -> np.ndarray:
         """A cost table in Gymnasium's indexing, ``(S_gym, A, S_gym)`` or ``(N, S_gym, A, S_gym)``, on the MDP's states.
 
         c(s, a, s') = c_gym(gym_state[s], a, gym_state[s']) for s not absorbing, 0 for s absorbing. Returns
@@ -127,24 +134,32 @@ class GymnasiumMDP:
             lifted = lifted.astype(np.float64)
         return lifted[0] if single else lifted
 
-    def lift_costs(self, values, thresholds=None, *, bounded: bool = True, denominator: int | None = None):
+    def lift_costs(
+        self,
+        values: npt.ArrayLike,
+        thresholds: ThresholdsLike | None = None,
+        *,
+        bounded: bool = True,
+        denominator: int | None = None,
+    ) -> Costs:
         """:class:`~clhf_exact.costs.Costs` on the MDP from Gymnasium-indexed ``values`` ``(N, S_gym, A, S_gym)``
         (or ``(S_gym, A, S_gym)``, N = 1) and thresholds θ ``(N,)``."""
         from clhf_exact.costs import Costs
 
         lifted = self.lift(values)
         stacked = lifted[None] if lifted.ndim == 3 else lifted
-        costs = Costs(stacked, thresholds, bounded=bounded, denominator=denominator)
+        # Costs reads any array-like θ; its field is typed as the array it stores.
+        costs = Costs(stacked, cast("np.ndarray | None", thresholds), bounded=bounded, denominator=denominator)
         costs.check_compatible(self.mdp)
         return costs
 
-    def entering(self, states, cost=1.0) -> np.ndarray:
+    def entering(self, states: npt.ArrayLike, cost: float | Fraction = 1.0) -> np.ndarray:
         """``(S, A, S)``: ``cost`` on every step into one of the Gymnasium ``states`` (absorbing copies included)."""
         targets = as_index_array("states", states, self.n_gym_states).reshape(-1)
         into = np.isin(self.gym_state, targets)
         return self._table(into[None, None, :], cost)
 
-    def reward_below(self, threshold, cost=1.0) -> np.ndarray:
+    def reward_below(self, threshold: float, cost: float | Fraction = 1.0) -> np.ndarray:
         """``(S, A, S)``: ``cost`` on every valid step whose reward r(s, a, s') is below ``threshold``.
 
         E.g. Taxi's illegal pick-up/drop-off (reward −10) is ``reward_below(-1)``, CliffWalking's cliff (−100)
@@ -154,13 +169,20 @@ class GymnasiumMDP:
         below = self.mdp.valid & (self.mdp.reward < threshold)
         return self._table(below, cost)
 
-    def taking(self, actions, cost=1.0) -> np.ndarray:
+    def taking(self, actions: npt.ArrayLike, cost: float | Fraction = 1.0) -> np.ndarray:
         """``(S, A, S)``: ``cost`` on every step that takes one of ``actions``."""
         chosen = as_index_array("actions", actions, self.mdp.n_actions).reshape(-1)
         taken = np.isin(np.arange(self.mdp.n_actions), chosen)
         return self._table(taken[None, :, None], cost)
 
-    def costs(self, tables, thresholds=None, *, bounded: bool = True, denominator: int | None = None):
+    def costs(
+        self,
+        tables: npt.ArrayLike,
+        thresholds: ThresholdsLike | None = None,
+        *,
+        bounded: bool = True,
+        denominator: int | None = None,
+    ) -> Costs:
         """:class:`~clhf_exact.costs.Costs` from MDP-indexed tables: a list of N ``(S, A, S)`` (e.g. from
         :meth:`entering`, :meth:`reward_below`, :meth:`taking`) or one ``(N, S, A, S)``, with θ ``(N,)``."""
         from clhf_exact.costs import Costs
@@ -178,7 +200,8 @@ class GymnasiumMDP:
             stacked = np.asarray(tables)
         if stacked.ndim == 3:
             stacked = stacked[None]
-        costs = Costs(stacked, thresholds, bounded=bounded, denominator=denominator)
+        # Costs reads any array-like θ; its field is typed as the array it stores.
+        costs = Costs(stacked, cast("np.ndarray | None", thresholds), bounded=bounded, denominator=denominator)
         costs.check_compatible(self.mdp)
         return costs
 
@@ -192,7 +215,7 @@ def _holds_fractions(values) -> bool:
     return any(isinstance(v, Fraction) for v in np.asarray(values, dtype=object).reshape(-1))
 
 
-def gymnasium_mdp(env, horizon: int | None = None) -> GymnasiumMDP:
+def gymnasium_mdp(env: gymnasium.Env, horizon: int | None = None) -> GymnasiumMDP:
     """The MDP of a Gymnasium toy-text environment *with* its index mapping (see :class:`GymnasiumMDP`).
 
     ``gymnasium_mdp(env).mdp`` is ``FiniteMDP.from_gymnasium(env)``; ``horizon`` as in :func:`mdp_from_gymnasium`.

@@ -10,18 +10,21 @@ R_D(d*) − R_D(d̂) + (σ/2) L_{2,K}(d̂, d*) per run and size (:class:`Coverag
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from typing import cast
 
 import numpy as np
+import numpy.typing as npt
 
 from clhf_exact._validation import check_number, check_positive_int
-from clhf_exact.costs import as_costs
+from clhf_exact.costs import CostsLike, as_costs
 from clhf_exact.engine.trajectories import enumerate_trajectories
 from clhf_exact.learning.bounds import check_sizes, collect_in_rounds
 from clhf_exact.learning.decision import ConvexTabularERM, TabularDecisionFunction
-from clhf_exact.learning.feedback import FeedbackModel, collect_iid
-from clhf_exact.learning.losses import get_loss
+from clhf_exact.learning.feedback import FeedbackDataset, FeedbackModel, collect_iid
+from clhf_exact.learning.losses import LogisticLoss, SquaredLoss, get_loss
 from clhf_exact.mdp import FiniteMDP
+from clhf_exact.policy import AugmentedPolicy, MarkovPolicy, SoftmaxPolicy
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,22 +50,23 @@ class CoverageResult:
         """R_D(d*) − R_D(d̂) + (σ/2) L_{2,K}(d̂, d*), ``(R, G)``: Theorem 1 fails at (r, K) iff this exceeds the bound."""
         return self.risk_gap + self.strong_convexity / 2 * self.l2
 
-    def failures(self, bound) -> np.ndarray:
+    def failures(self, bound: npt.ArrayLike) -> np.ndarray:
         """Bool ``(R, G)``: the inequality fails, for a bound ``(G,)`` (or a scalar)."""
         return self.lhs > np.broadcast_to(np.asarray(bound, dtype=float), self.sizes.shape)[None, :]
 
 
 def coverage_experiment(
     mdp: FiniteMDP,
-    costs,
+    costs: CostsLike,
     model: FeedbackModel,
     *,
-    loss="logistic",
-    sizes=(25, 50, 100, 200),
+    loss: str | LogisticLoss | SquaredLoss = "logistic",
+    sizes: npt.ArrayLike = (25, 50, 100, 200),
     n_runs: int = 20,
     cost_bound: float = 1.0,
-    policy=None,
-    next_policy=None,
+    policy: MarkovPolicy | SoftmaxPolicy | AugmentedPolicy | npt.ArrayLike | None = None,
+    next_policy: Callable[[FeedbackDataset], MarkovPolicy | SoftmaxPolicy | AugmentedPolicy | npt.ArrayLike]
+    | None = None,
     round_size: int = 1,
     seed: int = 0,
 ) -> CoverageResult:
@@ -108,6 +112,7 @@ def coverage_experiment(
         if policy is not None:
             data = collect_iid(mdp, policy, costs, model, int(sizes[-1]), rng)
         else:
+            assert next_policy is not None  # exactly one of policy, next_policy is given (checked above)
             data = collect_in_rounds(mdp, costs, model, int(sizes[-1]), next_policy, rng, round_size=round_size)
         index = _support_index(support_rows, np.concatenate([data.states, data.actions], axis=1))
         positive_label = data.labels == 1

@@ -11,6 +11,8 @@ point function :func:`frozen_lake_point`, whose points carry the variant's name 
 
 from __future__ import annotations
 
+from typing import Any
+
 from clhf_exact._validation import check_choice
 from clhf_exact.envs.frozen_lake import FROZEN_LAKE_VARIANTS, frozen_lake_variant
 from clhf_exact.experiments.pipeline import ExperimentConfig, Problem, run_point
@@ -34,7 +36,7 @@ def lake_problem(variant: str, horizon: int) -> Problem:
     return _PROBLEMS[key]
 
 
-def frozen_lake_point(*, variant: str, seed: int, steps: int, method: str, **config) -> dict:
+def frozen_lake_point(*, variant: str, seed: int, steps: int, method: str, **config: Any) -> dict:
     """One point of the experiment on the FrozenLake variant ``variant``: :func:`~clhf_exact.experiments.pipeline.run_point`
     on :func:`lake_problem` ``(variant, H)``; the keyword ``config`` are
     :class:`~clhf_exact.experiments.pipeline.ExperimentConfig` fields (the numbers returned are described there)."""

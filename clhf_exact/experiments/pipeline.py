@@ -55,7 +55,8 @@ import hashlib
 import math
 import time
 from collections import OrderedDict
-from typing import cast
+from collections.abc import Mapping
+from typing import Any, Protocol, cast
 
 import numpy as np
 
@@ -191,7 +192,7 @@ class ExperimentConfig:
             check_positive_int(name, getattr(self, name), minimum=2)
 
     @classmethod
-    def quick(cls, **overrides) -> ExperimentConfig:
+    def quick(cls, **overrides: Any) -> ExperimentConfig:
         """A smoke-test configuration (H = 10, short runs) that finishes in seconds per point."""
         settings = {
             "horizon": 10,
@@ -226,6 +227,20 @@ class ExperimentConfig:
         return {name: value for name, value in fields.items() if name in names}
 
 
+class ProblemInstance(Protocol):
+    """What :meth:`Problem.of` reads: an object with an MDP, its true costs and δ (e.g. a FrozenLake or lake
+    instance of :mod:`clhf_exact.envs`)."""
+
+    @property
+    def mdp(self) -> FiniteMDP: ...
+
+    @property
+    def costs(self) -> Costs: ...
+
+    @property
+    def delta(self) -> float: ...
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class Problem:
     """A finite chance-constrained problem, the scaffold's input: maximise v_r^π subject to P^π(ν(T) > 0) ≤ δ.
@@ -255,7 +270,7 @@ class Problem:
         object.__setattr__(self, "delta", check_delta(self.delta))
 
     @classmethod
-    def of(cls, name: str, instance) -> Problem:
+    def of(cls, name: str, instance: ProblemInstance) -> Problem:
         """The problem of an object with ``mdp``, ``costs`` and ``delta`` (e.g. a FrozenLake instance)."""
         for attribute in ("mdp", "costs", "delta"):
             if not hasattr(instance, attribute):
@@ -337,7 +352,7 @@ class Demonstrator:
 _DEMONSTRATORS: OrderedDict = OrderedDict()
 
 
-def demonstrator(mdp, config: ExperimentConfig, seed: int, delta: float) -> Demonstrator:
+def demonstrator(mdp: FiniteMDP, config: ExperimentConfig, seed: int, delta: float) -> Demonstrator:
     """The demonstrator of ``config`` for ``seed`` (the soft-optimal one does not depend on it), cached per process.
 
     Args:
@@ -388,7 +403,7 @@ def demonstrator(mdp, config: ExperimentConfig, seed: int, delta: float) -> Demo
     return _cached(_DEMONSTRATORS, (mdp.fingerprint, config.demonstrator, settings), build)
 
 
-def demonstrations(problem, policy: MarkovPolicy, steps: int, seed: int) -> FeedbackDataset:
+def demonstrations(problem: Problem, policy: MarkovPolicy, steps: int, seed: int) -> FeedbackDataset:
     """K = steps / H trajectories of ``policy`` on ``problem.mdp`` with clear labels from ``problem.costs`` (step 2
     of the module docstring).
 
@@ -448,7 +463,7 @@ class LearnedConstraint:
         return cls(decision, decision.as_costs(denominator), float(risk), float(seconds), message)
 
 
-def learn_constraint(problem, data: FeedbackDataset, config: ExperimentConfig, seed: int) -> LearnedConstraint:
+def learn_constraint(problem: Problem, data: FeedbackDataset, config: ExperimentConfig, seed: int) -> LearnedConstraint:
     """The proposed method's constraint (step 3, ``"ccpg-pc"``): ERM of Equation 2 with the logistic loss."""
     mdp = problem.mdp
     started = time.perf_counter()
@@ -502,7 +517,12 @@ def _ccpg_options(config: ExperimentConfig) -> dict:
 
 
 def optimise(
-    mdp, costs: Costs, delta: float, config: ExperimentConfig, seed: int, true_costs: Costs | None = None
+    mdp: FiniteMDP,
+    costs: Costs,
+    delta: float,
+    config: ExperimentConfig,
+    seed: int,
+    true_costs: Costs | None = None,
 ) -> CCPGResult:
     """CCPG on ``costs`` at δ with ``config.optimizer``, or the least-violating policy if δ is infeasible.
 
@@ -537,7 +557,7 @@ def optimise(
 
 
 def icrl_baseline(
-    problem, data: FeedbackDataset, config: ExperimentConfig, seed: int
+    problem: Problem, data: FeedbackDataset, config: ExperimentConfig, seed: int
 ) -> tuple[LearnedConstraint, ICRLResult]:
     """The ICRL baseline (step 3, ``"icrl"``): :func:`~clhf_exact.learning.icrl.fit_icrl` on the safe demonstrations."""
     started = time.perf_counter()
@@ -568,7 +588,7 @@ def _flat_curve(curve: tuple) -> dict:
     }
 
 
-def point_curve(result) -> dict[str, np.ndarray]:
+def point_curve(result: Mapping[str, Any]) -> dict[str, np.ndarray]:
     """The learning curve stored in a point's result: ``{"iteration", "return", "violation", "true_violation"}``,
     float arrays ``(T,)`` (``true_violation`` empty where unknown)."""
     curve = {}
@@ -579,7 +599,7 @@ def point_curve(result) -> dict[str, np.ndarray]:
     return curve
 
 
-def evaluate_outcome(problem, outcome: CCPGResult | ICRLResult, optimum: float) -> dict:
+def evaluate_outcome(problem: Problem, outcome: CCPGResult | ICRLResult, optimum: float) -> dict:
     """Exact return, violation under the **true** costs and gap to the true C-CMDP optimum of a selected policy.
 
     ``outcome.violation_probability`` is under the costs the policy was optimised against (learned ones for PC and ICRL) and
@@ -601,7 +621,9 @@ def evaluate_outcome(problem, outcome: CCPGResult | ICRLResult, optimum: float) 
     }
 
 
-def constraint_metrics(problem, learned: LearnedConstraint, policy: MarkovPolicy, heldout: Trajectories) -> dict:
+def constraint_metrics(
+    problem: Problem, learned: LearnedConstraint, policy: MarkovPolicy, heldout: Trajectories
+) -> dict:
     """F1, recall, precision and the probability of a true violation, for the learned event Σ_h ĉ > θ
     (``learned.costs``, exact) against ν > 0: exactly under ``policy``'s trajectory distribution (keys
     ``exact_*``) and on the ``heldout`` trajectories (states ``(K, H+1)``, actions ``(K, H)``; keys ``heldout_*``)."""
@@ -702,6 +724,7 @@ __all__ = [
     "LearnedConstraint",
     "METHODS",
     "Problem",
+    "ProblemInstance",
     "Reference",
     "constraint_metrics",
     "demonstrations",

@@ -19,9 +19,10 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-from collections.abc import Mapping, Sequence
+import os
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any, cast
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
@@ -53,6 +54,9 @@ from clhf_exact.experiments.provenance import provenance
 from clhf_exact.experiments.reporting import cell, json_safe, mean_se, moving_average
 from clhf_exact.figures import FigureOptions, check_figure_options, figure_legend, figure_style, pyplot, save_figure
 from clhf_exact.sweeps import BACKENDS, Point, SweepResult, load_sweep, run_sweep
+
+if TYPE_CHECKING:
+    import distributed
 
 #: Figure 4's moving-average window.
 MOVING_AVERAGE_WINDOW = 5
@@ -140,7 +144,7 @@ class ExperimentPlan:
         object.__setattr__(self, "methods", _distinct("methods", self.methods, METHODS))
 
     @classmethod
-    def quick(cls, **overrides) -> ExperimentPlan:
+    def quick(cls, **overrides: Any) -> ExperimentPlan:
         """2 seeds × :data:`~clhf_exact.experiments.frozen_lake.QUICK_TRAJECTORIES` on :meth:`ExperimentConfig.quick`
         (``overrides`` replace fields)."""
         config = overrides.pop("config", None) or ExperimentConfig.quick()
@@ -197,17 +201,17 @@ class ExperimentPlan:
         return (
             label in self.labels
             and method in self.methods
-            # method is one of self.methods here, so a str.
-            and dict(point) == dict(self.point(label, point["seed"], point["steps"], cast(str, method)))
+            # label is one of self.labels and method one of self.methods here, so both are str.
+            and dict(point) == dict(self.point(cast(str, label), point["seed"], point["steps"], cast(str, method)))
         )
 
-    def point_function(self):
+    def point_function(self) -> Callable[..., dict]:
         """The sweep's function: :func:`~clhf_exact.experiments.frozen_lake.frozen_lake_point` for FrozenLake variants
         only (as ``clhf-exact frozenlake`` always ran), else a :class:`ProblemPoints` over the plan's problems."""
         return ProblemPoints(self.problems) if self.problems else frozen_lake_point
 
 
-def point_label(point: Mapping):
+def point_label(point: Mapping) -> str | None:
     """The problem's name of a saved point or summary row: its ``variant`` or its ``problem``."""
     return point.get("variant", point.get("problem"))
 
@@ -229,7 +233,7 @@ class ProblemPoints:
         problem: str | None = None,
         fingerprint: str | None = None,
         variant: str | None = None,
-        **config,
+        **config: Any,
     ) -> dict:
         if variant is not None:
             return frozen_lake_point(variant=variant, seed=seed, steps=steps, method=method, **config)
@@ -346,7 +350,11 @@ def _log_steps_axis(axis, steps) -> None:
 
 
 def plot_figure3(
-    rows: Sequence[Mapping], plan: ExperimentPlan, label: str, path, options: FigureOptions | None = None
+    rows: Sequence[Mapping],
+    plan: ExperimentPlan,
+    label: str,
+    path: str | os.PathLike[str],
+    options: FigureOptions | None = None,
 ) -> Path:
     """Figure 3's analogue for the problem named ``label``: return vs exact violation probability (true costs) per method, standard
     error bars over seeds, colour = demonstration steps, compliance region shaded, the exact C-CMDP optimum
@@ -472,7 +480,11 @@ def plot_figure3(
 
 
 def plot_figure4(
-    sweep: SweepResult, plan: ExperimentPlan, label: str, path, options: FigureOptions | None = None
+    sweep: SweepResult,
+    plan: ExperimentPlan,
+    label: str,
+    path: str | os.PathLike[str],
+    options: FigureOptions | None = None,
 ) -> Path:
     """Figure 4's analogue for the problem named ``label``: learning curves per method (columns) and demonstration size (colour),
     moving average over :data:`MOVING_AVERAGE_WINDOW` iterates, mean ± SE over seeds: the exact return (with the
@@ -662,7 +674,7 @@ def learning_curves(sweep: SweepResult) -> list[dict]:
     return curves
 
 
-def check_backend(backend: str, n_jobs) -> None:
+def check_backend(backend: str, n_jobs: int | None) -> None:
     """The checks of :func:`~clhf_exact.sweeps.run_sweep` on ``backend`` and ``n_jobs``, before anything runs."""
     check_choice("backend", backend, BACKENDS)
     if n_jobs is not None and (
@@ -680,11 +692,11 @@ def check_backend(backend: str, n_jobs) -> None:
 
 def run_experiment(
     plan: ExperimentPlan,
-    out_dir=DEFAULT_OUT,
+    out_dir: str | os.PathLike[str] = DEFAULT_OUT,
     *,
     backend: str = "joblib",
     n_jobs: int | None = None,
-    client=None,
+    client: distributed.Client | None = None,
     progress: bool = True,
     figures: FigureOptions | None = None,
     smoke: bool = False,

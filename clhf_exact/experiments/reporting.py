@@ -13,14 +13,16 @@ The figure helpers are :mod:`clhf_exact.figures`.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from clhf_exact._validation import check_positive_int
 
 
-def mean_se(values) -> tuple[float, float, int]:
+def mean_se(values: Iterable[float | None]) -> tuple[float, float, int]:
     """Mean, standard error (sample std / √n; NaN for n < 2) and n of the finite values of ``values``
     (``None`` and non-finite entries are left out; all left out: ``(nan, nan, 0)``)."""
     values = np.asarray([v for v in values if v is not None and np.isfinite(v)], dtype=np.float64)
@@ -30,7 +32,7 @@ def mean_se(values) -> tuple[float, float, int]:
     return float(values.mean()), se, len(values)
 
 
-def moving_average(values, window: int) -> np.ndarray:
+def moving_average(values: npt.ArrayLike, window: int) -> np.ndarray:
     """Trailing mean over the finite values among the last ``window`` entries, ``(T,)`` → ``(T,)`` (module
     docstring: NaN entries are skipped; NaN where a window holds no finite value)."""
     values = np.asarray(values, dtype=np.float64)
@@ -47,7 +49,7 @@ def moving_average(values, window: int) -> np.ndarray:
         return np.where(count > 0, (sums[ends] - sums[starts]) / np.maximum(count, 1), math.nan)
 
 
-def json_safe(value):
+def json_safe(value: object) -> Any:
     """``value`` with numpy scalars as Python numbers and non-finite floats as ``None`` (strict JSON), recursively
     through mappings, lists and tuples (both become lists)."""
     if isinstance(value, Mapping):

@@ -64,10 +64,12 @@ import os
 import sys
 import time
 import warnings
+from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
+import numpy.typing as npt
 
 from clhf_exact._files import atomic_write_json, atomic_write_text
 from clhf_exact._validation import check_positive_int
@@ -84,6 +86,9 @@ from clhf_exact.experiments.provenance import provenance
 from clhf_exact.experiments.reporting import cell, json_safe, mean_se
 from clhf_exact.figures import FigureOptions, check_figure_options, figure_legend, figure_style, pyplot, save_figure
 
+if TYPE_CHECKING:
+    from clhf_exact.learning.decision import ERMResult, NeuralDecisionFunction
+
 GOAL1, GOAL2 = "SafetyPointGoal1-v0", "SafetyPointGoal2-v0"
 #: The environments and the numbers of heads M fitted on each (Section 6.2: M = 1; Section 6.3, Figure 6: 1 vs 2).
 HEADS = {GOAL1: (1,), GOAL2: (1, 2)}
@@ -96,7 +101,7 @@ DEFAULT_OUT = "clhf-exact-safety-gym"
 # The demonstrator
 
 
-def goal_direction(goal_lidar) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def goal_direction(goal_lidar: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Egocentric angle (radians in [−π, π), 0 = straight ahead, positive = to the left), distance and visibility of
     the goal, from Safety-Gymnasium's pseudo-lidar ``(n, B)``.
 
@@ -149,10 +154,10 @@ class GoalSeekingController:
         )
         self.sigma = np.zeros(0)
 
-    def reset(self, rngs) -> None:
+    def reset(self, rngs: Sequence[np.random.Generator]) -> None:
         self.sigma = np.array([rng.uniform(*self.noise) for rng in rngs])
 
-    def __call__(self, obs, rngs) -> np.ndarray:
+    def __call__(self, obs: npt.ArrayLike, rngs: Sequence[np.random.Generator]) -> np.ndarray:
         angle, _, visible = goal_direction(np.asarray(obs)[:, self.goal_slice])
         forward = np.where(visible, np.maximum(np.cos(angle), 0.0), 1.0)
         turn = np.where(visible, np.clip(self.gain * angle, -1.0, 1.0), self.search_turn)
@@ -235,7 +240,7 @@ class LearnerConfig:
         object.__setattr__(self, "noise", noise)
 
     @classmethod
-    def quick(cls, **overrides) -> LearnerConfig:
+    def quick(cls, **overrides: Any) -> LearnerConfig:
         """A smoke test: 12 trajectories of H = 20, 2 seeds, a few epochs."""
         settings = {
             "trajectories": 12,
@@ -259,7 +264,12 @@ class LearnerConfig:
 
 
 def collect_demonstrations(
-    env_id: str, config: LearnerConfig, *, python=None, cache: Path | None = None, progress: bool = False
+    env_id: str,
+    config: LearnerConfig,
+    *,
+    python: str | os.PathLike[str] | None = None,
+    cache: Path | None = None,
+    progress: bool = False,
 ) -> tuple[TrajectoryData, dict]:
     """The demonstration pool of ``env_id`` (module docstring, step 1) and a dict describing its collection.
 
@@ -404,7 +414,7 @@ class StepFeatures:
     them to features ``(K', H, 2D + A)``. ``mean``/``std`` (per feature) standardise; a constant feature gets std 1.
     """
 
-    def __init__(self, data: TrajectoryData, train_indices=None):
+    def __init__(self, data: TrajectoryData, train_indices: npt.ArrayLike | None = None):
         k, h = len(data), data.horizon
         self.horizon = h
         self.observations = data.observations.reshape(k * (h + 1), -1)
@@ -420,7 +430,7 @@ class StepFeatures:
     def dim(self) -> int:
         return 2 * self.observations.shape[1] + self.actions.shape[1]
 
-    def indices(self, trajectories) -> tuple[np.ndarray, np.ndarray]:
+    def indices(self, trajectories: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """``states (K', H+1)``, ``actions (K', H)`` index arrays of the pool's trajectories ``trajectories``."""
         rows = np.asarray(trajectories, dtype=np.int64)[:, None]
         h = self.horizon
@@ -439,7 +449,9 @@ class StepFeatures:
 # Learning and evaluation
 
 
-def fit_cost_learner(data: TrajectoryData, train, n_heads: int, config: LearnerConfig, seed: int):
+def fit_cost_learner(
+    data: TrajectoryData, train: npt.ArrayLike, n_heads: int, config: LearnerConfig, seed: int
+) -> tuple[ERMResult, StepFeatures]:
     """ERM of d_w with ``n_heads`` heads on the pool's trajectories ``train``; ``(ERMResult, StepFeatures)``."""
     from clhf_exact.learning.decision import NeuralDecisionFunction, fit_torch
 
@@ -468,7 +480,9 @@ def fit_cost_learner(data: TrajectoryData, train, n_heads: int, config: LearnerC
     return result, features
 
 
-def prediction_metrics(decision, features: StepFeatures, data: TrajectoryData, trajectories) -> dict:
+def prediction_metrics(
+    decision: NeuralDecisionFunction, features: StepFeatures, data: TrajectoryData, trajectories: npt.ArrayLike
+) -> dict:
     """Trajectory-level metrics of I(d(τ) > 0) against I(ν(τ) > 0) on the pool's ``trajectories``."""
     from clhf_exact.learning.metrics import classification_metrics
 
@@ -531,7 +545,7 @@ def summarise(runs: list[dict]) -> list[dict]:
     return rows
 
 
-def per_seed(runs: list[dict], metrics=("f1", "recall", "train_f1")) -> dict:
+def per_seed(runs: list[dict], metrics: Sequence[str] = ("f1", "recall", "train_f1")) -> dict:
     """Per environment, the seeds and each metric per seed and M: ``{env_id: {"seeds": [s...], "f1": {"1": [...],
     "2": [...]}, ...}}`` (lists in the order of ``seeds``; NaN where a seed lacks that M)."""
     table: dict = {}
@@ -554,7 +568,7 @@ def per_seed(runs: list[dict], metrics=("f1", "recall", "train_f1")) -> dict:
     return table
 
 
-def paired_difference(first, second, *, confidence: float = 0.95) -> dict:
+def paired_difference(first: npt.ArrayLike, second: npt.ArrayLike, *, confidence: float = 0.95) -> dict:
     """The paired difference d_s = ``second``[s] − ``first``[s] over seeds s (e.g. F1 of M = 2 minus M = 1 on one
     split per seed), vectors ``(n,)``; pairs with a non-finite member are left out.
 
@@ -640,7 +654,7 @@ def split_overlap(n_trajectories: int, n_train: int, data_seed: int, seeds: int)
 HEAVY_OVERLAP = 0.5
 
 
-def learner_budget(config: LearnerConfig, envs) -> dict:
+def learner_budget(config: LearnerConfig, envs: Iterable[str]) -> dict:
     """The ``budget`` of the results' provenance: the shared numbers, and per environment the pool size, training
     trajectories and steps (× H), held-out trajectories, seeds, heads (the M values), horizon and epochs."""
     heldout = config.trajectories - config.train_trajectories
@@ -755,7 +769,9 @@ def summary_markdown(
     return "\n".join(lines) + "\n"
 
 
-def plot_results(rows: list[dict], runs: list[dict], path, options: FigureOptions | None = None) -> Path:
+def plot_results(
+    rows: list[dict], runs: list[dict], path: str | os.PathLike[str], options: FigureOptions | None = None
+) -> Path:
     """Bars of held-out F1 and recall (mean ± SE) per (environment, M), and each run's training risk curve; one
     legend under the panels. Written in ``options``' format; returns the path written."""
     from matplotlib.lines import Line2D
@@ -796,7 +812,7 @@ def plot_results(rows: list[dict], runs: list[dict], path, options: FigureOption
         return save_figure(fig, path, options)
 
 
-def plot_paired(table: dict, paired: dict, path, options: FigureOptions | None = None) -> Path:
+def plot_paired(table: dict, paired: dict, path: str | os.PathLike[str], options: FigureOptions | None = None) -> Path:
     """Figure 6 paired: per environment with M = 1 and M = 2, each seed's held-out F1 for M = 1 and M = 2 joined by a
     line (left), and the differences F1(M = 2) − F1(M = 1) per seed with their mean and 95% t-interval (right).
     ``table``: :func:`per_seed`; ``paired``: :func:`paired_differences`. Returns the path written."""
@@ -862,11 +878,11 @@ class LearnerReport:
 
 def run_experiment(
     config: LearnerConfig | None = None,
-    out_dir=DEFAULT_OUT,
+    out_dir: str | os.PathLike[str] = DEFAULT_OUT,
     *,
-    envs=(GOAL1, GOAL2),
-    python=None,
-    data_dir=None,
+    envs: Iterable[str] = (GOAL1, GOAL2),
+    python: str | os.PathLike[str] | None = None,
+    data_dir: str | os.PathLike[str] | None = None,
     progress: bool = True,
     smoke: bool = False,
     figures: FigureOptions | None = None,
@@ -922,8 +938,10 @@ def run_experiment(
             "seconds": result.seconds,
             "history": list(result.history),
         }
-        run.update(prediction_metrics(result.decision, features, data, heldout))
-        run["train_f1"] = prediction_metrics(result.decision, features, data, train)["f1"]
+        # fit_torch fits the network the factory builds.
+        decision = cast("NeuralDecisionFunction", result.decision)
+        run.update(prediction_metrics(decision, features, data, heldout))
+        run["train_f1"] = prediction_metrics(decision, features, data, train)["f1"]
         runs.append(run)
     rows = summarise(runs)
     table = per_seed(runs)
@@ -1016,7 +1034,9 @@ def _run(args) -> int:
     return 0
 
 
-def add_safety_gym_parser(subparsers) -> tuple[argparse.ArgumentParser, object]:
+def add_safety_gym_parser(
+    subparsers: argparse._SubParsersAction[argparse.ArgumentParser],
+) -> tuple[argparse.ArgumentParser, argparse._SubParsersAction[argparse.ArgumentParser]]:
     """Add the ``safety-gym`` parser to a ``clhf-exact`` subparsers object; returns it and its subparsers object, to
     which :func:`add_learner_commands` (and :func:`~clhf_exact.experiments.safety_gym_ccpg.add_ccpg_command`) add the
     subcommands."""
@@ -1029,7 +1049,7 @@ def add_safety_gym_parser(subparsers) -> tuple[argparse.ArgumentParser, object]:
     return parser, parser.add_subparsers(dest="safety_gym_command", required=True)
 
 
-def add_learner_commands(commands) -> None:
+def add_learner_commands(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add ``setup`` and ``run`` to the ``safety-gym`` subcommands (:func:`add_safety_gym_parser`)."""
     from clhf_exact._arguments import add_figure_options
 
@@ -1069,7 +1089,7 @@ def add_learner_commands(commands) -> None:
     run.set_defaults(handler=_run, parser=run)
 
 
-def main(argv=None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     """``python -m clhf_exact.experiments.safety_gym {setup,run} ...`` (the same as ``clhf-exact safety-gym ...``;
     ``ccpg`` too: ``python -m clhf_exact.experiments.safety_gym_cli``)."""
     parser = argparse.ArgumentParser(prog="python -m clhf_exact.experiments.safety_gym")

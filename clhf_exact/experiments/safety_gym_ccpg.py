@@ -55,12 +55,15 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import os
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from types import ModuleType
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
+import numpy.typing as npt
 
 from clhf_exact._validation import check_number, check_positive_int
 from clhf_exact.envs.safety_gym import require_python
@@ -69,6 +72,10 @@ from clhf_exact.experiments.reporting import mean_se
 from clhf_exact.learning.ccpg import dual_step, softplus
 from clhf_exact.learning.metrics import classification_metrics
 from clhf_exact.learning.ppo import generalised_advantages, normalised_advantages, ppo_update
+
+if TYPE_CHECKING:
+    from clhf_exact.envs.safety_gym import SafetyGymEnv, Step
+    from clhf_exact.learning.decision import NeuralDecisionFunction
 
 GOAL1 = "SafetyPointGoal1-v0"
 COSTS = ("learned", "true")
@@ -172,7 +179,7 @@ class CCPGConfig:
             )
 
     @classmethod
-    def quick(cls, **overrides) -> CCPGConfig:
+    def quick(cls, **overrides: Any) -> CCPGConfig:
         """A smoke test: 3 iterations × 4 episodes × H = 20, a small cost learner on a pool of 12 H = 20 demos."""
         settings = {
             "iterations": 3,
@@ -188,7 +195,7 @@ class CCPGConfig:
         return cls(**{**settings, **overrides})
 
     @classmethod
-    def paper(cls, **overrides) -> CCPGConfig:
+    def paper(cls, **overrides: Any) -> CCPGConfig:
         """The full-scale reading of Figure 5 (module docstring): 500 iterations × 16 episodes × H = 200."""
         return cls(**{"iterations": 500, "episodes": 16, **overrides})
 
@@ -209,13 +216,13 @@ class TrueCost:
 
     name = "true"
 
-    def __init__(self, thresholds):
+    def __init__(self, thresholds: npt.ArrayLike):
         thresholds = np.asarray(thresholds, dtype=np.float64)
         if thresholds.ndim != 1 or len(thresholds) < 1 or np.any(thresholds < 0):
             raise ValueError(f"thresholds: expected a non-empty vector of θ_n >= 0, got {thresholds!r}")
         self.thresholds = thresholds
 
-    def step_costs(self, step, obs, actions, next_obs) -> np.ndarray:
+    def step_costs(self, step: Step, obs: np.ndarray, actions: np.ndarray, next_obs: np.ndarray) -> np.ndarray:
         """c_n(s_h, a_h, s_{h+1}) ``(n, N)`` from the simulator's step."""
         return np.asarray(step.costs, dtype=np.float64)
 
@@ -230,7 +237,7 @@ class LearnedCost:
 
     name = "learned"
 
-    def __init__(self, decision, mean, std):
+    def __init__(self, decision: NeuralDecisionFunction, mean: npt.ArrayLike, std: npt.ArrayLike):
         mean, std = np.asarray(mean, dtype=np.float64), np.asarray(std, dtype=np.float64)
         if mean.shape != (decision.input_dim,) or std.shape != mean.shape or np.any(std <= 0):
             raise ValueError(
@@ -255,7 +262,7 @@ class LearnedCost:
         self.decision.eval()
         self.mean, self.std = state["features"]["mean"].numpy().copy(), state["features"]["std"].numpy().copy()
 
-    def step_costs(self, step, obs, actions, next_obs) -> np.ndarray:
+    def step_costs(self, step: Step, obs: np.ndarray, actions: np.ndarray, next_obs: np.ndarray) -> np.ndarray:
         import torch
 
         features = (np.concatenate([obs, actions, next_obs], axis=1) - self.mean) / self.std
@@ -291,7 +298,7 @@ class RunningNormaliser:
     def __init__(self, dim: int):
         self.count, self.mean, self.m2 = 0, np.zeros(dim), np.zeros(dim)
 
-    def update(self, batch) -> None:
+    def update(self, batch: npt.ArrayLike) -> None:
         batch = np.asarray(batch, dtype=np.float64).reshape(-1, len(self.mean))
         n, mean = len(batch), batch.mean(axis=0)
         total = self.count + n
@@ -311,7 +318,7 @@ class RunningNormaliser:
         return np.clip((obs - self.mean) / self.std, -10.0, 10.0)
 
 
-def violation_metrics(predicted, actual) -> dict:
+def violation_metrics(predicted: npt.ArrayLike, actual: npt.ArrayLike) -> dict:
     """F1, recall, precision of the predicted violations against the true ones on a batch (NaN when undefined)."""
     table = classification_metrics(np.asarray(predicted, dtype=bool), np.asarray(actual, dtype=bool))
     return {"f1": table.f1, "recall": table.recall, "precision": table.precision}
@@ -459,7 +466,9 @@ class CCPGAgent:
     of its own: every iteration resets each episode with a seed drawn from the resets stream, whose state is saved.
     """
 
-    def __init__(self, torch, env, cost, config: CCPGConfig, seed: int):
+    def __init__(
+        self, torch: ModuleType, env: SafetyGymEnv, cost: TrueCost | LearnedCost, config: CCPGConfig, seed: int
+    ):
         self.torch, self.config, self.cost = torch, config, cost
         self.reset_rng, self.action_rng, self.shuffle_rng = (
             np.random.default_rng([seed, s]) for s in (_STREAM_RESETS, _STREAM_ACTIONS, _STREAM_SHUFFLE)
@@ -499,7 +508,7 @@ class CCPGAgent:
             axis=1,
         )
 
-    def rollout(self, env) -> IterationBatch:
+    def rollout(self, env: SafetyGymEnv) -> IterationBatch:
         """Lines 3–10: N_B episodes in lock-step, one batched policy forward per step."""
         torch, config = self.torch, self.config
         k_eps, h_len = config.episodes, config.horizon
@@ -631,7 +640,7 @@ def _run_identity(env, cost, config: CCPGConfig, seed: int) -> dict:
     }
 
 
-def read_checkpoint(path) -> dict:
+def read_checkpoint(path: str | os.PathLike[str]) -> dict:
     """The content of a checkpoint :func:`train_ccpg` wrote (``weights_only``: tensors and plain containers, no
     arbitrary pickled objects); a corrupt file or another format raises ``ValueError`` naming it.
 
@@ -662,16 +671,16 @@ def checkpoint_history(content: dict) -> CCPGHistory:
 
 
 def train_ccpg(
-    env,
-    cost,
+    env: SafetyGymEnv,
+    cost: TrueCost | LearnedCost,
     config: CCPGConfig,
     seed: int,
     *,
     progress: bool = False,
     description: str = "ccpg",
-    checkpoint=None,
+    checkpoint: str | os.PathLike[str] | None = None,
     extra: dict | None = None,
-    log=None,
+    log: Callable[[int, dict[str, list[float]]], object] | None = None,
 ) -> CCPGHistory:
     """CCPG with PPO (module docstring) on ``env`` (a :class:`~clhf_exact.envs.safety_gym.SafetyGymEnv` with
     ``n_envs = config.episodes`` and ``horizon = config.horizon``) against ``cost`` (:class:`TrueCost` or
@@ -805,7 +814,7 @@ def learner_config(config: CCPGConfig) -> learning.LearnerConfig:
     )
 
 
-def pool_path(data_dir, env_id: str, config: CCPGConfig) -> Path:
+def pool_path(data_dir: str | os.PathLike[str], env_id: str, config: CCPGConfig) -> Path:
     """The demonstration pool's cache: ``data_<env>.npz`` for H = 200 (the file ``safety-gym run`` writes), else
     ``data_<env>_H<H>.npz`` (a pool of another horizon must not overwrite it)."""
     suffix = "" if config.demo_horizon == 200 else f"_H{config.demo_horizon}"
@@ -813,7 +822,13 @@ def pool_path(data_dir, env_id: str, config: CCPGConfig) -> Path:
 
 
 def learned_cost(
-    env_id: str, config: CCPGConfig, seed: int, *, data_dir=DEFAULT_DATA_DIR, python=None, progress: bool = False
+    env_id: str,
+    config: CCPGConfig,
+    seed: int,
+    *,
+    data_dir: str | os.PathLike[str] = DEFAULT_DATA_DIR,
+    python: str | os.PathLike[str] | None = None,
+    progress: bool = False,
 ) -> tuple[LearnedCost, dict]:
     """Fit d_w on seed ``seed``'s training split of the (cached) goal-seeking pool; the cost and its held-out
     metrics (:func:`~clhf_exact.experiments.safety_gym.prediction_metrics`, prefixed ``learner_``)."""
@@ -825,13 +840,15 @@ def learned_cost(
         data = dataclasses.replace(data, thresholds=learning.thresholds_for(env_id, learner))
     train, heldout = learning.split(len(data), learner.train_trajectories, learner.data_seed, seed)
     result, features = learning.fit_cost_learner(data, train, config.n_heads, learner, seed)
-    metrics = learning.prediction_metrics(result.decision, features, data, heldout)
+    # fit_torch fits the network the factory builds.
+    decision = cast("NeuralDecisionFunction", result.decision)
+    metrics = learning.prediction_metrics(decision, features, data, heldout)
     summary = {f"learner_{name}": metrics[name] for name in ("f1", "recall", "precision", "accuracy")}
     summary["learner_seconds"] = result.seconds
-    return LearnedCost(result.decision, features.mean, features.std), summary
+    return LearnedCost(decision, features.mean, features.std), summary
 
 
-def checkpoint_path(checkpoint_dir, env_id: str, cost: str, seed: int) -> Path:
+def checkpoint_path(checkpoint_dir: str | os.PathLike[str], env_id: str, cost: str, seed: int) -> Path:
     """The checkpoint file of one run: ``<checkpoint_dir>/<env_id>_<cost>_seed<seed>.pt``."""
     return Path(checkpoint_dir) / f"{env_id}_{cost}_seed{seed}.pt"
 
@@ -873,7 +890,7 @@ def ccpg_point(
     python: str | Path | None = None,
     checkpoint_dir: str | None = None,
     workers: int | None = None,
-    **config,
+    **config: Any,
 ) -> dict:
     """One sweep point: fit the learned cost if ``cost == "learned"``, run :func:`train_ccpg`, return numbers.
 

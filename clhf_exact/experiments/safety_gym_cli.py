@@ -11,12 +11,13 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Sequence
 
 from clhf_exact.experiments.safety_gym import add_learner_commands, add_safety_gym_parser
 from clhf_exact.experiments.safety_gym_figure5 import add_ccpg_command
 
 
-def add_safety_gym_commands(subparsers) -> argparse.ArgumentParser:
+def add_safety_gym_commands(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> argparse.ArgumentParser:
     """Add ``safety-gym {setup,run,ccpg}`` to a ``clhf-exact`` subparsers object; returns the ``safety-gym`` parser."""
     parser, commands = add_safety_gym_parser(subparsers)
     add_learner_commands(commands)
@@ -24,7 +25,7 @@ def add_safety_gym_commands(subparsers) -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv=None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     """``python -m clhf_exact.experiments.safety_gym_cli {setup,run,ccpg} ...``."""
     parser = argparse.ArgumentParser(prog="python -m clhf_exact.experiments.safety_gym_cli")
     safety = add_safety_gym_commands(parser.add_subparsers(dest="command", required=True))

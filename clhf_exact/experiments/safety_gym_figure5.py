@@ -18,7 +18,7 @@ import json
 import math
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -46,6 +46,8 @@ from clhf_exact.experiments.safety_gym_ccpg import (
 from clhf_exact.figures import FigureOptions, check_figure_options, figure_legend, figure_style, pyplot, save_figure
 
 if TYPE_CHECKING:
+    import distributed
+
     from clhf_exact.sweeps import SweepResult
 
 RESULTS_FORMAT = "clhf-safety-gym-ccpg/1"
@@ -157,12 +159,12 @@ class ExperimentResults:
             "runs": [run.to_dict() for run in self.runs],
         }
 
-    def save(self, path) -> Path:
+    def save(self, path: str | os.PathLike[str]) -> Path:
         """Write ``results.json`` atomically (strict JSON: NaN as ``null``)."""
         return atomic_write_json(path, json_safe(self.to_dict()))
 
 
-def load_results(path) -> ExperimentResults:
+def load_results(path: str | os.PathLike[str]) -> ExperimentResults:
     """Read ``results.json`` written by :meth:`ExperimentResults.save`."""
     content = json.loads(Path(path).read_text())
     if content.get("format") != RESULTS_FORMAT:
@@ -202,7 +204,7 @@ def _nanmean(values) -> float:
     return float(np.nanmean(values)) if np.isfinite(values).any() else math.nan
 
 
-def summarise(runs, tail: int = 5) -> list[dict]:
+def summarise(runs: Sequence[CCPGRun], tail: int = 5) -> list[dict]:
     """Per cost: mean ± SE over seeds of the first iteration's, the last ``tail`` iterations' and all iterations'
     mean return, true violation, λ, F1, recall and precision, and the runs' mean wall time."""
     rows = []
@@ -292,7 +294,9 @@ def _band(ax, x, mean, se, colour, label=None):
     ax.fill_between(x, mean - np.nan_to_num(se), mean + np.nan_to_num(se), color=colour, alpha=0.2, linewidth=0)
 
 
-def plot_figure5(results: ExperimentResults, path, options: FigureOptions | None = None) -> Path:
+def plot_figure5(
+    results: ExperimentResults, path: str | os.PathLike[str], options: FigureOptions | None = None
+) -> Path:
     """Figure 5 as the paper draws it, with what judging convergence needs, 2 × 3: (a) return vs true violation
     coloured by iteration, moving average 3 (the paper's left panel); (b) F1 of the learned prediction on each
     iteration's episodes vs iteration, moving average 10 (its right panel); (c) λ vs iteration; (d) return, (e)
@@ -372,7 +376,7 @@ class CCPGReport:
     """What :func:`run_experiment` produced: the results, the sweep, and the files written."""
 
     results: ExperimentResults
-    sweep: SweepResult
+    sweep: SweepResult | None
     json: Path
     markdown: Path
     figure: Path
@@ -393,16 +397,16 @@ def _check_seeds(seeds) -> tuple[int, ...]:
 
 def run_experiment(
     config: CCPGConfig | None = None,
-    out_dir=DEFAULT_OUT,
+    out_dir: str | os.PathLike[str] = DEFAULT_OUT,
     *,
     costs: Sequence[str] = COSTS,
-    seeds=3,
+    seeds: int | Iterable[int] = 3,
     env_id: str = GOAL1,
-    data_dir=DEFAULT_DATA_DIR,
-    python=None,
+    data_dir: str | os.PathLike[str] = DEFAULT_DATA_DIR,
+    python: str | os.PathLike[str] | None = None,
     backend: str = "joblib",
     n_jobs: int | None = None,
-    client=None,
+    client: distributed.Client | None = None,
     progress: bool = True,
     workers: int | None = None,
     checkpoints: bool = True,
@@ -465,7 +469,12 @@ def _matches(params: dict, cost: str, seed: int, env_id: str, config: CCPGConfig
 
 
 def gather_runs(
-    config: CCPGConfig, out_dir, *, costs: Sequence[str] = COSTS, seeds=3, env_id: str = GOAL1
+    config: CCPGConfig,
+    out_dir: str | os.PathLike[str],
+    *,
+    costs: Sequence[str] = COSTS,
+    seeds: int | Iterable[int] = 3,
+    env_id: str = GOAL1,
 ) -> list[CCPGRun]:
     """The runs of an experiment folder, finished or not: per seed and cost, the saved sweep result if the run
     finished (``out_dir/sweep``), else what its checkpoint holds (``out_dir/checkpoints``, :func:`~clhf_exact.
@@ -513,14 +522,14 @@ def gather_runs(
 
 def write_outputs(
     config: CCPGConfig,
-    out_dir,
+    out_dir: str | os.PathLike[str],
     *,
     costs: Sequence[str] = COSTS,
-    seeds=3,
+    seeds: int | Iterable[int] = 3,
     env_id: str = GOAL1,
     smoke: bool = False,
     figure: FigureOptions | None = None,
-    sweep=None,
+    sweep: SweepResult | None = None,
 ) -> CCPGReport:
     """(Re)build ``results.json`` (with provenance), ``summary.md`` and the figure of ``out_dir`` from its finished
     runs and the checkpoints of the unfinished ones (:func:`gather_runs`): the evidence can be written while runs
@@ -602,13 +611,14 @@ def _run_ccpg(args) -> int:
     )
     print(report.summary)
     print(f"numbers: {report.json}\nsummary: {report.markdown}\nfigure: {report.figure}")
+    assert report.sweep is not None  # run_experiment always sweeps; only write_outputs alone has no sweep
     if report.sweep.failures:
         print(f"{len(report.sweep.failures)} runs failed; first: {report.sweep.failures[0].message}", file=sys.stderr)
         return 1
     return 0
 
 
-def add_ccpg_command(commands) -> argparse.ArgumentParser:
+def add_ccpg_command(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> argparse.ArgumentParser:
     """Add ``ccpg`` to the ``safety-gym`` subcommands."""
     run = commands.add_parser(
         "ccpg",

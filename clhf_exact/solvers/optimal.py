@@ -50,13 +50,13 @@ import numpy as np
 import scipy.sparse as sp
 
 from clhf_exact._progress import Stages
-from clhf_exact._validation import ROUND_OFF, check_delta, check_mdp, read_only_float_array
+from clhf_exact._validation import ROUND_OFF, check_choice, check_delta, check_mdp, read_only_float_array
 from clhf_exact.budget import MemoryBudget, check_within_budget
 from clhf_exact.budget import memory_budget as memory_budget_bytes
 from clhf_exact.costs import Costs, CostsLike, ThresholdsLike, as_costs
 from clhf_exact.engine.augmented import LayeredMDP, build_layered_mdp, layered_mdp
 from clhf_exact.engine.evaluation import expected_costs, expected_return, layered_outcomes, violation_probability
-from clhf_exact.engine.lattice import lattice_for
+from clhf_exact.engine.lattice import ENGINES, lattice_for_engine
 from clhf_exact.engine.lattice_policy import policy_outcomes
 from clhf_exact.mdp import FiniteMDP
 from clhf_exact.policy import AugmentedPolicy, MarkovPolicy
@@ -518,6 +518,7 @@ def solve_chance_constrained(
     solver_options: dict | None = None,
     memory_budget: MemoryBudget = None,
     progress: bool = False,
+    engine: str = "auto",
 ) -> ConstrainedResult:
     """The C-CMDP optimum max_π v_r^π s.t. P^π(ν(T) > 0) ≤ δ over all history-dependent policies.
 
@@ -539,6 +540,12 @@ def solve_chance_constrained(
             default :func:`clhf_exact.budget.memory_budget`.
         progress: show a bar of the stages (structure, solve, exact re-evaluation); an LP on the binding
             FrozenLake takes ~20 s.
+        engine: where the DUAL path runs: ``"auto"`` (default: on the dense cost lattice from
+            :data:`~clhf_exact.engine.lattice.SOLVER_MIN_ENTRIES` entries when it fits the budget, else on the layered
+            MDP), ``"lattice"`` (the policy is then a :class:`~clhf_exact.engine.lattice_policy.LatticePolicy`; a box
+            past :data:`~clhf_exact.engine.lattice.MAX_BOX` or the budget is refused) or ``"layered"`` (an
+            :class:`AugmentedPolicy`). The same exact optimum either way; the LP backends and ``collapse=False`` run
+            on the layered MDP only.
 
     Returns:
         A :class:`ConstrainedResult` whose policy is an :class:`AugmentedPolicy` π_h(a | s, C_h); its status is
@@ -552,11 +559,22 @@ def solve_chance_constrained(
     """
     delta = check_delta(delta, low_open=False, high_open=False)
     solver = _check_solver(solver, LP_SOLVERS + (DUAL,))
+    engine = _check_solver_engine(engine, solver, collapse)
     costs = as_costs(costs, thresholds, mdp)
     budget = memory_budget_bytes(memory_budget)
     stages = ["cost-augmented structure", "dual path" if solver == DUAL else f"LP ({solver})", "exact re-evaluation"]
     with Stages(stages, progress, "C-CMDP") as bar:
-        return _solve_chance(mdp, costs, delta, solver, collapse, solver_options, budget, bar)
+        return _solve_chance(mdp, costs, delta, solver, collapse, solver_options, budget, bar, engine)
+
+
+def _check_solver_engine(engine: object, solver: str, collapse: bool = True) -> str:
+    engine = check_choice("engine", engine, ENGINES)
+    if engine == "lattice" and (solver != DUAL or not collapse):
+        raise ValueError(
+            f"engine: 'lattice' runs the DUAL path only, with collapse=True; got solver={solver!r}, "
+            f"collapse={collapse!r} (use engine='auto' or 'layered')"
+        )
+    return engine
 
 
 def _solve_chance(
@@ -568,10 +586,11 @@ def _solve_chance(
     solver_options: dict | None,
     budget: int,
     bar: Stages,
+    engine: str = "auto",
 ) -> ConstrainedResult:
     start = time.perf_counter()
     if solver == DUAL and collapse:
-        lattice = lattice_for(mdp, costs, budget, solver=True)
+        lattice = lattice_for_engine(mdp, costs, budget, engine, solver=True)
         if lattice is not None:
             bar.next()
             return _chance_on_lattice(lattice, delta, start, bar)
@@ -776,6 +795,7 @@ def min_violation_probability(
     solver: str = DUAL,
     solver_options: dict | None = None,
     memory_budget: MemoryBudget = None,
+    engine: str = "auto",
 ) -> float:
     """min_π P^π(ν(T) > 0) over all history-dependent policies: the smallest δ for which the C-CMDP is feasible.
 
@@ -785,13 +805,14 @@ def min_violation_probability(
             end of the dual path, :func:`clhf_exact.solvers.lagrangian.safest_policy`; exact up to float round-off,
             and the value the infeasibility errors quote) or ``"CLARABEL"``, ``"HIGHS"``, ``"SCIPY"`` (the
             occupancy LP with the violation as objective, to solver tolerance; ~500× slower on FrozenLake).
-        solver_options, memory_budget: as in :func:`solve_chance_constrained`.
+        solver_options, memory_budget, engine: as in :func:`solve_chance_constrained`.
     """
     solver = _check_solver(solver, LP_SOLVERS + (DUAL,))
+    engine = _check_solver_engine(engine, solver)
     budget = memory_budget_bytes(memory_budget)
     costs = as_costs(costs, thresholds, mdp)
     if solver == DUAL:
-        lattice = lattice_for(mdp, costs, budget, solver=True)
+        lattice = lattice_for_engine(mdp, costs, budget, engine, solver=True)
         if lattice is not None:
             from clhf_exact.solvers.lattice_dual import safest_policy as safest_on_lattice
 
