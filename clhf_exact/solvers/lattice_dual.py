@@ -24,6 +24,7 @@ arrays ``(S, A)``, policy tables ``(k, S, P_h)``.
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any
 
 import numpy as np
@@ -83,9 +84,13 @@ class LatticeSweeps:
         # Rows reordered from s·A + a to a·S + s, and the increments side by side: one product per layer gives
         # every action value, action-major.
         order = (np.arange(n_states)[None, :] * n_actions + np.arange(n_actions)[:, None]).ravel()
-        self._stacked = sp.hstack(backward, format="csr")[order]
-        self._full_backward = full.T.tocsr()[order]
-        self._reward = np.ascontiguousarray(lattice.mdp.expected_reward.T)
+        reward = np.ascontiguousarray(lattice.mdp.expected_reward.T)  # (A, S), rows a·S + s once flattened
+        # r(s, a) as one more column, last in each row, against a row of ones for the returns (zeros for the
+        # violations) below the gathered values: the product then adds the reward after the row's sum, as a separate
+        # addition would, bit for bit, and a layer costs one numpy pass fewer (the layers are small and many).
+        reward_column = sp.csr_matrix(reward.reshape(-1, 1))
+        self._stacked = sp.hstack([sp.hstack(backward, format="csr")[order], reward_column], format="csr")
+        self._full_backward = sp.hstack([full.T.tocsr()[order], reward_column], format="csr")
 
     def run_less_violating(self, lams: np.ndarray) -> list[LatticeGreedy]:
         return self.run(_lagrangian_objectives(lams, LESS_VIOLATION), np.asarray(lams, dtype=np.float64))
@@ -100,7 +105,7 @@ class LatticeSweeps:
         self.count += 1
         a, b, c, d = (objectives[:, i] for i in range(4))
         tolerance = TIE_TOLERANCE * (np.abs(a) * self._scale + np.abs(b))
-        reward = self._reward  # (A, S)
+        ones = np.ones((1, k))
         # Returns and violations to go of the k policies, [R_1..R_k, P_1..P_k] on the last axis.
         values = np.zeros((n_states, 2 * k, lattice.box(horizon)))
         violated_return = np.zeros((n_states, k))
@@ -114,15 +119,16 @@ class LatticeSweeps:
         safest = bool(np.all(a == 0) and np.all(b == -1) and np.all(c == 1) and np.all(d == 0))
         for h in range(horizon - 1, -1, -1):
             # VIOLATED nodes: violation 1 whatever the policy, so both objectives see only the return.
-            q_violated = (self._full_backward @ violated_return).reshape(n_actions, n_states, k) + reward[:, :, None]
+            q_violated = (self._full_backward @ np.vstack([violated_return, ones])).reshape(n_actions, n_states, k)
             chosen_violated = _choose(a * q_violated + b, c * q_violated + d, tolerance)
             columns = np.concatenate([violated_return, np.ones((n_states, k))], axis=1)
             size = lattice.box(h)
             # [a, s, R or P of policy j, node]: the action axis first (reductions over it are elementwise) and the
             # nodes last (contiguous runs).
-            q = (self._stacked @ _gather_columns(lattice, h, values, columns)).reshape(n_actions, n_states, 2 * k, size)
+            q = (self._stacked @ _gather_columns(lattice, h, values, columns, k)).reshape(
+                n_actions, n_states, 2 * k, size
+            )
             q_return, q_violation = q[:, :, :k], q[:, :, k:]
-            q_return += reward[:, :, None, None]
             if less_violating:
                 chosen, values = _choose_less_violating(q_return, q_violation, b_column, tolerance_column)
             elif safest:
@@ -135,8 +141,8 @@ class LatticeSweeps:
                 )
                 values = np.take_along_axis(q, np.concatenate([chosen, chosen], axis=1)[None], axis=0)[0]
             violated_return = np.take_along_axis(q_violated, chosen_violated[None], axis=0)[0]
-            actions[h] = np.ascontiguousarray(chosen.transpose(1, 0, 2)).astype(np.int8)
-            violated_actions[h] = np.ascontiguousarray(chosen_violated.T).astype(np.int8)
+            actions[h] = chosen.transpose(1, 0, 2).astype(np.int8, order="C")
+            violated_actions[h] = chosen_violated.T.astype(np.int8, order="C")
         mass, violated = lattice.initial_layer()
         returns = np.einsum("sp,sjp->j", mass, values[:, :k]) + violated @ violated_return
         violations = np.einsum("sp,sjp->j", mass, values[:, k:]) + violated.sum()
@@ -155,9 +161,12 @@ class LatticeSweeps:
         ]
 
 
-def _gather_columns(lattice: CostLattice, h: int, values: np.ndarray, violated_values: np.ndarray) -> np.ndarray:
+def _gather_columns(
+    lattice: CostLattice, h: int, values: np.ndarray, violated_values: np.ndarray, k: int
+) -> np.ndarray:
     """Per increment u (stacked), the values V_{h+1} ``(S, m, P_{h+1})`` (VIOLATED ``(S, m)``) of the node reached
-    from each node of layer h by u: ``(U·S, m·P_h)``."""
+    from each node of layer h by u, and below them the row that takes the reward column of
+    :class:`LatticeSweeps` (ones under the first k of the m value columns, the returns): ``(U·S + 1, m·P_h)``."""
     n_states, m = values.shape[:2]
     _, dims_next, _, indices = lattice._plan(h)
     extended = np.empty((n_states, m) + tuple(d + 1 for d in dims_next))
@@ -169,13 +178,18 @@ def _gather_columns(lattice: CostLattice, h: int, values: np.ndarray, violated_v
     for n, last in enumerate(dims_next):
         extended[(slice(None), slice(None)) + (slice(None),) * n + (last,)] = violated
     dims = lattice._plan(h)[0]
-    gathered = np.empty((len(indices), n_states, m) + dims)
+    size = math.prod(dims)
+    flat = np.empty((len(indices) * n_states * m * size + m * size,))
+    gathered = flat[: len(indices) * n_states * m * size].reshape((len(indices), n_states, m) + dims)
     for out, index in zip(gathered, indices):
         if len(dims_next) == 1:
             np.take(extended, index[0], axis=2, out=out)
         else:
             out[...] = extended[(slice(None), slice(None)) + np.ix_(*index)]
-    return gathered.reshape(len(indices) * n_states, -1)
+    reward_row = flat[len(indices) * n_states * m * size :]
+    reward_row[: k * size] = 1.0
+    reward_row[k * size :] = 0.0
+    return flat.reshape(len(indices) * n_states + 1, m * size)
 
 
 def _choose_less_violating(
