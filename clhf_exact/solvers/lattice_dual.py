@@ -181,11 +181,16 @@ def _gather_columns(
     size = math.prod(dims)
     flat = np.empty((len(indices) * n_states * m * size + m * size,))
     gathered = flat[: len(indices) * n_states * m * size].reshape((len(indices), n_states, m) + dims)
-    for out, index in zip(gathered, indices):
-        if len(dims_next) == 1:
+    if len(dims_next) == 1:
+        for out, index in zip(gathered, indices):
             np.take(extended, index[0], axis=2, out=out)
-        else:
-            out[...] = extended[(slice(None), slice(None)) + np.ix_(*index)]
+    else:
+        # The offset axes flattened, so that one np.take per increment writes in place (an np.ix_ gather would
+        # build the block and then copy it).
+        flat_extended = extended.reshape(n_states, m, -1)
+        for out, index in zip(gathered, indices):
+            flat_index = np.ravel_multi_index(np.ix_(*index), extended.shape[2:]).ravel()
+            np.take(flat_extended, flat_index, axis=2, out=out.reshape(n_states, m, -1))
     reward_row = flat[len(indices) * n_states * m * size :]
     reward_row[: k * size] = 1.0
     reward_row[k * size :] = 0.0
@@ -200,8 +205,12 @@ def _choose_less_violating(
     chosen ``(S, k, P)`` and the values ``(S, 2k, P)`` it picks: among the actions within the tolerance of
     max R − λP, the first of least P."""
     n_actions, n_states, k, size = q_return.shape
-    primary = np.multiply(q_violation, minus_lam)
-    primary += q_return
+    if np.any(minus_lam):
+        primary = np.multiply(q_violation, minus_lam)
+        primary += q_return
+    else:
+        # λ = 0 (the first sweep of every solve): R − 0·P is R, bit for bit (P ≥ 0, and R + (−0.0) = R).
+        primary = q_return
     threshold = primary.max(axis=0)
     threshold -= tolerance
     chosen = np.zeros(threshold.shape, dtype=np.int8)
