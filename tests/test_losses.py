@@ -22,6 +22,13 @@ def test_derivatives_match_finite_differences(loss):
     )
 
 
+def test_logistic_second_derivative_keeps_its_relative_accuracy_in_the_tails():
+    # ℓ''(m) = e^{−m} / (1 + e^{−m})², a normal float up to m ≈ 708; σ(m)(1 − σ(m)) rounds to 0 from m ≈ 37.
+    margin = np.array([-700.0, -60.0, -40.0, 0.0, 40.0, 60.0, 700.0])
+    exact = np.exp(-np.abs(margin)) / (1.0 + np.exp(-np.abs(margin))) ** 2
+    np.testing.assert_allclose(LogisticLoss().second_derivative(margin), exact, rtol=1e-14, atol=0)
+
+
 @pytest.mark.parametrize("loss", LOSSES, ids=lambda loss: loss.name)
 @pytest.mark.parametrize("bound", BOUNDS)
 def test_lipschitz_constant_is_the_largest_slope_on_the_interval(loss, bound):

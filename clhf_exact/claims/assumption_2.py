@@ -25,7 +25,6 @@ from typing import Any, cast
 
 import numpy as np
 import numpy.typing as npt
-from scipy.special import expit
 
 from clhf_exact.claims.base import CheckConfig, ClaimResult
 from clhf_exact.learning.losses import LogisticLoss, SquaredLoss, get_loss
@@ -63,14 +62,6 @@ class HingeLoss:
 
 def _grid(bound: float, points: int) -> np.ndarray:
     return np.linspace(-bound, bound, points)
-
-
-def _second_derivative(loss, x: np.ndarray) -> np.ndarray:
-    """ℓ''(x); for the logistic loss as expit(x)·expit(−x), which keeps its ~e^{−|x|} accuracy where
-    s(1 − s) (:meth:`LogisticLoss.second_derivative`) rounds 1 − s to 0 (|x| ≳ 37)."""
-    if loss.name == "logistic":
-        return expit(x) * expit(-x)
-    return loss.second_derivative(x)
 
 
 def check_loss(
@@ -112,7 +103,7 @@ def check_loss(
         return float(np.min(slack0 - s * (x - x_prime) ** 2)) if np.isfinite(s) else float("nan")
 
     usual_modulus = (
-        float(np.min(_second_derivative(loss, grid))) if hasattr(loss, "second_derivative") else sigma_grid * 2
+        float(np.min(loss.second_derivative(grid))) if hasattr(loss, "second_derivative") else sigma_grid * 2
     )
     numbers: dict[str, Any] = {
         "loss": loss.name,
@@ -154,7 +145,7 @@ def check_closed_form(loss: LogisticLoss | SquaredLoss, bound: float) -> dict:
     """σ and L in closed form at a B too large for the grid, and the Taylor bound that makes σ valid: min ℓ''/2 on
     a fine grid of [−B, B] against the closed-form σ."""
     grid = _grid(bound, 200_001)
-    half_min_second = float(np.min(_second_derivative(loss, grid))) / 2
+    half_min_second = float(np.min(loss.second_derivative(grid))) / 2
     sigma = loss.strong_convexity(bound)
     return {
         "loss": loss.name,

@@ -46,8 +46,10 @@ class LogisticLoss:
         return -expit(-np.asarray(margin, dtype=float))
 
     def second_derivative(self, margin: npt.ArrayLike) -> np.ndarray:
-        s = expit(np.asarray(margin, dtype=float))
-        return s * (1.0 - s)
+        margin = np.asarray(margin, dtype=float)
+        # σ(m)·σ(−m), not σ(m)·(1 − σ(m)): past m ≈ 37 σ(m) rounds to 1 and the difference to 0, while e^{−m} is
+        # still a normal float.
+        return expit(margin) * expit(-margin)
 
     def lipschitz(self, bound: float) -> float:
         """L = |ℓ'(−B)| = 1 / (1 + e^{−B}): |ℓ'| decreases on ℝ."""
