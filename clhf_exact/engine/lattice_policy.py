@@ -184,9 +184,9 @@ def forward(
         flow = mass[:, None, :, :] * probs
         violated_flow = violated[:, None, :] * violated_probs
         flat = flow.reshape(n_states * n_actions, -1)
-        # The sum over the layer's nodes as one product with a 0/1 selector of each policy's columns: numpy's
-        # reduction over the middle axis of (S, A, P_h, k) runs k-long inner loops and took ~40% of a pass.
-        occupancy += (flat @ np.tile(np.eye(k), (flow.shape[2], 1))).reshape(n_states, n_actions, k) + violated_flow
+        # The sum over the layer's nodes by einsum: numpy's reduction over the middle axis of (S, A, P_h, k) runs
+        # k-long inner loops (~40% of a pass), and a BLAS product with a 0/1 selector stalls on busy cores.
+        occupancy += np.einsum("sapk->sak", flow) + violated_flow
         mass, violated = advance_batched(lattice, h, [matrix @ flat for matrix in forward_blocks], k)
         violated += full @ violated_flow.reshape(n_states * n_actions, k)
     return mass, violated, occupancy
