@@ -230,42 +230,42 @@ PERTURBATION_TESTS: tuple[tuple[str, str, str], ...] = (
     ),
     (
         "Section 6.2 (ICRL importance weights)",
-        "tests/test_claims_item5.py::test_icrl_weights_are_unusable_by_h_200_and_a_learner_equal_to_the_demonstrator_refutes",
+        "tests/test_further_claims.py::test_icrl_weights_are_unusable_by_h_200_and_a_learner_equal_to_the_demonstrator_refutes",
         "the learner equal to the demonstrator (ω ≡ 1)",
     ),
     (
         "Figure 4 (learning stability)",
-        "tests/test_claims_item5.py::test_figure_4_stability_reads_the_documented_curves_and_flips_with_them",
+        "tests/test_further_claims.py::test_figure_4_stability_reads_the_documented_curves_and_flips_with_them",
         "steady and oscillating curves swapped between the methods; one seed",
     ),
     (
         "Section 3 (oracle suffices for a near-optimal policy)",
-        "tests/test_claims_item5.py::test_section_3_oracle_finds_the_optimum_and_a_wrong_oracle_refutes",
+        "tests/test_further_claims.py::test_section_3_oracle_finds_the_optimum_and_a_wrong_oracle_refutes",
         "the oracle wrong on the optimal policy's most probable trajectory",
     ),
     (
         "Section 4 (functions over 𝒯 are statistically inefficient)",
-        "tests/test_claims_item5.py::test_section_4_table_loses_at_small_k_and_matches_past_full_coverage",
+        "tests/test_further_claims.py::test_section_4_table_loses_at_small_k_and_matches_past_full_coverage",
         "K = 4000, past full coverage of 𝒯",
     ),
     (
         "Theorem 1 (M > 1 and the printed class)",
-        "tests/test_claims_item5.py::test_theorem_1_tightness_catches_errors_above_its_ratio_only",
+        "tests/test_further_claims.py::test_theorem_1_tightness_catches_errors_above_its_ratio_only",
         "the corrected bound scaled below 1/X (X the exact slack ratio), and by 1/2",
     ),
     (
         "Remark 2 (V_h's domain)",
-        "tests/test_claims_item5.py::test_remark_2_needs_the_full_vector_for_two_constraints_only",
+        "tests/test_further_claims.py::test_remark_2_needs_the_full_vector_for_two_constraints_only",
         "N = 1 instead of N = 2",
     ),
     (
         "Assumption 2",
-        "tests/test_claims_item5.py::test_assumption_2_holds_for_the_two_losses_and_fails_for_hinge_or_a_larger_sigma",
+        "tests/test_further_claims.py::test_assumption_2_holds_for_the_two_losses_and_fails_for_hinge_or_a_larger_sigma",
         "the hinge loss; σ × 1.2",
     ),
     (
         "Lagrangian (3): strong duality over Markov policies",
-        "tests/test_claims_item5.py::test_markov_duality_gap_is_certified_and_closes_for_c_dependent_policies",
+        "tests/test_further_claims.py::test_markov_duality_gap_is_certified_and_closes_for_c_dependent_policies",
         "policies of (s, C_h) instead of Markov policies",
     ),
 )
