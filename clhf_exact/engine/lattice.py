@@ -178,13 +178,55 @@ class CostLattice:
             )
         return plans[h]
 
+    @property
+    def sums(self) -> _Sums:
+        """The per-layer sums over triples as sparse matrices (:class:`_Sums`, computed once)."""
+        sums = self.__dict__.get("_sums")
+        if sums is None:
+            sums = _Sums.of(self)
+            self.__dict__["_sums"] = sums
+        return sums
+
     def step_data(self, probs_h: np.ndarray) -> list[np.ndarray]:
         """Per increment u, the entries of T_u[s', s] = Σ_a π_h(a | s) P(s' | s, a) over its (s', s) pattern, for
         π_h = ``probs_h`` ``(S, A)`` (see :class:`_StepMatrices`)."""
-        return [
-            np.bincount(pair, weights=probability * probs_h[s, a], minlength=len(rows))
-            for (s, a, _, probability, pair), (rows, *_) in zip(self.triples, self.patterns)
-        ]
+        flat = probs_h.ravel()
+        return [matrix @ flat for matrix in self.sums.step]
+
+    def _moves(self, h: int) -> tuple:
+        """Per layer h < H, computed once: dims, next dims and, per increment, whether its shift is the identity
+        (same window, no offset moved) and its pieces as ``(source index, reduced axes, target index)``, target
+        ``None`` for the VIOLATED node."""
+        moves = self.__dict__.setdefault("_move_plans", {})
+        if h not in moves:
+            dims, dims_next, pieces_of, _ = self._plan(h)
+            same = dims == dims_next and bool(np.all(self.windows[h, :, 0] == self.windows[h + 1, :, 0]))
+            per_increment = []
+            for u, all_pieces in zip(self.increments, pieces_of):
+                identity = same and not np.any(u)
+                translated = []
+                for pieces in all_pieces:
+                    source = tuple(piece[0] for piece in pieces)
+                    reduce_axes = tuple(1 + n for n, piece in enumerate(pieces) if piece[2])
+                    violates = any(piece[1] == d for piece, d in zip(pieces, dims_next) if isinstance(piece[1], int))
+                    target = (
+                        None
+                        if violates
+                        else tuple(slice(t, t + 1) if isinstance(t, int) else t for t in (piece[1] for piece in pieces))
+                    )
+                    translated.append((source, reduce_axes, target))
+                per_increment.append((identity, tuple(translated)))
+            moves[h] = (dims, dims_next, tuple(per_increment))
+        return moves[h]
+
+    @property
+    def blocks(self) -> tuple[_Block, ...]:
+        """Per increment, its :class:`_Block` (computed once)."""
+        blocks = self.__dict__.get("_blocks")
+        if blocks is None:
+            blocks = tuple(_Block.of(self.mdp.n_states, rows, columns) for rows, columns, *_ in self.patterns)
+            self.__dict__["_blocks"] = blocks
+        return blocks
 
     def forward(
         self, h: int, mass: np.ndarray, violated: np.ndarray, probs_h: np.ndarray, matrices: list
@@ -193,47 +235,183 @@ class CostLattice:
 
         Args:
             mass: ``(S, P_h)``; violated: ``(S,)``.
-            matrices: the T_u of π_h (:meth:`_StepMatrices.forward`).
+            matrices: the T_u of π_h (:meth:`_StepMatrices.forward`), restricted to their rows
+                (:attr:`_Block.rows`).
 
         Returns:
             ``(S, P_{h+1})`` and ``(S,)``.
         """
         n_states = self.mdp.n_states
-        dims, dims_next, pieces_of, _ = self._plan(h)
-        extended = np.zeros((n_states,) + tuple(d + 1 for d in dims_next))
-        for matrix, all_pieces in zip(matrices, pieces_of):
-            moved = (matrix @ mass).reshape((n_states,) + dims)
-            for pieces in all_pieces:
-                source = moved[(slice(None),) + tuple(piece[0] for piece in pieces)]
-                reduce_axes = tuple(1 + n for n, piece in enumerate(pieces) if piece[2])
+        dims, dims_next, moves = self._moves(h)
+        next_violated = (
+            self.sums.into_violated @ (probs_h * violated[:, None]).ravel() if violated.any() else np.zeros(n_states)
+        )
+        out: np.ndarray | None = None
+        for u in self._order(h):
+            (identity, pieces), rows = moves[u], self.blocks[u].rows
+            moved = (matrices[u] @ mass).reshape((-1,) + dims)
+            if identity and rows is None and out is None:
+                # The common step: same window, zero increment — the product is the next layer as it stands.
+                out = moved
+                continue
+            # The first increment over all states writes its pieces (disjoint targets) into an empty layer and zeros
+            # the rest; the others add. A zeroed layer and += costs four times as much.
+            first = out is None and rows is None
+            if out is None:
+                out = np.empty((n_states,) + dims_next) if first else np.zeros((n_states,) + dims_next)
+            for source_index, reduce_axes, target in pieces:
+                source = moved[(slice(None),) + source_index]
+                if target is None:
+                    # Summed directly (a difference of totals would cancel tiny probabilities).
+                    total = source.sum(axis=tuple(range(1, source.ndim)))
+                    if rows is None:
+                        next_violated += total
+                    else:
+                        next_violated[rows] += total
+                    continue
                 if reduce_axes:
                     source = source.sum(axis=reduce_axes, keepdims=True)
-                target = tuple(slice(t, t + 1) if isinstance(t, int) else t for t in (piece[1] for piece in pieces))
-                extended[(slice(None),) + target] += source
-        s, a, s_next, probability = self.all_triples
-        next_violated = np.bincount(s_next, weights=probability * probs_h[s, a] * violated[s], minlength=n_states)
-        # The VIOLATED slots, summed directly (a difference of totals would cancel tiny probabilities): the
-        # entries whose first axis at its VIOLATED slot is n, for each n.
-        for n, last in enumerate(dims_next):
-            slot = (slice(None),) + tuple(slice(0, d) for d in dims_next[:n]) + (last,)
-            next_violated += extended[slot].reshape(n_states, -1).sum(axis=1)
-        inside = (slice(None),) + tuple(slice(0, d) for d in dims_next)
-        return np.ascontiguousarray(extended[inside]).reshape(n_states, -1), next_violated
+                if first:
+                    out[(slice(None),) + target] = source
+                elif rows is None:
+                    out[(slice(None),) + target] += source
+                else:
+                    out[(rows,) + target] += source
+            if first:
+                out.reshape(n_states, -1)[:, self._uncovered(h, u)] = 0.0
+        if out is None:  # every increment touches a few states only
+            out = np.zeros((n_states,) + dims_next)
+        return out.reshape(n_states, -1), next_violated
 
-    def gathered(self, h: int, values: np.ndarray, violated_values: np.ndarray) -> list[np.ndarray]:
-        """Per increment u, G_u[s', i] = V_{h+1}(node reached from offset i of layer h by u, at s'): ``(S, P_h)``.
+    def _uncovered(self, h: int, u: int) -> np.ndarray:
+        """The flat offsets of layer h + 1 that increment u's pieces do not reach (computed once)."""
+        cache = self.__dict__.setdefault("_uncovered_offsets", {})
+        if (h, u) not in cache:
+            _, dims_next, moves = self._moves(h)
+            covered = np.zeros(dims_next, dtype=bool)
+            for _, _, target in moves[u][1]:
+                if target is not None:
+                    covered[target] = True
+            cache[h, u] = read_only(np.flatnonzero(~covered.ravel()))
+        return cache[h, u]
 
-        Args:
-            values: ``(S, P_{h+1})``, V_{h+1} on the nodes of layer h + 1; violated_values: ``(S,)`` on its VIOLATED.
-        """
-        n_states = self.mdp.n_states
-        _, dims_next, _, indices = self._plan(h)
-        extended = np.empty((n_states,) + tuple(d + 1 for d in dims_next))
-        extended[...] = violated_values.reshape((n_states,) + (1,) * len(dims_next))
-        extended[(slice(None),) + tuple(slice(0, d) for d in dims_next)] = values.reshape((n_states,) + dims_next)
-        if len(dims_next) == 1:
-            return [extended[:, index[0]] for index in indices]
-        return [extended[(slice(None),) + np.ix_(*index)].reshape(n_states, -1) for index in indices]
+    def _order(self, h: int) -> list[int]:
+        """The increments of layer h, those over all states first and among them an identity shift (its product
+        becomes the next layer)."""
+        moves = self._moves(h)[2]
+        return sorted(range(len(moves)), key=lambda u: (self.blocks[u].rows is not None, not moves[u][0]))
+
+    def extended_values(self, h: int, values: np.ndarray, violated_values: np.ndarray) -> np.ndarray:
+        """V_{h+1} on the extended next axes (last slot VIOLATED): ``(R, K_1(h+1) + 2, ...)`` from ``values``
+        ``(R, P_{h+1})`` and ``violated_values`` ``(R,)``, for any R rows."""
+        dims_next = self._plan(h)[1]
+        n_rows = len(violated_values)
+        extended = np.empty((n_rows,) + tuple(d + 1 for d in dims_next))
+        extended[...] = violated_values.reshape((n_rows,) + (1,) * len(dims_next))
+        extended[(slice(None),) + tuple(slice(0, d) for d in dims_next)] = values.reshape((n_rows,) + dims_next)
+        return extended
+
+    def gathered(self, h: int, u: int, extended: np.ndarray) -> np.ndarray:
+        """G_u[s', i] = V_{h+1}(node reached from offset i of layer h by increment u, at s'): ``(R, P_h)``, C-ordered,
+        from :meth:`extended_values` ``(R, ...)``."""
+        index = self._plan(h)[3][u]
+        if len(index) == 1:
+            return np.take(extended, index[0], axis=1)
+        return extended[(slice(None),) + np.ix_(*index)].reshape(len(extended), -1)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class _Sums:
+    """The sums over valid triples that every layer repeats, as CSR matrices (one C loop each, no temporaries).
+
+    Attributes:
+        step: per increment u, ``(pairs_u, S·A)`` with [pair of (s', s), s·A + a] = P(s' | s, a): T_u's entries are
+            ``step[u] @ π_h.ravel()``.
+        pair_to_actions: per increment u, its transpose ``(S·A, pairs_u)``: Σ_{s'} P(s' | s, a) E_u(s, s').
+        into_violated: ``(S, S·A)`` with [s', s·A + a] = P(s' | s, a) over all valid triples.
+        from_violated: ``(S·A, S)``, its transpose.
+    """
+
+    step: tuple[sp.csr_matrix, ...]
+    pair_to_actions: tuple[sp.csr_matrix, ...]
+    into_violated: sp.csr_matrix
+    from_violated: sp.csr_matrix
+
+    @classmethod
+    def of(cls, lattice: CostLattice) -> _Sums:
+        n_states, n_actions = lattice.mdp.n_states, lattice.mdp.n_actions
+        step, pair_to_actions = [], []
+        for (s, a, _, probability, pair), (rows, *_) in zip(lattice.triples, lattice.patterns):
+            matrix = sp.csr_matrix((probability, (pair, s * n_actions + a)), shape=(len(rows), n_states * n_actions))
+            step.append(matrix)
+            pair_to_actions.append(matrix.T.tocsr())
+        s, a, s_next, probability = lattice.all_triples
+        into = sp.csr_matrix((probability, (s_next, s * n_actions + a)), shape=(n_states, n_states * n_actions))
+        return cls(tuple(step), tuple(pair_to_actions), into, into.T.tocsr())
+
+
+#: A full increment block is treated as banded (its pairs on at most this many diagonals s' − s = d) ...
+MAX_BANDS = 64
+#: ... if the diagonals' row ranges hold at most this many times its pairs.
+BAND_SLACK = 1.5
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class _Block:
+    """Where one increment's one-step matrix T_u ``(S, S)`` has entries, and how the passes use that.
+
+    Attributes:
+        rows, columns: the s' and the s (sorted) of its pairs when the s' are few (at most S/4, e.g. the steps into a
+            hole), else ``None`` (all states): the forward product is then ``(R, P_h)`` and the backward one reads R
+            rows of V_{h+1} and writes C rows.
+        pair_rows: per pair, its s' as a row of the gathered values (an index into ``rows`` when restricted).
+        pair_columns: per pair, its s.
+        bands: for a full block whose pairs lie on a few diagonals s' − s = d (a grid's moves): per diagonal
+            ``(d, first s, last s + 1, positions of its pairs, their s − first)``, else ``None``. The pair sums
+            E_u(s, s') = Σ_i μ(s, i) G_u(s', i) are then row-wise products of two contiguous row ranges instead of two
+            gathers.
+    """
+
+    rows: np.ndarray | None
+    columns: np.ndarray | None
+    pair_rows: np.ndarray
+    pair_columns: np.ndarray
+    bands: tuple | None
+
+    @classmethod
+    def of(cls, n_states: int, rows: np.ndarray, columns: np.ndarray) -> _Block:
+        unique_rows = np.unique(rows)
+        if 4 * len(unique_rows) <= n_states:
+            unique_columns = np.unique(columns)
+            return cls(
+                read_only(unique_rows),
+                read_only(unique_columns),
+                read_only(np.searchsorted(unique_rows, rows)),
+                columns,
+                None,
+            )
+        diagonal = rows.astype(np.int64) - columns
+        diagonals = np.unique(diagonal)
+        bands = None
+        if len(diagonals) <= MAX_BANDS:
+            pieces, span = [], 0
+            for d in diagonals:
+                positions = np.flatnonzero(diagonal == d)
+                first, last = int(columns[positions].min()), int(columns[positions].max()) + 1
+                span += last - first
+                pieces.append((int(d), first, last, read_only(positions), read_only(columns[positions] - first)))
+            if span <= BAND_SLACK * len(rows):
+                bands = tuple(pieces)
+        return cls(None, None, rows, columns, bands)
+
+    def pair_terms(self, mu: np.ndarray, gathered: np.ndarray) -> np.ndarray:
+        """E_u per pair ``(pairs,)`` from the masses μ_h ``(S, P_h)`` and :meth:`CostLattice.gathered` ``(R, P_h)``."""
+        if self.bands is None:
+            return np.einsum("ek,ek->e", mu[self.pair_columns], gathered[self.pair_rows])
+        terms = np.empty(len(self.pair_rows))
+        for d, first, last, positions, offsets in self.bands:
+            terms[positions] = np.einsum("sk,sk->s", mu[first:last], gathered[first + d : last + d])[offsets]
+        return terms
 
 
 class _StepMatrices:
@@ -244,12 +422,22 @@ class _StepMatrices:
         n_states = lattice.mdp.n_states
         self._orders = []
         self._forward, self._backward = [], []
-        for rows, columns, order, indptr, indptr_t in lattice.patterns:
+        for (rows, columns, order, indptr, indptr_t), block in zip(lattice.patterns, lattice.blocks):
+            if block.rows is None:
+                forward_shape, backward_shape = (n_states, n_states), (n_states, n_states)
+                backward_indices = rows[order]
+            else:
+                # Only the R states reached and the C states left: (R, S) forward, (C, R) backward.
+                forward_shape, backward_shape = (len(block.rows), n_states), (len(block.columns), len(block.rows))
+                indptr = np.concatenate([[0], np.cumsum(np.bincount(block.pair_rows, minlength=len(block.rows)))])
+                at = np.searchsorted(block.columns, columns)
+                indptr_t = np.concatenate([[0], np.cumsum(np.bincount(at, minlength=len(block.columns)))])
+                backward_indices = block.pair_rows[order]
             self._forward.append(
-                sp.csr_matrix((np.zeros(len(rows)), columns.copy(), indptr.copy()), shape=(n_states, n_states))
+                sp.csr_matrix((np.zeros(len(rows)), columns.copy(), indptr.copy()), shape=forward_shape)
             )
             self._backward.append(
-                sp.csr_matrix((np.zeros(len(rows)), rows[order], indptr_t.copy()), shape=(n_states, n_states))
+                sp.csr_matrix((np.zeros(len(rows)), backward_indices.copy(), indptr_t.copy()), shape=backward_shape)
             )
             self._orders.append(order)
 
@@ -460,27 +648,41 @@ def violation_gradient(
     values = np.zeros((n_states, lattice.box(horizon)))
     violated_values = np.ones(n_states)
     gradient = np.empty((horizon, n_states, n_actions))
-    all_s, all_a, all_next, all_p = lattice.all_triples
+    sums = lattice.sums
     for h in range(horizon - 1, -1, -1):
         if h not in masses:
             segment(h)
         transposes = matrices.backward(step_data[h])
-        weights = np.bincount(
-            all_s * n_actions + all_a, weights=all_p * violated_values[all_next], minlength=n_states * n_actions
-        ).reshape(n_states, n_actions)
+        weights = (sums.from_violated @ violated_values).reshape(n_states, n_actions)
         violated_weights = violated_masses[h][:, None] * weights
         new_values: np.ndarray | None = None
         mu = masses[h]
-        for gathered, transpose, (s, a, _, probability, pair), (rows, columns, *_) in zip(
-            lattice.gathered(h, values, violated_values), transposes, lattice.triples, lattice.patterns
-        ):
-            pair_terms = np.einsum("ek,ek->e", mu[columns], gathered[rows])
-            violated_weights += np.bincount(
-                s * n_actions + a, weights=probability * pair_terms[pair], minlength=n_states * n_actions
-            ).reshape(n_states, n_actions)
-            part = transpose @ gathered
-            new_values = part if new_values is None else new_values + part
-        assert new_values is not None  # every (s, a) has a valid triple, so there is at least one increment
+        moves = lattice._moves(h)[2]
+        extended = None  # V_{h+1} with its VIOLATED slot over all states, built once if a full increment shifts
+        for u in lattice._order(h):
+            block = lattice.blocks[u]
+            if block.rows is not None:
+                gathered = lattice.gathered(
+                    h, u, lattice.extended_values(h, values[block.rows], violated_values[block.rows])
+                )
+            elif moves[u][0]:
+                gathered = values
+            else:
+                if extended is None:
+                    extended = lattice.extended_values(h, values, violated_values)
+                gathered = lattice.gathered(h, u, extended)
+            violated_weights += (sums.pair_to_actions[u] @ block.pair_terms(mu, gathered)).reshape(n_states, n_actions)
+            part = transposes[u] @ gathered
+            if block.columns is not None:
+                if new_values is None:
+                    new_values = np.zeros_like(mu)
+                new_values[block.columns] += part
+            elif new_values is None:
+                new_values = part
+            else:
+                new_values += part
+        if new_values is None:
+            new_values = np.zeros_like(mu)
         violated_values = np.sum(probs[h] * weights, axis=1)
         weights = violated_weights
         if baseline:
