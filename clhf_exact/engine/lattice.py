@@ -423,7 +423,7 @@ class _StepMatrices:
         self._orders = []
         self._forward, self._backward = [], []
         for (rows, columns, order, indptr, indptr_t), block in zip(lattice.patterns, lattice.blocks):
-            if block.rows is None:
+            if block.rows is None or block.columns is None:
                 forward_shape, backward_shape = (n_states, n_states), (n_states, n_states)
                 backward_indices = rows[order]
             else:
