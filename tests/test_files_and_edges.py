@@ -1,6 +1,6 @@
 """No silent wrong number from a file or an override; one test per case, each reproducing the case as it was found
-and showing the fixed behaviour. The corruption fuzz is tests/test_corruption_fuzz.py, the Storm runs of float
-MDPs tests/test_prism_float_mdps.py.
+and showing the fixed behaviour. The corruption fuzz is tests/io/test_corruption_fuzz.py, the Storm runs of
+float MDPs tests/io/test_prism_float_mdps.py.
 """
 
 from __future__ import annotations

@@ -3,16 +3,16 @@
 from __future__ import annotations
 
 import os
-from pathlib import Path
 
 import pytest
+from _paths import REPO_ROOT
 
 pytestmark = pytest.mark.integration
 
 nbformat = pytest.importorskip("nbformat")
 nbclient = pytest.importorskip("nbclient")
 
-REPOSITORY = Path(__file__).resolve().parents[1]
+REPOSITORY = REPO_ROOT
 NOTEBOOKS = sorted((REPOSITORY / "notebooks").glob("*.ipynb"))
 CELL_TIMEOUT_SECONDS = 120
 

@@ -12,16 +12,17 @@ import re
 from pathlib import Path
 
 import pytest
+from _paths import REPO_ROOT
 
 pytestmark = pytest.mark.integration
 
-REPOSITORY = Path(__file__).resolve().parents[1]
+REPOSITORY = REPO_ROOT
 DOCS = REPOSITORY / "docs"
 BLOCK = re.compile(r"```python\n(.*?)```", re.DOTALL)
 #: A block containing one of these is not run here (with the reason).
 SKIPS = {
     "run_sweep(": "runs a parameter sweep into runs/ (tested in tests/test_sweeps.py)",
-    "SafetyGymEnv(": "needs the Safety-Gymnasium Python 3.10 venv (tests/test_safety_gym.py)",
+    "SafetyGymEnv(": "needs the Safety-Gymnasium Python 3.10 venv (tests/envs/test_safety_gym.py)",
 }
 #: A page whose blocks contain the key needs the module named by the value.
 NEEDS = {"import stormpy": "stormpy"}

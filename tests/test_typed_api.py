@@ -7,8 +7,9 @@ import ast
 from pathlib import Path
 
 import pytest
+from _paths import REPO_ROOT
 
-PACKAGE = Path(__file__).resolve().parents[1] / "clhf_exact"
+PACKAGE = REPO_ROOT / "clhf_exact"
 
 
 def public_modules() -> list[Path]:

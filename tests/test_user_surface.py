@@ -340,10 +340,10 @@ def test_the_package_runs_without_hypothesis_and_gymnasium():
 
 
 def test_runtime_dependencies_leave_test_tools_to_extras():
-    from pathlib import Path
+    from _paths import REPO_ROOT
 
     tomllib = pytest.importorskip("tomllib")  # Python >= 3.11
-    project = tomllib.loads((Path(__file__).resolve().parents[1] / "pyproject.toml").read_text())["project"]
+    project = tomllib.loads((REPO_ROOT / "pyproject.toml").read_text())["project"]
     runtime = " ".join(project["dependencies"])
     assert "hypothesis" not in runtime and "gymnasium" not in runtime
     extras = project["optional-dependencies"]

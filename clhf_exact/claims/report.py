@@ -139,133 +139,141 @@ CLAIMS: tuple[RegisteredClaim, ...] = check_registry(
 )
 
 #: For every row, the tests that perturb its construction (not its result dictionary) and see the verdict flip or
-#: become inconclusive (the report's appendix; tests/test_claims.py checks that each exists).
+#: become inconclusive (the report's appendix; tests/claims/test_experiment_claims.py checks that each exists).
 PERTURBATION_TESTS: tuple[tuple[str, str, str], ...] = (
     (
         "Proposition 1",
-        "tests/test_counterexample_search.py::test_proposition_1_is_not_confirmed_where_no_trajectory_counterexample_can_exist",
+        "tests/theory/test_counterexample_search.py::test_proposition_1_is_not_confirmed_where_no_trajectory_counterexample_can_exist",
         "true costs under which every trajectory violates",
     ),
     (
         "Proposition 2",
-        "tests/test_proposition_2.py::test_a_non_strict_oracle_is_refuted",
+        "tests/claims/test_proposition_2.py::test_a_non_strict_oracle_is_refuted",
         "a non-strict oracle (≥ for >)",
     ),
-    ("Proposition 2", "tests/test_proposition_2.py::test_a_wrong_delta_comparison_is_refuted", "P < δ for P ≤ δ"),
     (
         "Proposition 2",
-        "tests/test_claim_perturbations.py::test_the_policy_set_recount_moves_pairs_out_of_no_zero_and_the_sampled_check_does_not",
+        "tests/claims/test_proposition_2.py::test_a_wrong_delta_comparison_is_refuted",
+        "P < δ for P ≤ δ",
+    ),
+    (
+        "Proposition 2",
+        "tests/claims/test_claim_perturbations.py::test_the_policy_set_recount_moves_pairs_out_of_no_zero_and_the_sampled_check_does_not",
         "Assumption 1 on the sampled policies only vs over the policy set",
     ),
     (
         "Proposition 3",
-        "tests/test_counterexamples.py::test_a_wrong_proposition_3_construction_is_refuted",
+        "tests/theory/test_counterexamples.py::test_a_wrong_proposition_3_construction_is_refuted",
         "perturbed Appendix A constructions",
     ),
     (
         "Proposition 4",
-        "tests/test_counterexamples.py::test_a_wrong_proposition_4_construction_is_refuted",
+        "tests/theory/test_counterexamples.py::test_a_wrong_proposition_4_construction_is_refuted",
         "perturbed Appendix A constructions",
     ),
-    ("Table 1", "tests/test_table_1.py::test_a_refuted_construction_unsupports_its_cell", "a refuted construction"),
+    (
+        "Table 1",
+        "tests/claims/test_table_1.py::test_a_refuted_construction_unsupports_its_cell",
+        "a refuted construction",
+    ),
     (
         "Section 6.1 (constraint)",
-        "tests/test_frozen_lake_claim.py::test_the_constraint_row_flips_when_the_safe_cost_makes_the_constraint_bind",
+        "tests/claims/test_frozen_lake_claim.py::test_the_constraint_row_flips_when_the_safe_cost_makes_the_constraint_bind",
         "safe-step cost −0.3 → −1/50",
     ),
     (
         "Section 6.1 (return)",
-        "tests/test_frozen_lake_claim.py::test_the_return_row_depends_on_the_reading",
+        "tests/claims/test_frozen_lake_claim.py::test_the_return_row_depends_on_the_reading",
         "one reading vs two readings of the reward and start",
     ),
     (
         "Section 4",
-        "tests/test_claim_perturbations.py::test_section_4_at_the_paper_range_misclassifies_where_the_wide_range_does_not",
+        "tests/claims/test_claim_perturbations.py::test_section_4_at_the_paper_range_misclassifies_where_the_wide_range_does_not",
         "ĉ ∈ [−100, 100] vs the paper's [−H, H]",
     ),
     (
         "Theorem 1",
-        "tests/test_theorem_1.py::test_a_twice_too_optimistic_sigma_makes_the_verdict_inconclusive",
+        "tests/claims/test_theorem_1.py::test_a_twice_too_optimistic_sigma_makes_the_verdict_inconclusive",
         "σ doubled (a 2× smaller L²/σ)",
     ),
     (
         "Theorem 1",
-        "tests/test_theorem_1.py::test_theorem_1_holds_with_corrections_and_a_too_small_bound_is_refuted",
+        "tests/claims/test_theorem_1.py::test_theorem_1_holds_with_corrections_and_a_too_small_bound_is_refuted",
         "the bound scaled by 1e-3",
     ),
     (
         "Theorem 2",
-        "tests/test_claims.py::test_a_wrong_gradient_formula_is_refuted",
+        "tests/claims/test_claims.py::test_a_wrong_gradient_formula_is_refuted",
         "a gradient without the softmax normalisation",
     ),
     (
         "Algorithm 1 as printed (plain-gradient primal–dual, exact q and P)",
-        "tests/test_algorithm_1_claim.py::test_a_broken_dual_step_flips_the_as_printed_row_to_refuted",
+        "tests/claims/test_algorithm_1_claim.py::test_a_broken_dual_step_flips_the_as_printed_row_to_refuted",
         "line 17 with its sign flipped",
     ),
     (
         "Algorithm 1 as printed (plain-gradient primal–dual, exact q and P)",
-        "tests/test_algorithm_1_claim.py::test_a_step_without_the_softmax_centring_is_refuted",
+        "tests/claims/test_algorithm_1_claim.py::test_a_step_without_the_softmax_centring_is_refuted",
         "line 15's step without the softmax centring (not ∇L)",
     ),
     (
         "CCPG as run in Section 6 (PPO)",
-        "tests/test_algorithm_1_claim.py::test_a_perturbed_sampled_summary_flips_the_section_6_row",
+        "tests/claims/test_algorithm_1_claim.py::test_a_perturbed_sampled_summary_flips_the_section_6_row",
         "the sampled summary (the shipped one if present) with fewer compliant seeds, a gap above 15%",
     ),
     (
         "Section 6.1 (Figures 3–4)",
-        "tests/test_experiment_claims.py::test_figures_3_4_row_reads_the_saved_summary",
+        "tests/claims/test_experiment_claims.py::test_figures_3_4_row_reads_the_saved_summary",
         "saved summaries with and without compliant PC rows",
     ),
     (
         "Section 6.2 (Figure 5)",
-        "tests/test_experiment_claims.py::test_figure_5_row_reads_the_saved_run",
+        "tests/claims/test_experiment_claims.py::test_figure_5_row_reads_the_saved_run",
         "saved runs meeting δ or not",
     ),
     (
         "Section 6.3 (Figure 6)",
-        "tests/test_experiment_claims.py::test_figure_6_row_reads_the_saved_learner",
+        "tests/claims/test_experiment_claims.py::test_figure_6_row_reads_the_saved_learner",
         "saved F1 of M = 2 above, equal to and below M = 1",
     ),
     (
         "Section 6.2 (ICRL importance weights)",
-        "tests/test_further_claims.py::test_icrl_weights_are_unusable_by_h_200_and_a_learner_equal_to_the_demonstrator_refutes",
+        "tests/claims/test_further_claims.py::test_icrl_weights_are_unusable_by_h_200_and_a_learner_equal_to_the_demonstrator_refutes",
         "the learner equal to the demonstrator (ω ≡ 1)",
     ),
     (
         "Figure 4 (learning stability)",
-        "tests/test_further_claims.py::test_figure_4_stability_reads_the_documented_curves_and_flips_with_them",
+        "tests/claims/test_further_claims.py::test_figure_4_stability_reads_the_documented_curves_and_flips_with_them",
         "steady and oscillating curves swapped between the methods; one seed",
     ),
     (
         "Section 3 (oracle suffices for a near-optimal policy)",
-        "tests/test_further_claims.py::test_section_3_oracle_finds_the_optimum_and_a_wrong_oracle_refutes",
+        "tests/claims/test_further_claims.py::test_section_3_oracle_finds_the_optimum_and_a_wrong_oracle_refutes",
         "the oracle wrong on the optimal policy's most probable trajectory",
     ),
     (
         "Section 4 (functions over 𝒯 are statistically inefficient)",
-        "tests/test_further_claims.py::test_section_4_table_loses_at_small_k_and_matches_past_full_coverage",
+        "tests/claims/test_further_claims.py::test_section_4_table_loses_at_small_k_and_matches_past_full_coverage",
         "K = 4000, past full coverage of 𝒯",
     ),
     (
         "Theorem 1 (M > 1 and the printed class)",
-        "tests/test_further_claims.py::test_theorem_1_tightness_catches_errors_above_its_ratio_only",
+        "tests/claims/test_further_claims.py::test_theorem_1_tightness_catches_errors_above_its_ratio_only",
         "the corrected bound scaled below 1/X (X the exact slack ratio), and by 1/2",
     ),
     (
         "Remark 2 (V_h's domain)",
-        "tests/test_further_claims.py::test_remark_2_needs_the_full_vector_for_two_constraints_only",
+        "tests/claims/test_further_claims.py::test_remark_2_needs_the_full_vector_for_two_constraints_only",
         "N = 1 instead of N = 2",
     ),
     (
         "Assumption 2",
-        "tests/test_further_claims.py::test_assumption_2_holds_for_the_two_losses_and_fails_for_hinge_or_a_larger_sigma",
+        "tests/claims/test_further_claims.py::test_assumption_2_holds_for_the_two_losses_and_fails_for_hinge_or_a_larger_sigma",
         "the hinge loss; σ × 1.2",
     ),
     (
         "Lagrangian (3): strong duality over Markov policies",
-        "tests/test_further_claims.py::test_markov_duality_gap_is_certified_and_closes_for_c_dependent_policies",
+        "tests/claims/test_further_claims.py::test_markov_duality_gap_is_certified_and_closes_for_c_dependent_policies",
         "policies of (s, C_h) instead of Markov policies",
     ),
 )

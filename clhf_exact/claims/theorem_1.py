@@ -750,7 +750,7 @@ def run(config: CheckConfig, bound_scale: float = 1.0) -> ClaimResult:
         "The corrections' algebra is checked numerically: the closed-form α optimum against a 20 001-point α grid. "
         "Because the experiment cannot see a 2× error, the proof is also checked step by step (proof_steps): each "
         "constant is the tightest its step allows (σ = min modulus of strong convexity on [−B, B], L = max |ℓ'|), so "
-        "σ doubled or L halved breaks Assumption 2 (tests/test_theorem_1.py). Hoeffding's step bounds the range of "
+        "σ doubled or L halved breaks Assumption 2 (tests/claims/test_theorem_1.py). Hoeffding's step bounds the range of "
         "Y(d* − d)ℓ'(Yd*) by 2L|d* − d|; it is R|d* − d| with R = max |ℓ'(x) + ℓ'(−x)| (logistic R = 1, squared R = 4), so "
         "L²/σ could be R²/(4σ) — a sharpening, not an error. Vacuity: with the printed factor the squared loss needs "
         f"{n['squared_K_needed_printed']:,} trajectories to guarantee L_2,K ≤ {n['vacuity_radius']:g} on FrozenLake's "

@@ -6,7 +6,7 @@ in :func:`clhf_exact.envs.frozen_lake.frozen_lake` (whose transition code, :func
 
 - ``constraints="one"`` (N = 1): one absorbing hole at the centre (⌊L/2⌋, ⌊L/2⌋); c(s, a, s') = danger_cost if
   s' is one of its four neighbours, safe_cost otherwise. ``lake(5)`` is exactly the paper's instance
-  :func:`~clhf_exact.envs.frozen_lake.frozen_lake` (``tests/test_scale.py`` checks it).
+  :func:`~clhf_exact.envs.frozen_lake.frozen_lake` (``tests/engine/test_scale.py`` checks it).
 - ``constraints="two_holes"`` (N = 2): two absorbing holes at (⌊L/3⌋, ⌊2L/3⌋) and (⌊2L/3⌋, ⌊L/3⌋); c_n is
   danger_cost on entering a neighbour of hole n, safe_cost otherwise.
 - ``constraints="moving"`` (N = 2): the centre hole's constraint plus a moving cost c_2(s, a, s') = +moving_cost

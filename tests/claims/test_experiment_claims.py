@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _paths import REPO_ROOT
 
 from clhf_exact.claims import CLAIMS, CheckConfig, evidence, experiments
 from clhf_exact.claims.report import PERTURBATION_TESTS
@@ -300,10 +301,9 @@ def test_paired_difference_interval_and_test():
 
 def test_every_row_has_a_perturbation_test_that_exists():
     assert {claim for claim, _, _ in CLAIMS} == {claim for claim, _, _ in PERTURBATION_TESTS}
-    root = Path(__file__).resolve().parent.parent
     for _, test, _ in PERTURBATION_TESTS:
         file, _, name = test.partition("::")
-        text = (root / file).read_text()
+        text = (REPO_ROOT / file).read_text()
         assert re.search(rf"^def {re.escape(name)}\(", text, re.MULTILINE), test
 
 

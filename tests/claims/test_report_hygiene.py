@@ -7,12 +7,12 @@ import json
 import math
 import re
 from fractions import Fraction
-from pathlib import Path
 from xml.etree import ElementTree
 
 import numpy as np
 import pytest
 import sympy as sp
+from _paths import REPO_ROOT
 
 from clhf_exact.claims import proposition_4, section_6_1
 from clhf_exact.claims.appendix_a import fails_for
@@ -20,7 +20,7 @@ from clhf_exact.claims.base import CheckConfig, ClaimResult
 from clhf_exact.claims.report import results_json, write_report
 from clhf_exact.figures import FigureOptions, figure_style, pyplot, save_figure
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = REPO_ROOT
 
 
 def _strict(text: str):
