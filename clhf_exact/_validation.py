@@ -7,10 +7,12 @@ before they are stored).
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import math
 import numbers
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from fractions import Fraction
 
 import numpy as np
@@ -73,15 +75,37 @@ def _element_kind(value) -> str | None:
     return type(value).__name__
 
 
+_ADOPTED: contextvars.ContextVar[frozenset[int]] = contextvars.ContextVar("adopted", default=frozenset())
+
+
+@contextlib.contextmanager
+def adopting(*arrays: np.ndarray) -> Iterator[None]:
+    """Within the block, :func:`as_float_array` keeps these float64 arrays (by identity) instead of copying them,
+    and makes them read-only: for a builder that made the arrays itself and hands them over (a dense ``(S, A, S)``
+    table at S = 2,500 is 250 MB, and each fresh copy costs its page faults)."""
+    token = _ADOPTED.set(_ADOPTED.get() | {id(array) for array in arrays})
+    try:
+        yield
+    finally:
+        _ADOPTED.reset(token)
+
+
 def as_float_array(name: str, value, shape: Sequence[int | None] | None = None) -> np.ndarray:
     """Return a read-only float64 copy of ``value``, checking its shape and finiteness.
 
     ``shape`` may contain ``None`` for free axes. Complex, boolean and string input raises (see
-    :func:`check_real_array`); an object array of :class:`fractions.Fraction` is read as floats.
+    :func:`check_real_array`); an object array of :class:`fractions.Fraction` is read as floats. An array handed
+    over with :func:`adopting` is kept, not copied.
     """
     check_real_array(name, value)
+    adopted = (
+        isinstance(value, np.ndarray)
+        and value.dtype == np.float64
+        and value.flags.c_contiguous
+        and id(value) in _ADOPTED.get()
+    )
     try:
-        array = np.array(value, dtype=np.float64, copy=True)
+        array = value if adopted else np.array(value, dtype=np.float64, copy=True)
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{name}: expected a numeric array, got {type(value).__name__} ({exc})") from None
     if shape is not None:

@@ -241,7 +241,8 @@ class Costs(_DerivedCosts):
 
     @cached_property
     def _largest_integer_value(self) -> int:
-        return int(np.max(np.abs(self.integer_values)))
+        # From the extremes: |values| would be a temporary as large as the table (250 MB at S = 2,500).
+        return max(abs(int(self.integer_values.max())), abs(int(self.integer_values.min())))
 
     def check_compatible(self, mdp: FiniteMDP) -> None:
         """Raise if the cost table does not match the MDP's (S, A)."""

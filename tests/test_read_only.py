@@ -194,6 +194,19 @@ def test_inputs_are_copied():
     assert costs.values[0, 0, 0, 0] == 0.0 and costs.integer_values[0, 0, 0, 0] == 0
 
 
+def test_only_the_arrays_a_builder_hands_over_are_kept_uncopied():
+    from clhf_exact._validation import adopting
+
+    transition = np.full((2, 1, 2), 0.5)
+    mine, handed = np.zeros((2, 1, 2)), np.zeros((2, 1, 2))
+    with adopting(transition, handed):
+        mdp = FiniteMDP(np.array([1.0, 0.0]), transition, mine, 3)
+    assert mdp.transition is transition and not transition.flags.writeable  # kept, and read-only from now on
+    assert mdp.reward is not mine and mine.flags.writeable  # not handed over: copied, the caller's stays writable
+    copied = FiniteMDP(np.array([1.0, 0.0]), np.full((2, 1, 2), 0.5), handed, 3)
+    assert copied.reward is not handed and handed.flags.writeable  # the block has ended
+
+
 def test_mutating_a_cache_cannot_change_another_mdps_answer():
     # The case: layered_mdp(m, c).transposed[-1].data[:] = 0 changed violation_probability of a different but
     # equal MDP (the cache is keyed by content). Every route to those arrays now refuses the write.

@@ -341,7 +341,7 @@ def violation_probability(
     if isinstance(policy, MarkovPolicy):
         lattice = lattice_for_engine(mdp, costs, memory_budget, engine)
         if lattice is not None:
-            return _probability(lattice_violation_probability(lattice, policy.probs))
+            return _probability(lattice_violation_probability(lattice, policy.probs, memory_budget))
         layered = layered_mdp(mdp, costs, memory_budget=memory_budget)
         return _probability(node_distribution(layered, policy)[-1][layered.violated].sum())
     if policy.layered.costs.fingerprint == costs.fingerprint:

@@ -100,7 +100,8 @@ def cost_geometry(mdp: FiniteMDP, costs: Costs) -> CostGeometry:
     valid = mdp.valid
     s, a, s_next = np.nonzero(valid)
     triples = (read_only(s), read_only(a), read_only(s_next))
-    values = read_only(np.ascontiguousarray(costs.integer_values[:, valid]))
+    # The triples' entries by index: a boolean mask would scan all N·S·A·S entries.
+    values = read_only(np.ascontiguousarray(costs.integer_values[:, s, a, s_next]))
     low, high = values.min(axis=1), values.max(axis=1)
     steps = np.gcd.reduce(values - low[:, None], axis=1)
     steps = np.where(steps > 0, steps, 1)

@@ -31,12 +31,18 @@ violation and cost-augmented policies streamed on the lattice.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import itertools
 import math
 from collections import OrderedDict
 
 import numpy as np
 import scipy.sparse as sp
+
+try:  # SciPy's CSR × dense kernel, which writes into a given array (``@`` allocates a fresh result per call)
+    from scipy.sparse._sparsetools import csr_matvecs as _CSR_MATVECS
+except ImportError:  # pragma: no cover - a SciPy that moved it: the public product and a copy
+    _CSR_MATVECS = None  # type: ignore[assignment]
 
 from clhf_exact._validation import read_only
 from clhf_exact.budget import MemoryBudget, check_within_budget
@@ -90,6 +96,11 @@ class CostLattice:
     @property
     def horizon(self) -> int:
         return self.mdp.horizon
+
+    @property
+    def n_constraints(self) -> int:
+        """N."""
+        return len(self.low)
 
     def dims(self, h: int) -> tuple[int, ...]:
         """``(K_1(h) + 1, ..., K_N(h) + 1)``: the offset axes of layer h (index 0 the sentinel)."""
@@ -229,7 +240,13 @@ class CostLattice:
         return blocks
 
     def forward(
-        self, h: int, mass: np.ndarray, violated: np.ndarray, probs_h: np.ndarray, matrices: list
+        self,
+        h: int,
+        mass: np.ndarray,
+        violated: np.ndarray,
+        probs_h: np.ndarray,
+        matrices: list,
+        buffers: _Buffers | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """One step h → h + 1 of the node masses under the Markov policy row ``probs_h`` = π_h ``(S, A)``.
 
@@ -237,11 +254,13 @@ class CostLattice:
             mass: ``(S, P_h)``; violated: ``(S,)``.
             matrices: the T_u of π_h (:meth:`_StepMatrices.forward`), restricted to their rows
                 (:attr:`_Block.rows`).
+            buffers: where the layer arrays come from (:class:`_Buffers`; fresh arrays if ``None``).
 
         Returns:
-            ``(S, P_{h+1})`` and ``(S,)``.
+            ``(S, P_{h+1})`` (from ``buffers`` if given) and ``(S,)``.
         """
         n_states = self.mdp.n_states
+        buffers = buffers if buffers is not None else _Buffers(None)
         dims, dims_next, moves = self._moves(h)
         next_violated = (
             self.sums.into_violated @ (probs_h * violated[:, None]).ravel() if violated.any() else np.zeros(n_states)
@@ -249,16 +268,21 @@ class CostLattice:
         out: np.ndarray | None = None
         for u in self._order(h):
             (identity, pieces), rows = moves[u], self.blocks[u].rows
-            moved = (matrices[u] @ mass).reshape((-1,) + dims)
             if identity and rows is None and out is None:
                 # The common step: same window, zero increment — the product is the next layer as it stands.
-                out = moved
+                out = _product(matrices[u], mass, buffers.take((n_states,) + dims_next))
                 continue
+            if rows is None:
+                moved = _product(matrices[u], mass, buffers.take((n_states,) + dims))
+            else:
+                moved = (matrices[u] @ mass).reshape((-1,) + dims)
             # The first increment over all states writes its pieces (disjoint targets) into an empty layer and zeros
             # the rest; the others add. A zeroed layer and += costs four times as much.
             first = out is None and rows is None
             if out is None:
-                out = np.empty((n_states,) + dims_next) if first else np.zeros((n_states,) + dims_next)
+                out = buffers.take((n_states,) + dims_next)
+                if not first:
+                    out.fill(0.0)
             for source_index, reduce_axes, target in pieces:
                 source = moved[(slice(None),) + source_index]
                 if target is None:
@@ -279,8 +303,11 @@ class CostLattice:
                     out[(rows,) + target] += source
             if first:
                 out.reshape(n_states, -1)[:, self._uncovered(h, u)] = 0.0
+            if rows is None:
+                buffers.give(moved)
         if out is None:  # every increment touches a few states only
-            out = np.zeros((n_states,) + dims_next)
+            out = buffers.take((n_states,) + dims_next)
+            out.fill(0.0)
         return out.reshape(n_states, -1), next_violated
 
     def _uncovered(self, h: int, u: int) -> np.ndarray:
@@ -311,13 +338,98 @@ class CostLattice:
         extended[(slice(None),) + tuple(slice(0, d) for d in dims_next)] = values.reshape((n_rows,) + dims_next)
         return extended
 
-    def gathered(self, h: int, u: int, extended: np.ndarray) -> np.ndarray:
+    def gathered(
+        self,
+        h: int,
+        u: int,
+        values: np.ndarray,
+        violated_values: np.ndarray,
+        extended: np.ndarray | None = None,
+        out: np.ndarray | None = None,
+    ) -> np.ndarray:
         """G_u[s', i] = V_{h+1}(node reached from offset i of layer h by increment u, at s'): ``(R, P_h)``, C-ordered,
-        from :meth:`extended_values` ``(R, ...)``."""
-        index = self._plan(h)[3][u]
+        from ``values`` ``(R, P_{h+1})`` and ``violated_values`` ``(R,)`` (any R rows), or for N ≥ 2 from their
+        :meth:`extended_values` if given (built once for several increments); into ``out`` ``(R, P_h)`` if given."""
+        _, dims_next, _, indices = self._plan(h)
+        index = indices[u]
         if len(index) == 1:
-            return np.take(extended, index[0], axis=1)
-        return extended[(slice(None),) + np.ix_(*index)].reshape(len(extended), -1)
+            # One axis: the offsets reached are nondecreasing — the sentinel, then a run of consecutive offsets,
+            # then VIOLATED — so three slice copies do it.
+            target, last = index[0], dims_next[0]
+            gathered = out if out is not None else np.empty((len(values), len(target)))
+            sentinel = int(np.searchsorted(target, 0, side="right"))
+            violating = int(np.searchsorted(target, last))
+            gathered[:, :sentinel] = values[:, :1]
+            if sentinel < violating:
+                start = int(target[sentinel])
+                gathered[:, sentinel:violating] = values[:, start : start + violating - sentinel]
+            gathered[:, violating:] = violated_values[:, None]
+            return gathered
+        if extended is None:
+            extended = self.extended_values(h, values, violated_values)
+        gathered = extended[(slice(None),) + np.ix_(*index)].reshape(len(extended), -1)
+        if out is None:
+            return gathered
+        np.copyto(out, gathered)
+        return out
+
+
+def _product(matrix: sp.csr_matrix, dense: np.ndarray, out: np.ndarray, *, accumulate: bool = False) -> np.ndarray:
+    """``out`` = ``matrix @ dense`` (or ``+=`` with ``accumulate``) for a CSR ``matrix`` ``(M, N)`` and a dense
+    ``(N, ...)``, written into the C-ordered ``out`` ``(M, ...)`` and returned: SciPy's own kernel (the same sums in
+    the same order as ``@``) without its fresh result array."""
+    rows, columns = matrix.shape
+    width = dense.size // columns if columns else 0
+    if _CSR_MATVECS is None or out.size != rows * width:
+        if accumulate:
+            out += (matrix @ dense.reshape(columns, -1)).reshape(out.shape)
+        else:
+            np.copyto(out, (matrix @ dense.reshape(columns, -1)).reshape(out.shape))
+        return out
+    if not accumulate:
+        out.fill(0.0)
+    _CSR_MATVECS(
+        rows,
+        columns,
+        width,
+        matrix.indptr,
+        matrix.indices,
+        matrix.data,
+        np.ascontiguousarray(dense).ravel(),
+        out.ravel(),
+    )
+    return out
+
+
+class _Buffers:
+    """Flat float64 buffers of one layer's size, handed out as views and given back.
+
+    A pass allocates its layer arrays from these instead of fresh memory: at S = 2,500 a layer is megabytes, and the
+    page faults of fresh arrays took a third of the time of a gradient at 50×50. ``size`` ``None`` hands out fresh
+    arrays and keeps nothing.
+    """
+
+    def __init__(self, size: int | None):
+        self._size = size
+        self._free: list[np.ndarray] = []
+        self._owned: dict[int, np.ndarray] = {}  # held, so that no other array can take a buffer's id
+
+    def take(self, shape: tuple[int, ...]) -> np.ndarray:
+        """An uninitialised C-ordered array of ``shape`` (at most ``size`` entries)."""
+        if self._size is None:
+            return np.empty(shape)
+        if self._free:
+            flat = self._free.pop()
+        else:
+            flat = np.empty(self._size)
+            self._owned[id(flat)] = flat
+        return flat[: math.prod(shape)].reshape(shape)
+
+    def give(self, array: np.ndarray) -> None:
+        """Take back the buffer under ``array`` (a view from :meth:`take`); arrays from elsewhere are ignored."""
+        base = array.base
+        if base is not None and self._owned.get(id(base)) is base and not any(base is free for free in self._free):
+            self._free.append(base)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -586,12 +698,57 @@ def lattice_for(
     return lattice if use_lattice(lattice, memory_budget_bytes(memory_budget)) else None
 
 
-def violation_probability(lattice: CostLattice, probs: np.ndarray) -> float:
-    """P^π(ν(T) > 0) for a Markov policy ``probs`` ``(H, S, A)``, one layer in memory at a time."""
-    matrices = _StepMatrices(lattice)
+#: The probability pass keeps its checkpoints for a gradient of the same policy that follows while they take at most
+#: this fraction of the memory budget (one pass of the two the gradient needs is then saved).
+KEPT_PASS_FRACTION = 0.125
+
+
+def _policy_key(probs: np.ndarray) -> str:
+    """A hash of the Markov policy ``probs`` ``(H, S, A)``: equal keys, equal floats."""
+    digest = hashlib.sha1(np.ascontiguousarray(probs).data)
+    digest.update(str(probs.shape).encode())
+    return digest.hexdigest()
+
+
+def _checkpointed_pass(
+    lattice: CostLattice, probs: np.ndarray, matrices: _StepMatrices
+) -> tuple[dict[int, tuple[np.ndarray, np.ndarray]], np.ndarray]:
+    """One forward pass: the masses and VIOLATED masses of every ⌈√H⌉-th layer (:func:`checkpoint_stride`), read-only,
+    and the VIOLATED masses ``(S,)`` at H."""
+    stride = checkpoint_stride(lattice.horizon)
+    buffers = _Buffers(lattice.mdp.n_states * lattice.largest_box)
+    checkpoints = {}
     mass, violated = lattice.initial_layer()
     for h in range(lattice.horizon):
-        mass, violated = lattice.forward(h, mass, violated, probs[h], matrices.forward(lattice.step_data(probs[h])))
+        if h % stride == 0:  # kept in an array of its own size (a buffer holds the largest layer)
+            checkpoints[h] = (read_only(mass.copy()), read_only(violated))
+        data = matrices.forward(lattice.step_data(probs[h]))
+        mass, violated, previous = *lattice.forward(h, mass, violated, probs[h], data, buffers), mass
+        buffers.give(previous)
+    return checkpoints, violated
+
+
+def violation_probability(lattice: CostLattice, probs: np.ndarray, memory_budget: MemoryBudget = None) -> float:
+    """P^π(ν(T) > 0) for a Markov policy ``probs`` ``(H, S, A)``.
+
+    One forward pass. Its checkpoints (⌈√H⌉ layers) stay on the lattice for :func:`violation_gradient` of the same
+    policy, the last policy only and while they fit :data:`KEPT_PASS_FRACTION` of the memory budget; otherwise one
+    layer is in memory at a time.
+    """
+    matrices = _StepMatrices(lattice)
+    stride = checkpoint_stride(lattice.horizon)
+    kept_bytes = 8.0 * (lattice.horizon // stride + 1) * lattice.mdp.n_states * lattice.largest_box
+    lattice.__dict__.pop("_kept_pass", None)
+    if kept_bytes > KEPT_PASS_FRACTION * memory_budget_bytes(memory_budget):
+        buffers = _Buffers(lattice.mdp.n_states * lattice.largest_box)
+        mass, violated = lattice.initial_layer()
+        for h in range(lattice.horizon):
+            data = matrices.forward(lattice.step_data(probs[h]))
+            mass, violated, previous = *lattice.forward(h, mass, violated, probs[h], data, buffers), mass
+            buffers.give(previous)
+        return float(violated.sum())
+    checkpoints, violated = _checkpointed_pass(lattice, probs, matrices)
+    lattice.__dict__["_kept_pass"] = (_policy_key(probs), checkpoints)
     return float(violated.sum())
 
 
@@ -606,6 +763,7 @@ def violation_gradient(
     W_h(s, a) = Σ_{s'} P(s' | s, a) E_u(s, s'), E_u(s, s') = Σ_C μ_h(s, C) G_u(s', C) for the increment u of
     (s, a, s'): work per (s, s') pair, not per (s, a, s') triple. The forward pass stores the masses μ_h
     ``(S, P_h)`` of every ⌈√H⌉-th layer and each segment's are recomputed from them; the backward pass keeps one V_h.
+    The forward pass of a :func:`violation_probability` of the same policy just before is reused.
 
     Returns:
         ``(H, S, A)`` indexed ``[h, s, b]``.
@@ -622,28 +780,26 @@ def violation_gradient(
     matrices = _StepMatrices(lattice)
     # Checkpoints: the masses of every ``stride``-th layer from one forward pass; each segment's masses are
     # recomputed from its checkpoint (the same operations, so the same floats) when the backward pass reaches it.
-    checkpoints = {}
-    mass, violated = lattice.initial_layer()
-    for h in range(horizon):
-        if h % stride == 0:
-            checkpoints[h] = (mass, violated)
-        mass, violated = lattice.forward(h, mass, violated, probs[h], matrices.forward(lattice.step_data(probs[h])))
+    kept = lattice.__dict__.pop("_kept_pass", None)
+    if kept is not None and kept[0] == _policy_key(probs):
+        checkpoints = dict(kept[1])
+    else:
+        checkpoints = _checkpointed_pass(lattice, probs, matrices)[0]
+    del kept
     masses: dict[int, np.ndarray] = {}
     violated_masses: dict[int, np.ndarray] = {}
     step_data: dict[int, list[np.ndarray]] = {}
+    buffers = _Buffers(n_states * lattice.largest_box)
 
     def segment(h: int) -> None:
-        """Fill the masses and step data of the segment holding layer h (and drop the previous segment's)."""
+        """Fill the masses and step data of the segment holding layer h (the backward pass gives each layer back)."""
         first = h - h % stride
-        masses.clear()
-        violated_masses.clear()
-        step_data.clear()
         mass, violated = checkpoints.pop(first)
         for t in range(first, min(first + stride, horizon)):
             masses[t], violated_masses[t] = mass, violated
             step_data[t] = lattice.step_data(probs[t])
             if t + 1 < min(first + stride, horizon):
-                mass, violated = lattice.forward(t, mass, violated, probs[t], matrices.forward(step_data[t]))
+                mass, violated = lattice.forward(t, mass, violated, probs[t], matrices.forward(step_data[t]), buffers)
 
     values = np.zeros((n_states, lattice.box(horizon)))
     violated_values = np.ones(n_states)
@@ -658,38 +814,41 @@ def violation_gradient(
         new_values: np.ndarray | None = None
         mu = masses[h]
         moves = lattice._moves(h)[2]
-        extended = None  # V_{h+1} with its VIOLATED slot over all states, built once if a full increment shifts
+        extended = None  # for N ≥ 2, V_{h+1} with its VIOLATED slots over all states, built once
         for u in lattice._order(h):
             block = lattice.blocks[u]
             if block.rows is not None:
-                gathered = lattice.gathered(
-                    h, u, lattice.extended_values(h, values[block.rows], violated_values[block.rows])
-                )
+                gathered = lattice.gathered(h, u, values[block.rows], violated_values[block.rows])
             elif moves[u][0]:
                 gathered = values
             else:
-                if extended is None:
+                if extended is None and lattice.n_constraints > 1:
                     extended = lattice.extended_values(h, values, violated_values)
-                gathered = lattice.gathered(h, u, extended)
+                gathered = lattice.gathered(h, u, values, violated_values, extended, buffers.take(mu.shape))
             violated_weights += (sums.pair_to_actions[u] @ block.pair_terms(mu, gathered)).reshape(n_states, n_actions)
-            part = transposes[u] @ gathered
             if block.columns is not None:
                 if new_values is None:
-                    new_values = np.zeros_like(mu)
-                new_values[block.columns] += part
+                    new_values = buffers.take(mu.shape)
+                    new_values.fill(0.0)
+                new_values[block.columns] += transposes[u] @ gathered
             elif new_values is None:
-                new_values = part
+                new_values = _product(transposes[u], gathered, buffers.take(mu.shape))
             else:
-                new_values += part
+                _product(transposes[u], gathered, new_values, accumulate=True)
+            if gathered is not values:
+                buffers.give(gathered)
         if new_values is None:
-            new_values = np.zeros_like(mu)
+            new_values = buffers.take(mu.shape)
+            new_values.fill(0.0)
         violated_values = np.sum(probs[h] * weights, axis=1)
         weights = violated_weights
         if baseline:
             weights = weights - (np.einsum("sk,sk->s", mu, new_values) + violated_masses[h] * violated_values)[:, None]
+        buffers.give(values)
         values = new_values
         gradient[h] = probs[h] * (weights - np.sum(probs[h] * weights, axis=1, keepdims=True))
-        del masses[h], violated_masses[h], step_data[h]
+        buffers.give(masses.pop(h))
+        del violated_masses[h], step_data[h]
     return gradient
 
 

@@ -22,7 +22,7 @@ from fractions import Fraction
 
 import numpy as np
 
-from clhf_exact._validation import check_choice, check_delta, check_number, check_positive_int, to_fraction
+from clhf_exact._validation import adopting, check_choice, check_delta, check_number, check_positive_int, to_fraction
 from clhf_exact.budget import MemoryBudget, check_within_budget
 from clhf_exact.budget import memory_budget as memory_budget_bytes
 from clhf_exact.costs import Costs
@@ -165,8 +165,9 @@ def lake(
     reward[:, :, goal] = goal_reward
     initial = np.zeros(n_states)
     initial[list(chairs)] = 1 / len(chairs)
-    mdp = FiniteMDP(initial, transition, reward, horizon)
-    del transition, reward  # the MDP holds its own copies; the cost tables below are as large
+    with adopting(initial, transition, reward):  # made here and handed over: no copies of the (S, A, S) tables
+        mdp = FiniteMDP(initial, transition, reward, horizon)
+    del transition, reward
 
     # Float tables on the exact grid k/D with denominator=D: exact, and fast to read for large S.
     scale = int(np.lcm.reduce([value.denominator for value in values.values()]))
@@ -179,6 +180,7 @@ def lake(
         tables[-1] = float(values["moving_cost"])
         tables[-1][:, STAY, :] = -float(values["moving_cost"])
     thresholds = np.full(n_constraints, float(values["threshold"]))
-    costs = Costs(tables, thresholds, denominator=scale)
+    with adopting(tables):
+        costs = Costs(tables, thresholds, denominator=scale)
     del tables
     return LakeInstance(mdp, costs, delta, size, holes, danger, goal, chairs)

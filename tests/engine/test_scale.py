@@ -491,3 +491,52 @@ def test_the_solvers_engine_can_be_chosen_and_gives_the_same_exact_optimum():
         ce.solve_chance_constrained(mdp, costs, delta, collapse=False, engine="lattice")
     with pytest.raises(ValueError, match=r"^engine: expected one of \['auto', 'lattice', 'layered'\], got 'dense'"):
         ce.min_violation_probability(mdp, costs, engine="dense")
+
+
+def _block_kinds(lattice):
+    return {
+        "restricted" if b.rows is not None else "banded" if b.bands is not None else "gathered" for b in lattice.blocks
+    }
+
+
+@pytest.mark.parametrize("constraints", ["one", "two_holes", "moving"])
+def test_every_kind_of_increment_block_matches_the_node_engine(constraints):
+    # A lake has banded blocks (its moves lie on five diagonals) and restricted ones (the steps into a hole); a
+    # random MDP's pairs are scattered, so its blocks gather. All three against the node engine.
+    from clhf_exact.testing.random import random_costs, random_mdp
+
+    rng = np.random.default_rng(7)
+    instance = lake(7, constraints=constraints, horizon=12)
+    scattered = random_mdp(rng, 12, 3, 6, zero_fraction=0.6)
+    kinds = set()
+    for mdp, costs in ((instance.mdp, instance.costs), (scattered, random_costs(rng, scattered, 2))):
+        lattice = lt.build_cost_lattice(mdp, costs)
+        kinds |= _block_kinds(lattice)
+        logits = rng.normal(size=(mdp.horizon, mdp.n_states, mdp.n_actions))
+        policy = ce.MarkovPolicy.from_logits(logits)
+        assert lt.violation_probability(lattice, policy.probs) == pytest.approx(
+            _node_engine_probability(mdp, policy, costs), rel=1e-12, abs=1e-15
+        )
+        np.testing.assert_allclose(
+            lt.violation_gradient(lattice, policy.probs, True), _node_engine_gradient(mdp, policy, costs), atol=1e-13
+        )
+    assert kinds == {"restricted", "banded", "gathered"}
+
+
+def test_a_gradient_after_the_probability_of_the_same_policy_reuses_its_pass_and_equals_a_cold_one():
+    instance = lake(8, constraints="two_holes", horizon=30)
+    mdp, costs = instance.mdp, instance.costs
+    lattice = lt.build_cost_lattice(mdp, costs)
+    rng = np.random.default_rng(3)
+    probs = ce.softmax(rng.normal(size=(mdp.horizon, mdp.n_states, mdp.n_actions)))
+    cold = lt.violation_gradient(lattice, probs, False)
+    lt.violation_probability(lattice, probs)
+    assert "_kept_pass" in lattice.__dict__
+    np.testing.assert_array_equal(lt.violation_gradient(lattice, probs, False), cold)
+    assert "_kept_pass" not in lattice.__dict__  # used once, then dropped
+    other = ce.softmax(rng.normal(size=probs.shape))
+    lt.violation_probability(lattice, other)
+    np.testing.assert_array_equal(lt.violation_gradient(lattice, probs, False), cold)
+    # Past the budget's share nothing is kept.
+    lt.violation_probability(lattice, probs, memory_budget=1000)
+    assert "_kept_pass" not in lattice.__dict__
