@@ -30,10 +30,12 @@ violation and cost-augmented policies streamed on the lattice.
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import hashlib
 import itertools
 import math
+import os
 from collections import OrderedDict
 
 import numpy as np
@@ -374,10 +376,31 @@ class CostLattice:
         return out
 
 
+#: Products with at least this many output entries are split by rows over :func:`_workers` threads (SciPy's kernel
+#: releases the GIL; each row's sums are the same, so the result is bit for bit that of one thread).
+PARALLEL_ENTRIES = 1 << 20
+
+
+_EXECUTOR: tuple[int, concurrent.futures.ThreadPoolExecutor, int] | None = None
+
+
+def _workers() -> tuple[concurrent.futures.ThreadPoolExecutor, int] | None:
+    """The threads of the large products and their count: one per available core up to 4, or ``None`` on one core.
+    Made again in a forked child (a parent's threads do not survive the fork)."""
+    global _EXECUTOR
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    if cores < 2:
+        return None
+    if _EXECUTOR is None or _EXECUTOR[0] != os.getpid():
+        count = min(cores, 4)
+        _EXECUTOR = (os.getpid(), concurrent.futures.ThreadPoolExecutor(count, "clhf-lattice"), count)
+    return _EXECUTOR[1], _EXECUTOR[2]
+
+
 def _product(matrix: sp.csr_matrix, dense: np.ndarray, out: np.ndarray, *, accumulate: bool = False) -> np.ndarray:
     """``out`` = ``matrix @ dense`` (or ``+=`` with ``accumulate``) for a CSR ``matrix`` ``(M, N)`` and a dense
     ``(N, ...)``, written into the C-ordered ``out`` ``(M, ...)`` and returned: SciPy's own kernel (the same sums in
-    the same order as ``@``) without its fresh result array."""
+    the same order as ``@``) without its fresh result array, over several threads past :data:`PARALLEL_ENTRIES`."""
     rows, columns = matrix.shape
     width = dense.size // columns if columns else 0
     if _CSR_MATVECS is None or out.size != rows * width:
@@ -386,18 +409,33 @@ def _product(matrix: sp.csr_matrix, dense: np.ndarray, out: np.ndarray, *, accum
         else:
             np.copyto(out, (matrix @ dense.reshape(columns, -1)).reshape(out.shape))
         return out
-    if not accumulate:
-        out.fill(0.0)
-    _CSR_MATVECS(
-        rows,
-        columns,
-        width,
-        matrix.indptr,
-        matrix.indices,
-        matrix.data,
-        np.ascontiguousarray(dense).ravel(),
-        out.ravel(),
-    )
+    flat_dense, flat_out = np.ascontiguousarray(dense).ravel(), out.reshape(rows, width)
+
+    def rows_of(first: int, last: int) -> None:
+        # indptr's slice keeps absolute positions into indices and data: no copy of the matrix.
+        target = flat_out[first:last]
+        if not accumulate:
+            target.fill(0.0)
+        _CSR_MATVECS(
+            last - first,
+            columns,
+            width,
+            matrix.indptr[first : last + 1],
+            matrix.indices,
+            matrix.data,
+            flat_dense,
+            target.ravel(),
+        )
+
+    workers = _workers() if out.size >= PARALLEL_ENTRIES else None
+    if workers is None:
+        rows_of(0, rows)
+        return out
+    # Row blocks of about equal nonzeros.
+    executor, n_blocks = workers
+    bounds = np.searchsorted(matrix.indptr, np.linspace(0, matrix.nnz, n_blocks + 1)[1:-1])
+    edges = [0, *(int(b) for b in bounds), rows]
+    list(executor.map(lambda pair: rows_of(*pair), zip(edges[:-1], edges[1:])))
     return out
 
 
@@ -466,6 +504,8 @@ class _Sums:
 MAX_BANDS = 64
 #: ... if the diagonals' row ranges hold at most this many times its pairs.
 BAND_SLACK = 1.5
+#: The pair sums of a banded block run over blocks of states whose masses take about this many bytes.
+BAND_BLOCK_BYTES = 1 << 19
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -518,11 +558,33 @@ class _Block:
 
     def pair_terms(self, mu: np.ndarray, gathered: np.ndarray) -> np.ndarray:
         """E_u per pair ``(pairs,)`` from the masses μ_h ``(S, P_h)`` and :meth:`CostLattice.gathered` ``(R, P_h)``."""
-        if self.bands is None:
+        bands = self.bands
+        if bands is None:
             return np.einsum("ek,ek->e", mu[self.pair_columns], gathered[self.pair_rows])
+        sums = [np.empty(last - first) for _, first, last, _, _ in bands]
+        # Blocks of states whose μ rows fit in a core's cache, all diagonals in turn: μ and G are read about once
+        # instead of once per diagonal (at 50×50 with two constraints a layer is 44 MB).
+        block = max(16, BAND_BLOCK_BYTES // (8 * max(1, mu.shape[1])))
+        n_states = len(mu)
+
+        def rows_of(begin: int, end: int) -> None:
+            for start in range(begin, end, block):
+                stop = min(start + block, end)
+                for (d, first, last, _, _), out in zip(bands, sums):
+                    lo, hi = max(first, start), min(last, stop)
+                    if lo < hi:
+                        np.einsum("sk,sk->s", mu[lo:hi], gathered[lo + d : hi + d], out=out[lo - first : hi - first])
+
+        workers = _workers() if mu.size >= PARALLEL_ENTRIES else None
+        if workers is None:
+            rows_of(0, n_states)
+        else:
+            # One run of consecutive blocks per thread (a task per block costs more in hand-offs than it saves).
+            edges = np.linspace(0, n_states, workers[1] + 1).astype(int)
+            list(workers[0].map(rows_of, edges[:-1], edges[1:]))
         terms = np.empty(len(self.pair_rows))
-        for d, first, last, positions, offsets in self.bands:
-            terms[positions] = np.einsum("sk,sk->s", mu[first:last], gathered[first + d : last + d])[offsets]
+        for (_, _, _, positions, offsets), out in zip(bands, sums):
+            terms[positions] = out[offsets]
         return terms
 
 

@@ -540,3 +540,17 @@ def test_a_gradient_after_the_probability_of_the_same_policy_reuses_its_pass_and
     # Past the budget's share nothing is kept.
     lt.violation_probability(lattice, probs, memory_budget=1000)
     assert "_kept_pass" not in lattice.__dict__
+
+
+def test_threaded_products_give_the_same_floats(monkeypatch):
+    # Past PARALLEL_ENTRIES the lattice's products are split by rows over threads: each row's sums are unchanged.
+    instance = lake(9, constraints="two_holes", horizon=25)
+    mdp, costs = instance.mdp, instance.costs
+    probs = ce.softmax(np.random.default_rng(5).normal(size=(mdp.horizon, mdp.n_states, mdp.n_actions)))
+    lattice = lt.build_cost_lattice(mdp, costs)
+    alone = lt.violation_probability(lattice, probs), lt.violation_gradient(lattice, probs, True)
+    monkeypatch.setattr(lt, "PARALLEL_ENTRIES", 1)
+    monkeypatch.setattr(lt, "_workers", lambda: (lt.concurrent.futures.ThreadPoolExecutor(3), 3))
+    threaded = lt.violation_probability(lattice, probs), lt.violation_gradient(lattice, probs, True)
+    assert threaded[0] == alone[0]
+    np.testing.assert_array_equal(threaded[1], alone[1])
