@@ -118,7 +118,8 @@ def as_float_array(name: str, value, shape: Sequence[int | None] | None = None) 
                 + ")"
             )
             raise ValueError(f"{name}: expected shape {shown}, got {array.shape}")
-    if not np.all(np.isfinite(array)):
+    # From the extremes (NaN propagates through min and max): no temporary as large as the array.
+    if array.size and not (np.isfinite(array.min()) and np.isfinite(array.max())):
         index = tuple(int(i) for i in np.argwhere(~np.isfinite(array))[0])
         raise ValueError(f"{name}: expected finite values, got {float(array[index])} at index {index}")
     array.setflags(write=False)

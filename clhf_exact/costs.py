@@ -111,7 +111,7 @@ class Costs(_DerivedCosts):
             "costs", raw_values if raw_values.dtype != object else raw_values.astype(np.float64), raw_values.shape
         )
         thresholds = as_float_array("thresholds", raw_thresholds.astype(np.float64), (n_constraints,))
-        if self.bounded and (np.any(values < -1) or np.any(values > 1)):
+        if self.bounded and values.size and (values.min() < -1 or values.max() > 1):
             index = tuple(int(i) for i in np.argwhere((values < -1) | (values > 1))[0])
             raise ValueError(
                 f"costs: expected values in [-1, 1] (Definition 3), got {float(values[index])} at index {index}; "

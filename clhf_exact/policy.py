@@ -27,6 +27,7 @@ import numpy as np
 import numpy.typing as npt
 
 from clhf_exact._validation import (
+    adopting,
     are_probability_rows,
     as_float_array,
     as_index_array,
@@ -77,9 +78,13 @@ def check_policy_size(what: str, n_entries: int, memory_budget: MemoryBudget = N
 
 def softmax(logits: np.ndarray, axis: int = -1) -> np.ndarray:
     """Numerically stable softmax over ``axis``."""
-    shifted = logits - np.max(logits, axis=axis, keepdims=True)
-    weights = np.exp(shifted)
-    return weights / weights.sum(axis=axis, keepdims=True)
+    # In place on one new array (the same floats as exp, then divide, on fresh ones).
+    weights = logits - np.max(logits, axis=axis, keepdims=True)
+    if not np.issubdtype(weights.dtype, np.floating):  # integer logits: exp needs a float array to write into
+        weights = weights.astype(np.float64)
+    np.exp(weights, out=weights)
+    weights /= weights.sum(axis=axis, keepdims=True)
+    return weights
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -113,8 +118,9 @@ class MarkovPolicy:
         :func:`clhf_exact.budget.memory_budget`); past it a ``ValueError`` is raised before allocating.
         """
         check_policy_size("the Markov policy table (H, S, A)", np.size(logits), memory_budget)
-        logits = as_float_array("logits", logits, (None, None, None))
-        return cls(softmax(logits))
+        probs = softmax(as_float_array("logits", logits, (None, None, None)))
+        with adopting(probs):  # made here: kept, not copied
+            return cls(probs)
 
     @classmethod
     def uniform(cls, mdp: FiniteMDP, *, memory_budget: MemoryBudget = None) -> MarkovPolicy:

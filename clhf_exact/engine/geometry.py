@@ -12,6 +12,7 @@ behind one cache keyed by the contents (:attr:`~clhf_exact.mdp.FiniteMDP.fingerp
 from __future__ import annotations
 
 import dataclasses
+import threading
 from collections import OrderedDict
 from functools import cached_property
 
@@ -91,9 +92,23 @@ _CACHE: OrderedDict[tuple[str, str], CostGeometry] = OrderedDict()
 _CACHE_SIZE = 16
 
 
+def _fingerprints(mdp: FiniteMDP, costs: Costs) -> tuple[str, str]:
+    """``(mdp.fingerprint, costs.fingerprint)``, hashed side by side when neither is known yet (hashlib releases the
+    GIL: at S = 2,500 the tables are 750 MB, half a second of hashing)."""
+    if "fingerprint" in mdp.__dict__ or "fingerprint" in costs.__dict__:
+        return mdp.fingerprint, costs.fingerprint
+    costs_hash = threading.Thread(target=lambda: costs.fingerprint)
+    costs_hash.start()
+    try:
+        mdp_fingerprint = mdp.fingerprint
+    finally:
+        costs_hash.join()
+    return mdp_fingerprint, costs.fingerprint
+
+
 def cost_geometry(mdp: FiniteMDP, costs: Costs) -> CostGeometry:
     """The :class:`CostGeometry` of (mdp, costs), cached on their contents (the last few pairs)."""
-    key = (mdp.fingerprint, costs.fingerprint)
+    key = _fingerprints(mdp, costs)
     if key in _CACHE:
         _CACHE.move_to_end(key)
         return _CACHE[key]

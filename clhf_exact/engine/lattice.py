@@ -439,6 +439,18 @@ def _product(matrix: sp.csr_matrix, dense: np.ndarray, out: np.ndarray, *, accum
     return out
 
 
+#: NumPy ≥ 2's row-wise dot product, or None.
+_VECDOT = getattr(np, "vecdot", None)
+
+
+def _row_dots(left: np.ndarray, right: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """Σ_k left[i, k] right[i, k] per row ``(rows,)``: NumPy 2's ``vecdot`` (a third faster than the einsum, which
+    older NumPy uses)."""
+    if _VECDOT is None:
+        return np.einsum("sk,sk->s", left, right, out=out)
+    return _VECDOT(left, right, out=out)
+
+
 class _Buffers:
     """Flat float64 buffers of one layer's size, handed out as views and given back.
 
@@ -573,7 +585,7 @@ class _Block:
                 for (d, first, last, _, _), out in zip(bands, sums):
                     lo, hi = max(first, start), min(last, stop)
                     if lo < hi:
-                        np.einsum("sk,sk->s", mu[lo:hi], gathered[lo + d : hi + d], out=out[lo - first : hi - first])
+                        _row_dots(mu[lo:hi], gathered[lo + d : hi + d], out[lo - first : hi - first])
 
         workers = _workers() if mu.size >= PARALLEL_ENTRIES else None
         if workers is None:
@@ -905,7 +917,7 @@ def violation_gradient(
         violated_values = np.sum(probs[h] * weights, axis=1)
         weights = violated_weights
         if baseline:
-            weights = weights - (np.einsum("sk,sk->s", mu, new_values) + violated_masses[h] * violated_values)[:, None]
+            weights = weights - (_row_dots(mu, new_values) + violated_masses[h] * violated_values)[:, None]
         buffers.give(values)
         values = new_values
         gradient[h] = probs[h] * (weights - np.sum(probs[h] * weights, axis=1, keepdims=True))
