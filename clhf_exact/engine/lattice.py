@@ -19,9 +19,11 @@ most r, per state. A step is, for each distinct cost increment u = (c − low)/g
 work is the number of reachable (node, successor) pairs at a small constant, with no sorting and no per-node
 index. Exactness is that of the node engine: integer C, ties safe (ν = 0 is not > 0), collapse.
 
-Forward quantities keep one layer; Theorem 2's gradient keeps the node masses of every ⌈√H⌉-th layer, recomputes
-each segment's masses from its checkpoint as the backward pass reaches it, and runs the backward pass one layer at a
-time (memory O(√H) layers for one extra forward pass). The representation pays when the box of offsets is dense (few distinct cost values);
+Forward quantities keep one layer (the violation probability keeps every ⌈√H⌉-th, for a gradient of the same policy
+that follows, within :data:`KEPT_PASS_FRACTION` of the budget); Theorem 2's gradient keeps the node masses of every
+⌈√H⌉-th layer, recomputes each segment's masses from its checkpoint as the backward pass reaches it, and runs the
+backward pass one layer at a time (memory O(√H) layers for one extra forward pass). Layer arrays come from a pool of
+layer-sized buffers (:class:`_Buffers`) and large products are split by rows over the cores (:data:`PARALLEL_ENTRIES`). The representation pays when the box of offsets is dense (few distinct cost values);
 :func:`use_lattice` decides, and the public functions of :mod:`clhf_exact.engine.evaluation` and
 :mod:`clhf_exact.engine.gradients` fall back to the node engine otherwise. The batched passes at the end of this module
 (a trailing axis of m columns per layer) serve :mod:`clhf_exact.solvers.lattice_dual`: the C-CMDP dual path, the smallest
