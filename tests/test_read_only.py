@@ -91,7 +91,24 @@ BUILDERS = {
     "FrozenLakeInstance": lambda: frozen_lake(horizon=4),
     "CCPGResult": lambda: ce.ccpg_exact(*_problem(), DELTA, iterations=3, learning_rate=0.5, dual_learning_rate=1.0),
     "ToyTextTables": lambda: gymnasium_tables(pytest.importorskip("gymnasium").make("FrozenLake-v1")),
+    "CostLattice (after its passes)": lambda: _used_lattice(),
 }
+
+
+def _used_lattice():
+    """A cached lattice after a gradient, a dual path and a probability: its per-layer plans, sums, blocks and kept
+    pass are filled in."""
+    from clhf_exact.engine import lattice as lt
+    from clhf_exact.envs import lake
+    from clhf_exact.solvers.lattice_dual import solve_dual as lattice_solve_dual
+
+    instance = lake(6, constraints="two_holes", horizon=8)
+    lattice = lt.cost_lattice(instance.mdp, instance.costs)
+    probs = ce.softmax(np.random.default_rng(2).normal(size=(8, 36, 5)))
+    lt.violation_gradient(lattice, probs, True)
+    lattice_solve_dual(lattice, 0.1)
+    lt.violation_probability(lattice, probs)
+    return lattice
 
 
 def _force_cached(obj) -> None:

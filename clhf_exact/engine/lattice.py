@@ -178,7 +178,7 @@ class CostLattice:
             target = np.arange(k + 1) + shift
             target = np.where(target <= 0, 0, np.minimum(target, k_next + 1))
             target[0] = 0
-            index.append(target)
+            index.append(read_only(target))
         return tuple(index)
 
     def _plan(self, h: int) -> tuple:
@@ -441,6 +441,13 @@ def _product(matrix: sp.csr_matrix, dense: np.ndarray, out: np.ndarray, *, accum
     return out
 
 
+def _read_only_csr(matrix: sp.csr_matrix) -> sp.csr_matrix:
+    """``matrix`` with its arrays read-only: for the CSR matrices a cached lattice shares with every caller."""
+    for array in (matrix.data, matrix.indices, matrix.indptr):
+        array.setflags(write=False)
+    return matrix
+
+
 #: NumPy ≥ 2's row-wise dot product, or None.
 _VECDOT = getattr(np, "vecdot", None)
 
@@ -511,7 +518,12 @@ class _Sums:
             pair_to_actions.append(matrix.T.tocsr())
         s, a, s_next, probability = lattice.all_triples
         into = sp.csr_matrix((probability, (s_next, s * n_actions + a)), shape=(n_states, n_states * n_actions))
-        return cls(tuple(step), tuple(pair_to_actions), into, into.T.tocsr())
+        return cls(
+            tuple(_read_only_csr(m) for m in step),
+            tuple(_read_only_csr(m) for m in pair_to_actions),
+            _read_only_csr(into),
+            _read_only_csr(into.T.tocsr()),
+        )
 
 
 #: A full increment block is treated as banded (its pairs on at most this many diagonals s' − s = d) ...
@@ -965,7 +977,7 @@ def pair_matrices(lattice: CostLattice) -> tuple[list[sp.csr_matrix], list[sp.cs
             forward.append(matrix.T.tocsr())
         s, a, s_next, probability = lattice.all_triples
         full = sp.csr_matrix((probability, (s_next, s * n_actions + a)), shape=shape[::-1])
-        cached = (backward, forward, full)
+        cached = ([_read_only_csr(m) for m in backward], [_read_only_csr(m) for m in forward], _read_only_csr(full))
         lattice.__dict__["_pair_matrices"] = cached
     return cached
 
