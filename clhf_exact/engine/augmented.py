@@ -35,7 +35,7 @@ import scipy.sparse as sp
 from clhf_exact.budget import MemoryBudget, check_within_budget, format_bytes
 from clhf_exact.budget import memory_budget as memory_budget_bytes
 from clhf_exact.costs import Costs, CostsLike, ThresholdsLike, as_costs
-from clhf_exact.engine.geometry import cost_geometry
+from clhf_exact.engine.geometry import content_key, cost_geometry
 from clhf_exact.mdp import FiniteMDP
 
 UNDECIDED = 0
@@ -757,7 +757,7 @@ def layered_mdp(
     against the working memory of one pass over it (a few float64 vectors of its largest layer, per action).
     """
     costs = as_costs(costs, thresholds, mdp)
-    key = (mdp.fingerprint, costs.fingerprint, collapse)
+    key = (*content_key(mdp, costs), collapse)
     if key in _CACHE:
         _CACHE.move_to_end(key)
         cached = _CACHE[key]

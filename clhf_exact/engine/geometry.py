@@ -92,7 +92,7 @@ _CACHE: OrderedDict[tuple[str, str], CostGeometry] = OrderedDict()
 _CACHE_SIZE = 16
 
 
-def _fingerprints(mdp: FiniteMDP, costs: Costs) -> tuple[str, str]:
+def content_key(mdp: FiniteMDP, costs: Costs) -> tuple[str, str]:
     """``(mdp.fingerprint, costs.fingerprint)``, hashed side by side when neither is known yet (hashlib releases the
     GIL: at S = 2,500 the tables are 750 MB, half a second of hashing)."""
     if "fingerprint" in mdp.__dict__ or "fingerprint" in costs.__dict__:
@@ -108,7 +108,7 @@ def _fingerprints(mdp: FiniteMDP, costs: Costs) -> tuple[str, str]:
 
 def cost_geometry(mdp: FiniteMDP, costs: Costs) -> CostGeometry:
     """The :class:`CostGeometry` of (mdp, costs), cached on their contents (the last few pairs)."""
-    key = _fingerprints(mdp, costs)
+    key = content_key(mdp, costs)
     if key in _CACHE:
         _CACHE.move_to_end(key)
         return _CACHE[key]

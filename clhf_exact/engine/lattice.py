@@ -52,7 +52,7 @@ from clhf_exact._validation import read_only
 from clhf_exact.budget import MemoryBudget, check_within_budget
 from clhf_exact.budget import memory_budget as memory_budget_bytes
 from clhf_exact.costs import Costs, CostsLike, ThresholdsLike, as_costs
-from clhf_exact.engine.geometry import cost_geometry
+from clhf_exact.engine.geometry import content_key, cost_geometry
 from clhf_exact.mdp import FiniteMDP
 
 #: Use the lattice only if its boxes are at most this many times the a-priori count of distinct cumulative
@@ -723,7 +723,7 @@ _CACHE_SIZE = 8
 def cost_lattice(mdp: FiniteMDP, costs: CostsLike, thresholds: ThresholdsLike | None = None) -> CostLattice:
     """:func:`build_cost_lattice`, cached on the contents of ``mdp`` and ``costs`` (the last few builds)."""
     costs = as_costs(costs, thresholds, mdp)
-    key = (mdp.fingerprint, costs.fingerprint)
+    key = content_key(mdp, costs)
     if key in _CACHE:
         _CACHE.move_to_end(key)
         return _CACHE[key]
@@ -799,16 +799,16 @@ def _policy_key(probs: np.ndarray) -> str:
 
 
 def _checkpointed_pass(
-    lattice: CostLattice, probs: np.ndarray, matrices: _StepMatrices
+    lattice: CostLattice, probs: np.ndarray, matrices: _StepMatrices, *, keep: bool = True
 ) -> tuple[dict[int, tuple[np.ndarray, np.ndarray]], np.ndarray]:
-    """One forward pass: the masses and VIOLATED masses of every ⌈√H⌉-th layer (:func:`checkpoint_stride`), read-only,
-    and the VIOLATED masses ``(S,)`` at H."""
+    """One forward pass: the masses and VIOLATED masses of every ⌈√H⌉-th layer (:func:`checkpoint_stride`), read-only
+    (none with ``keep=False``: one layer in memory at a time), and the VIOLATED masses ``(S,)`` at H."""
     stride = checkpoint_stride(lattice.horizon)
     buffers = _Buffers(lattice.mdp.n_states * lattice.largest_box)
     checkpoints = {}
     mass, violated = lattice.initial_layer()
     for h in range(lattice.horizon):
-        if h % stride == 0:  # kept in an array of its own size (a buffer holds the largest layer)
+        if keep and h % stride == 0:  # kept in an array of its own size (a buffer holds the largest layer)
             checkpoints[h] = (read_only(mass.copy()), read_only(violated))
         data = matrices.forward(lattice.step_data(probs[h]))
         mass, violated, previous = *lattice.forward(h, mass, violated, probs[h], data, buffers), mass
@@ -827,16 +827,10 @@ def violation_probability(lattice: CostLattice, probs: np.ndarray, memory_budget
     stride = checkpoint_stride(lattice.horizon)
     kept_bytes = 8.0 * (lattice.horizon // stride + 1) * lattice.mdp.n_states * lattice.largest_box
     lattice.__dict__.pop("_kept_pass", None)
-    if kept_bytes > KEPT_PASS_FRACTION * memory_budget_bytes(memory_budget):
-        buffers = _Buffers(lattice.mdp.n_states * lattice.largest_box)
-        mass, violated = lattice.initial_layer()
-        for h in range(lattice.horizon):
-            data = matrices.forward(lattice.step_data(probs[h]))
-            mass, violated, previous = *lattice.forward(h, mass, violated, probs[h], data, buffers), mass
-            buffers.give(previous)
-        return float(violated.sum())
-    checkpoints, violated = _checkpointed_pass(lattice, probs, matrices)
-    lattice.__dict__["_kept_pass"] = (_policy_key(probs), checkpoints)
+    keep = kept_bytes <= KEPT_PASS_FRACTION * memory_budget_bytes(memory_budget)
+    checkpoints, violated = _checkpointed_pass(lattice, probs, matrices, keep=keep)
+    if keep:
+        lattice.__dict__["_kept_pass"] = (_policy_key(probs), checkpoints)
     return float(violated.sum())
 
 
