@@ -554,3 +554,16 @@ def test_threaded_products_give_the_same_floats(monkeypatch):
     threaded = lt.violation_probability(lattice, probs), lt.violation_gradient(lattice, probs, True)
     assert threaded[0] == alone[0]
     np.testing.assert_array_equal(threaded[1], alone[1])
+
+
+def test_the_public_product_path_gives_the_same_numbers(monkeypatch):
+    # Without SciPy's in-place kernel the passes fall back to ``@`` and a copy (or +=): the same numbers to rounding.
+    instance = lake(7, constraints="two_holes", horizon=15)
+    mdp, costs = instance.mdp, instance.costs
+    probs = ce.softmax(np.random.default_rng(6).normal(size=(mdp.horizon, mdp.n_states, mdp.n_actions)))
+    lattice = lt.build_cost_lattice(mdp, costs)
+    kernel = lt.violation_probability(lattice, probs, memory_budget=1000), lt.violation_gradient(lattice, probs, True)
+    monkeypatch.setattr(lt, "_CSR_MATVECS", None)
+    public = lt.violation_probability(lattice, probs, memory_budget=1000), lt.violation_gradient(lattice, probs, True)
+    assert public[0] == pytest.approx(kernel[0], rel=1e-13)
+    np.testing.assert_allclose(public[1], kernel[1], rtol=1e-12, atol=1e-16)
