@@ -82,7 +82,9 @@ _ADOPTED: contextvars.ContextVar[frozenset[int]] = contextvars.ContextVar("adopt
 def adopting(*arrays: np.ndarray) -> Iterator[None]:
     """Within the block, :func:`as_float_array` keeps these float64 arrays (by identity) instead of copying them,
     and makes them read-only: for a builder that made the arrays itself and hands them over (a dense ``(S, A, S)``
-    table at S = 2,500 is 250 MB, and each fresh copy costs its page faults)."""
+    table at S = 2,500 is 250 MB, and each fresh copy costs its page faults). An array may be C-ordered or a
+    read-only ``np.broadcast_to`` view of a C-ordered one (a table that repeats along some axes, such as a lake's
+    r(s, a, s') = r(s')): see :func:`broadcast_base`."""
     token = _ADOPTED.set(_ADOPTED.get() | {id(array) for array in arrays})
     try:
         yield
@@ -101,7 +103,7 @@ def as_float_array(name: str, value, shape: Sequence[int | None] | None = None) 
     adopted = (
         isinstance(value, np.ndarray)
         and value.dtype == np.float64
-        and value.flags.c_contiguous
+        and broadcast_base(value).flags.c_contiguous
         and id(value) in _ADOPTED.get()
     )
     try:
@@ -119,7 +121,8 @@ def as_float_array(name: str, value, shape: Sequence[int | None] | None = None) 
             )
             raise ValueError(f"{name}: expected shape {shown}, got {array.shape}")
     # From the extremes (NaN propagates through min and max): no temporary as large as the array.
-    if array.size and not (np.isfinite(array.min()) and np.isfinite(array.max())):
+    distinct = broadcast_base(array)
+    if array.size and not (np.isfinite(distinct.min()) and np.isfinite(distinct.max())):
         index = tuple(int(i) for i in np.argwhere(~np.isfinite(array))[0])
         raise ValueError(f"{name}: expected finite values, got {float(array[index])} at index {index}")
     array.setflags(write=False)
@@ -131,6 +134,40 @@ def read_only_float_array(values) -> np.ndarray:
     array = np.array(values, dtype=np.float64)
     array.setflags(write=False)
     return array
+
+
+def broadcast_base(array: np.ndarray) -> np.ndarray:
+    """The part of ``array`` that holds its distinct entries: index 0 (kept as an axis of length 1) of every axis
+    along which it repeats with stride 0, as in an ``np.broadcast_to`` view; ``array`` itself when there is none.
+
+    Elementwise work on the base and :func:`rebroadcast` of the result equal the work on the whole array, at the
+    base's size (a lake's cost table ``(N, S, A, S)`` depends on ``(n, a, s')`` only: 1/S of its entries).
+    """
+    repeated = [stride == 0 and length > 1 for stride, length in zip(array.strides, array.shape)]
+    if not any(repeated):
+        return array
+    return array[tuple(slice(0, 1) if r else slice(None) for r in repeated)]
+
+
+def rebroadcast(base: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    """``base`` (the result of elementwise work on a :func:`broadcast_base`) as an array of ``shape``, read-only: a
+    stride-0 view when the shapes differ, no copy. The arrays under ``base`` are made read-only too: a view
+    reached through ``.base`` must not edit what it shows."""
+    under: object = base
+    while isinstance(under, np.ndarray):
+        under.setflags(write=False)
+        under = under.base
+    return base if base.shape == tuple(shape) else np.broadcast_to(base, shape)
+
+
+def update_digest(digest, array: np.ndarray) -> None:
+    """Feed ``array``'s bytes in C order to ``digest`` (a :mod:`hashlib` hash) a contiguous part at a time: the
+    digest of ``np.ascontiguousarray(array)``, without that copy of a :func:`broadcast_base` view."""
+    if array.flags.c_contiguous or array.ndim <= 1:
+        digest.update(np.ascontiguousarray(array).data)  # the buffer itself when contiguous: no copy of the bytes
+        return
+    for part in array:
+        update_digest(digest, part)
 
 
 def read_only(array: np.ndarray) -> np.ndarray:

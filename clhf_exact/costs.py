@@ -32,11 +32,14 @@ from clhf_exact._validation import (
     MAX_DENOMINATOR,
     as_float_array,
     as_trajectory_arrays,
+    broadcast_base,
     check_bool,
     check_mdp,
     check_real_array,
     read_only,
+    rebroadcast,
     to_fraction,
+    update_digest,
 )
 
 if TYPE_CHECKING:
@@ -111,7 +114,10 @@ class Costs(_DerivedCosts):
             "costs", raw_values if raw_values.dtype != object else raw_values.astype(np.float64), raw_values.shape
         )
         thresholds = as_float_array("thresholds", raw_thresholds.astype(np.float64), (n_constraints,))
-        if self.bounded and values.size and (values.min() < -1 or values.max() > 1):
+        # A table that repeats along some axes (np.broadcast_to, as the lakes build theirs) is read and scaled once
+        # per distinct entry, and its integers repeat the same way.
+        distinct = broadcast_base(values)
+        if self.bounded and values.size and (distinct.min() < -1 or distinct.max() > 1):
             index = tuple(int(i) for i in np.argwhere((values < -1) | (values > 1))[0])
             raise ValueError(
                 f"costs: expected values in [-1, 1] (Definition 3), got {float(values[index])} at index {index}; "
@@ -125,10 +131,12 @@ class Costs(_DerivedCosts):
             inverse = np.array([lookup[v] for v in flat])
             first = np.unique(inverse, return_index=True)[1]
         else:
-            unique_keys, first, inverse = _factorize(values.reshape(-1))
+            unique_keys, first, inverse = _factorize(distinct.reshape(-1))
+        # A first occurrence in the distinct entries is one in the whole table (index 0 on the repeated axes).
+        cells_shape = raw_values.shape if raw_values.dtype == object else distinct.shape
         unique_fractions = []
         for key, position in zip(unique_keys, first):
-            cell = np.unravel_index(int(position), raw_values.shape)
+            cell = np.unravel_index(int(position), cells_shape)
             unique_fractions.append(to_fraction(f"costs[{', '.join(map(str, cell))}]", key, self.denominator))
         threshold_fractions = _threshold_fractions(raw_thresholds, self.denominator)
         scale = math.lcm(*(f.denominator for f in unique_fractions + threshold_fractions))
@@ -140,14 +148,14 @@ class Costs(_DerivedCosts):
                 f"costs: common denominator {scale} is too large for exact integer arithmetic "
                 f"(scaled magnitude {largest}); use denominator=D with a smaller D"
             )
-        integer_values = np.array(unique_integers, dtype=np.int64)[np.asarray(inverse).reshape(-1)].reshape(
-            raw_values.shape
+        integer_values = rebroadcast(
+            np.array(unique_integers, dtype=np.int64)[np.asarray(inverse).reshape(-1)].reshape(cells_shape),
+            raw_values.shape,
         )
         integer_thresholds = np.array(threshold_integers, dtype=np.int64)
         object.__setattr__(self, "values", values)
         object.__setattr__(self, "thresholds", thresholds)
         object.__setattr__(self, "scale", scale)
-        integer_values.setflags(write=False)
         integer_thresholds.setflags(write=False)
         object.__setattr__(self, "integer_values", integer_values)
         object.__setattr__(self, "integer_thresholds", integer_thresholds)
@@ -165,8 +173,8 @@ class Costs(_DerivedCosts):
     @cached_property
     def fingerprint(self) -> str:
         digest = hashlib.sha1()
-        digest.update(np.ascontiguousarray(self.integer_values).data)
-        digest.update(np.ascontiguousarray(self.integer_thresholds).data)
+        update_digest(digest, self.integer_values)
+        update_digest(digest, self.integer_thresholds)
         digest.update(str(self.scale).encode())
         return digest.hexdigest()
 
@@ -188,19 +196,20 @@ class Costs(_DerivedCosts):
         threshold_fractions = _threshold_fractions(raw_thresholds, self.denominator)
         # c = k / D for the stored integers k and scale D; the c alone need only D / gcd(D, k...) (what the
         # constructor would have found without the old thresholds).
-        common = math.gcd(self.scale, int(np.gcd.reduce(np.abs(self.integer_values), axis=None)))
+        distinct = broadcast_base(self.integer_values)
+        common = math.gcd(self.scale, int(np.gcd.reduce(np.abs(distinct), axis=None)))
         value_scale = self.scale // common
         scale = math.lcm(value_scale, *(f.denominator for f in threshold_fractions))
         factor = scale // value_scale
         threshold_integers = [int(f * scale) for f in threshold_fractions]
-        largest_value = int(np.max(np.abs(self.integer_values))) // common * factor
+        largest_value = int(np.max(np.abs(distinct))) // common * factor
         largest = max([largest_value] + [abs(v) for v in threshold_integers])
         if largest >= MAX_INTEGER_COST:
             raise ValueError(
                 f"thresholds: common denominator {scale} with the costs is too large for exact integer arithmetic "
                 f"(scaled magnitude {largest}); use thresholds on the costs' grid or denominator=D with a smaller D"
             )
-        integer_values = read_only((self.integer_values // common) * factor)
+        integer_values = rebroadcast((distinct // common) * factor, self.integer_values.shape)
         integer_thresholds = read_only(np.array(threshold_integers, dtype=np.int64))
         result = object.__new__(Costs)
         for name, value in (
@@ -242,7 +251,8 @@ class Costs(_DerivedCosts):
     @cached_property
     def _largest_integer_value(self) -> int:
         # From the extremes: |values| would be a temporary as large as the table (250 MB at S = 2,500).
-        return max(abs(int(self.integer_values.max())), abs(int(self.integer_values.min())))
+        distinct = broadcast_base(self.integer_values)
+        return max(abs(int(distinct.max())), abs(int(distinct.min())))
 
     def check_compatible(self, mdp: FiniteMDP) -> None:
         """Raise if the cost table does not match the MDP's (S, A)."""

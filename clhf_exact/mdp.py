@@ -9,7 +9,13 @@ from functools import cached_property
 import numpy as np
 
 from clhf_exact._gymnasium_tables import episode_horizon, gymnasium_tables
-from clhf_exact._validation import as_float_array, check_positive_int, check_probability_rows, read_only
+from clhf_exact._validation import (
+    as_float_array,
+    check_positive_int,
+    check_probability_rows,
+    read_only,
+    update_digest,
+)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -72,7 +78,7 @@ class FiniteMDP:
         """A hash of the contents, used to cache derived structures."""
         digest = hashlib.sha1()
         for array in (self.initial, self.transition, self.reward):
-            digest.update(np.ascontiguousarray(array).data)  # the buffer itself: no copy of the bytes
+            update_digest(digest, array)
         digest.update(str(self.horizon).encode())
         return digest.hexdigest()
 

@@ -158,7 +158,7 @@ def test_every_public_exact_function_takes_memory_budget(name):
 
 def test_lake_refuses_past_the_budget_before_allocating():
     start = time.perf_counter()
-    with pytest.raises(ValueError, match=r"memory_budget: the 60x60 lake \('two_holes': N = 2.*use a smaller size L"):
-        lake(60, constraints="two_holes", memory_budget="1GB")
+    with pytest.raises(ValueError, match=r"memory_budget: the 70x70 lake \('two_holes': N = 2.*use a smaller size L"):
+        lake(70, constraints="two_holes", memory_budget="1GB")
     assert time.perf_counter() - start < 1.0
     assert lake(6, memory_budget="1GB").n_states == 36

@@ -26,7 +26,6 @@ compare the two node for node.
 from __future__ import annotations
 
 import dataclasses
-from collections import OrderedDict
 from typing import Any
 
 import numpy as np
@@ -35,7 +34,7 @@ import scipy.sparse as sp
 from clhf_exact.budget import MemoryBudget, check_within_budget, format_bytes
 from clhf_exact.budget import memory_budget as memory_budget_bytes
 from clhf_exact.costs import Costs, CostsLike, ThresholdsLike, as_costs
-from clhf_exact.engine.geometry import content_key, cost_geometry
+from clhf_exact.engine.geometry import PairCache, cost_geometry
 from clhf_exact.mdp import FiniteMDP
 
 UNDECIDED = 0
@@ -739,8 +738,8 @@ def freeze_csr(matrix: sp.csr_matrix) -> sp.csr_matrix:
     return matrix
 
 
-_CACHE: OrderedDict = OrderedDict()
-_CACHE_SIZE = 8
+#: Keyed by content as well (the build takes seconds, far more than the hash).
+_CACHE = PairCache(8, by_content=True)
 
 
 def layered_mdp(
@@ -757,20 +756,18 @@ def layered_mdp(
     against the working memory of one pass over it (a few float64 vectors of its largest layer, per action).
     """
     costs = as_costs(costs, thresholds, mdp)
-    key = (*content_key(mdp, costs), collapse)
-    if key in _CACHE:
-        _CACHE.move_to_end(key)
-        cached = _CACHE[key]
-        if memory_budget is not None:
-            check_within_budget(
-                f"a pass over the cached layered MDP ({cached.n_nodes:,} nodes)",
-                8.0 * (mdp.n_actions + 2) * max(cached.layer_sizes),
-                memory_budget_bytes(memory_budget),
-                advice="coarsen the costs or shorten the horizon",
-            )
-        return cached
-    built = build_layered_mdp(mdp, costs, collapse=collapse, memory_budget=memory_budget)
-    _CACHE[key] = built
-    if len(_CACHE) > _CACHE_SIZE:
-        _CACHE.popitem(last=False)
-    return built
+    built: list[LayeredMDP] = []
+
+    def build() -> LayeredMDP:
+        built.append(build_layered_mdp(mdp, costs, collapse=collapse, memory_budget=memory_budget))
+        return built[0]
+
+    layered = _CACHE.get(mdp, costs, build, (collapse,))
+    if not built and memory_budget is not None:
+        check_within_budget(
+            f"a pass over the cached layered MDP ({layered.n_nodes:,} nodes)",
+            8.0 * (mdp.n_actions + 2) * max(layered.layer_sizes),
+            memory_budget_bytes(memory_budget),
+            advice="coarsen the costs or shorten the horizon",
+        )
+    return layered

@@ -5,22 +5,26 @@ start from the same numbers: the valid triples (s, a, s') (Section 2.1: P(s' | s
 D·c_n of each, their extremes and the step g_n (the gcd of the costs' differences) of the lattice h·low + g·Z on which
 the cumulative costs lie, and, per layer, the window of cumulative costs that can still go either way. At scale the
 gather of the integer costs of the valid triples alone reads every S·A·S·N entry, so it is done once per pair here,
-behind one cache keyed by the contents (:attr:`~clhf_exact.mdp.FiniteMDP.fingerprint`,
-:attr:`~clhf_exact.costs.Costs.fingerprint`).
+behind a :class:`PairCache` (the kind of cache the lattice and the layered MDP use too).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import threading
+import weakref
 from collections import OrderedDict
+from collections.abc import Callable
 from functools import cached_property
+from typing import TypeVar
 
 import numpy as np
 
 from clhf_exact._validation import read_only
 from clhf_exact.costs import Costs
 from clhf_exact.mdp import FiniteMDP
+
+T = TypeVar("T")
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -88,10 +92,6 @@ def windows(
     return stacked, np.array([int(v) for v in top], dtype=np.int64)
 
 
-_CACHE: OrderedDict[tuple[str, str], CostGeometry] = OrderedDict()
-_CACHE_SIZE = 16
-
-
 def content_key(mdp: FiniteMDP, costs: Costs) -> tuple[str, str]:
     """``(mdp.fingerprint, costs.fingerprint)``, hashed side by side when neither is known yet (hashlib releases the
     GIL: at S = 2,500 the tables are 750 MB, half a second of hashing)."""
@@ -106,12 +106,60 @@ def content_key(mdp: FiniteMDP, costs: Costs) -> tuple[str, str]:
     return mdp_fingerprint, costs.fingerprint
 
 
+class PairCache:
+    """The last few structures built from an (mdp, costs) pair (and an ``extra`` key), found by identity, else by
+    content (:func:`content_key`).
+
+    ``by_content=False`` compares contents only when both fingerprints are already known: hashing the tables just
+    to look here (half a second at S = 2,500) would cost more than the structure it finds. An entry holds its pair
+    weakly (the structure itself may hold it), and a dead pair's entry is found by nothing.
+    """
+
+    def __init__(self, size: int, *, by_content: bool):
+        self._size, self._by_content = size, by_content
+        # (id(mdp), id(costs), *extra) -> (weak mdp, weak costs, structure)
+        self._entries: OrderedDict[tuple, tuple] = OrderedDict()
+
+    def get(self, mdp: FiniteMDP, costs: Costs, build: Callable[[], T], extra: tuple = ()) -> T:
+        """The cached structure of (mdp, costs, extra), or ``build()``'s, kept."""
+        identity = (id(mdp), id(costs), *extra)
+        entry = self._entries.get(identity)
+        if entry is not None and entry[0]() is mdp and entry[1]() is costs:
+            self._entries.move_to_end(identity)
+            return entry[2]
+        if self._by_content or _fingerprinted(mdp, costs):
+            content = (*content_key(mdp, costs), *extra)
+            for key, (mdp_ref, costs_ref, structure) in self._entries.items():
+                cached_mdp, cached_costs = mdp_ref(), costs_ref()
+                if (
+                    cached_mdp is not None
+                    and cached_costs is not None
+                    and (self._by_content or _fingerprinted(cached_mdp, cached_costs))
+                    and (*content_key(cached_mdp, cached_costs), *key[2:]) == content
+                ):
+                    self._entries.move_to_end(key)
+                    return structure
+        structure = build()
+        self._entries[identity] = (weakref.ref(mdp), weakref.ref(costs), structure)
+        self._entries.move_to_end(identity)
+        if len(self._entries) > self._size:
+            self._entries.popitem(last=False)
+        return structure
+
+
+def _fingerprinted(mdp: FiniteMDP, costs: Costs) -> bool:
+    return "fingerprint" in mdp.__dict__ and "fingerprint" in costs.__dict__
+
+
+_CACHE = PairCache(16, by_content=False)
+
+
 def cost_geometry(mdp: FiniteMDP, costs: Costs) -> CostGeometry:
-    """The :class:`CostGeometry` of (mdp, costs), cached on their contents (the last few pairs)."""
-    key = content_key(mdp, costs)
-    if key in _CACHE:
-        _CACHE.move_to_end(key)
-        return _CACHE[key]
+    """The :class:`CostGeometry` of (mdp, costs), cached (:class:`PairCache`, the last few pairs)."""
+    return _CACHE.get(mdp, costs, lambda: _build_geometry(mdp, costs))
+
+
+def _build_geometry(mdp: FiniteMDP, costs: Costs) -> CostGeometry:
     valid = mdp.valid
     s, a, s_next = np.nonzero(valid)
     triples = (read_only(s), read_only(a), read_only(s_next))
@@ -121,7 +169,7 @@ def cost_geometry(mdp: FiniteMDP, costs: Costs) -> CostGeometry:
     steps = np.gcd.reduce(values - low[:, None], axis=1)
     steps = np.where(steps > 0, steps, 1)
     low, high, steps = (read_only(np.asarray(x, dtype=np.int64)) for x in (low, high, steps))
-    geometry = CostGeometry(
+    return CostGeometry(
         triples,
         values,
         low,
@@ -131,7 +179,3 @@ def cost_geometry(mdp: FiniteMDP, costs: Costs) -> CostGeometry:
         mdp.horizon,
         mdp.n_states,
     )
-    _CACHE[key] = geometry
-    if len(_CACHE) > _CACHE_SIZE:
-        _CACHE.popitem(last=False)
-    return geometry

@@ -38,7 +38,6 @@ import hashlib
 import itertools
 import math
 import os
-from collections import OrderedDict
 
 import numpy as np
 import scipy.sparse as sp
@@ -52,7 +51,7 @@ from clhf_exact._validation import read_only
 from clhf_exact.budget import MemoryBudget, check_within_budget
 from clhf_exact.budget import memory_budget as memory_budget_bytes
 from clhf_exact.costs import Costs, CostsLike, ThresholdsLike, as_costs
-from clhf_exact.engine.geometry import content_key, cost_geometry
+from clhf_exact.engine.geometry import PairCache, cost_geometry
 from clhf_exact.mdp import FiniteMDP
 
 #: Use the lattice only if its boxes are at most this many times the a-priori count of distinct cumulative
@@ -716,22 +715,15 @@ def use_lattice(lattice: CostLattice, budget: int) -> bool:
     return gradient_bytes(lattice) <= budget
 
 
-_CACHE: OrderedDict = OrderedDict()
-_CACHE_SIZE = 8
+#: The build is a fraction of a second even at 50×50, less than hashing the tables would take: found by identity
+#: (by content when the fingerprints are known already).
+_CACHE = PairCache(8, by_content=False)
 
 
 def cost_lattice(mdp: FiniteMDP, costs: CostsLike, thresholds: ThresholdsLike | None = None) -> CostLattice:
-    """:func:`build_cost_lattice`, cached on the contents of ``mdp`` and ``costs`` (the last few builds)."""
+    """:func:`build_cost_lattice`, cached (:class:`~clhf_exact.engine.geometry.PairCache`, the last few builds)."""
     costs = as_costs(costs, thresholds, mdp)
-    key = content_key(mdp, costs)
-    if key in _CACHE:
-        _CACHE.move_to_end(key)
-        return _CACHE[key]
-    built = build_cost_lattice(mdp, costs)
-    _CACHE[key] = built
-    if len(_CACHE) > _CACHE_SIZE:
-        _CACHE.popitem(last=False)
-    return built
+    return _CACHE.get(mdp, costs, lambda: build_cost_lattice(mdp, costs))
 
 
 def _entry_count(mdp: FiniteMDP, costs: Costs) -> int:

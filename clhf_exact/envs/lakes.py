@@ -22,7 +22,15 @@ from fractions import Fraction
 
 import numpy as np
 
-from clhf_exact._validation import adopting, check_choice, check_delta, check_number, check_positive_int, to_fraction
+from clhf_exact._validation import (
+    adopting,
+    check_choice,
+    check_delta,
+    check_number,
+    check_positive_int,
+    rebroadcast,
+    to_fraction,
+)
 from clhf_exact.budget import MemoryBudget, check_within_budget
 from clhf_exact.budget import memory_budget as memory_budget_bytes
 from clhf_exact.costs import Costs
@@ -30,17 +38,18 @@ from clhf_exact.envs.frozen_lake import _MOVES, ACTION_NAMES, STAY, grid_transit
 from clhf_exact.mdp import FiniteMDP
 
 CONSTRAINT_KINDS = ("one", "two_holes", "moving")
-#: Peak bytes per entry of an ``(S, A, S)`` table while a lake is built: the MDP's transition, reward and validity
-#: tables with their copies and hashes, and per constraint the cost table, its exact integers and the temporaries of
-#: :class:`~clhf_exact.costs.Costs`. Measured (peak RSS, L = 40): 106 for N = 1, 180 for N = 2; rounded up.
-BUILD_BYTES_PER_ENTRY = 40
-BUILD_BYTES_PER_ENTRY_PER_CONSTRAINT = 80
+#: Peak bytes per entry of the ``(S, A, S)`` transition table while a lake is built (the one dense table: r and c
+#: are stride-0 views of ``(1, A, S)`` tables). Measured (peak RSS, L = 40): 9.0 for every kind; rounded up.
+BUILD_BYTES_PER_ENTRY = 12
+#: Bytes per ``(a, s')`` entry and constraint: the cost table's floats and exact integers.
+BUILD_BYTES_PER_COST_ENTRY = 16
 
 
 def build_memory_estimate(size: int, n_constraints: int) -> int:
-    """Peak bytes of :func:`lake` ``(size, ...)`` with N = ``n_constraints``: dense ``(S, A, S)`` tables, S = L²."""
-    entries = (size * size) ** 2 * len(ACTION_NAMES)
-    return entries * (BUILD_BYTES_PER_ENTRY + BUILD_BYTES_PER_ENTRY_PER_CONSTRAINT * n_constraints)
+    """Peak bytes of :func:`lake` ``(size, ...)`` with N = ``n_constraints``: the dense ``(S, A, S)`` transition table
+    and the ``(N, 1, A, S)`` costs, S = L²."""
+    n_states, n_actions = size * size, len(ACTION_NAMES)
+    return n_states * n_actions * (n_states * BUILD_BYTES_PER_ENTRY + n_constraints * BUILD_BYTES_PER_COST_ENTRY)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -123,9 +132,10 @@ def lake(
         slip: probability of each perpendicular move, in [0, 1/2].
         goal_reward: reward of every step whose next state is the goal.
         memory_budget: bytes (int, or a string like ``"2GB"``) the build may take; default
-            :func:`clhf_exact.budget.memory_budget`. The tables are dense ``(S, A, S)`` with S = L², so the size
-            grows as L⁴ (:func:`build_memory_estimate`: about 1.3 GB at L = 50, N = 1); past the budget the call
-            refuses before allocating.
+            :func:`clhf_exact.budget.memory_budget`. The transition table is dense ``(S, A, S)`` with S = L², so
+            the size grows as L⁴ (:func:`build_memory_estimate`: about 0.3 GB at L = 50); past the budget the call
+            refuses before allocating. The reward and cost tables repeat over s (they depend on (a, s') only) and
+            are read-only stride-0 views of ``(1, A, S)`` tables.
     """
     size = check_positive_int("size", size, minimum=5)
     constraints = check_choice("constraints", constraints, CONSTRAINT_KINDS)
@@ -143,7 +153,7 @@ def lake(
     goal_reward = check_number("goal_reward", goal_reward)
     n_constraints = 1 if constraints == "one" else 2
     check_within_budget(
-        f"the {size}x{size} lake ({constraints!r}: N = {n_constraints}, dense (S, A, S) tables with "
+        f"the {size}x{size} lake ({constraints!r}: N = {n_constraints}, a dense (S, A, S) transition table with "
         f"S = {size * size:,})",
         build_memory_estimate(size, n_constraints),
         memory_budget_bytes(memory_budget),
@@ -161,8 +171,11 @@ def lake(
     goal = n_states - 1
     chairs = (0, size - 1, (size - 1) * size)
     transition = grid_transition((size, size), holes, slip)
-    reward = np.zeros((n_states, n_actions, n_states))
-    reward[:, :, goal] = goal_reward
+    # r and c depend on (a, s') only: (1, A, S) tables seen as (S, A, S) through stride-0 views (rebroadcast), a
+    # fifth of the build's memory and none of its page faults.
+    entering_goal = np.zeros((1, 1, n_states))
+    entering_goal[..., goal] = goal_reward
+    reward = rebroadcast(entering_goal, (n_states, n_actions, n_states))
     initial = np.zeros(n_states)
     initial[list(chairs)] = 1 / len(chairs)
     with adopting(initial, transition, reward):  # made here and handed over: no copies of the (S, A, S) tables
@@ -171,14 +184,14 @@ def lake(
 
     # Float tables on the exact grid k/D with denominator=D: exact, and fast to read for large S.
     scale = int(np.lcm.reduce([value.denominator for value in values.values()]))
-    # Filled in place (no list and np.stack copy): these tables dominate the build's memory.
-    tables = np.empty((n_constraints, n_states, n_actions, n_states))
+    by_action_and_next = np.empty((n_constraints, 1, n_actions, n_states))
     for n, zone in enumerate(danger):
-        tables[n] = float(values["safe_cost"])
-        tables[n][:, :, list(zone)] = float(values["danger_cost"])
+        by_action_and_next[n] = float(values["safe_cost"])
+        by_action_and_next[n][:, :, list(zone)] = float(values["danger_cost"])
     if constraints == "moving":
-        tables[-1] = float(values["moving_cost"])
-        tables[-1][:, STAY, :] = -float(values["moving_cost"])
+        by_action_and_next[-1] = float(values["moving_cost"])
+        by_action_and_next[-1][:, STAY, :] = -float(values["moving_cost"])
+    tables = rebroadcast(by_action_and_next, (n_constraints, n_states, n_actions, n_states))
     thresholds = np.full(n_constraints, float(values["threshold"]))
     with adopting(tables):
         costs = Costs(tables, thresholds, denominator=scale)

@@ -91,3 +91,18 @@ def test_softmax_policy_checks(problem):
     with pytest.raises(ValueError, match="logits"):
         ce.SoftmaxPolicy(logits + 1j)
     assert not ce.SoftmaxPolicy(logits).logits.flags.writeable
+
+
+@pytest.mark.parametrize("n_actions", [1, 2, 5, 7, 8, 12])
+def test_softmax_gives_the_floats_of_the_textbook_formula(n_actions):
+    # The pass per column for a short action axis must not change a bit: the kept forward pass of a probability is
+    # found again by the gradient through a hash of these floats.
+    rng = np.random.default_rng(n_actions)
+    logits = rng.normal(size=(40, 300, n_actions)) * 20
+    shifted = np.exp(logits - logits.max(axis=-1, keepdims=True))
+    np.testing.assert_array_equal(ce.policy.softmax(logits), shifted / shifted.sum(axis=-1, keepdims=True))
+    np.testing.assert_array_equal(
+        ce.policy.softmax(np.arange(6).reshape(2, 3)), ce.policy.softmax(np.arange(6.0).reshape(2, 3))
+    )
+    middle = np.exp(logits - logits.max(axis=1, keepdims=True))
+    np.testing.assert_array_equal(ce.policy.softmax(logits, axis=1), middle / middle.sum(axis=1, keepdims=True))

@@ -171,6 +171,44 @@ def test_lake_family_layouts_and_costs():
         lake(8, danger_cost=2.0)
 
 
+@pytest.mark.parametrize("constraints", ["one", "two_holes", "moving"])
+def test_a_lakes_repeated_tables_are_views_with_the_numbers_of_dense_tables(constraints, tmp_path):
+    from clhf_exact import Costs, FiniteMDP
+
+    instance = lake(7, constraints=constraints, horizon=12, safe_cost=-0.02)
+    mdp, costs = instance.mdp, instance.costs
+    # r and c depend on (a, s') only: stride 0 along s, one (1, A, S) table underneath, nothing writable.
+    for table, axis in ((mdp.reward, 0), (costs.values, 1), (costs.integer_values, 1)):
+        assert table.strides[axis] == 0 and not table.flags.writeable and not table.base.flags.writeable
+    dense_mdp = FiniteMDP(mdp.initial, np.array(mdp.transition), np.array(mdp.reward), mdp.horizon)
+    dense_costs = Costs(np.array(costs.values), costs.thresholds)
+    assert dense_mdp.reward.strides[0] != 0 and dense_costs.values.strides[1] != 0
+    assert (mdp.fingerprint, costs.fingerprint) == (dense_mdp.fingerprint, dense_costs.fingerprint)
+    np.testing.assert_array_equal(costs.integer_values, dense_costs.integer_values)
+    assert costs.scale == dense_costs.scale
+    logits = np.random.default_rng(4).normal(size=(mdp.horizon, mdp.n_states, mdp.n_actions))
+    policy = ce.MarkovPolicy.from_logits(logits)
+    for engine in ("lattice", "layered"):
+        assert ce.violation_probability(mdp, policy, costs, engine=engine) == ce.violation_probability(
+            dense_mdp, policy, dense_costs, engine=engine
+        )
+    np.testing.assert_array_equal(
+        ce.violation_probability_gradient(mdp, logits, costs),
+        ce.violation_probability_gradient(dense_mdp, logits, dense_costs),
+    )
+    assert ce.expected_return(mdp, policy) == ce.expected_return(dense_mdp, policy)
+    moved, dense_moved = (
+        costs.with_thresholds([1] * costs.n_constraints),
+        dense_costs.with_thresholds([1] * costs.n_constraints),
+    )
+    assert moved.integer_values.strides[1] == 0 and moved.fingerprint == dense_moved.fingerprint
+    # Saved and loaded: dense arrays on disk, the same contents.
+    ce.save(tmp_path / "mdp.npz", mdp)
+    ce.save(tmp_path / "costs.npz", costs)
+    assert ce.load(tmp_path / "mdp.npz", "FiniteMDP").fingerprint == mdp.fingerprint
+    assert ce.load(tmp_path / "costs.npz", "Costs").fingerprint == costs.fingerprint
+
+
 def test_tiny_probabilities_keep_their_relative_precision():
     """P ~ 1e-25 (paper costs, H = 120): the lattice sums VIOLATED mass directly, never as a difference of totals."""
     instance = lake(5, horizon=120)
@@ -418,9 +456,20 @@ def test_both_engines_share_one_cost_geometry_per_pair():
     instance = lake(8, horizon=30, danger_cost=Fraction(1, 5), safe_cost=Fraction(-1, 50))
     mdp, costs = instance.mdp, instance.costs
     geometry = cost_geometry(mdp, costs)
-    # Keyed by contents: an equal MDP built again finds the same geometry.
+    assert cost_geometry(mdp, costs) is geometry
+    # Found by identity: no table is hashed for the cache alone (half a second at S = 2,500).
+    assert "fingerprint" not in mdp.__dict__ and "fingerprint" not in costs.__dict__
+    # An equal pair built again is found by content once both pairs' fingerprints are known (a loaded file's are).
     again = lake(8, horizon=30, danger_cost=Fraction(1, 5), safe_cost=Fraction(-1, 50))
-    assert cost_geometry(again.mdp, again.costs) is geometry
+    again.mdp.fingerprint, again.costs.fingerprint  # noqa: B018
+    assert cost_geometry(again.mdp, again.costs) is not geometry
+    mdp.fingerprint, costs.fingerprint  # noqa: B018
+    third = lake(8, horizon=30, danger_cost=Fraction(1, 5), safe_cost=Fraction(-1, 50))
+    third.mdp.fingerprint, third.costs.fingerprint  # noqa: B018
+    assert cost_geometry(third.mdp, third.costs) in (geometry, cost_geometry(again.mdp, again.costs))
+    other = lake(8, horizon=31, danger_cost=Fraction(1, 5), safe_cost=Fraction(-1, 50))
+    other.mdp.fingerprint, other.costs.fingerprint  # noqa: B018
+    assert cost_geometry(other.mdp, other.costs) not in (geometry, cost_geometry(again.mdp, again.costs))
     lattice = lt.build_cost_lattice(mdp, costs)
     assert lattice.windows is geometry.windows and lattice.top is geometry.top
     low, high = augmented._cost_bounds(mdp, costs)

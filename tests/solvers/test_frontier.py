@@ -42,7 +42,8 @@ def test_frontier_matches_pointwise_dual_solves(data):
     assert _is_concave_with_true_kinks(frontier)
     for delta in [
         frontier.smallest_delta,
-        *data.draw(st.lists(st.floats(frontier.smallest_delta, 1.0), min_size=1, max_size=3)),
+        # δ_min of a surely violating problem may be 1 + 2e-16 (a float sum of probabilities).
+        *data.draw(st.lists(st.floats(min(frontier.smallest_delta, 1.0), 1.0), min_size=1, max_size=3)),
     ]:
         assert frontier(delta) == pytest.approx(lg.solve_dual(layered, delta).value, abs=1e-9)
     # Each breakpoint's policy attains its point exactly.
