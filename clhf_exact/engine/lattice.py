@@ -38,6 +38,7 @@ import hashlib
 import itertools
 import math
 import os
+import threading
 
 import numpy as np
 import scipy.sparse as sp
@@ -471,23 +472,26 @@ class _Buffers:
         self._size = size
         self._free: list[np.ndarray] = []
         self._owned: dict[int, np.ndarray] = {}  # held, so that no other array can take a buffer's id
+        self._lock = threading.Lock()  # the gradient's recomputation takes buffers in a thread of its own
 
     def take(self, shape: tuple[int, ...]) -> np.ndarray:
         """An uninitialised C-ordered array of ``shape`` (at most ``size`` entries)."""
         if self._size is None:
             return np.empty(shape)
-        if self._free:
-            flat = self._free.pop()
-        else:
+        with self._lock:
+            flat = self._free.pop() if self._free else None
+        if flat is None:
             flat = np.empty(self._size)
-            self._owned[id(flat)] = flat
+            with self._lock:
+                self._owned[id(flat)] = flat
         return flat[: math.prod(shape)].reshape(shape)
 
     def give(self, array: np.ndarray) -> None:
         """Take back the buffer under ``array`` (a view from :meth:`take`); arrays from elsewhere are ignored."""
         base = array.base
-        if base is not None and self._owned.get(id(base)) is base and not any(base is free for free in self._free):
-            self._free.append(base)
+        with self._lock:
+            if base is not None and self._owned.get(id(base)) is base and not any(base is free for free in self._free):
+                self._free.append(base)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -865,64 +869,90 @@ def violation_gradient(
     step_data: dict[int, list[np.ndarray]] = {}
     buffers = _Buffers(n_states * lattice.largest_box)
 
-    def segment(h: int) -> None:
-        """Fill the masses and step data of the segment holding layer h (the backward pass gives each layer back)."""
-        first = h - h % stride
+    def segment(first: int) -> tuple[dict, dict, dict]:
+        """The masses, VIOLATED masses and step data of the segment from layer ``first`` (the backward pass gives
+        each layer back). It writes only the forward matrices: the backward pass may run meanwhile."""
+        segment_masses, segment_violated, segment_data = {}, {}, {}
         mass, violated = checkpoints.pop(first)
-        for t in range(first, min(first + stride, horizon)):
-            masses[t], violated_masses[t] = mass, violated
-            step_data[t] = lattice.step_data(probs[t])
-            if t + 1 < min(first + stride, horizon):
-                mass, violated = lattice.forward(t, mass, violated, probs[t], matrices.forward(step_data[t]), buffers)
+        last = min(first + stride, horizon)
+        for t in range(first, last):
+            segment_masses[t], segment_violated[t] = mass, violated
+            segment_data[t] = lattice.step_data(probs[t])
+            if t + 1 < last:
+                mass, violated = lattice.forward(
+                    t, mass, violated, probs[t], matrices.forward(segment_data[t]), buffers
+                )
+        return segment_masses, segment_violated, segment_data
 
+    # Where the layers' products run on one thread (below PARALLEL_ENTRIES), the segment before is recomputed in a
+    # thread of its own while the backward pass goes through this one, if a third segment of layers fits the budget:
+    # a sixth off the gradient at 50×50, N = 1. Larger layers keep both cores busy already (no gain at N = 2).
+    ahead = (
+        concurrent.futures.ThreadPoolExecutor(1, "clhf-recompute")
+        if n_states * lattice.largest_box < PARALLEL_ENTRIES
+        and _workers() is not None
+        and gradient_bytes(lattice, overlapped=True) <= memory_budget_bytes(memory_budget)
+        else None
+    )
+    pending: concurrent.futures.Future | None = None
     values = np.zeros((n_states, lattice.box(horizon)))
     violated_values = np.ones(n_states)
     gradient = np.empty((horizon, n_states, n_actions))
     sums = lattice.sums
-    for h in range(horizon - 1, -1, -1):
-        if h not in masses:
-            segment(h)
-        transposes = matrices.backward(step_data[h])
-        weights = (sums.from_violated @ violated_values).reshape(n_states, n_actions)
-        violated_weights = violated_masses[h][:, None] * weights
-        new_values: np.ndarray | None = None
-        mu = masses[h]
-        moves = lattice._moves(h)[2]
-        extended = None  # for N ≥ 2, V_{h+1} with its VIOLATED slots over all states, built once
-        for u in lattice._order(h):
-            block = lattice.blocks[u]
-            if block.rows is not None:
-                gathered = lattice.gathered(h, u, values[block.rows], violated_values[block.rows])
-            elif moves[u][0]:
-                gathered = values
-            else:
-                if extended is None and lattice.n_constraints > 1:
-                    extended = lattice.extended_values(h, values, violated_values)
-                gathered = lattice.gathered(h, u, values, violated_values, extended, buffers.take(mu.shape))
-            violated_weights += (sums.pair_to_actions[u] @ block.pair_terms(mu, gathered)).reshape(n_states, n_actions)
-            if block.columns is not None:
-                if new_values is None:
-                    new_values = buffers.take(mu.shape)
-                    new_values.fill(0.0)
-                new_values[block.columns] += transposes[u] @ gathered
-            elif new_values is None:
-                new_values = _product(transposes[u], gathered, buffers.take(mu.shape))
-            else:
-                _product(transposes[u], gathered, new_values, accumulate=True)
-            if gathered is not values:
-                buffers.give(gathered)
-        if new_values is None:
-            new_values = buffers.take(mu.shape)
-            new_values.fill(0.0)
-        violated_values = np.sum(probs[h] * weights, axis=1)
-        weights = violated_weights
-        if baseline:
-            weights = weights - (_row_dots(mu, new_values) + violated_masses[h] * violated_values)[:, None]
-        buffers.give(values)
-        values = new_values
-        gradient[h] = probs[h] * (weights - np.sum(probs[h] * weights, axis=1, keepdims=True))
-        buffers.give(masses.pop(h))
-        del violated_masses[h], step_data[h]
+    try:
+        for h in range(horizon - 1, -1, -1):
+            if h not in masses:
+                first = h - h % stride
+                parts = segment(first) if pending is None else pending.result()
+                for held, part in zip((masses, violated_masses, step_data), parts):
+                    held.update(part)
+                pending = ahead.submit(segment, first - stride) if ahead is not None and first > 0 else None
+            transposes = matrices.backward(step_data[h])
+            weights = (sums.from_violated @ violated_values).reshape(n_states, n_actions)
+            violated_weights = violated_masses[h][:, None] * weights
+            new_values: np.ndarray | None = None
+            mu = masses[h]
+            moves = lattice._moves(h)[2]
+            extended = None  # for N ≥ 2, V_{h+1} with its VIOLATED slots over all states, built once
+            for u in lattice._order(h):
+                block = lattice.blocks[u]
+                if block.rows is not None:
+                    gathered = lattice.gathered(h, u, values[block.rows], violated_values[block.rows])
+                elif moves[u][0]:
+                    gathered = values
+                else:
+                    if extended is None and lattice.n_constraints > 1:
+                        extended = lattice.extended_values(h, values, violated_values)
+                    gathered = lattice.gathered(h, u, values, violated_values, extended, buffers.take(mu.shape))
+                violated_weights += (sums.pair_to_actions[u] @ block.pair_terms(mu, gathered)).reshape(
+                    n_states, n_actions
+                )
+                if block.columns is not None:
+                    if new_values is None:
+                        new_values = buffers.take(mu.shape)
+                        new_values.fill(0.0)
+                    new_values[block.columns] += transposes[u] @ gathered
+                elif new_values is None:
+                    new_values = _product(transposes[u], gathered, buffers.take(mu.shape))
+                else:
+                    _product(transposes[u], gathered, new_values, accumulate=True)
+                if gathered is not values:
+                    buffers.give(gathered)
+            if new_values is None:
+                new_values = buffers.take(mu.shape)
+                new_values.fill(0.0)
+            violated_values = np.sum(probs[h] * weights, axis=1)
+            weights = violated_weights
+            if baseline:
+                weights = weights - (_row_dots(mu, new_values) + violated_masses[h] * violated_values)[:, None]
+            buffers.give(values)
+            values = new_values
+            gradient[h] = probs[h] * (weights - np.sum(probs[h] * weights, axis=1, keepdims=True))
+            buffers.give(masses.pop(h))
+            del violated_masses[h], step_data[h]
+    finally:
+        if ahead is not None:
+            ahead.shutdown(wait=True, cancel_futures=True)
     return gradient
 
 
@@ -932,13 +962,14 @@ def checkpoint_stride(horizon: int) -> int:
     return max(1, int(np.ceil(np.sqrt(horizon))))
 
 
-def gradient_bytes(lattice: CostLattice) -> float:
+def gradient_bytes(lattice: CostLattice, *, overlapped: bool = False) -> float:
     """Peak bytes of :func:`violation_gradient` beyond its inputs: the checkpoints and one segment (2·⌈√H⌉ layers at
-    most), the backward pass's values, gathers and flows (a few dozen ``(S, P)`` arrays), and the gradient."""
+    most; one segment more when the one before is recomputed alongside, ``overlapped``), the backward pass's values,
+    gathers and flows (a few dozen ``(S, P)`` arrays), and the gradient."""
     n_states, n_actions, horizon = lattice.mdp.n_states, lattice.mdp.n_actions, lattice.horizon
     largest = n_states * lattice.largest_box
     return 8.0 * (
-        2 * checkpoint_stride(horizon) * largest
+        (3 if overlapped else 2) * checkpoint_stride(horizon) * largest
         + (2 * n_actions + 6 + 4 * len(lattice.increments)) * largest
         + horizon * n_states * n_actions
     )

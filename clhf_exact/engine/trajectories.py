@@ -9,6 +9,7 @@ layered MDP (:func:`clhf_exact.violation_probability`), which is exact at any si
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import numpy.typing as npt
@@ -137,4 +138,5 @@ def expected_return_by_enumeration(
     trajectories = enumerate_trajectories(mdp, max_trajectories=max_trajectories)
     states, actions = trajectories.states, trajectories.actions
     returns = mdp.reward[states[:, :-1], actions, states[:, 1:]].sum(axis=1)
-    return float(np.dot(trajectories.probabilities(mdp, policy), returns))
+    # Correctly rounded: a dot product of a million terms (S = 4, A = 3, H = 5) drifts by ~1e-12.
+    return math.fsum(trajectories.probabilities(mdp, policy) * returns)

@@ -605,6 +605,31 @@ def test_threaded_products_give_the_same_floats(monkeypatch):
     np.testing.assert_array_equal(threaded[1], alone[1])
 
 
+def test_a_gradient_whose_recomputation_runs_alongside_gives_the_floats_of_one_in_sequence(monkeypatch):
+    # The segment before is recomputed in a thread while the backward pass goes on, within the budget's room for a
+    # third segment of layers; below that room, in sequence. Both orders do the same operations.
+    instance = lake(8, constraints="two_holes", horizon=40)
+    mdp, costs = instance.mdp, instance.costs
+    probs = ce.softmax(np.random.default_rng(8).normal(size=(mdp.horizon, mdp.n_states, mdp.n_actions)))
+    lattice = lt.build_cost_lattice(mdp, costs)
+    threads = []
+    real = lt.concurrent.futures.ThreadPoolExecutor
+
+    def counted(*args, **kwargs):
+        threads.append(args)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(lt.concurrent.futures, "ThreadPoolExecutor", counted)
+    monkeypatch.setattr(lt, "_workers", lambda: (None, 2))  # as on two cores
+    sequential_room = int(lt.gradient_bytes(lattice)) + 1
+    assert sequential_room < lt.gradient_bytes(lattice, overlapped=True)
+    in_sequence = lt.violation_gradient(lattice, probs, True, memory_budget=sequential_room)
+    assert threads == []
+    alongside = lt.violation_gradient(lattice, probs, True)
+    assert len(threads) == 1
+    np.testing.assert_array_equal(alongside, in_sequence)
+
+
 def test_the_public_product_path_gives_the_same_numbers(monkeypatch):
     # Without SciPy's in-place kernel the passes fall back to ``@`` and a copy (or +=): the same numbers to rounding.
     instance = lake(7, constraints="two_holes", horizon=15)
