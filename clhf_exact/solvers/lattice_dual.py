@@ -205,6 +205,9 @@ def _choose_less_violating(
     chosen ``(S, k, P)`` and the values ``(S, 2k, P)`` it picks: among the actions within the tolerance of
     max R − λP, the first of least P."""
     n_actions, n_states, k, size = q_return.shape
+    # Views into the product's (A, S, 2k, P) rows: short contiguous runs of P. Copied once into whole blocks, the
+    # twenty-odd elementwise passes below run at full speed.
+    q_return, q_violation = np.ascontiguousarray(q_return), np.ascontiguousarray(q_violation)
     if np.any(minus_lam):
         primary = np.multiply(q_violation, minus_lam)
         primary += q_return
@@ -214,11 +217,8 @@ def _choose_less_violating(
     threshold = primary.max(axis=0)
     threshold -= tolerance
     chosen = np.zeros(threshold.shape, dtype=np.int8)
-    # The values are written where they are returned: [R of the k policies, P of the k policies] on axis 1.
-    values = np.empty((n_states, 2 * k, size))
-    best_return, best_violation = values[:, :k], values[:, k:]
-    np.copyto(best_return, q_return[0])
-    np.copyto(best_violation, np.where(primary[0] >= threshold, q_violation[0], np.inf))
+    best_return = q_return[0].copy()
+    best_violation = np.where(primary[0] >= threshold, q_violation[0], np.inf)
     candidate, better = np.empty(threshold.shape, dtype=bool), np.empty(threshold.shape, dtype=bool)
     for action in range(1, n_actions):
         np.greater_equal(primary[action], threshold, out=candidate)
@@ -227,7 +227,8 @@ def _choose_less_violating(
         np.copyto(chosen, action, where=better)
         np.copyto(best_return, q_return[action], where=better)
         np.copyto(best_violation, q_violation[action], where=better)
-    return chosen, values
+    # [R of the k policies, P of the k policies] on axis 1.
+    return chosen, np.concatenate([best_return, best_violation], axis=1)
 
 
 def _choose_safest(
