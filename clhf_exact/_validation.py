@@ -92,22 +92,24 @@ def adopting(*arrays: np.ndarray) -> Iterator[None]:
         _ADOPTED.reset(token)
 
 
-def as_float_array(name: str, value, shape: Sequence[int | None] | None = None) -> np.ndarray:
+def as_float_array(name: str, value, shape: Sequence[int | None] | None = None, *, copy: bool = True) -> np.ndarray:
     """Return a read-only float64 copy of ``value``, checking its shape and finiteness.
 
     ``shape`` may contain ``None`` for free axes. Complex, boolean and string input raises (see
     :func:`check_real_array`); an object array of :class:`fractions.Fraction` is read as floats. An array handed
-    over with :func:`adopting` is kept, not copied.
+    over with :func:`adopting` is kept, not copied. ``copy=False``, for an input that is read and not kept: a
+    float64 array is returned as a read-only view of itself (the caller's array stays writable).
     """
     check_real_array(name, value)
-    adopted = (
-        isinstance(value, np.ndarray)
-        and value.dtype == np.float64
-        and broadcast_base(value).flags.c_contiguous
-        and id(value) in _ADOPTED.get()
-    )
+    is_float_array = isinstance(value, np.ndarray) and value.dtype == np.float64
+    adopted = is_float_array and broadcast_base(value).flags.c_contiguous and id(value) in _ADOPTED.get()
     try:
-        array = value if adopted else np.array(value, dtype=np.float64, copy=True)
+        if adopted:
+            array = value
+        elif is_float_array and not copy:
+            array = value.view()
+        else:
+            array = np.array(value, dtype=np.float64, copy=True)
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{name}: expected a numeric array, got {type(value).__name__} ({exc})") from None
     if shape is not None:
@@ -176,18 +178,35 @@ def read_only(array: np.ndarray) -> np.ndarray:
     return array
 
 
+#: Up to this many entries on the last axis, :func:`fold_last_axis` folds its columns (fewer than eight: NumPy adds
+#: fewer than eight numbers left to right, so the sums are the same floats as ``sum(axis=-1)``).
+FEW_ENTRIES = 7
+
+
+def fold_last_axis(array: np.ndarray, ufunc: np.ufunc) -> np.ndarray:
+    """``ufunc.reduce(array, axis=-1)`` (``np.add`` or ``np.maximum``), the same floats: for a short last axis as one
+    elementwise pass per column. A reduction over it runs an inner loop per row, and an ``(H, S, A)`` policy table of a
+    50×50 lake has 1.25 million rows of 5 (three times the time)."""
+    if array.ndim == 0 or not 1 < array.shape[-1] <= FEW_ENTRIES:
+        return ufunc.reduce(array, axis=-1)
+    folded = array[..., 0].copy()
+    for column in range(1, array.shape[-1]):
+        ufunc(folded, array[..., column], out=folded)
+    return folded
+
+
 def are_probability_rows(array: np.ndarray) -> bool:
     """Whether ``array`` is non-negative and sums to one over its last axis (the test of
     :func:`check_probability_rows`, without the message)."""
-    return bool(array.min(initial=0.0) >= 0 and np.all(np.abs(array.sum(axis=-1) - 1.0) <= PROBABILITY_ATOL))
+    return bool(array.min(initial=0.0) >= 0 and np.all(np.abs(fold_last_axis(array, np.add) - 1.0) <= PROBABILITY_ATOL))
 
 
 def check_probability_rows(name: str, array: np.ndarray, row_axes_description: str) -> None:
     """Check that ``array`` is non-negative and sums to one over its last axis."""
-    if np.any(array < 0):
+    if array.size and broadcast_base(array).min() < 0:  # no temporary as large as the array
         index = tuple(int(i) for i in np.argwhere(array < 0)[0])
         raise ValueError(f"{name}: expected non-negative probabilities, got {float(array[index])} at index {index}")
-    sums = array.sum(axis=-1)
+    sums = fold_last_axis(array, np.add)
     bad = np.abs(sums - 1.0) > PROBABILITY_ATOL
     if np.any(bad):
         index = tuple(int(i) for i in np.argwhere(bad)[0])

@@ -35,6 +35,7 @@ from clhf_exact._validation import (
     check_positive_int,
     check_probability_rows,
     check_rng,
+    fold_last_axis,
 )
 from clhf_exact.budget import MemoryBudget, check_within_budget
 from clhf_exact.budget import memory_budget as memory_budget_bytes
@@ -76,28 +77,16 @@ def check_policy_size(what: str, n_entries: int, memory_budget: MemoryBudget = N
     )
 
 
-#: Up to this many entries on the softmax axis (fewer than eight), its max and sum run as elementwise passes over the entries' columns.
-FEW_ENTRIES = 7
-
-
 def softmax(logits: np.ndarray, axis: int = -1) -> np.ndarray:
     """Numerically stable softmax over ``axis``."""
     logits = np.asarray(logits)
     if not np.issubdtype(logits.dtype, np.floating):  # integer logits: exp needs a float array to write into
         logits = logits.astype(np.float64)
-    if logits.ndim and axis in (-1, logits.ndim - 1) and 1 < logits.shape[-1] <= FEW_ENTRIES:
-        # A reduction over a short last axis runs an inner loop per row (the (H, S, A) policies of a 50×50 lake have
-        # 1.25 million rows of 5); a pass per column is a third of the time, with the same floats (max, and the
-        # sum added left to right as NumPy adds fewer than eight numbers).
-        top = logits[..., 0].copy()
-        for column in range(1, logits.shape[-1]):
-            np.maximum(top, logits[..., column], out=top)
-        weights = logits - top[..., None]
+    if logits.ndim and axis in (-1, logits.ndim - 1):
+        # Folded by columns for a short action axis (fold_last_axis): the same floats, a third of the time.
+        weights = logits - fold_last_axis(logits, np.maximum)[..., None]
         np.exp(weights, out=weights)
-        total = weights[..., 0].copy()
-        for column in range(1, logits.shape[-1]):
-            total += weights[..., column]
-        weights /= total[..., None]
+        weights /= fold_last_axis(weights, np.add)[..., None]
         return weights
     # In place on one new array (the same floats as exp, then divide, on fresh ones).
     weights = logits - np.max(logits, axis=axis, keepdims=True)
@@ -137,7 +126,7 @@ class MarkovPolicy:
         :func:`clhf_exact.budget.memory_budget`); past it a ``ValueError`` is raised before allocating.
         """
         check_policy_size("the Markov policy table (H, S, A)", np.size(logits), memory_budget)
-        probs = softmax(as_float_array("logits", logits, (None, None, None)))
+        probs = softmax(as_float_array("logits", logits, (None, None, None), copy=False))
         with adopting(probs):  # made here: kept, not copied
             return cls(probs)
 

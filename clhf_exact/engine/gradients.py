@@ -85,7 +85,7 @@ def _softmax_parameters(mdp: FiniteMDP, policy) -> np.ndarray:
         if logits.shape != shape:
             raise ValueError(f"policy: expected logits of shape (H, S, A) = {shape} for this MDP, got {logits.shape}")
         return logits
-    logits = as_float_array("logits", policy, shape)
+    logits = as_float_array("logits", policy, shape, copy=False)  # read, not kept: no copy of the table
     if mdp.n_actions > 1 and are_probability_rows(logits) and np.any(logits > 0):
         warnings.warn(
             "logits: every row is a probability vector; they are read as softmax logits v (π = softmax(v)), "

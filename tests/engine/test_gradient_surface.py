@@ -106,3 +106,16 @@ def test_softmax_gives_the_floats_of_the_textbook_formula(n_actions):
     )
     middle = np.exp(logits - logits.max(axis=1, keepdims=True))
     np.testing.assert_array_equal(ce.policy.softmax(logits, axis=1), middle / middle.sum(axis=1, keepdims=True))
+
+
+def test_logits_are_read_without_a_copy_and_stay_the_callers(problem):
+    mdp, costs, logits = problem
+    logits = logits.copy()
+    before = logits.copy()
+    gradient = ce.violation_probability_gradient(mdp, logits, costs)
+    policy = ce.MarkovPolicy.from_logits(logits)
+    assert logits.flags.writeable and np.array_equal(logits, before)
+    logits += 1.0  # nothing computed or kept aliases the caller's table
+    np.testing.assert_array_equal(policy.probs, ce.MarkovPolicy.from_logits(before).probs)
+    np.testing.assert_array_equal(gradient, ce.violation_probability_gradient(mdp, before, costs))
+    assert not policy.probs.flags.writeable
