@@ -869,10 +869,12 @@ def violation_gradient(
     step_data: dict[int, list[np.ndarray]] = {}
     buffers = _Buffers(n_states * lattice.largest_box)
 
-    def segment(first: int) -> tuple[dict, dict, dict]:
+    def segment(first: int) -> tuple[dict[int, np.ndarray], dict[int, np.ndarray], dict[int, list[np.ndarray]]]:
         """The masses, VIOLATED masses and step data of the segment from layer ``first`` (the backward pass gives
         each layer back). It writes only the forward matrices: the backward pass may run meanwhile."""
-        segment_masses, segment_violated, segment_data = {}, {}, {}
+        segment_masses: dict[int, np.ndarray] = {}
+        segment_violated: dict[int, np.ndarray] = {}
+        segment_data: dict[int, list[np.ndarray]] = {}
         mass, violated = checkpoints.pop(first)
         last = min(first + stride, horizon)
         for t in range(first, last):
@@ -903,9 +905,10 @@ def violation_gradient(
         for h in range(horizon - 1, -1, -1):
             if h not in masses:
                 first = h - h % stride
-                parts = segment(first) if pending is None else pending.result()
-                for held, part in zip((masses, violated_masses, step_data), parts):
-                    held.update(part)
+                segment_masses, segment_violated, segment_data = segment(first) if pending is None else pending.result()
+                masses.update(segment_masses)
+                violated_masses.update(segment_violated)
+                step_data.update(segment_data)
                 pending = ahead.submit(segment, first - stride) if ahead is not None and first > 0 else None
             transposes = matrices.backward(step_data[h])
             weights = (sums.from_violated @ violated_values).reshape(n_states, n_actions)
