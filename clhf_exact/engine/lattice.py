@@ -383,6 +383,12 @@ class CostLattice:
 PARALLEL_ENTRIES = 1 << 20
 
 
+#: The gradient recomputes a segment alongside the backward pass for layers of at least this many entries (and below
+#: :data:`PARALLEL_ENTRIES`). Measured on the lakes (N = 1, two cores): 15% off at 257k and 503k entries (40×40 and
+#: 50×50), nothing at 109k, and slower below, where the two threads mostly wait for each other's Python steps.
+OVERLAP_ENTRIES = 1 << 17
+
+
 _EXECUTOR: tuple[int, concurrent.futures.ThreadPoolExecutor, int] | None = None
 
 
@@ -886,12 +892,12 @@ def violation_gradient(
                 )
         return segment_masses, segment_violated, segment_data
 
-    # Where the layers' products run on one thread (below PARALLEL_ENTRIES), the segment before is recomputed in a
-    # thread of its own while the backward pass goes through this one, if a third segment of layers fits the budget:
-    # a sixth off the gradient at 50×50, N = 1. Larger layers keep both cores busy already (no gain at N = 2).
+    # Where the layers' products run on one thread (below PARALLEL_ENTRIES) but are large enough to release the GIL
+    # for most of a layer (OVERLAP_ENTRIES), the segment before is recomputed in a thread of its own while the backward
+    # pass goes through this one, if a third segment of layers fits the budget.
     ahead = (
         concurrent.futures.ThreadPoolExecutor(1, "clhf-recompute")
-        if n_states * lattice.largest_box < PARALLEL_ENTRIES
+        if OVERLAP_ENTRIES <= n_states * lattice.largest_box < PARALLEL_ENTRIES
         and _workers() is not None
         and gradient_bytes(lattice, overlapped=True) <= memory_budget_bytes(memory_budget)
         else None

@@ -621,6 +621,7 @@ def test_a_gradient_whose_recomputation_runs_alongside_gives_the_floats_of_one_i
 
     monkeypatch.setattr(lt.concurrent.futures, "ThreadPoolExecutor", counted)
     monkeypatch.setattr(lt, "_workers", lambda: (None, 2))  # as on two cores
+    monkeypatch.setattr(lt, "OVERLAP_ENTRIES", 1)  # as for the layers of a large lattice
     sequential_room = int(lt.gradient_bytes(lattice)) + 1
     assert sequential_room < lt.gradient_bytes(lattice, overlapped=True)
     in_sequence = lt.violation_gradient(lattice, probs, True, memory_budget=sequential_room)
