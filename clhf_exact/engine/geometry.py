@@ -110,9 +110,11 @@ class PairCache:
     """The last few structures built from an (mdp, costs) pair (and an ``extra`` key), found by identity, else by
     content (:func:`content_key`).
 
-    ``by_content=False`` compares contents only when both fingerprints are already known: hashing the tables just
-    to look here (half a second at S = 2,500) would cost more than the structure it finds. An entry holds its pair
-    weakly (the structure itself may hold it), and a dead pair's entry is found by nothing.
+    ``by_content=False`` compares contents only when both fingerprints are already known or the tables are small
+    (at most :data:`CONTENT_KEY_BYTES`): hashing the tables of a large problem just to look here (half a second at
+    S = 2,500) would cost more than the structure it finds, so there a pair is found by identity alone (pass the same
+    ``Costs`` object, not an array or ``thresholds=``, to reuse it). An entry holds its pair weakly (the structure
+    itself may hold it), and a dead pair's entry is found by nothing.
     """
 
     def __init__(self, size: int, *, by_content: bool):
@@ -127,14 +129,14 @@ class PairCache:
         if entry is not None and entry[0]() is mdp and entry[1]() is costs:
             self._entries.move_to_end(identity)
             return entry[2]
-        if self._by_content or _fingerprinted(mdp, costs):
+        if self._by_content or _hashable(mdp, costs):
             content = (*content_key(mdp, costs), *extra)
             for key, (mdp_ref, costs_ref, structure) in self._entries.items():
                 cached_mdp, cached_costs = mdp_ref(), costs_ref()
                 if (
                     cached_mdp is not None
                     and cached_costs is not None
-                    and (self._by_content or _fingerprinted(cached_mdp, cached_costs))
+                    and (self._by_content or _hashable(cached_mdp, cached_costs))
                     and (*content_key(cached_mdp, cached_costs), *key[2:]) == content
                 ):
                     self._entries.move_to_end(key)
@@ -147,8 +149,17 @@ class PairCache:
         return structure
 
 
-def _fingerprinted(mdp: FiniteMDP, costs: Costs) -> bool:
-    return "fingerprint" in mdp.__dict__ and "fingerprint" in costs.__dict__
+#: Tables of at most this many bytes in all (as hashed: a stride-0 view counts at its full size) are compared by
+#: content in a :class:`PairCache` that is not keyed by content: their hash takes milliseconds.
+CONTENT_KEY_BYTES = 1 << 26
+
+
+def _hashable(mdp: FiniteMDP, costs: Costs) -> bool:
+    """Whether both fingerprints are known, or cheap to compute."""
+    if "fingerprint" in mdp.__dict__ and "fingerprint" in costs.__dict__:
+        return True
+    tables = (mdp.initial, mdp.transition, mdp.reward, costs.integer_values)
+    return sum(table.nbytes for table in tables) <= CONTENT_KEY_BYTES
 
 
 _CACHE = PairCache(16, by_content=False)

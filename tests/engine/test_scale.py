@@ -447,29 +447,35 @@ def test_the_fast_choices_equal_the_general_lexicographic_choice(n_actions, k, s
         np.testing.assert_array_equal(values[:, k:], np.take_along_axis(q_violation, expected[None], axis=0)[0])
 
 
-def test_both_engines_share_one_cost_geometry_per_pair():
+def test_both_engines_share_one_cost_geometry_per_pair(monkeypatch):
     from fractions import Fraction
 
     from clhf_exact.engine import augmented
+    from clhf_exact.engine import geometry as gm
     from clhf_exact.engine.geometry import cost_geometry
 
-    instance = lake(8, horizon=30, danger_cost=Fraction(1, 5), safe_cost=Fraction(-1, 50))
+    def pair():
+        return lake(8, horizon=30, danger_cost=Fraction(1, 5), safe_cost=Fraction(-1, 50))
+
+    instance = pair()
     mdp, costs = instance.mdp, instance.costs
     geometry = cost_geometry(mdp, costs)
     assert cost_geometry(mdp, costs) is geometry
-    # Found by identity: no table is hashed for the cache alone (half a second at S = 2,500).
-    assert "fingerprint" not in mdp.__dict__ and "fingerprint" not in costs.__dict__
-    # An equal pair built again is found by content once both pairs' fingerprints are known (a loaded file's are).
-    again = lake(8, horizon=30, danger_cost=Fraction(1, 5), safe_cost=Fraction(-1, 50))
-    again.mdp.fingerprint, again.costs.fingerprint  # noqa: B018
-    assert cost_geometry(again.mdp, again.costs) is not geometry
-    mdp.fingerprint, costs.fingerprint  # noqa: B018
-    third = lake(8, horizon=30, danger_cost=Fraction(1, 5), safe_cost=Fraction(-1, 50))
-    third.mdp.fingerprint, third.costs.fingerprint  # noqa: B018
-    assert cost_geometry(third.mdp, third.costs) in (geometry, cost_geometry(again.mdp, again.costs))
-    other = lake(8, horizon=31, danger_cost=Fraction(1, 5), safe_cost=Fraction(-1, 50))
-    other.mdp.fingerprint, other.costs.fingerprint  # noqa: B018
-    assert cost_geometry(other.mdp, other.costs) not in (geometry, cost_geometry(again.mdp, again.costs))
+    # Small tables are compared by content: an equal pair built again finds the same geometry.
+    again = pair()
+    assert cost_geometry(again.mdp, again.costs) is geometry
+    # Past CONTENT_KEY_BYTES a pair is found by identity, and no table is hashed just to look (half a second at
+    # S = 2,500), unless both pairs' fingerprints are known already (a loaded file's are).
+    monkeypatch.setattr(gm, "CONTENT_KEY_BYTES", 0)
+    large, other = pair(), pair()
+    assert cost_geometry(large.mdp, large.costs) is not geometry
+    assert "fingerprint" not in large.mdp.__dict__ and "fingerprint" not in large.costs.__dict__
+    assert cost_geometry(large.mdp, large.costs) is cost_geometry(large.mdp, large.costs)
+    other.mdp.fingerprint, other.costs.fingerprint, large.mdp.fingerprint, large.costs.fingerprint  # noqa: B018
+    assert cost_geometry(other.mdp, other.costs) in (geometry, cost_geometry(large.mdp, large.costs))
+    longer = lake(8, horizon=31, danger_cost=Fraction(1, 5), safe_cost=Fraction(-1, 50))
+    longer.mdp.fingerprint, longer.costs.fingerprint  # noqa: B018
+    assert cost_geometry(longer.mdp, longer.costs) not in (geometry, cost_geometry(large.mdp, large.costs))
     lattice = lt.build_cost_lattice(mdp, costs)
     assert lattice.windows is geometry.windows and lattice.top is geometry.top
     low, high = augmented._cost_bounds(mdp, costs)
