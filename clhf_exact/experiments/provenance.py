@@ -11,7 +11,9 @@ object made by :func:`provenance`:
   spaces), so two files of one configuration can be recognised without comparing every field;
 - ``budget``: the numbers a claim's minimum is compared with (seeds, steps, iterations, horizon, ...);
 - ``smoke``: ``True`` for ``--quick`` runs, which never decide a verdict whatever their budget;
-- ``version``: the package version that wrote it; ``created``: UTC time, ISO 8601; ``command``: the command line.
+- ``version``: the package version that wrote it; ``created``: UTC time, ISO 8601; ``command``: the command line;
+- ``commit``: the git commit of the package's source when it runs from a git checkout (an editable install), with
+  ``+dirty`` if the tree has uncommitted changes; ``None`` otherwise (files written before it existed lack the field).
 
 The claim report (:mod:`clhf_exact.claims.evidence`) decides an experiment row only from files whose budget meets the
 row's declared minimum and that are not smoke runs.
@@ -22,8 +24,10 @@ from __future__ import annotations
 import datetime
 import hashlib
 import json
+import subprocess
 import sys
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 from clhf_exact.experiments.reporting import json_safe
@@ -67,7 +71,28 @@ def provenance(
         "command": command
         if command is not None
         else " ".join(["clhf-exact" if i == 0 else a for i, a in enumerate(sys.argv)]),
+        "commit": source_commit(),
     }
+
+
+def source_commit() -> str | None:
+    """The git commit of the checkout the package is imported from (``+dirty`` with uncommitted changes to tracked
+    files), or ``None`` when it is not in one or git is not installed."""
+    source = Path(__file__).resolve().parents[2]
+
+    def git(*args: str) -> str | None:
+        try:
+            done = subprocess.run(["git", "-C", str(source), *args], capture_output=True, text=True, timeout=10)
+        except (OSError, subprocess.SubprocessError):
+            return None
+        return done.stdout.strip() if done.returncode == 0 else None
+
+    if git("rev-parse", "--show-toplevel") != str(source):
+        return None  # an installed copy inside some other repository is not this package's checkout
+    commit = git("rev-parse", "HEAD")
+    if commit is None:
+        return None
+    return commit + ("+dirty" if git("status", "--porcelain", "--untracked-files=no") else "")
 
 
 def check_provenance(content: Any, where: str) -> dict[str, Any]:
@@ -99,4 +124,4 @@ def check_provenance(content: Any, where: str) -> dict[str, Any]:
     return dict(record)
 
 
-__all__ = ["KINDS", "check_provenance", "config_hash", "provenance"]
+__all__ = ["KINDS", "check_provenance", "config_hash", "provenance", "source_commit"]
