@@ -485,10 +485,10 @@ class _Buffers:
         if self._size is None:
             return np.empty(shape)
         with self._lock:
-            flat = self._free.pop() if self._free else None
-        if flat is None:
-            flat = np.empty(self._size)
-            with self._lock:
+            if self._free:
+                flat = self._free.pop()
+            else:
+                flat = np.empty(self._size)  # untouched pages until written: cheap under the lock
                 self._owned[id(flat)] = flat
         return flat[: math.prod(shape)].reshape(shape)
 
