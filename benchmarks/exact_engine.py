@@ -304,9 +304,35 @@ def monte_carlo_baseline(rng: np.random.Generator) -> float:
     return best_time(lambda: monte_carlo_violation(instance.mdp, policy, instance.costs, n_episodes, rng), repeats=3)
 
 
+def compiled_loops() -> str:
+    """Compile the engine's Numba loops (:mod:`clhf_exact.engine.kernels`) once, on small lakes, so that each cold
+    child loads them from Numba's disk cache as it loads ``.pyc`` files: the children time the engine, not the
+    compiler. Returns what the cases run with: ``"numba X.Y"`` or ``"none (SciPy and NumPy kernels)"``."""
+    from fractions import Fraction
+
+    from clhf_exact import softmax
+    from clhf_exact.engine import kernels
+    from clhf_exact.engine import lattice as lt
+    from clhf_exact.solvers import lattice_dual
+
+    if kernels.compiled() is None:
+        return "none (SciPy and NumPy kernels)"
+    import numba
+
+    for constraints in ("one", "two_holes"):
+        instance = lake(8, constraints=constraints, horizon=30, danger_cost=Fraction(1, 5), safe_cost=Fraction(-1, 50))
+        lattice = lt.build_cost_lattice(instance.mdp, instance.costs)
+        probs = softmax(np.random.default_rng(SEED).normal(size=(30, instance.mdp.n_states, instance.mdp.n_actions)))
+        lt.violation_gradient(lattice, probs, False)
+        lattice_dual.solve_dual(lattice, 1e-3)
+    return f"numba {numba.__version__}"
+
+
 def scale(out: Path, names=tuple(SCALE_CASES)) -> None:
     import os
 
+    loops = compiled_loops()
+    print(f"Compiled loops: {loops}")
     rng = np.random.default_rng(SEED)
     load_before = os.getloadavg()
     baseline = monte_carlo_baseline(rng)
@@ -360,12 +386,12 @@ def scale(out: Path, names=tuple(SCALE_CASES)) -> None:
         )
         print(f"  {name:<20} {ratio:.2f}x <= {limit:g}x: {'met' if time_ok else 'NOT met'}{rss_text}")
         verdicts[name] = {"ratio": ratio, "limit": limit, "rss_limit": rss_limit, "met": bool(time_ok and rss_ok)}
-    write_results(rows, baseline, verdicts, (load_before, load_after), out)
+    write_results(rows, baseline, verdicts, (load_before, load_after), out, loops)
     if set(names) >= set(SERIES_CASES):
         write_curves(rows, baseline, out)
 
 
-def write_results(rows: dict, baseline: float, verdicts: dict, load, out: Path) -> None:
+def write_results(rows: dict, baseline: float, verdicts: dict, load, out: Path, loops: str) -> None:
     """``out/scale.md`` (every case run, with its ratio to the baseline and the acceptance verdicts) and
     ``out/scale.json`` (the same numbers, with provenance)."""
     from clhf_exact._files import atomic_write_json, atomic_write_text
@@ -374,7 +400,7 @@ def write_results(rows: dict, baseline: float, verdicts: dict, load, out: Path) 
     out.mkdir(parents=True, exist_ok=True)
     lines = [
         f"Baseline (5x5 FrozenLake Monte Carlo, SE 1e-3): {baseline:.3f} s, measured in the same run; load "
-        f"average before {load[0][0]:.1f}, after {load[1][0]:.1f} (2 cores)",
+        f"average before {load[0][0]:.1f}, after {load[1][0]:.1f} (2 cores); compiled loops: {loops}",
         "",
         "| case | L | H | constraints | task | seconds | x baseline | target | peak RSS (MB) | met |",
         "|---|---|---|---|---|---|---|---|---|---|",
@@ -402,10 +428,11 @@ def write_results(rows: dict, baseline: float, verdicts: dict, load, out: Path) 
     content = {
         "baseline_seconds": baseline,
         "load_average": {"before": load[0], "after": load[1]},
+        "compiled_loops": loops,
         "rows": rows,
         "acceptance": verdicts,
     }
-    config = {"cases": {name: SCALE_CASES[name] for name in rows}, "seed": SEED}
+    config = {"cases": {name: SCALE_CASES[name] for name in rows}, "seed": SEED, "compiled_loops": loops}
     if "benchmark" in provenance_module.KINDS:
         content["provenance"] = provenance_module.provenance("benchmark", config, {"cases": len(rows)}, smoke=False)
     atomic_write_json(out / "scale.json", content)

@@ -39,6 +39,8 @@ import itertools
 import math
 import os
 import threading
+import types
+from collections.abc import Callable
 
 import numpy as np
 import scipy.sparse as sp
@@ -52,6 +54,7 @@ from clhf_exact._validation import read_only
 from clhf_exact.budget import MemoryBudget, check_within_budget
 from clhf_exact.budget import memory_budget as memory_budget_bytes
 from clhf_exact.costs import Costs, CostsLike, ThresholdsLike, as_costs
+from clhf_exact.engine import kernels
 from clhf_exact.engine.geometry import PairCache, cost_geometry
 from clhf_exact.mdp import FiniteMDP
 
@@ -266,6 +269,7 @@ class CostLattice:
         n_states = self.mdp.n_states
         buffers = buffers if buffers is not None else _Buffers(None)
         dims, dims_next, moves = self._moves(h)
+        loops = self.compiled_loops()
         next_violated = (
             self.sums.into_violated @ (probs_h * violated[:, None]).ravel() if violated.any() else np.zeros(n_states)
         )
@@ -274,10 +278,10 @@ class CostLattice:
             (identity, pieces), rows = moves[u], self.blocks[u].rows
             if identity and rows is None and out is None:
                 # The common step: same window, zero increment — the product is the next layer as it stands.
-                out = _product(matrices[u], mass, buffers.take((n_states,) + dims_next))
+                out = _product(matrices[u], mass, buffers.take((n_states,) + dims_next), loops=loops)
                 continue
             if rows is None:
-                moved = _product(matrices[u], mass, buffers.take((n_states,) + dims))
+                moved = _product(matrices[u], mass, buffers.take((n_states,) + dims), loops=loops)
             else:
                 moved = (matrices[u] @ mass).reshape((-1,) + dims)
             # The first increment over all states writes its pieces (disjoint targets) into an empty layer and zeros
@@ -314,6 +318,13 @@ class CostLattice:
             out.fill(0.0)
         return out.reshape(n_states, -1), next_violated
 
+    def compiled_loops(self) -> types.SimpleNamespace | None:
+        """The compiled loops (:func:`kernels.compiled`) for this lattice's passes: used once loaded, and loaded for
+        lattices of at least :data:`COMPILED_ENTRIES` entries; ``None`` (SciPy's and NumPy's kernels) otherwise."""
+        if not kernels.loaded() and self.n_entries < COMPILED_ENTRIES:
+            return None
+        return kernels.compiled()
+
     def _uncovered(self, h: int, u: int) -> np.ndarray:
         """The flat offsets of layer h + 1 that increment u's pieces do not reach (computed once)."""
         cache = self.__dict__.setdefault("_uncovered_offsets", {})
@@ -332,15 +343,33 @@ class CostLattice:
         moves = self._moves(h)[2]
         return sorted(range(len(moves)), key=lambda u: (self.blocks[u].rows is not None, not moves[u][0]))
 
-    def extended_values(self, h: int, values: np.ndarray, violated_values: np.ndarray) -> np.ndarray:
-        """V_{h+1} on the extended next axes (last slot VIOLATED): ``(R, K_1(h+1) + 2, ...)`` from ``values``
-        ``(R, P_{h+1})`` and ``violated_values`` ``(R,)``, for any R rows."""
-        dims_next = self._plan(h)[1]
-        n_rows = len(violated_values)
-        extended = np.empty((n_rows,) + tuple(d + 1 for d in dims_next))
-        extended[...] = violated_values.reshape((n_rows,) + (1,) * len(dims_next))
-        extended[(slice(None),) + tuple(slice(0, d) for d in dims_next)] = values.reshape((n_rows,) + dims_next)
-        return extended
+    def _gather_runs(self, h: int, u: int) -> tuple:
+        """Per axis, the runs of :meth:`gather_index` for increment u at layer h (computed once): ``(first, last,
+        source)`` with ``source`` a slice of the next axis (consecutive offsets, the sentinel repeated as ``0:1``) or
+        ``None`` for its VIOLATED slot. An axis's index is nondecreasing (the sentinel, a run, VIOLATED), so there are
+        at most three runs per axis."""
+        cache = self.__dict__.setdefault("_gather_runs_cache", {})
+        if (h, u) not in cache:
+            dims_next, index = self._plan(h)[1], self._plan(h)[3][u]
+            axes = []
+            for target, last in zip(index, dims_next):
+                runs, begin = [], 0
+                while begin < len(target):
+                    value = int(target[begin])
+                    end = begin + 1
+                    if value == 0 or value == last:
+                        while end < len(target) and target[end] == value:
+                            end += 1
+                        source = None if value == last else slice(0, 1)
+                    else:
+                        while end < len(target) and target[end] == target[end - 1] + 1 and target[end] < last:
+                            end += 1
+                        source = slice(value, value + end - begin)
+                    runs.append((begin, end, source))
+                    begin = end
+                axes.append(tuple(runs))
+            cache[h, u] = tuple(axes)
+        return cache[h, u]
 
     def gathered(
         self,
@@ -348,34 +377,31 @@ class CostLattice:
         u: int,
         values: np.ndarray,
         violated_values: np.ndarray,
-        extended: np.ndarray | None = None,
         out: np.ndarray | None = None,
     ) -> np.ndarray:
         """G_u[s', i] = V_{h+1}(node reached from offset i of layer h by increment u, at s'): ``(R, P_h)``, C-ordered,
-        from ``values`` ``(R, P_{h+1})`` and ``violated_values`` ``(R,)`` (any R rows), or for N ≥ 2 from their
-        :meth:`extended_values` if given (built once for several increments); into ``out`` ``(R, P_h)`` if given."""
-        _, dims_next, _, indices = self._plan(h)
-        index = indices[u]
-        if len(index) == 1:
-            # One axis: the offsets reached are nondecreasing — the sentinel, then a run of consecutive offsets,
-            # then VIOLATED — so three slice copies do it.
-            target, last = index[0], dims_next[0]
-            gathered = out if out is not None else np.empty((len(values), len(target)))
-            sentinel = int(np.searchsorted(target, 0, side="right"))
-            violating = int(np.searchsorted(target, last))
-            gathered[:, :sentinel] = values[:, :1]
-            if sentinel < violating:
-                start = int(target[sentinel])
-                gathered[:, sentinel:violating] = values[:, start : start + violating - sentinel]
-            gathered[:, violating:] = violated_values[:, None]
-            return gathered
-        if extended is None:
-            extended = self.extended_values(h, values, violated_values)
-        gathered = extended[(slice(None),) + np.ix_(*index)].reshape(len(extended), -1)
-        if out is None:
-            return gathered
-        np.copyto(out, gathered)
-        return out
+        from ``values`` ``(R, P_{h+1})`` and ``violated_values`` ``(R,)`` (any R rows); into ``out`` ``(R, P_h)`` if
+        given. One slice copy per block of runs (:meth:`_gather_runs`), no index arrays."""
+        dims, dims_next = self._plan(h)[:2]
+        n_rows = len(values)
+        gathered = out if out is not None else np.empty((n_rows, math.prod(dims)))
+        target, source_values = gathered.reshape((n_rows,) + dims), values.reshape((n_rows,) + dims_next)
+        violated_column = violated_values.reshape((n_rows,) + (1,) * len(dims))
+        for block in itertools.product(*self._gather_runs(h, u)):
+            into = (slice(None),) + tuple(slice(first, last) for first, last, _ in block)
+            if any(source is None for _, _, source in block):
+                target[into] = violated_column
+            else:
+                target[into] = source_values[(slice(None),) + tuple(source for _, _, source in block)]
+        return gathered
+
+
+#: Lattices of at least this many entries (S·Σ_h P_h, :attr:`CostLattice.n_entries`) load the compiled loops of
+#: :mod:`~clhf_exact.engine.kernels` for their passes (once loaded, every lattice uses them). Loading costs about 0.6 s
+#: per process; warm, they save about 0.7–1.5 ns per entry of a forward pass and 2–5 ns per entry of a gradient.
+#: Measured on the 50×50 lakes, H = 500: at N = 1 (1.5·10⁸ entries) they about break even; at N = 2 (2.4·10⁹) the
+#: probability and gradient take 19.9 s against 31.8 s.
+COMPILED_ENTRIES = 5 * 10**8
 
 
 #: Products with at least this many output entries are split by rows over :func:`_workers` threads (SciPy's kernel
@@ -405,46 +431,87 @@ def _workers() -> tuple[concurrent.futures.ThreadPoolExecutor, int] | None:
     return _EXECUTOR[1], _EXECUTOR[2]
 
 
-def _product(matrix: sp.csr_matrix, dense: np.ndarray, out: np.ndarray, *, accumulate: bool = False) -> np.ndarray:
+def _by_rows(indptr: np.ndarray, entries: int, rows_of: Callable[[int, int], None]) -> None:
+    """Run ``rows_of(first, last)`` over all rows of a CSR ``indptr`` ``(M + 1,)``: at once, or past
+    :data:`PARALLEL_ENTRIES` output ``entries`` in row blocks of about equal nonzeros over the :func:`_workers`
+    threads (each row's sums are the same either way)."""
+    rows = len(indptr) - 1
+    workers = _workers() if entries >= PARALLEL_ENTRIES else None
+    if workers is None:
+        rows_of(0, rows)
+        return
+    executor, n_blocks = workers
+    bounds = np.searchsorted(indptr, np.linspace(0, indptr[-1], n_blocks + 1)[1:-1])
+    edges = [0, *(int(b) for b in bounds), rows]
+    list(executor.map(lambda pair: rows_of(*pair), zip(edges[:-1], edges[1:])))
+
+
+def _product(
+    matrix: sp.csr_matrix,
+    dense: np.ndarray,
+    out: np.ndarray,
+    *,
+    accumulate: bool = False,
+    loops: types.SimpleNamespace | None = None,
+) -> np.ndarray:
     """``out`` = ``matrix @ dense`` (or ``+=`` with ``accumulate``) for a CSR ``matrix`` ``(M, N)`` and a dense
     ``(N, ...)``, written into the C-ordered ``out`` ``(M, ...)`` and returned: SciPy's own kernel (the same sums in
-    the same order as ``@``) without its fresh result array, over several threads past :data:`PARALLEL_ENTRIES`."""
+    the same order as ``@``; its compiled twin in ``loops``, :func:`kernels.compiled`, if given) without a fresh
+    result array, over several threads past :data:`PARALLEL_ENTRIES`."""
     rows, columns = matrix.shape
     width = dense.size // columns if columns else 0
-    if _CSR_MATVECS is None or out.size != rows * width:
+    if (_CSR_MATVECS is None and loops is None) or out.size != rows * width:
         if accumulate:
             out += (matrix @ dense.reshape(columns, -1)).reshape(out.shape)
         else:
             np.copyto(out, (matrix @ dense.reshape(columns, -1)).reshape(out.shape))
         return out
-    flat_dense, flat_out = np.ascontiguousarray(dense).ravel(), out.reshape(rows, width)
+    flat_dense, flat_out = np.ascontiguousarray(dense).reshape(columns, width), out.reshape(rows, width)
 
     def rows_of(first: int, last: int) -> None:
         # indptr's slice keeps absolute positions into indices and data: no copy of the matrix.
-        target = flat_out[first:last]
+        target, indptr = flat_out[first:last], matrix.indptr[first : last + 1]
+        if loops is not None:
+            loops.csr_dense(indptr, matrix.indices, matrix.data, flat_dense, target, accumulate)
+            return
         if not accumulate:
             target.fill(0.0)
         _CSR_MATVECS(
-            last - first,
-            columns,
-            width,
-            matrix.indptr[first : last + 1],
-            matrix.indices,
-            matrix.data,
-            flat_dense,
-            target.ravel(),
+            last - first, columns, width, indptr, matrix.indices, matrix.data, flat_dense.ravel(), target.ravel()
         )
 
-    workers = _workers() if out.size >= PARALLEL_ENTRIES else None
-    if workers is None:
-        rows_of(0, rows)
-        return out
-    # Row blocks of about equal nonzeros.
-    executor, n_blocks = workers
-    bounds = np.searchsorted(matrix.indptr, np.linspace(0, matrix.nnz, n_blocks + 1)[1:-1])
-    edges = [0, *(int(b) for b in bounds), rows]
-    list(executor.map(lambda pair: rows_of(*pair), zip(edges[:-1], edges[1:])))
+    _by_rows(matrix.indptr, out.size, rows_of)
     return out
+
+
+def _backward_step(
+    block: _Block,
+    transpose: sp.csr_matrix,
+    order: np.ndarray,
+    mu: np.ndarray,
+    gathered: np.ndarray,
+    out: np.ndarray,
+    *,
+    accumulate: bool,
+    loops: types.SimpleNamespace | None,
+) -> np.ndarray:
+    """One full increment of the backward pass: ``out`` ``(S, P_h)`` = (or += with ``accumulate``) Tᵀ @ ``gathered``
+    and the pair sums E_u ``(pairs,)`` of :meth:`_Block.pair_terms` (returned), from the masses ``mu`` ``(S, P_h)``
+    and ``gathered`` ``(S, P_h)``; ``transpose`` is :meth:`_StepMatrices.backward`'s, whose k-th entry is pair
+    ``order[k]``. With ``loops`` (:func:`kernels.compiled`), one pass over ``gathered`` instead of two."""
+    if loops is None:
+        terms = block.pair_terms(mu, gathered)
+        _product(transpose, gathered, out, accumulate=accumulate)
+        return terms
+    terms = np.empty(len(order))
+    fused = loops.backward_pairs
+    indptr, indices, data = transpose.indptr, transpose.indices, transpose.data
+
+    def rows_of(first: int, last: int) -> None:
+        fused(first, last, indptr, indices, data, order, mu, gathered, out, terms, accumulate)
+
+    _by_rows(transpose.indptr, out.size, rows_of)
+    return terms
 
 
 def _read_only_csr(matrix: sp.csr_matrix) -> sp.csr_matrix:
@@ -629,7 +696,7 @@ class _StepMatrices:
 
     def __init__(self, lattice: CostLattice):
         n_states = lattice.mdp.n_states
-        self._orders = []
+        self.orders: list[np.ndarray] = []  # per increment, the pair at each entry of its backward matrix
         self._forward, self._backward = [], []
         for (rows, columns, order, indptr, indptr_t), block in zip(lattice.patterns, lattice.blocks):
             if block.rows is None or block.columns is None:
@@ -648,7 +715,7 @@ class _StepMatrices:
             self._backward.append(
                 sp.csr_matrix((np.zeros(len(rows)), backward_indices.copy(), indptr_t.copy()), shape=backward_shape)
             )
-            self._orders.append(order)
+            self.orders.append(order)
 
     def forward(self, data: list[np.ndarray]) -> list[sp.csr_matrix]:
         for matrix, values in zip(self._forward, data):
@@ -656,7 +723,7 @@ class _StepMatrices:
         return self._forward
 
     def backward(self, data: list[np.ndarray]) -> list[sp.csr_matrix]:
-        for matrix, values, order in zip(self._backward, data, self._orders):
+        for matrix, values, order in zip(self._backward, data, self.orders):
             matrix.data[:] = values[order]
         return self._backward
 
@@ -907,6 +974,7 @@ def violation_gradient(
     violated_values = np.ones(n_states)
     gradient = np.empty((horizon, n_states, n_actions))
     sums = lattice.sums
+    loops = lattice.compiled_loops()
     try:
         for h in range(horizon - 1, -1, -1):
             if h not in masses:
@@ -922,7 +990,6 @@ def violation_gradient(
             new_values: np.ndarray | None = None
             mu = masses[h]
             moves = lattice._moves(h)[2]
-            extended = None  # for N ≥ 2, V_{h+1} with its VIOLATED slots over all states, built once
             for u in lattice._order(h):
                 block = lattice.blocks[u]
                 if block.rows is not None:
@@ -930,21 +997,28 @@ def violation_gradient(
                 elif moves[u][0]:
                     gathered = values
                 else:
-                    if extended is None and lattice.n_constraints > 1:
-                        extended = lattice.extended_values(h, values, violated_values)
-                    gathered = lattice.gathered(h, u, values, violated_values, extended, buffers.take(mu.shape))
-                violated_weights += (sums.pair_to_actions[u] @ block.pair_terms(mu, gathered)).reshape(
-                    n_states, n_actions
-                )
+                    gathered = lattice.gathered(h, u, values, violated_values, buffers.take(mu.shape))
                 if block.columns is not None:
+                    terms = block.pair_terms(mu, gathered)
                     if new_values is None:
                         new_values = buffers.take(mu.shape)
                         new_values.fill(0.0)
                     new_values[block.columns] += transposes[u] @ gathered
-                elif new_values is None:
-                    new_values = _product(transposes[u], gathered, buffers.take(mu.shape))
                 else:
-                    _product(transposes[u], gathered, new_values, accumulate=True)
+                    accumulate = new_values is not None
+                    if new_values is None:
+                        new_values = buffers.take(mu.shape)
+                    terms = _backward_step(
+                        block,
+                        transposes[u],
+                        matrices.orders[u],
+                        mu,
+                        gathered,
+                        new_values,
+                        accumulate=accumulate,
+                        loops=loops,
+                    )
+                violated_weights += (sums.pair_to_actions[u] @ terms).reshape(n_states, n_actions)
                 if gathered is not values:
                     buffers.give(gathered)
             if new_values is None:
