@@ -14,7 +14,6 @@ import os
 import types
 import warnings
 
-
 _LOADED = False
 
 

@@ -343,20 +343,21 @@ class CostLattice:
         moves = self._moves(h)[2]
         return sorted(range(len(moves)), key=lambda u: (self.blocks[u].rows is not None, not moves[u][0]))
 
-    def _gather_runs(self, h: int, u: int) -> tuple:
-        """Per axis, the runs of :meth:`gather_index` for increment u at layer h (computed once): ``(first, last,
-        source)`` with ``source`` a slice of the next axis (consecutive offsets, the sentinel repeated as ``0:1``) or
-        ``None`` for its VIOLATED slot. An axis's index is nondecreasing (the sentinel, a run, VIOLATED), so there are
-        at most three runs per axis."""
-        cache = self.__dict__.setdefault("_gather_runs_cache", {})
+    def _gather_blocks(self, h: int, u: int) -> tuple:
+        """The blocks of :meth:`gathered` for increment u at layer h (computed once): ``(into, source)`` index tuples
+        of layer h's offset axes and of the next layer's, ``source`` ``None`` for a block that reaches VIOLATED.
+
+        An axis's :meth:`gather_index` is nondecreasing — the sentinel (index 0) repeated, consecutive offsets, then
+        the VIOLATED slot repeated — so it has at most three runs, and the blocks are their products over the axes.
+        """
+        cache = self.__dict__.setdefault("_gather_block_cache", {})
         if (h, u) not in cache:
             dims_next, index = self._plan(h)[1], self._plan(h)[3][u]
             axes = []
             for target, last in zip(index, dims_next):
                 runs, begin = [], 0
                 while begin < len(target):
-                    value = int(target[begin])
-                    end = begin + 1
+                    value, end = int(target[begin]), begin + 1
                     if value == 0 or value == last:
                         while end < len(target) and target[end] == value:
                             end += 1
@@ -365,10 +366,15 @@ class CostLattice:
                         while end < len(target) and target[end] == target[end - 1] + 1 and target[end] < last:
                             end += 1
                         source = slice(value, value + end - begin)
-                    runs.append((begin, end, source))
+                    runs.append((slice(begin, end), source))
                     begin = end
-                axes.append(tuple(runs))
-            cache[h, u] = tuple(axes)
+                axes.append(runs)
+            blocks = []
+            for block in itertools.product(*axes):
+                into = (slice(None),) + tuple(run for run, _ in block)
+                sources = tuple(source for _, source in block)
+                blocks.append((into, None if any(x is None for x in sources) else (slice(None),) + sources))
+            cache[h, u] = tuple(blocks)
         return cache[h, u]
 
     def gathered(
@@ -381,18 +387,14 @@ class CostLattice:
     ) -> np.ndarray:
         """G_u[s', i] = V_{h+1}(node reached from offset i of layer h by increment u, at s'): ``(R, P_h)``, C-ordered,
         from ``values`` ``(R, P_{h+1})`` and ``violated_values`` ``(R,)`` (any R rows); into ``out`` ``(R, P_h)`` if
-        given. One slice copy per block of runs (:meth:`_gather_runs`), no index arrays."""
+        given. One slice copy per block of :meth:`_gather_blocks`, no index arrays."""
         dims, dims_next = self._plan(h)[:2]
         n_rows = len(values)
         gathered = out if out is not None else np.empty((n_rows, math.prod(dims)))
         target, source_values = gathered.reshape((n_rows,) + dims), values.reshape((n_rows,) + dims_next)
         violated_column = violated_values.reshape((n_rows,) + (1,) * len(dims))
-        for block in itertools.product(*self._gather_runs(h, u)):
-            into = (slice(None),) + tuple(slice(first, last) for first, last, _ in block)
-            if any(source is None for _, _, source in block):
-                target[into] = violated_column
-            else:
-                target[into] = source_values[(slice(None),) + tuple(source for _, _, source in block)]
+        for into, source in self._gather_blocks(h, u):
+            target[into] = violated_column if source is None else source_values[source]
         return gathered
 
 

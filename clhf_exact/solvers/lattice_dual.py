@@ -24,7 +24,6 @@ arrays ``(S, A)``, policy tables ``(k, S, P_h)``.
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import Any
 
 import numpy as np
@@ -89,7 +88,11 @@ class LatticeSweeps:
         # violations) below the gathered values: the product then adds the reward after the row's sum, as a separate
         # addition would, bit for bit, and a layer costs one numpy pass fewer (the layers are small and many).
         reward_column = sp.csr_matrix(reward.reshape(-1, 1))
-        self._stacked = sp.hstack([sp.hstack(backward, format="csr")[order], reward_column], format="csr")
+        stacked = sp.hstack(backward, format="csr")[order]
+        # The returns take the reward column, the violations the same rows without it: two products of one half
+        # each, so that both halves of the action values come out contiguous (no copies before the choice).
+        self._stacked = sp.hstack([stacked, reward_column], format="csr")
+        self._stacked_violations = stacked
         self._full_backward = sp.hstack([full.T.tocsr()[order], reward_column], format="csr")
 
     def run_less_violating(self, lams: np.ndarray) -> list[LatticeGreedy]:
@@ -106,9 +109,11 @@ class LatticeSweeps:
         a, b, c, d = (objectives[:, i] for i in range(4))
         tolerance = TIE_TOLERANCE * (np.abs(a) * self._scale + np.abs(b))
         ones = np.ones((1, k))
-        # Returns and violations to go of the k policies, [R_1..R_k, P_1..P_k] on the last axis.
-        values = np.zeros((n_states, 2 * k, lattice.box(horizon)))
+        # Returns and violations to go of the k policies, each (S, k, P_{h+1}).
+        returns_to_go = np.zeros((n_states, k, lattice.box(horizon)))
+        violations_to_go = np.zeros((n_states, k, lattice.box(horizon)))
         violated_return = np.zeros((n_states, k))
+        violated_ones = np.ones((n_states, k))
         # Filled from the last layer back.
         actions: list[Any] = [None] * horizon
         violated_actions: list[Any] = [None] * horizon
@@ -121,31 +126,34 @@ class LatticeSweeps:
             # VIOLATED nodes: violation 1 whatever the policy, so both objectives see only the return.
             q_violated = (self._full_backward @ np.vstack([violated_return, ones])).reshape(n_actions, n_states, k)
             chosen_violated = _choose(a * q_violated + b, c * q_violated + d, tolerance)
-            columns = np.concatenate([violated_return, np.ones((n_states, k))], axis=1)
             size = lattice.box(h)
-            # [a, s, R or P of policy j, node]: the action axis first (reductions over it are elementwise) and the
-            # nodes last (contiguous runs).
-            q = (self._stacked @ _gather_columns(lattice, h, values, columns, k)).reshape(
-                n_actions, n_states, 2 * k, size
-            )
-            q_return, q_violation = q[:, :, :k], q[:, :, k:]
+            # [a, s, policy j, node]: the action axis first (reductions over it are elementwise) and the nodes last
+            # (contiguous runs).
+            gathered_returns = _gather_columns(lattice, h, returns_to_go, violated_return, reward_row=True)
+            gathered_violations = _gather_columns(lattice, h, violations_to_go, violated_ones, reward_row=False)
+            shape = (n_actions, n_states, k, size)
+            q_return = (self._stacked @ gathered_returns).reshape(shape)
+            q_violation = (self._stacked_violations @ gathered_violations).reshape(shape)
             if less_violating:
-                chosen, values = _choose_less_violating(q_return, q_violation, b_column, tolerance_column)
+                chosen, returns_to_go, violations_to_go = _choose_less_violating(
+                    q_return, q_violation, b_column, tolerance_column
+                )
             elif safest:
-                chosen, values = _choose_safest(q_return, q_violation, tolerance_column)
+                chosen, returns_to_go, violations_to_go = _choose_safest(q_return, q_violation, tolerance_column)
             else:
                 chosen = _choose(
                     a_column * q_return + b_column * q_violation,
                     c_column * q_return + d_column * q_violation,
                     tolerance_column,
                 )
-                values = np.take_along_axis(q, np.concatenate([chosen, chosen], axis=1)[None], axis=0)[0]
+                returns_to_go = np.take_along_axis(q_return, chosen[None], axis=0)[0]
+                violations_to_go = np.take_along_axis(q_violation, chosen[None], axis=0)[0]
             violated_return = np.take_along_axis(q_violated, chosen_violated[None], axis=0)[0]
             actions[h] = chosen.transpose(1, 0, 2).astype(np.int8, order="C")
             violated_actions[h] = chosen_violated.T.astype(np.int8, order="C")
         mass, violated = lattice.initial_layer()
-        returns = np.einsum("sp,sjp->j", mass, values[:, :k]) + violated @ violated_return
-        violations = np.einsum("sp,sjp->j", mass, values[:, k:]) + violated.sum()
+        returns = np.einsum("sp,sjp->j", mass, returns_to_go) + violated @ violated_return
+        violations = np.einsum("sp,sjp->j", mass, violations_to_go) + violated.sum()
         for table in actions + violated_actions:
             table.setflags(write=False)
         return [
@@ -162,52 +170,34 @@ class LatticeSweeps:
 
 
 def _gather_columns(
-    lattice: CostLattice, h: int, values: np.ndarray, violated_values: np.ndarray, k: int
+    lattice: CostLattice, h: int, values: np.ndarray, violated_values: np.ndarray, *, reward_row: bool
 ) -> np.ndarray:
-    """Per increment u (stacked), the values V_{h+1} ``(S, m, P_{h+1})`` (VIOLATED ``(S, m)``) of the node reached
-    from each node of layer h by u, and below them the row that takes the reward column of
-    :class:`LatticeSweeps` (ones under the first k of the m value columns, the returns): ``(U·S + 1, m·P_h)``."""
-    n_states, m = values.shape[:2]
-    _, dims_next, _, indices = lattice._plan(h)
-    extended = np.empty((n_states, m) + tuple(d + 1 for d in dims_next))
-    extended[(slice(None), slice(None)) + tuple(slice(0, d) for d in dims_next)] = values.reshape(
-        (n_states, m) + dims_next
-    )
-    # Only the VIOLATED slots (the last index of some axis) take the VIOLATED values.
-    violated = violated_values.reshape((n_states, m) + (1,) * (len(dims_next) - 1))
-    for n, last in enumerate(dims_next):
-        extended[(slice(None), slice(None)) + (slice(None),) * n + (last,)] = violated
-    dims = lattice._plan(h)[0]
-    size = math.prod(dims)
-    flat = np.empty((len(indices) * n_states * m * size + m * size,))
-    gathered = flat[: len(indices) * n_states * m * size].reshape((len(indices), n_states, m) + dims)
-    if len(dims_next) == 1:
-        for out, index in zip(gathered, indices):
-            np.take(extended, index[0], axis=2, out=out)
-    else:
-        # The offset axes flattened, so that one np.take per increment writes in place (an np.ix_ gather would
-        # build the block and then copy it).
-        flat_extended = extended.reshape(n_states, m, -1)
-        for out, index in zip(gathered, indices):
-            flat_index = np.ravel_multi_index(np.ix_(*index), extended.shape[2:]).ravel()
-            np.take(flat_extended, flat_index, axis=2, out=out.reshape(n_states, m, -1))
-    reward_row = flat[len(indices) * n_states * m * size :]
-    reward_row[: k * size] = 1.0
-    reward_row[k * size :] = 0.0
-    return flat.reshape(len(indices) * n_states + 1, m * size)
+    """Per increment u (stacked), the values V_{h+1} ``(S, k, P_{h+1})`` (VIOLATED ``(S, k)``) of the node reached
+    from each node of layer h by u: ``(U·S, k·P_h)``, and with ``reward_row`` one row of ones below them, which takes
+    the reward column of :class:`LatticeSweeps` (``(U·S + 1, k·P_h)``). One slice copy per run of the gather index
+    (:meth:`CostLattice.gathered`)."""
+    n_states, k = values.shape[:2]
+    size = lattice.box(h)
+    n_increments = len(lattice.increments)
+    flat = np.empty(n_increments * n_states * k * size + (k * size if reward_row else 0))
+    gathered = flat[: n_increments * n_states * k * size].reshape(n_increments, n_states * k, size)
+    # The k columns as more rows: the gather works on any rows, here S·k of them.
+    rows, violated_rows = values.reshape(n_states * k, -1), violated_values.reshape(-1)
+    for u in range(n_increments):
+        lattice.gathered(h, u, rows, violated_rows, gathered[u])
+    if reward_row:
+        flat[n_increments * n_states * k * size :] = 1.0
+    return flat.reshape(-1, k * size)
 
 
 def _choose_less_violating(
     q_return: np.ndarray, q_violation: np.ndarray, minus_lam: np.ndarray, tolerance: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`_choose` for the objectives (1, −λ, 0, −1) on ``(A, S, k, P)`` action values, action by action (a few
-    elementwise passes instead of an argmax and a gather over the action axis; measured 1.5–2× faster), with the
-    chosen ``(S, k, P)`` and the values ``(S, 2k, P)`` it picks: among the actions within the tolerance of
-    max R − λP, the first of least P."""
-    n_actions, n_states, k, size = q_return.shape
-    # Views into the product's (A, S, 2k, P) rows: short contiguous runs of P. Copied once into whole blocks, the
-    # twenty-odd elementwise passes below run at full speed.
-    q_return, q_violation = np.ascontiguousarray(q_return), np.ascontiguousarray(q_violation)
+    elementwise passes instead of an argmax and a gather over the action axis; measured 1.5–2× faster): among the
+    actions within the tolerance of max R − λP, the first of least P. Returns the chosen ``(S, k, P)`` and the
+    return and violation ``(S, k, P)`` each that it picks."""
+    n_actions = q_return.shape[0]
     if np.any(minus_lam):
         primary = np.multiply(q_violation, minus_lam)
         primary += q_return
@@ -227,16 +217,15 @@ def _choose_less_violating(
         np.copyto(chosen, action, where=better)
         np.copyto(best_return, q_return[action], where=better)
         np.copyto(best_violation, q_violation[action], where=better)
-    # [R of the k policies, P of the k policies] on axis 1.
-    return chosen, np.concatenate([best_return, best_violation], axis=1)
+    return chosen, best_return, best_violation
 
 
 def _choose_safest(
     q_return: np.ndarray, q_violation: np.ndarray, tolerance: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`_choose` for the safest policy's objectives (0, −1, 1, 0) on ``(A, S, k, P)`` action values, action by
     action as in :func:`_choose_less_violating`: among the actions within the tolerance of the least violation, the
-    first of largest return; the chosen ``(S, k, P)`` and the values ``(S, 2k, P)``."""
+    first of largest return; the chosen ``(S, k, P)`` and its return and violation ``(S, k, P)`` each."""
     threshold = q_violation.min(axis=0) + tolerance
     n_actions = q_return.shape[0]
     chosen = np.zeros(threshold.shape, dtype=np.int8)
@@ -247,7 +236,7 @@ def _choose_safest(
         chosen[better] = action
         np.copyto(best_return, q_return[action], where=better)
         np.copyto(best_violation, q_violation[action], where=better)
-    return chosen, np.concatenate([best_return, best_violation], axis=1)
+    return chosen, best_return, best_violation
 
 
 def _choose(primary: np.ndarray, secondary: np.ndarray, tolerance: np.ndarray) -> np.ndarray:

@@ -441,10 +441,10 @@ def test_the_fast_choices_equal_the_general_lexicographic_choice(n_actions, k, s
     ):
         a, b, c, d = (np.broadcast_to(np.asarray(x, dtype=float), (k,))[:, None] for x in (a, b, c, d))
         expected = ld._choose(a * q_return + b * q_violation, c * q_return + d * q_violation, tolerance)
-        chosen, values = fast()
+        chosen, returns, violations = fast()
         np.testing.assert_array_equal(chosen, expected)
-        np.testing.assert_array_equal(values[:, :k], np.take_along_axis(q_return, expected[None], axis=0)[0])
-        np.testing.assert_array_equal(values[:, k:], np.take_along_axis(q_violation, expected[None], axis=0)[0])
+        np.testing.assert_array_equal(returns, np.take_along_axis(q_return, expected[None], axis=0)[0])
+        np.testing.assert_array_equal(violations, np.take_along_axis(q_violation, expected[None], axis=0)[0])
 
 
 def test_both_engines_share_one_cost_geometry_per_pair(monkeypatch):
