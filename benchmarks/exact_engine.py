@@ -313,18 +313,24 @@ def compiled_loops() -> str:
     from clhf_exact import softmax
     from clhf_exact.engine import kernels
     from clhf_exact.engine import lattice as lt
-    from clhf_exact.solvers import lattice_dual
 
     if kernels.compiled() is None:
         return "none (SciPy and NumPy kernels)"
     import numba
 
-    for constraints in ("one", "two_holes"):
-        instance = lake(8, constraints=constraints, horizon=30, danger_cost=Fraction(1, 5), safe_cost=Fraction(-1, 50))
-        lattice = lt.build_cost_lattice(instance.mdp, instance.costs)
-        probs = softmax(np.random.default_rng(SEED).normal(size=(30, instance.mdp.n_states, instance.mdp.n_actions)))
-        lt.violation_gradient(lattice, probs, False)
-        lattice_dual.solve_dual(lattice, 1e-3)
+    threshold, lt.COMPILED_ENTRIES = lt.COMPILED_ENTRIES, 0  # small lakes: every loop, with the types of large ones
+    try:
+        for constraints in ("one", "two_holes"):
+            instance = lake(
+                8, constraints=constraints, horizon=30, danger_cost=Fraction(1, 5), safe_cost=Fraction(-1, 50)
+            )
+            lattice = lt.build_cost_lattice(instance.mdp, instance.costs)
+            probs = softmax(
+                np.random.default_rng(SEED).normal(size=(30, instance.mdp.n_states, instance.mdp.n_actions))
+            )
+            lt.violation_gradient(lattice, probs, False)
+    finally:
+        lt.COMPILED_ENTRIES = threshold
     return f"numba {numba.__version__}"
 
 

@@ -2,41 +2,45 @@
 over a layer that one loop makes once.
 
 Numba (the ``fast`` extra) compiles them on first use and caches them on disk (:func:`compiled`). Without Numba,
-:func:`compiled` is ``None`` and the engine uses SciPy's and NumPy's kernels, with the same numbers: the same floats
-for the products, and the backward pass's pair sums to rounding (they are summed in another order; tested). The loops release the GIL: the engine splits a large layer by rows over its own threads, as it does SciPy's
-kernel, so Numba's threading layer is not used.
+:func:`compiled` is ``None`` and the engine uses SciPy's and NumPy's kernels. The product loop gives SciPy's floats
+(tested bit for bit), so the forward passes use it whenever it is loaded; the fused backward step sums the pair terms
+in another order than NumPy (equal to rounding, tested), so only the gradients of lattices past a size take it
+(:data:`clhf_exact.engine.lattice.COMPILED_ENTRIES`), whatever else the process ran. The loops release the GIL: the
+engine splits a large layer by rows over its own threads, as it does SciPy's kernel, so Numba's threading layer is
+not used.
 """
 
 from __future__ import annotations
 
-import functools
 import os
+import threading
 import types
 import warnings
 
-_LOADED = False
+_LOCK = threading.Lock()
+_DONE = False  # _load has run in this process
+_LOOPS: types.SimpleNamespace | None = None
 
 
 def compiled() -> types.SimpleNamespace | None:
-    """The compiled loops (``csr_dense``, ``backward_pairs``), or ``None`` without Numba.
+    """The compiled loops (``csr_dense``, ``backward_pairs``), or ``None`` without Numba; loaded at the first call.
 
-    Loading them costs about half a second per process (importing Numba, reading its cache), once; which calls are
-    large enough to pay for that is the engine's choice (:data:`clhf_exact.engine.lattice.COMPILED_ENTRIES`).
-    ``CLHF_EXACT_COMPILED=0`` in the environment at the first call turns them off (to compare the two, or where Numba
-    misbehaves).
+    Loading costs about 0.6 s per process (importing Numba, reading its cache), once: which passes are large enough to
+    pay for it is the engine's choice (:data:`clhf_exact.engine.lattice.COMPILED_ENTRIES`). ``CLHF_EXACT_COMPILED=0``
+    in the environment at the first call turns them off (to compare the two, or where Numba misbehaves).
     """
-    global _LOADED
-    loops = _load()
-    _LOADED = loops is not None
-    return loops
+    global _DONE, _LOOPS
+    with _LOCK:
+        if not _DONE:
+            _LOOPS, _DONE = _load(), True
+        return _LOOPS
 
 
 def loaded() -> bool:
-    """Whether :func:`compiled` has loaded the loops in this process already (then they cost nothing more)."""
-    return _LOADED
+    """Whether the loops are loaded in this process (then they cost nothing more); never loads them."""
+    return _DONE and _LOOPS is not None
 
 
-@functools.cache
 def _load() -> types.SimpleNamespace | None:
     if os.environ.get("CLHF_EXACT_COMPILED", "1") == "0":
         return None

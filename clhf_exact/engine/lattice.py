@@ -269,7 +269,7 @@ class CostLattice:
         n_states = self.mdp.n_states
         buffers = buffers if buffers is not None else _Buffers(None)
         dims, dims_next, moves = self._moves(h)
-        loops = self.compiled_loops()
+        loops = kernels.compiled() if kernels.loaded() else None
         next_violated = (
             self.sums.into_violated @ (probs_h * violated[:, None]).ravel() if violated.any() else np.zeros(n_states)
         )
@@ -319,11 +319,10 @@ class CostLattice:
         return out.reshape(n_states, -1), next_violated
 
     def compiled_loops(self) -> types.SimpleNamespace | None:
-        """The compiled loops (:func:`kernels.compiled`) for this lattice's passes: used once loaded, and loaded for
-        lattices of at least :data:`COMPILED_ENTRIES` entries; ``None`` (SciPy's and NumPy's kernels) otherwise."""
-        if not kernels.loaded() and self.n_entries < COMPILED_ENTRIES:
-            return None
-        return kernels.compiled()
+        """The compiled loops (:func:`kernels.compiled`) for this lattice's gradient if it has at least :data:`COMPILED_ENTRIES` entries, else ``None``. By size alone, so that a lattice's numbers do
+        not depend on what else the process ran: the fused backward step sums the pair terms in another order. (The
+        forward products use the loops whenever they are loaded: there both give the same floats.)"""
+        return kernels.compiled() if self.n_entries >= COMPILED_ENTRIES else None
 
     def _uncovered(self, h: int, u: int) -> np.ndarray:
         """The flat offsets of layer h + 1 that increment u's pieces do not reach (computed once)."""
@@ -398,11 +397,13 @@ class CostLattice:
         return gathered
 
 
-#: Lattices of at least this many entries (S·Σ_h P_h, :attr:`CostLattice.n_entries`) load the compiled loops of
-#: :mod:`~clhf_exact.engine.kernels` for their passes (once loaded, every lattice uses them). Loading costs about 0.6 s
-#: per process; warm, they save about 0.7–1.5 ns per entry of a forward pass and 2–5 ns per entry of a gradient.
-#: Measured on the 50×50 lakes, H = 500: at N = 1 (1.5·10⁸ entries) they about break even; at N = 2 (2.4·10⁹) the
-#: probability and gradient take 19.9 s against 31.8 s.
+#: The gradients of lattices of at least this many entries (S·Σ_h P_h, :attr:`CostLattice.n_entries`) load the
+#: compiled loops of :mod:`~clhf_exact.engine.kernels` and take the fused backward step (forward products use the
+#: loops whenever they are loaded). Loading costs about 0.6 s per process; warm, the loops save about 0.7–1.5 ns per
+#: entry of a forward pass and 2–5 ns per entry of a gradient. Measured on the 50×50 lakes, H = 500: at N = 1
+#: (1.5·10⁸ entries) they about break even, also when loaded in a thread of their own during the probability pass
+#: (the load holds the GIL that the pass's many small steps need); at N = 2 (2.4·10⁹) the probability and gradient
+#: take 19.9 s against 31.8 s.
 COMPILED_ENTRIES = 5 * 10**8
 
 

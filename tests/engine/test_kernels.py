@@ -154,22 +154,20 @@ def test_the_lattice_gives_the_same_numbers_with_and_without_numba(monkeypatch, 
     np.testing.assert_allclose(fast_gradient, gradient, rtol=1e-12, atol=1e-15 * np.abs(gradient).max())
 
 
-def test_the_loops_are_loaded_for_large_lattices_only(monkeypatch):
+def test_large_lattices_only_take_the_fused_backward_step(monkeypatch):
     mdp, costs = _lake("one")
     lattice = lt.build_cost_lattice(mdp, costs)
-    monkeypatch.setattr(kernels, "_LOADED", False)
+    kernels.compiled()
     assert lattice.n_entries < lt.COMPILED_ENTRIES
-    assert lattice.compiled_loops() is None  # loading would cost more than the passes save
+    # By size alone, loaded or not: a lattice's numbers do not depend on what else the process ran.
+    assert lattice.compiled_loops() is None
     monkeypatch.setattr(lt, "COMPILED_ENTRIES", lattice.n_entries)
     assert lattice.compiled_loops() is FAST
-    monkeypatch.setattr(lt, "COMPILED_ENTRIES", lattice.n_entries + 1)
-    # Once loaded (where Numba is installed), free: every lattice uses them.
-    assert lattice.compiled_loops() is (FAST if FAST is not None else None)
 
 
 def test_the_loops_can_be_turned_off_from_the_environment(monkeypatch):
     monkeypatch.setenv("CLHF_EXACT_COMPILED", "0")
-    assert kernels._load.__wrapped__() is None
+    assert kernels._load() is None
 
 
 def test_the_engine_runs_without_numba(without_numba, monkeypatch):
