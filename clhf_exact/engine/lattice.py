@@ -129,8 +129,13 @@ class CostLattice:
 
     @property
     def n_entries(self) -> int:
-        """Σ_h S·P_h: the dense entries over all layers (the lattice's node count, decided nodes included)."""
-        return self.mdp.n_states * sum(self.box(h) for h in range(self.horizon + 1))
+        """Σ_h S·P_h: the dense entries over all layers (the lattice's node count, decided nodes included; computed
+        once)."""
+        count = self.__dict__.get("_n_entries")
+        if count is None:
+            count = self.mdp.n_states * sum(self.box(h) for h in range(self.horizon + 1))
+            self.__dict__["_n_entries"] = count
+        return count
 
     def initial_layer(self) -> tuple[np.ndarray, np.ndarray]:
         """Layer 0: masses ``(S, P_0)`` and VIOLATED ``(S,)`` (C_1 = 0 at every start state)."""
@@ -269,7 +274,7 @@ class CostLattice:
         n_states = self.mdp.n_states
         buffers = buffers if buffers is not None else _Buffers(None)
         dims, dims_next, moves = self._moves(h)
-        loops = kernels.compiled() if kernels.loaded() else None
+        loops = kernels.compiled() if kernels.loaded() or self.n_entries >= COMPILED_ENTRIES else None
         next_violated = (
             self.sums.into_violated @ (probs_h * violated[:, None]).ravel() if violated.any() else np.zeros(n_states)
         )
