@@ -79,11 +79,12 @@ def _load() -> types.SimpleNamespace | None:
     # Reassociation lets the pair sums' reductions vectorise. The products keep SciPy's order (each step is a store;
     # tested bit for bit) and no multiply-add is contracted (a fused one rounds differently).
     @jit(fastmath={"reassoc"})
-    def backward_pairs(first, last, indptr, indices, data, order, mu, gathered, out, terms, accumulate):
+    def backward_pairs(first, last, indptr, indices, data, order, mu, gathered, out, terms, dots, accumulate):
         """For the rows s in [first, last) of a backward CSR matrix Tᵀ (row s: the pairs (s', s), its k-th entry
         pair ``order[k]``): ``out[s]`` = (or += with ``accumulate``) Σ_k T[s', s] ``gathered[s']`` and
         ``terms[order[k]]`` = Σ_i ``mu[s, i] gathered[s', i]`` — one increment's backward product and pair sums
-        E_u(s, s'), reading ``gathered`` ``(S, P)`` once instead of twice."""
+        E_u(s, s'), reading ``gathered`` ``(S, P)`` once instead of twice — and, while the row is in cache,
+        ``dots[s]`` = Σ_i ``mu[s, i] out[s, i]`` (Remark 2's baseline Σ_C μ_h V_h once ``out`` is complete)."""
         width = out.shape[1]
         for s in range(first, last):
             if not accumulate:
@@ -97,5 +98,9 @@ def _load() -> types.SimpleNamespace | None:
                     out[s, j] += value * g
                     total += mu[s, j] * g
                 terms[order[k]] = total
+            total = 0.0
+            for j in range(width):
+                total += mu[s, j] * out[s, j]
+            dots[s] = total
 
     return types.SimpleNamespace(csr_dense=csr_dense, backward_pairs=backward_pairs)

@@ -502,24 +502,25 @@ def _backward_step(
     *,
     accumulate: bool,
     loops: types.SimpleNamespace | None,
-) -> np.ndarray:
+) -> tuple[np.ndarray, np.ndarray | None]:
     """One full increment of the backward pass: ``out`` ``(S, P_h)`` = (or += with ``accumulate``) Tᵀ @ ``gathered``
     and the pair sums E_u ``(pairs,)`` of :meth:`_Block.pair_terms` (returned), from the masses ``mu`` ``(S, P_h)``
     and ``gathered`` ``(S, P_h)``; ``transpose`` is :meth:`_StepMatrices.backward`'s, whose k-th entry is pair
-    ``order[k]``. With ``loops`` (:func:`kernels.compiled`), one pass over ``gathered`` instead of two."""
+    ``order[k]``. With ``loops`` (:func:`kernels.compiled`), one pass over ``gathered`` instead of two, which also
+    returns Σ_i ``mu[s, i] out[s, i]`` per state ``(S,)`` (``None`` without)."""
     if loops is None:
         terms = block.pair_terms(mu, gathered)
         _product(transpose, gathered, out, accumulate=accumulate)
-        return terms
-    terms = np.empty(len(order))
+        return terms, None
+    terms, dots = np.empty(len(order)), np.empty(len(out))
     fused = loops.backward_pairs
     indptr, indices, data = transpose.indptr, transpose.indices, transpose.data
 
     def rows_of(first: int, last: int) -> None:
-        fused(first, last, indptr, indices, data, order, mu, gathered, out, terms, accumulate)
+        fused(first, last, indptr, indices, data, order, mu, gathered, out, terms, dots, accumulate)
 
     _by_rows(transpose.indptr, out.size, rows_of)
-    return terms
+    return terms, dots
 
 
 def _read_only_csr(matrix: sp.csr_matrix) -> sp.csr_matrix:
@@ -996,6 +997,10 @@ def violation_gradient(
             weights = (sums.from_violated @ violated_values).reshape(n_states, n_actions)
             violated_weights = violated_masses[h][:, None] * weights
             new_values: np.ndarray | None = None
+            # With the compiled loops, Σ_C μ_h V_h per state comes out of the last full increment's pass (the rows
+            # that the restricted increments after it add to are summed again).
+            dots: np.ndarray | None = None
+            touched: list[np.ndarray] = []
             mu = masses[h]
             moves = lattice._moves(h)[2]
             for u in lattice._order(h):
@@ -1012,11 +1017,13 @@ def violation_gradient(
                         new_values = buffers.take(mu.shape)
                         new_values.fill(0.0)
                     new_values[block.columns] += transposes[u] @ gathered
+                    touched.append(block.columns)
                 else:
                     accumulate = new_values is not None
                     if new_values is None:
                         new_values = buffers.take(mu.shape)
-                    terms = _backward_step(
+                    touched.clear()
+                    terms, dots = _backward_step(
                         block,
                         transposes[u],
                         matrices.orders[u],
@@ -1035,7 +1042,12 @@ def violation_gradient(
             violated_values = np.sum(probs[h] * weights, axis=1)
             weights = violated_weights
             if baseline:
-                weights = weights - (_row_dots(mu, new_values) + violated_masses[h] * violated_values)[:, None]
+                if dots is None:
+                    dots = _row_dots(mu, new_values)
+                elif touched:
+                    rows = np.unique(np.concatenate(touched))
+                    dots[rows] = _row_dots(mu[rows], new_values[rows])
+                weights = weights - (dots + violated_masses[h] * violated_values)[:, None]
             buffers.give(values)
             values = new_values
             gradient[h] = probs[h] * (weights - np.sum(probs[h] * weights, axis=1, keepdims=True))

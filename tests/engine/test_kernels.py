@@ -95,7 +95,8 @@ def test_the_fused_backward_step_equals_product_and_pair_sums(monkeypatch, threa
     start = rng.random((n, width))
     for accumulate in (False, True):
         out = start.copy()
-        terms = lt._backward_step(block, transpose, order, mu, gathered, out, accumulate=accumulate, loops=FAST)
+        terms, dots = lt._backward_step(block, transpose, order, mu, gathered, out, accumulate=accumulate, loops=FAST)
+        np.testing.assert_allclose(dots, np.einsum("sk,sk->s", mu, out), rtol=1e-14)
         np.testing.assert_array_equal(
             out, _sequential(transpose, gathered, start if accumulate else np.zeros_like(start))
         )
@@ -136,8 +137,9 @@ def _lake(constraints: str):
 
 
 @needs_numba
+@pytest.mark.parametrize("baseline", [False, True], ids=["Theorem 2", "Remark 2"])
 @pytest.mark.parametrize("two_constraints", [False, True], ids=["N=1", "N=2"])
-def test_the_lattice_gives_the_same_numbers_with_and_without_numba(monkeypatch, two_constraints):
+def test_the_lattice_gives_the_same_numbers_with_and_without_numba(monkeypatch, two_constraints, baseline):
     mdp, costs = _lake("two_holes" if two_constraints else "one")
     assert costs.n_constraints == (2 if two_constraints else 1)
     probs = ce.softmax(np.random.default_rng(14).normal(size=(mdp.horizon, mdp.n_states, mdp.n_actions)))
@@ -147,7 +149,7 @@ def test_the_lattice_gives_the_same_numbers_with_and_without_numba(monkeypatch, 
         monkeypatch.setattr(lt, "COMPILED_ENTRIES", 0)
         lattice = lt.build_cost_lattice(mdp, costs)
         assert lattice.compiled_loops() is compiled
-        outcomes.append((lt.violation_probability(lattice, probs), lt.violation_gradient(lattice, probs, False)))
+        outcomes.append((lt.violation_probability(lattice, probs), lt.violation_gradient(lattice, probs, baseline)))
     (fast_probability, fast_gradient), (probability, gradient) = outcomes
     assert 0 < probability < 1
     assert fast_probability == probability  # the forward pass's products: the same floats
