@@ -1123,20 +1123,18 @@ def advance_batched(lattice: CostLattice, h: int, moved: list[np.ndarray], m: in
     undecided nodes (the VIOLATED nodes' own flow is the caller's).
     """
     n_states = lattice.mdp.n_states
-    dims, dims_next, pieces_of, _ = lattice._plan(h)
-    extended = np.zeros((n_states,) + tuple(d + 1 for d in dims_next) + (m,))
-    for inflow, all_pieces in zip(moved, pieces_of):
+    dims, dims_next, moves = lattice._moves(h)
+    out = np.zeros((n_states,) + dims_next + (m,))
+    violated = np.zeros((n_states, m))
+    for inflow, (_, pieces) in zip(moved, moves):
         inflow = inflow.reshape((n_states,) + dims + (m,))
-        for pieces in all_pieces:
-            source = inflow[(slice(None),) + tuple(piece[0] for piece in pieces)]
-            reduce_axes = tuple(1 + n for n, piece in enumerate(pieces) if piece[2])
+        for source_index, reduce_axes, target in pieces:
+            source = inflow[(slice(None),) + source_index]
+            if target is None:
+                # Summed directly, as in CostLattice.forward.
+                violated += source.sum(axis=tuple(range(1, source.ndim - 1)))
+                continue
             if reduce_axes:
                 source = source.sum(axis=reduce_axes, keepdims=True)
-            target = tuple(slice(t, t + 1) if isinstance(t, int) else t for t in (piece[1] for piece in pieces))
-            extended[(slice(None),) + target] += source
-    violated = np.zeros((n_states, m))
-    for n, last in enumerate(dims_next):
-        slot = (slice(None),) + tuple(slice(0, d) for d in dims_next[:n]) + (last,)
-        violated += extended[slot].reshape(n_states, -1, m).sum(axis=1)
-    inside = (slice(None),) + tuple(slice(0, d) for d in dims_next)
-    return np.ascontiguousarray(extended[inside]).reshape(n_states, -1, m), violated
+            out[(slice(None),) + target] += source
+    return out.reshape(n_states, -1, m), violated

@@ -125,7 +125,12 @@ class LatticeSweeps:
         for h in range(horizon - 1, -1, -1):
             # VIOLATED nodes: violation 1 whatever the policy, so both objectives see only the return.
             q_violated = (self._full_backward @ np.vstack([violated_return, ones])).reshape(n_actions, n_states, k)
-            chosen_violated = _choose(a * q_violated + b, c * q_violated + d, tolerance)
+            if less_violating:
+                # _choose's secondary objective 0·R − 1 is the same for every action: the first candidate wins.
+                primary = q_violated + b
+                chosen_violated = np.argmax(primary >= primary.max(axis=0) - tolerance, axis=0)
+            else:
+                chosen_violated = _choose(a * q_violated + b, c * q_violated + d, tolerance)
             size = lattice.box(h)
             # [a, s, policy j, node]: the action axis first (reductions over it are elementwise) and the nodes last
             # (contiguous runs).
