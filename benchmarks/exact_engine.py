@@ -18,7 +18,7 @@ times to last at least ``MIN_BATCH_SECONDS``.
 
 ``python benchmarks/exact_engine.py --scale [--out DIR]`` instead runs issue 13's scale cases on the L×L lakes of
 :func:`clhf_exact.envs.lake` (each in its own subprocess, timed cold: building every structure is included, and
-its peak RSS is the child's ``ru_maxrss``): the exact violation probability plus Theorem 2 gradient of a random
+its peak RSS is the child's own, :func:`clhf_exact.budget.peak_rss`): the exact violation probability plus Theorem 2 gradient of a random
 full-support Markov policy, the DUAL C-CMDP optimum and the smallest violation probability (its λ → ∞ end), against
 L, H and N. Each figure is printed with its ratio
 to the 5×5 FrozenLake Monte Carlo baseline (binding costs, SE 1e-3) measured in the same run, and the acceptance
@@ -30,7 +30,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import resource
 import subprocess
 import sys
 import time
@@ -47,6 +46,7 @@ from clhf_exact import (
     violation_probability,
     violation_probability_gradient,
 )
+from clhf_exact.budget import peak_rss
 from clhf_exact.engine.trajectories import count_trajectories, violation_probability_by_enumeration
 from clhf_exact.envs import frozen_lake, lake
 
@@ -291,7 +291,7 @@ def run_case(name: str) -> dict:
     else:
         result["probability"] = min_violation_probability(mdp, costs)
     result["seconds"] = time.perf_counter() - start
-    result["rss"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    result["rss"] = peak_rss()
     return result
 
 

@@ -1,8 +1,8 @@
 """clhf_exact against the Storm model checker (exact mode) on the same instances: wall time and peak memory.
 
-For each instance and query, clhf_exact and Storm each run in a fresh subprocess (so that ``ru_maxrss`` is the
-peak of that one computation plus the interpreter and its imports), and the script prints both numbers, their
-ratio (Storm / clhf_exact) and the largest difference of the values:
+For each instance and query, clhf_exact and Storm each run in a fresh subprocess (so that its peak RSS,
+:func:`clhf_exact.budget.peak_rss`, is the peak of that one computation plus the interpreter and its imports), and
+the script prints both numbers, their ratio (Storm / clhf_exact) and the largest difference of the values:
 
 - ``violation``: P^π(ν(T) > 0) of the uniform Markov policy (clhf_exact's engine; Storm's DTMC ``P=? [F "violated"]``);
 - ``min violation``: min_π P^π(ν(T) > 0) (``min_violation_probability``; ``Pmin=? [F "violated"]``);
@@ -70,9 +70,9 @@ def _instance(factory: str, kwargs: dict):
 
 def _worker(tool: str, query: str, factory: str, kwargs: dict) -> dict:
     """One computation in this process: its value, wall seconds and peak RSS."""
-    import resource
-
     import numpy as np
+
+    from clhf_exact.budget import peak_rss
 
     lake = _instance(factory, kwargs)
     mdp, costs = lake.mdp, lake.costs
@@ -111,7 +111,7 @@ def _worker(tool: str, query: str, factory: str, kwargs: dict) -> dict:
         value = float(result.get_value(model.initial_states[0]))
         states = int(model.nr_states)
     seconds = time.perf_counter() - start
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    peak = peak_rss() / 2**20
     return {"value": float(value), "seconds": seconds, "peak_mib": peak, "states": states}
 
 

@@ -24,6 +24,7 @@ from __future__ import annotations
 import os
 import re
 import resource
+import sys
 from typing import TypeAlias
 
 #: Fraction of the available memory an exact computation may use unless told otherwise.
@@ -84,6 +85,21 @@ def _mapped_bytes() -> int:
     except OSError:
         pass
     return 0
+
+
+def peak_rss() -> int:
+    """This process's peak resident set in bytes: ``VmHWM`` of ``/proc/self/status`` where there is one, else
+    ``ru_maxrss``. On Linux ``ru_maxrss`` of a process started by fork and exec begins at its parent's peak, so a
+    child of a large parent reports the parent's memory; ``VmHWM`` counts the process's own address space only."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as status:
+            for line in status:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    scale = 1 if sys.platform == "darwin" else 1024  # bytes on macOS, KiB elsewhere
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * scale
 
 
 def address_space_room() -> int | None:

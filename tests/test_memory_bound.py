@@ -162,3 +162,16 @@ def test_lake_refuses_past_the_budget_before_allocating():
         lake(70, constraints="two_holes", memory_budget="1GB")
     assert time.perf_counter() - start < 1.0
     assert lake(6, memory_budget="1GB").n_states == 36
+
+
+def test_peak_rss_counts_the_process_own_memory_not_its_parents():
+    # The parent holds 400 MB (touched) when it starts the child: a child's ru_maxrss on Linux starts at that peak,
+    # its peak_rss must not.
+    held = np.ones(50_000_000)
+    code = "from clhf_exact.budget import peak_rss; import numpy as np; a = peak_rss(); b = np.ones(25_000_000); print(a, peak_rss())"
+    before, after = map(
+        int, subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    )
+    del held
+    assert 10 * 2**20 < before < 300 * 2**20
+    assert after - before > 150 * 2**20  # the child's own 200 MB array
