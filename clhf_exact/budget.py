@@ -54,16 +54,22 @@ _UNITS = {
 }
 
 
-def available_memory() -> int:
-    """Bytes of memory available to a new allocation now (Linux ``MemAvailable``; elsewhere physical memory)."""
+def _kib_field(path: str, key: str) -> int | None:
+    """The ``key:`` line of a ``/proc`` file in kB, as bytes (``None`` without the file or the line)."""
     try:
-        with open("/proc/meminfo", encoding="ascii") as meminfo:
-            for line in meminfo:
-                if line.startswith("MemAvailable:"):
+        with open(path, encoding="ascii") as lines:
+            for line in lines:
+                if line.startswith(key + ":"):
                     return int(line.split()[1]) * 1024
     except OSError:
         pass
-    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    return None
+
+
+def available_memory() -> int:
+    """Bytes of memory available to a new allocation now (Linux ``MemAvailable``; elsewhere physical memory)."""
+    available = _kib_field("/proc/meminfo", "MemAvailable")
+    return available if available is not None else os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
 
 
 def _read_int(path: str) -> int | None:
@@ -77,27 +83,16 @@ def _read_int(path: str) -> int | None:
 
 def _mapped_bytes() -> int:
     """The address space this process has mapped now (``VmSize`` of ``/proc/self/status``; 0 if unknown)."""
-    try:
-        with open("/proc/self/status", encoding="ascii") as status:
-            for line in status:
-                if line.startswith("VmSize:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    return 0
+    return _kib_field("/proc/self/status", "VmSize") or 0
 
 
 def peak_rss() -> int:
     """This process's peak resident set in bytes: ``VmHWM`` of ``/proc/self/status`` where there is one, else
     ``ru_maxrss``. On Linux ``ru_maxrss`` of a process started by fork and exec begins at its parent's peak, so a
     child of a large parent reports the parent's memory; ``VmHWM`` counts the process's own address space only."""
-    try:
-        with open("/proc/self/status", encoding="ascii") as status:
-            for line in status:
-                if line.startswith("VmHWM:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
+    peak = _kib_field("/proc/self/status", "VmHWM")
+    if peak is not None:
+        return peak
     scale = 1 if sys.platform == "darwin" else 1024  # bytes on macOS, KiB elsewhere
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * scale
 
