@@ -23,7 +23,9 @@ Forward quantities keep one layer (the violation probability keeps every ⌈√H
 that follows, within :data:`KEPT_PASS_FRACTION` of the budget); Theorem 2's gradient keeps the node masses of every
 ⌈√H⌉-th layer, recomputes each segment's masses from its checkpoint as the backward pass reaches it, and runs the
 backward pass one layer at a time (memory O(√H) layers for one extra forward pass). Layer arrays come from a pool of
-layer-sized buffers (:class:`_Buffers`) and large products are split by rows over the cores (:data:`PARALLEL_ENTRIES`). The representation pays when the box of offsets is dense (few distinct cost values);
+layer-sized buffers (:class:`_Buffers`), large products are split by rows over the cores (:data:`PARALLEL_ENTRIES`), and
+large lattices run compiled loops where Numba is installed (:mod:`~clhf_exact.engine.kernels`,
+:data:`COMPILED_ENTRIES`). The representation pays when the box of offsets is dense (few distinct cost values);
 :func:`use_lattice` decides, and the public functions of :mod:`clhf_exact.engine.evaluation` and
 :mod:`clhf_exact.engine.gradients` fall back to the node engine otherwise. The batched passes at the end of this module
 (a trailing axis of m columns per layer) serve :mod:`clhf_exact.solvers.lattice_dual`: the C-CMDP dual path, the smallest
@@ -324,9 +326,10 @@ class CostLattice:
         return out.reshape(n_states, -1), next_violated
 
     def compiled_loops(self) -> types.SimpleNamespace | None:
-        """The compiled loops (:func:`kernels.compiled`) for this lattice's gradient if it has at least :data:`COMPILED_ENTRIES` entries, else ``None``. By size alone, so that a lattice's numbers do
-        not depend on what else the process ran: the fused backward step sums the pair terms in another order. (The
-        forward products use the loops whenever they are loaded: there both give the same floats.)"""
+        """The compiled loops (:func:`kernels.compiled`) for this lattice's gradient if it has at least
+        :data:`COMPILED_ENTRIES` entries, else ``None``. By size alone, so that a lattice's numbers do not depend on
+        what else the process ran: the fused backward step sums the pair terms in another order. (The forward products
+        use the loops whenever they are loaded: there both give the same floats.)"""
         return kernels.compiled() if self.n_entries >= COMPILED_ENTRIES else None
 
     def _uncovered(self, h: int, u: int) -> np.ndarray:
@@ -1100,20 +1103,6 @@ def pair_matrices(lattice: CostLattice) -> tuple[list[sp.csr_matrix], list[sp.cs
         cached = ([_read_only_csr(m) for m in backward], [_read_only_csr(m) for m in forward], _read_only_csr(full))
         lattice.__dict__["_pair_matrices"] = cached
     return cached
-
-
-def gathered_batched(lattice: CostLattice, h: int, values: np.ndarray, violated_values: np.ndarray) -> list[np.ndarray]:
-    """:meth:`CostLattice.gathered` with m columns: ``values`` ``(S, P_{h+1}, m)``, ``violated_values`` ``(S, m)``;
-    per increment u, ``(S, P_h·m)`` (the column axis innermost)."""
-    n_states = lattice.mdp.n_states
-    _, dims_next, _, indices = lattice._plan(h)
-    m = values.shape[-1]
-    extended = np.empty((n_states,) + tuple(d + 1 for d in dims_next) + (m,))
-    extended[...] = violated_values.reshape((n_states,) + (1,) * len(dims_next) + (m,))
-    extended[(slice(None),) + tuple(slice(0, d) for d in dims_next)] = values.reshape((n_states,) + dims_next + (m,))
-    if len(dims_next) == 1:
-        return [extended[:, index[0]].reshape(n_states, -1) for index in indices]
-    return [extended[(slice(None),) + np.ix_(*index)].reshape(n_states, -1) for index in indices]
 
 
 def advance_batched(lattice: CostLattice, h: int, moved: list[np.ndarray], m: int) -> tuple[np.ndarray, np.ndarray]:

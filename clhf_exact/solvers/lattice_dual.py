@@ -80,13 +80,13 @@ class LatticeSweeps:
         self._scale = _reward_scale(lattice)
         backward, _, full = pair_matrices(lattice)
         n_states, n_actions = lattice.mdp.n_states, lattice.mdp.n_actions
-        # Rows reordered from s·A + a to a·S + s, and the increments side by side: one product per layer gives
-        # every action value, action-major.
+        # Rows reordered from s·A + a to a·S + s, and the increments side by side: one product per layer and half
+        # (returns, violations) gives every action value, action-major.
         order = (np.arange(n_states)[None, :] * n_actions + np.arange(n_actions)[:, None]).ravel()
         reward = np.ascontiguousarray(lattice.mdp.expected_reward.T)  # (A, S), rows a·S + s once flattened
-        # r(s, a) as one more column, last in each row, against a row of ones for the returns (zeros for the
-        # violations) below the gathered values: the product then adds the reward after the row's sum, as a separate
-        # addition would, bit for bit, and a layer costs one numpy pass fewer (the layers are small and many).
+        # r(s, a) as one more column, last in each row, against a row of ones below the gathered returns: the
+        # product then adds the reward after the row's sum, as a separate addition would, bit for bit, and a layer
+        # costs one numpy pass fewer (the layers are small and many).
         reward_column = sp.csr_matrix(reward.reshape(-1, 1))
         stacked = sp.hstack(backward, format="csr")[order]
         # The returns take the reward column, the violations the same rows without it: two products of one half
